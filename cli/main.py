@@ -1,0 +1,60 @@
+"""Entry point of the ``optlib`` command.
+
+Every module in this package (other than ``main`` and ``_``-prefixed helpers) defines
+``register(group)``, which adds its commands. A new command group is therefore one new file here.
+"""
+
+from __future__ import annotations
+
+import importlib
+import pkgutil
+import sys
+
+import click
+
+from optlib.core.errors import OptlibError
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="optlib")
+def cli() -> None:
+    """optlib: a continually growing library of options for hierarchical RL."""
+
+
+def _register_all() -> None:
+    import optlib.cli as pkg
+
+    for info in sorted(pkgutil.iter_modules(pkg.__path__), key=lambda m: m.name):
+        if info.name.startswith("_") or info.name == "main":
+            continue
+        module = importlib.import_module(f"optlib.cli.{info.name}")
+        register = getattr(module, "register", None)
+        if register is not None:
+            register(cli)
+
+
+_register_all()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the CLI; an :class:`OptlibError` becomes one line on stderr and exit status 2."""
+    try:
+        cli.main(args=argv, prog_name="optlib", standalone_mode=False)
+    except OptlibError as exc:
+        click.echo(f"optlib: error: {exc}", err=True)
+        return exc.exit_code
+    except click.exceptions.Abort:
+        click.echo("optlib: aborted", err=True)
+        return 1
+    except click.ClickException as exc:  # usage errors: click's message, exit 2
+        exc.show()
+        return exc.exit_code
+    except click.exceptions.Exit as exc:
+        return exc.exit_code
+    except BrokenPipeError:
+        return 0
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

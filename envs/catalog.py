@@ -1,0 +1,32 @@
+"""One door to every env family: tasks, pre-encoded options, planners, env construction.
+
+Each family ``F`` (``craftworld``, ``kitchen``) provides ``optlib.envs.F.api`` with:
+
+* ``FAMILY: str`` and ``GYM_ID: str``
+* ``task_names() -> list[str]``
+* ``make_env(task: str, **kwargs) -> gymnasium.Env``
+* ``option_names() -> list[str]`` and ``option_specs() -> list[dict]`` (library rows of the
+  pre-encoded options: name, kind, description, initiation, termination, action_space, tags)
+* ``make_option(name: str) -> Option``
+* ``plan(task: str, state) -> list[list[str]]`` (option-name sequences that solve the task from
+  ``state``; the first is the shortest)
+* ``goal_descriptor(task: str) -> numpy.ndarray`` (a fixed-size vector naming the goal, for
+  retrieval's query network)
+"""
+
+from __future__ import annotations
+
+import importlib
+from types import ModuleType
+
+from optlib.core.errors import NotFoundError
+
+ENV_FAMILIES: tuple[str, ...] = ("craftworld", "kitchen")
+
+
+def family(name: str) -> ModuleType:
+    """The ``api`` module of an env family, e.g. ``family("craftworld")``."""
+    key = name.lower().replace("-", "").replace("_", "")
+    if key not in ENV_FAMILIES:
+        raise NotFoundError(f"unknown env {name!r} (known: {', '.join(ENV_FAMILIES)})")
+    return importlib.import_module(f"optlib.envs.{key}.api")

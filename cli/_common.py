@@ -21,7 +21,10 @@ def db_path(value: str | None) -> str:
 def db_option(f: Callable) -> Callable:
     """``--db PATH`` (env ``OPTLIB_DB``, default ``./optlib.db``)."""
     return click.option(
-        "--db", "db", default=None, metavar="PATH",
+        "--db",
+        "db",
+        default=None,
+        metavar="PATH",
         help="Library file (default: $OPTLIB_DB or ./optlib.db).",
     )(f)
 
@@ -68,7 +71,9 @@ def format_table(rows: Sequence[dict[str, Any]], columns: Sequence[str] | None =
 
     cells = [[cell(r.get(c)) for c in columns] for r in rows]
     widths = [max(len(c), *(len(row[i]) for row in cells)) for i, c in enumerate(columns)]
-    numeric = [all(isinstance(r.get(c), (int, float)) or r.get(c) is None for r in rows) for c in columns]
+    numeric = [
+        all(isinstance(r.get(c), (int, float)) or r.get(c) is None for r in rows) for c in columns
+    ]
     lines = ["  ".join(c.ljust(w) for c, w in zip(columns, widths, strict=True)).rstrip()]
     lines.append("  ".join("-" * w for w in widths))
     for row in cells:

@@ -19,6 +19,15 @@ def progress_enabled() -> bool:
     return sys.stderr.isatty()
 
 
-def progress(iterable: Iterable[T] | None = None, *, total: int | None = None, desc: str = "") -> Iterator[T] | tqdm:
+def progress(
+    iterable: Iterable[T] | None = None, *, total: int | None = None, desc: str = ""
+) -> Iterator[T] | tqdm:
     """A tqdm bar on stderr that is disabled where nobody is watching."""
-    return tqdm(iterable, total=total, desc=desc, disable=not progress_enabled(), file=sys.stderr, leave=False)
+    return tqdm(
+        iterable,
+        total=total,
+        desc=desc,
+        disable=not progress_enabled(),
+        file=sys.stderr,
+        leave=False,
+    )

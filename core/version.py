@@ -23,7 +23,10 @@ def code_version() -> str:
     try:
         out = subprocess.run(
             ["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
-            capture_output=True, text=True, timeout=2, check=True,
+            capture_output=True,
+            text=True,
+            timeout=2,
+            check=True,
         )
         return f"{package_version()}+g{out.stdout.strip()}"
     except (OSError, subprocess.SubprocessError):

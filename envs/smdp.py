@@ -1,0 +1,149 @@
+"""The SMDP layer: one decision = one option run to its end, or one primitive (the base slot).
+
+``SMDPEnv`` wraps an optlib env (CraftWorld, Kitchen) and a list of K options. Its action space
+is ``Discrete(K + A)`` when the base slot is on (actions ``0..K-1`` run an option, ``K + a``
+plays primitive action ``a`` for the base network) and ``Discrete(K)`` without it.
+
+Env protocol (what the wrapped ``env.unwrapped`` must provide besides ``reset``/``step``):
+
+* ``state`` - the current state object (has ``.obs``); options read it;
+* ``teleport(option) -> StepOutcome`` - teleport mode: do the option's subtask in one jump,
+  advancing the episode clock by the primitive duration it stands for;
+* ``wait() -> StepOutcome`` - spend one primitive step changing nothing (an option that cannot
+  start costs this, so that a useless choice is never free);
+* ``gamma`` - the discount used by the env's reward and by the SMDP.
+
+The env counts its own time limit in primitive steps (it is not wrapped in ``TimeLimit``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import gymnasium as gym
+import numpy as np
+
+from optlib.core.errors import InvalidInputError
+from optlib.envs.options import Option
+
+Mode = Literal["teleport", "primitive"]
+
+
+@dataclass
+class StepOutcome:
+    """The result of running something for ``duration`` primitive steps."""
+
+    obs: np.ndarray
+    reward: float
+    """Undiscounted sum of the env's rewards over the steps."""
+    discounted_reward: float
+    """``sum_i gamma**i * r_i`` over the steps (what the SMDP learner sees)."""
+    terminated: bool
+    truncated: bool
+    duration: int
+    actions: list[int] = field(default_factory=list)
+    """Primitive actions played (teleport: those it stands for, when known)."""
+    observations: np.ndarray | None = None
+    """Observation before each played action (primitive mode only), shape (duration, obs_dim)."""
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+class SMDPEnv(gym.Env):
+    """Options (and an optional base slot) over a primitive env, as a gymnasium env.
+
+    ``info`` of every step holds ``duration``, ``discount`` (gamma**duration), ``env_reward``
+    (undiscounted), ``choice`` (option name or ``"base"``), ``option_failed``, and in primitive
+    mode ``trace_actions`` / ``trace_obs`` (the option's primitive actions and the observations
+    they were played from, for off-policy learning of the base network).
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(
+        self,
+        env: gym.Env,
+        options: Sequence[Option],
+        *,
+        mode: Mode = "teleport",
+        base: bool = True,
+    ) -> None:
+        if mode not in ("teleport", "primitive"):
+            raise InvalidInputError(f"unknown option mode {mode!r} (teleport or primitive)")
+        self.env = env
+        self.options = list(options)
+        self.mode = mode
+        self.base = base
+        self.n_options = len(self.options)
+        self.n_primitive = int(env.action_space.n)
+        n = self.n_options + (self.n_primitive if base else 0)
+        if n == 0:
+            raise InvalidInputError("an SMDP needs at least one option or the base slot")
+        self.action_space = gym.spaces.Discrete(n)
+        self.observation_space = env.observation_space
+        self.gamma = float(getattr(env.unwrapped, "gamma", 0.99))
+
+    @property
+    def state(self) -> Any:
+        return self.env.unwrapped.state
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        return self.env.reset(seed=seed, options=options)
+
+    def step(self, action: int):
+        action = int(action)
+        if not 0 <= action < self.action_space.n:
+            raise InvalidInputError(f"SMDP action {action} out of range [0, {self.action_space.n})")
+        if action < self.n_options:
+            option = self.options[action]
+            out, failed = self._run_option(option)
+            choice = option.name
+        else:
+            out = self._primitive(action - self.n_options)
+            failed, choice = False, "base"
+        info = dict(out.info)
+        info.update(
+            duration=out.duration,
+            discount=self.gamma**out.duration,
+            env_reward=out.reward,
+            choice=choice,
+            option_failed=failed,
+        )
+        if self.mode == "primitive" and action < self.n_options:
+            info["trace_actions"] = out.actions
+            info["trace_obs"] = out.observations
+        return out.obs, out.discounted_reward, out.terminated, out.truncated, info
+
+    # -- execution -------------------------------------------------------------------------
+    def _primitive(self, a: int) -> StepOutcome:
+        before = self.state.obs
+        obs, r, term, trunc, info = self.env.step(a)
+        return StepOutcome(obs, float(r), float(r), term, trunc, 1, [a], before[None], info)
+
+    def _run_option(self, option: Option) -> tuple[StepOutcome, bool]:
+        inner = self.env.unwrapped
+        if not option.can_start(self.state):
+            return inner.wait(), True
+        if self.mode == "teleport":
+            return inner.teleport(option), False
+        return self.run_primitive(option), False
+
+    def run_primitive(self, option: Option) -> StepOutcome:
+        """Play ``option.policy`` one primitive action at a time until it stops."""
+        actions: list[int] = []
+        observations: list[np.ndarray] = []
+        total = disc = 0.0
+        term = trunc = False
+        obs, info = self.state.obs, {}
+        for i in range(option.max_steps):
+            a = int(option.policy(self.state))
+            observations.append(self.state.obs)
+            obs, r, term, trunc, info = self.env.step(a)
+            actions.append(a)
+            total += float(r)
+            disc += self.gamma**i * float(r)
+            if term or trunc or option.should_stop(self.state):
+                break
+        obs_arr = np.stack(observations) if observations else None
+        return StepOutcome(obs, total, disc, term, trunc, len(actions), actions, obs_arr, info)

@@ -1,0 +1,1 @@
+"""Annexation: package a learned base network as a new option; task streams that grow the library."""

@@ -1,0 +1,142 @@
+"""Training and held-out examples for an index: (task, world seed) -> initial observation, goal
+descriptor and the planner's option sequences.
+
+Splits (all disjoint in (task, seed)):
+
+* ``train`` / ``val`` - seen tasks on seeds ``0 .. S-1``; ``val`` picks the default p;
+* ``unseen_seeds`` - seen tasks on fresh seeds (>= 1,000,000): worlds never seen;
+* ``unseen_combos`` - (task, seed) pairs held out of the training grid: every task and every seed
+  was seen in training, never together (unseen goal/world combinations);
+* ``unseen_tasks`` - tasks that no training example has (Kitchen's generated recipe tasks).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from types import ModuleType
+
+import numpy as np
+
+from optlib.core.errors import NotFoundError
+from optlib.core.progress import progress
+
+UNSEEN_SEED_BASE = 1_000_000
+
+
+@dataclass
+class Example:
+    """One task instance: what the QGN sees and what the planner says it needs."""
+
+    task: str
+    seed: int
+    obs: np.ndarray
+    goal: np.ndarray
+    plans: list[list[str]]
+    """Option-name sequences that solve the task from the initial state (first = shortest)."""
+    extra: set[str] = field(default_factory=set)
+    """Further option names used in successful runs (usage labels), beyond the planner's."""
+
+    @property
+    def needed(self) -> set[str]:
+        """The options of the shortest plan (what retrieval must find), plus usage labels."""
+        return (set(self.plans[0]) if self.plans else set()) | self.extra
+
+
+def check_task(api: ModuleType, task: str) -> None:
+    """Raise :class:`NotFoundError` unless ``task`` is one of the env's tasks."""
+    names = api.task_names()
+    if task in names:
+        return
+    try:  # generated tasks (Kitchen) are valid when the env accepts them
+        api.goal_descriptor(task)
+        api.make_env(task)
+        return
+    except Exception:  # noqa: BLE001 - any failure means "not a task"
+        pass
+    raise NotFoundError(f"unknown task {task!r} for env {api.FAMILY} (e.g. {', '.join(names[:5])})")
+
+
+def make_example(api: ModuleType, task: str, seed: int, env=None) -> Example:
+    """Reset ``task`` with ``seed`` and ask the planner what solves it."""
+    env = env if env is not None else api.make_env(task)
+    obs, _ = env.reset(seed=int(seed))
+    state = env.unwrapped.state
+    plans = [list(p) for p in api.plan(task, state)]
+    goal = np.asarray(api.goal_descriptor(task), dtype=np.float32)
+    return Example(task, int(seed), np.asarray(obs, dtype=np.float32).ravel(), goal, plans)
+
+
+def collect(
+    api: ModuleType, pairs: Iterable[tuple[str, int]], *, desc: str = "examples"
+) -> list[Example]:
+    """Examples for (task, seed) pairs; one env per task is reused across its seeds."""
+    pairs = list(pairs)
+    envs: dict[str, object] = {}
+    out = []
+    for task, seed in progress(pairs, total=len(pairs), desc=desc):
+        if task not in envs:
+            envs[task] = api.make_env(task)
+        ex = make_example(api, task, seed, envs[task])
+        if ex.plans:  # an unsolvable instance teaches nothing about what is needed
+            out.append(ex)
+    for env in envs.values():
+        env.close()
+    return out
+
+
+def task_pool(api: ModuleType, n_generated: int, rng: np.random.Generator) -> list[str]:
+    """The env's named tasks plus up to ``n_generated`` generated ones (where it has a generator)."""
+    tasks = list(api.task_names())
+    gen = getattr(api, "sample_tasks", None)
+    if gen is not None and n_generated > 0:
+        for t in gen(n_generated, rng):
+            if t not in tasks:
+                tasks.append(t)
+    return tasks
+
+
+def split_pairs(
+    api: ModuleType,
+    *,
+    n_train: int,
+    n_eval: int,
+    seed: int,
+    combo_holdout: float = 0.2,
+) -> dict[str, list[tuple[str, int]]]:
+    """Disjoint (task, seed) pairs for the splits described in the module docstring."""
+    rng = np.random.default_rng([int(seed), 17])
+    has_gen = getattr(api, "sample_tasks", None) is not None
+    named = list(api.task_names())
+    if not named:
+        raise NotFoundError(f"env {api.FAMILY} has no tasks")
+    if has_gen:
+        pool = task_pool(api, max(4 * len(named), 64), rng)
+        extra = [t for t in pool if t not in named]
+        rng.shuffle(extra)
+        n_unseen = len(extra) // 4
+        unseen_tasks, seen = extra[:n_unseen], named + extra[n_unseen:]
+    else:
+        unseen_tasks, seen = [], named
+    per_task = max(2, int(np.ceil(n_train / (len(seen) * (1 - combo_holdout)))))
+    grid = [(t, s) for t in seen for s in range(per_task)]
+    held = rng.random(len(grid)) < combo_holdout
+    train_grid = [g for g, h in zip(grid, held, strict=True) if not h]
+    combo = [g for g, h in zip(grid, held, strict=True) if h]
+    rng.shuffle(train_grid)
+    n_val = max(len(seen), n_eval // 2)
+    val, train = train_grid[:n_val], train_grid[n_val : n_val + n_train]
+    rng.shuffle(combo)
+
+    def fresh(tasks: Sequence[str], n: int, base: int) -> list[tuple[str, int]]:
+        return [(tasks[i % len(tasks)], base + i) for i in range(n)]
+
+    out = {
+        "train": train,
+        "val": val,
+        "unseen_seeds": fresh(seen, n_eval, UNSEEN_SEED_BASE + 10 * int(seed) * n_eval),
+        "unseen_combos": combo[:n_eval],
+    }
+    if unseen_tasks:
+        out["unseen_tasks"] = fresh(unseen_tasks, n_eval, 0)
+    return out

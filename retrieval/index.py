@@ -1,0 +1,538 @@
+"""The option index of an env family, stored in the library: fit, load, retrieve, grow.
+
+An index is named after its env family (``"craftworld"``, ``"kitchen"``). Its keys live in the
+library's keys table (one row per option ref); the query network's weights, the model shapes and
+the calibrated default p live in the library's index record; every fit also records a run row
+with its metrics.
+
+>>> from optlib.library import OptionLibrary
+>>> lib = OptionLibrary.open("optlib.db")
+>>> metrics = fit_index(lib, "craftworld", tasks=2000, epochs=30, seed=0)
+>>> for r in retrieve(lib, "craftworld", "bridge", seed=7):
+...     print(r.ref, round(r.prob, 3), r.needed)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from optlib.core.errors import InvalidInputError, NotFoundError
+from optlib.core.seeding import seed_everything
+from optlib.core.version import versions
+from optlib.envs.catalog import family
+from optlib.retrieval import data as D
+from optlib.retrieval.metrics import calibrate_top_p, evaluate
+from optlib.retrieval.model import IndexModel, ModelConfig, features, predict_logits, train_bce
+from optlib.retrieval.scoring import KeyScorer
+from optlib.retrieval.topp import Selection, selection
+
+DEFAULTS: dict[str, dict[str, Any]] = {
+    # budgets that reach the issue's targets on the held-out splits (see docs/retrieval.md)
+    "craftworld": {"tasks": 3000, "epochs": 40, "eval_tasks": 500},
+    "kitchen": {"tasks": 3000, "epochs": 40, "eval_tasks": 500},
+}
+FALLBACK_TOP_P = 0.95
+
+
+@dataclass
+class Retrieved:
+    """One retrieved option."""
+
+    name: str
+    ref: str
+    version: int
+    prob: float
+    """Affinity: the model's probability that the option is in a successful trajectory."""
+    needed: bool | None
+    """Whether the task's planner needs it (shortest plan); ``None`` when unknown."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class UsageLabel:
+    """An option set seen in a successful run of a task instance (extra training labels)."""
+
+    task: str
+    seed: int
+    refs: list[str]
+
+
+def _split_ref(ref: str) -> tuple[str, int]:
+    name, _, v = ref.rpartition("@")
+    try:
+        return name, int(v)
+    except ValueError as exc:
+        raise InvalidInputError(f"malformed option ref {ref!r} (want name@version)") from exc
+
+
+def _env_key(env: str) -> str:
+    api = family(env)  # raises NotFoundError for an unknown env
+    return api.FAMILY
+
+
+class RetrievalIndex:
+    """A loaded index: the QGN and the key matrix, ready to answer queries."""
+
+    def __init__(
+        self,
+        env: str,
+        name: str,
+        refs: Sequence[str],
+        keys: np.ndarray,
+        model_cfg: ModelConfig,
+        query_weights: dict[str, np.ndarray],
+        config: dict[str, Any],
+        *,
+        backend: str = "float32",
+    ) -> None:
+        self.env = env
+        self.name = name
+        self.refs = list(refs)
+        self.names, self.versions = (
+            zip(*(_split_ref(r) for r in self.refs), strict=True) if refs else ((), ())
+        )
+        self.config = dict(config)
+        self.model_cfg = model_cfg
+        self.model = IndexModel(model_cfg, n_options=0)
+        self.model.load_query_state(query_weights)
+        self.model.eval()
+        keys = np.asarray(keys, dtype=np.float32)
+        if keys.shape != (len(self.refs), model_cfg.dim):
+            raise InvalidInputError(
+                f"index {name!r}: keys have shape {keys.shape}, expected ({len(self.refs)}, {model_cfg.dim})"
+            )
+        self.scorer = KeyScorer(keys, backend=backend)
+
+    @property
+    def keys(self) -> np.ndarray:
+        return self.scorer.keys
+
+    @property
+    def default_top_p(self) -> float:
+        return float(self.config.get("default_top_p", FALLBACK_TOP_P))
+
+    @torch.no_grad()
+    def query(self, obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """The query vector for one task instance."""
+        x = features(np.asarray(obs, dtype=np.float32).ravel(), np.asarray(goal).ravel())
+        if x.shape[1] != self.model_cfg.obs_dim + self.model_cfg.goal_dim:
+            raise InvalidInputError(
+                f"index {self.name!r} expects obs of {self.model_cfg.obs_dim} and goal of "
+                f"{self.model_cfg.goal_dim} values, got {x.shape[1]} in all"
+            )
+        return self.model.query_net(torch.from_numpy(x))[0].numpy()
+
+    def affinities(self, obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """sigmoid(query . key) for every option of the index (float32 [n])."""
+        from optlib.retrieval.topp import sigmoid
+
+        return sigmoid(self.keys @ self.query(obs, goal))
+
+    def select(
+        self,
+        obs: np.ndarray,
+        goal: np.ndarray,
+        *,
+        top_p: float | None = None,
+        top_k: int | None = None,
+        threshold: float | None = None,
+        needed: set[str] | None = None,
+    ) -> list[Retrieved]:
+        """The retrieved options (best first); default mode: top-p at the calibrated p."""
+        sel = selection(top_p=top_p, top_k=top_k, threshold=threshold) or Selection(
+            "top_p", self.default_top_p
+        )
+        idx, aff = self.scorer.retrieve(self.query(obs, goal), sel)
+        return [
+            Retrieved(
+                name=self.names[i],
+                ref=self.refs[i],
+                version=int(self.versions[i]),
+                prob=float(a),
+                needed=None if needed is None else self.names[i] in needed,
+            )
+            for i, a in zip(idx.tolist(), aff.tolist(), strict=True)
+        ]
+
+
+# -- library plumbing -------------------------------------------------------------------------
+def _env_options(lib, env: str, *, register: bool = True) -> list:
+    recs = lib.find(env=env)
+    if not recs and register:
+        from optlib.library.builtins import register_builtin_options
+
+        register_builtin_options(lib)
+        recs = lib.find(env=env)
+    if not recs:
+        raise NotFoundError(f"the library has no options for env {env!r}")
+    return sorted(recs, key=lambda r: (r.name, r.version))
+
+
+def load_index(
+    lib, env: str, *, index: str | None = None, backend: str = "float32"
+) -> RetrievalIndex:
+    """The stored index of ``env`` (named ``env`` unless ``index`` is given).
+
+    Raises :class:`NotFoundError` when the env has no index yet.
+    """
+    env = _env_key(env)
+    name = index or env
+    try:
+        meta, weights = lib.load_index(name)
+    except NotFoundError as exc:
+        raise NotFoundError(
+            f"env {env!r} has no index {name!r} yet (run: optlib index fit --env {env})"
+        ) from exc
+    refs, keys = lib.keys(name)
+    config = dict(meta.get("config") or {}) if isinstance(meta, dict) else dict(meta.config)
+    model_cfg = ModelConfig.from_dict(config["model"])
+    order = config.get("refs")
+    if order:  # keep the stored order (keys() may return refs sorted differently)
+        pos = {r: i for i, r in enumerate(refs)}
+        known = [r for r in order if r in pos] + [r for r in refs if r not in set(order)]
+        keys = np.asarray(keys)[[pos[r] for r in known]]
+        refs = known
+    return RetrievalIndex(env, name, refs, keys, model_cfg, weights, config, backend=backend)
+
+
+def _labels(examples: Sequence[D.Example], names: Sequence[str]) -> np.ndarray:
+    col = {}
+    for j, n in enumerate(names):
+        col.setdefault(n, []).append(j)
+    y = np.zeros((len(examples), len(names)), dtype=np.float32)
+    for i, ex in enumerate(examples):
+        for n in ex.needed:
+            for j in col.get(n, ()):
+                y[i, j] = 1.0
+    return y
+
+
+def _plan_sets(examples: Sequence[D.Example], names: Sequence[str]) -> list[list[set[int]]]:
+    col = {n: j for j, n in enumerate(names)}
+    return [[{col[o] for o in p if o in col} for p in ex.plans] for ex in examples]
+
+
+def _xy(examples: Sequence[D.Example], names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+    x = features(np.stack([e.obs for e in examples]), np.stack([e.goal for e in examples]))
+    return x, _labels(examples, names)
+
+
+def fit_model(
+    train: Sequence[D.Example],
+    names: Sequence[str],
+    *,
+    epochs: int,
+    seed: int,
+    dim: int = 64,
+    hidden: Sequence[int] = (256, 256),
+    lr: float = 1e-3,
+    batch_size: int = 128,
+) -> tuple[IndexModel, list[float]]:
+    """Train a fresh index model on examples labelled over option ``names`` (no library)."""
+    seed_everything(seed)
+    x, y = _xy(train, names)
+    cfg = ModelConfig(
+        obs_dim=int(train[0].obs.shape[0]),
+        goal_dim=int(train[0].goal.shape[0]),
+        dim=int(dim),
+        hidden=[int(h) for h in hidden],
+    )
+    model = IndexModel(cfg, len(names))
+    hist = train_bce(model, x, y, epochs=epochs, seed=seed, lr=lr, batch_size=batch_size)
+    return model, hist
+
+
+def evaluate_model(
+    model: IndexModel,
+    examples: Sequence[D.Example],
+    names: Sequence[str],
+    sel: Selection,
+) -> dict[str, float]:
+    """Held-out metrics of ``model`` on ``examples`` with selection ``sel``."""
+    x, y = _xy(examples, names)
+    return evaluate(predict_logits(model, x), y, sel, _plan_sets(examples, names))
+
+
+def fit_index(
+    lib,
+    env: str,
+    *,
+    tasks: int | None = None,
+    epochs: int | None = None,
+    seed: int = 0,
+    dim: int = 64,
+    index: str | None = None,
+    eval_tasks: int | None = None,
+    hidden: Sequence[int] = (256, 256),
+    lr: float = 1e-3,
+    usage: Iterable[UsageLabel] = (),
+    target_recall: float = 0.995,
+) -> dict[str, Any]:
+    """Train the index of ``env`` over the library's options for it and store it.
+
+    ``tasks`` training (task, seed) instances labelled by the planner (and by ``usage`` labels
+    from successful runs); ``epochs`` passes of BCE. The default p is the smallest that reaches
+    ``target_recall`` on validation instances. Returns the metrics (also stored in a run row):
+    per held-out split ``recall``, ``precision``, ``mean_set``, ``mean_needed``, ``set_ratio``...
+    """
+    env = _env_key(env)
+    api = family(env)
+    d = DEFAULTS.get(env, DEFAULTS["craftworld"])
+    tasks = int(tasks if tasks is not None else d["tasks"])
+    epochs = int(epochs if epochs is not None else d["epochs"])
+    eval_tasks = int(eval_tasks if eval_tasks is not None else d["eval_tasks"])
+    if tasks < 1 or epochs < 1 or eval_tasks < 1 or dim < 1:
+        raise InvalidInputError("tasks, epochs, eval tasks and dim must all be >= 1")
+    name = index or env
+    recs = _env_options(lib, env)
+    refs = [r.ref for r in recs]
+    names = [r.name for r in recs]
+
+    splits = D.split_pairs(api, n_train=tasks, n_eval=eval_tasks, seed=seed)
+    ex = {k: D.collect(api, v, desc=f"{env} {k}") for k, v in splits.items()}
+    usage_by = {}
+    ref_name = dict(zip(refs, names, strict=True))
+    for u in usage:
+        unknown = [r for r in u.refs if r not in ref_name]
+        if unknown:
+            raise NotFoundError(
+                f"usage label names options not in the {env} library: {', '.join(unknown)}"
+            )
+        usage_by.setdefault((u.task, int(u.seed)), set()).update(ref_name[r] for r in u.refs)
+    for e in ex["train"]:
+        e.extra |= usage_by.pop((e.task, e.seed), set())
+    # usage labels on instances outside the sampled grid become training examples of their own
+    extra_ex = D.collect(api, list(usage_by), desc="usage") if usage_by else []
+    for e in extra_ex:
+        e.extra |= usage_by[(e.task, e.seed)]
+    train = ex["train"] + extra_ex
+    if not train:
+        raise InvalidInputError(f"no solvable training instances for env {env}")
+
+    model, hist = fit_model(train, names, epochs=epochs, seed=seed, dim=dim, hidden=hidden, lr=lr)
+    xv, yv = _xy(ex["val"], names)
+    p, _ = calibrate_top_p(predict_logits(model, xv), yv, target_recall=target_recall)
+    sel = Selection("top_p", p)
+    metrics: dict[str, Any] = {"top_p": p, "train_loss": hist[-1], "options": len(refs)}
+    for split in ("val", "unseen_seeds", "unseen_combos", "unseen_tasks"):
+        if ex.get(split):
+            metrics[split] = evaluate_model(model, ex[split], names, sel)
+    metrics["train_examples"] = len(train)
+
+    config = {
+        "model": model.cfg.to_dict(),
+        "refs": refs,
+        "default_top_p": p,
+        "tasks": tasks,
+        "epochs": epochs,
+        "eval_tasks": eval_tasks,
+        "seed": seed,
+        "lr": lr,
+        "target_recall": target_recall,
+        "usage_labels": sum(len(u) for u in [usage_by]) if usage_by else 0,
+        "versions": versions(),
+    }
+    keys = model.keys.detach().numpy().astype(np.float32)
+    with lib.transaction():
+        run_id = lib.add_run(
+            kind="index-fit", env=env, task=None, config=config, metrics=metrics, seed=seed
+        )
+        lib.save_index(
+            name,
+            env=env,
+            dim=dim,
+            weights=model.query_state(),
+            config=config,
+            metrics=metrics,
+            run_id=run_id,
+        )
+        lib.set_keys(name, {r: keys[i] for i, r in enumerate(refs)})
+    metrics["run_id"] = run_id
+    metrics["index"] = name
+    return metrics
+
+
+def retrieve(
+    lib,
+    env: str,
+    task: str,
+    *,
+    seed: int = 0,
+    top_p: float | None = None,
+    top_k: int | None = None,
+    threshold: float | None = None,
+    obs: np.ndarray | None = None,
+    index: str | None = None,
+) -> list[Retrieved]:
+    """The options retrieved for ``task`` on the world of ``seed`` (or for a given ``obs``).
+
+    ``needed`` marks the options of the planner's shortest plan from the reset state (``None``
+    when ``obs`` is given, since the state behind it is unknown).
+    """
+    sel = selection(top_p=top_p, top_k=top_k, threshold=threshold)  # validate first
+    env = _env_key(env)
+    api = family(env)
+    D.check_task(api, task)
+    idx = load_index(lib, env, index=index)
+    kw = {} if sel is None else {sel.mode: sel.value}
+    goal = np.asarray(api.goal_descriptor(task), dtype=np.float32)
+    if obs is not None:
+        return idx.select(obs, goal, **kw)
+    ex = D.make_example(api, task, seed)
+    return idx.select(ex.obs, goal, needed=ex.needed if ex.plans else None, **kw)
+
+
+def _as_label(ex, ref: str) -> tuple[str, int, bool]:
+    if isinstance(ex, UsageLabel):
+        return ex.task, int(ex.seed), ref in ex.refs
+    if isinstance(ex, (tuple, list)) and len(ex) in (2, 3):
+        return str(ex[0]), int(ex[1]), bool(ex[2]) if len(ex) == 3 else True
+    raise InvalidInputError(f"an example must be UsageLabel or (task, seed[, used]), got {ex!r}")
+
+
+def fit_option_key(
+    lib,
+    index: str,
+    ref: str,
+    examples: Iterable[UsageLabel | tuple],
+    *,
+    epochs: int = 300,
+    seed: int = 0,
+    rehearse: int = 500,
+    lr: float = 0.05,
+    eval_tasks: int = 300,
+) -> dict[str, Any]:
+    """Fit the key of a (new) option ``ref`` with the query network and all other keys frozen.
+
+    ``examples``: task instances ``(task, seed)`` where the option was used (or
+    ``(task, seed, used)`` / :class:`UsageLabel`). ``rehearse`` earlier training instances of the
+    index count as negatives (the option was not part of their solutions), so that the new key
+    does not crowd the old options out of their top-p sets. Stores the key, adds ``ref`` to the
+    index and records a run. Returns ``old_recall_before`` / ``old_recall_after`` (held-out recall
+    of the old needed options at the index's default p), ``new_recall`` (share of the positive
+    instances whose retrieved set holds ``ref``) and ``new_false_positive``.
+    """
+    try:
+        meta, _ = lib.load_index(index)
+    except NotFoundError as exc:
+        raise NotFoundError(f"no index {index!r} in the library (fit one first)") from exc
+    env = meta["env"] if isinstance(meta, dict) else meta.env
+    ri = load_index(lib, env, index=index)
+    rec = lib.get(ref)
+    if rec.env != ri.env:
+        raise InvalidInputError(
+            f"option {ref} is for env {rec.env!r}, index {index!r} for {ri.env!r}"
+        )
+    ref = rec.ref
+    labels = [_as_label(e, ref) for e in examples]
+    if not any(u for _, _, u in labels):
+        raise InvalidInputError(f"no example where {ref} was used: nothing to fit its key on")
+    api = family(ri.env)
+    for t in {t for t, _, _ in labels}:
+        D.check_task(api, t)
+    seed_everything(seed)
+    cfg = ri.config
+    splits = D.split_pairs(
+        api,
+        n_train=int(cfg.get("tasks", rehearse)),
+        n_eval=eval_tasks,
+        seed=int(cfg.get("seed", 0)),
+    )
+    used = {(t, s): u for t, s, u in labels}
+    reh = [p for p in splits["train"][:rehearse] if p not in used]
+    own = D.collect(api, list(used), desc="new option")
+    old = D.collect(api, reh, desc="rehearsal")
+    held = D.collect(api, splits["unseen_seeds"], desc="held-out")
+
+    def queries(exs: Sequence[D.Example]) -> np.ndarray:
+        return (
+            np.stack([ri.query(e.obs, e.goal) for e in exs])
+            if exs
+            else np.zeros((0, ri.model_cfg.dim), np.float32)
+        )
+
+    q_own, q_old, q_held = queries(own), queries(old), queries(held)
+    y = np.array([float(used[(e.task, e.seed)]) for e in own] + [0.0] * len(old), np.float32)
+    q = torch.from_numpy(np.concatenate([q_own, q_old]).astype(np.float32))
+    yt = torch.from_numpy(y)
+    g = torch.Generator().manual_seed(int(seed))
+    key = torch.nn.Parameter(torch.randn(ri.model_cfg.dim, generator=g) * 0.01)
+    n_pos = float(y.sum())
+    pos_weight = torch.tensor(max(1.0, (len(y) - n_pos) / max(n_pos, 1.0)))
+    opt = torch.optim.Adam([key], lr=lr)
+    loss_fn = torch.nn.BCEWithLogitsLoss(pos_weight=pos_weight)
+    for _ in range(int(epochs)):  # full batch: a logistic regression on frozen queries
+        loss = loss_fn(q @ key, yt) + 1e-4 * key.pow(2).sum()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+    k_new = key.detach().numpy().astype(np.float32)
+
+    old_refs = [r for r in ri.refs if r != ref]
+    keep = [i for i, r in enumerate(ri.refs) if r != ref]
+    keys_before = ri.keys[keep]
+    keys_after = np.concatenate([keys_before, k_new[None]])
+    names_before = [ri.names[i] for i in keep]
+    names_after = [*names_before, rec.name]
+    sel = Selection("top_p", ri.default_top_p)
+
+    def recall(keys: np.ndarray, names: Sequence[str], qs: np.ndarray, exs) -> dict[str, float]:
+        logits = qs @ keys.T
+        yy = _labels(exs, names)
+        if rec.name not in {n for e in exs for n in e.needed}:
+            yy[:, len(names_before) :] = 0.0  # the new option is not needed on old instances
+        return evaluate(logits, yy, sel, _plan_sets(exs, names))
+
+    before = recall(keys_before, names_before, q_held, held)
+    after = recall(keys_after, names_after, q_held, held)
+    j = len(names_before)
+    pos = [i for i, e in enumerate(own) if used[(e.task, e.seed)]]
+    from optlib.retrieval.metrics import retrieved_sets
+
+    new_sets = retrieved_sets(q_own[pos] @ keys_after.T, sel)
+    held_sets = retrieved_sets(q_held @ keys_after.T, sel)
+    metrics = {
+        "ref": ref,
+        "index": index,
+        "examples": len(own),
+        "positives": len(pos),
+        "rehearsal": len(old),
+        "old_recall_before": before["recall"],
+        "old_recall_after": after["recall"],
+        "old_set_before": before["mean_set"],
+        "old_set_after": after["mean_set"],
+        "new_recall": float(np.mean([j in s for s in new_sets])) if new_sets else float("nan"),
+        "new_false_positive": float(np.mean([j in s for s in held_sets])),
+        "top_p": sel.value,
+    }
+    weights = ri.model.query_state()
+    config = dict(ri.config)
+    config["refs"] = [*old_refs, ref]
+    with lib.transaction():
+        run_id = lib.add_run(
+            kind="index-add-key",
+            env=ri.env,
+            task=None,
+            config={"index": index, "ref": ref, "epochs": epochs, "rehearse": rehearse, "lr": lr},
+            metrics=metrics,
+            seed=seed,
+        )
+        lib.save_index(
+            index,
+            env=ri.env,
+            dim=ri.model_cfg.dim,
+            weights=weights,
+            config=config,
+            metrics=meta.get("metrics") if isinstance(meta, dict) else None,
+            run_id=run_id,
+        )
+        lib.set_keys(index, {ref: k_new})
+    metrics["run_id"] = run_id
+    return metrics

@@ -1,0 +1,170 @@
+"""The OI-HRL index model: a key per option and a Query Generation Network (QGN).
+
+affinity(task, option) = sigmoid(QGN(initial obs, goal descriptor) . key(option)), trained with
+binary cross-entropy per (task, option) against "the option is in a solution of the task".
+Pure torch on in-memory arrays; :mod:`optlib.retrieval.index` connects it to the library and envs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+from optlib.core.errors import IntegrityError, InvalidInputError
+from optlib.core.progress import progress
+
+
+@dataclass
+class ModelConfig:
+    """Shapes of the index model (stored with the index so that it can be rebuilt)."""
+
+    obs_dim: int
+    goal_dim: int
+    dim: int = 64
+    hidden: list[int] = field(default_factory=lambda: [256, 256])
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> ModelConfig:
+        return cls(
+            obs_dim=int(d["obs_dim"]),
+            goal_dim=int(d["goal_dim"]),
+            dim=int(d["dim"]),
+            hidden=[int(h) for h in d["hidden"]],
+        )
+
+
+class QueryNet(nn.Module):
+    """MLP over [initial observation, goal descriptor] -> query vector of size ``dim``."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        width = cfg.obs_dim + cfg.goal_dim
+        for h in cfg.hidden:
+            layers += [nn.Linear(width, h), nn.ReLU()]
+            width = h
+        layers.append(nn.Linear(width, cfg.dim))
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+class IndexModel(nn.Module):
+    """The QGN plus one learned key per option (rows of ``keys``)."""
+
+    def __init__(self, cfg: ModelConfig, n_options: int) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.query_net = QueryNet(cfg)
+        # small keys: initial affinities near 0.5 carry no preference
+        self.keys = nn.Parameter(torch.randn(n_options, cfg.dim) * (1.0 / np.sqrt(cfg.dim)))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Logits [batch, n_options]."""
+        return self.query_net(x) @ self.keys.T
+
+    # -- (de)serialisation as plain numpy arrays (safetensors in the library, never pickles) --
+    def query_state(self) -> dict[str, np.ndarray]:
+        return {
+            k: v.detach().cpu().numpy().astype(np.float32)
+            for k, v in self.query_net.state_dict().items()
+        }
+
+    def load_query_state(self, weights: dict[str, np.ndarray]) -> None:
+        own = self.query_net.state_dict()
+        missing = sorted(set(own) - set(weights))
+        if missing:
+            raise IntegrityError(f"query network weights lack {', '.join(missing)}")
+        state = {}
+        for k, ref in own.items():
+            arr = np.asarray(weights[k])
+            if tuple(arr.shape) != tuple(ref.shape):
+                raise IntegrityError(
+                    f"query network weight {k} has shape {tuple(arr.shape)}, expected {tuple(ref.shape)}"
+                )
+            state[k] = torch.from_numpy(np.ascontiguousarray(arr, dtype=np.float32))
+        self.query_net.load_state_dict(state)
+
+
+def features(obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """QGN input rows: observation and goal descriptor side by side (float32)."""
+    obs = np.atleast_2d(np.asarray(obs, dtype=np.float32))
+    goal = np.atleast_2d(np.asarray(goal, dtype=np.float32))
+    if obs.shape[0] != goal.shape[0]:
+        raise InvalidInputError(f"{obs.shape[0]} observations but {goal.shape[0]} goal descriptors")
+    return np.concatenate([obs, goal], axis=1)
+
+
+def train_bce(
+    model: IndexModel,
+    x: np.ndarray,
+    y: np.ndarray,
+    *,
+    epochs: int,
+    seed: int,
+    lr: float = 1e-3,
+    batch_size: int = 128,
+    weight_decay: float = 0.0,
+    params: Sequence[nn.Parameter] | None = None,
+    columns: np.ndarray | None = None,
+    desc: str = "index",
+) -> list[float]:
+    """Minimise mean BCE(logits, y) over ``epochs`` shuffled passes; returns the loss per epoch.
+
+    ``params`` restricts what is trained (the rest stays frozen, e.g. only a new option's key);
+    ``columns`` restricts the loss to those option columns (the labels of the others are unknown).
+    """
+    if x.shape[0] != y.shape[0] or x.shape[0] == 0:
+        raise InvalidInputError(
+            f"need matching, non-empty inputs and labels ({x.shape[0]} vs {y.shape[0]})"
+        )
+    if epochs < 1:
+        raise InvalidInputError(f"epochs must be >= 1, got {epochs}")
+    gen = torch.Generator().manual_seed(int(seed))
+    xt = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
+    yt = torch.from_numpy(np.ascontiguousarray(y, dtype=np.float32))
+    cols = None if columns is None else torch.as_tensor(np.asarray(columns), dtype=torch.long)
+    trainable = list(params) if params is not None else list(model.parameters())
+    opt = torch.optim.Adam(trainable, lr=lr, weight_decay=weight_decay)
+    loss_fn = nn.BCEWithLogitsLoss()
+    history: list[float] = []
+    model.train()
+    n = xt.shape[0]
+    for _ in progress(range(epochs), total=epochs, desc=desc):
+        perm = torch.randperm(n, generator=gen)
+        total, seen = 0.0, 0
+        for i in range(0, n, batch_size):
+            b = perm[i : i + batch_size]
+            logits = model(xt[b])
+            target = yt[b]
+            if cols is not None:
+                logits, target = logits[:, cols], target[:, cols]
+            loss = loss_fn(logits, target)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            total += float(loss.detach()) * b.shape[0]
+            seen += b.shape[0]
+        history.append(total / seen)
+    model.eval()
+    return history
+
+
+@torch.no_grad()
+def predict_logits(model: IndexModel, x: np.ndarray, *, batch_size: int = 1024) -> np.ndarray:
+    """Logits [n, n_options] as float32 numpy."""
+    model.eval()
+    out = []
+    for i in range(0, x.shape[0], batch_size):
+        out.append(
+            model(torch.from_numpy(np.ascontiguousarray(x[i : i + batch_size], dtype=np.float32)))
+        )
+    return torch.cat(out).numpy() if out else np.zeros((0, model.keys.shape[0]), np.float32)

@@ -1,0 +1,327 @@
+"""The augmented hierarchical agent: a high-level A2C over K options + the base network.
+
+* High level: actor with K+1 outputs (hard choice; the last one is the base network when it is on)
+  and its critic, trained with A2C on the SMDP (a decision that ran an option for d primitive steps
+  is discounted by gamma**d).
+* Base network: its own actor over the A primitive actions and its **own critic** (sharing the
+  high-level critic is wrong, the thesis found). It learns on the decisions where it was picked,
+  with GAE broken wherever it was not picked, and - optionally, in primitive mode - off-policy
+  from the primitive actions that the options played (the A2T rule, importance weighted).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from optlib.adaptation.buffer import OptionTrace, RolloutBuffer
+from optlib.adaptation.config import AgentConfig
+from optlib.adaptation.gae import gae
+from optlib.adaptation.networks import actor, critic
+from optlib.core.errors import InvalidInputError
+
+
+def base_rewards(
+    rule: str,
+    rewards: np.ndarray,
+    discounts: np.ndarray,
+    terminated: np.ndarray,
+    v_high: np.ndarray,
+    v_high_next: np.ndarray,
+    missing_last: bool = False,
+) -> np.ndarray:
+    """The reward the base network learns from, per decision.
+
+    * ``shaping`` (default): ``r + discount * V_high(s') - V_high(s)`` - potential-based shaping
+      with the high-level value (Ng et al. 1999). It does not depend on where the base network
+      sits in the recipe: a segment's summed shaped reward is the high-level advantage of what the
+      segment achieved, whether the task's reward comes inside the segment or after it.
+    * ``thesis``: the thesis's two cases - ``r + V_high(s')`` when an intermediate option is
+      missing, plain ``r`` when the last one is (``missing_last``); needs to know which is missing.
+    * ``true``: the env reward alone.
+
+    ``V_high(s')`` counts as 0 where the episode terminated.
+    """
+    r = np.asarray(rewards, dtype=np.float32)
+    alive = 1.0 - np.asarray(terminated, dtype=np.float32)
+    if rule == "shaping":
+        return r + discounts * alive * v_high_next - v_high
+    if rule == "thesis":
+        return r if missing_last else r + alive * v_high_next
+    if rule == "true":
+        return r
+    raise InvalidInputError(f"unknown base reward rule {rule!r}")
+
+
+def sample_categorical(probs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """One sample per row of ``probs`` ``[N, n]`` with the numpy generator (reproducible)."""
+    cum = np.cumsum(probs, axis=1)
+    u = rng.random((probs.shape[0], 1)) * cum[:, -1:]
+    return np.minimum((cum < u).sum(axis=1), probs.shape[1] - 1).astype(np.int64)
+
+
+class AugmentedAgent:
+    """Networks, optimizers and the A2C update of the augmented agent."""
+
+    def __init__(self, config: AgentConfig, obs_dim: int, n_primitive: int) -> None:
+        self.config = config
+        self.obs_dim = int(obs_dim)
+        self.n_options = len(config.options)
+        self.n_primitive = int(n_primitive)
+        self.n_choices = self.n_options + (1 if config.base else 0)
+        self.base_index = self.n_options if config.base else -1
+        h = config.hidden
+        self.high_actor = actor(obs_dim, self.n_choices, h)
+        self.high_critic = critic(obs_dim, h)
+        self.high_opt = torch.optim.RMSprop(
+            list(self.high_actor.parameters()) + list(self.high_critic.parameters()),
+            lr=config.lr,
+            alpha=config.rms_alpha,
+            eps=config.rms_eps,
+        )
+        self.base_actor: nn.Module | None = None
+        self.base_critic: nn.Module | None = None
+        self.base_opt: torch.optim.Optimizer | None = None
+        if config.base:
+            self.base_actor = actor(obs_dim, n_primitive, h)
+            self.base_critic = critic(obs_dim, h)
+            self.base_opt = torch.optim.RMSprop(
+                list(self.base_actor.parameters()) + list(self.base_critic.parameters()),
+                lr=config.lr,
+                alpha=config.rms_alpha,
+                eps=config.rms_eps,
+            )
+        self.missing_last = bool(config.base_missing_last)
+
+    # -- acting ----------------------------------------------------------------------------
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Sample a high-level choice per env and, where it is the base, a primitive action.
+
+        Returns ``(choices [N], base_actions [N])`` with ``base_actions = -1`` where the base
+        network was not picked.
+        """
+        x = torch.from_numpy(obs)
+        if self.n_choices == 1:  # nothing to choose (flat A2C, or a single option)
+            choices = np.zeros(len(obs), dtype=np.int64)
+        else:
+            probs = torch.softmax(self.high_actor(x), dim=-1).numpy()
+            choices = sample_categorical(probs, rng)
+        base_actions = np.full(len(obs), -1, dtype=np.int64)
+        picked = choices == self.base_index
+        if picked.any():
+            bp = torch.softmax(self.base_actor(x[torch.from_numpy(picked)]), dim=-1).numpy()
+            base_actions[picked] = sample_categorical(bp, rng)
+        return choices, base_actions
+
+    def smdp_actions(self, choices: np.ndarray, base_actions: np.ndarray) -> np.ndarray:
+        """SMDPEnv actions: option k is ``k``; the base playing primitive a is ``K + a``."""
+        return np.where(choices == self.base_index, self.n_options + base_actions, choices)
+
+    # -- learning --------------------------------------------------------------------------
+    def update(self, buf: RolloutBuffer) -> dict[str, float]:
+        """One A2C update of the high level and one of the base network from a full rollout."""
+        cfg = self.config
+        T, N, D = buf.T, buf.N, buf.obs_dim
+        obs = torch.from_numpy(buf.obs.reshape(T * N, D))
+        next_obs = torch.from_numpy(buf.next_obs.reshape(T * N, D))
+        term, ends = buf.terminated, buf.episode_ends
+        if self.n_choices == 1 and self.base_actor is not None and cfg.base_reward == "true":
+            # Flat A2C (base network alone, raw reward): the high level has nothing to learn.
+            zeros = np.zeros((T, N), dtype=np.float32)
+            return self._update_base(buf, obs, next_obs, zeros, zeros)
+        with torch.no_grad():
+            v_high = self.high_critic(obs).view(T, N).numpy()
+            v_high_next = self.high_critic(next_obs).view(T, N).numpy()
+        adv, ret = gae(
+            buf.rewards, v_high, (1.0 - term) * v_high_next, buf.discounts, ends, cfg.gae_lambda
+        )
+        stats = self._update_high(obs, buf.choices, adv, ret)
+        if self.base_actor is not None:
+            stats.update(self._update_base(buf, obs, next_obs, v_high, v_high_next))
+        return stats
+
+    def _update_high(
+        self, obs: torch.Tensor, choices: np.ndarray, adv: np.ndarray, ret: np.ndarray
+    ) -> dict[str, float]:
+        cfg = self.config
+        logits = self.high_actor(obs)
+        logp_all = F.log_softmax(logits, dim=-1)
+        a = torch.from_numpy(choices.reshape(-1))
+        logp = logp_all.gather(1, a[:, None]).squeeze(1)
+        entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
+        adv_t = torch.from_numpy(adv.reshape(-1))
+        ret_t = torch.from_numpy(ret.reshape(-1))
+        value = self.high_critic(obs).squeeze(1)
+        pg_loss = -(adv_t * logp).mean()
+        v_loss = F.mse_loss(value, ret_t)
+        loss = pg_loss + cfg.vf_coef * v_loss - cfg.ent_coef * entropy
+        self.high_opt.zero_grad(set_to_none=True)
+        loss.backward()
+        params = [p for g in self.high_opt.param_groups for p in g["params"]]
+        nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
+        self.high_opt.step()
+        return {
+            "high_pg_loss": float(pg_loss),
+            "high_v_loss": float(v_loss),
+            "high_entropy": float(entropy),
+        }
+
+    def _base_next_values(
+        self, buf: RolloutBuffer, v_base_next: np.ndarray, next_obs: torch.Tensor
+    ) -> np.ndarray:
+        """Bootstrap values of the base critic, per the rule's view of a base segment.
+
+        ``shaping``: the shaped reward already carries ``V_high(s')`` (what follows once control
+        returns), so the base's return ends with its segment: bootstrap ``V_base(s')`` only where
+        the base is picked again at ``s'`` (at the rollout's end: weighted by the probability that
+        it will be). ``thesis`` / ``true``: bootstrap ``V_base(s')`` always (the thesis's A2C).
+        """
+        T, N = buf.T, buf.N
+        alive = 1.0 - buf.terminated
+        if self.config.base_reward != "shaping":
+            return alive * v_base_next
+        picked_next = np.zeros((T, N), dtype=np.float32)
+        picked_next[:-1] = buf.choices[1:] == self.base_index
+        with torch.no_grad():
+            last = next_obs.view(T, N, -1)[-1]
+            p = torch.softmax(self.high_actor(last), dim=-1)[:, self.base_index].numpy()
+        picked_next[-1] = p
+        return (1.0 - buf.episode_ends) * picked_next * v_base_next
+
+    def _update_base(
+        self,
+        buf: RolloutBuffer,
+        obs: torch.Tensor,
+        next_obs: torch.Tensor,
+        v_high: np.ndarray,
+        v_high_next: np.ndarray,
+    ) -> dict[str, float]:
+        cfg = self.config
+        T, N = buf.T, buf.N
+        mask = (buf.choices == self.base_index).astype(np.float32)
+        n_on = int(mask.sum())
+        traces = buf.traces if cfg.offpolicy else []
+        if n_on == 0 and not traces:
+            return {"base_frac": 0.0}
+        assert self.base_actor is not None and self.base_critic is not None
+        assert self.base_opt is not None
+        loss = torch.zeros(())
+        stats: dict[str, float] = {"base_frac": n_on / (T * N)}
+        if n_on:
+            with torch.no_grad():
+                v_base = self.base_critic(obs).view(T, N).numpy()
+                v_base_next = self.base_critic(next_obs).view(T, N).numpy()
+            rb = base_rewards(
+                cfg.base_reward,
+                buf.rewards,
+                buf.discounts,
+                buf.terminated,
+                v_high,
+                v_high_next,
+                self.missing_last,
+            )
+            nv = self._base_next_values(buf, v_base_next, next_obs)
+            adv, ret = gae(rb, v_base, nv, buf.discounts, buf.episode_ends, cfg.gae_lambda, mask)
+            idx = torch.from_numpy(np.flatnonzero(mask.reshape(-1)))
+            x = obs[idx]
+            a = torch.from_numpy(buf.base_actions.reshape(-1)[idx.numpy()])
+            logp_all = F.log_softmax(self.base_actor(x), dim=-1)
+            logp = logp_all.gather(1, a[:, None]).squeeze(1)
+            entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
+            value = self.base_critic(x).squeeze(1)
+            adv_t = torch.from_numpy(adv.reshape(-1)[idx.numpy()])
+            ret_t = torch.from_numpy(ret.reshape(-1)[idx.numpy()])
+            pg = -(adv_t * logp).mean()
+            vl = F.mse_loss(value, ret_t)
+            loss = loss + pg + cfg.base_vf_coef * vl - cfg.base_ent_coef * entropy
+            stats.update(base_pg_loss=float(pg), base_v_loss=float(vl), base_entropy=float(entropy))
+        if traces:
+            off, off_stats = self._offpolicy_loss(traces)
+            loss = loss + cfg.offpolicy_coef * off
+            stats.update(off_stats)
+        self.base_opt.zero_grad(set_to_none=True)
+        loss.backward()
+        params = [p for g in self.base_opt.param_groups for p in g["params"]]
+        nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
+        self.base_opt.step()
+        return stats
+
+    def _offpolicy_loss(self, traces: list[OptionTrace]) -> tuple[torch.Tensor, dict[str, float]]:
+        """The A2T rule on the options' primitive actions, with truncated importance weights.
+
+        Every primitive step (s, a, s') that an option played is a one-step transition for the
+        base network: advantage = the one-step TD error of the base critic on the base reward
+        (GAE with lambda 0, so no product of ratios is needed), policy-gradient term weighted by
+        ``rho = min(rho_bar, pi_base(a|s) / mu(a|s))`` (mu = the option's own probability), which
+        keeps the update an importance-weighted estimate of the base policy's gradient.
+        """
+        cfg = self.config
+        s = np.concatenate([t.obs for t in traces]).astype(np.float32)
+        a = np.concatenate([t.actions for t in traces]).astype(np.int64)
+        mu = np.concatenate([t.behaviour_probs for t in traces]).astype(np.float32)
+        s_next = np.concatenate(
+            [np.concatenate([t.obs[1:], t.end_obs[None]]) for t in traces]
+        ).astype(np.float32)
+        M = len(a)
+        r = np.zeros(M, dtype=np.float32)
+        term = np.zeros(M, dtype=np.float32)
+        last = np.zeros(M, dtype=np.float32)
+        ends = np.cumsum([len(t.actions) for t in traces]) - 1
+        r[ends] = [t.reward for t in traces]
+        term[ends] = [float(t.terminated) for t in traces]
+        last[ends] = 1.0
+        disc = np.full(M, cfg.gamma, dtype=np.float32)
+        xs, xn = torch.from_numpy(s), torch.from_numpy(s_next)
+        with torch.no_grad():
+            vh = self.high_critic(xs).squeeze(1).numpy()
+            vh_next = self.high_critic(xn).squeeze(1).numpy()
+            vb = self.base_critic(xs).squeeze(1).numpy()
+            vb_next = self.base_critic(xn).squeeze(1).numpy()
+        rb = base_rewards(cfg.base_reward, r, disc, term, vh, vh_next, self.missing_last)
+        if cfg.base_reward == "shaping":
+            nv = (1.0 - last) * vb_next  # the option's run ends the segment
+        else:
+            nv = (1.0 - term) * vb_next
+        # T = 1, N = M: one-step TD errors through the same tested GAE function.
+        adv, ret = gae(rb[None], vb[None], nv[None], disc[None], last[None], 0.0)
+        logp_all = F.log_softmax(self.base_actor(xs), dim=-1)
+        at = torch.from_numpy(a)
+        logp = logp_all.gather(1, at[:, None]).squeeze(1)
+        with torch.no_grad():
+            rho = torch.clamp(logp.exp() / torch.from_numpy(mu).clamp_min(1e-8), max=cfg.rho_bar)
+        value = self.base_critic(xs).squeeze(1)
+        pg = -(rho * torch.from_numpy(adv[0]) * logp).mean()
+        vl = (rho * (value - torch.from_numpy(ret[0])) ** 2).mean()
+        loss = pg + cfg.base_vf_coef * vl
+        return loss, {"off_pg_loss": float(pg), "off_rho": float(rho.mean()), "off_n": float(M)}
+
+    # -- persistence -----------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = {
+            "high_actor": self.high_actor.state_dict(),
+            "high_critic": self.high_critic.state_dict(),
+            "high_opt": self.high_opt.state_dict(),
+        }
+        if self.base_actor is not None:
+            assert self.base_critic is not None and self.base_opt is not None
+            d.update(
+                base_actor=self.base_actor.state_dict(),
+                base_critic=self.base_critic.state_dict(),
+                base_opt=self.base_opt.state_dict(),
+            )
+        return d
+
+    def load_state_dict(self, d: dict[str, Any]) -> None:
+        self.high_actor.load_state_dict(d["high_actor"])
+        self.high_critic.load_state_dict(d["high_critic"])
+        self.high_opt.load_state_dict(d["high_opt"])
+        if self.base_actor is not None:
+            assert self.base_critic is not None and self.base_opt is not None
+            self.base_actor.load_state_dict(d["base_actor"])
+            self.base_critic.load_state_dict(d["base_critic"])
+            self.base_opt.load_state_dict(d["base_opt"])

@@ -1,0 +1,94 @@
+"""Training speed: our flat A2C vs Stable-Baselines3's A2C on the same CraftWorld set-up."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import torch
+
+from optlib.adaptation.config import for_env
+from optlib.adaptation.trainer import Trainer
+
+
+def _ours(task: str, steps: int, options: list[str], base_reward: str) -> dict[str, Any]:
+    cfg = for_env(
+        "craftworld",
+        task=task,
+        options=options,
+        base=True,
+        base_reward=base_reward,
+        total_steps=steps,
+        eval_episodes=0,
+        log_every=max(steps, 1),
+        checkpoint_every=0,
+    )
+    trainer = Trainer(cfg)
+    t0 = time.perf_counter()
+    trainer.run()
+    dt = time.perf_counter() - t0
+    return {"steps": trainer.step, "seconds": dt, "steps_per_second": trainer.step / dt}
+
+
+def _sb3(task: str, steps: int) -> dict[str, Any] | None:
+    """SB3's A2C with the same env, 10 envs, rollout 5, 64x64 tanh MLPs, RMSprop (None if absent)."""
+    try:
+        from stable_baselines3 import A2C
+        from stable_baselines3.common.vec_env import DummyVecEnv
+    except ImportError:
+        return None
+    from optlib.envs.catalog import family
+
+    api = family("craftworld")
+    venv = DummyVecEnv([lambda: api.make_env(task) for _ in range(10)])
+    venv.seed(0)
+    model = A2C(
+        "MlpPolicy",
+        venv,
+        n_steps=5,
+        learning_rate=3e-4,
+        gamma=0.99,
+        gae_lambda=0.99,
+        vf_coef=0.5,
+        ent_coef=0.01,
+        max_grad_norm=0.5,
+        rms_prop_eps=1e-5,
+        policy_kwargs=dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), activation_fn=torch.nn.Tanh),
+        device="cpu",
+        seed=0,
+        verbose=0,
+    )
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=steps)
+    dt = time.perf_counter() - t0
+    return {
+        "steps": int(model.num_timesteps),
+        "seconds": dt,
+        "steps_per_second": model.num_timesteps / dt,
+    }
+
+
+def bench_training(task: str = "plank", steps: int = 20_000, sb3: bool = True) -> dict[str, Any]:
+    """Env-steps/s of three agents trained in this process, one after the other, one thread."""
+    torch.set_num_threads(1)
+    agents: dict[str, Any] = {
+        "optlib_flat_a2c": _ours(task, steps, [], "true"),
+    }
+    sb = _sb3(task, steps) if sb3 else None
+    if sb is not None:
+        agents["sb3_a2c"] = sb
+    agents["optlib_hierarchical"] = _ours(task, steps, ["get_wood"], "shaping")
+    out: dict[str, Any] = {
+        "env": "craftworld",
+        "task": task,
+        "num_envs": 10,
+        "rollout": 5,
+        "threads": 1,
+        "agents": agents,
+        "sb3_installed": sb is not None,
+        "speedup_vs_sb3": (
+            agents["optlib_flat_a2c"]["steps_per_second"] / sb["steps_per_second"] if sb else None
+        ),
+        "target_speedup": 5.0,
+    }
+    return out

@@ -1,0 +1,105 @@
+"""Rollout storage, separate from the learning algorithm.
+
+One rollout = ``T`` SMDP decisions of ``N`` envs. Every step keeps its *own* next observation
+(``next_obs``): the observation the next decision is made from, or - where the episode ended - the
+final observation of that episode (before the env was reset). Values are computed from these at
+update time, so truncated episodes bootstrap from their real last state.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class OptionTrace:
+    """The primitive actions that one option played (primitive mode), for off-policy learning."""
+
+    obs: np.ndarray
+    """``[d, obs_dim]`` observation before each action."""
+    actions: np.ndarray
+    """``[d]`` primitive actions."""
+    behaviour_probs: np.ndarray
+    """``[d]`` probability the option gave each played action (mu(a|s); 1 for deterministic)."""
+    end_obs: np.ndarray
+    """Observation after the last action."""
+    reward: float
+    """Undiscounted env reward of the run; CraftWorld pays it on the last action."""
+    terminated: bool
+    """The episode terminated on the last action."""
+
+
+@dataclass
+class RolloutBuffer:
+    """Fixed-size arrays ``[T, N, ...]`` for one rollout of the augmented agent."""
+
+    T: int
+    N: int
+    obs_dim: int
+    obs: np.ndarray = field(init=False)
+    next_obs: np.ndarray = field(init=False)
+    choices: np.ndarray = field(init=False)
+    """High-level choice ``0..K`` (``K`` = the base network)."""
+    base_actions: np.ndarray = field(init=False)
+    """Primitive action the base network played (-1 where it was not picked)."""
+    rewards: np.ndarray = field(init=False)
+    """Discounted reward of the decision (an option: sum over its duration)."""
+    discounts: np.ndarray = field(init=False)
+    """``gamma ** duration`` of the decision."""
+    terminated: np.ndarray = field(init=False)
+    truncated: np.ndarray = field(init=False)
+    traces: list[OptionTrace] = field(init=False)
+    pos: int = field(init=False, default=0)
+
+    def __post_init__(self) -> None:
+        T, N, D = self.T, self.N, self.obs_dim
+        self.obs = np.zeros((T, N, D), dtype=np.float32)
+        self.next_obs = np.zeros((T, N, D), dtype=np.float32)
+        self.choices = np.zeros((T, N), dtype=np.int64)
+        self.base_actions = np.full((T, N), -1, dtype=np.int64)
+        self.rewards = np.zeros((T, N), dtype=np.float32)
+        self.discounts = np.ones((T, N), dtype=np.float32)
+        self.terminated = np.zeros((T, N), dtype=np.float32)
+        self.truncated = np.zeros((T, N), dtype=np.float32)
+        self.traces = []
+        self.pos = 0
+
+    def reset(self) -> None:
+        self.base_actions.fill(-1)
+        self.traces = []
+        self.pos = 0
+
+    @property
+    def full(self) -> bool:
+        return self.pos >= self.T
+
+    @property
+    def episode_ends(self) -> np.ndarray:
+        return np.maximum(self.terminated, self.truncated)
+
+    def add(
+        self,
+        obs: np.ndarray,
+        choices: np.ndarray,
+        base_actions: np.ndarray,
+        rewards: np.ndarray,
+        discounts: np.ndarray,
+        next_obs: np.ndarray,
+        terminated: np.ndarray,
+        truncated: np.ndarray,
+    ) -> None:
+        """Store one decision of every env (``next_obs``: final obs where an episode ended)."""
+        t = self.pos
+        if t >= self.T:
+            raise IndexError("rollout buffer is full")
+        self.obs[t] = obs
+        self.choices[t] = choices
+        self.base_actions[t] = base_actions
+        self.rewards[t] = rewards
+        self.discounts[t] = discounts
+        self.next_obs[t] = next_obs
+        self.terminated[t] = terminated
+        self.truncated[t] = truncated
+        self.pos += 1

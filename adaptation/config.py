@@ -1,0 +1,180 @@
+"""The augmented agent's configuration: one dataclass, thesis defaults, saved with every run."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+from optlib.core.errors import InvalidInputError
+
+BASE_REWARDS = ("shaping", "thesis", "true")
+"""Base-reward rules: potential-based shaping (default), the thesis's two cases, raw reward."""
+
+
+@dataclass
+class AgentConfig:
+    """Hyperparameters of the augmented hierarchical A2C agent (defaults: the thesis, CraftWorld).
+
+    Every field is saved in the run's config in the library, so a stored run says exactly how it
+    was trained. ``for_env`` returns the thesis's defaults for an env family.
+    """
+
+    env: str = "craftworld"
+    """Env family (``craftworld`` or ``kitchen``)."""
+    task: str = "plank"
+    """Task name of the env family (e.g. ``plank``, ``bridge``)."""
+    options: list[str] = field(default_factory=list)
+    """Names of the K options the high-level policy chooses among (in this order)."""
+    base: bool = True
+    """Add the base network as the K+1-th choice (it plays one primitive action per pick)."""
+    mode: str = "teleport"
+    """Option execution: ``teleport`` (the thesis: one jump) or ``primitive`` (real actions)."""
+    seed: int = 0
+    """Seed of numpy, torch and the envs (env i of n is seeded ``seed * 1000 + i``)."""
+    total_steps: int = 200_000
+    """Training steps = SMDP decisions summed over the parallel envs (the thesis's count)."""
+    num_envs: int = 10
+    """Parallel envs stepping together (the thesis: 10 subprocess envs)."""
+    rollout: int = 5
+    """SMDP decisions per env between updates (the thesis: 5 CraftWorld, 10 Kitchen)."""
+    lr: float = 3e-4
+    """RMSprop learning rate of both networks."""
+    rms_alpha: float = 0.99
+    """RMSprop smoothing constant (Stable-Baselines3's A2C default)."""
+    rms_eps: float = 1e-5
+    """RMSprop epsilon."""
+    max_grad_norm: float = 0.5
+    """Gradient clipping: the global norm of each network's gradient is cut to this."""
+    gamma: float = 0.99
+    """Per primitive step discount; an option of duration d is discounted by ``gamma**d``."""
+    gae_lambda: float = 0.99
+    """GAE lambda (per SMDP decision)."""
+    vf_coef: float = 0.5
+    """Value loss coefficient of the high-level critic."""
+    ent_coef: float = 0.0
+    """Entropy bonus of the high-level policy."""
+    hidden: int = 64
+    """Width of the two tanh hidden layers of every network (input x 64 x 64 x out)."""
+    base_vf_coef: float = 0.5
+    """Value loss coefficient of the base network's own critic."""
+    base_ent_coef: float = 0.01
+    """Entropy bonus of the base actor (keeps its primitive exploration alive)."""
+    base_reward: str = "shaping"
+    """Base reward rule: ``shaping`` r + gamma^d V_high(s') - V_high(s) (default, position-free);
+    ``thesis`` true reward + V_high(s') unless the missing option is the last one of the recipe
+    (needs to know which option is missing: for comparison only); ``true`` the env reward."""
+    base_missing_last: bool | None = None
+    """For ``base_reward="thesis"``: whether the missing option is the recipe's last one
+    (None: worked out from the env's planner and ``options``)."""
+    offpolicy: bool = False
+    """Intra-option off-policy learning of the base network from the options' primitive actions
+    (needs ``mode="primitive"``), weighted by truncated importance ratios."""
+    offpolicy_coef: float = 1.0
+    """Weight of the off-policy base loss relative to the on-policy one."""
+    rho_bar: float = 1.0
+    """Truncation of the importance ratios pi_base(a|s) / mu(a|s) (V-trace's rho-bar)."""
+    relocate_after_option: bool = False
+    """After each option during training, move the agent to a random free cell (so the base
+    network learns its subtask from everywhere; annexation uses it)."""
+    eval_episodes: int = 100
+    """Episodes of the final evaluation pass that records the base network's segments."""
+    window: int = 10_000
+    """Training steps over which the final mean episode reward is measured (the thesis: 10k)."""
+    log_every: int = 2_000
+    """Training steps between rows of the CSV / TensorBoard log."""
+    checkpoint_every: int = 20_000
+    """Training steps between checkpoints (0: only at the end)."""
+    threads: int = 1
+    """torch threads per worker process (1: seeds run in parallel processes instead)."""
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise :class:`InvalidInputError` naming the first bad field."""
+        if self.mode not in ("teleport", "primitive"):
+            raise InvalidInputError(f"mode {self.mode!r}: expected teleport or primitive")
+        if self.base_reward not in BASE_REWARDS:
+            raise InvalidInputError(
+                f"base_reward {self.base_reward!r}: expected one of {', '.join(BASE_REWARDS)}"
+            )
+        if self.offpolicy and self.mode != "primitive":
+            raise InvalidInputError("offpolicy learning needs mode='primitive' (option traces)")
+        if self.offpolicy and not self.base:
+            raise InvalidInputError("offpolicy learning needs the base network (base=True)")
+        if not self.options and not self.base:
+            raise InvalidInputError("the agent needs at least one option or the base network")
+        for name in ("total_steps", "num_envs", "rollout", "hidden", "window", "threads"):
+            if int(getattr(self, name)) <= 0:
+                raise InvalidInputError(f"{name} must be positive, got {getattr(self, name)}")
+        for name in ("gamma", "gae_lambda"):
+            v = float(getattr(self, name))
+            if not 0.0 <= v <= 1.0:
+                raise InvalidInputError(f"{name} must be in [0, 1], got {v}")
+        if self.lr <= 0:
+            raise InvalidInputError(f"lr must be positive, got {self.lr}")
+        if len(set(self.options)) != len(self.options):
+            raise InvalidInputError(f"duplicate option in {self.options}")
+
+    @property
+    def steps_per_update(self) -> int:
+        return self.num_envs * self.rollout
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> AgentConfig:
+        """Build from a stored dict; unknown keys are an error (they would be silently lost)."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise InvalidInputError(f"unknown config field(s): {', '.join(unknown)}")
+        return cls(**d)
+
+    def replace(self, **changes: Any) -> AgentConfig:
+        return dataclasses.replace(self, **changes)
+
+
+def for_env(env: str, **overrides: Any) -> AgentConfig:
+    """The thesis's defaults for an env family, with ``overrides`` applied."""
+    key = env.lower()
+    if key == "craftworld":
+        base: dict[str, Any] = dict(env="craftworld")
+    elif key == "kitchen":
+        # The thesis's iTHOR settings: rollout 10, value coef 0.8, entropy coef 0.5.
+        base = dict(
+            env="kitchen",
+            rollout=10,
+            vf_coef=0.8,
+            ent_coef=0.5,
+            base_vf_coef=0.8,
+            base_ent_coef=0.5,
+            total_steps=1_500_000,
+        )
+    else:
+        raise InvalidInputError(f"unknown env {env!r} (known: craftworld, kitchen)")
+    base.update(overrides)
+    return AgentConfig(**base)
+
+
+def field_docs() -> dict[str, str]:
+    """Field name -> its docstring (for the docs page and ``optlib train --help``)."""
+    import ast
+    import inspect
+
+    src = inspect.getsource(AgentConfig)
+    tree = ast.parse(src)
+    docs: dict[str, str] = {}
+    body = tree.body[0].body  # type: ignore[attr-defined]
+    for prev, node in zip(body, body[1:], strict=False):
+        if (
+            isinstance(prev, ast.AnnAssign)
+            and isinstance(prev.target, ast.Name)
+            and isinstance(node, ast.Expr)
+            and isinstance(node.value, ast.Constant)
+            and isinstance(node.value.value, str)
+        ):
+            docs[prev.target.id] = " ".join(node.value.value.split())
+    return docs

@@ -1,0 +1,64 @@
+"""The agent's networks: tanh MLPs ``in x 64 x 64 x out`` (the thesis's architecture)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+
+class MLP(nn.Module):
+    """``in x hidden x hidden x out`` with tanh, orthogonal init as Stable-Baselines3's A2C."""
+
+    def __init__(self, n_in: int, n_out: int, hidden: int = 64, out_gain: float = 1.0) -> None:
+        super().__init__()
+        self.n_in, self.n_out, self.hidden = int(n_in), int(n_out), int(hidden)
+        self.net = nn.Sequential(
+            nn.Linear(n_in, hidden),
+            nn.Tanh(),
+            nn.Linear(hidden, hidden),
+            nn.Tanh(),
+            nn.Linear(hidden, n_out),
+        )
+        # Orthogonal init: sqrt(2) on hidden layers, small on the policy head so that the first
+        # policy is near uniform (SB3 uses 0.01 for actors, 1 for critics).
+        for i, layer in enumerate(m for m in self.net if isinstance(m, nn.Linear)):
+            gain = out_gain if i == 2 else np.sqrt(2)
+            nn.init.orthogonal_(layer.weight, gain=gain)
+            nn.init.zeros_(layer.bias)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+    def architecture(self) -> dict[str, Any]:
+        """What it takes to rebuild the network from its numpy state dict."""
+        return {
+            "type": "mlp",
+            "layers": [self.n_in, self.hidden, self.hidden, self.n_out],
+            "activation": "tanh",
+        }
+
+
+def actor(n_in: int, n_actions: int, hidden: int = 64) -> MLP:
+    """A policy head: logits over ``n_actions``."""
+    return MLP(n_in, n_actions, hidden, out_gain=0.01)
+
+
+def critic(n_in: int, hidden: int = 64) -> MLP:
+    """A state-value head."""
+    return MLP(n_in, 1, hidden, out_gain=1.0)
+
+
+def numpy_state_dict(module: nn.Module) -> dict[str, np.ndarray]:
+    """Weights as float32 numpy arrays (what the library stores as an artifact)."""
+    return {k: v.detach().cpu().numpy().astype(np.float32) for k, v in module.state_dict().items()}
+
+
+def mlp_from_numpy(state: dict[str, np.ndarray], architecture: dict[str, Any]) -> MLP:
+    """Rebuild an :class:`MLP` from :func:`numpy_state_dict` output and its architecture."""
+    n_in, hidden, _, n_out = architecture["layers"]
+    net = MLP(n_in, n_out, hidden)
+    net.load_state_dict({k: torch.as_tensor(np.asarray(v)) for k, v in state.items()})
+    return net

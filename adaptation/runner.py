@@ -1,0 +1,200 @@
+"""Several seeds in parallel worker processes (or on Ray), stored in the library, plotted."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from optlib.adaptation.config import AgentConfig
+from optlib.adaptation.trainer import TrainResult, train
+from optlib.core.errors import InvalidInputError
+from optlib.core.progress import progress
+
+EXECUTORS = ("process", "ray")
+
+
+def _train_worker(
+    config: dict[str, Any], out_dir: str | None, resume: bool, quiet: bool = False
+) -> TrainResult:
+    # One torch thread per worker: seeds run side by side instead (2-core machines).
+    import torch
+
+    if quiet:  # parallel workers draw no bars of their own (they would fight over stderr)
+        os.environ["OPTLIB_QUIET"] = "1"
+
+    torch.set_num_threads(1)
+    return train(AgentConfig.from_dict(config), out_dir, resume=resume)
+
+
+def seed_dir(out_dir: str | Path | None, seed: int) -> str | None:
+    return None if out_dir is None else str(Path(out_dir) / f"seed{seed}")
+
+
+def run_seeds(
+    config: AgentConfig,
+    seeds: Sequence[int],
+    *,
+    workers: int = 1,
+    executor: str = "process",
+    out_dir: str | Path | None = None,
+    resume: bool = False,
+) -> list[TrainResult]:
+    """Train ``config`` once per seed; results in seed order.
+
+    ``workers > 1`` runs seeds in parallel processes (``executor="process"``) - or
+    ``executor="ray"`` hands them to a Ray cluster (``ray.init()``: a local one unless
+    ``RAY_ADDRESS`` names another).
+    """
+    if executor not in EXECUTORS:
+        raise InvalidInputError(f"unknown executor {executor!r} (one of {', '.join(EXECUTORS)})")
+    if workers < 1:
+        raise InvalidInputError(f"workers must be >= 1, got {workers}")
+    jobs = [(config.replace(seed=int(s)).to_dict(), seed_dir(out_dir, s), resume) for s in seeds]
+    if executor == "ray":
+        return _run_ray(jobs)
+    if workers == 1 or len(jobs) == 1:
+        return [_train_worker(*job) for job in jobs]
+    import multiprocessing as mp
+
+    with ProcessPoolExecutor(
+        max_workers=min(workers, len(jobs)), mp_context=mp.get_context("spawn")
+    ) as pool:
+        futures = [pool.submit(_train_worker, *job, True) for job in jobs]
+        bar = progress(total=len(futures), desc=f"{config.task}: seeds")
+        results = []
+        for f in futures:
+            results.append(f.result())
+            bar.update(1)
+        bar.close()
+        return results
+
+
+def _run_ray(jobs: list[tuple[dict[str, Any], str | None, bool]]) -> list[TrainResult]:
+    try:
+        import ray
+    except ImportError as exc:
+        raise InvalidInputError(
+            "--executor ray needs the 'ray' package (pip install 'optlib[ray]')"
+        ) from exc
+    ray.init(ignore_reinit_error=True, include_dashboard=False, log_to_driver=False)
+    remote = ray.remote(num_cpus=1)(_train_worker)
+    return list(ray.get([remote.remote(*job) for job in jobs]))
+
+
+def store_results(db: str | Path, results: Sequence[TrainResult], kind: str = "train") -> list[int]:
+    """Record each seed's run (config, metrics, curve, base network weights, segments)."""
+    from optlib.library import OptionLibrary
+
+    ids = []
+    with OptionLibrary.open(db) as lib:
+        for res in results:
+            cfg = res.config
+            arts = dict(res.artifacts)
+            if res.curve:
+                keys = [k for k in res.curve[0] if k in ("step", "mean_reward", "success_rate")]
+                arts["curve"] = {
+                    k: np.array([row.get(k, np.nan) for row in res.curve], dtype=np.float64)
+                    for k in keys
+                }
+            ids.append(
+                lib.add_run(
+                    kind=kind,
+                    env=cfg["env"],
+                    task=cfg["task"],
+                    config=cfg,
+                    metrics=_finite(res.metrics),
+                    seed=int(cfg["seed"]),
+                    status="finished",
+                    artifacts=arts,
+                )
+            )
+    return ids
+
+
+def _finite(obj: Any) -> Any:
+    """JSON-safe metrics: NaN / inf become None."""
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if np.isfinite(obj) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
+
+
+def summarize(results: Sequence[TrainResult]) -> dict[str, Any]:
+    """Per-seed final mean reward and steps to 0.9 of it, and their mean / std over seeds."""
+    per_seed = [
+        {
+            "seed": r.config["seed"],
+            "final_mean_reward": r.metrics["final_mean_reward"],
+            "steps_to_90pct": r.metrics["steps_to_90pct"],
+            "final_success_rate": r.metrics["final_success_rate"],
+            "eval_success_rate": r.metrics.get("eval_success_rate"),
+            "train_seconds": r.metrics["train_seconds"],
+        }
+        for r in results
+    ]
+    finals = np.array([p["final_mean_reward"] for p in per_seed], dtype=np.float64)
+    finals = np.nan_to_num(finals, nan=0.0)
+    return {
+        "seeds": per_seed,
+        "mean_final_reward": float(finals.mean()) if len(finals) else float("nan"),
+        "std_final_reward": float(finals.std()) if len(finals) else float("nan"),
+    }
+
+
+def curve_matrix(
+    results: Sequence[TrainResult], key: str = "mean_reward"
+) -> tuple[np.ndarray, np.ndarray]:
+    """Steps ``[n]`` and values ``[seeds, n]`` on a common step grid (NaN before any episode)."""
+    steps = np.array(sorted({row["step"] for r in results for row in r.curve}), dtype=np.float64)
+    mat = np.full((len(results), len(steps)), np.nan)
+    for i, r in enumerate(results):
+        xs = np.array([row["step"] for row in r.curve])
+        ys = np.array([row.get(key, np.nan) for row in r.curve], dtype=np.float64)
+        if len(xs):
+            mat[i] = np.interp(steps, xs, ys, left=np.nan, right=ys[-1])
+    return steps, mat
+
+
+def plot_curves(
+    groups: dict[str, Sequence[TrainResult]],
+    path: str | Path,
+    title: str = "",
+    key: str = "mean_reward",
+) -> Path:
+    """Mean and min-max spread over seeds of each group's reward curve (the thesis's Fig. 5)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for label, results in groups.items():
+        if not results:
+            continue
+        steps, mat = curve_matrix(results, key)
+        with np.errstate(all="ignore"):
+            mean = np.nanmean(np.nan_to_num(mat, nan=0.0), axis=0)
+            lo, hi = np.nanmin(mat, axis=0), np.nanmax(mat, axis=0)
+        (line,) = ax.plot(steps, mean, label=label, lw=1.5)
+        ax.fill_between(steps, lo, hi, color=line.get_color(), alpha=0.2, lw=0)
+    ax.set_xlabel("training steps (SMDP decisions over all envs)")
+    ax.set_ylabel(key.replace("_", " "))
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

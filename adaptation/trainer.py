@@ -1,0 +1,510 @@
+"""Training one seed of the augmented agent: rollouts, updates, logs, checkpoints, evaluation.
+
+The loop steps ``num_envs`` SMDP envs in lock-step with batched forward passes (one per
+decision for all envs) and resets each env by hand when its episode ends, keeping the episode's
+final observation for the truncation bootstrap. A checkpoint holds everything the loop's future
+depends on (networks, optimizers, numpy/torch/python RNG states, the envs themselves, the
+current observations and the episode log), so ``resume`` continues a killed run to exactly the
+result of an unbroken one.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import pickle
+import random
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from optlib.adaptation.agent import AugmentedAgent
+from optlib.adaptation.buffer import OptionTrace, RolloutBuffer
+from optlib.adaptation.config import AgentConfig
+from optlib.adaptation.networks import numpy_state_dict
+from optlib.core.errors import InvalidInputError, NotFoundError
+from optlib.core.progress import progress
+from optlib.core.seeding import seed_everything
+from optlib.core.version import versions
+
+CHECKPOINT = "checkpoint.pkl"
+LOG_CSV = "progress.csv"
+
+
+@dataclass
+class TrainResult:
+    """What one trained seed hands back (picklable: worker processes return it)."""
+
+    config: dict[str, Any]
+    metrics: dict[str, Any]
+    curve: list[dict[str, float]]
+    """The log rows: ``step``, ``mean_reward`` (episodes ended in the last ``window`` steps)..."""
+    artifacts: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
+    """``base_actor``, ``base_critic`` (numpy state dicts) and ``base_segments``."""
+
+
+def _tensorboard_writer(log_dir: Path, purge_step: int | None):
+    """A TensorBoard writer if the ``tensorboard`` package is installed, else None (CSV only)."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except Exception:  # tensorboard not installed: torch's wrapper raises on import
+        return None
+    return SummaryWriter(str(log_dir), purge_step=purge_step)
+
+
+def _success(terminated: bool, env_reward: float, info: dict[str, Any]) -> bool:
+    if "success" in info:
+        return bool(info["success"])
+    return bool(terminated and env_reward > 0)
+
+
+def missing_last_option(api: Any, task: str, options: list[str], state: Any) -> bool:
+    """Whether the last option of the task's shortest recipe is one the agent lacks (thesis rule)."""
+    plans = api.plan(task, state)
+    if not plans:
+        return False
+    recipe = list(plans[0])
+    return bool(recipe) and recipe[-1] not in options
+
+
+class Trainer:
+    """One seed of the augmented agent on one task (see the module docstring)."""
+
+    def __init__(self, config: AgentConfig, out_dir: str | Path | None = None) -> None:
+        from optlib.envs.catalog import family
+        from optlib.envs.smdp import SMDPEnv
+
+        config.validate()
+        self.config = config
+        self.out_dir = Path(out_dir) if out_dir is not None else None
+        torch.set_num_threads(config.threads)
+        self.rng = seed_everything(config.seed)
+        self.api = family(config.env)
+        if config.task not in self.api.task_names():
+            raise NotFoundError(
+                f"unknown {config.env} task {config.task!r} "
+                f"(known: {', '.join(self.api.task_names())})"
+            )
+        self.options = [self.api.make_option(n) for n in config.options]
+        self.envs = [
+            SMDPEnv(
+                self.api.make_env(config.task),
+                self.options,
+                mode=config.mode,
+                base=config.base,
+            )
+            for _ in range(config.num_envs)
+        ]
+        self.obs = np.stack(
+            [
+                np.asarray(env.reset(seed=config.seed * 1000 + i)[0], dtype=np.float32)
+                for i, env in enumerate(self.envs)
+            ]
+        )
+        self.obs_dim = int(self.obs.shape[1])
+        if abs(self.envs[0].gamma - config.gamma) > 1e-12:
+            raise InvalidInputError(
+                f"gamma {config.gamma} differs from the {config.env} env's {self.envs[0].gamma}"
+            )
+        self.n_primitive = self.envs[0].n_primitive
+        if config.base and config.base_reward == "thesis" and config.base_missing_last is None:
+            # The thesis's rule needs to know which option is missing: read it off the planner.
+            config.base_missing_last = missing_last_option(
+                self.api, config.task, config.options, self.envs[0].state
+            )
+        self.agent = AugmentedAgent(config, self.obs_dim, self.n_primitive)
+        self.buf = RolloutBuffer(config.rollout, config.num_envs, self.obs_dim)
+        self.step = 0
+        self.ep_return = np.zeros(config.num_envs)
+        self.ep_len = np.zeros(config.num_envs, dtype=np.int64)
+        self.episodes: list[tuple[int, float, bool, int]] = []
+        """(training step at its end, undiscounted return, success, primitive length)."""
+        self.log_rows: list[dict[str, float]] = []
+        self.choice_counts = np.zeros(self.agent.n_choices, dtype=np.int64)
+        self.train_seconds = 0.0
+        self.resumed_from: int | None = None
+
+    # -- the loop --------------------------------------------------------------------------
+    def collect(self) -> None:
+        """One rollout of ``rollout`` decisions of every env into the buffer."""
+        cfg, agent, buf = self.config, self.agent, self.buf
+        N = cfg.num_envs
+        buf.reset()
+        rewards = np.zeros(N, dtype=np.float32)
+        discounts = np.ones(N, dtype=np.float32)
+        term = np.zeros(N, dtype=np.float32)
+        trunc = np.zeros(N, dtype=np.float32)
+        next_obs = np.zeros_like(self.obs)
+        for _ in range(cfg.rollout):
+            choices, base_actions = agent.act(self.obs, self.rng)
+            actions = agent.smdp_actions(choices, base_actions)
+            new_obs = np.empty_like(self.obs)
+            for i, env in enumerate(self.envs):
+                o, r, te, tr, info = env.step(int(actions[i]))
+                rewards[i], discounts[i] = r, info["discount"]
+                term[i], trunc[i] = te, tr
+                env_r = float(info["env_reward"])
+                self.ep_return[i] += env_r
+                self.ep_len[i] += int(info["duration"])
+                if cfg.offpolicy and info.get("trace_actions"):
+                    self._add_trace(info, o, env_r, te)
+                if te or tr:
+                    next_obs[i] = o
+                    self.episodes.append(
+                        (
+                            self.step + N,
+                            float(self.ep_return[i]),
+                            _success(te, env_r, info),
+                            int(self.ep_len[i]),
+                        )
+                    )
+                    self.ep_return[i], self.ep_len[i] = 0.0, 0
+                    o, _ = env.reset()
+                elif cfg.relocate_after_option and choices[i] != agent.base_index:
+                    env.env.unwrapped.relocate_agent(self.rng)
+                    o = env.state.obs
+                    next_obs[i] = o
+                else:
+                    next_obs[i] = o
+                new_obs[i] = o
+            buf.add(self.obs, choices, base_actions, rewards, discounts, next_obs, term, trunc)
+            np.add.at(self.choice_counts, choices, 1)
+            self.obs = new_obs
+            self.step += N
+
+    def _add_trace(self, info: dict[str, Any], end_obs: np.ndarray, reward: float, te: bool):
+        acts = np.asarray(info["trace_actions"], dtype=np.int64)
+        probs = info.get("trace_probs")
+        mu = np.ones(len(acts), np.float32) if probs is None else np.asarray(probs, np.float32)
+        self.buf.traces.append(
+            OptionTrace(
+                obs=np.asarray(info["trace_obs"], dtype=np.float32),
+                actions=acts,
+                behaviour_probs=mu,
+                end_obs=np.asarray(end_obs, dtype=np.float32),
+                reward=reward,
+                terminated=bool(te),
+            )
+        )
+
+    def run(self, until: int | None = None, desc: str = "") -> None:
+        """Train until ``until`` steps (default: ``total_steps``), logging and checkpointing."""
+        cfg = self.config
+        stop = min(cfg.total_steps, until if until is not None else cfg.total_steps)
+        writer = None
+        if self.out_dir is not None:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            writer = _tensorboard_writer(self.out_dir / "tb", self.step or None)
+        bar = progress(total=stop, desc=desc or f"{cfg.task} seed {cfg.seed}")
+        bar.update(self.step)
+        t0 = time.perf_counter()
+        try:
+            while self.step < stop:
+                before = self.step
+                self.collect()
+                stats = self.agent.update(self.buf)
+                bar.update(self.step - before)
+                if self.step // cfg.log_every > before // cfg.log_every or self.step >= stop:
+                    self._log(stats, writer)
+                if (
+                    self.out_dir is not None
+                    and cfg.checkpoint_every > 0
+                    and self.step // cfg.checkpoint_every > before // cfg.checkpoint_every
+                ):
+                    self.train_seconds += time.perf_counter() - t0
+                    t0 = time.perf_counter()
+                    self.save_checkpoint()
+        finally:
+            self.train_seconds += time.perf_counter() - t0
+            bar.close()
+            if writer is not None:
+                writer.close()
+        if self.out_dir is not None:
+            self.save_checkpoint()
+
+    def mean_reward(self, upto: int | None = None) -> tuple[float, float, int]:
+        """Mean return and success of the episodes ended in the last ``window`` steps."""
+        upto = self.step if upto is None else upto
+        lo = upto - self.config.window
+        recent = [(r, s) for (st, r, s, _) in self.episodes if lo < st <= upto]
+        if not recent:
+            return float("nan"), float("nan"), 0
+        rs = np.array(recent, dtype=np.float64)
+        return float(rs[:, 0].mean()), float(rs[:, 1].mean()), len(recent)
+
+    def _log(self, stats: dict[str, float], writer: Any) -> None:
+        mean_r, succ, n = self.mean_reward()
+        elapsed = self.train_seconds
+        row: dict[str, float] = {
+            "step": float(self.step),
+            "mean_reward": mean_r,
+            "success_rate": succ,
+            "episodes": float(n),
+        }
+        row.update({k: float(v) for k, v in stats.items()})
+        self.log_rows.append(row)
+        if writer is not None:
+            for k, v in row.items():
+                if k != "step" and np.isfinite(v):
+                    writer.add_scalar(k, v, self.step)
+        if self.out_dir is not None:
+            self._write_csv()
+        del elapsed
+
+    def _write_csv(self) -> None:
+        assert self.out_dir is not None
+        keys: list[str] = []
+        for row in self.log_rows:
+            keys += [k for k in row if k not in keys]
+        with open(self.out_dir / LOG_CSV, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=keys)
+            w.writeheader()
+            w.writerows(self.log_rows)
+
+    # -- checkpoints -----------------------------------------------------------------------
+    def save_checkpoint(self, path: str | Path | None = None) -> Path:
+        """Everything the rest of the run depends on, written atomically."""
+        if path is None:
+            if self.out_dir is None:
+                raise InvalidInputError("no checkpoint path and no out_dir")
+            path = self.out_dir / CHECKPOINT
+        path = Path(path)
+        state = {
+            "versions": versions(),
+            "config": self.config.to_dict(),
+            "step": self.step,
+            "agent": self.agent.state_dict(),
+            "rng": self.rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+            "py_rng": random.getstate(),
+            "np_global_rng": np.random.get_state(),
+            "envs": self.envs,
+            "obs": self.obs,
+            "ep_return": self.ep_return,
+            "ep_len": self.ep_len,
+            "episodes": self.episodes,
+            "log_rows": self.log_rows,
+            "choice_counts": self.choice_counts,
+            "train_seconds": self.train_seconds,
+        }
+        tmp = path.with_suffix(".tmp")
+        with open(tmp, "wb") as f:
+            pickle.dump(state, f, protocol=pickle.HIGHEST_PROTOCOL)
+        os.replace(tmp, path)
+        return path
+
+    @classmethod
+    def resume(cls, path: str | Path, out_dir: str | Path | None = None) -> Trainer:
+        """A trainer that continues from a checkpoint exactly where it stopped."""
+        path = Path(path)
+        if not path.exists():
+            raise NotFoundError(f"no checkpoint at {path}")
+        try:
+            with open(path, "rb") as f:
+                state = pickle.load(f)  # our own file, written by save_checkpoint
+        except (pickle.UnpicklingError, EOFError, AttributeError) as exc:
+            raise InvalidInputError(f"checkpoint {path} is unreadable: {exc}") from exc
+        config = AgentConfig.from_dict(state["config"])
+        self = cls(config, out_dir if out_dir is not None else path.parent)
+        self.agent.load_state_dict(state["agent"])
+        self.rng.bit_generator.state = state["rng"]
+        torch.set_rng_state(state["torch_rng"])
+        random.setstate(state["py_rng"])
+        np.random.set_state(state["np_global_rng"])
+        self.envs = state["envs"]
+        self.options = self.envs[0].options
+        self.obs = state["obs"]
+        self.ep_return, self.ep_len = state["ep_return"], state["ep_len"]
+        self.episodes, self.log_rows = state["episodes"], state["log_rows"]
+        self.choice_counts = state["choice_counts"]
+        self.train_seconds = state["train_seconds"]
+        self.step = state["step"]
+        self.resumed_from = self.step
+        self.checkpoint_versions = state["versions"]
+        return self
+
+    # -- evaluation ------------------------------------------------------------------------
+    def evaluate(
+        self, episodes: int | None = None
+    ) -> tuple[dict[str, float], dict[str, np.ndarray]]:
+        """Run the trained agent (sampling, as in training) on fresh envs; record base segments.
+
+        A *segment* is a maximal run of consecutive base-network decisions within an episode:
+        ``start_obs`` where the high level handed control to the base, ``end_obs`` after its last
+        primitive action, ``lengths``, ``next_option`` (index of the option chosen next; -1 if the
+        episode ended first; -2 if the base was last picked at the time limit) and ``success``
+        (whether that episode reached the goal). The annexation part turns these into an option's
+        initiation and termination.
+        """
+        from optlib.envs.smdp import SMDPEnv
+
+        cfg = self.config
+        n_ep = cfg.eval_episodes if episodes is None else int(episodes)
+        rng = np.random.default_rng(cfg.seed + 7919)  # its own stream: training RNG untouched
+        n = min(cfg.num_envs, max(n_ep, 1))
+        envs = [
+            SMDPEnv(self.api.make_env(cfg.task), self.options, mode=cfg.mode, base=cfg.base)
+            for _ in range(n)
+        ]
+        obs = np.stack(
+            [
+                np.asarray(e.reset(seed=cfg.seed * 1000 + 500 + i)[0], np.float32)
+                for i, e in enumerate(envs)
+            ]
+        )
+        started = n
+        active = np.ones(n, dtype=bool)
+        ret = np.zeros(n)
+        returns: list[float] = []
+        successes: list[bool] = []
+        seg_open = np.zeros(n, dtype=bool)
+        seg_start = np.zeros_like(obs)
+        seg_end = np.zeros_like(obs)
+        seg_len = np.zeros(n, dtype=np.int64)
+        ep_segments: list[list[tuple[np.ndarray, np.ndarray, int, int]]] = [[] for _ in range(n)]
+        seg_rows: list[tuple[np.ndarray, np.ndarray, int, int, bool, int]] = []
+        ep_id = np.arange(n)
+        base_steps = 0
+        decisions = 0
+        while active.any():
+            choices, base_actions = self.agent.act(obs, rng)
+            actions = self.agent.smdp_actions(choices, base_actions)
+            for i in np.flatnonzero(active):
+                env = envs[i]
+                o, _, te, tr, info = env.step(int(actions[i]))
+                o = np.asarray(o, np.float32)
+                ret[i] += float(info["env_reward"])
+                decisions += 1
+                is_base = choices[i] == self.agent.base_index
+                if is_base:
+                    base_steps += 1
+                    if not seg_open[i]:
+                        seg_open[i], seg_start[i], seg_len[i] = True, obs[i], 0
+                    seg_len[i] += 1
+                    seg_end[i] = o
+                elif seg_open[i]:
+                    ep_segments[i].append(
+                        (seg_start[i].copy(), seg_end[i].copy(), int(seg_len[i]), int(choices[i]))
+                    )
+                    seg_open[i] = False
+                if te or tr:
+                    if seg_open[i]:
+                        nxt = -1 if te else -2
+                        ep_segments[i].append(
+                            (seg_start[i].copy(), seg_end[i].copy(), int(seg_len[i]), nxt)
+                        )
+                        seg_open[i] = False
+                    ok = _success(te, float(info["env_reward"]), info)
+                    returns.append(float(ret[i]))
+                    successes.append(ok)
+                    for s0, s1, ln, nx in ep_segments[i]:
+                        seg_rows.append((s0, s1, ln, nx, ok, int(ep_id[i])))
+                    ep_segments[i] = []
+                    ret[i] = 0.0
+                    if started < n_ep:
+                        o = np.asarray(env.reset()[0], np.float32)
+                        ep_id[i] = started
+                        started += 1
+                    else:
+                        active[i] = False
+                obs[i] = o
+        D = self.obs_dim
+        segments = {
+            "start_obs": np.stack([r[0] for r in seg_rows])
+            if seg_rows
+            else np.zeros((0, D), np.float32),
+            "end_obs": np.stack([r[1] for r in seg_rows])
+            if seg_rows
+            else np.zeros((0, D), np.float32),
+            "lengths": np.array([r[2] for r in seg_rows], dtype=np.int64),
+            "next_option": np.array([r[3] for r in seg_rows], dtype=np.int64),
+            "success": np.array([r[4] for r in seg_rows], dtype=np.int64),
+            "episode": np.array([r[5] for r in seg_rows], dtype=np.int64),
+        }
+        metrics = {
+            "eval_episodes": len(returns),
+            "eval_mean_reward": float(np.mean(returns)) if returns else float("nan"),
+            "eval_success_rate": float(np.mean(successes)) if successes else float("nan"),
+            "eval_base_frac": base_steps / max(decisions, 1),
+            "eval_segments": len(seg_rows),
+        }
+        return metrics, segments
+
+    # -- results ---------------------------------------------------------------------------
+    def result(self, evaluate: bool = True) -> TrainResult:
+        """Final metrics (+ evaluation and the base network's artifacts)."""
+        cfg = self.config
+        final, succ, n = self.mean_reward()
+        metrics: dict[str, Any] = {
+            "steps": self.step,
+            "final_mean_reward": final,
+            "final_success_rate": succ,
+            "final_episodes": n,
+            "steps_to_90pct": steps_to_fraction(self.log_rows, final, 0.9),
+            "train_seconds": self.train_seconds,
+            "steps_per_second": self.step / self.train_seconds if self.train_seconds else None,
+            "choice_counts": {
+                name: int(c)
+                for name, c in zip(
+                    [*cfg.options, *(["base"] if cfg.base else [])], self.choice_counts, strict=True
+                )
+            },
+            "versions": versions(),
+        }
+        if self.resumed_from is not None:
+            metrics["resumed_from_step"] = self.resumed_from
+        artifacts: dict[str, dict[str, np.ndarray]] = {}
+        if evaluate and cfg.eval_episodes > 0:
+            ev, segments = self.evaluate()
+            metrics.update(ev)
+            if cfg.base:
+                artifacts["base_segments"] = segments
+        config = cfg.to_dict()
+        if self.agent.base_actor is not None:
+            assert self.agent.base_critic is not None
+            artifacts["base_actor"] = numpy_state_dict(self.agent.base_actor)
+            artifacts["base_critic"] = numpy_state_dict(self.agent.base_critic)
+            config["architecture"] = {
+                "base_actor": self.agent.base_actor.architecture(),  # type: ignore[operator]
+                "base_critic": self.agent.base_critic.architecture(),  # type: ignore[operator]
+                "obs_dim": self.obs_dim,
+                "n_actions": self.n_primitive,
+            }
+        return TrainResult(
+            config=config, metrics=metrics, curve=list(self.log_rows), artifacts=artifacts
+        )
+
+
+def steps_to_fraction(rows: list[dict[str, float]], final: float, fraction: float) -> int | None:
+    """The first logged step whose windowed mean reward reached ``fraction`` of ``final``."""
+    if not np.isfinite(final) or final <= 0:
+        return None
+    for row in rows:
+        v = row.get("mean_reward", float("nan"))
+        if np.isfinite(v) and v >= fraction * final:
+            return int(row["step"])
+    return None
+
+
+def train(
+    config: AgentConfig, out_dir: str | Path | None = None, resume: bool = False
+) -> TrainResult:
+    """Train one seed (continuing ``out_dir``'s checkpoint when ``resume``) and evaluate it."""
+    ckpt = Path(out_dir) / CHECKPOINT if out_dir is not None else None
+    if resume and ckpt is not None and ckpt.exists():
+        trainer = Trainer.resume(ckpt, out_dir)
+        if trainer.config.to_dict() != {
+            **config.to_dict(),
+            "base_missing_last": trainer.config.base_missing_last,
+        }:
+            raise InvalidInputError(
+                f"checkpoint {ckpt} was made with another config; drop --resume"
+            )
+    else:
+        trainer = Trainer(config, out_dir)
+    trainer.run()
+    return trainer.result()

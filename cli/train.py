@@ -1,0 +1,243 @@
+"""``optlib train``: train the augmented agent over options (+ base network), store the runs;
+``optlib bench train``: training speed against Stable-Baselines3's A2C."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import click
+
+from optlib.cli._common import db_option, db_path, emit_json, emit_table, json_option
+from optlib.core.errors import InvalidInputError
+
+
+def parse_overrides(pairs: tuple[str, ...]) -> dict[str, Any]:
+    """``--set key=value`` pairs as config overrides (values parsed as YAML scalars)."""
+    import yaml
+
+    from optlib.adaptation.config import AgentConfig
+
+    known = set(AgentConfig.__dataclass_fields__)
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        if "=" not in pair:
+            raise InvalidInputError(f"--set {pair!r}: expected key=value")
+        key, value = pair.split("=", 1)
+        key = key.strip().replace("-", "_")
+        if key not in known:
+            raise InvalidInputError(f"--set {key!r}: no such config field")
+        out[key] = yaml.safe_load(value)
+    return out
+
+
+def resolve_options(
+    env: str,
+    task: str,
+    options: str | None,
+    retrieve: bool,
+    top_p: float,
+    db: str | None,
+    seed: int,
+) -> tuple[list[str], list[dict[str, Any]]]:
+    """The option names to train over: ``--options`` as given, or retrieved from the index."""
+    if options is not None and retrieve:
+        raise InvalidInputError("give --options or --retrieve, not both")
+    if retrieve:
+        from optlib.library import OptionLibrary
+        from optlib.retrieval.index import retrieve as retrieve_options
+
+        with OptionLibrary.open(db_path(db)) as lib:
+            got = retrieve_options(lib, env, task, seed=seed, top_p=top_p)
+        info = [{"name": o.name, "ref": o.ref, "prob": float(o.prob)} for o in got]
+        return [o.name for o in got], info
+    if options is None:
+        return [], []
+    names = [s.strip() for s in options.split(",") if s.strip()]
+    return names, []
+
+
+@click.command("train")
+@click.option("--env", "env", required=True, help="Env family: craftworld or kitchen.")
+@click.option("--task", required=True, help="Task of the env family (e.g. plank).")
+@click.option(
+    "--options", default=None, help="Comma-separated option names (e.g. get_wood,get_iron)."
+)
+@click.option("--retrieve", is_flag=True, help="Retrieve the options from the library's index.")
+@click.option("--top-p", type=float, default=0.9, show_default=True, help="Top-p of --retrieve.")
+@click.option("--base/--no-base", default=True, show_default=True, help="Add the base network.")
+@click.option(
+    "--mode",
+    type=click.Choice(["teleport", "primitive"]),
+    default="teleport",
+    show_default=True,
+    help="How options run.",
+)
+@click.option(
+    "--base-reward",
+    type=click.Choice(["shaping", "thesis", "true"]),
+    default="shaping",
+    show_default=True,
+    help="Base reward rule.",
+)
+@click.option(
+    "--offpolicy", is_flag=True, help="Intra-option off-policy base learning (primitive mode)."
+)
+@click.option("--relocate", is_flag=True, help="Move the agent to a random cell after each option.")
+@click.option(
+    "--steps", type=int, default=None, help="Training steps (default: the env's thesis budget)."
+)
+@click.option("--seeds", type=int, default=1, show_default=True, help="Number of seeds (0..S-1).")
+@click.option("--seed-start", type=int, default=0, show_default=True, help="First seed.")
+@click.option(
+    "--workers",
+    type=int,
+    default=None,
+    help="Parallel worker processes (default: min(seeds, CPUs)).",
+)
+@click.option(
+    "--executor",
+    type=click.Choice(["process", "ray"]),
+    default="process",
+    show_default=True,
+    help="Where seeds run (ray: a Ray cluster).",
+)
+@click.option(
+    "--out", "out", default=None, help="Directory for logs, checkpoints and the curve PNG."
+)
+@click.option("--resume", is_flag=True, help="Continue the checkpoints in --out.")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Any config field.")
+@click.option("--no-store", is_flag=True, help="Do not record the runs in the library.")
+@db_option
+@json_option
+def train_cmd(
+    env: str,
+    task: str,
+    options: str | None,
+    retrieve: bool,
+    top_p: float,
+    base: bool,
+    mode: str,
+    base_reward: str,
+    offpolicy: bool,
+    relocate: bool,
+    steps: int | None,
+    seeds: int,
+    seed_start: int,
+    workers: int | None,
+    executor: str,
+    out: str | None,
+    resume: bool,
+    overrides: tuple[str, ...],
+    no_store: bool,
+    db: str | None,
+    as_json: bool,
+) -> None:
+    """Train the augmented agent; print each seed's final mean episode reward and the steps at
+    which it first reached 0.9 of it."""
+    import os
+
+    from optlib.adaptation.config import for_env
+    from optlib.adaptation.runner import plot_curves, run_seeds, store_results, summarize
+
+    if seeds < 1:
+        raise InvalidInputError(f"--seeds must be >= 1, got {seeds}")
+    if resume and out is None:
+        raise InvalidInputError("--resume needs --out (where the checkpoints are)")
+    names, retrieved = resolve_options(env, task, options, retrieve, top_p, db, seed_start)
+    kw: dict[str, Any] = dict(
+        task=task,
+        options=names,
+        base=base,
+        mode=mode,
+        base_reward=base_reward,
+        offpolicy=offpolicy,
+        relocate_after_option=relocate,
+    )
+    if steps is not None:
+        kw["total_steps"] = steps
+    kw.update(parse_overrides(overrides))
+    config = for_env(env, **kw)
+    # Fail on a bad task or option name now, not in a worker process.
+    from optlib.envs.catalog import family
+
+    api = family(config.env)
+    if task not in api.task_names():
+        raise InvalidInputError(
+            f"unknown {config.env} task {task!r} (known: {', '.join(api.task_names())})"
+        )
+    for n in names:
+        api.make_option(n)
+    seed_list = list(range(seed_start, seed_start + seeds))
+    n_workers = workers if workers is not None else min(seeds, os.cpu_count() or 1)
+    results = run_seeds(
+        config, seed_list, workers=n_workers, executor=executor, out_dir=out, resume=resume
+    )
+    run_ids = [] if no_store else store_results(db_path(db), results)
+    summary = summarize(results)
+    png = None
+    if out is not None:
+        label = f"{task} [{','.join(names)}]" + (" + base" if base else "")
+        png = str(plot_curves({label: results}, Path(out) / "curve.png", title=label))
+    for row, rid in zip(summary["seeds"], run_ids or [None] * len(results), strict=True):
+        row["run_id"] = rid
+    payload = {
+        "env": config.env,
+        "task": task,
+        "options": names,
+        "base": base,
+        "steps": config.total_steps,
+        **summary,
+        "curve_png": png,
+    }
+    if retrieved:
+        payload["retrieved"] = retrieved
+    if as_json:
+        emit_json(payload)
+        return
+    emit_table(
+        summary["seeds"],
+        [
+            "seed",
+            "run_id",
+            "final_mean_reward",
+            "steps_to_90pct",
+            "eval_success_rate",
+            "train_seconds",
+        ],
+    )
+    click.echo(
+        f"mean final reward {summary['mean_final_reward']:.3f} +- {summary['std_final_reward']:.3f}"
+        + (f"  (curves: {png})" if png else "")
+    )
+
+
+@click.command("train")
+@click.option("--task", default="plank", show_default=True)
+@click.option(
+    "--steps", type=int, default=20_000, show_default=True, help="Training steps per agent."
+)
+@click.option("--no-sb3", is_flag=True, help="Skip Stable-Baselines3 even if installed.")
+@json_option
+def bench_train(task: str, steps: int, no_sb3: bool, as_json: bool) -> None:
+    """Training env-steps/s on CraftWorld (10 envs): our flat A2C (base network alone), SB3's A2C
+    on the same env / network / rollout, and our full hierarchical agent."""
+    from optlib.adaptation.bench import bench_training
+
+    out = bench_training(task=task, steps=steps, sb3=not no_sb3)
+    if as_json:
+        emit_json(out)
+    else:
+        emit_table(
+            [{"agent": k, **v} for k, v in out["agents"].items()],
+            ["agent", "steps_per_second", "seconds", "steps"],
+        )
+        if out.get("speedup_vs_sb3") is not None:
+            click.echo(f"ours / SB3 = {out['speedup_vs_sb3']:.2f}x (target >= 5x)")
+
+
+def register(cli: click.Group) -> None:
+    from optlib.cli.bench import bench
+
+    cli.add_command(train_cmd)
+    bench.add_command(bench_train)

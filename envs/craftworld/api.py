@@ -1,0 +1,120 @@
+"""The CraftWorld family's door for the rest of optlib (see :mod:`optlib.envs.catalog`)."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import numpy as np
+
+from optlib.core.errors import NotFoundError
+from optlib.envs.craftworld.cookbook import load_cookbook
+from optlib.envs.craftworld.env import CraftWorldEnv, resolve_task
+from optlib.envs.craftworld.options import CraftOption, build_options
+from optlib.envs.craftworld.planner import option_names as _option_names
+from optlib.envs.craftworld.planner import plan as _plan
+from optlib.envs.craftworld.world import N_ACTIONS as _N_ACTIONS
+from optlib.envs.craftworld.world import World, obs_dim
+
+FAMILY = "craftworld"
+GYM_ID = "optlib/CraftWorld-v0"
+N_ACTIONS = _N_ACTIONS
+OBS_DIM = obs_dim(load_cookbook().n_kinds)
+"""2091 = 5*5*41 local one-hots + 5*5*41 pooled one-hots + 41 inventory bits."""
+N_KINDS = load_cookbook().n_kinds
+
+
+def task_names() -> list[str]:
+    """Every goal of the cookbook: the 23 crafted items, then gold and gem."""
+    book = load_cookbook()
+    return [book.kinds[g] for g in book.goals]
+
+
+def make_env(task: str, **kwargs: Any) -> CraftWorldEnv:
+    """The raw env for ``task`` (no TimeLimit wrapper: it counts its 100 steps itself)."""
+    return CraftWorldEnv(task, **kwargs)
+
+
+def option_names() -> list[str]:
+    """``get_<primitive>`` x10, then ``use_<workshop>`` x5."""
+    return _option_names(load_cookbook())
+
+
+_OPTIONS: dict[str, CraftOption] | None = None
+
+
+def make_option(name: str) -> CraftOption:
+    """The pre-encoded option ``name`` (one shared instance per name: its path cache is shared)."""
+    global _OPTIONS
+    if _OPTIONS is None:
+        _OPTIONS = build_options(load_cookbook())
+    try:
+        return _OPTIONS[name]
+    except KeyError:
+        raise NotFoundError(
+            f"unknown CraftWorld option {name!r} (known: {', '.join(_OPTIONS)})"
+        ) from None
+
+
+def option_specs() -> list[dict[str, Any]]:
+    """Library rows of the 15 pre-encoded options (kind ``scripted``)."""
+    book = load_cookbook()
+    rows = []
+    for name in option_names():
+        opt = make_option(name)
+        target = book.kinds[opt.kind]
+        verb = "get" if opt.kind in book.primitives else "use"
+        initiation: dict[str, Any] = {"type": "reachable", "kind": target}
+        if opt.tool is not None:
+            initiation["or_holding"] = book.kinds[opt.tool]
+            initiation["through"] = book.kinds[opt.wall - 1]
+        rows.append(
+            {
+                "name": name,
+                "kind": "scripted",
+                "description": opt.description,
+                "initiation": json.dumps(initiation, sort_keys=True),
+                "termination": json.dumps({"type": "used", "kind": target}, sort_keys=True),
+                "action_space": json.dumps({"type": "Discrete", "n": N_ACTIONS}),
+                "tags": ["pre-encoded", FAMILY, verb],
+                "abstraction": "none",
+                "abstraction_params": {},
+            }
+        )
+    return rows
+
+
+def _world(state: Any) -> World:
+    # an env (wrapped or not) or its state
+    world = state.unwrapped.state if hasattr(state, "unwrapped") else state
+    if not isinstance(world, World):
+        raise NotFoundError(f"not a CraftWorld state: {type(state).__name__}")
+    return world
+
+
+def plan(task: str, state: Any) -> list[list[str]]:
+    """Option sequences that solve ``task`` from ``state`` (a CraftWorld state or env).
+
+    Shortest first (every minimal sequence, up to 16; ties in option order), e.g. bridge ->
+    ``[["get_wood", "get_iron", "use_workshop2"], ["get_iron", "get_wood", "use_workshop2"]]``.
+    """
+    book = load_cookbook()
+    resolve_task(book, task)
+    world = _world(state)
+    return _plan(book, book.index[task], world)
+
+
+def goal_descriptor(task: str) -> np.ndarray:
+    """float32 one-hot over the 41 kinds naming the goal item."""
+    book = load_cookbook()
+    resolve_task(book, task)
+    out = np.zeros(book.n_kinds, dtype=np.float32)
+    out[book.index[task]] = 1.0
+    return out
+
+
+def bench(**kwargs: Any) -> dict[str, Any]:
+    """Steps/s of the single and the batched env (see :func:`optlib.envs.bench.bench_craftworld`)."""
+    from optlib.envs.bench import bench_craftworld
+
+    return bench_craftworld(**kwargs)

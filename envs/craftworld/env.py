@@ -1,0 +1,269 @@
+"""``CraftWorldEnv``: the thesis's 12x12 crafting gridworld as a gymnasium env (one world).
+
+See ``docs/envs/craftworld.md`` for the action space, the observation layout, the rewards and
+the options. The env counts its own time limit (``max_steps`` primitive steps) and implements
+the SMDP protocol of :mod:`optlib.envs.smdp` (``state``, ``teleport``, ``wait``, ``gamma``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from optlib.core.errors import InvalidInputError, NotFoundError
+from optlib.envs.craftworld.cookbook import Cookbook, load_cookbook
+from optlib.envs.craftworld.world import (
+    ACTION_NAMES,
+    N_ACTIONS,
+    SIZE,
+    World,
+    _reach,
+    generate,
+    obs_dim,
+    task_spec,
+)
+from optlib.envs.options import Option
+from optlib.envs.smdp import StepOutcome
+
+
+def resolve_task(book: Cookbook, task: str) -> str:
+    """``task`` if it names a goal of ``book``, else :class:`NotFoundError` naming it."""
+    names = [book.kinds[g] for g in book.goals]
+    if task not in names:
+        raise NotFoundError(f"unknown CraftWorld task {task!r} (known: {', '.join(names)})")
+    return task
+
+
+@dataclass
+class Snapshot:
+    """Everything ``restore`` needs to put the env back: the world and the rng."""
+
+    world: World
+    rng_state: dict
+    done: bool
+
+
+class CraftWorldEnv(gym.Env):
+    """One CraftWorld world; the episode's goal is ``task`` (an item of the cookbook).
+
+    Args:
+        task: the goal item, e.g. ``"plank"`` or ``"gold"`` (see ``api.task_names()``).
+        max_steps: primitive steps before truncation (100, as the thesis).
+        gamma: discount of the goal reward ``gamma**t`` and of teleported options.
+        render_mode: ``"ansi"`` (text) or ``"rgb_array"``.
+        cookbook: path of another cookbook YAML (default: the package's).
+    """
+
+    metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}
+
+    def __init__(
+        self,
+        task: str = "plank",
+        *,
+        max_steps: int = 100,
+        gamma: float = 0.99,
+        render_mode: str | None = None,
+        cookbook: str | Path | None = None,
+    ) -> None:
+        self.book = load_cookbook(cookbook)
+        self.task = resolve_task(self.book, task)
+        if not (isinstance(max_steps, int) and max_steps > 0):
+            raise InvalidInputError(f"max_steps must be a positive integer, got {max_steps!r}")
+        if not 0.0 < gamma <= 1.0:
+            raise InvalidInputError(f"gamma must be in (0, 1], got {gamma!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise InvalidInputError(f"unknown render_mode {render_mode!r} (ansi or rgb_array)")
+        self.spec_task = task_spec(self.book, self.task)
+        self.max_steps = max_steps
+        self.gamma = float(gamma)
+        self.render_mode = render_mode
+        self.n_kinds = self.book.n_kinds
+        self.action_space = gym.spaces.Discrete(N_ACTIONS)
+        self.observation_space = gym.spaces.Box(0, 1, (obs_dim(self.n_kinds),), dtype=np.uint8)
+        self._world: World | None = None
+        self._done = False
+
+    # -- gymnasium ----------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        grid, y, x = generate(self.book, self.spec_task, self.np_random)
+        self._world = World(self.book, self.spec_task, grid, y, x)
+        self._done = False
+        return self._world.obs, self._info()
+
+    def step(self, action):
+        world = self._live()
+        try:
+            a = int(action)
+        except (TypeError, ValueError):
+            raise InvalidInputError(
+                f"CraftWorld action must be an integer, got {action!r}"
+            ) from None
+        if not 0 <= a < N_ACTIONS or a != action:
+            raise InvalidInputError(f"CraftWorld action {action!r} out of range [0, {N_ACTIONS})")
+        reward = world.apply(a)
+        terminated, truncated, reward = self._score(world, reward)
+        world.obs = world.observe()
+        return world.obs, reward, terminated, truncated, self._info()
+
+    def _score(self, world: World, reward: float) -> tuple[bool, bool, float]:
+        terminated = world.goal_reached
+        if terminated:
+            reward += self.gamma**world.t
+        truncated = not terminated and world.t >= self.max_steps
+        self._done = terminated or truncated
+        return terminated, truncated, reward
+
+    def _live(self) -> World:
+        if self._world is None:
+            raise InvalidInputError("CraftWorldEnv.step called before reset()")
+        if self._done:
+            raise InvalidInputError("the CraftWorld episode is over; call reset()")
+        return self._world
+
+    def _info(self) -> dict[str, Any]:
+        w = self._world
+        return {
+            "goal_reached": w.goal_reached,
+            "picked": None if w.picked < 0 else self.book.kinds[w.picked],
+            "t": w.t,
+        }
+
+    # -- the SMDP protocol ---------------------------------------------------------------------
+    @property
+    def state(self) -> World:
+        """The live world (grid, agent, inventory, clock; ``.obs`` is the observation)."""
+        if self._world is None:
+            raise InvalidInputError("CraftWorldEnv has no state before reset()")
+        return self._world
+
+    def teleport(self, option: Option) -> StepOutcome:
+        """Run ``option`` to its end as one SMDP step, without building the observations between.
+
+        The trajectory is exactly the one primitive mode plays (the option's shortest path), so
+        the reward, the world and the clock afterwards are the same; the time limit cuts it.
+        """
+        world = self._live()
+        actions: list[int] = []
+        total = disc = 0.0
+        terminated = truncated = False
+        for i in range(option.max_steps):
+            a = int(option.policy(world))
+            r = world.apply(a)
+            terminated, truncated, r = self._score(world, r)
+            actions.append(a)
+            total += r
+            disc += self.gamma**i * r
+            if terminated or truncated or option.should_stop(world):
+                break
+        world.obs = world.observe()
+        return StepOutcome(
+            world.obs, total, disc, terminated, truncated, len(actions), actions, None, self._info()
+        )
+
+    def wait(self) -> StepOutcome:
+        """One primitive step that changes nothing but the clock (a failed option's cost)."""
+        world = self._live()
+        world.t += 1
+        world.used_on = world.picked = -1
+        terminated, truncated, r = self._score(world, 0.0)
+        return StepOutcome(world.obs, r, r, terminated, truncated, 1, [], None, self._info())
+
+    # -- extras for training and tests ---------------------------------------------------------
+    def relocate_agent(self, rng: np.random.Generator | None = None) -> np.ndarray:
+        """Move the agent to a random free cell it can reach (same world, same clock)."""
+        world = self.state
+        rng = self.np_random if rng is None else rng
+        flat = world.grid.ravel()
+        free = 0
+        for i in np.flatnonzero(flat == 0).tolist():
+            free |= 1 << i
+        reach = _reach(free, world.y * SIZE + world.x)
+        cells = [i for i in range(SIZE * SIZE) if (reach >> i) & 1]
+        cell = cells[int(rng.integers(len(cells)))]
+        world.y, world.x = divmod(cell, SIZE)
+        world.obs = world.observe()
+        return world.obs
+
+    def snapshot(self) -> Snapshot:
+        """A deep copy of the world, the clock and the rng (``restore`` puts it back)."""
+        return Snapshot(self.state.copy(), dict(self.np_random.bit_generator.state), self._done)
+
+    def restore(self, snap: Snapshot) -> np.ndarray:
+        """Return to ``snap`` (it stays reusable); returns the observation there."""
+        if not isinstance(snap, Snapshot) or snap.world.spec is not self.spec_task:
+            raise InvalidInputError("restore needs a snapshot of this env's task")
+        self._world = snap.world.copy()
+        self.np_random.bit_generator.state = snap.rng_state
+        self._done = snap.done
+        return self._world.obs
+
+    # -- rendering ------------------------------------------------------------------------------
+    def render(self):
+        if self.render_mode == "ansi":
+            return render_text(self.state)
+        if self.render_mode == "rgb_array":
+            return render_rgb(self.state)
+        return None
+
+    def action_meanings(self) -> tuple[str, ...]:
+        return ACTION_NAMES
+
+
+def _symbols(book: Cookbook) -> dict[int, str]:
+    """Two-letter cell symbols: first + last letter, else the first two, else the index."""
+    out: dict[int, str] = {}
+    used: set[str] = set()
+    for k in book.environment + book.primitives:
+        name = book.kinds[k]
+        for sym in (name[0] + name[-1], name[:2], f"{k:02d}"):
+            if sym not in used:
+                break
+        out[k] = sym
+        used.add(sym)
+    out[book.boundary] = "##"
+    return out
+
+
+def render_text(world: World) -> str:
+    """The grid (two characters a cell, the agent as ``@`` and an arrow), then the inventory."""
+    book = world.book
+    sym = _symbols(book)
+    arrow = "v^<>"[world.facing]
+    lines = []
+    for r in range(SIZE):
+        row = []
+        for c in range(SIZE):
+            if (r, c) == (world.y, world.x):
+                row.append("@" + arrow)
+            else:
+                code = int(world.grid[r, c])
+                row.append(" ." if code == 0 else sym.get(code - 1, "??"))
+        lines.append("".join(row))
+    held = ", ".join(f"{book.kinds[k]} x{int(n)}" for k, n in enumerate(world.inv) if n > 0)
+    lines.append(f"t={world.t} goal={book.kinds[world.spec.goal]} inventory: {held or '-'}")
+    return "\n".join(lines)
+
+
+def render_rgb(world: World, cell: int = 16) -> np.ndarray:
+    """An RGB image (SIZE*cell square, uint8): a colour per kind, the agent white with a tick."""
+    book = world.book
+    hues = np.linspace(0.0, 1.0, book.n_kinds, endpoint=False)
+    import colorsys
+
+    palette = np.zeros((book.n_kinds + 1, 3), dtype=np.uint8)
+    palette[0] = (30, 30, 30)
+    for k, h in enumerate(hues):
+        palette[k + 1] = [int(255 * v) for v in colorsys.hsv_to_rgb(h, 0.7, 0.9)]
+    palette[book.boundary + 1] = (90, 90, 90)
+    img = palette[world.grid].repeat(cell, axis=0).repeat(cell, axis=1)
+    y0, x0 = world.y * cell, world.x * cell
+    img[y0 + 3 : y0 + cell - 3, x0 + 3 : x0 + cell - 3] = 255
+    dy, dx = ((1, 0), (-1, 0), (0, -1), (0, 1))[world.facing]
+    cy, cx = y0 + cell // 2 + dy * (cell // 3), x0 + cell // 2 + dx * (cell // 3)
+    img[cy - 1 : cy + 2, cx - 1 : cx + 2] = (255, 0, 0)
+    return np.ascontiguousarray(img)

@@ -856,7 +856,7 @@ class OptionLibrary:
         """
         row = self._row(ref)
         w = self.conn.execute(
-            "SELECT tensors, sha256, data FROM weights WHERE option_id = ?", (row[0],)
+            "SELECT tensors, sha256, CAST(data AS BLOB) FROM weights WHERE option_id = ?", (row[0],)
         ).fetchone()
         exact = f"{row[1]}@{row[2]}"
         if w is None:
@@ -1029,7 +1029,8 @@ class OptionLibrary:
         """
         self._index_dim(index)
         row = self.conn.execute(
-            f"SELECT {self._INDEX_META}, sha256, data FROM indexes WHERE name = ?", (index,)
+            f"SELECT {self._INDEX_META}, sha256, CAST(data AS BLOB) FROM indexes WHERE name = ?",
+            (index,),
         ).fetchone()
         n = self.conn.execute(
             "SELECT COUNT(*) FROM keys WHERE index_name = ?", (index,)
@@ -1266,7 +1267,7 @@ class OptionLibrary:
         run_id = _check_int("run id", run_id)
         self._check_run(run_id)
         row = self.conn.execute(
-            "SELECT tensors, sha256, data FROM run_artifacts WHERE run_id = ? AND name = ?",
+            "SELECT tensors, sha256, CAST(data AS BLOB) FROM run_artifacts WHERE run_id = ? AND name = ?",
             (run_id, name),
         ).fetchone()
         if row is None:
@@ -1325,7 +1326,7 @@ class OptionLibrary:
         info = self.weights_info(rec.ref)
         if info is not None:
             row = self.conn.execute(
-                "SELECT data FROM weights WHERE option_id = ?", (rec.id,)
+                "SELECT CAST(data AS BLOB) FROM weights WHERE option_id = ?", (rec.id,)
             ).fetchone()
             # Verify before exporting: never spread a corrupt blob.
             _tensors.decode(row[0], info["sha256"], info["tensors"], what=f"weights of {rec.ref}")
@@ -1346,7 +1347,11 @@ class OptionLibrary:
         source_run = lin.pop("run_id", None)
         if source_run is not None:
             lin["source_run_id"] = source_run  # run ids belong to the exporting library
-        lin["imported_from"] = {"ref": f"{opt['name']}@{opt['version']}", "sha256": exp["sha256"]}
+        lin["imported_from"] = {
+            "ref": f"{opt['name']}@{opt['version']}",
+            "created_at": opt.get("created_at"),
+            "sha256": exp["sha256"],
+        }
         return self._add(
             opt["name"],
             env=opt["env"],

@@ -125,7 +125,8 @@ class SMDPEnv(gym.Env):
         inner = self.env.unwrapped
         if not option.can_start(self.state):
             return inner.wait(), True
-        if self.mode == "teleport":
+        # Learned (neural) options cannot be teleported: they always play primitive actions.
+        if self.mode == "teleport" and getattr(option, "teleportable", True):
             return inner.teleport(option), False
         return self.run_primitive(option), False
 

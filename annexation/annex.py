@@ -1,0 +1,528 @@
+"""Annexation: package a run's base network as new neural option(s) of the library.
+
+``annex(lib, run_id)`` does, in order (everything before step 6 only reads):
+
+1. loads the run's config, its base actor and its recorded base segments;
+2. applies the chosen observation abstraction and learns, from the segments, one subtask per
+   effect (:func:`optlib.annexation.segments.learn_subtasks`): initiation, termination and a
+   duration cap - splitting when one base network covered two subtasks, refusing when the
+   segments show no consistent one;
+3. samples start states of the run's task from fresh worlds: *training starts* are where the
+   task's recipe reaches an option the run did not have (where the base network took over in
+   training), *random starts* are the same worlds with the agent moved to a random free cell;
+4. evaluates each packaged option from both (success = its termination reached within its cap);
+5. compares its behaviour on those start states with every option of the env in the library
+   (same persistent-feature change = same behaviour) and refuses a near-duplicate unless
+   ``force`` (then the new option becomes a new version of the matching name);
+6. in ONE transaction: adds the option version(s) with weights, conditions, evaluation and
+   lineage, fits each one's key into the env's retrieval index, and records an ``annex`` run.
+   A process killed anywhere in it leaves the library as it was.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from optlib.annexation.neural_option import (
+    ACTOR_PREFIX,
+    Abstraction,
+    NeuralOption,
+    _as_dict,
+    load_option,
+)
+from optlib.annexation.segments import (
+    Segments,
+    Subtask,
+    effect_mask,
+    feature_names,
+    learn_subtasks,
+)
+from optlib.core.errors import InvalidInputError, NotFoundError, OptlibError
+from optlib.core.progress import progress
+from optlib.envs.options import Option
+
+ABSTRACTIONS = ("none", "held-object")
+
+
+class AnnexError(OptlibError):
+    """The run cannot be annexed (no base network, duplicate, too unreliable...)."""
+
+
+class DuplicateOptionError(AnnexError):
+    """The packaged option behaves like one the library already has (use ``force``)."""
+
+
+@dataclass
+class StartState:
+    """A sampled start state: the world snapshot and where it came from."""
+
+    snapshot: Any
+    obs: np.ndarray
+    seed: int
+    kind: str
+    """``training`` (where the recipe needed a missing option) or ``random`` (agent moved)."""
+
+
+@dataclass
+class AnnexSettings:
+    """Knobs of :func:`annex` (defaults are what ``optlib annex`` uses)."""
+
+    eval_worlds: int = 30
+    """Fresh worlds of the run's task from which start states are sampled."""
+    min_success: float = 0.5
+    """Refuse an option whose success from its training starts is below this."""
+    duplicate_threshold: float = 0.9
+    """Behaviour agreement (share of start states) at which an option counts as a duplicate."""
+    greedy: bool = False
+    """Package the policy greedy (argmax) instead of sampling its actions."""
+    min_support: int = 5
+    """Segments a subtask needs (see :func:`learn_subtasks`)."""
+    seed: int = 0
+    """Seeds world sampling, relocation and the options' action sampling."""
+    world_seed_base: int = 900_000
+    """Worlds used here are seeded from this base (far from the training and eval seeds)."""
+
+
+@dataclass
+class AnnexPlan:
+    """Everything :func:`prepare` worked out for one option before anything is written."""
+
+    name: str
+    subtask: Subtask
+    option: NeuralOption
+    evaluation: dict[str, Any]
+    duplicate: dict[str, Any] | None
+    description: str
+    new_version_of: str | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+# -- reading the run --------------------------------------------------------------------------
+
+
+def _run_parts(lib: Any, run_id: int) -> tuple[Any, dict, dict[str, np.ndarray], Segments]:
+    run = lib.get_run(run_id)
+    config = dict(run.config)
+    if not config.get("base", False):
+        raise AnnexError(f"run {run_id} trained no base network (base=False): nothing to annex")
+    names = set(run.artifacts)
+    for need in ("base_actor", "base_segments"):
+        if need not in names:
+            raise AnnexError(f"run {run_id} has no {need!r} artifact (was it evaluated?)")
+    actor = lib.run_artifact(run_id, "base_actor")
+    segments = Segments.from_arrays(lib.run_artifact(run_id, "base_segments"))
+    return run, config, actor, segments
+
+
+# -- start states -----------------------------------------------------------------------------
+
+
+def sample_start_states(
+    env: str,
+    task: str,
+    had: Sequence[str],
+    *,
+    worlds: int,
+    seed: int,
+    world_seed_base: int = 900_000,
+) -> list[StartState]:
+    """Training and random start states of ``task``'s missing subtasks on fresh worlds.
+
+    Walk the recipe (the planner's shortest option sequence) with the env's pre-encoded options
+    in teleport mode; each time the recipe reaches an option not in ``had`` - a subtask the run
+    lacked, where its base network had to take over - record the state (a *training start*),
+    and the same state with the agent moved to a random free cell (a *random start*), then let
+    the pre-encoded option do that step so that the walk goes on to later missing steps.
+    """
+    from optlib.envs.catalog import family
+    from optlib.envs.smdp import SMDPEnv
+
+    api = family(env)
+    rng = np.random.default_rng(seed)
+    have = set(had)
+    starts: list[StartState] = []
+    cache: dict[str, Option] = {}
+    for w in range(worlds):
+        wseed = world_seed_base + seed * 1000 + w
+        inner_env = api.make_env(task)
+        smdp = SMDPEnv(inner_env, [], mode="teleport", base=True)
+        smdp.reset(seed=wseed)
+        u = inner_env.unwrapped
+        plans = api.plan(task, u.state)
+        if not plans:
+            continue
+        for step_name in plans[0]:
+            opt = cache.get(step_name) or cache.setdefault(step_name, api.make_option(step_name))
+            if step_name not in have:
+                snap = u.snapshot()
+                starts.append(StartState(snap, np.array(u.state.obs), wseed, "training"))
+                u.relocate_agent(rng)
+                starts.append(StartState(u.snapshot(), np.array(u.state.obs), wseed, "random"))
+                u.restore(snap)
+            if not opt.can_start(u.state):
+                break
+            out = u.teleport(opt)
+            if out.terminated or out.truncated:
+                break
+    return starts
+
+
+def _run_option(env: str, task: str, start: StartState, option: Option) -> tuple[bool, Any]:
+    """Run ``option`` from ``start``; returns (started, end observation or None)."""
+    from optlib.envs.catalog import family
+    from optlib.envs.smdp import SMDPEnv
+
+    api = family(env)
+    inner_env = api.make_env(task)
+    smdp = SMDPEnv(inner_env, [option], mode="teleport", base=True)
+    smdp.reset(seed=start.seed)
+    u = inner_env.unwrapped
+    u.restore(start.snapshot)
+    if not option.can_start(u.state):
+        return False, None
+    if getattr(option, "teleportable", True):
+        u.teleport(option)
+    else:
+        smdp.run_primitive(option)
+    return True, np.array(u.state.obs)
+
+
+def evaluate_option(
+    env: str, task: str, option: NeuralOption, starts: Sequence[StartState]
+) -> dict[str, Any]:
+    """Success of ``option`` from the training starts and from the random starts.
+
+    Success = its termination condition holds when it stops (it reached its effect within its
+    duration cap). ``initiated`` is the share of start states where it could start.
+    """
+    out: dict[str, Any] = {}
+    for kind in ("training", "random"):
+        group = [s for s in starts if s.kind == kind]
+        started = ok = 0
+        for s in group:
+            ran, end = _run_option(env, task, s, option)
+            if not ran:
+                continue
+            started += 1
+            ok += int(option.termination.holds(option.abstraction(end)))
+        out[f"{kind}_starts"] = {
+            "n": len(group),
+            "initiated": started / len(group) if group else math.nan,
+            "success": ok / started if started else math.nan,
+            "n_started": started,
+        }
+    return out
+
+
+# -- duplicates -------------------------------------------------------------------------------
+
+
+def _outcome(start_obs: np.ndarray, end: np.ndarray | None, mask: np.ndarray) -> tuple | None:
+    if end is None:
+        return None
+    d = (np.asarray(end) > 0.5).astype(np.int8) - (np.asarray(start_obs) > 0.5).astype(np.int8)
+    d = d * mask
+    return tuple(int(i) * int(d[i]) for i in np.flatnonzero(d))
+
+
+def behaviour_matches(
+    lib: Any,
+    env: str,
+    task: str,
+    option: NeuralOption,
+    starts: Sequence[StartState],
+    *,
+    exclude: Sequence[str] = (),
+) -> list[dict[str, Any]]:
+    """Agreement of ``option`` with each library option of ``env`` on ``starts``.
+
+    On every start state both are run; they agree when both cannot start, or both start and
+    change the same persistent features the same way. Returns one row per library option,
+    most similar first: ``{ref, agreement, n}`` (agreement over the states where at least one
+    of the two could start).
+    """
+    mask = effect_mask(env, len(starts[0].obs)) if starts else None
+    mine = []
+    for s in starts:
+        ran, end = _run_option(env, task, s, option)
+        mine.append(_outcome(s.obs, end, mask) if ran else None)
+    rows = []
+    for rec in lib.find(env=env):
+        if rec.ref in exclude or rec.name in exclude:
+            continue
+        try:
+            other = load_option(lib, rec.ref, seed=0)
+        except OptlibError:
+            continue
+        agree = n = 0
+        for s, m in zip(starts, mine, strict=True):
+            ran, end = _run_option(env, task, s, other)
+            theirs = _outcome(s.obs, end, mask) if ran else None
+            if m is None and theirs is None:
+                continue
+            n += 1
+            agree += int(m == theirs)
+        rows.append(
+            {"ref": rec.ref, "name": rec.name, "agreement": agree / n if n else 0.0, "n": n}
+        )
+    rows.sort(key=lambda r: -r["agreement"])
+    return rows
+
+
+# -- the pipeline -----------------------------------------------------------------------------
+
+
+def prepare(
+    lib: Any,
+    run_id: int,
+    *,
+    name: str | None = None,
+    abstraction: str = "none",
+    force: bool = False,
+    settings: AnnexSettings | None = None,
+) -> tuple[Any, list[AnnexPlan], dict[str, Any]]:
+    """Steps 1-5 of :func:`annex` (read-only): the options to add, or an :class:`AnnexError`."""
+    st = settings or AnnexSettings()
+    if abstraction not in ABSTRACTIONS:
+        raise InvalidInputError(
+            f"unknown abstraction {abstraction!r} (one of {', '.join(ABSTRACTIONS)})"
+        )
+    run, config, actor, segments = _run_parts(lib, run_id)
+    env, task = run.env, run.task
+    abs_ = Abstraction(abstraction)
+    arch = config.get("architecture", {}).get("base_actor", {})
+    in_dim = int(arch.get("layers", [segments.obs_dim])[0])
+    raw_names = feature_names(env, segments.obs_dim)
+    segs = segments.map_obs(abs_) if abstraction != "none" else segments
+    if segs.obs_dim != in_dim:
+        raise AnnexError(
+            f"run {run_id}'s base network reads {in_dim} values but the {abstraction!r} "
+            f"abstraction gives {segs.obs_dim}: train the run with that abstraction"
+        )
+    names = abs_.feature_names(raw_names)
+    mask = effect_mask(env, segs.obs_dim, names)
+    split = learn_subtasks(segs, mask=mask, names=names, min_support=st.min_support, seed=st.seed)
+    if name is not None and len(split.subtasks) > 1:
+        # One name for several subtasks: number them (NAME_1, NAME_2 ...).
+        names_out = [f"{name}_{i + 1}" for i in range(len(split.subtasks))]
+    elif name is not None:
+        names_out = [name]
+    else:
+        names_out = [s.slug() for s in split.subtasks]
+    had = list(config.get("options", []))
+    starts = sample_start_states(
+        env, task, had, worlds=st.eval_worlds, seed=st.seed, world_seed_base=st.world_seed_base
+    )
+    plans: list[AnnexPlan] = []
+    problems: list[str] = []
+    for sub, nm in zip(progress(split.subtasks, desc="annex: evaluate"), names_out, strict=True):
+        opt = NeuralOption(
+            nm,
+            actor,
+            initiation=sub.initiation,
+            termination=sub.termination,
+            abstraction=abs_,
+            max_steps=sub.max_steps,
+            greedy=st.greedy,
+            seed=st.seed,
+        )
+        evaluation = evaluate_option(env, task, opt, starts)
+        succ = evaluation["training_starts"]["success"]
+        if not (isinstance(succ, float) and succ >= st.min_success):
+            problems.append(
+                f"option {nm!r} ({sub.effect_text()}) succeeds from "
+                f"{'no' if not np.isfinite(succ) else f'{succ:.0%} of its'} training starts "
+                f"(< {st.min_success:.0%}); not annexed"
+            )
+            continue
+        matches = behaviour_matches(lib, env, task, opt, starts)
+        dup = next((m for m in matches if m["agreement"] >= st.duplicate_threshold), None)
+        new_version_of = None
+        if dup is not None:
+            if not force:
+                problems.append(
+                    f"option {nm!r} ({sub.effect_text()}) behaves like {dup['ref']} on "
+                    f"{dup['agreement']:.0%} of {dup['n']} start states: a near-duplicate "
+                    "(use --force to add it as a new version of that option)"
+                )
+                continue
+            new_version_of = dup["name"]
+            opt.name = dup["name"]
+        desc = (
+            f"Annexed from run {run_id} ({env}/{task}): {sub.effect_text()}"
+            f" [abstraction {abstraction}]"
+        )
+        plans.append(
+            AnnexPlan(
+                name=opt.name,
+                subtask=sub,
+                option=opt,
+                evaluation=evaluation,
+                duplicate=dup,
+                description=desc,
+                new_version_of=new_version_of,
+                extra={"closest": matches[:3]},
+            )
+        )
+    if problems:
+        kind = DuplicateOptionError if all("near-duplicate" in p for p in problems) else AnnexError
+        raise kind("; ".join(problems))
+    info = {
+        "split": split.summary(),
+        "n_start_states": len(starts),
+        "missing": _missing(env, task, had, starts),
+    }
+    return run, plans, info
+
+
+def _missing(env: str, task: str, had: Sequence[str], starts: Sequence[StartState]) -> list[str]:
+    from optlib.envs.catalog import family
+
+    api = family(env)
+    try:
+        env_ = api.make_env(task)
+        env_.reset(seed=starts[0].seed if starts else 0)
+        plan = api.plan(task, env_.unwrapped.state)
+    except OptlibError:
+        return []
+    return [o for o in (plan[0] if plan else []) if o not in set(had)]
+
+
+def annex(
+    lib: Any,
+    run_id: int,
+    *,
+    name: str | None = None,
+    abstraction: str = "none",
+    force: bool = False,
+    settings: AnnexSettings | None = None,
+    fit_key: bool = True,
+    on_stage: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Package run ``run_id``'s base network as new option version(s); see the module docstring.
+
+    Returns a report: the options added (ref, effect, conditions, evaluation, duplicate check,
+    key fit) and the split. Raises :class:`AnnexError` / :class:`DuplicateOptionError` /
+    :class:`~optlib.core.errors.NotFoundError` before anything is written. ``on_stage`` is
+    called with ``"prepared"``, ``"added"`` (inside the transaction, after the options were
+    written) and ``"committed"``.
+    """
+    st = settings or AnnexSettings()
+    run, plans, info = prepare(
+        lib, run_id, name=name, abstraction=abstraction, force=force, settings=st
+    )
+    stage = on_stage or (lambda _s: None)
+    stage("prepared")
+    config = dict(run.config)
+    had = list(config.get("options", []))
+    parents = [r for r in (_parent_ref(lib, o) for o in had) if r is not None]
+    out_rows = []
+    with lib.transaction():
+        for p in plans:
+            weights = {
+                f"{ACTOR_PREFIX}{k}": np.asarray(v, np.float32)
+                for k, v in p.option.layers_state().items()
+            }
+            name_, params = p.option.abstraction.to_spec()
+            rec = lib.add(
+                p.name,
+                env=run.env,
+                kind="neural",
+                description=p.description,
+                abstraction=name_,
+                abstraction_params=params,
+                action_space={"type": "discrete", "n": p.option.n_actions},
+                initiation=p.subtask.initiation.to_spec(),
+                termination=p.subtask.termination.to_spec(),
+                tags=["annexed", f"task:{run.task}"],
+                weights=weights,
+                lineage={
+                    "parents": parents,
+                    "task": run.task,
+                    "run_id": int(run.id),
+                    "seed": run.seed,
+                    "steps": int(run.metrics.get("steps", config.get("total_steps", 0)) or 0),
+                    "annexed_from": "base_actor",
+                    "effect": p.subtask.effect_text(),
+                    "segments": p.subtask.support,
+                    "missing": info["missing"],
+                },
+                metadata={
+                    "max_steps": p.option.max_steps,
+                    "greedy": p.option.greedy,
+                    "evaluation": p.evaluation,
+                    "effect": [list(e) for e in p.subtask.effect],
+                    "duplicate_check": {
+                        "closest": p.extra.get("closest", []),
+                        "forced_new_version_of": p.new_version_of,
+                    },
+                    "architecture": config.get("architecture", {}).get("base_actor", {}),
+                },
+            )
+            key = _fit_key(lib, run, rec.ref) if fit_key else {"fitted": False, "reason": "off"}
+            out_rows.append(
+                {
+                    "ref": rec.ref,
+                    "name": rec.name,
+                    "version": rec.version,
+                    "effect": p.subtask.effect_text(),
+                    "support": p.subtask.support,
+                    "initiation": p.subtask.initiation.text(),
+                    "termination": p.subtask.termination.text(),
+                    "initiation_metrics": p.subtask.initiation.metrics,
+                    "termination_metrics": p.subtask.termination.metrics,
+                    "max_steps": p.option.max_steps,
+                    "success_training_starts": p.evaluation["training_starts"]["success"],
+                    "success_random_starts": p.evaluation["random_starts"]["success"],
+                    "evaluation": p.evaluation,
+                    "duplicate_of": p.duplicate["ref"] if p.duplicate else None,
+                    "closest": p.extra.get("closest", [])[:1],
+                    "key": key,
+                }
+            )
+        stage("added")
+        report = {"run": int(run.id), "env": run.env, "task": run.task, "options": out_rows, **info}
+        lib.add_run(
+            kind="annex",
+            env=run.env,
+            task=run.task,
+            config={
+                "run": int(run.id),
+                "name": name,
+                "abstraction": abstraction,
+                "force": force,
+                "settings": st.__dict__,
+            },
+            metrics={"options": [r["ref"] for r in out_rows], "split": info["split"]},
+            seed=st.seed,
+        )
+    stage("committed")
+    return report
+
+
+def _parent_ref(lib: Any, name: str) -> str | None:
+    try:
+        return lib.get(name).ref
+    except (NotFoundError, OptlibError):
+        return None
+
+
+def _fit_key(lib: Any, run: Any, ref: str) -> dict[str, Any]:
+    """Fit the new option's key into the env's retrieval index (inside the caller's transaction)."""
+    try:
+        from optlib.retrieval import continual
+    except ImportError:
+        return {"fitted": False, "reason": "retrieval has no continual key fitting yet"}
+    try:
+        return dict(continual.fit_option_key(lib, run.env, ref, tasks=[run.task]))
+    except NotFoundError as exc:  # no index for the env yet: the option is still annexed
+        return {"fitted": False, "reason": str(exc)}
+
+
+def _record_dict(rec: Any) -> dict[str, Any]:
+    return _as_dict(rec)

@@ -1,0 +1,266 @@
+"""Neural options: a packaged base network that runs wherever a pre-encoded option does.
+
+A :class:`NeuralOption` is the policy network that adaptation trained (an ``in x 64 x 64 x A``
+tanh MLP over the observation), behind the observation abstraction it was packaged with, plus the
+initiation and termination conditions that annexation learned (:mod:`optlib.annexation.segments`)
+and a duration cap. It only reads ``state.obs``, so it runs in any world of its env family.
+
+It has no teleport: the env cannot jump through a learned behaviour, so the SMDP layer runs it one
+primitive action at a time (:meth:`optlib.envs.smdp.SMDPEnv.run_primitive`) in both modes; its
+duration is the primitive steps it really took.
+
+:func:`load_option` is the one door from a library record to something runnable: the env's own
+pre-encoded option for kinds ``scripted`` / ``teleport``, a :class:`NeuralOption` for ``neural``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import numpy as np
+
+from optlib.annexation.segments import Condition
+from optlib.core.errors import IntegrityError, InvalidInputError
+from optlib.envs.options import Option
+
+ACTOR_PREFIX = "actor."
+"""Weights of a neural option are stored as ``actor.<state-dict key>`` (``actor.net.0.weight``)."""
+
+
+class Abstraction:
+    """A named, serialisable observation transform (``none`` = identity).
+
+    Wraps the env's own transforms (:mod:`optlib.envs.abstraction`) so that an option can carry one
+    by name + params and apply it to a single observation or a batch.
+    """
+
+    def __init__(self, name: str = "none", params: Mapping[str, Any] | None = None) -> None:
+        self.name = name or "none"
+        self.params = dict(params or {})
+        self._impl: Any = None
+        if self.name != "none":
+            try:
+                from optlib.envs import abstraction as _abs
+            except ImportError as exc:  # the env part that defines them is missing
+                raise InvalidInputError(
+                    f"abstraction {self.name!r} needs optlib.envs.abstraction ({exc})"
+                ) from None
+            self._impl = _abs.from_spec(self.name, self.params)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        if self._impl is None:
+            return np.asarray(obs, dtype=np.float32)
+        obs = np.asarray(obs, dtype=np.float32)
+        fn = _apply_fn(self._impl)
+        if obs.ndim == 1:
+            return np.asarray(fn(obs), dtype=np.float32)
+        return np.stack([np.asarray(fn(o), dtype=np.float32) for o in obs])
+
+    def out_dim(self, obs_dim: int) -> int:
+        return int(self(np.zeros(obs_dim, dtype=np.float32)).shape[-1])
+
+    def feature_names(self, names: list[str]) -> list[str]:
+        """Names of the abstracted features, given the raw ones (when the transform says)."""
+        fn = getattr(self._impl, "feature_names", None)
+        if self._impl is None:
+            return list(names)
+        if callable(fn):
+            try:
+                return list(fn(names))
+            except TypeError:
+                return list(fn())
+        return [f"abs[{i}]" for i in range(self.out_dim(len(names)))]
+
+    def to_spec(self) -> tuple[str, dict[str, Any]]:
+        return self.name, dict(self.params)
+
+
+def _apply_fn(impl: Any) -> Callable[[np.ndarray], np.ndarray]:
+    for attr in ("apply", "transform", "__call__"):
+        fn = getattr(impl, attr, None)
+        if callable(fn):
+            return fn
+    raise InvalidInputError(f"abstraction {impl!r} has no apply()")
+
+
+def _linear_layers(weights: Mapping[str, np.ndarray]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The Linear layers of an MLP state dict, in order (``net.0``, ``net.2``, ``net.4``)."""
+    stems = sorted(
+        {k[: -len(".weight")] for k in weights if k.endswith(".weight")},
+        key=lambda s: [int(p) if p.isdigit() else p for p in s.split(".")],
+    )
+    layers = []
+    for s in stems:
+        w = np.asarray(weights[f"{s}.weight"], dtype=np.float32)
+        b = np.asarray(weights.get(f"{s}.bias", np.zeros(w.shape[0])), dtype=np.float32)
+        if w.ndim != 2 or b.shape != (w.shape[0],):
+            raise IntegrityError(f"actor layer {s!r}: weight {w.shape} / bias {b.shape} mismatch")
+        layers.append((w, b))
+    if not layers:
+        raise IntegrityError("actor weights hold no linear layer")
+    for (w1, _), (w2, _) in zip(layers, layers[1:], strict=False):
+        if w2.shape[1] != w1.shape[0]:
+            raise IntegrityError(f"actor layers do not chain: {w1.shape} then {w2.shape}")
+    return layers
+
+
+class NeuralOption(Option):
+    """A learned option: an MLP policy over the abstracted observation, learned conditions.
+
+    ``greedy`` picks the most likely action; otherwise actions are sampled from the policy with
+    the option's own generator (seeded, so the same seed gives the same behaviour).
+    """
+
+    kind = "neural"
+    teleportable = False
+    """The SMDP layer runs this option primitive by primitive even in teleport mode."""
+
+    def __init__(
+        self,
+        name: str,
+        actor: Mapping[str, np.ndarray],
+        *,
+        initiation: Condition,
+        termination: Condition,
+        abstraction: Abstraction | None = None,
+        max_steps: int = 50,
+        greedy: bool = False,
+        seed: int = 0,
+    ) -> None:
+        self.name = name
+        self.actor_state = {k: np.asarray(v, dtype=np.float32) for k, v in actor.items()}
+        self.layers = _linear_layers(self.actor_state)
+        self.abstraction = abstraction or Abstraction()
+        self.initiation = initiation
+        self.termination = termination
+        self.max_steps = int(max_steps)
+        if self.max_steps <= 0:
+            raise InvalidInputError(f"option {name!r}: max_steps must be positive")
+        self.greedy = bool(greedy)
+        self.n_actions = int(self.layers[-1][0].shape[0])
+        self.in_dim = int(self.layers[0][0].shape[1])
+        self.seed(seed)
+
+    def seed(self, seed: int) -> None:
+        """Reset the option's action-sampling generator."""
+        self._rng = np.random.default_rng(seed)
+
+    def layers_state(self) -> dict[str, np.ndarray]:
+        """The actor's state dict (what the library stores under ``actor.*``)."""
+        return dict(self.actor_state)
+
+    # -- the network ------------------------------------------------------------------------
+    def observe(self, state: Any) -> np.ndarray:
+        """The abstracted observation of ``state`` (what the network and conditions read)."""
+        x = self.abstraction(np.asarray(state.obs, dtype=np.float32))
+        if x.shape[-1] != self.in_dim:
+            raise InvalidInputError(
+                f"option {self.name!r} expects {self.in_dim} observation values, got {x.shape[-1]}"
+            )
+        return x
+
+    def logits(self, x: np.ndarray) -> np.ndarray:
+        """Policy logits for one abstracted observation or a batch."""
+        h = np.asarray(x, dtype=np.float32)
+        for i, (w, b) in enumerate(self.layers):
+            h = h @ w.T + b
+            if i < len(self.layers) - 1:
+                h = np.tanh(h)
+        return h
+
+    def probs(self, x: np.ndarray) -> np.ndarray:
+        z = self.logits(x)
+        z = z - z.max(axis=-1, keepdims=True)
+        e = np.exp(z)
+        return e / e.sum(axis=-1, keepdims=True)
+
+    # -- the option interface ---------------------------------------------------------------
+    def can_start(self, state: Any) -> bool:
+        x = self.observe(state)
+        return self.initiation.holds(x) and not self.termination.holds(x)
+
+    def policy(self, state: Any) -> int:
+        p = self.probs(self.observe(state))
+        if self.greedy:
+            return int(np.argmax(p))
+        return int(self._rng.choice(self.n_actions, p=p))
+
+    def should_stop(self, state: Any) -> bool:
+        return self.termination.holds(self.observe(state))
+
+    def action_probs(self, state: Any, n_actions: int) -> np.ndarray:
+        p = self.probs(self.observe(state)).astype(np.float32)
+        if n_actions != self.n_actions:
+            raise InvalidInputError(
+                f"option {self.name!r} has {self.n_actions} actions, asked for {n_actions}"
+            )
+        if self.greedy:
+            q = np.zeros_like(p)
+            q[int(np.argmax(p))] = 1.0
+            return q
+        return p
+
+    # -- the library ------------------------------------------------------------------------
+    @classmethod
+    def from_record(
+        cls,
+        record: Any,
+        weights: Mapping[str, np.ndarray],
+        *,
+        greedy: bool | None = None,
+        seed: int = 0,
+    ) -> NeuralOption:
+        """Build from a library record (``name``, ``abstraction``, ``initiation``...) + weights."""
+        rec = _as_dict(record)
+        actor = {
+            k[len(ACTOR_PREFIX) :]: v for k, v in weights.items() if k.startswith(ACTOR_PREFIX)
+        }
+        if not actor:
+            raise IntegrityError(f"option {rec.get('name')!r}: weights hold no 'actor.*' tensors")
+        meta = rec.get("metadata") or {}
+        params = rec.get("abstraction_params") or {}
+        abstraction = Abstraction(rec.get("abstraction") or "none", params)
+        in_dim = _linear_layers(actor)[0][0].shape[1]
+        opt = cls(
+            str(rec["name"]),
+            actor,
+            initiation=Condition.from_spec(rec.get("initiation") or {}, obs_dim=in_dim),
+            termination=Condition.from_spec(rec.get("termination") or {}, obs_dim=in_dim),
+            abstraction=abstraction,
+            max_steps=int(meta.get("max_steps", 50)),
+            greedy=bool(meta.get("greedy", False)) if greedy is None else greedy,
+            seed=seed,
+        )
+        opt.version = rec.get("version")  # type: ignore[attr-defined]
+        return opt
+
+
+def _as_dict(record: Any) -> dict[str, Any]:
+    if isinstance(record, Mapping):
+        return dict(record)
+    if hasattr(record, "to_dict"):
+        return dict(record.to_dict())
+    if hasattr(record, "__dataclass_fields__"):
+        import dataclasses
+
+        return dataclasses.asdict(record)
+    return dict(vars(record))
+
+
+def load_option(lib: Any, ref: str, *, greedy: bool | None = None, seed: int = 0) -> Option:
+    """A runnable :class:`Option` for library option ``ref`` (``name``, ``name@3``, ``name@alias``).
+
+    Kinds ``scripted`` and ``teleport`` are the env's pre-encoded options (built by
+    ``family(env).make_option``); kind ``neural`` is a :class:`NeuralOption` from the stored
+    weights, abstraction and conditions.
+    """
+    from optlib.envs.catalog import family
+
+    rec = _as_dict(lib.get(ref))
+    kind = rec.get("kind")
+    if kind == "neural":
+        return NeuralOption.from_record(rec, lib.weights(ref), greedy=greedy, seed=seed)
+    if kind in ("scripted", "teleport"):
+        return family(rec["env"]).make_option(rec["name"])
+    raise InvalidInputError(f"option {ref!r} has unknown kind {kind!r}")

@@ -1,0 +1,403 @@
+"""Learning an option's initiation and termination from the base network's recorded segments.
+
+A *segment* is a maximal run of decisions in which the high-level policy handed control to the
+base network (adaptation records them in an evaluation pass: observation at the start and at the
+end, and the length). What the base network did in a segment is read off the observations as a
+STRIPS-style *effect*: the persistent features (CraftWorld's inventory bits, the Kitchen's object
+attributes and containment) that changed between start and end. Positional features (the view
+windows, visibility, angles) change with every move and are never effects.
+
+* The **effect** of a group of segments is the set of feature changes shared by (nearly) all of
+  them, e.g. ``inventory.plank 0 -> 1``.
+* The **termination** condition is the effect reached: its added features hold (or, for a pure
+  removal, the removed ones are gone).
+* The **initiation** condition is the effect's precondition: at the start the removed features
+  are present (what the subtask consumes) and the added ones are absent (not yet done).
+
+When one base network covered two subtasks (two missing options), its segments fall into groups
+with different effects; :func:`learn_subtasks` splits them greedily, one group per effect, and
+refuses (:class:`SplitError`) when no effect is shared by enough segments. Both conditions are
+evaluated as classifiers on held-out segments (starts vs ends) so that a spec's quality is stated,
+not assumed.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from optlib.core.errors import InvalidInputError, OptlibError
+
+
+class SplitError(OptlibError):
+    """The base network's segments do not show a consistent subtask to package."""
+
+
+# -- segments -------------------------------------------------------------------------------
+
+
+@dataclass
+class Segments:
+    """Recorded base-network segments: one row per segment."""
+
+    start_obs: np.ndarray
+    """(n, obs_dim) observation where the high-level policy handed control to the base network."""
+    end_obs: np.ndarray
+    """(n, obs_dim) observation where control went back (or the episode ended)."""
+    lengths: np.ndarray
+    """(n,) primitive steps in the segment."""
+    extra: dict[str, np.ndarray] = field(default_factory=dict)
+    """Other per-segment arrays the run recorded (episode index, success, ...)."""
+
+    def __post_init__(self) -> None:
+        self.start_obs = np.asarray(self.start_obs, dtype=np.float32)
+        self.end_obs = np.asarray(self.end_obs, dtype=np.float32)
+        self.lengths = np.asarray(self.lengths, dtype=np.int64).reshape(-1)
+        if self.start_obs.ndim != 2 or self.start_obs.shape != self.end_obs.shape:
+            raise InvalidInputError(
+                f"segments: start_obs {self.start_obs.shape} and end_obs {self.end_obs.shape} "
+                "must be matching (n, obs_dim) arrays"
+            )
+        if len(self.lengths) != len(self.start_obs):
+            raise InvalidInputError(
+                f"segments: {len(self.lengths)} lengths for {len(self.start_obs)} segments"
+            )
+
+    def __len__(self) -> int:
+        return len(self.lengths)
+
+    @property
+    def obs_dim(self) -> int:
+        return int(self.start_obs.shape[1])
+
+    @classmethod
+    def from_arrays(cls, arrays: Mapping[str, np.ndarray]) -> Segments:
+        """From a run's ``base_segments`` artifact (``start_obs``, ``end_obs``, ``lengths``...)."""
+        missing = [k for k in ("start_obs", "end_obs", "lengths") if k not in arrays]
+        if missing:
+            raise InvalidInputError(f"base_segments artifact lacks {', '.join(missing)}")
+        n = len(np.asarray(arrays["lengths"]).reshape(-1))
+        extra = {
+            k: np.asarray(v)
+            for k, v in arrays.items()
+            if k not in ("start_obs", "end_obs", "lengths")
+            and len(np.asarray(v).shape) >= 1
+            and np.asarray(v).shape[0] == n
+        }
+        return cls(arrays["start_obs"], arrays["end_obs"], arrays["lengths"], extra)
+
+    def subset(self, idx: np.ndarray) -> Segments:
+        return Segments(
+            self.start_obs[idx],
+            self.end_obs[idx],
+            self.lengths[idx],
+            {k: v[idx] for k, v in self.extra.items()},
+        )
+
+    def map_obs(self, fn) -> Segments:
+        """The same segments with ``fn`` (an observation abstraction) applied to both ends."""
+        return Segments(fn(self.start_obs), fn(self.end_obs), self.lengths, dict(self.extra))
+
+
+# -- conditions -----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Literal:
+    """``obs[dim] == value`` for one binary feature of the (abstracted) observation."""
+
+    dim: int
+    value: int
+    name: str = ""
+
+    def to_spec(self) -> dict[str, Any]:
+        return {"dim": self.dim, "value": self.value, "name": self.name}
+
+
+@dataclass
+class Condition:
+    """A conjunction of literals over the abstracted observation (empty = always true)."""
+
+    literals: list[Literal]
+    metrics: dict[str, Any] = field(default_factory=dict)
+    """Held-out evaluation of the condition as a classifier (accuracy, precision, recall)."""
+
+    def holds(self, obs: np.ndarray) -> bool:
+        obs = np.asarray(obs).reshape(-1)
+        return all(bool(obs[lit.dim] > 0.5) == bool(lit.value) for lit in self.literals)
+
+    def holds_batch(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs)
+        ok = np.ones(len(obs), dtype=bool)
+        for lit in self.literals:
+            ok &= (obs[:, lit.dim] > 0.5) == bool(lit.value)
+        return ok
+
+    def to_spec(self) -> dict[str, Any]:
+        return {
+            "type": "conjunction",
+            "literals": [lit.to_spec() for lit in self.literals],
+            "text": self.text(),
+            "metrics": self.metrics,
+        }
+
+    @classmethod
+    def from_spec(cls, spec: Mapping[str, Any], *, obs_dim: int | None = None) -> Condition:
+        if spec.get("type") != "conjunction":
+            raise InvalidInputError(
+                f"condition spec of type {spec.get('type')!r}: a neural option needs 'conjunction'"
+            )
+        lits = []
+        for raw in spec.get("literals", []):
+            dim, value = int(raw["dim"]), int(raw["value"])
+            if obs_dim is not None and not 0 <= dim < obs_dim:
+                raise InvalidInputError(f"condition literal dim {dim} outside obs_dim {obs_dim}")
+            lits.append(Literal(dim, value, str(raw.get("name", ""))))
+        return cls(lits, dict(spec.get("metrics", {})))
+
+    def text(self) -> str:
+        if not self.literals:
+            return "true"
+        return " and ".join(f"{lit.name or f'obs[{lit.dim}]'}={lit.value}" for lit in self.literals)
+
+
+# -- effect features ------------------------------------------------------------------------
+
+
+def feature_names(env: str, obs_dim: int) -> list[str]:
+    """Readable names of the observation's features (the env's documented layout if known)."""
+    from optlib.envs.catalog import family
+
+    try:
+        api = family(env)
+    except OptlibError:
+        api = None
+    fn = getattr(api, "obs_feature_names", None) if api is not None else None
+    if callable(fn):
+        try:
+            names = list(fn())
+        except Exception:  # noqa: BLE001 - a layout helper that fails only loses the names
+            names = []
+        if len(names) == obs_dim:
+            return names
+    return [f"obs[{i}]" for i in range(obs_dim)]
+
+
+def effect_mask(env: str, obs_dim: int, names: Sequence[str] | None = None) -> np.ndarray:
+    """Which features may be part of an effect: the persistent ones of the env's observation.
+
+    CraftWorld (2091 values): the last 41, the inventory. Kitchen: the object attributes that an
+    action changes (picked up, cooked, broken, sliced, open, filled) and the containment block,
+    not visibility, reach or angles. An abstracted Kitchen observation names its features, and
+    the same rule is applied by name. Unknown layouts: every feature.
+    """
+    mask = np.zeros(obs_dim, dtype=bool)
+    names = list(names) if names is not None else feature_names(env, obs_dim)
+    key = env.lower()
+    if key == "craftworld" and obs_dim == 2091:
+        mask[-41:] = True
+        return mask
+    transient = re.compile(r"(visible|interactable|pitch|angle|view|window|pose)", re.I)
+    known = [n for n in names if not n.startswith("obs[")]
+    if known:
+        for i, n in enumerate(names):
+            mask[i] = not transient.search(n)
+        return mask
+    if key == "kitchen" and obs_dim == 680:
+        attrs = np.zeros((20, 34), dtype=bool)
+        attrs[:, :8] = True  # picked up, cooked, broken, sliced, open, three fill liquids
+        attrs[:, 14:] = True  # containment
+        return attrs.reshape(-1)
+    mask[:] = True
+    return mask
+
+
+# -- subtasks -------------------------------------------------------------------------------
+
+
+@dataclass
+class Subtask:
+    """One group of segments sharing an effect, with the conditions learned from it."""
+
+    effect: list[tuple[int, int, int]]
+    """(dim, before, after) feature changes shared by the group."""
+    initiation: Condition
+    termination: Condition
+    segments: np.ndarray
+    """Indices (into the segments given) of the group's segments."""
+    max_steps: int
+    """Duration cap in primitive steps (1.5x the 95th-percentile segment length, >= 10)."""
+    names: list[str] = field(default_factory=list, repr=False)
+
+    @property
+    def support(self) -> int:
+        return len(self.segments)
+
+    def effect_text(self) -> str:
+        def nm(d: int) -> str:
+            return self.names[d] if self.names else f"obs[{d}]"
+
+        return ", ".join(f"{nm(d)} {b}->{a}" for d, b, a in self.effect)
+
+    def slug(self) -> str:
+        """A default option name from the effect: the first added feature, e.g. ``make_plank``."""
+        adds = [d for d, b, a in self.effect if a == 1 and b == 0]
+        dels = [d for d, b, a in self.effect if a == 0 and b == 1]
+        d = (adds or dels)[0]
+        raw = self.names[d] if self.names else f"f{d}"
+        word = re.split(r"[.\[\]]", raw.strip("]"))[-1] or raw
+        word = re.sub(r"[^a-z0-9]+", "_", word.lower()).strip("_") or f"f{d}"
+        return ("make_" if adds else "clear_") + word
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "effect": self.effect_text(),
+            "support": self.support,
+            "initiation": self.initiation.text(),
+            "termination": self.termination.text(),
+            "max_steps": self.max_steps,
+            "initiation_metrics": self.initiation.metrics,
+            "termination_metrics": self.termination.metrics,
+        }
+
+
+@dataclass
+class SubtaskSplit:
+    """What :func:`learn_subtasks` found: one subtask per effect, and the rest."""
+
+    subtasks: list[Subtask]
+    unexplained: np.ndarray
+    """Indices of segments with no shared effect (the base network gave control back early)."""
+    n_segments: int
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "n_segments": self.n_segments,
+            "n_unexplained": len(self.unexplained),
+            "subtasks": [s.summary() for s in self.subtasks],
+        }
+
+
+def _binary(x: np.ndarray) -> np.ndarray:
+    return (np.asarray(x) > 0.5).astype(np.int8)
+
+
+def _classifier_metrics(cond: Condition, pos: np.ndarray, neg: np.ndarray) -> dict[str, Any]:
+    tp = int(cond.holds_batch(pos).sum()) if len(pos) else 0
+    fp = int(cond.holds_batch(neg).sum()) if len(neg) else 0
+    tn = len(neg) - fp
+    n = len(pos) + len(neg)
+    return {
+        "n_pos": len(pos),
+        "n_neg": len(neg),
+        "accuracy": (tp + tn) / n if n else math.nan,
+        "precision": tp / (tp + fp) if tp + fp else math.nan,
+        "recall": tp / len(pos) if len(pos) else math.nan,
+    }
+
+
+def learn_subtasks(
+    segments: Segments,
+    *,
+    mask: np.ndarray | None = None,
+    names: Sequence[str] | None = None,
+    min_freq: float = 0.9,
+    min_support: int = 5,
+    min_share: float = 0.1,
+    holdout: float = 0.3,
+    seed: int = 0,
+) -> SubtaskSplit:
+    """Group ``segments`` by the effect each achieved and learn both conditions per group.
+
+    Greedy cover: take the feature change seen in most of the remaining segments; its group is
+    the segments showing it; the group's effect is every change shared by ``min_freq`` of the
+    group; the segments showing the whole effect leave the pool. Repeat while a change is shared
+    by ``max(min_support, min_share * n)`` segments. Conditions are fitted on a ``1 - holdout``
+    share of each group and evaluated on the rest (starts vs ends, and other groups' starts).
+
+    Raises :class:`SplitError` when no group is large enough.
+    """
+    n, d = len(segments), segments.obs_dim
+    if n == 0:
+        raise SplitError("the run recorded no base-network segments (was the base ever picked?)")
+    mask = np.ones(d, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+    if mask.shape != (d,):
+        raise InvalidInputError(f"effect mask of shape {mask.shape} for obs_dim {d}")
+    names = list(names) if names is not None else []
+    start, end = _binary(segments.start_obs), _binary(segments.end_obs)
+    diff = (end - start) * mask[None, :].astype(np.int8)  # -1 removed, +1 added, 0 same
+    need = max(int(min_support), int(math.ceil(min_share * n)))
+    rng = np.random.default_rng(seed)
+
+    pool = np.ones(n, dtype=bool)
+    groups: list[tuple[np.ndarray, list[tuple[int, int, int]]]] = []
+    while pool.any():
+        sub = diff[pool]
+        counts = np.concatenate([(sub > 0).sum(0), (sub < 0).sum(0)])
+        best = int(np.argmax(counts))
+        if counts[best] < need:
+            break
+        dim, sign = best % d, (1 if best < d else -1)
+        members = np.flatnonzero(pool & (diff[:, dim] == sign))
+        md = diff[members]
+        freq_add, freq_del = (md > 0).mean(0), (md < 0).mean(0)
+        effect = [(int(j), 0, 1) for j in np.flatnonzero(freq_add >= min_freq)]
+        effect += [(int(j), 1, 0) for j in np.flatnonzero(freq_del >= min_freq)]
+        effect.sort()
+        full = members[np.all([diff[members, j] == (a - b) for j, b, a in effect], axis=0)]
+        if len(full) < need:  # the shared change is not one consistent effect
+            pool[members] = False
+            continue
+        groups.append((full, effect))
+        pool[full] = False
+
+    if not groups:
+        top = float(np.abs(diff).sum(0).max()) / n if n else 0.0
+        raise SplitError(
+            f"no consistent subtask in {n} base-network segments: no persistent feature change "
+            f"is shared by {need} of them (most common change in {top:.0%}); train longer or "
+            "check that the base network was used"
+        )
+
+    subtasks = []
+    for gi, (idx, effect) in enumerate(groups):
+        perm = rng.permutation(idx)
+        n_fit = max(1, int(round(len(perm) * (1 - holdout)))) if len(perm) > 1 else 1
+        fit, test = perm[:n_fit], perm[n_fit:]
+        adds = [(j, b, a) for j, b, a in effect if a == 1]
+        dels = [(j, b, a) for j, b, a in effect if a == 0]
+
+        def nm(j: int) -> str:
+            return names[j] if names else ""
+
+        # Precondition: consumed features present, added ones absent (kept only where the
+        # fitting segments agree, so that a feature sometimes already set does not block).
+        pre = []
+        for j, b, _a in effect:
+            if np.mean(start[fit, j] == b) >= min_freq:
+                pre.append(Literal(j, b, nm(j)))
+        # Termination: the additions reached (a pure removal: the removals).
+        term = [Literal(j, a, nm(j)) for j, _b, a in (adds or dels)]
+        init_c, term_c = Condition(pre), Condition(term)
+        others = np.concatenate(
+            [g for k, (g, _e) in enumerate(groups) if k != gi] or [np.zeros(0, dtype=int)]
+        ).astype(int)
+        eval_idx = test if len(test) else fit
+        init_c.metrics = _classifier_metrics(
+            init_c, start[eval_idx], np.concatenate([end[eval_idx], start[others]])
+        )
+        term_c.metrics = _classifier_metrics(term_c, end[eval_idx], start[eval_idx])
+        init_c.metrics["evaluated_on"] = "held-out" if len(test) else "training"
+        term_c.metrics["evaluated_on"] = init_c.metrics["evaluated_on"]
+        lens = segments.lengths[idx]
+        cap = int(max(10, math.ceil(1.5 * float(np.percentile(lens, 95)))))
+        subtasks.append(Subtask(effect, init_c, term_c, idx, cap, names))
+
+    explained = np.concatenate([g for g, _e in groups])
+    unexplained = np.setdiff1d(np.arange(n), explained)
+    return SubtaskSplit(subtasks, unexplained, n)

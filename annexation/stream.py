@@ -1,0 +1,691 @@
+"""Task streams: the library grows as tasks come, and later tasks reuse what earlier ones learnt.
+
+A stream file (TOML) lists tasks of one env family. For each task, in order, and for each seed:
+
+1. **retrieve** the task's options from the seed's library (``retrieval = "planner"``: the
+   recipe's options that the library holds, the oracle retrieval; ``"index"``: the env's
+   retrieval index, top-p) plus the options annexed earlier in the stream (the thesis's first
+   heuristic: a base policy learnt on task 1 is offered to task 2 as a new option);
+2. **train** the augmented agent (those options + the base network) and store the run;
+3. **baseline**: when annexed options were offered, train the same task with the same budget
+   and seed without them (the base network has to learn the missing part again) - the
+   forward-transfer comparison;
+4. **annex** the run's base network (:func:`optlib.annexation.annex.annex`); a refusal
+   (duplicate, no consistent subtask, unreliable option) is recorded, and the stream goes on.
+
+At the end every trained agent is evaluated again with the final library's options
+(**retention**). Each seed has its own library (``--db`` is seed 0's, the others go to
+``OUT/seed-<s>.db``), seeded with the env's pre-encoded options minus the stream's ``remove``
+list (the options retrieval "misses" all along).
+
+Stream file::
+
+    name = "craftworld-stream"
+    env = "craftworld"
+    remove = ["use_workshop0"]          # never in the stream's libraries
+    [defaults]                          # any task key; these are the built-in defaults
+    steps = 40000
+    [[task]]
+    task = "plank"
+    [[task]]
+    task = "hammer"
+
+Task keys: ``task`` (required), ``steps``, ``options`` (explicit list instead of retrieval),
+``retrieval`` (planner | index), ``top_p``, ``annex`` (bool), ``abstraction`` (none |
+held-object), ``baseline`` (bool), ``relocate_after_option`` (bool), ``mode`` (teleport |
+primitive), ``eval_episodes``, ``window``, ``log_every``, ``name`` (the annexed option's name).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+import tomllib
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from optlib.annexation.annex import ABSTRACTIONS, AnnexError, AnnexSettings, annex
+from optlib.annexation.neural_option import load_option
+from optlib.core.errors import InvalidInputError, NotFoundError
+from optlib.core.progress import progress
+
+TASK_KEYS = {
+    "task": str,
+    "steps": int,
+    "options": list,
+    "retrieval": str,
+    "top_p": float,
+    "annex": bool,
+    "abstraction": str,
+    "baseline": bool,
+    "relocate_after_option": bool,
+    "mode": str,
+    "eval_episodes": int,
+    "window": int,
+    "log_every": int,
+    "name": str,
+    "num_envs": int,
+}
+
+
+@dataclass
+class TaskSpec:
+    """One task of a stream (see the module docstring for the keys)."""
+
+    task: str
+    steps: int = 40_000
+    options: list[str] | None = None
+    retrieval: str = "planner"
+    top_p: float = 0.9
+    annex: bool = True
+    abstraction: str = "none"
+    baseline: bool = True
+    relocate_after_option: bool = True
+    mode: str = "teleport"
+    eval_episodes: int = 100
+    window: int = 2_000
+    log_every: int = 1_000
+    name: str | None = None
+    num_envs: int = 10
+
+
+@dataclass
+class StreamSpec:
+    """A parsed, validated stream file."""
+
+    name: str
+    env: str
+    tasks: list[TaskSpec]
+    remove: list[str] = field(default_factory=list)
+    path: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def load_stream(path: str | Path) -> StreamSpec:
+    """Read and validate a stream file; :class:`InvalidInputError` names the bad entry."""
+    from optlib.envs.catalog import family
+
+    p = Path(path)
+    if not p.is_file():
+        raise NotFoundError(f"stream file {p} does not exist")
+    try:
+        raw = tomllib.loads(p.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InvalidInputError(f"stream file {p} is not valid TOML: {exc}") from None
+    unknown = sorted(set(raw) - {"name", "env", "remove", "defaults", "task", "description"})
+    if unknown:
+        raise InvalidInputError(f"stream file {p}: unknown key(s) {', '.join(unknown)}")
+    env = raw.get("env")
+    if not isinstance(env, str):
+        raise InvalidInputError(f"stream file {p}: 'env' (craftworld or kitchen) is required")
+    api = family(env)
+    defaults = raw.get("defaults", {})
+    tasks_raw = raw.get("task", [])
+    if not isinstance(tasks_raw, list) or not tasks_raw:
+        raise InvalidInputError(f"stream file {p}: needs at least one [[task]]")
+    known_tasks = set(api.task_names())
+    known_options = set(api.option_names())
+    remove = list(raw.get("remove", []))
+    for o in remove:
+        if o not in known_options:
+            raise InvalidInputError(f"stream file {p}: remove lists unknown {env} option {o!r}")
+    tasks = []
+    for i, t in enumerate(tasks_raw):
+        merged = {**defaults, **t}
+        where = f"stream file {p}, task {i + 1}"
+        for k, v in merged.items():
+            if k not in TASK_KEYS:
+                raise InvalidInputError(f"{where}: unknown key {k!r}")
+            typ = TASK_KEYS[k]
+            if typ is float and isinstance(v, int):
+                v = float(v)
+            if not isinstance(v, typ) or (typ is int and isinstance(v, bool)):
+                raise InvalidInputError(f"{where}: {k} must be {typ.__name__}, got {v!r}")
+            merged[k] = v
+        if "task" not in merged:
+            raise InvalidInputError(f"{where}: 'task' is required")
+        spec = TaskSpec(**merged)
+        if spec.task not in known_tasks:
+            raise InvalidInputError(f"{where}: unknown {env} task {spec.task!r}")
+        if spec.retrieval not in ("planner", "index"):
+            raise InvalidInputError(f"{where}: retrieval must be planner or index")
+        if spec.abstraction not in ABSTRACTIONS:
+            raise InvalidInputError(
+                f"{where}: abstraction must be one of {', '.join(ABSTRACTIONS)}"
+            )
+        if spec.steps <= 0 or spec.window <= 0 or spec.log_every <= 0:
+            raise InvalidInputError(f"{where}: steps, window and log_every must be positive")
+        for o in spec.options or []:
+            if o in remove:
+                raise InvalidInputError(f"{where}: option {o!r} is in the stream's remove list")
+        tasks.append(spec)
+    return StreamSpec(str(raw.get("name", p.stem)), env, tasks, remove, str(p))
+
+
+# -- libraries --------------------------------------------------------------------------------
+
+
+def prepare_library(lib: Any, env: str, remove: Sequence[str]) -> int:
+    """Add the env's pre-encoded options (minus ``remove``) that ``lib`` lacks; return how many.
+
+    Refuses a library that already holds a removed option: the stream would not be missing it.
+    """
+    from optlib.envs.catalog import family
+
+    api = family(env)
+    held = {r.name for r in lib.find(env=env)}
+    clash = sorted(held & set(remove))
+    if clash:
+        raise InvalidInputError(
+            f"library {lib.path} already holds {', '.join(clash)}, which the stream removes; "
+            "use a fresh --db"
+        )
+    added = 0
+    with lib.transaction():
+        for spec in api.option_specs():
+            spec = dict(spec)
+            name = spec.pop("name")
+            if name in held or name in remove:
+                continue
+            fields = {k: v for k, v in spec.items() if k in _ADD_KEYS}
+            for k in (
+                "abstraction_params",
+                "action_space",
+                "initiation",
+                "termination",
+                "metadata",
+            ):
+                if isinstance(fields.get(k), str):  # some catalogues give these as JSON text
+                    fields[k] = json.loads(fields[k])
+            lib.add(name, env=env, **fields)
+            added += 1
+    return added
+
+
+_ADD_KEYS = (
+    "kind",
+    "description",
+    "abstraction",
+    "abstraction_params",
+    "action_space",
+    "initiation",
+    "termination",
+    "tags",
+    "metadata",
+)
+
+
+def _recipe_options(env: str, task: str, seed: int) -> list[str]:
+    """The options of the task's shortest recipe (the planner's) on the seed's first world."""
+    from optlib.envs.catalog import family
+
+    api = family(env)
+    e = api.make_env(task)
+    e.reset(seed=seed * 1000)
+    plans = api.plan(task, e.unwrapped.state)
+    return list(dict.fromkeys(plans[0])) if plans else []
+
+
+def retrieve_options(lib: Any, env: str, spec: TaskSpec, seed: int) -> tuple[list[str], dict]:
+    """The option names task ``spec`` gets from ``lib`` before the stream's annexed ones."""
+    held = {r.name for r in lib.find(env=env)}
+    if spec.options is not None:
+        missing = [o for o in spec.options if o not in held]
+        if missing:
+            raise NotFoundError(f"task {spec.task}: options not in the library: {missing}")
+        return list(spec.options), {"mode": "explicit"}
+    if spec.retrieval == "planner":
+        recipe = _recipe_options(env, spec.task, seed)
+        return [o for o in recipe if o in held], {"mode": "planner", "recipe": recipe}
+    from optlib.retrieval import api as rapi  # the index (retrieval's part)
+
+    res = rapi.retrieve(lib, env, spec.task, seed=seed, top_p=spec.top_p)
+    rows = res["options"] if isinstance(res, dict) else res
+    names = [r["name"] for r in rows]
+    probs = {r["name"]: float(r.get("probability", r.get("affinity", math.nan))) for r in rows}
+    return names, {"mode": "index", "top_p": spec.top_p, "probabilities": probs}
+
+
+# -- one task ---------------------------------------------------------------------------------
+
+
+def success_curve(curve: Sequence[dict[str, float]]) -> list[tuple[int, float]]:
+    return [
+        (int(r["step"]), float(r.get("success_rate", math.nan)))
+        for r in curve
+        if np.isfinite(r.get("success_rate", math.nan))
+    ]
+
+
+def steps_to_success(curve: Sequence[dict[str, float]], level: float = 0.9) -> int | None:
+    """The first logged step whose windowed success rate reached ``level`` (None: never)."""
+    for step, s in success_curve(curve):
+        if s >= level:
+            return step
+    return None
+
+
+def _config(env: str, spec: TaskSpec, options: list[str], seed: int):
+    from optlib.adaptation.config import for_env
+
+    return for_env(
+        env,
+        task=spec.task,
+        options=options,
+        base=True,
+        seed=seed,
+        total_steps=spec.steps,
+        mode=spec.mode,
+        relocate_after_option=spec.relocate_after_option,
+        eval_episodes=spec.eval_episodes,
+        window=spec.window,
+        log_every=spec.log_every,
+        checkpoint_every=0,
+        num_envs=spec.num_envs,
+    )
+
+
+def _train(lib: Any, env: str, spec: TaskSpec, names: list[str], seed: int):
+    from optlib.annexation.training import train_with_options
+
+    opts = {n: load_option(lib, n, seed=seed) for n in names}
+    cfg = _config(env, spec, names, seed)
+    trainer, result = train_with_options(cfg, opts)
+    return trainer, result
+
+
+def _store_run(lib: Any, env: str, task: str, result: Any, seed: int, kind: str = "train") -> int:
+    return lib.add_run(
+        kind=kind,
+        env=env,
+        task=task,
+        config=result.config,
+        metrics={**result.metrics, "curve": result.curve},
+        seed=seed,
+        artifacts=result.artifacts,
+    )
+
+
+def _used(choice_counts: dict[str, int], threshold: float = 0.01) -> list[str]:
+    total = sum(choice_counts.values()) or 1
+    return [k for k, v in choice_counts.items() if v / total >= threshold]
+
+
+def run_seed(
+    spec: StreamSpec, seed: int, lib_path: Path, out: Path, *, quiet: bool = True
+) -> dict[str, Any]:
+    """One seed of the stream on the library at ``lib_path``; returns its per-task rows."""
+    from optlib.library.store import OptionLibrary
+
+    rows: list[dict[str, Any]] = []
+    annexed: list[str] = []
+    trainers = []
+    with OptionLibrary.open(lib_path) as lib:
+        prepare_library(lib, spec.env, spec.remove)
+        baseline_cache: dict[tuple, Any] = {}
+        for k, t in enumerate(spec.tasks):
+            t0 = time.perf_counter()
+            retrieved, rinfo = retrieve_options(lib, spec.env, t, seed)
+            offered = [a for a in annexed if a not in retrieved]
+            names = retrieved + offered
+            trainer, result = _train(lib, spec.env, t, names, seed)
+            run_id = _store_run(lib, spec.env, t.task, result, seed)
+            trainers.append((t, trainer, names))
+            m = result.metrics
+            row: dict[str, Any] = {
+                "seed": seed,
+                "index": k,
+                "task": t.task,
+                "run": run_id,
+                "options": names,
+                "retrieval": rinfo,
+                "annexed_offered": [a for a in annexed if a in names],
+                "annexed_retrieved": [a for a in annexed if a in retrieved],
+                "steps": int(m["steps"]),
+                "final_success": m.get("final_success_rate"),
+                "eval_success": m.get("eval_success_rate"),
+                "eval_base_frac": m.get("eval_base_frac"),
+                "steps_to_0.9": steps_to_success(result.curve),
+                "curve": success_curve(result.curve),
+                "options_used": _used(m.get("choice_counts", {})),
+                "choice_counts": m.get("choice_counts", {}),
+            }
+            # Forward transfer: the same task without the stream's annexed options.
+            if t.baseline and row["annexed_offered"]:
+                base_names = [n for n in names if n not in annexed]
+                key = (t.task, tuple(base_names), seed, t.steps)
+                if key not in baseline_cache:
+                    _, bres = _train(lib, spec.env, t, base_names, seed)
+                    bid = _store_run(lib, spec.env, t.task, bres, seed, kind="baseline")
+                    baseline_cache[key] = (bid, bres)
+                bid, bres = baseline_cache[key]
+                row["baseline"] = {
+                    "run": bid,
+                    "options": base_names,
+                    "final_success": bres.metrics.get("final_success_rate"),
+                    "eval_success": bres.metrics.get("eval_success_rate"),
+                    "steps_to_0.9": steps_to_success(bres.curve),
+                    "curve": success_curve(bres.curve),
+                }
+                row["transfer_ratio"] = _ratio(
+                    row["steps_to_0.9"], row["baseline"]["steps_to_0.9"], t.steps
+                )
+            # Annex the base network (if it did anything) for the tasks after this one.
+            if t.annex and m.get("eval_base_frac", 0) and m.get("eval_segments", 0):
+                try:
+                    rep = annex(
+                        lib,
+                        run_id,
+                        name=t.name,
+                        abstraction=t.abstraction,
+                        settings=AnnexSettings(seed=seed),
+                    )
+                    row["annex"] = {
+                        "status": "annexed",
+                        "options": [_annex_row(o) for o in rep["options"]],
+                    }
+                    annexed += [o["name"] for o in rep["options"] if o["name"] not in annexed]
+                except AnnexError as exc:
+                    row["annex"] = {"status": "refused", "reason": str(exc)}
+            else:
+                row["annex"] = {"status": "skipped", "reason": "the base network was not used"}
+            row["library_size"] = len(lib.find(env=spec.env))
+            row["seconds"] = time.perf_counter() - t0
+            rows.append(row)
+            if not quiet:
+                _echo_row(row)
+        # Retention: every agent again, with the final library's options.
+        for (t, trainer, names), row in zip(trainers, rows, strict=True):
+            trainer.options = [load_option(lib, n, seed=seed) for n in names]
+            ev, _ = trainer.evaluate(t.eval_episodes)
+            own = row["eval_success"]
+            row["final_library_success"] = ev["eval_success_rate"]
+            row["retention"] = (
+                ev["eval_success_rate"] / own if own and np.isfinite(own) and own > 0 else None
+            )
+    return {"seed": seed, "library": str(lib_path), "tasks": rows}
+
+
+def _ratio(a: int | None, b: int | None, budget: int) -> float | None:
+    """steps-to-0.9 with the grown library / without it (never-reached counts as the budget)."""
+    if a is None and b is None:
+        return None
+    return (a if a is not None else budget) / (b if b is not None else budget)
+
+
+def _annex_row(o: dict[str, Any]) -> dict[str, Any]:
+    keep = (
+        "ref",
+        "name",
+        "effect",
+        "initiation",
+        "termination",
+        "max_steps",
+        "success_training_starts",
+        "success_random_starts",
+        "duplicate_of",
+        "key",
+    )
+    return {k: o.get(k) for k in keep}
+
+
+def _echo_row(row: dict[str, Any]) -> None:
+    import click
+
+    b = row.get("baseline")
+    extra = f" baseline steps-to-0.9 {b['steps_to_0.9']}" if b else ""
+    click.echo(
+        f"seed {row['seed']} task {row['task']}: success {row['eval_success']:.2f}, "
+        f"steps-to-0.9 {row['steps_to_0.9']}{extra}, annex {row['annex']['status']}, "
+        f"library {row['library_size']}",
+        err=True,
+    )
+
+
+# -- the stream -------------------------------------------------------------------------------
+
+
+def run_stream(
+    path: str | Path,
+    *,
+    db: str | Path | None = None,
+    seeds: int = 1,
+    out: str | Path | None = None,
+    quiet: bool = True,
+) -> dict[str, Any]:
+    """Run the stream file at ``path`` for ``seeds`` seeds; write ``OUT/stream.json`` + report.
+
+    Seed 0 grows the library at ``db`` (created if missing; default ``OUT/seed-0.db``), seed
+    ``s > 0`` a fresh ``OUT/seed-<s>.db``. Returns the stream's results with the summary that
+    :func:`summarise` computes (also printed as a table by ``optlib stream``).
+    """
+    spec = load_stream(path)
+    if int(seeds) < 1:
+        raise InvalidInputError(f"--seeds must be at least 1, got {seeds}")
+    out_dir = Path(out) if out is not None else Path("runs") / "stream" / spec.name
+    out_dir.mkdir(parents=True, exist_ok=True)
+    results = []
+    t0 = time.perf_counter()
+    for s in progress(range(int(seeds)), desc=f"stream {spec.name}"):
+        if s == 0 and db is not None:
+            lib_path = Path(db)
+        else:
+            lib_path = out_dir / f"seed-{s}.db"
+            if lib_path.exists():  # a rerun starts from a fresh library
+                lib_path.unlink()
+                for suffix in ("-wal", "-shm"):
+                    Path(str(lib_path) + suffix).unlink(missing_ok=True)
+        results.append(run_seed(spec, s, lib_path, out_dir, quiet=quiet))
+    doc = {
+        "stream": spec.to_dict(),
+        "seeds": int(seeds),
+        "seconds": time.perf_counter() - t0,
+        "results": results,
+    }
+    doc["summary"] = summarise(doc)
+    (out_dir / "stream.json").write_text(json.dumps(_clean(doc), indent=1))
+    doc["report"] = write_report(out_dir)
+    return doc
+
+
+def _clean(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def _mean(xs: Sequence[float | None]) -> float | None:
+    v = [float(x) for x in xs if x is not None and np.isfinite(x)]
+    return float(np.mean(v)) if v else None
+
+
+def summarise(doc: dict[str, Any]) -> list[dict[str, Any]]:
+    """One row per task of the stream, averaged over seeds (the table ``optlib stream`` prints)."""
+    results = doc["results"]
+    n_tasks = len(doc["stream"]["tasks"])
+    table = []
+    for k in range(n_tasks):
+        rows = [r["tasks"][k] for r in results]
+        budget = doc["stream"]["tasks"][k]["steps"]
+        with_b = [r for r in rows if r.get("baseline")]
+
+        def s90(r: dict, budget: int = budget) -> int:
+            return r["steps_to_0.9"] if r["steps_to_0.9"] is not None else budget
+
+        table.append(
+            {
+                "task": rows[0]["task"],
+                "seeds": len(rows),
+                "success": _mean([r["eval_success"] for r in rows]),
+                "steps_to_0.9": _mean([s90(r) for r in rows]),
+                "reached_0.9": sum(r["steps_to_0.9"] is not None for r in rows),
+                "baseline_steps_to_0.9": _mean([s90(r["baseline"]) for r in with_b])
+                if with_b
+                else None,
+                "baseline_reached_0.9": sum(
+                    r["baseline"]["steps_to_0.9"] is not None for r in with_b
+                )
+                if with_b
+                else None,
+                "transfer_ratio": _mean([r.get("transfer_ratio") for r in with_b])
+                if with_b
+                else None,
+                "retention": _mean([r.get("retention") for r in rows]),
+                "library_size": _mean([r["library_size"] for r in rows]),
+                "annexed": sum(r["annex"]["status"] == "annexed" for r in rows),
+                "annexed_used": sum(
+                    any(a in r["options_used"] for a in r["annexed_offered"]) for r in rows
+                ),
+                "options_used": sorted({o for r in rows for o in r["options_used"]}),
+            }
+        )
+    return table
+
+
+TABLE_COLUMNS = (
+    "task",
+    "seeds",
+    "success",
+    "steps_to_0.9",
+    "baseline_steps_to_0.9",
+    "transfer_ratio",
+    "retention",
+    "library_size",
+    "annexed",
+    "annexed_used",
+    "options_used",
+)
+
+
+def write_report(out: str | Path) -> dict[str, Any]:
+    """Write ``report.md`` (the table) and PNG plots from ``OUT/stream.json``; return paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from optlib.cli._common import format_table
+
+    out = Path(out)
+    f = out / "stream.json"
+    if not f.is_file():
+        raise NotFoundError(f"no stream results at {f} (run `optlib stream FILE --out {out}`)")
+    try:
+        doc = json.loads(f.read_text())
+    except json.JSONDecodeError as exc:
+        raise InvalidInputError(f"{f} is not valid JSON: {exc}") from None
+    table = summarise(doc)
+    name = doc["stream"]["name"]
+    tasks = [r["task"] for r in table]
+    x = np.arange(len(tasks))
+    files = {}
+
+    # 1. Forward transfer: steps to 0.9 success, grown library vs without the annexed options.
+    fig, ax = plt.subplots(figsize=(1.8 + 1.4 * len(tasks), 3.6))
+    grown = [_seed_vals(doc, k, "steps_to_0.9") for k in range(len(tasks))]
+    base = [_seed_vals(doc, k, "steps_to_0.9", baseline=True) for k in range(len(tasks))]
+    ax.bar(
+        x - 0.2,
+        [np.mean(g) if g else 0 for g in grown],
+        0.4,
+        yerr=[np.std(g) if g else 0 for g in grown],
+        label="grown library",
+    )
+    ax.bar(
+        x + 0.2,
+        [np.mean(b) if b else 0 for b in base],
+        0.4,
+        yerr=[np.std(b) if b else 0 for b in base],
+        label="without annexed options",
+    )
+    ax.set_xticks(x, tasks)
+    ax.set_ylabel("training steps to 0.9 success")
+    ax.set_title(f"{name}: forward transfer")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    files["transfer"] = str(out / "transfer.png")
+    fig.savefig(files["transfer"], dpi=110)
+    plt.close(fig)
+
+    # 2. Success curves per task (mean over seeds; dashed: without annexed options).
+    fig, axes = plt.subplots(1, len(tasks), figsize=(3.2 * len(tasks), 3.0), squeeze=False)
+    for k, ax in enumerate(axes[0]):
+        for key, style, label in (("curve", "-", "grown"), ("baseline", "--", "without annexed")):
+            curves = []
+            for res in doc["results"]:
+                r = res["tasks"][k]
+                c = r["curve"] if key == "curve" else (r.get("baseline") or {}).get("curve")
+                if c:
+                    curves.append(np.array(c, dtype=float))
+            if curves:
+                n = min(len(c) for c in curves)
+                steps = curves[0][:n, 0]
+                ys = np.stack([c[:n, 1] for c in curves])
+                ax.plot(steps, ys.mean(0), style, label=label)
+                ax.fill_between(steps, ys.min(0), ys.max(0), alpha=0.15)
+        ax.axhline(0.9, color="grey", lw=0.6)
+        ax.set_title(tasks[k], fontsize=9)
+        ax.set_xlabel("steps")
+        ax.set_ylim(-0.02, 1.02)
+        if k == 0:
+            ax.set_ylabel("success rate")
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    files["curves"] = str(out / "curves.png")
+    fig.savefig(files["curves"], dpi=110)
+    plt.close(fig)
+
+    # 3. Library size and retention along the stream.
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(7.5, 3.0))
+    a1.plot(x, [r["library_size"] or 0 for r in table], "o-")
+    a1.set_xticks(x, tasks)
+    a1.set_ylabel("options in library")
+    a1.set_title("library size after each task", fontsize=9)
+    a2.bar(x, [r["retention"] if r["retention"] is not None else 0 for r in table])
+    a2.axhline(0.95, color="grey", lw=0.6)
+    a2.set_xticks(x, tasks)
+    a2.set_ylim(0, 1.1)
+    a2.set_title("retention with the final library", fontsize=9)
+    fig.tight_layout()
+    files["library"] = str(out / "library.png")
+    fig.savefig(files["library"], dpi=110)
+    plt.close(fig)
+
+    md = [
+        f"# Stream {name}",
+        "",
+        f"Seeds: {doc['seeds']}; stream file `{doc['stream']['path']}`.",
+        "",
+    ]
+    md += ["```", format_table(table, TABLE_COLUMNS), "```", ""]
+    md += [f"![{k}]({Path(v).name})" for k, v in files.items()]
+    files["report"] = str(out / "report.md")
+    Path(files["report"]).write_text("\n".join(md) + "\n")
+    return {"table": table, "files": files}
+
+
+def _seed_vals(doc: dict, k: int, key: str, *, baseline: bool = False) -> list[float]:
+    vals = []
+    for res in doc["results"]:
+        r = res["tasks"][k]
+        budget = doc["stream"]["tasks"][k]["steps"]
+        if baseline:
+            r = r.get("baseline")
+            if not r:
+                continue
+        v = r.get(key)
+        vals.append(float(v if v is not None else budget))
+    return vals

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import warnings
 from typing import TYPE_CHECKING
 
@@ -39,6 +40,20 @@ def _family_api(fam: str):
         return None
 
 
+def _decode_json_fields(fam: str, spec: dict) -> dict:
+    """Dict fields may come as JSON text (they are library rows); decode them."""
+    out = dict(spec)
+    for key in ("initiation", "termination", "action_space", "abstraction_params"):
+        if isinstance(out.get(key), str):
+            try:
+                out[key] = json.loads(out[key])
+            except ValueError:
+                raise InvalidInputError(
+                    f"{fam} option {spec['name']!r}: {key} is neither a dict nor JSON text"
+                ) from None
+    return out
+
+
 def register_builtin_options(lib: OptionLibrary) -> int:
     """Add the pre-encoded options (``api.option_specs()``) of every importable env family.
 
@@ -59,6 +74,7 @@ def register_builtin_options(lib: OptionLibrary) -> int:
                     raise InvalidInputError(f"{fam} option spec {spec!r} has no name")
                 if spec["name"] in have:
                     continue
+                spec = _decode_json_fields(fam, spec)
                 extra = {k: v for k, v in spec.items() if k not in (*_SPEC_FIELDS, "name", "kind")}
                 lib.add(
                     spec["name"],

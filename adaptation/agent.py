@@ -82,6 +82,7 @@ class AugmentedAgent:
             lr=config.lr,
             alpha=config.rms_alpha,
             eps=config.rms_eps,
+            foreach=True,
         )
         self.base_actor: nn.Module | None = None
         self.base_critic: nn.Module | None = None
@@ -94,6 +95,7 @@ class AugmentedAgent:
                 lr=config.lr,
                 alpha=config.rms_alpha,
                 eps=config.rms_eps,
+                foreach=True,
             )
         self.missing_last = bool(config.base_missing_last)
 
@@ -166,9 +168,9 @@ class AugmentedAgent:
         nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
         self.high_opt.step()
         return {
-            "high_pg_loss": float(pg_loss),
-            "high_v_loss": float(v_loss),
-            "high_entropy": float(entropy),
+            "high_pg_loss": pg_loss.item(),
+            "high_v_loss": v_loss.item(),
+            "high_entropy": entropy.item(),
         }
 
     def _base_next_values(
@@ -239,7 +241,7 @@ class AugmentedAgent:
             pg = -(adv_t * logp).mean()
             vl = F.mse_loss(value, ret_t)
             loss = loss + pg + cfg.base_vf_coef * vl - cfg.base_ent_coef * entropy
-            stats.update(base_pg_loss=float(pg), base_v_loss=float(vl), base_entropy=float(entropy))
+            stats.update(base_pg_loss=pg.item(), base_v_loss=vl.item(), base_entropy=entropy.item())
         if traces:
             off, off_stats = self._offpolicy_loss(traces)
             loss = loss + cfg.offpolicy_coef * off
@@ -298,7 +300,7 @@ class AugmentedAgent:
         pg = -(rho * torch.from_numpy(adv[0]) * logp).mean()
         vl = (rho * (value - torch.from_numpy(ret[0])) ** 2).mean()
         loss = pg + cfg.base_vf_coef * vl
-        return loss, {"off_pg_loss": float(pg), "off_rho": float(rho.mean()), "off_n": float(M)}
+        return loss, {"off_pg_loss": pg.item(), "off_rho": rho.mean().item(), "off_n": float(M)}
 
     # -- persistence -----------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:

@@ -48,6 +48,8 @@ class RolloutBuffer:
     """Discounted reward of the decision (an option: sum over its duration)."""
     discounts: np.ndarray = field(init=False)
     """``gamma ** duration`` of the decision."""
+    durations: np.ndarray = field(init=False)
+    """Primitive steps the decision took (1 for the base network)."""
     terminated: np.ndarray = field(init=False)
     truncated: np.ndarray = field(init=False)
     traces: list[OptionTrace] = field(init=False)
@@ -61,6 +63,7 @@ class RolloutBuffer:
         self.base_actions = np.full((T, N), -1, dtype=np.int64)
         self.rewards = np.zeros((T, N), dtype=np.float32)
         self.discounts = np.ones((T, N), dtype=np.float32)
+        self.durations = np.ones((T, N), dtype=np.int64)
         self.terminated = np.zeros((T, N), dtype=np.float32)
         self.truncated = np.zeros((T, N), dtype=np.float32)
         self.traces = []
@@ -89,6 +92,7 @@ class RolloutBuffer:
         next_obs: np.ndarray,
         terminated: np.ndarray,
         truncated: np.ndarray,
+        durations: np.ndarray | None = None,
     ) -> None:
         """Store one decision of every env (``next_obs``: final obs where an episode ended)."""
         t = self.pos
@@ -102,4 +106,6 @@ class RolloutBuffer:
         self.next_obs[t] = next_obs
         self.terminated[t] = terminated
         self.truncated[t] = truncated
+        if durations is not None:
+            self.durations[t] = durations
         self.pos += 1

@@ -57,8 +57,9 @@ def _tensorboard_writer(log_dir: Path, purge_step: int | None):
 
 
 def _success(terminated: bool, env_reward: float, info: dict[str, Any]) -> bool:
-    if "success" in info:
-        return bool(info["success"])
+    for key in ("success", "goal_reached"):
+        if key in info:
+            return bool(info[key])
     return bool(terminated and env_reward > 0)
 
 
@@ -139,6 +140,7 @@ class Trainer:
         term = np.zeros(N, dtype=np.float32)
         trunc = np.zeros(N, dtype=np.float32)
         next_obs = np.zeros_like(self.obs)
+        durations = np.ones(N, dtype=np.int64)
         for _ in range(cfg.rollout):
             choices, base_actions = agent.act(self.obs, self.rng)
             actions = agent.smdp_actions(choices, base_actions)
@@ -149,7 +151,8 @@ class Trainer:
                 term[i], trunc[i] = te, tr
                 env_r = float(info["env_reward"])
                 self.ep_return[i] += env_r
-                self.ep_len[i] += int(info["duration"])
+                durations[i] = int(info["duration"])
+                self.ep_len[i] += durations[i]
                 if cfg.offpolicy and info.get("trace_actions"):
                     self._add_trace(info, o, env_r, te)
                 if te or tr:
@@ -171,7 +174,17 @@ class Trainer:
                 else:
                     next_obs[i] = o
                 new_obs[i] = o
-            buf.add(self.obs, choices, base_actions, rewards, discounts, next_obs, term, trunc)
+            buf.add(
+                self.obs,
+                choices,
+                base_actions,
+                rewards,
+                discounts,
+                next_obs,
+                term,
+                trunc,
+                durations,
+            )
             np.add.at(self.choice_counts, choices, 1)
             self.obs = new_obs
             self.step += N
@@ -208,7 +221,10 @@ class Trainer:
                 self.collect()
                 stats = self.agent.update(self.buf)
                 bar.update(self.step - before)
-                if self.step // cfg.log_every > before // cfg.log_every or self.step >= stop:
+                if (
+                    self.step // cfg.log_every > before // cfg.log_every
+                    or self.step >= cfg.total_steps
+                ):
                     self._log(stats, writer)
                 if (
                     self.out_dir is not None

@@ -1,0 +1,94 @@
+"""``optlib experiment ...``: the thesis's experiments rerun (Table 2, Figure 13) and ablations."""
+
+from __future__ import annotations
+
+import os
+
+import click
+
+from optlib.cli._common import emit_json, emit_table, json_option
+
+
+@click.group("experiment")
+def experiment() -> None:
+    """Rerun the thesis's experiments (ours beside its figures) and our ablations."""
+
+
+def _common(f):
+    f = click.option("--workers", type=int, default=None, help="Parallel seeds (default: CPUs).")(f)
+    f = click.option("--out", "out", default=None, help="Directory for logs and PNG curves.")(f)
+    return f
+
+
+def _workers(w: int | None) -> int:
+    return w if w is not None else (os.cpu_count() or 1)
+
+
+@experiment.command("table2")
+@click.option("--seeds", type=int, default=5, show_default=True)
+@click.option("--steps", type=int, default=200_000, show_default=True)
+@_common
+@json_option
+def table2_cmd(seeds: int, steps: int, workers: int | None, out: str | None, as_json: bool) -> None:
+    """The thesis's Table 2 (CraftWorld, 8 settings): our mean episode reward over the last 10k
+    steps (mean over seeds) beside the thesis's, and the curves as a PNG."""
+    from optlib.adaptation.experiments import table2
+
+    res = table2(
+        seeds=seeds, steps=steps, workers=_workers(workers), out_dir=out or "experiments/out/table2"
+    )
+    if as_json:
+        emit_json(res)
+        return
+    emit_table(
+        res["rows"],
+        ["setting", "thesis", "ours", "std", "target", "optimum", "met", "steps_to_90pct"],
+    )
+    click.echo(f"curves: {res['curve_png']}")
+
+
+def _ablation_cmd(name: str, variants_attr: str, help_text: str) -> click.Command:
+    @click.option("--seeds", type=int, default=3, show_default=True)
+    @click.option("--steps", type=int, default=200_000, show_default=True)
+    @_common
+    @json_option
+    def cmd(seeds: int, steps: int, workers: int | None, out: str | None, as_json: bool) -> None:
+        from optlib.adaptation import experiments as ex
+
+        res = ex.ablation(
+            name,
+            ex.ADAPT_ROWS,
+            getattr(ex, variants_attr),
+            seeds=seeds,
+            steps=steps,
+            workers=_workers(workers),
+            out_dir=out or "experiments/out",
+        )
+        if as_json:
+            emit_json(res)
+            return
+        emit_table(res["rows"], ["setting", "variant", "ours", "std", "steps_to_90pct"])
+        click.echo(f"curves: {res['curve_png']}")
+
+    cmd.__doc__ = help_text
+    return click.command(name)(cmd)
+
+
+experiment.add_command(
+    _ablation_cmd(
+        "base-reward",
+        "BASE_REWARD_VARIANTS",
+        "Base reward rules on the adaptation rows: potential-based shaping vs the thesis's cases.",
+    )
+)
+experiment.add_command(
+    _ablation_cmd(
+        "offpolicy",
+        "OFFPOLICY_VARIANTS",
+        "Primitive-mode options with and without intra-option off-policy base learning.",
+    )
+)
+
+
+def register(cli: click.Group) -> None:
+    cli.add_command(experiment)

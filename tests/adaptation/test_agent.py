@@ -1,0 +1,105 @@
+"""The agent's update on hand-made rollouts: who learns from which steps, and the bootstraps."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from optlib.adaptation.agent import AugmentedAgent, sample_categorical
+from optlib.adaptation.buffer import OptionTrace, RolloutBuffer
+from optlib.adaptation.config import AgentConfig
+
+D, A = 6, 3
+
+
+def make(**kw) -> AugmentedAgent:
+    torch.manual_seed(0)
+    cfg = AgentConfig(options=["a", "b"], base=True, num_envs=2, rollout=3, **kw)
+    return AugmentedAgent(cfg, D, A)
+
+
+def rollout(choices: np.ndarray) -> RolloutBuffer:
+    rng = np.random.default_rng(0)
+    buf = RolloutBuffer(3, 2, D)
+    for t in range(3):
+        base = choices[t] == 2
+        buf.add(
+            rng.random((2, D)).astype(np.float32),
+            choices[t],
+            np.where(base, 1, -1),
+            rng.random(2).astype(np.float32),
+            np.array([0.99, 0.99**4], dtype=np.float32),
+            rng.random((2, D)).astype(np.float32),
+            np.zeros(2),
+            np.zeros(2),
+        )
+    return buf
+
+
+def params(m: torch.nn.Module) -> list[torch.Tensor]:
+    return [p.detach().clone() for p in m.parameters()]
+
+
+def changed(before: list[torch.Tensor], m: torch.nn.Module) -> bool:
+    return any(not torch.equal(b, p) for b, p in zip(before, m.parameters(), strict=True))
+
+
+def test_base_learns_only_when_picked():
+    agent = make()
+    buf = rollout(np.array([[0, 1], [1, 0], [0, 0]]))  # base (index 2) never picked
+    before = params(agent.base_actor)
+    stats = agent.update(buf)
+    assert stats["base_frac"] == 0.0
+    assert not changed(before, agent.base_actor)
+    buf = rollout(np.array([[2, 1], [1, 0], [0, 0]]))
+    agent.update(buf)
+    assert changed(before, agent.base_actor)
+
+
+def test_segment_bootstrap_under_shaping():
+    # env 0: base at t=0,1, option at t=2 -> only t=0 bootstraps V_base (t=1's next is not base).
+    # env 1: base at t=2 (the last step) -> bootstraps weighted by pi_high(base | s').
+    agent = make()
+    buf = rollout(np.array([[2, 0], [2, 1], [0, 2]]))
+    vb_next = np.ones((3, 2), dtype=np.float32)
+    nv = agent._base_next_values(buf, vb_next, torch.from_numpy(buf.next_obs.reshape(6, D)))
+    with torch.no_grad():
+        p = torch.softmax(agent.high_actor(torch.from_numpy(buf.next_obs[2])), -1)[:, 2].numpy()
+    np.testing.assert_allclose(nv[:, 0], [1.0, 0.0, p[0]], rtol=1e-6)
+    np.testing.assert_allclose(nv[2, 1], p[1], rtol=1e-6)  # t=0,1 of env 1 are masked out
+
+
+def test_thesis_rule_bootstraps_through_breaks():
+    agent = make(base_reward="thesis", base_missing_last=False)
+    buf = rollout(np.array([[2, 0], [2, 1], [0, 2]]))
+    nv = agent._base_next_values(buf, np.ones((3, 2), np.float32), torch.zeros(6, D))
+    np.testing.assert_allclose(nv, np.ones((3, 2)))
+
+
+def test_offpolicy_traces_train_the_base_with_truncated_ratios():
+    agent = make(mode="primitive", offpolicy=True)
+    buf = rollout(np.array([[0, 1], [1, 0], [0, 0]]))
+    rng = np.random.default_rng(3)
+    buf.traces = [
+        OptionTrace(
+            obs=rng.random((4, D)).astype(np.float32),
+            actions=np.array([0, 1, 2, 1]),
+            behaviour_probs=np.ones(4, np.float32),
+            end_obs=rng.random(D).astype(np.float32),
+            reward=1.0,
+            terminated=True,
+        )
+    ]
+    before = params(agent.base_actor)
+    stats = agent.update(buf)
+    assert changed(before, agent.base_actor)
+    assert stats["off_n"] == 4.0
+    assert 0.0 < stats["off_rho"] <= 1.0  # pi(a|s)/1 truncated at rho_bar = 1
+
+
+def test_sampling_is_reproducible_and_follows_probs():
+    probs = np.tile(np.array([[0.1, 0.6, 0.3]]), (20000, 1))
+    a = sample_categorical(probs, np.random.default_rng(5))
+    b = sample_categorical(probs, np.random.default_rng(5))
+    assert np.array_equal(a, b)
+    np.testing.assert_allclose(np.bincount(a, minlength=3) / len(a), [0.1, 0.6, 0.3], atol=0.02)

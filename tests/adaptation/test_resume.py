@@ -1,0 +1,78 @@
+"""A run killed after a checkpoint and resumed ends exactly where an unbroken run ends."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from optlib.adaptation.config import for_env
+from optlib.adaptation.trainer import CHECKPOINT, LOG_CSV, Trainer, train
+
+
+def cfg(**kw):
+    base = dict(
+        task="plank",
+        options=["get_wood"],
+        base=True,
+        total_steps=1500,
+        log_every=250,
+        checkpoint_every=500,
+        eval_episodes=4,
+        seed=3,
+    )
+    base.update(kw)
+    return for_env("craftworld", **base)
+
+
+def weights(t: Trainer) -> dict[str, torch.Tensor]:
+    sd = t.agent.state_dict()
+    return {
+        f"{net}.{k}": v
+        for net in ("high_actor", "base_actor", "base_critic")
+        for k, v in sd[net].items()
+    }
+
+
+def test_resume_matches_unbroken_run(tmp_path):
+    unbroken = Trainer(cfg(), tmp_path / "a")
+    unbroken.run()
+
+    killed = Trainer(cfg(), tmp_path / "b")
+    killed.run(until=700)  # the last checkpoint it leaves is at step 700's rollout boundary
+    del killed  # "killed": only the checkpoint file survives
+    resumed = Trainer.resume(tmp_path / "b" / CHECKPOINT)
+    assert resumed.step == 700
+    resumed.run()
+
+    assert resumed.step == unbroken.step == 1500
+    wa, wb = weights(unbroken), weights(resumed)
+    for k in wa:
+        assert torch.equal(wa[k], wb[k]), k
+    assert resumed.episodes == unbroken.episodes
+    assert np.array_equal(resumed.obs, unbroken.obs)
+    ra, rb = unbroken.result(), resumed.result()
+    assert ra.metrics["final_mean_reward"] == rb.metrics["final_mean_reward"]
+    assert rb.metrics["resumed_from_step"] == 700
+    np.testing.assert_array_equal(
+        ra.artifacts["base_segments"]["lengths"], rb.artifacts["base_segments"]["lengths"]
+    )
+    assert (tmp_path / "b" / LOG_CSV).read_text() == (tmp_path / "a" / LOG_CSV).read_text()
+
+
+def test_checkpoint_records_versions_and_config(tmp_path):
+    import pickle
+
+    t = Trainer(cfg(total_steps=100, checkpoint_every=0), tmp_path)
+    t.run()
+    state = pickle.loads((tmp_path / CHECKPOINT).read_bytes())
+    assert set(state["versions"]) >= {"optlib", "torch", "numpy", "gymnasium"}
+    assert state["config"]["options"] == ["get_wood"]
+
+
+def test_train_resume_of_a_finished_run_is_a_no_op(tmp_path):
+    a = train(cfg(total_steps=200, checkpoint_every=0), tmp_path)
+    b = train(cfg(total_steps=200, checkpoint_every=0), tmp_path, resume=True)
+    assert a.metrics["final_mean_reward"] == b.metrics["final_mean_reward"] or (
+        np.isnan(a.metrics["final_mean_reward"]) and np.isnan(b.metrics["final_mean_reward"])
+    )
+    assert b.metrics["resumed_from_step"] == 200

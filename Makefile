@@ -15,9 +15,10 @@ $(STAMP): pyproject.toml constraints.txt
 
 setup: $(STAMP)
 
-## The main job: a short CraftWorld task stream end to end on ./optlib.db
+## The main job: a short CraftWorld task stream end to end on the default library ./optlib.db
 demo: $(STAMP)
-	$(BIN)/optlib demo
+	$(BIN)/optlib init
+	$(BIN)/optlib stream experiments/demo-stream.toml --db optlib.db --out runs/demo
 
 ## The tests (what CI runs)
 test: $(STAMP)

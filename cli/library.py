@@ -132,7 +132,8 @@ def _lineage_lines(node: dict, depth: int = 0) -> list[str]:
         bits.append("(not in this library)")
     if lin.get("code_version"):
         bits.append(f"code={lin['code_version']}")
-    prefix = "    " * depth + ("└─ " if depth else "")
+    # ┌─ : the line connects down to the option this parent led to.
+    prefix = "   " * (depth - 1) + "┌─ " if depth else ""
     lines.append(f"{prefix}{node['ref']}  {' '.join(bits)}".rstrip())
     return lines
 

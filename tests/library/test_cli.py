@@ -92,7 +92,7 @@ def test_ls_and_show(capsys, filled):
 def test_lineage_tree_parents_first(capsys, filled):
     rc, out, _ = run(capsys, "lineage", "make_plank", "--db", str(filled))
     assert rc == 0
-    refs = [ln.strip().removeprefix("└─ ").split()[0] for ln in out.splitlines()]
+    refs = [ln.strip().removeprefix("┌─ ").split()[0] for ln in out.splitlines()]
     assert refs[-1] == "make_plank@1"
     assert refs.index("get_wood@1") < refs.index("get_wood@2") < refs.index("make_plank@1")
     rc, out, _ = run(capsys, "lineage", "make_plank", "--db", str(filled), "--json")

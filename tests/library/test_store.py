@@ -165,3 +165,31 @@ def test_versions_listing(filled):
         with pytest.raises(NotFoundError):
             lib.versions("nope")
         assert lib.exists("get_wood@2") and not lib.exists("get_wood@3")
+
+
+def test_error_messages_are_one_line_and_name_the_thing(filled):
+    import numpy as np
+
+    from optlib.core.errors import OptlibError
+
+    with OptionLibrary.open(filled) as lib:
+        lib.set_keys("craft", {"get_wood": np.zeros(3)})
+        cases = [
+            (lambda: lib.get("nosuch"), "nosuch"),
+            (lambda: lib.get("get_wood@9"), "get_wood@9"),
+            (lambda: lib.get("bad ref"), "bad ref"),
+            (lambda: lib.set_keys("craft", {"make_plank": np.zeros(4)}), "craft"),
+            (
+                lambda: lib.add("x", env="e", kind="neural", weights={"w": np.array([np.nan])}),
+                "'w'",
+            ),
+            (lambda: lib.keys("nope"), "nope"),
+            (lambda: lib.get_run(42), "42"),
+            (lambda: lib.weights("pickup_mug"), "pickup_mug@1"),
+        ]
+        for call, thing in cases:
+            with pytest.raises(OptlibError) as info:
+                call()
+            msg = str(info.value)
+            assert "\n" not in msg and thing in msg, msg
+            assert info.value.exit_code == 2

@@ -217,7 +217,7 @@ def query_cmd(sql: str, db: str | None, as_json: bool) -> None:
             rows = [dict(zip(cols, (_cell(v) for v in r), strict=True)) for r in cur.fetchall()]
         except (sqlite3.Error, sqlite3.Warning) as exc:
             msg = str(exc).replace("\n", " ")
-            if "readonly" in msg or "query_only" in msg or "not authorized" in msg:
+            if any(w in msg for w in ("readonly", "query_only", "not authorized", "authorization")):
                 msg += " (optlib query is read-only)"
             raise InvalidInputError(f"query failed: {msg}") from None
     if as_json:

@@ -72,6 +72,9 @@ class OptionRecord:
     metadata: dict
     created_at: str
 
+    def __hash__(self) -> int:  # the dict fields are unhashable; the version is the identity
+        return hash((self.id, self.name, self.version))
+
     @property
     def ref(self) -> str:
         """The exact ref of this version, ``name@version``."""
@@ -115,6 +118,9 @@ class RunRecord:
     code_version: str = ""
     artifacts: tuple[str, ...] = field(default=())
     """Names of the run's stored artifacts (load one with ``OptionLibrary.run_artifact``)."""
+
+    def __hash__(self) -> int:
+        return hash(("run", self.id))
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -339,8 +345,8 @@ class OptionLibrary:
         c.execute("PRAGMA foreign_keys = ON")
         if self.readonly:
             c.execute("PRAGMA query_only = ON")
-            # A read-only query must not create or write other files either.
-            c.set_authorizer(_deny_attach)
+            # A read-only query must not create or write other files, nor undo query_only.
+            c.set_authorizer(_read_only_authorizer)
         else:
             mode = c.execute("PRAGMA journal_mode = WAL").fetchone()[0]
             if mode.lower() != "wal":
@@ -1382,8 +1388,23 @@ class OptionLibrary:
         return {n: self.conn.execute(f'SELECT COUNT(*) FROM "{n}"').fetchone()[0] for n in names}
 
 
-def _deny_attach(action: int, *args: Any) -> int:
+# PRAGMAs that take an argument yet only read (others with an argument set something).
+_READ_PRAGMAS = frozenset(
+    "table_info table_xinfo table_list index_list index_info index_xinfo foreign_key_list "
+    "foreign_key_check integrity_check quick_check function_list pragma_list module_list "
+    "collation_list database_list compile_options".split()
+)
+
+
+def _read_only_authorizer(action: int, arg1: Any, arg2: Any, *_: Any) -> int:
+    """Deny ATTACH/DETACH and setting PRAGMAs on a read-only connection (``optlib query``)."""
     if action in (sqlite3.SQLITE_ATTACH, sqlite3.SQLITE_DETACH):
+        return sqlite3.SQLITE_DENY
+    if (
+        action == sqlite3.SQLITE_PRAGMA
+        and arg2 is not None
+        and str(arg1).lower() not in _READ_PRAGMAS
+    ):
         return sqlite3.SQLITE_DENY
     return sqlite3.SQLITE_OK
 

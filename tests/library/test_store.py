@@ -38,6 +38,7 @@ def test_records_round_trip_every_field(lib):
     assert rec.tags == ("grasp", "kitchen")  # duplicates dropped, order kept
     assert lib.get(rec.ref) == rec
     assert rec.to_dict()["ref"] == "pickup_mug@1"
+    assert {rec, lib.get("pickup_mug")} == {rec}  # records are hashable despite dict fields
 
 
 def test_find_filters_and_latest_only(filled):

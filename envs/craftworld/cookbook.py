@@ -178,6 +178,8 @@ def _parse(path: Path) -> Cookbook:
         if k in seen:
             raise InvalidInputError(f"cookbook {where}: kind {k!r} is listed twice")
         seen.add(k)
+    if len(kinds) > 64:  # the observation is built from one 64-bit mask per cell
+        raise InvalidInputError(f"cookbook {where}: {len(kinds)} kinds, at most 64 are supported")
     index = {k: i for i, k in enumerate(kinds)}
 
     def kind(name: object, what: str) -> int:

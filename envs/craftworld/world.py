@@ -38,28 +38,118 @@ CORNERS = (
 """Pocket cells for guarded primitives: the corner, and its two interior neighbours (the wall)."""
 
 
+def _moat(corner: int) -> tuple[int, ...]:
+    """Interior cells next to a pocket's wall: kept free so that the wall can be reached."""
+    (r, c), wall = CORNERS[corner]
+    pocket = {(r, c), *wall}
+    out = set()
+    for wr, wc in wall:
+        for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            q = (wr + dr, wc + dc)
+            if q not in pocket and 0 < q[0] < SIZE - 1 and 0 < q[1] < SIZE - 1:
+                out.add(q[0] * SIZE + q[1])
+    return tuple(sorted(out))
+
+
+MOATS = tuple(_moat(i) for i in range(len(CORNERS)))
+
+
 def obs_dim(n_kinds: int) -> int:
     """LOCAL^2 one-hots + 5x5 pooled one-hots + inventory bits: 2091 for 41 kinds."""
     return (LOCAL * LOCAL + BLOCK * BLOCK + 1) * n_kinds
 
 
-def _bands() -> tuple[np.ndarray, np.ndarray]:
-    """Which rows (cols) each of the 5 pooled blocks covers, for every agent row (col)."""
-    rows = np.zeros((SIZE, BLOCK, SIZE), dtype=bool)
-    masks = np.zeros((SIZE, BLOCK), dtype=np.uint16)
-    for p in range(SIZE):
-        for b in range(BLOCK):
-            lo = p - WIDE // 2 + BLOCK * b
-            for r in range(max(lo, 0), min(lo + BLOCK, SIZE)):
-                rows[p, b, r] = True
-                masks[p, b] |= np.uint16(1 << r)
-    return rows, masks
+# The observation is built from 64-bit masks over kinds (bit k = kind k is there), unpacked
+# to bytes at the end: a cell's one-hot is its mask, a pooled block's is the OR of its cells.
+MAX_KINDS = 64
+PAD = WIDE // 2
+"""The grid is padded by PAD empty cells so that every 25 x 25 window around the agent fits."""
+PSIZE = SIZE + 2 * PAD
+BSIZE = PSIZE - BLOCK + 1
+N_SLOTS = LOCAL * LOCAL + BLOCK * BLOCK + 1
+"""Rows of n_kinds values in the observation: local cells, pooled blocks, the inventory."""
+LOCAL_OFFSETS = np.array(
+    [
+        dy * PSIZE + dx
+        for dy in range(-(LOCAL // 2), LOCAL // 2 + 1)
+        for dx in range(-(LOCAL // 2), LOCAL // 2 + 1)
+    ]
+)
+"""Flat offsets (in the padded mask grid) of the local window's cells, row-major."""
+BLOCK_OFFSETS = np.array(
+    [bi * BLOCK * BSIZE + bj * BLOCK for bi in range(BLOCK) for bj in range(BLOCK)]
+)
+"""Flat offsets (in the block-OR grid) of the 5 x 5 pooled blocks, row-major."""
 
 
-BAND_ROWS, BAND_MASK = _bands()
+@functools.cache
+def kind_bits(n_kinds: int) -> np.ndarray:
+    """(n_kinds + 1,) uint64 by cell code: 0 for empty, ``1 << kind`` otherwise."""
+    out = np.zeros(n_kinds + 1, dtype=np.uint64)
+    out[1:] = np.uint64(1) << np.arange(n_kinds, dtype=np.uint64)
+    return out
 
 
-@dataclass(frozen=True)
+def mask_caches(grid: np.ndarray, n_kinds: int) -> tuple[np.ndarray, np.ndarray]:
+    """Kind masks of the padded grid and their OR over every BLOCK x BLOCK square.
+
+    ``grid`` is (..., SIZE, SIZE) of codes. Returns ``cells`` (..., PSIZE, PSIZE): the mask of
+    grid cell (r, c) at (r + PAD, c + PAD); and ``blocks`` (..., BSIZE, BSIZE): the OR of
+    ``cells[s:s+BLOCK, t:t+BLOCK]`` at (s, t). The pooled block (bi, bj) of an agent at (y, x)
+    is then ``blocks[y + BLOCK*bi, x + BLOCK*bj]``.
+    """
+    lead = grid.shape[:-2]
+    cells = np.zeros((*lead, PSIZE, PSIZE), dtype=np.uint64)
+    cells[..., PAD : PAD + SIZE, PAD : PAD + SIZE] = kind_bits(n_kinds)[grid]
+    rows = cells[..., 0:BSIZE, :].copy()
+    for j in range(1, BLOCK):
+        rows |= cells[..., j : j + BSIZE, :]
+    blocks = rows[..., :, 0:BSIZE].copy()
+    for j in range(1, BLOCK):
+        blocks |= rows[..., :, j : j + BSIZE]
+    return cells, blocks
+
+
+_DI, _DJ = (a.ravel() for a in np.mgrid[0:BLOCK, 0:BLOCK])
+_BLOCK_REL = -(_DI * BSIZE + _DJ)
+"""Flat offsets of the BLOCK*BLOCK blocks that contain a cell, from that cell's own block."""
+_CELL_REL = (_DI[None, :] - _DI[:, None]) * PSIZE + (_DJ[None, :] - _DJ[:, None])
+"""[b, j]: flat offset (in ``cells``) of cell j of block b (as in _BLOCK_REL) from the cell."""
+
+
+def clear_masks(
+    cells: np.ndarray, blocks: np.ndarray, e: np.ndarray, r: np.ndarray, c: np.ndarray
+) -> None:
+    """Empty grid cells (r, c) of worlds e in the (N, PSIZE, PSIZE) / (N, BSIZE, BSIZE) caches.
+
+    Only the BLOCK*BLOCK block ORs that contain each cell are recomputed.
+    """
+    flat_cells, flat_blocks = cells.reshape(-1), blocks.reshape(-1)
+    at = e * (PSIZE * PSIZE) + (r + PAD) * PSIZE + (c + PAD)
+    flat_cells[at] = 0
+    block_at = e * (BSIZE * BSIZE) + (r + PAD) * BSIZE + (c + PAD)
+    flat_blocks[block_at[:, None] + _BLOCK_REL] = np.bitwise_or.reduce(
+        flat_cells[at[:, None, None] + _CELL_REL], axis=-1
+    )
+
+
+def unpack_obs(masks: np.ndarray, n_kinds: int) -> np.ndarray:
+    """(..., N_SLOTS) uint64 masks -> (..., N_SLOTS * n_kinds) uint8 bits (kind-minor)."""
+    lead = masks.shape[:-1]
+    as_bytes = masks.view(np.uint8).reshape(*lead, N_SLOTS, 8)  # little-endian: bit k = byte k//8
+    bits = np.unpackbits(as_bytes, axis=-1, count=n_kinds, bitorder="little")
+    return bits.reshape(*lead, N_SLOTS * n_kinds)
+
+
+def inventory_mask(inv: np.ndarray) -> np.ndarray:
+    """(..., n_kinds) counts -> (...,) uint64 mask of the kinds held."""
+    packed = np.packbits(inv > 0, axis=-1, bitorder="little")
+    out = np.zeros((*inv.shape[:-1], 8), dtype=np.uint8)
+    out[..., : packed.shape[-1]] = packed
+    return out.view(np.uint64)[..., 0]
+
+
+@dataclass(frozen=True, eq=False)  # identity hash: specs key the generator's templates
 class TaskSpec:
     """What a task's generator places and how its reward is scored."""
 
@@ -72,6 +162,8 @@ class TaskSpec:
     """Kinds placed at random interior cells (workshops, primitives)."""
     pockets: tuple[tuple[int, int], ...]
     """(guarded primitive, obstacle) pairs, each walled into its own corner."""
+    reach_counts: np.ndarray
+    """(n_kinds + 1,) by code: how many cells of each the agent must be able to reach."""
 
 
 @functools.cache
@@ -94,7 +186,14 @@ def task_spec(book: Cookbook, name: str) -> TaskSpec:
         # each distractor
         objects += [p] * (max(2, counts.get(p, 0)) + 1 if p in needed else 2)
     pockets = tuple((p, o) for p, o in book.guarded.items())
-    return TaskSpec(name, goal, needed, penalty, tuple(objects), pockets)
+    reach = np.zeros(book.n_kinds + 1, dtype=np.int64)
+    reach[[w + 1 for w in book.workshops]] = 1
+    for p in needed:
+        if p not in book.guarded:
+            reach[p + 1] = max(1, counts.get(p, 0))
+    for _, o in pockets:
+        reach[o + 1] += 1
+    return TaskSpec(name, goal, needed, penalty, tuple(objects), pockets, reach)
 
 
 def _reach(free: int, start: int) -> int:
@@ -108,40 +207,73 @@ def _reach(free: int, start: int) -> int:
         reach = grown
 
 
+def _bits(mask: np.ndarray) -> int:
+    """A flat bool array as a Python int (bit i = mask[i])."""
+    return int.from_bytes(np.packbits(mask, bitorder="little").tobytes(), "little")
+
+
+def _grow(bits: int) -> int:
+    return bits | (bits << 1) | (bits >> 1) | (bits << SIZE) | (bits >> SIZE)
+
+
+def reachable(grid: np.ndarray, y: int, x: int) -> int:
+    """Bitmask of the free cells the agent at (y, x) can walk to."""
+    return _reach(_bits(grid.ravel() == 0), y * SIZE + x)
+
+
+_INTERIOR = np.array([r * SIZE + c for r in range(1, SIZE - 1) for c in range(1, SIZE - 1)])
+_RING = np.array([i for i in range(SIZE * SIZE) if i not in set(_INTERIOR.tolist())])
+
+
 def generate(
     book: Cookbook, spec: TaskSpec, rng: np.random.Generator
 ) -> tuple[np.ndarray, int, int]:
     """A random world for ``spec``: (grid of kind+1 codes, agent row, agent col).
 
-    Guarded primitives sit in distinct random corners behind their obstacle; the other objects
-    and the agent take random distinct free interior cells. A draw is kept only if every object
-    outside the pockets (and every obstacle) can be reached from the agent; else it redraws.
+    Guarded primitives sit in distinct random corners behind their obstacle (the cells next to
+    the obstacle are left free); the other objects take random distinct free interior cells and
+    the agent a random free cell. A draw is kept only if every object
+    the goal needs (every workshop, the primitives of its hungriest shortest plan, an obstacle
+    cell of each pocket) can be reached from the agent; else it redraws.
     """
-    interior = [(r, c) for r in range(1, SIZE - 1) for c in range(1, SIZE - 1)]
+    codes = np.asarray(spec.objects, dtype=np.uint8) + 1
+    need = spec.reach_counts
     for _ in range(1000):
-        grid = np.zeros((SIZE, SIZE), dtype=np.uint8)
-        grid[0, :] = grid[-1, :] = grid[:, 0] = grid[:, -1] = book.boundary + 1
         corners = rng.permutation(len(CORNERS))[: len(spec.pockets)]
-        for (item, obstacle), ci in zip(spec.pockets, corners, strict=True):
-            (r, c), wall = CORNERS[ci]
-            grid[r, c] = item + 1
-            for wr, wc in wall:
-                grid[wr, wc] = obstacle + 1
-        free = [cell for cell in interior if grid[cell] == 0]
-        picks = rng.choice(len(free), size=len(spec.objects) + 1, replace=False)
-        for kind, i in zip(spec.objects, picks[:-1], strict=True):
-            grid[free[i]] = kind + 1
-        y, x = free[picks[-1]]
-        flat = grid.ravel()
-        free_bits = sum(1 << i for i in np.flatnonzero(flat == 0).tolist())
-        reach = _reach(free_bits, y * SIZE + x)
-        near = reach | (reach << 1) | (reach >> 1) | (reach << SIZE) | (reach >> SIZE)
-        must = [int(p) for p, _ in spec.pockets]
-        targets = np.flatnonzero((flat > 0) & (flat != book.boundary + 1))
-        ok = all((near >> int(i)) & 1 for i in targets.tolist() if int(flat[i]) - 1 not in must)
-        if ok:
-            return grid, int(y), int(x)
+        base, free = _template(book.boundary, spec, tuple(corners.tolist()))
+        flat = base.copy()
+        flat[free[rng.permutation(len(free))[: len(codes)]]] = codes
+        # the agent may stand anywhere free, moats included
+        open_cells = _INTERIOR[flat[_INTERIOR] == 0]
+        agent = int(open_cells[rng.integers(len(open_cells))])
+        near = _grow(_reach(_bits(flat == 0), agent))
+        mask = np.frombuffer(near.to_bytes(SIZE * SIZE // 8 + 2, "little"), dtype=np.uint8)
+        mask = np.unpackbits(mask, bitorder="little")[: SIZE * SIZE].view(bool)
+        if (np.bincount(flat[mask], minlength=len(need)) >= need).all():
+            y, x = divmod(agent, SIZE)
+            return flat.reshape(SIZE, SIZE), y, x
     raise RuntimeError(f"could not place a reachable world for task {spec.name!r}")
+
+
+@functools.cache
+def _template(
+    boundary: int, spec: TaskSpec, corners: tuple[int, ...]
+) -> tuple[np.ndarray, np.ndarray]:
+    """The grid with its ring and pockets, and the cells left for objects (moats excluded)."""
+    flat = np.zeros(SIZE * SIZE, dtype=np.uint8)
+    flat[_RING] = boundary + 1
+    taken = np.zeros(SIZE * SIZE, dtype=bool)
+    for (item, obstacle), ci in zip(spec.pockets, corners, strict=True):
+        (r, c), wall = CORNERS[ci]
+        flat[r * SIZE + c] = item + 1
+        for wr, wc in wall:
+            flat[wr * SIZE + wc] = obstacle + 1
+        taken[list(MOATS[ci])] = True
+    taken |= flat > 0
+    return flat, _INTERIOR[~taken[_INTERIOR]]
+
+
+_ZERO = np.zeros(1, dtype=np.int64)
 
 
 class World:
@@ -165,9 +297,8 @@ class World:
         "used_on",
         "picked",
         "obs",
-        "_pad",
-        "_rows",
-        "_bands",
+        "_cells",
+        "_blocks",
     )
 
     def __init__(self, book: Cookbook, spec: TaskSpec, grid: np.ndarray, y: int, x: int) -> None:
@@ -179,19 +310,8 @@ class World:
         self.t = 0
         self.used_on = -1
         self.picked = -1
-        # Observation caches: the grid padded for the local window, per-row column bitmasks of
-        # every kind, and their OR over each pooled row band (updated when a cell empties).
-        self._pad = np.zeros((SIZE + LOCAL - 1,) * 2, dtype=np.uint8)
-        self._pad[LOCAL // 2 : LOCAL // 2 + SIZE, LOCAL // 2 : LOCAL // 2 + SIZE] = grid
-        k = book.n_kinds
-        rows = np.zeros((SIZE, k + 1), dtype=np.uint16)
-        bits = (np.uint16(1) << np.arange(SIZE, dtype=np.uint16))[None, :]
-        for code in range(1, k + 1):
-            rows[:, code] = ((grid == code) * bits).sum(axis=1, dtype=np.uint16)
-        self._rows = rows[:, 1:].copy()
-        self._bands = np.bitwise_or.reduce(
-            np.where(BAND_ROWS[..., None], self._rows[None, None], np.uint16(0)), axis=2
-        )
+        # observation caches (see mask_caches), updated whenever a cell empties
+        self._cells, self._blocks = mask_caches(grid, book.n_kinds)
         self.obs = self.observe()
 
     # -- copying ------------------------------------------------------------------------------
@@ -202,7 +322,7 @@ class World:
         w.y, w.x, w.facing, w.t = self.y, self.x, self.facing, self.t
         w.used_on, w.picked = self.used_on, self.picked
         w.obs = self.obs.copy()
-        w._pad, w._rows, w._bands = self._pad.copy(), self._rows.copy(), self._bands.copy()
+        w._cells, w._blocks = self._cells.copy(), self._blocks.copy()
         return w
 
     # -- rules --------------------------------------------------------------------------------
@@ -211,14 +331,8 @@ class World:
 
     def clear(self, r: int, c: int) -> None:
         """Empty cell (r, c) and keep the observation caches in step."""
-        k = int(self.grid[r, c]) - 1
         self.grid[r, c] = 0
-        self._pad[r + LOCAL // 2, c + LOCAL // 2] = 0
-        self._rows[r, k] &= np.uint16(~(1 << c) & 0xFFFF)
-        col = self._rows[:, k]
-        self._bands[:, :, k] = np.bitwise_or.reduce(
-            np.where(BAND_ROWS, col[None, None, :], np.uint16(0)), axis=2
-        )
+        clear_masks(self._cells[None], self._blocks[None], _ZERO, np.array([r]), np.array([c]))
 
     def apply(self, action: int) -> float:
         """One primitive step (the clock advances); returns the pick-up penalty part of reward."""
@@ -266,20 +380,9 @@ class World:
     # -- observation --------------------------------------------------------------------------
     def observe(self) -> np.ndarray:
         """The 2091-vector (uint8): local one-hots, pooled one-hots, inventory bits."""
-        k = self.book.n_kinds
-        n_local = LOCAL * LOCAL * k
-        out = np.empty(obs_dim(k), dtype=np.uint8)
-        window = self._pad[self.y : self.y + LOCAL, self.x : self.x + LOCAL]
-        out[:n_local] = onehot_table(k)[window].ravel()
-        pooled = out[n_local : 2 * n_local].view(bool).reshape(BLOCK, BLOCK, k)
-        np.not_equal(
-            self._bands[self.y][:, None, :] & BAND_MASK[self.x][None, :, None], 0, out=pooled
-        )
-        np.greater(self.inv, 0, out=out[2 * n_local :].view(bool))
-        return out
-
-
-@functools.cache
-def onehot_table(n_kinds: int) -> np.ndarray:
-    """(n_kinds + 1, n_kinds) uint8: row ``code`` is the one-hot of kind ``code - 1`` (0: none)."""
-    return np.eye(n_kinds + 1, n_kinds, k=-1, dtype=np.uint8)
+        masks = np.empty(N_SLOTS, dtype=np.uint64)
+        n_local = LOCAL * LOCAL
+        masks[:n_local] = self._cells.ravel()[(self.y + PAD) * PSIZE + self.x + PAD + LOCAL_OFFSETS]
+        masks[n_local:-1] = self._blocks.ravel()[self.y * BSIZE + self.x + BLOCK_OFFSETS]
+        masks[-1] = inventory_mask(self.inv)
+        return unpack_obs(masks, self.book.n_kinds)

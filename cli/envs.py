@@ -1,0 +1,124 @@
+"""``optlib envs ...`` (tasks, options, plans, a rendered world) and ``optlib bench env``."""
+
+from __future__ import annotations
+
+import click
+
+from optlib.cli._common import emit_json, emit_table, json_option
+from optlib.cli.bench import bench
+from optlib.core.errors import NotFoundError
+from optlib.envs.catalog import ENV_FAMILIES, family
+
+
+def _family(name: str):
+    try:
+        return family(name)
+    except ModuleNotFoundError:
+        raise NotFoundError(f"env {name!r} is not available in this install yet") from None
+
+
+def _sizes(value: str) -> list[int]:
+    try:
+        sizes = [int(v) for v in value.split(",") if v.strip()]
+    except ValueError:
+        raise click.BadParameter(f"expected comma-separated integers, got {value!r}") from None
+    if not sizes or min(sizes) < 1:
+        raise click.BadParameter(f"batch sizes must be positive integers, got {value!r}")
+    return sizes
+
+
+_ENV = click.option(
+    "--env", "env_name", required=True, metavar="NAME", help=f"One of: {', '.join(ENV_FAMILIES)}."
+)
+
+
+@click.group("envs")
+def envs() -> None:
+    """Environments: their tasks, pre-encoded options and planner."""
+
+
+@envs.command("tasks")
+@_ENV
+@json_option
+def tasks_cmd(env_name: str, as_json: bool) -> None:
+    """List the tasks of an env family."""
+    api = _family(env_name)
+    names = api.task_names()
+    if as_json:
+        emit_json({"env": api.FAMILY, "gym_id": api.GYM_ID, "tasks": names})
+    else:
+        emit_table([{"task": t} for t in names])
+
+
+@envs.command("options")
+@_ENV
+@json_option
+def options_cmd(env_name: str, as_json: bool) -> None:
+    """List the pre-encoded options of an env family (their library rows)."""
+    api = _family(env_name)
+    rows = api.option_specs()
+    if as_json:
+        emit_json(rows)
+    else:
+        emit_table(rows, ["name", "kind", "description"])
+
+
+@envs.command("plan")
+@_ENV
+@click.option("--task", required=True, help="Task (goal) name.")
+@click.option("--seed", default=0, show_default=True, type=int, help="World seed.")
+@json_option
+def plan_cmd(env_name: str, task: str, seed: int, as_json: bool) -> None:
+    """Option sequences that solve TASK in the world of SEED (shortest first)."""
+    api = _family(env_name)
+    env = api.make_env(task)
+    env.reset(seed=seed)
+    plans = api.plan(task, env.unwrapped.state)
+    if as_json:
+        emit_json({"env": api.FAMILY, "task": task, "seed": seed, "plans": plans})
+    else:
+        emit_table([{"plan": i, "options": " ".join(p)} for i, p in enumerate(plans)])
+
+
+@envs.command("render")
+@_ENV
+@click.option("--task", required=True, help="Task (goal) name.")
+@click.option("--seed", default=0, show_default=True, type=int, help="World seed.")
+def render_cmd(env_name: str, task: str, seed: int) -> None:
+    """Print the start world of TASK for SEED as text."""
+    api = _family(env_name)
+    env = api.make_env(task, render_mode="ansi")
+    env.reset(seed=seed)
+    click.echo(env.render())
+
+
+@bench.command("env")
+@_ENV
+@click.option("--task", default=None, help="Task to time (default: the family's choice).")
+@click.option("--steps", default=200_000, show_default=True, type=int, help="Steps per figure.")
+@click.option("--sizes", default="1,64,1024", show_default=True, help="Batch sizes.")
+@click.option("--seed", default=0, show_default=True, type=int)
+@json_option
+def bench_env(
+    env_name: str, task: str | None, steps: int, sizes: str, seed: int, as_json: bool
+) -> None:
+    """Steps/s with observations: the single env, and the batched env at each size."""
+    api = _family(env_name)
+    kwargs = {"steps": steps, "sizes": _sizes(sizes), "seed": seed}
+    if task is not None:
+        kwargs["task"] = task
+    result = api.bench(**kwargs)
+    if as_json:
+        emit_json(result)
+        return
+    rows = [{"setting": "single", "steps_per_s": result["single"]["steps_per_s"]}]
+    rows += [
+        {"setting": f"batched x{b['num_envs']}", "steps_per_s": b["steps_per_s"]}
+        for b in result["batched"]
+    ]
+    emit_table(rows)
+    click.echo(f"meets targets: {result.get('meets_targets')}")
+
+
+def register(cli: click.Group) -> None:
+    cli.add_command(envs)

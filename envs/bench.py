@@ -1,0 +1,139 @@
+"""Env speed measurements shared by the families' ``api.bench`` (``optlib bench env``).
+
+Steps are timed with observations (an env that does not build its observation is not
+measured): random actions drawn beforehand from a seeded generator, episodes reset as they end.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from optlib.core.errors import InvalidInputError
+from optlib.core.version import versions
+
+
+def time_single(env: gym.Env, steps: int, *, seed: int = 0) -> dict[str, Any]:
+    """Steps/s of one env under uniformly random actions (resets included)."""
+    if steps < 1:
+        raise InvalidInputError(f"steps must be positive, got {steps}")
+    env.reset(seed=seed)
+    n = int(env.action_space.n)
+    actions = np.random.default_rng(seed).integers(0, n, size=steps).tolist()
+    episodes = 0
+    start = time.perf_counter()
+    for a in actions:
+        _, _, terminated, truncated, _ = env.step(a)
+        if terminated or truncated:
+            env.reset()
+            episodes += 1
+    elapsed = time.perf_counter() - start
+    return {
+        "steps": steps,
+        "seconds": round(elapsed, 4),
+        "steps_per_s": round(steps / elapsed),
+        "episodes": episodes,
+    }
+
+
+def time_vector(env: gym.vector.VectorEnv, steps: int, *, seed: int = 0) -> dict[str, Any]:
+    """World-steps/s of a vector env (``steps`` batch steps of ``num_envs`` worlds each)."""
+    if steps < 1:
+        raise InvalidInputError(f"steps must be positive, got {steps}")
+    env.reset(seed=seed)
+    n = int(env.single_action_space.n)
+    actions = np.random.default_rng(seed).integers(0, n, size=(steps, env.num_envs))
+    env.step(actions[0])  # warm-up (first-touch allocations)
+    episodes = 0
+    start = time.perf_counter()
+    for a in actions:
+        _, _, terminated, truncated, _ = env.step(a)
+        episodes += int(np.count_nonzero(terminated | truncated))
+    elapsed = time.perf_counter() - start
+    world_steps = steps * env.num_envs
+    return {
+        "num_envs": env.num_envs,
+        "batch_steps": steps,
+        "seconds": round(elapsed, 4),
+        "steps_per_s": round(world_steps / elapsed),
+        "episodes": episodes,
+    }
+
+
+def machine() -> dict[str, Any]:
+    """Where the figures were taken (they only compare on the same machine and load)."""
+    try:
+        load = os.getloadavg()[0]
+    except OSError:
+        load = None
+    return {
+        "python": platform.python_version(),
+        "cpu": platform.processor() or platform.machine(),
+        "cpus": os.cpu_count(),
+        "load_1min": load,
+        "versions": versions(),
+    }
+
+
+def run_bench(
+    family: str,
+    make_single: Callable[[], gym.Env],
+    make_vector: Callable[[int], gym.vector.VectorEnv] | None,
+    *,
+    steps: int,
+    sizes: Sequence[int],
+    seed: int,
+    targets: dict[str, int],
+    extra: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The ``optlib bench env`` JSON: single env, then each batch size, against ``targets``."""
+    single = time_single(make_single(), steps, seed=seed)
+    batched = []
+    if make_vector is not None:
+        for size in sizes:
+            if size < 1:
+                raise InvalidInputError(f"batch sizes must be positive, got {size}")
+            # about the same number of world-steps per size, but at least 150 batch steps so
+            # that the autoresets of 100-step episodes are in the figure
+            batched.append(time_vector(make_vector(size), max(150, steps // size), seed=seed))
+    result: dict[str, Any] = {"env": family, **(extra or {}), "single": single, "batched": batched}
+    result["targets"] = targets
+    meets = {}
+    if "single_steps_per_s" in targets:
+        meets["single"] = single["steps_per_s"] >= targets["single_steps_per_s"]
+    for b in batched:
+        key = f"batched_{b['num_envs']}_steps_per_s"
+        if key in targets:
+            meets[f"batched_{b['num_envs']}"] = b["steps_per_s"] >= targets[key]
+    result["meets_targets"] = meets
+    result["machine"] = machine()
+    return result
+
+
+def bench_craftworld(
+    *,
+    task: str = "bridge",
+    steps: int = 200_000,
+    sizes: Sequence[int] = (1, 64, 1024),
+    seed: int = 0,
+) -> dict[str, Any]:
+    """CraftWorld's figures: targets 30k steps/s single, 1M steps/s at 1024 worlds (one core)."""
+    from optlib.envs.craftworld.env import CraftWorldEnv
+    from optlib.envs.craftworld.vector import CraftWorldVectorEnv
+
+    return run_bench(
+        "craftworld",
+        lambda: CraftWorldEnv(task),
+        lambda n: CraftWorldVectorEnv(n, task=task),
+        steps=steps,
+        sizes=sizes,
+        seed=seed,
+        targets={"single_steps_per_s": 30_000, "batched_1024_steps_per_s": 1_000_000},
+        extra={"task": task, "obs": "uint8 (2091,)", "actions": "uniform random"},
+    )

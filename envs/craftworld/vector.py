@@ -1,0 +1,288 @@
+"""``CraftWorldVectorEnv``: many CraftWorld worlds stepped together in numpy.
+
+Sub-env ``i`` behaves exactly as a :class:`~optlib.envs.craftworld.env.CraftWorldEnv` reset
+with seed ``seed + i`` (then reset without a seed after each episode): the same generator, the
+same rules, the same observation (tested). Observations are built for all worlds in one
+vectorised pass from per-world caches that are updated only where a cell empties.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.utils.seeding import np_random
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from optlib.core.errors import InvalidInputError
+from optlib.envs.craftworld.cookbook import load_cookbook
+from optlib.envs.craftworld.env import resolve_task
+from optlib.envs.craftworld.world import (
+    BLOCK_OFFSETS,
+    BSIZE,
+    DX,
+    DY,
+    LOCAL,
+    LOCAL_OFFSETS,
+    N_ACTIONS,
+    N_SLOTS,
+    PAD,
+    PSIZE,
+    SIZE,
+    USE,
+    clear_masks,
+    generate,
+    inventory_mask,
+    mask_caches,
+    obs_dim,
+    task_spec,
+    unpack_obs,
+)
+
+_NONE, _PRIMITIVE, _WORKSHOP, _OBSTACLE = range(4)
+_DY = np.array(DY, dtype=np.int64)
+_DX = np.array(DX, dtype=np.int64)
+
+
+class CraftWorldVectorEnv(VectorEnv):
+    """``num_envs`` CraftWorld worlds of one task, stepped as a batch.
+
+    Autoreset mode ``NEXT_STEP`` (gymnasium's default): the step after an episode ends resets
+    that world (its action is ignored, reward 0). ``autoreset_mode="same_step"`` resets at once
+    and puts the last observation in ``info["final_obs"]`` (with mask ``info["_final_obs"]``).
+    ``info`` holds arrays over the worlds: ``goal_reached`` (bool), ``picked`` (kind index, -1
+    for none) and ``t`` (primitive steps so far).
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        task: str = "plank",
+        *,
+        max_steps: int = 100,
+        gamma: float = 0.99,
+        cookbook: str | Path | None = None,
+        autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
+        render_mode: str | None = None,
+    ) -> None:
+        if not (isinstance(num_envs, int) and num_envs > 0):
+            raise InvalidInputError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if not (isinstance(max_steps, int) and max_steps > 0):
+            raise InvalidInputError(f"max_steps must be a positive integer, got {max_steps!r}")
+        try:
+            mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            mode = {"next_step": AutoresetMode.NEXT_STEP, "same_step": AutoresetMode.SAME_STEP}.get(
+                str(autoreset_mode).lower()
+            )
+        if mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
+            raise InvalidInputError(
+                f"unknown autoreset_mode {autoreset_mode!r} (next_step or same_step)"
+            )
+        if render_mode is not None:
+            raise InvalidInputError("CraftWorldVectorEnv does not render (use CraftWorldEnv)")
+        self.book = book = load_cookbook(cookbook)
+        self.task = resolve_task(book, task)
+        self.spec_task = spec = task_spec(book, self.task)
+        self.num_envs = num_envs
+        self.max_steps = max_steps
+        self.gamma = float(gamma)
+        self.render_mode = None
+        self.metadata = dict(self.metadata, autoreset_mode=mode)
+        self.autoreset_mode = mode
+        k = self.n_kinds = book.n_kinds
+        self.single_observation_space = gym.spaces.Box(0, 1, (obs_dim(k),), dtype=np.uint8)
+        self.single_action_space = gym.spaces.Discrete(N_ACTIONS)
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+
+        # what USE does to each cell code: nothing, pick up, craft, remove with a tool
+        self._cls = np.zeros(k + 1, dtype=np.int8)
+        self._tool = np.zeros(k + 1, dtype=np.int64)
+        self._consumed = np.zeros(k + 1, dtype=np.int16)
+        for p in book.primitives:
+            self._cls[p + 1] = _PRIMITIVE
+        for w in book.workshops:
+            self._cls[w + 1] = _WORKSHOP
+        for o, ob in book.obstacles.items():
+            self._cls[o + 1] = _OBSTACLE
+            self._tool[o + 1] = ob.tool
+            self._consumed[o + 1] = int(ob.consumed)
+        recipes = [r for w in book.workshops for r in book.at_workshop[w]]  # rule order
+        self._r_ws = np.array([r.at for r in recipes], dtype=np.int64)
+        self._r_item = np.array([r.item for r in recipes], dtype=np.int64)
+        self._r_req = np.zeros((len(recipes), k), dtype=np.int16)
+        for i, r in enumerate(recipes):
+            for kind, n in r.use:
+                self._r_req[i, kind] = n
+        self._penalty = spec.penalty
+
+        n = num_envs
+        self.grid = np.zeros((n, SIZE, SIZE), dtype=np.uint8)
+        # observation caches of every world (see world.mask_caches)
+        self._cells = np.zeros((n, PSIZE, PSIZE), dtype=np.uint64)
+        self._blocks = np.zeros((n, BSIZE, BSIZE), dtype=np.uint64)
+        self._held = np.zeros(n, dtype=np.uint64)  # inventory mask, updated after each USE
+        self.y = np.zeros(n, dtype=np.int64)
+        self.x = np.zeros(n, dtype=np.int64)
+        self.facing = np.zeros(n, dtype=np.int64)
+        self.inv = np.zeros((n, k), dtype=np.int16)
+        self.t = np.zeros(n, dtype=np.int64)
+        self.used_on = np.full(n, -1, dtype=np.int64)
+        self.picked = np.full(n, -1, dtype=np.int64)
+        self._done = np.zeros(n, dtype=bool)
+        self._rngs: list[np.random.Generator] = []
+        self._ar = np.arange(n)
+
+    # -- resets ---------------------------------------------------------------------------------
+    def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
+        n = self.num_envs
+        if seed is None:
+            seeds: list[int | None] = [None] * n
+        elif isinstance(seed, (int, np.integer)):
+            seeds = [int(seed) + i for i in range(n)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != n:
+                raise InvalidInputError(f"reset needs {n} seeds, got {len(seeds)}")
+        self._rngs = [np_random(s)[0] for s in seeds]
+        self._reset_worlds(self._ar)
+        return self._observe(), self._info()
+
+    def _reset_worlds(self, idx: np.ndarray) -> None:
+        grids = np.empty((len(idx), SIZE, SIZE), dtype=np.uint8)
+        for j, e in enumerate(idx.tolist()):
+            grids[j], self.y[e], self.x[e] = generate(self.book, self.spec_task, self._rngs[e])
+        self.grid[idx] = grids
+        self._cells[idx], self._blocks[idx] = mask_caches(grids, self.n_kinds)
+        self.facing[idx] = 0
+        self.inv[idx] = 0
+        self._held[idx] = 0
+        self.t[idx] = 0
+        self.used_on[idx] = -1
+        self.picked[idx] = -1
+        self._done[idx] = False
+
+    # -- stepping -------------------------------------------------------------------------------
+    def step(self, actions):
+        if not self._rngs:
+            raise InvalidInputError("CraftWorldVectorEnv.step called before reset()")
+        a = np.asarray(actions)
+        if a.shape != (self.num_envs,) or not np.issubdtype(a.dtype, np.integer):
+            raise InvalidInputError(
+                f"actions must be {self.num_envs} integers, got shape {a.shape} {a.dtype}"
+            )
+        if ((a < 0) | (a >= N_ACTIONS)).any():
+            bad = a[(a < 0) | (a >= N_ACTIONS)][0]
+            raise InvalidInputError(f"CraftWorld action {int(bad)} out of range [0, {N_ACTIONS})")
+        a = a.astype(np.int64, copy=False)
+        n = self.num_envs
+        reward = np.zeros(n, dtype=np.float64)
+        restart = self._done.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP else None
+        if restart is not None and restart.any():
+            self._reset_worlds(np.flatnonzero(restart))
+            live = ~restart
+        else:
+            live = np.ones(n, dtype=bool)
+        self.used_on.fill(-1)
+        self.picked.fill(-1)
+        self.t += live
+
+        # moves: turn, and step if the cell ahead is empty
+        e = np.flatnonzero(live & (a < USE))
+        if len(e):
+            d = a[e]
+            self.facing[e] = d
+            ny, nx = self.y[e] + _DY[d], self.x[e] + _DX[d]
+            ok = self.grid[e, ny, nx] == 0
+            self.y[e[ok]], self.x[e[ok]] = ny[ok], nx[ok]
+
+        # USE on the faced cell
+        e = np.flatnonzero(live & (a == USE))
+        if len(e):
+            f = self.facing[e]
+            r, c = self.y[e] + _DY[f], self.x[e] + _DX[f]
+            code = self.grid[e, r, c].astype(np.int64)
+            self.used_on[e[code > 0]] = code[code > 0] - 1
+            cls = self._cls[code]
+            m = cls == _PRIMITIVE
+            if m.any():
+                ee, k = e[m], code[m] - 1
+                self._clear(ee, r[m], c[m])
+                self.inv[ee, k] += 1
+                self.picked[ee] = k
+                reward[ee] += self._penalty[k]
+            m = cls == _OBSTACLE
+            if m.any():
+                ee, cc = e[m], code[m]
+                tool = self._tool[cc]
+                held = self.inv[ee, tool] > 0
+                if held.any():
+                    ee, tool, cc = ee[held], tool[held], cc[held]
+                    self._clear(ee, r[m][held], c[m][held])
+                    self.inv[ee, tool] -= self._consumed[cc]
+            m = cls == _WORKSHOP
+            if m.any():
+                self._craft(e[m], code[m] - 1)
+            self._held[e] = inventory_mask(self.inv[e])
+
+        goal = self.inv[:, self.spec_task.goal] > 0
+        terminated = live & goal
+        reward[terminated] += self.gamma ** self.t[terminated].astype(np.float64)
+        truncated = live & ~terminated & (self.t >= self.max_steps)
+        done = terminated | truncated
+        self._done = done
+        obs = self._observe()
+        info = self._info()
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
+            idx = np.flatnonzero(done)
+            final = np.empty(n, dtype=object)
+            for i in idx.tolist():
+                final[i] = obs[i].copy()
+            info["final_obs"], info["_final_obs"] = final, done.copy()
+            self._reset_worlds(idx)
+            obs[idx] = self._observe(idx)
+        return obs, reward, terminated, truncated, info
+
+    def _clear(self, e: np.ndarray, r: np.ndarray, c: np.ndarray) -> None:
+        """Empty cells (e, r, c) and rebuild those worlds' observation caches."""
+        self.grid[e, r, c] = 0
+        clear_masks(self._cells, self._blocks, e, r, c)
+
+    def _craft(self, e: np.ndarray, ws: np.ndarray) -> None:
+        """The crafting rule for every world in ``e`` USEing workshop ``ws``."""
+        held = self.inv[e]
+        ok = (self._r_ws[None, :] == ws[:, None]) & (
+            held[:, None, :] >= self._r_req[None, :, :]
+        ).all(axis=-1)
+        any_ok = ok.any(axis=1)
+        if any_ok.any():
+            e, rule = e[any_ok], ok[any_ok].argmax(axis=1)
+            self.inv[e] -= self._r_req[rule]
+            self.inv[e, self._r_item[rule]] += 1
+
+    # -- observations ---------------------------------------------------------------------------
+    def _observe(self, idx: np.ndarray | None = None) -> np.ndarray:
+        if idx is None:
+            idx = self._ar
+        y, x = self.y[idx], self.x[idx]
+        masks = np.empty((len(idx), N_SLOTS), dtype=np.uint64)
+        n_local = LOCAL * LOCAL
+        at = idx * (PSIZE * PSIZE) + (y + PAD) * PSIZE + x + PAD
+        masks[:, :n_local] = self._cells.reshape(-1)[at[:, None] + LOCAL_OFFSETS]
+        at = idx * (BSIZE * BSIZE) + y * BSIZE + x
+        masks[:, n_local:-1] = self._blocks.reshape(-1)[at[:, None] + BLOCK_OFFSETS]
+        masks[:, -1] = self._held[idx]
+        return unpack_obs(masks, self.n_kinds)
+
+    def _info(self) -> dict[str, Any]:
+        return {
+            "goal_reached": self.inv[:, self.spec_task.goal] > 0,
+            "picked": self.picked.copy(),
+            "t": self.t.copy(),
+        }

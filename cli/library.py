@@ -1,5 +1,5 @@
 """Inspection commands of the option store: ``init``, ``ls``, ``show``, ``lineage``, ``alias``,
-``export``, ``import``, ``query``, and the benchmark ``bench library``.
+``export``, ``import``, ``query``, ``check``, and the benchmark ``bench library``.
 
 Every command takes ``--db PATH`` (env ``OPTLIB_DB``, default ``./optlib.db``). Only ``init``
 creates a file; the others refuse a missing one. ``query`` opens the file read-only.
@@ -15,7 +15,7 @@ from typing import Any
 import click
 
 from optlib.cli._common import db_option, db_path, emit_json, emit_table, json_option
-from optlib.core.errors import InvalidInputError
+from optlib.core.errors import IntegrityError, InvalidInputError
 from optlib.library import OptionLibrary, register_builtin_options
 
 
@@ -226,6 +226,25 @@ def query_cmd(sql: str, db: str | None, as_json: bool) -> None:
     emit_table(rows, cols or None)
 
 
+@click.command("check")
+@db_option
+@json_option
+def check_cmd(db: str | None, as_json: bool) -> None:
+    """Verify the file: SQLite integrity, foreign keys, and every blob's checksum and shapes."""
+    with _open(db, readonly=True) as lib:
+        problems = lib.verify()
+        counts = lib.table_counts()
+    if as_json:
+        emit_json({"ok": not problems, "problems": problems, "rows": counts})
+    elif not problems:
+        click.echo(
+            f"ok: {counts.get('options', 0)} options, {counts.get('weights', 0)} weight blobs verified"
+        )
+    if problems:
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        raise IntegrityError(f"{lib.path}: {problems[0]}{more}")
+
+
 @click.command("library")
 @click.option("--options", "n_options", default=100_000, show_default=True, type=click.IntRange(1))
 @click.option("--dim", default=64, show_default=True, type=click.IntRange(1))
@@ -257,6 +276,7 @@ def register(cli: click.Group) -> None:
         export_cmd,
         import_cmd,
         query_cmd,
+        check_cmd,
     ):
         cli.add_command(cmd)
     bench.add_command(bench_library_cmd)

@@ -1387,6 +1387,58 @@ class OptionLibrary:
         ]
         return {n: self.conn.execute(f'SELECT COUNT(*) FROM "{n}"').fetchone()[0] for n in names}
 
+    def verify(self) -> list[str]:
+        """Check the whole file; return one line per problem (empty when all is sound).
+
+        Runs ``PRAGMA integrity_check`` and ``foreign_key_check`` and verifies every stored
+        blob (option weights, index weights, run artifacts) against its sha256 and manifest.
+        """
+        from optlib.core.progress import progress
+
+        conn = self.conn
+        problems = [
+            f"integrity_check: {r}" for r in self.integrity_check().splitlines() if r != "ok"
+        ]
+        problems += [
+            f"foreign key: {table} row {rowid} -> {parent}"
+            for table, rowid, parent, _ in conn.execute("PRAGMA foreign_key_check")
+        ]
+        blobs = [
+            (
+                f"weights of {n}@{v}",
+                "SELECT tensors, sha256, CAST(data AS BLOB) FROM weights WHERE option_id = ?",
+                i,
+            )
+            for i, n, v in conn.execute(
+                "SELECT o.id, o.name, o.version FROM weights w JOIN options o ON o.id = w.option_id ORDER BY o.id"
+            )
+        ]
+        blobs += [
+            (
+                f"weights of index {n!r}",
+                "SELECT tensors, sha256, CAST(data AS BLOB) FROM indexes WHERE name = ?",
+                n,
+            )
+            for (n,) in conn.execute(
+                "SELECT name FROM indexes WHERE data IS NOT NULL ORDER BY name"
+            )
+        ]
+        blobs += [
+            (
+                f"artifact {n!r} of run {r}",
+                "SELECT tensors, sha256, CAST(data AS BLOB) FROM run_artifacts WHERE run_id = ? AND name = ?",
+                (r, n),
+            )
+            for r, n in conn.execute("SELECT run_id, name FROM run_artifacts ORDER BY run_id, name")
+        ]
+        for what, sql, key in progress(blobs, desc="verify"):
+            row = conn.execute(sql, key if isinstance(key, tuple) else (key,)).fetchone()
+            try:
+                _tensors.decode(row[2], row[1], json.loads(row[0]), what=what)
+            except (OptlibError, ValueError) as exc:
+                problems.append(str(exc))
+        return problems
+
 
 # PRAGMAs that take an argument yet only read (others with an argument set something).
 _READ_PRAGMAS = frozenset(

@@ -233,6 +233,16 @@ def test_damaged_files(capsys, filled, tmp_path):
     fails(capsys, "ls", "--db", str(newer), match="newer than this optlib")
 
 
+def test_check_verifies_every_blob(capsys, filled):
+    rc, out, _ = run(capsys, "check", "--db", str(filled), "--json")
+    assert rc == 0 and json.loads(out)["ok"] and json.loads(out)["rows"]["weights"] == 2
+    _corrupt_weights(filled)
+    before = snapshot(filled)
+    line = fails(capsys, "check", "--db", str(filled), match="checksum mismatch")
+    assert "get_wood@2" in line and "(and 1 more)" in line
+    assert snapshot(filled) == before
+
+
 def test_bench_library_small(capsys):
     rc, out, _ = run(capsys, "bench", "library", "--options", "300", "--dim", "16", "--json")
     assert rc == 0

@@ -50,6 +50,7 @@ def test_doc_lists_every_command_and_method():
         cli_library.export_cmd,
         cli_library.import_cmd,
         cli_library.query_cmd,
+        cli_library.check_cmd,
     ):
         assert f"`optlib {cmd.name}" in text, cmd.name
         for param in cmd.params:

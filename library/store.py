@@ -301,9 +301,17 @@ class OptionLibrary:
         """Open (and with ``create`` create) the library at ``path``, migrating it if older.
 
         ``readonly=True`` opens the file with SQLite's ``mode=ro`` and ``query_only``, so every
-        write fails. Raises :class:`LibraryFileError` for a missing, non-SQLite or foreign file
+        write fails. ``":memory:"`` opens a throw-away in-memory library. Raises :class:`LibraryFileError` for a missing, non-SQLite or foreign file
         and :class:`SchemaVersionError` for a file written by a newer optlib.
         """
+        if os.fspath(path) == ":memory:":  # a throw-away library (tests, dry runs)
+            if readonly:
+                raise LibraryFileError("an in-memory library cannot be opened read-only")
+            lib = cls(
+                sqlite3.connect(":memory:", isolation_level=None), Path(":memory:"), readonly=False
+            )
+            lib._setup(busy_timeout)
+            return lib
         p = Path(path)
         if p.is_dir():
             raise LibraryFileError(f"library path {p} is a directory, not a file")
@@ -347,7 +355,7 @@ class OptionLibrary:
             c.execute("PRAGMA query_only = ON")
             # A read-only query must not create or write other files, nor undo query_only.
             c.set_authorizer(_read_only_authorizer)
-        else:
+        elif str(self.path) != ":memory:":
             mode = c.execute("PRAGMA journal_mode = WAL").fetchone()[0]
             if mode.lower() != "wal":
                 raise LibraryFileError(f"cannot switch {self.path} to WAL mode (got {mode})")

@@ -109,3 +109,11 @@ def test_readonly_refuses_writes(db_file):
                 ro.conn.execute("DELETE FROM options")
     with OptionLibrary.open(db_file) as lib:
         assert lib.count() == 1
+
+
+def test_in_memory_library():
+    with OptionLibrary.open(":memory:") as lib:
+        lib.add("a", env="e", kind="neural")
+        assert lib.get("a").ref == "a@1" and lib.schema_version == SCHEMA_VERSION
+    with pytest.raises(LibraryFileError):
+        OptionLibrary.open(":memory:", readonly=True)

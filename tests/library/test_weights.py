@@ -90,3 +90,12 @@ def test_reading_corrupt_weights_changes_nothing(filled):
     with OptionLibrary.open(filled) as lib, pytest.raises(IntegrityError):
         lib.weights("make_plank")
     assert snapshot(filled) == before
+
+
+def test_torch_tensors_are_accepted(lib):
+    import torch
+
+    w = {"fc.weight": torch.arange(6, dtype=torch.float32).reshape(2, 3).requires_grad_()}
+    lib.add("t", env="e", kind="neural", weights=w)
+    got = lib.weights("t")["fc.weight"]
+    assert got.dtype == np.float32 and got.tolist() == [[0, 1, 2], [3, 4, 5]]

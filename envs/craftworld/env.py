@@ -189,6 +189,42 @@ class CraftWorldEnv(gym.Env):
         world.obs = world.observe()
         return world.obs
 
+    def set_world(
+        self,
+        grid: np.ndarray,
+        y: int,
+        x: int,
+        *,
+        facing: int = 0,
+        inventory: dict[str, int] | None = None,
+    ) -> np.ndarray:
+        """Start an episode in a given world (scripted scenarios, tests); returns its obs.
+
+        ``grid`` is SIZE x SIZE of kind codes (kind index + 1, 0 = empty) with the boundary ring;
+        the agent stands at the empty cell (y, x) facing ``facing`` (0-3).
+        """
+        grid = np.asarray(grid)
+        k = self.n_kinds
+        if grid.shape != (SIZE, SIZE) or grid.min() < 0 or grid.max() > k:
+            raise InvalidInputError(f"a CraftWorld grid is {SIZE}x{SIZE} codes in [0, {k}]")
+        ring = np.ones((SIZE, SIZE), dtype=bool)
+        ring[1:-1, 1:-1] = False
+        if (grid[ring] != self.book.boundary + 1).any():
+            raise InvalidInputError("a CraftWorld grid needs its boundary ring")
+        if not (0 < y < SIZE - 1 and 0 < x < SIZE - 1) or grid[y, x] != 0:
+            raise InvalidInputError(f"the agent must stand on an empty interior cell, not {(y, x)}")
+        if facing not in range(4):
+            raise InvalidInputError(f"facing must be 0-3, got {facing!r}")
+        if self._world is None:
+            super().reset()
+        world = World(self.book, self.spec_task, grid.astype(np.uint8), int(y), int(x))
+        world.facing = int(facing)
+        for name, n in (inventory or {}).items():
+            world.inv[self.book.kind(name)] = n
+        world.obs = world.observe()
+        self._world, self._done = world, False
+        return world.obs
+
     def snapshot(self) -> Snapshot:
         """A deep copy of the world, the clock and the rng (``restore`` puts it back)."""
         return Snapshot(self.state.copy(), dict(self.np_random.bit_generator.state), self._done)

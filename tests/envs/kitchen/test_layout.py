@@ -72,7 +72,7 @@ def test_interactable_means_within_reach_and_in_view():
         feat, dist, _ = lay.point_features(int(pose))
         assert feat[q, 1] == 1 and dist[q] <= 1.5
         # turning around loses it
-        back = lay.move(lay.move(int(pose), 5), 0) if False else lay.move(int(pose), 5)
+        back = lay.move(int(pose), 5)
         assert lay.point_features(back)[0][q, 0] == 0
 
 

@@ -1,0 +1,495 @@
+"""Procedural kitchens on a 0.25 m floor grid, and the geometry of what the agent perceives.
+
+A layout is static for an episode: walls of counters (2 cells deep), a stove of 4 burners, a
+microwave, a toaster, an optional dining table and a fridge block. Fixtures expose *surface
+points* (one per counter / table cell, per burner; one for the microwave and the toaster);
+movable objects stand on points (or inside movable receptacles that do).
+
+An agent pose is ``(cell, yaw, horizon)`` with 12 yaws (30 degree steps, clockwise from +z) and
+4 horizons (-30, 0, 30, 60 degrees; positive = looking down), indexed
+``pose = cell * 48 + yaw * 4 + horizon_index``. Everything geometric that the env needs per step
+(the perception bits of every point from a pose) is cached per pose, so that a step costs a
+dictionary look-up.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from optlib.core.errors import OptlibError
+from optlib.envs.kitchen.spec import OBJ, SPEC, WATER, WINE
+from optlib.envs.kitchen.world import World
+
+FLOOR, COUNTER, STOVE, TABLE, BLOCK, MICRO, TOASTER = range(7)
+N_YAW, N_HZ = 12, 4
+POSES_PER_CELL = N_YAW * N_HZ
+CFG = SPEC.layout
+GRID = float(CFG["grid"])
+HORIZONS = np.array(CFG["horizons"], dtype=np.float64)
+# MoveAhead goes to the 8-neighbour closest to the facing direction (at most 15 degrees off).
+_DIRS = [(0, 1), (1, 1), (1, 0), (1, -1), (0, -1), (-1, -1), (-1, 0), (-1, 1)]
+_YAW_DIR = [int(np.floor(k * 30 / 45 + 0.5)) % 8 for k in range(N_YAW)]
+_YAWS = np.arange(N_YAW) * 30.0
+_NAV_DELTA = {1: -1, 2: 1, 3: -2, 4: 2, 5: 6}  # yaw steps of the rotations
+
+
+class LayoutError(OptlibError):
+    """A kitchen cannot be built (no room for all the objects after every retry)."""
+
+
+@dataclass
+class Layout:
+    """Static geometry of one kitchen plus per-pose caches of what is visible from where."""
+
+    cells: np.ndarray
+    """(nx, nz) cell types: FLOOR, COUNTER, STOVE, TABLE, BLOCK, MICRO, TOASTER."""
+    floor: np.ndarray
+    """(F, 2) the walkable cells (i, j)."""
+    cell_index: np.ndarray
+    """(nx, nz) index into ``floor`` or -1."""
+    points: np.ndarray
+    """(P, 3) surface points (x, y, z) in metres."""
+    point_owner: np.ndarray
+    fixture_points: dict[int, np.ndarray]
+    has_table: bool
+    counter_height: float
+    _trans: np.ndarray | None = field(init=False, default=None)
+    _dest: np.ndarray | None = field(init=False, default=None)
+    _pf: dict = field(init=False, default_factory=dict)
+    _cand: dict = field(init=False, default_factory=dict)
+    _fields: dict = field(init=False, default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.floor_xz = (self.floor.astype(np.float64) + 0.5) * GRID
+        self.n_poses = len(self.floor) * POSES_PER_CELL
+        self._fix_order = [f for f in SPEC.fixtures]
+
+    @functools.cached_property
+    def pose_xz(self) -> np.ndarray:
+        """(n_poses, 2) floor position of every pose (metres)."""
+        return np.repeat(self.floor_xz, POSES_PER_CELL, axis=0)
+
+    @functools.cached_property
+    def pose_yaw(self) -> np.ndarray:
+        return np.tile(np.repeat(_YAWS, N_HZ), len(self.floor))
+
+    @functools.cached_property
+    def pose_hz(self) -> np.ndarray:
+        return np.tile(HORIZONS, len(self.floor) * N_YAW)
+
+    @property
+    def trans(self) -> np.ndarray:
+        """(n_poses, 8) pose after each navigation action (itself when blocked); built lazily
+        (only navigation planning needs the whole table)."""
+        if self._trans is None:
+            self._trans = _transitions(self.cells, self.floor, self.cell_index)
+        return self._trans
+
+    def move(self, pose: int, a: int) -> int:
+        """The pose after navigation action ``a`` (the same pose when blocked)."""
+        if a == 0:
+            if self._dest is None:
+                self._dest = _destinations(self.cells, self.floor, self.cell_index)
+            cell, rest = divmod(pose, POSES_PER_CELL)
+            m = self._dest[cell, _YAW_DIR[rest // N_HZ]]
+            return pose if m < 0 else int(m) * POSES_PER_CELL + rest
+        if a < 6:
+            cell, rest = divmod(pose, POSES_PER_CELL)
+            yaw, hz = divmod(rest, N_HZ)
+            return cell * POSES_PER_CELL + ((yaw + _NAV_DELTA[a]) % N_YAW) * N_HZ + hz
+        hz = pose % N_HZ
+        if a == 6:
+            return pose - 1 if hz > 0 else pose
+        return pose + 1 if hz < N_HZ - 1 else pose
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.cells.shape
+
+    # -- perception --------------------------------------------------------------------------
+    def _features(self, cx, cz, yaw, hz, px, py, pz):
+        """Perception bits of points from camera poses (broadcast): 6 uint8 columns + distance."""
+        dx, dz, dy = px - cx, pz - cz, py - CFG["camera_height"]
+        d = np.hypot(dx, dz)
+        dist = np.sqrt(d * d + dy * dy)
+        rel_a = (np.degrees(np.arctan2(dx, dz)) - yaw + 180.0) % 360.0 - 180.0
+        rel_p = np.degrees(np.arctan2(dy, d)) + hz  # horizon positive = down
+        half, b = CFG["fov"] / 2.0, CFG["bin"]
+        vis = (np.abs(rel_a) <= half) & (np.abs(rel_p) <= half) & (dist <= CFG["view_range"])
+        feat = np.stack(
+            [
+                vis,
+                vis & (dist <= CFG["interact_range"]),
+                vis & (rel_p < -b),
+                vis & (rel_p > b),
+                vis & (rel_a < -b),
+                vis & (rel_a > b),
+            ],
+            axis=-1,
+        ).astype(np.float32)
+        return feat, dist, (np.abs(rel_a) <= b) & (np.abs(rel_p) <= b)
+
+    def point_features(self, pose: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(P, 6) perception bits of every point, their distances, and the (n_fixtures, 6) rows
+        of the fixtures (any point visible; bins of the nearest visible point, interactable
+        ones first), from ``pose``. Computed for all 48 orientations of a cell at once, cached."""
+        cell = pose // POSES_PER_CELL
+        hit = self._pf.get(cell)
+        if hit is None:
+            hit = self._cell_features(cell)
+            self._pf[cell] = hit
+        feat, dist, rows = hit
+        k = pose - cell * POSES_PER_CELL
+        return feat[k], dist, rows[k]
+
+    def _cell_features(self, cell: int):
+        # Trigonometry once per point; the 12 yaws and 4 horizons only shift the angles.
+        p = self.points
+        cx, cz = self.floor_xz[cell]
+        dx, dz, dy = p[:, 0] - cx, p[:, 2] - cz, p[:, 1] - CFG["camera_height"]
+        d = np.hypot(dx, dz)
+        dist = np.sqrt(d * d + dy * dy)
+        half, b = CFG["fov"] / 2.0, CFG["bin"]
+        rel_a = (np.degrees(np.arctan2(dx, dz))[None] - _YAWS[:, None] + 180.0) % 360.0 - 180.0
+        rel_p = np.degrees(np.arctan2(dy, d))[None] + HORIZONS[:, None]
+        vis = (
+            (np.abs(rel_a) <= half)[:, None, :]
+            & (np.abs(rel_p) <= half)[None, :, :]
+            & (dist <= CFG["view_range"])[None, None, :]
+        )
+        feat = np.empty((N_YAW, N_HZ, len(p), 6), dtype=np.float32)
+        feat[..., 0] = vis
+        feat[..., 1] = vis & (dist <= CFG["interact_range"])
+        feat[..., 2] = vis & (rel_p < -b)[None]
+        feat[..., 3] = vis & (rel_p > b)[None]
+        feat[..., 4] = vis & (rel_a < -b)[:, None]
+        feat[..., 5] = vis & (rel_a > b)[:, None]
+        feat = feat.reshape(POSES_PER_CELL, len(p), 6)
+        # per fixture: the nearest interactable point, else the nearest visible one
+        score = dist[None, :] + (1.0 - feat[:, :, 1]) * 100.0 + (1.0 - feat[:, :, 0]) * 1e4
+        rows = np.zeros((POSES_PER_CELL, len(self._fix_order), 6), dtype=np.float32)
+        ar = np.arange(POSES_PER_CELL)
+        for k, f in enumerate(self._fix_order):
+            pts = self.fixture_points[f]
+            if len(pts) == 0:
+                continue
+            rows[:, k] = feat[ar, pts[np.argmin(score[:, pts], axis=1)]]
+        return feat, dist, rows
+
+    def candidates(self, point: int) -> tuple[np.ndarray, np.ndarray]:
+        """Poses from which ``point`` is interactable, and whether it is centred there. Cached."""
+        hit = self._cand.get(point)
+        if hit is not None:
+            return hit
+        x, y, z = self.points[point]
+        feat, _, centred = self._features(
+            self.pose_xz[:, 0], self.pose_xz[:, 1], self.pose_yaw, self.pose_hz, x, y, z
+        )
+        ok = feat[:, 1] > 0
+        out = (np.flatnonzero(ok), centred[ok])
+        self._cand[point] = out
+        return out
+
+    def nearest_pose(self, pose: int, points: np.ndarray) -> int:
+        """The pose nearest to ``pose`` (floor distance, centred views preferred by 0.5 m) from
+        which one of ``points`` is interactable; -1 if none."""
+        cands = [self.candidates(int(p)) for p in points]
+        poses = np.concatenate([c[0] for c in cands]) if cands else np.zeros(0, np.int64)
+        if len(poses) == 0:
+            return -1
+        centred = np.concatenate([c[1] for c in cands])
+        d = np.hypot(*(self.pose_xz[poses] - self.pose_xz[pose]).T)
+        return int(poses[np.argmin(d + np.where(centred, 0.0, 0.5))])
+
+    def nav_field(self, points: np.ndarray) -> np.ndarray:
+        """Primitive steps from every pose to the nearest pose where one of ``points`` is
+        interactable (-1: unreachable); a backward BFS over the pose graph. Cached."""
+        key = points.tobytes()
+        hit = self._fields.get(key)
+        if hit is not None:
+            return hit
+        dist = np.full(self.n_poses, -1, dtype=np.int32)
+        goal = np.zeros(self.n_poses, dtype=bool)
+        for p in points:
+            goal[self.candidates(int(p))[0]] = True
+        dist[goal] = 0
+        frontier, k = goal, 0
+        while frontier.any():
+            k += 1
+            frontier = frontier[self.trans].any(axis=1) & (dist < 0)
+            dist[frontier] = k
+        if len(self._fields) > 256:  # bounded: a put's goal depends on which spots are free
+            self._fields.clear()
+        self._fields[key] = dist
+        return dist
+
+    def random_pose(self, rng: np.random.Generator) -> int:
+        """A random floor cell and yaw, camera level (horizon 0)."""
+        cell = int(rng.integers(len(self.floor)))
+        return cell * POSES_PER_CELL + int(rng.integers(N_YAW)) * N_HZ + 1
+
+
+def _destinations(cells: np.ndarray, floor: np.ndarray, cell_index: np.ndarray) -> np.ndarray:
+    """(F, 8) the floor cell one MoveAhead reaches in each of the 8 directions (-1: blocked)."""
+    nx, nz = cells.shape
+    walk = np.zeros((nx + 2, nz + 2), dtype=bool)  # padded: outside the room is a wall
+    walk[1:-1, 1:-1] = cell_index >= 0
+    idx = np.full((nx + 2, nz + 2), -1, dtype=np.int64)
+    idx[1:-1, 1:-1] = cell_index
+    fi, fj = floor[:, 0] + 1, floor[:, 1] + 1
+    dest = np.full((len(floor), 8), -1, dtype=np.int64)
+    for d, (di, dj) in enumerate(_DIRS):
+        ok = walk[fi + di, fj + dj]
+        if di and dj:  # no cutting corners
+            ok &= walk[fi + di, fj] & walk[fi, fj + dj]
+        dest[:, d] = np.where(ok, idx[fi + di, fj + dj], -1)
+    return dest
+
+
+def _transitions(cells: np.ndarray, floor: np.ndarray, cell_index: np.ndarray) -> np.ndarray:
+    n = len(floor) * POSES_PER_CELL
+    pose = np.arange(n)
+    c, yaw, hz = pose // POSES_PER_CELL, (pose // N_HZ) % N_YAW, pose % N_HZ
+    t = np.empty((n, 8), dtype=np.int64)
+    m = _destinations(cells, floor, cell_index)[c, np.array(_YAW_DIR)[yaw]]
+    t[:, 0] = np.where(m >= 0, m * POSES_PER_CELL + yaw * N_HZ + hz, pose)
+    for a, dy in _NAV_DELTA.items():
+        t[:, a] = c * POSES_PER_CELL + ((yaw + dy) % N_YAW) * N_HZ + hz
+    t[:, 6] = pose - (hz > 0)  # LookUp
+    t[:, 7] = pose + (hz < N_HZ - 1)  # LookDown
+    return t
+
+
+# -- generation ------------------------------------------------------------------------------
+def _uniform(rng: np.random.Generator, lo_hi) -> float:
+    return float(rng.uniform(lo_hi[0], lo_hi[1]))
+
+
+def _try_build(
+    rng: np.random.Generator,
+    need_table: bool,
+    room_cells: tuple[int, int] | None,
+    avoid: set[tuple[int, int]],
+) -> tuple[Layout, World] | str:
+    """One attempt; a string says why it failed."""
+    lo, hi = CFG["room_cells"]
+    nx, nz = room_cells if room_cells else (int(rng.integers(lo, hi + 1)) for _ in range(2))
+    if nx < 4 or nz < 4:
+        return f"room {nx}x{nz} cells is too small"
+    cells = np.full((nx, nz), FLOOR, dtype=np.int8)
+    depth = int(CFG["counter_depth"])
+    kind = rng.choice(["single", "galley", "L", "U"], p=[0.15, 0.25, 0.3, 0.3])
+    first = int(rng.integers(4))  # walls: 0 south (j=0), 1 east (i=nx-1), 2 north, 3 west
+    walls = {
+        "single": [first],
+        "galley": [first, (first + 2) % 4],
+        "L": [first, (first + 1) % 4],
+        "U": [first, (first + 1) % 4, (first + 2) % 4],
+    }[kind]
+    runs = []  # (front row cells, back row cells), in order along the wall
+    for w in walls:
+        front, back = [], []
+        length = nx if w in (0, 2) else nz
+        for s in range(length):
+            rc = []
+            for d in range(depth):
+                i, j = {
+                    0: (s, d),
+                    2: (s, nz - 1 - d),
+                    3: (d, s),
+                    1: (nx - 1 - d, s),
+                }[w]
+                cells[i, j] = COUNTER
+                rc.append((i, j))
+            back.append(rc[0])
+            front.append(rc[-1])
+        runs.append((front, back))
+    if rng.random() < CFG["p_fridge"]:  # a fridge block at one end of a run
+        front, back = runs[int(rng.integers(len(runs)))]
+        at = 0 if rng.random() < 0.5 else len(front) - 2
+        for c in front[at : at + 2] + back[at : at + 2]:
+            cells[c] = BLOCK
+
+    def free_counter_pairs(run):
+        front, back = run
+        return [
+            s
+            for s in range(len(front) - 1)
+            if all(cells[c] == COUNTER for c in front[s : s + 2] + back[s : s + 2])
+        ]
+
+    options = [(r, s) for r in range(len(runs)) for s in free_counter_pairs(runs[r])]
+    if not options:
+        return "no room for a stove"
+    r, s = options[int(rng.integers(len(options)))]
+    stove = runs[r][0][s : s + 2] + runs[r][1][s : s + 2]
+    for c in stove:
+        cells[c] = STOVE
+
+    ch = CFG["counter_height"]
+    h_counter = _uniform(rng, ch["high"] if rng.random() < ch["p_high"] else ch["low"])
+    counter_cells = [tuple(c) for c in np.argwhere(cells == COUNTER)]
+    if len(counter_cells) < 4:
+        return "too little counter"
+    pts: list[tuple[float, float, float]] = []
+    owner: list[int] = []
+
+    def add_point(i: int, j: int, y: float, fixture: int) -> None:
+        pts.append(((i + 0.5) * GRID, y, (j + 0.5) * GRID))
+        owner.append(fixture)
+
+    if rng.random() < CFG["microwave_above_stove"]:
+        i, j = stove[0]
+        add_point(i, j, _uniform(rng, CFG["microwave_high"]), OBJ["Microwave"])
+    else:
+        i, j = counter_cells.pop(int(rng.integers(len(counter_cells))))
+        cells[i, j] = MICRO
+        add_point(i, j, h_counter + float(rng.uniform(0.12, 0.2)), OBJ["Microwave"])
+    i, j = counter_cells.pop(int(rng.integers(len(counter_cells))))
+    cells[i, j] = TOASTER
+    add_point(i, j, h_counter + 0.1, OBJ["Toaster"])
+    for i, j in stove:
+        add_point(i, j, h_counter - CFG["burner_drop"], OBJ["StoveBurner"])
+    for i, j in counter_cells:
+        add_point(i, j, h_counter, OBJ["CounterTop"])
+
+    has_table = need_table or rng.random() < CFG["p_table"]
+    if has_table:
+        placed = False
+        for _ in range(30):
+            w, d = int(rng.integers(2, 5)), int(rng.integers(2, 4))
+            if nx - 2 * depth - 2 < w or nz - 2 * depth - 2 < d:
+                break
+            i0, j0 = int(rng.integers(0, nx - w + 1)), int(rng.integers(0, nz - d + 1))
+            box = cells[max(i0 - 1, 0) : i0 + w + 1, max(j0 - 1, 0) : j0 + d + 1]
+            if i0 >= 1 and j0 >= 1 and i0 + w < nx and j0 + d < nz and (box == FLOOR).all():
+                cells[i0 : i0 + w, j0 : j0 + d] = TABLE
+                for i in range(i0, i0 + w):
+                    for j in range(j0, j0 + d):
+                        add_point(i, j, CFG["table_height"], OBJ["DiningTable"])
+                placed = True
+                break
+        if not placed:
+            if need_table:
+                return "no room for the dining table"
+            has_table = False
+
+    # Walkable: the largest 4-connected floor region (stray pockets become obstacles).
+    floor_mask = cells == FLOOR
+    comp = np.full(cells.shape, -1, dtype=np.int64)
+    best, best_n, label = -1, 0, -1
+    for start in map(tuple, np.argwhere(floor_mask)):
+        if comp[start] >= 0:
+            continue
+        label, stack, n = label + 1, [start], 0
+        comp[start] = label
+        while stack:
+            i, j = stack.pop()
+            n += 1
+            for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+                a, b = i + di, j + dj
+                if 0 <= a < nx and 0 <= b < nz and floor_mask[a, b] and comp[a, b] < 0:
+                    comp[a, b] = label
+                    stack.append((a, b))
+        if n > best_n:
+            best, best_n = label, n
+    cells[floor_mask & (comp != best)] = BLOCK
+    wlo, whi = CFG["walkable"]
+    if not wlo <= best_n <= whi:
+        return f"{best_n} walkable cells (need {wlo}-{whi})"
+    floor = np.argwhere(cells == FLOOR)
+    cell_index = np.full(cells.shape, -1, dtype=np.int64)
+    cell_index[floor[:, 0], floor[:, 1]] = np.arange(len(floor))
+
+    # Keep the points that some floor cell can reach (within interact range of the camera).
+    points = np.array(pts, dtype=np.float64)
+    owner_arr = np.array(owner, dtype=np.int64)
+    fxz = (floor + 0.5) * GRID
+    d = np.sqrt(
+        (points[:, None, 0] - fxz[None, :, 0]) ** 2
+        + (points[:, None, 2] - fxz[None, :, 1]) ** 2
+        + (points[:, None, 1] - CFG["camera_height"]) ** 2
+    )
+    reach = (d <= CFG["interact_range"] - 1e-6).any(axis=1)
+    points, owner_arr = points[reach], owner_arr[reach]
+    fixture_points = {f: np.flatnonzero(owner_arr == f) for f in SPEC.fixtures}
+    for f in SPEC.fixtures:
+        if f == OBJ["DiningTable"] and not has_table:
+            continue
+        if len(fixture_points[f]) == 0:
+            return f"the {SPEC.objects[f]} cannot be reached"
+    layout = Layout(
+        cells, floor, cell_index, points, owner_arr, fixture_points, has_table, h_counter
+    )
+    world = World(owner_arr, fixture_points)
+    why = _place_objects(world, layout, rng, avoid)
+    if why:
+        return why
+    return layout, world
+
+
+def _place_objects(
+    world: World, layout: Layout, rng: np.random.Generator, avoid: set[tuple[int, int]]
+) -> str:
+    for f in SPEC.fixtures:
+        if f != OBJ["DiningTable"] or layout.has_table:
+            world.present[f] = True
+    containers = [OBJ[o] for o in ("Plate", "Bowl", "Pan", "Pot")]
+    order = containers + [OBJ[o] for o in CFG["placement"] if OBJ[o] not in containers]
+    for x in order:
+        choices, weights = [], []
+        for rname, w in CFG["placement"][SPEC.objects[x]]:
+            y = OBJ[rname]
+            if (x, y) in avoid or not world.present[y]:
+                continue
+            if y in SPEC.fixtures:
+                if len(world.free_points(y)) == 0:
+                    continue
+            elif (
+                world.parent[y] < 0
+                or ((world.parent == y) & world.present).sum() >= SPEC.capacity[y]
+            ):
+                continue
+            choices.append(y)
+            weights.append(w)
+        if not choices:  # everything fits on a counter (unless the task forbids it)
+            if (x, OBJ["CounterTop"]) in avoid or len(world.free_points(OBJ["CounterTop"])) == 0:
+                return f"no place for the {SPEC.objects[x]}"
+            choices, weights = [OBJ["CounterTop"]], [1.0]
+        p = np.array(weights) / np.sum(weights)
+        y = choices[int(rng.choice(len(choices), p=p))]
+        if y in SPEC.fixtures:
+            free = world.free_points(y)
+            world.place(x, y, int(free[int(rng.integers(len(free)))]))
+        else:
+            world.place(x, y)
+    for name, (liquid, prob) in CFG["liquids"].items():
+        if rng.random() < prob:
+            world.attr[OBJ[name], {"water": WATER, "wine": WINE}[liquid]] = 1
+    return ""
+
+
+def build_layout(
+    rng: np.random.Generator,
+    *,
+    need_table: bool = False,
+    room_cells: tuple[int, int] | None = None,
+    avoid: set[tuple[int, int]] | None = None,
+    accept=None,
+) -> tuple[Layout, World]:
+    """Draw kitchens from ``rng`` until one holds every object (and ``accept(layout, world)``
+    returns "" for it); raise :class:`LayoutError` naming the last reason otherwise."""
+    why = ""
+    for _ in range(int(CFG["max_tries"])):
+        out = _try_build(rng, need_table, room_cells, avoid or set())
+        if isinstance(out, str):
+            why = out
+            continue
+        why = accept(*out) if accept is not None else ""
+        if not why:
+            return out
+    size = f" in a {room_cells[0]}x{room_cells[1]} room" if room_cells else ""
+    raise LayoutError(f"cannot build a kitchen{size} after {CFG['max_tries']} tries: {why}")

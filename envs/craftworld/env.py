@@ -22,6 +22,7 @@ from optlib.envs.craftworld.world import (
     SIZE,
     World,
     _reach,
+    discounts,
     generate,
     obs_dim,
     task_spec,
@@ -80,6 +81,7 @@ class CraftWorldEnv(gym.Env):
         self.spec_task = task_spec(self.book, self.task)
         self.max_steps = max_steps
         self.gamma = float(gamma)
+        self._goal_reward = discounts(gamma, max_steps).tolist()
         self.render_mode = render_mode
         self.n_kinds = self.book.n_kinds
         self.action_space = gym.spaces.Discrete(N_ACTIONS)
@@ -113,7 +115,7 @@ class CraftWorldEnv(gym.Env):
     def _score(self, world: World, reward: float) -> tuple[bool, bool, float]:
         terminated = world.goal_reached
         if terminated:
-            reward += self.gamma**world.t
+            reward += self._goal_reward[world.t]
         truncated = not terminated and world.t >= self.max_steps
         self._done = terminated or truncated
         return terminated, truncated, reward

@@ -34,6 +34,7 @@ from optlib.envs.craftworld.world import (
     SIZE,
     USE,
     clear_masks,
+    discounts,
     generate,
     inventory_mask,
     mask_caches,
@@ -92,6 +93,7 @@ class CraftWorldVectorEnv(VectorEnv):
         self.num_envs = num_envs
         self.max_steps = max_steps
         self.gamma = float(gamma)
+        self._goal_reward = discounts(gamma, max_steps)
         self.render_mode = None
         self.metadata = dict(self.metadata, autoreset_mode=mode)
         self.autoreset_mode = mode
@@ -233,7 +235,7 @@ class CraftWorldVectorEnv(VectorEnv):
 
         goal = self.inv[:, self.spec_task.goal] > 0
         terminated = live & goal
-        reward[terminated] += self.gamma ** self.t[terminated].astype(np.float64)
+        reward[terminated] += self._goal_reward[self.t[terminated]]
         truncated = live & ~terminated & (self.t >= self.max_steps)
         done = terminated | truncated
         self._done = done

@@ -54,6 +54,11 @@ def _moat(corner: int) -> tuple[int, ...]:
 MOATS = tuple(_moat(i) for i in range(len(CORNERS)))
 
 
+def discounts(gamma: float, max_steps: int) -> np.ndarray:
+    """``gamma**t`` for t = 0..max_steps, the goal reward by step (one table for both envs)."""
+    return np.float64(gamma) ** np.arange(max_steps + 1, dtype=np.float64)
+
+
 def obs_dim(n_kinds: int) -> int:
     """LOCAL^2 one-hots + 5x5 pooled one-hots + inventory bits: 2091 for 41 kinds."""
     return (LOCAL * LOCAL + BLOCK * BLOCK + 1) * n_kinds

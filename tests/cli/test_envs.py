@@ -1,0 +1,41 @@
+"""`optlib envs ...` and `optlib bench env` through the real CLI entry point."""
+
+from __future__ import annotations
+
+import json
+
+from optlib.cli.main import main
+
+
+def test_tasks_and_options_json(capsys):
+    assert main(["envs", "tasks", "--env", "craftworld", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["gym_id"] == "optlib/CraftWorld-v0" and len(out["tasks"]) == 25
+    assert main(["envs", "options", "--env", "craftworld", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert len(rows) == 15 and rows[0]["name"] == "get_wood"
+
+
+def test_plan_and_render(capsys):
+    assert main(["envs", "plan", "--env", "craftworld", "--task", "bridge", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["plans"][0] == ["get_wood", "get_iron", "use_workshop2"]
+    assert main(["envs", "render", "--env", "craftworld", "--task", "bridge", "--seed", "2"]) == 0
+    assert "goal=bridge" in capsys.readouterr().out
+
+
+def test_bench_env_json(capsys):
+    code = main(
+        ["bench", "env", "--env", "craftworld", "--steps", "200", "--sizes", "1,4", "--json"]
+    )
+    assert code == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["env"] == "craftworld" and [b["num_envs"] for b in out["batched"]] == [1, 4]
+
+
+def test_bad_input_exits_2(capsys):
+    assert main(["envs", "plan", "--env", "craftworld", "--task", "pizza"]) == 2
+    assert "unknown CraftWorld task 'pizza'" in capsys.readouterr().err
+    assert main(["envs", "tasks", "--env", "minecraft"]) == 2
+    assert "unknown env 'minecraft'" in capsys.readouterr().err
+    assert main(["bench", "env", "--env", "craftworld", "--sizes", "0"]) == 2

@@ -1,0 +1,45 @@
+"""Every registered optlib env passes gymnasium's env checker and is deterministic by seed."""
+
+from __future__ import annotations
+
+import importlib
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from optlib.envs.registration import REGISTERED_IDS
+
+
+def _make(env_id: str) -> gym.Env:
+    module = gym.spec(env_id).entry_point.split(":")[0]
+    try:
+        importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        pytest.skip(f"{env_id}: entry point {module} is not importable yet ({exc.name})")
+    return gym.make(env_id)
+
+
+@pytest.mark.parametrize("env_id", REGISTERED_IDS)
+def test_passes_env_checker(env_id):
+    env = _make(env_id)
+    check_env(env.unwrapped, skip_render_check=True)
+
+
+@pytest.mark.parametrize("env_id", REGISTERED_IDS)
+def test_same_seed_same_episode(env_id):
+    runs = []
+    for _ in range(2):
+        env = _make(env_id)
+        obs, _ = env.reset(seed=123)
+        env.action_space.seed(5)
+        trace = [np.asarray(obs).tobytes()]
+        for _ in range(50):
+            obs, r, term, trunc, _ = env.step(env.action_space.sample())
+            trace.append((np.asarray(obs).tobytes(), float(r), term, trunc))
+            if term or trunc:
+                obs, _ = env.reset()
+                trace.append(np.asarray(obs).tobytes())
+        runs.append(trace)
+    assert runs[0] == runs[1]

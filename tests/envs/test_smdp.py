@@ -1,0 +1,53 @@
+"""The SMDP layer over CraftWorld: action slots, discounting, the base network's slot."""
+
+from __future__ import annotations
+
+import pytest
+
+from optlib.core.errors import InvalidInputError
+from optlib.envs.craftworld import api
+from optlib.envs.smdp import SMDPEnv
+
+
+def _smdp(mode="teleport", base=True, names=("get_wood", "use_workshop0")):
+    env = api.make_env("plank")
+    smdp = SMDPEnv(env, [api.make_option(n) for n in names], mode=mode, base=base)
+    smdp.reset(seed=0)
+    return env, smdp
+
+
+def test_action_space_counts_options_and_primitives():
+    _, smdp = _smdp()
+    assert smdp.action_space.n == 2 + 5
+    _, smdp = _smdp(base=False)
+    assert smdp.action_space.n == 2
+
+
+def test_option_step_reports_duration_and_discount():
+    env, smdp = _smdp()
+    _, r, term, _, info = smdp.step(0)
+    assert info["choice"] == "get_wood" and info["duration"] == env.state.t > 0
+    assert info["discount"] == pytest.approx(0.99 ** info["duration"])
+    _, r, term, _, info = smdp.step(1)
+    assert term and info["env_reward"] == pytest.approx(0.99**env.state.t)
+    # the reward the SMDP learner sees is discounted inside the option
+    assert r == pytest.approx(0.99 ** (info["duration"] - 1) * info["env_reward"])
+
+
+def test_base_slot_plays_one_primitive():
+    env, smdp = _smdp()
+    y, x = env.state.y, env.state.x
+    _, _, _, _, info = smdp.step(2 + 1)  # base: UP
+    assert info["choice"] == "base" and info["duration"] == 1 and env.state.facing == 1
+    assert env.state.t == 1 and (env.state.y, env.state.x) in ((y, x), (y - 1, x))
+
+
+def test_bad_smdp_input():
+    env = api.make_env("plank")
+    with pytest.raises(InvalidInputError, match="option mode"):
+        SMDPEnv(env, [], mode="warp")
+    with pytest.raises(InvalidInputError, match="at least one option"):
+        SMDPEnv(env, [], base=False)
+    _, smdp = _smdp()
+    with pytest.raises(InvalidInputError, match="out of range"):
+        smdp.step(99)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -34,6 +35,7 @@ __all__ = [
     "goal_descriptor",
     "sample_tasks",
     "bench",
+    "obs_feature_names",
 ]
 
 
@@ -78,55 +80,69 @@ def sample_tasks(n: int, rng: np.random.Generator) -> list[str]:
 
 
 def bench(
-    steps: int = 20_000,
-    num_envs: tuple[int, ...] = (16, 64),
+    *,
+    steps: int = 200_000,
+    sizes: Sequence[int] = (1, 64, 1024),
     seed: int = 0,
     task: str = DEFAULT_TASK,
 ) -> dict[str, Any]:
-    """Steps/s with observations: the single env (uniform random actions, a new kitchen every
-    reset and a fixed one), teleporting options, resets, and the batched env at ``num_envs``."""
+    """``optlib bench env --env kitchen``: steps/s with observations of the single env (uniform
+    random actions, a new kitchen every reset) and the batched env at ``sizes``; target 20,000
+    single-env steps/s on one core. Extras: a fixed kitchen, navigation only (every step moves
+    the camera), resets/s and teleporting options/s."""
+    from optlib.envs.bench import run_bench, time_single
     from optlib.envs.kitchen.vector import KitchenVectorEnv
 
-    rng = np.random.default_rng(seed)
-    actions = rng.integers(0, N_ACTIONS, size=steps)
-    out: dict[str, Any] = {"env": FAMILY, "task": task, "steps": steps, "obs_dim": OBS_DIM}
-
-    def single(env: KitchenEnv) -> float:
-        env.reset(seed=seed)
-        t0 = time.perf_counter()
-        for a in actions:
-            _, _, term, trunc, _ = env.step(a)
-            if term or trunc:
-                env.reset()
-        return steps / (time.perf_counter() - t0)
-
-    out["single_steps_per_s"] = single(KitchenEnv(task))
-    out["single_fixed_layout_steps_per_s"] = single(KitchenEnv(task, layout_seed=seed))
+    result = run_bench(
+        FAMILY,
+        lambda: KitchenEnv(task),
+        lambda n: KitchenVectorEnv(n, task),
+        steps=steps,
+        sizes=sizes,
+        seed=seed,
+        targets={"single_steps_per_s": 20_000},
+        extra={"task": task, "obs": "float32 (680,)", "actions": "uniform random over 44"},
+    )
+    result["single_fixed_layout"] = time_single(
+        KitchenEnv(task, layout_seed=seed), steps, seed=seed
+    )
+    result["single_navigation_only"] = _time_navigation(KitchenEnv(task), steps, seed)
     env = KitchenEnv(task)
     env.reset(seed=seed)
+    n = max(20, steps // 1000)
     t0 = time.perf_counter()
-    n_resets = max(steps // 200, 10)
-    for _ in range(n_resets):
+    for _ in range(n):
         env.reset()
-    out["resets_per_s"] = n_resets / (time.perf_counter() - t0)
+    result["resets_per_s"] = round(n / (time.perf_counter() - t0), 1)
     opts: list[KitchenOption] = list(all_options())
-    picks = rng.integers(0, len(opts), size=max(steps // 10, 100))
+    picks = np.random.default_rng(seed).integers(0, len(opts), size=max(100, steps // 20)).tolist()
     t0 = time.perf_counter()
     for k in picks:
-        o = env.teleport(opts[k])
-        if o.terminated or o.truncated:
+        out = env.teleport(opts[k])
+        if out.terminated or out.truncated:
             env.reset()
-    out["teleport_options_per_s"] = len(picks) / (time.perf_counter() - t0)
-    batched = []
-    for n in num_envs:
-        venv = KitchenVectorEnv(n, task)
-        venv.reset(seed=seed)
-        acts = rng.integers(0, N_ACTIONS, size=(max(steps // n, 10), n))
-        t0 = time.perf_counter()
-        for a in acts:
-            venv.step(a)
-        dt = time.perf_counter() - t0
-        batched.append({"num_envs": n, "steps_per_s": acts.size / dt})
-    out["batched"] = batched
-    out["target_single_steps_per_s"] = 20_000
-    return out
+    result["teleport_options_per_s"] = round(len(picks) / (time.perf_counter() - t0))
+    return result
+
+
+def _time_navigation(env: KitchenEnv, steps: int, seed: int) -> dict[str, Any]:
+    env.reset(seed=seed)
+    actions = np.random.default_rng(seed).integers(0, 8, size=steps).tolist()
+    t0 = time.perf_counter()
+    for a in actions:
+        _, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            env.reset()
+    dt = time.perf_counter() - t0
+    return {"steps": steps, "seconds": round(dt, 4), "steps_per_s": round(steps / dt)}
+
+
+def obs_feature_names() -> list[str]:
+    """Names of the 680 observation values: ``<Object>.<attribute>`` then ``<Object>.in.<Y>``."""
+    from optlib.envs.kitchen.spec import SPEC
+
+    return [
+        f"{o}.{a}"
+        for o in SPEC.objects
+        for a in [*SPEC.attributes, *(f"in.{r}" for r in SPEC.objects)]
+    ]

@@ -132,7 +132,7 @@ tasks:
 # Procedural layouts (statistics of the 30 iTHOR kitchen floor plans).
 layout:
   grid: 0.25              # metres per floor cell
-  room_cells: [8, 22]     # room side in cells (inclusive range), sampled per side
+  room_cells: [7, 19]     # room side in cells (inclusive range), sampled per side
   walkable: [27, 268]     # reachable floor cells, as in iTHOR (median ~99)
   counter_depth: 2        # cells
   counter_height: {median: 0.95, low: [0.86, 1.0], high: [1.0, 1.36], p_high: 0.2}
@@ -140,7 +140,7 @@ layout:
   microwave_high: [1.5, 1.75]
   table_height: 0.8
   burner_drop: 0.03       # burners sit this far below the counter surface
-  p_table: 0.533          # DiningTable in 16 of 30 kitchens
+  p_table: 0.7            # tried in this share of kitchens: fits in ~16 of 30 (small rooms refuse)
   p_fridge: 0.7           # a 2x2 block of counter replaced by a fridge (an obstacle)
   camera_height: 1.58     # iTHOR's standing camera
   view_range: 10.0        # the thesis's enlarged visibility range (m)

@@ -180,7 +180,8 @@ class Layout:
         return feat, dist, rows
 
     def candidates(self, point: int) -> tuple[np.ndarray, np.ndarray]:
-        """Poses from which ``point`` is interactable, and whether it is centred there. Cached."""
+        """Poses from which ``point`` is interactable, and a penalty (metres) for an off-centre
+        view there (0.5 outside the middle bins, up to 0.2 by angle). Cached."""
         hit = self._cand.get(point)
         if hit is not None:
             return hit
@@ -189,20 +190,27 @@ class Layout:
             self.pose_xz[:, 0], self.pose_xz[:, 1], self.pose_yaw, self.pose_hz, x, y, z
         )
         ok = feat[:, 1] > 0
-        out = (np.flatnonzero(ok), centred[ok])
+        # prefer a centred view (as iTHOR's agents look 30 degrees down at counters), then
+        # the most centred horizon/yaw of a cell
+        x, y, z = self.points[point]
+        dx, dz = x - self.pose_xz[ok, 0], z - self.pose_xz[ok, 1]
+        rel_a = (np.degrees(np.arctan2(dx, dz)) - self.pose_yaw[ok] + 180.0) % 360.0 - 180.0
+        rel_p = np.degrees(np.arctan2(y - CFG["camera_height"], np.hypot(dx, dz))) + self.pose_hz[ok]
+        penalty = np.where(centred[ok], 0.0, 0.5) + 0.1 * (np.abs(rel_a) + np.abs(rel_p)) / 90.0
+        out = (np.flatnonzero(ok), penalty)
         self._cand[point] = out
         return out
 
     def nearest_pose(self, pose: int, points: np.ndarray) -> int:
-        """The pose nearest to ``pose`` (floor distance, centred views preferred by 0.5 m) from
-        which one of ``points`` is interactable; -1 if none."""
+        """The pose nearest to ``pose`` (floor distance plus the off-centre penalty of
+        :meth:`candidates`) from which one of ``points`` is interactable; -1 if none."""
         cands = [self.candidates(int(p)) for p in points]
         poses = np.concatenate([c[0] for c in cands]) if cands else np.zeros(0, np.int64)
         if len(poses) == 0:
             return -1
-        centred = np.concatenate([c[1] for c in cands])
+        penalty = np.concatenate([c[1] for c in cands])
         d = np.hypot(*(self.pose_xz[poses] - self.pose_xz[pose]).T)
-        return int(poses[np.argmin(d + np.where(centred, 0.0, 0.5))])
+        return int(poses[np.argmin(d + penalty)])
 
     def nav_field(self, points: np.ndarray) -> np.ndarray:
         """Primitive steps from every pose to the nearest pose where one of ``points`` is

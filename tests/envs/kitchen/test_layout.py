@@ -66,8 +66,8 @@ def test_cell_features_match_direct_geometry():
 def test_interactable_means_within_reach_and_in_view():
     lay, _ = build_layout(np.random.default_rng(4))
     q = int(lay.fixture_points[OBJ["Toaster"]][0])
-    poses, centred = lay.candidates(q)
-    assert len(poses) > 0 and centred.any()
+    poses, penalty = lay.candidates(q)
+    assert len(poses) > 0 and (penalty < 0.5).any()  # some pose sees it centred
     for pose in poses[:20]:
         feat, dist, _ = lay.point_features(int(pose))
         assert feat[q, 1] == 1 and dist[q] <= 1.5

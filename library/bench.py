@@ -35,7 +35,8 @@ def bench_library(
     """Fill a fresh library with ``n_options`` options and time the store's hot paths.
 
     Options are added with :meth:`OptionLibrary.add` (``batch`` per transaction, as an
-    annexation or a stream step does); a further 200 are added one transaction each. Keys of
+    annexation or a stream step does); a further 200 are added one transaction each, and up
+    to 2000 with a 16 KiB weights tensor (whose verified load is timed too). Keys of
     one index are then set for all options and loaded ``repeats`` times; ``get`` is timed on
     ``n_get`` random refs. Times are wall-clock seconds (best of ``repeats`` for loads).
     """
@@ -79,6 +80,20 @@ def bench_library(
             for i in range(n_single):
                 lib.add(names[i], env="craftworld", kind="neural")
             out["insert_rate_single_tx_per_s"] = n_single / (time.perf_counter() - t0)
+
+            # Options with weights (a 64x64 float32 policy layer, 16 KiB), as annexation adds them.
+            n_w = min(2000, n_options)
+            w = {"pi.weight": rng.standard_normal((64, 64), dtype=np.float32)}
+            t0 = time.perf_counter()
+            for start in range(0, n_w, batch):
+                with lib.transaction():
+                    for i in range(start, min(start + batch, n_w)):
+                        lib.add(f"w_{i:06d}", env="craftworld", kind="neural", weights=w)
+            out["insert_rate_with_weights_per_s"] = n_w / (time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            for i in range(min(1000, n_w)):
+                lib.weights(f"w_{i:06d}")
+            out["weights_load_ms"] = (time.perf_counter() - t0) / min(1000, n_w) * 1e3
 
             keys = rng.standard_normal((n_options, dim), dtype=np.float32)
             t0 = time.perf_counter()

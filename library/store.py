@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 from sqlite_utils import Database
 
-from optlib.core.errors import InvalidInputError, NotFoundError, OptlibError
+from optlib.core.errors import IntegrityError, InvalidInputError, NotFoundError, OptlibError
 from optlib.core.version import code_version
 from optlib.library import tensors as _tensors
 from optlib.library.errors import LibraryFileError, ReadOnlyError, SchemaVersionError
@@ -938,19 +938,50 @@ class OptionLibrary:
             )
         return row[0]
 
+    _KEYS_ROWS = (
+        "SELECT o.name || '@' || o.version AS ref, k.vector AS vector FROM keys k "
+        "JOIN options o ON o.id = k.option_id WHERE k.index_name = ? ORDER BY k.option_id"
+    )
+    # Above this many bytes, fetch row by row (SQLite's string limit is 1e9 bytes).
+    _KEYS_CONCAT_LIMIT = 256 * 2**20
+
     def keys(self, index: str) -> tuple[list[str], np.ndarray]:
         """All keys of ``index``: ``(refs "name@v", float32 matrix [n, dim])``, by option id."""
         dim = self._index_dim(index)
-        rows = self.conn.execute(
-            "SELECT o.name, o.version, k.vector FROM keys k JOIN options o ON o.id = k.option_id "
-            "WHERE k.index_name = ? ORDER BY k.option_id",
-            (index,),
-        ).fetchall()
-        refs = [f"{n}@{v}" for n, v, _ in rows]
-        # bytearray: one copy into a writable buffer, so callers may normalise in place.
-        buf = bytearray().join([r[2] for r in rows])
-        mat = np.frombuffer(buf, dtype="<f4").reshape(len(rows), dim)
-        return refs, mat
+        conn = self.conn
+        # One consistent read of the count and the rows, even while another process writes.
+        own = not conn.in_transaction  # inside lib.transaction() the outer one is consistent
+        if own:
+            conn.execute("BEGIN")
+        try:
+            n = conn.execute("SELECT COUNT(*) FROM keys WHERE index_name = ?", (index,)).fetchone()[
+                0
+            ]
+            if n == 0:
+                return [], np.zeros((0, dim), dtype=np.float32)
+            if n * dim * 4 <= self._KEYS_CONCAT_LIMIT:
+                # Concatenate in SQLite: one row back instead of n Python tuples (about 1.5x
+                # faster for 100k keys). Both aggregates read the same rows in the same order,
+                # so ref i always belongs to vector i.
+                joined, blob = conn.execute(
+                    "SELECT group_concat(ref, char(10)), CAST(group_concat(vector, '') AS BLOB) "
+                    f"FROM ({self._KEYS_ROWS})",
+                    (index,),
+                ).fetchone()
+                refs = joined.split("\n")
+                buf = bytearray(blob)  # writable, so callers may normalise in place
+            else:
+                rows = conn.execute(self._KEYS_ROWS, (index,)).fetchall()
+                refs = [r[0] for r in rows]
+                buf = bytearray().join([r[1] for r in rows])
+        finally:
+            if own:
+                conn.execute("COMMIT")
+        if len(refs) != n or len(buf) != n * dim * 4:
+            raise IntegrityError(
+                f"keys of index {index!r} are inconsistent ({n} rows, {len(buf)} bytes)"
+            )
+        return refs, np.frombuffer(buf, dtype="<f4").reshape(n, dim)
 
     def delete_keys(self, index: str, refs: Sequence[str]) -> int:
         """Remove the keys of ``refs`` from ``index``; returns how many were removed."""

@@ -100,3 +100,19 @@ def test_save_and_load_index(filled):
             lib.save_index("craft", env="craftworld", dim=3, weights=w, config={}, run_id=999)
         assert lib.load_index("craft")[0]["metrics"] == {"acc": 0.9}
         assert [m["name"] for m in lib.indexes()] == ["craft"]
+
+
+def test_keys_inside_a_transaction_and_row_by_row(filled, monkeypatch):
+    with OptionLibrary.open(filled) as lib:
+        with lib.transaction():
+            lib.set_keys("craft", {"get_wood@1": np.zeros(2), "get_wood@2": np.array([0.0, 1.0])})
+            refs, mat = lib.keys("craft")  # sees its own uncommitted keys
+            assert refs == ["get_wood@1", "get_wood@2"]
+        fast = lib.keys("craft")
+        monkeypatch.setattr(OptionLibrary, "_KEYS_CONCAT_LIMIT", 0)  # the path for huge indexes
+        slow = lib.keys("craft")
+        assert fast[0] == slow[0] and np.array_equal(fast[1], slow[1])
+        assert slow[1].flags.writeable and fast[1].flags.writeable
+        lib.delete_keys("craft", ["get_wood@1", "get_wood@2"])
+        refs, mat = lib.keys("craft")
+        assert refs == [] and mat.shape == (0, 2)

@@ -239,12 +239,13 @@ def behaviour_matches(
     *,
     exclude: Sequence[str] = (),
 ) -> list[dict[str, Any]]:
-    """Agreement of ``option`` with each library option of ``env`` on ``starts``.
+    """How often each library option of ``env`` does what ``option`` does, on ``starts``.
 
-    On every start state both are run; they agree when both cannot start, or both start and
-    change the same persistent features the same way. Returns one row per library option,
-    most similar first: ``{ref, agreement, n}`` (agreement over the states where at least one
-    of the two could start).
+    ``option`` is run from every start state; where it changed the persistent features (its
+    successes: what it achieves), each library option is run from the same state, and agrees
+    when it makes exactly the same change. A library option that agrees almost everywhere
+    already does this subtask: the new one would be redundant. Returns one row per library
+    option, most similar first: ``{ref, name, agreement, n}`` (n = states the option changed).
     """
     mask = effect_mask(env, len(starts[0].obs)) if starts else None
     mine = []
@@ -261,12 +262,11 @@ def behaviour_matches(
             continue
         agree = n = 0
         for s, m in zip(starts, mine, strict=True):
-            ran, end = _run_option(env, task, s, other)
-            theirs = _outcome(s.obs, end, mask) if ran else None
-            if m is None and theirs is None:
+            if not m:  # not started, or changed nothing
                 continue
+            ran, end = _run_option(env, task, s, other)
             n += 1
-            agree += int(m == theirs)
+            agree += int(ran and _outcome(s.obs, end, mask) == m)
         rows.append(
             {"ref": rec.ref, "name": rec.name, "agreement": agree / n if n else 0.0, "n": n}
         )
@@ -513,15 +513,24 @@ def _parent_ref(lib: Any, name: str) -> str | None:
 
 
 def _fit_key(lib: Any, run: Any, ref: str) -> dict[str, Any]:
-    """Fit the new option's key into the env's retrieval index (inside the caller's transaction)."""
+    """Fit the new option's key into the env's retrieval index (inside the caller's transaction).
+
+    Positives: the task instances the run trained and was evaluated on (its env seeds); the
+    index's other keys and query network stay fixed and earlier instances are rehearsed as
+    negatives (retrieval's continual :func:`~optlib.retrieval.index.fit_option_key`).
+    """
+    from optlib.retrieval.index import fit_option_key
+
+    cfg = dict(run.config)
+    seed, n = int(run.seed or 0), int(cfg.get("num_envs", 10))
+    examples = [(run.task, seed * 1000 + i) for i in range(n)]
+    examples += [(run.task, seed * 1000 + 500 + i) for i in range(n)]
     try:
-        from optlib.retrieval import continual
-    except ImportError:
-        return {"fitted": False, "reason": "retrieval has no continual key fitting yet"}
-    try:
-        return dict(continual.fit_option_key(lib, run.env, ref, tasks=[run.task]))
+        lib.load_index(run.env)
     except NotFoundError as exc:  # no index for the env yet: the option is still annexed
         return {"fitted": False, "reason": str(exc)}
+    metrics = fit_option_key(lib, run.env, ref, examples, seed=seed)
+    return {"fitted": True, **{k: v for k, v in dict(metrics).items() if not k.startswith("_")}}
 
 
 def _record_dict(rec: Any) -> dict[str, Any]:

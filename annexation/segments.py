@@ -185,7 +185,42 @@ def feature_names(env: str, obs_dim: int) -> list[str]:
             names = []
         if len(names) == obs_dim:
             return names
+    if env.lower() == "craftworld":
+        craft = _craftworld_names(obs_dim)
+        if craft is not None:
+            return craft
+    if env.lower() == "kitchen":
+        kit = _kitchen_names(obs_dim)
+        if kit is not None:
+            return kit
     return [f"obs[{i}]" for i in range(obs_dim)]
+
+
+def _craftworld_names(obs_dim: int) -> list[str] | None:
+    """CraftWorld's documented layout: local 5x5 one-hots, pooled 5x5 one-hots, inventory."""
+    from optlib.envs.craftworld.cookbook import load_cookbook
+
+    kinds = load_cookbook().kinds
+    k = len(kinds)
+    if obs_dim != 51 * k:
+        return None
+    names = [f"local[{i // 5},{i % 5}].{kinds[j]}" for i in range(25) for j in range(k)]
+    names += [f"pooled[{i // 5},{i % 5}].{kinds[j]}" for i in range(25) for j in range(k)]
+    names += [f"inventory.{kinds[j]}" for j in range(k)]
+    return names
+
+
+def _kitchen_names(obs_dim: int) -> list[str] | None:
+    """The Kitchen's 20 x 34 matrix: 14 attribute columns, then the containment block."""
+    try:
+        from optlib.envs.kitchen.spec import SPEC
+    except ImportError:
+        return None
+    objects = list(getattr(SPEC, "objects", []))
+    attrs = list(getattr(SPEC, "attributes", []))
+    if len(objects) * (len(attrs) + len(objects)) != obs_dim or not attrs:
+        return None
+    return [f"{o}.{a}" for o in objects for a in [*attrs, *(f"in.{r}" for r in objects)]]
 
 
 def effect_mask(env: str, obs_dim: int, names: Sequence[str] | None = None) -> np.ndarray:

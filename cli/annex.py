@@ -1,0 +1,74 @@
+"""``optlib annex RUN``: package a training run's base network as new neural option(s)."""
+
+from __future__ import annotations
+
+import click
+
+from optlib.cli._common import db_option, db_path, emit_json, emit_table, json_option
+
+
+@click.command("annex")
+@click.argument("run_id", metavar="RUN", type=int)
+@click.option("--name", default=None, help="Name of the new option (default: from its effect).")
+@click.option(
+    "--abstraction",
+    type=click.Choice(["none", "held-object"]),
+    default="none",
+    show_default=True,
+    help="Observation abstraction the option carries (Kitchen: held-object).",
+)
+@click.option("--force", is_flag=True, help="Annex a near-duplicate as a new version of it.")
+@click.option(
+    "--worlds", type=int, default=30, show_default=True, help="Fresh worlds for evaluation."
+)
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the evaluation.")
+@click.option("--greedy", is_flag=True, help="Package the policy greedy instead of sampling.")
+@db_option
+@json_option
+def annex_cmd(
+    run_id: int,
+    name: str | None,
+    abstraction: str,
+    force: bool,
+    worlds: int,
+    seed: int,
+    greedy: bool,
+    db: str | None,
+    as_json: bool,
+) -> None:
+    """Annex RUN's base network: learn initiation/termination from its segments, evaluate,
+    check for duplicates, add the option(s) and fit the key - all in one transaction."""
+    from optlib.annexation.annex import AnnexSettings, annex
+    from optlib.core.errors import InvalidInputError
+    from optlib.library import OptionLibrary
+
+    if worlds < 1:
+        raise InvalidInputError(f"--worlds must be at least 1, got {worlds}")
+    settings = AnnexSettings(eval_worlds=worlds, seed=seed, greedy=greedy)
+    with OptionLibrary.open(db_path(db), create=False) as lib:
+        report = annex(
+            lib, run_id, name=name, abstraction=abstraction, force=force, settings=settings
+        )
+    if as_json:
+        emit_json(report)
+        return
+    rows = [
+        {
+            "ref": o["ref"],
+            "effect": o["effect"],
+            "segments": o["support"],
+            "success_train": o["success_training_starts"],
+            "success_random": o["success_random_starts"],
+            "closest": (o["closest"][0]["ref"] if o["closest"] else ""),
+            "key": "fitted" if o["key"].get("fitted") else "-",
+        }
+        for o in report["options"]
+    ]
+    click.echo(f"annexed run {run_id} ({report['env']}/{report['task']}):")
+    emit_table(rows)
+    for o in report["options"]:
+        click.echo(f"  {o['ref']}: start when {o['initiation']}; stop when {o['termination']}")
+
+
+def register(cli: click.Group) -> None:
+    cli.add_command(annex_cmd)

@@ -1,0 +1,65 @@
+"""Initiation, termination and effects learned from recorded base-network segments."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from optlib.adaptation.networks import actor
+from optlib.annexation.segments import (
+    Condition,
+    Segments,
+    SplitError,
+    effect_mask,
+    feature_names,
+    learn_subtasks,
+)
+from optlib.core.errors import InvalidInputError
+
+
+def _learn(segs: dict) -> object:
+    s = Segments.from_arrays(segs)
+    names = feature_names("craftworld", s.obs_dim)
+    return learn_subtasks(s, mask=effect_mask("craftworld", s.obs_dim, names), names=names)
+
+
+def test_plank_segments_give_the_crafting_effect(plank_actor, imitation):
+    split = _learn(imitation.segments(plank_actor, "plank", ["get_wood"]))
+    assert len(split.subtasks) == 1
+    sub = split.subtasks[0]
+    assert sub.effect_text() == "inventory.wood 1->0, inventory.plank 0->1"
+    assert sub.initiation.text() == "inventory.wood=1 and inventory.plank=0"
+    assert sub.termination.text() == "inventory.plank=1"
+    assert sub.slug() == "make_plank"
+    # evaluated as classifiers on held-out segments (starts vs ends)
+    assert sub.termination.metrics["evaluated_on"] == "held-out"
+    assert sub.termination.metrics["accuracy"] == 1.0
+    assert sub.initiation.metrics["recall"] == 1.0
+    assert 10 <= sub.max_steps <= 100
+
+
+def test_untrained_base_network_is_refused(imitation):
+    import torch
+
+    torch.manual_seed(0)
+    net = actor(2091, 5, 64)  # a fresh policy: its segments achieve nothing consistent
+    with pytest.raises(SplitError, match="no consistent subtask"):
+        _learn(imitation.segments(net, "plank", ["get_wood"], episodes=20))
+
+
+def test_condition_spec_round_trip_and_bad_input():
+    names = feature_names("craftworld", 2091)
+    cond = Condition.from_spec(
+        {"type": "conjunction", "literals": [{"dim": 2090, "value": 1, "name": names[2090]}]}
+    )
+    again = Condition.from_spec(cond.to_spec(), obs_dim=2091)
+    obs = np.zeros(2091)
+    assert not again.holds(obs)
+    obs[2090] = 1
+    assert again.holds(obs) and again.holds_batch(obs[None])[0]
+    with pytest.raises(InvalidInputError, match="outside obs_dim"):
+        Condition.from_spec(cond.to_spec(), obs_dim=100)
+    with pytest.raises(InvalidInputError, match="conjunction"):
+        Condition.from_spec({"type": "reachable"})
+    with pytest.raises(InvalidInputError, match="matching"):
+        Segments(np.zeros((3, 4)), np.zeros((2, 4)), np.zeros(3))

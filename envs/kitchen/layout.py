@@ -61,6 +61,7 @@ class Layout:
     _pf: dict = field(init=False, default_factory=dict)
     _cand: dict = field(init=False, default_factory=dict)
     _fields: dict = field(init=False, default_factory=dict)
+    _union: dict = field(init=False, default_factory=dict)
 
     def __post_init__(self) -> None:
         self.floor_xz = (self.floor.astype(np.float64) + 0.5) * GRID
@@ -195,7 +196,9 @@ class Layout:
         x, y, z = self.points[point]
         dx, dz = x - self.pose_xz[ok, 0], z - self.pose_xz[ok, 1]
         rel_a = (np.degrees(np.arctan2(dx, dz)) - self.pose_yaw[ok] + 180.0) % 360.0 - 180.0
-        rel_p = np.degrees(np.arctan2(y - CFG["camera_height"], np.hypot(dx, dz))) + self.pose_hz[ok]
+        rel_p = (
+            np.degrees(np.arctan2(y - CFG["camera_height"], np.hypot(dx, dz))) + self.pose_hz[ok]
+        )
         penalty = np.where(centred[ok], 0.0, 0.5) + 0.1 * (np.abs(rel_a) + np.abs(rel_p)) / 90.0
         out = (np.flatnonzero(ok), penalty)
         self._cand[point] = out
@@ -204,11 +207,19 @@ class Layout:
     def nearest_pose(self, pose: int, points: np.ndarray) -> int:
         """The pose nearest to ``pose`` (floor distance plus the off-centre penalty of
         :meth:`candidates`) from which one of ``points`` is interactable; -1 if none."""
-        cands = [self.candidates(int(p)) for p in points]
-        poses = np.concatenate([c[0] for c in cands]) if cands else np.zeros(0, np.int64)
+        key = points.tobytes()
+        hit = self._union.get(key)
+        if hit is None:
+            cands = [self.candidates(int(p)) for p in points]
+            if not cands:
+                return -1
+            hit = (np.concatenate([c[0] for c in cands]), np.concatenate([c[1] for c in cands]))
+            if len(self._union) > 256:
+                self._union.clear()
+            self._union[key] = hit
+        poses, penalty = hit
         if len(poses) == 0:
             return -1
-        penalty = np.concatenate([c[1] for c in cands])
         d = np.hypot(*(self.pose_xz[poses] - self.pose_xz[pose]).T)
         return int(poses[np.argmin(d + penalty)])
 

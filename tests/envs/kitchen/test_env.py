@@ -16,7 +16,9 @@ TASK = "put_egg_on_countertop-v000"
 
 
 def test_check_env_and_registration():
-    check_env(KitchenEnv(TASK), skip_render_check=True)
+    # through gym.make so that the checker also renders in both modes (it needs a spec)
+    made = gym.make("optlib/Kitchen-v0", task=TASK, render_mode="rgb_array")
+    check_env(made.unwrapped)
     env = gym.make("optlib/Kitchen-v0", task="put_egg_on_plate-v000")
     obs, info = env.reset(seed=0)
     assert obs.shape == (680,) and obs.dtype == np.float32
@@ -87,14 +89,14 @@ def test_time_limit_truncates():
 def test_failed_action_changes_nothing():
     env = KitchenEnv(TASK)
     env.reset(seed=4)
-    key, pose = env.world.key(), env.pose
+    key = env.world.key()
     for _ in range(3):
         _, _, _, _, info = env.step(ACT["LookUp"])
+    pose = env.pose
     _, _, _, _, info = env.step(ACT["LookUp"])
-    assert not info["action_ok"] and info["failure"] == "horizon limit"
+    assert not info["action_ok"] and info["failure"] == "horizon limit" and env.pose == pose
     _, _, _, _, info = env.step(ACT["ToggleOffMicrowave"])
-    assert not info["action_ok"] and env.world.key() == key
-    assert env.pose != pose or True
+    assert not info["action_ok"] and env.world.key() == key and env.pose == pose
 
 
 @pytest.mark.parametrize("bad", [-1, 44, 1000])

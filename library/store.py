@@ -301,8 +301,9 @@ class OptionLibrary:
         """Open (and with ``create`` create) the library at ``path``, migrating it if older.
 
         ``readonly=True`` opens the file with SQLite's ``mode=ro`` and ``query_only``, so every
-        write fails. ``":memory:"`` opens a throw-away in-memory library. Raises :class:`LibraryFileError` for a missing, non-SQLite or foreign file
-        and :class:`SchemaVersionError` for a file written by a newer optlib.
+        write fails; ``":memory:"`` opens a throw-away in-memory library. Raises
+        :class:`LibraryFileError` for a missing, non-SQLite or foreign file and
+        :class:`SchemaVersionError` for a file written by a newer optlib.
         """
         if os.fspath(path) == ":memory:":  # a throw-away library (tests, dry runs)
             if readonly:

@@ -124,6 +124,10 @@ class KitchenEnv(gym.Env):
             if len(room_cells) != 2 or min(int(c) for c in room_cells) < 1:
                 raise InvalidInputError(f"room_cells must be two positive ints, got {room_cells!r}")
             room_cells = (int(room_cells[0]), int(room_cells[1]))
+        if layout_seed is not None and (
+            not isinstance(layout_seed, (int, np.integer)) or layout_seed < 0
+        ):
+            raise InvalidInputError(f"layout_seed must be a non-negative int, got {layout_seed!r}")
         self.layout_seed = None if layout_seed is None else int(layout_seed)
         self.max_steps = int(max_steps)
         self.step_penalty = float(step_penalty)

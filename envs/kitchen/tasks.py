@@ -279,6 +279,8 @@ def plan(task: str, state, *, max_plans: int = 16, max_depth: int = 10) -> list[
     world: World = getattr(state, "world", state)
     if t.satisfied(world):
         return [[]]
+    if "+" in t.name and t.name not in _catalogue():
+        return _plan_composite(t, world, max_plans, max_depth)
     opts = _relevant(t, world)
     root = world.key()
     depth_of = {root: 0}
@@ -333,3 +335,37 @@ def plan(task: str, state, *, max_plans: int = 16, max_depth: int = 10) -> list[
         else:
             found.insert(0, recipe)
     return found
+
+
+def _run(seq: list[str], world: World) -> World | None:
+    for name in seq:
+        world = make_option(name).simulate(world)
+        if world is None:
+            return None
+    return world
+
+
+def _plan_composite(t: Task, world: World, max_plans: int, max_depth: int) -> list[list[str]]:
+    """Parts over disjoint objects: plan them one after the other, in both orders (a joint
+    search would enumerate every interleaving of the parts)."""
+    parts = t.name.split("+")
+    orders = [parts, parts[::-1]] if len(parts) == 2 else [parts]
+    found: list[list[str]] = []
+    for order in orders:
+        seqs, w = [[]], world
+        for name in order:
+            sub = plan(name, w, max_plans=4, max_depth=max_depth)
+            if not sub:
+                seqs = []
+                break
+            seqs = [a + b for a in seqs for b in sub][:max_plans]
+            w = _run(sub[0], w)
+            if w is None:
+                seqs = []
+                break
+        for seq in seqs:
+            done = _run(seq, world)
+            if done is not None and t.satisfied(done) and seq not in found:
+                found.append(seq)
+    found.sort(key=len)
+    return found[:max_plans]

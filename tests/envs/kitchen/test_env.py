@@ -114,6 +114,8 @@ def test_unknown_task_and_bad_kwargs():
         KitchenEnv(TASK, render_mode="human")
     with pytest.raises(InvalidInputError):
         KitchenEnv(TASK, max_steps=0)
+    with pytest.raises(InvalidInputError, match="layout_seed"):
+        KitchenEnv(TASK, layout_seed=-1)
     with pytest.raises(InvalidInputError, match="reset"):
         KitchenEnv(TASK).step(0)
 

@@ -77,3 +77,14 @@ def test_plan_from_mid_state_and_done_state():
         env.teleport(o)
     assert get_task(task).satisfied(env.world)
     assert api.plan(task, env.state) == [[]]
+
+
+def test_sampled_tasks_are_solved_by_their_first_plan():
+    for i, name in enumerate(api.sample_tasks(12, np.random.default_rng(1))):
+        env = KitchenEnv(name)
+        env.reset(seed=i)
+        plans = api.plan(name, env.state)
+        assert plans and plans[0], name
+        for o in plans[0]:
+            out = env.teleport(o)
+        assert out.terminated, (name, plans[0])

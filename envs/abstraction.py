@@ -105,6 +105,16 @@ class HeldObjectAbstraction(Abstraction):
         out[..., 0, self._picked] = holding.to(m.dtype) if hasattr(holding, "to") else holding
         return out.reshape(obs.shape)
 
+    def feature_names(self, names: list[str]) -> list[str]:
+        """The raw observation's names with index 0 renamed ``holding`` (the collapsed bit)."""
+        _names_check(names, self._n * self._cols)
+        return ["holding", *names[1:]]
+
+
+def _names_check(names: list[str], n: int) -> None:
+    if len(names) != n:
+        raise InvalidInputError(f"expected {n} feature names, got {len(names)}")
+
 
 def from_spec(name: str, params: dict[str, Any] | None = None) -> Abstraction:
     """Rebuild an abstraction from its stored (name, params); unknown name -> NotFoundError."""

@@ -15,6 +15,7 @@ import numpy as np
 
 from optlib.core.errors import InvalidInputError
 from optlib.envs.kitchen.layout import (
+    _YAW_DIR,
     BLOCK,
     COUNTER,
     FLOOR,
@@ -437,7 +438,7 @@ class KitchenEnv(gym.Env):
             int(lay.floor[self.pose // POSES_PER_CELL][1]),
         )
         yaw = (self.pose // N_HZ) % N_YAW
-        grid[cell[1]][cell[0]] = "^^>>>vvv<<<^"[yaw] if yaw % 3 == 0 else "/\\"[(yaw // 3) % 2]
+        grid[cell[1]][cell[0]] = "^/>\\v/<\\"[_YAW_DIR[yaw]]  # the way MoveAhead goes
         rows = ["".join(r) for r in reversed(grid)]  # north at the top
         x, z, yawd, hz = self.pose_tuple()
         rows.append(f"task {self.task.name}  t={self.t}/{self.max_steps}")

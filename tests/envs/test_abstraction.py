@@ -59,3 +59,12 @@ def test_held_object_refuses_craftworld():
         from_spec("held-object", {"env": "craftworld"})
     with pytest.raises(InvalidInputError, match="680"):
         from_spec("held-object")(np.zeros(2091, dtype=np.float32))
+
+
+def test_held_object_feature_names():
+    from optlib.envs.kitchen.api import obs_feature_names
+
+    names = obs_feature_names()
+    assert len(names) == 680 and names[0] == "Apple.isPickedUp" and names[14] == "Apple.in.Apple"
+    abstract = from_spec("held-object").feature_names(names)
+    assert abstract[0] == "holding" and abstract[1:] == names[1:]

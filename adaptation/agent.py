@@ -92,7 +92,7 @@ class AugmentedAgent:
             self.base_critic = critic(obs_dim, h)
             self.base_opt = torch.optim.RMSprop(
                 list(self.base_actor.parameters()) + list(self.base_critic.parameters()),
-                lr=config.lr,
+                lr=config.base_lr if config.base_lr is not None else config.lr,
                 alpha=config.rms_alpha,
                 eps=config.rms_eps,
                 foreach=True,

@@ -56,6 +56,8 @@ class AgentConfig:
     """Entropy bonus of the high-level policy."""
     hidden: int = 64
     """Width of the two tanh hidden layers of every network (input x 64 x 64 x out)."""
+    base_lr: float | None = None
+    """RMSprop learning rate of the base network (None: ``lr``)."""
     base_vf_coef: float = 0.5
     """Value loss coefficient of the base network's own critic."""
     base_ent_coef: float = 0.01
@@ -178,3 +180,19 @@ def field_docs() -> dict[str, str]:
         ):
             docs[prev.target.id] = " ".join(node.value.value.split())
     return docs
+
+
+def config_table_markdown() -> str:
+    """The config reference as a Markdown table (docs/adaptation.md embeds it; a test checks)."""
+    defaults = AgentConfig()
+    kitchen = for_env("kitchen")
+    docs = field_docs()
+    lines = [
+        "| field | default (CraftWorld) | Kitchen | meaning |",
+        "|---|---|---|---|",
+    ]
+    for f in dataclasses.fields(AgentConfig):
+        a, b = getattr(defaults, f.name), getattr(kitchen, f.name)
+        kb = "" if a == b else f"`{b!r}`"
+        lines.append(f"| `{f.name}` | `{a!r}` | {kb} | {docs.get(f.name, '')} |")
+    return "\n".join(lines)

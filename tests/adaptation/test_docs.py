@@ -1,0 +1,28 @@
+"""docs/adaptation.md stays true to the code: the config table and the segment tensors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from optlib.adaptation.config import AgentConfig, config_table_markdown, field_docs
+
+DOC = Path(__file__).resolve().parents[2] / "docs" / "adaptation.md"
+
+
+def test_config_table_matches_the_dataclass():
+    text = DOC.read_text()
+    start, end = "<!-- config-table:start -->\n", "\n<!-- config-table:end -->"
+    table = text[text.index(start) + len(start) : text.index(end)]
+    assert table == config_table_markdown(), "regenerate the table with config_table_markdown()"
+
+
+def test_every_config_field_has_a_docstring():
+    docs = field_docs()
+    missing = [f for f in AgentConfig.__dataclass_fields__ if not docs.get(f)]
+    assert not missing, missing
+
+
+def test_segment_tensors_are_documented():
+    text = DOC.read_text()
+    for name in ("start_obs", "end_obs", "lengths", "next_option", "success", "episode"):
+        assert f"| `{name}` |" in text, name

@@ -1,0 +1,57 @@
+"""The evaluation pass: base-network segments and the stored artifacts' shapes."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from optlib.adaptation.config import for_env
+from optlib.adaptation.networks import mlp_from_numpy
+from optlib.adaptation.trainer import Trainer
+
+
+def test_segments_and_weights():
+    cfg = for_env(
+        "craftworld",
+        task="plank",
+        options=["get_wood"],
+        base=True,
+        total_steps=500,
+        eval_episodes=6,
+        seed=4,
+    )
+    t = Trainer(cfg)
+    t.run()
+    res = t.result()
+    seg = res.artifacts["base_segments"]
+    n = len(seg["lengths"])
+    assert n > 0 and res.metrics["eval_segments"] == n
+    assert seg["start_obs"].shape == seg["end_obs"].shape == (n, t.obs_dim)
+    assert (seg["lengths"] >= 1).all()
+    assert set(np.unique(seg["next_option"])) <= {-2, -1, 0}
+    assert set(np.unique(seg["episode"])) <= set(range(6))
+    # a segment's next option is never the base itself, and segments of one episode share success
+    for e in np.unique(seg["episode"]):
+        assert len(set(seg["success"][seg["episode"] == e])) == 1
+    arch = res.config["architecture"]
+    actor = mlp_from_numpy(res.artifacts["base_actor"], arch["base_actor"])
+    assert actor.n_out == 5 and arch["obs_dim"] == 2091
+    assert res.metrics["eval_episodes"] == 6
+
+
+def test_same_seed_same_result():
+    cfg = for_env(
+        "craftworld",
+        task="plank",
+        options=["get_wood", "use_workshop0"],
+        base=True,
+        total_steps=400,
+        eval_episodes=2,
+        seed=9,
+    )
+    a, b = Trainer(cfg), Trainer(cfg)
+    a.run()
+    b.run()
+    assert a.episodes == b.episodes
+    ra, rb = a.result(), b.result()
+    for k, v in ra.artifacts["base_actor"].items():
+        np.testing.assert_array_equal(v, rb.artifacts["base_actor"][k])

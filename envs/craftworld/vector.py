@@ -20,27 +20,17 @@ from gymnasium.vector.utils import batch_space
 from optlib.core.errors import InvalidInputError
 from optlib.envs.craftworld.cookbook import load_cookbook
 from optlib.envs.craftworld.env import resolve_task
+from optlib.envs.craftworld.obs import ObsTable
 from optlib.envs.craftworld.world import (
-    BLOCK_OFFSETS,
-    BSIZE,
     DX,
     DY,
-    LOCAL,
-    LOCAL_OFFSETS,
     N_ACTIONS,
-    N_SLOTS,
-    PAD,
-    PSIZE,
     SIZE,
     USE,
-    clear_masks,
     discounts,
     generate,
-    inventory_mask,
-    mask_caches,
     obs_dim,
     task_spec,
-    unpack_obs,
 )
 
 _NONE, _PRIMITIVE, _WORKSHOP, _OBSTACLE = range(4)
@@ -126,10 +116,7 @@ class CraftWorldVectorEnv(VectorEnv):
 
         n = num_envs
         self.grid = np.zeros((n, SIZE, SIZE), dtype=np.uint8)
-        # observation caches of every world (see world.mask_caches)
-        self._cells = np.zeros((n, PSIZE, PSIZE), dtype=np.uint64)
-        self._blocks = np.zeros((n, BSIZE, BSIZE), dtype=np.uint64)
-        self._held = np.zeros(n, dtype=np.uint64)  # inventory mask, updated after each USE
+        self._table = ObsTable(n, k)  # every world's observation rows (see obs.py)
         self.y = np.zeros(n, dtype=np.int64)
         self.x = np.zeros(n, dtype=np.int64)
         self.facing = np.zeros(n, dtype=np.int64)
@@ -161,10 +148,9 @@ class CraftWorldVectorEnv(VectorEnv):
         for j, e in enumerate(idx.tolist()):
             grids[j], self.y[e], self.x[e] = generate(self.book, self.spec_task, self._rngs[e])
         self.grid[idx] = grids
-        self._cells[idx], self._blocks[idx] = mask_caches(grids, self.n_kinds)
+        self._table.load(idx, grids)
         self.facing[idx] = 0
         self.inv[idx] = 0
-        self._held[idx] = 0
         self.t[idx] = 0
         self.used_on[idx] = -1
         self.picked[idx] = -1
@@ -231,7 +217,7 @@ class CraftWorldVectorEnv(VectorEnv):
             m = cls == _WORKSHOP
             if m.any():
                 self._craft(e[m], code[m] - 1)
-            self._held[e] = inventory_mask(self.inv[e])
+            self._table.set_held(e, self.inv[e])
 
         goal = self.inv[:, self.spec_task.goal] > 0
         terminated = live & goal
@@ -254,7 +240,7 @@ class CraftWorldVectorEnv(VectorEnv):
     def _clear(self, e: np.ndarray, r: np.ndarray, c: np.ndarray) -> None:
         """Empty cells (e, r, c) and rebuild those worlds' observation caches."""
         self.grid[e, r, c] = 0
-        clear_masks(self._cells, self._blocks, e, r, c)
+        self._table.clear(e, r, c)
 
     def _craft(self, e: np.ndarray, ws: np.ndarray) -> None:
         """The crafting rule for every world in ``e`` USEing workshop ``ws``."""
@@ -272,15 +258,7 @@ class CraftWorldVectorEnv(VectorEnv):
     def _observe(self, idx: np.ndarray | None = None) -> np.ndarray:
         if idx is None:
             idx = self._ar
-        y, x = self.y[idx], self.x[idx]
-        masks = np.empty((len(idx), N_SLOTS), dtype=np.uint64)
-        n_local = LOCAL * LOCAL
-        at = idx * (PSIZE * PSIZE) + (y + PAD) * PSIZE + x + PAD
-        masks[:, :n_local] = self._cells.reshape(-1)[at[:, None] + LOCAL_OFFSETS]
-        at = idx * (BSIZE * BSIZE) + y * BSIZE + x
-        masks[:, n_local:-1] = self._blocks.reshape(-1)[at[:, None] + BLOCK_OFFSETS]
-        masks[:, -1] = self._held[idx]
-        return unpack_obs(masks, self.n_kinds)
+        return self._table.observe(idx, self.y[idx], self.x[idx])
 
     def _info(self) -> dict[str, Any]:
         return {

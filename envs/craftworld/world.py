@@ -13,19 +13,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from optlib.envs.craftworld.cookbook import Cookbook
+from optlib.envs.craftworld.obs import BLOCK, LOCAL, SIZE, ObsTable
 
-SIZE = 12
-"""The grid is SIZE x SIZE: a ring of boundary around a (SIZE-2) x (SIZE-2) interior."""
 N_ACTIONS = 5
 DOWN, UP, LEFT, RIGHT, USE = range(5)
 ACTION_NAMES = ("DOWN", "UP", "LEFT", "RIGHT", "USE")
 DY = (1, -1, 0, 0)
 DX = (0, 0, -1, 1)
-LOCAL = 5
-"""Side of the egocentric one-hot window."""
-BLOCK = 5
-"""The 25 x 25 window is max-pooled in BLOCK x BLOCK blocks (5 x 5 of them)."""
-WIDE = BLOCK * BLOCK
 PENALTY = -0.3
 """Reward for picking up a primitive that no recipe of the goal needs."""
 
@@ -62,96 +56,6 @@ def discounts(gamma: float, max_steps: int) -> np.ndarray:
 def obs_dim(n_kinds: int) -> int:
     """LOCAL^2 one-hots + 5x5 pooled one-hots + inventory bits: 2091 for 41 kinds."""
     return (LOCAL * LOCAL + BLOCK * BLOCK + 1) * n_kinds
-
-
-# The observation is built from 64-bit masks over kinds (bit k = kind k is there), unpacked
-# to bytes at the end: a cell's one-hot is its mask, a pooled block's is the OR of its cells.
-MAX_KINDS = 64
-PAD = WIDE // 2
-"""The grid is padded by PAD empty cells so that every 25 x 25 window around the agent fits."""
-PSIZE = SIZE + 2 * PAD
-BSIZE = PSIZE - BLOCK + 1
-N_SLOTS = LOCAL * LOCAL + BLOCK * BLOCK + 1
-"""Rows of n_kinds values in the observation: local cells, pooled blocks, the inventory."""
-LOCAL_OFFSETS = np.array(
-    [
-        dy * PSIZE + dx
-        for dy in range(-(LOCAL // 2), LOCAL // 2 + 1)
-        for dx in range(-(LOCAL // 2), LOCAL // 2 + 1)
-    ]
-)
-"""Flat offsets (in the padded mask grid) of the local window's cells, row-major."""
-BLOCK_OFFSETS = np.array(
-    [bi * BLOCK * BSIZE + bj * BLOCK for bi in range(BLOCK) for bj in range(BLOCK)]
-)
-"""Flat offsets (in the block-OR grid) of the 5 x 5 pooled blocks, row-major."""
-
-
-@functools.cache
-def kind_bits(n_kinds: int) -> np.ndarray:
-    """(n_kinds + 1,) uint64 by cell code: 0 for empty, ``1 << kind`` otherwise."""
-    out = np.zeros(n_kinds + 1, dtype=np.uint64)
-    out[1:] = np.uint64(1) << np.arange(n_kinds, dtype=np.uint64)
-    return out
-
-
-def mask_caches(grid: np.ndarray, n_kinds: int) -> tuple[np.ndarray, np.ndarray]:
-    """Kind masks of the padded grid and their OR over every BLOCK x BLOCK square.
-
-    ``grid`` is (..., SIZE, SIZE) of codes. Returns ``cells`` (..., PSIZE, PSIZE): the mask of
-    grid cell (r, c) at (r + PAD, c + PAD); and ``blocks`` (..., BSIZE, BSIZE): the OR of
-    ``cells[s:s+BLOCK, t:t+BLOCK]`` at (s, t). The pooled block (bi, bj) of an agent at (y, x)
-    is then ``blocks[y + BLOCK*bi, x + BLOCK*bj]``.
-    """
-    lead = grid.shape[:-2]
-    cells = np.zeros((*lead, PSIZE, PSIZE), dtype=np.uint64)
-    cells[..., PAD : PAD + SIZE, PAD : PAD + SIZE] = kind_bits(n_kinds)[grid]
-    rows = cells[..., 0:BSIZE, :].copy()
-    for j in range(1, BLOCK):
-        rows |= cells[..., j : j + BSIZE, :]
-    blocks = rows[..., :, 0:BSIZE].copy()
-    for j in range(1, BLOCK):
-        blocks |= rows[..., :, j : j + BSIZE]
-    return cells, blocks
-
-
-_DI, _DJ = (a.ravel() for a in np.mgrid[0:BLOCK, 0:BLOCK])
-_BLOCK_REL = -(_DI * BSIZE + _DJ)
-"""Flat offsets of the BLOCK*BLOCK blocks that contain a cell, from that cell's own block."""
-_CELL_REL = (_DI[None, :] - _DI[:, None]) * PSIZE + (_DJ[None, :] - _DJ[:, None])
-"""[b, j]: flat offset (in ``cells``) of cell j of block b (as in _BLOCK_REL) from the cell."""
-
-
-def clear_masks(
-    cells: np.ndarray, blocks: np.ndarray, e: np.ndarray, r: np.ndarray, c: np.ndarray
-) -> None:
-    """Empty grid cells (r, c) of worlds e in the (N, PSIZE, PSIZE) / (N, BSIZE, BSIZE) caches.
-
-    Only the BLOCK*BLOCK block ORs that contain each cell are recomputed.
-    """
-    flat_cells, flat_blocks = cells.reshape(-1), blocks.reshape(-1)
-    at = e * (PSIZE * PSIZE) + (r + PAD) * PSIZE + (c + PAD)
-    flat_cells[at] = 0
-    block_at = e * (BSIZE * BSIZE) + (r + PAD) * BSIZE + (c + PAD)
-    flat_blocks[block_at[:, None] + _BLOCK_REL] = np.bitwise_or.reduce(
-        flat_cells[at[:, None, None] + _CELL_REL], axis=-1
-    )
-
-
-def unpack_obs(masks: np.ndarray, n_kinds: int) -> np.ndarray:
-    """(..., N_SLOTS) uint64 masks -> (..., N_SLOTS * n_kinds) uint8 bits (kind-minor)."""
-    lead = masks.shape[:-1]
-    as_bytes = masks.view(np.uint8).reshape(*lead, N_SLOTS, 8)  # little-endian: bit k = byte k//8
-    bits = np.unpackbits(as_bytes, axis=-1, count=n_kinds, bitorder="little")
-    return bits.reshape(*lead, N_SLOTS * n_kinds)
-
-
-def inventory_mask(inv: np.ndarray) -> np.ndarray:
-    """(..., n_kinds) counts -> (...,) uint64 mask of the kinds held."""
-    packed = np.packbits(inv > 0, axis=-1, bitorder="little")
-    out = np.zeros((*inv.shape[:-1], 8), dtype=np.uint8)
-    out[..., : packed.shape[-1]] = packed
-    return out.view(np.uint64)[..., 0]
 
 
 @dataclass(frozen=True, eq=False)  # identity hash: specs key the generator's templates
@@ -302,8 +206,7 @@ class World:
         "used_on",
         "picked",
         "obs",
-        "_cells",
-        "_blocks",
+        "_table",
     )
 
     def __init__(self, book: Cookbook, spec: TaskSpec, grid: np.ndarray, y: int, x: int) -> None:
@@ -315,8 +218,9 @@ class World:
         self.t = 0
         self.used_on = -1
         self.picked = -1
-        # observation caches (see mask_caches), updated whenever a cell empties
-        self._cells, self._blocks = mask_caches(grid, book.n_kinds)
+        # observation rows (see obs.ObsTable), updated where a cell empties or the inventory changes
+        self._table = ObsTable(1, book.n_kinds)
+        self._table.load(_ZERO, grid[None])
         self.obs = self.observe()
 
     # -- copying ------------------------------------------------------------------------------
@@ -327,7 +231,7 @@ class World:
         w.y, w.x, w.facing, w.t = self.y, self.x, self.facing, self.t
         w.used_on, w.picked = self.used_on, self.picked
         w.obs = self.obs.copy()
-        w._cells, w._blocks = self._cells.copy(), self._blocks.copy()
+        w._table = self._table.copy()
         return w
 
     # -- rules --------------------------------------------------------------------------------
@@ -337,7 +241,7 @@ class World:
     def clear(self, r: int, c: int) -> None:
         """Empty cell (r, c) and keep the observation caches in step."""
         self.grid[r, c] = 0
-        clear_masks(self._cells[None], self._blocks[None], _ZERO, np.array([r]), np.array([c]))
+        self._table.clear(_ZERO, np.array([r]), np.array([c]))
 
     def apply(self, action: int) -> float:
         """One primitive step (the clock advances); returns the pick-up penalty part of reward."""
@@ -385,9 +289,5 @@ class World:
     # -- observation --------------------------------------------------------------------------
     def observe(self) -> np.ndarray:
         """The 2091-vector (uint8): local one-hots, pooled one-hots, inventory bits."""
-        masks = np.empty(N_SLOTS, dtype=np.uint64)
-        n_local = LOCAL * LOCAL
-        masks[:n_local] = self._cells.ravel()[(self.y + PAD) * PSIZE + self.x + PAD + LOCAL_OFFSETS]
-        masks[n_local:-1] = self._blocks.ravel()[self.y * BSIZE + self.x + BLOCK_OFFSETS]
-        masks[-1] = inventory_mask(self.inv)
-        return unpack_obs(masks, self.book.n_kinds)
+        self._table.set_held(_ZERO, self.inv[None])
+        return self._table.observe(_ZERO, np.array([self.y]), np.array([self.x]))[0]

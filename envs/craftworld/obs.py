@@ -115,7 +115,7 @@ class ObsTable:
         self.local[e, _H : _H + SIZE, _H : _H + SIZE] = grids
         self.wide[e] = 0
         self.wide[e, _W : _W + SIZE, _W : _W + SIZE] = grids
-        cells = kind_bits(self.k)[self.wide[e]]  # (m, WSIZE, WSIZE)
+        cells = np.take(kind_bits(self.k), self.wide[e])  # (m, WSIZE, WSIZE)
         span = slice(_FIRST, _FIRST + _NPOS + BLOCK - 1)
         cells = cells[:, span, span]
         rows = cells[:, 0:_NPOS].copy()
@@ -134,7 +134,7 @@ class ObsTable:
         self.wide[e, R, C] = 0
         at = e * (_WSIZE * _WSIZE) + R * _WSIZE + C
         codes = self.wide.reshape(-1)[at[:, None, None] + _CELL_REL]  # (m, 25 blocks, 25 cells)
-        masks = np.bitwise_or.reduce(kind_bits(self.k)[codes], axis=-1)
+        masks = np.bitwise_or.reduce(np.take(kind_bits(self.k), codes), axis=-1)
         rows = (
             e[:, None] * (_PSIDE * _PSIDE)
             + (R[:, None] - _DI - _FIRST) * _PSIDE

@@ -71,8 +71,8 @@ class TaskSpec:
     """Kinds placed at random interior cells (workshops, primitives)."""
     pockets: tuple[tuple[int, int], ...]
     """(guarded primitive, obstacle) pairs, each walled into its own corner."""
-    reach_counts: np.ndarray
-    """(n_kinds + 1,) by code: how many cells of each the agent must be able to reach."""
+    groups: tuple[tuple[int, int, int], ...]
+    """(start, end, need): of ``objects[start:end]`` (one kind), ``need`` must be reachable."""
 
 
 @functools.cache
@@ -95,14 +95,14 @@ def task_spec(book: Cookbook, name: str) -> TaskSpec:
         # each distractor
         objects += [p] * (max(2, counts.get(p, 0)) + 1 if p in needed else 2)
     pockets = tuple((p, o) for p, o in book.guarded.items())
-    reach = np.zeros(book.n_kinds + 1, dtype=np.int64)
-    reach[[w + 1 for w in book.workshops]] = 1
-    for p in needed:
-        if p not in book.guarded:
-            reach[p + 1] = max(1, counts.get(p, 0))
-    for _, o in pockets:
-        reach[o + 1] += 1
-    return TaskSpec(name, goal, needed, penalty, tuple(objects), pockets, reach)
+    groups = []
+    for kind in dict.fromkeys(objects):  # runs of one kind, in order
+        start = objects.index(kind)
+        end = start + objects.count(kind)
+        need = 1 if kind in book.workshops else max(1, counts.get(kind, 0)) if kind in needed else 0
+        if need:
+            groups.append((start, end, need))
+    return TaskSpec(name, goal, needed, penalty, tuple(objects), pockets, tuple(groups))
 
 
 def _reach(free: int, start: int) -> int:
@@ -141,45 +141,57 @@ def generate(
 
     Guarded primitives sit in distinct random corners behind their obstacle (the cells next to
     the obstacle are left free); the other objects take random distinct free interior cells and
-    the agent a random free cell. A draw is kept only if every object
-    the goal needs (every workshop, the primitives of its hungriest shortest plan, an obstacle
-    cell of each pocket) can be reached from the agent; else it redraws.
+    the agent a random free cell. A draw is kept only if what the goal needs (every workshop,
+    the primitives of its hungriest shortest plan, an obstacle cell of each pocket) can be
+    reached from the agent; else it redraws.
     """
     codes = np.asarray(spec.objects, dtype=np.uint8) + 1
-    need = spec.reach_counts
+    n_obj = len(codes)
     for _ in range(1000):
         corners = rng.permutation(len(CORNERS))[: len(spec.pockets)]
-        base, free = _template(book.boundary, spec, tuple(corners.tolist()))
+        base, free, walls = _template(book.boundary, spec, tuple(corners.tolist()))
         flat = base.copy()
-        flat[free[rng.permutation(len(free))[: len(codes)]]] = codes
-        # the agent may stand anywhere free, moats included
-        open_cells = _INTERIOR[flat[_INTERIOR] == 0]
+        cells = free[rng.permutation(len(free))[:n_obj]]
+        flat[cells] = codes
+        empty = flat == 0  # exactly the free interior cells: the ring and pockets are filled
+        open_cells = np.flatnonzero(empty)
         agent = int(open_cells[rng.integers(len(open_cells))])
-        near = _grow(_reach(_bits(flat == 0), agent))
-        mask = np.frombuffer(near.to_bytes(SIZE * SIZE // 8 + 2, "little"), dtype=np.uint8)
-        mask = np.unpackbits(mask, bitorder="little")[: SIZE * SIZE].view(bool)
-        if (np.bincount(flat[mask], minlength=len(need)) >= need).all():
+        near = _grow(_reach(_bits(empty), agent))
+        if all(near & w for w in walls) and _enough(near, cells.tolist(), spec.groups):
             y, x = divmod(agent, SIZE)
             return flat.reshape(SIZE, SIZE), y, x
     raise RuntimeError(f"could not place a reachable world for task {spec.name!r}")
 
 
+def _enough(near: int, cells: list[int], groups: tuple[tuple[int, int, int], ...]) -> bool:
+    """Whether, for each (start, end, need) run of objects, ``need`` of them touch ``near``."""
+    for start, end, need in groups:
+        if sum((near >> c) & 1 for c in cells[start:end]) < need:
+            return False
+    return True
+
+
 @functools.cache
 def _template(
     boundary: int, spec: TaskSpec, corners: tuple[int, ...]
-) -> tuple[np.ndarray, np.ndarray]:
-    """The grid with its ring and pockets, and the cells left for objects (moats excluded)."""
+) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
+    """The grid with its ring and pockets, the cells left for objects (moats excluded), and
+    each pocket's wall as a bitmask."""
     flat = np.zeros(SIZE * SIZE, dtype=np.uint8)
     flat[_RING] = boundary + 1
     taken = np.zeros(SIZE * SIZE, dtype=bool)
+    walls = []
     for (item, obstacle), ci in zip(spec.pockets, corners, strict=True):
         (r, c), wall = CORNERS[ci]
         flat[r * SIZE + c] = item + 1
+        bits = 0
         for wr, wc in wall:
             flat[wr * SIZE + wc] = obstacle + 1
+            bits |= 1 << (wr * SIZE + wc)
+        walls.append(bits)
         taken[list(MOATS[ci])] = True
     taken |= flat > 0
-    return flat, _INTERIOR[~taken[_INTERIOR]]
+    return flat, _INTERIOR[~taken[_INTERIOR]], tuple(walls)
 
 
 _ZERO = np.zeros(1, dtype=np.int64)

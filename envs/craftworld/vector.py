@@ -36,6 +36,7 @@ from optlib.envs.craftworld.world import (
 _NONE, _PRIMITIVE, _WORKSHOP, _OBSTACLE = range(4)
 _DY = np.array(DY, dtype=np.int64)
 _DX = np.array(DX, dtype=np.int64)
+_CELLS = SIZE * SIZE
 
 
 class CraftWorldVectorEnv(VectorEnv):
@@ -182,12 +183,13 @@ class CraftWorldVectorEnv(VectorEnv):
         self.t += live
 
         # moves: turn, and step if the cell ahead is empty
+        grid = self.grid.reshape(-1)
         e = np.flatnonzero(live & (a < USE))
         if len(e):
             d = a[e]
             self.facing[e] = d
             ny, nx = self.y[e] + _DY[d], self.x[e] + _DX[d]
-            ok = self.grid[e, ny, nx] == 0
+            ok = np.take(grid, e * _CELLS + ny * SIZE + nx) == 0
             self.y[e[ok]], self.x[e[ok]] = ny[ok], nx[ok]
 
         # USE on the faced cell
@@ -195,9 +197,12 @@ class CraftWorldVectorEnv(VectorEnv):
         if len(e):
             f = self.facing[e]
             r, c = self.y[e] + _DY[f], self.x[e] + _DX[f]
-            code = self.grid[e, r, c].astype(np.int64)
-            self.used_on[e[code > 0]] = code[code > 0] - 1
+            code = np.take(grid, e * _CELLS + r * SIZE + c).astype(np.int64)
+            hit = code > 0
+            e, r, c, code = e[hit], r[hit], c[hit], code[hit]
+            self.used_on[e] = code - 1
             cls = self._cls[code]
+            changed = []
             m = cls == _PRIMITIVE
             if m.any():
                 ee, k = e[m], code[m] - 1
@@ -205,6 +210,7 @@ class CraftWorldVectorEnv(VectorEnv):
                 self.inv[ee, k] += 1
                 self.picked[ee] = k
                 reward[ee] += self._penalty[k]
+                changed.append(ee)
             m = cls == _OBSTACLE
             if m.any():
                 ee, cc = e[m], code[m]
@@ -214,10 +220,13 @@ class CraftWorldVectorEnv(VectorEnv):
                     ee, tool, cc = ee[held], tool[held], cc[held]
                     self._clear(ee, r[m][held], c[m][held])
                     self.inv[ee, tool] -= self._consumed[cc]
+                    changed.append(ee)
             m = cls == _WORKSHOP
             if m.any():
-                self._craft(e[m], code[m] - 1)
-            self._table.set_held(e, self.inv[e])
+                changed.append(self._craft(e[m], code[m] - 1))
+            if changed:
+                ee = np.concatenate(changed)
+                self._table.set_held(ee, self.inv[ee])
 
         goal = self.inv[:, self.spec_task.goal] > 0
         terminated = live & goal
@@ -242,17 +251,18 @@ class CraftWorldVectorEnv(VectorEnv):
         self.grid[e, r, c] = 0
         self._table.clear(e, r, c)
 
-    def _craft(self, e: np.ndarray, ws: np.ndarray) -> None:
-        """The crafting rule for every world in ``e`` USEing workshop ``ws``."""
+    def _craft(self, e: np.ndarray, ws: np.ndarray) -> np.ndarray:
+        """The crafting rule for every world in ``e`` USEing workshop ``ws``; returns those
+        that crafted something."""
         held = self.inv[e]
         ok = (self._r_ws[None, :] == ws[:, None]) & (
             held[:, None, :] >= self._r_req[None, :, :]
         ).all(axis=-1)
         any_ok = ok.any(axis=1)
-        if any_ok.any():
-            e, rule = e[any_ok], ok[any_ok].argmax(axis=1)
-            self.inv[e] -= self._r_req[rule]
-            self.inv[e, self._r_item[rule]] += 1
+        e, rule = e[any_ok], ok[any_ok].argmax(axis=1)
+        self.inv[e] -= self._r_req[rule]
+        self.inv[e, self._r_item[rule]] += 1
+        return e
 
     # -- observations ---------------------------------------------------------------------------
     def _observe(self, idx: np.ndarray | None = None) -> np.ndarray:

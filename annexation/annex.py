@@ -244,7 +244,8 @@ def behaviour_matches(
     ``option`` is run from every start state; where it changed the persistent features (its
     successes: what it achieves), each library option is run from the same state, and agrees
     when it makes exactly the same change. A library option that agrees almost everywhere
-    already does this subtask: the new one would be redundant. Returns one row per library
+    already does this subtask: the new one would be redundant. A learned library option (it
+    samples its actions) agrees when one of three tries makes the change. Returns one row per library
     option, most similar first: ``{ref, name, agreement, n}`` (n = states the option changed).
     """
     mask = effect_mask(env, len(starts[0].obs)) if starts else None
@@ -264,9 +265,13 @@ def behaviour_matches(
         for s, m in zip(starts, mine, strict=True):
             if not m:  # not started, or changed nothing
                 continue
-            ran, end = _run_option(env, task, s, other)
             n += 1
-            agree += int(ran and _outcome(s.obs, end, mask) == m)
+            # A learned (stochastic) option gets three tries: can it make this change here?
+            for _ in range(1 if getattr(other, "teleportable", True) else 3):
+                ran, end = _run_option(env, task, s, other)
+                if ran and _outcome(s.obs, end, mask) == m:
+                    agree += 1
+                    break
         rows.append(
             {"ref": rec.ref, "name": rec.name, "agreement": agree / n if n else 0.0, "n": n}
         )
@@ -320,6 +325,7 @@ def prepare(
     )
     plans: list[AnnexPlan] = []
     problems: list[str] = []
+    skipped: list[str] = []  # unreliable subtasks are left out; the others may still land
     for sub, nm in zip(progress(split.subtasks, desc="annex: evaluate"), names_out, strict=True):
         opt = NeuralOption(
             nm,
@@ -334,7 +340,7 @@ def prepare(
         evaluation = evaluate_option(env, task, opt, starts)
         succ = evaluation["training_starts"]["success"]
         if not (isinstance(succ, float) and succ >= st.min_success):
-            problems.append(
+            skipped.append(
                 f"option {nm!r} ({sub.effect_text()}) succeeds from "
                 f"{'no' if not np.isfinite(succ) else f'{succ:.0%} of its'} training starts "
                 f"(< {st.min_success:.0%}); not annexed"
@@ -369,10 +375,12 @@ def prepare(
                 extra={"closest": matches[:3]},
             )
         )
-    if problems:
-        kind = DuplicateOptionError if all("near-duplicate" in p for p in problems) else AnnexError
-        raise kind("; ".join(problems))
+    if problems:  # near-duplicates: the caller decides (force)
+        raise DuplicateOptionError("; ".join(problems))
+    if not plans:
+        raise AnnexError("; ".join(skipped) or f"run {run_id}: nothing to annex")
     info = {
+        "skipped": skipped,
         "split": split.summary(),
         "n_start_states": len(starts),
         "missing": _missing(env, task, had, starts),

@@ -349,7 +349,7 @@ def learn_subtasks(
 ) -> SubtaskSplit:
     """Group ``segments`` by the effect each achieved and learn both conditions per group.
 
-    Greedy cover: take the feature change seen in most of the remaining segments; its group is
+    Greedy cover: take the addition (else removal) seen in most of the remaining segments; its group is
     the segments showing it; the group's effect is every change shared by ``min_freq`` of the
     group; the segments showing the whole effect leave the pool. Repeat while a change is shared
     by ``max(min_support, min_share * n)`` segments. Conditions are fitted on a ``1 - holdout``
@@ -373,11 +373,16 @@ def learn_subtasks(
     groups: list[tuple[np.ndarray, list[tuple[int, int, int]]]] = []
     while pool.any():
         sub = diff[pool]
-        counts = np.concatenate([(sub > 0).sum(0), (sub < 0).sum(0)])
-        best = int(np.argmax(counts))
-        if counts[best] < need:
+        # What a subtask achieves is an addition (plank made, object placed); removals are
+        # what it consumes, shared by many crafts, so they seed a group only when no addition
+        # is frequent enough (a pure removal, e.g. putting the held object down).
+        adds, dels = (sub > 0).sum(0), (sub < 0).sum(0)
+        if adds.max() >= need:
+            dim, sign = int(np.argmax(adds)), 1
+        elif dels.max() >= need:
+            dim, sign = int(np.argmax(dels)), -1
+        else:
             break
-        dim, sign = best % d, (1 if best < d else -1)
         members = np.flatnonzero(pool & (diff[:, dim] == sign))
         md = diff[members]
         freq_add, freq_del = (md > 0).mean(0), (md < 0).mean(0)

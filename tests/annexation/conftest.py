@@ -128,10 +128,12 @@ def record_segments(net, task: str, had: list[str], *, episodes: int = 40, seed:
     }
 
 
-def add_imitation_run(lib: OptionLibrary, task: str, had: list[str], *, seed: int = 0) -> int:
+def add_imitation_run(
+    lib: OptionLibrary, task: str, had: list[str], *, seed: int = 0, episodes: int = 40
+) -> int:
     """Store a run in adaptation's format whose base network does ``task``'s missing steps."""
     net = imitation_actor(task, had, seed=seed)
-    segs = record_segments(net, task, had, seed=seed)
+    segs = record_segments(net, task, had, seed=seed, episodes=episodes)
     api = family("craftworld")
     cfg = for_env("craftworld", task=task, options=had, seed=seed, total_steps=1000).to_dict()
     cfg["architecture"] = {

@@ -1,0 +1,117 @@
+"""``annex``: packaging a run's base network as library options (duplicates, split, CLI)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from optlib.annexation.annex import AnnexError, AnnexSettings, DuplicateOptionError, annex
+from optlib.annexation.neural_option import NeuralOption, load_option
+from optlib.annexation.stream import prepare_library
+from optlib.cli.main import main
+from optlib.library.store import OptionLibrary
+
+
+def test_annex_adds_a_neural_option_with_lineage_and_evaluation(plank_lib):
+    lib, run = plank_lib
+    before = len(lib.find(env="craftworld"))
+    rep = annex(lib, run)
+    (o,) = rep["options"]
+    assert o["ref"] == "make_plank@1"
+    assert o["effect"] == "inventory.wood 1->0, inventory.plank 0->1"
+    assert o["success_training_starts"] >= 0.5
+    assert 0.0 <= o["success_random_starts"] <= 1.0
+    assert len(lib.find(env="craftworld")) == before + 1
+    rec = lib.get("make_plank")
+    assert rec.kind == "neural" and "annexed" in rec.tags
+    assert rec.metadata["evaluation"]["training_starts"]["n"] > 0
+    lin = lib.lineage("make_plank")
+    assert json.dumps(lin).count("get_wood") >= 1  # trained beside get_wood
+    assert lib.runs(kind="annex")[-1].metrics["options"] == ["make_plank@1"]
+    opt = load_option(lib, "make_plank")
+    assert isinstance(opt, NeuralOption) and opt.max_steps == o["max_steps"]
+
+
+def test_near_duplicate_is_refused_then_forced_as_new_version(tmp_path, plank_actor, imitation):
+    # This library still holds the pre-encoded use_workshop0: the packaged option repeats it.
+    lib = OptionLibrary.open(tmp_path / "dup.db")
+    prepare_library(lib, "craftworld", [])
+    segs = imitation.segments(plank_actor, "plank", ["get_wood"])
+    run = _add_run(lib, plank_actor, segs)
+    n = len(lib.find(env="craftworld", all_versions=True))
+    with pytest.raises(DuplicateOptionError, match="use_workshop0@1"):
+        annex(lib, run)
+    assert len(lib.find(env="craftworld", all_versions=True)) == n  # nothing written
+    rep = annex(lib, run, force=True)
+    assert rep["options"][0]["ref"] == "use_workshop0@2"
+    assert rep["options"][0]["duplicate_of"] == "use_workshop0@1"
+    assert lib.get("use_workshop0").kind == "neural"
+    assert lib.get("use_workshop0@1").kind == "scripted"
+    lib.close()
+
+
+def test_two_missing_options_are_split(tmp_path, imitation):
+    # bridge = wood + iron at workshop2, trained beside get_iron only: the base network both
+    # fetches the wood and crafts the bridge, two subtasks in two separate segments.
+    lib = OptionLibrary.open(tmp_path / "split.db")
+    prepare_library(lib, "craftworld", ["get_wood", "use_workshop2"])
+    run = imitation.add_run(lib, "bridge", ["get_iron"], episodes=80)
+    # the imitation policy is weaker at two subtasks than at one: accept 25% success
+    rep = annex(lib, run, settings=AnnexSettings(min_success=0.25))
+    by_name = {o["name"]: o for o in rep["options"]}
+    assert set(by_name) == {"make_wood", "make_bridge"}, rep["split"]
+    assert by_name["make_wood"]["termination"] == "inventory.wood=1"
+    assert by_name["make_wood"]["initiation"] == "inventory.wood=0"
+    assert by_name["make_bridge"]["effect"] == (
+        "inventory.wood 1->0, inventory.iron 1->0, inventory.bridge 0->1"
+    )
+    assert by_name["make_bridge"]["initiation"] == (
+        "inventory.wood=1 and inventory.iron=1 and inventory.bridge=0"
+    )
+    assert len(rep["split"]["subtasks"]) == len(rep["options"]) + len(rep["skipped"])
+    # the two share the base network's weights but not their conditions
+    a, b = (load_option(lib, n) for n in ("make_wood", "make_bridge"))
+    assert a.layers_state().keys() == b.layers_state().keys()
+    assert a.initiation.text() != b.initiation.text()
+    lib.close()
+
+
+def test_cli_annex_json_and_errors(plank_lib, capsys):
+    lib, run = plank_lib
+    path = str(lib.path)
+    lib.close()
+    assert main(["annex", str(run), "--db", path, "--json", "--name", "craft_plank"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["options"][0]["ref"] == "craft_plank@1"
+    # the same run again: a near-duplicate of what it just added
+    assert main(["annex", str(run), "--db", path]) == 2
+    assert "near-duplicate" in capsys.readouterr().err
+    assert main(["annex", "999", "--db", path]) == 2
+    assert "unknown run 999" in capsys.readouterr().err
+    assert main(["annex", str(run), "--db", path, "--abstraction", "held-object"]) == 2
+    assert "held-object" in capsys.readouterr().err
+
+
+def test_run_without_base_network_is_refused(plank_lib):
+    lib, _ = plank_lib
+    run = lib.add_run(kind="train", env="craftworld", task="plank", config={"base": False})
+    with pytest.raises(AnnexError, match="no base network"):
+        annex(lib, run)
+
+
+def _add_run(lib, net, segs) -> int:
+    from optlib.adaptation.config import for_env
+    from optlib.adaptation.networks import numpy_state_dict
+
+    cfg = for_env("craftworld", task="plank", options=["get_wood"], total_steps=1000).to_dict()
+    cfg["architecture"] = {"base_actor": net.architecture()}
+    return lib.add_run(
+        kind="train",
+        env="craftworld",
+        task="plank",
+        config=cfg,
+        metrics={"steps": 1000},
+        seed=0,
+        artifacts={"base_actor": numpy_state_dict(net), "base_segments": segs},
+    )

@@ -192,15 +192,18 @@ class KitchenEnv(gym.Env):
         full[:, :N_WORLD_ATTRS] = w.attr
         full[:, N_ATTRS:] = w.containment()
         self._full = full
-        mov, pts, carried = [], [], []
+        mov, pts, carried, hidden = [], [], [], []
         for x in np.flatnonzero(w.present & ~FIXTURE_MASK):
             x = int(x)
             if w.carried(x):
                 carried.append(x)
-            elif not w.hidden(x):
+            else:
                 mov.append(x)
                 pts.append(w.root_point(x))
+                if w.hidden(x):  # seen through the closed microwave's window, out of reach
+                    hidden.append(x)
         self._mov, self._mov_pt, self._carried = np.array(mov, int), np.array(pts, int), carried
+        self._hidden = hidden
         self._cache.clear()
 
     def _obs(self) -> np.ndarray:
@@ -211,6 +214,7 @@ class KitchenEnv(gym.Env):
             vis[_FIX_IDX] = frows
             vis[self._mov] = feat[self._mov_pt]
             vis[self._carried] = _HELD_ROW
+            vis[self._hidden, 1] = 0.0
             full = self._full.copy()
             full[:, N_WORLD_ATTRS:N_ATTRS] = vis
             full *= vis[:, :1]  # rows of objects out of view are zero
@@ -250,6 +254,7 @@ class KitchenEnv(gym.Env):
             return len(pts) > 0 and bool(self.layout.point_features(self.pose)[0][pts, 1].any())
         return self.world.carried(x) or (
             self.world.root_point(x) >= 0
+            and not self.world.hidden(x)
             and bool(self.layout.point_features(self.pose)[0][self.world.root_point(x), 1])
         )
 

@@ -143,3 +143,18 @@ def test_render_text_and_rgb():
     env.reset(seed=0)
     img = env.render()
     assert img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3 and img.std() > 0
+
+
+def test_closed_microwave_shows_but_keeps_its_contents():
+    env = KitchenEnv("serve_microwaved_egg_on_table_countertop-v000")
+    env.reset(seed=0)
+    for o in ("break_egg", "pickup_eggcracked", "puton_microwave"):
+        env.teleport(o)
+    ec = OBJ["EggCracked"]
+    env.step(ACT["CloseMicrowave"])
+    row = env.state.obs.reshape(N_OBJECTS, 34)[ec]
+    assert row[8] == 1 and row[9] == 0 and row[1] == 0  # visible, out of reach, raw
+    _, _, _, _, info = env.step(ACT["PickupEggCracked"])
+    assert not info["action_ok"] and "closed Microwave" in info["failure"]
+    env.step(ACT["ToggleOnMicrowave"])
+    assert env.state.obs.reshape(N_OBJECTS, 34)[ec, 1] == 1  # cooked, and one can see it

@@ -92,6 +92,21 @@ def render_cmd(env_name: str, task: str, seed: int) -> None:
     click.echo(env.render())
 
 
+@envs.command("figure")
+@_ENV
+@click.option("--task", required=True, help="Task (goal) name.")
+@click.option("--seed", default=0, show_default=True, type=int, help="World seed.")
+@click.option("--out", "out", required=True, type=click.Path(dir_okay=False), help="PNG path.")
+def figure_cmd(env_name: str, task: str, seed: int, out: str) -> None:
+    """Save a figure of the planner's sequence played on the world of SEED."""
+    api = _family(env_name)
+    if api.FAMILY != "craftworld":
+        raise NotFoundError(f"no episode figure for env {env_name!r} (craftworld only)")
+    from optlib.envs.craftworld.figures import episode_figure
+
+    click.echo(str(episode_figure(task, seed, out)))
+
+
 @bench.command("env")
 @_ENV
 @click.option("--task", default=None, help="Task to time (default: the family's choice).")

@@ -2,6 +2,9 @@
 
 Steps are timed with observations (an env that does not build its observation is not
 measured): random actions drawn beforehand from a seeded generator, episodes reset as they end.
+Each figure is given per wall-clock second (``steps_per_s``, what the targets are checked on)
+and per CPU second of this process (``steps_per_cpu_s``: closer to one free core's rate when
+the machine is shared; the ``load_1min`` of ``machine`` says how shared it was).
 """
 
 from __future__ import annotations
@@ -27,17 +30,18 @@ def time_single(env: gym.Env, steps: int, *, seed: int = 0) -> dict[str, Any]:
     n = int(env.action_space.n)
     actions = np.random.default_rng(seed).integers(0, n, size=steps).tolist()
     episodes = 0
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     for a in actions:
         _, _, terminated, truncated, _ = env.step(a)
         if terminated or truncated:
             env.reset()
             episodes += 1
-    elapsed = time.perf_counter() - start
+    elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu
     return {
         "steps": steps,
         "seconds": round(elapsed, 4),
         "steps_per_s": round(steps / elapsed),
+        "steps_per_cpu_s": round(steps / max(cpu, 1e-9)),
         "episodes": episodes,
     }
 
@@ -51,17 +55,18 @@ def time_vector(env: gym.vector.VectorEnv, steps: int, *, seed: int = 0) -> dict
     actions = np.random.default_rng(seed).integers(0, n, size=(steps, env.num_envs))
     env.step(actions[0])  # warm-up (first-touch allocations)
     episodes = 0
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     for a in actions:
         _, _, terminated, truncated, _ = env.step(a)
         episodes += int(np.count_nonzero(terminated | truncated))
-    elapsed = time.perf_counter() - start
+    elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu
     world_steps = steps * env.num_envs
     return {
         "num_envs": env.num_envs,
         "batch_steps": steps,
         "seconds": round(elapsed, 4),
         "steps_per_s": round(world_steps / elapsed),
+        "steps_per_cpu_s": round(world_steps / max(cpu, 1e-9)),
         "episodes": episodes,
     }
 

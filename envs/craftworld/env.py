@@ -287,18 +287,23 @@ def render_text(world: World) -> str:
     return "\n".join(lines)
 
 
-def render_rgb(world: World, cell: int = 16) -> np.ndarray:
-    """An RGB image (SIZE*cell square, uint8): a colour per kind, the agent white with a tick."""
-    book = world.book
-    hues = np.linspace(0.0, 1.0, book.n_kinds, endpoint=False)
+def palette(book: Cookbook) -> np.ndarray:
+    """(n_kinds + 1, 3) uint8 colours by cell code: dark empty cells, grey boundary, and hues
+    spread by the golden ratio over the kinds that lie on the grid."""
     import colorsys
 
-    palette = np.zeros((book.n_kinds + 1, 3), dtype=np.uint8)
-    palette[0] = (30, 30, 30)
-    for k, h in enumerate(hues):
-        palette[k + 1] = [int(255 * v) for v in colorsys.hsv_to_rgb(h, 0.7, 0.9)]
-    palette[book.boundary + 1] = (90, 90, 90)
-    img = palette[world.grid].repeat(cell, axis=0).repeat(cell, axis=1)
+    out = np.full((book.n_kinds + 1, 3), 128, dtype=np.uint8)
+    out[0] = (30, 30, 30)
+    for i, k in enumerate(book.environment + book.primitives):
+        rgb = colorsys.hsv_to_rgb((i * 0.618034) % 1.0, 0.75, 0.95 if i % 2 else 0.7)
+        out[k + 1] = [int(255 * v) for v in rgb]
+    out[book.boundary + 1] = (90, 90, 90)
+    return out
+
+
+def render_rgb(world: World, cell: int = 16) -> np.ndarray:
+    """An RGB image (SIZE*cell square, uint8): a colour per kind, the agent white with a tick."""
+    img = palette(world.book)[world.grid].repeat(cell, axis=0).repeat(cell, axis=1)
     y0, x0 = world.y * cell, world.x * cell
     img[y0 + 3 : y0 + cell - 3, x0 + 3 : x0 + cell - 3] = 255
     dy, dx = ((1, 0), (-1, 0), (0, -1), (0, 1))[world.facing]

@@ -171,7 +171,9 @@ class KitchenEnv(gym.Env):
         )
         return layout, world, goal["features"]
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
+    def reset(
+        self, *, seed: int | None = None, options: dict | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         if self.layout_seed is not None:
             if self._fixed is None:
@@ -303,7 +305,7 @@ class KitchenEnv(gym.Env):
             self._world_changed()
         return why
 
-    def _advance(self, ok: bool, why: str, changed: bool):
+    def _advance(self, ok: bool, why: str, changed: bool) -> tuple:
         self.t += 1
         success = changed and self.task.features(self.world) == self.goal
         reward = SUCCESS_REWARD - self.step_penalty if success else -self.step_penalty
@@ -311,7 +313,7 @@ class KitchenEnv(gym.Env):
         info = {"success": success, "action_ok": ok, "failure": why}
         return self._obs(), reward, success, truncated, info
 
-    def step(self, action):
+    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self.layout is None:
             raise InvalidInputError("call reset() before step()")
         try:
@@ -403,7 +405,7 @@ class KitchenEnv(gym.Env):
         x, z = self.layout.floor_xz[cell]
         return float(x), float(z), int(rest // N_HZ) * 30, int(HORIZONS[rest % N_HZ])
 
-    def render(self):
+    def render(self) -> str | np.ndarray | None:
         if self.render_mode == "rgb_array":
             return self._render_rgb()
         if self.render_mode == "ansi":

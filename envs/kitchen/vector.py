@@ -38,7 +38,9 @@ class KitchenVectorEnv(VectorEnv):
         self._obs = np.zeros((self.num_envs, OBS_DIM), dtype=np.float32)
         self._needs_reset = np.zeros(self.num_envs, dtype=bool)
 
-    def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
+    def reset(
+        self, *, seed: int | list[int | None] | None = None, options: dict | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         if seed is None or isinstance(seed, (int, np.integer)):
             seeds = [None if seed is None else int(seed) + i for i in range(self.num_envs)]
         else:
@@ -60,7 +62,7 @@ class KitchenVectorEnv(VectorEnv):
             "_action_ok": np.ones(self.num_envs, bool),
         }
 
-    def step(self, actions):
+    def step(self, actions: np.ndarray) -> tuple:
         actions = np.asarray(actions)
         if actions.shape != (self.num_envs,):
             raise InvalidInputError(f"expected {self.num_envs} actions, got shape {actions.shape}")

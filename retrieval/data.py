@@ -3,7 +3,8 @@ descriptor and the planner's option sequences.
 
 Splits (all disjoint in (task, seed)):
 
-* ``train`` / ``val`` - seen tasks on seeds ``0 .. S-1``; ``val`` picks the default p;
+* ``train`` - seen tasks on seeds ``0 .. S-1``;
+* ``val`` - seen tasks on fresh seeds (>= 500,000): picks the default p on worlds never trained on;
 * ``unseen_seeds`` - seen tasks on fresh seeds (>= 1,000,000): worlds never seen;
 * ``unseen_combos`` - (task, seed) pairs held out of the training grid: every task and every seed
   was seen in training, never together (unseen goal/world combinations);
@@ -22,6 +23,7 @@ from optlib.core.errors import NotFoundError
 from optlib.core.progress import progress
 
 UNSEEN_SEED_BASE = 1_000_000
+VAL_SEED_BASE = 500_000
 
 
 @dataclass
@@ -118,14 +120,13 @@ def split_pairs(
         unseen_tasks, seen = extra[:n_unseen], named + extra[n_unseen:]
     else:
         unseen_tasks, seen = [], named
-    per_task = max(2, int(np.ceil(n_train / (len(seen) * (1 - combo_holdout)))))
+    per_task = max(2, int(np.ceil(n_train / (len(seen) * (1 - combo_holdout)))) + 1)
     grid = [(t, s) for t in seen for s in range(per_task)]
     held = rng.random(len(grid)) < combo_holdout
     train_grid = [g for g, h in zip(grid, held, strict=True) if not h]
     combo = [g for g, h in zip(grid, held, strict=True) if h]
     rng.shuffle(train_grid)
-    n_val = max(len(seen), n_eval // 2)
-    val, train = train_grid[:n_val], train_grid[n_val : n_val + n_train]
+    train = train_grid[:n_train]
     rng.shuffle(combo)
 
     def fresh(tasks: Sequence[str], n: int, base: int) -> list[tuple[str, int]]:
@@ -133,7 +134,7 @@ def split_pairs(
 
     out = {
         "train": train,
-        "val": val,
+        "val": fresh(seen, max(len(seen), n_eval), VAL_SEED_BASE + 10 * int(seed) * n_eval),
         "unseen_seeds": fresh(seen, n_eval, UNSEEN_SEED_BASE + 10 * int(seed) * n_eval),
         "unseen_combos": combo[:n_eval],
     }

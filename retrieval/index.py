@@ -33,8 +33,8 @@ from optlib.retrieval.topp import Selection, selection
 
 DEFAULTS: dict[str, dict[str, Any]] = {
     # budgets that reach the issue's targets on the held-out splits (see docs/retrieval.md)
-    "craftworld": {"tasks": 3000, "epochs": 40, "eval_tasks": 500},
-    "kitchen": {"tasks": 3000, "epochs": 40, "eval_tasks": 500},
+    "craftworld": {"tasks": 4000, "epochs": 20, "eval_tasks": 500},
+    "kitchen": {"tasks": 4000, "epochs": 20, "eval_tasks": 500},
 }
 FALLBACK_TOP_P = 0.95
 
@@ -62,6 +62,48 @@ class UsageLabel:
     task: str
     seed: int
     refs: list[str]
+
+
+USAGE_RUN_KIND = "retrieval-usage"
+
+
+def add_usage_labels(
+    lib, env: str, labels: Iterable[UsageLabel], *, run_id: int | None = None
+) -> int:
+    """Record option sets used in successful runs as extra training labels for ``env``'s index.
+
+    The next :func:`fit_index` of ``env`` adds them to the planner's labels (an option in a
+    usage label counts as needed on that task instance). Stored as one run row of kind
+    ``retrieval-usage`` (``run_id``: the training run they came from); returns its id.
+    """
+    env = _env_key(env)
+    labels = list(labels)
+    if not labels:
+        raise InvalidInputError("no usage labels given")
+    api = family(env)
+    rows = []
+    for u in labels:
+        if not isinstance(u, UsageLabel):
+            raise InvalidInputError(f"a usage label must be a UsageLabel, got {u!r}")
+        D.check_task(api, u.task)
+        refs = [lib.get(r).ref for r in u.refs]  # NotFoundError for an unknown option
+        rows.append({"task": u.task, "seed": int(u.seed), "refs": refs})
+    return lib.add_run(
+        kind=USAGE_RUN_KIND,
+        env=env,
+        task=None,
+        config={"labels": rows, "source_run": run_id},
+        metrics={"labels": len(rows)},
+    )
+
+
+def usage_labels(lib, env: str) -> list[UsageLabel]:
+    """Every usage label recorded for ``env`` (oldest first)."""
+    out = []
+    for run in lib.runs(kind=USAGE_RUN_KIND, env=_env_key(env)):
+        for row in run.config.get("labels", []):
+            out.append(UsageLabel(row["task"], int(row["seed"]), list(row["refs"])))
+    return out
 
 
 def _split_ref(ref: str) -> tuple[str, int]:
@@ -234,6 +276,8 @@ def fit_model(
     hidden: Sequence[int] = (256, 256),
     lr: float = 1e-3,
     batch_size: int = 128,
+    dropout: float = 0.0,
+    weight_decay: float = 0.0,
 ) -> tuple[IndexModel, list[float]]:
     """Train a fresh index model on examples labelled over option ``names`` (no library)."""
     seed_everything(seed)
@@ -243,9 +287,19 @@ def fit_model(
         goal_dim=int(train[0].goal.shape[0]),
         dim=int(dim),
         hidden=[int(h) for h in hidden],
+        dropout=float(dropout),
     )
     model = IndexModel(cfg, len(names))
-    hist = train_bce(model, x, y, epochs=epochs, seed=seed, lr=lr, batch_size=batch_size)
+    hist = train_bce(
+        model,
+        x,
+        y,
+        epochs=epochs,
+        seed=seed,
+        lr=lr,
+        batch_size=batch_size,
+        weight_decay=weight_decay,
+    )
     return model, hist
 
 
@@ -271,14 +325,17 @@ def fit_index(
     index: str | None = None,
     eval_tasks: int | None = None,
     hidden: Sequence[int] = (256, 256),
-    lr: float = 1e-3,
-    usage: Iterable[UsageLabel] = (),
+    lr: float = 3e-3,
+    batch_size: int = 32,
+    dropout: float = 0.2,
+    weight_decay: float = 0.01,
+    usage: Iterable[UsageLabel] | None = None,
     target_recall: float = 0.995,
 ) -> dict[str, Any]:
     """Train the index of ``env`` over the library's options for it and store it.
 
-    ``tasks`` training (task, seed) instances labelled by the planner (and by ``usage`` labels
-    from successful runs); ``epochs`` passes of BCE. The default p is the smallest that reaches
+    ``tasks`` training (task, seed) instances labelled by the planner and by ``usage`` labels
+    (default: those recorded with :func:`add_usage_labels`); ``epochs`` passes of BCE. The default p is the smallest that reaches
     ``target_recall`` on validation instances. Returns the metrics (also stored in a run row):
     per held-out split ``recall``, ``precision``, ``mean_set``, ``mean_needed``, ``set_ratio``...
     """
@@ -297,7 +354,8 @@ def fit_index(
 
     splits = D.split_pairs(api, n_train=tasks, n_eval=eval_tasks, seed=seed)
     ex = {k: D.collect(api, v, desc=f"{env} {k}") for k, v in splits.items()}
-    usage_by = {}
+    usage = usage_labels(lib, env) if usage is None else list(usage)
+    usage_by: dict[tuple[str, int], set[str]] = {}
     ref_name = dict(zip(refs, names, strict=True))
     for u in usage:
         unknown = [r for r in u.refs if r not in ref_name]
@@ -316,7 +374,17 @@ def fit_index(
     if not train:
         raise InvalidInputError(f"no solvable training instances for env {env}")
 
-    model, hist = fit_model(train, names, epochs=epochs, seed=seed, dim=dim, hidden=hidden, lr=lr)
+    model, hist = fit_model(
+        train,
+        names,
+        epochs=epochs,
+        seed=seed,
+        dim=dim,
+        hidden=hidden,
+        lr=lr,
+        dropout=dropout,
+        weight_decay=weight_decay,
+    )
     xv, yv = _xy(ex["val"], names)
     p, _ = calibrate_top_p(predict_logits(model, xv), yv, target_recall=target_recall)
     sel = Selection("top_p", p)
@@ -335,12 +403,19 @@ def fit_index(
         "eval_tasks": eval_tasks,
         "seed": seed,
         "lr": lr,
+        "batch_size": batch_size,
+        "dropout": dropout,
+        "weight_decay": weight_decay,
         "target_recall": target_recall,
-        "usage_labels": sum(len(u) for u in [usage_by]) if usage_by else 0,
+        "usage_labels": len(usage),
         "versions": versions(),
     }
     keys = model.keys.detach().numpy().astype(np.float32)
     with lib.transaction():
+        if name in {m["name"] for m in lib.indexes()}:  # drop keys of options no longer indexed
+            stale = [r for r in lib.keys(name)[0] if r not in set(refs)]
+            if stale:
+                lib.delete_keys(name, stale)
         run_id = lib.add_run(
             kind="index-fit", env=env, task=None, config=config, metrics=metrics, seed=seed
         )

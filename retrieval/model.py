@@ -26,6 +26,9 @@ class ModelConfig:
     goal_dim: int
     dim: int = 64
     hidden: list[int] = field(default_factory=lambda: [256, 256])
+    dropout: float = 0.0
+    """Dropout on the observation part of the input while training (worlds vary, the goal
+    descriptor is never dropped: it alone names what the task is)."""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -37,6 +40,7 @@ class ModelConfig:
             goal_dim=int(d["goal_dim"]),
             dim=int(d["dim"]),
             hidden=[int(h) for h in d["hidden"]],
+            dropout=float(d.get("dropout", 0.0)),
         )
 
 
@@ -45,6 +49,8 @@ class QueryNet(nn.Module):
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
+        self.obs_dim = cfg.obs_dim
+        self.obs_dropout = nn.Dropout(cfg.dropout) if cfg.dropout > 0 else nn.Identity()
         layers: list[nn.Module] = []
         width = cfg.obs_dim + cfg.goal_dim
         for h in cfg.hidden:
@@ -54,6 +60,8 @@ class QueryNet(nn.Module):
         self.net = nn.Sequential(*layers)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.training and isinstance(self.obs_dropout, nn.Dropout):
+            x = torch.cat([self.obs_dropout(x[:, : self.obs_dim]), x[:, self.obs_dim :]], dim=1)
         return self.net(x)
 
 
@@ -133,7 +141,7 @@ def train_bce(
     yt = torch.from_numpy(np.ascontiguousarray(y, dtype=np.float32))
     cols = None if columns is None else torch.as_tensor(np.asarray(columns), dtype=torch.long)
     trainable = list(params) if params is not None else list(model.parameters())
-    opt = torch.optim.Adam(trainable, lr=lr, weight_decay=weight_decay)
+    opt = torch.optim.AdamW(trainable, lr=lr, weight_decay=weight_decay)
     loss_fn = nn.BCEWithLogitsLoss()
     history: list[float] = []
     model.train()

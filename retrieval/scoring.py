@@ -65,11 +65,15 @@ class KeyScorer:
             )
             self._packed = torch.ops.quantized.linear_prepack(w, None)
 
-    def logits(self, query: np.ndarray) -> np.ndarray:
-        """Logits of every key (float32 [n]); approximate under ``int8``."""
+    def _query(self, query: np.ndarray) -> np.ndarray:
         q = np.ascontiguousarray(query, dtype=np.float32).ravel()
         if q.shape[0] != self.keys.shape[1]:
             raise InvalidInputError(f"query has {q.shape[0]} dims, the keys {self.keys.shape[1]}")
+        return q
+
+    def logits(self, query: np.ndarray) -> np.ndarray:
+        """Logits of every key (float32 [n]); approximate under ``int8``."""
+        q = self._query(query)
         if self._packed is None:
             return self.keys @ q
         import torch
@@ -81,9 +85,16 @@ class KeyScorer:
     def retrieve(self, query: np.ndarray, sel: Selection) -> tuple[np.ndarray, np.ndarray]:
         """Retrieved indices (best first) and their affinities (exact float32 in both backends)."""
         s = self.logits(query)
+        aff = total = None
+        if sel.mode == "top_p" and s.shape[0] > 4096:
+            import torch  # torch's sigmoid is one fused pass; numpy's takes four
+
+            a = torch.sigmoid(torch.from_numpy(s))
+            total = float(a.sum(dtype=torch.float64))
+            aff = a.numpy()
         if self._packed is None:
-            return select(s, sel)
-        idx, _ = select(s, sel)
+            return select(s, sel, affinity=aff, total=total)
+        idx, _ = select(s, sel, affinity=aff, total=total)
         # exact affinities for the few retrieved options; ranking from the int8 logits
         q = np.asarray(query, dtype=np.float32).ravel()
         exact = self.keys[idx] @ q

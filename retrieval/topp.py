@@ -63,7 +63,7 @@ def selection(
 
 def sigmoid(logits: np.ndarray) -> np.ndarray:
     """Numerically safe float32 sigmoid (no overflow warnings for large negative logits)."""
-    z = np.clip(np.asarray(logits, dtype=np.float32), -80.0, 80.0)
+    z = np.clip(np.atleast_1d(np.asarray(logits, dtype=np.float32)), -80.0, 80.0)
     out = np.negative(z)
     np.exp(out, out=out)
     out += 1.0
@@ -125,12 +125,32 @@ def select(
     if total is None:
         total = float(affinity.sum(dtype=np.float64))
     target = float(sel.value) * total
-    k = min(n, 64)
+    # Cut in logit space: every option at or above the cut is a candidate; once the candidates
+    # hold the target mass, the prefix is among them (they are the top of the ranking).
+    cut = float(logits.max())
+    while True:
+        cut -= 8.0
+        cand = np.flatnonzero(logits >= cut)
+        if cand.shape[0] > _MAX_CANDIDATES:
+            break
+        if cand.shape[0] == n or float(affinity[cand].sum(dtype=np.float64)) >= target:
+            return _prefix(_rank(cand, logits), affinity, target)
+    k = _MAX_CANDIDATES  # a flat tail: grow a top-k set instead
     while True:
         idx = _candidates(logits, k)
-        mass = np.cumsum(affinity[idx], dtype=np.float64)
-        if mass[-1] >= target or k >= n:
-            m = min(int(np.searchsorted(mass, target, side="left")) + 1, idx.shape[0])
-            idx = idx[:m]
-            return idx, affinity[idx].astype(np.float32)
-        k = min(n, k * 8)
+        if k >= n or float(affinity[idx].sum(dtype=np.float64)) >= target:
+            return _prefix(idx, affinity, target)
+        k = min(n, k * 4)
+
+
+_MAX_CANDIDATES = 1 << 16
+
+
+def _prefix(
+    ranked: np.ndarray, affinity: np.ndarray, target: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The shortest head of ``ranked`` whose affinity mass reaches ``target``."""
+    mass = np.cumsum(affinity[ranked], dtype=np.float64)
+    m = min(int(np.searchsorted(mass, target, side="left")) + 1, ranked.shape[0])
+    idx = ranked[:m]
+    return idx, affinity[idx].astype(np.float32)

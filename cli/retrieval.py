@@ -1,0 +1,280 @@
+"""Retrieval commands: ``optlib index fit|show|scale``, ``optlib retrieve`` and
+``optlib bench retrieval``."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from typing import Any
+
+import click
+
+from optlib.cli._common import db_option, db_path, emit_json, emit_table, json_option
+from optlib.cli.bench import bench
+from optlib.envs.catalog import ENV_FAMILIES
+
+SPLITS = ("val", "unseen_seeds", "unseen_combos", "unseen_tasks")
+_ENV = click.option(
+    "--env",
+    "env",
+    required=True,
+    type=click.Choice(ENV_FAMILIES, case_sensitive=False),
+    help="Env family (also the index name).",
+)
+
+
+def _open(db: str | None, *, create: bool):
+    from optlib.library import OptionLibrary
+
+    return OptionLibrary.open(db_path(db), create=create)
+
+
+def _split_rows(metrics: dict[str, Any]) -> list[dict[str, Any]]:
+    rows = []
+    for split in SPLITS:
+        m = metrics.get(split)
+        if not m:
+            continue
+        rows.append(
+            {
+                "split": split,
+                "tasks": m["tasks"],
+                "recall": m["recall"],
+                "precision": m["precision"],
+                "full_recall": m["full_recall"],
+                "mean_set": m["mean_set"],
+                "mean_needed": m["mean_needed"],
+                "set_ratio": m["set_ratio"],
+            }
+        )
+    return rows
+
+
+@click.group("index")
+def index_group() -> None:
+    """The option index of an env: fit it, show it, measure it against distractors."""
+
+
+@index_group.command("fit")
+@_ENV
+@click.option("--tasks", type=int, default=None, help="Training task instances (default per env).")
+@click.option("--epochs", type=int, default=None, help="Training passes (default per env).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--dim", type=int, default=64, show_default=True, help="Key / query size.")
+@click.option("--eval-tasks", type=int, default=None, help="Instances per held-out split.")
+@db_option
+@json_option
+def fit_cmd(
+    env: str,
+    tasks: int | None,
+    epochs: int | None,
+    seed: int,
+    dim: int,
+    eval_tasks: int | None,
+    db: str | None,
+    as_json: bool,
+) -> None:
+    """Train the env's index over the library's options (registers the built-in options if the
+    library has none for it); store keys, query network and a run; print held-out figures."""
+    from optlib.retrieval.index import fit_index
+
+    with _open(db, create=True) as lib:
+        m = fit_index(
+            lib, env, tasks=tasks, epochs=epochs, seed=seed, dim=dim, eval_tasks=eval_tasks
+        )
+    if as_json:
+        emit_json(m)
+        return
+    click.echo(
+        f"index {m['index']}: {m['options']} options, {m['train_examples']} training instances, "
+        f"default top-p {m['top_p']:g}, run {m['run_id']}"
+    )
+    emit_table(_split_rows(m))
+
+
+@index_group.command("show")
+@_ENV
+@db_option
+@json_option
+def show_cmd(env: str, db: str | None, as_json: bool) -> None:
+    """The stored index: options, default p and the metrics of its last fit."""
+    from optlib.retrieval.index import load_index
+
+    with _open(db, create=False) as lib:
+        idx = load_index(lib, env)
+        meta, _ = lib.load_index(idx.name)
+    out = {
+        "index": idx.name,
+        "env": idx.env,
+        "options": len(idx.refs),
+        "dim": idx.model_cfg.dim,
+        "default_top_p": idx.default_top_p,
+        "run_id": meta.get("run_id"),
+        "refs": idx.refs,
+        "metrics": meta.get("metrics") or {},
+    }
+    if as_json:
+        emit_json(out)
+        return
+    click.echo(
+        f"index {out['index']} ({out['env']}): {out['options']} options, dim {out['dim']}, "
+        f"default top-p {out['default_top_p']:g}, run {out['run_id']}"
+    )
+    emit_table(_split_rows(out["metrics"]))
+
+
+@index_group.command("scale")
+@_ENV
+@click.option(
+    "--sizes", default="15,100,1000", show_default=True, help="Library sizes (comma list)."
+)
+@click.option(
+    "--kind",
+    type=click.Choice(["random", "copies"]),
+    default="random",
+    show_default=True,
+    help="Distractors: random keys, or perturbed copies of the real options' keys.",
+)
+@click.option("--tasks", type=int, default=2000, show_default=True)
+@click.option("--epochs", type=int, default=20, show_default=True)
+@click.option("--eval-tasks", type=int, default=300, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@json_option
+def scale_cmd(
+    env: str,
+    sizes: str,
+    kind: str,
+    tasks: int,
+    epochs: int,
+    eval_tasks: int,
+    seed: int,
+    as_json: bool,
+) -> None:
+    """Recall and set size of an index padded with distractor options, per library size
+    (in memory: the library file is not touched)."""
+    from optlib.core.errors import InvalidInputError
+    from optlib.retrieval.scale import scale_experiment
+
+    try:
+        size_list = [int(s) for s in sizes.split(",") if s.strip()]
+    except ValueError as exc:
+        raise InvalidInputError(f"--sizes must be a comma list of integers, got {sizes!r}") from exc
+    res = scale_experiment(
+        env,
+        sizes=size_list,
+        kind=kind,
+        tasks=tasks,
+        epochs=epochs,
+        eval_tasks=eval_tasks,
+        seed=seed,
+    )
+    if as_json:
+        emit_json(res)
+        return
+    emit_table(
+        res["rows"],
+        [
+            "size",
+            "distractors",
+            "top_p",
+            "split",
+            "recall",
+            "full_recall",
+            "mean_set",
+            "mean_needed",
+            "set_ratio",
+            "distractors_retrieved",
+        ],
+    )
+
+
+@click.command("retrieve")
+@_ENV
+@click.option("--task", required=True, help="Task name (e.g. bridge).")
+@click.option("--seed", type=int, default=0, show_default=True, help="World seed.")
+@click.option("--top-p", "top_p", type=float, default=None, help="Nucleus mass p in (0, 1].")
+@click.option("--top-k", "top_k", type=int, default=None, help="The k best options.")
+@click.option("--threshold", type=float, default=None, help="Every option with affinity >= X.")
+@db_option
+@json_option
+def retrieve_cmd(
+    env: str,
+    task: str,
+    seed: int,
+    top_p: float | None,
+    top_k: int | None,
+    threshold: float | None,
+    db: str | None,
+    as_json: bool,
+) -> None:
+    """The options retrieved for a task instance, with affinities; ``needed`` marks the options
+    of the planner's shortest plan (default mode: top-p at the index's calibrated p)."""
+    from optlib.retrieval.index import retrieve
+    from optlib.retrieval.topp import selection
+
+    selection(top_p=top_p, top_k=top_k, threshold=threshold)  # bad p: error before opening
+    with _open(db, create=False) as lib:
+        got = retrieve(lib, env, task, seed=seed, top_p=top_p, top_k=top_k, threshold=threshold)
+    rows = [r.to_dict() for r in got]
+    if as_json:
+        emit_json({"env": env, "task": task, "seed": seed, "retrieved": rows})
+        return
+    for r in rows:
+        r["needed"] = {True: "yes", False: "no", None: "?"}[r["needed"]]
+    emit_table(rows, ["ref", "prob", "needed"])
+
+
+@bench.command("retrieval")
+@click.option("--options", type=int, default=1_000_000, show_default=True)
+@click.option("--dim", type=int, default=64, show_default=True)
+@click.option("--top-p", "top_p", type=float, default=0.95, show_default=True)
+@click.option("--repeats", type=int, default=30, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@json_option
+def bench_retrieval(
+    options: int, dim: int, top_p: float, repeats: int, seed: int, as_json: bool
+) -> None:
+    """Top-p latency over OPTIONS keys on one core (float32 exact and int8 backends)."""
+    from optlib.core.errors import InvalidInputError
+    from optlib.retrieval.bench import ONE_CORE_ENV
+
+    if options < 1 or dim < 1 or repeats < 1:
+        raise InvalidInputError("--options, --dim and --repeats must be >= 1")
+    # BLAS thread pools are fixed at import, so measure in a child pinned to one thread
+    env = {**os.environ, **ONE_CORE_ENV}
+    cmd = [
+        sys.executable,
+        "-m",
+        "optlib.retrieval.bench",
+        "--options",
+        str(options),
+        "--dim",
+        str(dim),
+        "--top-p",
+        str(top_p),
+        "--repeats",
+        str(repeats),
+        "--seed",
+        str(seed),
+    ]
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        raise click.ClickException(
+            f"bench retrieval failed: {proc.stderr.strip().splitlines()[-1:]}"
+        )
+    res = json.loads(proc.stdout)
+    if as_json:
+        emit_json(res)
+        return
+    rows = [{"backend": k, **v} for k, v in res["backends"].items() if "median_ms" in v]
+    emit_table(
+        rows, ["backend", "median_ms", "p90_ms", "min_ms", "mean_set", "same_set_as_float32"]
+    )
+    click.echo(f"target {res['target_ms']} ms: {'met' if res['meets_target'] else 'NOT met'}")
+
+
+def register(cli: click.Group) -> None:
+    cli.add_command(index_group)
+    cli.add_command(retrieve_cmd)

@@ -228,7 +228,7 @@ class KitchenOption(Option):
         a = self.next_act(state.world, state)
         env = state.env
         if a == NAV:
-            return env.nav_action_to_target(self.target)
+            return max(env.nav_action_to_target(self.target), 0)  # unreachable: stops next
         if a < 0:
             return 0  # done or stuck: should_stop is True; any action is as good
         if env.can_act(a):

@@ -89,3 +89,24 @@ def test_can_start_and_goto():
     if api.make_option("goto_toaster").can_start(env.state):
         smdp.step(0)
     assert env.target_interactable(OBJ["Toaster"])
+
+
+def test_random_smdp_steps_in_both_modes():
+    """Any option or primitive, any time: no exception, and an option that may start finishes
+    its acts (can_start is exact about the world; the geometry always has a way)."""
+    opts = [api.make_option(n) for n in api.option_names()]
+    names = api.task_names()
+    for seed in range(6):
+        for mode in ("teleport", "primitive"):
+            env = KitchenEnv(names[seed * 7])
+            smdp = SMDPEnv(env, opts, mode=mode, base=True)
+            smdp.reset(seed=seed)
+            rng = np.random.default_rng(seed)
+            for _ in range(40):
+                a = int(rng.integers(smdp.action_space.n))
+                obs, _, term, trunc, info = smdp.step(a)
+                assert env.observation_space.contains(obs)
+                if a < len(opts) and not info["option_failed"]:
+                    assert info["action_ok"], (opts[a].name, info["failure"])
+                if term or trunc:
+                    smdp.reset()

@@ -145,6 +145,9 @@ layout:
   camera_height: 1.58     # iTHOR's standing camera
   view_range: 10.0        # the thesis's enlarged visibility range (m)
   interact_range: 1.5     # iTHOR's visibilityDistance (m)
+  # Teleport poses prefer this floor distance to the target (iTHOR: median 0.93 m, quartiles
+  # 0.78-1.08), at `weight` metres of travel per metre off.
+  interact_distance: {median: 0.93, weight: 1.5}
   fov: 90.0               # degrees, horizontal and vertical
   bin: 35.0               # relative pitch / angle bins: < -35, -35..35, > 35 degrees
   horizons: [-30, 0, 30, 60]   # camera horizon steps (positive = looking down)

@@ -182,7 +182,8 @@ class Layout:
 
     def candidates(self, point: int) -> tuple[np.ndarray, np.ndarray]:
         """Poses from which ``point`` is interactable, and a penalty (metres) for an off-centre
-        view there (0.5 outside the middle bins, up to 0.2 by angle). Cached."""
+        view there (0.5 outside the middle bins, up to 0.2 by angle) and for a floor distance
+        away from iTHOR's typical 0.93 m. Cached."""
         hit = self._cand.get(point)
         if hit is not None:
             return hit
@@ -199,7 +200,12 @@ class Layout:
         rel_p = (
             np.degrees(np.arctan2(y - CFG["camera_height"], np.hypot(dx, dz))) + self.pose_hz[ok]
         )
-        penalty = np.where(centred[ok], 0.0, 0.5) + 0.1 * (np.abs(rel_a) + np.abs(rel_p)) / 90.0
+        pref = CFG["interact_distance"]  # iTHOR agents interact from ~0.93 m of floor distance
+        penalty = (
+            np.where(centred[ok], 0.0, 0.5)
+            + 0.1 * (np.abs(rel_a) + np.abs(rel_p)) / 90.0
+            + pref["weight"] * np.abs(np.hypot(dx, dz) - pref["median"])
+        )
         out = (np.flatnonzero(ok), penalty)
         self._cand[point] = out
         return out

@@ -128,13 +128,18 @@ def bench(
 def _time_navigation(env: KitchenEnv, steps: int, seed: int) -> dict[str, Any]:
     env.reset(seed=seed)
     actions = np.random.default_rng(seed).integers(0, 8, size=steps).tolist()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for a in actions:
         _, _, term, trunc, _ = env.step(a)
         if term or trunc:
             env.reset()
-    dt = time.perf_counter() - t0
-    return {"steps": steps, "seconds": round(dt, 4), "steps_per_s": round(steps / dt)}
+    dt, dc = time.perf_counter() - t0, time.process_time() - c0
+    return {
+        "steps": steps,
+        "seconds": round(dt, 4),
+        "steps_per_s": round(steps / dt),
+        "steps_per_cpu_s": round(steps / max(dc, 1e-9)),
+    }
 
 
 def obs_feature_names() -> list[str]:

@@ -211,6 +211,8 @@ def _parse(path: Path) -> Cookbook:
                 f"cookbook {where}: guarded {name!r} must be a primitive behind an obstacle"
             )
         guarded[p] = o
+    if len(guarded) > 4:  # each pocket takes a corner of the grid
+        raise InvalidInputError(f"cookbook {where}: at most 4 guarded primitives (one a corner)")
 
     recipes: dict[int, list[Recipe]] = {}
     pairs: dict[tuple[frozenset, int], str] = {}

@@ -28,7 +28,7 @@ from optlib.envs.craftworld.world import (
     SIZE,
     USE,
     discounts,
-    generate,
+    generate_batch,
     obs_dim,
     task_spec,
 )
@@ -145,9 +145,8 @@ class CraftWorldVectorEnv(VectorEnv):
         return self._observe(), self._info()
 
     def _reset_worlds(self, idx: np.ndarray) -> None:
-        grids = np.empty((len(idx), SIZE, SIZE), dtype=np.uint8)
-        for j, e in enumerate(idx.tolist()):
-            grids[j], self.y[e], self.x[e] = generate(self.book, self.spec_task, self._rngs[e])
+        rngs = [self._rngs[e] for e in idx.tolist()]
+        grids, self.y[idx], self.x[idx] = generate_batch(self.book, self.spec_task, rngs)
         self.grid[idx] = grids
         self._table.load(idx, grids)
         self.facing[idx] = 0

@@ -8,6 +8,7 @@ and the observation tables here, so that they give the same transitions.
 from __future__ import annotations
 
 import functools
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -139,59 +140,124 @@ def generate(
 ) -> tuple[np.ndarray, int, int]:
     """A random world for ``spec``: (grid of kind+1 codes, agent row, agent col).
 
+    One world of :func:`generate_batch` (the single and the batched env draw alike).
+    """
+    grids, ys, xs = generate_batch(book, spec, [rng])
+    return grids[0], int(ys[0]), int(xs[0])
+
+
+def generate_batch(
+    book: Cookbook, spec: TaskSpec, rngs: list[np.random.Generator]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One random world per generator: grids (m, SIZE, SIZE) of codes, agent rows, agent cols.
+
     Guarded primitives sit in distinct random corners behind their obstacle (the cells next to
     the obstacle are left free); the other objects take random distinct free interior cells and
     the agent a random free cell. A draw is kept only if what the goal needs (every workshop,
     the primitives of its hungriest shortest plan, an obstacle cell of each pocket) can be
-    reached from the agent; else it redraws.
+    reached from the agent; else that world redraws. Each try of a world takes one
+    ``rng.random`` call of its own generator, so a world depends only on its generator.
     """
-    codes = np.asarray(spec.objects, dtype=np.uint8) + 1
-    n_obj = len(codes)
+    t = _templates(book.boundary, spec)
+    n_pockets, n_free, n_obj = len(spec.pockets), t.free.shape[1], len(spec.objects)
+    n_draw = len(CORNERS) + n_free + 1
+    m = len(rngs)
+    grids = np.empty((m, SIZE * SIZE), dtype=np.uint8)
+    agents = np.empty(m, dtype=np.int64)
+    todo = np.arange(m)
     for _ in range(1000):
-        corners = rng.permutation(len(CORNERS))[: len(spec.pockets)]
-        base, free, walls = _template(book.boundary, spec, tuple(corners.tolist()))
-        flat = base.copy()
-        cells = free[rng.permutation(len(free))[:n_obj]]
-        flat[cells] = codes
+        u = np.stack([rngs[i].random(n_draw) for i in todo.tolist()])
+        corners = np.argsort(u[:, : len(CORNERS)], axis=1)[:, :n_pockets]
+        pid = (corners * t.radix).sum(axis=1)
+        perm = np.argsort(u[:, len(CORNERS) : len(CORNERS) + n_free], axis=1)[:, :n_obj]
+        cells = np.take_along_axis(t.free[pid], perm, axis=1)
+        flat = t.base[pid]  # fancy indexing: a copy
+        rows = np.arange(len(todo))[:, None]
+        flat[rows, cells] = t.codes
         empty = flat == 0  # exactly the free interior cells: the ring and pockets are filled
-        open_cells = np.flatnonzero(empty)
-        agent = int(open_cells[rng.integers(len(open_cells))])
-        near = _grow(_reach(_bits(empty), agent))
-        if all(near & w for w in walls) and _enough(near, cells.tolist(), spec.groups):
-            y, x = divmod(agent, SIZE)
-            return flat.reshape(SIZE, SIZE), y, x
+        rank = (u[:, -1] * t.n_open).astype(np.int64)
+        agent = np.argmax(np.cumsum(empty, axis=1) > rank[:, None], axis=1)
+        # reachability: a flood fill per world on Python ints, then checks in numpy
+        packed = np.packbits(empty, axis=1, bitorder="little")
+        near = np.empty((len(todo), _NBYTES), dtype=np.uint8)
+        for j, a in enumerate(agent.tolist()):
+            bits = _grow(_reach(int.from_bytes(packed[j].tobytes(), "little"), a))
+            near[j] = np.frombuffer(bits.to_bytes(_NBYTES + 2, "little")[:_NBYTES], np.uint8)
+        seen = np.unpackbits(near, axis=1, count=SIZE * SIZE, bitorder="little").view(bool)
+        ok = seen[rows, t.walls[pid]].reshape(len(todo), n_pockets, -1).any(axis=2).all(axis=1)
+        if len(t.starts):
+            got = np.add.reduceat(seen[rows, cells[:, t.order]], t.starts, axis=1)
+            ok &= (got >= t.needs).all(axis=1)
+        done = todo[ok]
+        grids[done], agents[done] = flat[ok], agent[ok]
+        todo = todo[~ok]
+        if not len(todo):
+            return grids.reshape(m, SIZE, SIZE), agents // SIZE, agents % SIZE
     raise RuntimeError(f"could not place a reachable world for task {spec.name!r}")
 
 
-def _enough(near: int, cells: list[int], groups: tuple[tuple[int, int, int], ...]) -> bool:
-    """Whether, for each (start, end, need) run of objects, ``need`` of them touch ``near``."""
-    for start, end, need in groups:
-        if sum((near >> c) & 1 for c in cells[start:end]) < need:
-            return False
-    return True
+_NBYTES = (SIZE * SIZE + 7) // 8
+
+
+@dataclass(frozen=True)
+class _Templates:
+    """Per ordered choice of pocket corners (index ``sum(corner_j * radix_j)``): the grid with
+    its ring and pockets, the cells left for objects, each pocket's wall cells."""
+
+    base: np.ndarray
+    free: np.ndarray
+    walls: np.ndarray
+    radix: np.ndarray
+    codes: np.ndarray
+    n_open: int
+    order: np.ndarray
+    starts: np.ndarray
+    needs: np.ndarray
 
 
 @functools.cache
-def _template(
-    boundary: int, spec: TaskSpec, corners: tuple[int, ...]
-) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
-    """The grid with its ring and pockets, the cells left for objects (moats excluded), and
-    each pocket's wall as a bitmask."""
-    flat = np.zeros(SIZE * SIZE, dtype=np.uint8)
-    flat[_RING] = boundary + 1
-    taken = np.zeros(SIZE * SIZE, dtype=bool)
-    walls = []
-    for (item, obstacle), ci in zip(spec.pockets, corners, strict=True):
-        (r, c), wall = CORNERS[ci]
-        flat[r * SIZE + c] = item + 1
-        bits = 0
-        for wr, wc in wall:
-            flat[wr * SIZE + wc] = obstacle + 1
-            bits |= 1 << (wr * SIZE + wc)
-        walls.append(bits)
-        taken[list(MOATS[ci])] = True
-    taken |= flat > 0
-    return flat, _INTERIOR[~taken[_INTERIOR]], tuple(walls)
+def _templates(boundary: int, spec: TaskSpec) -> _Templates:
+    n_pockets = len(spec.pockets)
+    radix = len(CORNERS) ** np.arange(n_pockets)
+    size = len(CORNERS) ** n_pockets
+    base = np.zeros((size, SIZE * SIZE), dtype=np.uint8)
+    n_free = (SIZE - 2) ** 2 - sum(1 + len(CORNERS[0][1]) + len(MOATS[0]) for _ in spec.pockets)
+    free = np.zeros((size, n_free), dtype=np.int64)
+    walls = np.zeros((size, n_pockets * len(CORNERS[0][1])), dtype=np.int64)
+    for combo in itertools.permutations(range(len(CORNERS)), n_pockets):
+        i = int((np.array(combo, dtype=np.int64) * radix).sum())
+        flat = base[i]
+        flat[_RING] = boundary + 1
+        taken = np.zeros(SIZE * SIZE, dtype=bool)
+        wall_cells = []
+        for (item, obstacle), ci in zip(spec.pockets, combo, strict=True):
+            (r, c), wall = CORNERS[ci]
+            flat[r * SIZE + c] = item + 1
+            for wr, wc in wall:
+                flat[wr * SIZE + wc] = obstacle + 1
+                wall_cells.append(wr * SIZE + wc)
+            taken[list(MOATS[ci])] = True
+        taken |= flat > 0
+        free[i] = _INTERIOR[~taken[_INTERIOR]]
+        walls[i] = wall_cells
+    n_open = (SIZE - 2) ** 2 - n_pockets * (1 + len(CORNERS[0][1])) - len(spec.objects)
+    # the objects whose reachability is required, grouped by kind (for np.add.reduceat)
+    order, starts, needs = [], [], []
+    for start, end, need in spec.groups:
+        starts.append(len(order))
+        order.extend(range(start, end))
+        needs.append(need)
+    return _Templates(
+        base=base,
+        free=free,
+        walls=walls,
+        radix=radix,
+        codes=np.asarray(spec.objects, dtype=np.uint8) + 1,
+        n_open=n_open,
+        order=np.asarray(order, dtype=np.int64),
+        starts=np.asarray(starts, dtype=np.int64),
+        needs=np.asarray(needs, dtype=np.int64),
+    )
 
 
 _ZERO = np.zeros(1, dtype=np.int64)

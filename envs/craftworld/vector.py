@@ -145,10 +145,13 @@ class CraftWorldVectorEnv(VectorEnv):
         return self._observe(), self._info()
 
     def _reset_worlds(self, idx: np.ndarray) -> None:
-        rngs = [self._rngs[e] for e in idx.tolist()]
-        grids, self.y[idx], self.x[idx] = generate_batch(self.book, self.spec_task, rngs)
-        self.grid[idx] = grids
-        self._table.load(idx, grids)
+        # in chunks: a thousand worlds at once (every world truncating together) would spill
+        # the generator's and the table's working arrays out of cache
+        for chunk in np.array_split(idx, -(-len(idx) // 64)):
+            rngs = [self._rngs[e] for e in chunk.tolist()]
+            grids, self.y[chunk], self.x[chunk] = generate_batch(self.book, self.spec_task, rngs)
+            self.grid[chunk] = grids
+            self._table.load(chunk, grids)
         self.facing[idx] = 0
         self.inv[idx] = 0
         self.t[idx] = 0

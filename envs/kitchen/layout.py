@@ -89,6 +89,15 @@ class Layout:
             self._trans = _transitions(self.cells, self.floor, self.cell_index)
         return self._trans
 
+    @functools.cached_property
+    def reverse_edges(self) -> tuple[np.ndarray, np.ndarray]:
+        """CSR of the pose graph's reversed edges: poses ``src[ptr[q]:ptr[q + 1]]`` reach q."""
+        dst = self.trans.ravel()
+        order = np.argsort(dst, kind="stable")
+        ptr = np.zeros(self.n_poses + 1, dtype=np.int64)
+        np.cumsum(np.bincount(dst, minlength=self.n_poses), out=ptr[1:])
+        return ptr, order // 8
+
     def move(self, pose: int, a: int) -> int:
         """The pose after navigation action ``a`` (the same pose when blocked)."""
         if a == 0:
@@ -188,25 +197,29 @@ class Layout:
         if hit is not None:
             return hit
         x, y, z = self.points[point]
-        feat, _, centred = self._features(
-            self.pose_xz[:, 0], self.pose_xz[:, 1], self.pose_yaw, self.pose_hz, x, y, z
+        # only cells within reach can see it interactable: compute their 48 poses alone
+        dy = y - CFG["camera_height"]
+        near = np.flatnonzero(
+            np.hypot(self.floor_xz[:, 0] - x, self.floor_xz[:, 1] - z) ** 2 + dy * dy
+            <= CFG["interact_range"] ** 2
         )
+        poses = (near[:, None] * POSES_PER_CELL + np.arange(POSES_PER_CELL)[None, :]).ravel()
+        px, pz = self.pose_xz[poses, 0], self.pose_xz[poses, 1]
+        yaw, hz = self.pose_yaw[poses], self.pose_hz[poses]
+        feat, _, centred = self._features(px, pz, yaw, hz, x, y, z)
         ok = feat[:, 1] > 0
         # prefer a centred view (as iTHOR's agents look 30 degrees down at counters), then
         # the most centred horizon/yaw of a cell
-        x, y, z = self.points[point]
-        dx, dz = x - self.pose_xz[ok, 0], z - self.pose_xz[ok, 1]
-        rel_a = (np.degrees(np.arctan2(dx, dz)) - self.pose_yaw[ok] + 180.0) % 360.0 - 180.0
-        rel_p = (
-            np.degrees(np.arctan2(y - CFG["camera_height"], np.hypot(dx, dz))) + self.pose_hz[ok]
-        )
+        dx, dz = x - px[ok], z - pz[ok]
+        rel_a = (np.degrees(np.arctan2(dx, dz)) - yaw[ok] + 180.0) % 360.0 - 180.0
+        rel_p = np.degrees(np.arctan2(dy, np.hypot(dx, dz))) + hz[ok]
         pref = CFG["interact_distance"]  # iTHOR agents interact from ~0.93 m of floor distance
         penalty = (
             np.where(centred[ok], 0.0, 0.5)
             + 0.1 * (np.abs(rel_a) + np.abs(rel_p)) / 90.0
             + pref["weight"] * np.abs(np.hypot(dx, dz) - pref["median"])
         )
-        out = (np.flatnonzero(ok), penalty)
+        out = (poses[ok], penalty)
         self._cand[point] = out
         return out
 
@@ -237,15 +250,21 @@ class Layout:
         if hit is not None:
             return hit
         dist = np.full(self.n_poses, -1, dtype=np.int32)
-        goal = np.zeros(self.n_poses, dtype=bool)
-        for p in points:
-            goal[self.candidates(int(p))[0]] = True
-        dist[goal] = 0
-        frontier, k = goal, 0
-        while frontier.any():
+        frontier = np.concatenate([self.candidates(int(p))[0] for p in points])
+        dist[frontier] = 0
+        ptr, src = self.reverse_edges
+        k = 0
+        while len(frontier):
+            # predecessors of the frontier (CSR ranges), not yet reached
             k += 1
-            frontier = frontier[self.trans].any(axis=1) & (dist < 0)
-            dist[frontier] = k
+            lo, n = ptr[frontier], ptr[frontier + 1] - ptr[frontier]
+            idx = np.repeat(lo - np.cumsum(n) + n, n) + np.arange(int(n.sum()))
+            pred = src[idx]
+            pred = pred[dist[pred] < 0]
+            dist[pred] = k
+            seen = np.zeros(self.n_poses, dtype=bool)  # dedupe without sorting
+            seen[pred] = True
+            frontier = np.flatnonzero(seen)
         if len(self._fields) > 256:  # bounded: a put's goal depends on which spots are free
             self._fields.clear()
         self._fields[key] = dist

@@ -122,7 +122,29 @@ def bench(
         if out.terminated or out.truncated:
             env.reset()
     result["teleport_options_per_s"] = round(len(picks) / (time.perf_counter() - t0))
+    result["primitive_recipe_steps_per_s"] = {
+        "new_kitchen": _time_primitive(None, max(10, steps // 2000), seed),
+        "fixed_kitchen": _time_primitive(seed, max(10, steps // 2000), seed),
+    }
     return result
+
+
+def _time_primitive(layout_seed: int | None, episodes: int, seed: int) -> int:
+    """Primitive steps/s of options walking and acting: the microwaved-egg recipe, solved."""
+    from optlib.envs.smdp import SMDPEnv
+
+    task = "serve_microwaved_egg_on_table_countertop-v000"
+    env = KitchenEnv(task, layout_seed=layout_seed)
+    smdp = SMDPEnv(env, [_make_option(n) for n in env.task.recipe], mode="primitive", base=False)
+    steps, t0 = 0, time.perf_counter()
+    for ep in range(episodes):
+        smdp.reset(seed=seed + ep)
+        for i in range(len(env.task.recipe)):
+            _, _, term, _, info = smdp.step(i)
+            steps += info["duration"]
+            if term:
+                break
+    return round(steps / (time.perf_counter() - t0))
 
 
 def _time_navigation(env: KitchenEnv, steps: int, seed: int) -> dict[str, Any]:

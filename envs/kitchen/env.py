@@ -55,6 +55,7 @@ MAX_STEPS = 500
 _FIX_IDX = np.array(SPEC.fixtures)
 _HELD_ROW = np.array([1, 1, 0, 0, 0, 0], dtype=np.float32)
 _FIXTURES = frozenset(SPEC.fixtures)
+_FIXED_KITCHENS: dict[tuple, tuple] = {}
 
 
 class KitchenState:
@@ -177,7 +178,15 @@ class KitchenEnv(gym.Env):
         super().reset(seed=seed)
         if self.layout_seed is not None:
             if self._fixed is None:
-                self._fixed = self._build(np.random.default_rng(self.layout_seed))
+                # shared by every env of this process with the same kitchen, so that their
+                # per-pose caches warm up once (the layout is never changed, only read)
+                key = (self.task.name, self.layout_seed, self.room_cells)
+                self._fixed = _FIXED_KITCHENS.get(key)
+                if self._fixed is None:
+                    self._fixed = self._build(np.random.default_rng(self.layout_seed))
+                    if len(_FIXED_KITCHENS) >= 16:
+                        _FIXED_KITCHENS.pop(next(iter(_FIXED_KITCHENS)))
+                    _FIXED_KITCHENS[key] = self._fixed
             layout, world0, goal = self._fixed
         else:
             layout, world0, goal = self._build(self.np_random)

@@ -172,8 +172,10 @@ def sample_start_states(
     return starts
 
 
-def _run_option(env: str, task: str, start: StartState, option: Option) -> tuple[bool, Any]:
-    """Run ``option`` from ``start``; returns (started, end observation or None)."""
+def _run_option(
+    env: str, task: str, start: StartState, option: Option
+) -> tuple[bool, np.ndarray | None, bool]:
+    """Run ``option`` from ``start``: (started, end observation or None, stopped by itself)."""
     from optlib.envs.catalog import family
     from optlib.envs.smdp import SMDPEnv
 
@@ -184,12 +186,12 @@ def _run_option(env: str, task: str, start: StartState, option: Option) -> tuple
     u = inner_env.unwrapped
     u.restore(start.snapshot)
     if not option.can_start(u.state):
-        return False, None
+        return False, None, False
     if getattr(option, "teleportable", True):
         u.teleport(option)
     else:
         smdp.run_primitive(option)
-    return True, np.array(u.state.obs)
+    return True, np.array(u.state.obs), bool(option.should_stop(u.state))
 
 
 def evaluate_option(
@@ -205,11 +207,11 @@ def evaluate_option(
         group = [s for s in starts if s.kind == kind]
         started = ok = 0
         for s in group:
-            ran, end = _run_option(env, task, s, option)
+            ran, _end, reached = _run_option(env, task, s, option)
             if not ran:
                 continue
             started += 1
-            ok += int(option.termination.holds(option.abstraction(end)))
+            ok += int(reached)
         out[f"{kind}_starts"] = {
             "n": len(group),
             "initiated": started / len(group) if group else math.nan,
@@ -251,7 +253,7 @@ def behaviour_matches(
     mask = effect_mask(env, len(starts[0].obs)) if starts else None
     mine = []
     for s in starts:
-        ran, end = _run_option(env, task, s, option)
+        ran, end, _ = _run_option(env, task, s, option)
         mine.append(_outcome(s.obs, end, mask) if ran else None)
     rows = []
     for rec in lib.find(env=env):
@@ -268,7 +270,7 @@ def behaviour_matches(
             n += 1
             # A learned (stochastic) option gets three tries: can it make this change here?
             for _ in range(1 if getattr(other, "teleportable", True) else 3):
-                ran, end = _run_option(env, task, s, other)
+                ran, end, _ = _run_option(env, task, s, other)
                 if ran and _outcome(s.obs, end, mask) == m:
                     agree += 1
                     break
@@ -302,14 +304,17 @@ def prepare(
     abs_ = Abstraction(abstraction)
     arch = config.get("architecture", {}).get("base_actor", {})
     in_dim = int(arch.get("layers", [segments.obs_dim])[0])
+    if segments.obs_dim != in_dim:
+        raise AnnexError(
+            f"run {run_id}: segments hold {segments.obs_dim} observation values, its base "
+            f"network reads {in_dim}"
+        )
     raw_names = feature_names(env, segments.obs_dim)
     segs = segments.map_obs(abs_) if abstraction != "none" else segments
-    if segs.obs_dim != in_dim:
-        raise AnnexError(
-            f"run {run_id}'s base network reads {in_dim} values but the {abstraction!r} "
-            f"abstraction gives {segs.obs_dim}: train the run with that abstraction"
-        )
     names = abs_.feature_names(raw_names)
+    lift = None
+    if abstraction == "held-object":
+        segs, names, lift = _lift_held(segments, segs, names)
     mask = effect_mask(env, segs.obs_dim, names)
     split = learn_subtasks(segs, mask=mask, names=names, min_support=st.min_support, seed=st.seed)
     if name is not None and len(split.subtasks) > 1:
@@ -323,6 +328,20 @@ def prepare(
     starts = sample_start_states(
         env, task, had, worlds=st.eval_worlds, seed=st.seed, world_seed_base=st.world_seed_base
     )
+    distilled: dict[str, Any] | None = None
+    if abstraction != "none":
+        # The base network read raw observations; the option reads abstracted ones.
+        from optlib.annexation.distill import distill
+
+        actor, distilled = distill(
+            actor,
+            abs_,
+            env=env,
+            task=task,
+            starts=starts,
+            extra_obs=segments.end_obs,
+            seed=st.seed,
+        )
     plans: list[AnnexPlan] = []
     problems: list[str] = []
     skipped: list[str] = []  # unreliable subtasks are left out; the others may still land
@@ -336,6 +355,7 @@ def prepare(
             max_steps=sub.max_steps,
             greedy=st.greedy,
             seed=st.seed,
+            lift=lift,
         )
         evaluation = evaluate_option(env, task, opt, starts)
         succ = evaluation["training_starts"]["success"]
@@ -380,6 +400,7 @@ def prepare(
     if not plans:
         raise AnnexError("; ".join(skipped) or f"run {run_id}: nothing to annex")
     info = {
+        "distilled": distilled,
         "skipped": skipped,
         "split": split.summary(),
         "n_start_states": len(starts),
@@ -399,6 +420,42 @@ def _missing(env: str, task: str, had: Sequence[str], starts: Sequence[StartStat
     except OptlibError:
         return []
     return [o for o in (plan[0] if plan else []) if o not in set(had)]
+
+
+def _lift_held(
+    raw: Segments, abstract: Segments, names: list[str]
+) -> tuple[Segments, list[str], dict[str, Any]]:
+    """Add the raw row of the object held at each segment's start as ``held.*`` features.
+
+    Over the held-object abstraction the held object is anonymous (its row and containment
+    column are cleared while it is held), so what happens to it - e.g. it ends on the
+    CounterTop - shows up on its own row only, object by object. The lifted row states it for
+    "the object held at the start", whatever it is; the held object's own row and column are
+    left out of the abstract part so that the effect is not counted twice.
+    """
+    from optlib.envs.kitchen.spec import N_ATTRS, N_OBJECTS, PICKED
+
+    rows, cols = N_OBJECTS, N_ATTRS + N_OBJECTS
+    s_raw = raw.start_obs.reshape(len(raw), rows, cols)
+    e_raw = raw.end_obs.reshape(len(raw), rows, cols)
+    held = np.where(s_raw[:, :, PICKED].max(1) > 0.5, s_raw[:, :, PICKED].argmax(1), -1)
+    a_s = abstract.start_obs.reshape(len(raw), rows, cols).copy()
+    a_e = abstract.end_obs.reshape(len(raw), rows, cols).copy()
+    lift_s = np.zeros((len(raw), cols), np.float32)
+    lift_e = np.zeros((len(raw), cols), np.float32)
+    for i, h in enumerate(held):
+        if h < 0:
+            continue
+        lift_s[i], lift_e[i] = s_raw[i, h], e_raw[i, h]
+        for a in (a_s, a_e):
+            a[i, h, :] = 0
+            a[i, :, N_ATTRS + h] = 0
+    start = np.concatenate([a_s.reshape(len(raw), -1), lift_s], axis=1)
+    end = np.concatenate([a_e.reshape(len(raw), -1), lift_e], axis=1)
+    row_names = [n.split(".", 1)[1] for n in names[cols : 2 * cols]]  # the 2nd object's row
+    out_names = [*names, *(f"held.{n}" for n in row_names)]
+    lift = {"type": "held", "rows": rows, "cols": cols, "picked": PICKED}
+    return Segments(start, end, raw.lengths, dict(raw.extra)), out_names, lift
 
 
 def annex(
@@ -470,6 +527,8 @@ def annex(
                         "forced_new_version_of": p.new_version_of,
                     },
                     "architecture": config.get("architecture", {}).get("base_actor", {}),
+                    "lift": p.option.lift,
+                    "distilled": info["distilled"],
                 },
             )
             key = _fit_key(lib, run, rec.ref) if fit_key else {"fitted": False, "reason": "off"}

@@ -127,6 +127,7 @@ class NeuralOption(Option):
         max_steps: int = 50,
         greedy: bool = False,
         seed: int = 0,
+        lift: Mapping[str, Any] | None = None,
     ) -> None:
         self.name = name
         self.actor_state = {k: np.asarray(v, dtype=np.float32) for k, v in actor.items()}
@@ -140,6 +141,8 @@ class NeuralOption(Option):
         self.greedy = bool(greedy)
         self.n_actions = int(self.layers[-1][0].shape[0])
         self.in_dim = int(self.layers[0][0].shape[1])
+        self.lift = dict(lift) if lift else None
+        self._anchor: int | None = None
         self.seed(seed)
 
     def seed(self, seed: int) -> None:
@@ -175,10 +178,39 @@ class NeuralOption(Option):
         e = np.exp(z)
         return e / e.sum(axis=-1, keepdims=True)
 
+    # -- conditions -------------------------------------------------------------------------
+    def held_row(self, raw: np.ndarray) -> int:
+        """Row of the object held in the raw observation (-1: nothing held, or no lift)."""
+        if not self.lift:
+            return -1
+        m = np.asarray(raw).reshape(int(self.lift["rows"]), int(self.lift["cols"]))
+        rows = np.flatnonzero(m[:, int(self.lift["picked"])] > 0.5)
+        return int(rows[0]) if len(rows) else -1
+
+    def features(self, state: Any, anchor: int | None = None) -> np.ndarray:
+        """What the conditions read: the abstracted observation, plus - for a lifted option -
+        the raw row of the object held when it started (``anchor``; default: held now).
+
+        The held-object abstraction erases which object is held, so "the held object ends on
+        the countertop" cannot be said over it; the lifted row says it for whatever object the
+        option was started with (a Bottle in training, a Mug later).
+        """
+        raw = np.asarray(state.obs, dtype=np.float32)
+        x = self.observe(state)
+        if not self.lift:
+            return x
+        h = self.held_row(raw) if anchor is None else anchor
+        cols = int(self.lift["cols"])
+        row = raw.reshape(-1, cols)[h] if h >= 0 else np.zeros(cols, np.float32)
+        return np.concatenate([x, row])
+
     # -- the option interface ---------------------------------------------------------------
     def can_start(self, state: Any) -> bool:
-        x = self.observe(state)
-        return self.initiation.holds(x) and not self.termination.holds(x)
+        f = self.features(state)
+        ok = self.initiation.holds(f) and not self.termination.holds(f)
+        if ok:  # remember what it started with (the lifted conditions refer to it)
+            self._anchor = self.held_row(np.asarray(state.obs)) if self.lift else None
+        return ok
 
     def policy(self, state: Any) -> int:
         p = self.probs(self.observe(state))
@@ -187,7 +219,7 @@ class NeuralOption(Option):
         return int(self._rng.choice(self.n_actions, p=p))
 
     def should_stop(self, state: Any) -> bool:
-        return self.termination.holds(self.observe(state))
+        return self.termination.holds(self.features(state, self._anchor))
 
     def action_probs(self, state: Any, n_actions: int) -> np.ndarray:
         p = self.probs(self.observe(state)).astype(np.float32)
@@ -222,15 +254,18 @@ class NeuralOption(Option):
         params = rec.get("abstraction_params") or {}
         abstraction = Abstraction(rec.get("abstraction") or "none", params)
         in_dim = _linear_layers(actor)[0][0].shape[1]
+        lift = meta.get("lift") or None
+        cond_dim = in_dim + (int(lift["cols"]) if lift else 0)
         opt = cls(
             str(rec["name"]),
             actor,
-            initiation=Condition.from_spec(rec.get("initiation") or {}, obs_dim=in_dim),
-            termination=Condition.from_spec(rec.get("termination") or {}, obs_dim=in_dim),
+            initiation=Condition.from_spec(rec.get("initiation") or {}, obs_dim=cond_dim),
+            termination=Condition.from_spec(rec.get("termination") or {}, obs_dim=cond_dim),
             abstraction=abstraction,
             max_steps=int(meta.get("max_steps", 50)),
             greedy=bool(meta.get("greedy", False)) if greedy is None else greedy,
             seed=seed,
+            lift=lift,
         )
         opt.version = rec.get("version")  # type: ignore[attr-defined]
         return opt

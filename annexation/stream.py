@@ -33,7 +33,8 @@ Stream file::
 Task keys: ``task`` (required), ``steps``, ``options`` (explicit list instead of retrieval),
 ``retrieval`` (planner | index), ``top_p``, ``annex`` (bool), ``abstraction`` (none |
 held-object), ``baseline`` (bool), ``relocate_after_option`` (bool), ``mode`` (teleport |
-primitive), ``eval_episodes``, ``window``, ``log_every``, ``name`` (the annexed option's name).
+primitive), ``eval_episodes``, ``window``, ``log_every``, ``num_envs``, ``name`` (the annexed
+option's name), ``config`` (a table of any other ``AgentConfig`` field).
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ import numpy as np
 
 from optlib.annexation.annex import ABSTRACTIONS, AnnexError, AnnexSettings, annex
 from optlib.annexation.neural_option import load_option
+from optlib.annexation.segments import SplitError
 from optlib.core.errors import InvalidInputError, NotFoundError
 from optlib.core.progress import progress
 
@@ -70,6 +72,7 @@ TASK_KEYS = {
     "log_every": int,
     "name": str,
     "num_envs": int,
+    "config": dict,
 }
 
 
@@ -92,6 +95,8 @@ class TaskSpec:
     log_every: int = 1_000
     name: str | None = None
     num_envs: int = 10
+    config: dict[str, Any] = field(default_factory=dict)
+    """Any other field of adaptation's ``AgentConfig`` (e.g. ``{base_lr = 1e-3}``)."""
 
 
 @dataclass
@@ -273,14 +278,12 @@ def steps_to_success(curve: Sequence[dict[str, float]], level: float = 0.9) -> i
 
 
 def _config(env: str, spec: TaskSpec, options: list[str], seed: int):
-    from optlib.adaptation.config import for_env
+    import dataclasses
 
-    return for_env(
-        env,
+    from optlib.adaptation.config import AgentConfig, for_env
+
+    kw: dict[str, Any] = dict(
         task=spec.task,
-        options=options,
-        base=True,
-        seed=seed,
         total_steps=spec.steps,
         mode=spec.mode,
         relocate_after_option=spec.relocate_after_option,
@@ -290,6 +293,12 @@ def _config(env: str, spec: TaskSpec, options: list[str], seed: int):
         checkpoint_every=0,
         num_envs=spec.num_envs,
     )
+    known = {f.name for f in dataclasses.fields(AgentConfig)}
+    for k in spec.config:
+        if k not in known or k in ("env", "task", "options", "base", "seed"):
+            raise InvalidInputError(f"task {spec.task}: config key {k!r} is not settable here")
+    kw.update(spec.config)
+    return for_env(env, options=options, base=True, seed=seed, **kw)
 
 
 def _train(lib: Any, env: str, spec: TaskSpec, names: list[str], seed: int):
@@ -392,7 +401,7 @@ def run_seed(
                         "options": [_annex_row(o) for o in rep["options"]],
                     }
                     annexed += [o["name"] for o in rep["options"] if o["name"] not in annexed]
-                except AnnexError as exc:
+                except (AnnexError, SplitError) as exc:
                     row["annex"] = {"status": "refused", "reason": str(exc)}
             else:
                 row["annex"] = {"status": "skipped", "reason": "the base network was not used"}

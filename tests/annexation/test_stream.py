@@ -1,0 +1,92 @@
+"""A two-task stream end to end with small budgets: retrieve, train, annex, next, report."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from optlib.annexation.stream import load_stream, run_stream, steps_to_success
+from optlib.cli.main import main
+from optlib.core.errors import InvalidInputError
+from optlib.library.store import OptionLibrary
+
+STREAM = """
+name = "tiny"
+env = "craftworld"
+remove = ["use_workshop0"]
+
+[defaults]
+steps = 1500
+eval_episodes = 10
+window = 500
+log_every = 500
+num_envs = 4
+
+[[task]]
+task = "plank"
+
+[[task]]
+task = "hammer"
+"""
+
+
+def test_two_task_stream(tmp_path):
+    f = tmp_path / "tiny.toml"
+    f.write_text(STREAM)
+    out = tmp_path / "out"
+    doc = run_stream(f, db=tmp_path / "lib.db", seeds=1, out=out)
+    plank, hammer = doc["results"][0]["tasks"]
+    assert plank["options"] == ["get_wood"]  # the recipe's options the library holds
+    assert plank["retrieval"]["recipe"] == ["get_wood", "use_workshop0"]
+    assert {"get_wood", "get_rock"} <= set(hammer["options"])
+    assert plank["annex"]["status"] in ("annexed", "refused", "skipped")
+    if plank["annex"]["status"] == "annexed":  # offered to the next task, and compared
+        name = plank["annex"]["options"][0]["name"]
+        assert name in hammer["options"] and hammer["annexed_offered"] == [name]
+        assert hammer["baseline"]["options"] == ["get_wood", "get_rock"]
+    else:
+        assert plank["annex"]["reason"]
+    for row in (plank, hammer):
+        assert row["steps"] >= 1500 and 0.0 <= row["eval_success"] <= 1.0
+        assert row["library_size"] >= 14 and row["retention"] is None or row["retention"] >= 0
+    with OptionLibrary.open(tmp_path / "lib.db") as lib:
+        assert not lib.exists("use_workshop0")
+        assert len(lib.runs(kind="train")) == 2
+    for name in ("stream.json", "report.md", "transfer.png", "curves.png", "library.png"):
+        assert (out / name).is_file()
+    assert [r["task"] for r in doc["summary"]] == ["plank", "hammer"]
+
+
+def test_stream_report_cli_and_bad_files(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('env = "craftworld"\n[[task]]\ntask = "plank"\nsteps = "many"\n')
+    with pytest.raises(InvalidInputError, match="steps must be int"):
+        load_stream(bad)
+    bad.write_text('env = "craftworld"\nremove = ["use_nothing"]\n[[task]]\ntask = "plank"\n')
+    assert main(["stream", str(bad)]) == 2
+    assert "use_nothing" in capsys.readouterr().err
+    assert main(["stream", "report", str(tmp_path / "nowhere")]) == 2
+    assert "no stream results" in capsys.readouterr().err
+
+
+def test_steps_to_success():
+    curve = [{"step": 1000, "success_rate": 0.2}, {"step": 2000, "success_rate": 0.95}]
+    assert steps_to_success(curve) == 2000
+    assert steps_to_success(curve, 0.99) is None
+
+
+def test_shipped_streams_parse():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2] / "experiments"
+    files = sorted(root.glob("*-stream.toml"))
+    assert {p.name for p in files} >= {
+        "craftworld-stream.toml",
+        "kitchen-stream.toml",
+        "demo-stream.toml",
+    }
+    for p in files:
+        spec = load_stream(p)
+        assert len(spec.tasks) >= 2, p
+        json.dumps(spec.to_dict())

@@ -223,6 +223,7 @@ class CraftWorldEnv(gym.Env):
         world.facing = int(facing)
         for name, n in (inventory or {}).items():
             world.inv[self.book.kind(name)] = n
+        world.inventory_changed()
         world.obs = world.observe()
         self._world, self._done = world, False
         return world.obs

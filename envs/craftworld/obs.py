@@ -96,6 +96,7 @@ class ObsTable:
         self.table[1 : k + 1] = np.eye(k, dtype=np.uint8)
         self.local = np.zeros((n, _LSIZE, _LSIZE), dtype=np.uint8)
         self.wide = np.zeros((n, _WSIZE, _WSIZE), dtype=np.uint8)
+        self._rows_one: np.ndarray | None = None
         self._views()
 
     def _views(self) -> None:
@@ -107,6 +108,7 @@ class ObsTable:
         out = object.__new__(ObsTable)
         out.n, out.k, out.pool_base, out.held_base = self.n, self.k, self.pool_base, self.held_base
         out.table, out.local, out.wide = self.table.copy(), self.local.copy(), self.wide.copy()
+        out._rows_one = self._rows_one  # never written in place
         out._views()
         return out
 
@@ -156,6 +158,18 @@ class ObsTable:
         np.add(_BLOCK_ROWS[y * SIZE + x], base[:, None], out=out[:, n_local:-1])
         out[:, -1] = self.held_base + e
         return out
+
+    def observe_one(self, y: int, x: int) -> np.ndarray:
+        """The observation of world 0 with its agent at (y, x) (the single env's fast path:
+        index rows per agent cell are prepared once, the local window is a slice)."""
+        if self._rows_one is None:
+            cells = np.arange(SIZE * SIZE)
+            self._rows_one = self.rows(
+                np.zeros(SIZE * SIZE, dtype=np.int64), cells // SIZE, cells % SIZE
+            )
+        rows = self._rows_one[y * SIZE + x].copy()
+        rows[: LOCAL * LOCAL] = self.local[0, y : y + LOCAL, x : x + LOCAL].ravel()
+        return np.take(self.table, rows, axis=0).reshape(N_SLOTS * self.k)
 
     def observe(self, e: np.ndarray, y: np.ndarray, x: np.ndarray) -> np.ndarray:
         """(m, N_SLOTS * n_kinds) uint8 observations of worlds ``e`` with agents at (y, x)."""

@@ -2,8 +2,7 @@
 
 Each option walks a shortest path (in primitive steps, turns included) to face the nearest cell
 of its target kind and USEs it. The path is the greedy descent of a distance field over
-(cell, facing) states computed backwards from the goal states, with ties broken by the lowest
-action index. The field depends only on the grid, so the action chosen in every state along the
+(cell, facing) states (see :func:`distance_field`), with ties broken by the lowest action index. The field depends only on the grid, so the action chosen in every state along the
 path continues the same path: primitive mode (one ``policy`` call per step) and teleport mode
 (the env plays the whole path in one SMDP step) give the same trajectory, reward and world.
 
@@ -29,37 +28,48 @@ def distance_field(free: list[bool], targets: set[int]) -> list[int]:
 
     0 means the agent faces a target cell now; a move into a free cell moves and turns, a move
     into a blocked cell only turns. Unreachable states hold ``UNREACHABLE``.
+
+    Computed from one breadth-first search over cells: from a cell next to a target it takes
+    one turn (or nothing, facing it); from any other cell ``c`` the facing does not matter and
+    it takes ``1 + D(c)``, with ``D`` the walking distance to the nearest cell that is next to a
+    target (then turn) or one step behind such a cell in line with the target (then step in,
+    arriving face to face).
     """
     n = SIZE * SIZE
-    dist = [UNREACHABLE] * (n * 4)
-    queue: deque[int] = deque()
+    step = _STEP
+    beside: set[int] = set()
+    sources: set[int] = set()
     for t in targets:
         for a in range(4):
-            c = t - _STEP[a]  # standing at c facing a looks at t
+            c = t - step[a]  # standing at c facing a looks at t
             if 0 <= c < n and free[c]:
-                s = c * 4 + a
-                if dist[s] == UNREACHABLE:
-                    dist[s] = 0
-                    queue.append(s)
+                beside.add(c)
+                sources.add(c)
+                p = c - step[a]
+                if free[p]:
+                    sources.add(p)
+    walk = [UNREACHABLE] * n
+    queue: deque[int] = deque(sources)
+    for c in sources:
+        walk[c] = 0
     while queue:
-        s = queue.popleft()
-        d = dist[s] + 1
-        c, a = divmod(s, 4)
-        # predecessors of (c, a): a successful move along a from c - step[a] (any facing) ...
-        p = c - _STEP[a]
-        if free[p]:
-            base = p * 4
+        c = queue.popleft()
+        d = walk[c] + 1
+        for s in step:
+            q = c + s
+            if free[q] and walk[q] == UNREACHABLE:
+                walk[q] = d
+                queue.append(q)
+    dist = [UNREACHABLE] * (n * 4)
+    for c in range(n):
+        if not free[c] or walk[c] == UNREACHABLE:
+            continue
+        if c in beside:
             for f in range(4):
-                if dist[base + f] == UNREACHABLE:
-                    dist[base + f] = d
-                    queue.append(base + f)
-        # ... or a blocked move (a turn in place) from (c, any facing)
-        if not free[c + _STEP[a]]:
-            base = c * 4
-            for f in range(4):
-                if dist[base + f] == UNREACHABLE:
-                    dist[base + f] = d
-                    queue.append(base + f)
+                dist[c * 4 + f] = 0 if c + step[f] in targets else 1
+        else:
+            d = 1 + walk[c]
+            dist[c * 4 : c * 4 + 4] = (d, d, d, d)
     return dist
 
 
@@ -88,30 +98,33 @@ class CraftOption(Option):
         guard = book.tool_of(kind)
         self.wall = None if guard is None else book.guarded[kind] + 1
         self.tool = None if guard is None else guard.tool
-        self._cache: dict[tuple[bytes, bool], list[int]] = {}
+        self._cache: dict[tuple[bytes, bool], tuple[list[bool], list[int]]] = {}
 
     # -- fields -------------------------------------------------------------------------------
     def _field(self, world: World, gate: bool) -> tuple[list[bool], list[int]]:
+        """(free cells, distance field) of this grid, cached: grids only change on a USE."""
         flat = world.grid.ravel()
         key = (flat.tobytes(), gate)
+        hit = self._cache.get(key)
+        if hit is not None:
+            return hit
         free = (flat == 0).tolist()
-        dist = self._cache.get(key)
-        if dist is None:
-            if gate:  # wall cells of a pocket that holds the target
-                pockets = [i for i, v in enumerate(flat.tolist()) if v == self.code]
-                targets = {
-                    j
-                    for i in pockets
-                    for j in (i - 1, i + 1, i - SIZE, i + SIZE)
-                    if flat[j] == self.wall
-                }
-            else:
-                targets = {i for i, v in enumerate(flat.tolist()) if v == self.code}
-            dist = distance_field(free, targets)
-            if len(self._cache) > 256:  # bounded: grids only change when something is used
-                self._cache.clear()
-            self._cache[key] = dist
-        return free, dist
+        codes = flat.tolist()
+        if gate:  # wall cells of a pocket that holds the target
+            pockets = [i for i, v in enumerate(codes) if v == self.code]
+            targets = {
+                j
+                for i in pockets
+                for j in (i - 1, i + 1, i - SIZE, i + SIZE)
+                if codes[j] == self.wall
+            }
+        else:
+            targets = {i for i, v in enumerate(codes) if v == self.code}
+        hit = (free, distance_field(free, targets))
+        if len(self._cache) > 256:  # bounded memory
+            self._cache.clear()
+        self._cache[key] = hit
+        return hit
 
     def _leg(self, world: World) -> tuple[list[bool], list[int]] | None:
         """The field to follow now: straight to the target, else to its pocket's wall."""

@@ -344,6 +344,7 @@ class World:
                 self.clear(r, c)
                 if o.consumed:
                     self.inv[o.tool] -= 1
+                    self.inventory_changed()
             return 0.0
         if k in book.at_workshop:
             recipe = book.craft(k, self.inv)
@@ -351,14 +352,20 @@ class World:
                 for i, n in recipe.use:
                     self.inv[i] -= n
                 self.inv[recipe.item] += 1
+                self.inventory_changed()
             return 0.0
         if k == book.boundary:
             return 0.0
         # a primitive: pick it up
         self.clear(r, c)
         self.inv[k] += 1
+        self.inventory_changed()
         self.picked = k
         return float(self.spec.penalty[k])
+
+    def inventory_changed(self) -> None:
+        """The inventory changed: refresh its observation row."""
+        self._table.held[0] = self.inv > 0
 
     @property
     def goal_reached(self) -> bool:
@@ -367,5 +374,4 @@ class World:
     # -- observation --------------------------------------------------------------------------
     def observe(self) -> np.ndarray:
         """The 2091-vector (uint8): local one-hots, pooled one-hots, inventory bits."""
-        self._table.set_held(_ZERO, self.inv[None])
-        return self._table.observe(_ZERO, np.array([self.y]), np.array([self.x]))[0]
+        return self._table.observe_one(self.y, self.x)

@@ -253,3 +253,97 @@ OFFPOLICY_VARIANTS = {
     "primitive": {"mode": "primitive", "offpolicy": False},
     "primitive+offpolicy": {"mode": "primitive", "offpolicy": True},
 }
+
+
+# -- Kitchen: the thesis's Figure 13 settings --------------------------------------------------
+
+KITCHEN_MISSING: dict[str, list[list[str]]] = {
+    # Table 6 of the thesis: the options missing in HRL-ADAPT_N-1 (and N-2).
+    "put_crockery_bottle_on_table_countertop-v000": [["pickup_bottle"]],
+    "put_egg_on_countertop-v000": [["puton_countertop"]],
+    "serve_beverage_coffee_on_table_countertop-v002": [["puton_countertop"]],
+    # The thesis's Table 6 text is garbled for the first of the two; break_egg is legible.
+    "serve_coffee_egg_on_table_countertop-v000": [
+        ["break_egg"],
+        ["pickup_eggcracked", "break_egg"],
+    ],
+    "serve_microwaved_egg_on_table_countertop-v000": [["cookon_microwave"]],
+}
+
+
+def recipe_options(env: str, task: str, seed: int = 0) -> list[str]:
+    """The distinct options of the task's shortest plan, in order (HRL-N's option set)."""
+    from optlib.envs.catalog import family
+
+    api = family(env)
+    e = api.make_env(task)
+    e.reset(seed=seed)
+    plans = api.plan(task, e.unwrapped.state)
+    if not plans:
+        raise RuntimeError(f"the {env} planner finds no plan for {task!r}")
+    return list(dict.fromkeys(plans[0]))
+
+
+def kitchen_rows(tasks: list[str] | None = None) -> list[Row]:
+    """HRL-Full (all 42 options), HRL-N (the exact ones) and HRL-ADAPT_N-k (+ base) per task."""
+    from optlib.envs.catalog import family
+
+    all_opts = family("kitchen").option_names()
+    rows = []
+    for task, missing_sets in KITCHEN_MISSING.items():
+        if tasks and task not in tasks:
+            continue
+        exact = recipe_options("kitchen", task)
+        rows.append(Row(f"{task} HRL-Full", task, list(all_opts), False, None, ""))
+        rows.append(Row(f"{task} HRL-N", task, exact, False, None, ""))
+        for missing in missing_sets:
+            kept = [o for o in exact if o not in missing]
+            rows.append(
+                Row(f"{task} HRL-ADAPT_N-{len(missing)}", task, kept, True, None, "success>=0.9")
+            )
+    return rows
+
+
+def kitchen(
+    *,
+    seeds: int = 1,
+    steps: int = 1_500_000,
+    workers: int = 2,
+    tasks: list[str] | None = None,
+    out_dir: str | Path = "experiments/out/kitchen",
+) -> dict[str, Any]:
+    """The thesis's Figure 13 on the Kitchen: success rate (last window) and steps to 0.9 success
+    for HRL-Full, HRL-N and HRL-ADAPT_N-1/N-2, and a PNG of the success curves."""
+    rows = kitchen_rows(tasks)
+    done = run_rows("kitchen", rows, seeds=seeds, steps=steps, workers=workers, out_dir=out_dir)
+    table = []
+    for row, results in done:
+        succ = [r.metrics["final_success_rate"] for r in results]
+        first90 = [_first_at(r.curve, "success_rate", 0.9) for r in results]
+        ok = float(np.nanmean(succ)) if succ else float("nan")
+        table.append(
+            {
+                "setting": row.label,
+                "options": len(row.options),
+                "base": row.base,
+                "success_rate": ok,
+                "mean_reward": float(np.mean([r.metrics["final_mean_reward"] for r in results])),
+                "steps_to_0.9_success": _mean_or_none(first90),
+                "met": (ok >= 0.9) if row.base else None,
+            }
+        )
+    png = plot_curves(
+        {row.label: res for row, res in done},
+        Path(out_dir) / "kitchen.png",
+        title=f"Kitchen, Figure 13 settings ({seeds} seed(s))",
+        key="success_rate",
+    )
+    return {"seeds": seeds, "steps": steps, "rows": table, "curve_png": str(png)}
+
+
+def _first_at(curve: list[dict[str, float]], key: str, level: float) -> int | None:
+    for row in curve:
+        v = row.get(key, float("nan"))
+        if np.isfinite(v) and v >= level:
+            return int(row["step"])
+    return None

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -95,11 +96,12 @@ def store_results(db: str | Path, results: Sequence[TrainResult], kind: str = "t
         for res in results:
             cfg = res.config
             arts = dict(res.artifacts)
-            if res.curve:
-                keys = [k for k in res.curve[0] if k in ("step", "mean_reward", "success_rate")]
+            # the curve's rows that have a finished episode in their window (no NaN stored)
+            rows = [r for r in res.curve if np.isfinite(r.get("mean_reward", np.nan))]
+            if rows:
                 arts["curve"] = {
-                    k: np.array([row.get(k, np.nan) for row in res.curve], dtype=np.float64)
-                    for k in keys
+                    k: np.array([row[k] for row in rows], dtype=np.float64)
+                    for k in ("step", "mean_reward", "success_rate")
                 }
             ids.append(
                 lib.add_run(
@@ -182,8 +184,9 @@ def plot_curves(
         if not results:
             continue
         steps, mat = curve_matrix(results, key)
-        with np.errstate(all="ignore"):
-            mean = np.nanmean(np.nan_to_num(mat, nan=0.0), axis=0)
+        with warnings.catch_warnings():  # all-NaN columns (no episode yet) plot as gaps
+            warnings.simplefilter("ignore", RuntimeWarning)
+            mean = np.nanmean(mat, axis=0)
             lo, hi = np.nanmin(mat, axis=0), np.nanmax(mat, axis=0)
         (line,) = ax.plot(steps, mean, label=label, lw=1.5)
         ax.fill_between(steps, lo, hi, color=line.get_color(), alpha=0.2, lw=0)

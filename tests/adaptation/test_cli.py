@@ -1,0 +1,117 @@
+"""``optlib train`` end to end on a tiny budget: JSON out, runs stored, bad input exits 2."""
+
+from __future__ import annotations
+
+import json
+
+from optlib.cli.main import main
+
+
+def test_train_json_stores_runs(tmp_path, capsys, db_file):
+    out = tmp_path / "out"
+    rc = main(
+        [
+            "train",
+            "--env",
+            "craftworld",
+            "--task",
+            "plank",
+            "--options",
+            "get_wood",
+            "--steps",
+            "300",
+            "--seeds",
+            "2",
+            "--workers",
+            "1",
+            "--out",
+            str(out),
+            "--set",
+            "eval_episodes=2",
+            "--set",
+            "log_every=100",
+            "--db",
+            str(db_file),
+            "--json",
+        ]
+    )
+    assert rc == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert [s["seed"] for s in payload["seeds"]] == [0, 1]
+    assert (out / "curve.png").exists() and (out / "seed0" / "progress.csv").exists()
+    from optlib.library import OptionLibrary
+
+    with OptionLibrary.open(db_file) as lib:
+        run = lib.get_run(payload["seeds"][1]["run_id"])
+        assert run.config["options"] == ["get_wood"] and run.seed == 1
+        seg = lib.run_artifact(run.id, "base_segments")
+        assert seg["start_obs"].shape[1] == 2091
+        assert set(lib.run_artifact(run.id, "base_actor")) >= {"net.0.weight", "net.4.bias"}
+
+
+def test_bad_option_exits_2(capsys, db_file):
+    rc = main(
+        [
+            "train",
+            "--env",
+            "craftworld",
+            "--task",
+            "plank",
+            "--options",
+            "get_unobtainium",
+            "--steps",
+            "10",
+            "--db",
+            str(db_file),
+        ]
+    )
+    assert rc == 2
+    assert "get_unobtainium" in capsys.readouterr().err
+
+
+def test_bad_task_and_field_exit_2(capsys, db_file):
+    assert main(["train", "--env", "craftworld", "--task", "nope", "--db", str(db_file)]) == 2
+    assert "nope" in capsys.readouterr().err
+    assert (
+        main(
+            [
+                "train",
+                "--env",
+                "craftworld",
+                "--task",
+                "plank",
+                "--set",
+                "bogus=1",
+                "--db",
+                str(db_file),
+            ]
+        )
+        == 2
+    )
+    assert "bogus" in capsys.readouterr().err
+
+
+def test_ray_without_ray_is_a_clear_error(capsys, db_file):
+    import importlib.util
+
+    if importlib.util.find_spec("ray") is not None:
+        return  # ray present: the executor is usable, nothing to check here
+    rc = main(
+        [
+            "train",
+            "--env",
+            "craftworld",
+            "--task",
+            "plank",
+            "--options",
+            "get_wood",
+            "--steps",
+            "50",
+            "--executor",
+            "ray",
+            "--db",
+            str(db_file),
+        ]
+    )
+    assert rc == 2
+    assert "ray" in capsys.readouterr().err

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 from collections import deque
 
+import numpy as np
+
 from optlib.envs.craftworld.cookbook import Cookbook
 from optlib.envs.craftworld.world import DX, DY, SIZE, USE, World
 from optlib.envs.options import Option, TeleportResult
@@ -23,67 +25,74 @@ UNREACHABLE = 1 << 30
 _STEP = tuple(DY[a] * SIZE + DX[a] for a in range(4))
 
 
-def distance_field(free: list[bool], targets: set[int]) -> list[int]:
-    """Steps-to-USE from every (cell, facing) state (index ``cell * 4 + facing``).
+class Field:
+    """Steps-to-USE from every (cell, facing) state towards a set of target cells.
 
-    0 means the agent faces a target cell now; a move into a free cell moves and turns, a move
-    into a blocked cell only turns. Unreachable states hold ``UNREACHABLE``.
-
-    Computed from one breadth-first search over cells: from a cell next to a target it takes
-    one turn (or nothing, facing it); from any other cell ``c`` the facing does not matter and
-    it takes ``1 + D(c)``, with ``D`` the walking distance to the nearest cell that is next to a
-    target (then turn) or one step behind such a cell in line with the target (then step in,
-    arriving face to face).
+    0 means the agent faces a target now; a move into a free cell moves and turns, a move into a
+    blocked cell only turns. From a cell next to a target it takes one turn (or nothing, facing
+    it); from any other cell ``c`` the facing does not matter and it takes ``1 + walk[c]``, with
+    ``walk`` the walking distance (one breadth-first search over cells) to the nearest cell that
+    is next to a target (then turn) or one step behind such a cell in line with the target (then
+    step in, arriving face to face).
     """
-    n = SIZE * SIZE
-    step = _STEP
-    beside: set[int] = set()
-    sources: set[int] = set()
-    for t in targets:
+
+    __slots__ = ("free", "targets", "beside", "walk")
+
+    def __init__(self, free: list[bool], targets: set[int]) -> None:
+        n = SIZE * SIZE
+        step = _STEP
+        beside: set[int] = set()
+        sources: set[int] = set()
+        for t in targets:
+            for a in range(4):
+                c = t - step[a]  # standing at c facing a looks at t
+                if 0 <= c < n and free[c]:
+                    beside.add(c)
+                    sources.add(c)
+                    p = c - step[a]
+                    if free[p]:
+                        sources.add(p)
+        walk = [UNREACHABLE] * n
+        for c in sources:
+            walk[c] = 0
+        queue: deque[int] = deque(sources)
+        while queue:
+            c = queue.popleft()
+            d = walk[c] + 1
+            for st in step:
+                q = c + st
+                if free[q] and walk[q] == UNREACHABLE:
+                    walk[q] = d
+                    queue.append(q)
+        self.free, self.targets, self.beside, self.walk = free, targets, beside, walk
+
+    def at(self, cell: int, facing: int) -> int:
+        """Steps to USE from (cell, facing); ``UNREACHABLE`` if no target can be faced."""
+        w = self.walk[cell]
+        if w == UNREACHABLE:
+            return UNREACHABLE
+        if cell in self.beside:
+            return 0 if cell + _STEP[facing] in self.targets else 1
+        return 1 + w
+
+    def descend(self, cell: int, facing: int) -> int:
+        """The action that lowers the distance: USE at 0, else the lowest move that does."""
+        here = self.at(cell, facing)
+        if here == 0:
+            return USE
         for a in range(4):
-            c = t - step[a]  # standing at c facing a looks at t
-            if 0 <= c < n and free[c]:
-                beside.add(c)
-                sources.add(c)
-                p = c - step[a]
-                if free[p]:
-                    sources.add(p)
-    walk = [UNREACHABLE] * n
-    queue: deque[int] = deque(sources)
-    for c in sources:
-        walk[c] = 0
-    while queue:
-        c = queue.popleft()
-        d = walk[c] + 1
-        for s in step:
-            q = c + s
-            if free[q] and walk[q] == UNREACHABLE:
-                walk[q] = d
-                queue.append(q)
-    dist = [UNREACHABLE] * (n * 4)
-    for c in range(n):
-        if not free[c] or walk[c] == UNREACHABLE:
-            continue
-        if c in beside:
-            for f in range(4):
-                dist[c * 4 + f] = 0 if c + step[f] in targets else 1
-        else:
-            d = 1 + walk[c]
-            dist[c * 4 : c * 4 + 4] = (d, d, d, d)
-    return dist
+            n = cell + _STEP[a]
+            if self.at(n if self.free[n] else cell, a) == here - 1:
+                return a
+        raise RuntimeError("descend called from an unreachable state")
 
 
-def descend(free: list[bool], dist: list[int], cell: int, facing: int) -> int:
-    """The action that lowers ``dist`` from (cell, facing): USE at 0, else the lowest move."""
-    here = dist[cell * 4 + facing]
-    if here == 0:
-        return USE
-    for a in range(4):
-        n = cell + _STEP[a]
-        s = (n if free[n] else cell) * 4 + a
-        if dist[s] == here - 1:
-            return a
-    raise RuntimeError("descend called from an unreachable state")
+def distance_field(free: list[bool], targets: set[int]) -> list[int]:
+    """The whole field as a list indexed ``cell * 4 + facing`` (for inspection and tests)."""
+    field = Field(free, targets)
+    return [
+        field.at(c, f) if free[c] else UNREACHABLE for c in range(SIZE * SIZE) for f in range(4)
+    ]
 
 
 class CraftOption(Option):
@@ -98,44 +107,39 @@ class CraftOption(Option):
         guard = book.tool_of(kind)
         self.wall = None if guard is None else book.guarded[kind] + 1
         self.tool = None if guard is None else guard.tool
-        self._cache: dict[tuple[bytes, bool], tuple[list[bool], list[int]]] = {}
+        self._cache: dict[tuple[bytes, bool], Field] = {}
 
     # -- fields -------------------------------------------------------------------------------
-    def _field(self, world: World, gate: bool) -> tuple[list[bool], list[int]]:
-        """(free cells, distance field) of this grid, cached: grids only change on a USE."""
+    def _field(self, world: World, gate: bool) -> Field:
+        """The distance field of this grid, cached: grids only change on a USE."""
         flat = world.grid.ravel()
         key = (flat.tobytes(), gate)
         hit = self._cache.get(key)
         if hit is not None:
             return hit
-        free = (flat == 0).tolist()
-        codes = flat.tolist()
+        cells = np.flatnonzero(flat == self.code).tolist()
         if gate:  # wall cells of a pocket that holds the target
-            pockets = [i for i, v in enumerate(codes) if v == self.code]
             targets = {
-                j
-                for i in pockets
-                for j in (i - 1, i + 1, i - SIZE, i + SIZE)
-                if codes[j] == self.wall
+                j for i in cells for j in (i - 1, i + 1, i - SIZE, i + SIZE) if flat[j] == self.wall
             }
         else:
-            targets = {i for i, v in enumerate(codes) if v == self.code}
-        hit = (free, distance_field(free, targets))
+            targets = set(cells)
+        hit = Field((flat == 0).tolist(), targets)
         if len(self._cache) > 256:  # bounded memory
             self._cache.clear()
         self._cache[key] = hit
         return hit
 
-    def _leg(self, world: World) -> tuple[list[bool], list[int]] | None:
+    def _leg(self, world: World) -> Field | None:
         """The field to follow now: straight to the target, else to its pocket's wall."""
-        s = (world.y * SIZE + world.x) * 4 + world.facing
-        free, dist = self._field(world, False)
-        if dist[s] < UNREACHABLE:
-            return free, dist
+        cell = world.y * SIZE + world.x
+        field = self._field(world, False)
+        if field.walk[cell] < UNREACHABLE:
+            return field
         if self.wall is not None and world.inv[self.tool] > 0:
-            free, dist = self._field(world, True)
-            if dist[s] < UNREACHABLE:
-                return free, dist
+            field = self._field(world, True)
+            if field.walk[cell] < UNREACHABLE:
+                return field
         return None
 
     # -- the option interface ------------------------------------------------------------------
@@ -148,8 +152,7 @@ class CraftOption(Option):
         leg = self._leg(state)
         if leg is None:
             return USE
-        free, dist = leg
-        return descend(free, dist, state.y * SIZE + state.x, state.facing)
+        return leg.descend(state.y * SIZE + state.x, state.facing)
 
     def should_stop(self, state: World) -> bool:
         """Stop once the last USE acted on the target kind, or when it cannot be reached."""

@@ -71,6 +71,28 @@ def time_vector(env: gym.vector.VectorEnv, steps: int, *, seed: int = 0) -> dict
     }
 
 
+def time_smdp(env: gym.Env, seconds: float, *, seed: int = 0) -> dict[str, Any]:
+    """SMDP steps/s (and the primitive steps they stand for) under uniformly random choices."""
+    env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    n = int(env.action_space.n)
+    steps = primitive = 0
+    start, cpu = time.perf_counter(), time.process_time()
+    while time.perf_counter() - start < seconds:
+        _, _, terminated, truncated, info = env.step(int(rng.integers(n)))
+        steps += 1
+        primitive += int(info["duration"])
+        if terminated or truncated:
+            env.reset()
+    elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu
+    return {
+        "smdp_steps": steps,
+        "smdp_steps_per_s": round(steps / elapsed),
+        "smdp_steps_per_cpu_s": round(steps / max(cpu, 1e-9)),
+        "primitive_steps_per_s": round(primitive / elapsed),
+    }
+
+
 def machine() -> dict[str, Any]:
     """Where the figures were taken (they only compare on the same machine and load)."""
     try:
@@ -96,6 +118,7 @@ def run_bench(
     seed: int,
     targets: dict[str, int],
     extra: dict[str, Any] | None = None,
+    make_smdp: Callable[[str], gym.Env] | None = None,
 ) -> dict[str, Any]:
     """The ``optlib bench env`` JSON: single env, then each batch size, against ``targets``."""
     single = time_single(make_single(), steps, seed=seed)
@@ -108,6 +131,13 @@ def run_bench(
             # that the autoresets of 100-step episodes are in the figure
             batched.append(time_vector(make_vector(size), max(150, steps // size), seed=seed))
     result: dict[str, Any] = {"env": family, **(extra or {}), "single": single, "batched": batched}
+    if make_smdp is not None:
+        # a short run per mode, about as long as the single-env figure took
+        seconds = min(5.0, max(0.2, single["seconds"] / 2))
+        result["smdp"] = {
+            mode: time_smdp(make_smdp(mode), seconds, seed=seed)
+            for mode in ("teleport", "primitive")
+        }
     result["targets"] = targets
     meets = {}
     if "single_steps_per_s" in targets:
@@ -128,9 +158,16 @@ def bench_craftworld(
     sizes: Sequence[int] = (1, 64, 1024),
     seed: int = 0,
 ) -> dict[str, Any]:
-    """CraftWorld's figures: targets 30k steps/s single, 1M steps/s at 1024 worlds (one core)."""
+    """CraftWorld's figures: targets 30k steps/s single, 1M steps/s at 1024 worlds (one core);
+    also the SMDP layer's steps/s over the 15 options and the base slot, in both modes."""
+    from optlib.envs.craftworld import api
     from optlib.envs.craftworld.env import CraftWorldEnv
     from optlib.envs.craftworld.vector import CraftWorldVectorEnv
+    from optlib.envs.smdp import SMDPEnv
+
+    def make_smdp(mode: str) -> gym.Env:
+        options = [api.make_option(n) for n in api.option_names()]
+        return SMDPEnv(CraftWorldEnv(task), options, mode=mode, base=True)
 
     return run_bench(
         "craftworld",
@@ -141,4 +178,5 @@ def bench_craftworld(
         seed=seed,
         targets={"single_steps_per_s": 30_000, "batched_1024_steps_per_s": 1_000_000},
         extra={"task": task, "obs": "uint8 (2091,)", "actions": "uniform random"},
+        make_smdp=make_smdp,
     )

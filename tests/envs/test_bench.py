@@ -16,6 +16,9 @@ def test_bench_craftworld_reports_every_figure():
     assert out["targets"] == {"single_steps_per_s": 30_000, "batched_1024_steps_per_s": 1_000_000}
     assert set(out["meets_targets"]) == {"single"}
     assert out["machine"]["versions"]["numpy"]
+    for mode in ("teleport", "primitive"):
+        smdp = out["smdp"][mode]
+        assert smdp["smdp_steps"] > 0 and smdp["primitive_steps_per_s"] >= smdp["smdp_steps_per_s"]
 
 
 def test_bench_bad_input():

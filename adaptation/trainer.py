@@ -332,6 +332,8 @@ class Trainer:
         random.setstate(state["py_rng"])
         np.random.set_state(state["np_global_rng"])
         self.envs = state["envs"]
+        for env in self.envs:
+            _refresh_after_unpickle(env)
         self.options = self.envs[0].options
         self.obs = state["obs"]
         self.ep_return, self.ep_len = state["ep_return"], state["ep_len"]
@@ -493,6 +495,17 @@ class Trainer:
         return TrainResult(
             config=config, metrics=metrics, curve=list(self.log_rows), artifacts=artifacts
         )
+
+
+def _refresh_after_unpickle(env: Any) -> None:
+    """Rebuild env-internal caches that pickling detaches (numpy views into shared tables).
+
+    Envs with the ``snapshot()`` / ``restore()`` pair rebuild them on restore; the state itself
+    (world, clock, RNG) is unchanged.
+    """
+    inner = env.env.unwrapped if hasattr(env, "env") else env
+    if hasattr(inner, "snapshot") and hasattr(inner, "restore"):
+        inner.restore(inner.snapshot())
 
 
 def steps_to_fraction(rows: list[dict[str, float]], final: float, fraction: float) -> int | None:

@@ -3,16 +3,18 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from optlib.adaptation.config import for_env
 from optlib.adaptation.trainer import CHECKPOINT, LOG_CSV, Trainer, train
 
 
-def cfg(**kw):
+def cfg(env="craftworld", **kw):
+    task, options = ("plank", ["get_wood"]) if env == "craftworld" else KITCHEN
     base = dict(
-        task="plank",
-        options=["get_wood"],
+        task=task,
+        options=options,
         base=True,
         total_steps=1500,
         log_every=250,
@@ -21,7 +23,10 @@ def cfg(**kw):
         seed=3,
     )
     base.update(kw)
-    return for_env("craftworld", **base)
+    return for_env(env, **base)
+
+
+KITCHEN = ("put_egg_on_countertop-v000", ["pickup_egg"])
 
 
 def weights(t: Trainer) -> dict[str, torch.Tensor]:
@@ -33,11 +38,12 @@ def weights(t: Trainer) -> dict[str, torch.Tensor]:
     }
 
 
-def test_resume_matches_unbroken_run(tmp_path):
-    unbroken = Trainer(cfg(), tmp_path / "a")
+@pytest.mark.parametrize("env", ["craftworld", "kitchen"])
+def test_resume_matches_unbroken_run(tmp_path, env):
+    unbroken = Trainer(cfg(env), tmp_path / "a")
     unbroken.run()
 
-    killed = Trainer(cfg(), tmp_path / "b")
+    killed = Trainer(cfg(env), tmp_path / "b")
     killed.run(until=700)  # the last checkpoint it leaves is at step 700's rollout boundary
     del killed  # "killed": only the checkpoint file survives
     resumed = Trainer.resume(tmp_path / "b" / CHECKPOINT)

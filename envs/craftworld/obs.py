@@ -104,6 +104,16 @@ class ObsTable:
         self.pool = self.table[self.pool_base : self.held_base].reshape(shape)
         self.held = self.table[self.held_base :]
 
+    def __getstate__(self) -> dict:
+        # pool and held are views into table: pickle the table once, rebuild the views
+        state = dict(self.__dict__)
+        del state["pool"], state["held"]
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._views()
+
     def copy(self) -> ObsTable:
         out = object.__new__(ObsTable)
         out.n, out.k, out.pool_base, out.held_base = self.n, self.k, self.pool_base, self.held_base

@@ -173,3 +173,21 @@ def test_snapshot_restore_round_trip():
         assert (o1 == o2).all() and r1 == r2
     with pytest.raises(InvalidInputError, match="snapshot"):
         api.make_env("plank").restore(snap)
+
+
+def test_pickled_env_continues_the_same_episode():
+    import pickle
+
+    env = api.make_env("bridge")
+    env.reset(seed=4)
+    for a in (0, 3, 4, 1):
+        env.step(a)
+    twin = pickle.loads(pickle.dumps(env))
+    actions = np.random.default_rng(3).integers(0, 5, 80).tolist()
+    for a in actions:
+        ra, rb = env.step(a), twin.step(a)
+        assert (ra[0] == rb[0]).all() and ra[1:4] == rb[1:4]
+        if ra[2] or ra[3]:
+            break
+    # the twin's observation table is its own (views rebuilt, not shared with the original)
+    assert twin.state._table.pool.base is twin.state._table.table

@@ -107,6 +107,28 @@ def figure_cmd(env_name: str, task: str, seed: int, out: str) -> None:
     click.echo(str(episode_figure(task, seed, out)))
 
 
+@envs.command("returns")
+@_ENV
+@click.option("--task", "tasks", multiple=True, help="Task (repeatable; default: every task).")
+@click.option("--episodes", default=100, show_default=True, type=int)
+@click.option("--seed", default=0, show_default=True, type=int, help="First world seed.")
+@json_option
+def returns_cmd(
+    env_name: str, tasks: tuple[str, ...], episodes: int, seed: int, as_json: bool
+) -> None:
+    """Mean undiscounted return of the planner's first sequence (teleport mode) per task."""
+    api = _family(env_name)
+    if api.FAMILY != "craftworld":
+        raise NotFoundError(f"no planner returns for env {env_name!r} (craftworld only)")
+    from optlib.envs.craftworld.figures import plan_returns
+
+    rows = [plan_returns(t, episodes, seed) for t in (tasks or api.task_names())]
+    if as_json:
+        emit_json(rows)
+    else:
+        emit_table(rows)
+
+
 @bench.command("env")
 @_ENV
 @click.option("--task", default=None, help="Task to time (default: the family's choice).")

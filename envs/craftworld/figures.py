@@ -1,4 +1,5 @@
-"""Figures for the docs: an episode of the planner's sequence, frame by frame."""
+"""Figures and tables for the docs: an episode of the planner's sequence, frame by frame, and
+what the planner's sequences score."""
 
 from __future__ import annotations
 
@@ -43,3 +44,38 @@ def episode_figure(task: str, seed: int, path: str | Path) -> Path:
     fig.savefig(path, dpi=80)
     plt.close(fig)
     return path
+
+
+def plan_returns(task: str, episodes: int = 100, seed: int = 0) -> dict:
+    """What the planner's first sequence scores in teleport mode over ``episodes`` worlds
+    (seeds ``seed .. seed + episodes - 1``): the reference point for the thesis's Table 2."""
+    import numpy as np
+
+    from optlib.core.errors import InvalidInputError
+    from optlib.envs.craftworld import api
+    from optlib.envs.smdp import SMDPEnv
+
+    if episodes < 1:
+        raise InvalidInputError(f"episodes must be positive, got {episodes}")
+    names = api.option_names()
+    env = api.make_env(task)
+    smdp = SMDPEnv(env, [api.make_option(n) for n in names], mode="teleport", base=False)
+    returns, steps, solved = [], [], 0
+    for s in range(seed, seed + episodes):
+        smdp.reset(seed=s)
+        total, terminated = 0.0, False
+        for name in api.plan(task, env.state)[0]:
+            _, _, terminated, truncated, info = smdp.step(names.index(name))
+            total += info["env_reward"]
+            if terminated or truncated:
+                break
+        returns.append(total)
+        steps.append(env.state.t)
+        solved += bool(terminated)
+    return {
+        "task": task,
+        "episodes": episodes,
+        "mean_return": round(float(np.mean(returns)), 4),
+        "mean_steps": round(float(np.mean(steps)), 2),
+        "solved": solved,
+    }

@@ -39,3 +39,24 @@ def test_bad_input_exits_2(capsys):
     assert main(["envs", "tasks", "--env", "minecraft"]) == 2
     assert "unknown env 'minecraft'" in capsys.readouterr().err
     assert main(["bench", "env", "--env", "craftworld", "--sizes", "0"]) == 2
+
+
+def test_returns_json(capsys):
+    assert (
+        main(
+            [
+                "envs",
+                "returns",
+                "--env",
+                "craftworld",
+                "--task",
+                "plank",
+                "--episodes",
+                "3",
+                "--json",
+            ]
+        )
+        == 0
+    )
+    rows = json.loads(capsys.readouterr().out)
+    assert rows[0]["task"] == "plank" and rows[0]["solved"] == 3 and 0 < rows[0]["mean_return"] < 1

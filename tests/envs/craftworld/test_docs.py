@@ -70,3 +70,17 @@ def test_bench_figures_are_in_the_doc():
     speed = text.split("## Speed")[1].split("## CLI")[0]
     assert "steps_per_s" in speed or "steps/s" in speed
     assert "1024" in speed and "single" in speed
+
+
+def test_returns_table_rows_are_current():
+    from optlib.envs.craftworld.figures import plan_returns
+
+    block = DOC.read_text().split("<!-- returns-table")[1].split("<!-- /returns-table -->")[0]
+    rows = {line.split(" | ")[0][2:]: line for line in block.splitlines() if line.startswith("| ")}
+    assert len(rows) == 1 + len(api.task_names())
+    for task in ("plank", "bridge"):
+        r = plan_returns(task, 100, 0)
+        expected = (
+            f"| {task} | {r['mean_return']:.4f} | {r['mean_steps']:.2f} | {r['solved']}/100 |"
+        )
+        assert rows[task] == expected

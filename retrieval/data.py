@@ -129,13 +129,16 @@ def split_pairs(
     train = train_grid[:n_train]
     rng.shuffle(combo)
 
+    val_order = list(seen)
+    rng.shuffle(val_order)
+
     def fresh(tasks: Sequence[str], n: int, base: int) -> list[tuple[str, int]]:
         return [(tasks[i % len(tasks)], base + i) for i in range(n)]
 
     out = {
         "train": train,
-        "val": fresh(seen, max(len(seen), n_eval), VAL_SEED_BASE + 10 * int(seed) * n_eval),
-        "unseen_seeds": fresh(seen, n_eval, UNSEEN_SEED_BASE + 10 * int(seed) * n_eval),
+        "val": fresh(val_order, n_eval, VAL_SEED_BASE + 10 * int(seed) * n_eval),
+        "unseen_seeds": fresh(val_order[::-1], n_eval, UNSEEN_SEED_BASE + 10 * int(seed) * n_eval),
         "unseen_combos": combo[:n_eval],
     }
     if unseen_tasks:

@@ -382,6 +382,7 @@ def fit_index(
         dim=dim,
         hidden=hidden,
         lr=lr,
+        batch_size=batch_size,
         dropout=dropout,
         weight_decay=weight_decay,
     )
@@ -478,11 +479,12 @@ def fit_option_key(
     ref: str,
     examples: Iterable[UsageLabel | tuple],
     *,
-    epochs: int = 300,
+    epochs: int = 1000,
     seed: int = 0,
     rehearse: int = 500,
     lr: float = 0.05,
     eval_tasks: int = 300,
+    balance: float = 0.5,
 ) -> dict[str, Any]:
     """Fit the key of a (new) option ``ref`` with the query network and all other keys frozen.
 
@@ -491,8 +493,10 @@ def fit_option_key(
     index count as negatives (the option was not part of their solutions), so that the new key
     does not crowd the old options out of their top-p sets. Stores the key, adds ``ref`` to the
     index and records a run. Returns ``old_recall_before`` / ``old_recall_after`` (held-out recall
-    of the old needed options at the index's default p), ``new_recall`` (share of the positive
-    instances whose retrieved set holds ``ref``) and ``new_false_positive``.
+    of the old needed options at the index's default p, without / with the new key),
+    ``new_recall`` (share of fresh worlds of the option's tasks whose retrieved set holds ``ref``),
+    ``new_recall_train`` (the same on its examples) and ``new_false_positive`` (share of held-out
+    instances of other tasks that retrieve it).
     """
     try:
         meta, _ = lib.load_index(index)
@@ -521,10 +525,23 @@ def fit_option_key(
         seed=int(cfg.get("seed", 0)),
     )
     used = {(t, s): u for t, s, u in labels}
-    reh = [p for p in splits["train"][:rehearse] if p not in used]
+    pos_tasks = {t for (t, _), u in used.items() if u}
+    # rehearsal negatives: earlier instances of other tasks (on the new option's own tasks its
+    # use elsewhere is unknown, not absent)
+    reh = [p for p in splits["train"] if p[0] not in pos_tasks][:rehearse]
     own = D.collect(api, list(used), desc="new option")
     old = D.collect(api, reh, desc="rehearsal")
     held = D.collect(api, splits["unseen_seeds"], desc="held-out")
+    # fresh worlds of the new option's tasks: does its key generalise beyond its examples?
+    fresh_pos = D.collect(
+        api,
+        [
+            (t, D.UNSEEN_SEED_BASE // 2 + 7919 * k + i)
+            for k, t in enumerate(sorted(pos_tasks))
+            for i in range(10)
+        ],
+        desc="new option held-out",
+    )
 
     def queries(exs: Sequence[D.Example]) -> np.ndarray:
         return (
@@ -533,14 +550,15 @@ def fit_option_key(
             else np.zeros((0, ri.model_cfg.dim), np.float32)
         )
 
-    q_own, q_old, q_held = queries(own), queries(old), queries(held)
+    q_own, q_old, q_held, q_fresh = queries(own), queries(old), queries(held), queries(fresh_pos)
     y = np.array([float(used[(e.task, e.seed)]) for e in own] + [0.0] * len(old), np.float32)
     q = torch.from_numpy(np.concatenate([q_own, q_old]).astype(np.float32))
     yt = torch.from_numpy(y)
     g = torch.Generator().manual_seed(int(seed))
     key = torch.nn.Parameter(torch.randn(ri.model_cfg.dim, generator=g) * 0.01)
     n_pos = float(y.sum())
-    pos_weight = torch.tensor(max(1.0, (len(y) - n_pos) / max(n_pos, 1.0)))
+    # balance positives against negatives only partly: full balance buys recall with false hits
+    pos_weight = torch.tensor(max(1.0, (len(y) - n_pos) / max(n_pos, 1.0)) ** balance)
     opt = torch.optim.Adam([key], lr=lr)
     loss_fn = torch.nn.BCEWithLogitsLoss(pos_weight=pos_weight)
     for _ in range(int(epochs)):  # full batch: a logistic regression on frozen queries
@@ -557,22 +575,20 @@ def fit_option_key(
     names_before = [ri.names[i] for i in keep]
     names_after = [*names_before, rec.name]
     sel = Selection("top_p", ri.default_top_p)
-
-    def recall(keys: np.ndarray, names: Sequence[str], qs: np.ndarray, exs) -> dict[str, float]:
-        logits = qs @ keys.T
-        yy = _labels(exs, names)
-        if rec.name not in {n for e in exs for n in e.needed}:
-            yy[:, len(names_before) :] = 0.0  # the new option is not needed on old instances
-        return evaluate(logits, yy, sel, _plan_sets(exs, names))
-
-    before = recall(keys_before, names_before, q_held, held)
-    after = recall(keys_after, names_after, q_held, held)
-    j = len(names_before)
-    pos = [i for i, e in enumerate(own) if used[(e.task, e.seed)]]
     from optlib.retrieval.metrics import retrieved_sets
 
-    new_sets = retrieved_sets(q_own[pos] @ keys_after.T, sel)
+    def old_metrics(keys: np.ndarray, names: Sequence[str]) -> dict[str, float]:
+        # the planner never names the new option, so its label column is 0: recall of old ones
+        return evaluate(q_held @ keys.T, _labels(held, names), sel, _plan_sets(held, names))
+
+    before = old_metrics(keys_before, names_before)
+    after = old_metrics(keys_after, names_after)
+    j = len(names_before)
     held_sets = retrieved_sets(q_held @ keys_after.T, sel)
+    other = [i for i, e in enumerate(held) if e.task not in pos_tasks]
+    fresh_sets = retrieved_sets(q_fresh @ keys_after.T, sel)
+    pos = [i for i, e in enumerate(own) if used[(e.task, e.seed)]]
+    own_sets = retrieved_sets(q_own[pos] @ keys_after.T, sel)
     metrics = {
         "ref": ref,
         "index": index,
@@ -583,8 +599,11 @@ def fit_option_key(
         "old_recall_after": after["recall"],
         "old_set_before": before["mean_set"],
         "old_set_after": after["mean_set"],
-        "new_recall": float(np.mean([j in s for s in new_sets])) if new_sets else float("nan"),
-        "new_false_positive": float(np.mean([j in s for s in held_sets])),
+        "new_recall_train": float(np.mean([j in s for s in own_sets])),
+        "new_recall": float(np.mean([j in s for s in fresh_sets])) if fresh_sets else float("nan"),
+        "new_false_positive": (
+            float(np.mean([j in held_sets[i] for i in other])) if other else float("nan")
+        ),
         "top_p": sel.value,
     }
     weights = ri.model.query_state()

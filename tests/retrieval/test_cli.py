@@ -1,0 +1,131 @@
+"""``optlib index ...``, ``optlib retrieve`` and ``optlib bench retrieval`` end to end."""
+
+import json
+
+import pytest
+
+from optlib.cli.main import main
+
+
+def run(capsys, *argv):
+    rc = main(list(argv))
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+@pytest.fixture(scope="module")
+def fitted_db(tmp_path_factory):
+    db = str(tmp_path_factory.mktemp("cli") / "lib.db")
+    rc = main(
+        [
+            "index",
+            "fit",
+            "--env",
+            "craftworld",
+            "--tasks",
+            "120",
+            "--epochs",
+            "3",
+            "--eval-tasks",
+            "40",
+            "--db",
+            db,
+            "--json",
+        ]
+    )
+    assert rc == 0
+    return db
+
+
+def test_fit_json_and_table(fitted_db, capsys):
+    rc, out, _ = run(capsys, "index", "show", "--env", "craftworld", "--db", fitted_db, "--json")
+    assert rc == 0
+    shown = json.loads(out)
+    assert shown["options"] == 15 and shown["dim"] == 64
+    for split in ("unseen_seeds", "unseen_combos"):
+        m = shown["metrics"][split]
+        assert {"recall", "precision", "mean_set", "mean_needed", "set_ratio"} <= set(m)
+    rc, out, _ = run(capsys, "index", "show", "--env", "craftworld", "--db", fitted_db)
+    assert rc == 0 and "unseen_seeds" in out and "set_ratio" in out
+
+
+def test_retrieve_json_and_table(fitted_db, capsys):
+    rc, out, _ = run(
+        capsys,
+        "retrieve",
+        "--env",
+        "craftworld",
+        "--task",
+        "plank",
+        "--seed",
+        "3",
+        "--top-k",
+        "4",
+        "--db",
+        fitted_db,
+        "--json",
+    )
+    assert rc == 0
+    res = json.loads(out)
+    assert len(res["retrieved"]) == 4
+    assert {"name", "ref", "version", "prob", "needed"} <= set(res["retrieved"][0])
+    assert sum(r["needed"] for r in res["retrieved"]) <= 2
+    rc, out, _ = run(
+        capsys, "retrieve", "--env", "craftworld", "--task", "plank", "--db", fitted_db
+    )
+    assert rc == 0 and "needed" in out and "@1" in out
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["retrieve", "--env", "craftworld", "--task", "plank", "--top-p", "1.5"], "top-p"),
+        (["retrieve", "--env", "craftworld", "--task", "plank", "--top-p", "0"], "top-p"),
+        (["retrieve", "--env", "craftworld", "--task", "nothing"], "nothing"),
+        (["retrieve", "--env", "kitchen", "--task", "put_egg_on_plate-v000"], "no index"),
+        (
+            [
+                "retrieve",
+                "--env",
+                "craftworld",
+                "--task",
+                "plank",
+                "--top-k",
+                "2",
+                "--top-p",
+                "0.5",
+            ],
+            "only one",
+        ),
+    ],
+)
+def test_bad_input_exits_2_with_one_line(fitted_db, capsys, argv, needle):
+    rc, out, err = run(capsys, *argv, "--db", fitted_db)
+    assert rc == 2
+    assert needle in err and len(err.strip().splitlines()) == 1
+    assert out == ""
+
+
+def test_retrieve_without_a_library_file(tmp_path, capsys):
+    rc, _, err = run(
+        capsys,
+        "retrieve",
+        "--env",
+        "craftworld",
+        "--task",
+        "plank",
+        "--db",
+        str(tmp_path / "missing.db"),
+    )
+    assert rc == 2 and err.strip()
+
+
+def test_bench_retrieval_json(capsys):
+    rc, out, _ = run(capsys, "bench", "retrieval", "--options", "20000", "--repeats", "3", "--json")
+    assert rc == 0
+    res = json.loads(out)
+    assert res["options"] == 20000 and res["threads"]["OPENBLAS_NUM_THREADS"] == "1"
+    f32 = res["backends"]["float32"]
+    assert f32["median_ms"] > 0 and f32["recall_of_hot"] == 1.0 and f32["mean_set"] >= 5
+    if "median_ms" in res["backends"].get("int8", {}):
+        assert res["backends"]["int8"]["same_set_as_float32"] == 1.0

@@ -1,0 +1,155 @@
+"""The index fitted on real envs and stored in a real library: held-out figures (small budget,
+loose bounds), storage, retrieval, bad input, continual key fitting, usage labels."""
+
+import numpy as np
+import pytest
+
+from optlib.core.errors import InvalidInputError, NotFoundError
+from optlib.library import OptionLibrary
+from optlib.retrieval.index import (
+    Retrieved,
+    UsageLabel,
+    add_usage_labels,
+    fit_index,
+    fit_option_key,
+    load_index,
+    retrieve,
+    usage_labels,
+)
+
+SMALL = dict(tasks=500, epochs=12, eval_tasks=120, seed=0)
+
+
+@pytest.fixture(scope="module")
+def fitted(tmp_path_factory):
+    path = tmp_path_factory.mktemp("idx") / "lib.db"
+    lib = OptionLibrary.open(path)
+    metrics = fit_index(lib, "craftworld", **SMALL)
+    yield lib, metrics
+    lib.close()
+
+
+def test_held_out_recall_and_set_size_small_budget(fitted):
+    _, m = fitted
+    for split in ("unseen_seeds", "unseen_combos"):
+        assert m[split]["tasks"] >= 100
+        assert m[split]["recall"] >= 0.95, (split, m[split])
+        assert m[split]["set_ratio"] <= 1.6, (split, m[split])
+    assert 0 < m["top_p"] <= 1
+
+
+def test_index_is_stored_with_keys_net_and_run(fitted):
+    lib, m = fitted
+    refs, keys = lib.keys("craftworld")
+    assert len(refs) == 15 and keys.shape == (15, 64)
+    meta, weights = lib.load_index("craftworld")
+    assert meta["env"] == "craftworld" and meta["run_id"] == m["run_id"]
+    assert weights and all(np.isfinite(w).all() for w in weights.values())
+    run = lib.get_run(m["run_id"])
+    assert (
+        run.kind == "index-fit"
+        and run.metrics["unseen_seeds"]["recall"] == m["unseen_seeds"]["recall"]
+    )
+    idx = load_index(lib, "craftworld")
+    assert sorted(idx.refs) == sorted(refs)
+    assert idx.default_top_p == m["top_p"]
+
+
+def test_retrieve_marks_needed_options(fitted):
+    lib, _ = fitted
+    got = retrieve(lib, "craftworld", "bridge", seed=12345)
+    assert got and all(isinstance(r, Retrieved) for r in got)
+    names = {r.name for r in got}
+    assert {"get_wood", "get_iron", "use_workshop2"} <= names
+    assert all(r.needed is not None for r in got)
+    assert [r.prob for r in got] == sorted((r.prob for r in got), reverse=True)
+    assert got[0].ref == f"{got[0].name}@{got[0].version}"
+    top2 = retrieve(lib, "craftworld", "bridge", seed=12345, top_k=2)
+    assert len(top2) == 2
+    everything = retrieve(lib, "craftworld", "bridge", seed=12345, threshold=0.0)
+    assert len(everything) == 15
+    # same seed, same answer
+    assert retrieve(lib, "craftworld", "bridge", seed=12345) == got
+    # an observation given directly: needed is unknown
+    from optlib.envs.catalog import family
+
+    api = family("craftworld")
+    env = api.make_env("bridge")
+    obs, _ = env.reset(seed=12345)
+    direct = retrieve(lib, "craftworld", "bridge", obs=obs)
+    assert [r.ref for r in direct] == [r.ref for r in got]
+    assert all(r.needed is None for r in direct)
+
+
+def test_bad_input(fitted, tmp_path):
+    lib, _ = fitted
+    with pytest.raises(NotFoundError, match="kitchen"):
+        retrieve(lib, "kitchen", "put_egg_on_plate-v000")  # no kitchen index yet
+    with pytest.raises(NotFoundError, match="no_such_goal"):
+        retrieve(lib, "craftworld", "no_such_goal")
+    for p in (0.0, 1.01, -1.0):
+        with pytest.raises(InvalidInputError, match="top-p"):
+            retrieve(lib, "craftworld", "bridge", top_p=p)
+    with pytest.raises(NotFoundError, match="unknown env"):
+        retrieve(lib, "minecraft", "bridge")
+    with pytest.raises(InvalidInputError):
+        fit_index(lib, "craftworld", tasks=0)
+
+
+def test_fit_option_key_keeps_old_retrieval(fitted):
+    lib, _ = fitted
+    rec = lib.add("plank_maker", env="craftworld", kind="neural", description="test option")
+    examples = [("plank", s) for s in range(2000, 2030)]
+    m = fit_option_key(lib, "craftworld", rec.ref, examples, rehearse=300, eval_tasks=100)
+    assert m["positives"] == 30
+    assert m["new_recall"] >= 0.9
+    assert m["new_false_positive"] <= 0.25
+    assert m["old_recall_after"] >= m["old_recall_before"] - 0.02
+    idx = load_index(lib, "craftworld")
+    assert rec.ref in idx.refs and idx.keys.shape == (16, 64)
+    got = retrieve(lib, "craftworld", "plank", seed=4242)
+    assert rec.ref in {r.ref for r in got}
+    assert lib.get_run(m["run_id"]).kind == "index-add-key"
+    with pytest.raises(InvalidInputError, match="used"):
+        fit_option_key(lib, "craftworld", rec.ref, [("plank", 1, False)])
+    with pytest.raises(NotFoundError):
+        fit_option_key(lib, "nope", rec.ref, examples)
+
+
+def test_usage_labels_round_trip(tmp_path):
+    lib = OptionLibrary.open(tmp_path / "u.db")
+    from optlib.library import register_builtin_options
+
+    register_builtin_options(lib)
+    labels = [UsageLabel("plank", 3, ["get_wood@1", "use_workshop0"])]
+    add_usage_labels(lib, "craftworld", labels)
+    got = usage_labels(lib, "craftworld")
+    assert got == [UsageLabel("plank", 3, ["get_wood@1", "use_workshop0@1"])]
+    with pytest.raises(NotFoundError):
+        add_usage_labels(lib, "craftworld", [UsageLabel("plank", 3, ["no_such@1"])])
+    with pytest.raises(NotFoundError):
+        add_usage_labels(lib, "craftworld", [UsageLabel("no_task", 3, ["get_wood@1"])])
+    m = fit_index(lib, "craftworld", tasks=60, epochs=1, eval_tasks=30)
+    assert lib.get_run(m["run_id"]).config["usage_labels"] == 1
+
+
+def test_same_seed_same_index(tmp_path):
+    outs = []
+    for i in range(2):
+        lib = OptionLibrary.open(tmp_path / f"s{i}.db")
+        fit_index(lib, "craftworld", tasks=60, epochs=2, eval_tasks=30, seed=5)
+        outs.append(lib.keys("craftworld"))
+        lib.close()
+    assert outs[0][0] == outs[1][0]
+    assert np.array_equal(outs[0][1], outs[1][1])
+
+
+def test_kitchen_small_budget(tmp_path):
+    lib = OptionLibrary.open(tmp_path / "k.db")
+    m = fit_index(lib, "kitchen", tasks=300, epochs=12, eval_tasks=60)
+    assert m["options"] == 42
+    for split in ("unseen_seeds", "unseen_combos"):
+        assert m[split]["recall"] >= 0.9, (split, m[split])
+        assert m[split]["set_ratio"] <= 2.0, (split, m[split])
+    got = retrieve(lib, "kitchen", "put_egg_on_plate-v000", seed=77)
+    assert {"pickup_egg", "puton_plate"} <= {r.name for r in got}

@@ -113,6 +113,16 @@ def goal_descriptor(task: str) -> np.ndarray:
     return out
 
 
+def obs_feature_names() -> list[str]:
+    """A name for each of the 2091 observation values, in order: ``local[r,c].<kind>``
+    (r, c = 0..4, the agent at [2,2]), ``pooled[r,c].<kind>``, ``inventory.<kind>``."""
+    kinds = load_cookbook().kinds
+    cells = [(r, c) for r in range(5) for c in range(5)]
+    names = [f"local[{r},{c}].{k}" for r, c in cells for k in kinds]
+    names += [f"pooled[{r},{c}].{k}" for r, c in cells for k in kinds]
+    return names + [f"inventory.{k}" for k in kinds]
+
+
 def bench(**kwargs: Any) -> dict[str, Any]:
     """Steps/s of the single and the batched env (see :func:`optlib.envs.bench.bench_craftworld`)."""
     from optlib.envs.bench import bench_craftworld

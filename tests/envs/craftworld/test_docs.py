@@ -55,6 +55,7 @@ def test_options_observation_and_api_are_documented():
         "make_option",
         "plan",
         "goal_descriptor",
+        "obs_feature_names",
         "bench",
     ):
         assert f"| `{fn}` |" in text

@@ -61,3 +61,12 @@ def test_observation_after_options_matches_the_definition():
     for name in api.plan("sword", env.state)[0]:
         out = env.teleport(api.make_option(name))
         assert (out.obs == reference_obs(env.state)).all()
+
+
+def test_feature_names_follow_the_layout(book, world_grid):
+    names = api.obs_feature_names()
+    assert len(names) == api.OBS_DIM and len(set(names)) == api.OBS_DIM
+    env = api.make_env("plank")
+    obs = env.set_world(world_grid(wood=[(5, 6)]), 5, 5, inventory={"iron": 1})
+    on = {names[i] for i in obs.nonzero()[0]}
+    assert "local[2,3].wood" in on and "pooled[2,2].wood" in on and "inventory.iron" in on

@@ -310,11 +310,15 @@ def prepare(
             f"network reads {in_dim}"
         )
     raw_names = feature_names(env, segments.obs_dim)
-    segs = segments.map_obs(abs_) if abstraction != "none" else segments
+    if env == "kitchen":
+        segments_fx = _gate_visible(segments)
+    else:
+        segments_fx = segments
+    segs = segments_fx.map_obs(abs_) if abstraction != "none" else segments_fx
     names = abs_.feature_names(raw_names)
     lift = None
     if abstraction == "held-object":
-        segs, names, lift = _lift_held(segments, segs, names)
+        segs, names, lift = _lift_held(segments_fx, segs, names)
     mask = effect_mask(env, segs.obs_dim, names)
     split = learn_subtasks(segs, mask=mask, names=names, min_support=st.min_support, seed=st.seed)
     if name is not None and len(split.subtasks) > 1:
@@ -420,6 +424,35 @@ def _missing(env: str, task: str, had: Sequence[str], starts: Sequence[StartStat
     except OptlibError:
         return []
     return [o for o in (plan[0] if plan else []) if o not in set(had)]
+
+
+def _gate_visible(segments: Segments) -> Segments:
+    """Kitchen: an object's row counts only where the object is in view at both ends.
+
+    A Kitchen observation zeroes the row of every object out of view, so an object that merely
+    left the field of view would look as if it lost its attributes and its place. Rows of
+    objects not visible at a segment's start and end are cleared at both (isPickedUp kept: the
+    held object is always in view), so that only real changes remain effects.
+    """
+    from optlib.envs.kitchen.spec import N_ATTRS, N_OBJECTS, PICKED
+
+    rows, cols = N_OBJECTS, N_ATTRS + N_OBJECTS
+    visible_col = 8  # the "visible" attribute column (docs/envs/kitchen.md)
+    s = segments.start_obs.reshape(len(segments), rows, cols).copy()
+    e = segments.end_obs.reshape(len(segments), rows, cols).copy()
+    hidden = (s[:, :, visible_col] < 0.5) | (e[:, :, visible_col] < 0.5)
+    keep_cols = np.ones(cols, dtype=bool)
+    keep_cols[PICKED] = False
+    for a in (s, e):
+        sub = a[:, :, keep_cols]
+        sub[hidden] = 0
+        a[:, :, keep_cols] = sub
+    return Segments(
+        s.reshape(len(segments), -1),
+        e.reshape(len(segments), -1),
+        segments.lengths,
+        dict(segments.extra),
+    )
 
 
 def _lift_held(

@@ -352,7 +352,8 @@ def learn_subtasks(
     Greedy cover: take the addition (else removal) seen in most of the remaining segments; its group is
     the segments showing it; the group's effect is every change shared by ``min_freq`` of the
     group; the segments showing the whole effect leave the pool. Repeat while a change is shared
-    by ``max(min_support, min_share * n)`` segments. Conditions are fitted on a ``1 - holdout``
+    by ``max(min_support, min_share * n_changed)`` segments (``n_changed``: the segments that
+    changed any persistent feature). Conditions are fitted on a ``1 - holdout``
     share of each group and evaluated on the rest (starts vs ends, and other groups' starts).
 
     Raises :class:`SplitError` when no group is large enough.
@@ -366,7 +367,10 @@ def learn_subtasks(
     names = list(names) if names is not None else []
     start, end = _binary(segments.start_obs), _binary(segments.end_obs)
     diff = (end - start) * mask[None, :].astype(np.int8)  # -1 removed, +1 added, 0 same
-    need = max(int(min_support), int(math.ceil(min_share * n)))
+    # Shares count among the segments that changed anything: the base network is often handed
+    # control for a step or two that achieve nothing, and those must not dilute the groups.
+    n_changed = int((np.abs(diff).sum(1) > 0).sum())
+    need = max(int(min_support), int(math.ceil(min_share * n_changed)))
     rng = np.random.default_rng(seed)
 
     pool = np.ones(n, dtype=bool)
@@ -397,11 +401,11 @@ def learn_subtasks(
         pool[full] = False
 
     if not groups:
-        top = float(np.abs(diff).sum(0).max()) / n if n else 0.0
+        top = int(np.abs(diff).sum(0).max()) if n else 0
         raise SplitError(
-            f"no consistent subtask in {n} base-network segments: no persistent feature change "
-            f"is shared by {need} of them (most common change in {top:.0%}); train longer or "
-            "check that the base network was used"
+            f"no consistent subtask in {n} base-network segments ({n_changed} changed anything): "
+            f"no persistent feature change is shared by {need} of them (the most common by "
+            f"{top}); train longer or check that the base network was used"
         )
 
     subtasks = []

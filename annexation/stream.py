@@ -108,6 +108,9 @@ class StreamSpec:
     tasks: list[TaskSpec]
     remove: list[str] = field(default_factory=list)
     path: str = ""
+    index: dict[str, Any] = field(default_factory=dict)
+    """``[index]``: budget of the retrieval index fitted when a task uses ``retrieval="index"``
+    (``tasks``, ``epochs``, ``eval_tasks``)."""
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -124,7 +127,9 @@ def load_stream(path: str | Path) -> StreamSpec:
         raw = tomllib.loads(p.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise InvalidInputError(f"stream file {p} is not valid TOML: {exc}") from None
-    unknown = sorted(set(raw) - {"name", "env", "remove", "defaults", "task", "description"})
+    unknown = sorted(
+        set(raw) - {"name", "env", "remove", "defaults", "task", "description", "index"}
+    )
     if unknown:
         raise InvalidInputError(f"stream file {p}: unknown key(s) {', '.join(unknown)}")
     env = raw.get("env")
@@ -171,7 +176,11 @@ def load_stream(path: str | Path) -> StreamSpec:
             if o in remove:
                 raise InvalidInputError(f"{where}: option {o!r} is in the stream's remove list")
         tasks.append(spec)
-    return StreamSpec(str(raw.get("name", p.stem)), env, tasks, remove, str(p))
+    index = dict(raw.get("index", {}))
+    bad = sorted(set(index) - {"tasks", "epochs", "eval_tasks"})
+    if bad:
+        raise InvalidInputError(f"stream file {p}: unknown [index] key(s) {', '.join(bad)}")
+    return StreamSpec(str(raw.get("name", p.stem)), env, tasks, remove, str(p), index)
 
 
 # -- libraries --------------------------------------------------------------------------------
@@ -249,13 +258,25 @@ def retrieve_options(lib: Any, env: str, spec: TaskSpec, seed: int) -> tuple[lis
     if spec.retrieval == "planner":
         recipe = _recipe_options(env, spec.task, seed)
         return [o for o in recipe if o in held], {"mode": "planner", "recipe": recipe}
-    from optlib.retrieval import api as rapi  # the index (retrieval's part)
+    from optlib.retrieval.index import retrieve
 
-    res = rapi.retrieve(lib, env, spec.task, seed=seed, top_p=spec.top_p)
-    rows = res["options"] if isinstance(res, dict) else res
-    names = [r["name"] for r in rows]
-    probs = {r["name"]: float(r.get("probability", r.get("affinity", math.nan))) for r in rows}
-    return names, {"mode": "index", "top_p": spec.top_p, "probabilities": probs}
+    got = retrieve(lib, env, spec.task, seed=seed * 1000, top_p=spec.top_p)
+    probs = {r.name: float(r.prob) for r in got}
+    return [r.name for r in got], {"mode": "index", "top_p": spec.top_p, "probabilities": probs}
+
+
+def ensure_index(lib: Any, env: str, settings: dict[str, Any], seed: int) -> dict[str, Any]:
+    """Fit the env's retrieval index over the library's options unless it has one."""
+    from optlib.retrieval.index import fit_index
+
+    try:
+        lib.load_index(env)
+        return {"fitted": False, "reason": "exists"}
+    except NotFoundError:
+        pass
+    kw = {k: settings[k] for k in ("tasks", "epochs", "eval_tasks") if k in settings}
+    metrics = fit_index(lib, env, seed=seed, **kw)
+    return {"fitted": True, **{k: v for k, v in metrics.items() if isinstance(v, (int, float))}}
 
 
 # -- one task ---------------------------------------------------------------------------------
@@ -338,6 +359,9 @@ def run_seed(
     trainers = []
     with OptionLibrary.open(lib_path) as lib:
         prepare_library(lib, spec.env, spec.remove)
+        index_info = None
+        if any(t.retrieval == "index" for t in spec.tasks):
+            index_info = ensure_index(lib, spec.env, spec.index, seed)
         baseline_cache: dict[tuple, Any] = {}
         for k, t in enumerate(spec.tasks):
             t0 = time.perf_counter()
@@ -419,7 +443,7 @@ def run_seed(
             row["retention"] = (
                 ev["eval_success_rate"] / own if own and np.isfinite(own) and own > 0 else None
             )
-    return {"seed": seed, "library": str(lib_path), "tasks": rows}
+    return {"seed": seed, "library": str(lib_path), "index": index_info, "tasks": rows}
 
 
 def _ratio(a: int | None, b: int | None, budget: int) -> float | None:

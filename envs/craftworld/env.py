@@ -16,6 +16,7 @@ import numpy as np
 
 from optlib.core.errors import InvalidInputError, NotFoundError
 from optlib.envs.craftworld.cookbook import Cookbook, load_cookbook
+from optlib.envs.craftworld.options import CraftOption
 from optlib.envs.craftworld.world import (
     ACTION_NAMES,
     N_ACTIONS,
@@ -144,19 +145,29 @@ class CraftWorldEnv(gym.Env):
         return self._world
 
     def teleport(self, option: Option) -> StepOutcome:
-        """Run ``option`` to its end as one SMDP step, without building the observations between.
+        """Run ``option`` to its end as one SMDP step.
 
-        The trajectory is exactly the one primitive mode plays (the option's shortest path), so
-        the reward, the world and the clock afterwards are the same; the time limit cuts it.
+        The trajectory is exactly the one primitive mode plays (for the pre-encoded options, the
+        shortest path), so the reward, the world and the clock afterwards are the same; the time
+        limit cuts it. The pre-encoded options read only the world, so the observations between
+        are not built; any other option (a learned one reads ``state.obs``) gets them. An option
+        that cannot start costs one step, as :meth:`wait`.
         """
         world = self._live()
+        if not option.can_start(world):
+            return self.wait()
+        needs_obs = not isinstance(option, CraftOption)
         actions: list[int] = []
         total = disc = 0.0
         terminated = truncated = False
         for i in range(option.max_steps):
             a = int(option.policy(world))
+            if not 0 <= a < N_ACTIONS:
+                raise InvalidInputError(f"option {option.name!r} chose action {a} (0-4 only)")
             r = world.apply(a)
             terminated, truncated, r = self._score(world, r)
+            if needs_obs:
+                world.obs = world.observe()
             actions.append(a)
             total += r
             disc += self.gamma**i * r

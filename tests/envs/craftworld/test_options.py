@@ -142,3 +142,40 @@ def test_failed_option_costs_one_step(world_grid):
     _, r, term, trunc, info = smdp.step(0)
     assert info["option_failed"] and info["duration"] == 1 and r == 0.0 and env.state.t == 1
     assert (env.state.y, env.state.x) == (5, 5)
+
+
+class _WalkRight(Option):
+    """A stand-in for a learned option: it reads only ``state.obs`` (the inventory bits)."""
+
+    name = "walk_right_until_wood"
+    max_steps = 6
+
+    def can_start(self, state) -> bool:
+        return True
+
+    def policy(self, state) -> int:
+        wood_ahead = state.obs[13 * 41 + 8]  # local cell (dy 0, dx +1) holds wood
+        return 4 if wood_ahead else 3
+
+    def should_stop(self, state) -> bool:
+        return bool(state.obs[-41 + 8])  # holding wood
+
+
+def test_other_options_see_fresh_observations_when_teleported(world_grid):
+    env = api.make_env("plank")
+    env.set_world(world_grid(wood=[(5, 8)]), 5, 5, facing=3)
+    modes = {}
+    for mode in ("teleport", "primitive"):
+        env.set_world(world_grid(wood=[(5, 8)]), 5, 5, facing=3)
+        smdp = SMDPEnv(env, [_WalkRight()], mode=mode, base=False)
+        _, _, _, _, info = smdp.step(0)
+        modes[mode] = (info["duration"], env.state.inv.tobytes(), env.state.x)
+    assert modes["teleport"] == modes["primitive"]
+    assert env.state.inv[8] == 1  # it walked up to the wood and picked it up
+
+
+def test_teleport_of_an_option_that_cannot_start_waits(world_grid):
+    env = api.make_env("plank")
+    env.set_world(world_grid(grass=[(5, 6)]), 5, 5, facing=3)
+    out = env.teleport(api.make_option("get_wood"))  # no wood: must not USE the faced grass
+    assert out.duration == 1 and env.state.inv.sum() == 0 and env.state.grid[5, 6] != 0

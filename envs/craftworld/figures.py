@@ -47,8 +47,10 @@ def episode_figure(task: str, seed: int, path: str | Path) -> Path:
 
 
 def plan_returns(task: str, episodes: int = 100, seed: int = 0) -> dict:
-    """What the planner's first sequence scores in teleport mode over ``episodes`` worlds
-    (seeds ``seed .. seed + episodes - 1``): the reference point for the thesis's Table 2."""
+    """What the planner's sequences score in teleport mode over ``episodes`` worlds (seeds
+    ``seed .. seed + episodes - 1``), the reference point for the thesis's Table 2: the mean
+    undiscounted return and length of its first sequence, and the mean of the best return
+    among all its sequences in each world (the ceiling for an agent given those options)."""
     import numpy as np
 
     from optlib.core.errors import InvalidInputError
@@ -60,22 +62,34 @@ def plan_returns(task: str, episodes: int = 100, seed: int = 0) -> dict:
     names = api.option_names()
     env = api.make_env(task)
     smdp = SMDPEnv(env, [api.make_option(n) for n in names], mode="teleport", base=False)
-    returns, steps, solved = [], [], 0
-    for s in range(seed, seed + episodes):
-        smdp.reset(seed=s)
+
+    def play(seq: list[str]) -> tuple[float, int, bool]:
         total, terminated = 0.0, False
-        for name in api.plan(task, env.state)[0]:
+        for name in seq:
             _, _, terminated, truncated, info = smdp.step(names.index(name))
             total += info["env_reward"]
             if terminated or truncated:
                 break
-        returns.append(total)
-        steps.append(env.state.t)
-        solved += bool(terminated)
+        return total, env.state.t, bool(terminated)
+
+    first, best, steps, solved = [], [], [], 0
+    for s in range(seed, seed + episodes):
+        smdp.reset(seed=s)
+        start = env.snapshot()
+        plans = api.plan(task, env.state)
+        results = []
+        for seq in plans:
+            env.restore(start)
+            results.append(play(seq))
+        first.append(results[0][0])
+        steps.append(results[0][1])
+        solved += results[0][2]
+        best.append(max(r[0] for r in results))
     return {
         "task": task,
         "episodes": episodes,
-        "mean_return": round(float(np.mean(returns)), 4),
+        "mean_return": round(float(np.mean(first)), 4),
+        "best_return": round(float(np.mean(best)), 4),
         "mean_steps": round(float(np.mean(steps)), 2),
         "solved": solved,
     }

@@ -82,6 +82,7 @@ def test_returns_table_rows_are_current():
     for task in ("plank", "bridge"):
         r = plan_returns(task, 100, 0)
         expected = (
-            f"| {task} | {r['mean_return']:.4f} | {r['mean_steps']:.2f} | {r['solved']}/100 |"
+            f"| {task} | {r['mean_return']:.4f} | {r['mean_steps']:.2f} | {r['solved']}/100 "
+            f"| {r['best_return']:.4f} |"
         )
         assert rows[task] == expected

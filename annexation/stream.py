@@ -545,6 +545,28 @@ def _mean(xs: Sequence[float | None]) -> float | None:
     return float(np.mean(v)) if v else None
 
 
+def _round(x: float | None) -> int | None:
+    return None if x is None else int(round(x))
+
+
+def annex_outcomes(doc: dict[str, Any]) -> list[str]:
+    """One line per seed and task: what annexation did (the options, or why not)."""
+    lines = []
+    for res in doc["results"]:
+        for r in res["tasks"]:
+            a = r["annex"]
+            if a["status"] == "annexed":
+                what = ", ".join(
+                    f"{o['ref']} ({o['effect']}; success {o['success_training_starts']:.2f} "
+                    f"from training starts, {o['success_random_starts']:.2f} from random)"
+                    for o in a["options"]
+                )
+            else:
+                what = a.get("reason", "")
+            lines.append(f"seed {r['seed']} {r['task']}: {a['status']}: {what}")
+    return lines
+
+
 def summarise(doc: dict[str, Any]) -> list[dict[str, Any]]:
     """One row per task of the stream, averaged over seeds (the table ``optlib stream`` prints)."""
     results = doc["results"]
@@ -563,9 +585,9 @@ def summarise(doc: dict[str, Any]) -> list[dict[str, Any]]:
                 "task": rows[0]["task"],
                 "seeds": len(rows),
                 "success": _mean([r["eval_success"] for r in rows]),
-                "steps_to_0.9": _mean([s90(r) for r in rows]),
+                "steps_to_0.9": _round(_mean([s90(r) for r in rows])),
                 "reached_0.9": sum(r["steps_to_0.9"] is not None for r in rows),
-                "baseline_steps_to_0.9": _mean([s90(r["baseline"]) for r in with_b])
+                "baseline_steps_to_0.9": _round(_mean([s90(r["baseline"]) for r in with_b]))
                 if with_b
                 else None,
                 "baseline_reached_0.9": sum(
@@ -684,6 +706,7 @@ def write_report(out: str | Path) -> dict[str, Any]:
     # 3. Library size and retention along the stream.
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(7.5, 3.0))
     a1.plot(x, [r["library_size"] or 0 for r in table], "o-")
+    a1.yaxis.get_major_locator().set_params(integer=True)
     a1.set_xticks(x, tasks)
     a1.set_ylabel("options in library")
     a1.set_title("library size after each task", fontsize=9)
@@ -704,10 +727,11 @@ def write_report(out: str | Path) -> dict[str, Any]:
         "",
     ]
     md += ["```", format_table(table, TABLE_COLUMNS), "```", ""]
+    md += ["Annexation:", ""] + [f"- {line}" for line in annex_outcomes(doc)] + [""]
     md += [f"![{k}]({Path(v).name})" for k, v in files.items()]
     files["report"] = str(out / "report.md")
     Path(files["report"]).write_text("\n".join(md) + "\n")
-    return {"table": table, "files": files}
+    return {"table": table, "files": files, "annex": annex_outcomes(doc)}
 
 
 def _seed_vals(doc: dict, k: int, key: str, *, baseline: bool = False) -> list[float]:

@@ -51,6 +51,8 @@ def stream_cmd(
         emit_json(rep)
         return
     emit_table(rep["table"], TABLE_COLUMNS)
+    for line in rep.get("annex", []):
+        click.echo(line)
     click.echo("wrote " + ", ".join(rep["files"].values()))
 
 

@@ -115,3 +115,19 @@ def _add_run(lib, net, segs) -> int:
         seed=0,
         artifacts={"base_actor": numpy_state_dict(net), "base_segments": segs},
     )
+
+
+def test_annex_fits_the_key_so_retrieval_finds_the_new_option(plank_lib):
+    from optlib.retrieval.index import fit_index, retrieve
+
+    lib, run = plank_lib
+    fit_index(lib, "craftworld", tasks=150, epochs=8, eval_tasks=60, seed=0)
+    before = {r.name for r in retrieve(lib, "craftworld", "plank", seed=0)}
+    assert "make_plank" not in before
+    rep = annex(lib, run)
+    key = rep["options"][0]["key"]
+    assert key["fitted"] and key["new_recall"] >= 0.9
+    assert "make_plank@1" in lib.keys("craftworld")[0]
+    got = retrieve(lib, "craftworld", "plank", seed=0)
+    assert "make_plank" in {r.name for r in got}
+    assert "get_wood" in {r.name for r in got}  # the old options are still retrieved

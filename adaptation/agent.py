@@ -132,23 +132,28 @@ class AugmentedAgent:
         obs = torch.from_numpy(buf.obs.reshape(T * N, D))
         next_obs = torch.from_numpy(buf.next_obs.reshape(T * N, D))
         term, ends = buf.terminated, buf.episode_ends
+        both = torch.cat([obs, next_obs])  # one forward pass per critic for s and s'
         if self.n_choices == 1 and self.base_actor is not None and cfg.base_reward == "true":
             # Flat A2C (base network alone, raw reward): the high level has nothing to learn.
             zeros = np.zeros((T, N), dtype=np.float32)
-            return self._update_base(buf, obs, next_obs, zeros, zeros)
+            return self._update_base(buf, obs, next_obs, zeros, zeros, both)
         with torch.no_grad():
-            v_high = self.high_critic(obs).view(T, N).numpy()
-            v_high_next = self.high_critic(next_obs).view(T, N).numpy()
+            v_np = self.high_critic(both).squeeze(1).numpy()
+        v_high, v_high_next = v_np[: T * N].reshape(T, N), v_np[T * N :].reshape(T, N)
         adv, ret = gae(
             buf.rewards, v_high, (1.0 - term) * v_high_next, buf.discounts, ends, cfg.gae_lambda
         )
         stats = self._update_high(obs, buf.choices, adv, ret)
         if self.base_actor is not None:
-            stats.update(self._update_base(buf, obs, next_obs, v_high, v_high_next))
+            stats.update(self._update_base(buf, obs, next_obs, v_high, v_high_next, both))
         return stats
 
     def _update_high(
-        self, obs: torch.Tensor, choices: np.ndarray, adv: np.ndarray, ret: np.ndarray
+        self,
+        obs: torch.Tensor,
+        choices: np.ndarray,
+        adv: np.ndarray,
+        ret: np.ndarray,
     ) -> dict[str, float]:
         cfg = self.config
         logits = self.high_actor(obs)
@@ -202,6 +207,7 @@ class AugmentedAgent:
         next_obs: torch.Tensor,
         v_high: np.ndarray,
         v_high_next: np.ndarray,
+        both: torch.Tensor,
     ) -> dict[str, float]:
         cfg = self.config
         T, N = buf.T, buf.N
@@ -216,8 +222,8 @@ class AugmentedAgent:
         stats: dict[str, float] = {"base_frac": n_on / (T * N)}
         if n_on:
             with torch.no_grad():
-                v_base = self.base_critic(obs).view(T, N).numpy()
-                v_base_next = self.base_critic(next_obs).view(T, N).numpy()
+                vb_np = self.base_critic(both).squeeze(1).numpy()
+            v_base, v_base_next = vb_np[: T * N].reshape(T, N), vb_np[T * N :].reshape(T, N)
             rb = base_rewards(
                 cfg.base_reward,
                 buf.rewards,

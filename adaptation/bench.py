@@ -11,7 +11,9 @@ from optlib.adaptation.config import for_env
 from optlib.adaptation.trainer import Trainer
 
 
-def _ours(task: str, steps: int, options: list[str], base_reward: str) -> dict[str, Any]:
+def _ours(
+    task: str, steps: int, options: list[str], base_reward: str, batched: bool = False
+) -> dict[str, Any]:
     cfg = for_env(
         "craftworld",
         task=task,
@@ -22,6 +24,7 @@ def _ours(task: str, steps: int, options: list[str], base_reward: str) -> dict[s
         eval_episodes=0,
         log_every=max(steps, 1),
         checkpoint_every=0,
+        batched=batched,
     )
     trainer = Trainer(cfg)
     t0 = time.perf_counter()
@@ -72,7 +75,7 @@ def bench_training(task: str = "plank", steps: int = 20_000, sb3: bool = True) -
     """Env-steps/s of three agents trained in this process, one after the other, one thread."""
     torch.set_num_threads(1)
     agents: dict[str, Any] = {
-        "optlib_flat_a2c": _ours(task, steps, [], "true"),
+        "optlib_flat_a2c": _ours(task, steps, [], "true", batched=True),
     }
     sb = _sb3(task, steps) if sb3 else None
     if sb is not None:

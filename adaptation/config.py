@@ -79,6 +79,10 @@ class AgentConfig:
     relocate_after_option: bool = False
     """After each option during training, move the agent to a random free cell (so the base
     network learns its subtask from everywhere; annexation uses it)."""
+    batched: bool = False
+    """Flat agent only (no options, base on): step the env family's batched numpy env
+    (``vector_entry_point``) instead of ``num_envs`` single envs - the same transitions, faster;
+    such runs cannot be checkpointed for ``resume``."""
     eval_episodes: int = 100
     """Episodes of the final evaluation pass that records the base network's segments."""
     window: int = 10_000
@@ -105,6 +109,8 @@ class AgentConfig:
             raise InvalidInputError("offpolicy learning needs mode='primitive' (option traces)")
         if self.offpolicy and not self.base:
             raise InvalidInputError("offpolicy learning needs the base network (base=True)")
+        if self.batched and (self.options or not self.base):
+            raise InvalidInputError("batched=True is for the flat agent: no options, base on")
         if not self.options and not self.base:
             raise InvalidInputError("the agent needs at least one option or the base network")
         for name in ("total_steps", "num_envs", "rollout", "hidden", "window", "threads"):

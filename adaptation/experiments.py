@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from optlib.adaptation.config import for_env
-from optlib.adaptation.runner import plot_curves, run_seeds, summarize
+from optlib.adaptation.runner import plot_curves, run_jobs, summarize
 from optlib.adaptation.trainer import TrainResult
 
 WOOD_IRON_ROCK_GRASS = ["get_wood", "get_iron", "get_rock", "get_grass"]
@@ -134,8 +134,8 @@ def run_rows(
     out_dir: str | Path | None,
     common: dict[str, Any] | None = None,
 ) -> list[tuple[Row, list[TrainResult]]]:
-    """Train every row for ``seeds`` seeds (rows one after another, seeds in parallel)."""
-    done = []
+    """Train every row for ``seeds`` seeds, all (row, seed) runs in one pool of ``workers``."""
+    jobs = []
     for i, row in enumerate(rows):
         kw: dict[str, Any] = dict(
             task=row.task, options=row.options, base=row.base, **(common or {})
@@ -144,10 +144,11 @@ def run_rows(
         if steps is not None:
             kw["total_steps"] = steps
         cfg = for_env(env, **kw)
-        sub = None if out_dir is None else Path(out_dir) / f"row{i}"
-        results = run_seeds(cfg, list(range(seeds)), workers=workers, out_dir=sub)
-        done.append((row, results))
-    return done
+        for seed in range(seeds):
+            sub = None if out_dir is None else Path(out_dir) / f"row{i}" / f"seed{seed}"
+            jobs.append((cfg.replace(seed=seed), sub))
+    results = run_jobs(jobs, workers=workers, desc=env)
+    return [(row, results[i * seeds : (i + 1) * seeds]) for i, row in enumerate(rows)]
 
 
 def table2(

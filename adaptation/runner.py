@@ -51,22 +51,38 @@ def run_seeds(
     ``executor="ray"`` hands them to a Ray cluster (``ray.init()``: a local one unless
     ``RAY_ADDRESS`` names another).
     """
+    jobs = [(config.replace(seed=int(s)), seed_dir(out_dir, s)) for s in seeds]
+    return run_jobs(jobs, workers=workers, executor=executor, resume=resume, desc=config.task)
+
+
+def run_jobs(
+    jobs: Sequence[tuple[AgentConfig, str | Path | None]],
+    *,
+    workers: int = 1,
+    executor: str = "process",
+    resume: bool = False,
+    desc: str = "runs",
+) -> list[TrainResult]:
+    """Train every ``(config, out_dir)`` job, ``workers`` at a time in one pool; results in order.
+
+    One pool for all jobs keeps every worker busy (e.g. 8 settings x 3 seeds on 2 cores).
+    """
     if executor not in EXECUTORS:
         raise InvalidInputError(f"unknown executor {executor!r} (one of {', '.join(EXECUTORS)})")
     if workers < 1:
         raise InvalidInputError(f"workers must be >= 1, got {workers}")
-    jobs = [(config.replace(seed=int(s)).to_dict(), seed_dir(out_dir, s), resume) for s in seeds]
+    args = [(cfg.to_dict(), None if d is None else str(d), resume) for cfg, d in jobs]
     if executor == "ray":
-        return _run_ray(jobs)
-    if workers == 1 or len(jobs) == 1:
-        return [_train_worker(*job) for job in jobs]
+        return _run_ray(args)
+    if workers == 1 or len(args) == 1:
+        return [_train_worker(*a) for a in args]
     import multiprocessing as mp
 
     with ProcessPoolExecutor(
-        max_workers=min(workers, len(jobs)), mp_context=mp.get_context("spawn")
+        max_workers=min(workers, len(args)), mp_context=mp.get_context("spawn")
     ) as pool:
-        futures = [pool.submit(_train_worker, *job, True) for job in jobs]
-        bar = progress(total=len(futures), desc=f"{config.task}: seeds")
+        futures = [pool.submit(_train_worker, *a, True) for a in args]
+        bar = progress(total=len(futures), desc=f"{desc}: runs")
         results = []
         for f in futures:
             results.append(f.result())

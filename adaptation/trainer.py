@@ -100,12 +100,26 @@ class Trainer:
             )
             for _ in range(config.num_envs)
         ]
-        self.obs = np.stack(
-            [
-                np.asarray(env.reset(seed=config.seed * 1000 + i)[0], dtype=np.float32)
-                for i, env in enumerate(self.envs)
-            ]
-        )
+        self.vec = None
+        if config.batched:
+            import gymnasium as gym
+
+            # Sub-env i of the batched env behaves as a single env reset with seed base + i.
+            self.vec = gym.make_vec(
+                self.api.GYM_ID,
+                num_envs=config.num_envs,
+                vectorization_mode="vector_entry_point",
+                task=config.task,
+                autoreset_mode="same_step",
+            )
+            self.obs = np.asarray(self.vec.reset(seed=config.seed * 1000)[0], dtype=np.float32)
+        else:
+            self.obs = np.stack(
+                [
+                    np.asarray(env.reset(seed=config.seed * 1000 + i)[0], dtype=np.float32)
+                    for i, env in enumerate(self.envs)
+                ]
+            )
         self.obs_dim = int(self.obs.shape[1])
         if abs(self.envs[0].gamma - config.gamma) > 1e-12:
             raise InvalidInputError(
@@ -132,6 +146,8 @@ class Trainer:
     # -- the loop --------------------------------------------------------------------------
     def collect(self) -> None:
         """One rollout of ``rollout`` decisions of every env into the buffer."""
+        if self.vec is not None:
+            return self._collect_batched()
         cfg, agent, buf = self.config, self.agent, self.buf
         N = cfg.num_envs
         buf.reset()
@@ -187,6 +203,42 @@ class Trainer:
             )
             np.add.at(self.choice_counts, choices, 1)
             self.obs = new_obs
+            self.step += N
+
+    def _collect_batched(self) -> None:
+        """The flat agent on the batched env: one numpy step for all envs per decision."""
+        cfg, agent, buf = self.config, self.agent, self.buf
+        N = cfg.num_envs
+        buf.reset()
+        ones = np.ones(N, dtype=np.float32)
+        gamma = np.full(N, cfg.gamma, dtype=np.float32)
+        for _ in range(cfg.rollout):
+            choices, actions = agent.act(self.obs, self.rng)
+            o, r, te, tr, info = self.vec.step(actions)
+            o = np.asarray(o, dtype=np.float32)
+            done = te | tr
+            next_obs = o
+            if done.any():
+                next_obs = o.copy()
+                final = info["final_obs"]
+                for i in np.flatnonzero(done):
+                    next_obs[i] = final[i]
+            r = np.asarray(r, dtype=np.float32)
+            self.ep_return += r
+            self.ep_len += 1
+            for i in np.flatnonzero(done):
+                self.episodes.append(
+                    (
+                        self.step + N,
+                        float(self.ep_return[i]),
+                        bool(info["goal_reached"][i]) if "goal_reached" in info else bool(te[i]),
+                        int(self.ep_len[i]),
+                    )
+                )
+                self.ep_return[i], self.ep_len[i] = 0.0, 0
+            buf.add(self.obs, choices, actions, r, gamma, next_obs, te, tr, ones)
+            self.choice_counts[0] += N
+            self.obs = o
             self.step += N
 
     def _add_trace(self, info: dict[str, Any], end_obs: np.ndarray, reward: float, te: bool):
@@ -282,8 +334,10 @@ class Trainer:
             w.writerows(self.log_rows)
 
     # -- checkpoints -----------------------------------------------------------------------
-    def save_checkpoint(self, path: str | Path | None = None) -> Path:
-        """Everything the rest of the run depends on, written atomically."""
+    def save_checkpoint(self, path: str | Path | None = None) -> Path | None:
+        """Everything the rest of the run depends on, written atomically (None if batched)."""
+        if self.vec is not None:
+            return None  # the batched env's state is not checkpointed (see AgentConfig.batched)
         if path is None:
             if self.out_dir is None:
                 raise InvalidInputError("no checkpoint path and no out_dir")

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from optlib.core.errors import InvalidInputError
 from optlib.envs.craftworld.cookbook import Cookbook
 from optlib.envs.craftworld.obs import BLOCK, LOCAL, SIZE, ObsTable
 
@@ -103,6 +104,11 @@ def task_spec(book: Cookbook, name: str) -> TaskSpec:
         need = 1 if kind in book.workshops else max(1, counts.get(kind, 0)) if kind in needed else 0
         if need:
             groups.append((start, end, need))
+    room = (SIZE - 2) ** 2 - len(pockets) * (1 + 2 + 3) - 1  # pockets, walls, moats, agent
+    if len(objects) > room:
+        raise InvalidInputError(
+            f"task {name!r} places {len(objects)} objects; the interior holds at most {room}"
+        )
     return TaskSpec(name, goal, needed, penalty, tuple(objects), pockets, tuple(groups))
 
 
@@ -184,7 +190,10 @@ def generate_batch(
             bits = _grow(_reach(int.from_bytes(packed[j].tobytes(), "little"), a))
             near[j] = np.frombuffer(bits.to_bytes(_NBYTES + 2, "little")[:_NBYTES], np.uint8)
         seen = np.unpackbits(near, axis=1, count=SIZE * SIZE, bitorder="little").view(bool)
-        ok = seen[rows, t.walls[pid]].reshape(len(todo), n_pockets, -1).any(axis=2).all(axis=1)
+        ok = np.ones(len(todo), dtype=bool)
+        if n_pockets:
+            walls = seen[rows, t.walls[pid]].reshape(len(todo), n_pockets, -1)
+            ok &= walls.any(axis=2).all(axis=1)
         if len(t.starts):
             got = np.add.reduceat(seen[rows, cells[:, t.order]], t.starts, axis=1)
             ok &= (got >= t.needs).all(axis=1)

@@ -118,3 +118,15 @@ def test_env_builds_from_another_cookbook(tmp_path):
     obs, _ = env.reset(seed=0)
     assert env.book.n_kinds == 42 and obs.shape == (51 * 42,)
     assert env.observation_space.contains(obs)
+
+
+def test_a_cookbook_without_guarded_primitives(tmp_path):
+    data = _data()
+    del data["world"]["guarded"]
+    env = CraftWorldEnv("bridge", cookbook=_write(tmp_path, data))
+    env.reset(seed=0)
+    assert env.book.guarded == {} and len(env.book.goals) == 23
+    grid = env.state.grid
+    # gold and gem are then ordinary distractors in the open, and no pocket walls are built
+    assert (grid == env.book.index["gold"] + 1).sum() == 2
+    assert (grid == env.book.index["water"] + 1).sum() == 0

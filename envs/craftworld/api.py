@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from typing import Any
 
 import numpy as np
@@ -57,7 +56,8 @@ def make_option(name: str) -> CraftOption:
 
 
 def option_specs() -> list[dict[str, Any]]:
-    """Library rows of the 15 pre-encoded options (kind ``scripted``)."""
+    """Library rows of the 15 pre-encoded options (kind ``scripted``; the dict fields are
+    JSON-serialisable specs, as the Kitchen's)."""
     book = load_cookbook()
     rows = []
     for name in option_names():
@@ -73,9 +73,9 @@ def option_specs() -> list[dict[str, Any]]:
                 "name": name,
                 "kind": "scripted",
                 "description": opt.description,
-                "initiation": json.dumps(initiation, sort_keys=True),
-                "termination": json.dumps({"type": "used", "kind": target}, sort_keys=True),
-                "action_space": json.dumps({"type": "Discrete", "n": N_ACTIONS}),
+                "initiation": initiation,
+                "termination": {"type": "used", "kind": target},
+                "action_space": {"type": "Discrete", "n": N_ACTIONS},
                 "tags": ["pre-encoded", FAMILY, verb],
                 "abstraction": "none",
                 "abstraction_params": {},

@@ -66,6 +66,8 @@ class CraftWorldVectorEnv(VectorEnv):
             raise InvalidInputError(f"num_envs must be a positive integer, got {num_envs!r}")
         if not (isinstance(max_steps, int) and max_steps > 0):
             raise InvalidInputError(f"max_steps must be a positive integer, got {max_steps!r}")
+        if not 0.0 < gamma <= 1.0:
+            raise InvalidInputError(f"gamma must be in (0, 1], got {gamma!r}")
         try:
             mode = AutoresetMode(autoreset_mode)
         except ValueError:

@@ -28,12 +28,12 @@ def test_names_and_specs():
         assert (
             s["kind"] == "scripted" and s["abstraction"] == "none" and s["abstraction_params"] == {}
         )
-        assert json.loads(s["action_space"]) == {"type": "Discrete", "n": 5}
+        assert s["action_space"] == {"type": "Discrete", "n": 5}
         assert {"pre-encoded", "craftworld"} <= set(s["tags"])
-        assert json.loads(s["initiation"])["type"] == "reachable"
-        assert json.loads(s["termination"])["type"] == "used"
+        assert s["initiation"]["type"] == "reachable" and s["termination"]["type"] == "used"
+        assert json.loads(json.dumps(s)) == s  # plain JSON data
         assert s["description"]
-    gold = json.loads(specs[names.index("get_gold")]["initiation"])
+    gold = specs[names.index("get_gold")]["initiation"]
     assert gold["or_holding"] == "bridge" and gold["through"] == "water"
 
 

@@ -2,7 +2,8 @@
 
 Each option walks a shortest path (in primitive steps, turns included) to face the nearest cell
 of its target kind and USEs it. The path is the greedy descent of a distance field over
-(cell, facing) states (see :func:`distance_field`), with ties broken by the lowest action index. The field depends only on the grid, so the action chosen in every state along the
+(cell, facing) states (see :class:`Field`), with ties broken by the lowest action index. The
+field depends only on the grid, so the action chosen in every state along the
 path continues the same path: primitive mode (one ``policy`` call per step) and teleport mode
 (the env plays the whole path in one SMDP step) give the same trajectory, reward and world.
 

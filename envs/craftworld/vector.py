@@ -43,8 +43,9 @@ class CraftWorldVectorEnv(VectorEnv):
     """``num_envs`` CraftWorld worlds of one task, stepped as a batch.
 
     Autoreset mode ``NEXT_STEP`` (gymnasium's default): the step after an episode ends resets
-    that world (its action is ignored, reward 0). ``autoreset_mode="same_step"`` resets at once
-    and puts the last observation in ``info["final_obs"]`` (with mask ``info["_final_obs"]``).
+    that world (its action is ignored, reward 0). ``autoreset_mode="same_step"`` resets at once:
+    the last observation and info go to ``info["final_obs"]`` / ``info["final_info"]`` (masks
+    ``info["_final_obs"]`` / ``info["_final_info"]``).
     ``info`` holds arrays over the worlds: ``goal_reached`` (bool), ``picked`` (kind index, -1
     for none) and ``t`` (primitive steps so far).
     """
@@ -241,13 +242,18 @@ class CraftWorldVectorEnv(VectorEnv):
         obs = self._observe()
         info = self._info()
         if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
+            # as gymnasium's SyncVectorEnv: the reset worlds' observation and info are the new
+            # episode's; the ended episode's are under final_obs / final_info
             idx = np.flatnonzero(done)
             final = np.empty(n, dtype=object)
             for i in idx.tolist():
                 final[i] = obs[i].copy()
-            info["final_obs"], info["_final_obs"] = final, done.copy()
             self._reset_worlds(idx)
             obs[idx] = self._observe(idx)
+            final_info = info
+            info = self._info()
+            info["final_obs"], info["_final_obs"] = final, done.copy()
+            info["final_info"], info["_final_info"] = final_info, done.copy()
         return obs, reward, terminated, truncated, info
 
     def _clear(self, e: np.ndarray, r: np.ndarray, c: np.ndarray) -> None:

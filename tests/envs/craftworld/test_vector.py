@@ -100,8 +100,8 @@ def test_same_step_autoreset_returns_final_obs():
         _, _, _, trunc, info = vec.step(np.array([0, 1]))
         assert not trunc.any() and "final_obs" not in info
     obs, _, _, trunc, info = vec.step(np.array([0, 1]))
-    assert trunc.all() and info["_final_obs"].all()
-    assert (info["t"] == 3).all() and (vec.t == 0).all()  # already reset
+    assert trunc.all() and info["_final_obs"].all() and info["_final_info"].all()
+    assert (info["final_info"]["t"] == 3).all() and (info["t"] == 0).all()  # already reset
     assert not (obs[0] == info["final_obs"][0]).all()
 
 

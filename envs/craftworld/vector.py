@@ -238,7 +238,7 @@ class CraftWorldVectorEnv(VectorEnv):
         reward[terminated] += self._goal_reward[self.t[terminated]]
         truncated = live & ~terminated & (self.t >= self.max_steps)
         done = terminated | truncated
-        self._done = done
+        self._done = done.copy()
         obs = self._observe()
         info = self._info()
         if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():

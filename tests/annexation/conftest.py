@@ -23,7 +23,10 @@ from optlib.library.store import OptionLibrary
 
 
 def _walk(api, task: str, had: list[str], seed: int, rng: np.random.Generator, relocate: bool):
-    """Yield (env, inner, missing option name) at each missing step of the recipe."""
+    """Yield (smdp env, raw env, missing option) at each missing step of the task's recipe.
+
+    The consumer plays that step (with the smdp env's primitive actions) before resuming.
+    """
     inner = api.make_env(task)
     env = SMDPEnv(inner, [], mode="teleport", base=True)
     env.reset(seed=seed)
@@ -45,14 +48,20 @@ def _walk(api, task: str, had: list[str], seed: int, rng: np.random.Generator, r
 
 
 def imitation_actor(
-    task: str, had: list[str], *, worlds: int = 200, rounds: int = 3, seed: int = 0
+    task: str,
+    had: list[str],
+    *,
+    env: str = "craftworld",
+    worlds: int = 200,
+    rounds: int = 3,
+    seed: int = 0,
 ):
     """An ``actor`` MLP that imitates the pre-encoded options of ``task``'s missing steps.
 
     DAgger (Ross et al. 2011): the expert's paths from random cells first, then the net plays
     and the expert labels the states it visits; minibatch Adam on everything seen so far.
     """
-    api = family("craftworld")
+    api = family(env)
     rng = np.random.default_rng(seed)
     torch.manual_seed(seed)
     torch.set_num_threads(1)  # small matrices: threads only contend on shared CI cores
@@ -64,7 +73,7 @@ def imitation_actor(
         n_worlds = worlds if r == 0 else worlds // 2
         for w in range(n_worlds):
             wseed = 50_000 + r * 10_000 + w
-            for _env, u, opt in _walk(api, task, had, wseed, rng, relocate=w % 4 != 0):
+            for smdp, u, opt in _walk(api, task, had, wseed, rng, relocate=w % 4 != 0):
                 snap = u.snapshot()
                 for rep in range(3 if r == 0 else 1):
                     if rep:
@@ -80,9 +89,8 @@ def imitation_actor(
                             with torch.no_grad():
                                 p = torch.softmax(net(torch.from_numpy(obs)), -1).numpy()
                             a = int(rng.choice(len(p), p=p / p.sum()))
-                        u.state.apply(a)
-                        u.state.obs = u.state.observe()
-                        if opt.should_stop(u.state) or u.state.used_on >= 0:
+                        _, _, te, tr, _ = smdp.step(a)
+                        if te or tr or opt.should_stop(u.state):
                             break
                 u.restore(snap)
                 u.teleport(opt)  # the expert does the step for real; the walk goes on
@@ -98,23 +106,25 @@ def imitation_actor(
     return net
 
 
-def record_segments(net, task: str, had: list[str], *, episodes: int = 40, seed: int = 0):
+def record_segments(
+    net, task: str, had: list[str], *, env: str = "craftworld", episodes: int = 40, seed: int = 0
+):
     """Base segments as adaptation records them: the base plays each missing step."""
-    api = family("craftworld")
+    api = family(env)
     rng = np.random.default_rng(seed + 1)
     starts, ends, lens = [], [], []
     for e in range(episodes):
-        for env, u, _opt in _walk(api, task, had, 60_000 + e, rng, relocate=False):
+        for smdp, u, opt in _walk(api, task, had, 60_000 + e, rng, relocate=False):
             s0 = np.array(u.state.obs, np.float32)
             n = 0
-            before = int((u.state.inv > 0).sum()), u.state.inv.copy()
             for _ in range(40):
                 with torch.no_grad():
                     p = torch.softmax(net(torch.from_numpy(u.state.obs.astype(np.float32))), -1)
                 a = int(rng.choice(len(p), p=p.numpy()))
-                _, _, te, tr, _ = env.step(len(env.options) + a)
+                _, _, te, tr, _ = smdp.step(a)
                 n += 1
-                if te or tr or not np.array_equal(u.state.inv, before[1]):
+                # the high level takes control back once the subtask is done
+                if te or tr or opt.should_stop(u.state):
                     break
             starts.append(s0)
             ends.append(np.array(u.state.obs, np.float32))
@@ -129,13 +139,20 @@ def record_segments(net, task: str, had: list[str], *, episodes: int = 40, seed:
 
 
 def add_imitation_run(
-    lib: OptionLibrary, task: str, had: list[str], *, seed: int = 0, episodes: int = 40
+    lib: OptionLibrary,
+    task: str,
+    had: list[str],
+    *,
+    env: str = "craftworld",
+    seed: int = 0,
+    episodes: int = 40,
+    worlds: int = 200,
 ) -> int:
     """Store a run in adaptation's format whose base network does ``task``'s missing steps."""
-    net = imitation_actor(task, had, seed=seed)
-    segs = record_segments(net, task, had, seed=seed, episodes=episodes)
-    api = family("craftworld")
-    cfg = for_env("craftworld", task=task, options=had, seed=seed, total_steps=1000).to_dict()
+    net = imitation_actor(task, had, env=env, seed=seed, worlds=worlds)
+    segs = record_segments(net, task, had, env=env, seed=seed, episodes=episodes)
+    api = family(env)
+    cfg = for_env(env, task=task, options=had, seed=seed, total_steps=1000).to_dict()
     cfg["architecture"] = {
         "base_actor": net.architecture(),
         "obs_dim": api.OBS_DIM,
@@ -143,7 +160,7 @@ def add_imitation_run(
     }
     return lib.add_run(
         kind="train",
-        env="craftworld",
+        env=env,
         task=task,
         config=cfg,
         metrics={"steps": 1000, "fixture": "imitation"},

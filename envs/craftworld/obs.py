@@ -79,6 +79,22 @@ _BLOCK_ROWS = (
 """[y * SIZE + x]: a world's pooled rows of the 25 blocks around an agent at (y, x)."""
 
 
+def _one_cell() -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per grid cell of world 0: the wide-flat cells of the 25 blocks around it, and their
+    pooled-table rows (what :meth:`ObsTable.clear` computes, prepared for the single env)."""
+    out = []
+    for cell in range(SIZE * SIZE):
+        R, C = divmod(cell, SIZE)
+        R, C = R + _W, C + _W
+        cells = R * _WSIZE + C + _CELL_REL
+        rows = (R - _DI - _FIRST) * _PSIDE + (C - _DJ - _FIRST)
+        out.append((cells, rows))
+    return out
+
+
+_ONE_CELL = _one_cell()
+
+
 class ObsTable:
     """Observation rows (and the padded grids they come from) for ``n`` worlds.
 
@@ -152,6 +168,16 @@ class ObsTable:
             + (R[:, None] - _DI - _FIRST) * _PSIDE
             + (C[:, None] - _DJ - _FIRST)
         )
+        self.pool.reshape(-1, self.k)[rows] = _unpack(masks, self.k)
+
+    def clear_one(self, r: int, c: int) -> None:
+        """:meth:`clear` for world 0 of a one-world table (the single env), with the cell's
+        block and table indices looked up instead of computed."""
+        self.local[0, r + _H, c + _H] = 0
+        self.wide[0, r + _W, c + _W] = 0
+        cells, rows = _ONE_CELL[r * SIZE + c]
+        codes = np.take(self.wide.reshape(-1), cells)
+        masks = np.bitwise_or.reduce(np.take(kind_bits(self.k), codes), axis=-1)
         self.pool.reshape(-1, self.k)[rows] = _unpack(masks, self.k)
 
     def set_held(self, e: np.ndarray, inv: np.ndarray) -> None:

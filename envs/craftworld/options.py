@@ -113,11 +113,11 @@ class CraftOption(Option):
     # -- fields -------------------------------------------------------------------------------
     def _field(self, world: World, gate: bool) -> Field:
         """The distance field of this grid, cached: grids only change on a USE."""
-        flat = world.grid.ravel()
-        key = (flat.tobytes(), gate)
+        key = (world.grid_key(), gate)
         hit = self._cache.get(key)
         if hit is not None:
             return hit
+        flat = world.grid.ravel()
         cells = np.flatnonzero(flat == self.code).tolist()
         if gate:  # wall cells of a pocket that holds the target
             targets = {

@@ -294,6 +294,7 @@ class World:
         "picked",
         "obs",
         "_table",
+        "_key",
     )
 
     def __init__(self, book: Cookbook, spec: TaskSpec, grid: np.ndarray, y: int, x: int) -> None:
@@ -306,6 +307,7 @@ class World:
         self.used_on = -1
         self.picked = -1
         # observation rows (see obs.ObsTable), updated where a cell empties or the inventory changes
+        self._key: bytes | None = None
         self._table = ObsTable(1, book.n_kinds)
         self._table.load(_ZERO, grid[None])
         self.obs = self.observe()
@@ -319,16 +321,24 @@ class World:
         w.used_on, w.picked = self.used_on, self.picked
         w.obs = self.obs.copy()
         w._table = self._table.copy()
+        w._key = self._key
         return w
 
     # -- rules --------------------------------------------------------------------------------
+    def grid_key(self) -> bytes:
+        """The grid's bytes (options cache their paths by it), kept until a cell changes."""
+        if self._key is None:
+            self._key = self.grid.tobytes()
+        return self._key
+
     def faced(self) -> tuple[int, int]:
         return self.y + DY[self.facing], self.x + DX[self.facing]
 
     def clear(self, r: int, c: int) -> None:
         """Empty cell (r, c) and keep the observation caches in step."""
         self.grid[r, c] = 0
-        self._table.clear(_ZERO, np.array([r]), np.array([c]))
+        self._key = None
+        self._table.clear_one(r, c)
 
     def apply(self, action: int) -> float:
         """One primitive step (the clock advances); returns the pick-up penalty part of reward."""

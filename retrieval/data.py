@@ -105,15 +105,29 @@ def split_pairs(
     n_eval: int,
     seed: int,
     combo_holdout: float = 0.2,
+    generated_tasks: int | None = None,
+    task_names: Sequence[str] | None = None,
 ) -> dict[str, list[tuple[str, int]]]:
-    """Disjoint (task, seed) pairs for the splits described in the module docstring."""
+    """Disjoint (task, seed) pairs for the splits described in the module docstring.
+
+    ``generated_tasks``: how many tasks to draw from the env's task generator, if it has one
+    (default 4x the named tasks; a quarter of them are held out as ``unseen_tasks``).
+    ``task_names``: only these tasks (no generated ones), e.g. the thesis's six kitchen tasks.
+    """
     rng = np.random.default_rng([int(seed), 17])
     has_gen = getattr(api, "sample_tasks", None) is not None
     named = list(api.task_names())
     if not named:
         raise NotFoundError(f"env {api.FAMILY} has no tasks")
-    if has_gen:
-        pool = task_pool(api, max(4 * len(named), 64), rng)
+    if task_names is not None:
+        for t in task_names:
+            check_task(api, t)
+        named, generated_tasks = list(dict.fromkeys(task_names)), 0
+        if not named:
+            raise NotFoundError("no tasks given")
+    n_gen = max(4 * len(named), 64) if generated_tasks is None else int(generated_tasks)
+    if has_gen and n_gen > 0:
+        pool = task_pool(api, n_gen, rng)
         extra = [t for t in pool if t not in named]
         rng.shuffle(extra)
         n_unseen = len(extra) // 4

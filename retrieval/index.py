@@ -14,6 +14,7 @@ with its metrics.
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -331,6 +332,8 @@ def fit_index(
     weight_decay: float = 0.01,
     usage: Iterable[UsageLabel] | None = None,
     target_recall: float = 0.995,
+    generated_tasks: int | None = None,
+    task_names: Sequence[str] | None = None,
 ) -> dict[str, Any]:
     """Train the index of ``env`` over the library's options for it and store it.
 
@@ -352,7 +355,14 @@ def fit_index(
     refs = [r.ref for r in recs]
     names = [r.name for r in recs]
 
-    splits = D.split_pairs(api, n_train=tasks, n_eval=eval_tasks, seed=seed)
+    splits = D.split_pairs(
+        api,
+        n_train=tasks,
+        n_eval=eval_tasks,
+        seed=seed,
+        generated_tasks=generated_tasks,
+        task_names=task_names,
+    )
     ex = {k: D.collect(api, v, desc=f"{env} {k}") for k, v in splits.items()}
     usage = usage_labels(lib, env) if usage is None else list(usage)
     usage_by: dict[tuple[str, int], set[str]] = {}
@@ -408,6 +418,8 @@ def fit_index(
         "dropout": dropout,
         "weight_decay": weight_decay,
         "target_recall": target_recall,
+        "generated_tasks": generated_tasks,
+        "task_names": None if task_names is None else list(task_names),
         "usage_labels": len(usage),
         "versions": versions(),
     }
@@ -523,6 +535,8 @@ def fit_option_key(
         n_train=int(cfg.get("tasks", rehearse)),
         n_eval=eval_tasks,
         seed=int(cfg.get("seed", 0)),
+        generated_tasks=cfg.get("generated_tasks"),
+        task_names=cfg.get("task_names"),
     )
     used = {(t, s): u for t, s, u in labels}
     pos_tasks = {t for (t, _), u in used.items() if u}
@@ -603,6 +617,9 @@ def fit_option_key(
         "new_recall": float(np.mean([j in s for s in fresh_sets])) if fresh_sets else float("nan"),
         "new_false_positive": (
             float(np.mean([j in held_sets[i] for i in other])) if other else float("nan")
+        ),
+        "new_false_positive_tasks": dict(
+            Counter(held[i].task for i in other if j in held_sets[i]).most_common(5)
         ),
         "top_p": sel.value,
     }

@@ -14,8 +14,6 @@ axe is kept), then to the primitive itself. Without the tool the option cannot s
 
 from __future__ import annotations
 
-from collections import deque
-
 import numpy as np
 
 from optlib.envs.craftworld.cookbook import Cookbook
@@ -26,45 +24,43 @@ UNREACHABLE = 1 << 30
 _STEP = tuple(DY[a] * SIZE + DX[a] for a in range(4))
 
 
+def _shift(bits: int, step: int) -> int:
+    """Move every set cell by ``step`` flat cells (the boundary ring absorbs row wrap-around)."""
+    return bits << step if step > 0 else bits >> -step
+
+
 class Field:
     """Steps-to-USE from every (cell, facing) state towards a set of target cells.
 
     0 means the agent faces a target now; a move into a free cell moves and turns, a move into a
     blocked cell only turns. From a cell next to a target it takes one turn (or nothing, facing
     it); from any other cell ``c`` the facing does not matter and it takes ``1 + walk[c]``, with
-    ``walk`` the walking distance (one breadth-first search over cells) to the nearest cell that
-    is next to a target (then turn) or one step behind such a cell in line with the target (then
-    step in, arriving face to face).
+    ``walk`` the walking distance to the nearest cell that is next to a target (then turn) or one
+    step behind such a cell in line with the target (then step in, arriving face to face).
+    Cells are bits of Python ints (bit ``r * SIZE + c``): the breadth-first search grows whole
+    layers at once.
     """
 
     __slots__ = ("free", "targets", "beside", "walk")
 
-    def __init__(self, free: list[bool], targets: set[int]) -> None:
-        n = SIZE * SIZE
-        step = _STEP
-        beside: set[int] = set()
-        sources: set[int] = set()
-        for t in targets:
-            for a in range(4):
-                c = t - step[a]  # standing at c facing a looks at t
-                if 0 <= c < n and free[c]:
-                    beside.add(c)
-                    sources.add(c)
-                    p = c - step[a]
-                    if free[p]:
-                        sources.add(p)
-        walk = [UNREACHABLE] * n
-        for c in sources:
-            walk[c] = 0
-        queue: deque[int] = deque(sources)
-        while queue:
-            c = queue.popleft()
-            d = walk[c] + 1
-            for st in step:
-                q = c + st
-                if free[q] and walk[q] == UNREACHABLE:
-                    walk[q] = d
-                    queue.append(q)
+    def __init__(self, free: int, targets: int) -> None:
+        beside = sources = 0
+        for st in _STEP:
+            c = _shift(targets, -st) & free  # standing at c facing along st looks at a target
+            beside |= c
+            sources |= c | (_shift(c, -st) & free)
+        walk = [UNREACHABLE] * (SIZE * SIZE)
+        layer, seen, d = sources, sources, 0
+        while layer:
+            m = layer
+            while m:
+                low = m & -m
+                walk[low.bit_length() - 1] = d
+                m ^= low
+            grown = layer << 1 | layer >> 1 | layer << SIZE | layer >> SIZE
+            layer = grown & free & ~seen
+            seen |= layer
+            d += 1
         self.free, self.targets, self.beside, self.walk = free, targets, beside, walk
 
     def at(self, cell: int, facing: int) -> int:
@@ -72,8 +68,8 @@ class Field:
         w = self.walk[cell]
         if w == UNREACHABLE:
             return UNREACHABLE
-        if cell in self.beside:
-            return 0 if cell + _STEP[facing] in self.targets else 1
+        if (self.beside >> cell) & 1:
+            return 0 if (self.targets >> (cell + _STEP[facing])) & 1 else 1
         return 1 + w
 
     def descend(self, cell: int, facing: int) -> int:
@@ -83,14 +79,21 @@ class Field:
             return USE
         for a in range(4):
             n = cell + _STEP[a]
-            if self.at(n if self.free[n] else cell, a) == here - 1:
+            if self.at(n if (self.free >> n) & 1 else cell, a) == here - 1:
                 return a
         raise RuntimeError("descend called from an unreachable state")
 
 
+def _bits(cells) -> int:
+    out = 0
+    for i in cells:
+        out |= 1 << int(i)
+    return out
+
+
 def distance_field(free: list[bool], targets: set[int]) -> list[int]:
     """The whole field as a list indexed ``cell * 4 + facing`` (for inspection and tests)."""
-    field = Field(free, targets)
+    field = Field(_bits(i for i, f in enumerate(free) if f), _bits(targets))
     return [
         field.at(c, f) if free[c] else UNREACHABLE for c in range(SIZE * SIZE) for f in range(4)
     ]
@@ -120,12 +123,13 @@ class CraftOption(Option):
         flat = world.grid.ravel()
         cells = np.flatnonzero(flat == self.code).tolist()
         if gate:  # wall cells of a pocket that holds the target
-            targets = {
+            targets = _bits(
                 j for i in cells for j in (i - 1, i + 1, i - SIZE, i + SIZE) if flat[j] == self.wall
-            }
+            )
         else:
-            targets = set(cells)
-        hit = Field((flat == 0).tolist(), targets)
+            targets = _bits(cells)
+        free = int.from_bytes(np.packbits(flat == 0, bitorder="little").tobytes(), "little")
+        hit = Field(free, targets)
         if len(self._cache) > 256:  # bounded memory
             self._cache.clear()
         self._cache[key] = hit

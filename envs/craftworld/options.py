@@ -112,13 +112,18 @@ class CraftOption(Option):
         self.wall = None if guard is None else book.guarded[kind] + 1
         self.tool = None if guard is None else guard.tool
         self._cache: dict[tuple[bytes, bool], Field] = {}
+        self._last: tuple = (None, None, None)
 
     # -- fields -------------------------------------------------------------------------------
     def _field(self, world: World, gate: bool) -> Field:
         """The distance field of this grid, cached: grids only change on a USE."""
-        key = (world.grid_key(), gate)
+        grid = world.grid_key()
+        if grid is self._last[0] and gate is self._last[1]:  # the same grid as the last call
+            return self._last[2]
+        key = (grid, gate)
         hit = self._cache.get(key)
         if hit is not None:
+            self._last = (grid, gate, hit)
             return hit
         flat = world.grid.ravel()
         cells = np.flatnonzero(flat == self.code).tolist()
@@ -133,6 +138,7 @@ class CraftOption(Option):
         if len(self._cache) > 256:  # bounded memory
             self._cache.clear()
         self._cache[key] = hit
+        self._last = (grid, gate, hit)
         return hit
 
     def _leg(self, world: World) -> Field | None:

@@ -224,9 +224,15 @@ def evaluate_option(
 # -- duplicates -------------------------------------------------------------------------------
 
 
-def _outcome(start_obs: np.ndarray, end: np.ndarray | None, mask: np.ndarray) -> tuple | None:
+def _outcome(
+    env: str, start_obs: np.ndarray, end: np.ndarray | None, mask: np.ndarray
+) -> tuple | None:
+    """The persistent-feature change from ``start_obs`` to ``end`` as a hashable tuple."""
     if end is None:
         return None
+    if env == "kitchen":  # objects that merely left the view did not change
+        g = _gate_visible(Segments(np.asarray(start_obs)[None], np.asarray(end)[None], [0]))
+        start_obs, end = g.start_obs[0], g.end_obs[0]
     d = (np.asarray(end) > 0.5).astype(np.int8) - (np.asarray(start_obs) > 0.5).astype(np.int8)
     d = d * mask
     return tuple(int(i) * int(d[i]) for i in np.flatnonzero(d))
@@ -254,7 +260,7 @@ def behaviour_matches(
     mine = []
     for s in starts:
         ran, end, _ = _run_option(env, task, s, option)
-        mine.append(_outcome(s.obs, end, mask) if ran else None)
+        mine.append(_outcome(env, s.obs, end, mask) if ran else None)
     rows = []
     for rec in lib.find(env=env):
         if rec.ref in exclude or rec.name in exclude:
@@ -271,7 +277,7 @@ def behaviour_matches(
             # A learned (stochastic) option gets three tries: can it make this change here?
             for _ in range(1 if getattr(other, "teleportable", True) else 3):
                 ran, end, _ = _run_option(env, task, s, other)
-                if ran and _outcome(s.obs, end, mask) == m:
+                if ran and _outcome(env, s.obs, end, mask) == m:
                     agree += 1
                     break
         rows.append(

@@ -31,13 +31,22 @@ def _walk(api, task: str, had: list[str], seed: int, rng: np.random.Generator, r
     env = SMDPEnv(inner, [], mode="teleport", base=True)
     env.reset(seed=seed)
     u = inner.unwrapped
+    done = [False]
+    step = env.step
+
+    def tracked(a):
+        out = step(a)
+        done[0] = done[0] or bool(out[2] or out[3])
+        return out
+
+    env.step = tracked  # the walk ends with the episode, whoever ended it
     for name in api.plan(task, u.state)[0]:
         opt = api.make_option(name)
         if name not in had:
             if relocate:
                 u.relocate_agent(rng)
             yield env, u, opt
-            if u._done:
+            if done[0]:
                 return
             continue
         if not opt.can_start(u.state):
@@ -129,7 +138,7 @@ def record_segments(
             starts.append(s0)
             ends.append(np.array(u.state.obs, np.float32))
             lens.append(n)
-            if u._done:
+            if te or tr:
                 break
     return {
         "start_obs": np.stack(starts),

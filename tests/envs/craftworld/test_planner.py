@@ -74,3 +74,30 @@ def test_goal_descriptor():
     assert d.argmax() == 8 + 10 + api.task_names().index("bridge")
     with pytest.raises(NotFoundError):
         api.goal_descriptor("pizza")
+
+
+@pytest.mark.parametrize("task", ["bed", "axe", "lantern", "goldbar", "sword", "gem", "flag"])
+def test_plans_from_mid_episode_states_solve_the_task(task):
+    """After random primitive steps (stray pick-ups, half-made items), the plan still works."""
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    solved = 0
+    for seed in range(6):
+        env = api.make_env(task, max_steps=400)
+        env.reset(seed=seed)
+        # wander, with more USEs than chance, picking things up and crafting on the way
+        for a in rng.choice(5, size=40, p=[0.15, 0.15, 0.15, 0.15, 0.4]).tolist():
+            _, _, term, _, _ = env.step(a)
+            if term:
+                break
+        if term:
+            continue
+        plans = api.plan(task, env.state)
+        assert plans, (task, seed)
+        for name in plans[0]:
+            out = env.teleport(api.make_option(name))
+            assert out.duration > 0
+        assert env.state.goal_reached, (task, seed, plans[0])
+        solved += 1
+    assert solved >= 4

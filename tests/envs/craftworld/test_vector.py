@@ -122,3 +122,22 @@ def test_bad_input():
         vec.step(np.array([0.5, 1.0]))
     with pytest.raises(InvalidInputError, match="2 seeds"):
         vec.reset(seed=[1, 2, 3])
+
+
+def test_same_step_transitions_match_single_envs():
+    n, seed = 4, 30
+    vec = CraftWorldVectorEnv(n, task="plank", max_steps=20, autoreset_mode="same_step")
+    vobs, _ = vec.reset(seed=seed)
+    singles = [api.make_env("plank", max_steps=20) for _ in range(n)]
+    sobs = [e.reset(seed=seed + i)[0] for i, e in enumerate(singles)]
+    rng = np.random.default_rng(1)
+    for _ in range(70):
+        actions = rng.integers(0, 5, n)
+        vobs, vr, vterm, vtrunc, info = vec.step(actions)
+        for i, env in enumerate(singles):
+            obs, r, term, trunc, _ = env.step(int(actions[i]))
+            assert (r, term, trunc) == (vr[i], vterm[i], vtrunc[i])
+            if term or trunc:
+                assert (info["final_obs"][i] == obs).all()
+                obs, _ = env.reset()
+            assert (obs == vobs[i]).all()

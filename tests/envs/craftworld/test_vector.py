@@ -129,7 +129,8 @@ def test_same_step_transitions_match_single_envs():
     vec = CraftWorldVectorEnv(n, task="plank", max_steps=20, autoreset_mode="same_step")
     vobs, _ = vec.reset(seed=seed)
     singles = [api.make_env("plank", max_steps=20) for _ in range(n)]
-    sobs = [e.reset(seed=seed + i)[0] for i, e in enumerate(singles)]
+    sobs = np.stack([e.reset(seed=seed + i)[0] for i, e in enumerate(singles)])
+    assert (vobs == sobs).all()
     rng = np.random.default_rng(1)
     for _ in range(70):
         actions = rng.integers(0, 5, n)

@@ -27,9 +27,11 @@ def test_option_step_reports_duration_and_discount():
     env, smdp = _smdp()
     _, r, term, _, info = smdp.step(0)
     assert info["choice"] == "get_wood" and info["duration"] == env.state.t > 0
+    assert info["picked"] == "wood" and not info["goal_reached"]
     assert info["discount"] == pytest.approx(0.99 ** info["duration"])
     _, r, term, _, info = smdp.step(1)
     assert term and info["env_reward"] == pytest.approx(0.99**env.state.t)
+    assert info["goal_reached"] and info["picked"] is None
     # the reward the SMDP learner sees is discounted inside the option
     assert r == pytest.approx(0.99 ** (info["duration"] - 1) * info["env_reward"])
 

@@ -68,6 +68,8 @@ def annex_cmd(
     emit_table(rows)
     for o in report["options"]:
         click.echo(f"  {o['ref']}: start when {o['initiation']}; stop when {o['termination']}")
+    for line in report.get("skipped", []):
+        click.echo(f"  skipped: {line}")
 
 
 def register(cli: click.Group) -> None:

@@ -64,8 +64,12 @@ def imitation_actor(
     worlds: int = 200,
     rounds: int = 3,
     seed: int = 0,
+    relocate: bool = True,
 ):
     """An ``actor`` MLP that imitates the pre-encoded options of ``task``'s missing steps.
+
+    ``relocate``: also learn from random cells (the analogue of adaptation's random restart
+    after each option); otherwise only from where the recipe's previous option left the agent.
 
     DAgger (Ross et al. 2011): the expert's paths from random cells first, then the net plays
     and the expert labels the states it visits; minibatch Adam on everything seen so far.
@@ -82,9 +86,10 @@ def imitation_actor(
         n_worlds = worlds if r == 0 else worlds // 2
         for w in range(n_worlds):
             wseed = 50_000 + r * 10_000 + w
-            for smdp, u, opt in _walk(api, task, had, wseed, rng, relocate=w % 4 != 0):
+            moved = relocate and w % 4 != 0
+            for smdp, u, opt in _walk(api, task, had, wseed, rng, relocate=moved):
                 snap = u.snapshot()
-                for rep in range(3 if r == 0 else 1):
+                for rep in range(3 if r == 0 and relocate else 1):
                     if rep:
                         u.restore(snap)
                         u.relocate_agent(rng)

@@ -244,10 +244,22 @@ class CraftWorldEnv(gym.Env):
         return Snapshot(self.state.copy(), dict(self.np_random.bit_generator.state), self._done)
 
     def restore(self, snap: Snapshot) -> np.ndarray:
-        """Return to ``snap`` (it stays reusable); returns the observation there."""
-        if not isinstance(snap, Snapshot) or snap.world.spec is not self.spec_task:
-            raise InvalidInputError("restore needs a snapshot of this env's task")
-        self._world = snap.world.copy()
+        """Return to ``snap`` (it stays reusable, also after pickling); returns the observation.
+
+        The snapshot must come from an env of the same task and cookbook.
+        """
+        if not isinstance(snap, Snapshot):
+            raise InvalidInputError(
+                f"restore needs a CraftWorld snapshot, not {type(snap).__name__}"
+            )
+        spec, book = snap.world.spec, snap.world.book
+        if spec.name != self.task or book.path != self.book.path:
+            raise InvalidInputError(
+                f"a snapshot of task {spec.name!r} cannot restore an env of task {self.task!r}"
+            )
+        world = snap.world.copy()
+        world.spec, world.book = self.spec_task, self.book  # this env's (cached) objects
+        self._world = world
         self.np_random.bit_generator.state = snap.rng_state
         self._done = snap.done
         return self._world.obs

@@ -171,8 +171,24 @@ def test_snapshot_restore_round_trip():
     again = [env.step(a)[:4] for a in actions]
     for (o1, *r1), (o2, *r2) in zip(first, again, strict=True):
         assert (o1 == o2).all() and r1 == r2
-    with pytest.raises(InvalidInputError, match="snapshot"):
+    with pytest.raises(InvalidInputError, match="snapshot of task 'bridge'"):
         api.make_env("plank").restore(snap)
+    with pytest.raises(InvalidInputError, match="CraftWorld snapshot"):
+        env.restore("not a snapshot")
+
+
+def test_a_pickled_snapshot_restores_another_env():
+    import pickle
+
+    env = api.make_env("bridge")
+    env.reset(seed=5)
+    snap = pickle.loads(pickle.dumps(env.snapshot()))
+    other = api.make_env("bridge")
+    obs = other.restore(snap)
+    assert (obs == env.state.obs).all() and other.state.spec is other.spec_task
+    out_a = env.teleport(api.make_option("get_wood"))
+    out_b = other.teleport(api.make_option("get_wood"))
+    assert out_a.duration == out_b.duration and (out_a.obs == out_b.obs).all()
 
 
 def test_pickled_env_continues_the_same_episode():

@@ -508,7 +508,8 @@ def fit_option_key(
     of the old needed options at the index's default p, without / with the new key),
     ``new_recall`` (share of fresh worlds of the option's tasks whose retrieved set holds ``ref``),
     ``new_recall_train`` (the same on its examples) and ``new_false_positive`` (share of held-out
-    instances of other tasks that retrieve it).
+    instances of other tasks that retrieve it). The positives are also recorded as usage labels
+    (:func:`add_usage_labels`), so that a later :func:`fit_index` keeps the option.
     """
     try:
         meta, _ = lib.load_index(index)
@@ -645,5 +646,8 @@ def fit_option_key(
             run_id=run_id,
         )
         lib.set_keys(index, {ref: k_new})
+        # the positives become usage labels, so a later full refit keeps retrieving the option
+        positives = [UsageLabel(t, s, [ref]) for (t, s), u in used.items() if u]
+        add_usage_labels(lib, ri.env, positives, run_id=run_id)
     metrics["run_id"] = run_id
     return metrics

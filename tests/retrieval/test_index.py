@@ -110,6 +110,9 @@ def test_fit_option_key_keeps_old_retrieval(fitted):
     got = retrieve(lib, "craftworld", "plank", seed=4242)
     assert rec.ref in {r.ref for r in got}
     assert lib.get_run(m["run_id"]).kind == "index-add-key"
+    assert {(u.task, u.seed) for u in usage_labels(lib, "craftworld") if rec.ref in u.refs} == set(
+        examples
+    )
     with pytest.raises(InvalidInputError, match="used"):
         fit_option_key(lib, "craftworld", rec.ref, [("plank", 1, False)])
     with pytest.raises(NotFoundError):

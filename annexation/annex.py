@@ -77,7 +77,8 @@ class AnnexSettings:
     min_success: float = 0.5
     """Refuse an option whose success from its training starts is below this."""
     duplicate_threshold: float = 0.9
-    """Behaviour agreement (share of start states) at which an option counts as a duplicate."""
+    """Behaviour agreement (share of the new option's successes that a library option repeats
+    from the same start states) at which it counts as a duplicate."""
     greedy: bool = False
     """Package the policy greedy (argmax) instead of sampling its actions."""
     min_support: int = 5

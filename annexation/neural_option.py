@@ -15,7 +15,7 @@ pre-encoded option for kinds ``scripted`` / ``teleport``, a :class:`NeuralOption
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -29,59 +29,28 @@ ACTOR_PREFIX = "actor."
 
 
 class Abstraction:
-    """A named, serialisable observation transform (``none`` = identity).
+    """The observation transform an option carries, by name + params (``none`` = identity).
 
-    Wraps the env's own transforms (:mod:`optlib.envs.abstraction`) so that an option can carry one
-    by name + params and apply it to a single observation or a batch.
+    A thin wrapper of :mod:`optlib.envs.abstraction`: float32 in and out, single observations
+    and batches alike, and the names of the abstracted features.
     """
 
     def __init__(self, name: str = "none", params: Mapping[str, Any] | None = None) -> None:
-        self.name = name or "none"
-        self.params = dict(params or {})
-        self._impl: Any = None
-        if self.name != "none":
-            try:
-                from optlib.envs import abstraction as _abs
-            except ImportError as exc:  # the env part that defines them is missing
-                raise InvalidInputError(
-                    f"abstraction {self.name!r} needs optlib.envs.abstraction ({exc})"
-                ) from None
-            self._impl = _abs.from_spec(self.name, self.params)
+        from optlib.envs.abstraction import from_spec
+
+        self._impl = from_spec(name or "none", dict(params or {}))
+        self.name, self.params = self._impl.to_spec()
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        if self._impl is None:
-            return np.asarray(obs, dtype=np.float32)
-        obs = np.asarray(obs, dtype=np.float32)
-        fn = _apply_fn(self._impl)
-        if obs.ndim == 1:
-            return np.asarray(fn(obs), dtype=np.float32)
-        return np.stack([np.asarray(fn(o), dtype=np.float32) for o in obs])
-
-    def out_dim(self, obs_dim: int) -> int:
-        return int(self(np.zeros(obs_dim, dtype=np.float32)).shape[-1])
+        return np.asarray(self._impl(np.asarray(obs, dtype=np.float32)), dtype=np.float32)
 
     def feature_names(self, names: list[str]) -> list[str]:
-        """Names of the abstracted features, given the raw ones (when the transform says)."""
+        """Names of the abstracted features, given the raw ones."""
         fn = getattr(self._impl, "feature_names", None)
-        if self._impl is None:
-            return list(names)
-        if callable(fn):
-            try:
-                return list(fn(names))
-            except TypeError:
-                return list(fn())
-        return [f"abs[{i}]" for i in range(self.out_dim(len(names)))]
+        return list(fn(list(names))) if callable(fn) else list(names)
 
     def to_spec(self) -> tuple[str, dict[str, Any]]:
         return self.name, dict(self.params)
-
-
-def _apply_fn(impl: Any) -> Callable[[np.ndarray], np.ndarray]:
-    for attr in ("apply", "transform", "__call__"):
-        fn = getattr(impl, attr, None)
-        if callable(fn):
-            return fn
-    raise InvalidInputError(f"abstraction {impl!r} has no apply()")
 
 
 def _linear_layers(weights: Mapping[str, np.ndarray]) -> list[tuple[np.ndarray, np.ndarray]]:

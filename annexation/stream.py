@@ -73,6 +73,7 @@ TASK_KEYS = {
     "name": str,
     "num_envs": int,
     "config": dict,
+    "learner": str,
 }
 
 
@@ -97,6 +98,10 @@ class TaskSpec:
     num_envs: int = 10
     config: dict[str, Any] = field(default_factory=dict)
     """Any other field of adaptation's ``AgentConfig`` (e.g. ``{base_lr = 1e-3}``)."""
+    learner: str = "rl"
+    """How the task's base network is learnt: ``rl`` (adaptation's augmented agent) or
+    ``imitation`` (DAgger on the env's pre-encoded options, :mod:`optlib.annexation.imitation`:
+    a demonstrated skill to annex, when the point is what later tasks do with it)."""
 
 
 @dataclass
@@ -164,6 +169,8 @@ def load_stream(path: str | Path) -> StreamSpec:
         spec = TaskSpec(**merged)
         if spec.task not in known_tasks:
             raise InvalidInputError(f"{where}: unknown {env} task {spec.task!r}")
+        if spec.learner not in ("rl", "imitation"):
+            raise InvalidInputError(f"{where}: learner must be rl or imitation")
         if spec.retrieval not in ("planner", "index"):
             raise InvalidInputError(f"{where}: retrieval must be planner or index")
         if spec.abstraction not in ABSTRACTIONS:
@@ -331,6 +338,12 @@ def _train(lib: Any, env: str, spec: TaskSpec, names: list[str], seed: int):
     return trainer, result
 
 
+def _imitation_run(lib: Any, env: str, spec: TaskSpec, names: list[str], seed: int) -> int:
+    from optlib.annexation.imitation import add_imitation_run
+
+    return add_imitation_run(lib, env=env, task=spec.task, had=names, seed=seed)
+
+
 def _store_run(lib: Any, env: str, task: str, result: Any, seed: int, kind: str = "train") -> int:
     return lib.add_run(
         kind=kind,
@@ -368,14 +381,20 @@ def run_seed(
             retrieved, rinfo = retrieve_options(lib, spec.env, t, seed)
             offered = [a for a in annexed if a not in retrieved]
             names = retrieved + offered
-            trainer, result = _train(lib, spec.env, t, names, seed)
-            run_id = _store_run(lib, spec.env, t.task, result, seed)
+            if t.learner == "imitation":
+                trainer, result = None, None
+                run_id = _imitation_run(lib, spec.env, t, names, seed)
+                m: dict[str, Any] = {"steps": 0, "eval_base_frac": 1.0, "eval_segments": 1}
+            else:
+                trainer, result = _train(lib, spec.env, t, names, seed)
+                run_id = _store_run(lib, spec.env, t.task, result, seed)
+                m = result.metrics
             trainers.append((t, trainer, names))
-            m = result.metrics
             row: dict[str, Any] = {
                 "seed": seed,
                 "index": k,
                 "task": t.task,
+                "learner": t.learner,
                 "run": run_id,
                 "options": names,
                 "retrieval": rinfo,
@@ -385,13 +404,13 @@ def run_seed(
                 "final_success": m.get("final_success_rate"),
                 "eval_success": m.get("eval_success_rate"),
                 "eval_base_frac": m.get("eval_base_frac"),
-                "steps_to_0.9": steps_to_success(result.curve),
-                "curve": success_curve(result.curve),
+                "steps_to_0.9": steps_to_success(result.curve) if result else None,
+                "curve": success_curve(result.curve) if result else [],
                 "options_used": _used(m.get("choice_counts", {})),
                 "choice_counts": m.get("choice_counts", {}),
             }
             # Forward transfer: the same task without the stream's annexed options.
-            if t.baseline and row["annexed_offered"]:
+            if t.baseline and row["annexed_offered"] and t.learner == "rl":
                 base_names = [n for n in names if n not in annexed]
                 key = (t.task, tuple(base_names), seed, t.steps)
                 if key not in baseline_cache:
@@ -436,6 +455,9 @@ def run_seed(
                 _echo_row(row)
         # Retention: every agent again, with the final library's options.
         for (t, trainer, names), row in zip(trainers, rows, strict=True):
+            if trainer is None:  # an imitation task has no agent to evaluate again
+                row["final_library_success"] = row["retention"] = None
+                continue
             trainer.options = [load_option(lib, n, seed=seed) for n in names]
             ev, _ = trainer.evaluate(t.eval_episodes)
             own = row["eval_success"]
@@ -474,8 +496,10 @@ def _echo_row(row: dict[str, Any]) -> None:
 
     b = row.get("baseline")
     extra = f" baseline steps-to-0.9 {b['steps_to_0.9']}" if b else ""
+    succ = row["eval_success"]
     click.echo(
-        f"seed {row['seed']} task {row['task']}: success {row['eval_success']:.2f}, "
+        f"seed {row['seed']} task {row['task']} ({row['learner']}): success "
+        f"{'-' if succ is None else f'{succ:.2f}'}, "
         f"steps-to-0.9 {row['steps_to_0.9']}{extra}, annex {row['annex']['status']}, "
         f"library {row['library_size']}",
         err=True,
@@ -575,6 +599,7 @@ def summarise(doc: dict[str, Any]) -> list[dict[str, Any]]:
     for k in range(n_tasks):
         rows = [r["tasks"][k] for r in results]
         budget = doc["stream"]["tasks"][k]["steps"]
+        rl = [r for r in rows if r.get("learner", "rl") == "rl"]
         with_b = [r for r in rows if r.get("baseline")]
 
         def s90(r: dict, budget: int = budget) -> int:
@@ -585,8 +610,8 @@ def summarise(doc: dict[str, Any]) -> list[dict[str, Any]]:
                 "task": rows[0]["task"],
                 "seeds": len(rows),
                 "success": _mean([r["eval_success"] for r in rows]),
-                "steps_to_0.9": _round(_mean([s90(r) for r in rows])),
-                "reached_0.9": sum(r["steps_to_0.9"] is not None for r in rows),
+                "steps_to_0.9": _round(_mean([s90(r) for r in rl])),
+                "reached_0.9": sum(r["steps_to_0.9"] is not None for r in rl),
                 "baseline_steps_to_0.9": _round(_mean([s90(r["baseline"]) for r in with_b]))
                 if with_b
                 else None,
@@ -697,6 +722,7 @@ def write_report(out: str | Path) -> dict[str, Any]:
         ax.set_ylim(-0.02, 1.02)
         if k == 0:
             ax.set_ylabel("success rate")
+        if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7)
     fig.tight_layout()
     files["curves"] = str(out / "curves.png")

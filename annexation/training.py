@@ -66,4 +66,9 @@ def train_with_options(
     """Train one seed over ``options`` (name -> Option) and evaluate it; keep the trainer."""
     trainer = LibraryTrainer(config, options, out_dir)
     trainer.run()
+    # Learned options sample their actions: restart their generators for the evaluation, so
+    # that evaluating again later with the same option versions gives the same result.
+    for opt in trainer.options:
+        if hasattr(opt, "seed") and callable(opt.seed):
+            opt.seed(config.seed)
     return trainer, trainer.result()

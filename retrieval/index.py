@@ -234,7 +234,11 @@ def load_index(
             f"env {env!r} has no index {name!r} yet (run: optlib index fit --env {env})"
         ) from exc
     refs, keys = lib.keys(name)
-    config = dict(meta.get("config") or {}) if isinstance(meta, dict) else dict(meta.config)
+    config = dict(meta.get("config") or {})
+    if not weights or "model" not in config:
+        raise NotFoundError(
+            f"index {name!r} has no query network (run: optlib index fit --env {env})"
+        )
     model_cfg = ModelConfig.from_dict(config["model"])
     order = config.get("refs")
     if order:  # keep the stored order (keys() may return refs sorted differently)

@@ -94,6 +94,14 @@ def test_bad_input(fitted, tmp_path):
         retrieve(lib, "minecraft", "bridge")
     with pytest.raises(InvalidInputError):
         fit_index(lib, "craftworld", tasks=0)
+    # keys without a query network (set by hand) are not an index yet
+    other = OptionLibrary.open(tmp_path / "keys-only.db")
+    from optlib.library import register_builtin_options
+
+    register_builtin_options(other)
+    other.set_keys("craftworld", {"get_wood@1": np.ones(64, np.float32)})
+    with pytest.raises(NotFoundError, match="query network"):
+        retrieve(other, "craftworld", "plank")
 
 
 def test_fit_option_key_keeps_old_retrieval(fitted):

@@ -26,6 +26,9 @@ class AgentConfig:
     """Task name of the env family (e.g. ``plank``, ``bridge``)."""
     options: list[str] = field(default_factory=list)
     """Names of the K options the high-level policy chooses among (in this order)."""
+    library: str | None = None
+    """Library file that learned (annexed) options are loaded from: an entry of ``options`` that
+    the env family does not ship is read there as a library ref (``name``, ``name@3``)."""
     base: bool = True
     """Add the base network as the K+1-th choice (it plays one primitive action per pick)."""
     mode: str = "teleport"

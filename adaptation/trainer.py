@@ -72,6 +72,23 @@ def missing_last_option(api: Any, task: str, options: list[str], state: Any) -> 
     return bool(recipe) and recipe[-1] not in options
 
 
+def make_options(api: Any, names: list[str], library: str | None, seed: int = 0) -> list[Any]:
+    """The env family's pre-encoded options by name; other names are library refs of learned
+    options (loaded from ``library``), else a NotFoundError naming them."""
+    shipped = set(api.option_names())
+    out = []
+    for name in names:
+        if name in shipped or library is None:
+            out.append(api.make_option(name))
+            continue
+        from optlib.annexation.neural_option import load_option
+        from optlib.library import OptionLibrary
+
+        with OptionLibrary.open(library) as lib:
+            out.append(load_option(lib, name, seed=seed))
+    return out
+
+
 class Trainer:
     """One seed of the augmented agent on one task (see the module docstring)."""
 
@@ -90,7 +107,7 @@ class Trainer:
                 f"unknown {config.env} task {config.task!r} "
                 f"(known: {', '.join(self.api.task_names())})"
             )
-        self.options = [self.api.make_option(n) for n in config.options]
+        self.options = make_options(self.api, config.options, config.library, config.seed)
         self.envs = [
             SMDPEnv(
                 self.api.make_env(config.task),
@@ -223,8 +240,8 @@ class Trainer:
                 final = info["final_obs"]
                 for i in np.flatnonzero(done):
                     next_obs[i] = final[i]
+            self.ep_return += np.asarray(r, dtype=np.float64)
             r = np.asarray(r, dtype=np.float32)
-            self.ep_return += r
             self.ep_len += 1
             for i in np.flatnonzero(done):
                 self.episodes.append(

@@ -48,17 +48,40 @@ def table2_cmd(seeds: int, steps: int, workers: int | None, out: str | None, as_
 
 
 def _ablation_cmd(name: str, variants_attr: str, help_text: str) -> click.Command:
+    @click.option(
+        "--env",
+        "env",
+        type=click.Choice(["craftworld", "kitchen"]),
+        default="craftworld",
+        show_default=True,
+        help="craftworld: Table 2's adaptation rows; kitchen: Figure 13's ADAPT settings.",
+    )
+    @click.option("--tasks", default=None, help="Kitchen: comma-separated subset of tasks.")
     @click.option("--seeds", type=int, default=3, show_default=True)
     @click.option("--steps", type=int, default=200_000, show_default=True)
     @_common
     @json_option
-    def cmd(seeds: int, steps: int, workers: int | None, out: str | None, as_json: bool) -> None:
+    def cmd(
+        env: str,
+        tasks: str | None,
+        seeds: int,
+        steps: int,
+        workers: int | None,
+        out: str | None,
+        as_json: bool,
+    ) -> None:
         from optlib.adaptation import experiments as ex
 
+        if env == "kitchen":
+            subset = tasks.split(",") if tasks else None
+            rows = [r for r in ex.kitchen_rows(subset) if r.base]
+        else:
+            rows = ex.ADAPT_ROWS
         res = ex.ablation(
-            name,
-            ex.ADAPT_ROWS,
+            f"{name}-{env}",
+            rows,
             getattr(ex, variants_attr),
+            env=env,
             seeds=seeds,
             steps=steps,
             workers=_workers(workers),
@@ -88,6 +111,35 @@ experiment.add_command(
         "Primitive-mode options with and without intra-option off-policy base learning.",
     )
 )
+
+
+@experiment.command("kitchen")
+@click.option("--seeds", type=int, default=1, show_default=True)
+@click.option("--steps", type=int, default=1_500_000, show_default=True, help="The thesis: 1.5M.")
+@click.option("--tasks", default=None, help="Comma-separated subset of the five Table 6 tasks.")
+@_common
+@json_option
+def kitchen_cmd(
+    seeds: int, steps: int, tasks: str | None, workers: int | None, out: str | None, as_json: bool
+) -> None:
+    """The thesis's Figure 13 on the Kitchen: HRL-Full, HRL-N, HRL-ADAPT_N-1 / N-2 per task;
+    success rate and steps to 0.9 success, and the success curves as a PNG."""
+    from optlib.adaptation.experiments import kitchen
+
+    res = kitchen(
+        seeds=seeds,
+        steps=steps,
+        workers=_workers(workers),
+        tasks=tasks.split(",") if tasks else None,
+        out_dir=out or "experiments/out/kitchen",
+    )
+    if as_json:
+        emit_json(res)
+        return
+    emit_table(
+        res["rows"], ["setting", "options", "base", "success_rate", "steps_to_0.9_success", "met"]
+    )
+    click.echo(f"curves: {res['curve_png']}")
 
 
 def register(cli: click.Group) -> None:

@@ -49,8 +49,12 @@ def resolve_options(
 
         with OptionLibrary.open(db_path(db)) as lib:
             got = retrieve_options(lib, env, task, seed=seed, top_p=top_p)
+        from optlib.envs.catalog import family
+
+        shipped = set(family(env).option_names())
         info = [{"name": o.name, "ref": o.ref, "prob": float(o.prob)} for o in got]
-        return [o.name for o in got], info
+        # shipped options by name; learned ones by their library ref (loaded in the workers)
+        return [o.name if o.name in shipped else o.ref for o in got], info
     if options is None:
         return [], []
     names = [s.strip() for s in options.split(",") if s.strip()]
@@ -148,6 +152,7 @@ def train_cmd(
     kw: dict[str, Any] = dict(
         task=task,
         options=names,
+        library=str(db_path(db)) if (retrieve or Path(db_path(db)).exists()) else None,
         base=base,
         mode=mode,
         base_reward=base_reward,
@@ -166,8 +171,9 @@ def train_cmd(
         raise InvalidInputError(
             f"unknown {config.env} task {task!r} (known: {', '.join(api.task_names())})"
         )
-    for n in names:
-        api.make_option(n)
+    from optlib.adaptation.trainer import make_options
+
+    make_options(api, names, config.library)
     seed_list = list(range(seed_start, seed_start + seeds))
     n_workers = workers if workers is not None else min(seeds, os.cpu_count() or 1)
     results = run_seeds(

@@ -55,3 +55,17 @@ def test_same_seed_same_result():
     ra, rb = a.result(), b.result()
     for k, v in ra.artifacts["base_actor"].items():
         np.testing.assert_array_equal(v, rb.artifacts["base_actor"][k])
+
+
+def test_batched_flat_agent_matches_single_envs():
+    # The flat agent (no options) on the batched numpy env: the same worlds, actions and updates
+    # as on num_envs single envs, just faster.
+    kw = dict(task="plank", options=[], base=True, base_reward="true", total_steps=1000, seed=5,
+              eval_episodes=0, checkpoint_every=0)
+    a = Trainer(for_env("craftworld", **kw))
+    b = Trainer(for_env("craftworld", batched=True, **kw))
+    a.run()
+    b.run()
+    assert a.episodes == b.episodes and len(a.episodes) > 0
+    for k, v in a.agent.base_actor.state_dict().items():
+        assert np.array_equal(v.numpy(), b.agent.base_actor.state_dict()[k].numpy()), k

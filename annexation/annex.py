@@ -87,6 +87,9 @@ class AnnexSettings:
     """Seeds world sampling, relocation and the options' action sampling."""
     world_seed_base: int = 900_000
     """Worlds used here are seeded from this base (far from the training and eval seeds)."""
+    temperatures: tuple[float, ...] = (1.0, 0.5, 0.25)
+    """Action temperatures tried on separate calibration worlds; the option keeps the one with
+    the best success from training starts (sharper sampling, fewer stray moves). Empty: 1.0."""
 
 
 @dataclass
@@ -193,6 +196,27 @@ def _run_option(
     else:
         smdp.run_primitive(option)
     return True, np.array(u.state.obs), bool(option.should_stop(u.state))
+
+
+def _calibrate_temperature(
+    env: str, task: str, option: NeuralOption, starts: Sequence[StartState], temps: Sequence[float]
+) -> tuple[float, dict[str, float]]:
+    """The temperature (of ``temps``) with the best success from ``starts``; ties: the first."""
+    scores: dict[str, float] = {}
+    best, best_t = -1.0, float(temps[0])
+    for t in temps:
+        option.temperature = float(t)
+        option.seed(0)
+        ok = n = 0
+        for s in starts:
+            ran, _end, reached = _run_option(env, task, s, option)
+            n += int(ran)
+            ok += int(ran and reached)
+        score = ok / n if n else 0.0
+        scores[str(t)] = score
+        if score > best:
+            best, best_t = score, float(t)
+    return best_t, scores
 
 
 def evaluate_option(
@@ -339,6 +363,19 @@ def prepare(
     starts = sample_start_states(
         env, task, had, worlds=st.eval_worlds, seed=st.seed, world_seed_base=st.world_seed_base
     )
+    # Separate worlds to choose the action temperature on (the reported figures stay unbiased).
+    calib = [
+        s
+        for s in sample_start_states(
+            env,
+            task,
+            had,
+            worlds=max(5, st.eval_worlds // 3),
+            seed=st.seed + 1,
+            world_seed_base=st.world_seed_base + 500_000,
+        )
+        if s.kind == "training"
+    ]
     distilled: dict[str, Any] | None = None
     if abstraction != "none":
         # The base network read raw observations; the option reads abstracted ones.
@@ -368,7 +405,15 @@ def prepare(
             seed=st.seed,
             lift=lift,
         )
+        if not st.greedy and st.temperatures:
+            opt.temperature, calibration = _calibrate_temperature(
+                env, task, opt, calib, st.temperatures
+            )
+        else:
+            calibration = {}
+        opt.seed(st.seed)
         evaluation = evaluate_option(env, task, opt, starts)
+        evaluation["temperature"] = {"chosen": opt.temperature, "calibration": calibration}
         succ = evaluation["training_starts"]["success"]
         if not (isinstance(succ, float) and succ >= st.min_success):
             skipped.append(
@@ -560,6 +605,7 @@ def annex(
                 metadata={
                     "max_steps": p.option.max_steps,
                     "greedy": p.option.greedy,
+                    "temperature": p.option.temperature,
                     "evaluation": p.evaluation,
                     "effect": [list(e) for e in p.subtask.effect],
                     "duplicate_check": {

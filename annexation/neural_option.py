@@ -97,6 +97,7 @@ class NeuralOption(Option):
         greedy: bool = False,
         seed: int = 0,
         lift: Mapping[str, Any] | None = None,
+        temperature: float = 1.0,
     ) -> None:
         self.name = name
         self.actor_state = {k: np.asarray(v, dtype=np.float32) for k, v in actor.items()}
@@ -111,6 +112,9 @@ class NeuralOption(Option):
         self.n_actions = int(self.layers[-1][0].shape[0])
         self.in_dim = int(self.layers[0][0].shape[1])
         self.lift = dict(lift) if lift else None
+        self.temperature = float(temperature)
+        if not self.temperature > 0:
+            raise InvalidInputError(f"option {name!r}: temperature must be positive")
         self._anchor: int | None = None
         self.seed(seed)
 
@@ -142,7 +146,8 @@ class NeuralOption(Option):
         return h
 
     def probs(self, x: np.ndarray) -> np.ndarray:
-        z = self.logits(x)
+        """The action distribution it samples from: softmax(logits / temperature)."""
+        z = self.logits(x) / self.temperature
         z = z - z.max(axis=-1, keepdims=True)
         e = np.exp(z)
         return e / e.sum(axis=-1, keepdims=True)
@@ -235,6 +240,7 @@ class NeuralOption(Option):
             greedy=bool(meta.get("greedy", False)) if greedy is None else greedy,
             seed=seed,
             lift=lift,
+            temperature=float(meta.get("temperature", 1.0)),
         )
         opt.version = rec.get("version")  # type: ignore[attr-defined]
         return opt

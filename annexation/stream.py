@@ -569,6 +569,11 @@ def _mean(xs: Sequence[float | None]) -> float | None:
     return float(np.mean(v)) if v else None
 
 
+def _s_at(curve: Sequence[Sequence[float]], level: float, budget: int) -> int:
+    """First logged step of a stored (step, success) curve at ``level`` (else the budget)."""
+    return next((int(st) for st, v in curve if v is not None and v >= level), budget)
+
+
 def _round(x: float | None) -> int | None:
     return None if x is None else int(round(x))
 
@@ -623,6 +628,15 @@ def summarise(doc: dict[str, Any]) -> list[dict[str, Any]]:
                 "transfer_ratio": _mean([r.get("transfer_ratio") for r in with_b])
                 if with_b
                 else None,
+                "steps_to_0.5": _round(_mean([_s_at(r["curve"], 0.5, budget) for r in rl])),
+                "baseline_steps_to_0.5": _round(
+                    _mean([_s_at(r["baseline"]["curve"], 0.5, budget) for r in with_b])
+                )
+                if with_b
+                else None,
+                "baseline_success": _mean([r["baseline"]["eval_success"] for r in with_b])
+                if with_b
+                else None,
                 "retention": _mean([r.get("retention") for r in rows]),
                 "library_size": _mean([r["library_size"] for r in rows]),
                 "annexed": sum(r["annex"]["status"] == "annexed" for r in rows),
@@ -639,9 +653,12 @@ TABLE_COLUMNS = (
     "task",
     "seeds",
     "success",
+    "baseline_success",
     "steps_to_0.9",
     "baseline_steps_to_0.9",
     "transfer_ratio",
+    "steps_to_0.5",
+    "baseline_steps_to_0.5",
     "retention",
     "library_size",
     "annexed",

@@ -23,6 +23,9 @@ from optlib.core.errors import NotFoundError
 from optlib.core.progress import progress
 
 UNSEEN_SEED_BASE = 1_000_000
+GENERATED_PER_NAMED = 20
+"""Default draws from a task generator per named task: composite diversity is what lets the
+QGN generalise to unseen composites (4x: recall 0.84 on them, 20x: 0.97; docs/retrieval.md)."""
 VAL_SEED_BASE = 500_000
 
 
@@ -98,6 +101,13 @@ def task_pool(api: ModuleType, n_generated: int, rng: np.random.Generator) -> li
     return tasks
 
 
+def default_generated(api: ModuleType) -> int:
+    """How many generated tasks :func:`split_pairs` draws by default (0 without a generator)."""
+    if getattr(api, "sample_tasks", None) is None:
+        return 0
+    return max(GENERATED_PER_NAMED * len(api.task_names()), 64)
+
+
 def split_pairs(
     api: ModuleType,
     *,
@@ -111,7 +121,8 @@ def split_pairs(
     """Disjoint (task, seed) pairs for the splits described in the module docstring.
 
     ``generated_tasks``: how many tasks to draw from the env's task generator, if it has one
-    (default 4x the named tasks; a quarter of them are held out as ``unseen_tasks``).
+    (default :data:`GENERATED_PER_NAMED` x the named tasks, duplicates dropped; a quarter of the
+    distinct ones are held out as ``unseen_tasks``).
     ``task_names``: only these tasks (no generated ones), e.g. the thesis's six kitchen tasks.
     """
     rng = np.random.default_rng([int(seed), 17])
@@ -125,7 +136,7 @@ def split_pairs(
         named, generated_tasks = list(dict.fromkeys(task_names)), 0
         if not named:
             raise NotFoundError("no tasks given")
-    n_gen = max(4 * len(named), 64) if generated_tasks is None else int(generated_tasks)
+    n_gen = default_generated(api) if generated_tasks is None else int(generated_tasks)
     if has_gen and n_gen > 0:
         pool = task_pool(api, n_gen, rng)
         extra = [t for t in pool if t not in named]

@@ -66,6 +66,8 @@ def scale_experiment(
     noise: float = 0.3,
     lr: float = 3e-3,
     batch_size: int = 32,
+    hidden: Sequence[int] = (256, 256),
+    generated_per_named: int = 4,
 ) -> dict[str, Any]:
     """Rows of held-out recall / set size per library size (sizes below the env's own option
     count are skipped and listed in ``skipped``)."""
@@ -76,9 +78,15 @@ def scale_experiment(
     api = family(env)
     real = list(api.option_names())
     n_real = len(real)
-    splits = D.split_pairs(api, n_train=tasks, n_eval=eval_tasks, seed=seed)
+    # a lighter model and task pool than fit_index's defaults: this measures distractors
+    n_gen = generated_per_named * len(api.task_names()) if hasattr(api, "sample_tasks") else 0
+    splits = D.split_pairs(
+        api, n_train=tasks, n_eval=eval_tasks, seed=seed, generated_tasks=max(n_gen, 0)
+    )
     ex = {k: D.collect(api, v, desc=f"{api.FAMILY} {k}") for k, v in splits.items()}
-    kw = dict(dropout=dropout, weight_decay=weight_decay, lr=lr, batch_size=batch_size)
+    kw = dict(
+        dropout=dropout, weight_decay=weight_decay, lr=lr, batch_size=batch_size, hidden=hidden
+    )
     rows: list[dict[str, Any]] = []
     skipped = [int(s) for s in sizes if int(s) < n_real]
     base = None

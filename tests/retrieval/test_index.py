@@ -17,7 +17,7 @@ from optlib.retrieval.index import (
     usage_labels,
 )
 
-SMALL = dict(tasks=400, epochs=12, eval_tasks=100, seed=0)
+SMALL = dict(tasks=400, epochs=12, eval_tasks=100, seed=0, hidden=(256, 256))
 
 
 @pytest.fixture(scope="module")
@@ -162,7 +162,9 @@ def test_kitchen_small_budget(tmp_path):
     six = family("kitchen").task_names()[:6]
     assert "put_egg_on_plate-v000" in six
     lib = OptionLibrary.open(tmp_path / "k.db")
-    m = fit_index(lib, "kitchen", tasks=150, epochs=30, eval_tasks=40, task_names=six)
+    m = fit_index(
+        lib, "kitchen", tasks=150, epochs=30, eval_tasks=40, task_names=six, hidden=(256, 256)
+    )
     assert m["options"] == 42 and "unseen_tasks" not in m
     for split in ("unseen_seeds", "unseen_combos"):
         assert m[split]["recall"] >= 0.95, (split, m[split])

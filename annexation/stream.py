@@ -613,6 +613,7 @@ def summarise(doc: dict[str, Any]) -> list[dict[str, Any]]:
         table.append(
             {
                 "task": rows[0]["task"],
+                "learner": rows[0].get("learner", "rl"),
                 "seeds": len(rows),
                 "success": _mean([r["eval_success"] for r in rows]),
                 "steps_to_0.9": _round(_mean([s90(r) for r in rl])),
@@ -651,6 +652,7 @@ def summarise(doc: dict[str, Any]) -> list[dict[str, Any]]:
 
 TABLE_COLUMNS = (
     "task",
+    "learner",
     "seeds",
     "success",
     "baseline_success",

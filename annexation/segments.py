@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -99,7 +99,7 @@ class Segments:
             {k: v[idx] for k, v in self.extra.items()},
         )
 
-    def map_obs(self, fn) -> Segments:
+    def map_obs(self, fn: Callable[[np.ndarray], np.ndarray]) -> Segments:
         """The same segments with ``fn`` (an observation abstraction) applied to both ends."""
         return Segments(fn(self.start_obs), fn(self.end_obs), self.lengths, dict(self.extra))
 

@@ -315,6 +315,70 @@ def behaviour_matches(
 # -- the pipeline -----------------------------------------------------------------------------
 
 
+def usage_examples(
+    env: str,
+    option: NeuralOption,
+    *,
+    max_tasks: int = 40,
+    worlds: int = 2,
+    seed: int = 0,
+    world_seed_base: int = 700_000,
+) -> tuple[list[tuple[str, int, bool]], dict[str, Any]]:
+    """Task instances labelled by whether ``option`` can do one of their recipe's steps.
+
+    Retrieval's index learns from the planner's recipes; a new option is not in any recipe, so
+    it is labelled the same way by behaviour: walk each sampled instance's recipe with the env's
+    pre-encoded options and, at every step where the new option can start, run both from that
+    state - an instance is a positive when the new option makes exactly the change the recipe's
+    step makes (e.g. a Mug put on the CounterTop by an option learnt with a Bottle).
+    """
+    from optlib.envs.catalog import family
+    from optlib.envs.smdp import SMDPEnv
+
+    api = family(env)
+    rng = np.random.default_rng(seed)
+    tasks = list(api.task_names())
+    if len(tasks) > max_tasks:
+        tasks = [tasks[i] for i in sorted(rng.choice(len(tasks), max_tasks, replace=False))]
+    mask: np.ndarray | None = None
+    out: list[tuple[str, int, bool]] = []
+    hits: dict[str, str] = {}
+    for task in tasks:
+        for w in range(worlds):
+            wseed = world_seed_base + seed * 1000 + w
+            inner = api.make_env(task)
+            SMDPEnv(inner, [], mode="teleport", base=True).reset(seed=wseed)
+            u = inner.unwrapped
+            plans = api.plan(task, u.state)
+            used = False
+            for step in plans[0] if plans else []:
+                pre = api.make_option(step)
+                if option.can_start(u.state):
+                    st = StartState(u.snapshot(), np.array(u.state.obs), wseed, "usage")
+                    if mask is None:
+                        mask = effect_mask(env, len(st.obs))
+                    ran, end, _ = _run_option(env, task, st, option)
+                    mine = _outcome(env, st.obs, end, mask) if ran else None
+                    ran2, end2, _ = _run_option(env, task, st, pre)
+                    theirs = _outcome(env, st.obs, end2, mask) if ran2 else None
+                    if mine and mine == theirs:
+                        used = True
+                        hits.setdefault(task, step)
+                        break
+                if not pre.can_start(u.state):
+                    break
+                res = u.teleport(pre)
+                if res.terminated or res.truncated:
+                    break
+            out.append((task, wseed, used))
+    info = {
+        "instances": len(out),
+        "positives": int(sum(u for _, _, u in out)),
+        "tasks": {t: f"does {s}" for t, s in sorted(hits.items())},
+    }
+    return out, info
+
+
 def prepare(
     lib: Any,
     run_id: int,
@@ -439,6 +503,8 @@ def prepare(
             f"Annexed from run {run_id} ({env}/{task}): {sub.effect_text()}"
             f" [abstraction {abstraction}]"
         )
+        usage, usage_info = usage_examples(env, opt, seed=st.seed)
+        opt.seed(st.seed)
         plans.append(
             AnnexPlan(
                 name=opt.name,
@@ -448,7 +514,7 @@ def prepare(
                 duplicate=dup,
                 description=desc,
                 new_version_of=new_version_of,
-                extra={"closest": matches[:3]},
+                extra={"closest": matches[:3], "usage": usage, "usage_info": usage_info},
             )
         )
     if problems:  # near-duplicates: the caller decides (force)
@@ -617,7 +683,12 @@ def annex(
                     "distilled": info["distilled"],
                 },
             )
-            key = _fit_key(lib, run, rec.ref) if fit_key else {"fitted": False, "reason": "off"}
+            key = (
+                _fit_key(lib, run, rec.ref, p.extra.get("usage", []))
+                if fit_key
+                else {"fitted": False, "reason": "off"}
+            )
+            key["usage"] = p.extra.get("usage_info")
             out_rows.append(
                 {
                     "ref": rec.ref,
@@ -665,12 +736,16 @@ def _parent_ref(lib: Any, name: str) -> str | None:
         return None
 
 
-def _fit_key(lib: Any, run: Any, ref: str) -> dict[str, Any]:
+def _fit_key(
+    lib: Any, run: Any, ref: str, usage: Sequence[tuple[str, int, bool]] = ()
+) -> dict[str, Any]:
     """Fit the new option's key into the env's retrieval index (inside the caller's transaction).
 
-    Positives: the task instances the run trained and was evaluated on (its env seeds); the
-    index's other keys and query network stay fixed and earlier instances are rehearsed as
-    negatives (retrieval's continual :func:`~optlib.retrieval.index.fit_option_key`).
+    Positives: the task instances the run trained and was evaluated on (its env seeds), and the
+    instances of other tasks where the option does one of the recipe's steps
+    (:func:`usage_examples`; the others there are negatives). The index's other keys and query
+    network stay fixed and earlier instances are rehearsed as negatives (retrieval's continual
+    :func:`~optlib.retrieval.index.fit_option_key`).
     """
     from optlib.retrieval.index import fit_option_key
 
@@ -678,6 +753,7 @@ def _fit_key(lib: Any, run: Any, ref: str) -> dict[str, Any]:
     seed, n = int(run.seed or 0), int(cfg.get("num_envs", 10))
     examples = [(run.task, seed * 1000 + i) for i in range(n)]
     examples += [(run.task, seed * 1000 + 500 + i) for i in range(n)]
+    examples += [tuple(u) for u in usage]  # other tasks where it does a recipe's step
     try:
         lib.load_index(run.env)
     except NotFoundError as exc:  # no index for the env yet: the option is still annexed

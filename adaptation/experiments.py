@@ -12,7 +12,7 @@ import numpy as np
 
 from optlib.adaptation.config import for_env
 from optlib.adaptation.runner import plot_curves, run_jobs, summarize
-from optlib.adaptation.trainer import TrainResult
+from optlib.adaptation.trainer import TrainResult, first_step_at
 
 WOOD_IRON_ROCK_GRASS = ["get_wood", "get_iron", "get_rock", "get_grass"]
 
@@ -320,7 +320,7 @@ def kitchen(
     table = []
     for row, results in done:
         succ = [r.metrics["final_success_rate"] for r in results]
-        first90 = [_first_at(r.curve, "success_rate", 0.9) for r in results]
+        first90 = [first_step_at(r.curve, "success_rate", 0.9) for r in results]
         ok = float(np.nanmean(succ)) if succ else float("nan")
         table.append(
             {
@@ -340,11 +340,3 @@ def kitchen(
         key="success_rate",
     )
     return {"seeds": seeds, "steps": steps, "rows": table, "curve_png": str(png)}
-
-
-def _first_at(curve: list[dict[str, float]], key: str, level: float) -> int | None:
-    for row in curve:
-        v = row.get(key, float("nan"))
-        if np.isfinite(v) and v >= level:
-            return int(row["step"])
-    return None

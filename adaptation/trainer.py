@@ -579,15 +579,25 @@ def _refresh_after_unpickle(env: Any) -> None:
         inner.restore(inner.snapshot())
 
 
+MIN_EPISODES = 30
+"""A logged window counts for ``steps_to_*`` only with this many finished episodes in it (the
+first windows of long-episode tasks hold a handful of lucky episodes)."""
+
+
+def first_step_at(rows: list[dict[str, float]], key: str, level: float) -> int | None:
+    """The first logged step whose windowed ``key`` reached ``level`` (with enough episodes)."""
+    for row in rows:
+        v = row.get(key, float("nan"))
+        if row.get("episodes", 0) >= MIN_EPISODES and np.isfinite(v) and v >= level:
+            return int(row["step"])
+    return None
+
+
 def steps_to_fraction(rows: list[dict[str, float]], final: float, fraction: float) -> int | None:
     """The first logged step whose windowed mean reward reached ``fraction`` of ``final``."""
     if not np.isfinite(final) or final <= 0:
         return None
-    for row in rows:
-        v = row.get("mean_reward", float("nan"))
-        if np.isfinite(v) and v >= fraction * final:
-            return int(row["step"])
-    return None
+    return first_step_at(rows, "mean_reward", fraction * final)
 
 
 def train(

@@ -61,6 +61,14 @@ def resolve_options(
     return names, []
 
 
+def _needs_library(env: str, names: list[str]) -> bool:
+    """Whether some option name is not one the env family ships (a learned option's ref)."""
+    from optlib.envs.catalog import family
+
+    shipped = set(family(env).option_names())
+    return any(n not in shipped for n in names)
+
+
 @click.command("train")
 @click.option("--env", "env", required=True, help="Env family: craftworld or kitchen.")
 @click.option("--task", required=True, help="Task of the env family (e.g. plank).")
@@ -152,7 +160,7 @@ def train_cmd(
     kw: dict[str, Any] = dict(
         task=task,
         options=names,
-        library=str(db_path(db)) if (retrieve or Path(db_path(db)).exists()) else None,
+        library=str(db_path(db)) if (retrieve or _needs_library(env, names)) else None,
         base=base,
         mode=mode,
         base_reward=base_reward,

@@ -26,3 +26,17 @@ def test_segment_tensors_are_documented():
     text = DOC.read_text()
     for name in ("start_obs", "end_obs", "lengths", "next_option", "success", "episode"):
         assert f"| `{name}` |" in text, name
+
+
+def test_experiments_doc_lists_every_table2_row_with_the_thesis_figure():
+    from optlib.adaptation.experiments import TABLE2
+
+    text = (DOC.parent / "experiments.md").read_text()
+    cells = {
+        line.split("|")[1].strip(): line.split("|")[2].strip()
+        for line in text.splitlines()
+        if line.startswith("| ") and line.count("|") > 3
+    }
+    for row in TABLE2:
+        assert row.label in cells, row.label
+        assert float(cells[row.label]) == row.thesis, row.label

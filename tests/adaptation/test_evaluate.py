@@ -60,8 +60,16 @@ def test_same_seed_same_result():
 def test_batched_flat_agent_matches_single_envs():
     # The flat agent (no options) on the batched numpy env: the same worlds, actions and updates
     # as on num_envs single envs, just faster.
-    kw = dict(task="plank", options=[], base=True, base_reward="true", total_steps=1000, seed=5,
-              eval_episodes=0, checkpoint_every=0)
+    kw = dict(
+        task="plank",
+        options=[],
+        base=True,
+        base_reward="true",
+        total_steps=1000,
+        seed=5,
+        eval_episodes=0,
+        checkpoint_every=0,
+    )
     a = Trainer(for_env("craftworld", **kw))
     b = Trainer(for_env("craftworld", batched=True, **kw))
     a.run()

@@ -77,3 +77,21 @@ def test_batched_flat_agent_matches_single_envs():
     assert a.episodes == b.episodes and len(a.episodes) > 0
     for k, v in a.agent.base_actor.state_dict().items():
         assert np.array_equal(v.numpy(), b.agent.base_actor.state_dict()[k].numpy()), k
+
+
+def test_relocate_after_option_moves_the_agent_and_keeps_next_obs_consistent():
+    kw = dict(task="plank", options=["get_wood"], base=True, seed=6, eval_episodes=0)
+    moved = Trainer(for_env("craftworld", relocate_after_option=True, **kw))
+    stay = Trainer(for_env("craftworld", **kw))
+    moved.collect()
+    stay.collect()
+    buf = moved.buf
+    ends = buf.episode_ends.astype(bool)
+    # the next decision is made from where the agent was moved to
+    for t in range(buf.T - 1):
+        for i in range(buf.N):
+            if not ends[t, i]:
+                np.testing.assert_array_equal(buf.next_obs[t, i], buf.obs[t + 1, i])
+    option_steps = buf.choices == 0
+    assert option_steps.any()
+    assert not np.array_equal(moved.buf.next_obs, stay.buf.next_obs)

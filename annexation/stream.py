@@ -736,7 +736,7 @@ def write_report(out: str | Path) -> dict[str, Any]:
                 ax.plot(steps, ys.mean(0), style, label=label)
                 ax.fill_between(steps, ys.min(0), ys.max(0), alpha=0.15)
         ax.axhline(0.9, color="grey", lw=0.6)
-        ax.set_title(tasks[k], fontsize=9)
+        ax.set_title(tasks[k] if len(tasks[k]) <= 30 else tasks[k][:28] + "..", fontsize=8)
         ax.set_xlabel("steps")
         ax.set_ylim(-0.02, 1.02)
         if k == 0:

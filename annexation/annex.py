@@ -387,8 +387,11 @@ def prepare(
     abstraction: str = "none",
     force: bool = False,
     settings: AnnexSettings | None = None,
+    usage: bool = True,
 ) -> tuple[Any, list[AnnexPlan], dict[str, Any]]:
-    """Steps 1-5 of :func:`annex` (read-only): the options to add, or an :class:`AnnexError`."""
+    """Steps 1-5 of :func:`annex` (read-only): the options to add, or an :class:`AnnexError`.
+
+    ``usage``: also label other tasks' instances for the key (:func:`usage_examples`)."""
     st = settings or AnnexSettings()
     if abstraction not in ABSTRACTIONS:
         raise InvalidInputError(
@@ -503,7 +506,7 @@ def prepare(
             f"Annexed from run {run_id} ({env}/{task}): {sub.effect_text()}"
             f" [abstraction {abstraction}]"
         )
-        usage, usage_info = usage_examples(env, opt, seed=st.seed)
+        usage_rows, usage_info = usage_examples(env, opt, seed=st.seed) if usage else ([], None)
         opt.seed(st.seed)
         plans.append(
             AnnexPlan(
@@ -514,7 +517,7 @@ def prepare(
                 duplicate=dup,
                 description=desc,
                 new_version_of=new_version_of,
-                extra={"closest": matches[:3], "usage": usage, "usage_info": usage_info},
+                extra={"closest": matches[:3], "usage": usage_rows, "usage_info": usage_info},
             )
         )
     if problems:  # near-duplicates: the caller decides (force)
@@ -630,7 +633,7 @@ def annex(
     """
     st = settings or AnnexSettings()
     run, plans, info = prepare(
-        lib, run_id, name=name, abstraction=abstraction, force=force, settings=st
+        lib, run_id, name=name, abstraction=abstraction, force=force, settings=st, usage=fit_key
     )
     stage = on_stage or (lambda _s: None)
     stage("prepared")

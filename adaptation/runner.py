@@ -195,8 +195,10 @@ def plot_curves(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4.2))
-    for label, results in groups.items():
+    many = len(groups) > 8
+    fig, ax = plt.subplots(figsize=(11, 5) if many else (7, 4.2))
+    colors = plt.get_cmap("tab20").colors if many else None
+    for k, (label, results) in enumerate(groups.items()):
         if not results:
             continue
         steps, mat = curve_matrix(results, key)
@@ -204,13 +206,18 @@ def plot_curves(
             warnings.simplefilter("ignore", RuntimeWarning)
             mean = np.nanmean(mat, axis=0)
             lo, hi = np.nanmin(mat, axis=0), np.nanmax(mat, axis=0)
-        (line,) = ax.plot(steps, mean, label=label, lw=1.5)
+        (line,) = ax.plot(
+            steps, mean, label=label, lw=1.5, color=None if colors is None else colors[k % 20]
+        )
         ax.fill_between(steps, lo, hi, color=line.get_color(), alpha=0.2, lw=0)
     ax.set_xlabel("training steps (SMDP decisions over all envs)")
     ax.set_ylabel(key.replace("_", " "))
     ax.set_title(title)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="best")
+    if many:  # a long legend goes beside the plot, not over the curves
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    else:
+        ax.legend(fontsize=7, loc="best")
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -315,7 +315,12 @@ class Trainer:
         """Mean return and success of the episodes ended in the last ``window`` steps."""
         upto = self.step if upto is None else upto
         lo = upto - self.config.window
-        recent = [(r, s) for (st, r, s, _) in self.episodes if lo < st <= upto]
+        recent = []
+        for st, r, s, _ in reversed(self.episodes):  # appended in step order: scan the tail
+            if st <= lo:
+                break
+            if st <= upto:
+                recent.append((r, s))
         if not recent:
             return float("nan"), float("nan"), 0
         rs = np.array(recent, dtype=np.float64)
@@ -323,7 +328,6 @@ class Trainer:
 
     def _log(self, stats: dict[str, float], writer: Any) -> None:
         mean_r, succ, n = self.mean_reward()
-        elapsed = self.train_seconds
         row: dict[str, float] = {
             "step": float(self.step),
             "mean_reward": mean_r,
@@ -338,7 +342,6 @@ class Trainer:
                     writer.add_scalar(k, v, self.step)
         if self.out_dir is not None:
             self._write_csv()
-        del elapsed
 
     def _write_csv(self) -> None:
         assert self.out_dir is not None

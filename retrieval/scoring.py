@@ -47,6 +47,7 @@ class KeyScorer:
         self.keys = keys
         self.backend = backend
         self._packed = None
+        self._buf = None
         if backend == "int8":
             if not int8_available():
                 raise InvalidInputError("int8 scoring needs a torch build with fbgemm")
@@ -89,8 +90,12 @@ class KeyScorer:
         if sel.mode == "top_p" and s.shape[0] > 4096:
             import torch  # torch's sigmoid is one fused pass; numpy's takes four
 
-            a = torch.sigmoid(torch.from_numpy(s))
-            total = float(a.sum(dtype=torch.float64))
+            if self._buf is None or self._buf.shape[0] != s.shape[0]:
+                self._buf = torch.empty(s.shape[0], dtype=torch.float32)
+            # a reused buffer spares a fresh 4 MB page-in per query; torch's float32 sum is
+            # blocked (pairwise), accurate to ~1e-6 relative at 1M terms
+            a = torch.sigmoid(torch.from_numpy(s), out=self._buf)
+            total = float(a.sum())
             aff = a.numpy()
         if self._packed is None:
             return select(s, sel, affinity=aff, total=total)

@@ -32,9 +32,10 @@ def test_experiments_doc_lists_every_table2_row_with_the_thesis_figure():
     from optlib.adaptation.experiments import TABLE2
 
     text = (DOC.parent / "experiments.md").read_text()
+    table = text[text.index("## Table 2") : text.index("### Why")]
     cells = {
         line.split("|")[1].strip(): line.split("|")[2].strip()
-        for line in text.splitlines()
+        for line in table.splitlines()
         if line.startswith("| ") and line.count("|") > 3
     }
     for row in TABLE2:

@@ -388,10 +388,13 @@ def prepare(
     force: bool = False,
     settings: AnnexSettings | None = None,
     usage: bool = True,
+    hidden: Sequence[str] = (),
 ) -> tuple[Any, list[AnnexPlan], dict[str, Any]]:
     """Steps 1-5 of :func:`annex` (read-only): the options to add, or an :class:`AnnexError`.
 
-    ``usage``: also label other tasks' instances for the key (:func:`usage_examples`)."""
+    ``usage``: also label other tasks' instances for the key (:func:`usage_examples`).
+    ``hidden``: library options to treat as absent in the duplicate check (a stream's removed
+    options: the library it simulates does not have them)."""
     st = settings or AnnexSettings()
     if abstraction not in ABSTRACTIONS:
         raise InvalidInputError(
@@ -489,7 +492,7 @@ def prepare(
                 f"(< {st.min_success:.0%}); not annexed"
             )
             continue
-        matches = behaviour_matches(lib, env, task, opt, starts)
+        matches = behaviour_matches(lib, env, task, opt, starts, exclude=hidden)
         dup = next((m for m in matches if m["agreement"] >= st.duplicate_threshold), None)
         new_version_of = None
         if dup is not None:
@@ -622,6 +625,7 @@ def annex(
     settings: AnnexSettings | None = None,
     fit_key: bool = True,
     on_stage: Callable[[str], None] | None = None,
+    hidden: Sequence[str] = (),
 ) -> dict[str, Any]:
     """Package run ``run_id``'s base network as new option version(s); see the module docstring.
 
@@ -633,7 +637,14 @@ def annex(
     """
     st = settings or AnnexSettings()
     run, plans, info = prepare(
-        lib, run_id, name=name, abstraction=abstraction, force=force, settings=st, usage=fit_key
+        lib,
+        run_id,
+        name=name,
+        abstraction=abstraction,
+        force=force,
+        settings=st,
+        usage=fit_key,
+        hidden=hidden,
     )
     stage = on_stage or (lambda _s: None)
     stage("prepared")

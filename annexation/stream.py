@@ -196,18 +196,14 @@ def load_stream(path: str | Path) -> StreamSpec:
 def prepare_library(lib: Any, env: str, remove: Sequence[str]) -> int:
     """Add the env's pre-encoded options (minus ``remove``) that ``lib`` lacks; return how many.
 
-    Refuses a library that already holds a removed option: the stream would not be missing it.
+    A library that already holds a removed option (e.g. one made by ``optlib init``) keeps it:
+    versions are immutable, so the stream *hides* it instead (:func:`retrieve_options` never
+    offers a hidden name), which is what "retrieval missed it" means to the agent.
     """
     from optlib.envs.catalog import family
 
     api = family(env)
     held = {r.name for r in lib.find(env=env)}
-    clash = sorted(held & set(remove))
-    if clash:
-        raise InvalidInputError(
-            f"library {lib.path} already holds {', '.join(clash)}, which the stream removes; "
-            "use a fresh --db"
-        )
     added = 0
     with lib.transaction():
         for spec in api.option_specs():
@@ -254,13 +250,22 @@ def _recipe_options(env: str, task: str, seed: int) -> list[str]:
     return list(dict.fromkeys(plans[0])) if plans else []
 
 
-def retrieve_options(lib: Any, env: str, spec: TaskSpec, seed: int) -> tuple[list[str], dict]:
-    """The option names task ``spec`` gets from ``lib`` before the stream's annexed ones."""
-    held = {r.name for r in lib.find(env=env)}
+def retrieve_options(
+    lib: Any, env: str, spec: TaskSpec, seed: int, hidden: Sequence[str] = ()
+) -> tuple[list[str], dict]:
+    """The option names task ``spec`` gets from ``lib`` before the stream's annexed ones.
+
+    ``hidden`` names (the stream's removed options) are never offered, even if the library
+    holds them.
+    """
+    hide = set(hidden)
+    held = {r.name for r in lib.find(env=env)} - hide
     if spec.options is not None:
         missing = [o for o in spec.options if o not in held]
         if missing:
-            raise NotFoundError(f"task {spec.task}: options not in the library: {missing}")
+            raise NotFoundError(
+                f"task {spec.task}: options not in the library (or removed by the stream): {missing}"
+            )
         return list(spec.options), {"mode": "explicit"}
     if spec.retrieval == "planner":
         recipe = _recipe_options(env, spec.task, seed)
@@ -269,7 +274,8 @@ def retrieve_options(lib: Any, env: str, spec: TaskSpec, seed: int) -> tuple[lis
 
     got = retrieve(lib, env, spec.task, seed=seed * 1000, top_p=spec.top_p)
     probs = {r.name: float(r.prob) for r in got}
-    return [r.name for r in got], {"mode": "index", "top_p": spec.top_p, "probabilities": probs}
+    names = [r.name for r in got if r.name not in hide]
+    return names, {"mode": "index", "top_p": spec.top_p, "probabilities": probs}
 
 
 def ensure_index(lib: Any, env: str, settings: dict[str, Any], seed: int) -> dict[str, Any]:
@@ -378,7 +384,7 @@ def run_seed(
         baseline_cache: dict[tuple, Any] = {}
         for k, t in enumerate(spec.tasks):
             t0 = time.perf_counter()
-            retrieved, rinfo = retrieve_options(lib, spec.env, t, seed)
+            retrieved, rinfo = retrieve_options(lib, spec.env, t, seed, spec.remove)
             offered = [a for a in annexed if a not in retrieved]
             names = retrieved + offered
             if t.learner == "imitation":
@@ -438,6 +444,7 @@ def run_seed(
                         name=t.name,
                         abstraction=t.abstraction,
                         settings=AnnexSettings(seed=seed),
+                        hidden=spec.remove,
                     )
                     row["annex"] = {
                         "status": "annexed",

@@ -14,6 +14,7 @@ import numpy as np
 from optlib.adaptation.config import AgentConfig
 from optlib.adaptation.trainer import TrainResult, train
 from optlib.core.errors import InvalidInputError
+from optlib.core.jsonable import to_jsonable
 from optlib.core.progress import progress
 
 EXECUTORS = ("process", "ray")
@@ -125,26 +126,13 @@ def store_results(db: str | Path, results: Sequence[TrainResult], kind: str = "t
                     env=cfg["env"],
                     task=cfg["task"],
                     config=cfg,
-                    metrics=_finite(res.metrics),
+                    metrics=to_jsonable(res.metrics),
                     seed=int(cfg["seed"]),
                     status="finished",
                     artifacts=arts,
                 )
             )
     return ids
-
-
-def _finite(obj: Any) -> Any:
-    """JSON-safe metrics: NaN / inf become None."""
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
-    if isinstance(obj, (float, np.floating)):
-        return float(obj) if np.isfinite(obj) else None
-    if isinstance(obj, np.integer):
-        return int(obj)
-    return obj
 
 
 def summarize(results: Sequence[TrainResult]) -> dict[str, Any]:

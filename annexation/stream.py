@@ -54,6 +54,7 @@ from optlib.annexation.annex import ABSTRACTIONS, AnnexError, AnnexSettings, ann
 from optlib.annexation.neural_option import load_option
 from optlib.annexation.segments import SplitError
 from optlib.core.errors import InvalidInputError, NotFoundError
+from optlib.core.jsonable import to_jsonable
 from optlib.core.progress import progress
 
 TASK_KEYS = {
@@ -554,21 +555,9 @@ def run_stream(
         "results": results,
     }
     doc["summary"] = summarise(doc)
-    (out_dir / "stream.json").write_text(json.dumps(_clean(doc), indent=1))
+    (out_dir / "stream.json").write_text(json.dumps(to_jsonable(doc), indent=1))
     doc["report"] = write_report(out_dir)
     return doc
-
-
-def _clean(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 def _mean(xs: Sequence[float | None]) -> float | None:

@@ -15,8 +15,15 @@ DEFAULT_DB = "optlib.db"
 
 
 def db_path(value: str | None) -> str:
-    """The library file: ``--db`` wins, then ``OPTLIB_DB``, then ``./optlib.db``."""
-    return value or os.environ.get("OPTLIB_DB") or DEFAULT_DB
+    """The library file: the subcommand's ``--db``, then ``optlib --db``, then ``OPTLIB_DB``,
+    then ``./optlib.db``."""
+    if value:
+        return value
+    ctx = click.get_current_context(silent=True)
+    root = ctx.find_root().obj if ctx is not None else None
+    if isinstance(root, dict) and root.get("db"):
+        return str(root["db"])
+    return os.environ.get("OPTLIB_DB") or DEFAULT_DB
 
 
 def db_option(f: Callable) -> Callable:

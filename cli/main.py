@@ -17,8 +17,18 @@ from optlib.core.errors import OptlibError
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="optlib")
-def cli() -> None:
+@click.option(
+    "--db",
+    "db",
+    default=None,
+    metavar="PATH",
+    help="Library file for every subcommand (same as $OPTLIB_DB; a subcommand's own --db wins).",
+)
+@click.pass_context
+def cli(ctx: click.Context, db: str | None) -> None:
     """optlib: a continually growing library of options for hierarchical RL."""
+    # Subcommands resolve their library through optlib.cli._common.db_path, which reads it.
+    ctx.obj = {"db": db}
 
 
 def _register_all() -> None:

@@ -27,7 +27,21 @@ def parse_overrides(pairs: tuple[str, ...]) -> dict[str, Any]:
         key = key.strip().replace("-", "_")
         if key not in known:
             raise InvalidInputError(f"--set {key!r}: no such config field")
-        out[key] = yaml.safe_load(value)
+        parsed = yaml.safe_load(value)
+        # YAML 1.1 reads "5e-5" as a string: coerce to the type of the field's default.
+        default = AgentConfig.__dataclass_fields__[key].default
+        if isinstance(default, float) or key.endswith("_lr") or key == "lr":
+            try:
+                parsed = float(parsed) if parsed is not None else None
+            except (TypeError, ValueError):
+                raise InvalidInputError(f"--set {key}={value}: expected a number") from None
+        elif isinstance(default, bool):
+            if not isinstance(parsed, bool):
+                raise InvalidInputError(f"--set {key}={value}: expected true or false")
+        elif isinstance(default, int):
+            if not isinstance(parsed, int) or isinstance(parsed, bool):
+                raise InvalidInputError(f"--set {key}={value}: expected an integer")
+        out[key] = parsed
     return out
 
 

@@ -115,3 +115,13 @@ def test_ray_without_ray_is_a_clear_error(capsys, db_file):
     )
     assert rc == 2
     assert "ray" in capsys.readouterr().err
+
+
+def test_set_overrides_are_coerced_to_the_field_type():
+    from optlib.cli.train import parse_overrides
+    from optlib.core.errors import InvalidInputError
+
+    got = parse_overrides(("lr=5e-5", "base_lr=1e-3", "num_envs=4", "base=false"))
+    assert got == {"lr": 5e-5, "base_lr": 1e-3, "num_envs": 4, "base": False}
+    with pytest.raises(InvalidInputError, match="expected an integer"):
+        parse_overrides(("num_envs=x",))

@@ -64,6 +64,15 @@ def sample_categorical(probs: np.ndarray, rng: np.random.Generator) -> np.ndarra
     return np.minimum((cum < u).sum(axis=1), probs.shape[1] - 1).astype(np.int64)
 
 
+def masked_logits(logits: torch.Tensor, mask: np.ndarray | None) -> torch.Tensor:
+    """Logits with unavailable choices at -inf; a row with nothing available is left as is."""
+    if mask is None:
+        return logits
+    m = torch.from_numpy(np.asarray(mask, dtype=bool))
+    m = m | ~m.any(dim=-1, keepdim=True)  # never mask every choice
+    return logits.masked_fill(~m, float("-inf"))
+
+
 class AugmentedAgent:
     """Networks, optimizers and the A2C update of the augmented agent."""
 
@@ -101,17 +110,19 @@ class AugmentedAgent:
 
     # -- acting ----------------------------------------------------------------------------
     @torch.no_grad()
-    def act(self, obs: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    def act(
+        self, obs: np.ndarray, rng: np.random.Generator, mask: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Sample a high-level choice per env and, where it is the base, a primitive action.
 
-        Returns ``(choices [N], base_actions [N])`` with ``base_actions = -1`` where the base
-        network was not picked.
+        ``mask [N, K+1]`` (optional) marks the available choices. Returns ``(choices [N],
+        base_actions [N])`` with ``base_actions = -1`` where the base network was not picked.
         """
         x = torch.from_numpy(obs)
         if self.n_choices == 1:  # nothing to choose (flat A2C, or a single option)
             choices = np.zeros(len(obs), dtype=np.int64)
         else:
-            probs = torch.softmax(self.high_actor(x), dim=-1).numpy()
+            probs = torch.softmax(masked_logits(self.high_actor(x), mask), dim=-1).numpy()
             choices = sample_categorical(probs, rng)
         base_actions = np.full(len(obs), -1, dtype=np.int64)
         picked = choices == self.base_index
@@ -143,7 +154,8 @@ class AugmentedAgent:
         adv, ret = gae(
             buf.rewards, v_high, (1.0 - term) * v_high_next, buf.discounts, ends, cfg.gae_lambda
         )
-        stats = self._update_high(obs, buf.choices, adv, ret)
+        masks = buf.masks.reshape(T * N, -1) if cfg.mask_unavailable else None
+        stats = self._update_high(obs, buf.choices, adv, ret, masks)
         if self.base_actor is not None:
             stats.update(self._update_base(buf, obs, next_obs, v_high, v_high_next, both))
         return stats
@@ -154,13 +166,16 @@ class AugmentedAgent:
         choices: np.ndarray,
         adv: np.ndarray,
         ret: np.ndarray,
+        masks: np.ndarray | None = None,
     ) -> dict[str, float]:
         cfg = self.config
-        logits = self.high_actor(obs)
+        logits = masked_logits(self.high_actor(obs), masks)
         logp_all = F.log_softmax(logits, dim=-1)
         a = torch.from_numpy(choices.reshape(-1))
         logp = logp_all.gather(1, a[:, None]).squeeze(1)
-        entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
+        # Masked choices have probability 0: leave them out of the entropy (0 * -inf is nan).
+        p_all = logp_all.exp()
+        entropy = -(p_all * logp_all.masked_fill(p_all == 0, 0.0)).sum(-1).mean()
         adv_t = torch.from_numpy(adv.reshape(-1))
         ret_t = torch.from_numpy(ret.reshape(-1))
         value = self.high_critic(obs).squeeze(1)

@@ -38,6 +38,8 @@ class RolloutBuffer:
     T: int
     N: int
     obs_dim: int
+    n_choices: int = 1
+    """High-level choices (K options + the base); sizes ``masks``."""
     obs: np.ndarray = field(init=False)
     next_obs: np.ndarray = field(init=False)
     choices: np.ndarray = field(init=False)
@@ -52,6 +54,8 @@ class RolloutBuffer:
     """Primitive steps the decision took (1 for the base network)."""
     terminated: np.ndarray = field(init=False)
     truncated: np.ndarray = field(init=False)
+    masks: np.ndarray = field(init=False)
+    """Which high-level choices were available at each decision (all True unless masked)."""
     traces: list[OptionTrace] = field(init=False)
     pos: int = field(init=False, default=0)
 
@@ -66,6 +70,7 @@ class RolloutBuffer:
         self.durations = np.ones((T, N), dtype=np.int64)
         self.terminated = np.zeros((T, N), dtype=np.float32)
         self.truncated = np.zeros((T, N), dtype=np.float32)
+        self.masks = np.ones((T, N, self.n_choices), dtype=bool)
         self.traces = []
         self.pos = 0
 
@@ -93,6 +98,7 @@ class RolloutBuffer:
         terminated: np.ndarray,
         truncated: np.ndarray,
         durations: np.ndarray | None = None,
+        masks: np.ndarray | None = None,
     ) -> None:
         """Store one decision of every env (``next_obs``: final obs where an episode ended)."""
         t = self.pos
@@ -108,4 +114,6 @@ class RolloutBuffer:
         self.truncated[t] = truncated
         if durations is not None:
             self.durations[t] = durations
+        if masks is not None:
+            self.masks[t] = masks
         self.pos += 1

@@ -79,6 +79,10 @@ class AgentConfig:
     """Weight of the off-policy base loss relative to the on-policy one."""
     rho_bar: float = 1.0
     """Truncation of the importance ratios pi_base(a|s) / mu(a|s) (V-trace's rho-bar)."""
+    mask_unavailable: bool = False
+    """Mask the options that are not available in the state (their initiation sets,
+    ``Option.available``: e.g. ``get_wood`` while wood is held) out of the high-level policy, so
+    that it cannot idle on pointless choices. Off by default: the thesis's agent chooses freely."""
     relocate_after_option: bool = False
     """After each option during training, move the agent to a random free cell (so the base
     network learns its subtask from everywhere; annexation uses it)."""

@@ -149,7 +149,9 @@ class Trainer:
                 self.api, config.task, config.options, self.envs[0].state
             )
         self.agent = AugmentedAgent(config, self.obs_dim, self.n_primitive)
-        self.buf = RolloutBuffer(config.rollout, config.num_envs, self.obs_dim)
+        self.buf = RolloutBuffer(
+            config.rollout, config.num_envs, self.obs_dim, n_choices=self.agent.n_choices
+        )
         self.step = 0
         self.ep_return = np.zeros(config.num_envs)
         self.ep_len = np.zeros(config.num_envs, dtype=np.int64)
@@ -175,7 +177,8 @@ class Trainer:
         next_obs = np.zeros_like(self.obs)
         durations = np.ones(N, dtype=np.int64)
         for _ in range(cfg.rollout):
-            choices, base_actions = agent.act(self.obs, self.rng)
+            masks = self.choice_masks(self.envs) if cfg.mask_unavailable else None
+            choices, base_actions = agent.act(self.obs, self.rng, masks)
             actions = agent.smdp_actions(choices, base_actions)
             new_obs = np.empty_like(self.obs)
             for i, env in enumerate(self.envs):
@@ -217,10 +220,20 @@ class Trainer:
                 term,
                 trunc,
                 durations,
+                masks,
             )
             np.add.at(self.choice_counts, choices, 1)
             self.obs = new_obs
             self.step += N
+
+    def choice_masks(self, envs: list[Any]) -> np.ndarray:
+        """Available high-level choices per env ``[N, K+1]``: the options' initiation sets
+        (``SMDPEnv.option_mask``) and the base network, which is always available."""
+        masks = np.ones((len(envs), self.agent.n_choices), dtype=bool)
+        k = self.agent.n_options
+        for i, env in enumerate(envs):
+            masks[i, :k] = env.option_mask()
+        return masks
 
     def _collect_batched(self) -> None:
         """The flat agent on the batched env: one numpy step for all envs per decision."""
@@ -463,7 +476,8 @@ class Trainer:
         base_steps = 0
         decisions = 0
         while active.any():
-            choices, base_actions = self.agent.act(obs, rng)
+            masks = self.choice_masks(envs) if cfg.mask_unavailable else None
+            choices, base_actions = self.agent.act(obs, rng, masks)
             actions = self.agent.smdp_actions(choices, base_actions)
             for i in np.flatnonzero(active):
                 env = envs[i]

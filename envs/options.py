@@ -53,6 +53,15 @@ class Option(ABC):
     def should_stop(self, state: Any) -> bool:
         """True once the option's subtask is done (or it can no longer make progress)."""
 
+    def available(self, state: Any) -> bool:
+        """May a high-level policy choose the option in ``state``? (Its initiation set.)
+
+        By default the states where it can start; pre-encoded options also leave out states
+        where choosing them is pointless (their subtask's effect already holds, or acting
+        would do nothing). Learners that mask unavailable choices use it.
+        """
+        return self.can_start(state)
+
     def action_probs(self, state: Any, n_actions: int) -> np.ndarray:
         """The option's action distribution in ``state`` (a one-hot for deterministic options).
 

@@ -88,6 +88,11 @@ class SMDPEnv(gym.Env):
     def state(self) -> Any:
         return self.env.unwrapped.state
 
+    def option_mask(self) -> np.ndarray:
+        """``available`` of each option in the current state (bool, shape ``(K,)``)."""
+        state = self.state
+        return np.array([o.available(state) for o in self.options], dtype=bool)
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         return self.env.reset(seed=seed, options=options)
 

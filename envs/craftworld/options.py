@@ -158,6 +158,15 @@ class CraftOption(Option):
         """A target cell can be reached (for a closed pocket: with its tool held)."""
         return self._leg(state) is not None
 
+    def available(self, state: World) -> bool:
+        """Startable, and not pointless: ``get_X`` while X is held, or ``use_W`` where nothing
+        can be crafted with the inventory, would change nothing that matters."""
+        if not self.can_start(state):
+            return False
+        if self.kind in self.book.at_workshop:
+            return self.book.craft(self.kind, state.inv) is not None
+        return state.inv[self.kind] == 0
+
     def policy(self, state: World) -> int:
         """The next action of the shortest path; USE when no path is left (``should_stop``)."""
         leg = self._leg(state)

@@ -1,0 +1,53 @@
+"""Masking unavailable options (their initiation sets) out of the high-level policy."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from optlib.adaptation.agent import AugmentedAgent, masked_logits
+from optlib.adaptation.config import for_env
+from optlib.adaptation.trainer import Trainer
+from optlib.envs.craftworld import api
+from optlib.envs.smdp import SMDPEnv
+
+
+def test_craftworld_availability_follows_the_inventory():
+    names = ["get_wood", "use_workshop0"]
+    env = SMDPEnv(api.make_env("plank"), [api.make_option(n) for n in names])
+    env.reset(seed=3)
+    assert env.option_mask().tolist() == [True, False]  # nothing to craft yet
+    env.step(0)  # get_wood
+    assert env.option_mask().tolist() == [False, True]  # wood held: craft, don't fetch more
+
+
+def test_masked_choices_are_never_sampled_and_an_empty_mask_is_ignored():
+    cfg = for_env("craftworld", options=["get_wood", "get_iron"], mask_unavailable=True)
+    agent = AugmentedAgent(cfg, 8, 5)
+    obs = np.random.default_rng(0).random((64, 8), dtype=np.float32)
+    mask = np.ones((64, 3), dtype=bool)
+    mask[:, 0] = False
+    mask[::2, 1] = False
+    choices, _ = agent.act(obs, np.random.default_rng(1), mask)
+    assert mask[np.arange(64), choices].all()
+    logits = masked_logits(torch.zeros(2, 3), np.zeros((2, 3), dtype=bool))
+    assert torch.isfinite(logits).all()  # nothing available: left unmasked, never NaN
+
+
+def test_masked_training_updates_stay_finite():
+    cfg = for_env(
+        "craftworld",
+        task="plank",
+        options=["get_wood"],
+        mask_unavailable=True,
+        total_steps=500,
+        num_envs=4,
+        eval_episodes=4,
+    )
+    trainer = Trainer(cfg)
+    trainer.run()
+    assert trainer.buf.masks.shape == (cfg.rollout, 4, 2) and trainer.buf.masks[:, :, 1].all()
+    row = trainer.log_rows[-1] if trainer.log_rows else {}
+    assert all(np.isfinite(v) for v in row.values() if isinstance(v, float))
+    for p in trainer.agent.high_actor.parameters():
+        assert torch.isfinite(p).all()

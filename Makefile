@@ -23,6 +23,7 @@ demo: $(STAMP)
 ## The tests (what CI runs)
 test: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 	$(BIN)/python -m pytest
 
 lint: $(STAMP)

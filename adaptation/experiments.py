@@ -157,11 +157,19 @@ def table2(
     steps: int = 200_000,
     workers: int = 2,
     out_dir: str | Path = "experiments/out/table2",
+    overrides: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The thesis's Table 2 on CraftWorld: ours (mean over seeds of the last-10k-steps mean
-    episode reward) beside the thesis's figure, and a PNG of the curves."""
+    episode reward) beside the thesis's figure, and a PNG of the curves. ``overrides`` are
+    config fields applied to every row (e.g. ``{"mask_unavailable": True}``)."""
     done = run_rows(
-        "craftworld", TABLE2, seeds=seeds, steps=steps, workers=workers, out_dir=out_dir
+        "craftworld",
+        TABLE2,
+        seeds=seeds,
+        steps=steps,
+        workers=workers,
+        out_dir=out_dir,
+        common=overrides,
     )
     rows = []
     for row, results in done:

@@ -27,15 +27,30 @@ def _workers(w: int | None) -> int:
 @experiment.command("table2")
 @click.option("--seeds", type=int, default=5, show_default=True)
 @click.option("--steps", type=int, default=200_000, show_default=True)
+@click.option(
+    "--set", "overrides", multiple=True, metavar="KEY=VALUE", help="A config field for every row."
+)
 @_common
 @json_option
-def table2_cmd(seeds: int, steps: int, workers: int | None, out: str | None, as_json: bool) -> None:
+def table2_cmd(
+    seeds: int,
+    steps: int,
+    overrides: tuple[str, ...],
+    workers: int | None,
+    out: str | None,
+    as_json: bool,
+) -> None:
     """The thesis's Table 2 (CraftWorld, 8 settings): our mean episode reward over the last 10k
     steps (mean over seeds) beside the thesis's, and the curves as a PNG."""
     from optlib.adaptation.experiments import table2
+    from optlib.cli.train import parse_overrides
 
     res = table2(
-        seeds=seeds, steps=steps, workers=_workers(workers), out_dir=out or "experiments/out/table2"
+        seeds=seeds,
+        steps=steps,
+        workers=_workers(workers),
+        out_dir=out or "experiments/out/table2",
+        overrides=parse_overrides(overrides),
     )
     if as_json:
         emit_json(res)

@@ -82,7 +82,9 @@ class AgentConfig:
     mask_unavailable: bool = False
     """Mask the options that are not available in the state (their initiation sets,
     ``Option.available``: e.g. ``get_wood`` while wood is held) out of the high-level policy, so
-    that it cannot idle on pointless choices. Off by default: the thesis's agent chooses freely."""
+    that it cannot idle on pointless choices. Only with the base network: without it, a task the
+    options cannot solve would leave only harmful choices (extra pick-ups) unmasked. Off by
+    default: the thesis's agent chooses freely."""
     relocate_after_option: bool = False
     """After each option during training, move the agent to a random free cell (so the base
     network learns its subtask from everywhere; annexation uses it)."""

@@ -177,7 +177,7 @@ class Trainer:
         next_obs = np.zeros_like(self.obs)
         durations = np.ones(N, dtype=np.int64)
         for _ in range(cfg.rollout):
-            masks = self.choice_masks(self.envs) if cfg.mask_unavailable else None
+            masks = self.choice_masks(self.envs) if cfg.mask_unavailable and cfg.base else None
             choices, base_actions = agent.act(self.obs, self.rng, masks)
             actions = agent.smdp_actions(choices, base_actions)
             new_obs = np.empty_like(self.obs)
@@ -476,7 +476,7 @@ class Trainer:
         base_steps = 0
         decisions = 0
         while active.any():
-            masks = self.choice_masks(envs) if cfg.mask_unavailable else None
+            masks = self.choice_masks(envs) if cfg.mask_unavailable and cfg.base else None
             choices, base_actions = self.agent.act(obs, rng, masks)
             actions = self.agent.smdp_actions(choices, base_actions)
             for i in np.flatnonzero(active):

@@ -51,3 +51,18 @@ def test_masked_training_updates_stay_finite():
     assert all(np.isfinite(v) for v in row.values() if isinstance(v, float))
     for p in trainer.agent.high_actor.parameters():
         assert torch.isfinite(p).all()
+
+
+def test_no_masking_without_the_base_network():
+    cfg = for_env(
+        "craftworld",
+        task="plank",
+        options=["get_wood", "get_iron"],
+        base=False,
+        mask_unavailable=True,
+        total_steps=200,
+        num_envs=4,
+    )
+    trainer = Trainer(cfg)
+    trainer.run()
+    assert trainer.buf.masks.all()  # idling on get_wood stays possible: nothing harmful forced

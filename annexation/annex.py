@@ -44,9 +44,11 @@ from optlib.annexation.segments import (
 )
 from optlib.core.errors import InvalidInputError, NotFoundError, OptlibError
 from optlib.core.progress import progress
+from optlib.envs.abstraction import abstraction_names
 from optlib.envs.options import Option
 
-ABSTRACTIONS = ("none", "held-object")
+# The names come from the env layer's registry, so a newly registered abstraction is annexable.
+ABSTRACTIONS = tuple(abstraction_names())
 
 
 class AnnexError(OptlibError):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import click
 
 from optlib.cli._common import db_option, db_path, emit_json, emit_table, json_option
+from optlib.envs.abstraction import abstraction_names
 
 
 @click.command("annex")
@@ -12,7 +13,7 @@ from optlib.cli._common import db_option, db_path, emit_json, emit_table, json_o
 @click.option("--name", default=None, help="Name of the new option (default: from its effect).")
 @click.option(
     "--abstraction",
-    type=click.Choice(["none", "held-object"]),
+    type=click.Choice(list(abstraction_names())),
     default="none",
     show_default=True,
     help="Observation abstraction the option carries (Kitchen: held-object).",

@@ -19,6 +19,9 @@ def parse_overrides(pairs: tuple[str, ...]) -> dict[str, Any]:
     from optlib.adaptation.config import AgentConfig
 
     known = set(AgentConfig.__dataclass_fields__)
+    # The annotations as written (``float | None``, ``int``, ...): the module uses
+    # ``from __future__ import annotations``, so they are strings.
+    hints = {k: str(f.type) for k, f in AgentConfig.__dataclass_fields__.items()}
     out: dict[str, Any] = {}
     for pair in pairs:
         if "=" not in pair:
@@ -28,19 +31,19 @@ def parse_overrides(pairs: tuple[str, ...]) -> dict[str, Any]:
         if key not in known:
             raise InvalidInputError(f"--set {key!r}: no such config field")
         parsed = yaml.safe_load(value)
-        # YAML 1.1 reads "5e-5" as a string: coerce to the type of the field's default.
-        default = AgentConfig.__dataclass_fields__[key].default
-        if isinstance(default, float) or key.endswith("_lr") or key == "lr":
+        # YAML 1.1 reads "5e-5" as a string: coerce to the field's declared type.
+        kind = hints[key]
+        if parsed is None and "None" in kind:
+            pass
+        elif kind.startswith("float"):
             try:
-                parsed = float(parsed) if parsed is not None else None
+                parsed = float(parsed)
             except (TypeError, ValueError):
                 raise InvalidInputError(f"--set {key}={value}: expected a number") from None
-        elif isinstance(default, bool):
-            if not isinstance(parsed, bool):
-                raise InvalidInputError(f"--set {key}={value}: expected true or false")
-        elif isinstance(default, int):
-            if not isinstance(parsed, int) or isinstance(parsed, bool):
-                raise InvalidInputError(f"--set {key}={value}: expected an integer")
+        elif kind.startswith("bool") and not isinstance(parsed, bool):
+            raise InvalidInputError(f"--set {key}={value}: expected true or false")
+        elif kind.startswith("int") and (not isinstance(parsed, int) or isinstance(parsed, bool)):
+            raise InvalidInputError(f"--set {key}={value}: expected an integer")
         out[key] = parsed
     return out
 

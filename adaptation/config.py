@@ -154,6 +154,28 @@ class AgentConfig:
         return dataclasses.replace(self, **changes)
 
 
+PRESETS: dict[str, dict[str, Any]] = {
+    "thesis": {},
+    "tuned": {
+        "mask_unavailable": True,
+        "base_lr": 1e-3,
+        "base_ent_coef": 0.03,
+        "gae_lambda": 0.95,
+    },
+}
+"""Named sets of config overrides. ``thesis``: the thesis's hyperparameters (the defaults).
+``tuned``: ours for CraftWorld's base-network rows - options outside their initiation sets
+masked, a faster and less random base network, GAE lambda 0.95 (the sweep behind it is in
+docs/experiments.md, "Tuned preset")."""
+
+
+def preset(name: str) -> dict[str, Any]:
+    """The overrides of a named preset (a copy), else an InvalidInputError naming the known ones."""
+    if name not in PRESETS:
+        raise InvalidInputError(f"unknown preset {name!r} (known: {', '.join(PRESETS)})")
+    return dict(PRESETS[name])
+
+
 def for_env(env: str, **overrides: Any) -> AgentConfig:
     """The thesis's defaults for an env family, with ``overrides`` applied."""
     key = env.lower()

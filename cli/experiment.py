@@ -28,6 +28,12 @@ def _workers(w: int | None) -> int:
 @click.option("--seeds", type=int, default=5, show_default=True)
 @click.option("--steps", type=int, default=200_000, show_default=True)
 @click.option(
+    "--preset",
+    default="thesis",
+    show_default=True,
+    help="Named config overrides for every row: thesis (the defaults) or tuned.",
+)
+@click.option(
     "--set", "overrides", multiple=True, metavar="KEY=VALUE", help="A config field for every row."
 )
 @_common
@@ -35,6 +41,7 @@ def _workers(w: int | None) -> int:
 def table2_cmd(
     seeds: int,
     steps: int,
+    preset: str,
     overrides: tuple[str, ...],
     workers: int | None,
     out: str | None,
@@ -42,16 +49,20 @@ def table2_cmd(
 ) -> None:
     """The thesis's Table 2 (CraftWorld, 8 settings): our mean episode reward over the last 10k
     steps (mean over seeds) beside the thesis's, and the curves as a PNG."""
+    from optlib.adaptation.config import preset as preset_overrides
     from optlib.adaptation.experiments import table2
     from optlib.cli.train import parse_overrides
 
+    common = preset_overrides(preset)
+    common.update(parse_overrides(overrides))
     res = table2(
         seeds=seeds,
         steps=steps,
         workers=_workers(workers),
         out_dir=out or "experiments/out/table2",
-        overrides=parse_overrides(overrides),
+        overrides=common,
     )
+    res["preset"] = preset
     if as_json:
         emit_json(res)
         return

@@ -135,6 +135,12 @@ def _needs_library(env: str, names: list[str]) -> bool:
     "--out", "out", default=None, help="Directory for logs, checkpoints and the curve PNG."
 )
 @click.option("--resume", is_flag=True, help="Continue the checkpoints in --out.")
+@click.option(
+    "--preset",
+    default="thesis",
+    show_default=True,
+    help="Named config overrides: thesis (the defaults) or tuned (see docs/adaptation.md).",
+)
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Any config field.")
 @click.option("--no-store", is_flag=True, help="Do not record the runs in the library.")
 @db_option
@@ -157,6 +163,7 @@ def train_cmd(
     executor: str,
     out: str | None,
     resume: bool,
+    preset: str,
     overrides: tuple[str, ...],
     no_store: bool,
     db: str | None,
@@ -167,6 +174,7 @@ def train_cmd(
     import os
 
     from optlib.adaptation.config import for_env
+    from optlib.adaptation.config import preset as preset_overrides
     from optlib.adaptation.runner import plot_curves, run_seeds, store_results, summarize
 
     if seeds < 1:
@@ -186,6 +194,7 @@ def train_cmd(
     )
     if steps is not None:
         kw["total_steps"] = steps
+    kw.update(preset_overrides(preset))
     kw.update(parse_overrides(overrides))
     config = for_env(env, **kw)
     # Fail on a bad task or option name now, not in a worker process.

@@ -22,6 +22,7 @@ from optlib.adaptation.buffer import OptionTrace, RolloutBuffer
 from optlib.adaptation.config import AgentConfig
 from optlib.adaptation.gae import gae
 from optlib.adaptation.networks import actor, critic
+from optlib.adaptation.optim import RMSprop
 from optlib.core.errors import InvalidInputError
 
 
@@ -73,6 +74,45 @@ def masked_logits(logits: torch.Tensor, mask: np.ndarray | None) -> torch.Tensor
     return logits.masked_fill(~m, float("-inf"))
 
 
+def _shift_up(mask: np.ndarray) -> np.ndarray:
+    """``out[t] = mask[t + 1]`` (False at the last step)."""
+    out = np.zeros(mask.shape, dtype=bool)
+    out[:-1] = mask[1:] > 0
+    return out
+
+
+def next_values(
+    critic: nn.Module,
+    v: np.ndarray,
+    buf: RolloutBuffer,
+    known: np.ndarray,
+    needed: np.ndarray | None = None,
+) -> np.ndarray:
+    """``V(next_obs)`` ``[T, N]``: copied from ``v[t + 1]`` where ``known`` (the next observation
+    is the one stored at ``t + 1``, whose value ``v`` holds), one no-grad forward pass for the
+    rest of the ``needed`` steps (default all); 0 elsewhere. Saves most of a forward pass per
+    update over evaluating every next observation."""
+    T, N = v.shape
+    out = np.zeros((T, N), dtype=np.float32)
+    out[:-1][known[:-1]] = v[1:][known[:-1]]
+    todo = ~known if needed is None else (~known & (needed > 0))
+    rows = np.flatnonzero(todo.reshape(-1))
+    if len(rows):
+        x = torch.from_numpy(buf.next_obs.reshape(T * N, -1)[rows])
+        out.reshape(-1)[rows] = critic.act_forward(x).squeeze(1).numpy()
+    return out
+
+
+def critic_values(
+    critic: nn.Module, obs: torch.Tensor, buf: RolloutBuffer, reuse: np.ndarray
+) -> tuple[torch.Tensor, np.ndarray, np.ndarray]:
+    """The critic on every stored observation (with autograd, for its loss) and, from it and
+    :func:`next_values`, ``V(s)`` and ``V(s')`` as ``[T, N]`` arrays."""
+    value = critic(obs).squeeze(1)
+    v = value.detach().numpy().reshape(buf.T, buf.N).copy()
+    return value, v, next_values(critic, v, buf, reuse)
+
+
 class AugmentedAgent:
     """Networks, optimizers and the A2C update of the augmented agent."""
 
@@ -86,12 +126,11 @@ class AugmentedAgent:
         h = config.hidden
         self.high_actor = actor(obs_dim, self.n_choices, h)
         self.high_critic = critic(obs_dim, h)
-        self.high_opt = torch.optim.RMSprop(
+        self.high_opt = RMSprop(
             list(self.high_actor.parameters()) + list(self.high_critic.parameters()),
             lr=config.lr,
             alpha=config.rms_alpha,
             eps=config.rms_eps,
-            foreach=True,
         )
         self.base_actor: nn.Module | None = None
         self.base_critic: nn.Module | None = None
@@ -99,12 +138,11 @@ class AugmentedAgent:
         if config.base:
             self.base_actor = actor(obs_dim, n_primitive, h)
             self.base_critic = critic(obs_dim, h)
-            self.base_opt = torch.optim.RMSprop(
+            self.base_opt = RMSprop(
                 list(self.base_actor.parameters()) + list(self.base_critic.parameters()),
                 lr=config.base_lr if config.base_lr is not None else config.lr,
                 alpha=config.rms_alpha,
                 eps=config.rms_eps,
-                foreach=True,
             )
         self.missing_last = bool(config.base_missing_last)
 
@@ -122,12 +160,14 @@ class AugmentedAgent:
         if self.n_choices == 1:  # nothing to choose (flat A2C, or a single option)
             choices = np.zeros(len(obs), dtype=np.int64)
         else:
-            probs = torch.softmax(masked_logits(self.high_actor(x), mask), dim=-1).numpy()
+            logits = masked_logits(self.high_actor.act_forward(x), mask)
+            probs = torch.softmax(logits, dim=-1).numpy()
             choices = sample_categorical(probs, rng)
         base_actions = np.full(len(obs), -1, dtype=np.int64)
         picked = choices == self.base_index
         if picked.any():
-            bp = torch.softmax(self.base_actor(x[torch.from_numpy(picked)]), dim=-1).numpy()
+            xb = x if picked.all() else x[torch.from_numpy(picked)]
+            bp = torch.softmax(self.base_actor.act_forward(xb), dim=-1).numpy()
             base_actions[picked] = sample_categorical(bp, rng)
         return choices, base_actions
 
@@ -141,28 +181,26 @@ class AugmentedAgent:
         cfg = self.config
         T, N, D = buf.T, buf.N, buf.obs_dim
         obs = torch.from_numpy(buf.obs.reshape(T * N, D))
-        next_obs = torch.from_numpy(buf.next_obs.reshape(T * N, D))
         term, ends = buf.terminated, buf.episode_ends
-        both = torch.cat([obs, next_obs])  # one forward pass per critic for s and s'
+        reuse = buf.next_is_next_obs()
         if self.n_choices == 1 and self.base_actor is not None and cfg.base_reward == "true":
             # Flat A2C (base network alone, raw reward): the high level has nothing to learn.
             zeros = np.zeros((T, N), dtype=np.float32)
-            return self._update_base(buf, obs, next_obs, zeros, zeros, both)
-        with torch.no_grad():
-            v_np = self.high_critic(both).squeeze(1).numpy()
-        v_high, v_high_next = v_np[: T * N].reshape(T, N), v_np[T * N :].reshape(T, N)
+            return self._update_base(buf, obs, zeros, zeros, reuse)
+        value, v_high, v_high_next = critic_values(self.high_critic, obs, buf, reuse)
         adv, ret = gae(
             buf.rewards, v_high, (1.0 - term) * v_high_next, buf.discounts, ends, cfg.gae_lambda
         )
         masks = buf.masks.reshape(T * N, -1) if cfg.mask_unavailable and cfg.base else None
-        stats = self._update_high(obs, buf.choices, adv, ret, masks)
+        stats = self._update_high(obs, value, buf.choices, adv, ret, masks)
         if self.base_actor is not None:
-            stats.update(self._update_base(buf, obs, next_obs, v_high, v_high_next, both))
+            stats.update(self._update_base(buf, obs, v_high, v_high_next, reuse))
         return stats
 
     def _update_high(
         self,
         obs: torch.Tensor,
+        value: torch.Tensor,
         choices: np.ndarray,
         adv: np.ndarray,
         ret: np.ndarray,
@@ -178,7 +216,6 @@ class AugmentedAgent:
         entropy = -(p_all * logp_all.masked_fill(p_all == 0, 0.0)).sum(-1).mean()
         adv_t = torch.from_numpy(adv.reshape(-1))
         ret_t = torch.from_numpy(ret.reshape(-1))
-        value = self.high_critic(obs).squeeze(1)
         pg_loss = -(adv_t * logp).mean()
         v_loss = F.mse_loss(value, ret_t)
         loss = pg_loss + cfg.vf_coef * v_loss - cfg.ent_coef * entropy
@@ -193,9 +230,7 @@ class AugmentedAgent:
             "high_entropy": entropy.item(),
         }
 
-    def _base_next_values(
-        self, buf: RolloutBuffer, v_base_next: np.ndarray, next_obs: torch.Tensor
-    ) -> np.ndarray:
+    def _base_next_values(self, buf: RolloutBuffer, v_base_next: np.ndarray) -> np.ndarray:
         """Bootstrap values of the base critic, per the rule's view of a base segment.
 
         ``shaping``: the shaped reward already carries ``V_high(s')`` (what follows once control
@@ -209,9 +244,8 @@ class AugmentedAgent:
             return alive * v_base_next
         picked_next = np.zeros((T, N), dtype=np.float32)
         picked_next[:-1] = buf.choices[1:] == self.base_index
-        with torch.no_grad():
-            last = next_obs.view(T, N, -1)[-1]
-            p = torch.softmax(self.high_actor(last), dim=-1)[:, self.base_index].numpy()
+        last = torch.from_numpy(buf.next_obs[-1])
+        p = torch.softmax(self.high_actor.act_forward(last), dim=-1)[:, self.base_index].numpy()
         picked_next[-1] = p
         return (1.0 - buf.episode_ends) * picked_next * v_base_next
 
@@ -219,10 +253,9 @@ class AugmentedAgent:
         self,
         buf: RolloutBuffer,
         obs: torch.Tensor,
-        next_obs: torch.Tensor,
         v_high: np.ndarray,
         v_high_next: np.ndarray,
-        both: torch.Tensor,
+        reuse: np.ndarray,
     ) -> dict[str, float]:
         cfg = self.config
         T, N = buf.T, buf.N
@@ -236,9 +269,15 @@ class AugmentedAgent:
         loss = torch.zeros(())
         stats: dict[str, float] = {"base_frac": n_on / (T * N)}
         if n_on:
-            with torch.no_grad():
-                vb_np = self.base_critic(both).squeeze(1).numpy()
-            v_base, v_base_next = vb_np[: T * N].reshape(T, N), vb_np[T * N :].reshape(T, N)
+            idx = torch.from_numpy(np.flatnonzero(mask.reshape(-1)))
+            all_on = n_on == T * N
+            x = obs if all_on else obs[idx]
+            value = self.base_critic(x).squeeze(1)
+            v_base = np.zeros((T, N), dtype=np.float32)
+            v_base.reshape(-1)[idx.numpy()] = value.detach().numpy()
+            # V_base(s') is needed where the base is picked at s (its targets), bootstrapped
+            # from the stored values where s' is the next picked step's s.
+            v_base_next = next_values(self.base_critic, v_base, buf, reuse & _shift_up(mask), mask)
             rb = base_rewards(
                 cfg.base_reward,
                 buf.rewards,
@@ -248,15 +287,12 @@ class AugmentedAgent:
                 v_high_next,
                 self.missing_last,
             )
-            nv = self._base_next_values(buf, v_base_next, next_obs)
+            nv = self._base_next_values(buf, v_base_next)
             adv, ret = gae(rb, v_base, nv, buf.discounts, buf.episode_ends, cfg.gae_lambda, mask)
-            idx = torch.from_numpy(np.flatnonzero(mask.reshape(-1)))
-            x = obs[idx]
             a = torch.from_numpy(buf.base_actions.reshape(-1)[idx.numpy()])
             logp_all = F.log_softmax(self.base_actor(x), dim=-1)
             logp = logp_all.gather(1, a[:, None]).squeeze(1)
             entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
-            value = self.base_critic(x).squeeze(1)
             adv_t = torch.from_numpy(adv.reshape(-1)[idx.numpy()])
             ret_t = torch.from_numpy(ret.reshape(-1)[idx.numpy()])
             pg = -(adv_t * logp).mean()

@@ -32,6 +32,27 @@ class MLP(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.net(x)
 
+    @torch.inference_mode()
+    def act_forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``forward`` without autograd, for acting: the same function, computed faster.
+
+        At acting batch sizes (one row per env) ``x @ W.T`` with the 2091-wide first layer is
+        about twice as fast against a contiguous copy of ``W.T`` as against ``W`` itself, so the
+        copies are cached and rebuilt whenever the optimizer has changed a weight (tensor
+        version counters). Equal to ``forward`` up to float rounding.
+        """
+        layers = [m for m in self.net if isinstance(m, nn.Linear)]
+        key = tuple(m.weight._version for m in layers) + tuple(id(m.weight) for m in layers)
+        if getattr(self, "_act_key", None) != key:
+            self._act_weights = [
+                (m.weight.detach().t().contiguous(), m.bias.detach()) for m in layers
+            ]
+            self._act_key = key
+        (w1, b1), (w2, b2), (w3, b3) = self._act_weights
+        h = torch.addmm(b1, x, w1).tanh_()
+        h = torch.addmm(b2, h, w2).tanh_()
+        return torch.addmm(b3, h, w3)
+
     def architecture(self) -> dict[str, Any]:
         """What it takes to rebuild the network from its numpy state dict."""
         return {

@@ -62,7 +62,7 @@ def test_segment_bootstrap_under_shaping():
     agent = make()
     buf = rollout(np.array([[2, 0], [2, 1], [0, 2]]))
     vb_next = np.ones((3, 2), dtype=np.float32)
-    nv = agent._base_next_values(buf, vb_next, torch.from_numpy(buf.next_obs.reshape(6, D)))
+    nv = agent._base_next_values(buf, vb_next)
     with torch.no_grad():
         p = torch.softmax(agent.high_actor(torch.from_numpy(buf.next_obs[2])), -1)[:, 2].numpy()
     np.testing.assert_allclose(nv[:, 0], [1.0, 0.0, p[0]], rtol=1e-6)
@@ -72,7 +72,7 @@ def test_segment_bootstrap_under_shaping():
 def test_thesis_rule_bootstraps_through_breaks():
     agent = make(base_reward="thesis", base_missing_last=False)
     buf = rollout(np.array([[2, 0], [2, 1], [0, 2]]))
-    nv = agent._base_next_values(buf, np.ones((3, 2), np.float32), torch.zeros(6, D))
+    nv = agent._base_next_values(buf, np.ones((3, 2), np.float32))
     np.testing.assert_allclose(nv, np.ones((3, 2)))
 
 
@@ -103,3 +103,32 @@ def test_sampling_is_reproducible_and_follows_probs():
     b = sample_categorical(probs, np.random.default_rng(5))
     assert np.array_equal(a, b)
     np.testing.assert_allclose(np.bincount(a, minlength=3) / len(a), [0.1, 0.6, 0.3], atol=0.02)
+
+
+def chained_rollout(end_at: tuple[int, int] | None = None) -> RolloutBuffer:
+    """next_obs[t] == obs[t + 1] everywhere, except a final observation at ``end_at``."""
+    rng = np.random.default_rng(1)
+    obs = rng.random((4, 2, D)).astype(np.float32)
+    buf = RolloutBuffer(3, 2, D)
+    for t in range(3):
+        nxt = obs[t + 1].copy()
+        if end_at is not None and end_at[0] == t:
+            nxt[end_at[1]] = rng.random(D)
+        buf.add(obs[t], np.zeros(2), -np.ones(2), np.zeros(2), np.ones(2), nxt, 0, 0)
+    return buf
+
+
+def test_next_values_reuse_equals_evaluating_every_next_obs():
+    from optlib.adaptation.agent import critic_values
+
+    agent = make()
+    buf = chained_rollout(end_at=(1, 0))
+    reuse = buf.next_is_next_obs()
+    assert reuse.tolist() == [[True, True], [False, True], [False, False]]
+    obs = torch.from_numpy(buf.obs.reshape(6, D))
+    _, v, v_next = critic_values(agent.high_critic, obs, buf, reuse)
+    with torch.no_grad():
+        full = agent.high_critic(torch.from_numpy(buf.next_obs.reshape(6, D))).numpy()
+        here = agent.high_critic(obs).numpy()
+    np.testing.assert_allclose(v_next.reshape(-1), full[:, 0], rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(v.reshape(-1), here[:, 0], rtol=1e-6, atol=1e-7)

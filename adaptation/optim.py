@@ -1,0 +1,59 @@
+"""RMSprop: the update of ``torch.optim.RMSprop`` (no momentum, not centred), faster on the CPU.
+
+Why a copy: the first layer of every network reads a 2091-value one-hot observation, and the
+running mean of squared gradients of a kind that never occurs stays exactly 0. On the CPU,
+``torch.sqrt`` of a tensor holding many zeros runs about 20x slower than on other values (a slow
+path in its vectorised kernel), which made the square root the largest single cost of a flat
+A2C update. numpy's ``sqrt`` has no such path, so this optimizer takes the square root through a
+numpy view of the same memory and is otherwise torch's update, operation for operation. numpy's
+square root is correctly rounded, torch's vectorised one is sometimes 1 ulp off, so results
+agree with ``torch.optim.RMSprop`` to float rounding, not bit for bit (both tested). The state
+dict has torch's keys.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+import torch
+
+
+class RMSprop(torch.optim.Optimizer):
+    """``square_avg = alpha * square_avg + (1 - alpha) * g^2``;
+    ``param -= lr * g / (sqrt(square_avg) + eps)``."""
+
+    def __init__(
+        self,
+        params: Iterable[torch.nn.Parameter],
+        lr: float = 1e-2,
+        alpha: float = 0.99,
+        eps: float = 1e-8,
+    ) -> None:
+        if lr < 0 or eps < 0 or not 0 <= alpha <= 1:
+            raise ValueError(f"invalid RMSprop settings lr={lr} alpha={alpha} eps={eps}")
+        super().__init__(params, dict(lr=lr, alpha=alpha, eps=eps))
+
+    @torch.no_grad()
+    def step(self, closure=None):  # type: ignore[override]
+        loss = None
+        if closure is not None:
+            with torch.enable_grad():
+                loss = closure()
+        for group in self.param_groups:
+            lr, alpha, eps = group["lr"], group["alpha"], group["eps"]
+            for p in group["params"]:
+                if p.grad is None:
+                    continue
+                grad = p.grad
+                state = self.state[p]
+                if not state:
+                    state["step"] = torch.zeros(())
+                    state["square_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+                state["step"] += 1
+                sq = state["square_avg"]
+                sq.mul_(alpha).addcmul_(grad, grad, value=1 - alpha)
+                avg = torch.from_numpy(np.sqrt(sq.numpy())) if sq.is_cpu else sq.sqrt()
+                avg.add_(eps)
+                p.addcdiv_(grad, avg, value=-lr)
+        return loss

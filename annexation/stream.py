@@ -34,7 +34,8 @@ Task keys: ``task`` (required), ``steps``, ``options`` (explicit list instead of
 ``retrieval`` (planner | index), ``top_p``, ``annex`` (bool), ``abstraction`` (none |
 held-object), ``baseline`` (bool), ``relocate_after_option`` (bool), ``mode`` (teleport |
 primitive), ``eval_episodes``, ``window``, ``log_every``, ``num_envs``, ``name`` (the annexed
-option's name), ``config`` (a table of any other ``AgentConfig`` field).
+option's name), ``preset`` (a named set of ``AgentConfig`` overrides: thesis | tuned, applied
+before ``config``), ``config`` (a table of any other ``AgentConfig`` field).
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ from typing import Any
 
 import numpy as np
 
+from optlib.adaptation.config import PRESETS
 from optlib.annexation.annex import ABSTRACTIONS, AnnexError, AnnexSettings, annex
 from optlib.annexation.neural_option import load_option
 from optlib.annexation.segments import SplitError
@@ -74,6 +76,7 @@ TASK_KEYS = {
     "name": str,
     "num_envs": int,
     "config": dict,
+    "preset": str,
     "learner": str,
 }
 
@@ -99,6 +102,8 @@ class TaskSpec:
     num_envs: int = 10
     config: dict[str, Any] = field(default_factory=dict)
     """Any other field of adaptation's ``AgentConfig`` (e.g. ``{base_lr = 1e-3}``)."""
+    preset: str = "thesis"
+    """Named ``AgentConfig`` overrides (``adaptation.config.PRESETS``), applied before ``config``."""
     learner: str = "rl"
     """How the task's base network is learnt: ``rl`` (adaptation's augmented agent) or
     ``imitation`` (DAgger on the env's pre-encoded options, :mod:`optlib.annexation.imitation`:
@@ -170,6 +175,8 @@ def load_stream(path: str | Path) -> StreamSpec:
         spec = TaskSpec(**merged)
         if spec.task not in known_tasks:
             raise InvalidInputError(f"{where}: unknown {env} task {spec.task!r}")
+        if spec.preset not in PRESETS:
+            raise InvalidInputError(f"{where}: preset must be one of {', '.join(PRESETS)}")
         if spec.learner not in ("rl", "imitation"):
             raise InvalidInputError(f"{where}: learner must be rl or imitation")
         if spec.retrieval not in ("planner", "index"):
@@ -328,6 +335,7 @@ def _config(env: str, spec: TaskSpec, options: list[str], seed: int):
         checkpoint_every=0,
         num_envs=spec.num_envs,
     )
+    kw.update(PRESETS[spec.preset])
     known = {f.name for f in dataclasses.fields(AgentConfig)}
     for k in spec.config:
         if k not in known or k in ("env", "task", "options", "base", "seed"):

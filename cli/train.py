@@ -227,6 +227,8 @@ def train_cmd(
         "options": names,
         "base": base,
         "steps": config.total_steps,
+        "preset": preset,
+        "config": {k: v for k, v in config.to_dict().items() if k != "seed"},
         **summary,
         "curve_png": png,
     }

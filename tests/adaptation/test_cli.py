@@ -127,3 +127,20 @@ def test_set_overrides_are_coerced_to_the_field_type():
     assert got == {"lr": 5e-5, "base_lr": 1e-3, "num_envs": 4, "base": False}
     with pytest.raises(InvalidInputError, match="expected an integer"):
         parse_overrides(("num_envs=x",))
+
+
+def test_preset_tuned_is_recorded_and_unknown_preset_exits_2(tmp_path, capsys, db_file):
+    from optlib.adaptation.config import PRESETS
+
+    args = ["train", "--env", "craftworld", "--task", "plank", "--options", "get_wood"]
+    small = ["--steps", "100", "--workers", "1", "--set", "eval_episodes=1", "--no-store"]
+    rc = main([*args, *small, "--preset", "tuned", "--set", "base_lr=0.002", "--json"])
+    assert rc == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert payload["preset"] == "tuned"
+    config = payload["config"]
+    assert config["base_lr"] == 0.002  # --set wins over the preset
+    for key in ("mask_unavailable", "base_ent_coef", "gae_lambda"):
+        assert config[key] == PRESETS["tuned"][key]
+    assert main([*args, *small, "--preset", "fast"]) == 2
+    assert "unknown preset 'fast' (known: thesis, tuned)" in capsys.readouterr().err

@@ -90,3 +90,22 @@ def test_shipped_streams_parse():
         spec = load_stream(p)
         assert len(spec.tasks) >= 2, p
         json.dumps(spec.to_dict())
+
+
+def test_stream_preset_applies_before_config(tmp_path):
+    from optlib.adaptation.config import PRESETS
+    from optlib.annexation.stream import _config
+
+    f = tmp_path / "s.toml"
+    f.write_text(
+        'env = "craftworld"\n[defaults]\npreset = "tuned"\nconfig = {base_lr = 0.002}\n'
+        '[[task]]\ntask = "plank"\n'
+    )
+    spec = load_stream(f).tasks[0]
+    cfg = _config("craftworld", spec, ["get_wood"], 0)
+    assert cfg.base_lr == 0.002  # config wins over the preset
+    assert cfg.mask_unavailable is PRESETS["tuned"]["mask_unavailable"] is True
+    assert cfg.gae_lambda == PRESETS["tuned"]["gae_lambda"]
+    f.write_text('env = "craftworld"\n[[task]]\ntask = "plank"\npreset = "fast"\n')
+    with pytest.raises(InvalidInputError, match="preset must be one of thesis, tuned"):
+        load_stream(f)

@@ -320,11 +320,22 @@ def kitchen(
     workers: int = 2,
     tasks: list[str] | None = None,
     out_dir: str | Path = "experiments/out/kitchen",
+    overrides: dict[str, Any] | None = None,
+    adapt_only: bool = False,
 ) -> dict[str, Any]:
     """The thesis's Figure 13 on the Kitchen: success rate (last window) and steps to 0.9 success
-    for HRL-Full, HRL-N and HRL-ADAPT_N-1/N-2, and a PNG of the success curves."""
-    rows = kitchen_rows(tasks)
-    done = run_rows("kitchen", rows, seeds=seeds, steps=steps, workers=workers, out_dir=out_dir)
+    for HRL-Full, HRL-N and HRL-ADAPT_N-1/N-2, and a PNG of the success curves. ``overrides``:
+    config fields for every row; ``adapt_only``: only the settings with the base network."""
+    rows = [r for r in kitchen_rows(tasks) if r.base or not adapt_only]
+    done = run_rows(
+        "kitchen",
+        rows,
+        seeds=seeds,
+        steps=steps,
+        workers=workers,
+        out_dir=out_dir,
+        common=overrides,
+    )
     table = []
     for row, results in done:
         succ = [r.metrics["final_success_rate"] for r in results]

@@ -24,18 +24,36 @@ def _workers(w: int | None) -> int:
     return w if w is not None else (os.cpu_count() or 1)
 
 
+def _config_options(f):
+    """``--preset`` and ``--set KEY=VALUE``: config overrides for every row."""
+    f = click.option(
+        "--set",
+        "overrides",
+        multiple=True,
+        metavar="KEY=VALUE",
+        help="A config field for every row (after the preset).",
+    )(f)
+    return click.option(
+        "--preset",
+        default="thesis",
+        show_default=True,
+        help="Named config overrides for every row: thesis (the defaults) or tuned.",
+    )(f)
+
+
+def _overrides(preset: str, pairs: tuple[str, ...]) -> dict:
+    from optlib.adaptation.config import preset as preset_overrides
+    from optlib.cli.train import parse_overrides
+
+    out = preset_overrides(preset)
+    out.update(parse_overrides(pairs))
+    return out
+
+
 @experiment.command("table2")
 @click.option("--seeds", type=int, default=5, show_default=True)
 @click.option("--steps", type=int, default=200_000, show_default=True)
-@click.option(
-    "--preset",
-    default="thesis",
-    show_default=True,
-    help="Named config overrides for every row: thesis (the defaults) or tuned.",
-)
-@click.option(
-    "--set", "overrides", multiple=True, metavar="KEY=VALUE", help="A config field for every row."
-)
+@_config_options
 @_common
 @json_option
 def table2_cmd(
@@ -49,12 +67,9 @@ def table2_cmd(
 ) -> None:
     """The thesis's Table 2 (CraftWorld, 8 settings): our mean episode reward over the last 10k
     steps (mean over seeds) beside the thesis's, and the curves as a PNG."""
-    from optlib.adaptation.config import preset as preset_overrides
     from optlib.adaptation.experiments import table2
-    from optlib.cli.train import parse_overrides
 
-    common = preset_overrides(preset)
-    common.update(parse_overrides(overrides))
+    common = _overrides(preset, overrides)
     res = table2(
         seeds=seeds,
         steps=steps,
@@ -143,10 +158,20 @@ experiment.add_command(
 @click.option("--seeds", type=int, default=1, show_default=True)
 @click.option("--steps", type=int, default=1_500_000, show_default=True, help="The thesis: 1.5M.")
 @click.option("--tasks", default=None, help="Comma-separated subset of the five Table 6 tasks.")
+@click.option("--adapt-only", is_flag=True, help="Only the HRL-ADAPT settings (with the base).")
+@_config_options
 @_common
 @json_option
 def kitchen_cmd(
-    seeds: int, steps: int, tasks: str | None, workers: int | None, out: str | None, as_json: bool
+    seeds: int,
+    steps: int,
+    tasks: str | None,
+    adapt_only: bool,
+    preset: str,
+    overrides: tuple[str, ...],
+    workers: int | None,
+    out: str | None,
+    as_json: bool,
 ) -> None:
     """The thesis's Figure 13 on the Kitchen: HRL-Full, HRL-N, HRL-ADAPT_N-1 / N-2 per task;
     success rate and steps to 0.9 success, and the success curves as a PNG."""
@@ -158,7 +183,10 @@ def kitchen_cmd(
         workers=_workers(workers),
         tasks=tasks.split(",") if tasks else None,
         out_dir=out or "experiments/out/kitchen",
+        overrides=_overrides(preset, overrides),
+        adapt_only=adapt_only,
     )
+    res["preset"] = preset
     if as_json:
         emit_json(res)
         return

@@ -1,0 +1,26 @@
+"""``optlib experiment``: presets and overrides reach every row; bad ones exit 2 before training."""
+
+from __future__ import annotations
+
+import json
+
+from optlib.cli.main import main
+
+
+def test_kitchen_adapt_only_with_preset_runs_only_base_rows(tmp_path, capsys):
+    task = "put_egg_on_countertop-v000"
+    args = ["experiment", "kitchen", "--tasks", task, "--adapt-only", "--steps", "200"]
+    more = ["--workers", "1", "--out", str(tmp_path), "--preset", "tuned"]
+    rc = main([*args, *more, "--set", "eval_episodes=1", "--set", "log_every=100", "--json"])
+    assert rc == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["preset"] == "tuned"
+    assert [r["setting"] for r in res["rows"]] == [f"{task} HRL-ADAPT_N-1"]
+    assert all(r["base"] for r in res["rows"])
+
+
+def test_unknown_preset_and_field_exit_2(capsys):
+    assert main(["experiment", "table2", "--preset", "fast"]) == 2
+    assert "unknown preset 'fast'" in capsys.readouterr().err
+    assert main(["experiment", "kitchen", "--set", "no_such_field=1"]) == 2
+    assert "no_such_field" in capsys.readouterr().err

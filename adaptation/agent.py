@@ -99,7 +99,7 @@ def next_values(
     rows = np.flatnonzero(todo.reshape(-1))
     if len(rows):
         x = torch.from_numpy(buf.next_obs.reshape(T * N, -1)[rows])
-        out.reshape(-1)[rows] = critic.act_forward(x).squeeze(1).numpy()
+        out.reshape(-1)[rows] = critic.act_forward(x, cache=False).squeeze(1).numpy()
     return out
 
 
@@ -245,7 +245,9 @@ class AugmentedAgent:
         picked_next = np.zeros((T, N), dtype=np.float32)
         picked_next[:-1] = buf.choices[1:] == self.base_index
         last = torch.from_numpy(buf.next_obs[-1])
-        p = torch.softmax(self.high_actor.act_forward(last), dim=-1)[:, self.base_index].numpy()
+        p = torch.softmax(self.high_actor.act_forward(last, cache=False), dim=-1)[
+            :, self.base_index
+        ].numpy()
         picked_next[-1] = p
         return (1.0 - buf.episode_ends) * picked_next * v_base_next
 

@@ -33,25 +33,27 @@ class MLP(nn.Module):
         return self.net(x)
 
     @torch.inference_mode()
-    def act_forward(self, x: torch.Tensor) -> torch.Tensor:
+    def act_forward(self, x: torch.Tensor, cache: bool = True) -> torch.Tensor:
         """``forward`` without autograd, for acting: the same function, computed faster.
 
-        At acting batch sizes (one row per env) ``x @ W.T`` with the 2091-wide first layer is
-        about twice as fast against a contiguous copy of ``W.T`` as against ``W`` itself, so the
-        copies are cached and rebuilt whenever the optimizer has changed a weight (tensor
-        version counters). Equal to ``forward`` up to float rounding.
+        At acting batch sizes (one row per env) ``x @ W1.T`` with the 2091-wide first layer is
+        about twice as fast against a contiguous copy of ``W1.T`` as against ``W1`` itself; with
+        ``cache`` the copy is kept and rebuilt whenever the optimizer has changed ``W1`` (its
+        version counter), which pays off when a network acts several times per update. Equal to
+        ``forward`` up to float rounding.
         """
-        layers = [m for m in self.net if isinstance(m, nn.Linear)]
-        key = tuple(m.weight._version for m in layers) + tuple(id(m.weight) for m in layers)
-        if getattr(self, "_act_key", None) != key:
-            self._act_weights = [
-                (m.weight.detach().t().contiguous(), m.bias.detach()) for m in layers
-            ]
-            self._act_key = key
-        (w1, b1), (w2, b2), (w3, b3) = self._act_weights
-        h = torch.addmm(b1, x, w1).tanh_()
-        h = torch.addmm(b2, h, w2).tanh_()
-        return torch.addmm(b3, h, w3)
+        l1, l2, l3 = (m for m in self.net if isinstance(m, nn.Linear))
+        w1 = l1.weight
+        if cache:
+            key = (id(w1), w1._version)
+            if getattr(self, "_w1t_key", None) != key:
+                self._w1t = w1.detach().t().contiguous()
+                self._w1t_key = key
+            h = torch.addmm(l1.bias, x, self._w1t).tanh_()
+        else:
+            h = torch.addmm(l1.bias, x, w1.t()).tanh_()
+        h = torch.addmm(l2.bias, h, l2.weight.t()).tanh_()
+        return torch.addmm(l3.bias, h, l3.weight.t())
 
     def architecture(self) -> dict[str, Any]:
         """What it takes to rebuild the network from its numpy state dict."""

@@ -41,3 +41,25 @@ def test_experiments_doc_lists_every_table2_row_with_the_thesis_figure():
     for row in TABLE2:
         assert row.label in cells, row.label
         assert float(cells[row.label]) == row.thesis, row.label
+
+
+def test_tuned_preset_is_documented_as_it_is():
+    import re
+
+    from optlib.adaptation.config import PRESETS
+
+    def parse(text: str):
+        return (
+            {"true": True, "false": False}.get(text) if text in ("true", "false") else float(text)
+        )
+
+    tuned = PRESETS["tuned"]
+    for page in ("experiments.md", "adaptation.md"):
+        text = (DOC.parent / page).read_text()
+        # the paragraph(s) that spell the whole preset out
+        spelled = [p for p in text.split("\n\n") if all(f"`{k} = " in p for k in tuned)]
+        assert spelled, page
+        for para in spelled:
+            for key, value in tuned.items():
+                found = re.findall(rf"`{key} = ([^`]+)`", para)
+                assert [parse(v) for v in found] == [value], (page, key, found)

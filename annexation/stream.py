@@ -532,8 +532,11 @@ def run_stream(
     seeds: int = 1,
     out: str | Path | None = None,
     quiet: bool = True,
+    workers: int = 1,
 ) -> dict[str, Any]:
     """Run the stream file at ``path`` for ``seeds`` seeds; write ``OUT/stream.json`` + report.
+
+    ``workers > 1`` runs the seeds in that many processes (the results do not depend on it).
 
     Seed 0 grows the library at ``db`` (created if missing; default ``OUT/seed-0.db``), seed
     ``s > 0`` a fresh ``OUT/seed-<s>.db``. Returns the stream's results with the summary that
@@ -544,9 +547,11 @@ def run_stream(
         raise InvalidInputError(f"--seeds must be at least 1, got {seeds}")
     out_dir = Path(out) if out is not None else Path("runs") / "stream" / spec.name
     out_dir.mkdir(parents=True, exist_ok=True)
-    results = []
+    if int(workers) < 1:
+        raise InvalidInputError(f"--workers must be at least 1, got {workers}")
     t0 = time.perf_counter()
-    for s in progress(range(int(seeds)), desc=f"stream {spec.name}"):
+    lib_paths = []
+    for s in range(int(seeds)):
         if s == 0 and db is not None:
             lib_path = Path(db)
         else:
@@ -555,7 +560,29 @@ def run_stream(
                 lib_path.unlink()
                 for suffix in ("-wal", "-shm"):
                     Path(str(lib_path) + suffix).unlink(missing_ok=True)
-        results.append(run_seed(spec, s, lib_path, out_dir, quiet=quiet))
+        lib_paths.append(lib_path)
+    if int(workers) == 1 or int(seeds) == 1:
+        results = [
+            run_seed(spec, s, lib_paths[s], out_dir, quiet=quiet)
+            for s in progress(range(int(seeds)), desc=f"stream {spec.name}")
+        ]
+    else:
+        # Seeds are independent (each has its own library file): one process per seed.
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        ctx = mp.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=int(workers), mp_context=ctx) as pool:
+            futures = [
+                pool.submit(run_seed, spec, s, lib_paths[s], out_dir, quiet=True)
+                for s in range(int(seeds))
+            ]
+            bar = progress(total=len(futures), desc=f"stream {spec.name}")
+            results = []
+            for f in futures:  # in seed order
+                results.append(f.result())
+                bar.update(1)
+            bar.close()
     doc = {
         "stream": spec.to_dict(),
         "seeds": int(seeds),

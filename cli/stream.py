@@ -10,6 +10,9 @@ from optlib.cli._common import db_option, emit_json, emit_table, json_option
 @click.command("stream")
 @click.argument("args", nargs=-1, metavar="STREAM.toml | report DIR")
 @click.option("--seeds", type=int, default=1, show_default=True, help="Seeds (0..S-1).")
+@click.option(
+    "--workers", type=int, default=1, show_default=True, help="Seeds run in parallel processes."
+)
 @click.option("--out", "out", default=None, help="Output folder (default runs/stream/<name>).")
 @click.option("--report", "report_dir", default=None, metavar="DIR", help="Only write the report.")
 @db_option
@@ -17,6 +20,7 @@ from optlib.cli._common import db_option, emit_json, emit_table, json_option
 def stream_cmd(
     args: tuple[str, ...],
     seeds: int,
+    workers: int,
     out: str | None,
     report_dir: str | None,
     db: str | None,
@@ -42,7 +46,7 @@ def stream_cmd(
     else:
         if len(args) != 1:
             raise InvalidInputError("usage: optlib stream STREAM.toml [--seeds S] [--out DIR]")
-        doc = run_stream(args[0], db=db, seeds=seeds, out=out, quiet=as_json)
+        doc = run_stream(args[0], db=db, seeds=seeds, out=out, quiet=as_json, workers=workers)
         rep = doc["report"]
         if as_json:
             emit_json({"summary": doc["summary"], "files": rep["files"], "results": doc["results"]})

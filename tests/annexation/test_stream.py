@@ -109,3 +109,22 @@ def test_stream_preset_applies_before_config(tmp_path):
     f.write_text('env = "craftworld"\n[[task]]\ntask = "plank"\npreset = "fast"\n')
     with pytest.raises(InvalidInputError, match="preset must be one of thesis, tuned"):
         load_stream(f)
+
+
+def test_seeds_in_worker_processes_give_the_same_results(tmp_path):
+    one_task = STREAM.replace('[[task]]\ntask = "hammer"\n', "").replace("1500", "500")
+    f = tmp_path / "one.toml"
+    f.write_text(one_task)
+    docs = [run_stream(f, seeds=2, out=tmp_path / f"w{w}", workers=w) for w in (1, 2)]
+
+    def key(doc):
+        return [
+            (t["seed"], t["task"], t["eval_success"], t["final_success"])
+            for res in doc["results"]
+            for t in res["tasks"]
+        ]
+
+    assert key(docs[0]) == key(docs[1])
+    assert [res["tasks"][0]["seed"] for res in docs[1]["results"]] == [0, 1]
+    with pytest.raises(InvalidInputError, match="--workers must be at least 1"):
+        run_stream(f, seeds=2, out=tmp_path / "bad", workers=0)

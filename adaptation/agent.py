@@ -145,6 +145,16 @@ class AugmentedAgent:
                 eps=config.rms_eps,
             )
         self.missing_last = bool(config.base_missing_last)
+        self.progress = 0.0
+        """Fraction of ``total_steps`` done (the trainer sets it before each update)."""
+
+    def base_ent_coef(self) -> float:
+        """The base entropy bonus at the current ``progress`` (0 at the start, 1 at the end)."""
+        cfg = self.config
+        if cfg.base_ent_coef_final is None:
+            return cfg.base_ent_coef
+        f = min(max(self.progress, 0.0), 1.0)
+        return cfg.base_ent_coef + f * (cfg.base_ent_coef_final - cfg.base_ent_coef)
 
     # -- acting ----------------------------------------------------------------------------
     @torch.no_grad()
@@ -299,7 +309,7 @@ class AugmentedAgent:
             ret_t = torch.from_numpy(ret.reshape(-1)[idx.numpy()])
             pg = -(adv_t * logp).mean()
             vl = F.mse_loss(value, ret_t)
-            loss = loss + pg + cfg.base_vf_coef * vl - cfg.base_ent_coef * entropy
+            loss = loss + pg + cfg.base_vf_coef * vl - self.base_ent_coef() * entropy
             stats.update(base_pg_loss=pg.item(), base_v_loss=vl.item(), base_entropy=entropy.item())
         if traces:
             off, off_stats = self._offpolicy_loss(traces)

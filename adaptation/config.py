@@ -65,6 +65,9 @@ class AgentConfig:
     """Value loss coefficient of the base network's own critic."""
     base_ent_coef: float = 0.01
     """Entropy bonus of the base actor (keeps its primitive exploration alive)."""
+    base_ent_coef_final: float | None = None
+    """If set, the base entropy bonus falls linearly from ``base_ent_coef`` to this value over
+    ``total_steps`` (less random wandering once the subtask is learnt); None: constant."""
     base_reward: str = "shaping"
     """Base reward rule: ``shaping`` r + gamma^d V_high(s') - V_high(s) (default, position-free);
     ``thesis`` true reward + V_high(s') unless the missing option is the last one of the recipe

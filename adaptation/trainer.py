@@ -301,6 +301,7 @@ class Trainer:
             while self.step < stop:
                 before = self.step
                 self.collect()
+                self.agent.progress = self.step / cfg.total_steps
                 stats = self.agent.update(self.buf)
                 bar.update(self.step - before)
                 if (

@@ -132,3 +132,13 @@ def test_next_values_reuse_equals_evaluating_every_next_obs():
         here = agent.high_critic(obs).numpy()
     np.testing.assert_allclose(v_next.reshape(-1), full[:, 0], rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(v.reshape(-1), here[:, 0], rtol=1e-6, atol=1e-7)
+
+
+def test_base_entropy_schedule_is_linear_in_progress():
+    constant = make(base_ent_coef=0.03)
+    constant.progress = 0.7
+    assert constant.base_ent_coef() == 0.03
+    agent = make(base_ent_coef=0.03, base_ent_coef_final=0.01)
+    for progress, want in ((0.0, 0.03), (0.5, 0.02), (1.0, 0.01), (1.5, 0.01)):
+        agent.progress = progress
+        assert abs(agent.base_ent_coef() - want) < 1e-12

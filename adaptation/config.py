@@ -167,16 +167,23 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
 }
 """Named sets of config overrides. ``thesis``: the thesis's hyperparameters (the defaults).
-``tuned``: ours for CraftWorld's base-network rows - options outside their initiation sets
-masked, a faster and less random base network, GAE lambda 0.95 (the sweep behind it is in
-docs/experiments.md, "Tuned preset")."""
+``tuned``: ours for the base network's rows - options outside their initiation sets masked, a
+faster and less random base network, GAE lambda 0.95 (the sweep behind it is in
+docs/experiments.md, "The tuned preset"); per env family, ``PRESET_ENV`` adds to it."""
+
+PRESET_ENV: dict[tuple[str, str], dict[str, Any]] = {
+    ("tuned", "kitchen"): {"ent_coef": 0.01},
+}
+"""Env-specific additions to a preset: the Kitchen's thesis entropy bonus of 0.5 keeps its
+high-level policy near uniform, so ``tuned`` lowers it there (CraftWorld's is already 0)."""
 
 
-def preset(name: str) -> dict[str, Any]:
-    """The overrides of a named preset (a copy), else an InvalidInputError naming the known ones."""
+def preset(name: str, env: str = "craftworld") -> dict[str, Any]:
+    """The overrides of a named preset for an env family (a copy), else an InvalidInputError
+    naming the known presets."""
     if name not in PRESETS:
         raise InvalidInputError(f"unknown preset {name!r} (known: {', '.join(PRESETS)})")
-    return dict(PRESETS[name])
+    return {**PRESETS[name], **PRESET_ENV.get((name, env.lower()), {})}
 
 
 def for_env(env: str, **overrides: Any) -> AgentConfig:

@@ -51,7 +51,7 @@ from typing import Any
 
 import numpy as np
 
-from optlib.adaptation.config import PRESETS
+from optlib.adaptation.config import PRESETS, preset
 from optlib.annexation.annex import ABSTRACTIONS, AnnexError, AnnexSettings, annex
 from optlib.annexation.neural_option import load_option
 from optlib.annexation.segments import SplitError
@@ -335,7 +335,7 @@ def _config(env: str, spec: TaskSpec, options: list[str], seed: int):
         checkpoint_every=0,
         num_envs=spec.num_envs,
     )
-    kw.update(PRESETS[spec.preset])
+    kw.update(preset(spec.preset, env))
     known = {f.name for f in dataclasses.fields(AgentConfig)}
     for k in spec.config:
         if k not in known or k in ("env", "task", "options", "base", "seed"):

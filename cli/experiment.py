@@ -41,11 +41,11 @@ def _config_options(f):
     )(f)
 
 
-def _overrides(preset: str, pairs: tuple[str, ...]) -> dict:
+def _overrides(preset: str, pairs: tuple[str, ...], env: str) -> dict:
     from optlib.adaptation.config import preset as preset_overrides
     from optlib.cli.train import parse_overrides
 
-    out = preset_overrides(preset)
+    out = preset_overrides(preset, env)
     out.update(parse_overrides(pairs))
     return out
 
@@ -69,7 +69,7 @@ def table2_cmd(
     steps (mean over seeds) beside the thesis's, and the curves as a PNG."""
     from optlib.adaptation.experiments import table2
 
-    common = _overrides(preset, overrides)
+    common = _overrides(preset, overrides, "craftworld")
     res = table2(
         seeds=seeds,
         steps=steps,
@@ -183,7 +183,7 @@ def kitchen_cmd(
         workers=_workers(workers),
         tasks=tasks.split(",") if tasks else None,
         out_dir=out or "experiments/out/kitchen",
-        overrides=_overrides(preset, overrides),
+        overrides=_overrides(preset, overrides, "kitchen"),
         adapt_only=adapt_only,
     )
     res["preset"] = preset

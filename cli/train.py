@@ -194,7 +194,7 @@ def train_cmd(
     )
     if steps is not None:
         kw["total_steps"] = steps
-    kw.update(preset_overrides(preset))
+    kw.update(preset_overrides(preset, env))
     kw.update(parse_overrides(overrides))
     config = for_env(env, **kw)
     # Fail on a bad task or option name now, not in a worker process.

@@ -24,3 +24,12 @@ def test_unknown_preset_and_field_exit_2(capsys):
     assert "unknown preset 'fast'" in capsys.readouterr().err
     assert main(["experiment", "kitchen", "--set", "no_such_field=1"]) == 2
     assert "no_such_field" in capsys.readouterr().err
+
+
+def test_tuned_preset_lowers_the_kitchen_entropy_only():
+    from optlib.adaptation.config import PRESETS, for_env, preset
+
+    assert preset("tuned", "kitchen") == {**PRESETS["tuned"], "ent_coef": 0.01}
+    assert preset("tuned", "craftworld") == PRESETS["tuned"]
+    assert for_env("kitchen", **preset("tuned", "kitchen")).ent_coef == 0.01
+    assert for_env("kitchen", **preset("thesis", "kitchen")).ent_coef == 0.5

@@ -159,11 +159,16 @@ class AugmentedAgent:
     # -- acting ----------------------------------------------------------------------------
     @torch.no_grad()
     def act(
-        self, obs: np.ndarray, rng: np.random.Generator, mask: np.ndarray | None = None
+        self,
+        obs: np.ndarray,
+        rng: np.random.Generator,
+        mask: np.ndarray | None = None,
+        base_mask: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Sample a high-level choice per env and, where it is the base, a primitive action.
 
-        ``mask [N, K+1]`` (optional) marks the available choices. Returns ``(choices [N],
+        ``mask [N, K+1]`` (optional) marks the available choices, ``base_mask [N, A]`` the
+        available primitive actions. Returns ``(choices [N],
         base_actions [N])`` with ``base_actions = -1`` where the base network was not picked.
         """
         x = torch.from_numpy(obs)
@@ -177,7 +182,8 @@ class AugmentedAgent:
         picked = choices == self.base_index
         if picked.any():
             xb = x if picked.all() else x[torch.from_numpy(picked)]
-            bp = torch.softmax(self.base_actor.act_forward(xb), dim=-1).numpy()
+            bm = None if base_mask is None else np.asarray(base_mask)[picked]
+            bp = torch.softmax(masked_logits(self.base_actor.act_forward(xb), bm), -1).numpy()
             base_actions[picked] = sample_categorical(bp, rng)
         return choices, base_actions
 
@@ -302,9 +308,13 @@ class AugmentedAgent:
             nv = self._base_next_values(buf, v_base_next)
             adv, ret = gae(rb, v_base, nv, buf.discounts, buf.episode_ends, cfg.gae_lambda, mask)
             a = torch.from_numpy(buf.base_actions.reshape(-1)[idx.numpy()])
-            logp_all = F.log_softmax(self.base_actor(x), dim=-1)
+            bm = None
+            if cfg.mask_repeated_noop:
+                bm = buf.base_masks.reshape(T * N, -1)[idx.numpy()]
+            logp_all = F.log_softmax(masked_logits(self.base_actor(x), bm), dim=-1)
             logp = logp_all.gather(1, a[:, None]).squeeze(1)
-            entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
+            p_all = logp_all.exp()  # masked actions: probability 0, left out of the entropy
+            entropy = -(p_all * logp_all.masked_fill(p_all == 0, 0.0)).sum(-1).mean()
             adv_t = torch.from_numpy(adv.reshape(-1)[idx.numpy()])
             ret_t = torch.from_numpy(ret.reshape(-1)[idx.numpy()])
             pg = -(adv_t * logp).mean()

@@ -40,6 +40,8 @@ class RolloutBuffer:
     obs_dim: int
     n_choices: int = 1
     """High-level choices (K options + the base); sizes ``masks``."""
+    n_actions: int = 1
+    """Primitive actions of the base network; sizes ``base_masks``."""
     obs: np.ndarray = field(init=False)
     next_obs: np.ndarray = field(init=False)
     choices: np.ndarray = field(init=False)
@@ -56,6 +58,8 @@ class RolloutBuffer:
     truncated: np.ndarray = field(init=False)
     masks: np.ndarray = field(init=False)
     """Which high-level choices were available at each decision (all True unless masked)."""
+    base_masks: np.ndarray = field(init=False)
+    """Which primitive actions the base network could play (all True unless masked)."""
     traces: list[OptionTrace] = field(init=False)
     pos: int = field(init=False, default=0)
 
@@ -71,6 +75,7 @@ class RolloutBuffer:
         self.terminated = np.zeros((T, N), dtype=np.float32)
         self.truncated = np.zeros((T, N), dtype=np.float32)
         self.masks = np.ones((T, N, self.n_choices), dtype=bool)
+        self.base_masks = np.ones((T, N, self.n_actions), dtype=bool)
         self.traces = []
         self.pos = 0
 
@@ -107,6 +112,7 @@ class RolloutBuffer:
         truncated: np.ndarray,
         durations: np.ndarray | None = None,
         masks: np.ndarray | None = None,
+        base_masks: np.ndarray | None = None,
     ) -> None:
         """Store one decision of every env (``next_obs``: final obs where an episode ended)."""
         t = self.pos
@@ -124,4 +130,6 @@ class RolloutBuffer:
             self.durations[t] = durations
         if masks is not None:
             self.masks[t] = masks
+        if base_masks is not None:
+            self.base_masks[t] = base_masks
         self.pos += 1

@@ -88,6 +88,11 @@ class AgentConfig:
     that it cannot idle on pointless choices. Only with the base network: without it, a task the
     options cannot solve would leave only harmful choices (extra pick-ups) unmasked. Off by
     default: the thesis's agent chooses freely."""
+    mask_repeated_noop: bool = False
+    """Mask the base network's last primitive action while it has left the observation
+    unchanged (a blocked move, a USE on nothing), so a memoryless policy cannot loop on it
+    (``adaptation.noop``; sound where repeating such an action is sure to do nothing again,
+    as in CraftWorld). Annexed options keep the rule."""
     relocate_after_option: bool = False
     """After each option during training, move the agent to a random free cell (so the base
     network learns its subtask from everywhere; annexation uses it)."""

@@ -26,6 +26,7 @@ from optlib.adaptation.agent import AugmentedAgent
 from optlib.adaptation.buffer import OptionTrace, RolloutBuffer
 from optlib.adaptation.config import AgentConfig
 from optlib.adaptation.networks import numpy_state_dict
+from optlib.adaptation.noop import RepeatedNoop
 from optlib.core.errors import InvalidInputError, NotFoundError
 from optlib.core.progress import progress
 from optlib.core.seeding import seed_everything
@@ -150,7 +151,16 @@ class Trainer:
             )
         self.agent = AugmentedAgent(config, self.obs_dim, self.n_primitive)
         self.buf = RolloutBuffer(
-            config.rollout, config.num_envs, self.obs_dim, n_choices=self.agent.n_choices
+            config.rollout,
+            config.num_envs,
+            self.obs_dim,
+            n_choices=self.agent.n_choices,
+            n_actions=self.n_primitive,
+        )
+        self.noop = (
+            RepeatedNoop(config.num_envs, self.n_primitive)
+            if config.base and config.mask_repeated_noop
+            else None
         )
         self.step = 0
         self.ep_return = np.zeros(config.num_envs)
@@ -178,7 +188,8 @@ class Trainer:
         durations = np.ones(N, dtype=np.int64)
         for _ in range(cfg.rollout):
             masks = self.choice_masks(self.envs) if cfg.mask_unavailable and cfg.base else None
-            choices, base_actions = agent.act(self.obs, self.rng, masks)
+            base_masks = self.noop.masks() if self.noop is not None else None
+            choices, base_actions = agent.act(self.obs, self.rng, masks, base_masks)
             actions = agent.smdp_actions(choices, base_actions)
             new_obs = np.empty_like(self.obs)
             for i, env in enumerate(self.envs):
@@ -221,7 +232,10 @@ class Trainer:
                 trunc,
                 durations,
                 masks,
+                base_masks,
             )
+            if self.noop is not None:
+                self.noop.update(base_actions, self.obs, new_obs, (term + trunc) > 0)
             np.add.at(self.choice_counts, choices, 1)
             self.obs = new_obs
             self.step += N
@@ -243,7 +257,8 @@ class Trainer:
         ones = np.ones(N, dtype=np.float32)
         gamma = np.full(N, cfg.gamma, dtype=np.float32)
         for _ in range(cfg.rollout):
-            choices, actions = agent.act(self.obs, self.rng)
+            base_masks = self.noop.masks() if self.noop is not None else None
+            choices, actions = agent.act(self.obs, self.rng, None, base_masks)
             o, r, te, tr, info = self.vec.step(actions)
             o = np.asarray(o, dtype=np.float32)
             done = te | tr
@@ -266,7 +281,9 @@ class Trainer:
                     )
                 )
                 self.ep_return[i], self.ep_len[i] = 0.0, 0
-            buf.add(self.obs, choices, actions, r, gamma, next_obs, te, tr, ones)
+            buf.add(self.obs, choices, actions, r, gamma, next_obs, te, tr, ones, None, base_masks)
+            if self.noop is not None:
+                self.noop.update(actions, self.obs, o, done)
             self.choice_counts[0] += N
             self.obs = o
             self.step += N
@@ -394,6 +411,7 @@ class Trainer:
             "log_rows": self.log_rows,
             "choice_counts": self.choice_counts,
             "train_seconds": self.train_seconds,
+            "noop_last": None if self.noop is None else self.noop.last,
         }
         tmp = path.with_suffix(".tmp")
         with open(tmp, "wb") as f:
@@ -428,6 +446,8 @@ class Trainer:
         self.episodes, self.log_rows = state["episodes"], state["log_rows"]
         self.choice_counts = state["choice_counts"]
         self.train_seconds = state["train_seconds"]
+        if self.noop is not None and state.get("noop_last") is not None:
+            self.noop.last = state["noop_last"]
         self.step = state["step"]
         self.resumed_from = self.step
         self.checkpoint_versions = state["versions"]
@@ -476,9 +496,13 @@ class Trainer:
         ep_id = np.arange(n)
         base_steps = 0
         decisions = 0
+        noop = RepeatedNoop(n, self.n_primitive) if self.noop is not None else None
         while active.any():
             masks = self.choice_masks(envs) if cfg.mask_unavailable and cfg.base else None
-            choices, base_actions = self.agent.act(obs, rng, masks)
+            base_masks = noop.masks() if noop is not None else None
+            choices, base_actions = self.agent.act(obs, rng, masks, base_masks)
+            before = obs.copy()
+            ended = np.zeros(n, dtype=bool)
             actions = self.agent.smdp_actions(choices, base_actions)
             for i in np.flatnonzero(active):
                 env = envs[i]
@@ -499,6 +523,7 @@ class Trainer:
                     )
                     seg_open[i] = False
                 if te or tr:
+                    ended[i] = True
                     if seg_open[i]:
                         nxt = -1 if te else -2
                         ep_segments[i].append(
@@ -519,6 +544,8 @@ class Trainer:
                     else:
                         active[i] = False
                 obs[i] = o
+            if noop is not None:
+                noop.update(np.where(active | ended, base_actions, -1), before, obs, ended)
         D = self.obs_dim
         segments = {
             "start_obs": np.stack([r[0] for r in seg_rows])

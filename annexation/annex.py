@@ -476,6 +476,7 @@ def prepare(
             greedy=st.greedy,
             seed=st.seed,
             lift=lift,
+            mask_repeated_noop=bool(config.get("mask_repeated_noop", False)),
         )
         if not st.greedy and st.temperatures:
             opt.temperature, calibration = _calibrate_temperature(
@@ -688,6 +689,7 @@ def annex(
                     "max_steps": p.option.max_steps,
                     "greedy": p.option.greedy,
                     "temperature": p.option.temperature,
+                    "mask_repeated_noop": p.option.mask_repeated_noop,
                     "evaluation": p.evaluation,
                     "effect": [list(e) for e in p.subtask.effect],
                     "duplicate_check": {

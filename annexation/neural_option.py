@@ -98,6 +98,7 @@ class NeuralOption(Option):
         seed: int = 0,
         lift: Mapping[str, Any] | None = None,
         temperature: float = 1.0,
+        mask_repeated_noop: bool = False,
     ) -> None:
         self.name = name
         self.actor_state = {k: np.asarray(v, dtype=np.float32) for k, v in actor.items()}
@@ -116,6 +117,10 @@ class NeuralOption(Option):
         if not self.temperature > 0:
             raise InvalidInputError(f"option {name!r}: temperature must be positive")
         self._anchor: int | None = None
+        self.mask_repeated_noop = bool(mask_repeated_noop)
+        """Never repeat an action that left the observation unchanged (``adaptation.noop``):
+        the rule the base network was trained with."""
+        self._last: tuple[np.ndarray, int] | None = None
         self.seed(seed)
 
     def seed(self, seed: int) -> None:
@@ -186,17 +191,30 @@ class NeuralOption(Option):
             self._anchor = self.held_row(np.asarray(state.obs)) if self.lift else None
         return ok
 
+    def _blocked(self, state: Any) -> int:
+        """The action to leave out now: the last one, if the observation is still the one it
+        was played from (-1: none)."""
+        if not self.mask_repeated_noop or self._last is None:
+            return -1
+        obs, a = self._last
+        return a if np.array_equal(np.asarray(state.obs), obs) else -1
+
     def policy(self, state: Any) -> int:
-        p = self.probs(self.observe(state))
-        if self.greedy:
-            return int(np.argmax(p))
-        return int(self._rng.choice(self.n_actions, p=p))
+        from optlib.adaptation.noop import mask_probs
+
+        p = mask_probs(self.probs(self.observe(state)), self._blocked(state))
+        a = int(np.argmax(p)) if self.greedy else int(self._rng.choice(self.n_actions, p=p))
+        if self.mask_repeated_noop:
+            self._last = (np.array(state.obs, copy=True), a)
+        return a
 
     def should_stop(self, state: Any) -> bool:
         return self.termination.holds(self.features(state, self._anchor))
 
     def action_probs(self, state: Any, n_actions: int) -> np.ndarray:
-        p = self.probs(self.observe(state)).astype(np.float32)
+        from optlib.adaptation.noop import mask_probs
+
+        p = mask_probs(self.probs(self.observe(state)), self._blocked(state)).astype(np.float32)
         if n_actions != self.n_actions:
             raise InvalidInputError(
                 f"option {self.name!r} has {self.n_actions} actions, asked for {n_actions}"
@@ -241,6 +259,7 @@ class NeuralOption(Option):
             seed=seed,
             lift=lift,
             temperature=float(meta.get("temperature", 1.0)),
+            mask_repeated_noop=bool(meta.get("mask_repeated_noop", False)),
         )
         opt.version = rec.get("version")  # type: ignore[attr-defined]
         return opt

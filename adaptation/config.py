@@ -177,10 +177,13 @@ faster and less random base network, GAE lambda 0.95 (the sweep behind it is in
 docs/experiments.md, "The tuned preset"); per env family, ``PRESET_ENV`` adds to it."""
 
 PRESET_ENV: dict[tuple[str, str], dict[str, Any]] = {
+    ("tuned", "craftworld"): {"mask_repeated_noop": True, "base_ent_coef_final": 0.0},
     ("tuned", "kitchen"): {"ent_coef": 0.01},
 }
-"""Env-specific additions to a preset: the Kitchen's thesis entropy bonus of 0.5 keeps its
-high-level policy near uniform, so ``tuned`` lowers it there (CraftWorld's is already 0)."""
+"""Env-specific additions to a preset. CraftWorld: the base network never repeats an action
+that left the observation unchanged (sound there, see ``adaptation.noop``) and its entropy
+bonus falls to 0 over the run. Kitchen: the thesis's high-level entropy bonus of 0.5 keeps that
+policy near uniform, so ``tuned`` lowers it to 0.01 (CraftWorld's is already 0)."""
 
 
 def preset(name: str, env: str = "craftworld") -> dict[str, Any]:

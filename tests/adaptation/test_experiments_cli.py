@@ -26,10 +26,12 @@ def test_unknown_preset_and_field_exit_2(capsys):
     assert "no_such_field" in capsys.readouterr().err
 
 
-def test_tuned_preset_lowers_the_kitchen_entropy_only():
+def test_tuned_preset_per_env_family():
     from optlib.adaptation.config import PRESETS, for_env, preset
 
     assert preset("tuned", "kitchen") == {**PRESETS["tuned"], "ent_coef": 0.01}
-    assert preset("tuned", "craftworld") == PRESETS["tuned"]
+    craft = preset("tuned", "craftworld")
+    assert craft == {**PRESETS["tuned"], "mask_repeated_noop": True, "base_ent_coef_final": 0.0}
+    assert "ent_coef" not in craft
     assert for_env("kitchen", **preset("tuned", "kitchen")).ent_coef == 0.01
     assert for_env("kitchen", **preset("thesis", "kitchen")).ent_coef == 0.5

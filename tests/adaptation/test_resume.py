@@ -38,12 +38,23 @@ def weights(t: Trainer) -> dict[str, torch.Tensor]:
     }
 
 
-@pytest.mark.parametrize("env", ["craftworld", "kitchen"])
-def test_resume_matches_unbroken_run(tmp_path, env):
-    unbroken = Trainer(cfg(env), tmp_path / "a")
+@pytest.mark.parametrize(
+    "env,extra",
+    [
+        ("craftworld", {}),
+        ("kitchen", {}),
+        # the tuned preset's state across a checkpoint: masks, no-op memory, entropy schedule
+        (
+            "craftworld",
+            dict(mask_unavailable=True, mask_repeated_noop=True, base_ent_coef_final=0.0),
+        ),
+    ],
+)
+def test_resume_matches_unbroken_run(tmp_path, env, extra):
+    unbroken = Trainer(cfg(env, **extra), tmp_path / "a")
     unbroken.run()
 
-    killed = Trainer(cfg(env), tmp_path / "b")
+    killed = Trainer(cfg(env, **extra), tmp_path / "b")
     killed.run(until=700)  # the last checkpoint it leaves is at step 700's rollout boundary
     del killed  # "killed": only the checkpoint file survives
     resumed = Trainer.resume(tmp_path / "b" / CHECKPOINT)

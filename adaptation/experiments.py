@@ -133,8 +133,10 @@ def run_rows(
     workers: int,
     out_dir: str | Path | None,
     common: dict[str, Any] | None = None,
+    seed_start: int = 0,
 ) -> list[tuple[Row, list[TrainResult]]]:
-    """Train every row for ``seeds`` seeds, all (row, seed) runs in one pool of ``workers``."""
+    """Train every row for ``seeds`` seeds (``seed_start`` on), all (row, seed) runs in one pool
+    of ``workers``."""
     jobs = []
     for i, row in enumerate(rows):
         kw: dict[str, Any] = dict(
@@ -144,7 +146,7 @@ def run_rows(
         if steps is not None:
             kw["total_steps"] = steps
         cfg = for_env(env, **kw)
-        for seed in range(seeds):
+        for seed in range(seed_start, seed_start + seeds):
             sub = None if out_dir is None else Path(out_dir) / f"row{i}" / f"seed{seed}"
             jobs.append((cfg.replace(seed=seed), sub))
     results = run_jobs(jobs, workers=workers, desc=env)
@@ -322,6 +324,7 @@ def kitchen(
     out_dir: str | Path = "experiments/out/kitchen",
     overrides: dict[str, Any] | None = None,
     adapt_only: bool = False,
+    seed_start: int = 0,
 ) -> dict[str, Any]:
     """The thesis's Figure 13 on the Kitchen: success rate (last window) and steps to 0.9 success
     for HRL-Full, HRL-N and HRL-ADAPT_N-1/N-2, and a PNG of the success curves. ``overrides``:
@@ -335,6 +338,7 @@ def kitchen(
         workers=workers,
         out_dir=out_dir,
         common=overrides,
+        seed_start=seed_start,
     )
     table = []
     for row, results in done:

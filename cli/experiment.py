@@ -159,6 +159,7 @@ experiment.add_command(
 @click.option("--steps", type=int, default=1_500_000, show_default=True, help="The thesis: 1.5M.")
 @click.option("--tasks", default=None, help="Comma-separated subset of the five Table 6 tasks.")
 @click.option("--adapt-only", is_flag=True, help="Only the HRL-ADAPT settings (with the base).")
+@click.option("--seed-start", type=int, default=0, show_default=True, help="First seed.")
 @_config_options
 @_common
 @json_option
@@ -167,6 +168,7 @@ def kitchen_cmd(
     steps: int,
     tasks: str | None,
     adapt_only: bool,
+    seed_start: int,
     preset: str,
     overrides: tuple[str, ...],
     workers: int | None,
@@ -185,6 +187,7 @@ def kitchen_cmd(
         out_dir=out or "experiments/out/kitchen",
         overrides=_overrides(preset, overrides, "kitchen"),
         adapt_only=adapt_only,
+        seed_start=seed_start,
     )
     res["preset"] = preset
     if as_json:

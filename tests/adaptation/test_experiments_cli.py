@@ -17,6 +17,9 @@ def test_kitchen_adapt_only_with_preset_runs_only_base_rows(tmp_path, capsys):
     assert res["preset"] == "tuned"
     assert [r["setting"] for r in res["rows"]] == [f"{task} HRL-ADAPT_N-1"]
     assert all(r["base"] for r in res["rows"])
+    rc = main([*args, *more, "--seed-start", "3", "--set", "eval_episodes=1", "--json"])
+    assert rc == 0 and (tmp_path / "row0" / "seed3" / "progress.csv").is_file()
+    capsys.readouterr()
 
 
 def test_unknown_preset_and_field_exit_2(capsys):

@@ -171,10 +171,13 @@ def alias_cmd(ref: str, name: str, db: str | None, as_json: bool) -> None:
 @click.command("export")
 @click.argument("ref")
 @click.argument("file", type=click.Path(dir_okay=False))
+@click.option("--force", is_flag=True, help="Replace FILE if it exists.")
 @db_option
 @json_option
-def export_cmd(ref: str, file: str, db: str | None, as_json: bool) -> None:
+def export_cmd(ref: str, file: str, force: bool, db: str | None, as_json: bool) -> None:
     """Write one option (record, lineage, weights) to a portable, checksummed FILE."""
+    if Path(file).exists() and not force:
+        raise InvalidInputError(f"{file} exists (use --force to replace it)")
     with _open(db) as lib:
         rec = lib.get(ref)
         lib.export(rec.ref, file)

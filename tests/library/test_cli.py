@@ -114,6 +114,15 @@ def test_alias_export_import(capsys, filled, tmp_path):
     assert rc == 0 and out.strip() == f"imported {f} as get_wood@2"
 
 
+def test_export_never_overwrites_without_force(capsys, filled, tmp_path):
+    f = tmp_path / "kept.zip"
+    f.write_bytes(b"someone's file")
+    fails(capsys, "export", "get_wood", str(f), "--db", str(filled), match="exists")
+    assert f.read_bytes() == b"someone's file"
+    rc, _, _ = run(capsys, "export", "get_wood", str(f), "--force", "--db", str(filled))
+    assert rc == 0 and f.read_bytes()[:2] == b"PK"  # now an export zip
+
+
 def test_query_reads(capsys, filled):
     rc, out, _ = run(
         capsys,

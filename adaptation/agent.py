@@ -74,6 +74,13 @@ def masked_logits(logits: torch.Tensor, mask: np.ndarray | None) -> torch.Tensor
     return logits.masked_fill(~m, float("-inf"))
 
 
+def masked_entropy(logp_all: torch.Tensor) -> torch.Tensor:
+    """Mean entropy of rows of log-probabilities in which masked entries are -inf (probability
+    0): they are left out of the sum (``0 * -inf`` would be nan)."""
+    p_all = logp_all.exp()
+    return -(p_all * logp_all.masked_fill(p_all == 0, 0.0)).sum(-1).mean()
+
+
 def _shift_up(mask: np.ndarray) -> np.ndarray:
     """``out[t] = mask[t + 1]`` (False at the last step)."""
     out = np.zeros(mask.shape, dtype=bool)
@@ -227,9 +234,7 @@ class AugmentedAgent:
         logp_all = F.log_softmax(logits, dim=-1)
         a = torch.from_numpy(choices.reshape(-1))
         logp = logp_all.gather(1, a[:, None]).squeeze(1)
-        # Masked choices have probability 0: leave them out of the entropy (0 * -inf is nan).
-        p_all = logp_all.exp()
-        entropy = -(p_all * logp_all.masked_fill(p_all == 0, 0.0)).sum(-1).mean()
+        entropy = masked_entropy(logp_all)
         adv_t = torch.from_numpy(adv.reshape(-1))
         ret_t = torch.from_numpy(ret.reshape(-1))
         pg_loss = -(adv_t * logp).mean()
@@ -254,12 +259,10 @@ class AugmentedAgent:
         the base is picked again at ``s'`` (at the rollout's end: weighted by the probability that
         it will be). ``thesis`` / ``true``: bootstrap ``V_base(s')`` always (the thesis's A2C).
         """
-        T, N = buf.T, buf.N
         alive = 1.0 - buf.terminated
         if self.config.base_reward != "shaping":
             return alive * v_base_next
-        picked_next = np.zeros((T, N), dtype=np.float32)
-        picked_next[:-1] = buf.choices[1:] == self.base_index
+        picked_next = _shift_up(buf.choices == self.base_index).astype(np.float32)
         last = torch.from_numpy(buf.next_obs[-1])
         p = torch.softmax(self.high_actor.act_forward(last, cache=False), dim=-1)[
             :, self.base_index
@@ -313,8 +316,7 @@ class AugmentedAgent:
                 bm = buf.base_masks.reshape(T * N, -1)[idx.numpy()]
             logp_all = F.log_softmax(masked_logits(self.base_actor(x), bm), dim=-1)
             logp = logp_all.gather(1, a[:, None]).squeeze(1)
-            p_all = logp_all.exp()  # masked actions: probability 0, left out of the entropy
-            entropy = -(p_all * logp_all.masked_fill(p_all == 0, 0.0)).sum(-1).mean()
+            entropy = masked_entropy(logp_all)
             adv_t = torch.from_numpy(adv.reshape(-1)[idx.numpy()])
             ret_t = torch.from_numpy(ret.reshape(-1)[idx.numpy()])
             pg = -(adv_t * logp).mean()

@@ -33,6 +33,54 @@ def _ours(
     return {"steps": trainer.step, "seconds": dt, "steps_per_second": trainer.step / dt}
 
 
+def _phases(task: str, steps: int) -> dict[str, float]:
+    """Where the flat A2C's time goes: ms per rollout (50 env-steps) collecting and updating."""
+    cfg = for_env(
+        "craftworld",
+        task=task,
+        options=[],
+        base=True,
+        base_reward="true",
+        total_steps=steps,
+        eval_episodes=0,
+        checkpoint_every=0,
+        batched=True,
+    )
+    trainer = Trainer(cfg)
+    collect = update = 0.0
+    n = 0
+    while trainer.step < steps:
+        t0 = time.perf_counter()
+        trainer.collect()
+        t1 = time.perf_counter()
+        trainer.agent.update(trainer.buf)
+        collect, update, n = collect + t1 - t0, update + time.perf_counter() - t1, n + 1
+    return {"collect_ms": 1e3 * collect / n, "update_ms": 1e3 * update / n, "rollouts": n}
+
+
+def _sqrt_on_zeros(n: int = 2091 * 64, repeats: int = 200) -> dict[str, float]:
+    """Why ``adaptation.optim.RMSprop`` takes its square root through numpy: microseconds per
+    square root of a first layer's worth of RMSprop averages, best of ``repeats``."""
+    import numpy as np
+
+    def best(f) -> float:
+        out = float("inf")
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            f()
+            out = min(out, time.perf_counter() - t0)
+        return 1e6 * out
+
+    zeros = torch.zeros(n)
+    values = torch.rand(n, generator=torch.Generator().manual_seed(0))
+    return {
+        "values": n,
+        "torch_sqrt_zeros_us": best(lambda: torch.sqrt(zeros)),
+        "torch_sqrt_random_us": best(lambda: torch.sqrt(values)),
+        "numpy_sqrt_zeros_us": best(lambda: np.sqrt(zeros.numpy())),
+    }
+
+
 def _sb3(task: str, steps: int) -> dict[str, Any] | None:
     """SB3's A2C with the same env, 10 envs, rollout 5, 64x64 tanh MLPs, RMSprop (None if absent)."""
     try:
@@ -89,6 +137,8 @@ def bench_training(task: str = "plank", steps: int = 20_000, sb3: bool = True) -
         "threads": 1,
         "agents": agents,
         "sb3_installed": sb is not None,
+        "optlib_flat_a2c_phases": _phases(task, steps),
+        "sqrt_on_zeros": _sqrt_on_zeros(),
         "speedup_vs_sb3": (
             agents["optlib_flat_a2c"]["steps_per_second"] / sb["steps_per_second"] if sb else None
         ),

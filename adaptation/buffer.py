@@ -93,11 +93,11 @@ class RolloutBuffer:
         return np.maximum(self.terminated, self.truncated)
 
     def next_is_next_obs(self) -> np.ndarray:
-        """``[T, N]`` bool: where ``next_obs[t]`` is the observation stored at ``t + 1`` (the
-        env went on), so a value of it is already known from ``obs``; False at the last step
-        and wherever the stored next observation is another one (an episode's final one)."""
+        """``[T, N]`` bool: where ``next_obs[t]`` is the observation stored at ``t + 1``, so a
+        value of it is already known from ``obs``. By the buffer's contract (module docstring)
+        that is every step but the last and those where an episode ended."""
         same = np.zeros((self.T, self.N), dtype=bool)
-        same[:-1] = (self.next_obs[:-1] == self.obs[1:]).all(axis=-1)
+        same[:-1] = self.episode_ends[:-1] == 0
         return same
 
     def add(

@@ -3,8 +3,8 @@
 Why a copy: the first layer of every network reads a 2091-value one-hot observation, and the
 running mean of squared gradients of a kind that never occurs stays exactly 0. On the CPU,
 ``torch.sqrt`` of a tensor holding many zeros runs about 20x slower than on other values (a slow
-path in its vectorised kernel), which made the square root the largest single cost of a flat
-A2C update. numpy's ``sqrt`` has no such path, so this optimizer takes the square root through a
+path in its vectorised kernel; ``optlib bench train`` prints the figures), which made the square
+root the largest single cost of a flat A2C update. numpy's ``sqrt`` has no such path, so this optimizer takes the square root through a
 numpy view of the same memory and is otherwise torch's update, operation for operation. numpy's
 square root is correctly rounded, torch's vectorised one is sometimes 1 ulp off, so results
 agree with ``torch.optim.RMSprop`` to float rounding, not bit for bit (both tested). The state

@@ -501,7 +501,7 @@ class Trainer:
             masks = self.choice_masks(envs) if cfg.mask_unavailable and cfg.base else None
             base_masks = noop.masks() if noop is not None else None
             choices, base_actions = self.agent.act(obs, rng, masks, base_masks)
-            before = obs.copy()
+            before = obs.copy() if noop is not None else None
             ended = np.zeros(n, dtype=bool)
             actions = self.agent.smdp_actions(choices, base_actions)
             for i in np.flatnonzero(active):

@@ -7,6 +7,7 @@ import os
 import click
 
 from optlib.cli._common import emit_json, emit_table, json_option
+from optlib.cli.train import config_overrides
 
 
 @click.group("experiment")
@@ -41,15 +42,6 @@ def _config_options(f):
     )(f)
 
 
-def _overrides(preset: str, pairs: tuple[str, ...], env: str) -> dict:
-    from optlib.adaptation.config import preset as preset_overrides
-    from optlib.cli.train import parse_overrides
-
-    out = preset_overrides(preset, env)
-    out.update(parse_overrides(pairs))
-    return out
-
-
 @experiment.command("table2")
 @click.option("--seeds", type=int, default=5, show_default=True)
 @click.option("--steps", type=int, default=200_000, show_default=True)
@@ -69,7 +61,7 @@ def table2_cmd(
     steps (mean over seeds) beside the thesis's, and the curves as a PNG."""
     from optlib.adaptation.experiments import table2
 
-    common = _overrides(preset, overrides, "craftworld")
+    common = config_overrides(preset, overrides, "craftworld")
     res = table2(
         seeds=seeds,
         steps=steps,
@@ -185,7 +177,7 @@ def kitchen_cmd(
         workers=_workers(workers),
         tasks=tasks.split(",") if tasks else None,
         out_dir=out or "experiments/out/kitchen",
-        overrides=_overrides(preset, overrides, "kitchen"),
+        overrides=config_overrides(preset, overrides, "kitchen"),
         adapt_only=adapt_only,
         seed_start=seed_start,
     )

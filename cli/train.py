@@ -48,6 +48,15 @@ def parse_overrides(pairs: tuple[str, ...]) -> dict[str, Any]:
     return out
 
 
+def config_overrides(preset: str, pairs: tuple[str, ...], env: str) -> dict[str, Any]:
+    """``--preset`` then ``--set`` pairs, as one dict of config overrides for ``env``."""
+    from optlib.adaptation.config import preset as preset_overrides
+
+    out = preset_overrides(preset, env)
+    out.update(parse_overrides(pairs))
+    return out
+
+
 def resolve_options(
     env: str,
     task: str,
@@ -174,7 +183,6 @@ def train_cmd(
     import os
 
     from optlib.adaptation.config import for_env
-    from optlib.adaptation.config import preset as preset_overrides
     from optlib.adaptation.runner import plot_curves, run_seeds, store_results, summarize
 
     if seeds < 1:
@@ -194,8 +202,7 @@ def train_cmd(
     )
     if steps is not None:
         kw["total_steps"] = steps
-    kw.update(preset_overrides(preset, env))
-    kw.update(parse_overrides(overrides))
+    kw.update(config_overrides(preset, overrides, env))
     config = for_env(env, **kw)
     # Fail on a bad task or option name now, not in a worker process.
     from optlib.envs.catalog import family
@@ -276,6 +283,16 @@ def bench_train(task: str, steps: int, no_sb3: bool, as_json: bool) -> None:
         )
         if out.get("speedup_vs_sb3") is not None:
             click.echo(f"ours / SB3 = {out['speedup_vs_sb3']:.2f}x (target >= 5x)")
+        ph, sq = out["optlib_flat_a2c_phases"], out["sqrt_on_zeros"]
+        click.echo(
+            f"flat A2C per rollout: collect {ph['collect_ms']:.2f} ms, "
+            f"update {ph['update_ms']:.2f} ms"
+        )
+        click.echo(
+            f"sqrt of {sq['values']} values: torch on zeros {sq['torch_sqrt_zeros_us']:.0f} us, "
+            f"torch on random {sq['torch_sqrt_random_us']:.0f} us, "
+            f"numpy on zeros {sq['numpy_sqrt_zeros_us']:.0f} us"
+        )
 
 
 def register(cli: click.Group) -> None:

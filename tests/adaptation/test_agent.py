@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from optlib.adaptation.agent import AugmentedAgent, sample_categorical
@@ -106,15 +107,18 @@ def test_sampling_is_reproducible_and_follows_probs():
 
 
 def chained_rollout(end_at: tuple[int, int] | None = None) -> RolloutBuffer:
-    """next_obs[t] == obs[t + 1] everywhere, except a final observation at ``end_at``."""
+    """next_obs[t] == obs[t + 1] everywhere, except where an episode ends at ``end_at``: there
+    next_obs is the ended episode's final observation (truncated)."""
     rng = np.random.default_rng(1)
     obs = rng.random((4, 2, D)).astype(np.float32)
     buf = RolloutBuffer(3, 2, D)
     for t in range(3):
         nxt = obs[t + 1].copy()
+        trunc = np.zeros(2)
         if end_at is not None and end_at[0] == t:
             nxt[end_at[1]] = rng.random(D)
-        buf.add(obs[t], np.zeros(2), -np.ones(2), np.zeros(2), np.ones(2), nxt, 0, 0)
+            trunc[end_at[1]] = 1
+        buf.add(obs[t], np.zeros(2), -np.ones(2), np.zeros(2), np.ones(2), nxt, 0, trunc)
     return buf
 
 
@@ -142,3 +146,29 @@ def test_base_entropy_schedule_is_linear_in_progress():
     for progress, want in ((0.0, 0.03), (0.5, 0.02), (1.0, 0.01), (1.5, 0.01)):
         agent.progress = progress
         assert abs(agent.base_ent_coef() - want) < 1e-12
+
+
+@pytest.mark.parametrize(
+    "env,kw",
+    [
+        ("craftworld", dict(task="plank", options=["get_wood"], relocate_after_option=True)),
+        ("craftworld", dict(task="plank", options=[], base_reward="true", batched=True)),
+        ("kitchen", dict(task="put_egg_on_countertop-v000", options=["pickup_egg"])),
+    ],
+)
+def test_collectors_keep_the_buffer_contract(env, kw):
+    """next_is_next_obs reads the contract off the episode ends; the collectors must keep it:
+    next_obs[t] is obs[t + 1] wherever the episode went on."""
+    from optlib.adaptation.config import for_env
+    from optlib.adaptation.trainer import Trainer
+
+    trainer = Trainer(for_env(env, total_steps=1000, num_envs=4, eval_episodes=0, **kw))
+    checked = 0
+    for _ in range(60):
+        trainer.collect()
+        buf = trainer.buf
+        reuse = buf.next_is_next_obs()
+        assert (buf.next_obs[:-1][reuse[:-1]] == buf.obs[1:][reuse[:-1]]).all()
+        checked += int(reuse.sum())
+        trainer.agent.update(buf)
+    assert checked > 0

@@ -92,6 +92,9 @@ class AnnexSettings:
     temperatures: tuple[float, ...] = (1.0, 0.5, 0.25)
     """Action temperatures tried on separate calibration worlds; the option keeps the one with
     the best success from training starts (sharper sampling, fewer stray moves). Empty: 1.0."""
+    key_top_p: float | None = None
+    """The top-p at which the key fit's retrieval figures (``new_recall``...) are measured;
+    default the index's calibrated p (a stream passes the p its tasks retrieve with)."""
 
 
 @dataclass
@@ -321,18 +324,27 @@ def usage_examples(
     env: str,
     option: NeuralOption,
     *,
-    max_tasks: int = 40,
+    max_tasks: int | None = None,
     worlds: int = 2,
+    pairs: Sequence[tuple[str, int]] = (),
+    tries: int = 3,
     seed: int = 0,
     world_seed_base: int = 700_000,
 ) -> tuple[list[tuple[str, int, bool]], dict[str, Any]]:
     """Task instances labelled by whether ``option`` can do one of their recipe's steps.
 
     Retrieval's index learns from the planner's recipes; a new option is not in any recipe, so
-    it is labelled the same way by behaviour: walk each sampled instance's recipe with the env's
+    it is labelled the same way by behaviour: walk each instance's recipe with the env's
     pre-encoded options and, at every step where the new option can start, run both from that
-    state - an instance is a positive when the new option makes exactly the change the recipe's
-    step makes (e.g. a Mug put on the CounterTop by an option learnt with a Bottle).
+    state - an instance is a positive when the new option reaches its own termination making
+    exactly the change the recipe's step makes (e.g. a Mug put on the CounterTop by an option
+    learnt with a Bottle). A learned option samples its actions, so it gets ``tries`` runs per
+    step (one failed run would label a use of the skill as a non-use).
+
+    The instances: ``worlds`` worlds of every task of the env (``max_tasks``: a random subset
+    of that many), plus ``pairs`` (e.g. the retrieval index's own training instances, see
+    :func:`optlib.retrieval.index.rehearsal_pairs`, so that none of them is taken for a
+    negative where the option is in fact used).
     """
     from optlib.envs.catalog import family
     from optlib.envs.smdp import SMDPEnv
@@ -340,43 +352,54 @@ def usage_examples(
     api = family(env)
     rng = np.random.default_rng(seed)
     tasks = list(api.task_names())
-    if len(tasks) > max_tasks:
+    if max_tasks is not None and len(tasks) > max_tasks:
         tasks = [tasks[i] for i in sorted(rng.choice(len(tasks), max_tasks, replace=False))]
+    todo = [(t, world_seed_base + seed * 1000 + w) for t in tasks for w in range(worlds)]
+    todo = list(dict.fromkeys([*todo, *((str(t), int(s)) for t, s in pairs)]))
     mask: np.ndarray | None = None
     out: list[tuple[str, int, bool]] = []
     hits: dict[str, str] = {}
-    for task in tasks:
-        for w in range(worlds):
-            wseed = world_seed_base + seed * 1000 + w
-            inner = api.make_env(task)
-            SMDPEnv(inner, [], mode="teleport", base=True).reset(seed=wseed)
-            u = inner.unwrapped
-            plans = api.plan(task, u.state)
-            used = False
-            for step in plans[0] if plans else []:
-                pre = api.make_option(step)
-                if option.can_start(u.state):
-                    st = StartState(u.snapshot(), np.array(u.state.obs), wseed, "usage")
-                    if mask is None:
-                        mask = effect_mask(env, len(st.obs))
-                    ran, end, _ = _run_option(env, task, st, option)
-                    mine = _outcome(env, st.obs, end, mask) if ran else None
-                    ran2, end2, _ = _run_option(env, task, st, pre)
-                    theirs = _outcome(env, st.obs, end2, mask) if ran2 else None
-                    if mine and mine == theirs:
+    steps: dict[str, int] = {}
+    envs: dict[str, Any] = {}
+    for task, wseed in progress(todo, desc="annex: usage"):
+        inner = envs.get(task) or envs.setdefault(task, api.make_env(task))
+        SMDPEnv(inner, [], mode="teleport", base=True).reset(seed=wseed)
+        u = inner.unwrapped
+        plans = api.plan(task, u.state)
+        used = False
+        for step in plans[0] if plans else []:
+            pre = api.make_option(step)
+            if option.can_start(u.state):
+                st = StartState(u.snapshot(), np.array(u.state.obs), wseed, "usage")
+                if mask is None:
+                    mask = effect_mask(env, len(st.obs))
+                ran2, end2, _ = _run_option(env, task, st, pre)
+                theirs = _outcome(env, st.obs, end2, mask) if ran2 else None
+                for _ in range(max(1, tries) if theirs else 0):
+                    ran, end, reached = _run_option(env, task, st, option)
+                    if ran and reached and _outcome(env, st.obs, end, mask) == theirs:
                         used = True
-                        hits.setdefault(task, step)
                         break
-                if not pre.can_start(u.state):
+                if used:
+                    hits.setdefault(task, step)
+                    steps[step] = steps.get(step, 0) + 1
                     break
-                res = u.teleport(pre)
-                if res.terminated or res.truncated:
-                    break
-            out.append((task, wseed, used))
+            if not pre.can_start(u.state):
+                break
+            res = u.teleport(pre)
+            if res.terminated or res.truncated:
+                break
+        out.append((task, wseed, used))
+    for e in envs.values():
+        e.close()
+    named = set(api.task_names())
     info = {
         "instances": len(out),
         "positives": int(sum(u for _, _, u in out)),
-        "tasks": {t: f"does {s}" for t, s in sorted(hits.items())},
+        "positive_tasks": len(hits),
+        "steps": dict(sorted(steps.items())),
+        # the env's named tasks where it does a step (generated composites only counted)
+        "tasks": {t: f"does {s}" for t, s in sorted(hits.items()) if t in named},
     }
     return out, info
 
@@ -462,6 +485,8 @@ def prepare(
             extra_obs=segments.end_obs,
             seed=st.seed,
         )
+    # The index's rehearsal instances are labelled by behaviour too (not assumed negatives).
+    reh_pairs = _rehearsal_pairs(lib, env) if usage else None
     plans: list[AnnexPlan] = []
     problems: list[str] = []
     skipped: list[str] = []  # unreliable subtasks are left out; the others may still land
@@ -512,7 +537,11 @@ def prepare(
             f"Annexed from run {run_id} ({env}/{task}): {sub.effect_text()}"
             f" [abstraction {abstraction}]"
         )
-        usage_rows, usage_info = usage_examples(env, opt, seed=st.seed) if usage else ([], None)
+        usage_rows, usage_info = (
+            usage_examples(env, opt, pairs=reh_pairs or (), seed=st.seed) if usage else ([], None)
+        )
+        if usage_info is not None:
+            usage_info["rehearsal_labelled"] = reh_pairs is not None
         opt.seed(st.seed)
         plans.append(
             AnnexPlan(
@@ -538,6 +567,16 @@ def prepare(
         "missing": _missing(env, task, had, starts),
     }
     return run, plans, info
+
+
+def _rehearsal_pairs(lib: Any, env: str) -> list[tuple[str, int]] | None:
+    """The env index's rehearsal instances (``None`` when the env has no index yet)."""
+    from optlib.retrieval.index import rehearsal_pairs
+
+    try:
+        return rehearsal_pairs(lib, env)
+    except NotFoundError:
+        return None
 
 
 def _missing(env: str, task: str, had: Sequence[str], starts: Sequence[StartState]) -> list[str]:
@@ -702,7 +741,16 @@ def annex(
                 },
             )
             key = (
-                _fit_key(lib, run, rec.ref, p.extra.get("usage", []))
+                _fit_key(
+                    lib,
+                    run,
+                    rec.ref,
+                    p.extra.get("usage", []),
+                    rehearse=0
+                    if (p.extra.get("usage_info") or {}).get("rehearsal_labelled")
+                    else 500,
+                    top_p=st.key_top_p,
+                )
                 if fit_key
                 else {"fitted": False, "reason": "off"}
             )
@@ -755,28 +803,36 @@ def _parent_ref(lib: Any, name: str) -> str | None:
 
 
 def _fit_key(
-    lib: Any, run: Any, ref: str, usage: Sequence[tuple[str, int, bool]] = ()
+    lib: Any,
+    run: Any,
+    ref: str,
+    usage: Sequence[tuple[str, int, bool]] = (),
+    *,
+    rehearse: int = 500,
+    top_p: float | None = None,
 ) -> dict[str, Any]:
     """Fit the new option's key into the env's retrieval index (inside the caller's transaction).
 
     Positives: the task instances the run trained and was evaluated on (its env seeds), and the
-    instances of other tasks where the option does one of the recipe's steps
-    (:func:`usage_examples`; the others there are negatives). The index's other keys and query
-    network stay fixed and earlier instances are rehearsed as negatives (retrieval's continual
-    :func:`~optlib.retrieval.index.fit_option_key`).
+    instances where the option does one of the recipe's steps (:func:`usage_examples`, on every
+    task of the env and on the index's own training instances; the others there are
+    negatives). The index's other keys and query network stay fixed
+    (:func:`~optlib.retrieval.index.fit_option_key`); ``rehearse`` further training instances
+    of the index are assumed negatives (0 when ``usage`` labelled them by behaviour already).
+    ``top_p``: the p at which the fit's retrieval figures are measured (default the index's).
     """
     from optlib.retrieval.index import fit_option_key
 
     cfg = dict(run.config)
     seed, n = int(run.seed or 0), int(cfg.get("num_envs", 10))
-    examples = [(run.task, seed * 1000 + i) for i in range(n)]
+    examples = [tuple(u) for u in usage]  # instances where it does (or not) a recipe's step
+    examples += [(run.task, seed * 1000 + i) for i in range(n)]
     examples += [(run.task, seed * 1000 + 500 + i) for i in range(n)]
-    examples += [tuple(u) for u in usage]  # other tasks where it does a recipe's step
     try:
         lib.load_index(run.env)
     except NotFoundError as exc:  # no index for the env yet: the option is still annexed
         return {"fitted": False, "reason": str(exc)}
-    metrics = fit_option_key(lib, run.env, ref, examples, seed=seed)
+    metrics = fit_option_key(lib, run.env, ref, examples, seed=seed, rehearse=rehearse, top_p=top_p)
     return {"fitted": True, **{k: v for k, v in dict(metrics).items() if not k.startswith("_")}}
 
 

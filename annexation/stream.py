@@ -452,7 +452,7 @@ def run_seed(
                         run_id,
                         name=t.name,
                         abstraction=t.abstraction,
-                        settings=AnnexSettings(seed=seed),
+                        settings=AnnexSettings(seed=seed, key_top_p=t.top_p),
                         hidden=spec.remove,
                     )
                     row["annex"] = {
@@ -605,6 +605,21 @@ def _s_at(curve: Sequence[Sequence[float]], level: float, budget: int) -> int:
     return next((int(st) for st, v in curve if v is not None and v >= level), budget)
 
 
+def steps_to_stay(curve: Sequence[Sequence[float]], level: float, budget: int) -> int:
+    """First logged step of a stored (step, success) curve from which it stays >= ``level``.
+
+    Where every early window is a success (a task whose failures are timeouts: its first
+    windows hold only the quick, successful episodes), first reaching a level says nothing;
+    holding it to the end of training does. Never (the last window below): the budget.
+    """
+    out = budget
+    for st, v in reversed(list(curve)):
+        if v is None or not v >= level:
+            break
+        out = int(st)
+    return out
+
+
 def _round(x: float | None) -> int | None:
     return None if x is None else int(round(x))
 
@@ -666,6 +681,12 @@ def summarise(doc: dict[str, Any]) -> list[dict[str, Any]]:
                 )
                 if with_b
                 else None,
+                "stays_0.9": _round(_mean([steps_to_stay(r["curve"], 0.9, budget) for r in rl])),
+                "baseline_stays_0.9": _round(
+                    _mean([steps_to_stay(r["baseline"]["curve"], 0.9, budget) for r in with_b])
+                )
+                if with_b
+                else None,
                 "baseline_success": _mean([r["baseline"]["eval_success"] for r in with_b])
                 if with_b
                 else None,
@@ -692,6 +713,8 @@ TABLE_COLUMNS = (
     "transfer_ratio",
     "steps_to_0.5",
     "baseline_steps_to_0.5",
+    "stays_0.9",
+    "baseline_stays_0.9",
     "retention",
     "library_size",
     "annexed",
@@ -723,28 +746,33 @@ def write_report(out: str | Path) -> dict[str, Any]:
     x = np.arange(len(tasks))
     files = {}
 
-    # 1. Forward transfer: steps to 0.9 success, grown library vs without the annexed options.
-    fig, ax = plt.subplots(figsize=(1.8 + 1.4 * len(tasks), 3.6))
-    grown = [_seed_vals(doc, k, "steps_to_0.9") for k in range(len(tasks))]
-    base = [_seed_vals(doc, k, "steps_to_0.9", baseline=True) for k in range(len(tasks))]
-    ax.bar(
-        x - 0.2,
-        [np.mean(g) if g else 0 for g in grown],
-        0.4,
-        yerr=[np.std(g) if g else 0 for g in grown],
-        label="grown library",
-    )
-    ax.bar(
-        x + 0.2,
-        [np.mean(b) if b else 0 for b in base],
-        0.4,
-        yerr=[np.std(b) if b else 0 for b in base],
-        label="without annexed options",
-    )
-    ax.set_xticks(x, tasks)
-    ax.set_ylabel("training steps to 0.9 success")
-    ax.set_title(f"{name}: forward transfer")
-    ax.legend(fontsize=8)
+    # 1. Forward transfer: steps to 0.9 success (first reached; held to the end), grown library
+    # vs without the annexed options.
+    fig, axes = plt.subplots(1, 2, figsize=(2.6 + 2.8 * len(tasks), 3.6))
+    for ax, key, ylabel in (
+        (axes[0], "steps_to_0.9", "training steps to 0.9 success"),
+        (axes[1], "stays_0.9", "steps until success stays >= 0.9"),
+    ):
+        grown = [_seed_vals(doc, k, key) for k in range(len(tasks))]
+        base = [_seed_vals(doc, k, key, baseline=True) for k in range(len(tasks))]
+        ax.bar(
+            x - 0.2,
+            [np.mean(g) if g else 0 for g in grown],
+            0.4,
+            yerr=[np.std(g) if g else 0 for g in grown],
+            label="grown library",
+        )
+        ax.bar(
+            x + 0.2,
+            [np.mean(b) if b else 0 for b in base],
+            0.4,
+            yerr=[np.std(b) if b else 0 for b in base],
+            label="without annexed options",
+        )
+        ax.set_xticks(x, [t if len(t) <= 24 else t[:22] + ".." for t in tasks], fontsize=7)
+        ax.set_ylabel(ylabel, fontsize=8)
+        ax.set_title(f"{name}: forward transfer", fontsize=9)
+    axes[0].legend(fontsize=8)
     fig.tight_layout()
     files["transfer"] = str(out / "transfer.png")
     fig.savefig(files["transfer"], dpi=110)
@@ -819,6 +847,9 @@ def _seed_vals(doc: dict, k: int, key: str, *, baseline: bool = False) -> list[f
             r = r.get("baseline")
             if not r:
                 continue
+        if key == "stays_0.9":  # from the stored curve
+            vals.append(float(steps_to_stay(r.get("curve") or [], 0.9, budget)))
+            continue
         v = r.get(key)
         vals.append(float(v if v is not None else budget))
     return vals

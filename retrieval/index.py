@@ -485,12 +485,40 @@ def retrieve(
     return idx.select(ex.obs, goal, needed=ex.needed if ex.plans else None, **kw)
 
 
+def _mean_or_nan(x: np.ndarray) -> float:
+    return float(np.mean(x)) if len(x) else float("nan")
+
+
 def _as_label(ex, ref: str) -> tuple[str, int, bool]:
     if isinstance(ex, UsageLabel):
         return ex.task, int(ex.seed), ref in ex.refs
     if isinstance(ex, (tuple, list)) and len(ex) in (2, 3):
         return str(ex[0]), int(ex[1]), bool(ex[2]) if len(ex) == 3 else True
     raise InvalidInputError(f"an example must be UsageLabel or (task, seed[, used]), got {ex!r}")
+
+
+def _index_splits(api, cfg: dict[str, Any], *, n_eval: int, n_train: int = 500):
+    """The index's own (task, seed) splits, re-derived from its stored config."""
+    return D.split_pairs(
+        api,
+        n_train=int(cfg.get("tasks", n_train)),
+        n_eval=n_eval,
+        seed=int(cfg.get("seed", 0)),
+        generated_tasks=cfg.get("generated_tasks"),
+        task_names=cfg.get("task_names"),
+    )
+
+
+def rehearsal_pairs(lib, env: str, n: int = 500, *, index: str | None = None) -> list[tuple]:
+    """The first ``n`` training instances ``(task, seed)`` of ``env``'s index.
+
+    They are what :func:`fit_option_key` rehearses as negatives; a caller that can tell where a
+    new option is used (annexation labels instances by behaviour) labels them and passes them as
+    examples with ``rehearse=0``, so that no instance that needs the option is taken for a
+    negative. Raises :class:`NotFoundError` when the env has no index yet.
+    """
+    ri = load_index(lib, env, index=index)
+    return list(_index_splits(family(ri.env), ri.config, n_eval=1)["train"][: int(n)])
 
 
 def fit_option_key(
@@ -505,19 +533,25 @@ def fit_option_key(
     lr: float = 0.05,
     eval_tasks: int = 300,
     balance: float = 0.5,
+    top_p: float | None = None,
 ) -> dict[str, Any]:
     """Fit the key of a (new) option ``ref`` with the query network and all other keys frozen.
 
     ``examples``: task instances ``(task, seed)`` where the option was used (or
-    ``(task, seed, used)`` / :class:`UsageLabel`). ``rehearse`` earlier training instances of the
-    index count as negatives (the option was not part of their solutions), so that the new key
-    does not crowd the old options out of their top-p sets. Stores the key, adds ``ref`` to the
-    index and records a run. Returns ``old_recall_before`` / ``old_recall_after`` (held-out recall
-    of the old needed options at the index's default p, without / with the new key),
-    ``new_recall`` (share of fresh worlds of the option's tasks whose retrieved set holds ``ref``),
-    ``new_recall_train`` (the same on its examples) and ``new_false_positive`` (share of held-out
-    instances of other tasks that retrieve it). The positives are also recorded as usage labels
-    (:func:`add_usage_labels`), so that a later :func:`fit_index` keeps the option.
+    ``(task, seed, used)`` / :class:`UsageLabel`; an instance given twice is a positive if
+    either says so). ``rehearse`` earlier training instances of the index (of tasks with no
+    positive, not among the examples) count as negatives (the option was not part of their
+    solutions), so that the new key does not crowd the old options out of their top-p sets; a
+    caller that labelled them itself (:func:`rehearsal_pairs`) passes ``rehearse=0``. Stores the
+    key, adds ``ref`` to the index and records a run. Returns ``old_recall_before`` /
+    ``old_recall_after`` (held-out recall of the old needed options at ``top_p``, default the
+    index's p, without / with the new key), ``new_recall`` (share of fresh worlds of the
+    option's tasks whose retrieved set holds ``ref``), ``new_recall_train`` (the same on its
+    positive examples), ``new_false_positive`` (share of held-out instances of other tasks that
+    retrieve it) and the mean affinities behind them (``new_affinity_train``,
+    ``new_affinity_fresh``, ``new_affinity_other``: independent of p). The positives are also
+    recorded as usage labels (:func:`add_usage_labels`), so that a later :func:`fit_index` keeps
+    the option.
     """
     try:
         meta, _ = lib.load_index(index)
@@ -539,28 +573,28 @@ def fit_option_key(
         D.check_task(api, t)
     seed_everything(seed)
     cfg = ri.config
-    splits = D.split_pairs(
-        api,
-        n_train=int(cfg.get("tasks", rehearse)),
-        n_eval=eval_tasks,
-        seed=int(cfg.get("seed", 0)),
-        generated_tasks=cfg.get("generated_tasks"),
-        task_names=cfg.get("task_names"),
-    )
-    used = {(t, s): u for t, s, u in labels}
+    splits = _index_splits(api, cfg, n_eval=eval_tasks, n_train=rehearse)
+    used: dict[tuple[str, int], bool] = {}
+    for t, s_, u in labels:
+        used[(t, s_)] = used.get((t, s_), False) or u
     pos_tasks = {t for (t, _), u in used.items() if u}
     # rehearsal negatives: earlier instances of other tasks (on the new option's own tasks its
     # use elsewhere is unknown, not absent)
-    reh = [p for p in splits["train"] if p[0] not in pos_tasks][:rehearse]
+    reh = [p for p in splits["train"] if p[0] not in pos_tasks and p not in used][:rehearse]
     own = D.collect(api, list(used), desc="new option")
     old = D.collect(api, reh, desc="rehearsal")
     held = D.collect(api, splits["unseen_seeds"], desc="held-out")
     # fresh worlds of the new option's tasks: does its key generalise beyond its examples?
+    # (at most 40 of them, 10 worlds each, when it is used on many tasks)
+    fresh_tasks = sorted(pos_tasks)
+    if len(fresh_tasks) > 40:
+        pick = np.random.default_rng(int(seed)).choice(len(fresh_tasks), 40, replace=False)
+        fresh_tasks = [fresh_tasks[i] for i in sorted(pick)]
     fresh_pos = D.collect(
         api,
         [
             (t, D.UNSEEN_SEED_BASE // 2 + 7919 * k + i)
-            for k, t in enumerate(sorted(pos_tasks))
+            for k, t in enumerate(fresh_tasks)
             for i in range(10)
         ],
         desc="new option held-out",
@@ -597,8 +631,9 @@ def fit_option_key(
     keys_after = np.concatenate([keys_before, k_new[None]])
     names_before = [ri.names[i] for i in keep]
     names_after = [*names_before, rec.name]
-    sel = Selection("top_p", ri.default_top_p)
+    sel = selection(top_p=top_p) or Selection("top_p", ri.default_top_p)
     from optlib.retrieval.metrics import retrieved_sets
+    from optlib.retrieval.topp import sigmoid
 
     def old_metrics(keys: np.ndarray, names: Sequence[str]) -> dict[str, float]:
         # the planner never names the new option, so its label column is 0: recall of old ones
@@ -630,6 +665,9 @@ def fit_option_key(
         "new_false_positive_tasks": dict(
             Counter(held[i].task for i in other if j in held_sets[i]).most_common(5)
         ),
+        "new_affinity_train": _mean_or_nan(sigmoid(q_own[pos] @ k_new)),
+        "new_affinity_fresh": _mean_or_nan(sigmoid(q_fresh @ k_new)),
+        "new_affinity_other": _mean_or_nan(sigmoid(q_held[other] @ k_new)),
         "top_p": sel.value,
     }
     weights = ri.model.query_state()

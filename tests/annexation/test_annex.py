@@ -126,6 +126,11 @@ def test_annex_fits_the_key_so_retrieval_finds_the_new_option(plank_lib):
     rep = annex(lib, run)
     key = rep["options"][0]["key"]
     assert key["fitted"] and key["new_recall"] >= 0.9
+    # the index's training instances were labelled by behaviour, none rehearsed as assumed
+    # negatives (make_plank does use_workshop0 in many of them)
+    assert key["usage"]["rehearsal_labelled"] and key["rehearsal"] == 0
+    assert key["usage"]["instances"] >= 150 and key["examples"] >= key["usage"]["instances"]
+    assert {"plank", "bed", "ladder"} <= set(key["usage"]["tasks"])  # hammer: wood + rock
     assert "make_plank@1" in lib.keys("craftworld")[0]
     got = retrieve(lib, "craftworld", "plank", seed=0)
     assert "make_plank" in {r.name for r in got}

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from optlib.annexation.stream import load_stream, run_stream, steps_to_success
+from optlib.annexation.stream import load_stream, run_stream, steps_to_stay, steps_to_success
 from optlib.cli.main import main
 from optlib.core.errors import InvalidInputError
 from optlib.library.store import OptionLibrary
@@ -74,6 +74,16 @@ def test_steps_to_success():
     curve = [{"step": 1000, "success_rate": 0.2}, {"step": 2000, "success_rate": 0.95}]
     assert steps_to_success(curve) == 2000
     assert steps_to_success(curve, 0.99) is None
+
+
+def test_steps_to_stay():
+    # all early windows succeed (failures are timeouts, logged later), then a dip
+    curve = [(500, 1.0), (1000, 1.0), (1500, 0.8), (2000, 0.95), (2500, 0.97)]
+    assert steps_to_success([{"step": s, "success_rate": v} for s, v in curve]) == 500
+    assert steps_to_stay(curve, 0.9, 3000) == 2000
+    assert steps_to_stay(curve, 0.5, 3000) == 500
+    assert steps_to_stay(curve, 0.99, 3000) == 3000  # never held: the budget
+    assert steps_to_stay([], 0.9, 3000) == 3000
 
 
 def test_shipped_streams_parse():

@@ -13,6 +13,7 @@ from optlib.retrieval.index import (
     fit_index,
     fit_option_key,
     load_index,
+    rehearsal_pairs,
     retrieve,
     usage_labels,
 )
@@ -125,6 +126,49 @@ def test_fit_option_key_keeps_old_retrieval(fitted):
         fit_option_key(lib, "craftworld", rec.ref, [("plank", 1, False)])
     with pytest.raises(NotFoundError):
         fit_option_key(lib, "nope", rec.ref, examples)
+
+
+def test_labelled_rehearsal_replaces_assumed_negatives(fitted):
+    """An option doing a common step (here: whatever get_wood does, labelled by the planner's
+    recipes): rehearsed instances assumed negative hide its use on other tasks; labelled, its
+    key generalises to a task none of its examples has (stick)."""
+    from optlib.envs.catalog import family
+    from optlib.retrieval import data as D
+
+    lib, _ = fitted
+    api = family("craftworld")
+    pairs = rehearsal_pairs(lib, "craftworld", 300)
+    assert len(pairs) == 300 and len(set(pairs)) == 300
+    first = D.split_pairs(api, n_train=400, n_eval=1, seed=0)["train"][:300]
+    assert pairs == first  # the index's own training instances (its stored budget and seed)
+    labelled = [
+        (t, s, "get_wood" in ex.plans[0])
+        for t, s in pairs
+        if t != "stick" and (ex := D.make_example(api, t, s)).plans
+    ]
+    plank = [("plank", s) for s in range(2000, 2030)]
+
+    def stick_affinity(ref: str) -> float:
+        idx = load_index(lib, "craftworld")
+        j = idx.refs.index(ref)
+        exs = [D.make_example(api, "stick", 4000 + i) for i in range(10)]
+        return float(np.mean([idx.affinities(e.obs, e.goal)[j] for e in exs]))
+
+    assumed = lib.add("wood_user", env="craftworld", kind="neural", description="test option")
+    m_a = fit_option_key(lib, "craftworld", assumed.ref, plank, rehearse=300, eval_tasks=60)
+    known = lib.add("wood_user2", env="craftworld", kind="neural", description="test option")
+    # (plank, 2000) given again as unused: still a positive (any use counts)
+    examples = [*labelled, *plank, ("plank", 2000, False)]
+    m_l = fit_option_key(
+        lib, "craftworld", known.ref, examples, rehearse=0, eval_tasks=60, top_p=0.9
+    )
+    assert m_l["rehearsal"] == 0 and m_a["rehearsal"] == 300
+    assert m_l["positives"] == sum(u for *_, u in labelled) + len(plank)
+    assert m_l["top_p"] == 0.9 and m_a["top_p"] == load_index(lib, "craftworld").default_top_p
+    for k in ("new_affinity_train", "new_affinity_fresh", "new_affinity_other"):
+        assert 0.0 <= m_l[k] <= 1.0
+    a_assumed, a_known = stick_affinity(assumed.ref), stick_affinity(known.ref)
+    assert a_known >= 0.5 and a_known >= a_assumed + 0.3, (a_assumed, a_known)
 
 
 def test_usage_labels_round_trip(tmp_path):

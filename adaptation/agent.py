@@ -20,6 +20,7 @@ from torch import nn
 
 from optlib.adaptation.buffer import OptionTrace, RolloutBuffer
 from optlib.adaptation.config import AgentConfig
+from optlib.adaptation.fused import FusedA2C
 from optlib.adaptation.gae import gae
 from optlib.adaptation.networks import actor, critic
 from optlib.adaptation.optim import RMSprop
@@ -151,6 +152,18 @@ class AugmentedAgent:
                 alpha=config.rms_alpha,
                 eps=config.rms_eps,
             )
+        self.fused: FusedA2C | None = None
+        if config.fused and self.n_choices == 1 and self.base_opt is not None:
+            if config.base_reward == "true" and config.base_epochs == 1 and not config.offpolicy:
+                assert self.base_actor is not None and self.base_critic is not None
+                self.fused = FusedA2C(
+                    self.base_actor,
+                    self.base_critic,
+                    self.base_opt,
+                    vf_coef=config.base_vf_coef,
+                    gae_lambda=config.gae_lambda,
+                    max_grad_norm=config.max_grad_norm,
+                )
         self.missing_last = bool(config.base_missing_last)
         self.progress = 0.0
         """Fraction of ``total_steps`` done (the trainer sets it before each update)."""
@@ -178,6 +191,9 @@ class AugmentedAgent:
         available primitive actions. Returns ``(choices [N],
         base_actions [N])`` with ``base_actions = -1`` where the base network was not picked.
         """
+        if self.fused is not None:
+            probs = self.fused.probs(obs, None if base_mask is None else np.asarray(base_mask))
+            return np.zeros(len(obs), dtype=np.int64), sample_categorical(probs, rng)
         x = torch.from_numpy(obs)
         if self.n_choices == 1:  # nothing to choose (flat A2C, or a single option)
             choices = np.zeros(len(obs), dtype=np.int64)
@@ -202,6 +218,8 @@ class AugmentedAgent:
     def update(self, buf: RolloutBuffer) -> dict[str, float]:
         """One A2C update of the high level and one of the base network from a full rollout."""
         cfg = self.config
+        if self.fused is not None:
+            return self.fused.update(buf, self.base_ent_coef(), cfg.mask_repeated_noop)
         T, N, D = buf.T, buf.N, buf.obs_dim
         obs = torch.from_numpy(buf.obs.reshape(T * N, D))
         term, ends = buf.terminated, buf.episode_ends
@@ -314,25 +332,51 @@ class AugmentedAgent:
             bm = None
             if cfg.mask_repeated_noop:
                 bm = buf.base_masks.reshape(T * N, -1)[idx.numpy()]
-            logp_all = F.log_softmax(masked_logits(self.base_actor(x), bm), dim=-1)
-            logp = logp_all.gather(1, a[:, None]).squeeze(1)
-            entropy = masked_entropy(logp_all)
             adv_t = torch.from_numpy(adv.reshape(-1)[idx.numpy()])
             ret_t = torch.from_numpy(ret.reshape(-1)[idx.numpy()])
-            pg = -(adv_t * logp).mean()
-            vl = F.mse_loss(value, ret_t)
-            loss = loss + pg + cfg.base_vf_coef * vl - self.base_ent_coef() * entropy
-            stats.update(base_pg_loss=pg.item(), base_v_loss=vl.item(), base_entropy=entropy.item())
-        if traces:
-            off, off_stats = self._offpolicy_loss(traces)
-            loss = loss + cfg.offpolicy_coef * off
-            stats.update(off_stats)
+            old_logp: torch.Tensor | None = None
+            for epoch in range(cfg.base_epochs):
+                if epoch:  # a later pass: the networks moved, so evaluate them again
+                    value = self.base_critic(x).squeeze(1)
+                logp_all = F.log_softmax(masked_logits(self.base_actor(x), bm), dim=-1)
+                logp = logp_all.gather(1, a[:, None]).squeeze(1)
+                entropy = masked_entropy(logp_all)
+                if old_logp is None:  # the first pass is A2C's update
+                    old_logp = logp.detach()
+                    pg = -(adv_t * logp).mean()
+                else:  # PPO's clipped surrogate keeps the re-used samples' update bounded
+                    ratio = torch.exp(logp - old_logp)
+                    clipped = torch.clamp(ratio, 1.0 - cfg.base_clip, 1.0 + cfg.base_clip)
+                    pg = -torch.min(ratio * adv_t, clipped * adv_t).mean()
+                vl = F.mse_loss(value, ret_t)
+                loss = loss + pg + cfg.base_vf_coef * vl - self.base_ent_coef() * entropy
+                if epoch == 0:
+                    stats.update(
+                        base_pg_loss=pg.item(), base_v_loss=vl.item(), base_entropy=entropy.item()
+                    )
+                    loss = loss + self._offpolicy_term(traces, stats)
+                if epoch < cfg.base_epochs - 1:
+                    self._step_base(loss)
+                    loss = torch.zeros(())
+        else:
+            loss = loss + self._offpolicy_term(traces, stats)
+        self._step_base(loss)
+        return stats
+
+    def _offpolicy_term(self, traces: list[OptionTrace], stats: dict[str, float]) -> torch.Tensor:
+        if not traces:
+            return torch.zeros(())
+        off, off_stats = self._offpolicy_loss(traces)
+        stats.update(off_stats)
+        return self.config.offpolicy_coef * off
+
+    def _step_base(self, loss: torch.Tensor) -> None:
+        assert self.base_opt is not None
         self.base_opt.zero_grad(set_to_none=True)
         loss.backward()
         params = [p for g in self.base_opt.param_groups for p in g["params"]]
-        nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
+        nn.utils.clip_grad_norm_(params, self.config.max_grad_norm)
         self.base_opt.step()
-        return stats
 
     def _offpolicy_loss(self, traces: list[OptionTrace]) -> tuple[torch.Tensor, dict[str, float]]:
         """The A2T rule on the options' primitive actions, with truncated importance weights.
@@ -385,6 +429,8 @@ class AugmentedAgent:
 
     # -- persistence -----------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
+        if self.fused is not None:
+            self.fused.flush()
         d: dict[str, Any] = {
             "high_actor": self.high_actor.state_dict(),
             "high_critic": self.high_critic.state_dict(),

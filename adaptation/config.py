@@ -68,6 +68,11 @@ class AgentConfig:
     base_ent_coef_final: float | None = None
     """If set, the base entropy bonus falls linearly from ``base_ent_coef`` to this value over
     ``total_steps`` (less random wandering once the subtask is learnt); None: constant."""
+    base_epochs: int = 1
+    """Passes over each rollout's base-network steps (1: A2C; more: PPO's clipped surrogate on
+    the later passes, re-using each sample)."""
+    base_clip: float = 0.2
+    """PPO clip range of the later passes (``base_epochs > 1``)."""
     base_reward: str = "shaping"
     """Base reward rule: ``shaping`` r + gamma^d V_high(s') - V_high(s) (default, position-free);
     ``thesis`` true reward + V_high(s') unless the missing option is the last one of the recipe
@@ -100,6 +105,11 @@ class AgentConfig:
     """Flat agent only (no options, base on): step the env family's batched numpy env
     (``vector_entry_point``) instead of ``num_envs`` single envs - the same transitions, faster;
     such runs cannot be checkpointed for ``resume``."""
+    fused: bool = True
+    """Flat agent only (no options, base on, the env's reward, one pass): act and update through
+    ``adaptation.fused`` (numpy on the torch networks' memory, no autograd, first layers on the
+    observed input columns only) - the same update to float rounding, faster. False: torch's
+    autograd, as every other agent."""
     eval_episodes: int = 100
     """Episodes of the final evaluation pass that records the base network's segments."""
     window: int = 10_000
@@ -130,7 +140,10 @@ class AgentConfig:
             raise InvalidInputError("batched=True is for the flat agent: no options, base on")
         if not self.options and not self.base:
             raise InvalidInputError("the agent needs at least one option or the base network")
-        for name in ("total_steps", "num_envs", "rollout", "hidden", "window", "threads"):
+        if not 0.0 < self.base_clip < 1.0:
+            raise InvalidInputError(f"base_clip must be in (0, 1), got {self.base_clip}")
+        names = ("total_steps", "num_envs", "rollout", "hidden", "window", "threads", "base_epochs")
+        for name in names:
             if int(getattr(self, name)) <= 0:
                 raise InvalidInputError(f"{name} must be positive, got {getattr(self, name)}")
         for name in ("gamma", "gae_lambda"):
@@ -177,12 +190,17 @@ faster and less random base network, GAE lambda 0.95 (the sweep behind it is in
 docs/experiments.md, "The tuned preset"); per env family, ``PRESET_ENV`` adds to it."""
 
 PRESET_ENV: dict[tuple[str, str], dict[str, Any]] = {
-    ("tuned", "craftworld"): {"mask_repeated_noop": True, "base_ent_coef_final": 0.0},
+    ("tuned", "craftworld"): {
+        "mask_repeated_noop": True,
+        "base_ent_coef_final": 0.0,
+        "base_epochs": 2,
+    },
     ("tuned", "kitchen"): {"ent_coef": 0.01},
 }
 """Env-specific additions to a preset. CraftWorld: the base network never repeats an action
 that left the observation unchanged (sound there, see ``adaptation.noop``) and its entropy
-bonus falls to 0 over the run. Kitchen: the thesis's high-level entropy bonus of 0.5 keeps that
+bonus falls to 0 over the run, and it makes two passes over each rollout (the second with PPO's
+clipped surrogate). Kitchen: the thesis's high-level entropy bonus of 0.5 keeps that
 policy near uniform, so ``tuned`` lowers it to 0.01 (CraftWorld's is already 0)."""
 
 

@@ -34,7 +34,12 @@ def test_tuned_preset_per_env_family():
 
     assert preset("tuned", "kitchen") == {**PRESETS["tuned"], "ent_coef": 0.01}
     craft = preset("tuned", "craftworld")
-    assert craft == {**PRESETS["tuned"], "mask_repeated_noop": True, "base_ent_coef_final": 0.0}
+    assert craft == {
+        **PRESETS["tuned"],
+        "mask_repeated_noop": True,
+        "base_ent_coef_final": 0.0,
+        "base_epochs": 2,
+    }
     assert "ent_coef" not in craft
     assert for_env("kitchen", **preset("tuned", "kitchen")).ent_coef == 0.01
     assert for_env("kitchen", **preset("thesis", "kitchen")).ent_coef == 0.5

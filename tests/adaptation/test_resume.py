@@ -48,6 +48,9 @@ def weights(t: Trainer) -> dict[str, torch.Tensor]:
             "craftworld",
             dict(mask_unavailable=True, mask_repeated_noop=True, base_ent_coef_final=0.0),
         ),
+        ("craftworld", dict(base_epochs=2)),  # the PPO passes of the tuned preset
+        # the flat agent's fused update: its lazily decayed optimizer state is flushed and reread
+        ("craftworld", dict(options=[], base_reward="true", mask_repeated_noop=True)),
     ],
 )
 def test_resume_matches_unbroken_run(tmp_path, env, extra):

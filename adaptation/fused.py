@@ -1,0 +1,234 @@
+"""The flat A2C's acting and update without autograd: numpy on the torch networks' memory.
+
+Why: at the flat A2C's sizes (50 rows per update, 10 per action) the cost of a torch step is
+mostly per-operation overhead and autograd bookkeeping, not arithmetic. And CraftWorld's
+observations are one-hot rows: a rollout's 50 observations touch only about a quarter of the
+2091 input columns, so the first layer - half the parameters - needs only those columns in the
+forward pass, the gradient and the optimizer's update.
+
+:class:`FusedA2C` computes exactly the loss of ``AugmentedAgent._update_base`` for the flat
+agent (the base network alone, the env's reward, one pass): the same GAE
+(:func:`optlib.adaptation.gae.gae`), the gradient written out by hand, torch's global-norm
+clipping and :class:`optlib.adaptation.optim.RMSprop`'s update. The parameters stay the torch
+modules' tensors (numpy views share their memory and every update writes them), so evaluation,
+checkpoints and annexation see one network. Results equal the autograd path to float rounding
+(``tests/adaptation/test_fused.py``).
+
+Each first layer also keeps its weights and RMSprop average transposed, one contiguous row per
+input column, so that a rollout's columns are gathered and updated as rows. An input column that
+no observation of the rollout touched has gradient 0: its average only decays (one multiply for
+the whole layer) and its weights do not move. The transposed average is written back into the
+optimizer's state when that is read (:meth:`FusedA2C.flush`, before every checkpoint).
+Matrix products go through torch, whose thread count the trainer sets (numpy's BLAS would start
+its own threads and oversubscribe the cores that parallel seeds already use).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+from optlib.adaptation.buffer import RolloutBuffer
+from optlib.adaptation.gae import gae
+from optlib.adaptation.networks import MLP
+
+
+def _mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a @ b`` through torch (its thread count, see the module docstring)."""
+    return torch.mm(torch.from_numpy(a), torch.from_numpy(b)).numpy()
+
+
+def _log_softmax(logits: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
+    if mask is not None:
+        m = mask | ~mask.any(axis=1, keepdims=True)  # never mask every action (masked_logits)
+        logits = np.where(m, logits, -np.inf)
+    z = logits - logits.max(axis=1, keepdims=True)
+    return z - np.log(np.exp(z).sum(axis=1, keepdims=True))
+
+
+class _FirstLayer:
+    """A first layer's weight and RMSprop average, transposed ``[in, hidden]`` (module
+    docstring)."""
+
+    def __init__(self, weight: torch.nn.Parameter, opt: torch.optim.Optimizer) -> None:
+        self.weight, self.opt = weight, opt
+        self.view = weight.detach().numpy()  # [hidden, in], the torch parameter's memory
+        self.version = -1
+
+    def current(self) -> _FirstLayer:
+        """Re-read weights and optimizer state if torch wrote them (a load); numpy writes
+        leave the version counter alone."""
+        if self.weight._version != self.version:
+            self.wt = np.ascontiguousarray(self.view.T)
+            state = self.opt.state.get(self.weight)
+            if state:
+                self.sqt = np.ascontiguousarray(state["square_avg"].numpy().T)
+                self.t = int(state["step"])
+            else:
+                self.sqt, self.t = np.zeros_like(self.wt), 0
+            self.version = self.weight._version
+        return self
+
+    def step(self, gt: np.ndarray, cols: np.ndarray, lr: float, alpha: float, eps: float) -> None:
+        """RMSprop with gradient ``gt [len(cols), hidden]`` on the rows ``cols`` (0 elsewhere),
+        written through to the torch parameter."""
+        self.t += 1
+        self.sqt *= np.float32(alpha)  # every row decays; only the touched ones add and move
+        sq = self.sqt[cols] + np.float32(1.0 - alpha) * gt * gt
+        self.sqt[cols] = sq
+        w = self.wt[cols] - np.float32(lr) * gt / (np.sqrt(sq) + np.float32(eps))
+        self.wt[cols] = w
+        self.view[:, cols] = w.T
+
+    def flush(self) -> None:
+        """Write the average and step count into the optimizer's state."""
+        state = self.opt.state[self.weight]
+        if not state:
+            state["square_avg"] = torch.zeros_like(self.weight)
+        state["square_avg"].numpy()[...] = self.sqt.T
+        state["step"] = torch.tensor(float(self.t))
+
+
+class FusedA2C:
+    """Acting and the A2C update of a flat agent's actor and critic, without autograd."""
+
+    def __init__(
+        self,
+        actor: MLP,
+        critic: MLP,
+        optimizer: torch.optim.Optimizer,
+        *,
+        vf_coef: float,
+        gae_lambda: float,
+        max_grad_norm: float,
+    ) -> None:
+        self.actor, self.critic, self.opt = actor, critic, optimizer
+        self.vf_coef, self.lam, self.max_norm = float(vf_coef), float(gae_lambda), max_grad_norm
+        self.params = list(actor.parameters()) + list(critic.parameters())
+        # numpy views of the parameters: stable, since torch loads weights in place
+        self.views = [p.detach().numpy() for p in self.params]
+        self.first = (
+            _FirstLayer(self.params[0], optimizer),
+            _FirstLayer(self.params[6], optimizer),
+        )
+
+    def _forward(
+        self, net: int, xc: np.ndarray, cols: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Hidden activations and output of net 0 (actor) or 1 (critic) on ``xc = x[:, cols]``
+        (``x``'s other columns are 0)."""
+        _, b1, w2, b2, w3, b3 = self.views[6 * net : 6 * net + 6]
+        h1 = np.tanh(_mm(xc, self.first[net].current().wt[cols]) + b1)
+        h2 = np.tanh(_mm(h1, w2.T) + b2)
+        return h1, h2, _mm(h2, w3.T) + b3
+
+    def _backward(
+        self, net: int, xc: np.ndarray, h1: np.ndarray, h2: np.ndarray, dout: np.ndarray
+    ) -> list[np.ndarray]:
+        """Gradients of ``sum(dout * out)``: ``[dW1[:, cols].T, db1, dW2, db2, dW3, db3]``."""
+        _, _, w2, _, w3, _ = self.views[6 * net : 6 * net + 6]
+        dz2 = _mm(dout, w3) * (1.0 - h2 * h2)
+        dz1 = _mm(dz2, w2) * (1.0 - h1 * h1)
+        return [
+            _mm(xc.T, dz1),
+            dz1.sum(0),
+            _mm(dz2.T, h1),
+            dz2.sum(0),
+            _mm(dout.T, h2),
+            dout.sum(0),
+        ]
+
+    # -- acting ----------------------------------------------------------------------------
+    def probs(self, obs: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+        """The actor's action probabilities for rows ``obs`` (``mask``: available actions)."""
+        cols = np.flatnonzero(obs.any(axis=0))
+        return np.exp(_log_softmax(self._forward(0, obs[:, cols], cols)[2], mask))
+
+    def values(self, obs: np.ndarray) -> np.ndarray:
+        """The critic's values of rows ``obs``."""
+        cols = np.flatnonzero(obs.any(axis=0))
+        return self._forward(1, obs[:, cols], cols)[2][:, 0]
+
+    # -- learning --------------------------------------------------------------------------
+    def update(self, buf: RolloutBuffer, ent_coef: float, base_masks: bool) -> dict[str, float]:
+        """One A2C update from a full rollout (every step the base network's, reward = the
+        env's); ``base_masks``: the actor's logits are masked by ``buf.base_masks``."""
+        T, N, D = buf.T, buf.N, buf.obs_dim
+        B = T * N
+        x = buf.obs.reshape(B, D)
+        cols = np.flatnonzero(x.any(axis=0))
+        xc = x[:, cols]
+
+        # critic and its targets: V(s') read from the next stored step where the episode goes on
+        hc1, hc2, v = self._forward(1, xc, cols)
+        value = v[:, 0]
+        v_t = value.reshape(T, N)
+        known = buf.next_is_next_obs()
+        v_next = np.zeros((T, N), dtype=np.float32)
+        v_next[:-1][known[:-1]] = v_t[1:][known[:-1]]
+        rows = np.flatnonzero(~known.reshape(-1))
+        if len(rows):
+            v_next.reshape(-1)[rows] = self.values(buf.next_obs.reshape(B, D)[rows])
+        alive = 1.0 - buf.terminated
+        adv, ret = gae(buf.rewards, v_t, alive * v_next, buf.discounts, buf.episode_ends, self.lam)
+        adv, ret = adv.reshape(-1), ret.reshape(-1)
+
+        # d(loss)/d(logits) of -mean(adv * logp) - ent_coef * mean(entropy), and d/d(value)
+        ha1, ha2, logits = self._forward(0, xc, cols)
+        logp_all = _log_softmax(logits, buf.base_masks.reshape(B, -1) if base_masks else None)
+        p = np.exp(logp_all)
+        plogp = p * np.where(p > 0, logp_all, 0.0)  # masked actions: 0, not 0 * -inf
+        ent_rows = -plogp.sum(axis=1)
+        a = buf.base_actions.reshape(-1)
+        logp = logp_all[np.arange(B), a]
+        dlogits = adv[:, None] * p + ent_coef * (plogp + p * ent_rows[:, None])
+        dlogits[np.arange(B), a] -= adv
+        dlogits /= B
+        dvalue = (2.0 * self.vf_coef / B) * (value - ret)
+
+        grads = self._backward(0, xc, ha1, ha2, dlogits.astype(np.float32))
+        grads += self._backward(1, xc, hc1, hc2, dvalue[:, None].astype(np.float32))
+        self._clip(grads)
+        self._rmsprop(grads, cols)
+        for net in (self.actor, self.critic):
+            net._w1t_key = None  # act_forward's cached transpose is stale (numpy writes)
+        return {
+            "base_frac": 1.0,
+            "base_pg_loss": float(-(adv * logp).mean()),
+            "base_v_loss": float(np.mean((value - ret) ** 2)),
+            "base_entropy": float(ent_rows.mean()),
+        }
+
+    def _clip(self, grads: list[np.ndarray]) -> None:
+        """``torch.nn.utils.clip_grad_norm_``: scale all by ``max_norm / (norm + 1e-6)`` if < 1."""
+        norm = float(np.sqrt(sum(float(np.dot(g.ravel(), g.ravel())) for g in grads)))
+        coef = self.max_norm / (norm + 1e-6)
+        if coef < 1.0:
+            for g in grads:
+                g *= np.float32(coef)
+
+    def _rmsprop(self, grads: list[np.ndarray], cols: np.ndarray) -> None:
+        """``optim.RMSprop.step``: the first layers through :class:`_FirstLayer`, the rest on
+        the optimizer's own state."""
+        group = self.opt.param_groups[0]
+        lr, alpha, eps = group["lr"], group["alpha"], group["eps"]
+        for i, (p, g) in enumerate(zip(self.params, grads, strict=True)):
+            if i % 6 == 0:
+                self.first[i // 6].current().step(g, cols, lr, alpha, eps)
+                continue
+            state: dict[str, Any] = self.opt.state[p]
+            if not state:
+                state["step"] = torch.zeros(())
+                state["square_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+            state["step"] += 1
+            sq, w = state["square_avg"].numpy(), self.views[i]
+            sq *= np.float32(alpha)
+            sq += np.float32(1.0 - alpha) * g * g
+            w -= np.float32(lr) * g / (np.sqrt(sq) + np.float32(eps))
+
+    def flush(self) -> None:
+        """Bring the optimizer's state of the first layers up to date (before it is saved)."""
+        for layer in self.first:
+            layer.current().flush()

@@ -1,0 +1,106 @@
+"""The flat A2C's fused update (numpy, no autograd) is the autograd update, to float rounding."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from optlib.adaptation.config import for_env
+from optlib.adaptation.trainer import Trainer
+
+
+def flat(fused: bool, **kw) -> Trainer:
+    base = dict(
+        task="plank",
+        options=[],
+        base=True,
+        base_reward="true",
+        total_steps=3000,
+        log_every=3000,
+        checkpoint_every=0,
+        eval_episodes=0,
+        base_ent_coef=0.05,
+        fused=fused,
+        seed=1,
+    )
+    base.update(kw)
+    return Trainer(for_env("craftworld", **base))
+
+
+def params(t: Trainer) -> list[np.ndarray]:
+    nets = (t.agent.base_actor, t.agent.base_critic)
+    return [p.detach().numpy().copy() for net in nets for p in net.parameters()]
+
+
+def test_only_the_flat_true_reward_single_pass_agent_is_fused():
+    assert flat(True).agent.fused is not None
+    assert flat(False).agent.fused is None
+    assert flat(True, base_epochs=2).agent.fused is None
+    assert flat(True, base_reward="shaping").agent.fused is None
+    assert flat(True, options=["get_wood"]).agent.fused is None
+
+
+@pytest.mark.parametrize("noop", [False, True])
+def test_one_update_equals_autograd(noop):
+    """Same rollout (with episode ends, so truncation bootstraps run) -> same new weights, losses
+    and optimizer state."""
+    a, b = flat(False, mask_repeated_noop=noop), flat(True, mask_repeated_noop=noop)
+    ends = 0
+    for _ in range(25):  # the autograd agent collects; both learn from its rollouts
+        a.collect()
+        ends += int(a.buf.episode_ends.sum())
+        b.buf = a.buf
+        sa = a.agent.update(a.buf)
+        sb = b.agent.update(a.buf)
+        b.agent.load_state_dict(b.agent.state_dict())  # and a flush + reload changes nothing
+        for x, y in zip(params(a), params(b), strict=True):
+            np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-6)
+        for k in ("base_pg_loss", "base_v_loss", "base_entropy"):
+            assert sa[k] == pytest.approx(sb[k], rel=1e-4, abs=1e-6), k
+    assert ends >= 10  # every env's first episode was truncated at 100 steps
+    oa, ob = a.agent.base_opt.state_dict()["state"], b.agent.base_opt.state_dict()["state"]
+    for i in oa:
+        assert float(oa[i]["step"]) == float(ob[i]["step"]) == 25
+        np.testing.assert_allclose(
+            oa[i]["square_avg"].numpy(), ob[i]["square_avg"].numpy(), rtol=1e-3, atol=1e-12
+        )
+
+
+def test_training_runs_match():
+    """Whole runs: the same episodes (the same actions) and nearly the same weights."""
+    a, b = flat(False), flat(True)
+    a.run()
+    b.run()
+    assert [e[1:] for e in a.episodes] == [e[1:] for e in b.episodes]
+    for x, y in zip(params(a), params(b), strict=True):
+        np.testing.assert_allclose(x, y, rtol=1e-3, atol=1e-5)
+
+
+def test_untouched_columns_only_decay():
+    """A first-layer column that no rollout touched for k updates has the average alpha^k v and
+    unchanged weights in the optimizer's state - what the eager update computes."""
+    t = flat(True)
+    t.collect()
+    t.agent.update(t.buf)
+    layer = t.agent.fused.first[0]
+    col = int(np.flatnonzero(layer.sqt.any(axis=1))[0])
+    v0, w0 = layer.sqt[col].copy(), layer.wt[col].copy()
+    t.buf.obs[..., col] = 0.0  # the next rollouts never see this input column
+    for _ in range(3):
+        t.agent.update(t.buf)
+    t.agent.state_dict()  # writes the optimizer's state
+    alpha = t.agent.base_opt.param_groups[0]["alpha"]
+    sq = t.agent.base_opt.state[t.agent.base_actor.net[0].weight]["square_avg"]
+    np.testing.assert_allclose(sq[:, col].numpy(), v0 * alpha**3, rtol=1e-6)
+    np.testing.assert_array_equal(t.agent.base_actor.net[0].weight[:, col].detach().numpy(), w0)
+
+
+def test_acting_matches_the_torch_actor():
+    t = flat(True)
+    t.collect()
+    t.agent.update(t.buf)
+    obs = t.buf.obs[0]
+    with torch.no_grad():
+        ref = torch.softmax(t.agent.base_actor(torch.from_numpy(obs)), -1).numpy()
+    np.testing.assert_allclose(t.agent.fused.probs(obs), ref, rtol=1e-5, atol=1e-7)

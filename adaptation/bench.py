@@ -12,7 +12,12 @@ from optlib.adaptation.trainer import Trainer
 
 
 def _ours(
-    task: str, steps: int, options: list[str], base_reward: str, batched: bool = False
+    task: str,
+    steps: int,
+    options: list[str],
+    base_reward: str,
+    batched: bool = False,
+    fused: bool = True,
 ) -> dict[str, Any]:
     cfg = for_env(
         "craftworld",
@@ -25,6 +30,7 @@ def _ours(
         log_every=max(steps, 1),
         checkpoint_every=0,
         batched=batched,
+        fused=fused,
     )
     trainer = Trainer(cfg)
     t0 = time.perf_counter()
@@ -119,29 +125,53 @@ def _sb3(task: str, steps: int) -> dict[str, Any] | None:
     }
 
 
-def bench_training(task: str = "plank", steps: int = 20_000, sb3: bool = True) -> dict[str, Any]:
-    """Env-steps/s of three agents trained in this process, one after the other, one thread."""
-    torch.set_num_threads(1)
-    agents: dict[str, Any] = {
-        "optlib_flat_a2c": _ours(task, steps, [], "true", batched=True),
+def _median_run(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The run with the median speed, with every run's speed beside it (machines are shared)."""
+    ordered = sorted(runs, key=lambda r: r["steps_per_second"])
+    return {
+        **ordered[len(ordered) // 2],
+        "runs_steps_per_second": [r["steps_per_second"] for r in runs],
     }
-    sb = _sb3(task, steps) if sb3 else None
-    if sb is not None:
-        agents["sb3_a2c"] = sb
+
+
+def bench_training(
+    task: str = "plank", steps: int = 20_000, sb3: bool = True, repeats: int = 3
+) -> dict[str, Any]:
+    """Env-steps/s of our agents and SB3's, trained in this process one thread each.
+
+    The flat agents and SB3 take turns ``repeats`` times (so that a burst of load on a shared
+    machine hits them alike) and each reports its median run."""
+    import importlib.util
+
+    torch.set_num_threads(1)
+    have_sb3 = importlib.util.find_spec("stable_baselines3") is not None
+    runs: dict[str, list[dict[str, Any]]] = {}
+    for _ in range(max(1, int(repeats))):
+        runs.setdefault("optlib_flat_a2c", []).append(_ours(task, steps, [], "true", batched=True))
+        if sb3 and have_sb3:
+            runs.setdefault("sb3_a2c", []).append(_sb3(task, steps))
+        runs.setdefault("optlib_flat_a2c_autograd", []).append(
+            _ours(task, steps, [], "true", batched=True, fused=False)
+        )
+    agents: dict[str, Any] = {k: _median_run(v) for k, v in runs.items()}
     agents["optlib_hierarchical"] = _ours(task, steps, ["get_wood"], "shaping")
+    sb = agents.get("sb3_a2c")
     out: dict[str, Any] = {
         "env": "craftworld",
         "task": task,
         "num_envs": 10,
         "rollout": 5,
         "threads": 1,
+        "repeats": max(1, int(repeats)),
         "agents": agents,
-        "sb3_installed": sb is not None,
+        "sb3_installed": have_sb3,
         "optlib_flat_a2c_phases": _phases(task, steps),
         "sqrt_on_zeros": _sqrt_on_zeros(),
         "speedup_vs_sb3": (
             agents["optlib_flat_a2c"]["steps_per_second"] / sb["steps_per_second"] if sb else None
         ),
+        "fused_vs_autograd": agents["optlib_flat_a2c"]["steps_per_second"]
+        / agents["optlib_flat_a2c_autograd"]["steps_per_second"],
         "target_speedup": 5.0,
     }
     return out

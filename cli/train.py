@@ -267,13 +267,21 @@ def train_cmd(
     "--steps", type=int, default=20_000, show_default=True, help="Training steps per agent."
 )
 @click.option("--no-sb3", is_flag=True, help="Skip Stable-Baselines3 even if installed.")
+@click.option(
+    "--repeats",
+    type=click.IntRange(min=1),
+    default=3,
+    show_default=True,
+    help="Turns of the flat agents and SB3 (each reports its median).",
+)
 @json_option
-def bench_train(task: str, steps: int, no_sb3: bool, as_json: bool) -> None:
-    """Training env-steps/s on CraftWorld (10 envs): our flat A2C (base network alone), SB3's A2C
-    on the same env / network / rollout, and our full hierarchical agent."""
+def bench_train(task: str, steps: int, no_sb3: bool, repeats: int, as_json: bool) -> None:
+    """Training env-steps/s on CraftWorld (10 envs): our flat A2C (base network alone; fused,
+    and through autograd), SB3's A2C on the same env / network / rollout, taking turns, and our
+    full hierarchical agent."""
     from optlib.adaptation.bench import bench_training
 
-    out = bench_training(task=task, steps=steps, sb3=not no_sb3)
+    out = bench_training(task=task, steps=steps, sb3=not no_sb3, repeats=repeats)
     if as_json:
         emit_json(out)
     else:
@@ -283,6 +291,7 @@ def bench_train(task: str, steps: int, no_sb3: bool, as_json: bool) -> None:
         )
         if out.get("speedup_vs_sb3") is not None:
             click.echo(f"ours / SB3 = {out['speedup_vs_sb3']:.2f}x (target >= 5x)")
+        click.echo(f"fused / autograd = {out['fused_vs_autograd']:.2f}x")
         ph, sq = out["optlib_flat_a2c_phases"], out["sqrt_on_zeros"]
         click.echo(
             f"flat A2C per rollout: collect {ph['collect_ms']:.2f} ms, "

@@ -8,18 +8,22 @@ from optlib.cli.main import main
 
 
 def test_bench_train_reports_speeds_phases_and_the_sqrt_figures(capsys):
-    assert main(["bench", "train", "--steps", "500", "--no-sb3", "--json"]) == 0
+    args = ["bench", "train", "--steps", "500", "--no-sb3", "--repeats", "2", "--json"]
+    assert main(args) == 0
     out = json.loads(capsys.readouterr().out)
     agents = out["agents"]
-    assert set(agents) == {"optlib_flat_a2c", "optlib_hierarchical"}
+    assert set(agents) == {"optlib_flat_a2c", "optlib_flat_a2c_autograd", "optlib_hierarchical"}
     for a in agents.values():
         assert a["steps"] >= 500 and a["steps_per_second"] > 0
+    assert len(agents["optlib_flat_a2c"]["runs_steps_per_second"]) == 2
+    assert out["fused_vs_autograd"] > 0
     ph = out["optlib_flat_a2c_phases"]
     assert ph["rollouts"] == 10 and ph["collect_ms"] > 0 and ph["update_ms"] > 0
     sq = out["sqrt_on_zeros"]
     assert sq["values"] == 2091 * 64
     assert all(sq[k] > 0 for k in sq)
     assert out["speedup_vs_sb3"] is None  # SB3 skipped
-    assert main(["bench", "train", "--steps", "500", "--no-sb3"]) == 0
+    assert main(["bench", "train", "--steps", "500", "--no-sb3", "--repeats", "1"]) == 0
     text = capsys.readouterr().out
     assert "flat A2C per rollout: collect" in text and "numpy on zeros" in text
+    assert "fused / autograd" in text

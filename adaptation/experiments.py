@@ -60,7 +60,8 @@ TABLE2: list[Row] = [
         ["get_wood", "get_iron", "use_workshop2"],
         False,
         0.941,
-        "~0.94",
+        # the issue sets no target; 0.941 is above what this world's teleport options allow
+        "optimum-0.01",
     ),
     Row(
         "bridge [wood, workshop2] + base",

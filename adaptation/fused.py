@@ -144,7 +144,11 @@ class FusedA2C:
     def probs(self, obs: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
         """The actor's action probabilities for rows ``obs`` (``mask``: available actions)."""
         cols = np.flatnonzero(obs.any(axis=0))
-        return np.exp(_log_softmax(self._forward(0, obs[:, cols], cols)[2], mask))
+        logits = self._forward(0, obs[:, cols], cols)[2]
+        if mask is not None:
+            logits = np.where(mask | ~mask.any(axis=1, keepdims=True), logits, -np.inf)
+        e = np.exp(logits - logits.max(axis=1, keepdims=True))
+        return e / e.sum(axis=1, keepdims=True)
 
     def values(self, obs: np.ndarray) -> np.ndarray:
         """The critic's values of rows ``obs``."""

@@ -620,6 +620,10 @@ def steps_to_stay(curve: Sequence[Sequence[float]], level: float, budget: int) -
     return out
 
 
+def _size(xs: Sequence[int]) -> int | float | None:
+    return int(xs[0]) if xs and len(set(xs)) == 1 else _mean(xs)
+
+
 def _round(x: float | None) -> int | None:
     return None if x is None else int(round(x))
 
@@ -691,7 +695,8 @@ def summarise(doc: dict[str, Any]) -> list[dict[str, Any]]:
                 if with_b
                 else None,
                 "retention": _mean([r.get("retention") for r in rows]),
-                "library_size": _mean([r["library_size"] for r in rows]),
+                # a count: printed as one where every seed's library has the same size
+                "library_size": _size([r["library_size"] for r in rows]),
                 "annexed": sum(r["annex"]["status"] == "annexed" for r in rows),
                 "annexed_used": sum(
                     any(a in r["options_used"] for a in r["annexed_offered"]) for r in rows

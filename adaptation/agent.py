@@ -143,9 +143,19 @@ class AugmentedAgent:
         self.base_actor: nn.Module | None = None
         self.base_critic: nn.Module | None = None
         self.base_opt: torch.optim.Optimizer | None = None
+        # The flat agent (nothing to choose, the env's reward, one pass) updates through
+        # adaptation.fused, whose first layers are stored input-major.
+        fuse = (
+            config.fused
+            and config.base
+            and self.n_choices == 1
+            and config.base_reward == "true"
+            and config.base_epochs == 1
+            and not config.offpolicy
+        )
         if config.base:
-            self.base_actor = actor(obs_dim, n_primitive, h)
-            self.base_critic = critic(obs_dim, h)
+            self.base_actor = actor(obs_dim, n_primitive, h, input_major=fuse)
+            self.base_critic = critic(obs_dim, h, input_major=fuse)
             self.base_opt = RMSprop(
                 list(self.base_actor.parameters()) + list(self.base_critic.parameters()),
                 lr=config.base_lr if config.base_lr is not None else config.lr,
@@ -153,17 +163,17 @@ class AugmentedAgent:
                 eps=config.rms_eps,
             )
         self.fused: FusedA2C | None = None
-        if config.fused and self.n_choices == 1 and self.base_opt is not None:
-            if config.base_reward == "true" and config.base_epochs == 1 and not config.offpolicy:
-                assert self.base_actor is not None and self.base_critic is not None
-                self.fused = FusedA2C(
-                    self.base_actor,
-                    self.base_critic,
-                    self.base_opt,
-                    vf_coef=config.base_vf_coef,
-                    gae_lambda=config.gae_lambda,
-                    max_grad_norm=config.max_grad_norm,
-                )
+        if fuse:
+            assert self.base_actor is not None and self.base_critic is not None
+            assert self.base_opt is not None
+            self.fused = FusedA2C(
+                self.base_actor,
+                self.base_critic,
+                self.base_opt,
+                vf_coef=config.base_vf_coef,
+                gae_lambda=config.gae_lambda,
+                max_grad_norm=config.max_grad_norm,
+            )
         self.missing_last = bool(config.base_missing_last)
         self.progress = 0.0
         """Fraction of ``total_steps`` done (the trainer sets it before each update)."""
@@ -429,8 +439,6 @@ class AugmentedAgent:
 
     # -- persistence -----------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
-        if self.fused is not None:
-            self.fused.flush()
         d: dict[str, Any] = {
             "high_actor": self.high_actor.state_dict(),
             "high_critic": self.high_critic.state_dict(),

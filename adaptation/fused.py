@@ -10,15 +10,17 @@ forward pass, the gradient and the optimizer's update.
 agent (the base network alone, the env's reward, one pass): the same GAE
 (:func:`optlib.adaptation.gae.gae`), the gradient written out by hand, torch's global-norm
 clipping and :class:`optlib.adaptation.optim.RMSprop`'s update. The parameters stay the torch
-modules' tensors (numpy views share their memory and every update writes them), so evaluation,
-checkpoints and annexation see one network. Results equal the autograd path to float rounding
+modules' tensors (numpy views share their memory), so evaluation, checkpoints and annexation
+see one network, and a checkpoint holds the optimizer's state exactly as the next update needs it. Results equal the autograd path to float rounding
 (``tests/adaptation/test_fused.py``).
 
-Each first layer also keeps its weights and RMSprop average transposed, one contiguous row per
-input column, so that a rollout's columns are gathered and updated as rows. An input column that
-no observation of the rollout touched has gradient 0: its average only decays (one multiply for
-the whole layer) and its weights do not move. The transposed average is written back into the
-optimizer's state when that is read (:meth:`FusedA2C.flush`, before every checkpoint).
+The first layers are stored input-major (``networks.MLP(input_major=True)``), so a rollout's input columns are
+rows of the parameter's own memory, gathered and updated in place. An input column that no
+observation of the rollout touched has gradient 0: its average only decays and its weights do not
+move, so its decay is applied when the column is next touched (``alpha ** k`` after ``k``
+updates; the optimizer's state records each column's last step, see
+``optim.current_square_avg``). A whole-layer pass per update would cost more memory traffic than
+the rest of the update together.
 Matrix products go through torch, whose thread count the trainer sets (numpy's BLAS would start
 its own threads and oversubscribe the cores that parallel seeds already use).
 """
@@ -49,46 +51,48 @@ def _log_softmax(logits: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
 
 
 class _FirstLayer:
-    """A first layer's weight and RMSprop average, transposed ``[in, hidden]`` (module
-    docstring)."""
+    """A first layer's RMSprop update on the input columns a rollout touched (module docstring).
+
+    The weight is stored input-major (``networks.MLP(input_major=True)``), so ``wt = W1.T`` is a contiguous
+    ``[in, hidden]`` view of the torch parameter, one row per input, and its square average is
+    kept the same way. A column's average is brought up to date only when the column is touched:
+    ``state["row_step"]`` records the step at which each was last current, so the optimizer's
+    state is exact as stored (``optim.current_square_avg`` applies the owed decay)."""
 
     def __init__(self, weight: torch.nn.Parameter, opt: torch.optim.Optimizer) -> None:
         self.weight, self.opt = weight, opt
-        self.view = weight.detach().numpy()  # [hidden, in], the torch parameter's memory
-        self.version = -1
+        self.wt = weight.detach().numpy().T  # [in, hidden], the parameter's own memory
+        if not self.wt.flags.c_contiguous:
+            raise ValueError(
+                "the fused update needs an input-major first layer (networks.MLP(input_major=True))"
+            )
 
-    def current(self) -> _FirstLayer:
-        """Re-read weights and optimizer state if torch wrote them (a load); numpy writes
-        leave the version counter alone."""
-        if self.weight._version != self.version:
-            self.wt = np.ascontiguousarray(self.view.T)
-            state = self.opt.state.get(self.weight)
-            if state:
-                self.sqt = np.ascontiguousarray(state["square_avg"].numpy().T)
-                self.t = int(state["step"])
-            else:
-                self.sqt, self.t = np.zeros_like(self.wt), 0
-            self.version = self.weight._version
-        return self
-
-    def step(self, gt: np.ndarray, cols: np.ndarray, lr: float, alpha: float, eps: float) -> None:
-        """RMSprop with gradient ``gt [len(cols), hidden]`` on the rows ``cols`` (0 elsewhere),
-        written through to the torch parameter."""
-        self.t += 1
-        self.sqt *= np.float32(alpha)  # every row decays; only the touched ones add and move
-        sq = self.sqt[cols] + np.float32(1.0 - alpha) * gt * gt
-        self.sqt[cols] = sq
-        w = self.wt[cols] - np.float32(lr) * gt / (np.sqrt(sq) + np.float32(eps))
-        self.wt[cols] = w
-        self.view[:, cols] = w.T
-
-    def flush(self) -> None:
-        """Write the average and step count into the optimizer's state."""
+    def _state(self) -> dict[str, Any]:
         state = self.opt.state[self.weight]
         if not state:
-            state["square_avg"] = torch.zeros_like(self.weight)
-        state["square_avg"].numpy()[...] = self.sqt.T
-        state["step"] = torch.tensor(float(self.t))
+            state["step"] = torch.zeros(())
+            state["square_avg"] = torch.zeros_like(self.weight)  # input-major, as the weight
+        if "row_step" not in state:  # a fresh state, or one an eager step made current
+            state["row_step"] = torch.full((self.wt.shape[0],), int(state["step"]))
+        elif state["row_step"].dtype != torch.int64:  # torch's load casts state to float
+            state["row_step"] = state["row_step"].to(torch.int64)
+        if not state["square_avg"].numpy().T.flags.c_contiguous:  # e.g. loaded from elsewhere
+            sq = state["square_avg"]
+            state["square_avg"] = torch.empty_like(self.weight).copy_(sq)
+        return state
+
+    def step(self, gt: np.ndarray, cols: np.ndarray, lr: float, alpha: float, eps: float) -> None:
+        """RMSprop with gradient ``gt [len(cols), hidden]`` on the input rows ``cols`` (the
+        others have gradient 0: their average owes one more ``alpha``, their weights stay)."""
+        state = self._state()
+        state["step"] += 1
+        t = int(state["step"])
+        sqt, row_step = state["square_avg"].numpy().T, state["row_step"].numpy()
+        decay = (alpha ** (t - row_step[cols]).astype(np.float64)).astype(np.float32)[:, None]
+        sq = sqt[cols] * decay + np.float32(1.0 - alpha) * gt * gt
+        sqt[cols] = sq
+        row_step[cols] = t
+        self.wt[cols] -= np.float32(lr) * gt / (np.sqrt(sq) + np.float32(eps))
 
 
 class FusedA2C:
@@ -120,7 +124,7 @@ class FusedA2C:
         """Hidden activations and output of net 0 (actor) or 1 (critic) on ``xc = x[:, cols]``
         (``x``'s other columns are 0)."""
         _, b1, w2, b2, w3, b3 = self.views[6 * net : 6 * net + 6]
-        h1 = np.tanh(_mm(xc, self.first[net].current().wt[cols]) + b1)
+        h1 = np.tanh(_mm(xc, self.first[net].wt[cols]) + b1)
         h2 = np.tanh(_mm(h1, w2.T) + b2)
         return h1, h2, _mm(h2, w3.T) + b3
 
@@ -196,8 +200,6 @@ class FusedA2C:
         grads += self._backward(1, xc, hc1, hc2, dvalue[:, None].astype(np.float32))
         self._clip(grads)
         self._rmsprop(grads, cols)
-        for net in (self.actor, self.critic):
-            net._w1t_key = None  # act_forward's cached transpose is stale (numpy writes)
         return {
             "base_frac": 1.0,
             "base_pg_loss": float(-(adv * logp).mean()),
@@ -220,7 +222,7 @@ class FusedA2C:
         lr, alpha, eps = group["lr"], group["alpha"], group["eps"]
         for i, (p, g) in enumerate(zip(self.params, grads, strict=True)):
             if i % 6 == 0:
-                self.first[i // 6].current().step(g, cols, lr, alpha, eps)
+                self.first[i // 6].step(g, cols, lr, alpha, eps)
                 continue
             state: dict[str, Any] = self.opt.state[p]
             if not state:
@@ -231,8 +233,3 @@ class FusedA2C:
             sq *= np.float32(alpha)
             sq += np.float32(1.0 - alpha) * g * g
             w -= np.float32(lr) * g / (np.sqrt(sq) + np.float32(eps))
-
-    def flush(self) -> None:
-        """Bring the optimizer's state of the first layers up to date (before it is saved)."""
-        for layer in self.first:
-            layer.current().flush()

@@ -12,7 +12,14 @@ from torch import nn
 class MLP(nn.Module):
     """``in x hidden x hidden x out`` with tanh, orthogonal init as Stable-Baselines3's A2C."""
 
-    def __init__(self, n_in: int, n_out: int, hidden: int = 64, out_gain: float = 1.0) -> None:
+    def __init__(
+        self,
+        n_in: int,
+        n_out: int,
+        hidden: int = 64,
+        out_gain: float = 1.0,
+        input_major: bool = False,
+    ) -> None:
         super().__init__()
         self.n_in, self.n_out, self.hidden = int(n_in), int(n_out), int(hidden)
         self.net = nn.Sequential(
@@ -28,6 +35,14 @@ class MLP(nn.Module):
             gain = out_gain if i == 2 else np.sqrt(2)
             nn.init.orthogonal_(layer.weight, gain=gain)
             nn.init.zeros_(layer.bias)
+        if input_major:
+            # The first layer's weight [hidden, in] stored input-major (each input's weights
+            # contiguous), for the fused flat A2C (adaptation.fused), which gathers and updates
+            # the rows of the inputs a rollout touched in place. Values, shape and state dict
+            # are a plain nn.Linear's; only float rounding of the products differs, so it is
+            # not the default (every other run reproduces its recorded figures).
+            first = self.net[0]
+            first.weight = nn.Parameter(first.weight.detach().t().contiguous().t())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.net(x)
@@ -44,7 +59,9 @@ class MLP(nn.Module):
         """
         l1, l2, l3 = (m for m in self.net if isinstance(m, nn.Linear))
         w1 = l1.weight
-        if cache:
+        if w1.t().is_contiguous():  # input-major: the product is already the fast one
+            h = torch.addmm(l1.bias, x, w1.t()).tanh_()
+        elif cache:
             key = (id(w1), w1._version)
             if getattr(self, "_w1t_key", None) != key:
                 self._w1t = w1.detach().t().contiguous()
@@ -64,14 +81,14 @@ class MLP(nn.Module):
         }
 
 
-def actor(n_in: int, n_actions: int, hidden: int = 64) -> MLP:
+def actor(n_in: int, n_actions: int, hidden: int = 64, input_major: bool = False) -> MLP:
     """A policy head: logits over ``n_actions``."""
-    return MLP(n_in, n_actions, hidden, out_gain=0.01)
+    return MLP(n_in, n_actions, hidden, out_gain=0.01, input_major=input_major)
 
 
-def critic(n_in: int, hidden: int = 64) -> MLP:
+def critic(n_in: int, hidden: int = 64, input_major: bool = False) -> MLP:
     """A state-value head."""
-    return MLP(n_in, 1, hidden, out_gain=1.0)
+    return MLP(n_in, 1, hidden, out_gain=1.0, input_major=input_major)
 
 
 def numpy_state_dict(module: nn.Module) -> dict[str, np.ndarray]:

@@ -50,6 +50,9 @@ class RMSprop(torch.optim.Optimizer):
                 if not state:
                     state["step"] = torch.zeros(())
                     state["square_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+                if "row_step" in state:  # left lazy by adaptation.fused: bring it up to date
+                    state["square_avg"] = current_square_avg(state, alpha)
+                    del state["row_step"]
                 state["step"] += 1
                 sq = state["square_avg"]
                 sq.mul_(alpha).addcmul_(grad, grad, value=1 - alpha)
@@ -57,3 +60,18 @@ class RMSprop(torch.optim.Optimizer):
                 avg.add_(eps)
                 p.addcdiv_(grad, avg, value=-lr)
         return loss
+
+
+def current_square_avg(state: dict, alpha: float) -> torch.Tensor:
+    """A first layer's square average with every input column's pending decay applied.
+
+    ``adaptation.fused`` updates only the input columns a rollout touched and records in
+    ``state["row_step"]`` (one int per input column) the step at which each column's average was
+    last current; a column untouched since owes ``alpha ** (step - row_step)``. Without
+    ``row_step`` the average is current as stored."""
+    sq = state["square_avg"]
+    if "row_step" not in state:
+        return sq
+    owed = float(state["step"]) - state["row_step"].numpy().astype(np.float64)
+    decay = torch.from_numpy((alpha**owed).astype(np.float32))
+    return sq * decay[None, :]

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from optlib.adaptation.config import for_env
+from optlib.adaptation.optim import current_square_avg
 from optlib.adaptation.trainer import Trainer
 
 
@@ -60,10 +61,14 @@ def test_one_update_equals_autograd(noop):
             assert sa[k] == pytest.approx(sb[k], rel=1e-4, abs=1e-6), k
     assert ends >= 10  # every env's first episode was truncated at 100 steps
     oa, ob = a.agent.base_opt.state_dict()["state"], b.agent.base_opt.state_dict()["state"]
+    alpha = a.agent.base_opt.param_groups[0]["alpha"]
     for i in oa:
         assert float(oa[i]["step"]) == float(ob[i]["step"]) == 25
         np.testing.assert_allclose(
-            oa[i]["square_avg"].numpy(), ob[i]["square_avg"].numpy(), rtol=1e-3, atol=1e-12
+            oa[i]["square_avg"].numpy(),
+            current_square_avg(ob[i], alpha).numpy(),
+            rtol=1e-3,
+            atol=1e-12,
         )
 
 
@@ -77,23 +82,33 @@ def test_training_runs_match():
         np.testing.assert_allclose(x, y, rtol=1e-3, atol=1e-5)
 
 
-def test_untouched_columns_only_decay():
-    """A first-layer column that no rollout touched for k updates has the average alpha^k v and
-    unchanged weights in the optimizer's state - what the eager update computes."""
+def test_untouched_columns_decay_when_next_touched():
+    """A first-layer column that no rollout touched for k updates keeps its weights, and its
+    average owes alpha^k (recorded, applied on its next touch) - what the eager update computes."""
     t = flat(True)
     t.collect()
     t.agent.update(t.buf)
-    layer = t.agent.fused.first[0]
-    col = int(np.flatnonzero(layer.sqt.any(axis=1))[0])
-    v0, w0 = layer.sqt[col].copy(), layer.wt[col].copy()
+    w1 = t.agent.base_actor.net[0].weight
+    state = t.agent.base_opt.state[w1]
+    col = int(np.flatnonzero(state["square_avg"].numpy().any(axis=0))[0])
+    v0, w0 = state["square_avg"][:, col].clone(), w1[:, col].detach().clone()
     t.buf.obs[..., col] = 0.0  # the next rollouts never see this input column
     for _ in range(3):
         t.agent.update(t.buf)
-    t.agent.state_dict()  # writes the optimizer's state
+    assert int(state["row_step"][col]) == 1 and float(state["step"]) == 4
     alpha = t.agent.base_opt.param_groups[0]["alpha"]
-    sq = t.agent.base_opt.state[t.agent.base_actor.net[0].weight]["square_avg"]
-    np.testing.assert_allclose(sq[:, col].numpy(), v0 * alpha**3, rtol=1e-6)
-    np.testing.assert_array_equal(t.agent.base_actor.net[0].weight[:, col].detach().numpy(), w0)
+    current = current_square_avg(state, alpha)
+    np.testing.assert_allclose(current[:, col].numpy(), v0.numpy() * alpha**3, rtol=1e-6)
+    assert torch.equal(w1[:, col].detach(), w0)
+    # an eager (autograd) step of the same optimizer first applies the owed decay
+    for p in t.agent.base_opt.param_groups[0]["params"]:
+        p.grad = torch.zeros_like(p)
+    t.agent.base_opt.step()
+    state = t.agent.base_opt.state[w1]
+    assert "row_step" not in state
+    np.testing.assert_allclose(
+        state["square_avg"].numpy(), current.numpy() * alpha, rtol=1e-6, atol=1e-30
+    )
 
 
 def test_acting_matches_the_torch_actor():

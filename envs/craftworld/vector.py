@@ -19,7 +19,7 @@ from gymnasium.vector.utils import batch_space
 
 from optlib.core.errors import InvalidInputError
 from optlib.envs.craftworld.cookbook import load_cookbook
-from optlib.envs.craftworld.env import resolve_task
+from optlib.envs.craftworld.env import render_rgb, render_text, resolve_task
 from optlib.envs.craftworld.obs import ObsTable
 from optlib.envs.craftworld.world import (
     DX,
@@ -27,6 +27,7 @@ from optlib.envs.craftworld.world import (
     N_ACTIONS,
     SIZE,
     USE,
+    World,
     discounts,
     generate_batch,
     obs_dim,
@@ -50,7 +51,7 @@ class CraftWorldVectorEnv(VectorEnv):
     for none) and ``t`` (primitive steps so far).
     """
 
-    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": ["ansi", "rgb_array"]}
 
     def __init__(
         self,
@@ -79,8 +80,10 @@ class CraftWorldVectorEnv(VectorEnv):
             raise InvalidInputError(
                 f"unknown autoreset_mode {autoreset_mode!r} (next_step or same_step)"
             )
-        if render_mode is not None:
-            raise InvalidInputError("CraftWorldVectorEnv does not render (use CraftWorldEnv)")
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise InvalidInputError(
+                f"unknown render_mode {render_mode!r} (ansi, rgb_array or none)"
+            )
         self.book = book = load_cookbook(cookbook)
         self.task = resolve_task(book, task)
         self.spec_task = spec = task_spec(book, self.task)
@@ -88,7 +91,7 @@ class CraftWorldVectorEnv(VectorEnv):
         self.max_steps = max_steps
         self.gamma = float(gamma)
         self._goal_reward = discounts(gamma, max_steps)
-        self.render_mode = None
+        self.render_mode = render_mode
         self.metadata = dict(self.metadata, autoreset_mode=mode)
         self.autoreset_mode = mode
         k = self.n_kinds = book.n_kinds
@@ -255,6 +258,24 @@ class CraftWorldVectorEnv(VectorEnv):
             info["final_obs"], info["_final_obs"] = final, done.copy()
             info["final_info"], info["_final_info"] = final_info, done.copy()
         return obs, reward, terminated, truncated, info
+
+    def world(self, i: int) -> World:
+        """A copy of world ``i`` as the single env's :class:`World` (for rendering, planning)."""
+        if not self._rngs:
+            raise InvalidInputError("CraftWorldVectorEnv.world called before reset()")
+        w = World(self.book, self.spec_task, self.grid[i].copy(), int(self.y[i]), int(self.x[i]))
+        w.facing, w.t = int(self.facing[i]), int(self.t[i])
+        w.inv = self.inv[i].astype(w.inv.dtype)
+        w._table.held[0] = w.inv > 0  # the observation's inventory rows, as World.apply keeps them
+        w.obs = w.observe()
+        return w
+
+    def render(self) -> tuple[Any, ...] | None:
+        """Each world's frame, as the single env renders it (gymnasium's vector convention)."""
+        if self.render_mode is None:
+            return None
+        draw = render_text if self.render_mode == "ansi" else render_rgb
+        return tuple(draw(self.world(i)) for i in range(self.num_envs))
 
     def _clear(self, e: np.ndarray, r: np.ndarray, c: np.ndarray) -> None:
         """Empty cells (e, r, c) and rebuild those worlds' observation caches."""

@@ -142,3 +142,31 @@ def test_same_step_transitions_match_single_envs():
                 assert (info["final_obs"][i] == obs).all()
                 obs, _ = env.reset()
             assert (obs == vobs[i]).all()
+
+
+@pytest.mark.parametrize("mode", ["ansi", "rgb_array"])
+def test_render_matches_the_single_envs(mode):
+    """Each world renders as the single env with the same seed renders, also after steps that
+    pick things up (inventory) and move the agent."""
+    n, seed = 3, 11
+    vec = CraftWorldVectorEnv(n, task="plank", render_mode=mode)
+    vec.reset(seed=seed)
+    singles = [api.make_env("plank", render_mode=mode) for _ in range(n)]
+    for i, e in enumerate(singles):
+        e.reset(seed=seed + i)
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        frames = vec.render()
+        for i, e in enumerate(singles):
+            assert np.array_equal(np.asarray(frames[i]), np.asarray(e.render()))
+            w = vec.world(i)
+            assert np.array_equal(w.obs, e.unwrapped.state.obs)  # a faithful copy
+        actions = rng.integers(0, 5, size=n)
+        _, _, term, trunc, _ = vec.step(actions)
+        for i, e in enumerate(singles):
+            e.step(int(actions[i]))
+        if (term | trunc).any():
+            break
+    assert CraftWorldVectorEnv(2).render() is None
+    with pytest.raises(InvalidInputError, match="render_mode"):
+        CraftWorldVectorEnv(2, render_mode="human")

@@ -186,6 +186,15 @@ class AugmentedAgent:
         f = min(max(self.progress, 0.0), 1.0)
         return cfg.base_ent_coef + f * (cfg.base_ent_coef_final - cfg.base_ent_coef)
 
+    def base_lr(self) -> float:
+        """The base network's learning rate at the current ``progress``."""
+        cfg = self.config
+        lr = cfg.base_lr if cfg.base_lr is not None else cfg.lr
+        if cfg.base_lr_final is None:
+            return lr
+        f = min(max(self.progress, 0.0), 1.0)
+        return lr + f * (cfg.base_lr_final - lr)
+
     # -- acting ----------------------------------------------------------------------------
     @torch.no_grad()
     def act(
@@ -228,6 +237,9 @@ class AugmentedAgent:
     def update(self, buf: RolloutBuffer) -> dict[str, float]:
         """One A2C update of the high level and one of the base network from a full rollout."""
         cfg = self.config
+        if self.base_opt is not None and cfg.base_lr_final is not None:
+            for group in self.base_opt.param_groups:
+                group["lr"] = self.base_lr()
         if self.fused is not None:
             return self.fused.update(buf, self.base_ent_coef(), cfg.mask_repeated_noop)
         T, N, D = buf.T, buf.N, buf.obs_dim

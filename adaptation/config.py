@@ -61,6 +61,9 @@ class AgentConfig:
     """Width of the two tanh hidden layers of every network (input x 64 x 64 x out)."""
     base_lr: float | None = None
     """RMSprop learning rate of the base network (None: ``lr``)."""
+    base_lr_final: float | None = None
+    """If set, the base network's learning rate falls linearly from ``base_lr`` to this value
+    over ``total_steps`` (smaller late updates); None: constant."""
     base_vf_coef: float = 0.5
     """Value loss coefficient of the base network's own critic."""
     base_ent_coef: float = 0.01
@@ -152,6 +155,8 @@ class AgentConfig:
                 raise InvalidInputError(f"{name} must be in [0, 1], got {v}")
         if self.lr <= 0:
             raise InvalidInputError(f"lr must be positive, got {self.lr}")
+        if self.base_lr_final is not None and self.base_lr_final < 0:
+            raise InvalidInputError(f"base_lr_final must be >= 0, got {self.base_lr_final}")
         if len(set(self.options)) != len(self.options):
             raise InvalidInputError(f"duplicate option in {self.options}")
 
@@ -194,13 +199,14 @@ PRESET_ENV: dict[tuple[str, str], dict[str, Any]] = {
         "mask_repeated_noop": True,
         "base_ent_coef_final": 0.0,
         "base_epochs": 2,
+        "base_lr_final": 3e-4,
     },
     ("tuned", "kitchen"): {"ent_coef": 0.01},
 }
 """Env-specific additions to a preset. CraftWorld: the base network never repeats an action
 that left the observation unchanged (sound there, see ``adaptation.noop``) and its entropy
 bonus falls to 0 over the run, and it makes two passes over each rollout (the second with PPO's
-clipped surrogate). Kitchen: the thesis's high-level entropy bonus of 0.5 keeps that
+clipped surrogate), with its learning rate falling from 1e-3 to 3e-4 over the run. Kitchen: the thesis's high-level entropy bonus of 0.5 keeps that
 policy near uniform, so ``tuned`` lowers it to 0.01 (CraftWorld's is already 0)."""
 
 

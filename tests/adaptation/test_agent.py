@@ -8,7 +8,7 @@ import torch
 
 from optlib.adaptation.agent import AugmentedAgent, sample_categorical
 from optlib.adaptation.buffer import OptionTrace, RolloutBuffer
-from optlib.adaptation.config import AgentConfig
+from optlib.adaptation.config import AgentConfig, for_env
 
 D, A = 6, 3
 
@@ -146,6 +146,29 @@ def test_base_entropy_schedule_is_linear_in_progress():
     for progress, want in ((0.0, 0.03), (0.5, 0.02), (1.0, 0.01), (1.5, 0.01)):
         agent.progress = progress
         assert abs(agent.base_ent_coef() - want) < 1e-12
+
+
+def test_base_learning_rate_schedule_reaches_the_optimizer():
+    from optlib.adaptation.trainer import Trainer
+
+    cfg = for_env(
+        "craftworld",
+        task="plank",
+        options=["get_wood"],
+        base_lr=1e-3,
+        base_lr_final=3e-4,
+        total_steps=100,
+        eval_episodes=0,
+        checkpoint_every=0,
+    )
+    t = Trainer(cfg)
+    for progress, want in ((0.0, 1e-3), (0.5, 6.5e-4), (1.0, 3e-4)):
+        t.agent.progress = progress
+        assert abs(t.agent.base_lr() - want) < 1e-12
+        t.collect()
+        t.agent.update(t.buf)
+        assert t.agent.base_opt.param_groups[0]["lr"] == t.agent.base_lr()
+    assert make(base_lr=1e-3).base_lr() == 1e-3  # no schedule: constant
 
 
 @pytest.mark.parametrize(

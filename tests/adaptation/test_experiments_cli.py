@@ -39,6 +39,7 @@ def test_tuned_preset_per_env_family():
         "mask_repeated_noop": True,
         "base_ent_coef_final": 0.0,
         "base_epochs": 2,
+        "base_lr_final": 3e-4,
     }
     assert "ent_coef" not in craft
     assert for_env("kitchen", **preset("tuned", "kitchen")).ent_coef == 0.01

@@ -48,7 +48,8 @@ def weights(t: Trainer) -> dict[str, torch.Tensor]:
             "craftworld",
             dict(mask_unavailable=True, mask_repeated_noop=True, base_ent_coef_final=0.0),
         ),
-        ("craftworld", dict(base_epochs=2)),  # the PPO passes of the tuned preset
+        # the PPO passes and the falling learning rate of the tuned preset
+        ("craftworld", dict(base_epochs=2, base_lr=1e-3, base_lr_final=3e-4)),
         # the flat agent's fused update: its lazily decayed optimizer state is flushed and reread
         ("craftworld", dict(options=[], base_reward="true", mask_repeated_noop=True)),
     ],

@@ -204,10 +204,11 @@ PRESET_ENV: dict[tuple[str, str], dict[str, Any]] = {
     ("tuned", "kitchen"): {"ent_coef": 0.01},
 }
 """Env-specific additions to a preset. CraftWorld: the base network never repeats an action
-that left the observation unchanged (sound there, see ``adaptation.noop``) and its entropy
-bonus falls to 0 over the run, and it makes two passes over each rollout (the second with PPO's
-clipped surrogate), with its learning rate falling from 1e-3 to 3e-4 over the run. Kitchen: the thesis's high-level entropy bonus of 0.5 keeps that
-policy near uniform, so ``tuned`` lowers it to 0.01 (CraftWorld's is already 0)."""
+that left the observation unchanged (sound there, see ``adaptation.noop``), its entropy bonus
+falls to 0 over the run, it makes two passes over each rollout (the second with PPO's clipped
+surrogate) and its learning rate falls from 1e-3 to 3e-4 over the run. Kitchen: the thesis's
+high-level entropy bonus of 0.5 keeps that policy near uniform, so ``tuned`` lowers it to 0.01
+(CraftWorld's is already 0)."""
 
 
 def preset(name: str, env: str = "craftworld") -> dict[str, Any]:

@@ -11,16 +11,17 @@ agent (the base network alone, the env's reward, one pass): the same GAE
 (:func:`optlib.adaptation.gae.gae`), the gradient written out by hand, torch's global-norm
 clipping and :class:`optlib.adaptation.optim.RMSprop`'s update. The parameters stay the torch
 modules' tensors (numpy views share their memory), so evaluation, checkpoints and annexation
-see one network, and a checkpoint holds the optimizer's state exactly as the next update needs it. Results equal the autograd path to float rounding
-(``tests/adaptation/test_fused.py``).
+see one network, and a checkpoint holds the optimizer's state exactly as the next update needs
+it. Results equal the autograd path to float rounding (``tests/adaptation/test_fused.py``).
 
-The first layers are stored input-major (``networks.MLP(input_major=True)``), so a rollout's input columns are
-rows of the parameter's own memory, gathered and updated in place. An input column that no
-observation of the rollout touched has gradient 0: its average only decays and its weights do not
-move, so its decay is applied when the column is next touched (``alpha ** k`` after ``k``
-updates; the optimizer's state records each column's last step, see
+The first layers are stored input-major (``networks.MLP(input_major=True)``), so a rollout's
+input columns are rows of the parameter's own memory, gathered and updated in place. An input
+column that no observation of the rollout touched has gradient 0: its average only decays and
+its weights do not move, so its decay is applied when the column is next touched (``alpha ** k``
+after ``k`` updates; the optimizer's state records each column's last step, see
 ``optim.current_square_avg``). A whole-layer pass per update would cost more memory traffic than
 the rest of the update together.
+
 Matrix products go through torch, whose thread count the trainer sets (numpy's BLAS would start
 its own threads and oversubscribe the cores that parallel seeds already use).
 """
@@ -53,9 +54,9 @@ def _log_softmax(logits: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
 class _FirstLayer:
     """A first layer's RMSprop update on the input columns a rollout touched (module docstring).
 
-    The weight is stored input-major (``networks.MLP(input_major=True)``), so ``wt = W1.T`` is a contiguous
-    ``[in, hidden]`` view of the torch parameter, one row per input, and its square average is
-    kept the same way. A column's average is brought up to date only when the column is touched:
+    The weight is stored input-major (``networks.MLP(input_major=True)``), so ``wt = W1.T`` is a
+    contiguous ``[in, hidden]`` view of the torch parameter, one row per input, and its square
+    average is kept the same way. A column's average is brought up to date only when the column is touched:
     ``state["row_step"]`` records the step at which each was last current, so the optimizer's
     state is exact as stored (``optim.current_square_avg`` applies the owed decay)."""
 

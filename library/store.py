@@ -16,6 +16,7 @@ import operator
 import os
 import re
 import sqlite3
+import time
 import urllib.parse
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
@@ -357,7 +358,7 @@ class OptionLibrary:
             # A read-only query must not create or write other files, nor undo query_only.
             c.set_authorizer(_read_only_authorizer)
         elif str(self.path) != ":memory:":
-            mode = c.execute("PRAGMA journal_mode = WAL").fetchone()[0]
+            mode = _switch_to_wal(c, busy_timeout)
             if mode.lower() != "wal":
                 raise LibraryFileError(f"cannot switch {self.path} to WAL mode (got {mode})")
             # NORMAL is safe in WAL: a killed process never corrupts; only power loss may drop
@@ -1486,6 +1487,20 @@ _READ_PRAGMAS = frozenset(
     "foreign_key_check integrity_check quick_check function_list pragma_list module_list "
     "collation_list database_list compile_options".split()
 )
+
+
+def _switch_to_wal(conn: sqlite3.Connection, busy_timeout: float) -> str:
+    """``PRAGMA journal_mode = WAL``, retried until ``busy_timeout``: the switch needs an
+    exclusive lock, and where two processes open a fresh file at once SQLite answers "database is
+    locked" at once (no busy handler, to avoid a deadlock) instead of waiting."""
+    deadline = time.monotonic() + busy_timeout
+    while True:
+        try:
+            return str(conn.execute("PRAGMA journal_mode = WAL").fetchone()[0])
+        except sqlite3.OperationalError as exc:
+            if "locked" not in str(exc) or time.monotonic() >= deadline:
+                raise
+            time.sleep(0.005)
 
 
 def _read_only_authorizer(action: int, arg1: Any, arg2: Any, *_: Any) -> int:

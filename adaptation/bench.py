@@ -11,14 +11,15 @@ from optlib.adaptation.config import for_env
 from optlib.adaptation.trainer import Trainer
 
 
-def _ours(
+def _trainer(
     task: str,
     steps: int,
     options: list[str],
     base_reward: str,
     batched: bool = False,
     fused: bool = True,
-) -> dict[str, Any]:
+) -> Trainer:
+    """A benchmark run: no evaluation, no checkpoints, one log row."""
     cfg = for_env(
         "craftworld",
         task=task,
@@ -32,7 +33,11 @@ def _ours(
         batched=batched,
         fused=fused,
     )
-    trainer = Trainer(cfg)
+    return Trainer(cfg)
+
+
+def _ours(task: str, steps: int, options: list[str], base_reward: str, **kw: Any) -> dict[str, Any]:
+    trainer = _trainer(task, steps, options, base_reward, **kw)
     t0 = time.perf_counter()
     trainer.run()
     dt = time.perf_counter() - t0
@@ -41,18 +46,7 @@ def _ours(
 
 def _phases(task: str, steps: int) -> dict[str, float]:
     """Where the flat A2C's time goes: ms per rollout (50 env-steps) collecting and updating."""
-    cfg = for_env(
-        "craftworld",
-        task=task,
-        options=[],
-        base=True,
-        base_reward="true",
-        total_steps=steps,
-        eval_episodes=0,
-        checkpoint_every=0,
-        batched=True,
-    )
-    trainer = Trainer(cfg)
+    trainer = _trainer(task, steps, [], "true", batched=True)
     collect = update = 0.0
     n = 0
     while trainer.step < steps:

@@ -43,10 +43,14 @@ def _mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return torch.mm(torch.from_numpy(a), torch.from_numpy(b)).numpy()
 
 
-def _log_softmax(logits: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
-    if mask is not None:
-        m = mask | ~mask.any(axis=1, keepdims=True)  # never mask every action (masked_logits)
-        logits = np.where(m, logits, -np.inf)
+def _masked(logits: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
+    """``agent.masked_logits`` in numpy: unavailable actions at -inf, a row with none left as is."""
+    if mask is None:
+        return logits
+    return np.where(mask | ~mask.any(axis=1, keepdims=True), logits, -np.inf)
+
+
+def _log_softmax(logits: np.ndarray) -> np.ndarray:
     z = logits - logits.max(axis=1, keepdims=True)
     return z - np.log(np.exp(z).sum(axis=1, keepdims=True))
 
@@ -56,9 +60,9 @@ class _FirstLayer:
 
     The weight is stored input-major (``networks.MLP(input_major=True)``), so ``wt = W1.T`` is a
     contiguous ``[in, hidden]`` view of the torch parameter, one row per input, and its square
-    average is kept the same way. A column's average is brought up to date only when the column is touched:
-    ``state["row_step"]`` records the step at which each was last current, so the optimizer's
-    state is exact as stored (``optim.current_square_avg`` applies the owed decay)."""
+    average is kept the same way. A column's average is brought up to date only when the column
+    is touched: ``state["row_step"]`` records the step at which each was last current, so the
+    optimizer's state is exact as stored (``optim.current_square_avg`` applies the owed decay)."""
 
     def __init__(self, weight: torch.nn.Parameter, opt: torch.optim.Optimizer) -> None:
         self.weight, self.opt = weight, opt
@@ -149,9 +153,7 @@ class FusedA2C:
     def probs(self, obs: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
         """The actor's action probabilities for rows ``obs`` (``mask``: available actions)."""
         cols = np.flatnonzero(obs.any(axis=0))
-        logits = self._forward(0, obs[:, cols], cols)[2]
-        if mask is not None:
-            logits = np.where(mask | ~mask.any(axis=1, keepdims=True), logits, -np.inf)
+        logits = _masked(self._forward(0, obs[:, cols], cols)[2], mask)
         e = np.exp(logits - logits.max(axis=1, keepdims=True))
         return e / e.sum(axis=1, keepdims=True)
 
@@ -186,7 +188,9 @@ class FusedA2C:
 
         # d(loss)/d(logits) of -mean(adv * logp) - ent_coef * mean(entropy), and d/d(value)
         ha1, ha2, logits = self._forward(0, xc, cols)
-        logp_all = _log_softmax(logits, buf.base_masks.reshape(B, -1) if base_masks else None)
+        logp_all = _log_softmax(
+            _masked(logits, buf.base_masks.reshape(B, -1) if base_masks else None)
+        )
         p = np.exp(logp_all)
         plogp = p * np.where(p > 0, logp_all, 0.0)  # masked actions: 0, not 0 * -inf
         ent_rows = -plogp.sum(axis=1)
@@ -217,8 +221,10 @@ class FusedA2C:
                 g *= np.float32(coef)
 
     def _rmsprop(self, grads: list[np.ndarray], cols: np.ndarray) -> None:
-        """``optim.RMSprop.step``: the first layers through :class:`_FirstLayer`, the rest on
-        the optimizer's own state."""
+        """``optim.RMSprop.step``: the first layers through :class:`_FirstLayer`, the rest on the
+        optimizer's own state. The same update written in numpy: calling that step with the
+        gradients costs 10 parameters x 6 torch calls, 6 % of a rollout (measured), which is the
+        whole point of this module; ``test_fused`` checks both against each other."""
         group = self.opt.param_groups[0]
         lr, alpha, eps = group["lr"], group["alpha"], group["eps"]
         for i, (p, g) in enumerate(zip(self.params, grads, strict=True)):

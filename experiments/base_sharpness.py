@@ -15,54 +15,24 @@ Prints JSON (docs/experiments.md, "The tuned preset").
 from __future__ import annotations
 
 import json
+import os
 import sys
 
 import numpy as np
 import torch
 
-from optlib.adaptation.config import for_env, preset
-from optlib.adaptation.noop import RepeatedNoop
-from optlib.adaptation.trainer import Trainer
-
-
-def episodes(trainer: Trainer, n: int) -> list[tuple[bool, float, int, int]]:
-    """(solved, env reward, stray pick-ups, length) of ``n`` fresh episodes."""
-    env, agent = trainer.envs[0], trainer.agent
-    rng = np.random.default_rng(5)
-    out = []
-    for ep in range(n):
-        obs, _ = env.reset(seed=10_000 + ep)
-        noop = RepeatedNoop(1, trainer.n_primitive)
-        done = terminated = False
-        total, stray = 0.0, 0
-        while not done:
-            x = np.asarray(obs, np.float32)[None]
-            choices, base_actions = agent.act(x, rng, trainer.choice_masks([env]), noop.masks())
-            action = int(agent.smdp_actions(choices, base_actions)[0])
-            obs_next, _, terminated, truncated, info = env.step(action)
-            reward = float(info["env_reward"])
-            stray += int(reward < -0.2 and not terminated)
-            total += reward
-            done = bool(terminated or truncated)
-            noop.update(base_actions, x, np.asarray(obs_next, np.float32)[None], [done])
-            obs = obs_next
-        out.append((bool(terminated), total, stray, int(env.state.t)))
-    return out
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from diagnose_loops import play, train  # noqa: E402  (the sibling experiment script)
 
 
 def main() -> None:
     steps = int(sys.argv[1])
-    cfg = for_env(
-        "craftworld",
-        task="plank",
-        options=["get_wood"],
-        total_steps=steps,
-        eval_episodes=0,
-        **preset("tuned", "craftworld"),
-    )
-    trainer = Trainer(cfg)
-    trainer.run()
-    rows = episodes(trainer, 300)
+    trainer = train(steps, noop_on=True)  # the tuned preset as it is
+    rows = []
+    for episode in play(trainer, 300):
+        stray = sum(s["reward"] < -0.2 and not s["terminated"] for s in episode)
+        total = sum(s["reward"] for s in episode)
+        rows.append((episode[-1]["terminated"], total, stray, episode[-1]["t"]))
     solved = [r for r in rows if r[0]]
     report = {
         "steps": steps,

@@ -18,6 +18,7 @@ from __future__ import annotations
 import collections
 import json
 import sys
+from collections.abc import Iterator
 
 import numpy as np
 
@@ -41,9 +42,8 @@ def failure_kind(steps: list[tuple[int, int, int, bool]]) -> str:
     return "other"
 
 
-def main() -> None:
-    steps = int(sys.argv[1])
-    noop_on = len(sys.argv) > 2 and sys.argv[2] == "noop"
+def train(steps: int, noop_on: bool = True) -> Trainer:
+    """plank [get_wood] + base, the ``tuned`` preset (seed 0), with or without the no-op mask."""
     overrides = preset("tuned", "craftworld")
     overrides["mask_repeated_noop"] = noop_on
     cfg = for_env(
@@ -56,14 +56,21 @@ def main() -> None:
     )
     trainer = Trainer(cfg)
     trainer.run()
+    return trainer
+
+
+def play(trainer: Trainer, episodes: int) -> Iterator[list[dict]]:
+    """Fresh episodes of the trained agent (sampling, as in training), one list of steps each:
+    ``y``, ``x`` (before), ``action`` (SMDP), ``unchanged`` (observation), ``reward`` (env),
+    ``terminated`` (on the last step), ``t`` (the world's clock after it: primitive steps)."""
     env, agent = trainer.envs[0], trainer.agent
     rng = np.random.default_rng(5)
-    kinds: collections.Counter[str] = collections.Counter()
-    for ep in range(200):
+    noop_on = trainer.config.mask_repeated_noop
+    for ep in range(episodes):
         obs, _ = env.reset(seed=10_000 + ep)
         noop = RepeatedNoop(1, trainer.n_primitive) if noop_on else None
-        last: collections.deque = collections.deque(maxlen=12)
-        done = terminated = False
+        steps: list[dict] = []
+        done = False
         while not done:
             masks = trainer.choice_masks([env])
             base_masks = noop.masks() if noop is not None else None
@@ -72,14 +79,33 @@ def main() -> None:
             action = int(agent.smdp_actions(choices, base_actions)[0])
             world = env.state
             y, xpos = int(world.y), int(world.x)
-            new_obs, _, terminated, truncated, _ = env.step(action)
-            unchanged = bool(np.array_equal(new_obs, obs))
-            last.append((y, xpos, action, unchanged))
+            new_obs, _, terminated, truncated, info = env.step(action)
             done = bool(terminated or truncated)
+            steps.append(
+                dict(
+                    y=y,
+                    x=xpos,
+                    action=action,
+                    unchanged=bool(np.array_equal(new_obs, obs)),
+                    reward=float(info["env_reward"]),
+                    terminated=bool(terminated),
+                    t=int(env.state.t),
+                )
+            )
             if noop is not None:
                 noop.update(base_actions, x, np.asarray(new_obs, np.float32)[None], [done])
             obs = new_obs
-        kinds["success" if terminated else failure_kind(list(last))] += 1
+        yield steps
+
+
+def main() -> None:
+    steps = int(sys.argv[1])
+    noop_on = len(sys.argv) > 2 and sys.argv[2] == "noop"
+    trainer = train(steps, noop_on)
+    kinds: collections.Counter[str] = collections.Counter()
+    for episode in play(trainer, 200):
+        last = [(s["y"], s["x"], s["action"], s["unchanged"]) for s in episode[-12:]]
+        kinds["success" if episode[-1]["terminated"] else failure_kind(last)] += 1
     print(json.dumps({"steps": steps, "mask_repeated_noop": noop_on, **kinds}))
 
 

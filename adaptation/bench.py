@@ -45,9 +45,21 @@ def _ours(task: str, steps: int, options: list[str], base_reward: str, **kw: Any
 
 
 def _phases(task: str, steps: int) -> dict[str, float]:
-    """Where the flat A2C's time goes: ms per rollout (50 env-steps) collecting and updating."""
+    """Where the flat A2C's time goes, per rollout (50 env-steps): ms collecting (of it, ms in the
+    env's steps) and updating, and how many of the observation's input columns the rollout's
+    rows and one action's rows touch (what the fused update works on)."""
     trainer = _trainer(task, steps, [], "true", batched=True)
+    vec_step, env = trainer.vec.step, [0.0]
+
+    def timed_step(actions):  # this benchmark's own instance only
+        t = time.perf_counter()
+        out = vec_step(actions)
+        env[0] += time.perf_counter() - t
+        return out
+
+    trainer.vec.step = timed_step
     collect = update = 0.0
+    cols_rollout = cols_action = 0
     n = 0
     while trainer.step < steps:
         t0 = time.perf_counter()
@@ -55,7 +67,18 @@ def _phases(task: str, steps: int) -> dict[str, float]:
         t1 = time.perf_counter()
         trainer.agent.update(trainer.buf)
         collect, update, n = collect + t1 - t0, update + time.perf_counter() - t1, n + 1
-    return {"collect_ms": 1e3 * collect / n, "update_ms": 1e3 * update / n, "rollouts": n}
+        obs = trainer.buf.obs
+        cols_rollout += int(obs.reshape(-1, obs.shape[-1]).any(axis=0).sum())
+        cols_action += int(obs.any(axis=1).sum()) / len(obs)
+    return {
+        "collect_ms": 1e3 * collect / n,
+        "env_ms": 1e3 * env[0] / n,
+        "update_ms": 1e3 * update / n,
+        "rollouts": n,
+        "input_columns": trainer.obs_dim,
+        "columns_per_rollout": cols_rollout / n,
+        "columns_per_action": cols_action / n,
+    }
 
 
 def _sqrt_on_zeros(n: int = 2091 * 64, repeats: int = 200) -> dict[str, float]:

@@ -294,8 +294,10 @@ def bench_train(task: str, steps: int, no_sb3: bool, repeats: int, as_json: bool
         click.echo(f"fused / autograd = {out['fused_vs_autograd']:.2f}x")
         ph, sq = out["optlib_flat_a2c_phases"], out["sqrt_on_zeros"]
         click.echo(
-            f"flat A2C per rollout: collect {ph['collect_ms']:.2f} ms, "
-            f"update {ph['update_ms']:.2f} ms"
+            f"flat A2C per rollout: collect {ph['collect_ms']:.2f} ms "
+            f"(env {ph['env_ms']:.2f} ms), update {ph['update_ms']:.2f} ms; input columns "
+            f"touched: {ph['columns_per_rollout']:.0f} of {ph['input_columns']} per rollout, "
+            f"{ph['columns_per_action']:.0f} per action"
         )
         click.echo(
             f"sqrt of {sq['values']} values: torch on zeros {sq['torch_sqrt_zeros_us']:.0f} us, "

@@ -196,7 +196,6 @@ class AugmentedAgent:
         return lr + f * (cfg.base_lr_final - lr)
 
     # -- acting ----------------------------------------------------------------------------
-    @torch.no_grad()
     def act(
         self,
         obs: np.ndarray,
@@ -210,9 +209,19 @@ class AugmentedAgent:
         available primitive actions. Returns ``(choices [N],
         base_actions [N])`` with ``base_actions = -1`` where the base network was not picked.
         """
-        if self.fused is not None:
+        if self.fused is not None:  # numpy only: no autograd to switch off
             probs = self.fused.probs(obs, None if base_mask is None else np.asarray(base_mask))
             return np.zeros(len(obs), dtype=np.int64), sample_categorical(probs, rng)
+        return self._act_torch(obs, rng, mask, base_mask)
+
+    @torch.no_grad()
+    def _act_torch(
+        self,
+        obs: np.ndarray,
+        rng: np.random.Generator,
+        mask: np.ndarray | None,
+        base_mask: np.ndarray | None,
+    ) -> tuple[np.ndarray, np.ndarray]:
         x = torch.from_numpy(obs)
         if self.n_choices == 1:  # nothing to choose (flat A2C, or a single option)
             choices = np.zeros(len(obs), dtype=np.int64)

@@ -37,9 +37,16 @@ from optlib.adaptation.buffer import RolloutBuffer
 from optlib.adaptation.gae import gae
 from optlib.adaptation.networks import MLP
 
+_SINGLE_THREAD_MNK = 65536 * 4
+"""OpenBLAS (numpy's BLAS) multiplies single-threaded up to ``m * n * k`` of 4 x 65536; above
+that it may start threads of its own."""
+
 
 def _mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a @ b`` through torch (its thread count, see the module docstring)."""
+    """``a @ b``: numpy for small products (a third of torch's call overhead), torch for the
+    large ones (its thread count, see the module docstring)."""
+    if a.shape[0] * a.shape[1] * b.shape[1] <= _SINGLE_THREAD_MNK:
+        return a @ b
     return torch.mm(torch.from_numpy(a), torch.from_numpy(b)).numpy()
 
 
@@ -71,6 +78,8 @@ class _FirstLayer:
             raise ValueError(
                 "the fused update needs an input-major first layer (networks.MLP(input_major=True))"
             )
+        self._powers: tuple[float, np.ndarray] | None = None
+        """(alpha, alpha ** k for k = 0, 1, ...): the decay an untouched column owes."""
 
     def _state(self) -> dict[str, Any]:
         state = self.opt.state[self.weight]
@@ -93,11 +102,78 @@ class _FirstLayer:
         state["step"] += 1
         t = int(state["step"])
         sqt, row_step = state["square_avg"].numpy().T, state["row_step"].numpy()
-        decay = (alpha ** (t - row_step[cols]).astype(np.float64)).astype(np.float32)[:, None]
-        sq = sqt[cols] * decay + np.float32(1.0 - alpha) * gt * gt
+        owed = t - row_step.take(cols)
+        if self._powers is None or self._powers[0] != alpha or owed.max() >= len(self._powers[1]):
+            n = max(1024, 2 * int(owed.max()) + 1)
+            self._powers = (alpha, (alpha ** np.arange(n, dtype=np.float64)).astype(np.float32))
+        sq = sqt.take(cols, axis=0)
+        sq *= self._powers[1].take(owed)[:, None]
+        g2 = gt * gt
+        g2 *= np.float32(1.0 - alpha)
+        sq += g2
         sqt[cols] = sq
         row_step[cols] = t
-        self.wt[cols] -= np.float32(lr) * gt / (np.sqrt(sq) + np.float32(eps))
+        np.sqrt(sq, out=sq)
+        sq += np.float32(eps)
+        np.divide(gt, sq, out=sq)
+        sq *= np.float32(lr)
+        self.wt[cols] -= sq
+
+
+class _SmallLayers:
+    """RMSprop on every parameter but the first layers, as one flat array: the optimizer's
+    square averages of those parameters are views of this object's memory,
+    so one pass of numpy updates them all, and a checkpoint still holds torch's state."""
+
+    def __init__(self, params: list[torch.nn.Parameter], opt: torch.optim.Optimizer) -> None:
+        self.params, self.opt = params, opt
+        sizes = [p.numel() for p in params]
+        self.offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+        n = int(self.offsets[-1])
+        self.sq, self.grad, self.tmp = (np.zeros(n, np.float32) for _ in range(3))
+        self.weights = [p.detach().numpy() for p in params]
+        self.sq_tensors = [
+            torch.from_numpy(self.sq[a:b]).view(p.shape)
+            for a, b, p in zip(self.offsets[:-1], self.offsets[1:], params, strict=True)
+        ]
+        self.steps: list[np.ndarray] = []
+        """numpy views of the optimizer's step counts, one per parameter."""
+
+    def _adopt(self) -> None:
+        """Point the optimizer's square averages at this object's memory (after a fresh start,
+        a load or an eager step that replaced them), keeping what the state held."""
+        states = [self.opt.state[p] for p in self.params]
+        if all(st.get("square_avg") is sq for st, sq in zip(states, self.sq_tensors, strict=True)):
+            if self.steps:
+                return
+        for st, sq in zip(states, self.sq_tensors, strict=True):
+            if not st:
+                st["step"] = torch.zeros(())
+            if st.get("square_avg") is not sq:
+                sq.copy_(st.get("square_avg", torch.zeros_like(sq)))
+                st["square_avg"] = sq
+        self.steps = [st["step"].numpy() for st in states]
+
+    def gather(self, grads: list[np.ndarray]) -> np.ndarray:
+        """The parameters' gradients (one each, in order) as one flat array (reused memory)."""
+        return np.concatenate([x.ravel() for x in grads], out=self.grad)
+
+    def step(self, lr: float, alpha: float, eps: float) -> None:
+        """RMSprop with the gradient last gathered."""
+        self._adopt()
+        for step in self.steps:
+            step += 1
+        g, tmp, sq = self.grad, self.tmp, self.sq
+        np.multiply(g, g, out=tmp)
+        tmp *= np.float32(1.0 - alpha)
+        sq *= np.float32(alpha)
+        sq += tmp
+        np.sqrt(sq, out=tmp)
+        tmp += np.float32(eps)
+        np.divide(g, tmp, out=tmp)
+        tmp *= np.float32(lr)
+        for w, a, b in zip(self.weights, self.offsets[:-1], self.offsets[1:], strict=True):
+            w -= tmp[a:b].reshape(w.shape)
 
 
 class FusedA2C:
@@ -122,6 +198,7 @@ class FusedA2C:
             _FirstLayer(self.params[0], optimizer),
             _FirstLayer(self.params[6], optimizer),
         )
+        self.small = _SmallLayers([p for i, p in enumerate(self.params) if i % 6], optimizer)
 
     def _forward(
         self, net: int, xc: np.ndarray, cols: np.ndarray
@@ -152,14 +229,14 @@ class FusedA2C:
     # -- acting ----------------------------------------------------------------------------
     def probs(self, obs: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
         """The actor's action probabilities for rows ``obs`` (``mask``: available actions)."""
-        cols = np.flatnonzero(obs.any(axis=0))
+        cols = obs.any(axis=0).nonzero()[0]
         logits = _masked(self._forward(0, obs[:, cols], cols)[2], mask)
         e = np.exp(logits - logits.max(axis=1, keepdims=True))
         return e / e.sum(axis=1, keepdims=True)
 
     def values(self, obs: np.ndarray) -> np.ndarray:
         """The critic's values of rows ``obs``."""
-        cols = np.flatnonzero(obs.any(axis=0))
+        cols = obs.any(axis=0).nonzero()[0]
         return self._forward(1, obs[:, cols], cols)[2][:, 0]
 
     # -- learning --------------------------------------------------------------------------
@@ -169,7 +246,7 @@ class FusedA2C:
         T, N, D = buf.T, buf.N, buf.obs_dim
         B = T * N
         x = buf.obs.reshape(B, D)
-        cols = np.flatnonzero(x.any(axis=0))
+        cols = x.any(axis=0).nonzero()[0]
         xc = x[:, cols]
 
         # critic and its targets: V(s') read from the next stored step where the episode goes on
@@ -179,7 +256,7 @@ class FusedA2C:
         known = buf.next_is_next_obs()
         v_next = np.zeros((T, N), dtype=np.float32)
         v_next[:-1][known[:-1]] = v_t[1:][known[:-1]]
-        rows = np.flatnonzero(~known.reshape(-1))
+        rows = (~known.reshape(-1)).nonzero()[0]
         if len(rows):
             v_next.reshape(-1)[rows] = self.values(buf.next_obs.reshape(B, D)[rows])
         alive = 1.0 - buf.terminated
@@ -203,13 +280,16 @@ class FusedA2C:
 
         grads = self._backward(0, xc, ha1, ha2, dlogits.astype(np.float32))
         grads += self._backward(1, xc, hc1, hc2, dvalue[:, None].astype(np.float32))
-        self._clip(grads)
-        self._rmsprop(grads, cols)
+        # the first layers' gradients (touched columns only) and the rest as one flat array
+        flat = [grads[0], grads[6], self.small.gather([g for i, g in enumerate(grads) if i % 6])]
+        self._clip(flat)
+        self._rmsprop(flat, cols)
+        err = value - ret
         return {
             "base_frac": 1.0,
-            "base_pg_loss": float(-(adv * logp).mean()),
-            "base_v_loss": float(np.mean((value - ret) ** 2)),
-            "base_entropy": float(ent_rows.mean()),
+            "base_pg_loss": -float(np.dot(adv, logp)) / B,
+            "base_v_loss": float(np.dot(err, err)) / B,
+            "base_entropy": float(ent_rows.sum()) / B,
         }
 
     def _clip(self, grads: list[np.ndarray]) -> None:
@@ -221,22 +301,13 @@ class FusedA2C:
                 g *= np.float32(coef)
 
     def _rmsprop(self, grads: list[np.ndarray], cols: np.ndarray) -> None:
-        """``optim.RMSprop.step``: the first layers through :class:`_FirstLayer`, the rest on the
-        optimizer's own state. The same update written in numpy: calling that step with the
-        gradients costs 10 parameters x 6 torch calls, 6 % of a rollout (measured), which is the
-        whole point of this module; ``test_fused`` checks both against each other."""
+        # grads: [actor's first layer, critic's first layer, the rest gathered]
+        """``optim.RMSprop.step``: the first layers through :class:`_FirstLayer`, the rest as one
+        flat array (:class:`_SmallLayers`). The same update written in numpy: calling that step
+        with the gradients costs 10 parameters x 6 torch calls, 6 % of a rollout (measured),
+        which is the whole point of this module; ``test_fused`` checks both against each other."""
         group = self.opt.param_groups[0]
         lr, alpha, eps = group["lr"], group["alpha"], group["eps"]
-        for i, (p, g) in enumerate(zip(self.params, grads, strict=True)):
-            if i % 6 == 0:
-                self.first[i // 6].step(g, cols, lr, alpha, eps)
-                continue
-            state: dict[str, Any] = self.opt.state[p]
-            if not state:
-                state["step"] = torch.zeros(())
-                state["square_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
-            state["step"] += 1
-            sq, w = state["square_avg"].numpy(), self.views[i]
-            sq *= np.float32(alpha)
-            sq += np.float32(1.0 - alpha) * g * g
-            w -= np.float32(lr) * g / (np.sqrt(sq) + np.float32(eps))
+        self.first[0].step(grads[0], cols, lr, alpha, eps)
+        self.first[1].step(grads[1], cols, lr, alpha, eps)
+        self.small.step(lr, alpha, eps)  # grads[2] is its own gathered gradient

@@ -50,7 +50,7 @@ def gae(
     next_values = np.asarray(next_values, dtype=np.float64)
     discounts = np.asarray(discounts, dtype=np.float64)
     ends = np.asarray(episode_ends, dtype=np.float64)
-    m = np.ones_like(rewards) if mask is None else np.asarray(mask, dtype=np.float64)
+    m = rewards if mask is None else np.asarray(mask, dtype=np.float64)  # (shape check only)
     for name, arr in (
         ("values", values),
         ("next_values", next_values),
@@ -61,11 +61,17 @@ def gae(
         if arr.shape != rewards.shape:
             raise ValueError(f"gae: {name} has shape {arr.shape}, rewards {rewards.shape}")
     deltas = rewards + discounts * next_values - values
+    carry = discounts * lam * (1.0 - ends)
     adv = np.zeros_like(rewards)
     last = np.zeros(rewards.shape[1:], dtype=np.float64)
+    if mask is None:  # the same arithmetic with m = 1 (multiplying by 1.0 is exact), cheaper
+        for t in range(T - 1, -1, -1):
+            last = deltas[t] + carry[t] * last
+            adv[t] = last
+        return adv.astype(np.float32), (adv + values).astype(np.float32)
     next_mask = np.zeros(rewards.shape[1:], dtype=np.float64)
     for t in range(T - 1, -1, -1):
-        last = m[t] * (deltas[t] + discounts[t] * lam * (1.0 - ends[t]) * next_mask * last)
+        last = m[t] * (deltas[t] + carry[t] * next_mask * last)
         adv[t] = last
         next_mask = m[t]
     returns = (adv + values) * m

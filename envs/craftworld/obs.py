@@ -189,7 +189,7 @@ class ObsTable:
         out = np.empty((len(e), N_SLOTS), dtype=np.int64)
         n_local = LOCAL * LOCAL
         at = e * (_LSIZE * _LSIZE) + (y + _H) * _LSIZE + (x + _H)
-        out[:, :n_local] = np.take(self.local.reshape(-1), at[:, None] + _LOCAL_OFF)
+        out[:, :n_local] = self.local.reshape(-1).take(at[:, None] + _LOCAL_OFF)
         base = self.pool_base + e * (_PSIDE * _PSIDE)
         np.add(_BLOCK_ROWS[y * SIZE + x], base[:, None], out=out[:, n_local:-1])
         out[:, -1] = self.held_base + e
@@ -210,4 +210,4 @@ class ObsTable:
     def observe(self, e: np.ndarray, y: np.ndarray, x: np.ndarray) -> np.ndarray:
         """(m, N_SLOTS * n_kinds) uint8 observations of worlds ``e`` with agents at (y, x)."""
         rows = self.rows(e, y, x)
-        return np.take(self.table, rows, axis=0).reshape(len(e), N_SLOTS * self.k)
+        return self.table.take(rows, axis=0).reshape(len(e), N_SLOTS * self.k)

@@ -170,42 +170,41 @@ class CraftWorldVectorEnv(VectorEnv):
         if not self._rngs:
             raise InvalidInputError("CraftWorldVectorEnv.step called before reset()")
         a = np.asarray(actions)
-        if a.shape != (self.num_envs,) or not np.issubdtype(a.dtype, np.integer):
+        if a.shape != (self.num_envs,) or a.dtype.kind not in "iu":
             raise InvalidInputError(
                 f"actions must be {self.num_envs} integers, got shape {a.shape} {a.dtype}"
             )
-        if ((a < 0) | (a >= N_ACTIONS)).any():
+        a = a.astype(np.int64, copy=False)
+        if (a.view(np.uint64) >= N_ACTIONS).any():  # negatives wrap round to huge values
             bad = a[(a < 0) | (a >= N_ACTIONS)][0]
             raise InvalidInputError(f"CraftWorld action {int(bad)} out of range [0, {N_ACTIONS})")
-        a = a.astype(np.int64, copy=False)
         n = self.num_envs
         reward = np.zeros(n, dtype=np.float64)
         restart = self._done.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP else None
+        live: np.ndarray | None = None  # None: every world steps (the common case, kept cheap)
         if restart is not None and restart.any():
             self._reset_worlds(np.flatnonzero(restart))
             live = ~restart
-        else:
-            live = np.ones(n, dtype=bool)
         self.used_on.fill(-1)
         self.picked.fill(-1)
-        self.t += live
+        self.t += 1 if live is None else live
 
         # moves: turn, and step if the cell ahead is empty
         grid = self.grid.reshape(-1)
-        e = np.flatnonzero(live & (a < USE))
+        e = (a < USE if live is None else live & (a < USE)).nonzero()[0]
         if len(e):
             d = a[e]
             self.facing[e] = d
             ny, nx = self.y[e] + _DY[d], self.x[e] + _DX[d]
-            ok = np.take(grid, e * _CELLS + ny * SIZE + nx) == 0
+            ok = grid.take(e * _CELLS + ny * SIZE + nx) == 0
             self.y[e[ok]], self.x[e[ok]] = ny[ok], nx[ok]
 
         # USE on the faced cell
-        e = np.flatnonzero(live & (a == USE))
+        e = (a == USE if live is None else live & (a == USE)).nonzero()[0]
         if len(e):
             f = self.facing[e]
             r, c = self.y[e] + _DY[f], self.x[e] + _DX[f]
-            code = np.take(grid, e * _CELLS + r * SIZE + c).astype(np.int64)
+            code = grid.take(e * _CELLS + r * SIZE + c).astype(np.int64)
             hit = code > 0
             e, r, c, code = e[hit], r[hit], c[hit], code[hit]
             self.used_on[e] = code - 1
@@ -236,10 +235,14 @@ class CraftWorldVectorEnv(VectorEnv):
                 ee = np.concatenate(changed)
                 self._table.set_held(ee, self.inv[ee])
 
-        goal = self.inv[:, self.spec_task.goal] > 0
-        terminated = live & goal
-        reward[terminated] += self._goal_reward[self.t[terminated]]
-        truncated = live & ~terminated & (self.t >= self.max_steps)
+        terminated = self.inv[:, self.spec_task.goal] > 0
+        truncated = self.t >= self.max_steps
+        if live is not None:
+            terminated &= live
+            truncated &= live
+        truncated &= ~terminated
+        if terminated.any():
+            reward[terminated] += self._goal_reward[self.t[terminated]]
         done = terminated | truncated
         self._done = done.copy()
         obs = self._observe()

@@ -261,17 +261,17 @@ class Trainer:
             choices, actions = agent.act(self.obs, self.rng, None, base_masks)
             o, r, te, tr, info = self.vec.step(actions)
             o = np.asarray(o, dtype=np.float32)
-            done = te | tr
+            ended = (te | tr).nonzero()[0].tolist()
             next_obs = o
-            if done.any():
+            if ended:
                 next_obs = o.copy()
                 final = info["final_obs"]
-                for i in np.flatnonzero(done):
+                for i in ended:
                     next_obs[i] = final[i]
             self.ep_return += np.asarray(r, dtype=np.float64)
             r = np.asarray(r, dtype=np.float32)
             self.ep_len += 1
-            for i in np.flatnonzero(done):
+            for i in ended:
                 self.episodes.append(
                     (
                         self.step + N,
@@ -283,7 +283,7 @@ class Trainer:
                 self.ep_return[i], self.ep_len[i] = 0.0, 0
             buf.add(self.obs, choices, actions, r, gamma, next_obs, te, tr, ones, None, base_masks)
             if self.noop is not None:
-                self.noop.update(actions, self.obs, o, done)
+                self.noop.update(actions, self.obs, o, te | tr)
             self.choice_counts[0] += N
             self.obs = o
             self.step += N

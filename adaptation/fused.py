@@ -28,8 +28,6 @@ its own threads and oversubscribe the cores that parallel seeds already use).
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 import torch
 
@@ -80,9 +78,19 @@ class _FirstLayer:
             )
         self._powers: tuple[float, np.ndarray] | None = None
         """(alpha, alpha ** k for k = 0, 1, ...): the decay an untouched column owes."""
+        self._tensors: tuple[torch.Tensor, ...] = ()
+        self._views: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
-    def _state(self) -> dict[str, Any]:
+    def _state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """numpy views of the optimizer's state of this layer: ``(step, square_avg.T,
+        row_step)``, made ready for the lazy update if a fresh start, a load or an eager step
+        changed it (and kept while it stays the same tensors)."""
         state = self.opt.state[self.weight]
+        keys = ("step", "square_avg", "row_step")
+        if self._views is not None and all(
+            state.get(k) is t for k, t in zip(keys, self._tensors, strict=True)
+        ):
+            return self._views
         if not state:
             state["step"] = torch.zeros(())
             state["square_avg"] = torch.zeros_like(self.weight)  # input-major, as the weight
@@ -93,15 +101,17 @@ class _FirstLayer:
         if not state["square_avg"].numpy().T.flags.c_contiguous:  # e.g. loaded from elsewhere
             sq = state["square_avg"]
             state["square_avg"] = torch.empty_like(self.weight).copy_(sq)
-        return state
+        self._tensors = tuple(state[k] for k in ("step", "square_avg", "row_step"))
+        step, sq, row_step = (t.numpy() for t in self._tensors)
+        self._views = (step, sq.T, row_step)
+        return self._views
 
     def step(self, gt: np.ndarray, cols: np.ndarray, lr: float, alpha: float, eps: float) -> None:
         """RMSprop with gradient ``gt [len(cols), hidden]`` on the input rows ``cols`` (the
         others have gradient 0: their average owes one more ``alpha``, their weights stay)."""
-        state = self._state()
-        state["step"] += 1
-        t = int(state["step"])
-        sqt, row_step = state["square_avg"].numpy().T, state["row_step"].numpy()
+        step, sqt, row_step = self._state()
+        step += 1
+        t = int(step)
         owed = t - row_step.take(cols)
         if self._powers is None or self._powers[0] != alpha or owed.max() >= len(self._powers[1]):
             n = max(1024, 2 * int(owed.max()) + 1)
@@ -131,7 +141,12 @@ class _SmallLayers:
         self.offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
         n = int(self.offsets[-1])
         self.sq, self.grad, self.tmp = (np.zeros(n, np.float32) for _ in range(3))
-        self.weights = [p.detach().numpy() for p in params]
+        # the parameters themselves become views of one flat array too (same Parameter objects,
+        # so the modules and the optimizer see them as before), updated by one operation
+        self.weights = np.empty(n, np.float32)
+        for a, b, p in zip(self.offsets[:-1], self.offsets[1:], params, strict=True):
+            self.weights[a:b] = p.detach().numpy().ravel()
+            p.data = torch.from_numpy(self.weights[a:b]).view(p.shape)
         self.sq_tensors = [
             torch.from_numpy(self.sq[a:b]).view(p.shape)
             for a, b, p in zip(self.offsets[:-1], self.offsets[1:], params, strict=True)
@@ -172,8 +187,7 @@ class _SmallLayers:
         tmp += np.float32(eps)
         np.divide(g, tmp, out=tmp)
         tmp *= np.float32(lr)
-        for w, a, b in zip(self.weights, self.offsets[:-1], self.offsets[1:], strict=True):
-            w -= tmp[a:b].reshape(w.shape)
+        self.weights -= tmp
 
 
 class FusedA2C:
@@ -192,13 +206,13 @@ class FusedA2C:
         self.actor, self.critic, self.opt = actor, critic, optimizer
         self.vf_coef, self.lam, self.max_norm = float(vf_coef), float(gae_lambda), max_grad_norm
         self.params = list(actor.parameters()) + list(critic.parameters())
-        # numpy views of the parameters: stable, since torch loads weights in place
-        self.views = [p.detach().numpy() for p in self.params]
         self.first = (
             _FirstLayer(self.params[0], optimizer),
             _FirstLayer(self.params[6], optimizer),
         )
         self.small = _SmallLayers([p for i, p in enumerate(self.params) if i % 6], optimizer)
+        # numpy views of the parameters: stable, since torch loads weights in place
+        self.views = [p.detach().numpy() for p in self.params]
 
     def _forward(
         self, net: int, xc: np.ndarray, cols: np.ndarray

@@ -119,3 +119,31 @@ def test_acting_matches_the_torch_actor():
     with torch.no_grad():
         ref = torch.softmax(t.agent.base_actor(torch.from_numpy(obs)), -1).numpy()
     np.testing.assert_allclose(t.agent.fused.probs(obs), ref, rtol=1e-5, atol=1e-7)
+
+
+def test_an_eager_step_between_fused_updates_is_taken_into_account():
+    """The fused update keeps the optimizer's state as views of its own memory; an eager step
+    of the optimizer in between (which replaces some of that state) and a flat parameter
+    buffer must not make it drift from the autograd agent doing the same."""
+    a, b = flat(False), flat(True)
+    for i in range(6):
+        a.collect()
+        a.agent.update(a.buf)
+        b.agent.update(a.buf)
+        if i % 2 == 0:
+            for t in (a, b):
+                for p in t.agent.base_opt.param_groups[0]["params"]:
+                    p.grad = torch.zeros_like(p)
+                t.agent.base_opt.step()
+    for x, y in zip(params(a), params(b), strict=True):
+        np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-6)
+    oa, ob = a.agent.base_opt.state_dict()["state"], b.agent.base_opt.state_dict()["state"]
+    alpha = a.agent.base_opt.param_groups[0]["alpha"]
+    for i in oa:
+        assert float(oa[i]["step"]) == float(ob[i]["step"]) == 9
+        np.testing.assert_allclose(
+            oa[i]["square_avg"].numpy(),
+            current_square_avg(ob[i], alpha).numpy(),
+            rtol=1e-3,
+            atol=1e-12,
+        )

@@ -152,6 +152,7 @@ class AugmentedAgent:
             and config.base_reward == "true"
             and config.base_epochs == 1
             and not config.offpolicy
+            and config.base_gamma is None
         )
         if config.base:
             self.base_actor = actor(obs_dim, n_primitive, h, input_major=fuse)
@@ -300,6 +301,14 @@ class AugmentedAgent:
             "high_entropy": entropy.item(),
         }
 
+    def _base_discounts(self, discounts: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """The discounts of the base network's steps (``mask``): ``base_gamma`` per primitive
+        step where it is set (a base step is one), else the env's."""
+        g = self.config.base_gamma
+        if g is None:
+            return discounts
+        return np.where(mask > 0, np.float32(g), discounts).astype(np.float32)
+
     def _base_next_values(self, buf: RolloutBuffer, v_base_next: np.ndarray) -> np.ndarray:
         """Bootstrap values of the base critic, per the rule's view of a base segment.
 
@@ -348,17 +357,18 @@ class AugmentedAgent:
             # V_base(s') is needed where the base is picked at s (its targets), bootstrapped
             # from the stored values where s' is the next picked step's s.
             v_base_next = next_values(self.base_critic, v_base, buf, reuse & _shift_up(mask), mask)
+            disc = self._base_discounts(buf.discounts, mask)
             rb = base_rewards(
                 cfg.base_reward,
                 buf.rewards,
-                buf.discounts,
+                disc,
                 buf.terminated,
                 v_high,
                 v_high_next,
                 self.missing_last,
             )
             nv = self._base_next_values(buf, v_base_next)
-            adv, ret = gae(rb, v_base, nv, buf.discounts, buf.episode_ends, cfg.gae_lambda, mask)
+            adv, ret = gae(rb, v_base, nv, disc, buf.episode_ends, cfg.gae_lambda, mask)
             a = torch.from_numpy(buf.base_actions.reshape(-1)[idx.numpy()])
             bm = None
             if cfg.mask_repeated_noop:
@@ -433,7 +443,7 @@ class AugmentedAgent:
         r[ends] = [t.reward for t in traces]
         term[ends] = [float(t.terminated) for t in traces]
         last[ends] = 1.0
-        disc = np.full(M, cfg.gamma, dtype=np.float32)
+        disc = np.full(M, cfg.gamma if cfg.base_gamma is None else cfg.base_gamma, np.float32)
         xs, xn = torch.from_numpy(s), torch.from_numpy(s_next)
         with torch.no_grad():
             vh = self.high_critic(xs).squeeze(1).numpy()

@@ -76,6 +76,11 @@ class AgentConfig:
     the later passes, re-using each sample)."""
     base_clip: float = 0.2
     """PPO clip range of the later passes (``base_epochs > 1``)."""
+    base_gamma: float | None = None
+    """Discount the base network learns with, per primitive step: its GAE, its critic's targets
+    and the shaping term (None: ``gamma``). Below ``gamma`` it presses harder for short paths
+    (with 0.99 a wasted step costs the base about 1 % of the value); the task, the high level
+    and every reported reward keep ``gamma``."""
     base_reward: str = "shaping"
     """Base reward rule: ``shaping`` r + gamma^d V_high(s') - V_high(s) (default, position-free);
     ``thesis`` true reward + V_high(s') unless the missing option is the last one of the recipe
@@ -149,7 +154,9 @@ class AgentConfig:
         for name in names:
             if int(getattr(self, name)) <= 0:
                 raise InvalidInputError(f"{name} must be positive, got {getattr(self, name)}")
-        for name in ("gamma", "gae_lambda"):
+        for name in ("gamma", "gae_lambda", "base_gamma"):
+            if getattr(self, name) is None:
+                continue
             v = float(getattr(self, name))
             if not 0.0 <= v <= 1.0:
                 raise InvalidInputError(f"{name} must be in [0, 1], got {v}")

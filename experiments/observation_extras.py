@@ -29,6 +29,59 @@ from optlib.adaptation.config import for_env, preset
 from optlib.adaptation.trainer import Trainer
 
 MODES = {"facing": (False, True), "last": (True, False), "last+facing": (True, True)}
+STUCK = "stuck"
+"""A fourth mode: 5 bits, the primitive actions applied since the observation last changed
+(all zero right after it changed): the agent's memory of what it already tried where it stands."""
+
+
+def patch_stuck() -> None:
+    """``World.observe`` appends the ``stuck`` bits; the no-op mask compares the 2091 values."""
+    from optlib.adaptation import noop as noop_mod
+
+    observe, apply = craft_world.World.observe, craft_world.World.apply
+    tried: dict[int, int] = {}  # id(world) -> bitmask of actions tried since the obs changed
+
+    def apply_and_remember(self, a):
+        before = observe(self)
+        out = apply(self, a)
+        same = np.array_equal(before, observe(self))
+        tried[id(self)] = (tried.get(id(self), 0) | (1 << int(a))) if same else 0
+        return out
+
+    def observe_more(self):
+        o = observe(self)
+        bits = tried.get(id(self), 0)
+        f = np.array([(bits >> i) & 1 for i in range(5)], dtype=o.dtype)
+        return np.concatenate([o, f])
+
+    def copy_forgets(world_copy):
+        def copy(self):
+            w = world_copy(self)
+            tried[id(w)] = tried.get(id(self), 0)
+            return w
+
+        return copy
+
+    def reset_forgets(world_init):
+        def init(self, *args, **kwargs):
+            tried.pop(id(self), None)
+            world_init(self, *args, **kwargs)
+
+        return init
+
+    update = noop_mod.RepeatedNoop.update
+
+    def update_on_the_world(self, actions, before, after, ended):
+        n = craft_env.obs_dim(41) - 5
+        return update(self, actions, np.asarray(before)[..., :n], np.asarray(after)[..., :n], ended)
+
+    craft_world.World.apply = apply_and_remember
+    craft_world.World.observe = observe_more
+    craft_world.World.copy = copy_forgets(craft_world.World.copy)
+    craft_world.World.__init__ = reset_forgets(craft_world.World.__init__)
+    noop_mod.RepeatedNoop.update = update_on_the_world
+    obs_dim = craft_env.obs_dim
+    craft_env.obs_dim = lambda n: obs_dim(n) + 5
 
 
 def patch(mode: str) -> None:
@@ -67,12 +120,12 @@ def patch(mode: str) -> None:
 
 def main() -> None:
     mode, task, options, steps, preset_name = sys.argv[1:6]
-    if mode not in MODES:
-        raise SystemExit(f"MODE must be one of {', '.join(MODES)}")
+    if mode not in MODES and mode != STUCK:
+        raise SystemExit(f"MODE must be one of {', '.join([*MODES, STUCK])}")
     seed = int(sys.argv[6]) if len(sys.argv) > 6 else 0
     overrides = preset(preset_name, "craftworld")
     overrides.update(json.loads(sys.argv[7]) if len(sys.argv) > 7 else {})
-    patch(mode)
+    patch_stuck() if mode == STUCK else patch(mode)
     cfg = for_env(
         "craftworld",
         task=task,

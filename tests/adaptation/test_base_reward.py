@@ -52,3 +52,24 @@ def test_unknown_rule():
     r, d, term, vh, vh_next = arrays()
     with pytest.raises(InvalidInputError, match="bogus"):
         base_rewards("bogus", r, d, term, vh, vh_next)
+
+
+def test_base_gamma_discounts_only_the_base_steps():
+    """``base_gamma`` replaces the discount of the decisions where the base was picked (one
+    primitive step each); the options' decisions keep theirs, and None keeps the env's."""
+    from optlib.adaptation.agent import AugmentedAgent
+    from optlib.adaptation.config import for_env
+
+    disc = np.array([[G**7, G], [G, G**3]], dtype=np.float32)  # options ran 7 and 3 steps
+    mask = np.array([[0, 1], [1, 0]], dtype=np.float32)  # where the base was picked
+    agent = AugmentedAgent(for_env("craftworld", options=["get_wood"], base_gamma=0.9), 2091, 5)
+    np.testing.assert_allclose(agent._base_discounts(disc, mask), [[G**7, 0.9], [0.9, G**3]])
+    plain = AugmentedAgent(for_env("craftworld", options=["get_wood"]), 2091, 5)
+    assert plain._base_discounts(disc, mask) is disc
+
+
+def test_base_gamma_is_validated():
+    from optlib.adaptation.config import for_env
+
+    with pytest.raises(InvalidInputError, match="base_gamma"):
+        for_env("craftworld", base_gamma=1.5).validate()

@@ -6,7 +6,9 @@ Appends to every CraftWorld observation (for this process only; the product keep
 * ``facing``: a one-hot of the agent's facing (4 values);
 * ``last``: a one-hot of the last primitive action the world applied (5 values; all zero at an
   episode's start);
-* ``last+facing``: both (9 values).
+* ``last+facing``: both (9 values);
+* ``stuck``: the primitive actions tried since the observation last changed (5 bits);
+* ``visits``: how often the agent has stood on its cell this episode (3 thermometer bits).
 
 then trains the augmented agent once and prints the mean episode reward and success over the
 last 10k steps as JSON (docs/experiments.md, the sweep behind the tuned preset).
@@ -18,6 +20,7 @@ The optional JSON holds further config overrides (after the preset).
 
 from __future__ import annotations
 
+import copy as copy_module
 import json
 import sys
 
@@ -32,56 +35,9 @@ MODES = {"facing": (False, True), "last": (True, False), "last+facing": (True, T
 STUCK = "stuck"
 """A fourth mode: 5 bits, the primitive actions applied since the observation last changed
 (all zero right after it changed): the agent's memory of what it already tried where it stands."""
-
-
-def patch_stuck() -> None:
-    """``World.observe`` appends the ``stuck`` bits; the no-op mask compares the 2091 values."""
-    from optlib.adaptation import noop as noop_mod
-
-    observe, apply = craft_world.World.observe, craft_world.World.apply
-    tried: dict[int, int] = {}  # id(world) -> bitmask of actions tried since the obs changed
-
-    def apply_and_remember(self, a):
-        before = observe(self)
-        out = apply(self, a)
-        same = np.array_equal(before, observe(self))
-        tried[id(self)] = (tried.get(id(self), 0) | (1 << int(a))) if same else 0
-        return out
-
-    def observe_more(self):
-        o = observe(self)
-        bits = tried.get(id(self), 0)
-        f = np.array([(bits >> i) & 1 for i in range(5)], dtype=o.dtype)
-        return np.concatenate([o, f])
-
-    def copy_forgets(world_copy):
-        def copy(self):
-            w = world_copy(self)
-            tried[id(w)] = tried.get(id(self), 0)
-            return w
-
-        return copy
-
-    def reset_forgets(world_init):
-        def init(self, *args, **kwargs):
-            tried.pop(id(self), None)
-            world_init(self, *args, **kwargs)
-
-        return init
-
-    update = noop_mod.RepeatedNoop.update
-
-    def update_on_the_world(self, actions, before, after, ended):
-        n = craft_env.obs_dim(41) - 5
-        return update(self, actions, np.asarray(before)[..., :n], np.asarray(after)[..., :n], ended)
-
-    craft_world.World.apply = apply_and_remember
-    craft_world.World.observe = observe_more
-    craft_world.World.copy = copy_forgets(craft_world.World.copy)
-    craft_world.World.__init__ = reset_forgets(craft_world.World.__init__)
-    noop_mod.RepeatedNoop.update = update_on_the_world
-    obs_dim = craft_env.obs_dim
-    craft_env.obs_dim = lambda n: obs_dim(n) + 5
+VISITS = "visits"
+"""A fifth mode: 3 bits, a thermometer of how often the agent has stood on its cell this episode
+(at least 2, 3, 4 times): the memory that a cycle needs to be noticed."""
 
 
 def patch(mode: str) -> None:
@@ -118,14 +74,84 @@ def patch(mode: str) -> None:
     craft_env.obs_dim = lambda n: obs_dim(n) + extra
 
 
+def patch_memory(extra: int, remember, features) -> None:
+    """A per-world memory appended to the observation: after each primitive step
+    ``memory = remember(world, action, obs_before, obs_after, memory)`` (None at a world's
+    start), and ``World.observe`` appends ``features(world, memory)`` (``extra`` values). Copies
+    of a world (the options' simulations) carry the memory; the no-op mask compares only the
+    2091 values of the world itself."""
+    from optlib.adaptation import noop as noop_mod
+
+    observe, apply = craft_world.World.observe, craft_world.World.apply
+    world_copy, world_init = craft_world.World.copy, craft_world.World.__init__
+    memory: dict[int, object] = {}  # World has __slots__: keep each world's memory by id
+
+    def apply_and_remember(self, a):
+        before = observe(self)
+        out = apply(self, a)
+        memory[id(self)] = remember(self, int(a), before, observe(self), memory.get(id(self)))
+        return out
+
+    def observe_more(self):
+        o = observe(self)
+        return np.concatenate([o, np.asarray(features(self, memory.get(id(self))), o.dtype)])
+
+    def copy(self):
+        w = world_copy(self)
+        memory[id(w)] = copy_module.deepcopy(memory.get(id(self)))
+        return w
+
+    def init(self, *args, **kwargs):
+        memory.pop(id(self), None)  # a new world reusing an old one's id starts fresh
+        world_init(self, *args, **kwargs)
+
+    update = noop_mod.RepeatedNoop.update
+    n_world = craft_env.obs_dim(41)
+
+    def update_on_the_world(self, actions, before, after, ended):
+        cut = lambda x: np.asarray(x)[..., :n_world]  # noqa: E731
+        return update(self, actions, cut(before), cut(after), ended)
+
+    craft_world.World.apply = apply_and_remember
+    craft_world.World.observe = observe_more
+    craft_world.World.copy = copy
+    craft_world.World.__init__ = init
+    noop_mod.RepeatedNoop.update = update_on_the_world
+    obs_dim = craft_env.obs_dim
+    craft_env.obs_dim = lambda n: obs_dim(n) + extra
+
+
+def _tried(world, a, before, after, bits):
+    return ((bits or 0) | (1 << a)) if np.array_equal(before, after) else 0
+
+
+def _counted(world, a, before, after, cells):
+    cells = cells or {}
+    cells[(world.y, world.x)] = cells.get((world.y, world.x), 0) + 1
+    return cells
+
+
+MEMORIES = {
+    STUCK: (5, _tried, lambda w, bits: [((bits or 0) >> i) & 1 for i in range(5)]),
+    VISITS: (
+        3,
+        _counted,
+        lambda w, cells: [(cells or {}).get((w.y, w.x), 0) >= k for k in (2, 3, 4)],
+    ),
+}
+
+
 def main() -> None:
     mode, task, options, steps, preset_name = sys.argv[1:6]
-    if mode not in MODES and mode != STUCK:
-        raise SystemExit(f"MODE must be one of {', '.join([*MODES, STUCK])}")
+    if mode not in MODES and mode not in MEMORIES:
+        raise SystemExit(f"MODE must be one of {', '.join([*MODES, *MEMORIES])}")
     seed = int(sys.argv[6]) if len(sys.argv) > 6 else 0
     overrides = preset(preset_name, "craftworld")
     overrides.update(json.loads(sys.argv[7]) if len(sys.argv) > 7 else {})
-    patch_stuck() if mode == STUCK else patch(mode)
+    if mode in MEMORIES:
+        patch_memory(*MEMORIES[mode])
+    else:
+        patch(mode)
     cfg = for_env(
         "craftworld",
         task=task,

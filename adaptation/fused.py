@@ -22,8 +22,11 @@ after ``k`` updates; the optimizer's state records each column's last step, see
 ``optim.current_square_avg``). A whole-layer pass per update would cost more memory traffic than
 the rest of the update together.
 
-Matrix products go through torch, whose thread count the trainer sets (numpy's BLAS would start
-its own threads and oversubscribe the cores that parallel seeds already use).
+Small matrix products go through numpy (less call overhead), the large ones through torch, whose
+thread count the trainer sets: above a size numpy's BLAS would start its own threads and
+oversubscribe the cores that parallel seeds already use. The small layers' parameters and
+RMSprop averages are views of one flat array each (:class:`_SmallLayers`), so their update is
+one pass.
 """
 
 from __future__ import annotations
@@ -315,11 +318,11 @@ class FusedA2C:
                 g *= np.float32(coef)
 
     def _rmsprop(self, grads: list[np.ndarray], cols: np.ndarray) -> None:
-        # grads: [actor's first layer, critic's first layer, the rest gathered]
-        """``optim.RMSprop.step``: the first layers through :class:`_FirstLayer`, the rest as one
-        flat array (:class:`_SmallLayers`). The same update written in numpy: calling that step
-        with the gradients costs 10 parameters x 6 torch calls, 6 % of a rollout (measured),
-        which is the whole point of this module; ``test_fused`` checks both against each other."""
+        """``optim.RMSprop.step`` with ``grads = [actor's first layer, critic's first layer, the
+        rest gathered]``: the first layers through :class:`_FirstLayer`, the rest as one flat
+        array (:class:`_SmallLayers`). The same update written in numpy: calling that step with
+        the gradients costs 10 parameters x 6 torch calls, 6 % of a rollout (measured), which is
+        the whole point of this module; ``test_fused`` checks both against each other."""
         group = self.opt.param_groups[0]
         lr, alpha, eps = group["lr"], group["alpha"], group["eps"]
         self.first[0].step(grads[0], cols, lr, alpha, eps)

@@ -22,7 +22,7 @@ from optlib.adaptation.buffer import OptionTrace, RolloutBuffer
 from optlib.adaptation.config import AgentConfig
 from optlib.adaptation.fused import FusedA2C
 from optlib.adaptation.gae import gae
-from optlib.adaptation.networks import actor, critic
+from optlib.adaptation.networks import actor, critic, symmetric
 from optlib.adaptation.optim import RMSprop
 from optlib.core.errors import InvalidInputError
 
@@ -153,10 +153,14 @@ class AugmentedAgent:
             and config.base_epochs == 1
             and not config.offpolicy
             and config.base_gamma is None
+            and not config.base_symmetric
         )
         if config.base:
             self.base_actor = actor(obs_dim, n_primitive, h, input_major=fuse)
             self.base_critic = critic(obs_dim, h, input_major=fuse)
+            if config.base_symmetric:
+                self.base_actor = symmetric(self.base_actor, config.env, True)
+                self.base_critic = symmetric(self.base_critic, config.env, False)
             self.base_opt = RMSprop(
                 list(self.base_actor.parameters()) + list(self.base_critic.parameters()),
                 lr=config.base_lr if config.base_lr is not None else config.lr,

@@ -76,6 +76,11 @@ class AgentConfig:
     the later passes, re-using each sample)."""
     base_clip: float = 0.2
     """PPO clip range of the later passes (``base_epochs > 1``)."""
+    base_symmetric: bool = False
+    """Make the base network's actor and critic equivariant under the env's symmetries
+    (CraftWorld: the grid's 8 reflections and rotations; ``networks.SymmetricMLP``): every
+    sample teaches all eight views at once, at 8x the base network's compute. Envs without
+    symmetries (the Kitchen) refuse it."""
     base_gamma: float | None = None
     """Discount the base network learns with, per primitive step: its GAE, its critic's targets
     and the shaping term (None: ``gamma``). Below ``gamma`` it presses harder for short paths

@@ -8,6 +8,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from optlib.core.errors import InvalidInputError
+
 
 class MLP(nn.Module):
     """``in x hidden x hidden x out`` with tanh, orthogonal init as Stable-Baselines3's A2C."""
@@ -81,6 +83,78 @@ class MLP(nn.Module):
         }
 
 
+class SymmetricMLP(MLP):
+    """An :class:`MLP` made equivariant under an env's symmetries (e.g. CraftWorld's 8
+    reflections and rotations, ``envs.craftworld.symmetry``): the output averages the network
+    over every transformed view of the input, with the outputs mapped back (an actor's
+    actions permuted, a critic's value as it is):
+    ``f_sym(x)[a] = mean_g f(x[obs_perms[g]])[out_perms[g][a]]``.
+
+    Why: navigation learnt in one direction is then learnt in all eight at once (each sample
+    trains every view), at 8x the compute per row. The state dict is the plain MLP's; the
+    architecture names the env family whose symmetries rebuild it."""
+
+    def __init__(
+        self,
+        n_in: int,
+        n_out: int,
+        hidden: int,
+        out_gain: float,
+        family: str,
+        obs_perms: np.ndarray,
+        out_perms: np.ndarray | None,
+    ) -> None:
+        super().__init__(n_in, n_out, hidden, out_gain)
+        self.family = family
+        self.obs_perms = torch.as_tensor(np.asarray(obs_perms), dtype=torch.int64)
+        self.out_perms = (
+            None if out_perms is None else torch.as_tensor(np.asarray(out_perms), dtype=torch.int64)
+        )
+        if self.obs_perms.shape[1] != n_in:
+            raise ValueError(f"symmetries permute {self.obs_perms.shape[1]} inputs, not {n_in}")
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        G, B = self.obs_perms.shape[0], x.shape[0]
+        views = x[:, self.obs_perms.reshape(-1)].reshape(B, G, -1).transpose(0, 1)
+        out = self.net(views.reshape(G * B, -1)).reshape(G, B, -1)
+        if self.out_perms is not None:
+            out = torch.gather(out, 2, self.out_perms[:, None, :].expand(G, B, -1))
+        return out.mean(0)
+
+    @torch.inference_mode()
+    def act_forward(self, x: torch.Tensor, cache: bool = True) -> torch.Tensor:
+        return self.forward(x)
+
+    def architecture(self) -> dict[str, Any]:
+        return {
+            **super().architecture(),
+            "symmetries": self.family,
+            "equivariant_outputs": self.out_perms is not None,
+        }
+
+
+def symmetric(net: MLP, family: str, equivariant_outputs: bool) -> SymmetricMLP:
+    """``net`` (its weights) as a :class:`SymmetricMLP` over ``family``'s symmetries; the
+    outputs are permuted with the actions when ``equivariant_outputs`` (an actor)."""
+    from optlib.envs.catalog import family as env_family
+
+    api = env_family(family)
+    if not hasattr(api, "symmetries"):
+        raise InvalidInputError(f"the {family} env family has no symmetries")
+    obs_perms, act_perms = api.symmetries()
+    out = SymmetricMLP(
+        net.n_in,
+        net.n_out,
+        net.hidden,
+        1.0,
+        family,
+        obs_perms,
+        act_perms if equivariant_outputs else None,
+    )
+    out.load_state_dict(net.state_dict())
+    return out
+
+
 def actor(n_in: int, n_actions: int, hidden: int = 64, input_major: bool = False) -> MLP:
     """A policy head: logits over ``n_actions``."""
     return MLP(n_in, n_actions, hidden, out_gain=0.01, input_major=input_major)
@@ -101,4 +175,8 @@ def mlp_from_numpy(state: dict[str, np.ndarray], architecture: dict[str, Any]) -
     n_in, hidden, _, n_out = architecture["layers"]
     net = MLP(n_in, n_out, hidden)
     net.load_state_dict({k: torch.as_tensor(np.asarray(v)) for k, v in state.items()})
+    if architecture.get("symmetries"):
+        return symmetric(
+            net, architecture["symmetries"], bool(architecture.get("equivariant_outputs"))
+        )
     return net

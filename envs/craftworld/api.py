@@ -34,6 +34,14 @@ def make_env(task: str, **kwargs: Any) -> CraftWorldEnv:
     return CraftWorldEnv(task, **kwargs)
 
 
+def symmetries() -> tuple[np.ndarray, np.ndarray]:
+    """The grid's 8 symmetries as permutations of the observation and of the actions
+    (:mod:`optlib.envs.craftworld.symmetry`)."""
+    from optlib.envs.craftworld.symmetry import symmetries as _symmetries
+
+    return _symmetries(N_KINDS)
+
+
 def option_names() -> list[str]:
     """``get_<primitive>`` x10, then ``use_<workshop>`` x5."""
     return _option_names(load_cookbook())

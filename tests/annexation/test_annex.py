@@ -135,3 +135,15 @@ def test_annex_fits_the_key_so_retrieval_finds_the_new_option(plank_lib):
     got = retrieve(lib, "craftworld", "plank", seed=0)
     assert "make_plank" in {r.name for r in got}
     assert "get_wood" in {r.name for r in got}  # the old options are still retrieved
+
+
+def test_a_symmetric_base_network_is_refused_for_now(plank_lib, plank_actor):
+    """``base_symmetric`` runs are not annexed yet (the option runtime evaluates plain MLPs)."""
+    from optlib.adaptation.networks import symmetric
+    from optlib.core.errors import InvalidInputError
+
+    lib, run = plank_lib
+    segs = lib.run_artifact(run, "base_segments")
+    bad = _add_run(lib, symmetric(plank_actor, "craftworld", True), segs)
+    with pytest.raises(InvalidInputError, match="symmetric"):
+        annex(lib, bad)

@@ -429,11 +429,6 @@ def prepare(
     env, task = run.env, run.task
     abs_ = Abstraction(abstraction)
     arch = config.get("architecture", {}).get("base_actor", {})
-    if arch.get("symmetries"):
-        raise InvalidInputError(
-            f"run {run_id}: its base network is symmetric (base_symmetric); annexing such a "
-            "network as an option is not supported yet"
-        )
     in_dim = int(arch.get("layers", [segments.obs_dim])[0])
     if segments.obs_dim != in_dim:
         raise AnnexError(
@@ -507,6 +502,7 @@ def prepare(
             seed=st.seed,
             lift=lift,
             mask_repeated_noop=bool(config.get("mask_repeated_noop", False)),
+            symmetries=arch.get("symmetries"),
         )
         if not st.greedy and st.temperatures:
             opt.temperature, calibration = _calibrate_temperature(

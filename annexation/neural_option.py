@@ -53,6 +53,29 @@ class Abstraction:
         return self.name, dict(self.params)
 
 
+def _symmetries(
+    name: str, family_name: str, in_dim: int, abstraction: Abstraction
+) -> tuple[np.ndarray, np.ndarray]:
+    """The (observation, action) permutations of ``family_name``, checked against the option."""
+    from optlib.envs.catalog import family
+
+    api = family(family_name)
+    if not hasattr(api, "symmetries"):
+        raise InvalidInputError(f"option {name!r}: the {family_name} env family has no symmetries")
+    if abstraction.name != "none":
+        raise InvalidInputError(
+            f"option {name!r}: symmetries permute the raw observation, not the "
+            f"{abstraction.name!r} abstraction"
+        )
+    obs_perms, act_perms = api.symmetries()
+    if obs_perms.shape[1] != in_dim:
+        raise InvalidInputError(
+            f"option {name!r}: symmetries permute {obs_perms.shape[1]} values, its network reads "
+            f"{in_dim}"
+        )
+    return obs_perms, act_perms
+
+
 def _linear_layers(weights: Mapping[str, np.ndarray]) -> list[tuple[np.ndarray, np.ndarray]]:
     """The Linear layers of an MLP state dict, in order (``net.0``, ``net.2``, ``net.4``)."""
     stems = sorted(
@@ -99,6 +122,7 @@ class NeuralOption(Option):
         lift: Mapping[str, Any] | None = None,
         temperature: float = 1.0,
         mask_repeated_noop: bool = False,
+        symmetries: str | None = None,
     ) -> None:
         self.name = name
         self.actor_state = {k: np.asarray(v, dtype=np.float32) for k, v in actor.items()}
@@ -121,6 +145,12 @@ class NeuralOption(Option):
         """Never repeat an action that left the observation unchanged (``adaptation.noop``):
         the rule the base network was trained with."""
         self._last: tuple[np.ndarray, int] | None = None
+        self.symmetries = symmetries
+        """Env family whose symmetries the policy averages over (a network trained with
+        ``base_symmetric``, ``adaptation.networks.SymmetricMLP``); None: a plain MLP."""
+        self._perms: tuple[np.ndarray, np.ndarray] | None = None
+        if symmetries:
+            self._perms = _symmetries(name, symmetries, self.in_dim, self.abstraction)
         self.seed(seed)
 
     def seed(self, seed: int) -> None:
@@ -141,14 +171,25 @@ class NeuralOption(Option):
             )
         return x
 
-    def logits(self, x: np.ndarray) -> np.ndarray:
-        """Policy logits for one abstracted observation or a batch."""
-        h = np.asarray(x, dtype=np.float32)
+    def _mlp(self, h: np.ndarray) -> np.ndarray:
         for i, (w, b) in enumerate(self.layers):
             h = h @ w.T + b
             if i < len(self.layers) - 1:
                 h = np.tanh(h)
         return h
+
+    def logits(self, x: np.ndarray) -> np.ndarray:
+        """Policy logits for one abstracted observation or a batch (averaged over the
+        symmetric views, as ``SymmetricMLP``, where the option has ``symmetries``)."""
+        h = np.asarray(x, dtype=np.float32)
+        if self._perms is None:
+            return self._mlp(h)
+        obs_perms, act_perms = self._perms
+        rows = h.reshape(-1, h.shape[-1])
+        G, B = len(obs_perms), len(rows)
+        out = self._mlp(rows[:, obs_perms].reshape(B * G, -1)).reshape(B, G, -1)
+        out = np.take_along_axis(out, np.broadcast_to(act_perms, (B, *act_perms.shape)), axis=2)
+        return out.mean(axis=1).reshape(*h.shape[:-1], -1)
 
     def probs(self, x: np.ndarray) -> np.ndarray:
         """The action distribution it samples from: softmax(logits / temperature)."""
@@ -260,6 +301,7 @@ class NeuralOption(Option):
             lift=lift,
             temperature=float(meta.get("temperature", 1.0)),
             mask_repeated_noop=bool(meta.get("mask_repeated_noop", False)),
+            symmetries=(meta.get("architecture") or {}).get("symmetries"),
         )
         opt.version = rec.get("version")  # type: ignore[attr-defined]
         return opt

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from optlib.annexation.annex import AnnexError, AnnexSettings, DuplicateOptionError, annex
@@ -137,13 +138,24 @@ def test_annex_fits_the_key_so_retrieval_finds_the_new_option(plank_lib):
     assert "get_wood" in {r.name for r in got}  # the old options are still retrieved
 
 
-def test_a_symmetric_base_network_is_refused_for_now(plank_lib, plank_actor):
-    """``base_symmetric`` runs are not annexed yet (the option runtime evaluates plain MLPs)."""
+def test_a_symmetric_base_network_is_annexed_as_a_symmetric_option(plank_lib, plank_actor):
+    """A ``base_symmetric`` run's option keeps averaging over the symmetric views: the loaded
+    option's logits are the trained network's."""
+    import torch
+
     from optlib.adaptation.networks import symmetric
-    from optlib.core.errors import InvalidInputError
 
     lib, run = plank_lib
-    segs = lib.run_artifact(run, "base_segments")
-    bad = _add_run(lib, symmetric(plank_actor, "craftworld", True), segs)
-    with pytest.raises(InvalidInputError, match="symmetric"):
-        annex(lib, bad)
+    sym = symmetric(plank_actor, "craftworld", True)
+    sym_run = _add_run(lib, sym, lib.run_artifact(run, "base_segments"))
+    report = annex(lib, sym_run, name="sym_plank")
+    opt = load_option(lib, report["options"][0]["ref"])
+    assert isinstance(opt, NeuralOption) and opt.symmetries == "craftworld"
+    from optlib.envs.craftworld import api
+
+    env = api.make_env("plank")
+    x = np.stack([env.reset(seed=s)[0] for s in range(4)]).astype(np.float32)
+    with torch.no_grad():
+        ref = sym(torch.from_numpy(x)).numpy()
+    np.testing.assert_allclose(opt.logits(x), ref, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(opt.logits(x[0]), ref[0], rtol=1e-4, atol=1e-5)

@@ -50,14 +50,16 @@ def gae(
     next_values = np.asarray(next_values, dtype=np.float64)
     discounts = np.asarray(discounts, dtype=np.float64)
     ends = np.asarray(episode_ends, dtype=np.float64)
-    m = rewards if mask is None else np.asarray(mask, dtype=np.float64)  # (shape check only)
-    for name, arr in (
+    checks = [
         ("values", values),
         ("next_values", next_values),
         ("discounts", discounts),
         ("episode_ends", ends),
-        ("mask", m),
-    ):
+    ]
+    if mask is not None:
+        m = np.asarray(mask, dtype=np.float64)
+        checks.append(("mask", m))
+    for name, arr in checks:
         if arr.shape != rewards.shape:
             raise ValueError(f"gae: {name} has shape {arr.shape}, rewards {rewards.shape}")
     deltas = rewards + discounts * next_values - values

@@ -8,8 +8,6 @@ import numpy as np
 import torch
 from torch import nn
 
-from optlib.core.errors import InvalidInputError
-
 
 class MLP(nn.Module):
     """``in x hidden x hidden x out`` with tanh, orthogonal init as Stable-Baselines3's A2C."""
@@ -136,12 +134,9 @@ class SymmetricMLP(MLP):
 def symmetric(net: MLP, family: str, equivariant_outputs: bool) -> SymmetricMLP:
     """``net`` (its weights) as a :class:`SymmetricMLP` over ``family``'s symmetries; the
     outputs are permuted with the actions when ``equivariant_outputs`` (an actor)."""
-    from optlib.envs.catalog import family as env_family
+    from optlib.envs.catalog import symmetries
 
-    api = env_family(family)
-    if not hasattr(api, "symmetries"):
-        raise InvalidInputError(f"the {family} env family has no symmetries")
-    obs_perms, act_perms = api.symmetries()
+    obs_perms, act_perms = symmetries(family)
     out = SymmetricMLP(
         net.n_in,
         net.n_out,

@@ -57,17 +57,14 @@ def _symmetries(
     name: str, family_name: str, in_dim: int, abstraction: Abstraction
 ) -> tuple[np.ndarray, np.ndarray]:
     """The (observation, action) permutations of ``family_name``, checked against the option."""
-    from optlib.envs.catalog import family
+    from optlib.envs.catalog import symmetries
 
-    api = family(family_name)
-    if not hasattr(api, "symmetries"):
-        raise InvalidInputError(f"option {name!r}: the {family_name} env family has no symmetries")
     if abstraction.name != "none":
         raise InvalidInputError(
             f"option {name!r}: symmetries permute the raw observation, not the "
             f"{abstraction.name!r} abstraction"
         )
-    obs_perms, act_perms = api.symmetries()
+    obs_perms, act_perms = symmetries(family_name)
     if obs_perms.shape[1] != in_dim:
         raise InvalidInputError(
             f"option {name!r}: symmetries permute {obs_perms.shape[1]} values, its network reads "

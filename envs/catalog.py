@@ -19,7 +19,9 @@ from __future__ import annotations
 import importlib
 from types import ModuleType
 
-from optlib.core.errors import NotFoundError
+import numpy as np
+
+from optlib.core.errors import InvalidInputError, NotFoundError
 
 ENV_FAMILIES: tuple[str, ...] = ("craftworld", "kitchen")
 
@@ -30,3 +32,12 @@ def family(name: str) -> ModuleType:
     if key not in ENV_FAMILIES:
         raise NotFoundError(f"unknown env {name!r} (known: {', '.join(ENV_FAMILIES)})")
     return importlib.import_module(f"optlib.envs.{key}.api")
+
+
+def symmetries(name: str) -> tuple[np.ndarray, np.ndarray]:
+    """An env family's symmetries ``(obs_perms [G, obs_dim], act_perms [G, n_actions])`` (e.g.
+    ``envs.craftworld.symmetry``), else an InvalidInputError: the family has none."""
+    api = family(name)
+    if not hasattr(api, "symmetries"):
+        raise InvalidInputError(f"the {name} env family has no symmetries")
+    return api.symmetries()

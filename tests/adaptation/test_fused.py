@@ -34,6 +34,28 @@ def params(t: Trainer) -> list[np.ndarray]:
     return [p.detach().numpy().copy() for net in nets for p in net.parameters()]
 
 
+def eager_zero_step(t: Trainer) -> None:
+    """One eager step of the base optimizer with zero gradients (only the averages decay)."""
+    for p in t.agent.base_opt.param_groups[0]["params"]:
+        p.grad = torch.zeros_like(p)
+    t.agent.base_opt.step()
+
+
+def assert_same_optimizer_state(a: Trainer, b: Trainer, steps: int) -> None:
+    """The autograd agent ``a`` and the fused ``b`` hold the same RMSprop state (``b``'s lazy
+    column decay applied) after ``steps`` steps."""
+    oa, ob = a.agent.base_opt.state_dict()["state"], b.agent.base_opt.state_dict()["state"]
+    alpha = a.agent.base_opt.param_groups[0]["alpha"]
+    for i in oa:
+        assert float(oa[i]["step"]) == float(ob[i]["step"]) == steps
+        np.testing.assert_allclose(
+            oa[i]["square_avg"].numpy(),
+            current_square_avg(ob[i], alpha).numpy(),
+            rtol=1e-3,
+            atol=1e-12,
+        )
+
+
 def test_only_the_flat_true_reward_single_pass_agent_is_fused():
     assert flat(True).agent.fused is not None
     assert flat(False).agent.fused is None
@@ -60,16 +82,7 @@ def test_one_update_equals_autograd(noop):
         for k in ("base_pg_loss", "base_v_loss", "base_entropy"):
             assert sa[k] == pytest.approx(sb[k], rel=1e-4, abs=1e-6), k
     assert ends >= 10  # every env's first episode was truncated at 100 steps
-    oa, ob = a.agent.base_opt.state_dict()["state"], b.agent.base_opt.state_dict()["state"]
-    alpha = a.agent.base_opt.param_groups[0]["alpha"]
-    for i in oa:
-        assert float(oa[i]["step"]) == float(ob[i]["step"]) == 25
-        np.testing.assert_allclose(
-            oa[i]["square_avg"].numpy(),
-            current_square_avg(ob[i], alpha).numpy(),
-            rtol=1e-3,
-            atol=1e-12,
-        )
+    assert_same_optimizer_state(a, b, steps=25)
 
 
 def test_training_runs_match():
@@ -101,9 +114,7 @@ def test_untouched_columns_decay_when_next_touched():
     np.testing.assert_allclose(current[:, col].numpy(), v0.numpy() * alpha**3, rtol=1e-6)
     assert torch.equal(w1[:, col].detach(), w0)
     # an eager (autograd) step of the same optimizer first applies the owed decay
-    for p in t.agent.base_opt.param_groups[0]["params"]:
-        p.grad = torch.zeros_like(p)
-    t.agent.base_opt.step()
+    eager_zero_step(t)
     state = t.agent.base_opt.state[w1]
     assert "row_step" not in state
     np.testing.assert_allclose(
@@ -131,19 +142,8 @@ def test_an_eager_step_between_fused_updates_is_taken_into_account():
         a.agent.update(a.buf)
         b.agent.update(a.buf)
         if i % 2 == 0:
-            for t in (a, b):
-                for p in t.agent.base_opt.param_groups[0]["params"]:
-                    p.grad = torch.zeros_like(p)
-                t.agent.base_opt.step()
+            eager_zero_step(a)
+            eager_zero_step(b)
     for x, y in zip(params(a), params(b), strict=True):
         np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-6)
-    oa, ob = a.agent.base_opt.state_dict()["state"], b.agent.base_opt.state_dict()["state"]
-    alpha = a.agent.base_opt.param_groups[0]["alpha"]
-    for i in oa:
-        assert float(oa[i]["step"]) == float(ob[i]["step"]) == 9
-        np.testing.assert_allclose(
-            oa[i]["square_avg"].numpy(),
-            current_square_avg(ob[i], alpha).numpy(),
-            rtol=1e-3,
-            atol=1e-12,
-        )
+    assert_same_optimizer_state(a, b, steps=9)

@@ -13,6 +13,7 @@ import numpy as np
 from optlib.adaptation.config import for_env
 from optlib.adaptation.runner import plot_curves, run_jobs, summarize
 from optlib.adaptation.trainer import TrainResult, first_step_at
+from optlib.core.errors import InvalidInputError
 
 WOOD_IRON_ROCK_GRASS = ["get_wood", "get_iron", "get_rock", "get_grass"]
 
@@ -112,6 +113,31 @@ def teleport_optimum(
     return float(np.mean(totals))
 
 
+def primitive_optimum(env: str, task: str, episodes: int = 200, seed: int = 123_456) -> float:
+    """Mean episode reward of the fastest primitive path to the goal (an exhaustive search) on
+    the fresh episodes :func:`teleport_optimum` uses: the most any policy can get, options or
+    not (a base network may pick a better-placed ingredient than ``get_X``'s nearest one)."""
+    from optlib.envs.catalog import family
+
+    api = family(env)
+    if not hasattr(api, "shortest_steps"):
+        raise InvalidInputError(f"the {env} env family has no primitive search")
+    e = api.make_env(task)
+    totals = []
+    for ep in range(episodes):
+        e.reset(seed=seed + ep)
+        t = api.shortest_steps(e, e.max_steps)
+        totals.append(0.0 if t is None else e.gamma**t)
+    return float(np.mean(totals))
+
+
+def reachable(target: str, optimum: float | None) -> bool | None:
+    """Whether a ``>=X`` target is at most the optimum (None: no such target or no optimum)."""
+    if optimum is None or not target.startswith(">="):
+        return None
+    return float(target[2:]) <= optimum
+
+
 def meets(target: str, ours: float, optimum: float | None) -> bool | None:
     """Whether ``ours`` meets a Row's target (None where the target is only descriptive)."""
     if target == "optimum-0.01":
@@ -177,8 +203,12 @@ def table2(
     rows = []
     for row, results in done:
         s = summarize(results)
+        # the most an agent with this row's choices can get: the options' best sequence, or,
+        # with the base network (which can play any path), the fastest primitive path
         optimum = None
-        if not row.base and row.target.startswith("optimum"):
+        if row.base:
+            optimum = primitive_optimum("craftworld", row.task)
+        elif row.target.startswith("optimum"):
             optimum = teleport_optimum("craftworld", row.task, row.options)
         rows.append(
             {
@@ -189,6 +219,7 @@ def table2(
                 "target": row.target,
                 "optimum": optimum,
                 "met": meets(row.target, s["mean_final_reward"], optimum),
+                "reachable": reachable(row.target, optimum),
                 "steps_to_90pct": _mean_or_none([p["steps_to_90pct"] for p in s["seeds"]]),
                 "seconds": float(sum(p["train_seconds"] for p in s["seeds"])),
                 "per_seed": [p["final_mean_reward"] for p in s["seeds"]],

@@ -75,7 +75,17 @@ def table2_cmd(
         return
     emit_table(
         res["rows"],
-        ["setting", "thesis", "ours", "std", "target", "optimum", "met", "steps_to_90pct"],
+        [
+            "setting",
+            "thesis",
+            "ours",
+            "std",
+            "target",
+            "optimum",
+            "reachable",
+            "met",
+            "steps_to_90pct",
+        ],
     )
     click.echo(f"curves: {res['curve_png']}")
 

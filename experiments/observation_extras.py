@@ -8,7 +8,10 @@ Appends to every CraftWorld observation (for this process only; the product keep
   episode's start);
 * ``last+facing``: both (9 values);
 * ``stuck``: the primitive actions tried since the observation last changed (5 bits);
-* ``visits``: how often the agent has stood on its cell this episode (3 thermometer bits).
+* ``visits``: how often the agent has stood on its cell this episode (3 thermometer bits);
+* ``windowR`` (R = 1..11): the exact cells of the (2R+1) x (2R+1) window around the agent, a
+  one-hot of each cell's kind (cells outside the grid all zero). ``window11`` sees the whole
+  grid from anywhere, where the 2091 values blur all but the 5 x 5 cells around the agent.
 
 then trains the augmented agent once and prints the mean episode reward and success over the
 last 10k steps as JSON (docs/experiments.md, the sweep behind the tuned preset).
@@ -141,8 +144,26 @@ MEMORIES = {
 }
 
 
+def window(radius: int, n_kinds: int = 41) -> tuple[int, object, object]:
+    """``patch_memory`` arguments for mode ``window<radius>`` (no memory: the world itself)."""
+    side = 2 * radius + 1
+    size = craft_world.SIZE if hasattr(craft_world, "SIZE") else 12
+
+    def features(w, _memory):
+        pad = np.zeros((size + 2 * radius, size + 2 * radius), dtype=np.int64)
+        pad[radius : radius + size, radius : radius + size] = w.grid
+        codes = pad[w.y : w.y + side, w.x : w.x + side].ravel()
+        out = np.zeros((side * side, n_kinds + 1), dtype=np.uint8)
+        out[np.arange(side * side), codes] = 1
+        return out[:, 1:].ravel()
+
+    return side * side * n_kinds, lambda *a: None, features
+
+
 def main() -> None:
     mode, task, options, steps, preset_name = sys.argv[1:6]
+    if mode.startswith("window") and mode[6:].isdigit():
+        MEMORIES[mode] = window(int(mode[6:]))
     if mode not in MODES and mode not in MEMORIES:
         raise SystemExit(f"MODE must be one of {', '.join([*MODES, *MEMORIES])}")
     seed = int(sys.argv[6]) if len(sys.argv) > 6 else 0

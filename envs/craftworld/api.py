@@ -112,6 +112,14 @@ def plan(task: str, state: Any) -> list[list[str]]:
     return _plan(book, book.index[task], world)
 
 
+def shortest_steps(state: Any, max_steps: int = 100) -> int | None:
+    """The clock at which the fastest primitive path reaches the goal of ``state`` (a CraftWorld
+    state or env), or None within ``max_steps`` (see :mod:`optlib.envs.craftworld.shortest`)."""
+    from optlib.envs.craftworld.shortest import shortest_steps as search
+
+    return search(_world(state), max_steps)
+
+
 def goal_descriptor(task: str) -> np.ndarray:
     """float32 one-hot over the 41 kinds naming the goal item."""
     book = load_cookbook()

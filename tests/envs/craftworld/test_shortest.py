@@ -1,0 +1,55 @@
+"""The exhaustive primitive search: the fewest steps to the goal, whatever the options do."""
+
+from __future__ import annotations
+
+import pytest
+
+from optlib.envs.craftworld import api
+from optlib.envs.smdp import SMDPEnv
+
+
+def _plank_env(world_grid, **cells):
+    env = api.make_env("plank")
+    env.set_world(world_grid(**cells), 5, 5)
+    return env
+
+
+def test_wood_below_workshop_above_takes_three_steps(world_grid):
+    # facing down at the wood: USE (t=1), UP bumps into workshop0 and turns (t=2), USE (t=3)
+    env = _plank_env(world_grid, wood=[(6, 5)], workshop0=[(4, 5)])
+    assert api.shortest_steps(env) == 3
+
+
+def test_the_search_picks_the_better_wood_where_get_wood_takes_the_nearest(world_grid):
+    # wood A (5, 3) is nearest; wood B (5, 8) lies on the way to workshop0 (5, 9):
+    # RIGHT, RIGHT, USE (B), RIGHT, USE = 5 steps
+    cells = dict(wood=[(5, 3), (5, 8)], workshop0=[(5, 9)])
+    assert api.shortest_steps(_plank_env(world_grid, **cells)) == 5
+    env = _plank_env(world_grid, **cells)
+    smdp = SMDPEnv(env, [api.make_option("get_wood"), api.make_option("use_workshop0")])
+    for i in (0, 1):
+        smdp.step(i)
+    assert env.state.goal_reached and env.state.t > 5
+
+
+def test_none_when_the_goal_is_out_of_reach(world_grid):
+    env = _plank_env(world_grid, wood=[(5, 3), (5, 8)], workshop0=[(5, 9)])
+    assert api.shortest_steps(env, max_steps=4) is None
+    assert api.shortest_steps(_plank_env(world_grid, workshop0=[(5, 9)])) is None
+
+
+def test_a_reached_goal_costs_nothing_more(world_grid):
+    env = api.make_env("plank")
+    env.set_world(world_grid(), 5, 5, inventory={"plank": 1})
+    assert api.shortest_steps(env) == 0
+
+
+@pytest.mark.parametrize("task", ["plank", "bridge", "axe"])
+def test_never_longer_than_the_planners_option_sequence(task, play_plan):
+    for seed in range(4):
+        env = api.make_env(task)
+        env.reset(seed=seed)
+        fastest = api.shortest_steps(env)
+        played, _, terminated, _ = play_plan(task, seed, "teleport")
+        assert terminated and fastest is not None
+        assert fastest <= played.state.t

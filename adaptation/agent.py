@@ -24,6 +24,7 @@ from optlib.adaptation.fused import FusedA2C
 from optlib.adaptation.gae import gae
 from optlib.adaptation.networks import actor, critic, symmetric
 from optlib.adaptation.optim import RMSprop
+from optlib.adaptation.sil import SelfImitationBuffer
 from optlib.core.errors import InvalidInputError
 
 
@@ -154,6 +155,7 @@ class AugmentedAgent:
             and not config.offpolicy
             and config.base_gamma is None
             and not config.base_symmetric
+            and not config.base_sil
         )
         if config.base:
             self.base_actor = actor(obs_dim, n_primitive, h, input_major=fuse)
@@ -406,6 +408,34 @@ class AugmentedAgent:
         else:
             loss = loss + self._offpolicy_term(traces, stats)
         self._step_base(loss)
+        return stats
+
+    def sil_update(self, replay: SelfImitationBuffer) -> dict[str, float]:
+        """``sil_updates`` self-imitation steps of the base network on ``replay``: the policy
+        term ``-log pi(a|s) (R - V(s))+`` and the value term ``(R - V(s))+^2 / 2``. With the
+        shaping rule the base critic values what follows *beyond* ``V_high``, so the return is
+        compared with ``V_high(s) + V_base(s)``."""
+        cfg = self.config
+        assert self.base_actor is not None and self.base_critic is not None
+        stats: dict[str, float] = {}
+        for _ in range(cfg.sil_updates):
+            batch = replay.sample(cfg.sil_batch)
+            if batch is None:
+                return stats
+            obs, actions, masks, returns = (torch.from_numpy(a) for a in batch)
+            ret = returns
+            if cfg.base_reward == "shaping":
+                with torch.no_grad():
+                    ret = returns - self.high_critic(obs).squeeze(1)
+            bm = masks.numpy() if cfg.mask_repeated_noop else None
+            logp_all = F.log_softmax(masked_logits(self.base_actor(obs), bm), dim=-1)
+            logp = logp_all.gather(1, actions[:, None]).squeeze(1)
+            value = self.base_critic(obs).squeeze(1)
+            gap = (ret - value).clamp_min(0.0)
+            pg = -(logp * gap.detach()).mean()
+            vl = 0.5 * (gap**2).mean()
+            self._step_base(pg + cfg.sil_vf_coef * vl)
+            stats = {"sil_pg_loss": pg.item(), "sil_active": float((gap > 0).float().mean())}
         return stats
 
     def _offpolicy_term(self, traces: list[OptionTrace], stats: dict[str, float]) -> torch.Tensor:

@@ -81,6 +81,19 @@ class AgentConfig:
     (CraftWorld: the grid's 8 reflections and rotations; ``networks.SymmetricMLP``): every
     sample teaches all eight views at once, at 8x the base network's compute. Envs without
     symmetries (the Kitchen) refuse it."""
+    base_sil: bool = False
+    """Self-imitation for the base network (Oh et al. 2018; ``adaptation.sil``): after each
+    update, ``sil_updates`` more steps on a replay of its own decisions from terminated
+    episodes, imitating those whose actual return beat the current value ``(R - V(s))+``
+    (with ``shaping``, V = V_high + V_base). Not with the thesis's rule or the flat agent."""
+    sil_capacity: int = 10_000
+    """Base decisions the self-imitation replay keeps (the oldest go first)."""
+    sil_batch: int = 64
+    """Replay samples per self-imitation step."""
+    sil_updates: int = 1
+    """Self-imitation steps after each update."""
+    sil_vf_coef: float = 0.01
+    """Weight of the self-imitation value loss ``(R - V)+^2 / 2`` (the paper's 0.01)."""
     base_gamma: float | None = None
     """Discount the base network learns with, per primitive step: its GAE, its critic's targets
     and the shaping term (None: ``gamma``). Below ``gamma`` it presses harder for short paths
@@ -153,9 +166,24 @@ class AgentConfig:
             raise InvalidInputError("batched=True is for the flat agent: no options, base on")
         if not self.options and not self.base:
             raise InvalidInputError("the agent needs at least one option or the base network")
+        if self.base_sil and (not self.base or self.base_reward == "thesis" or self.batched):
+            raise InvalidInputError(
+                "base_sil needs the base network, the shaping or true reward, single envs"
+            )
         if not 0.0 < self.base_clip < 1.0:
             raise InvalidInputError(f"base_clip must be in (0, 1), got {self.base_clip}")
-        names = ("total_steps", "num_envs", "rollout", "hidden", "window", "threads", "base_epochs")
+        names = (
+            "total_steps",
+            "num_envs",
+            "rollout",
+            "hidden",
+            "window",
+            "threads",
+            "base_epochs",
+            "sil_capacity",
+            "sil_batch",
+            "sil_updates",
+        )
         for name in names:
             if int(getattr(self, name)) <= 0:
                 raise InvalidInputError(f"{name} must be positive, got {getattr(self, name)}")

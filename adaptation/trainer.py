@@ -27,6 +27,7 @@ from optlib.adaptation.buffer import OptionTrace, RolloutBuffer
 from optlib.adaptation.config import AgentConfig
 from optlib.adaptation.networks import numpy_state_dict
 from optlib.adaptation.noop import RepeatedNoop
+from optlib.adaptation.sil import SelfImitationBuffer
 from optlib.core.errors import InvalidInputError, NotFoundError
 from optlib.core.progress import progress
 from optlib.core.seeding import seed_everything
@@ -162,6 +163,13 @@ class Trainer:
             if config.base and config.mask_repeated_noop
             else None
         )
+        self.sil = (
+            SelfImitationBuffer(
+                config.num_envs, self.obs_dim, self.n_primitive, config.sil_capacity, config.seed
+            )
+            if config.base_sil
+            else None
+        )
         self.step = 0
         self.ep_return = np.zeros(config.num_envs)
         self.ep_len = np.zeros(config.num_envs, dtype=np.int64)
@@ -202,6 +210,11 @@ class Trainer:
                 self.ep_len[i] += durations[i]
                 if cfg.offpolicy and info.get("trace_actions"):
                     self._add_trace(info, o, env_r, te)
+                if self.sil is not None:
+                    bm = None if base_masks is None else base_masks[i]
+                    self.sil.record(i, self.obs[i], base_actions[i], bm, r, info["discount"])
+                    if te or tr:
+                        self.sil.end_episode(i, bool(te))
                 if te or tr:
                     next_obs[i] = o
                     self.episodes.append(
@@ -320,6 +333,8 @@ class Trainer:
                 self.collect()
                 self.agent.progress = self.step / cfg.total_steps
                 stats = self.agent.update(self.buf)
+                if self.sil is not None:
+                    stats.update(self.agent.sil_update(self.sil))
                 bar.update(self.step - before)
                 if (
                     self.step // cfg.log_every > before // cfg.log_every
@@ -412,6 +427,7 @@ class Trainer:
             "choice_counts": self.choice_counts,
             "train_seconds": self.train_seconds,
             "noop_last": None if self.noop is None else self.noop.last,
+            "sil": self.sil,
         }
         tmp = path.with_suffix(".tmp")
         with open(tmp, "wb") as f:
@@ -448,6 +464,8 @@ class Trainer:
         self.train_seconds = state["train_seconds"]
         if self.noop is not None and state.get("noop_last") is not None:
             self.noop.last = state["noop_last"]
+        if self.sil is not None:
+            self.sil = state["sil"]
         self.step = state["step"]
         self.resumed_from = self.step
         self.checkpoint_versions = state["versions"]

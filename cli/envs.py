@@ -129,6 +129,46 @@ def returns_cmd(
         emit_table(rows)
 
 
+@envs.command("optimum")
+@_ENV
+@click.option("--task", "tasks", multiple=True, help="Task (repeatable; default: every task).")
+@click.option(
+    "--options",
+    default=None,
+    metavar="A,B,...",
+    help="Also the best sequence of these options (teleport mode).",
+)
+@click.option("--episodes", default=200, show_default=True, type=int)
+@json_option
+def optimum_cmd(
+    env_name: str, tasks: tuple[str, ...], options: str | None, episodes: int, as_json: bool
+) -> None:
+    """The most any agent can score per task: the mean episode reward of the fastest primitive
+    path (an exhaustive search) and, with --options, of those options' best sequence, over the
+    fresh episodes that Table 2's optimum column uses."""
+    from optlib.adaptation.experiments import primitive_optimum, teleport_optimum
+    from optlib.core.errors import InvalidInputError
+
+    api = _family(env_name)
+    if episodes < 1:
+        raise InvalidInputError(f"--episodes must be positive, got {episodes}")
+    names = [o for o in (options or "").split(",") if o]
+    for name in names:
+        api.make_option(name)  # an unknown option fails here, before any search
+    rows = []
+    for task in tasks or api.task_names():
+        api.make_env(task)  # an unknown task fails with the env's own message
+        row = {"task": task, "primitive": primitive_optimum(api.FAMILY, task, episodes)}
+        if names:
+            row["options"] = ",".join(names)
+            row["with_options"] = teleport_optimum(api.FAMILY, task, names, episodes)
+        rows.append(row)
+    if as_json:
+        emit_json(rows)
+    else:
+        emit_table(rows)
+
+
 @bench.command("env")
 @_ENV
 @click.option("--task", default=None, help="Task to time (default: the family's choice).")

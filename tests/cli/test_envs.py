@@ -60,3 +60,14 @@ def test_returns_json(capsys):
     )
     rows = json.loads(capsys.readouterr().out)
     assert rows[0]["task"] == "plank" and rows[0]["solved"] == 3 and 0 < rows[0]["mean_return"] < 1
+
+
+def test_optimum_json_and_its_bad_input(capsys):
+    args = ["envs", "optimum", "--env", "craftworld", "--task", "plank", "--episodes", "4"]
+    assert main([*args, "--options", "get_wood,use_workshop0", "--json"]) == 0
+    (row,) = json.loads(capsys.readouterr().out)
+    assert 0.8 < row["with_options"] <= row["primitive"] < 1.0
+    assert main([*args, "--options", "get_nope"]) == 2
+    assert main(["envs", "optimum", "--env", "craftworld", "--task", "nope"]) == 2
+    assert main(["envs", "optimum", "--env", "kitchen"]) == 2
+    assert "no primitive search" in capsys.readouterr().err

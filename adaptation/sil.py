@@ -1,0 +1,82 @@
+"""Self-imitation (Oh et al., 2018, "Self-Imitation Learning") for the base network: a replay
+of its own decisions from finished episodes, each with the return that actually followed.
+
+Why: A2C learns from each sample once. Where a memoryless base network has all but stopped trying
+an action (USE beside the workshop, a way round an obstacle), the rare episodes in which it did
+and finished fast are forgotten after one update. Self-imitation keeps them and pushes the policy
+towards the actions whose returns beat the current value estimate, ``(R - V(s))+``, leaving worse
+ones alone (the paper relates it to lower-bound soft Q-learning: it only ever imitates the
+better than expected).
+
+:class:`SelfImitationBuffer` keeps what the collect loop played per env until the episode ends,
+then stores every base decision of an episode that terminated with its discounted return-to-go
+(the SMDP's: an option's reward already discounted inside it, ``gamma**duration`` between
+decisions). ``AugmentedAgent.sil_update`` samples it (its own RNG, pickled with it, so a resumed
+run samples what an unbroken one does).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class SelfImitationBuffer:
+    """A ring buffer of ``capacity`` base decisions: obs (float16), action, mask, return."""
+
+    def __init__(
+        self, num_envs: int, obs_dim: int, n_actions: int, capacity: int, seed: int
+    ) -> None:
+        self.capacity = int(capacity)
+        self.obs = np.zeros((self.capacity, obs_dim), dtype=np.float16)
+        self.actions = np.zeros(self.capacity, dtype=np.int64)
+        self.masks = np.ones((self.capacity, n_actions), dtype=bool)
+        self.returns = np.zeros(self.capacity, dtype=np.float32)
+        self.size = 0
+        self.pos = 0
+        self.rng = np.random.default_rng([seed, 0x5111])
+        self._pending: list[list[tuple]] = [[] for _ in range(num_envs)]
+
+    def record(
+        self,
+        env: int,
+        obs: np.ndarray,
+        base_action: int,
+        base_mask: np.ndarray | None,
+        reward: float,
+        discount: float,
+    ) -> None:
+        """One SMDP decision of env ``env``: ``base_action`` -1 where an option was chosen."""
+        self._pending[env].append((obs, int(base_action), base_mask, float(reward), discount))
+
+    def end_episode(self, env: int, terminated: bool) -> None:
+        """Env ``env``'s episode is over: a terminated one's base decisions join the replay
+        (a truncated one's return is cut off by the time limit, so it is dropped)."""
+        steps, self._pending[env] = self._pending[env], []
+        if not terminated:
+            return
+        g = 0.0
+        out = []
+        for obs, a, mask, r, disc in reversed(steps):
+            g = r + disc * g
+            if a >= 0:
+                out.append((obs, a, mask, g))
+        for obs, a, mask, g in reversed(out):
+            i = self.pos
+            self.obs[i] = obs
+            self.actions[i] = a
+            self.masks[i] = True if mask is None else mask
+            self.returns[i] = g
+            self.pos = (i + 1) % self.capacity
+            self.size = min(self.size + 1, self.capacity)
+
+    def sample(self, batch: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+        """``(obs float32, actions, masks, returns)`` of ``batch`` uniform draws; None if empty."""
+        if self.size == 0:
+            return None
+        idx = self.rng.integers(0, self.size, size=batch)
+        return (
+            self.obs[idx].astype(np.float32),
+            self.actions[idx],
+            self.masks[idx],
+            self.returns[idx],
+        )

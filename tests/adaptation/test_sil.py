@@ -1,0 +1,105 @@
+"""Self-imitation of the base network: the replay's returns and what one step of it does."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from optlib.adaptation.agent import AugmentedAgent
+from optlib.adaptation.config import for_env
+from optlib.adaptation.sil import SelfImitationBuffer
+from optlib.core.errors import InvalidInputError
+
+D, A = 6, 5
+
+
+def _obs(k: int) -> np.ndarray:
+    o = np.zeros(D, dtype=np.float32)
+    o[k] = 1.0
+    return o
+
+
+def test_returns_follow_the_smdp_discounts_and_only_base_decisions_are_kept():
+    buf = SelfImitationBuffer(2, D, A, capacity=8, seed=0)
+    # env 0: an option (reward 0.2, 3 steps), then the base twice, the second finishes (1.0)
+    buf.record(0, _obs(0), -1, None, 0.2, 0.99**3)
+    buf.record(0, _obs(1), 3, None, 0.0, 0.99)
+    mask = np.array([True, True, False, True, True])
+    buf.record(0, _obs(2), 4, mask, 1.0, 0.99)
+    buf.end_episode(0, terminated=True)
+    assert buf.size == 2
+    np.testing.assert_allclose(buf.returns[:2], [0.99 * 1.0, 1.0], rtol=1e-6)
+    assert buf.actions[:2].tolist() == [3, 4]
+    assert buf.masks[1].tolist() == mask.tolist() and buf.masks[0].all()
+    np.testing.assert_array_equal(buf.obs[1], _obs(2))
+
+
+def test_a_truncated_episode_is_dropped_and_envs_keep_their_own_episodes():
+    buf = SelfImitationBuffer(2, D, A, capacity=8, seed=0)
+    buf.record(0, _obs(0), 1, None, 0.0, 0.99)
+    buf.record(1, _obs(1), 2, None, 0.5, 0.99)
+    buf.end_episode(0, terminated=False)
+    assert buf.size == 0
+    buf.end_episode(1, terminated=True)
+    assert buf.size == 1 and buf.actions[0] == 2 and buf.returns[0] == pytest.approx(0.5)
+
+
+def test_the_ring_keeps_the_newest_and_sampling_is_seeded():
+    buf = SelfImitationBuffer(1, D, A, capacity=3, seed=7)
+    for k in range(5):
+        buf.record(0, _obs(k), k % A, None, float(k), 0.99)
+        buf.end_episode(0, terminated=True)
+    assert buf.size == 3
+    assert sorted(buf.returns.tolist()) == [2.0, 3.0, 4.0]
+    again = SelfImitationBuffer(1, D, A, capacity=3, seed=7)
+    for k in range(5):
+        again.record(0, _obs(k), k % A, None, float(k), 0.99)
+        again.end_episode(0, terminated=True)
+    for x, y in zip(buf.sample(16), again.sample(16), strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert SelfImitationBuffer(1, D, A, capacity=3, seed=7).sample(4) is None
+
+
+def _agent(**kw) -> AugmentedAgent:
+    torch.manual_seed(0)
+    cfg = for_env("craftworld", options=["get_wood"], base_sil=True, sil_batch=8, **kw)
+    return AugmentedAgent(cfg, D, A)
+
+
+def _replay(ret: float) -> SelfImitationBuffer:
+    buf = SelfImitationBuffer(1, D, A, capacity=4, seed=0)
+    buf.record(0, _obs(1), 4, None, ret, 0.99)
+    buf.end_episode(0, terminated=True)
+    return buf
+
+
+def _p_use(agent: AugmentedAgent) -> float:
+    with torch.no_grad():
+        return float(torch.softmax(agent.base_actor(torch.from_numpy(_obs(1)[None])), -1)[0, 4])
+
+
+@pytest.mark.parametrize("rule", ["shaping", "true"])
+def test_a_better_than_expected_return_is_imitated(rule):
+    agent = _agent(base_reward=rule)
+    before = _p_use(agent)
+    stats = agent.sil_update(_replay(5.0))
+    assert stats["sil_active"] == 1.0
+    assert _p_use(agent) > before
+
+
+def test_a_worse_than_expected_return_changes_nothing():
+    agent = _agent(base_reward="true")
+    with torch.no_grad():  # make the base critic expect far more than the replayed return
+        agent.base_critic.net[-1].bias.fill_(10.0)
+    params = [p.detach().clone() for p in agent.base_actor.parameters()]
+    stats = agent.sil_update(_replay(0.5))
+    assert stats["sil_active"] == 0.0
+    for p, q in zip(params, agent.base_actor.parameters(), strict=True):
+        assert torch.equal(p, q)
+
+
+@pytest.mark.parametrize("kw", [dict(base=False, options=["get_wood"]), dict(base_reward="thesis")])
+def test_sil_refuses_what_it_cannot_serve(kw):
+    with pytest.raises(InvalidInputError, match="base_sil"):
+        for_env("craftworld", base_sil=True, **kw)

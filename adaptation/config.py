@@ -85,7 +85,8 @@ class AgentConfig:
     """Self-imitation for the base network (Oh et al. 2018; ``adaptation.sil``): after each
     update, ``sil_updates`` more steps on a replay of its own decisions from terminated
     episodes, imitating those whose actual return beat the current value ``(R - V(s))+``
-    (with ``shaping``, V = V_high + V_base). Not with the thesis's rule or the flat agent."""
+    (with ``shaping``, V = V_high + V_base). Not with the thesis's rule or the batched flat
+    agent; without the base network it does nothing."""
     sil_capacity: int = 10_000
     """Base decisions the self-imitation replay keeps (the oldest go first)."""
     sil_batch: int = 64
@@ -166,10 +167,8 @@ class AgentConfig:
             raise InvalidInputError("batched=True is for the flat agent: no options, base on")
         if not self.options and not self.base:
             raise InvalidInputError("the agent needs at least one option or the base network")
-        if self.base_sil and (not self.base or self.base_reward == "thesis" or self.batched):
-            raise InvalidInputError(
-                "base_sil needs the base network, the shaping or true reward, single envs"
-            )
+        if self.base_sil and self.base and (self.base_reward == "thesis" or self.batched):
+            raise InvalidInputError("base_sil needs the shaping or true reward and single envs")
         if not 0.0 < self.base_clip < 1.0:
             raise InvalidInputError(f"base_clip must be in (0, 1), got {self.base_clip}")
         names = (

@@ -167,7 +167,7 @@ class Trainer:
             SelfImitationBuffer(
                 config.num_envs, self.obs_dim, self.n_primitive, config.sil_capacity, config.seed
             )
-            if config.base_sil
+            if config.base_sil and config.base
             else None
         )
         self.step = 0

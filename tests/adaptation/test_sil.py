@@ -9,6 +9,7 @@ import torch
 from optlib.adaptation.agent import AugmentedAgent
 from optlib.adaptation.config import for_env
 from optlib.adaptation.sil import SelfImitationBuffer
+from optlib.adaptation.trainer import Trainer
 from optlib.core.errors import InvalidInputError
 
 D, A = 6, 5
@@ -99,7 +100,13 @@ def test_a_worse_than_expected_return_changes_nothing():
         assert torch.equal(p, q)
 
 
-@pytest.mark.parametrize("kw", [dict(base=False, options=["get_wood"]), dict(base_reward="thesis")])
+@pytest.mark.parametrize("kw", [dict(base_reward="thesis"), dict(batched=True)])
 def test_sil_refuses_what_it_cannot_serve(kw):
     with pytest.raises(InvalidInputError, match="base_sil"):
         for_env("craftworld", base_sil=True, **kw)
+
+
+def test_without_the_base_network_it_does_nothing():
+    # Table 2's --set reaches every row, the options-only ones too
+    cfg = for_env("craftworld", options=["get_wood"], base=False, base_sil=True)
+    assert Trainer(cfg).sil is None

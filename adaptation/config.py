@@ -89,7 +89,7 @@ class AgentConfig:
     agent; without the base network it does nothing."""
     sil_capacity: int = 10_000
     """Base decisions the self-imitation replay keeps (the oldest go first)."""
-    sil_batch: int = 64
+    sil_batch: int = 32
     """Replay samples per self-imitation step."""
     sil_updates: int = 1
     """Self-imitation steps after each update."""

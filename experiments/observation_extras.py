@@ -147,7 +147,7 @@ MEMORIES = {
 def window(radius: int, n_kinds: int = 41) -> tuple[int, object, object]:
     """``patch_memory`` arguments for mode ``window<radius>`` (no memory: the world itself)."""
     side = 2 * radius + 1
-    size = craft_world.SIZE if hasattr(craft_world, "SIZE") else 12
+    size = craft_world.SIZE
 
     def features(w, _memory):
         pad = np.zeros((size + 2 * radius, size + 2 * radius), dtype=np.int64)

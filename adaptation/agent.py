@@ -257,7 +257,7 @@ class AugmentedAgent:
             for group in self.base_opt.param_groups:
                 group["lr"] = self.base_lr()
         if self.fused is not None:
-            return self.fused.update(buf, self.base_ent_coef(), cfg.mask_repeated_noop)
+            return self.fused.update(buf, self.base_ent_coef(), cfg.masks_base_actions)
         T, N, D = buf.T, buf.N, buf.obs_dim
         obs = torch.from_numpy(buf.obs.reshape(T * N, D))
         term, ends = buf.terminated, buf.episode_ends
@@ -377,7 +377,7 @@ class AugmentedAgent:
             adv, ret = gae(rb, v_base, nv, disc, buf.episode_ends, cfg.gae_lambda, mask)
             a = torch.from_numpy(buf.base_actions.reshape(-1)[idx.numpy()])
             bm = None
-            if cfg.mask_repeated_noop:
+            if cfg.masks_base_actions:
                 bm = buf.base_masks.reshape(T * N, -1)[idx.numpy()]
             adv_t = torch.from_numpy(adv.reshape(-1)[idx.numpy()])
             ret_t = torch.from_numpy(ret.reshape(-1)[idx.numpy()])
@@ -427,7 +427,7 @@ class AugmentedAgent:
             if cfg.base_reward == "shaping":
                 with torch.no_grad():
                     ret = returns - self.high_critic(obs).squeeze(1)
-            bm = masks.numpy() if cfg.mask_repeated_noop else None
+            bm = masks.numpy() if cfg.masks_base_actions else None
             logp_all = F.log_softmax(masked_logits(self.base_actor(obs), bm), dim=-1)
             logp = logp_all.gather(1, actions[:, None]).squeeze(1)
             value = self.base_critic(obs).squeeze(1)

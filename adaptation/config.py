@@ -125,6 +125,11 @@ class AgentConfig:
     unchanged (a blocked move, a USE on nothing), so a memoryless policy cannot loop on it
     (``adaptation.noop``; sound where repeating such an action is sure to do nothing again,
     as in CraftWorld). Annexed options keep the rule."""
+    mask_backtrack: bool = False
+    """Mask, after a move of the base network that changed the observation, the move straight
+    back for the next decision (``adaptation.noop``; the env family's ``reverse_moves``, so
+    CraftWorld only): a shortest path never steps straight back there, and a memoryless policy
+    loses its commonest loop. Annexed options keep the rule."""
     relocate_after_option: bool = False
     """After each option during training, move the agent to a random free cell (so the base
     network learns its subtask from everywhere; annexation uses it)."""
@@ -150,6 +155,11 @@ class AgentConfig:
 
     def __post_init__(self) -> None:
         self.validate()
+
+    @property
+    def masks_base_actions(self) -> bool:
+        """Whether a rule masks the base network's primitive actions (``base_masks``)."""
+        return self.mask_repeated_noop or self.mask_backtrack
 
     def validate(self) -> None:
         """Raise :class:`InvalidInputError` naming the first bad field."""

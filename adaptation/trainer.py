@@ -58,6 +58,15 @@ def _tensorboard_writer(log_dir: Path, purge_step: int | None):
     return SummaryWriter(str(log_dir), purge_step=purge_step)
 
 
+def _reverse_moves(api: Any, config: AgentConfig) -> np.ndarray | None:
+    """The env family's move-back table where ``mask_backtrack`` asks for it."""
+    if not config.mask_backtrack:
+        return None
+    if not hasattr(api, "reverse_moves"):
+        raise InvalidInputError(f"mask_backtrack: the {config.env} env family has no moves")
+    return api.reverse_moves()
+
+
 def _success(terminated: bool, env_reward: float, info: dict[str, Any]) -> bool:
     for key in ("success", "goal_reached"):
         if key in info:
@@ -159,8 +168,13 @@ class Trainer:
             n_actions=self.n_primitive,
         )
         self.noop = (
-            RepeatedNoop(config.num_envs, self.n_primitive)
-            if config.base and config.mask_repeated_noop
+            RepeatedNoop(
+                config.num_envs,
+                self.n_primitive,
+                noop=config.mask_repeated_noop,
+                back=_reverse_moves(self.api, config),
+            )
+            if config.base and config.masks_base_actions
             else None
         )
         self.sil = (
@@ -514,7 +528,9 @@ class Trainer:
         ep_id = np.arange(n)
         base_steps = 0
         decisions = 0
-        noop = RepeatedNoop(n, self.n_primitive) if self.noop is not None else None
+        noop = None
+        if self.noop is not None:
+            noop = RepeatedNoop(n, self.n_primitive, noop=self.noop.noop, back=self.noop.back)
         while active.any():
             masks = self.choice_masks(envs) if cfg.mask_unavailable and cfg.base else None
             base_masks = noop.masks() if noop is not None else None

@@ -502,6 +502,7 @@ def prepare(
             seed=st.seed,
             lift=lift,
             mask_repeated_noop=bool(config.get("mask_repeated_noop", False)),
+            back_moves=_back_moves(config),
             symmetries=arch.get("symmetries"),
         )
         if not st.greedy and st.temperatures:
@@ -568,6 +569,15 @@ def prepare(
         "missing": _missing(env, task, had, starts),
     }
     return run, plans, info
+
+
+def _back_moves(config: dict[str, Any]) -> list[int] | None:
+    """The move-back table a run trained with ``mask_backtrack`` masks by (its env family's)."""
+    if not config.get("mask_backtrack"):
+        return None
+    from optlib.envs.catalog import family
+
+    return [int(b) for b in family(str(config.get("env", "craftworld"))).reverse_moves()]
 
 
 def _rehearsal_pairs(lib: Any, env: str) -> list[tuple[str, int]] | None:
@@ -730,6 +740,7 @@ def annex(
                     "greedy": p.option.greedy,
                     "temperature": p.option.temperature,
                     "mask_repeated_noop": p.option.mask_repeated_noop,
+                    "back_moves": p.option.back_moves,
                     "evaluation": p.evaluation,
                     "effect": [list(e) for e in p.subtask.effect],
                     "duplicate_check": {

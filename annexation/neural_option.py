@@ -15,7 +15,7 @@ pre-encoded option for kinds ``scripted`` / ``teleport``, a :class:`NeuralOption
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -120,6 +120,7 @@ class NeuralOption(Option):
         temperature: float = 1.0,
         mask_repeated_noop: bool = False,
         symmetries: str | None = None,
+        back_moves: Sequence[int] | None = None,
     ) -> None:
         self.name = name
         self.actor_state = {k: np.asarray(v, dtype=np.float32) for k, v in actor.items()}
@@ -141,6 +142,9 @@ class NeuralOption(Option):
         self.mask_repeated_noop = bool(mask_repeated_noop)
         """Never repeat an action that left the observation unchanged (``adaptation.noop``):
         the rule the base network was trained with."""
+        self.back_moves = None if back_moves is None else [int(b) for b in back_moves]
+        """After a move that changed the observation, leave out the move back (``back_moves[a]``,
+        ``mask_backtrack``): the other rule the base network may have been trained with."""
         self._last: tuple[np.ndarray, int] | None = None
         self.symmetries = symmetries
         """Env family whose symmetries the policy averages over (a network trained with
@@ -232,17 +236,19 @@ class NeuralOption(Option):
     def _blocked(self, state: Any) -> int:
         """The action to leave out now: the last one, if the observation is still the one it
         was played from (-1: none)."""
-        if not self.mask_repeated_noop or self._last is None:
+        if self._last is None:
             return -1
         obs, a = self._last
-        return a if np.array_equal(np.asarray(state.obs), obs) else -1
+        if np.array_equal(np.asarray(state.obs), obs):
+            return a if self.mask_repeated_noop else -1
+        return -1 if self.back_moves is None else self.back_moves[a]
 
     def policy(self, state: Any) -> int:
         from optlib.adaptation.noop import mask_probs
 
         p = mask_probs(self.probs(self.observe(state)), self._blocked(state))
         a = int(np.argmax(p)) if self.greedy else int(self._rng.choice(self.n_actions, p=p))
-        if self.mask_repeated_noop:
+        if self.mask_repeated_noop or self.back_moves is not None:
             self._last = (np.array(state.obs, copy=True), a)
         return a
 
@@ -298,6 +304,7 @@ class NeuralOption(Option):
             lift=lift,
             temperature=float(meta.get("temperature", 1.0)),
             mask_repeated_noop=bool(meta.get("mask_repeated_noop", False)),
+            back_moves=meta.get("back_moves"),
             symmetries=(meta.get("architecture") or {}).get("symmetries"),
         )
         opt.version = rec.get("version")  # type: ignore[attr-defined]

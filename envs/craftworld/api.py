@@ -120,6 +120,15 @@ def shortest_steps(state: Any, max_steps: int = 100) -> int | None:
     return search(_world(state), max_steps)
 
 
+def reverse_moves() -> np.ndarray:
+    """``[5]`` int64: the action that undoes each action (UP for DOWN, ...; -1 for USE), for
+    ``mask_backtrack`` (``adaptation.noop``)."""
+    from optlib.envs.craftworld.symmetry import MOVES
+
+    back = [MOVES.index((-dy, -dx)) for dy, dx in MOVES]
+    return np.array([*back, -1], dtype=np.int64)
+
+
 def goal_descriptor(task: str) -> np.ndarray:
     """float32 one-hot over the 41 kinds naming the goal item."""
     book = load_cookbook()

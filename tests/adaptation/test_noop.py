@@ -1,12 +1,20 @@
-"""The repeated-no-op mask: which action it blocks, and that training and annexed options use it."""
+"""The base network's action masks (a repeated no-op, the move back): which action they block,
+and that training and annexed options use them."""
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
+import pytest
+import torch
 
 from optlib.adaptation.config import for_env
 from optlib.adaptation.noop import RepeatedNoop, mask_probs
 from optlib.adaptation.trainer import Trainer
+from optlib.core.errors import InvalidInputError
+from optlib.envs.craftworld import api
+from optlib.envs.craftworld.world import DX, DY, USE
 
 
 def test_blocks_only_an_action_that_left_the_observation_unchanged():
@@ -50,3 +58,83 @@ def test_training_never_repeats_a_no_op_and_learns_from_the_masked_policy():
         repeats += int((~buf.base_masks).any(-1).sum())
         trainer.agent.update(buf)
     assert repeats > 0  # the situation occurs (blocked moves, USE on nothing)
+
+
+BACK = api.reverse_moves()
+
+
+def test_the_move_back_undoes_every_move():
+    for a, back in enumerate(BACK[:USE]):
+        assert (DY[a] + DY[back], DX[a] + DX[back]) == (0, 0)
+    assert BACK[USE] == -1
+
+
+def test_backtrack_blocks_the_move_back_after_a_move_that_changed_the_observation():
+    before = np.zeros((5, 3))
+    after = before.copy()
+    after[[0, 2, 4], 0] = 1.0  # envs 0, 2 and 4 changed the observation
+    actions = np.array([0, 0, 4, -1, 3])
+    ended = np.array([False, False, False, False, True])
+    both = RepeatedNoop(5, 5, back=BACK)
+    both.update(actions, before, after, ended)
+    # env 0 moved DOWN: UP is blocked; env 1 bumped: its no-op is; env 2 picked something up;
+    # env 3 ran an option; env 4's episode ended
+    assert both.last.tolist() == [1, 0, -1, -1, -1]
+    alone = RepeatedNoop(5, 5, noop=False, back=BACK)
+    alone.update(actions, before, after, ended)
+    assert alone.last.tolist() == [1, -1, -1, -1, -1]
+
+
+def test_training_with_backtrack_never_steps_straight_back():
+    cfg = for_env(
+        "craftworld",
+        task="plank",
+        options=["get_wood"],
+        total_steps=400,
+        num_envs=4,
+        eval_episodes=0,
+        mask_backtrack=True,
+    )
+    trainer = Trainer(cfg)
+    backs = 0
+    for _ in range(8):
+        trainer.collect()
+        buf = trainer.buf
+        for t in range(buf.T - 1):
+            for i in range(buf.N):
+                a, nxt = buf.base_actions[t, i], buf.base_actions[t + 1, i]
+                moved = not np.array_equal(buf.obs[t, i], buf.next_obs[t, i])
+                if a >= 0 and nxt >= 0 and moved and not buf.episode_ends[t, i]:
+                    assert nxt != BACK[a] or BACK[a] < 0
+                    backs += int(BACK[a] >= 0)
+        trainer.agent.update(buf)
+    assert backs > 0  # the situation occurs
+
+
+def test_the_kitchen_has_no_moves_to_take_back():
+    cfg = for_env("kitchen", task="put_egg_on_countertop-v000", options=["pickup_egg"])
+    with pytest.raises(InvalidInputError, match="mask_backtrack"):
+        Trainer(cfg.replace(mask_backtrack=True))
+
+
+def test_an_annexed_option_keeps_the_rule():
+    from optlib.adaptation.networks import actor, numpy_state_dict
+    from optlib.annexation.neural_option import NeuralOption
+    from optlib.annexation.segments import Condition
+
+    torch.manual_seed(0)
+    never = Condition.from_spec({"type": "conjunction", "literals": []})
+    opt = NeuralOption(
+        "walk",
+        numpy_state_dict(actor(4, 5)),
+        initiation=never,
+        termination=never,
+        back_moves=BACK.tolist(),
+    )
+    here, there = SimpleNamespace(obs=np.zeros(4)), SimpleNamespace(obs=np.eye(4)[0])
+    a = opt.policy(here)
+    p = opt.action_probs(there, 5)  # the observation changed: the way back is closed
+    if BACK[a] >= 0:
+        assert p[BACK[a]] == 0.0 and p.sum() == pytest.approx(1.0)
+    opt._last = (np.zeros(4), 2)  # LEFT changed nothing: without the no-op rule nothing is closed
+    assert (opt.action_probs(here, 5) > 0).all()

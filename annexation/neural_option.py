@@ -231,6 +231,8 @@ class NeuralOption(Option):
         ok = self.initiation.holds(f) and not self.termination.holds(f)
         if ok:  # remember what it started with (the lifted conditions refer to it)
             self._anchor = self.held_row(np.asarray(state.obs)) if self.lift else None
+            if self.back_moves is not None:  # a run starts with no move to take back
+                self._last = None
         return ok
 
     def _blocked(self, state: Any) -> int:

@@ -123,12 +123,13 @@ def test_an_annexed_option_keeps_the_rule():
     from optlib.annexation.segments import Condition
 
     torch.manual_seed(0)
-    never = Condition.from_spec({"type": "conjunction", "literals": []})
+    always = Condition.from_spec({"type": "conjunction", "literals": []})
+    off = Condition.from_spec({"type": "conjunction", "literals": [{"dim": 3, "value": 1}]})
     opt = NeuralOption(
         "walk",
         numpy_state_dict(actor(4, 5)),
-        initiation=never,
-        termination=never,
+        initiation=always,
+        termination=off,
         back_moves=BACK.tolist(),
     )
     here, there = SimpleNamespace(obs=np.zeros(4)), SimpleNamespace(obs=np.eye(4)[0])
@@ -138,3 +139,6 @@ def test_an_annexed_option_keeps_the_rule():
         assert p[BACK[a]] == 0.0 and p.sum() == pytest.approx(1.0)
     opt._last = (np.zeros(4), 2)  # LEFT changed nothing: without the no-op rule nothing is closed
     assert (opt.action_probs(here, 5) > 0).all()
+    opt.policy(here)
+    assert opt.can_start(there)  # a new run starts with no move to take back
+    assert (opt.action_probs(there, 5) > 0).all()

@@ -422,14 +422,14 @@ class AugmentedAgent:
             batch = replay.sample(cfg.sil_batch)
             if batch is None:
                 return stats
-            obs, actions, masks, returns = (torch.from_numpy(a) for a in batch)
-            ret = returns
+            obs_np, actions, masks, returns = batch
+            obs, ret = torch.from_numpy(obs_np), torch.from_numpy(returns)
             if cfg.base_reward == "shaping":
                 with torch.no_grad():
-                    ret = returns - self.high_critic(obs).squeeze(1)
-            bm = masks.numpy() if cfg.masks_base_actions else None
+                    ret = ret - self.high_critic(obs).squeeze(1)
+            bm = masks if cfg.masks_base_actions else None
             logp_all = F.log_softmax(masked_logits(self.base_actor(obs), bm), dim=-1)
-            logp = logp_all.gather(1, actions[:, None]).squeeze(1)
+            logp = logp_all.gather(1, torch.from_numpy(actions)[:, None]).squeeze(1)
             value = self.base_critic(obs).squeeze(1)
             gap = (ret - value).clamp_min(0.0)
             pg = -(logp * gap.detach()).mean()

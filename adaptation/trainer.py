@@ -58,15 +58,6 @@ def _tensorboard_writer(log_dir: Path, purge_step: int | None):
     return SummaryWriter(str(log_dir), purge_step=purge_step)
 
 
-def _reverse_moves(api: Any, config: AgentConfig) -> np.ndarray | None:
-    """The env family's move-back table where ``mask_backtrack`` asks for it."""
-    if not config.mask_backtrack:
-        return None
-    if not hasattr(api, "reverse_moves"):
-        raise InvalidInputError(f"mask_backtrack: the {config.env} env family has no moves")
-    return api.reverse_moves()
-
-
 def _success(terminated: bool, env_reward: float, info: dict[str, Any]) -> bool:
     for key in ("success", "goal_reached"):
         if key in info:
@@ -104,7 +95,7 @@ class Trainer:
     """One seed of the augmented agent on one task (see the module docstring)."""
 
     def __init__(self, config: AgentConfig, out_dir: str | Path | None = None) -> None:
-        from optlib.envs.catalog import family
+        from optlib.envs.catalog import family, reverse_moves
         from optlib.envs.smdp import SMDPEnv
 
         config.validate()
@@ -172,7 +163,7 @@ class Trainer:
                 config.num_envs,
                 self.n_primitive,
                 noop=config.mask_repeated_noop,
-                back=_reverse_moves(self.api, config),
+                back=reverse_moves(config.env) if config.mask_backtrack else None,
             )
             if config.base and config.masks_base_actions
             else None

@@ -575,9 +575,9 @@ def _back_moves(config: dict[str, Any]) -> list[int] | None:
     """The move-back table a run trained with ``mask_backtrack`` masks by (its env family's)."""
     if not config.get("mask_backtrack"):
         return None
-    from optlib.envs.catalog import family
+    from optlib.envs.catalog import reverse_moves
 
-    return [int(b) for b in family(str(config.get("env", "craftworld"))).reverse_moves()]
+    return [int(b) for b in reverse_moves(str(config.get("env", "craftworld")))]
 
 
 def _rehearsal_pairs(lib: Any, env: str) -> list[tuple[str, int]] | None:

@@ -6,7 +6,7 @@ import click
 
 from optlib.cli._common import emit_json, emit_table, json_option
 from optlib.cli.bench import bench
-from optlib.core.errors import NotFoundError
+from optlib.core.errors import InvalidInputError, NotFoundError
 from optlib.envs.catalog import ENV_FAMILIES, family
 
 
@@ -147,7 +147,6 @@ def optimum_cmd(
     path (an exhaustive search) and, with --options, of those options' best sequence, over the
     fresh episodes that Table 2's optimum column uses."""
     from optlib.adaptation.experiments import primitive_optimum, teleport_optimum
-    from optlib.core.errors import InvalidInputError
 
     api = _family(env_name)
     if episodes < 1:

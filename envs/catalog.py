@@ -34,10 +34,21 @@ def family(name: str) -> ModuleType:
     return importlib.import_module(f"optlib.envs.{key}.api")
 
 
+def _extra(name: str, attr: str, what: str):
+    """An optional function of an env family's api, else an InvalidInputError naming it."""
+    api = family(name)
+    if not hasattr(api, attr):
+        raise InvalidInputError(f"the {name} env family has no {what}")
+    return getattr(api, attr)
+
+
 def symmetries(name: str) -> tuple[np.ndarray, np.ndarray]:
     """An env family's symmetries ``(obs_perms [G, obs_dim], act_perms [G, n_actions])`` (e.g.
     ``envs.craftworld.symmetry``), else an InvalidInputError: the family has none."""
-    api = family(name)
-    if not hasattr(api, "symmetries"):
-        raise InvalidInputError(f"the {name} env family has no symmetries")
-    return api.symmetries()
+    return _extra(name, "symmetries", "symmetries")()
+
+
+def reverse_moves(name: str) -> np.ndarray:
+    """An env family's move-back table (``[n_actions]``, the action that undoes each, -1 for
+    none; ``mask_backtrack``), else an InvalidInputError: the family has no moves."""
+    return _extra(name, "reverse_moves", "moves")()

@@ -14,9 +14,10 @@ from __future__ import annotations
 import numpy as np
 
 from optlib.envs.craftworld.obs import BLOCK, LOCAL
+from optlib.envs.craftworld.world import DX, DY
 
-MOVES = ((1, 0), (-1, 0), (0, -1), (0, 1))
-"""(dy, dx) of actions 0-3: DOWN, UP, LEFT, RIGHT (4 is USE)."""
+MOVES = tuple(zip(DY, DX, strict=True))
+"""(dy, dx) of actions 0-3: DOWN, UP, LEFT, RIGHT (4 is USE), the world's own."""
 
 
 def _transform(g: int, dy: int, dx: int) -> tuple[int, int]:

@@ -36,7 +36,9 @@ def test_mask_probs_renormalises():
     np.testing.assert_allclose(mask_probs(np.array([1.0, 0.0]), 0), [1.0, 0.0])  # nothing left
 
 
-def test_training_never_repeats_a_no_op_and_learns_from_the_masked_policy():
+def _rollouts(**masks):
+    """Eight rollouts of plank [get_wood] + base (4 envs) under ``masks``: each trainer and
+    buffer, yielded before the update that learns from it."""
     cfg = for_env(
         "craftworld",
         task="plank",
@@ -44,19 +46,23 @@ def test_training_never_repeats_a_no_op_and_learns_from_the_masked_policy():
         total_steps=400,
         num_envs=4,
         eval_episodes=0,
-        mask_repeated_noop=True,
+        **masks,
     )
     trainer = Trainer(cfg)
-    repeats = 0
     for _ in range(8):
         trainer.collect()
-        buf = trainer.buf
+        yield trainer, trainer.buf
+        trainer.agent.update(trainer.buf)
+
+
+def test_training_never_repeats_a_no_op_and_learns_from_the_masked_policy():
+    repeats = 0
+    for trainer, buf in _rollouts(mask_repeated_noop=True):
         base = buf.choices == trainer.agent.base_index
         # a masked action is never played
         played = buf.base_actions[base]
         assert buf.base_masks[base][np.arange(len(played)), played].all()
         repeats += int((~buf.base_masks).any(-1).sum())
-        trainer.agent.update(buf)
     assert repeats > 0  # the situation occurs (blocked moves, USE on nothing)
 
 
@@ -86,20 +92,8 @@ def test_backtrack_blocks_the_move_back_after_a_move_that_changed_the_observatio
 
 
 def test_training_with_backtrack_never_steps_straight_back():
-    cfg = for_env(
-        "craftworld",
-        task="plank",
-        options=["get_wood"],
-        total_steps=400,
-        num_envs=4,
-        eval_episodes=0,
-        mask_backtrack=True,
-    )
-    trainer = Trainer(cfg)
     backs = 0
-    for _ in range(8):
-        trainer.collect()
-        buf = trainer.buf
+    for _, buf in _rollouts(mask_backtrack=True):
         for t in range(buf.T - 1):
             for i in range(buf.N):
                 a, nxt = buf.base_actions[t, i], buf.base_actions[t + 1, i]
@@ -107,13 +101,12 @@ def test_training_with_backtrack_never_steps_straight_back():
                 if a >= 0 and nxt >= 0 and moved and not buf.episode_ends[t, i]:
                     assert nxt != BACK[a] or BACK[a] < 0
                     backs += int(BACK[a] >= 0)
-        trainer.agent.update(buf)
     assert backs > 0  # the situation occurs
 
 
 def test_the_kitchen_has_no_moves_to_take_back():
     cfg = for_env("kitchen", task="put_egg_on_countertop-v000", options=["pickup_egg"])
-    with pytest.raises(InvalidInputError, match="mask_backtrack"):
+    with pytest.raises(InvalidInputError, match="has no moves"):
         Trainer(cfg.replace(mask_backtrack=True))
 
 

@@ -28,7 +28,7 @@ from optlib.adaptation.trainer import Trainer
 from optlib.envs.craftworld.options import build_options
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from diagnose_loops import train  # noqa: E402  (the sibling experiment script)
+from diagnose_loops import episode_count, train  # noqa: E402  (the sibling experiment script)
 
 WOOD = 8  # kind index of wood
 
@@ -68,7 +68,7 @@ def main() -> None:
     ]
     by_distance: collections.Counter[int] = collections.Counter()
     solved = failed = shortest = 0
-    for ok, steps in episodes(trainer, range(30_000, 30_200)):
+    for ok, steps in episodes(trainer, range(30_000, 30_000 + episode_count(200))):
         first = None
         for w, a, _ in steps:
             if a >= k and w.inv[WOOD] > 0:

@@ -22,14 +22,14 @@ import numpy as np
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from diagnose_loops import play, train  # noqa: E402  (the sibling experiment script)
+from diagnose_loops import episode_count, play, train  # noqa: E402  (the sibling experiment script)
 
 
 def main() -> None:
     steps = int(sys.argv[1])
     trainer = train(steps, noop_on=True)  # the tuned preset as it is
     rows = []
-    for episode in play(trainer, 300):
+    for episode in play(trainer, episode_count(300)):
         stray = sum(s["reward"] < -0.2 and not s["terminated"] for s in episode)
         total = sum(s["reward"] for s in episode)
         rows.append((episode[-1]["terminated"], total, stray, episode[-1]["t"]))
@@ -49,7 +49,7 @@ def main() -> None:
         with torch.no_grad():
             head.weight.copy_(w / temp)
             head.bias.copy_(b / temp)
-        metrics, _ = trainer.evaluate(300)
+        metrics, _ = trainer.evaluate(episode_count(300))
         report["temperature"][str(temp)] = {
             "mean_reward": metrics["eval_mean_reward"],
             "success": metrics["eval_success_rate"],

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import collections
 import json
+import os
 import sys
 from collections.abc import Iterator
 
@@ -98,12 +99,18 @@ def play(trainer: Trainer, episodes: int) -> Iterator[list[dict]]:
         yield steps
 
 
+def episode_count(default: int) -> int:
+    """How many episodes to play: ``default``, or ``OPTLIB_EXPERIMENT_EPISODES`` (the CI's tiny
+    budget, tests/experiments)."""
+    return int(os.environ.get("OPTLIB_EXPERIMENT_EPISODES", default))
+
+
 def main() -> None:
     steps = int(sys.argv[1])
     noop_on = len(sys.argv) > 2 and sys.argv[2] == "noop"
     trainer = train(steps, noop_on)
     kinds: collections.Counter[str] = collections.Counter()
-    for episode in play(trainer, 200):
+    for episode in play(trainer, episode_count(200)):
         last = [(s["y"], s["x"], s["action"], s["unchanged"]) for s in episode[-12:]]
         kinds["success" if episode[-1]["terminated"] else failure_kind(last)] += 1
     print(json.dumps({"steps": steps, "mask_repeated_noop": noop_on, **kinds}))

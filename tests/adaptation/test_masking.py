@@ -43,12 +43,14 @@ def test_masked_training_updates_stay_finite():
         total_steps=500,
         num_envs=4,
         eval_episodes=4,
+        log_every=100,
     )
     trainer = Trainer(cfg)
     trainer.run()
     assert trainer.buf.masks.shape == (cfg.rollout, 4, 2) and trainer.buf.masks[:, :, 1].all()
-    row = trainer.log_rows[-1] if trainer.log_rows else {}
-    assert all(np.isfinite(v) for v in row.values() if isinstance(v, float))
+    assert trainer.log_rows, "the run logged nothing to check"
+    losses = [v for row in trainer.log_rows for k, v in row.items() if "loss" in k]
+    assert losses and all(np.isfinite(v) for v in losses)
     for p in trainer.agent.high_actor.parameters():
         assert torch.isfinite(p).all()
 

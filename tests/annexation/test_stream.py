@@ -40,16 +40,15 @@ def test_two_task_stream(tmp_path):
     assert plank["options"] == ["get_wood"]  # the recipe's options the library holds
     assert plank["retrieval"]["recipe"] == ["get_wood", "use_workshop0"]
     assert {"get_wood", "get_rock"} <= set(hammer["options"])
-    assert plank["annex"]["status"] in ("annexed", "refused", "skipped")
-    if plank["annex"]["status"] == "annexed":  # offered to the next task, and compared
-        name = plank["annex"]["options"][0]["name"]
-        assert name in hammer["options"] and hammer["annexed_offered"] == [name]
-        assert hammer["baseline"]["options"] == ["get_wood", "get_rock"]
-    else:
-        assert plank["annex"]["reason"]
+    # 1500 steps do not teach the base network plank's craft: the annex is refused, with the
+    # reason, and nothing is offered to hammer (the annexed path: test_annex, test_held_object)
+    assert plank["annex"]["status"] == "refused"
+    assert "no consistent subtask" in plank["annex"]["reason"]
+    assert hammer["annexed_offered"] == []
     for row in (plank, hammer):
         assert row["steps"] >= 1500 and 0.0 <= row["eval_success"] <= 1.0
-        assert row["library_size"] >= 14 and row["retention"] is None or row["retention"] >= 0
+        assert row["library_size"] == 14  # the 15 built-ins less the removed use_workshop0
+        assert row["retention"] is None or 0.0 <= row["retention"] <= 1.0
     with OptionLibrary.open(tmp_path / "lib.db") as lib:
         assert not lib.exists("use_workshop0")
         assert len(lib.runs(kind="train")) == 2

@@ -13,11 +13,8 @@ from optlib.envs.registration import REGISTERED_IDS
 
 
 def _make(env_id: str) -> gym.Env:
-    module = gym.spec(env_id).entry_point.split(":")[0]
-    try:
-        importlib.import_module(module)
-    except ModuleNotFoundError as exc:
-        pytest.skip(f"{env_id}: entry point {module} is not importable yet ({exc.name})")
+    # a broken entry point is a failure, never a skip
+    importlib.import_module(gym.spec(env_id).entry_point.split(":")[0])
     return gym.make(env_id)
 
 

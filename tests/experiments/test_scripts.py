@@ -1,0 +1,47 @@
+"""Every script in experiments/ runs end to end with a tiny budget (so none can rot unseen).
+
+Each is run as a user runs it (``python experiments/NAME.py ARGS``) in a subprocess, with
+``OPTLIB_EXPERIMENT_EPISODES`` cutting its evaluation episodes; its JSON output is checked.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+SCRIPTS = {
+    "base_distance.py": ["300"],
+    "base_sharpness.py": ["300"],
+    "diagnose_loops.py": ["300", "noop"],
+    "kind_embedding.py": ["4", "plank", "get_wood", "300", "0"],
+    "observation_extras.py": ["last", "plank", "get_wood", "300", "tuned"],
+}
+
+
+def test_every_script_is_covered():
+    assert sorted(p.name for p in (ROOT / "experiments").glob("*.py")) == sorted(SCRIPTS)
+
+
+@pytest.mark.parametrize("script", sorted(SCRIPTS))
+def test_script_runs_with_a_tiny_budget(script):
+    env = {**os.environ, "OPTLIB_EXPERIMENT_EPISODES": "3"}
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "experiments" / script), *SCRIPTS[script]],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+        cwd=ROOT,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    out = json.loads(proc.stdout)
+    assert out["steps" if "steps" in out else "task"]  # the run's own settings come back
+    if script in ("diagnose_loops.py", "base_distance.py"):
+        counted = sum(v for k, v in out.items() if k in ("success", "repeat", "oscillate", "other"))
+        assert counted == 3 or out.get("solved", 0) + out.get("failed", 0) == 3

@@ -11,11 +11,13 @@ better than expected).
 :class:`SelfImitationBuffer` keeps what the collect loop played per env until the episode ends,
 then stores every base decision of an episode that terminated with its discounted return-to-go
 (the SMDP's: an option's reward already discounted inside it, ``gamma**duration`` between
-decisions). ``AugmentedAgent.sil_update`` samples it (its own RNG, pickled with it, so a resumed
-run samples what an unbroken one does).
+decisions). ``AugmentedAgent.sil_update`` samples it (its own RNG, checkpointed with it by
+:meth:`SelfImitationBuffer.state_dict`, so a resumed run samples what an unbroken one does).
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 
@@ -80,3 +82,58 @@ class SelfImitationBuffer:
             self.masks[idx],
             self.returns[idx],
         )
+
+    # -- checkpoints -------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """The replay, its generator and the unfinished episodes, as plain data (JSON values and
+        numpy arrays; ``adaptation.checkpoint``)."""
+        return {
+            "obs": self.obs[: self.size],
+            "actions": self.actions[: self.size],
+            "masks": self.masks[: self.size],
+            "returns": self.returns[: self.size],
+            "pos": self.pos,
+            "rng": dict(self.rng.bit_generator.state),
+            "pending": [_pending_state(steps, self.obs.shape[1]) for steps in self._pending],
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Put :meth:`state_dict` back (into a buffer made with the same sizes)."""
+        size = len(state["actions"])
+        if size > self.capacity or len(state["pending"]) != len(self._pending):
+            raise ValueError("self-imitation state of another size")
+        self.size, self.pos = size, int(state["pos"])
+        self.obs[:size] = state["obs"]
+        self.actions[:size] = state["actions"]
+        self.masks[:size] = state["masks"]
+        self.returns[:size] = state["returns"]
+        self.rng.bit_generator.state = state["rng"]
+        self._pending = [_pending_steps(p) for p in state["pending"]]
+
+
+def _pending_state(steps: list[tuple], obs_dim: int) -> dict[str, Any]:
+    # One array per field instead of one per decision (an episode holds up to 100s of them).
+    masks = [m for _, _, m, _, _ in steps if m is not None]
+    return {
+        "obs": np.array([s[0] for s in steps]) if steps else np.zeros((0, obs_dim), np.float32),
+        "actions": [s[1] for s in steps],
+        "has_mask": [s[2] is not None for s in steps],
+        "masks": np.array(masks, dtype=bool).reshape(len(masks), -1) if masks else None,
+        "rewards": [s[3] for s in steps],
+        "discounts": [s[4] for s in steps],
+    }
+
+
+def _pending_steps(state: dict[str, Any]) -> list[tuple]:
+    masks = iter(state["masks"] if state["masks"] is not None else ())
+    return [
+        (obs, int(a), next(masks) if has else None, float(r), d)
+        for obs, a, has, r, d in zip(
+            state["obs"],
+            state["actions"],
+            state["has_mask"],
+            state["rewards"],
+            state["discounts"],
+            strict=True,
+        )
+    ]

@@ -3,16 +3,18 @@
 The loop steps ``num_envs`` SMDP envs in lock-step with batched forward passes (one per
 decision for all envs) and resets each env by hand when its episode ends, keeping the episode's
 final observation for the truncation bootstrap. A checkpoint holds everything the loop's future
-depends on (networks, optimizers, numpy/torch/python RNG states, the envs themselves, the
-current observations and the episode log), so ``resume`` continues a killed run to exactly the
-result of an unbroken one.
+depends on (networks, optimizers, numpy/torch/python RNG states, each env's episode state, the
+learned options' generators, the self-imitation replay, the current observations and the episode
+log) as plain data in one safetensors file (:mod:`optlib.adaptation.checkpoint`), so ``resume``
+continues a killed run to exactly the result of an unbroken one, and reading a checkpoint runs
+no code. The log goes to ``progress.csv`` and, as the same scalars, to TensorBoard event files
+beside it.
 """
 
 from __future__ import annotations
 
 import csv
-import os
-import pickle
+import io
 import random
 import time
 from dataclasses import dataclass, field
@@ -22,6 +24,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from optlib.adaptation import checkpoint as ckpt
 from optlib.adaptation.agent import AugmentedAgent
 from optlib.adaptation.buffer import OptionTrace, RolloutBuffer
 from optlib.adaptation.config import AgentConfig
@@ -33,7 +36,7 @@ from optlib.core.progress import progress
 from optlib.core.seeding import seed_everything
 from optlib.core.version import versions
 
-CHECKPOINT = "checkpoint.pkl"
+CHECKPOINT = ckpt.CHECKPOINT
 LOG_CSV = "progress.csv"
 
 
@@ -49,13 +52,13 @@ class TrainResult:
     """``base_actor``, ``base_critic`` (numpy state dicts) and ``base_segments``."""
 
 
-def _tensorboard_writer(log_dir: Path, purge_step: int | None):
-    """A TensorBoard writer if the ``tensorboard`` package is installed, else None (CSV only)."""
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-    except Exception:  # tensorboard not installed: torch's wrapper raises on import
-        return None
-    return SummaryWriter(str(log_dir), purge_step=purge_step)
+def _tensorboard_writer(log_dir: Path, purge_step: int | None) -> Any:
+    """A TensorBoard event writer in ``log_dir``. A resumed run starts a new event file that
+    tells TensorBoard to drop the earlier files' points from ``purge_step`` on (those the killed
+    run logged after its last checkpoint, logged again now)."""
+    from tensorboardX import SummaryWriter
+
+    return SummaryWriter(str(log_dir), purge_step=purge_step, flush_secs=30)
 
 
 def _success(terminated: bool, env_reward: float, info: dict[str, Any]) -> bool:
@@ -328,7 +331,7 @@ class Trainer:
         writer = None
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
-            writer = _tensorboard_writer(self.out_dir / "tb", self.step or None)
+            writer = _tensorboard_writer(self.out_dir, self.step or None)
         bar = progress(total=stop, desc=desc or f"{cfg.task} seed {cfg.seed}")
         bar.update(self.step)
         t0 = time.perf_counter()
@@ -353,6 +356,8 @@ class Trainer:
                 ):
                     self.train_seconds += time.perf_counter() - t0
                     t0 = time.perf_counter()
+                    if writer is not None:  # a resumed run logs only what comes after this
+                        writer.flush()
                     self.save_checkpoint()
         finally:
             self.train_seconds += time.perf_counter() - t0
@@ -399,46 +404,100 @@ class Trainer:
         keys: list[str] = []
         for row in self.log_rows:
             keys += [k for k in row if k not in keys]
-        with open(self.out_dir / LOG_CSV, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=keys)
-            w.writeheader()
-            w.writerows(self.log_rows)
+        f = io.StringIO(newline="")
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows(self.log_rows)
+        # one rename: a kill mid-write leaves the last complete log (rewritten in full on resume)
+        ckpt.write_atomic(self.out_dir / LOG_CSV, f.getvalue().encode(), fsync=False)
 
     # -- checkpoints -----------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """Everything the rest of the run depends on, as plain data (JSON values, numpy arrays
+        and torch tensors: :mod:`optlib.adaptation.checkpoint` stores it)."""
+        envs = []
+        for env in self.envs:
+            inner = env.env.unwrapped
+            if not hasattr(inner, "state_dict"):
+                raise InvalidInputError(f"the {self.config.env} env cannot be checkpointed")
+            envs.append(inner.state_dict())
+        steps, returns, successes, lengths = (
+            np.array([e[j] for e in self.episodes], dtype=dt)
+            for j, dt in enumerate((np.int64, np.float64, bool, np.int64))
+        )
+        return {
+            "versions": versions(),
+            "config": self.config.to_dict(),
+            "step": self.step,
+            "agent": self.agent.state_dict(),
+            "rng": ckpt.generator_state(self.rng),
+            "torch_rng": torch.get_rng_state(),
+            "py_rng": random.getstate(),
+            "np_global_rng": np.random.get_state(),
+            "envs": envs,
+            "options": [ckpt.option_state(o) for o in self.options],
+            "obs": self.obs,
+            "ep_return": self.ep_return,
+            "ep_len": self.ep_len,
+            # one array per field (a long run ends many thousands of episodes)
+            "episodes": {
+                "step": steps,
+                "return": returns,
+                "success": successes,
+                "length": lengths,
+            },
+            "log_rows": self.log_rows,
+            "choice_counts": self.choice_counts,
+            "train_seconds": self.train_seconds,
+            "noop_last": None if self.noop is None else self.noop.last,
+            "sil": None if self.sil is None else self.sil.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue from :meth:`state_dict` (this trainer made with the state's config)."""
+        self.agent.load_state_dict(state["agent"])
+        ckpt.set_generator_state(self.rng, state["rng"])
+        torch.set_rng_state(state["torch_rng"])
+        random.setstate(state["py_rng"])
+        np.random.set_state(state["np_global_rng"])
+        if len(state["envs"]) != len(self.envs) or len(state["options"]) != len(self.options):
+            raise InvalidInputError("the checkpoint's envs or options do not match its config")
+        for env, env_state in zip(self.envs, state["envs"], strict=True):
+            env.env.unwrapped.load_state_dict(env_state)
+        for option, option_state in zip(self.options, state["options"], strict=True):
+            ckpt.load_option_state(option, option_state)
+        self.obs = state["obs"]
+        self.ep_return, self.ep_len = state["ep_return"], state["ep_len"]
+        ep = state["episodes"]
+        self.episodes = [
+            (int(st), float(r), bool(ok), int(n))
+            for st, r, ok, n in zip(
+                ep["step"].tolist(),
+                ep["return"].tolist(),
+                ep["success"].tolist(),
+                ep["length"].tolist(),
+                strict=True,
+            )
+        ]
+        self.log_rows = state["log_rows"]
+        self.choice_counts = state["choice_counts"]
+        self.train_seconds = state["train_seconds"]
+        if self.noop is not None and state["noop_last"] is not None:
+            self.noop.last = state["noop_last"]
+        if self.sil is not None and state["sil"] is not None:
+            self.sil.load_state_dict(state["sil"])
+        self.step = state["step"]
+
     def save_checkpoint(self, path: str | Path | None = None) -> Path | None:
-        """Everything the rest of the run depends on, written atomically (None if batched)."""
+        """Write :meth:`state_dict` atomically to ``path`` (default: ``out_dir``'s
+        checkpoint); None if batched."""
         if self.vec is not None:
             return None  # the batched env's state is not checkpointed (see AgentConfig.batched)
         if path is None:
             if self.out_dir is None:
                 raise InvalidInputError("no checkpoint path and no out_dir")
             path = self.out_dir / CHECKPOINT
-        path = Path(path)
-        state = {
-            "versions": versions(),
-            "config": self.config.to_dict(),
-            "step": self.step,
-            "agent": self.agent.state_dict(),
-            "rng": self.rng.bit_generator.state,
-            "torch_rng": torch.get_rng_state(),
-            "py_rng": random.getstate(),
-            "np_global_rng": np.random.get_state(),
-            "envs": self.envs,
-            "obs": self.obs,
-            "ep_return": self.ep_return,
-            "ep_len": self.ep_len,
-            "episodes": self.episodes,
-            "log_rows": self.log_rows,
-            "choice_counts": self.choice_counts,
-            "train_seconds": self.train_seconds,
-            "noop_last": None if self.noop is None else self.noop.last,
-            "sil": self.sil,
-        }
-        tmp = path.with_suffix(".tmp")
-        with open(tmp, "wb") as f:
-            pickle.dump(state, f, protocol=pickle.HIGHEST_PROTOCOL)
-        os.replace(tmp, path)
-        return path
+        return ckpt.write_checkpoint(path, self.state_dict())
 
     @classmethod
     def resume(cls, path: str | Path, out_dir: str | Path | None = None) -> Trainer:
@@ -446,32 +505,12 @@ class Trainer:
         path = Path(path)
         if not path.exists():
             raise NotFoundError(f"no checkpoint at {path}")
-        try:
-            with open(path, "rb") as f:
-                state = pickle.load(f)  # our own file, written by save_checkpoint
-        except (pickle.UnpicklingError, EOFError, AttributeError) as exc:
-            raise InvalidInputError(f"checkpoint {path} is unreadable: {exc}") from exc
+        state = ckpt.read_checkpoint(path)
+        if not isinstance(state, dict) or "config" not in state:
+            raise InvalidInputError(f"checkpoint {path} holds no training state")
         config = AgentConfig.from_dict(state["config"])
         self = cls(config, out_dir if out_dir is not None else path.parent)
-        self.agent.load_state_dict(state["agent"])
-        self.rng.bit_generator.state = state["rng"]
-        torch.set_rng_state(state["torch_rng"])
-        random.setstate(state["py_rng"])
-        np.random.set_state(state["np_global_rng"])
-        self.envs = state["envs"]
-        for env in self.envs:
-            _refresh_after_unpickle(env)
-        self.options = self.envs[0].options
-        self.obs = state["obs"]
-        self.ep_return, self.ep_len = state["ep_return"], state["ep_len"]
-        self.episodes, self.log_rows = state["episodes"], state["log_rows"]
-        self.choice_counts = state["choice_counts"]
-        self.train_seconds = state["train_seconds"]
-        if self.noop is not None and state.get("noop_last") is not None:
-            self.noop.last = state["noop_last"]
-        if self.sil is not None:
-            self.sil = state["sil"]
-        self.step = state["step"]
+        self.load_state_dict(state)
         self.resumed_from = self.step
         self.checkpoint_versions = state["versions"]
         return self
@@ -638,17 +677,6 @@ class Trainer:
         )
 
 
-def _refresh_after_unpickle(env: Any) -> None:
-    """Rebuild env-internal caches that pickling detaches (numpy views into shared tables).
-
-    Envs with the ``snapshot()`` / ``restore()`` pair rebuild them on restore; the state itself
-    (world, clock, RNG) is unchanged.
-    """
-    inner = env.env.unwrapped if hasattr(env, "env") else env
-    if hasattr(inner, "snapshot") and hasattr(inner, "restore"):
-        inner.restore(inner.snapshot())
-
-
 MIN_EPISODES = 30
 """A logged window counts for ``steps_to_*`` only with this many finished episodes in it (the
 first windows of long-episode tasks hold a handful of lucky episodes)."""
@@ -674,15 +702,19 @@ def train(
     config: AgentConfig, out_dir: str | Path | None = None, resume: bool = False
 ) -> TrainResult:
     """Train one seed (continuing ``out_dir``'s checkpoint when ``resume``) and evaluate it."""
-    ckpt = Path(out_dir) / CHECKPOINT if out_dir is not None else None
-    if resume and ckpt is not None and ckpt.exists():
-        trainer = Trainer.resume(ckpt, out_dir)
+    path = Path(out_dir) / CHECKPOINT if out_dir is not None else None
+    if resume and path is not None and not path.exists():
+        legacy = path.with_name(ckpt.LEGACY_CHECKPOINT)
+        if legacy.exists():  # refused rather than silently starting afresh beside it
+            raise ckpt.legacy_refusal(legacy)
+    if resume and path is not None and path.exists():
+        trainer = Trainer.resume(path, out_dir)
         if trainer.config.to_dict() != {
             **config.to_dict(),
             "base_missing_last": trainer.config.base_missing_last,
         }:
             raise InvalidInputError(
-                f"checkpoint {ckpt} was made with another config; drop --resume"
+                f"checkpoint {path} was made with another config; drop --resume"
             )
     else:
         trainer = Trainer(config, out_dir)

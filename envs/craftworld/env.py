@@ -244,7 +244,7 @@ class CraftWorldEnv(gym.Env):
         return Snapshot(self.state.copy(), dict(self.np_random.bit_generator.state), self._done)
 
     def restore(self, snap: Snapshot) -> np.ndarray:
-        """Return to ``snap`` (it stays reusable, also after pickling); returns the observation.
+        """Return to ``snap`` (it stays reusable); returns the observation.
 
         The snapshot must come from an env of the same task and cookbook.
         """
@@ -263,6 +263,63 @@ class CraftWorldEnv(gym.Env):
         self.np_random.bit_generator.state = snap.rng_state
         self._done = snap.done
         return self._world.obs
+
+    # -- checkpoints -----------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """The episode as plain data (JSON values and numpy arrays; a training checkpoint holds
+        it): the world, the clock, whether the episode is over, and the env's generator.
+        :meth:`load_state_dict` puts it back into an env made with the same arguments."""
+        w = self._world
+        world = None
+        if w is not None:
+            world = {
+                "grid": w.grid,
+                "y": int(w.y),
+                "x": int(w.x),
+                "facing": int(w.facing),
+                "inv": w.inv,
+                "t": int(w.t),
+                "used_on": int(w.used_on),
+                "picked": int(w.picked),
+                "obs": w.obs,
+            }
+        rng = None if self._np_random is None else dict(self._np_random.bit_generator.state)
+        return {
+            "family": "craftworld",
+            "task": self.task,
+            "rng": rng,
+            "rng_seed": self._np_random_seed,
+            "done": bool(self._done),
+            "world": world,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> np.ndarray | None:
+        """Continue the episode :meth:`state_dict` described; returns its observation."""
+        if state.get("family") != "craftworld" or state.get("task") != self.task:
+            raise InvalidInputError(
+                f"a {state.get('family')} state of task {state.get('task')!r} cannot restore a "
+                f"CraftWorld env of task {self.task!r}"
+            )
+        if state["rng"] is not None:
+            self.np_random.bit_generator.state = state["rng"]
+        self._np_random_seed = state["rng_seed"]
+        self._done = bool(state["done"])
+        ws = state["world"]
+        if ws is None:
+            self._world = None
+            return None
+        grid = np.array(ws["grid"])
+        if grid.shape != (SIZE, SIZE):
+            raise InvalidInputError(f"a CraftWorld grid is {SIZE}x{SIZE}, not {grid.shape}")
+        # The observation caches are rebuilt from the grid: the same rows as kept up to date.
+        world = World(self.book, self.spec_task, grid, int(ws["y"]), int(ws["x"]))
+        world.facing, world.t = int(ws["facing"]), int(ws["t"])
+        world.used_on, world.picked = int(ws["used_on"]), int(ws["picked"])
+        world.inv[:] = ws["inv"]
+        world.inventory_changed()
+        world.obs = np.array(ws["obs"])
+        self._world = world
+        return world.obs
 
     # -- rendering ------------------------------------------------------------------------------
     def render(self):

@@ -121,7 +121,8 @@ class ObsTable:
         self.held = self.table[self.held_base :]
 
     def __getstate__(self) -> dict:
-        # pool and held are views into table: pickle the table once, rebuild the views
+        # pool and held are views into table: a copy (deepcopy, a process pool) carries the
+        # table once and rebuilds the views
         state = dict(self.__dict__)
         del state["pool"], state["held"]
         return state

@@ -172,22 +172,26 @@ class KitchenEnv(gym.Env):
         )
         return layout, world, goal["features"]
 
+    def _fixed_kitchen(self) -> tuple[Layout, World, tuple[bool, ...]]:
+        """The one kitchen of ``layout_seed``."""
+        if self._fixed is None:
+            # shared by every env of this process with the same kitchen, so that their
+            # per-pose caches warm up once (the layout is never changed, only read)
+            key = (self.task.name, self.layout_seed, self.room_cells)
+            self._fixed = _FIXED_KITCHENS.get(key)
+            if self._fixed is None:
+                self._fixed = self._build(np.random.default_rng(self.layout_seed))
+                if len(_FIXED_KITCHENS) >= 16:
+                    _FIXED_KITCHENS.pop(next(iter(_FIXED_KITCHENS)))
+                _FIXED_KITCHENS[key] = self._fixed
+        return self._fixed
+
     def reset(
         self, *, seed: int | None = None, options: dict | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         if self.layout_seed is not None:
-            if self._fixed is None:
-                # shared by every env of this process with the same kitchen, so that their
-                # per-pose caches warm up once (the layout is never changed, only read)
-                key = (self.task.name, self.layout_seed, self.room_cells)
-                self._fixed = _FIXED_KITCHENS.get(key)
-                if self._fixed is None:
-                    self._fixed = self._build(np.random.default_rng(self.layout_seed))
-                    if len(_FIXED_KITCHENS) >= 16:
-                        _FIXED_KITCHENS.pop(next(iter(_FIXED_KITCHENS)))
-                    _FIXED_KITCHENS[key] = self._fixed
-            layout, world0, goal = self._fixed
+            layout, world0, goal = self._fixed_kitchen()
         else:
             layout, world0, goal = self._build(self.np_random)
         self.layout, self.world, self.goal = layout, world0.copy(), goal
@@ -406,6 +410,94 @@ class KitchenEnv(gym.Env):
         self.pose, self.t, self.goal = snap["pose"], snap["t"], snap["goal"]
         self.np_random.bit_generator.state = snap["rng"]
         self._world_changed()
+
+    # -- checkpoints -------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """The episode as plain data (JSON values and numpy arrays; a training checkpoint holds
+        it): the kitchen's geometry (unless ``layout_seed`` rebuilds it), the world, the pose,
+        the clock, the goal and the env's generator. :meth:`load_state_dict` puts it back into
+        an env made with the same arguments."""
+        lay, w = self.layout, self.world
+        layout = None
+        if lay is not None and self.layout_seed is None:
+            layout = {
+                "cells": lay.cells,
+                "floor": lay.floor,
+                "cell_index": lay.cell_index,
+                "points": lay.points,
+                "point_owner": lay.point_owner,
+                "fixture_points": {str(k): v for k, v in lay.fixture_points.items()},
+                "has_table": lay.has_table,
+                "counter_height": lay.counter_height,
+            }
+        world = None
+        if w is not None:
+            world = {
+                "present": w.present,
+                "attr": w.attr,
+                "parent": w.parent,
+                "spot": w.spot,
+                "occupant": w.occupant,
+                "held": int(w.held),
+                "microwave_on": bool(w.microwave_on),
+            }
+        rng = None if self._np_random is None else dict(self._np_random.bit_generator.state)
+        return {
+            "family": "kitchen",
+            "task": self.task.name,
+            "layout_seed": self.layout_seed,
+            "rng": rng,
+            "rng_seed": self._np_random_seed,
+            "layout": layout,
+            "world": world,
+            "pose": int(self.pose),
+            "t": int(self.t),
+            "goal": [bool(g) for g in self.goal],
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> np.ndarray | None:
+        """Continue the episode :meth:`state_dict` described; returns its observation."""
+        if state.get("family") != "kitchen" or state.get("task") != self.task.name:
+            raise InvalidInputError(
+                f"a {state.get('family')} state of task {state.get('task')!r} cannot restore a "
+                f"Kitchen env of task {self.task.name!r}"
+            )
+        if state["layout_seed"] != self.layout_seed:
+            raise InvalidInputError(
+                f"a state of layout_seed {state['layout_seed']} cannot restore an env of "
+                f"layout_seed {self.layout_seed}"
+            )
+        if state["rng"] is not None:
+            self.np_random.bit_generator.state = state["rng"]
+        self._np_random_seed = state["rng_seed"]
+        self.pose, self.t = int(state["pose"]), int(state["t"])
+        self.goal = tuple(bool(g) for g in state["goal"])
+        ws = state["world"]
+        if ws is None:
+            self.layout, self.world = None, None
+            return None
+        if self.layout_seed is not None:
+            layout = self._fixed_kitchen()[0]
+        else:
+            ls = state["layout"]
+            layout = Layout(
+                ls["cells"],
+                ls["floor"],
+                ls["cell_index"],
+                ls["points"],
+                ls["point_owner"],
+                {int(k): v for k, v in ls["fixture_points"].items()},
+                ls["has_table"],
+                ls["counter_height"],
+            )
+        world = World.__new__(World)
+        for key in ("present", "attr", "parent", "spot", "occupant"):
+            setattr(world, key, np.array(ws[key]))
+        world.point_owner, world.fixture_points = layout.point_owner, layout.fixture_points
+        world.held, world.microwave_on = int(ws["held"]), bool(ws["microwave_on"])
+        self.layout, self.world = layout, world
+        self._world_changed()
+        return self._obs()
 
     # -- rendering -------------------------------------------------------------------------------
     def pose_tuple(self) -> tuple[float, float, int, int]:

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
 
+from optlib.adaptation.checkpoint import LEGACY_CHECKPOINT, LegacyCheckpointError, read_checkpoint
 from optlib.adaptation.config import for_env
 from optlib.adaptation.trainer import CHECKPOINT, LOG_CSV, Trainer, train
+from optlib.core.errors import IntegrityError, InvalidInputError, OptlibError
 
 
 def cfg(env="craftworld", **kw):
@@ -85,13 +89,54 @@ def test_resume_matches_unbroken_run(tmp_path, env, extra):
 
 
 def test_checkpoint_records_versions_and_config(tmp_path):
-    import pickle
+    t = Trainer(cfg(total_steps=100, checkpoint_every=0), tmp_path)
+    t.run()
+    state = read_checkpoint(tmp_path / CHECKPOINT)
+    assert set(state["versions"]) >= {"optlib", "torch", "numpy", "gymnasium"}
+    assert state["config"]["options"] == ["get_wood"]
+
+
+def test_checkpoint_is_safetensors_with_json_state(tmp_path):
+    from safetensors import safe_open
 
     t = Trainer(cfg(total_steps=100, checkpoint_every=0), tmp_path)
     t.run()
-    state = pickle.loads((tmp_path / CHECKPOINT).read_bytes())
-    assert set(state["versions"]) >= {"optlib", "torch", "numpy", "gymnasium"}
-    assert state["config"]["options"] == ["get_wood"]
+    with safe_open(str(tmp_path / CHECKPOINT), "np") as f:
+        meta = f.metadata()
+        names = set(f.keys())
+    assert meta["format"] == "optlib-checkpoint"
+    tree = json.loads(meta["state"])  # strict JSON: no NaN, no objects
+    assert tree["step"] == 100 and tree["torch_rng"] == {"__tensor__": "torch_rng"}
+    assert {"obs", "torch_rng", "agent.high_actor.net.0.weight", "envs.0.world.grid"} <= names
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_a_legacy_checkpoint_is_refused_unread(tmp_path):
+    # A file that would run code if it were unpickled: resume must refuse it, not load it.
+    (tmp_path / LEGACY_CHECKPOINT).write_bytes(b"\x80\x04cos\nsystem\n(S'touch ran'\ntR.")
+    with pytest.raises(LegacyCheckpointError, match="never loaded") as info:
+        train(cfg(total_steps=100), tmp_path, resume=True)
+    assert isinstance(info.value, OptlibError) and "\n" not in str(info.value)
+    with pytest.raises(LegacyCheckpointError):
+        Trainer.resume(tmp_path / LEGACY_CHECKPOINT)
+    # the same bytes under the new name are refused too (recognised by their first bytes)
+    (tmp_path / CHECKPOINT).write_bytes((tmp_path / LEGACY_CHECKPOINT).read_bytes())
+    with pytest.raises(LegacyCheckpointError):
+        Trainer.resume(tmp_path / CHECKPOINT)
+    assert not (tmp_path / "ran").exists()
+
+
+def test_a_damaged_checkpoint_is_an_error(tmp_path):
+    t = Trainer(cfg(total_steps=100, checkpoint_every=0), tmp_path)
+    t.run()
+    data = bytearray((tmp_path / CHECKPOINT).read_bytes())
+    data[-3] ^= 0xFF  # a flipped bit in the tensors
+    (tmp_path / CHECKPOINT).write_bytes(bytes(data))
+    with pytest.raises(IntegrityError, match="sha256"):
+        Trainer.resume(tmp_path / CHECKPOINT)
+    (tmp_path / CHECKPOINT).write_bytes(b"not a checkpoint at all")
+    with pytest.raises(InvalidInputError, match="not an optlib checkpoint"):
+        Trainer.resume(tmp_path / CHECKPOINT)
 
 
 def test_train_resume_of_a_finished_run_is_a_no_op(tmp_path):
@@ -101,3 +146,16 @@ def test_train_resume_of_a_finished_run_is_a_no_op(tmp_path):
         np.isnan(a.metrics["final_mean_reward"]) and np.isnan(b.metrics["final_mean_reward"])
     )
     assert b.metrics["resumed_from_step"] == 200
+
+
+def test_cli_refuses_a_legacy_checkpoint_in_one_line(tmp_path, capsys):
+    from optlib.cli.main import main
+
+    seed_dir = tmp_path / "out" / "seed0"
+    seed_dir.mkdir(parents=True)
+    (seed_dir / LEGACY_CHECKPOINT).write_bytes(b"\x80\x04N.")
+    args = ["train", "--env", "craftworld", "--task", "plank", "--options", "get_wood"]
+    args += ["--steps", "100", "--out", str(tmp_path / "out"), "--resume", "--no-store"]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert "checkpoint.pkl is a pickle from an older optlib" in err and "\n" not in err

@@ -1,10 +1,14 @@
-"""CraftWorldEnv: spaces, seeding, bad input, rendering, the extras (relocate, snapshot)."""
+"""CraftWorldEnv: spaces, seeding, bad input, rendering, the extras (relocate, snapshot, state)."""
 
 from __future__ import annotations
+
+import copy
+import json
 
 import numpy as np
 import pytest
 
+from optlib.adaptation.checkpoint import encode, from_bytes, to_bytes
 from optlib.core.errors import InvalidInputError, NotFoundError
 from optlib.envs.craftworld import api
 from optlib.envs.craftworld.env import CraftWorldEnv
@@ -177,28 +181,49 @@ def test_snapshot_restore_round_trip():
         env.restore("not a snapshot")
 
 
-def test_a_pickled_snapshot_restores_another_env():
-    import pickle
-
-    env = api.make_env("bridge")
-    env.reset(seed=5)
-    snap = pickle.loads(pickle.dumps(env.snapshot()))
-    other = api.make_env("bridge")
-    obs = other.restore(snap)
-    assert (obs == env.state.obs).all() and other.state.spec is other.spec_task
-    out_a = env.teleport(api.make_option("get_wood"))
-    out_b = other.teleport(api.make_option("get_wood"))
-    assert out_a.duration == out_b.duration and (out_a.obs == out_b.obs).all()
+def _through_a_file(state):
+    """``state`` after the trip a checkpoint makes: strict JSON plus safetensors bytes."""
+    return from_bytes(to_bytes(state))
 
 
-def test_pickled_env_continues_the_same_episode():
-    import pickle
-
+def test_state_dict_restores_another_env_mid_episode():
     env = api.make_env("bridge")
     env.reset(seed=4)
     for a in (0, 3, 4, 1):
         env.step(a)
-    twin = pickle.loads(pickle.dumps(env))
+    env.teleport(api.make_option("get_wood"))  # a cell emptied: the tables were updated in place
+    twin = api.make_env("bridge")
+    obs = twin.load_state_dict(_through_a_file(env.state_dict()))
+    assert (obs == env.state.obs).all() and twin.state.spec is twin.spec_task
+    assert twin.state._table.pool.base is twin.state._table.table  # views rebuilt, not copies
+    assert (twin.state._table.table == env.state._table.table).all()
+    actions = np.random.default_rng(3).integers(0, 5, 80).tolist()
+    for a in actions:
+        ra, rb = env.step(a), twin.step(a)
+        assert (ra[0] == rb[0]).all() and ra[1:4] == rb[1:4]
+        if ra[2] or ra[3]:
+            break
+    # the env's generator came along: the next episodes are the same worlds
+    assert (env.reset()[0] == twin.reset()[0]).all()
+
+
+def test_state_dict_is_plain_data_and_checked():
+    env = api.make_env("bridge")
+    assert api.make_env("bridge").load_state_dict(_through_a_file(env.state_dict())) is None
+    env.reset(seed=5)
+    tree, arrays = encode(env.state_dict())
+    json.dumps(tree, allow_nan=False)  # nothing but JSON values besides the arrays
+    assert set(arrays) == {"world.grid", "world.inv", "world.obs"}
+    with pytest.raises(InvalidInputError, match="task 'bridge' cannot restore"):
+        api.make_env("plank").load_state_dict(env.state_dict())
+
+
+def test_a_copied_env_continues_the_same_episode():
+    env = api.make_env("bridge")
+    env.reset(seed=4)
+    for a in (0, 3, 4, 1):
+        env.step(a)
+    twin = copy.deepcopy(env)
     actions = np.random.default_rng(3).integers(0, 5, 80).tolist()
     for a in actions:
         ra, rb = env.step(a), twin.step(a)

@@ -267,7 +267,7 @@ def set_generator_state(rng: np.random.Generator, state: Mapping[str, Any]) -> N
 def option_state(option: Any) -> dict[str, Any]:
     """What an option carries from one run to the next: a learned option's sampling generator
     and its memory of the last action (pre-encoded options keep only caches: nothing)."""
-    neural = sys.modules.get("optlib.annexation.neural_option")  # not loaded: none exists
+    neural = sys.modules.get("optlib.adaptation.neural_option")  # not loaded: none exists
     if neural is None or not isinstance(option, neural.NeuralOption):
         return {}
     last = option._last

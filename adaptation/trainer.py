@@ -86,7 +86,7 @@ def make_options(api: Any, names: list[str], library: str | None, seed: int = 0)
         if name in shipped or library is None:
             out.append(api.make_option(name))
             continue
-        from optlib.annexation.neural_option import load_option
+        from optlib.adaptation.neural_option import load_option
         from optlib.library import OptionLibrary
 
         with OptionLibrary.open(library) as lib:

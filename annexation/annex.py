@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from optlib.annexation.neural_option import (
+from optlib.adaptation.neural_option import (
     ACTOR_PREFIX,
     Abstraction,
     NeuralOption,

@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from optlib.annexation.neural_option import Abstraction, NeuralOption
-from optlib.annexation.segments import Condition
+from optlib.adaptation.conditions import Condition
+from optlib.adaptation.neural_option import Abstraction, NeuralOption
 
 
 def _visit(env: str, task: str, starts: Sequence[Any], player: NeuralOption, cap: int) -> list:

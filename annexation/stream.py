@@ -53,7 +53,7 @@ import numpy as np
 
 from optlib.adaptation.config import PRESETS, preset
 from optlib.annexation.annex import ABSTRACTIONS, AnnexError, AnnexSettings, annex
-from optlib.annexation.neural_option import load_option
+from optlib.adaptation.neural_option import load_option
 from optlib.annexation.segments import SplitError
 from optlib.core.errors import InvalidInputError, NotFoundError
 from optlib.core.jsonable import to_jsonable

@@ -3,7 +3,7 @@
 Adaptation's :class:`~optlib.adaptation.trainer.Trainer` builds its options from the env's
 pre-encoded catalogue by name. A task stream trains over whatever the library holds, including
 neural options annexed by earlier tasks, so :class:`LibraryTrainer` resolves each name of the
-config through :func:`optlib.annexation.neural_option.load_option` first and falls back to the
+config through :func:`optlib.adaptation.neural_option.load_option` first and falls back to the
 env's catalogue; everything else (rollouts, updates, evaluation, segments) is adaptation's.
 """
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from optlib.annexation.annex import AnnexError, AnnexSettings, DuplicateOptionError, annex
-from optlib.annexation.neural_option import NeuralOption, load_option
+from optlib.adaptation.neural_option import NeuralOption, load_option
 from optlib.annexation.stream import prepare_library
 from optlib.cli.main import main
 from optlib.library.store import OptionLibrary

@@ -12,7 +12,7 @@ from optlib.annexation.annex import (
     prepare,
     sample_start_states,
 )
-from optlib.annexation.neural_option import load_option
+from optlib.adaptation.neural_option import load_option
 from optlib.annexation.stream import prepare_library
 from optlib.library.store import OptionLibrary
 

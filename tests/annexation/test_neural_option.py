@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from optlib.annexation.annex import annex
-from optlib.annexation.neural_option import NeuralOption, load_option
+from optlib.adaptation.neural_option import NeuralOption, load_option
 from optlib.core.errors import IntegrityError, InvalidInputError
 from optlib.envs.catalog import family
 from optlib.envs.options import Option

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from optlib.annexation.segments import Condition
+from optlib.adaptation.conditions import Condition
 from optlib.core.errors import IntegrityError, InvalidInputError
 from optlib.envs.options import Option
 

@@ -52,13 +52,19 @@ class TrainResult:
     """``base_actor``, ``base_critic`` (numpy state dicts) and ``base_segments``."""
 
 
-def _tensorboard_writer(log_dir: Path, purge_step: int | None) -> Any:
-    """A TensorBoard event writer in ``log_dir``. A resumed run starts a new event file that
-    tells TensorBoard to drop the earlier files' points from ``purge_step`` on (those the killed
-    run logged after its last checkpoint, logged again now)."""
+def _tensorboard_writer(log_dir: Path, step: int) -> Any:
+    """A TensorBoard event writer in ``log_dir`` for a run going on from ``step``.
+
+    Its event file tells TensorBoard to drop what earlier files logged from ``step`` on: those
+    of a run started afresh in the same folder, or the points a killed run logged after its
+    last checkpoint (logged again by the resumed run). The step in the file's name keeps files
+    opened in the same second apart, in order (tensorboardX names them by the second).
+    """
     from tensorboardX import SummaryWriter
 
-    return SummaryWriter(str(log_dir), purge_step=purge_step, flush_secs=30)
+    return SummaryWriter(
+        str(log_dir), purge_step=step, flush_secs=30, filename_suffix=f".step{step:012d}"
+    )
 
 
 def _success(terminated: bool, env_reward: float, info: dict[str, Any]) -> bool:
@@ -331,7 +337,7 @@ class Trainer:
         writer = None
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
-            writer = _tensorboard_writer(self.out_dir, self.step or None)
+            writer = _tensorboard_writer(self.out_dir, self.step)
         bar = progress(total=stop, desc=desc or f"{cfg.task} seed {cfg.seed}")
         bar.update(self.step)
         t0 = time.perf_counter()

@@ -208,43 +208,10 @@ def prepare_library(lib: Any, env: str, remove: Sequence[str]) -> int:
     versions are immutable, so the stream *hides* it instead (:func:`retrieve_options` never
     offers a hidden name), which is what "retrieval missed it" means to the agent.
     """
-    from optlib.envs.catalog import family
+    from optlib.envs.builtins import builtin_specs
+    from optlib.library.builtins import register_options
 
-    api = family(env)
-    held = {r.name for r in lib.find(env=env)}
-    added = 0
-    with lib.transaction():
-        for spec in api.option_specs():
-            spec = dict(spec)
-            name = spec.pop("name")
-            if name in held or name in remove:
-                continue
-            fields = {k: v for k, v in spec.items() if k in _ADD_KEYS}
-            for k in (
-                "abstraction_params",
-                "action_space",
-                "initiation",
-                "termination",
-                "metadata",
-            ):
-                if isinstance(fields.get(k), str):  # some catalogues give these as JSON text
-                    fields[k] = json.loads(fields[k])
-            lib.add(name, env=env, **fields)
-            added += 1
-    return added
-
-
-_ADD_KEYS = (
-    "kind",
-    "description",
-    "abstraction",
-    "abstraction_params",
-    "action_space",
-    "initiation",
-    "termination",
-    "tags",
-    "metadata",
-)
+    return register_options(lib, builtin_specs([env], exclude=remove))
 
 
 def _recipe_options(env: str, task: str, seed: int) -> list[str]:

@@ -16,7 +16,8 @@ import click
 
 from optlib.cli._common import db_option, db_path, emit_json, emit_table, json_option
 from optlib.core.errors import IntegrityError, InvalidInputError
-from optlib.library import OptionLibrary, register_builtin_options
+from optlib.envs.builtins import builtin_specs
+from optlib.library import OptionLibrary, register_options
 
 
 def _open(db: str | None, *, readonly: bool = False) -> OptionLibrary:
@@ -44,7 +45,7 @@ def init_cmd(db: str | None, as_json: bool) -> None:
     path = Path(db_path(db))
     created = not path.exists()
     with OptionLibrary.open(path) as lib:
-        added = register_builtin_options(lib)
+        added = register_options(lib, builtin_specs())
         counts = {e: len(lib.find(env=e)) for e in sorted({r.env for r in lib.find()})}
         out = {
             "db": str(path),

@@ -5,7 +5,7 @@
 ...     rec = lib.add("get_wood", env="craftworld", kind="scripted")
 """
 
-from optlib.library.builtins import register_builtin_options
+from optlib.library.builtins import register_options
 from optlib.library.errors import LibraryFileError, ReadOnlyError, SchemaVersionError
 from optlib.library.schema import OPTION_KINDS, RUN_STATUSES, SCHEMA_VERSION
 from optlib.library.store import OptionLibrary, OptionRecord, RunRecord, check_name, parse_ref
@@ -22,5 +22,5 @@ __all__ = [
     "SchemaVersionError",
     "check_name",
     "parse_ref",
-    "register_builtin_options",
+    "register_options",
 ]

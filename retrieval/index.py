@@ -211,9 +211,10 @@ class RetrievalIndex:
 def _env_options(lib, env: str, *, register: bool = True) -> list:
     recs = lib.find(env=env)
     if not recs and register:
-        from optlib.library.builtins import register_builtin_options
+        from optlib.envs.builtins import builtin_specs
+        from optlib.library.builtins import register_options
 
-        register_builtin_options(lib)
+        register_options(lib, builtin_specs())
         recs = lib.find(env=env)
     if not recs:
         raise NotFoundError(f"the library has no options for env {env!r}")

@@ -97,9 +97,10 @@ def test_bad_input(fitted, tmp_path):
         fit_index(lib, "craftworld", tasks=0)
     # keys without a query network (set by hand) are not an index yet
     other = OptionLibrary.open(tmp_path / "keys-only.db")
-    from optlib.library import register_builtin_options
+    from optlib.envs.builtins import builtin_specs
+    from optlib.library import register_options
 
-    register_builtin_options(other)
+    register_options(other, builtin_specs())
     other.set_keys("craftworld", {"get_wood@1": np.ones(64, np.float32)})
     with pytest.raises(NotFoundError, match="query network"):
         retrieve(other, "craftworld", "plank")
@@ -173,9 +174,10 @@ def test_labelled_rehearsal_replaces_assumed_negatives(fitted):
 
 def test_usage_labels_round_trip(tmp_path):
     lib = OptionLibrary.open(tmp_path / "u.db")
-    from optlib.library import register_builtin_options
+    from optlib.envs.builtins import builtin_specs
+    from optlib.library import register_options
 
-    register_builtin_options(lib)
+    register_options(lib, builtin_specs())
     labels = [UsageLabel("plank", 3, ["get_wood@1", "use_workshop0"])]
     add_usage_labels(lib, "craftworld", labels)
     got = usage_labels(lib, "craftworld")

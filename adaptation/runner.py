@@ -93,13 +93,16 @@ def run_jobs(
 
 
 def _run_ray(jobs: list[tuple[dict[str, Any], str | None, bool]]) -> list[TrainResult]:
+    # optlib sends nothing anywhere: no usage report unless the user asked Ray for one
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     try:
         import ray
     except ImportError as exc:
         raise InvalidInputError(
             "--executor ray needs the 'ray' package (pip install 'optlib[ray]')"
         ) from exc
-    ray.init(ignore_reinit_error=True, include_dashboard=False, log_to_driver=False)
+    if not ray.is_initialized():  # else the caller's cluster (a test's, a notebook's)
+        ray.init(include_dashboard=False, log_to_driver=False)
     remote = ray.remote(num_cpus=1)(_train_worker)
     return list(ray.get([remote.remote(*job) for job in jobs]))
 

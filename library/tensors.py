@@ -4,7 +4,8 @@ Every blob of numbers optlib keeps (option weights, query-network weights, run a
 through :func:`encode` before it is written and :func:`decode` when it is read back. ``decode``
 checks the checksum first and then that the tensors are exactly the ones the manifest names
 (same names, dtypes and shapes), so a corrupt or swapped blob is an error, never silent garbage.
-safetensors never unpickles anything, which is why it is the only format used.
+Reading safetensors runs no code (tensors and a JSON header only), which is why it is the only
+format used.
 """
 
 from __future__ import annotations

@@ -79,7 +79,7 @@ class IndexModel(nn.Module):
         """Logits [batch, n_options]."""
         return self.query_net(x) @ self.keys.T
 
-    # -- (de)serialisation as plain numpy arrays (safetensors in the library, never pickles) --
+    # -- (de)serialisation as plain numpy arrays (safetensors in the library: no code runs) --
     def query_state(self) -> dict[str, np.ndarray]:
         return {
             k: v.detach().cpu().numpy().astype(np.float32)

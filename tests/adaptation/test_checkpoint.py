@@ -15,8 +15,8 @@ import pytest
 import torch
 
 from optlib.adaptation import checkpoint as ckpt
-from optlib.adaptation.neural_option import NeuralOption
 from optlib.adaptation.conditions import Condition
+from optlib.adaptation.neural_option import NeuralOption
 from optlib.core.errors import InvalidInputError
 from optlib.envs.craftworld import api
 

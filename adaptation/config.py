@@ -3,13 +3,47 @@
 from __future__ import annotations
 
 import dataclasses
+import math
+import numbers
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
+from optlib.core import limits
 from optlib.core.errors import InvalidInputError
 
 BASE_REWARDS = ("shaping", "thesis", "true")
 """Base-reward rules: potential-based shaping (default), the thesis's two cases, raw reward."""
+
+INT_RANGES: dict[str, tuple[int, int]] = {
+    "seed": (0, limits.MAX_SEED),
+    "total_steps": (1, limits.MAX_STEPS),
+    "num_envs": (1, limits.MAX_ENVS),
+    "rollout": (1, 10_000),
+    "hidden": (1, 4_096),
+    "window": (1, limits.MAX_STEPS),
+    "threads": (1, limits.MAX_WORKERS),
+    "base_epochs": (1, 100),
+    "sil_capacity": (1, 10_000_000),
+    "sil_batch": (1, 100_000),
+    "sil_updates": (1, 100),
+    "eval_episodes": (0, limits.MAX_EPISODES),
+    "log_every": (1, limits.MAX_STEPS),
+    "checkpoint_every": (0, limits.MAX_STEPS),
+}
+"""The accepted range of every integer field (both ends included)."""
+POSITIVE_FLOATS = ("lr", "base_lr", "rms_eps", "max_grad_norm", "rho_bar")
+NON_NEGATIVE_FLOATS = (
+    "base_lr_final",
+    "vf_coef",
+    "ent_coef",
+    "base_vf_coef",
+    "base_ent_coef",
+    "base_ent_coef_final",
+    "sil_vf_coef",
+    "offpolicy_coef",
+)
 
 
 @dataclass
@@ -162,7 +196,12 @@ class AgentConfig:
         return self.mask_repeated_noop or self.mask_backtrack
 
     def validate(self) -> None:
-        """Raise :class:`InvalidInputError` naming the first bad field."""
+        """Raise :class:`InvalidInputError` naming the first bad field.
+
+        Every field is checked for its type and range (NaN and infinities are refused), so a
+        bad ``--set`` value or stream ``config`` entry fails here, before the first step.
+        """
+        self._validate_types()
         if self.mode not in ("teleport", "primitive"):
             raise InvalidInputError(f"mode {self.mode!r}: expected teleport or primitive")
         if self.base_reward not in BASE_REWARDS:
@@ -181,33 +220,50 @@ class AgentConfig:
             raise InvalidInputError("base_sil needs the shaping or true reward and single envs")
         if not 0.0 < self.base_clip < 1.0:
             raise InvalidInputError(f"base_clip must be in (0, 1), got {self.base_clip}")
-        names = (
-            "total_steps",
-            "num_envs",
-            "rollout",
-            "hidden",
-            "window",
-            "threads",
-            "base_epochs",
-            "sil_capacity",
-            "sil_batch",
-            "sil_updates",
-        )
-        for name in names:
-            if int(getattr(self, name)) <= 0:
-                raise InvalidInputError(f"{name} must be positive, got {getattr(self, name)}")
+        for name, (lo, hi) in INT_RANGES.items():
+            v = getattr(self, name)
+            if not lo <= v <= hi:
+                raise InvalidInputError(f"{name} must be in [{lo}, {hi}], got {v}")
         for name in ("gamma", "gae_lambda", "base_gamma"):
-            if getattr(self, name) is None:
-                continue
-            v = float(getattr(self, name))
-            if not 0.0 <= v <= 1.0:
+            v = getattr(self, name)
+            if v is not None and not 0.0 <= v <= 1.0:
                 raise InvalidInputError(f"{name} must be in [0, 1], got {v}")
-        if self.lr <= 0:
-            raise InvalidInputError(f"lr must be positive, got {self.lr}")
-        if self.base_lr_final is not None and self.base_lr_final < 0:
-            raise InvalidInputError(f"base_lr_final must be >= 0, got {self.base_lr_final}")
+        if not 0.0 <= self.rms_alpha < 1.0:
+            raise InvalidInputError(f"rms_alpha must be in [0, 1), got {self.rms_alpha}")
+        for name in POSITIVE_FLOATS:
+            v = getattr(self, name)
+            if v is not None and not v > 0:
+                raise InvalidInputError(f"{name} must be positive, got {v}")
+        for name in NON_NEGATIVE_FLOATS:
+            v = getattr(self, name)
+            if v is not None and not v >= 0:
+                raise InvalidInputError(f"{name} must be >= 0, got {v}")
         if len(set(self.options)) != len(self.options):
             raise InvalidInputError(f"duplicate option in {self.options}")
+
+    def _validate_types(self) -> None:
+        # From a stream file's ``config`` table or a stored dict any value can arrive: a string
+        # for a number would otherwise fail deep in the trainer, after work was done.
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            kind = str(f.type)
+            if v is None and kind.endswith("| None"):
+                continue
+            base = kind.split(" | ")[0]
+            if base == "bool":
+                ok = isinstance(v, (bool, np.bool_))
+            elif base == "int":
+                ok = isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_))
+            elif base == "float":
+                ok = isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
+                if ok and not math.isfinite(v):
+                    raise InvalidInputError(f"{f.name} must be a finite number, got {v}")
+            elif base == "str":
+                ok = isinstance(v, str)
+            else:  # list[str]
+                ok = isinstance(v, list) and all(isinstance(x, str) for x in v)
+            if not ok:
+                raise InvalidInputError(f"{f.name} must be {kind}, got {v!r}")
 
     @property
     def steps_per_update(self) -> int:
@@ -288,6 +344,31 @@ def for_env(env: str, **overrides: Any) -> AgentConfig:
         raise InvalidInputError(f"unknown env {env!r} (known: craftworld, kitchen)")
     base.update(overrides)
     return AgentConfig(**base)
+
+
+def validate_for_env(config: AgentConfig) -> None:
+    """What the trainer would refuse about ``config`` once its envs are made (an unknown task,
+    a gamma other than the env's, symmetries or move-backs the family lacks), checked now: a
+    stream's later task or a worker process must not find it after work was done."""
+    from optlib.core.errors import NotFoundError
+    from optlib.envs.catalog import family, reverse_moves, symmetries
+
+    api = family(config.env)
+    if config.task not in api.task_names():
+        raise NotFoundError(
+            f"unknown {config.env} task {config.task!r} (known: {', '.join(api.task_names())})"
+        )
+    env = api.make_env(config.task)
+    try:
+        gamma = float(getattr(env.unwrapped, "gamma", 0.99))
+    finally:
+        env.close()
+    if abs(gamma - config.gamma) > 1e-12:
+        raise InvalidInputError(f"gamma {config.gamma} differs from the {config.env} env's {gamma}")
+    if config.base and config.base_symmetric:
+        symmetries(config.env)
+    if config.base and config.mask_backtrack:
+        reverse_moves(config.env)
 
 
 def field_docs() -> dict[str, str]:

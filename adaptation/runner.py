@@ -15,6 +15,7 @@ from optlib.adaptation.config import AgentConfig
 from optlib.adaptation.trainer import TrainResult, train
 from optlib.core.errors import InvalidInputError
 from optlib.core.jsonable import to_jsonable
+from optlib.core.limits import MAX_WORKERS
 from optlib.core.progress import progress
 
 EXECUTORS = ("process", "ray")
@@ -70,8 +71,12 @@ def run_jobs(
     """
     if executor not in EXECUTORS:
         raise InvalidInputError(f"unknown executor {executor!r} (one of {', '.join(EXECUTORS)})")
-    if workers < 1:
-        raise InvalidInputError(f"workers must be >= 1, got {workers}")
+    if isinstance(workers, bool) or not isinstance(workers, int):
+        raise InvalidInputError(f"workers must be an integer, got {workers!r}")
+    if not 1 <= workers <= MAX_WORKERS:
+        raise InvalidInputError(f"workers must be in [1, {MAX_WORKERS}], got {workers}")
+    if not jobs:  # nothing to run (a pool of min(workers, 0) processes cannot be made)
+        return []
     args = [(cfg.to_dict(), None if d is None else str(d), resume) for cfg, d in jobs]
     if executor == "ray":
         return _run_ray(args)

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import click
 
+from optlib.cli._checks import count
 from optlib.cli._common import db_option, db_path, emit_json, emit_table, json_option
+from optlib.core.limits import MAX_RUN_ID, MAX_SEED, MAX_WORLDS
 from optlib.envs.abstraction import abstraction_names
 
 
 @click.command("annex")
-@click.argument("run_id", metavar="RUN", type=int)
+@click.argument("run_id", metavar="RUN", type=count(1, MAX_RUN_ID))
 @click.option("--name", default=None, help="Name of the new option (default: from its effect).")
 @click.option(
     "--abstraction",
@@ -20,9 +22,15 @@ from optlib.envs.abstraction import abstraction_names
 )
 @click.option("--force", is_flag=True, help="Annex a near-duplicate as a new version of it.")
 @click.option(
-    "--worlds", type=int, default=30, show_default=True, help="Fresh worlds for evaluation."
+    "--worlds",
+    type=count(1, MAX_WORLDS),
+    default=30,
+    show_default=True,
+    help="Fresh worlds for evaluation.",
 )
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the evaluation.")
+@click.option(
+    "--seed", type=count(0, MAX_SEED), default=0, show_default=True, help="Seed of the evaluation."
+)
 @click.option("--greedy", is_flag=True, help="Package the policy greedy instead of sampling.")
 @db_option
 @json_option
@@ -40,11 +48,11 @@ def annex_cmd(
     """Annex RUN's base network: learn initiation/termination from its segments, evaluate,
     check for duplicates, add the option(s) and fit the key - all in one transaction."""
     from optlib.annexation.annex import AnnexSettings, annex
-    from optlib.core.errors import InvalidInputError
     from optlib.library import OptionLibrary
+    from optlib.library.store import check_name
 
-    if worlds < 1:
-        raise InvalidInputError(f"--worlds must be at least 1, got {worlds}")
+    if name is not None:
+        check_name(name)  # a bad name fails before the evaluation, not at the final write
     settings = AnnexSettings(eval_worlds=worlds, seed=seed, greedy=greedy)
     with OptionLibrary.open(db_path(db), create=False) as lib:
         report = annex(

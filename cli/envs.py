@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
 
+from optlib.cli._checks import count
 from optlib.cli._common import emit_json, emit_table, json_option
 from optlib.cli.bench import bench
 from optlib.core.errors import InvalidInputError, NotFoundError
+from optlib.core.limits import MAX_BATCH, MAX_EPISODES, MAX_SEED, MAX_STEPS
 from optlib.envs.catalog import ENV_FAMILIES, family
 
 
@@ -22,13 +26,21 @@ def _sizes(value: str) -> list[int]:
         sizes = [int(v) for v in value.split(",") if v.strip()]
     except ValueError:
         raise click.BadParameter(f"expected comma-separated integers, got {value!r}") from None
-    if not sizes or min(sizes) < 1:
-        raise click.BadParameter(f"batch sizes must be positive integers, got {value!r}")
+    if not sizes or min(sizes) < 1 or max(sizes) > MAX_BATCH:
+        raise click.BadParameter(f"batch sizes must be integers in [1, {MAX_BATCH}], got {value!r}")
     return sizes
+
+
+def _task(api, task: str) -> None:
+    """An unknown task fails now with the env's own message (Kitchen also takes generated ones)."""
+    api.make_env(task).close()
 
 
 _ENV = click.option(
     "--env", "env_name", required=True, metavar="NAME", help=f"One of: {', '.join(ENV_FAMILIES)}."
+)
+_SEED = click.option(
+    "--seed", default=0, show_default=True, type=count(0, MAX_SEED), help="World seed."
 )
 
 
@@ -66,7 +78,7 @@ def options_cmd(env_name: str, as_json: bool) -> None:
 @envs.command("plan")
 @_ENV
 @click.option("--task", required=True, help="Task (goal) name.")
-@click.option("--seed", default=0, show_default=True, type=int, help="World seed.")
+@_SEED
 @json_option
 def plan_cmd(env_name: str, task: str, seed: int, as_json: bool) -> None:
     """Option sequences that solve TASK in the world of SEED (shortest first)."""
@@ -83,7 +95,7 @@ def plan_cmd(env_name: str, task: str, seed: int, as_json: bool) -> None:
 @envs.command("render")
 @_ENV
 @click.option("--task", required=True, help="Task (goal) name.")
-@click.option("--seed", default=0, show_default=True, type=int, help="World seed.")
+@_SEED
 def render_cmd(env_name: str, task: str, seed: int) -> None:
     """Print the start world of TASK for SEED as text."""
     api = _family(env_name)
@@ -95,13 +107,19 @@ def render_cmd(env_name: str, task: str, seed: int) -> None:
 @envs.command("figure")
 @_ENV
 @click.option("--task", required=True, help="Task (goal) name.")
-@click.option("--seed", default=0, show_default=True, type=int, help="World seed.")
+@_SEED
 @click.option("--out", "out", required=True, type=click.Path(dir_okay=False), help="PNG path.")
 def figure_cmd(env_name: str, task: str, seed: int, out: str) -> None:
     """Save a figure of the planner's sequence played on the world of SEED."""
     api = _family(env_name)
     if api.FAMILY != "craftworld":
         raise NotFoundError(f"no episode figure for env {env_name!r} (craftworld only)")
+    _task(api, task)
+    path = Path(out)
+    if path.suffix.lower() != ".png":
+        raise InvalidInputError(f"--out {out}: expected a .png path")
+    if not path.parent.is_dir():
+        raise InvalidInputError(f"--out {out}: folder {path.parent} does not exist")
     from optlib.envs.craftworld.figures import episode_figure
 
     click.echo(str(episode_figure(task, seed, out)))
@@ -110,8 +128,14 @@ def figure_cmd(env_name: str, task: str, seed: int, out: str) -> None:
 @envs.command("returns")
 @_ENV
 @click.option("--task", "tasks", multiple=True, help="Task (repeatable; default: every task).")
-@click.option("--episodes", default=100, show_default=True, type=int)
-@click.option("--seed", default=0, show_default=True, type=int, help="First world seed.")
+@click.option("--episodes", default=100, show_default=True, type=count(1, MAX_EPISODES))
+@click.option(
+    "--seed",
+    default=0,
+    show_default=True,
+    type=count(0, MAX_SEED),
+    help="First world seed.",
+)
 @json_option
 def returns_cmd(
     env_name: str, tasks: tuple[str, ...], episodes: int, seed: int, as_json: bool
@@ -122,6 +146,8 @@ def returns_cmd(
         raise NotFoundError(f"no planner returns for env {env_name!r} (craftworld only)")
     from optlib.envs.craftworld.figures import plan_returns
 
+    for t in tasks:
+        _task(api, t)
     rows = [plan_returns(t, episodes, seed) for t in (tasks or api.task_names())]
     if as_json:
         emit_json(rows)
@@ -138,7 +164,7 @@ def returns_cmd(
     metavar="A,B,...",
     help="Also the best sequence of these options (teleport mode).",
 )
-@click.option("--episodes", default=200, show_default=True, type=int)
+@click.option("--episodes", default=200, show_default=True, type=count(1, MAX_EPISODES))
 @json_option
 def optimum_cmd(
     env_name: str, tasks: tuple[str, ...], options: str | None, episodes: int, as_json: bool
@@ -149,14 +175,13 @@ def optimum_cmd(
     from optlib.adaptation.experiments import primitive_optimum, teleport_optimum
 
     api = _family(env_name)
-    if episodes < 1:
-        raise InvalidInputError(f"--episodes must be positive, got {episodes}")
     names = [o for o in (options or "").split(",") if o]
     for name in names:
         api.make_option(name)  # an unknown option fails here, before any search
+    for task in tasks:
+        _task(api, task)  # every task is checked before the first (slow) search
     rows = []
     for task in tasks or api.task_names():
-        api.make_env(task)  # an unknown task fails with the env's own message
         row = {"task": task, "primitive": primitive_optimum(api.FAMILY, task, episodes)}
         if names:
             row["options"] = ",".join(names)
@@ -169,11 +194,29 @@ def optimum_cmd(
 
 
 @bench.command("env")
-@_ENV
+@click.option(
+    "--env",
+    "env_name",
+    default="craftworld",
+    show_default=True,
+    metavar="NAME",
+    help=f"One of: {', '.join(ENV_FAMILIES)}.",
+)
 @click.option("--task", default=None, help="Task to time (default: the family's choice).")
-@click.option("--steps", default=200_000, show_default=True, type=int, help="Steps per figure.")
-@click.option("--sizes", default="1,64,1024", show_default=True, help="Batch sizes.")
-@click.option("--seed", default=0, show_default=True, type=int)
+@click.option(
+    "--steps",
+    default=200_000,
+    show_default=True,
+    type=count(1, MAX_STEPS),
+    help="Steps per figure.",
+)
+@click.option(
+    "--sizes",
+    default="1,64,1024",
+    show_default=True,
+    help=f"Batch sizes (comma list, each at most {MAX_BATCH}).",
+)
+@click.option("--seed", default=0, show_default=True, type=count(0, MAX_SEED))
 @json_option
 def bench_env(
     env_name: str, task: str | None, steps: int, sizes: str, seed: int, as_json: bool

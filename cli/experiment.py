@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 
 import click
 
+from optlib.cli._checks import check_out_dir, count
 from optlib.cli._common import emit_json, emit_table, json_option
 from optlib.cli.train import config_overrides
+from optlib.core.errors import InvalidInputError
+from optlib.core.limits import MAX_SEED, MAX_SEEDS, MAX_STEPS, MAX_WORKERS
 
 
 @click.group("experiment")
@@ -16,13 +20,49 @@ def experiment() -> None:
 
 
 def _common(f):
-    f = click.option("--workers", type=int, default=None, help="Parallel seeds (default: CPUs).")(f)
+    f = click.option(
+        "--workers",
+        type=count(1, MAX_WORKERS),
+        default=None,
+        help="Parallel seeds (default: CPUs).",
+    )(f)
     f = click.option("--out", "out", default=None, help="Directory for logs and PNG curves.")(f)
     return f
 
 
+def _seeds(default: int) -> Callable:
+    return click.option("--seeds", type=count(1, MAX_SEEDS), default=default, show_default=True)
+
+
+def _steps(default: int, help_text: str | None = None) -> Callable:
+    return click.option(
+        "--steps", type=count(1, MAX_STEPS), default=default, show_default=True, help=help_text
+    )
+
+
+def _common_overrides(preset: str, pairs: tuple[str, ...], env: str) -> dict:
+    """``--preset`` and ``--set`` for every row; a row's own fields (``base``) are not settable."""
+    out = config_overrides(preset, pairs, env)
+    if "base" in out:
+        raise InvalidInputError("--set base: each row sets its own base network")
+    return out
+
+
 def _workers(w: int | None) -> int:
     return w if w is not None else (os.cpu_count() or 1)
+
+
+def _kitchen_tasks(tasks: str | None) -> list[str] | None:
+    """``--tasks A,B``: a subset of the five Figure 13 tasks (an unknown one is refused now)."""
+    if tasks is None:
+        return None
+    from optlib.adaptation.experiments import KITCHEN_MISSING
+
+    names = [t.strip() for t in tasks.split(",") if t.strip()]
+    unknown = [t for t in names if t not in KITCHEN_MISSING]
+    if unknown or not names:
+        raise InvalidInputError(f"--tasks {tasks!r}: expected some of {', '.join(KITCHEN_MISSING)}")
+    return names
 
 
 def _config_options(f):
@@ -43,8 +83,8 @@ def _config_options(f):
 
 
 @experiment.command("table2")
-@click.option("--seeds", type=int, default=5, show_default=True)
-@click.option("--steps", type=int, default=200_000, show_default=True)
+@_seeds(5)
+@_steps(200_000)
 @_config_options
 @_common
 @json_option
@@ -61,7 +101,8 @@ def table2_cmd(
     steps (mean over seeds) beside the thesis's, and the curves as a PNG."""
     from optlib.adaptation.experiments import table2
 
-    common = config_overrides(preset, overrides, "craftworld")
+    check_out_dir(out)
+    common = _common_overrides(preset, overrides, "craftworld")
     res = table2(
         seeds=seeds,
         steps=steps,
@@ -100,8 +141,8 @@ def _ablation_cmd(name: str, variants_attr: str, help_text: str) -> click.Comman
         help="craftworld: Table 2's adaptation rows; kitchen: Figure 13's ADAPT settings.",
     )
     @click.option("--tasks", default=None, help="Kitchen: comma-separated subset of tasks.")
-    @click.option("--seeds", type=int, default=3, show_default=True)
-    @click.option("--steps", type=int, default=200_000, show_default=True)
+    @_seeds(3)
+    @_steps(200_000)
     @_common
     @json_option
     def cmd(
@@ -115,9 +156,11 @@ def _ablation_cmd(name: str, variants_attr: str, help_text: str) -> click.Comman
     ) -> None:
         from optlib.adaptation import experiments as ex
 
+        check_out_dir(out)
         if env == "kitchen":
-            subset = tasks.split(",") if tasks else None
-            rows = [r for r in ex.kitchen_rows(subset) if r.base]
+            rows = [r for r in ex.kitchen_rows(_kitchen_tasks(tasks)) if r.base]
+        elif tasks is not None:
+            raise InvalidInputError("--tasks is for --env kitchen")
         else:
             rows = ex.ADAPT_ROWS
         res = ex.ablation(
@@ -157,11 +200,13 @@ experiment.add_command(
 
 
 @experiment.command("kitchen")
-@click.option("--seeds", type=int, default=1, show_default=True)
-@click.option("--steps", type=int, default=1_500_000, show_default=True, help="The thesis: 1.5M.")
+@_seeds(1)
+@_steps(1_500_000, "The thesis: 1.5M.")
 @click.option("--tasks", default=None, help="Comma-separated subset of the five Table 6 tasks.")
 @click.option("--adapt-only", is_flag=True, help="Only the HRL-ADAPT settings (with the base).")
-@click.option("--seed-start", type=int, default=0, show_default=True, help="First seed.")
+@click.option(
+    "--seed-start", type=count(0, MAX_SEED), default=0, show_default=True, help="First seed."
+)
 @_config_options
 @_common
 @json_option
@@ -181,13 +226,16 @@ def kitchen_cmd(
     success rate and steps to 0.9 success, and the success curves as a PNG."""
     from optlib.adaptation.experiments import kitchen
 
+    check_out_dir(out)
+    if seed_start + seeds - 1 > MAX_SEED:
+        raise InvalidInputError(f"--seed-start + --seeds - 1 must be <= {MAX_SEED}")
     res = kitchen(
         seeds=seeds,
         steps=steps,
         workers=_workers(workers),
-        tasks=tasks.split(",") if tasks else None,
+        tasks=_kitchen_tasks(tasks),
         out_dir=out or "experiments/out/kitchen",
-        overrides=config_overrides(preset, overrides, "kitchen"),
+        overrides=_common_overrides(preset, overrides, "kitchen"),
         adapt_only=adapt_only,
         seed_start=seed_start,
     )

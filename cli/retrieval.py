@@ -11,8 +11,16 @@ from typing import Any
 
 import click
 
+from optlib.cli._checks import count
 from optlib.cli._common import db_option, db_path, emit_json, emit_table, json_option
 from optlib.cli.bench import bench
+from optlib.core.limits import (
+    MAX_DIM,
+    MAX_EPOCHS,
+    MAX_INDEX_TASKS,
+    MAX_LIBRARY_SIZE,
+    MAX_SEED,
+)
 from optlib.envs.catalog import ENV_FAMILIES
 
 SPLITS = ("val", "unseen_seeds", "unseen_combos", "unseen_tasks")
@@ -57,13 +65,22 @@ def index_group() -> None:
     """The option index of an env: fit it, show it, measure it against distractors."""
 
 
+_TASKS = count(1, MAX_INDEX_TASKS)
+_EPOCHS = count(1, MAX_EPOCHS)
+_SEED = count(0, MAX_SEED)
+
+
 @index_group.command("fit")
 @_ENV
-@click.option("--tasks", type=int, default=None, help="Training task instances (default per env).")
-@click.option("--epochs", type=int, default=None, help="Training passes (default per env).")
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--dim", type=int, default=64, show_default=True, help="Key / query size.")
-@click.option("--eval-tasks", type=int, default=None, help="Instances per held-out split.")
+@click.option(
+    "--tasks", type=_TASKS, default=None, help="Training task instances (default per env)."
+)
+@click.option("--epochs", type=_EPOCHS, default=None, help="Training passes (default per env).")
+@click.option("--seed", type=_SEED, default=0, show_default=True)
+@click.option(
+    "--dim", type=count(1, MAX_DIM), default=64, show_default=True, help="Key / query size."
+)
+@click.option("--eval-tasks", type=_TASKS, default=None, help="Instances per held-out split.")
 @db_option
 @json_option
 def fit_cmd(
@@ -128,7 +145,10 @@ def show_cmd(env: str, db: str | None, as_json: bool) -> None:
 @index_group.command("scale")
 @_ENV
 @click.option(
-    "--sizes", default="15,100,1000", show_default=True, help="Library sizes (comma list)."
+    "--sizes",
+    default="15,100,1000",
+    show_default=True,
+    help=f"Library sizes (comma list, each at most {MAX_LIBRARY_SIZE}).",
 )
 @click.option(
     "--kind",
@@ -137,10 +157,10 @@ def show_cmd(env: str, db: str | None, as_json: bool) -> None:
     show_default=True,
     help="Distractors: random keys, or perturbed copies of the real options' keys.",
 )
-@click.option("--tasks", type=int, default=2000, show_default=True)
-@click.option("--epochs", type=int, default=20, show_default=True)
-@click.option("--eval-tasks", type=int, default=300, show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--tasks", type=_TASKS, default=2000, show_default=True)
+@click.option("--epochs", type=_EPOCHS, default=20, show_default=True)
+@click.option("--eval-tasks", type=_TASKS, default=300, show_default=True)
+@click.option("--seed", type=_SEED, default=0, show_default=True)
 @json_option
 def scale_cmd(
     env: str,
@@ -161,6 +181,10 @@ def scale_cmd(
         size_list = [int(s) for s in sizes.split(",") if s.strip()]
     except ValueError as exc:
         raise InvalidInputError(f"--sizes must be a comma list of integers, got {sizes!r}") from exc
+    if not size_list or not all(1 <= n <= MAX_LIBRARY_SIZE for n in size_list):
+        raise InvalidInputError(
+            f"--sizes must be integers in [1, {MAX_LIBRARY_SIZE}], got {sizes!r}"
+        )
     res = scale_experiment(
         env,
         sizes=size_list,
@@ -193,9 +217,11 @@ def scale_cmd(
 @click.command("retrieve")
 @_ENV
 @click.option("--task", required=True, help="Task name (e.g. bridge).")
-@click.option("--seed", type=int, default=0, show_default=True, help="World seed.")
+@click.option("--seed", type=_SEED, default=0, show_default=True, help="World seed.")
 @click.option("--top-p", "top_p", type=float, default=None, help="Nucleus mass p in (0, 1].")
-@click.option("--top-k", "top_k", type=int, default=None, help="The k best options.")
+@click.option(
+    "--top-k", "top_k", type=count(1, MAX_LIBRARY_SIZE), default=None, help="The k best options."
+)
 @click.option("--threshold", type=float, default=None, help="Every option with affinity >= X.")
 @db_option
 @json_option

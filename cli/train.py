@@ -8,8 +8,18 @@ from typing import Any
 
 import click
 
+from optlib.cli._checks import TOP_P, check_library_file, check_out_dir, count
 from optlib.cli._common import db_option, db_path, emit_json, emit_table, json_option
 from optlib.core.errors import InvalidInputError
+from optlib.core.limits import MAX_REPEATS, MAX_SEED, MAX_SEEDS, MAX_STEPS, MAX_WORKERS
+
+FLAG_FIELDS = {
+    "env": "--env",
+    "task": "--task",
+    "options": "--options",
+    "seed": "--seed-start",
+}
+"""Config fields that have their own flag: ``--set`` of them would be overridden or conflict."""
 
 
 def parse_overrides(pairs: tuple[str, ...]) -> dict[str, Any]:
@@ -30,6 +40,8 @@ def parse_overrides(pairs: tuple[str, ...]) -> dict[str, Any]:
         key = key.strip().replace("-", "_")
         if key not in known:
             raise InvalidInputError(f"--set {key!r}: no such config field")
+        if key in FLAG_FIELDS:
+            raise InvalidInputError(f"--set {key}: use {FLAG_FIELDS[key]} instead")
         parsed = yaml.safe_load(value)
         # YAML 1.1 reads "5e-5" as a string: coerce to the field's declared type.
         kind = hints[key]
@@ -73,7 +85,8 @@ def resolve_options(
         from optlib.library import OptionLibrary
         from optlib.retrieval.index import retrieve as retrieve_options
 
-        with OptionLibrary.open(db_path(db)) as lib:
+        # create=False: a missing library has no index to retrieve from (and is not made here)
+        with OptionLibrary.open(db_path(db), create=False) as lib:
             got = retrieve_options(lib, env, task, seed=seed, top_p=top_p)
         from optlib.envs.catalog import family
 
@@ -102,7 +115,7 @@ def _needs_library(env: str, names: list[str]) -> bool:
     "--options", default=None, help="Comma-separated option names (e.g. get_wood,get_iron)."
 )
 @click.option("--retrieve", is_flag=True, help="Retrieve the options from the library's index.")
-@click.option("--top-p", type=float, default=0.9, show_default=True, help="Top-p of --retrieve.")
+@click.option("--top-p", type=TOP_P, default=0.9, show_default=True, help="Top-p of --retrieve.")
 @click.option("--base/--no-base", default=True, show_default=True, help="Add the base network.")
 @click.option(
     "--mode",
@@ -123,13 +136,24 @@ def _needs_library(env: str, names: list[str]) -> bool:
 )
 @click.option("--relocate", is_flag=True, help="Move the agent to a random cell after each option.")
 @click.option(
-    "--steps", type=int, default=None, help="Training steps (default: the env's thesis budget)."
+    "--steps",
+    type=count(1, MAX_STEPS),
+    default=None,
+    help="Training steps (default: the env's thesis budget).",
 )
-@click.option("--seeds", type=int, default=1, show_default=True, help="Number of seeds (0..S-1).")
-@click.option("--seed-start", type=int, default=0, show_default=True, help="First seed.")
+@click.option(
+    "--seeds", type=count(1, MAX_SEEDS), default=1, show_default=True, help="Number of seeds."
+)
+@click.option(
+    "--seed-start",
+    type=count(0, MAX_SEED),
+    default=0,
+    show_default=True,
+    help="First seed (seeds S0..S0+S-1).",
+)
 @click.option(
     "--workers",
-    type=int,
+    type=count(1, MAX_WORKERS),
     default=None,
     help="Parallel worker processes (default: min(seeds, CPUs)).",
 )
@@ -185,10 +209,11 @@ def train_cmd(
     from optlib.adaptation.config import for_env
     from optlib.adaptation.runner import plot_curves, run_seeds, store_results, summarize
 
-    if seeds < 1:
-        raise InvalidInputError(f"--seeds must be >= 1, got {seeds}")
+    if seed_start + seeds - 1 > MAX_SEED:
+        raise InvalidInputError(f"--seed-start + --seeds - 1 must be <= {MAX_SEED}")
     if resume and out is None:
         raise InvalidInputError("--resume needs --out (where the checkpoints are)")
+    check_out_dir(out)
     names, retrieved = resolve_options(env, task, options, retrieve, top_p, db, seed_start)
     kw: dict[str, Any] = dict(
         task=task,
@@ -204,17 +229,27 @@ def train_cmd(
         kw["total_steps"] = steps
     kw.update(config_overrides(preset, overrides, env))
     config = for_env(env, **kw)
-    # Fail on a bad task or option name now, not in a worker process.
+    # Fail on a bad task, gamma or option name now, not in a worker process.
+    from optlib.adaptation.config import validate_for_env
     from optlib.envs.catalog import family
 
+    validate_for_env(config)
     api = family(config.env)
-    if task not in api.task_names():
-        raise InvalidInputError(
-            f"unknown {config.env} task {task!r} (known: {', '.join(api.task_names())})"
-        )
     from optlib.adaptation.trainer import make_options
 
+    if config.library is not None:  # learned options are read from it: it must exist already
+        from optlib.core.errors import NotFoundError
+
+        if not Path(config.library).exists():
+            shipped = set(api.option_names())
+            raise NotFoundError(
+                f"unknown option(s) {', '.join(n for n in names if n not in shipped)}: not a "
+                f"{config.env} option, and library {config.library} does not exist"
+            )
+        check_library_file(config.library)
     make_options(api, names, config.library)
+    if not no_store:  # a library that cannot take the runs fails now, not after training
+        check_library_file(db_path(db))
     seed_list = list(range(seed_start, seed_start + seeds))
     n_workers = workers if workers is not None else min(seeds, os.cpu_count() or 1)
     results = run_seeds(
@@ -264,12 +299,16 @@ def train_cmd(
 @click.command("train")
 @click.option("--task", default="plank", show_default=True)
 @click.option(
-    "--steps", type=int, default=20_000, show_default=True, help="Training steps per agent."
+    "--steps",
+    type=count(1, MAX_STEPS),
+    default=20_000,
+    show_default=True,
+    help="Training steps per agent.",
 )
 @click.option("--no-sb3", is_flag=True, help="Skip Stable-Baselines3 even if installed.")
 @click.option(
     "--repeats",
-    type=click.IntRange(min=1),
+    type=count(1, MAX_REPEATS),
     default=3,
     show_default=True,
     help="Turns of the flat agents and SB3 (each reports its median).",

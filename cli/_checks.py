@@ -1,0 +1,75 @@
+"""Checks at the edge of the training-side commands: bounded counts, finite fractions and
+library / output paths, all refused before any work starts."""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import click
+
+from optlib.core.errors import InvalidInputError
+
+
+def count(lo: int, hi: int) -> click.IntRange:
+    """An integer option in ``[lo, hi]``; click prints the range in the help text."""
+    return click.IntRange(lo, hi)
+
+
+class FiniteFloatRange(click.FloatRange):
+    """A float range that also refuses NaN (which passes every comparison) and infinities."""
+
+    name = "float"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        rv = click.FLOAT.convert(value, param, ctx)
+        if not math.isfinite(rv):
+            self.fail(f"{value!r} is not a finite number.", param, ctx)
+        return super().convert(rv, param, ctx)
+
+
+TOP_P = FiniteFloatRange(0.0, 1.0, min_open=True)
+"""A nucleus mass p in (0, 1]."""
+
+
+def check_library_file(path: str | os.PathLike) -> None:
+    """Refuse a library path that a later write would fail on, without creating anything.
+
+    An existing file is opened once (so a directory, random bytes, a foreign SQLite file or one
+    from a newer optlib fail now, not after training); a missing one needs an existing folder.
+    """
+    from optlib.library import OptionLibrary
+    from optlib.library.errors import LibraryFileError, SchemaVersionError
+
+    p = Path(path)
+    if os.fspath(path) == ":memory:":
+        return
+    if p.exists():
+        # Read-only first: a read-write open would switch a foreign SQLite file to WAL before
+        # finding it is not a library. A version error means it is one (older: the write
+        # migrates it; newer: the read-write open refuses it too).
+        try:
+            OptionLibrary.open(p, readonly=True).close()
+        except SchemaVersionError:
+            OptionLibrary.open(p, create=False).close()
+    elif not p.parent.is_dir():
+        raise LibraryFileError(f"cannot create library {p}: folder {p.parent} does not exist")
+
+
+def check_out_dir(path: str | os.PathLike | None, what: str = "--out") -> None:
+    """Refuse an output folder that exists as a file (the first log write would fail)."""
+    if path is None:
+        return
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise InvalidInputError(f"{what} {p} is a file, not a folder")
+    # The folder is made later: its nearest existing ancestor must be a writable folder.
+    up = p.absolute()
+    while not up.exists():
+        up = up.parent
+    if not up.is_dir():
+        raise InvalidInputError(f"{what} {p}: {up} is a file, not a folder")
+    if not os.access(up, os.W_OK | os.X_OK):
+        raise InvalidInputError(f"{what} {p}: cannot write in {up}")

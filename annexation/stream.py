@@ -15,8 +15,10 @@ A stream file (TOML) lists tasks of one env family. For each task, in order, and
 
 At the end every trained agent is evaluated again with the final library's options
 (**retention**). Each seed has its own library (``--db`` is seed 0's, the others go to
-``OUT/seed-<s>.db``), seeded with the env's pre-encoded options minus the stream's ``remove``
-list (the options retrieval "misses" all along).
+``OUT/seed-<s>.db``, which a rerun replaces only if this stream made them), seeded with the
+env's pre-encoded options minus the stream's ``remove`` list (the options retrieval "misses"
+all along). The stream's ``name`` names its output folder, so it is a plain name (no ``/``).
+The shipped streams live in ``annexation/streams/`` (:func:`resolve_stream_file`).
 
 Stream file::
 
@@ -42,6 +44,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import time
 import tomllib
 from collections.abc import Sequence
@@ -52,9 +55,10 @@ from typing import Any
 import numpy as np
 
 from optlib.adaptation.config import PRESETS, preset
-from optlib.annexation.annex import ABSTRACTIONS, AnnexError, AnnexSettings, annex
 from optlib.adaptation.neural_option import load_option
+from optlib.annexation.annex import ABSTRACTIONS, AnnexError, AnnexSettings, annex
 from optlib.annexation.segments import SplitError
+from optlib.core import limits
 from optlib.core.errors import InvalidInputError, NotFoundError
 from optlib.core.jsonable import to_jsonable
 from optlib.core.progress import progress
@@ -127,17 +131,99 @@ class StreamSpec:
         return asdict(self)
 
 
+STREAMS_DIR = Path(__file__).resolve().parent / "streams"
+"""The shipped stream files (package data; ``experiments/*.toml`` in the checkout link here)."""
+
+_STREAM_NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+\-]{0,127}")
+"""The option-name rule (``library.store.check_name``) without ``/`` and ``:``: a stream's name
+is the folder ``runs/stream/<name>``, so it must never be a path of its own."""
+
+INDEX_KEYS = {
+    "tasks": (1, limits.MAX_INDEX_TASKS),
+    "epochs": (1, limits.MAX_EPOCHS),
+    "eval_tasks": (1, limits.MAX_INDEX_TASKS),
+}
+"""The keys of a stream's ``[index]`` table and their ranges."""
+
+
+def packaged_streams() -> list[str]:
+    """The names of the shipped streams (``optlib stream NAME`` runs one from anywhere)."""
+    return sorted(f.stem for f in STREAMS_DIR.glob("*.toml"))
+
+
+def resolve_stream_file(path: str | Path) -> Path:
+    """``path`` if it is a file; else the shipped stream it names (``craftworld-stream``, or
+    ``experiments/craftworld-stream.toml`` outside the checkout); else :class:`NotFoundError`."""
+    p = Path(path)
+    if p.is_file():
+        return p
+    # Only a bare name or the documented experiments/ path falls back: a typo in some other
+    # folder must not silently run a shipped stream instead.
+    if not p.exists() and (
+        len(p.parts) == 1 or (len(p.parts) == 2 and p.parts[0] == "experiments")
+    ):
+        stem = p.name[: -len(".toml")] if p.name.endswith(".toml") else p.name
+        shipped = STREAMS_DIR / f"{stem}.toml"
+        if shipped.is_file():
+            return shipped
+    known = ", ".join(packaged_streams())
+    raise NotFoundError(f"stream file {p} does not exist (shipped streams: {known})")
+
+
+def check_stream_name(name: Any) -> str:
+    """A stream's name: letters, digits and ``_ . - +`` (it names the output folder)."""
+    if not isinstance(name, str) or not _STREAM_NAME_RE.fullmatch(name):
+        raise InvalidInputError(
+            f"invalid stream name {name!r} (letters, digits and _ . - +, at most 128; "
+            "no '/' - it names the folder runs/stream/<name>)"
+        )
+    return name
+
+
+def _table(value: Any, what: str) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise InvalidInputError(f"{what} must be a table, got {value!r}")
+    return value
+
+
+def _check_task(spec: TaskSpec, env: str, where: str) -> None:
+    """Everything about one task that can be checked before the stream's first step."""
+    from optlib.adaptation.config import validate_for_env
+    from optlib.library.store import check_name
+
+    if not (math.isfinite(spec.top_p) and 0.0 < spec.top_p <= 1.0):
+        raise InvalidInputError(f"{where}: top_p must be in (0, 1], got {spec.top_p}")
+    if not 1 <= spec.steps <= limits.MAX_STEPS:
+        raise InvalidInputError(f"{where}: steps must be in [1, {limits.MAX_STEPS}]")
+    if spec.name is not None:
+        try:
+            check_name(spec.name)
+        except InvalidInputError as exc:
+            raise InvalidInputError(f"{where}: {exc}") from None
+    if spec.options is not None and not all(isinstance(o, str) for o in spec.options):
+        raise InvalidInputError(f"{where}: options must be a list of option names")
+    # The task's agent config, as _train builds it (range, NaN and env checks of every field).
+    try:
+        validate_for_env(_config(env, spec, [], 0))
+    except (InvalidInputError, NotFoundError) as exc:
+        raise InvalidInputError(f"{where}: {exc}") from None
+
+
 def load_stream(path: str | Path) -> StreamSpec:
-    """Read and validate a stream file; :class:`InvalidInputError` names the bad entry."""
+    """Read and validate a stream file; :class:`InvalidInputError` names the bad entry.
+
+    Everything is checked here, before any library is touched: a bad value in the last task
+    must not surface after the first tasks have trained and stored their runs.
+    """
     from optlib.envs.catalog import family
 
-    p = Path(path)
-    if not p.is_file():
-        raise NotFoundError(f"stream file {p} does not exist")
+    p = resolve_stream_file(path)
     try:
         raw = tomllib.loads(p.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise InvalidInputError(f"stream file {p} is not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise InvalidInputError(f"cannot read stream file {p}: {exc.strerror}") from None
     unknown = sorted(
         set(raw) - {"name", "env", "remove", "defaults", "task", "description", "index"}
     )
@@ -147,27 +233,36 @@ def load_stream(path: str | Path) -> StreamSpec:
     if not isinstance(env, str):
         raise InvalidInputError(f"stream file {p}: 'env' (craftworld or kitchen) is required")
     api = family(env)
-    defaults = raw.get("defaults", {})
+    name = raw.get("name", p.stem)
+    try:
+        check_stream_name(name)
+    except InvalidInputError as exc:
+        raise InvalidInputError(f"stream file {p}: {exc}") from None
+    if not isinstance(raw.get("description", ""), str):
+        raise InvalidInputError(f"stream file {p}: description must be a string")
+    defaults = _table(raw.get("defaults", {}), f"stream file {p}: [defaults]")
     tasks_raw = raw.get("task", [])
     if not isinstance(tasks_raw, list) or not tasks_raw:
         raise InvalidInputError(f"stream file {p}: needs at least one [[task]]")
     known_tasks = set(api.task_names())
     known_options = set(api.option_names())
-    remove = list(raw.get("remove", []))
+    remove = raw.get("remove", [])
+    if not isinstance(remove, list) or not all(isinstance(o, str) for o in remove):
+        raise InvalidInputError(f"stream file {p}: remove must be a list of option names")
     for o in remove:
         if o not in known_options:
             raise InvalidInputError(f"stream file {p}: remove lists unknown {env} option {o!r}")
     tasks = []
     for i, t in enumerate(tasks_raw):
-        merged = {**defaults, **t}
         where = f"stream file {p}, task {i + 1}"
+        merged = {**defaults, **_table(t, where)}
         for k, v in merged.items():
             if k not in TASK_KEYS:
                 raise InvalidInputError(f"{where}: unknown key {k!r}")
             typ = TASK_KEYS[k]
-            if typ is float and isinstance(v, int):
+            if typ is float and isinstance(v, int) and not isinstance(v, bool):
                 v = float(v)
-            if not isinstance(v, typ) or (typ is int and isinstance(v, bool)):
+            if not isinstance(v, typ) or (typ in (int, float) and isinstance(v, bool)):
                 raise InvalidInputError(f"{where}: {k} must be {typ.__name__}, got {v!r}")
             merged[k] = v
         if "task" not in merged:
@@ -187,15 +282,20 @@ def load_stream(path: str | Path) -> StreamSpec:
             )
         if spec.steps <= 0 or spec.window <= 0 or spec.log_every <= 0:
             raise InvalidInputError(f"{where}: steps, window and log_every must be positive")
+        _check_task(spec, env, where)
         for o in spec.options or []:
             if o in remove:
                 raise InvalidInputError(f"{where}: option {o!r} is in the stream's remove list")
         tasks.append(spec)
-    index = dict(raw.get("index", {}))
-    bad = sorted(set(index) - {"tasks", "epochs", "eval_tasks"})
+    index = dict(_table(raw.get("index", {}), f"stream file {p}: [index]"))
+    bad = sorted(set(index) - set(INDEX_KEYS))
     if bad:
         raise InvalidInputError(f"stream file {p}: unknown [index] key(s) {', '.join(bad)}")
-    return StreamSpec(str(raw.get("name", p.stem)), env, tasks, remove, str(p), index)
+    for k, v in index.items():
+        lo, hi = INDEX_KEYS[k]
+        if not isinstance(v, int) or isinstance(v, bool) or not lo <= v <= hi:
+            raise InvalidInputError(f"stream file {p}: [index] {k} must be in [{lo}, {hi}]")
+    return StreamSpec(name, env, tasks, list(remove), str(p), index)
 
 
 # -- libraries --------------------------------------------------------------------------------
@@ -448,6 +548,9 @@ def run_seed(
             row["retention"] = (
                 ev["eval_success_rate"] / own if own and np.isfinite(own) and own > 0 else None
             )
+        for r in lib.runs(kind=STREAM_RUN_KIND):
+            if r.status == "running" and r.config.get("stream") == spec.name:
+                lib.update_run(r.id, status="finished", metrics={"tasks": len(rows)})
     return {"seed": seed, "library": str(lib_path), "index": index_info, "tasks": rows}
 
 
@@ -505,29 +608,32 @@ def run_stream(
 
     ``workers > 1`` runs the seeds in that many processes (the results do not depend on it).
 
-    Seed 0 grows the library at ``db`` (created if missing; default ``OUT/seed-0.db``), seed
-    ``s > 0`` a fresh ``OUT/seed-<s>.db``. Returns the stream's results with the summary that
-    :func:`summarise` computes (also printed as a table by ``optlib stream``).
+    Seed 0 grows the library at ``db`` (created if missing, never replaced; default
+    ``OUT/seed-0.db``), seed ``s > 0`` a fresh ``OUT/seed-<s>.db``. A rerun replaces those
+    ``OUT`` libraries only if this stream created them; any other file there is refused.
+    Everything is validated before the first library is touched. Returns the stream's results
+    with the summary that :func:`summarise` computes (also printed by ``optlib stream``).
     """
     spec = load_stream(path)
-    if int(seeds) < 1:
-        raise InvalidInputError(f"--seeds must be at least 1, got {seeds}")
+    for what, v, hi in (
+        ("--seeds", seeds, limits.MAX_SEEDS),
+        ("--workers", workers, limits.MAX_WORKERS),
+    ):
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise InvalidInputError(f"{what} must be an integer, got {v!r}")
+        if v < 1:
+            raise InvalidInputError(f"{what} must be at least 1, got {v}")
+        if v > hi:
+            raise InvalidInputError(f"{what} must be at most {hi}, got {v}")
     out_dir = Path(out) if out is not None else Path("runs") / "stream" / spec.name
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InvalidInputError(f"output folder {out_dir} is a file")
+    lib_paths, owned = _library_paths(spec, db, seeds, out_dir)
+    _check_explicit_options(spec, db if seeds == 1 else None)
     out_dir.mkdir(parents=True, exist_ok=True)
-    if int(workers) < 1:
-        raise InvalidInputError(f"--workers must be at least 1, got {workers}")
+    for s in owned:
+        _fresh_stream_library(spec, s, lib_paths[s])
     t0 = time.perf_counter()
-    lib_paths = []
-    for s in range(int(seeds)):
-        if s == 0 and db is not None:
-            lib_path = Path(db)
-        else:
-            lib_path = out_dir / f"seed-{s}.db"
-            if lib_path.exists():  # a rerun starts from a fresh library
-                lib_path.unlink()
-                for suffix in ("-wal", "-shm"):
-                    Path(str(lib_path) + suffix).unlink(missing_ok=True)
-        lib_paths.append(lib_path)
     if int(workers) == 1 or int(seeds) == 1:
         results = [
             run_seed(spec, s, lib_paths[s], out_dir, quiet=quiet)
@@ -560,6 +666,115 @@ def run_stream(
     (out_dir / "stream.json").write_text(json.dumps(to_jsonable(doc), indent=1))
     doc["report"] = write_report(out_dir)
     return doc
+
+
+STREAM_RUN_KIND = "stream"
+"""The run that marks a library as made by a stream (its config names the stream): a rerun
+replaces a library in ``OUT`` only if it carries this stream's mark."""
+
+
+def _is_memory(db: str | Path | None) -> bool:
+    return db is not None and str(db) == ":memory:"
+
+
+def _made_by(path: Path, name: str) -> bool:
+    """Whether the library file at ``path`` was created by the stream ``name``."""
+    from optlib.core.errors import OptlibError
+    from optlib.library.store import OptionLibrary
+
+    try:
+        with OptionLibrary.open(path, readonly=True) as lib:
+            return any(r.config.get("stream") == name for r in lib.runs(kind=STREAM_RUN_KIND))
+    except OptlibError:  # not a library (or not one we can read): certainly not ours
+        return False
+
+
+def _library_paths(
+    spec: StreamSpec, db: str | Path | None, seeds: int, out_dir: Path
+) -> tuple[list[Path], list[int]]:
+    """Each seed's library path, and the seeds whose library the stream makes afresh in OUT.
+
+    Refuses (before anything is written) a ``db`` that cannot be opened or created, a ``db``
+    that is one of the stream's own per-seed files, and an existing per-seed file that this
+    stream did not create.
+    """
+    paths = [out_dir / f"seed-{s}.db" for s in range(seeds)]
+    owned = list(range(seeds))
+    if db is not None:
+        paths[0], owned = Path(db), owned[1:]
+        if not _is_memory(db):
+            own = {paths[s].resolve(): s for s in owned}
+            if paths[0].resolve() in own:
+                raise InvalidInputError(
+                    f"--db {db} is the stream's own library of seed {own[paths[0].resolve()]}, "
+                    "which a run makes afresh: give another --db or --out"
+                )
+            _check_user_library(paths[0])  # checked now; grown later, never replaced
+    for s in owned:
+        p = paths[s]
+        if (p.exists() or p.is_symlink()) and not (p.is_file() and _made_by(p, spec.name)):
+            raise InvalidInputError(
+                f"{p} exists and was not made by stream {spec.name!r}: remove it or give "
+                "another --out (a stream only replaces the libraries it created)"
+            )
+    return paths, owned
+
+
+def _check_user_library(path: Path) -> None:
+    """The user's library must open (or be creatable) now, not after the first task trained."""
+    from optlib.library.errors import LibraryFileError, SchemaVersionError
+    from optlib.library.store import OptionLibrary
+
+    if path.exists():
+        # Read-only first: a read-write open would switch a foreign SQLite file to WAL before
+        # finding it is not a library. A version error means it is one (older: the read-write
+        # open migrates it, as the stream would; newer: that open refuses it too).
+        try:
+            OptionLibrary.open(path, readonly=True).close()
+        except SchemaVersionError:
+            OptionLibrary.open(path, create=False).close()
+    elif not path.parent.is_dir():
+        raise LibraryFileError(f"cannot create library {path}: folder {path.parent} does not exist")
+
+
+def _fresh_stream_library(spec: StreamSpec, seed: int, path: Path) -> None:
+    """(Re)create the seed's library in OUT with this stream's mark (a rerun starts afresh)."""
+    from optlib.library.store import OptionLibrary
+
+    for f in (path, Path(f"{path}-wal"), Path(f"{path}-shm")):
+        f.unlink(missing_ok=True)
+    with OptionLibrary.open(path) as lib:
+        lib.add_run(
+            kind=STREAM_RUN_KIND,
+            env=spec.env,
+            task=None,
+            config={"stream": spec.name, "file": spec.path, "seed": seed},
+            seed=seed,
+            status="running",
+        )
+
+
+def _check_explicit_options(spec: StreamSpec, db: str | Path | None) -> None:
+    """A task's explicit ``options`` must be in its library before it runs: checked now for the
+    tasks that no earlier task can have annexed an option for."""
+    from optlib.envs.catalog import family
+    from optlib.library.store import OptionLibrary
+
+    held = set(family(spec.env).option_names())
+    if db is not None and not _is_memory(db) and Path(db).exists():
+        with OptionLibrary.open(db, readonly=True) as lib:
+            held |= {r.name for r in lib.find(env=spec.env)}
+    held -= set(spec.remove)
+    for t in spec.tasks:
+        if t.options is not None:
+            missing = [o for o in t.options if o not in held]
+            if missing:
+                raise NotFoundError(
+                    f"task {t.task}: options not in the library (or removed by the stream): "
+                    f"{missing}"
+                )
+        if t.annex:  # later tasks may name what this one annexes: known only then
+            return
 
 
 def _mean(xs: Sequence[float | None]) -> float | None:

@@ -2,20 +2,47 @@
 
 from __future__ import annotations
 
+import os
+
 import click
 
-from optlib.cli._common import db_option, emit_json, emit_table, json_option
+from optlib.cli._checks import check_out_dir, count
+from optlib.cli._common import emit_json, emit_table, json_option
+from optlib.core.limits import MAX_SEEDS, MAX_WORKERS
+
+
+def stream_db(value: str | None) -> str | None:
+    """Seed 0's library: ``--db``, then ``optlib --db``, then ``$OPTLIB_DB``; None (the stream's
+    own ``OUT/seed-0.db``) when none is given - a stream does not grow ./optlib.db unasked."""
+    if value:
+        return value
+    ctx = click.get_current_context(silent=True)
+    root = ctx.find_root().obj if ctx is not None else None
+    if isinstance(root, dict) and root.get("db"):
+        return str(root["db"])
+    return os.environ.get("OPTLIB_DB") or None
 
 
 @click.command("stream")
-@click.argument("args", nargs=-1, metavar="STREAM.toml | report DIR")
-@click.option("--seeds", type=int, default=1, show_default=True, help="Seeds (0..S-1).")
+@click.argument("args", nargs=-1, metavar="STREAM.toml | NAME | report DIR")
+@click.option("--seeds", type=count(1, MAX_SEEDS), default=1, show_default=True, help="Seeds.")
 @click.option(
-    "--workers", type=int, default=1, show_default=True, help="Seeds run in parallel processes."
+    "--workers",
+    type=count(1, MAX_WORKERS),
+    default=1,
+    show_default=True,
+    help="Seeds run in parallel processes.",
 )
 @click.option("--out", "out", default=None, help="Output folder (default runs/stream/<name>).")
 @click.option("--report", "report_dir", default=None, metavar="DIR", help="Only write the report.")
-@db_option
+@click.option(
+    "--db",
+    "db",
+    default=None,
+    metavar="PATH",
+    help="Seed 0's library, grown (created if missing, never replaced); default: optlib --db, "
+    "$OPTLIB_DB, else OUT/seed-0.db.",
+)
 @json_option
 def stream_cmd(
     args: tuple[str, ...],
@@ -28,11 +55,12 @@ def stream_cmd(
 ) -> None:
     """Run a task stream (retrieve, train, evaluate, annex, next) and print its table.
 
-    `optlib stream report DIR` (or `--report DIR`) rewrites DIR's table and PNG plots from its
-    stream.json. Seed 0 grows the library at --db (default: OUT/seed-0.db); other seeds get
-    OUT/seed-<s>.db.
+    STREAM.toml is a stream file, or NAME a shipped one (craftworld-stream, demo-stream, ...;
+    experiments/NAME.toml also finds it outside the checkout). `optlib stream report DIR` (or
+    `--report DIR`) rewrites DIR's table and PNG plots from its stream.json. Seeds other than 0
+    get OUT/seed-<s>.db; a rerun replaces those only if this stream made them.
     """
-    from optlib.annexation.stream import TABLE_COLUMNS, run_stream, write_report
+    from optlib.annexation.stream import run_stream, write_report
     from optlib.core.errors import InvalidInputError
 
     if args and args[0] == "report":
@@ -43,17 +71,33 @@ def stream_cmd(
         if args and args[0] != "report":
             raise InvalidInputError("give a stream file or --report DIR, not both")
         rep = write_report(report_dir)
-    else:
-        if len(args) != 1:
-            raise InvalidInputError("usage: optlib stream STREAM.toml [--seeds S] [--out DIR]")
-        doc = run_stream(args[0], db=db, seeds=seeds, out=out, quiet=as_json, workers=workers)
-        rep = doc["report"]
         if as_json:
-            emit_json({"summary": doc["summary"], "files": rep["files"], "results": doc["results"]})
+            emit_json(rep)
             return
-    if as_json:
-        emit_json(rep)
+        echo_report(rep)
         return
+    if len(args) != 1:
+        raise InvalidInputError("usage: optlib stream STREAM.toml [--seeds S] [--out DIR]")
+    check_out_dir(out)
+    doc = run_stream(
+        args[0], db=stream_db(db), seeds=seeds, out=out, quiet=as_json, workers=workers
+    )
+    echo_stream(doc, as_json)
+
+
+def echo_stream(doc: dict, as_json: bool) -> None:
+    """A finished stream: ``{summary, files, results}`` as JSON, or its table and files."""
+    rep = doc["report"]
+    if as_json:
+        emit_json({"summary": doc["summary"], "files": rep["files"], "results": doc["results"]})
+    else:
+        echo_report(rep)
+
+
+def echo_report(rep: dict) -> None:
+    """A stream report as a table, its annexation lines and the files written."""
+    from optlib.annexation.stream import TABLE_COLUMNS
+
     emit_table(rep["table"], TABLE_COLUMNS)
     for line in rep.get("annex", []):
         click.echo(line)

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from optlib.core.errors import InvalidInputError, NotFoundError
+from optlib.core.progress import progress
 from optlib.core.seeding import seed_everything
 from optlib.core.version import versions
 from optlib.envs.catalog import family
@@ -286,8 +287,10 @@ def fit_model(
     batch_size: int = 32,
     dropout: float = 0.0,
     weight_decay: float = 0.0,
+    desc: str = "index",
 ) -> tuple[IndexModel, list[float]]:
-    """Train a fresh index model on examples labelled over option ``names`` (no library)."""
+    """Train a fresh index model on examples labelled over option ``names`` (no library);
+    ``desc`` labels its progress bar of epochs."""
     seed_everything(seed)
     x, y = _xy(train, names)
     cfg = ModelConfig(
@@ -307,6 +310,7 @@ def fit_model(
         lr=lr,
         batch_size=batch_size,
         weight_decay=weight_decay,
+        desc=desc,
     )
     return model, hist
 
@@ -372,7 +376,15 @@ def fit_index(
         generated_tasks=generated_tasks,
         task_names=task_names,
     )
-    ex = {k: D.collect(api, v, desc=f"{env} {k}") for k, v in splits.items()}
+    # A fit takes minutes: one bar over its phases (each split's examples, training, evaluation,
+    # storing) above the bars of the phase at hand. Quiet off a terminal and in CI; on an error
+    # the bar goes with the frame (tqdm closes itself when collected).
+    phases = progress(total=len(splits) + 3, desc=f"fit index {env}")
+    ex = {}
+    for k, v in splits.items():
+        phases.set_postfix_str(f"examples: {k}")
+        ex[k] = D.collect(api, v, desc=f"{env} {k}")
+        phases.update(1)
     usage = usage_labels(lib, env) if usage is None else list(usage)
     usage_by: dict[tuple[str, int], set[str]] = {}
     ref_name = dict(zip(refs, names, strict=True))
@@ -393,6 +405,7 @@ def fit_index(
     if not train:
         raise InvalidInputError(f"no solvable training instances for env {env}")
 
+    phases.set_postfix_str("training")
     model, hist = fit_model(
         train,
         names,
@@ -404,7 +417,10 @@ def fit_index(
         batch_size=batch_size,
         dropout=dropout,
         weight_decay=weight_decay,
+        desc=f"{env} epochs",
     )
+    phases.update(1)
+    phases.set_postfix_str("evaluation")
     xv, yv = _xy(ex["val"], names)
     p, _ = calibrate_top_p(predict_logits(model, xv), yv, target_recall=target_recall)
     sel = Selection("top_p", p)
@@ -413,6 +429,8 @@ def fit_index(
         if ex.get(split):
             metrics[split] = evaluate_model(model, ex[split], names, sel)
     metrics["train_examples"] = len(train)
+    phases.update(1)
+    phases.set_postfix_str("storing")
 
     config = {
         "model": model.cfg.to_dict(),
@@ -451,6 +469,8 @@ def fit_index(
             run_id=run_id,
         )
         lib.set_keys(name, {r: keys[i] for i, r in enumerate(refs)})
+    phases.update(1)
+    phases.close()
     metrics["run_id"] = run_id
     metrics["index"] = name
     return metrics

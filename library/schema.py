@@ -157,6 +157,15 @@ def _m0002_keys_indexes_artifacts(db: Database) -> None:
     )
 
 
+@migrations(name="0003_compact_artifacts")
+def _m0003_compact_artifacts(db: Database) -> None:
+    """No table changes. From this version a run artifact's tensor may be stored bit-packed
+    (0/1 values) or as uint8 (whole numbers 0..255), named by an ``encoding`` key of its
+    manifest entry (``optlib.library.tensors``). An older optlib would misread such a blob,
+    so the version moves and an older optlib refuses the file as newer."""
+    db.execute("SELECT 1")
+
+
 MIGRATION_NAMES: tuple[str, ...] = tuple(m.name for m in migrations._migrations)
 SCHEMA_VERSION = len(MIGRATION_NAMES)
 """The schema version this code writes (``PRAGMA user_version``); one per migration."""

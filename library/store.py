@@ -16,6 +16,7 @@ import operator
 import os
 import re
 import sqlite3
+import stat
 import time
 import urllib.parse
 from collections.abc import Iterator, Mapping, Sequence
@@ -32,6 +33,7 @@ from optlib.core.errors import IntegrityError, InvalidInputError, NotFoundError,
 from optlib.core.version import code_version
 from optlib.library import tensors as _tensors
 from optlib.library.errors import LibraryFileError, ReadOnlyError, SchemaVersionError
+from optlib.library.paths import check_text, require_regular, stat_path
 from optlib.library.schema import (
     APPLICATION_ID,
     MIGRATION_NAMES,
@@ -52,6 +54,8 @@ _OPTION_COLS = (
 _LINEAGE_FIELDS = ("parents", "task", "run_id", "seed", "steps", "code_version")
 # Above this many refs, resolve them from one scan of the options table instead of one query each.
 _BULK_RESOLVE = 64
+INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
+"""The range of an SQLite INTEGER: versions, ids, seeds and steps beyond it are refused."""
 
 
 @dataclass(frozen=True)
@@ -165,7 +169,7 @@ def _dumps(what: str, value: Any, *, mapping: bool = True) -> str:
         raise InvalidInputError(f"{what} must be a dict, got {type(value).__name__}")
     try:
         return json.dumps(value, allow_nan=False, default=_json_default)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, RecursionError) as exc:
         raise InvalidInputError(f"{what} is not valid JSON data: {exc}") from None
 
 
@@ -192,7 +196,10 @@ def _check_alias(alias: Any) -> str:
     return alias
 
 
-def _check_int(what: str, value: Any, *, minimum: int | None = None) -> int | None:
+def _check_int(
+    what: str, value: Any, *, minimum: int | None = None, maximum: int = INT64_MAX
+) -> int | None:
+    """An integer (not a bool) within ``[minimum, maximum]`` (default: SQLite's int64 range)."""
     if value is None:
         return None
     if isinstance(value, bool):
@@ -200,10 +207,21 @@ def _check_int(what: str, value: Any, *, minimum: int | None = None) -> int | No
     try:
         out = operator.index(value)
     except TypeError:
-        raise InvalidInputError(f"{what} must be an integer, got {value!r}") from None
+        raise InvalidInputError(f"{what} must be an integer, got {_short(value)}") from None
     if minimum is not None and out < minimum:
-        raise InvalidInputError(f"{what} must be >= {minimum}, got {out}")
+        raise InvalidInputError(f"{what} must be >= {minimum}, got {_short(out)}")
+    if out < INT64_MIN or out > maximum:
+        raise InvalidInputError(f"{what} is out of range (at most {maximum}), got {_short(out)}")
     return out
+
+
+def _short(value: Any, limit: int = 40) -> str:
+    """``repr(value)`` cut to ``limit`` characters (a 5000-digit number in an error line)."""
+    try:
+        text = repr(value)
+    except ValueError:  # an int beyond Python's str-conversion limit
+        return f"<{type(value).__name__} of about {value.bit_length() * 0.30103:.0f} digits>"
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def parse_ref(ref: Any) -> tuple[str, int | None, str | None]:
@@ -212,19 +230,33 @@ def parse_ref(ref: Any) -> tuple[str, int | None, str | None]:
     ``"name"`` means ``name@latest``. Raises :class:`InvalidInputError` for a malformed ref.
     """
     if not isinstance(ref, str) or not ref:
-        raise InvalidInputError(f"malformed option ref {ref!r} (use name, name@3 or name@alias)")
+        raise InvalidInputError(
+            f"malformed option ref {_short(ref, 80)} (use name, name@3 or name@alias)"
+        )
     name, sep, tail = ref.partition("@")
     if not _NAME_RE.fullmatch(name) or (sep and not tail):
-        raise InvalidInputError(f"malformed option ref {ref!r} (use name, name@3 or name@alias)")
+        raise InvalidInputError(
+            f"malformed option ref {_short(ref, 80)} (use name, name@3 or name@alias)"
+        )
     if not sep:
         return name, None, "latest"
-    if tail.isdigit():
-        version = int(tail)
+    if tail.isdigit() and not tail.isascii():
+        raise InvalidInputError(
+            f"malformed option ref {_short(ref, 80)} (a version is written in ASCII digits 0-9)"
+        )
+    if tail.isascii() and tail.isdigit():
+        version = int(tail) if len(tail) <= 20 else INT64_MAX + 1
         if version < 1:
-            raise InvalidInputError(f"malformed option ref {ref!r} (versions start at 1)")
+            raise InvalidInputError(f"malformed option ref {_short(ref, 80)} (versions start at 1)")
+        if version > INT64_MAX:
+            raise InvalidInputError(
+                f"malformed option ref {_short(ref)} (version beyond {INT64_MAX})"
+            )
         return name, version, None
     if not _ALIAS_RE.fullmatch(tail):
-        raise InvalidInputError(f"malformed option ref {ref!r} (use name, name@3 or name@alias)")
+        raise InvalidInputError(
+            f"malformed option ref {_short(ref, 80)} (use name, name@3 or name@alias)"
+        )
     return name, None, tail
 
 
@@ -240,7 +272,37 @@ def _tags(tags: Any) -> list[str]:
     return out
 
 
+def _loads(what: str, text: Any, kind: type = dict) -> Any:
+    """A JSON column read back; a hand-edited value that is not JSON of ``kind`` is an
+    :class:`IntegrityError` naming it (never a traceback)."""
+    try:
+        value = json.loads(text)
+    except (TypeError, ValueError, RecursionError):
+        raise IntegrityError(
+            f"{what} is not valid JSON (the file was edited outside optlib)"
+        ) from None
+    if not isinstance(value, kind):
+        raise IntegrityError(
+            f"{what} is JSON {type(value).__name__}, not {kind.__name__} "
+            "(the file was edited outside optlib)"
+        )
+    return value
+
+
 def _record(row: Sequence[Any]) -> OptionRecord:
+    what = f"option row {row[0]}"
+    tags = _loads(f"{what}: tags", row[11], list)
+    if not all(isinstance(t, str) for t in tags):
+        raise IntegrityError(
+            f"{what}: tags are not all strings (the file was edited outside optlib)"
+        )
+    for i, col in ((1, "name"), (3, "env"), (4, "kind"), (5, "description"), (6, "abstraction")):
+        if not isinstance(row[i], str):
+            raise IntegrityError(f"{what}: {col} is not text (the file was edited outside optlib)")
+    if not isinstance(row[2], int) or isinstance(row[2], bool):
+        raise IntegrityError(
+            f"{what}: version is not an integer (the file was edited outside optlib)"
+        )
     return OptionRecord(
         id=row[0],
         name=row[1],
@@ -249,12 +311,12 @@ def _record(row: Sequence[Any]) -> OptionRecord:
         kind=row[4],
         description=row[5],
         abstraction=row[6],
-        abstraction_params=json.loads(row[7]),
-        action_space=json.loads(row[8]),
-        initiation=json.loads(row[9]),
-        termination=json.loads(row[10]),
-        tags=tuple(json.loads(row[11])),
-        metadata=json.loads(row[12]),
+        abstraction_params=_loads(f"{what}: abstraction_params", row[7]),
+        action_space=_loads(f"{what}: action_space", row[8]),
+        initiation=_loads(f"{what}: initiation", row[9]),
+        termination=_loads(f"{what}: termination", row[10]),
+        tags=tuple(tags),
+        metadata=_loads(f"{what}: metadata", row[12]),
         created_at=row[13],
     )
 
@@ -285,6 +347,10 @@ class OptionLibrary:
         self.readonly = readonly
         self._depth = 0
         self._savepoints = 0
+        self.migrated_from: int | None = None
+        """The schema version this open migrated the file from (None: no migration ran)."""
+        self.created = False
+        """Whether this open made the library (a new file, or an empty one initialised)."""
         # sqlite-utils over the same connection (migrations, ad-hoc queries); plugins off, so
         # opening stays fast and nothing outside optlib changes the connection.
         self.db = Database(conn, execute_plugins=False)
@@ -298,61 +364,64 @@ class OptionLibrary:
         readonly: bool = False,
         create: bool = True,
         busy_timeout: float = 30.0,
+        quick_check: bool = False,
     ) -> OptionLibrary:
         """Open (and with ``create`` create) the library at ``path``, migrating it if older.
 
         ``readonly=True`` opens the file with SQLite's ``mode=ro`` and ``query_only``, so every
-        write fails; ``":memory:"`` opens a throw-away in-memory library. Raises
-        :class:`LibraryFileError` for a missing, non-SQLite or foreign file and
-        :class:`SchemaVersionError` for a file written by a newer optlib.
+        write fails and nothing is ever written to the file (on a read-only file or folder it
+        falls back to ``immutable=1`` when no write-ahead log is pending); ``":memory:"``
+        opens a throw-away in-memory library. Without ``create``, a missing or empty file (0
+        bytes, or an SQLite file without tables) is refused. ``quick_check=True`` runs
+        ``PRAGMA quick_check`` first and refuses a damaged file (write commands use it, so they
+        never write into one). Raises :class:`LibraryFileError` for a path that is not a
+        regular file, a missing, empty, damaged, non-SQLite or foreign file, and
+        :class:`SchemaVersionError` for a file written by a newer optlib (or an older one
+        opened read-only).
         """
-        if os.fspath(path) == ":memory:":  # a throw-away library (tests, dry runs)
+        if not isinstance(path, (str, os.PathLike)):
+            raise LibraryFileError(f"library path must be a path, got {type(path).__name__}")
+        raw = check_text(path, "library path", LibraryFileError)
+        if raw == ":memory:":  # a throw-away library (tests, dry runs)
             if readonly:
                 raise LibraryFileError("an in-memory library cannot be opened read-only")
             lib = cls(
                 sqlite3.connect(":memory:", isolation_level=None), Path(":memory:"), readonly=False
             )
-            lib._setup(busy_timeout)
+            lib._setup(busy_timeout, create=True)
             return lib
-        p = Path(path)
-        if p.is_dir():
-            raise LibraryFileError(f"library path {p} is a directory, not a file")
-        exists = p.exists()
-        if not exists and (readonly or not create):
-            raise LibraryFileError(
-                f"library file {p} does not exist (create it with `optlib init`)"
-            )
-        if exists:
-            try:
-                with p.open("rb") as fh:
-                    head = fh.read(len(_SQLITE_HEADER))
-            except OSError as exc:
-                raise LibraryFileError(f"cannot read library file {p}: {exc.strerror}") from None
-            if head and head != _SQLITE_HEADER:
-                raise LibraryFileError(f"{p} is not an SQLite file (not an optlib library)")
-        elif not p.parent.exists():
-            raise LibraryFileError(f"cannot create library {p}: folder {p.parent} does not exist")
-        mode = "ro" if readonly else "rwc"
-        uri = f"file:{urllib.parse.quote(str(p.resolve()))}?mode={mode}"
-        try:
-            conn = sqlite3.connect(uri, uri=True, isolation_level=None, timeout=busy_timeout)
-        except sqlite3.Error as exc:
-            raise LibraryFileError(f"cannot open library file {p}: {exc}") from None
+        p = Path(raw)
+        st = check_library_path(raw, create=create and not readonly)
+        if st is not None and not readonly:
+            _check_writable(raw)
+        uri = f"file:{urllib.parse.quote(os.fsencode(os.path.abspath(raw)))}"
+        conn = _connect(raw, uri, readonly=readonly, busy_timeout=busy_timeout)
         try:
             lib = cls(conn, p, readonly=readonly)
-            lib._setup(busy_timeout)
+            lib._setup(busy_timeout, create=create, quick_check=quick_check)
         except OptlibError:
             conn.close()
             raise
         except sqlite3.Error as exc:
             conn.close()
-            raise LibraryFileError(f"cannot open library file {p}: {exc}") from None
+            raise database_error(p, exc) from None
         return lib
 
-    def _setup(self, busy_timeout: float) -> None:
+    def _setup(self, busy_timeout: float, *, create: bool, quick_check: bool = False) -> None:
         c = self._conn
         c.execute(f"PRAGMA busy_timeout = {int(busy_timeout * 1000)}")
+        if quick_check:
+            bad = self.quick_check()
+            if bad:
+                more = f" (and {len(bad) - 1} more problems)" if len(bad) > 1 else ""
+                raise LibraryFileError(
+                    f"{self.path} is damaged (quick_check: {bad[0]}{more}); nothing was "
+                    f"written: see `optlib check --db {self.path}`"
+                )
         c.execute("PRAGMA foreign_keys = ON")
+        # A foreign, newer or (without create) empty file is refused before anything is
+        # written to it: switching to WAL below already rewrites its header.
+        state = self._refuse_unusable(create=create)
         if self.readonly:
             c.execute("PRAGMA query_only = ON")
             # A read-only query must not create or write other files, nor undo query_only.
@@ -364,7 +433,7 @@ class OptionLibrary:
             # NORMAL is safe in WAL: a killed process never corrupts; only power loss may drop
             # the last commits.
             c.execute("PRAGMA synchronous = NORMAL")
-        self._check_and_migrate()
+        self._migrate(state)
 
     def _schema_state(self) -> tuple[int, int, int, list[str]]:
         c = self._conn
@@ -373,13 +442,16 @@ class OptionLibrary:
         tables = {r[0] for r in c.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
         applied: list[str] = []
         if "migrations" in tables:
-            applied = [
-                r[0]
-                for r in c.execute(
-                    "SELECT name FROM migrations WHERE migration_set = ? ORDER BY rowid",
-                    (migrations.name,),
-                )
-            ]
+            try:
+                applied = [
+                    r[0]
+                    for r in c.execute(
+                        "SELECT name FROM migrations WHERE migration_set = ? ORDER BY rowid",
+                        (migrations.name,),
+                    )
+                ]
+            except sqlite3.OperationalError:  # a foreign file's own "migrations" table
+                applied = []
         return app_id, user_version, len(tables), applied
 
     def _check_schema(
@@ -394,24 +466,59 @@ class OptionLibrary:
                 f"{p} has schema version {user_version}, newer than this optlib supports "
                 f"({SCHEMA_VERSION}); upgrade optlib to open it"
             )
+        if n_tables and applied != list(MIGRATION_NAMES[: len(applied)]):
+            raise LibraryFileError(
+                f"{p} records migrations {applied}, not a prefix of this optlib's "
+                f"{list(MIGRATION_NAMES)} (the file was edited outside optlib)"
+            )
 
-    def _check_and_migrate(self) -> None:
+    @staticmethod
+    def _current(state: tuple[int, int, int, list[str]]) -> bool:
+        return state[1] == SCHEMA_VERSION and len(state[3]) == SCHEMA_VERSION
+
+    def _refuse_unusable(self, *, create: bool) -> tuple[int, int, int, list[str]]:
         state = self._schema_state()
         self._check_schema(*state)
-        if state[1] == SCHEMA_VERSION and len(state[3]) == SCHEMA_VERSION:
-            return
+        if self._current(state):
+            return state
+        fresh = state[2] == 0
+        if fresh and (self.readonly or not create):
+            raise LibraryFileError(
+                f"{self.path} is an SQLite file without tables, not an optlib library "
+                "(create one with `optlib init`)"
+            )
         if self.readonly:
             raise SchemaVersionError(
-                f"{self.path} has schema version {state[1]} < {SCHEMA_VERSION}; "
-                "open it read-write once (e.g. `optlib init`) to migrate it"
+                f"library schema v{state[1] or len(state[3])} of {self.path} is older than this optlib's "
+                f"v{SCHEMA_VERSION}: run `optlib migrate --db {self.path}` (commands that write "
+                "migrate it too)"
             )
+        return state
+
+    def _migrate(self, state: tuple[int, int, int, list[str]]) -> None:
+        if self._current(state):
+            return
         # IMMEDIATE: two processes opening a fresh file at once migrate it exactly once.
         with self.transaction():
             state = self._schema_state()
             self._check_schema(*state)
+            if state[2] and len(state[3]) < SCHEMA_VERSION:
+                self.migrated_from = state[1] or len(state[3])
+            self.created = state[2] == 0
             migrations.apply(self.db)
             self._conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
             self._conn.execute(f"PRAGMA application_id = {APPLICATION_ID}")
+
+    def quick_check(self) -> list[str]:
+        """``PRAGMA quick_check``: one line per problem (empty for a sound file).
+
+        A file too damaged for the check to run gives the SQLite error as its one problem.
+        """
+        try:
+            rows = [" ".join(str(r[0]).split()) for r in self.conn.execute("PRAGMA quick_check")]
+        except sqlite3.DatabaseError as exc:
+            return [" ".join(str(exc).split())]
+        return [r for r in rows if r != "ok"]
 
     def close(self) -> None:
         """Close the file (idempotent)."""
@@ -422,8 +529,12 @@ class OptionLibrary:
     def __enter__(self) -> OptionLibrary:
         return self
 
-    def __exit__(self, *exc: object) -> None:
+    def __exit__(self, exc_type: type | None, exc: BaseException | None, tb: object) -> None:
         self.close()
+        # A damaged page, a read-only or full disk, a lock held too long: one OptlibError line
+        # naming the file, not an sqlite3 traceback.
+        if type(exc) in (sqlite3.DatabaseError, sqlite3.OperationalError):
+            raise database_error(self.path, exc) from exc  # type: ignore[arg-type]
 
     def __repr__(self) -> str:
         return f"<OptionLibrary {self.path}{' (read-only)' if self.readonly else ''}>"
@@ -863,7 +974,12 @@ class OptionLibrary:
         ).fetchone()
         if row is None:
             return None
-        return {"format": row[0], "tensors": json.loads(row[1]), "nbytes": row[2], "sha256": row[3]}
+        return {
+            "format": row[0],
+            "tensors": _loads(f"weights manifest of option row {option_id}", row[1]),
+            "nbytes": row[2],
+            "sha256": row[3],
+        }
 
     def weights(self, ref: str) -> dict[str, np.ndarray]:
         """The option's tensors, verified against their sha256 and shape manifest.
@@ -877,7 +993,8 @@ class OptionLibrary:
         exact = f"{row[1]}@{row[2]}"
         if w is None:
             raise NotFoundError(f"option {exact} has no weights")
-        return _tensors.decode(w[2], w[1], json.loads(w[0]), what=f"weights of {exact}")
+        what = f"weights of {exact}"
+        return _tensors.decode(w[2], w[1], _loads(f"{what}: manifest", w[0]), what=what)
 
     # -- keys and indexes ---------------------------------------------------------------------
     def set_keys(self, index: str, keys: Mapping[str, np.ndarray]) -> None:
@@ -1086,7 +1203,10 @@ class OptionLibrary:
         if row[8] is None:
             return meta, {}
         return meta, _tensors.decode(
-            row[10], row[9], json.loads(row[8]), what=f"weights of index {index!r}"
+            row[10],
+            row[9],
+            _loads(f"weights manifest of index {index!r}", row[8]),
+            what=f"weights of index {index!r}",
         )
 
     def indexes(self) -> list[dict]:
@@ -1150,7 +1270,7 @@ class OptionLibrary:
         out = []
         for name, tensors in artifacts.items():
             _check_str("artifact name", name, _IDENT_RE)
-            out.append((name, *_tensors.encode(tensors, what=f"artifact {name!r}")))
+            out.append((name, *_tensors.encode(tensors, what=f"artifact {name!r}", compact=True)))
         return out
 
     def _insert_artifacts(self, run_id: int, encoded: list) -> None:
@@ -1320,7 +1440,10 @@ class OptionLibrary:
         if row is None:
             raise NotFoundError(f"run {run_id} has no artifact {name!r}")
         return _tensors.decode(
-            row[2], row[1], json.loads(row[0]), what=f"artifact {name!r} of run {run_id}"
+            row[2],
+            row[1],
+            _loads(f"manifest of artifact {name!r} of run {run_id}", row[0]),
+            what=f"artifact {name!r} of run {run_id}",
         )
 
     # -- lineage ----------------------------------------------------------------------------
@@ -1332,8 +1455,10 @@ class OptionLibrary:
         ).fetchone()
         if row is None:
             return {"parents": []}
-        out = dict(zip(_LINEAGE_FIELDS, (json.loads(row[0]), *row[1:6]), strict=True))
-        out.update(json.loads(row[6]))
+        what = f"lineage of option row {option_id}"
+        parents = _loads(f"{what}: parents", row[0], list)
+        out = dict(zip(_LINEAGE_FIELDS, (parents, *row[1:6]), strict=True))
+        out.update(_loads(f"{what}: extra", row[6]))
         return out
 
     def lineage(self, ref: str) -> dict:
@@ -1431,54 +1556,189 @@ class OptionLibrary:
     def verify(self) -> list[str]:
         """Check the whole file; return one line per problem (empty when all is sound).
 
-        Runs ``PRAGMA integrity_check`` and ``foreign_key_check`` and verifies every stored
-        blob (option weights, index weights, run artifacts) against its sha256 and manifest.
+        Runs ``PRAGMA integrity_check`` and ``foreign_key_check``, reads every option row, and
+        verifies every stored blob (option weights, index weights, run artifacts) against its
+        sha256 and manifest, and that it holds no NaN or inf. A part too damaged to read is
+        reported as a problem (the SQLite error), never raised.
         """
         from optlib.core.progress import progress
 
         conn = self.conn
-        problems = [
-            f"integrity_check: {r}" for r in self.integrity_check().splitlines() if r != "ok"
-        ]
-        problems += [
-            f"foreign key: {table} row {rowid} -> {parent}"
-            for table, rowid, parent, _ in conn.execute("PRAGMA foreign_key_check")
-        ]
-        blobs = [
-            (
-                f"weights of {n}@{v}",
-                "SELECT tensors, sha256, CAST(data AS BLOB) FROM weights WHERE option_id = ?",
-                i,
-            )
-            for i, n, v in conn.execute(
-                "SELECT o.id, o.name, o.version FROM weights w JOIN options o ON o.id = w.option_id ORDER BY o.id"
-            )
-        ]
-        blobs += [
-            (
-                f"weights of index {n!r}",
-                "SELECT tensors, sha256, CAST(data AS BLOB) FROM indexes WHERE name = ?",
-                n,
-            )
-            for (n,) in conn.execute(
-                "SELECT name FROM indexes WHERE data IS NOT NULL ORDER BY name"
-            )
-        ]
-        blobs += [
-            (
-                f"artifact {n!r} of run {r}",
-                "SELECT tensors, sha256, CAST(data AS BLOB) FROM run_artifacts WHERE run_id = ? AND name = ?",
-                (r, n),
-            )
-            for r, n in conn.execute("SELECT run_id, name FROM run_artifacts ORDER BY run_id, name")
-        ]
-        for what, sql, key in progress(blobs, desc="verify"):
-            row = conn.execute(sql, key if isinstance(key, tuple) else (key,)).fetchone()
+        problems: list[str] = []
+
+        def step(what: str, fn: Any) -> Any:
             try:
-                _tensors.decode(row[2], row[1], json.loads(row[0]), what=what)
-            except (OptlibError, ValueError) as exc:
+                return fn()
+            except sqlite3.DatabaseError as exc:
+                problems.append(f"{what}: {exc} (the file is damaged)")
+            except OptlibError as exc:
                 problems.append(str(exc))
+            return None
+
+        lines = step("integrity_check", self.integrity_check)
+        if lines is not None:
+            problems += [f"integrity_check: {r}" for r in lines.splitlines() if r != "ok"]
+        fks = step("foreign_key_check", lambda: conn.execute("PRAGMA foreign_key_check").fetchall())
+        problems += [
+            f"foreign key: {t} row {rowid} -> {parent}" for t, rowid, parent, _ in fks or []
+        ]
+        step(
+            "options",
+            lambda: [_record(r) for r in conn.execute(f"SELECT {_OPTION_COLS} FROM options")],
+        )
+        blob_lists = (
+            (
+                "weights",
+                "SELECT 'weights of ' || o.name || '@' || o.version, w.option_id FROM weights w "
+                "JOIN options o ON o.id = w.option_id ORDER BY o.id",
+                "SELECT tensors, sha256, CAST(data AS BLOB) FROM weights WHERE option_id = ?",
+            ),
+            (
+                "indexes",
+                "SELECT 'weights of index ' || quote(name), name FROM indexes "
+                "WHERE data IS NOT NULL ORDER BY name",
+                "SELECT tensors, sha256, CAST(data AS BLOB) FROM indexes WHERE name = ?",
+            ),
+            (
+                "run_artifacts",
+                "SELECT 'artifact ' || quote(name) || ' of run ' || run_id, rowid "
+                "FROM run_artifacts ORDER BY run_id, name",
+                "SELECT tensors, sha256, CAST(data AS BLOB) FROM run_artifacts WHERE rowid = ?",
+            ),
+        )
+        blobs: list[tuple[str, str, Any]] = []
+        for table, list_sql, sql in blob_lists:
+            rows = step(table, lambda q=list_sql: conn.execute(q).fetchall())
+            blobs += [(what, sql, key) for what, key in rows or []]
+        for what, sql, key in progress(blobs, desc="verify"):
+
+            def one(what: str = what, sql: str = sql, key: Any = key) -> None:
+                row = conn.execute(sql, (key,)).fetchone()
+                manifest = _loads(f"{what}: manifest", row[0])
+                _tensors.decode(row[2], row[1], manifest, what=what)
+
+            step(what, one)
         return problems
+
+
+def check_library_path(path: str | os.PathLike, *, create: bool = False) -> os.stat_result | None:
+    """Look at a library path without opening it: the stat of an existing regular file, or None
+    for a new one in an existing, writable folder (only with ``create``).
+
+    Raises :class:`LibraryFileError` (one line) for an empty path, a directory, FIFO, device or
+    socket (opening a FIFO would block), a name too long, a symlink loop, a file that is not
+    SQLite, or (without ``create``) a missing or 0-byte file, with the hint to run ``optlib
+    init``.
+    """
+    raw = check_text(path, "library path", LibraryFileError)
+    p = Path(raw)
+    st = stat_path(raw, "library file", LibraryFileError)
+    if st is None:
+        if not create:
+            raise LibraryFileError(
+                f"library file {p} does not exist (create it with `optlib init`)"
+            )
+        folder = os.path.dirname(os.path.abspath(raw))
+        fst = stat_path(folder, "folder", LibraryFileError)
+        if fst is None or not stat.S_ISDIR(fst.st_mode):
+            raise LibraryFileError(f"cannot create library {p}: folder {p.parent} does not exist")
+        if not os.access(folder, os.W_OK | os.X_OK):
+            raise LibraryFileError(
+                f"cannot create library {p}: no permission to write in {p.parent}"
+            )
+        return None
+    if stat.S_ISDIR(st.st_mode):
+        raise LibraryFileError(f"library path {p} is a directory, not a file")
+    require_regular(st, raw, "library file", LibraryFileError)
+    try:
+        with open(raw, "rb") as fh:
+            head = fh.read(len(_SQLITE_HEADER))
+    except OSError as exc:
+        raise LibraryFileError(f"cannot read library file {p}: {exc.strerror}") from None
+    if not head:
+        if not create:
+            raise LibraryFileError(
+                f"library file {p} is empty (0 bytes), not an optlib library "
+                "(create one with `optlib init`)"
+            )
+    elif head != _SQLITE_HEADER:
+        raise LibraryFileError(
+            f"{p} is not an SQLite file (not an optlib library, or its first page is damaged)"
+        )
+    return st
+
+
+def database_error(path: str | os.PathLike, exc: sqlite3.Error) -> LibraryFileError:
+    """An sqlite3 error on the library at ``path`` as one :class:`LibraryFileError` line."""
+    msg = str(exc).replace("\n", " ")
+    low = msg.lower()
+    if any(w in low for w in ("malformed", "not a database", "corrupt", "disk i/o")):
+        return LibraryFileError(f"{path} is damaged ({msg}): run `optlib check --db {path}`")
+    if "readonly" in low or "read-only" in low:
+        return LibraryFileError(
+            f"{path} is read-only ({msg}): this command writes; commands that only read it work"
+        )
+    if "locked" in low or "busy" in low:
+        return LibraryFileError(f"{path} is locked by another process ({msg}); try again")
+    if "full" in low:
+        return LibraryFileError(f"cannot write {path}: {msg}")
+    if "unable to open" in low:
+        return LibraryFileError(f"cannot open library file {path} ({msg})")
+    return LibraryFileError(f"library {path}: SQLite error: {msg}")
+
+
+def _check_writable(raw: str) -> None:
+    """Refuse, before SQLite opens it, a library file this process cannot write."""
+    folder = os.path.dirname(os.path.abspath(raw))
+    if not os.access(raw, os.W_OK):
+        raise LibraryFileError(
+            f"{raw} is read-only (no permission to write it): this command writes; commands "
+            "that only read it work"
+        )
+    # WAL needs its -wal and -shm files next to the library.
+    sidecars = all(os.access(raw + ext, os.W_OK) for ext in ("-wal", "-shm"))
+    if not sidecars and not os.access(folder, os.W_OK | os.X_OK):
+        raise LibraryFileError(
+            f"{raw} cannot be written: no permission to create its -wal/-shm files in {folder} "
+            "(commands that only read it work)"
+        )
+
+
+def _wal_pending(raw: str) -> bool:
+    try:
+        return os.stat(raw + "-wal").st_size > 0
+    except FileNotFoundError:
+        return False
+    except OSError:
+        return True
+
+
+def _connect(raw: str, uri: str, *, readonly: bool, busy_timeout: float) -> sqlite3.Connection:
+    """Connect (``mode=ro`` or ``rwc``) and read one page, so a file SQLite cannot open fails
+    here. A read-only open that cannot create the -shm file (a read-only folder) is retried
+    with ``immutable=1``, which is safe only while nobody writes: so only when no write-ahead
+    log is pending."""
+    p = Path(raw)
+    tries = [f"{uri}?mode=ro"] if readonly else [f"{uri}?mode=rw"]
+    if readonly and not _wal_pending(raw):
+        tries.append(f"{uri}?mode=ro&immutable=1")
+    if not readonly and not os.path.exists(raw):
+        tries = [f"{uri}?mode=rwc"]
+    last: sqlite3.Error | None = None
+    for target in tries:
+        conn = None
+        try:
+            conn = sqlite3.connect(target, uri=True, isolation_level=None, timeout=busy_timeout)
+            conn.execute("PRAGMA schema_version").fetchone()
+            return conn
+        except sqlite3.Error as exc:
+            if conn is not None:
+                conn.close()
+            last = exc
+            if "unable to open" not in str(exc):
+                break
+    assert last is not None
+    raise database_error(p, last) from None
 
 
 # PRAGMAs that take an argument yet only read (others with an argument set something).

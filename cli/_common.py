@@ -1,40 +1,112 @@
-"""Options and output helpers shared by the command modules."""
+"""Options and output helpers shared by the command modules, and the one way a command opens
+its library: :func:`open_library`."""
 
 from __future__ import annotations
 
 import json
 import os
+import unicodedata
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
 from optlib.core.jsonable import to_jsonable
+
+if TYPE_CHECKING:
+    from optlib.library import OptionLibrary
 
 DEFAULT_DB = "optlib.db"
 
 
 def db_path(value: str | None) -> str:
     """The library file: the subcommand's ``--db``, then ``optlib --db``, then ``OPTLIB_DB``,
-    then ``./optlib.db``."""
-    if value:
+    then ``./optlib.db``. An empty ``--db ''`` is kept (and refused when opened); an empty
+    ``OPTLIB_DB`` counts as unset."""
+    if value is not None:
         return value
     ctx = click.get_current_context(silent=True)
     root = ctx.find_root().obj if ctx is not None else None
-    if isinstance(root, dict) and root.get("db"):
+    if isinstance(root, dict) and root.get("db") is not None:
         return str(root["db"])
     return os.environ.get("OPTLIB_DB") or DEFAULT_DB
 
 
-def db_option(f: Callable) -> Callable:
-    """``--db PATH`` (env ``OPTLIB_DB``, default ``./optlib.db``)."""
-    return click.option(
-        "--db",
-        "db",
-        default=None,
-        metavar="PATH",
-        help="Library file (default: $OPTLIB_DB or ./optlib.db).",
-    )(f)
+def check_db_path(path: str, *, create: bool = False) -> None:
+    """Refuse a library path before anything opens it: empty, ``:memory:`` (it would vanish
+    with the command), not a regular file (a FIFO would hang the open), too long, a symlink
+    loop, or missing (unless ``create``: ``optlib init``)."""
+    from optlib.library.errors import LibraryFileError
+    from optlib.library.store import check_library_path
+
+    if path == "":
+        raise LibraryFileError("the library path is empty (--db '')")
+    if path == ":memory:":
+        raise LibraryFileError(
+            "--db :memory: would be a library that vanishes when the command ends; give a file"
+        )
+    check_library_path(path, create=create)
+
+
+def open_library(
+    db: str | None, *, write: bool, create: bool = False, announce: bool = True
+) -> OptionLibrary:
+    """The library of a command (``--db``, ``optlib --db``, ``$OPTLIB_DB``, ``./optlib.db``).
+
+    ``write=False`` opens it read-only (SQLite ``mode=ro``): nothing is ever written, and a
+    read-only file works. ``write=True`` refuses a read-only file and a damaged one (``PRAGMA
+    quick_check``) before anything is written, and migrates an older schema (saying so on
+    stderr unless ``announce=False``). Only ``create=True`` (``optlib init``) makes a new library; otherwise a missing or
+    empty file is refused with a hint to run ``optlib init``. Every problem is an
+    :class:`~optlib.core.errors.OptlibError` (one line, exit 2).
+    """
+    from optlib.library import SCHEMA_VERSION, OptionLibrary
+
+    path = db_path(db)
+    check_db_path(path, create=create)
+    lib = OptionLibrary.open(path, readonly=not write, create=create, quick_check=write)
+    if announce and lib.migrated_from is not None:
+        click.echo(
+            f"optlib: migrated {safe_text(path)} from schema v{lib.migrated_from} "
+            f"to v{SCHEMA_VERSION}",
+            err=True,
+        )
+    return lib
+
+
+def library_file(db: str | None, *, write: bool = True) -> str:
+    """The checked path of a command's library, for code that opens it later itself (a
+    training run stores its results at the end): opened once now as :func:`open_library`
+    would, so a missing, foreign, damaged or read-only file fails before the work starts."""
+    open_library(db, write=write).close()
+    return db_path(db)
+
+
+def _db_callback(create: bool) -> Callable:
+    def check(ctx: click.Context, param: click.Parameter, value: str | None) -> str | None:
+        # An explicit --db is checked as soon as it is parsed, before a command does any work.
+        if value is not None and not ctx.resilient_parsing:
+            check_db_path(value, create=create)
+        return value
+
+    return check
+
+
+def db_option(f: Callable | None = None, *, create: bool = False) -> Callable:
+    """``--db PATH`` (env ``OPTLIB_DB``, default ``./optlib.db``); ``@db_option(create=True)``
+    for the one command that may create the file (``optlib init``)."""
+
+    def deco(fn: Callable) -> Callable:
+        return click.option(
+            "--db",
+            "db",
+            default=None,
+            metavar="PATH",
+            callback=_db_callback(create),
+            help="Library file (default: $OPTLIB_DB or ./optlib.db).",
+        )(fn)
+
+    return deco if f is None else deco(f)
 
 
 def json_option(f: Callable) -> Callable:
@@ -43,11 +115,39 @@ def json_option(f: Callable) -> Callable:
 
 
 def emit_json(obj: Any) -> None:
+    # ensure_ascii (the default): control characters and escapes reach the terminal as \u001b
     click.echo(json.dumps(to_jsonable(obj), indent=2, sort_keys=False, default=str))
 
 
+# Characters that change what a terminal shows: C0/C1 controls (ESC starts a terminal escape
+# sequence), lone surrogates (undecodable file names), line separators and bidi overrides.
+_BIDI = frozenset("\u061c\u200e\u200f\u202a\u202b\u202c\u202d\u202e\u2066\u2067\u2068\u2069")
+
+
+def safe_text(value: Any) -> str:
+    """``str(value)`` with every control character written as an escape (``\\x1b``, ``\\n``,
+    ``\\u202e``), so that text from a library or an imported file cannot drive the terminal
+    or break a table's lines. Printable text (any script) is unchanged."""
+    s = str(value)
+    if s.isprintable():
+        return s
+    out = []
+    for ch in s:
+        if ch in _BIDI or unicodedata.category(ch) in ("Cc", "Cs", "Zl", "Zp"):
+            out.append(ch.encode("unicode_escape", "backslashreplace").decode("ascii"))
+        else:
+            out.append(ch)
+    return "".join(out)
+
+
+def echo_safe(text: Any) -> None:
+    """``click.echo`` of :func:`safe_text` (for lines holding library or user text)."""
+    click.echo(safe_text(text))
+
+
 def format_table(rows: Sequence[dict[str, Any]], columns: Sequence[str] | None = None) -> str:
-    """Rows as an aligned text table (numbers right-aligned, floats to 3 decimals)."""
+    """Rows as an aligned text table (numbers right-aligned, floats to 3 decimals); control
+    characters in cells are escaped (:func:`safe_text`)."""
     if not rows:
         return "(no rows)"
     columns = list(columns or rows[0].keys())
@@ -58,15 +158,16 @@ def format_table(rows: Sequence[dict[str, Any]], columns: Sequence[str] | None =
         if isinstance(v, float):
             return f"{v:.3f}"
         if isinstance(v, (list, tuple)):
-            return ",".join(str(x) for x in v)
-        return str(v)
+            return safe_text(",".join(str(x) for x in v))
+        return safe_text(v)
 
     cells = [[cell(r.get(c)) for c in columns] for r in rows]
-    widths = [max(len(c), *(len(row[i]) for row in cells)) for i, c in enumerate(columns)]
+    names = [safe_text(c) for c in columns]
+    widths = [max(len(c), *(len(row[i]) for row in cells)) for i, c in enumerate(names)]
     numeric = [
         all(isinstance(r.get(c), (int, float)) or r.get(c) is None for r in rows) for c in columns
     ]
-    lines = ["  ".join(c.ljust(w) for c, w in zip(columns, widths, strict=True)).rstrip()]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(names, widths, strict=True)).rstrip()]
     lines.append("  ".join("-" * w for w in widths))
     for row in cells:
         lines.append(

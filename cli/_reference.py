@@ -16,8 +16,11 @@ Generated from the commands' own help by `python -m optlib.cli._reference > docs
 (a test keeps this page equal to the generated text).
 
 Every command that reads or writes a library takes `--db PATH` (default: `$OPTLIB_DB`, else
-`./optlib.db`). `--json` prints machine-readable JSON and nothing else on stdout. Bad input
-prints one line `optlib: error: ...` on stderr and exits with status 2; nothing is written.
+`./optlib.db`). Only `optlib init` creates a library file; every other command refuses a
+missing one, and the commands that only read it never write to it. `--json` prints
+machine-readable JSON and nothing else on stdout. Bad input, a usage error included (an unknown
+option, a value out of range), prints one line `optlib: error: ...` on stderr and exits with
+status 2; nothing is written.
 """
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 
 from optlib.cli._checks import count
-from optlib.cli._common import db_option, db_path, emit_json, emit_table, json_option
+from optlib.cli._common import db_option, emit_json, emit_table, json_option
 from optlib.core.limits import MAX_RUN_ID, MAX_SEED, MAX_WORLDS
 from optlib.envs.abstraction import abstraction_names
 
@@ -48,13 +48,13 @@ def annex_cmd(
     """Annex RUN's base network: learn initiation/termination from its segments, evaluate,
     check for duplicates, add the option(s) and fit the key - all in one transaction."""
     from optlib.annexation.annex import AnnexSettings, annex
-    from optlib.library import OptionLibrary
+    from optlib.cli._common import open_library
     from optlib.library.store import check_name
 
     if name is not None:
         check_name(name)  # a bad name fails before the evaluation, not at the final write
     settings = AnnexSettings(eval_worlds=worlds, seed=seed, greedy=greedy)
-    with OptionLibrary.open(db_path(db), create=False) as lib:
+    with open_library(db, write=True) as lib:
         report = annex(
             lib, run_id, name=name, abstraction=abstraction, force=force, settings=settings
         )

@@ -1,27 +1,48 @@
-"""Inspection commands of the option store: ``init``, ``ls``, ``show``, ``lineage``, ``alias``,
-``export``, ``import``, ``query``, ``check``, and the benchmark ``bench library``.
+"""Inspection commands of the option store: ``init``, ``migrate``, ``ls``, ``show``, ``lineage``,
+``alias``, ``export``, ``import``, ``query``, ``check``, and the benchmark ``bench library``.
 
-Every command takes ``--db PATH`` (env ``OPTLIB_DB``, default ``./optlib.db``). Only ``init``
-creates a file; the others refuse a missing one. ``query`` opens the file read-only.
+Every command takes ``--db PATH`` (env ``OPTLIB_DB``, default ``./optlib.db``) and opens it
+through :func:`optlib.cli._common.open_library`: only ``init`` creates a file, the others refuse
+a missing one; the commands that only read (``ls``, ``show``, ``lineage``, ``export``,
+``query``, ``check``) open it read-only and never write; the others refuse a damaged file.
 """
 
 from __future__ import annotations
 
 import json
+import math
+import os
 import sqlite3
-from pathlib import Path
+import time
 from typing import Any
 
 import click
 
-from optlib.cli._common import db_option, db_path, emit_json, emit_table, json_option
+from optlib.cli._common import (
+    db_option,
+    echo_safe,
+    emit_json,
+    emit_table,
+    json_option,
+    open_library,
+    safe_text,
+)
 from optlib.core.errors import IntegrityError, InvalidInputError
 from optlib.envs.builtins import builtin_specs
 from optlib.library import OptionLibrary, register_options
 
+QUERY_TIMEOUT_S = 10.0
+"""Default time limit of ``optlib query`` (``--timeout``)."""
+QUERY_MAX_TIMEOUT_S = 24 * 3600.0
+QUERY_MAX_ROWS = 10_000
+"""Default row cap of ``optlib query`` (``--max-rows``)."""
+QUERY_MAX_ROWS_LIMIT = 10_000_000
+QUERY_MAX_VALUE_BYTES = 256 * 2**20
+"""Largest single value (string or blob) ``optlib query`` builds (SQLite's LIMIT_LENGTH)."""
+
 
 def _open(db: str | None, *, readonly: bool = False) -> OptionLibrary:
-    return OptionLibrary.open(db_path(db), readonly=readonly, create=False)
+    return open_library(db, write=not readonly)
 
 
 def _row(rec: Any, lib: OptionLibrary) -> dict[str, Any]:
@@ -37,18 +58,36 @@ def _row(rec: Any, lib: OptionLibrary) -> dict[str, Any]:
     }
 
 
+def _env_filter(env: str | None, lib: OptionLibrary) -> str | None:
+    """``--env`` as an env family (catalog spelling, any case), or an env the library holds;
+    anything else is an error listing the known ones."""
+    if env is None:
+        return None
+    from optlib.envs.catalog import ENV_FAMILIES
+
+    key = env.lower().replace("-", "").replace("_", "")
+    if key in ENV_FAMILIES:
+        return key
+    held = sorted(
+        {r[0] for r in lib.conn.execute("SELECT DISTINCT env FROM options")} - set(ENV_FAMILIES)
+    )
+    if env in held:
+        return env
+    known = ", ".join([*ENV_FAMILIES, *held])
+    raise InvalidInputError(f"unknown env {safe_text(repr(env)[:80])} (known: {known})")
+
+
 @click.command("init")
-@db_option
+@db_option(create=True)
 @json_option
 def init_cmd(db: str | None, as_json: bool) -> None:
     """Create the library file (if needed) and register the pre-encoded options."""
-    path = Path(db_path(db))
-    created = not path.exists()
-    with OptionLibrary.open(path) as lib:
+    with open_library(db, write=True, create=True) as lib:
+        created = lib.created
         added = register_options(lib, builtin_specs())
         counts = {e: len(lib.find(env=e)) for e in sorted({r.env for r in lib.find()})}
         out = {
-            "db": str(path),
+            "db": str(lib.path),
             "created": created,
             "schema_version": lib.schema_version,
             "added": added,
@@ -59,8 +98,27 @@ def init_cmd(db: str | None, as_json: bool) -> None:
         return
     verb = "created" if created else "opened"
     envs = ", ".join(f"{e}: {n}" for e, n in counts.items()) or "none"
-    click.echo(f"{verb} {path} (schema {out['schema_version']}); added {added} pre-encoded options")
-    click.echo(f"options by env: {envs}")
+    echo_safe(
+        f"{verb} {out['db']} (schema {out['schema_version']}); added {added} pre-encoded options"
+    )
+    echo_safe(f"options by env: {envs}")
+
+
+@click.command("migrate")
+@db_option
+@json_option
+def migrate_cmd(db: str | None, as_json: bool) -> None:
+    """Bring a library of an older schema up to this optlib's (commands that write do it too)."""
+    from optlib.library import SCHEMA_VERSION
+
+    with open_library(db, write=True, announce=False) as lib:
+        out = {"db": str(lib.path), "from": lib.migrated_from, "schema_version": SCHEMA_VERSION}
+    if as_json:
+        emit_json(out)
+    elif out["from"] is None:
+        echo_safe(f"{out['db']} is at schema v{SCHEMA_VERSION}: nothing to migrate")
+    else:
+        echo_safe(f"migrated {out['db']} from schema v{out['from']} to v{SCHEMA_VERSION}")
 
 
 @click.command("ls")
@@ -79,7 +137,8 @@ def ls_cmd(
     as_json: bool,
 ) -> None:
     """List options (the latest version of each name by default)."""
-    with _open(db) as lib:
+    with _open(db, readonly=True) as lib:
+        env = _env_filter(env, lib)
         recs = lib.find(env=env, kind=kind, tag=tag, all_versions=all_versions)
         if as_json:
             out = []
@@ -98,7 +157,7 @@ def ls_cmd(
 @json_option
 def show_cmd(ref: str, db: str | None, as_json: bool) -> None:
     """Show one option: its record, aliases, weights and lineage."""
-    with _open(db) as lib:
+    with _open(db, readonly=True) as lib:
         rec = lib.get(ref)
         out = rec.to_dict()
         out["aliases"] = [a["alias"] for a in lib.aliases(rec.ref)]
@@ -108,18 +167,25 @@ def show_cmd(ref: str, db: str | None, as_json: bool) -> None:
         emit_json(out)
         return
     for key in ("ref", "env", "kind", "description", "abstraction", "created_at"):
-        click.echo(f"{key:<19} {out[key]}")
-    click.echo(f"{'aliases':<19} {', '.join(out['aliases']) or '-'}")
-    click.echo(f"{'tags':<19} {', '.join(out['tags']) or '-'}")
+        echo_safe(f"{key:<19} {out[key]}")
+    echo_safe(f"{'aliases':<19} {', '.join(out['aliases']) or '-'}")
+    echo_safe(f"{'tags':<19} {', '.join(out['tags']) or '-'}")
+    # json.dumps escapes control characters itself (as \u001b)
     for key in ("abstraction_params", "action_space", "initiation", "termination", "metadata"):
-        click.echo(f"{key:<19} {json.dumps(out[key], sort_keys=True)}")
+        echo_safe(f"{key:<19} {json.dumps(out[key], sort_keys=True)}")
     w = out["weights"]
     if w is None:
-        click.echo(f"{'weights':<19} -")
+        echo_safe(f"{'weights':<19} -")
     else:
-        shapes = ", ".join(f"{n}: {t['dtype']}{t['shape']}" for n, t in w["tensors"].items())
-        click.echo(f"{'weights':<19} {w['nbytes']} bytes, sha256 {w['sha256'][:16]}  ({shapes})")
-    click.echo(f"{'lineage':<19} {json.dumps(out['lineage'], sort_keys=True)}")
+        shapes = ", ".join(
+            f"{n}: {t.get('dtype')}{t.get('shape')}"
+            for n, t in w["tensors"].items()
+            if isinstance(t, dict)
+        )
+        echo_safe(
+            f"{'weights':<19} {w['nbytes']} bytes, sha256 {str(w['sha256'])[:16]}  ({shapes})"
+        )
+    echo_safe(f"{'lineage':<19} {json.dumps(out['lineage'], sort_keys=True)}")
 
 
 def _lineage_lines(node: dict, depth: int = 0) -> list[str]:
@@ -135,7 +201,7 @@ def _lineage_lines(node: dict, depth: int = 0) -> list[str]:
         bits.append(f"code={lin['code_version']}")
     # ┌─ : the line connects down to the option this parent led to.
     prefix = "   " * (depth - 1) + "┌─ " if depth else ""
-    lines.append(f"{prefix}{node['ref']}  {' '.join(bits)}".rstrip())
+    lines.append(safe_text(f"{prefix}{node['ref']}  {' '.join(bits)}".rstrip()))
     return lines
 
 
@@ -145,7 +211,7 @@ def _lineage_lines(node: dict, depth: int = 0) -> list[str]:
 @json_option
 def lineage_cmd(ref: str, db: str | None, as_json: bool) -> None:
     """Show an option's ancestry as a tree, parents first (each above the option it led to)."""
-    with _open(db) as lib:
+    with _open(db, readonly=True) as lib:
         tree = lib.lineage(ref)
     if as_json:
         emit_json(tree)
@@ -160,46 +226,58 @@ def lineage_cmd(ref: str, db: str | None, as_json: bool) -> None:
 @json_option
 def alias_cmd(ref: str, name: str, db: str | None, as_json: bool) -> None:
     """Point alias NAME of the option at the version REF names."""
+    from optlib.library.store import _check_alias
+
+    _check_alias(name)  # a bad alias fails before the file is opened
     with _open(db) as lib:
         target = lib.get(ref)
         lib.set_alias(target.ref, name)
     if as_json:
         emit_json({"alias": f"{target.name}@{name}", "ref": target.ref})
         return
-    click.echo(f"{target.name}@{name} -> {target.ref}")
+    echo_safe(f"{target.name}@{name} -> {target.ref}")
 
 
 @click.command("export")
 @click.argument("ref")
-@click.argument("file", type=click.Path(dir_okay=False))
-@click.option("--force", is_flag=True, help="Replace FILE if it exists.")
+@click.argument("file")
+@click.option("--force", is_flag=True, help="Replace FILE if it exists (a regular file only).")
 @db_option
 @json_option
 def export_cmd(ref: str, file: str, force: bool, db: str | None, as_json: bool) -> None:
-    """Write one option (record, lineage, weights) to a portable, checksummed FILE."""
-    if Path(file).exists() and not force:
-        raise InvalidInputError(f"{file} exists (use --force to replace it)")
-    with _open(db) as lib:
+    """Write one option (record, lineage, weights) to a portable, checksummed FILE.
+
+    FILE must be a new name or, with --force, a regular file: it is written to a temporary
+    file next to it, synced to disk and renamed over it (a device, FIFO or link is refused).
+    """
+    from optlib.library.transfer import check_export_target
+
+    check_export_target(file, force=force)
+    with _open(db, readonly=True) as lib:
         rec = lib.get(ref)
         lib.export(rec.ref, file)
+    size = os.stat(file).st_size
     if as_json:
-        emit_json({"ref": rec.ref, "file": file, "bytes": Path(file).stat().st_size})
+        emit_json({"ref": rec.ref, "file": file, "bytes": size})
         return
-    click.echo(f"exported {rec.ref} to {file} ({Path(file).stat().st_size} bytes)")
+    echo_safe(f"exported {rec.ref} to {file} ({size} bytes)")
 
 
 @click.command("import")
-@click.argument("file", type=click.Path(dir_okay=False))
+@click.argument("file")
 @db_option
 @json_option
 def import_cmd(file: str, db: str | None, as_json: bool) -> None:
     """Add the option in an export FILE (verified first) as a new version."""
+    from optlib.library.transfer import read_export
+
+    read_export(file)  # a bad file fails before the library is opened for writing
     with _open(db) as lib:
         rec = lib.import_(file)
     if as_json:
         emit_json(rec.to_dict())
         return
-    click.echo(f"imported {file} as {rec.ref}")
+    echo_safe(f"imported {file} as {rec.ref}")
 
 
 def _cell(value: Any) -> Any:
@@ -208,22 +286,71 @@ def _cell(value: Any) -> Any:
     return value
 
 
+def _timeout(ctx: click.Context, param: click.Parameter, value: float) -> float:
+    if not (math.isfinite(value) and 0 < value <= QUERY_MAX_TIMEOUT_S):
+        raise click.BadParameter(
+            f"{value!r} is not a number of seconds in (0, {QUERY_MAX_TIMEOUT_S:g}]", ctx, param
+        )
+    return value
+
+
 @click.command("query")
 @click.argument("sql")
+@click.option(
+    "--timeout",
+    type=float,
+    default=QUERY_TIMEOUT_S,
+    show_default=True,
+    metavar="SECONDS",
+    callback=_timeout,
+    help="Stop the query after this long (one-line error).",
+)
+@click.option(
+    "--max-rows",
+    "max_rows",
+    type=click.IntRange(1, QUERY_MAX_ROWS_LIMIT),
+    default=QUERY_MAX_ROWS,
+    show_default=True,
+    help="Refuse a result of more rows (add LIMIT, or raise this).",
+)
 @db_option
 @json_option
-def query_cmd(sql: str, db: str | None, as_json: bool) -> None:
-    """Run one read-only SQL statement on the library (any write fails)."""
+def query_cmd(sql: str, timeout: float, max_rows: int, db: str | None, as_json: bool) -> None:
+    """Run one read-only SQL statement on the library (any write fails), within a time limit
+    and a row cap."""
+    if not sql.strip():
+        raise InvalidInputError("the query is empty (give one SQL statement)")
     with _open(db, readonly=True) as lib:
+        conn = lib.conn
+        deadline = time.monotonic() + timeout
+        conn.set_progress_handler(lambda: int(time.monotonic() > deadline), 10_000)
+        if hasattr(conn, "setlimit"):
+            conn.setlimit(sqlite3.SQLITE_LIMIT_LENGTH, QUERY_MAX_VALUE_BYTES)
         try:
-            cur = lib.conn.execute(sql)
+            cur = conn.execute(sql)
             cols = [d[0] for d in cur.description] if cur.description else []
-            rows = [dict(zip(cols, (_cell(v) for v in r), strict=True)) for r in cur.fetchall()]
+            fetched = cur.fetchmany(max_rows + 1)
         except (sqlite3.Error, sqlite3.Warning) as exc:
             msg = str(exc).replace("\n", " ")
+            if "interrupted" in msg and time.monotonic() > deadline:
+                raise InvalidInputError(
+                    f"query stopped at the time limit of {timeout:g} s "
+                    "(raise it with --timeout SECONDS)"
+                ) from None
             if any(w in msg for w in ("readonly", "query_only", "not authorized", "authorization")):
                 msg += " (optlib query is read-only)"
+            if any(w in msg for w in ("malformed", "not a database", "disk I/O")):  # damage
+                from optlib.library.store import database_error
+
+                raise database_error(lib.path, exc) from None
             raise InvalidInputError(f"query failed: {msg}") from None
+        finally:
+            conn.set_progress_handler(None, 0)
+        if len(fetched) > max_rows:
+            raise InvalidInputError(
+                f"query returns more than {max_rows} rows (add LIMIT, or raise --max-rows)"
+            )
+        rows = [dict(zip(cols, (_cell(v) for v in r), strict=True)) for r in fetched]
     if as_json:
         emit_json(rows)
         return
@@ -234,10 +361,25 @@ def query_cmd(sql: str, db: str | None, as_json: bool) -> None:
 @db_option
 @json_option
 def check_cmd(db: str | None, as_json: bool) -> None:
-    """Verify the file: SQLite integrity, foreign keys, and every blob's checksum and shapes."""
-    with _open(db, readonly=True) as lib:
+    """Verify the file (read-only): SQLite integrity, foreign keys, every option row, and every
+    blob's checksum, shapes and values (no NaN or inf); exit 2 naming the first problem."""
+    from optlib.library.errors import LibraryFileError
+
+    try:
+        lib = _open(db, readonly=True)
+    except LibraryFileError as exc:
+        if "damaged" not in str(exc):
+            raise
+        # the damage is the report (without the hint to run this very command)
+        raise IntegrityError(str(exc).split(": run `optlib check")[0]) from None
+    with lib:
         problems = lib.verify()
-        counts = lib.table_counts()
+        try:
+            counts = lib.table_counts()
+        except sqlite3.DatabaseError as exc:
+            counts = {}
+            if not problems:
+                problems.append(f"table counts: {exc} (the file is damaged)")
     if as_json:
         emit_json({"ok": not problems, "problems": problems, "rows": counts})
     elif not problems:
@@ -250,12 +392,18 @@ def check_cmd(db: str | None, as_json: bool) -> None:
 
 
 @click.command("library")
-@click.option("--options", "n_options", default=100_000, show_default=True, type=click.IntRange(1))
-@click.option("--dim", default=64, show_default=True, type=click.IntRange(1))
 @click.option(
-    "--batch", default=1000, show_default=True, type=click.IntRange(1), help="Adds per transaction."
+    "--options", "n_options", default=100_000, show_default=True, type=click.IntRange(1, 10**7)
 )
-@click.option("--seed", default=0, show_default=True, type=int)
+@click.option("--dim", default=64, show_default=True, type=click.IntRange(1, 4096))
+@click.option(
+    "--batch",
+    default=1000,
+    show_default=True,
+    type=click.IntRange(1, 10**7),
+    help="Adds per transaction.",
+)
+@click.option("--seed", default=0, show_default=True, type=click.IntRange(0, 2**32 - 1))
 @json_option
 def bench_library_cmd(n_options: int, dim: int, batch: int, seed: int, as_json: bool) -> None:
     """Store speed: insert rate, open time, load-all-keys time, get latency (p50/p99)."""
@@ -273,6 +421,7 @@ def register(cli: click.Group) -> None:
 
     for cmd in (
         init_cmd,
+        migrate_cmd,
         ls_cmd,
         show_cmd,
         lineage_cmd,

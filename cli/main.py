@@ -46,23 +46,56 @@ def _register_all() -> None:
 _register_all()
 
 
+def _error(message: object) -> None:
+    """One line on stderr: ``optlib: error: ...`` (control characters escaped, never a second
+    line)."""
+    from optlib.cli._common import safe_text
+
+    click.echo(f"optlib: error: {safe_text(' '.join(str(message).split()))}", err=True)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run the CLI; an :class:`OptlibError` becomes one line on stderr and exit status 2."""
+    """Run the CLI; an :class:`OptlibError` becomes one line on stderr and exit status 2.
+
+    So do click's usage errors (a bad option or value: one line naming the command's --help,
+    not click's four-line usage text), an SQLite error that escaped the library (a damaged
+    file: one line pointing to ``optlib check``), an OS error (a full disk) and a number out of
+    range.
+    """
+    import sqlite3
+
     try:
         cli.main(args=argv, prog_name="optlib", standalone_mode=False)
     except OptlibError as exc:
-        click.echo(f"optlib: error: {exc}", err=True)
+        _error(exc)
         return exc.exit_code
     except click.exceptions.Abort:
         click.echo("optlib: aborted", err=True)
         return 1
-    except click.ClickException as exc:  # usage errors: click's message, exit 2
+    except click.exceptions.NoArgsIsHelpError as exc:  # `optlib` alone: the help text
         exc.show()
+        return exc.exit_code
+    except click.UsageError as exc:
+        where = exc.ctx.command_path if exc.ctx is not None else "optlib"
+        _error(f"{exc.format_message().rstrip('.')} (see `{where} --help`)")
+        return 2
+    except click.ClickException as exc:
+        _error(exc.format_message())
         return exc.exit_code
     except click.exceptions.Exit as exc:
         return exc.exit_code
     except BrokenPipeError:
         return 0
+    except sqlite3.Error as exc:
+        _error(f"the library file could not be read or written ({exc}): run `optlib check`")
+        return 2
+    except OSError as exc:
+        what = f": {exc.filename}" if exc.filename else ""
+        _error(f"{exc.strerror or exc}{what}")
+        return 2
+    except OverflowError as exc:
+        _error(f"a number is out of range ({exc})")
+        return 2
     return 0
 
 

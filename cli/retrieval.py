@@ -12,7 +12,7 @@ from typing import Any
 import click
 
 from optlib.cli._checks import count
-from optlib.cli._common import db_option, db_path, emit_json, emit_table, json_option
+from optlib.cli._common import db_option, emit_json, emit_table, json_option
 from optlib.cli.bench import bench
 from optlib.core.limits import (
     MAX_DIM,
@@ -34,9 +34,9 @@ _ENV = click.option(
 
 
 def _open(db: str | None, *, create: bool):
-    from optlib.library import OptionLibrary
+    from optlib.cli._common import open_library
 
-    return OptionLibrary.open(db_path(db), create=create)
+    return open_library(db, write=create)  # fit writes; show and retrieve only read
 
 
 def _split_rows(metrics: dict[str, Any]) -> list[dict[str, Any]]:

@@ -9,7 +9,15 @@ from typing import Any
 import click
 
 from optlib.cli._checks import TOP_P, check_library_file, check_out_dir, count
-from optlib.cli._common import db_option, db_path, emit_json, emit_table, json_option
+from optlib.cli._common import (
+    db_option,
+    db_path,
+    emit_json,
+    emit_table,
+    json_option,
+    library_file,
+    open_library,
+)
 from optlib.core.errors import InvalidInputError
 from optlib.core.limits import MAX_REPEATS, MAX_SEED, MAX_SEEDS, MAX_STEPS, MAX_WORKERS
 
@@ -82,11 +90,10 @@ def resolve_options(
     if options is not None and retrieve:
         raise InvalidInputError("give --options or --retrieve, not both")
     if retrieve:
-        from optlib.library import OptionLibrary
         from optlib.retrieval.index import retrieve as retrieve_options
 
         # create=False: a missing library has no index to retrieve from (and is not made here)
-        with OptionLibrary.open(db_path(db), create=False) as lib:
+        with open_library(db, write=False) as lib:
             got = retrieve_options(lib, env, task, seed=seed, top_p=top_p)
         from optlib.envs.catalog import family
 
@@ -249,7 +256,7 @@ def train_cmd(
         check_library_file(config.library)
     make_options(api, names, config.library)
     if not no_store:  # a library that cannot take the runs fails now, not after training
-        check_library_file(db_path(db))
+        library_file(db, write=True)  # exists (only `optlib init` makes one), sound, writable
     seed_list = list(range(seed_start, seed_start + seeds))
     n_workers = workers if workers is not None else min(seeds, os.cpu_count() or 1)
     results = run_seeds(

@@ -26,3 +26,34 @@ def test_subcommand_db_wins_and_env_var_is_the_fallback(tmp_path, capsys, monkey
     assert main(["--db", str(b), "ls"]) == 2  # b does not exist: one-line error, exit 2
     assert "does not exist" in capsys.readouterr().err
     assert not b.exists()
+
+
+def test_empty_and_in_memory_db_are_refused(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    for argv in (
+        ["ls", "--db", ""],
+        ["--db", "", "ls"],
+        ["init", "--db", ":memory:"],
+        ["--db", ":memory:", "alias", "get_wood", "x"],
+    ):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and ("empty" in err[0] or "vanishes" in err[0]), err
+    monkeypatch.setenv("OPTLIB_DB", ":memory:")
+    assert main(["ls"]) == 2
+    assert "vanishes" in capsys.readouterr().err
+    # an empty OPTLIB_DB counts as unset: ./optlib.db
+    monkeypatch.setenv("OPTLIB_DB", "")
+    assert main(["init"]) == 0 and (tmp_path / "optlib.db").exists()
+    assert list(tmp_path.iterdir()) == [tmp_path / "optlib.db"]
+
+
+def test_only_init_creates_a_library(tmp_path, capsys):
+    db = tmp_path / "new.db"
+    for argv in (["ls"], ["alias", "get_wood", "x"], ["migrate"], ["check"]):
+        assert main([*argv, "--db", str(db)]) == 2
+        assert "optlib init" in capsys.readouterr().err
+    assert main(["--db", str(db), "ls"]) == 2  # the group's --db, checked when opened
+    assert "optlib init" in capsys.readouterr().err
+    assert not db.exists()
+    assert main(["init", "--db", str(db)]) == 0 and db.exists()

@@ -43,6 +43,7 @@ def test_doc_lists_every_command_and_method():
     text = DOC.read_text()
     for cmd in (
         cli_library.init_cmd,
+        cli_library.migrate_cmd,
         cli_library.ls_cmd,
         cli_library.show_cmd,
         cli_library.lineage_cmd,

@@ -22,7 +22,7 @@ from optlib.adaptation.buffer import OptionTrace, RolloutBuffer
 from optlib.adaptation.config import AgentConfig
 from optlib.adaptation.fused import FusedA2C
 from optlib.adaptation.gae import gae
-from optlib.adaptation.networks import actor, critic, symmetric
+from optlib.adaptation.networks import actor, critic, shared_views, symmetric
 from optlib.adaptation.optim import RMSprop
 from optlib.adaptation.sil import SelfImitationBuffer
 from optlib.core.errors import InvalidInputError
@@ -296,11 +296,7 @@ class AugmentedAgent:
         pg_loss = -(adv_t * logp).mean()
         v_loss = F.mse_loss(value, ret_t)
         loss = pg_loss + cfg.vf_coef * v_loss - cfg.ent_coef * entropy
-        self.high_opt.zero_grad(set_to_none=True)
-        loss.backward()
-        params = [p for g in self.high_opt.param_groups for p in g["params"]]
-        nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
-        self.high_opt.step()
+        self._step(self.high_opt, loss)
         return {
             "high_pg_loss": pg_loss.item(),
             "high_v_loss": v_loss.item(),
@@ -335,6 +331,17 @@ class AugmentedAgent:
         return (1.0 - buf.episode_ends) * picked_next * v_base_next
 
     def _update_base(
+        self,
+        buf: RolloutBuffer,
+        obs: torch.Tensor,
+        v_high: np.ndarray,
+        v_high_next: np.ndarray,
+        reuse: np.ndarray,
+    ) -> dict[str, float]:
+        with shared_views(self.base_actor, self.base_critic):  # one gather of the 8 views
+            return self._update_base_nets(buf, obs, v_high, v_high_next, reuse)
+
+    def _update_base_nets(
         self,
         buf: RolloutBuffer,
         obs: torch.Tensor,
@@ -415,6 +422,11 @@ class AugmentedAgent:
         term ``-log pi(a|s) (R - V(s))+`` and the value term ``(R - V(s))+^2 / 2``. With the
         shaping rule the base critic values what follows *beyond* ``V_high``, so the return is
         compared with ``V_high(s) + V_base(s)``."""
+        assert self.base_actor is not None and self.base_critic is not None
+        with shared_views(self.base_actor, self.base_critic):
+            return self._sil_steps(replay)
+
+    def _sil_steps(self, replay: SelfImitationBuffer) -> dict[str, float]:
         cfg = self.config
         assert self.base_actor is not None and self.base_critic is not None
         stats: dict[str, float] = {}
@@ -447,11 +459,24 @@ class AugmentedAgent:
 
     def _step_base(self, loss: torch.Tensor) -> None:
         assert self.base_opt is not None
-        self.base_opt.zero_grad(set_to_none=True)
+        self._step(self.base_opt, loss)
+
+    def _step(self, opt: torch.optim.Optimizer, loss: torch.Tensor) -> None:
+        """One gradient step of ``opt``'s networks on ``loss``: backward, then clip and step.
+        The two stages are methods of their own so that ``optlib bench train`` can time them
+        (on its own instance)."""
+        opt.zero_grad(set_to_none=True)
+        self._backward(loss)
+        self._optimize(opt)
+
+    def _backward(self, loss: torch.Tensor) -> None:
         loss.backward()
-        params = [p for g in self.base_opt.param_groups for p in g["params"]]
+
+    def _optimize(self, opt: torch.optim.Optimizer) -> None:
+        """Clip the global gradient norm of ``opt``'s parameters, then step."""
+        params = [p for g in opt.param_groups for p in g["params"]]
         nn.utils.clip_grad_norm_(params, self.config.max_grad_norm)
-        self.base_opt.step()
+        opt.step()
 
     def _offpolicy_loss(self, traces: list[OptionTrace]) -> tuple[torch.Tensor, dict[str, float]]:
         """The A2T rule on the options' primitive actions, with truncated importance weights.

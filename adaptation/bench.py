@@ -1,14 +1,31 @@
-"""Training speed: our flat A2C vs Stable-Baselines3's A2C on the same CraftWorld set-up."""
+"""Training speed: our agents vs Stable-Baselines3's A2C on the same CraftWorld set-up.
+
+Speed is only ever a ratio against SB3's flat A2C measured in the same command (machines are
+noisy and differ), printed as ``ratios["optlib_hierarchical / sb3_a2c"]`` and
+``ratios["optlib_flat_a2c / sb3_a2c"]`` beside their targets."""
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any
 
 import torch
 
-from optlib.adaptation.config import for_env
+from optlib.adaptation.config import for_env, preset
 from optlib.adaptation.trainer import Trainer
+
+HIERARCHICAL_OPTIONS = ["get_wood"]
+EXTENSIONS: dict[str, Any] = {
+    **preset("tuned", "craftworld"),
+    "base_symmetric": True,
+    "base_sil": True,
+    "mask_backtrack": True,
+}
+"""The hierarchical agent users train (a Table 2 base row with the best settings):
+``--preset tuned --set base_symmetric=true --set base_sil=true --set mask_backtrack=true``."""
+
+TARGETS = {"optlib_hierarchical / sb3_a2c": 5.0, "optlib_flat_a2c / sb3_a2c": 8.0}
 
 
 def _trainer(
@@ -18,6 +35,7 @@ def _trainer(
     base_reward: str,
     batched: bool = False,
     fused: bool = True,
+    extra: dict[str, Any] | None = None,
 ) -> Trainer:
     """A benchmark run: no evaluation, no checkpoints, one log row."""
     cfg = for_env(
@@ -32,6 +50,7 @@ def _trainer(
         checkpoint_every=0,
         batched=batched,
         fused=fused,
+        **(extra or {}),
     )
     return Trainer(cfg)
 
@@ -42,6 +61,72 @@ def _ours(task: str, steps: int, options: list[str], base_reward: str, **kw: Any
     trainer.run()
     dt = time.perf_counter() - t0
     return {"steps": trainer.step, "seconds": dt, "steps_per_second": trainer.step / dt}
+
+
+class _Clock:
+    """Seconds spent in named calls, summed (wraps one trainer's own instances' methods)."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+
+    def wrap(self, name: str, fn: Callable[..., Any]) -> Callable[..., Any]:
+        self.seconds.setdefault(name, 0.0)
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            t = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.seconds[name] += time.perf_counter() - t
+
+        return timed
+
+
+def _hierarchical(task: str, steps: int, extra: dict[str, Any] | None) -> dict[str, Any]:
+    """One run of the hierarchical agent with where its time goes, per rollout (ms): collect
+    (of it: option resolution, the primitive env steps, acting = the forward passes and
+    sampling), update (of it: forward passes and losses, backward, optimizer = clipping and
+    RMSprop; the self-imitation steps included)."""
+    trainer = _trainer(task, steps, HIERARCHICAL_OPTIONS, "shaping", extra=extra)
+    clock, agent = _Clock(), trainer.agent
+    for env in trainer.envs:  # this benchmark's own instances only
+        env._run_option = clock.wrap("option", env._run_option)
+        env._primitive = clock.wrap("env", env._primitive)
+    agent.act = clock.wrap("act", agent.act)
+    agent._backward = clock.wrap("backward", agent._backward)
+    agent._optimize = clock.wrap("optimizer", agent._optimize)
+    trainer.collect = clock.wrap("collect", trainer.collect)
+    agent.update = clock.wrap("update", agent.update)
+    agent.sil_update = clock.wrap("sil", agent.sil_update)
+    t0 = time.perf_counter()
+    trainer.run()
+    dt = time.perf_counter() - t0
+    sec = clock.seconds
+    n = max(trainer.step // (trainer.config.num_envs * trainer.config.rollout), 1)
+    update = sec["update"] + sec["sil"]
+
+    def ms(x: float) -> float:
+        return 1e3 * x / n
+
+    phases = {
+        "rollouts": n,
+        "collect_ms": ms(sec["collect"]),
+        "option_resolution_ms": ms(sec["option"]),
+        "env_ms": ms(sec["env"]),
+        "act_ms": ms(sec["act"]),
+        "update_ms": ms(update),
+        "forward_ms": ms(update - sec["backward"] - sec["optimizer"]),
+        "backward_ms": ms(sec["backward"]),
+        "optimizer_ms": ms(sec["optimizer"]),
+        "sil_ms": ms(sec["sil"]),
+        "other_ms": ms(dt - sec["collect"] - update),
+    }
+    return {
+        "steps": trainer.step,
+        "seconds": dt,
+        "steps_per_second": trainer.step / dt,
+        "phases": phases,
+    }
 
 
 def _phases(task: str, steps: int) -> dict[str, float]:
@@ -152,16 +237,23 @@ def _median_run(runs: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def bench_training(
-    task: str = "plank", steps: int = 20_000, sb3: bool = True, repeats: int = 3
+    task: str = "plank",
+    steps: int = 20_000,
+    sb3: bool = True,
+    repeats: int = 3,
+    hierarchical_steps: int | None = None,
 ) -> dict[str, Any]:
     """Env-steps/s of our agents and SB3's, trained in this process one thread each.
 
-    The flat agents and SB3 take turns ``repeats`` times (so that a burst of load on a shared
-    machine hits them alike) and each reports its median run."""
+    All agents take turns ``repeats`` times (so that a burst of load on a shared machine hits
+    them alike) and each reports its median run. The hierarchical agents run
+    ``hierarchical_steps`` (default ``steps // 4``, at least 500: the one with the extensions is
+    the slowest by far) and report where their time goes, per rollout, summed over their runs."""
     import importlib.util
 
     torch.set_num_threads(1)
     have_sb3 = importlib.util.find_spec("stable_baselines3") is not None
+    h_steps = max(500, steps // 4) if hierarchical_steps is None else int(hierarchical_steps)
     runs: dict[str, list[dict[str, Any]]] = {}
     for _ in range(max(1, int(repeats))):
         runs.setdefault("optlib_flat_a2c", []).append(_ours(task, steps, [], "true", batched=True))
@@ -170,9 +262,24 @@ def bench_training(
         runs.setdefault("optlib_flat_a2c_autograd", []).append(
             _ours(task, steps, [], "true", batched=True, fused=False)
         )
+        runs.setdefault("optlib_hierarchical", []).append(_hierarchical(task, h_steps, EXTENSIONS))
+        runs.setdefault("optlib_hierarchical_thesis", []).append(_hierarchical(task, h_steps, None))
+    phases = {
+        k: _summed_phases([r.pop("phases") for r in runs[k]])
+        for k in ("optlib_hierarchical", "optlib_hierarchical_thesis")
+    }
     agents: dict[str, Any] = {k: _median_run(v) for k, v in runs.items()}
-    agents["optlib_hierarchical"] = _ours(task, steps, ["get_wood"], "shaping")
     sb = agents.get("sb3_a2c")
+
+    def ratio(name: str) -> float | None:
+        return agents[name]["steps_per_second"] / sb["steps_per_second"] if sb else None
+
+    ratios = {
+        "optlib_hierarchical / sb3_a2c": ratio("optlib_hierarchical"),
+        "optlib_flat_a2c / sb3_a2c": ratio("optlib_flat_a2c"),
+        "optlib_hierarchical_thesis / sb3_a2c": ratio("optlib_hierarchical_thesis"),
+        "optlib_flat_a2c_autograd / sb3_a2c": ratio("optlib_flat_a2c_autograd"),
+    }
     out: dict[str, Any] = {
         "env": "craftworld",
         "task": task,
@@ -180,15 +287,30 @@ def bench_training(
         "rollout": 5,
         "threads": 1,
         "repeats": max(1, int(repeats)),
+        "hierarchical_steps": h_steps,
+        "hierarchical_options": HIERARCHICAL_OPTIONS,
+        "hierarchical_extensions": EXTENSIONS,
         "agents": agents,
         "sb3_installed": have_sb3,
+        "ratios": ratios,
+        "targets": TARGETS,
         "optlib_flat_a2c_phases": _phases(task, steps),
+        "optlib_hierarchical_phases": phases["optlib_hierarchical"],
+        "optlib_hierarchical_thesis_phases": phases["optlib_hierarchical_thesis"],
         "sqrt_on_zeros": _sqrt_on_zeros(),
-        "speedup_vs_sb3": (
-            agents["optlib_flat_a2c"]["steps_per_second"] / sb["steps_per_second"] if sb else None
-        ),
+        "speedup_vs_sb3": ratios["optlib_flat_a2c / sb3_a2c"],
         "fused_vs_autograd": agents["optlib_flat_a2c"]["steps_per_second"]
         / agents["optlib_flat_a2c_autograd"]["steps_per_second"],
-        "target_speedup": 5.0,
+        "target_speedup": TARGETS["optlib_flat_a2c / sb3_a2c"],
     }
+    return out
+
+
+def _summed_phases(runs: list[dict[str, float]]) -> dict[str, float]:
+    """Per-rollout figures of several runs, weighted by their rollouts."""
+    n = sum(r["rollouts"] for r in runs)
+    out: dict[str, float] = {"rollouts": n}
+    for key in runs[0]:
+        if key != "rollouts":
+            out[key] = sum(r[key] * r["rollouts"] for r in runs) / n
     return out

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -123,10 +125,17 @@ class SymmetricMLP(MLP):
         ``g * B + b`` = ``x[b, obs_perms[g]]``. ``index_select`` rather than advanced indexing
         (``x[:, idx]``, a slow generic path): 3-5x faster at the update's sizes, and the same
         values, so the network's output is bit for bit what it was."""
+        memo = None if torch.is_inference_mode_enabled() else getattr(self, "_memo", None)
+        key = (id(x), self.family)
+        if memo is not None and key in memo:
+            return memo[key][1]
         G, D = self.obs_perms.shape
         B = x.shape[0]
         cols = x.index_select(1, self._flat_perms())  # [B, G * in]
-        return cols.reshape(B, G, D).transpose(0, 1).reshape(G * B, D)
+        views = cols.reshape(B, G, D).transpose(0, 1).reshape(G * B, D)
+        if memo is not None:
+            memo[key] = (x, views)  # x kept alive: its id names no other tensor meanwhile
+        return views
 
     def _flat_perms(self) -> torch.Tensor:
         flat = getattr(self, "_flat", None)
@@ -144,6 +153,23 @@ class SymmetricMLP(MLP):
             "symmetries": self.family,
             "equivariant_outputs": self.out_perms is not None,
         }
+
+
+@contextmanager
+def shared_views(*nets: nn.Module) -> Iterator[None]:
+    """Within the block, the :class:`SymmetricMLP` s among ``nets`` gather the views of one
+    input tensor once between them (an update evaluates the actor and the critic, in every
+    pass, on the same rows). Only for inputs that the block does not change in place; acting
+    (``inference_mode``) never shares."""
+    memo: dict[tuple[int, str], tuple[torch.Tensor, torch.Tensor]] = {}
+    sym = [n for n in nets if isinstance(n, SymmetricMLP)]
+    for n in sym:
+        n._memo = memo
+    try:
+        yield
+    finally:
+        for n in sym:
+            n._memo = None
 
 
 def symmetric(net: MLP, family: str, equivariant_outputs: bool) -> SymmetricMLP:

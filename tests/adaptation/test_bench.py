@@ -12,7 +12,12 @@ def test_bench_train_reports_speeds_phases_and_the_sqrt_figures(capsys):
     assert main(args) == 0
     out = json.loads(capsys.readouterr().out)
     agents = out["agents"]
-    assert set(agents) == {"optlib_flat_a2c", "optlib_flat_a2c_autograd", "optlib_hierarchical"}
+    assert set(agents) == {
+        "optlib_flat_a2c",
+        "optlib_flat_a2c_autograd",
+        "optlib_hierarchical",
+        "optlib_hierarchical_thesis",
+    }
     for a in agents.values():
         assert a["steps"] >= 500 and a["steps_per_second"] > 0
     assert len(agents["optlib_flat_a2c"]["runs_steps_per_second"]) == 2
@@ -26,6 +31,25 @@ def test_bench_train_reports_speeds_phases_and_the_sqrt_figures(capsys):
     assert sq["values"] == 2091 * 64
     assert all(sq[k] > 0 for k in sq)
     assert out["speedup_vs_sb3"] is None  # SB3 skipped
+    # the agent users train: [get_wood] + base with the extensions on
+    assert out["hierarchical_options"] == ["get_wood"]
+    ext = out["hierarchical_extensions"]
+    assert ext["base_symmetric"] and ext["base_sil"] and ext["mask_backtrack"]
+    assert ext["base_epochs"] == 2 and ext["mask_unavailable"]
+    assert out["targets"] == {
+        "optlib_hierarchical / sb3_a2c": 5.0,
+        "optlib_flat_a2c / sb3_a2c": 8.0,
+    }
+    assert set(out["targets"]) <= set(out["ratios"])
+    assert all(v is None for v in out["ratios"].values())  # SB3 skipped: no ratio
+    for key in ("optlib_hierarchical_phases", "optlib_hierarchical_thesis_phases"):
+        hp = out[key]
+        assert hp["rollouts"] >= 2 * 10
+        parts = ("forward_ms", "backward_ms", "optimizer_ms")
+        assert all(hp[k] > 0 for k in ("collect_ms", "act_ms", "env_ms", *parts))
+        assert abs(sum(hp[k] for k in parts) - hp["update_ms"]) < 1e-6 * hp["update_ms"]
+        assert hp["act_ms"] + hp["env_ms"] + hp["option_resolution_ms"] < hp["collect_ms"]
+    assert out["optlib_hierarchical_thesis_phases"]["option_resolution_ms"] > 0
     assert main(["bench", "train", "--steps", "500", "--no-sb3", "--repeats", "1"]) == 0
     text = capsys.readouterr().out
     assert "flat A2C per rollout: collect" in text and "numpy on zeros" in text

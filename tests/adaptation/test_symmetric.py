@@ -9,7 +9,12 @@ import torch
 
 from optlib.adaptation.agent import AugmentedAgent
 from optlib.adaptation.config import for_env
-from optlib.adaptation.networks import SymmetricMLP, mlp_from_numpy, numpy_state_dict
+from optlib.adaptation.networks import (
+    SymmetricMLP,
+    mlp_from_numpy,
+    numpy_state_dict,
+    shared_views,
+)
 from optlib.core.errors import InvalidInputError
 from optlib.envs.craftworld import api
 
@@ -87,3 +92,47 @@ def test_an_env_without_symmetries_refuses_it():
     cfg = for_env("kitchen", options=[], base_symmetric=True)
     with pytest.raises(InvalidInputError, match="no symmetries"):
         AugmentedAgent(cfg, 10, 4)
+
+
+def reference_forward(net: SymmetricMLP, x: torch.Tensor) -> torch.Tensor:
+    """``SymmetricMLP.forward`` as first written: the views by advanced indexing (the oracle
+    for the faster gather, which must give the same bits)."""
+    G, B = net.obs_perms.shape[0], x.shape[0]
+    views = x[:, net.obs_perms.reshape(-1)].reshape(B, G, -1).transpose(0, 1)
+    out = net.net(views.reshape(G * B, -1)).reshape(G, B, -1)
+    if net.out_perms is not None:
+        out = torch.gather(out, 2, net.out_perms[:, None, :].expand(G, B, -1))
+    return out.mean(0)
+
+
+def test_the_views_and_their_gradients_are_the_reference_bit_for_bit():
+    a = agent()
+    x = observations(7)
+    for net in (a.base_actor, a.base_critic):
+        G, B = net.obs_perms.shape[0], x.shape[0]
+        ref_views = x[:, net.obs_perms.reshape(-1)].reshape(B, G, -1).transpose(0, 1)
+        assert torch.equal(net.views(x), ref_views.reshape(G * B, -1))
+        grads = []
+        for forward in (net.forward, lambda x, net=net: reference_forward(net, x)):
+            net.zero_grad(set_to_none=True)
+            out = forward(x)
+            (out * torch.linspace(-1, 1, out.numel()).reshape(out.shape)).sum().backward()
+            grads.append((out.detach(), [p.grad.clone() for p in net.parameters()]))
+        assert torch.equal(grads[0][0], grads[1][0])
+        assert all(torch.equal(g, h) for g, h in zip(grads[0][1], grads[1][1], strict=True))
+
+
+def test_shared_views_gather_once_and_only_inside_the_block():
+    a = agent()
+    x, y = observations(5), observations(3)
+    actor, critic = a.base_actor, a.base_critic
+    plain = (actor(x), critic(x))
+    with shared_views(actor, critic):
+        v = actor.views(x)
+        assert critic.views(x) is v  # the critic reuses the actor's gather
+        assert critic.views(y) is not v and critic.views(y).shape[0] == 8 * 3
+        with torch.inference_mode():  # acting never shares (inference tensors)
+            assert actor.views(x) is not v
+        assert torch.equal(actor(x), plain[0]) and torch.equal(critic(x), plain[1])
+    assert actor._memo is None and critic._memo is None
+    assert actor.views(x) is not actor.views(x)

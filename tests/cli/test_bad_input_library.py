@@ -961,12 +961,23 @@ def _error_lines(err: str) -> list[str]:
 def run_case(case: Case, root: Path, seconds: float = CASE_SECONDS) -> tuple[str, str]:
     """Run one case in this process; return (outcome, detail). Outcomes: clean, ok, accepted,
     other, wrote, traceback, hang, failed (an expected exit 0 that did not come)."""
-    from optlib.cli.main import main
-
     d = Path(tempfile.mkdtemp(dir=root))
     d.chmod(0o755)
-    if case.setup is not None:
-        case.setup(d)
+    try:
+        try:
+            if case.setup is not None:
+                case.setup(d)
+        except Exception:
+            return "other", f"{case.argv}: the set-up failed:\n{traceback.format_exc()[-2000:]}"
+        return _run_in(case, d, seconds)
+    finally:
+        if case.teardown is not None:
+            case.teardown(d)
+
+
+def _run_in(case: Case, d: Path, seconds: float) -> tuple[str, str]:
+    from optlib.cli.main import main
+
     if not _make_devices(d, case.argv):
         return "skipped", f"{case.argv}: cannot make device nodes here"
     before = _snapshot(d)
@@ -994,46 +1005,42 @@ def run_case(case: Case, root: Path, seconds: float = CASE_SECONDS) -> tuple[str
     t0 = time.monotonic()
     shown = [a[:60] + "..." if len(a) > 60 else a for a in case.argv]
     try:
-        try:
-            with redirect_stdout(out), redirect_stderr(err):
-                rc = main(argv)
-        except _Hang:
-            return "hang", f"{shown}: still running after {seconds:.0f} s"
-        except SystemExit as exc:
-            rc = exc.code if isinstance(exc.code, int) else 1
-        except Exception:
-            return "traceback", f"{shown}:\n{traceback.format_exc()[-3000:]}"
-        finally:
-            signal.setitimer(signal.ITIMER_REAL, 0)
-            signal.signal(signal.SIGALRM, old)
-            os.chdir(cwd)
-            os.environ.clear()
-            os.environ.update(saved_env)
-        took = time.monotonic() - t0
-        text, stdout = err.getvalue(), out.getvalue()
-        detail = f"{shown}: exit {rc} after {took:.1f} s; stderr: {text.strip()[-600:]!r}"
-        extra = case.check(d, stdout) if case.check is not None else None
-        if "Traceback" in text:
-            return "traceback", detail
-        if case.expect in ("ok", "either") and rc == 0:
-            return ("wrote", f"{detail}; {extra}") if extra else ("ok", detail)
-        if case.expect == "ok":
-            return "failed", detail
-        if rc == 0:
-            return "accepted", detail
-        lines = _error_lines(text)
-        if rc != 2 or len(lines) != 1 or not lines[0].startswith("optlib: error: "):
-            return "other", detail
-        after = _snapshot(d)
-        if after != before:
-            changed = sorted(set(before.items()) ^ set(after.items()))
-            return "wrote", f"{detail}; changed {changed[:4]}"
-        if extra:
-            return "wrote", f"{detail}; {extra}"
-        return "clean", detail
+        with redirect_stdout(out), redirect_stderr(err):
+            rc = main(argv)
+    except _Hang:
+        return "hang", f"{shown}: still running after {seconds:.0f} s"
+    except SystemExit as exc:
+        rc = exc.code if isinstance(exc.code, int) else 1
+    except Exception:
+        return "traceback", f"{shown}:\n{traceback.format_exc()[-3000:]}"
     finally:
-        if case.teardown is not None:
-            case.teardown(d)
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+        os.chdir(cwd)
+        os.environ.clear()
+        os.environ.update(saved_env)
+    took = time.monotonic() - t0
+    text, stdout = err.getvalue(), out.getvalue()
+    detail = f"{shown}: exit {rc} after {took:.1f} s; stderr: {text.strip()[-600:]!r}"
+    extra = case.check(d, stdout) if case.check is not None else None
+    if "Traceback" in text:
+        return "traceback", detail
+    if case.expect in ("ok", "either") and rc == 0:
+        return ("wrote", f"{detail}; {extra}") if extra else ("ok", detail)
+    if case.expect == "ok":
+        return "failed", detail
+    if rc == 0:
+        return "accepted", detail
+    lines = _error_lines(text)
+    if rc != 2 or len(lines) != 1 or not lines[0].startswith("optlib: error: "):
+        return "other", detail
+    after = _snapshot(d)
+    if after != before:
+        changed = sorted(set(before.items()) ^ set(after.items()))
+        return "wrote", f"{detail}; changed {changed[:4]}"
+    if extra:
+        return "wrote", f"{detail}; {extra}"
+    return "clean", detail
 
 
 def _tally(outcomes: list[tuple[str, str]], expected: int, killed: bool = False) -> Counts:

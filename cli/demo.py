@@ -3,40 +3,31 @@ CraftWorld demo stream on the library)."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import click
 
-from optlib.cli._checks import check_library_file, check_out_dir
-from optlib.cli._common import db_path, json_option
+from optlib.cli._checks import check_out_dir
+from optlib.cli._common import db_option, json_option, open_library
 from optlib.cli.stream import echo_stream
 
 
 @click.command("demo")
-@click.option(
-    "--db",
-    "db",
-    default=None,
-    metavar="PATH",
-    help="Library to grow (created and initialised if needed; default: $OPTLIB_DB or ./optlib.db).",
-)
+@db_option(create=True)
 @click.option("--out", "out", default="runs/demo", show_default=True, help="Output folder.")
 @json_option
 def demo_cmd(db: str | None, out: str, as_json: bool) -> None:
-    """A short task stream end to end (about a minute of CPU): `optlib init` if needed, then the
-    shipped demo-stream on the library - plank's crafting skill demonstrated and annexed as a new
-    option, then hammer learnt with it against hammer without it. Prints the stream's table."""
+    """A short task stream end to end (about a minute of CPU): `optlib init` on the library
+    (created if missing), then the shipped demo-stream on it - plank's crafting skill
+    demonstrated and annexed as a new option, then hammer learnt with it against hammer without
+    it. Prints the stream's table."""
     from optlib.annexation.stream import STREAMS_DIR, load_stream, run_stream
     from optlib.envs.builtins import builtin_specs
-    from optlib.library import OptionLibrary, register_options
+    from optlib.library import register_options
 
     stream = STREAMS_DIR / "demo-stream.toml"
-    path = Path(db_path(db))
     load_stream(stream)  # the shipped file is checked before the library is touched
     check_out_dir(out)
-    check_library_file(path)
-    with OptionLibrary.open(path) as lib:  # what `optlib init` does (idempotent)
-        added = register_options(lib, builtin_specs())
+    with open_library(db, write=True, create=True) as lib:  # what `optlib init` does
+        path, added = lib.path, register_options(lib, builtin_specs())
     if added and not as_json:
         click.echo(f"initialised {path}: added {added} pre-encoded options", err=True)
     doc = run_stream(stream, db=path, seeds=1, out=out, quiet=as_json)

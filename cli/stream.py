@@ -7,18 +7,18 @@ import os
 import click
 
 from optlib.cli._checks import check_out_dir, count
-from optlib.cli._common import emit_json, emit_table, json_option
+from optlib.cli._common import emit_json, emit_table, json_option, library_file
 from optlib.core.limits import MAX_SEEDS, MAX_WORKERS
 
 
 def stream_db(value: str | None) -> str | None:
     """Seed 0's library: ``--db``, then ``optlib --db``, then ``$OPTLIB_DB``; None (the stream's
     own ``OUT/seed-0.db``) when none is given - a stream does not grow ./optlib.db unasked."""
-    if value:
+    if value is not None:  # as db_path: an empty --db '' is kept, and refused when opened
         return value
     ctx = click.get_current_context(silent=True)
     root = ctx.find_root().obj if ctx is not None else None
-    if isinstance(root, dict) and root.get("db"):
+    if isinstance(root, dict) and root.get("db") is not None:
         return str(root["db"])
     return os.environ.get("OPTLIB_DB") or None
 
@@ -40,8 +40,8 @@ def stream_db(value: str | None) -> str | None:
     "db",
     default=None,
     metavar="PATH",
-    help="Seed 0's library, grown (created if missing, never replaced); default: optlib --db, "
-    "$OPTLIB_DB, else OUT/seed-0.db.",
+    help="Seed 0's library, grown, never replaced (it must exist: `optlib init` makes one); "
+    "default: optlib --db, $OPTLIB_DB, else OUT/seed-0.db.",
 )
 @json_option
 def stream_cmd(
@@ -60,7 +60,7 @@ def stream_cmd(
     `--report DIR`) rewrites DIR's table and PNG plots from its stream.json. Seeds other than 0
     get OUT/seed-<s>.db; a rerun replaces those only if this stream made them.
     """
-    from optlib.annexation.stream import run_stream, write_report
+    from optlib.annexation.stream import load_stream, run_stream, write_report
     from optlib.core.errors import InvalidInputError
 
     if args and args[0] == "report":
@@ -78,10 +78,12 @@ def stream_cmd(
         return
     if len(args) != 1:
         raise InvalidInputError("usage: optlib stream STREAM.toml [--seeds S] [--out DIR]")
+    load_stream(args[0])  # a bad stream file is named first, before its library
     check_out_dir(out)
-    doc = run_stream(
-        args[0], db=stream_db(db), seeds=seeds, out=out, quiet=as_json, workers=workers
-    )
+    lib = stream_db(db)
+    if lib is not None:  # the user's library: it must exist and be sound (only init makes one)
+        library_file(lib, write=True)
+    doc = run_stream(args[0], db=lib, seeds=seeds, out=out, quiet=as_json, workers=workers)
     echo_stream(doc, as_json)
 
 

@@ -92,7 +92,7 @@ def resolve_options(
     if retrieve:
         from optlib.retrieval.index import retrieve as retrieve_options
 
-        # create=False: a missing library has no index to retrieve from (and is not made here)
+        # read-only: a missing library has no index to retrieve from (and is not made here)
         with open_library(db, write=False) as lib:
             got = retrieve_options(lib, env, task, seed=seed, top_p=top_p)
         from optlib.envs.catalog import family

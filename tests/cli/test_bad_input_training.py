@@ -372,10 +372,21 @@ CLASSES["validation_after_the_work"] = [
     Case(STREAM, setup=raw_stream("\x00\xff binary")),
     Case(["stream", "{tmp}/s.toml", "--db", "{tmp}/lib.db"], setup=_both(stream_file(), random_db)),
     Case(["stream", "{tmp}/s.toml", "--db", "{tmp}/missing/lib.db"], setup=stream_file()),
+    Case(["stream", "{tmp}/s.toml", "--db", "{tmp}/absent.db"], setup=stream_file()),
+    Case(["stream", "{tmp}/s.toml", "--db", ""], setup=stream_file()),
+    Case(
+        ["stream", "{tmp}/s.toml"],
+        setup=_both(stream_file(), random_db),
+        env={"OPTLIB_DB": "lib.db"},
+    ),
+    Case(["--db", "{tmp}/lib.db", "stream", "{tmp}/s.toml"], setup=_both(stream_file(), dir_db)),
     Case(["stream", "{tmp}/nowhere.toml"]),
     Case(["stream", "nowhere/craftworld-stream.toml"]),
     Case(["demo", "--db", "{tmp}/missing/lib.db"]),
     Case(["demo", "--db", "{tmp}/lib.db"], setup=random_db),
+    Case(["demo", "--db", ""]),
+    Case(["demo", "--db", ":memory:"]),
+    Case(["demo", "--db", "{tmp}/lib.db"], setup=dir_db),
     Case(["demo", "--out", "{tmp}/out"], setup=out_is_file),
 ]
 
@@ -667,9 +678,9 @@ def test_shipped_streams_are_package_data(tmp_path, monkeypatch, capsys):
     assert resolve_stream_file("experiments/craftworld-stream.toml").parent == STREAMS_DIR
     assert resolve_stream_file("craftworld-stream").parent == STREAMS_DIR
     for arg in ("experiments/craftworld-stream.toml", "craftworld-stream"):
-        # found and parsed: the refusal is about the library folder, not the stream file
-        assert main(["stream", arg, "--db", str(tmp_path / "no" / "lib.db")]) == 2
-        assert "folder" in capsys.readouterr().err
+        # found and parsed: the refusal is about the library, not the stream file
+        assert main(["stream", arg, "--db", str(tmp_path / "lib.db")]) == 2
+        assert "lib.db does not exist (create it with `optlib init`)" in capsys.readouterr().err
     assert main(["stream", "elsewhere/craftworld-stream.toml"]) == 2
     assert "does not exist (shipped streams:" in capsys.readouterr().err
 

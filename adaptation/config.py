@@ -341,7 +341,10 @@ def for_env(env: str, **overrides: Any) -> AgentConfig:
             total_steps=1_500_000,
         )
     else:
-        raise InvalidInputError(f"unknown env {env!r} (known: craftworld, kitchen)")
+        from optlib.envs.catalog import family
+
+        # Any other family (a plugin) gets the thesis's defaults; unknown names fail here.
+        base = dict(env=family(env).FAMILY)
     base.update(overrides)
     return AgentConfig(**base)
 

@@ -171,6 +171,9 @@ def effect_mask(env: str, obs_dim: int, names: Sequence[str] | None = None) -> n
     the same rule is applied by name. Unknown layouts: every feature.
     """
     mask = np.zeros(obs_dim, dtype=bool)
+    own = _family_persistent(env, obs_dim)  # a family's own rule (a plugin's hook) comes first
+    if own is not None:
+        return own
     names = list(names) if names is not None else feature_names(env, obs_dim)
     key = env.lower()
     if key == "craftworld" and obs_dim == 2091:
@@ -189,6 +192,18 @@ def effect_mask(env: str, obs_dim: int, names: Sequence[str] | None = None) -> n
         return attrs.reshape(-1)
     mask[:] = True
     return mask
+
+
+def _family_persistent(env: str, obs_dim: int) -> np.ndarray | None:
+    """The family's ``persistent_features()`` mask when it has one of this size."""
+    from optlib.envs.catalog import family
+
+    try:
+        fn = getattr(family(env), "persistent_features", None)
+    except OptlibError:
+        return None
+    mask = np.asarray(fn(), dtype=bool) if callable(fn) else None
+    return mask if mask is not None and mask.shape == (obs_dim,) else None
 
 
 # -- subtasks -------------------------------------------------------------------------------

@@ -11,7 +11,7 @@ from optlib.cli._common import emit_json, emit_table, json_option
 from optlib.cli.bench import bench
 from optlib.core.errors import InvalidInputError, NotFoundError
 from optlib.core.limits import MAX_BATCH, MAX_EPISODES, MAX_SEED, MAX_STEPS
-from optlib.envs.catalog import ENV_FAMILIES, family
+from optlib.envs.catalog import families, family
 
 
 def _family(name: str):
@@ -37,7 +37,7 @@ def _task(api, task: str) -> None:
 
 
 _ENV = click.option(
-    "--env", "env_name", required=True, metavar="NAME", help=f"One of: {', '.join(ENV_FAMILIES)}."
+    "--env", "env_name", required=True, metavar="NAME", help=f"One of: {', '.join(families())}."
 )
 _SEED = click.option(
     "--seed", default=0, show_default=True, type=count(0, MAX_SEED), help="World seed."
@@ -200,7 +200,7 @@ def optimum_cmd(
     default="craftworld",
     show_default=True,
     metavar="NAME",
-    help=f"One of: {', '.join(ENV_FAMILIES)}.",
+    help=f"One of: {', '.join(families())}.",
 )
 @click.option("--task", default=None, help="Task to time (default: the family's choice).")
 @click.option(

@@ -63,17 +63,18 @@ def _env_filter(env: str | None, lib: OptionLibrary) -> str | None:
     anything else is an error listing the known ones."""
     if env is None:
         return None
-    from optlib.envs.catalog import ENV_FAMILIES
+    from optlib.envs.catalog import families
 
+    known_families = families()
     key = env.lower().replace("-", "").replace("_", "")
-    if key in ENV_FAMILIES:
+    if key in known_families:
         return key
     held = sorted(
-        {r[0] for r in lib.conn.execute("SELECT DISTINCT env FROM options")} - set(ENV_FAMILIES)
+        {r[0] for r in lib.conn.execute("SELECT DISTINCT env FROM options")} - set(known_families)
     )
     if env in held:
         return env
-    known = ", ".join([*ENV_FAMILIES, *held])
+    known = ", ".join([*known_families, *held])
     raise InvalidInputError(f"unknown env {safe_text(repr(env)[:80])} (known: {known})")
 
 

@@ -21,14 +21,14 @@ from optlib.core.limits import (
     MAX_LIBRARY_SIZE,
     MAX_SEED,
 )
-from optlib.envs.catalog import ENV_FAMILIES
+from optlib.envs.catalog import families
 
 SPLITS = ("val", "unseen_seeds", "unseen_combos", "unseen_tasks")
 _ENV = click.option(
     "--env",
     "env",
     required=True,
-    type=click.Choice(ENV_FAMILIES, case_sensitive=False),
+    type=click.Choice(families(), case_sensitive=False),
     help="Env family (also the index name).",
 )
 

@@ -20,6 +20,7 @@ from optlib.cli._common import (
 )
 from optlib.core.errors import InvalidInputError
 from optlib.core.limits import MAX_REPEATS, MAX_SEED, MAX_SEEDS, MAX_STEPS, MAX_WORKERS
+from optlib.envs.catalog import families
 
 FLAG_FIELDS = {
     "env": "--env",
@@ -116,7 +117,7 @@ def _needs_library(env: str, names: list[str]) -> bool:
 
 
 @click.command("train")
-@click.option("--env", "env", required=True, help="Env family: craftworld or kitchen.")
+@click.option("--env", "env", required=True, help=f"Env family: one of {', '.join(families())}.")
 @click.option("--task", required=True, help="Task of the env family (e.g. plank).")
 @click.option(
     "--options", default=None, help="Comma-separated option names (e.g. get_wood,get_iron)."

@@ -13,7 +13,8 @@ from collections.abc import Iterable, Sequence
 from typing import Any
 
 from optlib.core.errors import InvalidInputError
-from optlib.envs.catalog import ENV_FAMILIES, family
+from optlib.envs.catalog import families as all_families
+from optlib.envs.catalog import family
 
 #: The spec keys that are columns of an option; every other key goes into its metadata.
 SPEC_FIELDS = (
@@ -53,7 +54,7 @@ def builtin_specs(
     raises: a broken family is never skipped silently.
     """
     out: list[tuple[str, dict[str, Any]]] = []
-    for fam in ENV_FAMILIES if families is None else families:
+    for fam in all_families() if families is None else families:
         api = family(fam)
         for spec in api.option_specs():
             if not isinstance(spec, dict) or "name" not in spec:
@@ -65,6 +66,6 @@ def builtin_specs(
             fields = {k: spec[k] for k in SPEC_FIELDS if spec.get(k) is not None}
             fields.setdefault("kind", "scripted")
             fields["metadata"] = {**spec.get("metadata", {}), "builtin": True, **extra}
-            fields["lineage"] = {"source": f"optlib.envs.{fam}.api"}
+            fields["lineage"] = {"source": getattr(api, "__name__", fam)}
             out.append((fam, {"name": spec["name"], **fields}))
     return out

@@ -1,10 +1,10 @@
 """One door to every env family: tasks, pre-encoded options, planners, env construction.
 
-Each family ``F`` (``craftworld``, ``kitchen``) provides ``optlib.envs.F.api`` with:
+A family is a module fulfilling :class:`optlib.envs.contract.EnvFamily` (the required part):
 
-* ``FAMILY: str`` and ``GYM_ID: str``
+* ``FAMILY: str``
 * ``task_names() -> list[str]``
-* ``make_env(task: str, **kwargs) -> gymnasium.Env``
+* ``make_env(task: str, **kwargs) -> gymnasium.Env`` (see :class:`~optlib.envs.contract.FamilyEnv`)
 * ``option_names() -> list[str]`` and ``option_specs() -> list[dict]`` (library rows of the
   pre-encoded options: name, kind, description, initiation, termination, action_space, tags)
 * ``make_option(name: str) -> Option``
@@ -12,26 +12,97 @@ Each family ``F`` (``craftworld``, ``kitchen``) provides ``optlib.envs.F.api`` w
   ``state``; the first is the shortest)
 * ``goal_descriptor(task: str) -> numpy.ndarray`` (a fixed-size vector naming the goal, for
   retrieval's query network)
+
+and optional hooks (``symmetries``, ``reverse_moves``, ``obs_feature_names``, ...: see
+:data:`optlib.envs.contract.OPTIONAL`). The built-ins (CraftWorld, Kitchen: :data:`BUILTINS`)
+and the families installed packages declare under the entry-point group ``optlib.envs``
+(``name = "module"``) come from one discovery (:func:`families`) and one check
+(:func:`~optlib.envs.contract.check_family`): a family that breaks the contract is refused with
+one line naming what it lacks, never skipped.
 """
 
 from __future__ import annotations
 
 import importlib
+from importlib.metadata import entry_points
 from types import ModuleType
 
 import numpy as np
 
 from optlib.core.errors import InvalidInputError, NotFoundError
+from optlib.envs.contract import ENTRY_POINT_GROUP, check_family
 
-ENV_FAMILIES: tuple[str, ...] = ("craftworld", "kitchen")
+BUILTINS: dict[str, str] = {
+    "craftworld": "optlib.envs.craftworld.api",
+    "kitchen": "optlib.envs.kitchen.api",
+}
+"""The built-in families: name -> module, loaded as the entry points are."""
+
+ENV_FAMILIES: tuple[str, ...] = tuple(BUILTINS)
+"""The built-in family names (every family, plugins included: :func:`families`)."""
+
+_LOADED: dict[tuple[str, str], ModuleType] = {}
+
+
+def _key(name: str) -> str:
+    # Commands take any case and ignore - and _ (``--env Craft_World``).
+    return name.lower().replace("-", "").replace("_", "")
+
+
+def _sources() -> dict[str, tuple[str, str]]:
+    """Family name -> (module, where it was declared): the built-ins, then the entry points."""
+    out = {name: (module, "built-in") for name, module in BUILTINS.items()}
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        key = _key(ep.name)
+        dist = getattr(ep.dist, "name", None) or "an installed package"
+        where = f"entry point {ep.name} = {ep.value} (from {dist})"
+        if not key:
+            raise InvalidInputError(f"{where}: an env family needs a name")
+        if key in out and out[key][0] != ep.value:
+            # Two modules behind one name: refuse rather than pick one silently.
+            raise InvalidInputError(f"{where}: the env family {key!r} is already {out[key][1]}")
+        out.setdefault(key, (ep.value, where))
+    return out
+
+
+def families() -> list[str]:
+    """Every env family's name: the built-ins, then the installed plugins (sorted).
+
+    Only names: nothing is imported (``family`` loads and checks one)."""
+    src = _sources()
+    return [*BUILTINS, *sorted(k for k in src if k not in BUILTINS)]
 
 
 def family(name: str) -> ModuleType:
-    """The ``api`` module of an env family, e.g. ``family("craftworld")``."""
-    key = name.lower().replace("-", "").replace("_", "")
-    if key not in ENV_FAMILIES:
-        raise NotFoundError(f"unknown env {name!r} (known: {', '.join(ENV_FAMILIES)})")
-    return importlib.import_module(f"optlib.envs.{key}.api")
+    """The module of an env family, checked against the contract, e.g. ``family("craftworld")``.
+
+    Unknown -> NotFoundError listing the families; a module that cannot be imported or breaks
+    the contract -> InvalidInputError naming the missing piece."""
+    src = _sources()
+    key = _key(name)
+    if key not in src:
+        raise NotFoundError(f"unknown env {name!r} (known: {', '.join(families())})")
+    module, where = src[key]
+    cached = _LOADED.get((key, module))
+    if cached is not None:
+        return cached
+    where = f"{key!r} ({where})" if where != "built-in" else repr(key)
+    path, _, attr = module.partition(":")
+    try:
+        api = importlib.import_module(path)
+        for part in filter(None, attr.split(".")):
+            api = getattr(api, part)
+    except Exception as exc:  # noqa: BLE001 - any failure to load is the plugin's, said in one line
+        raise InvalidInputError(
+            f"env family {where} cannot be loaded: {type(exc).__name__}: {exc}"
+        ) from None
+    check_family(api, where)
+    if _key(api.FAMILY) != key:  # records name the family by FAMILY: it must be this name
+        raise InvalidInputError(
+            f"env family {where} breaks the contract: FAMILY is {api.FAMILY!r}, not {key!r}"
+        )
+    _LOADED[(key, module)] = api
+    return api
 
 
 def _extra(name: str, attr: str, what: str):

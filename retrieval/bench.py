@@ -12,6 +12,7 @@ not retrieval. Run as ``python -m optlib.retrieval.bench`` with the BLAS pinned 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import time
@@ -55,7 +56,8 @@ def run_bench(
     """Latency (ms, median / p90 over ``repeats`` queries) of one top-p retrieval per backend."""
     import torch
 
-    from optlib.retrieval.scoring import KeyScorer, int8_available
+    from optlib.core.errors import OptlibError
+    from optlib.retrieval.scoring import KeyScorer
     from optlib.retrieval.topp import Selection, sigmoid
 
     torch.set_num_threads(1)
@@ -82,14 +84,16 @@ def run_bench(
         "backends": {},
     }
     reference = None
+    exact = keys @ queries[0]
     for backend in ("float32", "int8"):
-        if backend == "int8" and not int8_available():
-            out["backends"][backend] = {"available": False}
-            continue
         t0 = time.perf_counter()
-        scorer = KeyScorer(keys, backend=backend)
+        try:
+            scorer = KeyScorer(keys, backend=backend)
+        except OptlibError as e:  # int8 without numkong installed
+            out["backends"][backend] = {"available": False, "reason": str(e)}
+            continue
         prep = time.perf_counter() - t0
-        scorer.retrieve(queries[0], sel)  # warm-up (allocations, fbgemm packing caches)
+        scorer.retrieve(queries[0], sel)  # warm-up (allocations, first-touch of the buffers)
         times, sets = [], []
         for qq in queries:
             t = time.perf_counter()
@@ -99,7 +103,8 @@ def run_bench(
         if reference is None:
             reference = sets
         ms = np.array(times) * 1e3
-        out["backends"][backend] = {
+        row = {
+            "kernel": scorer.kernel,
             "median_ms": round(float(np.median(ms)), 3),
             "p90_ms": round(float(np.percentile(ms, 90)), 3),
             "min_ms": round(float(ms.min()), 3),
@@ -111,6 +116,13 @@ def run_bench(
             ),
             "meets_target": bool(np.median(ms) <= 10.0),
         }
+        if backend == "int8":
+            approx = scorer.logits(queries[0])
+            # the same digest on two machines shows the same logits, bit for bit
+            row["logits_sha256"] = hashlib.sha256(approx.tobytes()).hexdigest()
+            row["logit_error_max"] = round(float(np.abs(approx - exact).max()), 5)
+            row["logit_error_bound_max"] = round(float(scorer.error_bound(queries[0]).max()), 5)
+        out["backends"][backend] = row
         del scorer
     best = min((v["median_ms"], k) for k, v in out["backends"].items() if "median_ms" in v)
     out["best_backend"], out["best_median_ms"] = best[1], best[0]

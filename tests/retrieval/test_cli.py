@@ -128,4 +128,7 @@ def test_bench_retrieval_json(capsys):
     f32 = res["backends"]["float32"]
     assert f32["median_ms"] > 0 and f32["recall_of_hot"] == 1.0 and f32["mean_set"] >= 5
     if "median_ms" in res["backends"].get("int8", {}):
-        assert res["backends"]["int8"]["same_set_as_float32"] == 1.0
+        i8 = res["backends"]["int8"]
+        assert i8["same_set_as_float32"] == 1.0 and i8["kernel"].startswith("numkong")
+        assert 0 < i8["logit_error_max"] <= i8["logit_error_bound_max"] < 1
+        assert len(i8["logits_sha256"]) == 64

@@ -2,7 +2,6 @@
 logits are exact integer sums (the same bits on every CPU kernel) within the analytic bound."""
 
 import ast
-import importlib.util
 import os
 import subprocess
 import sys
@@ -14,10 +13,6 @@ from optlib.core.errors import InvalidInputError
 from optlib.retrieval.bench import synthetic_index
 from optlib.retrieval.scoring import KeyScorer, int8_error_bound, quantize_int8
 from optlib.retrieval.topp import Selection, select, sigmoid
-
-needs_numkong = pytest.mark.skipif(
-    importlib.util.find_spec("numkong") is None, reason="numkong not installed"
-)
 
 
 def _reference(keys: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -48,7 +43,6 @@ def test_float32_scorer_is_select_on_exact_logits():
     assert sorted(idx.tolist()) == hot.tolist()
 
 
-@needs_numkong
 @pytest.mark.parametrize(
     "sel", [Selection("top_p", 0.95), Selection("top_k", 7), Selection("threshold", 0.5)]
 )
@@ -67,7 +61,6 @@ def test_int8_matches_float32_and_rescores_exactly(sel):
     assert err.max() < 0.15 and bound.max() < 0.52
 
 
-@needs_numkong
 def test_int8_logits_are_exact_integer_sums():
     rng = np.random.default_rng(3)
     keys = rng.standard_normal((3001, 48)).astype(np.float32) * rng.gamma(1.0, 1.0, (3001, 1))
@@ -82,7 +75,6 @@ def test_int8_logits_are_exact_integer_sums():
     assert np.all(np.abs(ref - keys.astype(np.float64) @ q.astype(np.float64)) <= bound)
 
 
-@needs_numkong
 def test_int8_same_bits_on_every_cpu_kernel_here():
     """numkong picks a kernel per CPU (AVX2 'haswell', AVX-512 'skylake', VNNI 'icelake', AMX
     ...); force each one this CPU has, and the portable C one, and compare with numpy."""
@@ -132,7 +124,6 @@ if __name__ == "__main__":  # numkong's AVX2 kernels only
 """
 
 
-@needs_numkong
 def test_int8_same_figures_as_on_an_avx2_only_cpu():
     """An AVX2-only CPU, as far as the libraries can tell: numkong's, torch's
     (ATEN_CPU_CAPABILITY), numpy's (NPY_DISABLE_CPU_FEATURES) and OpenBLAS's AVX2 kernels give
@@ -171,7 +162,6 @@ def test_quantize_int8_rounds_to_half_a_step():
     assert np.array_equal(cq, c[1]) and t == s[1]
 
 
-@needs_numkong
 def test_error_bound_is_the_closed_form():
     keys, q, _ = synthetic_index(1000, 16, seed=7)
     c, s = quantize_int8(keys)
@@ -191,7 +181,6 @@ def test_bad_scorer_input():
         KeyScorer(keys).logits(np.zeros(3, np.float32))
 
 
-@needs_numkong
 def test_bad_int8_input():
     keys = np.ones((4, 8), np.float32)
     with pytest.raises(InvalidInputError, match="finite"):

@@ -49,19 +49,24 @@ def _key(name: str) -> str:
     return name.lower().replace("-", "").replace("_", "")
 
 
-def _sources() -> dict[str, tuple[str, str]]:
-    """Family name -> (module, where it was declared): the built-ins, then the entry points."""
-    out = {name: (module, "built-in") for name, module in BUILTINS.items()}
+def _sources() -> dict[str, tuple[str, str, str | None]]:
+    """Family name -> (module, where it was declared, why it is refused or None): the
+    built-ins, then the entry points. Nothing raises here (the CLI lists the names while it
+    starts); :func:`family` raises the refusal."""
+    out: dict[str, tuple[str, str, str | None]] = {
+        name: (module, "built-in", None) for name, module in BUILTINS.items()
+    }
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         key = _key(ep.name)
         dist = getattr(ep.dist, "name", None) or "an installed package"
         where = f"entry point {ep.name} = {ep.value} (from {dist})"
-        if not key:
-            raise InvalidInputError(f"{where}: an env family needs a name")
         if key in out and out[key][0] != ep.value:
-            # Two modules behind one name: refuse rather than pick one silently.
-            raise InvalidInputError(f"{where}: the env family {key!r} is already {out[key][1]}")
-        out.setdefault(key, (ep.value, where))
+            # Two modules behind one name: refuse the name rather than pick one silently.
+            module, first, _ = out[key]
+            why = f"{where}: the env family {key!r} is already {first}"
+            out[key] = (module, first, why)
+            continue
+        out.setdefault(key, (ep.value, where, None))
     return out
 
 
@@ -82,7 +87,9 @@ def family(name: str) -> ModuleType:
     key = _key(name)
     if key not in src:
         raise NotFoundError(f"unknown env {name!r} (known: {', '.join(families())})")
-    module, where = src[key]
+    module, where, refused = src[key]
+    if refused is not None:
+        raise InvalidInputError(refused)
     cached = _LOADED.get((key, module))
     if cached is not None:
         return cached

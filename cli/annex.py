@@ -47,16 +47,22 @@ def annex_cmd(
 ) -> None:
     """Annex RUN's base network: learn initiation/termination from its segments, evaluate,
     check for duplicates, add the option(s) and fit the key - all in one transaction."""
-    from optlib.annexation.annex import AnnexSettings, annex
+    import optlib
     from optlib.cli._common import open_library
     from optlib.library.store import check_name
 
     if name is not None:
         check_name(name)  # a bad name fails before the evaluation, not at the final write
-    settings = AnnexSettings(eval_worlds=worlds, seed=seed, greedy=greedy)
     with open_library(db, write=True) as lib:
-        report = annex(
-            lib, run_id, name=name, abstraction=abstraction, force=force, settings=settings
+        report = optlib.annex(
+            lib,
+            run_id,
+            name=name,
+            abstraction=abstraction,
+            force=force,
+            worlds=worlds,
+            seed=seed,
+            greedy=greedy,
         )
     if as_json:
         emit_json(report)

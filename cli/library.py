@@ -83,17 +83,11 @@ def _env_filter(env: str | None, lib: OptionLibrary) -> str | None:
 @json_option
 def init_cmd(db: str | None, as_json: bool) -> None:
     """Create the library file (if needed) and register the pre-encoded options."""
+    from optlib import init_record
+
     with open_library(db, write=True, create=True) as lib:
-        created = lib.created
-        added = register_options(lib, builtin_specs())
-        counts = {e: len(lib.find(env=e)) for e in sorted({r.env for r in lib.find()})}
-        out = {
-            "db": str(lib.path),
-            "created": created,
-            "schema_version": lib.schema_version,
-            "added": added,
-            "options_by_env": counts,
-        }
+        out = init_record(lib, register_options(lib, builtin_specs()))
+        created, added, counts = out["created"], out["added"], out["options_by_env"]
     if as_json:
         emit_json(out)
         return

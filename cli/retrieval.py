@@ -95,10 +95,10 @@ def fit_cmd(
 ) -> None:
     """Train the env's index over the library's options (registers the built-in options if the
     library has none for it); store keys, query network and a run; print held-out figures."""
-    from optlib.retrieval.index import fit_index
+    import optlib
 
     with _open(db, create=True) as lib:
-        m = fit_index(
+        m = optlib.fit_index(
             lib, env, tasks=tasks, epochs=epochs, seed=seed, dim=dim, eval_tasks=eval_tasks
         )
     if as_json:
@@ -237,16 +237,18 @@ def retrieve_cmd(
 ) -> None:
     """The options retrieved for a task instance, with affinities; ``needed`` marks the options
     of the planner's shortest plan (default mode: top-p at the index's calibrated p)."""
-    from optlib.retrieval.index import retrieve
+    import optlib
     from optlib.retrieval.topp import selection
 
     selection(top_p=top_p, top_k=top_k, threshold=threshold)  # bad p: error before opening
     with _open(db, create=False) as lib:
-        got = retrieve(lib, env, task, seed=seed, top_p=top_p, top_k=top_k, threshold=threshold)
-    rows = [r.to_dict() for r in got]
+        out = optlib.retrieve(
+            lib, env, task, seed=seed, top_p=top_p, top_k=top_k, threshold=threshold
+        )
     if as_json:
-        emit_json({"env": env, "task": task, "seed": seed, "retrieved": rows})
+        emit_json(out)
         return
+    rows = out["retrieved"]
     for r in rows:
         r["needed"] = {True: "yes", False: "no", None: "?"}[r["needed"]]
     emit_table(rows, ["ref", "prob", "needed"])

@@ -3,20 +3,17 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
 import click
 
-from optlib.cli._checks import TOP_P, check_library_file, check_out_dir, count
+from optlib.cli._checks import TOP_P, check_out_dir, count
 from optlib.cli._common import (
     db_option,
     db_path,
     emit_json,
     emit_table,
     json_option,
-    library_file,
-    open_library,
 )
 from optlib.core.errors import InvalidInputError
 from optlib.core.limits import MAX_REPEATS, MAX_SEED, MAX_SEEDS, MAX_STEPS, MAX_WORKERS
@@ -76,36 +73,6 @@ def config_overrides(preset: str, pairs: tuple[str, ...], env: str) -> dict[str,
     out = preset_overrides(preset, env)
     out.update(parse_overrides(pairs))
     return out
-
-
-def resolve_options(
-    env: str,
-    task: str,
-    options: str | None,
-    retrieve: bool,
-    top_p: float,
-    db: str | None,
-    seed: int,
-) -> tuple[list[str], list[dict[str, Any]]]:
-    """The option names to train over: ``--options`` as given, or retrieved from the index."""
-    if options is not None and retrieve:
-        raise InvalidInputError("give --options or --retrieve, not both")
-    if retrieve:
-        from optlib.retrieval.index import retrieve as retrieve_options
-
-        # read-only: a missing library has no index to retrieve from (and is not made here)
-        with open_library(db, write=False) as lib:
-            got = retrieve_options(lib, env, task, seed=seed, top_p=top_p)
-        from optlib.envs.catalog import family
-
-        shipped = set(family(env).option_names())
-        info = [{"name": o.name, "ref": o.ref, "prob": float(o.prob)} for o in got]
-        # shipped options by name; learned ones by their library ref (loaded in the workers)
-        return [o.name if o.name in shipped else o.ref for o in got], info
-    if options is None:
-        return [], []
-    names = [s.strip() for s in options.split(",") if s.strip()]
-    return names, []
 
 
 def _needs_library(env: str, names: list[str]) -> bool:
@@ -212,83 +179,44 @@ def train_cmd(
 ) -> None:
     """Train the augmented agent; print each seed's final mean episode reward and the steps at
     which it first reached 0.9 of it."""
-    import os
+    import optlib
+    from optlib.cli._common import check_db_path
 
-    from optlib.adaptation.config import for_env
-    from optlib.adaptation.runner import plot_curves, run_seeds, store_results, summarize
-
-    if seed_start + seeds - 1 > MAX_SEED:
-        raise InvalidInputError(f"--seed-start + --seeds - 1 must be <= {MAX_SEED}")
-    if resume and out is None:
-        raise InvalidInputError("--resume needs --out (where the checkpoints are)")
     check_out_dir(out)
-    names, retrieved = resolve_options(env, task, options, retrieve, top_p, db, seed_start)
-    kw: dict[str, Any] = dict(
-        task=task,
+    if options is not None and retrieve:
+        raise InvalidInputError("give --options or --retrieve, not both")
+    names = [s.strip() for s in options.split(",") if s.strip()] if options is not None else None
+    path = db_path(db)
+    if retrieve or not no_store or _needs_library(env, names or []):
+        check_db_path(path)  # the CLI's own path checks (an empty --db, a FIFO, :memory:)
+    payload = optlib.train(
+        path,
+        env,
+        task,
         options=names,
-        library=str(db_path(db)) if (retrieve or _needs_library(env, names)) else None,
+        retrieve=retrieve,
+        top_p=top_p,
         base=base,
         mode=mode,
         base_reward=base_reward,
         offpolicy=offpolicy,
-        relocate_after_option=relocate,
+        relocate=relocate,
+        steps=steps,
+        seeds=seeds,
+        seed_start=seed_start,
+        workers=workers,
+        executor=executor,
+        out=out,
+        resume=resume,
+        preset=preset,
+        overrides=parse_overrides(overrides),
+        store=not no_store,
     )
-    if steps is not None:
-        kw["total_steps"] = steps
-    kw.update(config_overrides(preset, overrides, env))
-    config = for_env(env, **kw)
-    # Fail on a bad task, gamma or option name now, not in a worker process.
-    from optlib.adaptation.config import validate_for_env
-    from optlib.envs.catalog import family
-
-    validate_for_env(config)
-    api = family(config.env)
-    from optlib.adaptation.trainer import make_options
-
-    if config.library is not None:  # learned options are read from it: it must exist already
-        from optlib.core.errors import NotFoundError
-
-        if not Path(config.library).exists():
-            shipped = set(api.option_names())
-            raise NotFoundError(
-                f"unknown option(s) {', '.join(n for n in names if n not in shipped)}: not a "
-                f"{config.env} option, and library {config.library} does not exist"
-            )
-        check_library_file(config.library)
-    make_options(api, names, config.library)
-    if not no_store:  # a library that cannot take the runs fails now, not after training
-        library_file(db, write=True)  # exists (only `optlib init` makes one), sound, writable
-    seed_list = list(range(seed_start, seed_start + seeds))
-    n_workers = workers if workers is not None else min(seeds, os.cpu_count() or 1)
-    results = run_seeds(
-        config, seed_list, workers=n_workers, executor=executor, out_dir=out, resume=resume
-    )
-    run_ids = [] if no_store else store_results(db_path(db), results)
-    summary = summarize(results)
-    png = None
-    if out is not None:
-        label = f"{task} [{','.join(names)}]" + (" + base" if base else "")
-        png = str(plot_curves({label: results}, Path(out) / "curve.png", title=label))
-    for row, rid in zip(summary["seeds"], run_ids or [None] * len(results), strict=True):
-        row["run_id"] = rid
-    payload = {
-        "env": config.env,
-        "task": task,
-        "options": names,
-        "base": base,
-        "steps": config.total_steps,
-        "preset": preset,
-        "config": {k: v for k, v in config.to_dict().items() if k != "seed"},
-        **summary,
-        "curve_png": png,
-    }
-    if retrieved:
-        payload["retrieved"] = retrieved
     if as_json:
         emit_json(payload)
         return
     emit_table(
-        summary["seeds"],
+        payload["seeds"],
         [
             "seed",
             "run_id",
@@ -298,8 +226,9 @@ def train_cmd(
             "train_seconds",
         ],
     )
+    png = payload["curve_png"]
     click.echo(
-        f"mean final reward {summary['mean_final_reward']:.3f} +- {summary['std_final_reward']:.3f}"
+        f"mean final reward {payload['mean_final_reward']:.3f} +- {payload['std_final_reward']:.3f}"
         + (f"  (curves: {png})" if png else "")
     )
 

@@ -1,0 +1,325 @@
+"""optlib's Python API: the loop's verbs, each returning the record the CLI prints as JSON.
+
+>>> import optlib
+>>> optlib.init("lib.db")["options_by_env"]                      # `optlib init --json`
+>>> optlib.families()                                            # ['craftworld', 'kitchen', ...]
+>>> optlib.fit_index("lib.db", "craftworld", tasks=200, epochs=2)  # `optlib index fit --json`
+>>> optlib.retrieve("lib.db", "craftworld", "plank")              # `optlib retrieve --json`
+>>> run = optlib.train("lib.db", "craftworld", "plank", options=["get_wood"], steps=20_000)
+>>> optlib.annex("lib.db", run["seeds"][0]["run_id"])            # `optlib annex RUN --json`
+>>> optlib.run_stream("demo-stream", out="runs/demo")            # `optlib stream --json`
+
+A library argument is a path or an open :class:`~optlib.library.OptionLibrary`
+(:func:`open_library`). Bad input raises :class:`~optlib.core.errors.OptlibError` before
+anything is written. Nothing heavy is imported here: ``import optlib.cli`` runs this module.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from contextlib import contextmanager
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from collections.abc import Iterator
+
+    from optlib.library import OptionLibrary
+
+try:
+    __version__ = version("optlib")
+except PackageNotFoundError:  # a source tree that was never installed
+    __version__ = "0+unknown"
+
+__all__ = [
+    "__version__",
+    "annex",
+    "families",
+    "fit_index",
+    "init",
+    "open_library",
+    "retrieve",
+    "run_stream",
+    "train",
+]
+
+
+def families() -> list[str]:
+    """Every env family: the built-ins (craftworld, kitchen), then the installed plugins."""
+    from optlib.envs.catalog import families as _families
+
+    return _families()
+
+
+def open_library(
+    path: str | os.PathLike[str], *, create: bool = True, readonly: bool = False
+) -> OptionLibrary:
+    """The library at ``path`` (a context manager). ``create``: make it if missing and register
+    every family's pre-encoded options, as ``optlib init`` (existing names are left alone)."""
+    from optlib.envs.builtins import builtin_specs
+    from optlib.library import OptionLibrary, register_options
+
+    lib = OptionLibrary.open(path, readonly=readonly, create=create and not readonly)
+    if create and not readonly:
+        try:
+            register_options(lib, builtin_specs())
+        except BaseException:
+            lib.close()
+            raise
+    return lib
+
+
+def init(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Create the library (if needed) and register the pre-encoded options: ``optlib init``."""
+    from optlib.envs.builtins import builtin_specs
+    from optlib.library import OptionLibrary, register_options
+
+    with OptionLibrary.open(path, create=True, quick_check=True) as lib:
+        return init_record(lib, register_options(lib, builtin_specs()))
+
+
+def init_record(lib: OptionLibrary, added: int) -> dict[str, Any]:
+    """What ``optlib init --json`` prints about ``lib`` after ``added`` options were added."""
+    counts = {e: len(lib.find(env=e)) for e in sorted({r.env for r in lib.find()})}
+    return {
+        "db": str(lib.path),
+        "created": lib.created,
+        "schema_version": lib.schema_version,
+        "added": added,
+        "options_by_env": counts,
+    }
+
+
+@contextmanager
+def _opened(lib: Any, *, write: bool) -> Iterator[OptionLibrary]:
+    """``lib`` as an open library: used as is if open, else opened (and closed) here."""
+    from optlib.library import OptionLibrary
+
+    if isinstance(lib, OptionLibrary):
+        yield lib
+        return
+    with OptionLibrary.open(_path(lib), readonly=not write, create=False, quick_check=write) as o:
+        yield o
+
+
+def _path(lib: Any) -> str:
+    from optlib.core.errors import InvalidInputError
+    from optlib.library import OptionLibrary
+
+    if isinstance(lib, OptionLibrary):
+        return str(lib.path)
+    if not isinstance(lib, (str, os.PathLike)):
+        raise InvalidInputError(
+            f"a library is a path or an OptionLibrary, not {type(lib).__name__}"
+        )
+    return os.fspath(lib)
+
+
+def fit_index(
+    lib: Any,
+    env: str,
+    *,
+    tasks: int | None = None,
+    epochs: int | None = None,
+    seed: int = 0,
+    dim: int = 64,
+    eval_tasks: int | None = None,
+) -> dict[str, Any]:
+    """Train ``env``'s retrieval index over the library's options: ``optlib index fit``."""
+    from optlib.retrieval.index import fit_index as _fit
+
+    with _opened(lib, write=True) as o:
+        return _fit(o, env, tasks=tasks, epochs=epochs, seed=seed, dim=dim, eval_tasks=eval_tasks)
+
+
+def retrieve(
+    lib: Any,
+    env: str,
+    task: str,
+    *,
+    seed: int = 0,
+    top_p: float | None = None,
+    top_k: int | None = None,
+    threshold: float | None = None,
+) -> dict[str, Any]:
+    """The options the index retrieves for one instance of ``task``: ``optlib retrieve``
+    (``{env, task, seed, retrieved: [{name, ref, version, prob, needed}]}``)."""
+    from optlib.retrieval.index import retrieve as _retrieve
+    from optlib.retrieval.topp import selection
+
+    selection(top_p=top_p, top_k=top_k, threshold=threshold)  # a bad p fails before the open
+    with _opened(lib, write=False) as o:
+        got = _retrieve(o, env, task, seed=seed, top_p=top_p, top_k=top_k, threshold=threshold)
+    return {"env": env, "task": task, "seed": seed, "retrieved": [r.to_dict() for r in got]}
+
+
+def train(
+    lib: Any,
+    env: str,
+    task: str,
+    *,
+    options: Sequence[str] | None = None,
+    retrieve: bool = False,
+    top_p: float = 0.9,
+    base: bool = True,
+    mode: str = "teleport",
+    base_reward: str = "shaping",
+    offpolicy: bool = False,
+    relocate: bool = False,
+    steps: int | None = None,
+    seeds: int = 1,
+    seed_start: int = 0,
+    workers: int | None = None,
+    executor: str = "process",
+    out: str | os.PathLike[str] | None = None,
+    resume: bool = False,
+    preset: str = "thesis",
+    overrides: dict[str, Any] | None = None,
+    store: bool = True,
+) -> dict[str, Any]:
+    """Train the augmented agent over ``options`` (+ the base network) on ``task``, one run per
+    seed, stored in the library unless ``store=False``: ``optlib train``. Returns the seeds'
+    figures (``seeds: [{seed, run_id, final_mean_reward, steps_to_90pct, ...}]``), the config
+    and the curve's PNG (written when ``out`` is given). ``lib`` may be None without ``store``,
+    ``retrieve`` or learned options."""
+    from optlib.adaptation.config import for_env, validate_for_env
+    from optlib.adaptation.config import preset as preset_overrides
+    from optlib.adaptation.runner import plot_curves, run_seeds, store_results, summarize
+    from optlib.adaptation.trainer import make_options
+    from optlib.core.errors import InvalidInputError, NotFoundError
+    from optlib.core.limits import MAX_SEED
+    from optlib.envs.catalog import family
+
+    if seeds < 1 or seed_start < 0 or seed_start + seeds - 1 > MAX_SEED:
+        raise InvalidInputError(f"seeds must lie in [0, {MAX_SEED}] (--seed-start + --seeds - 1)")
+    if resume and out is None:
+        raise InvalidInputError("--resume needs --out (where the checkpoints are)")
+    if options is not None and retrieve:
+        raise InvalidInputError("give --options or --retrieve, not both")
+    if isinstance(options, str):
+        options = [s.strip() for s in options.split(",") if s.strip()]
+    api = family(env)
+    shipped = set(api.option_names())
+    path = _path(lib) if lib is not None else None
+    retrieved: list[dict[str, Any]] = []
+    if retrieve:
+        if path is None:
+            raise InvalidInputError("retrieve=True needs a library")
+        from optlib.retrieval.index import retrieve as retrieve_options
+
+        with _opened(lib, write=False) as o:  # read-only: a missing library has no index
+            got = retrieve_options(o, env, task, seed=seed_start, top_p=top_p)
+        retrieved = [{"name": o.name, "ref": o.ref, "prob": float(o.prob)} for o in got]
+        # shipped options by name; learned ones by their library ref (loaded in the workers)
+        names = [o.name if o.name in shipped else o.ref for o in got]
+    else:
+        names = list(options or [])
+    learned = [n for n in names if n not in shipped]
+    kw: dict[str, Any] = dict(
+        task=task,
+        options=names,
+        library=path if (retrieve or learned) else None,
+        base=base,
+        mode=mode,
+        base_reward=base_reward,
+        offpolicy=offpolicy,
+        relocate_after_option=relocate,
+    )
+    if steps is not None:
+        kw["total_steps"] = steps
+    kw.update(preset_overrides(preset, env))
+    kw.update(overrides or {})
+    config = for_env(env, **kw)
+    validate_for_env(config)  # a bad task, gamma or option fails now, not in a worker process
+    if config.library is not None:  # learned options are read from it: it must exist already
+        if path is None or not Path(config.library).exists():
+            raise NotFoundError(
+                f"unknown option(s) {', '.join(learned)}: not a {config.env} option, and "
+                + ("no library was given" if path is None else f"library {path} does not exist")
+            )
+        with _opened(lib, write=False):
+            pass
+    make_options(api, names, config.library)
+    if store:  # a library that cannot take the runs fails now, not after training
+        if path is None:
+            raise InvalidInputError("store=True needs a library")
+        with _opened(lib, write=True):
+            pass
+    seed_list = list(range(seed_start, seed_start + seeds))
+    n_workers = workers if workers is not None else min(seeds, os.cpu_count() or 1)
+    results = run_seeds(
+        config, seed_list, workers=n_workers, executor=executor, out_dir=out, resume=resume
+    )
+    run_ids = store_results(path, results) if store else []
+    summary = summarize(results)
+    png = None
+    if out is not None:
+        label = f"{task} [{','.join(names)}]" + (" + base" if base else "")
+        png = str(plot_curves({label: results}, Path(out) / "curve.png", title=label))
+    for row, rid in zip(summary["seeds"], run_ids or [None] * len(results), strict=True):
+        row["run_id"] = rid
+    payload = {
+        "env": config.env,
+        "task": task,
+        "options": names,
+        "base": base,
+        "steps": config.total_steps,
+        "preset": preset,
+        "config": {k: v for k, v in config.to_dict().items() if k != "seed"},
+        **summary,
+        "curve_png": png,
+    }
+    if retrieved:
+        payload["retrieved"] = retrieved
+    return payload
+
+
+def annex(
+    lib: Any,
+    run_id: int,
+    *,
+    name: str | None = None,
+    abstraction: str = "none",
+    force: bool = False,
+    worlds: int = 30,
+    seed: int = 0,
+    greedy: bool = False,
+) -> dict[str, Any]:
+    """Package training run ``run_id``'s base network as new neural option(s), evaluate them,
+    refuse near-duplicates (unless ``force``: a new version of the option it repeats), add them
+    and fit their keys, in one transaction: ``optlib annex``."""
+    from optlib.annexation.annex import AnnexSettings
+    from optlib.annexation.annex import annex as _annex
+    from optlib.library.store import check_name
+
+    if name is not None:
+        check_name(name)  # a bad name fails before the evaluation, not at the final write
+    settings = AnnexSettings(eval_worlds=worlds, seed=seed, greedy=greedy)
+    with _opened(lib, write=True) as o:
+        return _annex(o, run_id, name=name, abstraction=abstraction, force=force, settings=settings)
+
+
+def run_stream(
+    stream: str | os.PathLike[str],
+    *,
+    lib: Any = None,
+    seeds: int = 1,
+    out: str | os.PathLike[str] | None = None,
+    workers: int = 1,
+    quiet: bool = True,
+) -> dict[str, Any]:
+    """Run a task stream (a stream file, or a shipped one's name): retrieve, train, evaluate,
+    annex, next; ``lib`` is seed 0's library (grown; default the stream's own OUT/seed-0.db).
+    Returns ``{summary, files, results}``, as ``optlib stream --json``."""
+    from optlib.streams import load_stream
+    from optlib.streams import run_stream as _run_stream
+
+    load_stream(stream)  # a bad stream file is named first, before its library
+    path = _path(lib) if lib is not None else None
+    if path is not None:
+        with _opened(path, write=True):  # it must exist and be sound (only init makes one)
+            pass
+    doc = _run_stream(stream, db=path, seeds=seeds, out=out, quiet=quiet, workers=workers)
+    return {"summary": doc["summary"], "files": doc["report"]["files"], "results": doc["results"]}

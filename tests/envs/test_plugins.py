@@ -160,3 +160,10 @@ def test_a_name_taken_twice_is_refused(tmp_path):
     p = _optlib(site, tmp_path, "init")
     assert p.returncode == 2
     assert "already built-in" in p.stderr
+
+
+def test_the_docs_page_shows_the_example_as_it_is():
+    page = (ROOT / "docs" / "envs" / "plugins.md").read_text()
+    for name, lang in (("pyproject.toml", "toml"), ("optlib_corridor.py", "python")):
+        block = page.split(f"`examples/corridor/{name}`:\n\n```{lang}\n", 1)[1].split("\n```", 1)[0]
+        assert block == (EXAMPLE / name).read_text().rstrip(), name

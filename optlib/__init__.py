@@ -184,7 +184,7 @@ def train(
     figures (``seeds: [{seed, run_id, final_mean_reward, steps_to_90pct, ...}]``), the config
     and the curve's PNG (written when ``out`` is given). ``lib`` may be None without ``store``,
     ``retrieve`` or learned options."""
-    from optlib.adaptation.config import for_env, validate_for_env
+    from optlib.adaptation.config import AgentConfig, for_env, validate_for_env
     from optlib.adaptation.config import preset as preset_overrides
     from optlib.adaptation.runner import plot_curves, run_seeds, store_results, summarize
     from optlib.adaptation.trainer import make_options
@@ -230,6 +230,12 @@ def train(
     if steps is not None:
         kw["total_steps"] = steps
     kw.update(preset_overrides(preset, env))
+    fields = set(AgentConfig.__dataclass_fields__)
+    for key in overrides or {}:
+        if key not in fields:
+            raise InvalidInputError(f"override {key!r}: no such config field")
+        if key in ("env", "task", "options", "seed"):
+            raise InvalidInputError(f"override {key!r}: pass it as train's own argument")
     kw.update(overrides or {})
     config = for_env(env, **kw)
     validate_for_env(config)  # a bad task, gamma or option fails now, not in a worker process

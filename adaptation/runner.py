@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -82,15 +82,25 @@ def run_jobs(
         return _run_ray(args)
     if workers == 1 or len(args) == 1:
         return [_train_worker(*a) for a in args]
+    return map_in_processes(
+        _train_worker, [(*a, True) for a in args], workers=workers, desc=f"{desc}: runs"
+    )
+
+
+def map_in_processes(
+    fn: Callable[..., Any], calls: Sequence[tuple], *, workers: int, desc: str = "jobs"
+) -> list[Any]:
+    """``[fn(*c) for c in calls]``, ``workers`` processes at a time (spawned: no state shared
+    with this process); results in the order of ``calls``, with one progress bar."""
     import multiprocessing as mp
 
     with ProcessPoolExecutor(
-        max_workers=min(workers, len(args)), mp_context=mp.get_context("spawn")
+        max_workers=max(1, min(workers, len(calls))), mp_context=mp.get_context("spawn")
     ) as pool:
-        futures = [pool.submit(_train_worker, *a, True) for a in args]
-        bar = progress(total=len(futures), desc=f"{desc}: runs")
+        futures = [pool.submit(fn, *c) for c in calls]
+        bar = progress(total=len(futures), desc=desc)
         results = []
-        for f in futures:
+        for f in futures:  # in order, so the results do not depend on the worker count
             results.append(f.result())
             bar.update(1)
         bar.close()

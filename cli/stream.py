@@ -60,7 +60,7 @@ def stream_cmd(
     `--report DIR`) rewrites DIR's table and PNG plots from its stream.json. Seeds other than 0
     get OUT/seed-<s>.db; a rerun replaces those only if this stream made them.
     """
-    from optlib.annexation.stream import load_stream, run_stream, write_report
+    from optlib.streams import load_stream, run_stream, write_report
     from optlib.core.errors import InvalidInputError
 
     if args and args[0] == "report":
@@ -98,7 +98,7 @@ def echo_stream(doc: dict, as_json: bool) -> None:
 
 def echo_report(rep: dict) -> None:
     """A stream report as a table, its annexation lines and the files written."""
-    from optlib.annexation.stream import TABLE_COLUMNS
+    from optlib.streams import TABLE_COLUMNS
 
     emit_table(rep["table"], TABLE_COLUMNS)
     for line in rep.get("annex", []):

@@ -24,7 +24,7 @@ def plank_actor():
 @pytest.fixture
 def plank_lib(tmp_path, plank_actor):
     """A library without use_workshop0, holding a plank run whose base network crafts planks."""
-    from optlib.annexation.stream import prepare_library
+    from optlib.streams import prepare_library
 
     lib = OptionLibrary.open(tmp_path / "lib.db")
     prepare_library(lib, "craftworld", ["use_workshop0"])

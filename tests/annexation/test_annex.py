@@ -9,7 +9,7 @@ import pytest
 
 from optlib.annexation.annex import AnnexError, AnnexSettings, DuplicateOptionError, annex
 from optlib.adaptation.neural_option import NeuralOption, load_option
-from optlib.annexation.stream import prepare_library
+from optlib.streams import prepare_library
 from optlib.cli.main import main
 from optlib.library.store import OptionLibrary
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from optlib.annexation.stream import TASK_KEYS, TaskSpec
+from optlib.streams import TASK_KEYS, TaskSpec
 from optlib.cli.annex import annex_cmd
 from optlib.cli.stream import stream_cmd
 

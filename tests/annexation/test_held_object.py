@@ -13,7 +13,7 @@ from optlib.annexation.annex import (
     sample_start_states,
 )
 from optlib.adaptation.neural_option import load_option
-from optlib.annexation.stream import prepare_library
+from optlib.streams import prepare_library
 from optlib.library.store import OptionLibrary
 
 BOTTLE = "put_crockery_bottle_on_table_countertop-v000"

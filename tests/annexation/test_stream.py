@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from optlib.annexation.stream import load_stream, run_stream, steps_to_stay, steps_to_success
+from optlib.streams import load_stream, run_stream, steps_to_stay, steps_to_success
 from optlib.cli.main import main
 from optlib.core.errors import InvalidInputError
 from optlib.library.store import OptionLibrary
@@ -103,7 +103,7 @@ def test_shipped_streams_parse():
 
 def test_stream_preset_applies_before_config(tmp_path):
     from optlib.adaptation.config import PRESETS
-    from optlib.annexation.stream import _config
+    from optlib.streams.spec import task_config
 
     f = tmp_path / "s.toml"
     f.write_text(
@@ -111,7 +111,7 @@ def test_stream_preset_applies_before_config(tmp_path):
         '[[task]]\ntask = "plank"\n'
     )
     spec = load_stream(f).tasks[0]
-    cfg = _config("craftworld", spec, ["get_wood"], 0)
+    cfg = task_config("craftworld", spec, ["get_wood"], 0)
     assert cfg.base_lr == 0.002  # config wins over the preset
     assert cfg.mask_unavailable is PRESETS["tuned"]["mask_unavailable"] is True
     assert cfg.gae_lambda == PRESETS["tuned"]["gae_lambda"]

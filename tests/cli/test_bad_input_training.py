@@ -666,7 +666,7 @@ def test_stream_without_a_db_uses_its_own_library(tmp_path, monkeypatch, capsys)
 
 
 def test_shipped_streams_are_package_data(tmp_path, monkeypatch, capsys):
-    from optlib.annexation.stream import STREAMS_DIR, packaged_streams, resolve_stream_file
+    from optlib.streams.spec import STREAMS_DIR, packaged_streams, resolve_stream_file
     from optlib.cli.main import main
 
     checkout = Path(__file__).resolve().parents[2]

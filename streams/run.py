@@ -1,0 +1,453 @@
+"""Running a stream: per seed, each task is retrieved, trained, compared with its baseline and annexed."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from optlib.adaptation.neural_option import load_option
+from optlib.adaptation.runner import map_in_processes
+from optlib.annexation.annex import AnnexError, AnnexSettings, annex
+from optlib.annexation.segments import SplitError
+from optlib.core import limits
+from optlib.core.errors import InvalidInputError, NotFoundError
+from optlib.core.jsonable import to_jsonable
+from optlib.core.progress import progress
+from optlib.streams.report import write_report
+from optlib.streams.spec import StreamSpec, TaskSpec, load_stream, task_config
+from optlib.streams.summary import steps_to_success, success_curve, summarise
+
+
+def prepare_library(lib: Any, env: str, remove: Sequence[str]) -> int:
+    """Add the env's pre-encoded options (minus ``remove``) that ``lib`` lacks; return how many.
+
+    A library that already holds a removed option (e.g. one made by ``optlib init``) keeps it:
+    versions are immutable, so the stream *hides* it instead (:func:`retrieve_options` never
+    offers a hidden name), which is what "retrieval missed it" means to the agent.
+    """
+    from optlib.envs.builtins import builtin_specs
+    from optlib.library.builtins import register_options
+
+    return register_options(lib, builtin_specs([env], exclude=remove))
+
+
+def _recipe_options(env: str, task: str, seed: int) -> list[str]:
+    """The options of the task's shortest recipe (the planner's) on the seed's first world."""
+    from optlib.envs.catalog import family
+
+    api = family(env)
+    e = api.make_env(task)
+    e.reset(seed=seed * 1000)
+    plans = api.plan(task, e.unwrapped.state)
+    return list(dict.fromkeys(plans[0])) if plans else []
+
+
+def retrieve_options(
+    lib: Any, env: str, spec: TaskSpec, seed: int, hidden: Sequence[str] = ()
+) -> tuple[list[str], dict]:
+    """The option names task ``spec`` gets from ``lib`` before the stream's annexed ones.
+
+    ``hidden`` names (the stream's removed options) are never offered, even if the library
+    holds them.
+    """
+    hide = set(hidden)
+    held = {r.name for r in lib.find(env=env)} - hide
+    if spec.options is not None:
+        missing = [o for o in spec.options if o not in held]
+        if missing:
+            raise NotFoundError(
+                f"task {spec.task}: options not in the library (or removed by the stream): {missing}"
+            )
+        return list(spec.options), {"mode": "explicit"}
+    if spec.retrieval == "planner":
+        recipe = _recipe_options(env, spec.task, seed)
+        return [o for o in recipe if o in held], {"mode": "planner", "recipe": recipe}
+    from optlib.retrieval.index import retrieve
+
+    got = retrieve(lib, env, spec.task, seed=seed * 1000, top_p=spec.top_p)
+    probs = {r.name: float(r.prob) for r in got}
+    names = [r.name for r in got if r.name not in hide]
+    return names, {"mode": "index", "top_p": spec.top_p, "probabilities": probs}
+
+
+def ensure_index(lib: Any, env: str, settings: dict[str, Any], seed: int) -> dict[str, Any]:
+    """Fit the env's retrieval index over the library's options unless it has one."""
+    from optlib.retrieval.index import fit_index
+
+    try:
+        lib.load_index(env)
+        return {"fitted": False, "reason": "exists"}
+    except NotFoundError:
+        pass
+    kw = {k: settings[k] for k in ("tasks", "epochs", "eval_tasks") if k in settings}
+    metrics = fit_index(lib, env, seed=seed, **kw)
+    return {"fitted": True, **{k: v for k, v in metrics.items() if isinstance(v, (int, float))}}
+
+
+# -- one task ---------------------------------------------------------------------------------
+
+
+def _train(lib: Any, env: str, spec: TaskSpec, names: list[str], seed: int):
+    from optlib.annexation.training import train_with_options
+
+    opts = {n: load_option(lib, n, seed=seed) for n in names}
+    cfg = task_config(env, spec, names, seed)
+    trainer, result = train_with_options(cfg, opts)
+    return trainer, result
+
+
+def _imitation_run(lib: Any, env: str, spec: TaskSpec, names: list[str], seed: int) -> int:
+    from optlib.annexation.imitation import add_imitation_run
+
+    return add_imitation_run(lib, env=env, task=spec.task, had=names, seed=seed)
+
+
+def _store_run(lib: Any, env: str, task: str, result: Any, seed: int, kind: str = "train") -> int:
+    return lib.add_run(
+        kind=kind,
+        env=env,
+        task=task,
+        config=result.config,
+        metrics={**result.metrics, "curve": result.curve},
+        seed=seed,
+        artifacts=result.artifacts,
+    )
+
+
+def _used(choice_counts: dict[str, int], threshold: float = 0.01) -> list[str]:
+    total = sum(choice_counts.values()) or 1
+    return [k for k, v in choice_counts.items() if v / total >= threshold]
+
+
+def run_seed(
+    spec: StreamSpec, seed: int, lib_path: Path, out: Path, *, quiet: bool = True
+) -> dict[str, Any]:
+    """One seed of the stream on the library at ``lib_path``; returns its per-task rows."""
+    from optlib.library.store import OptionLibrary
+
+    rows: list[dict[str, Any]] = []
+    annexed: list[str] = []
+    trainers = []
+    with OptionLibrary.open(lib_path) as lib:
+        prepare_library(lib, spec.env, spec.remove)
+        index_info = None
+        if any(t.retrieval == "index" for t in spec.tasks):
+            index_info = ensure_index(lib, spec.env, spec.index, seed)
+        baseline_cache: dict[tuple, Any] = {}
+        for k, t in enumerate(spec.tasks):
+            t0 = time.perf_counter()
+            retrieved, rinfo = retrieve_options(lib, spec.env, t, seed, spec.remove)
+            offered = [a for a in annexed if a not in retrieved]
+            names = retrieved + offered
+            if t.learner == "imitation":
+                trainer, result = None, None
+                run_id = _imitation_run(lib, spec.env, t, names, seed)
+                m: dict[str, Any] = {"steps": 0, "eval_base_frac": 1.0, "eval_segments": 1}
+            else:
+                trainer, result = _train(lib, spec.env, t, names, seed)
+                run_id = _store_run(lib, spec.env, t.task, result, seed)
+                m = result.metrics
+            trainers.append((t, trainer, names))
+            row: dict[str, Any] = {
+                "seed": seed,
+                "index": k,
+                "task": t.task,
+                "learner": t.learner,
+                "run": run_id,
+                "options": names,
+                "retrieval": rinfo,
+                "annexed_offered": [a for a in annexed if a in names],
+                "annexed_retrieved": [a for a in annexed if a in retrieved],
+                "steps": int(m["steps"]),
+                "final_success": m.get("final_success_rate"),
+                "eval_success": m.get("eval_success_rate"),
+                "eval_base_frac": m.get("eval_base_frac"),
+                "steps_to_0.9": steps_to_success(result.curve) if result else None,
+                "curve": success_curve(result.curve) if result else [],
+                "options_used": _used(m.get("choice_counts", {})),
+                "choice_counts": m.get("choice_counts", {}),
+            }
+            # Forward transfer: the same task without the stream's annexed options.
+            if t.baseline and row["annexed_offered"] and t.learner == "rl":
+                base_names = [n for n in names if n not in annexed]
+                key = (t.task, tuple(base_names), seed, t.steps)
+                if key not in baseline_cache:
+                    _, bres = _train(lib, spec.env, t, base_names, seed)
+                    bid = _store_run(lib, spec.env, t.task, bres, seed, kind="baseline")
+                    baseline_cache[key] = (bid, bres)
+                bid, bres = baseline_cache[key]
+                row["baseline"] = {
+                    "run": bid,
+                    "options": base_names,
+                    "final_success": bres.metrics.get("final_success_rate"),
+                    "eval_success": bres.metrics.get("eval_success_rate"),
+                    "steps_to_0.9": steps_to_success(bres.curve),
+                    "curve": success_curve(bres.curve),
+                }
+                row["transfer_ratio"] = _ratio(
+                    row["steps_to_0.9"], row["baseline"]["steps_to_0.9"], t.steps
+                )
+            # Annex the base network (if it did anything) for the tasks after this one.
+            if t.annex and m.get("eval_base_frac", 0) and m.get("eval_segments", 0):
+                try:
+                    rep = annex(
+                        lib,
+                        run_id,
+                        name=t.name,
+                        abstraction=t.abstraction,
+                        settings=AnnexSettings(seed=seed, key_top_p=t.top_p),
+                        hidden=spec.remove,
+                    )
+                    row["annex"] = {
+                        "status": "annexed",
+                        "options": [_annex_row(o) for o in rep["options"]],
+                    }
+                    annexed += [o["name"] for o in rep["options"] if o["name"] not in annexed]
+                except (AnnexError, SplitError) as exc:
+                    row["annex"] = {"status": "refused", "reason": str(exc)}
+            else:
+                row["annex"] = {"status": "skipped", "reason": "the base network was not used"}
+            row["library_size"] = len(lib.find(env=spec.env))
+            row["seconds"] = time.perf_counter() - t0
+            rows.append(row)
+            if not quiet:
+                _echo_row(row)
+        # Retention: every agent again, with the final library's options.
+        for (t, trainer, names), row in zip(trainers, rows, strict=True):
+            if trainer is None:  # an imitation task has no agent to evaluate again
+                row["final_library_success"] = row["retention"] = None
+                continue
+            trainer.options = [load_option(lib, n, seed=seed) for n in names]
+            ev, _ = trainer.evaluate(t.eval_episodes)
+            own = row["eval_success"]
+            row["final_library_success"] = ev["eval_success_rate"]
+            row["retention"] = (
+                ev["eval_success_rate"] / own if own and np.isfinite(own) and own > 0 else None
+            )
+        for r in lib.runs(kind=STREAM_RUN_KIND):
+            if r.status == "running" and r.config.get("stream") == spec.name:
+                lib.update_run(r.id, status="finished", metrics={"tasks": len(rows)})
+    return {"seed": seed, "library": str(lib_path), "index": index_info, "tasks": rows}
+
+
+def _ratio(a: int | None, b: int | None, budget: int) -> float | None:
+    """steps-to-0.9 with the grown library / without it (never-reached counts as the budget)."""
+    if a is None and b is None:
+        return None
+    return (a if a is not None else budget) / (b if b is not None else budget)
+
+
+def _annex_row(o: dict[str, Any]) -> dict[str, Any]:
+    keep = (
+        "ref",
+        "name",
+        "effect",
+        "initiation",
+        "termination",
+        "max_steps",
+        "success_training_starts",
+        "success_random_starts",
+        "duplicate_of",
+        "key",
+    )
+    return {k: o.get(k) for k in keep}
+
+
+def _echo_row(row: dict[str, Any]) -> None:
+    import click
+
+    b = row.get("baseline")
+    extra = f" baseline steps-to-0.9 {b['steps_to_0.9']}" if b else ""
+    succ = row["eval_success"]
+    click.echo(
+        f"seed {row['seed']} task {row['task']} ({row['learner']}): success "
+        f"{'-' if succ is None else f'{succ:.2f}'}, "
+        f"steps-to-0.9 {row['steps_to_0.9']}{extra}, annex {row['annex']['status']}, "
+        f"library {row['library_size']}",
+        err=True,
+    )
+
+
+# -- the stream -------------------------------------------------------------------------------
+
+
+def run_stream(
+    path: str | Path,
+    *,
+    db: str | Path | None = None,
+    seeds: int = 1,
+    out: str | Path | None = None,
+    quiet: bool = True,
+    workers: int = 1,
+) -> dict[str, Any]:
+    """Run the stream file at ``path`` for ``seeds`` seeds; write ``OUT/stream.json`` + report.
+
+    ``workers > 1`` runs the seeds in that many processes (the results do not depend on it).
+
+    Seed 0 grows the library at ``db`` (created if missing, never replaced; default
+    ``OUT/seed-0.db``), seed ``s > 0`` a fresh ``OUT/seed-<s>.db``. A rerun replaces those
+    ``OUT`` libraries only if this stream created them; any other file there is refused.
+    Everything is validated before the first library is touched. Returns the stream's results
+    with the summary that :func:`summarise` computes (also printed by ``optlib stream``).
+    """
+    spec = load_stream(path)
+    for what, v, hi in (
+        ("--seeds", seeds, limits.MAX_SEEDS),
+        ("--workers", workers, limits.MAX_WORKERS),
+    ):
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise InvalidInputError(f"{what} must be an integer, got {v!r}")
+        if v < 1:
+            raise InvalidInputError(f"{what} must be at least 1, got {v}")
+        if v > hi:
+            raise InvalidInputError(f"{what} must be at most {hi}, got {v}")
+    out_dir = Path(out) if out is not None else Path("runs") / "stream" / spec.name
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InvalidInputError(f"output folder {out_dir} is a file")
+    lib_paths, owned = _library_paths(spec, db, seeds, out_dir)
+    _check_explicit_options(spec, db if seeds == 1 else None)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for s in owned:
+        _fresh_stream_library(spec, s, lib_paths[s])
+    t0 = time.perf_counter()
+    if int(workers) == 1 or int(seeds) == 1:
+        results = [
+            run_seed(spec, s, lib_paths[s], out_dir, quiet=quiet)
+            for s in progress(range(int(seeds)), desc=f"stream {spec.name}")
+        ]
+    else:
+        # Seeds are independent (each has its own library file): one process per seed.
+        results = map_in_processes(
+            _run_seed_quietly,
+            [(spec, s, lib_paths[s], out_dir) for s in range(int(seeds))],
+            workers=int(workers),
+            desc=f"stream {spec.name}",
+        )
+    doc = {
+        "stream": spec.to_dict(),
+        "seeds": int(seeds),
+        "seconds": time.perf_counter() - t0,
+        "results": results,
+    }
+    doc["summary"] = summarise(doc)
+    (out_dir / "stream.json").write_text(json.dumps(to_jsonable(doc), indent=1))
+    doc["report"] = write_report(out_dir)
+    return doc
+
+
+def _run_seed_quietly(spec: StreamSpec, seed: int, lib_path: Path, out_dir: Path) -> dict:
+    return run_seed(spec, seed, lib_path, out_dir, quiet=True)
+
+
+STREAM_RUN_KIND = "stream"
+"""The run that marks a library as made by a stream (its config names the stream): a rerun
+replaces a library in ``OUT`` only if it carries this stream's mark."""
+
+
+def _is_memory(db: str | Path | None) -> bool:
+    return db is not None and str(db) == ":memory:"
+
+
+def _made_by(path: Path, name: str) -> bool:
+    """Whether the library file at ``path`` was created by the stream ``name``."""
+    from optlib.core.errors import OptlibError
+    from optlib.library.store import OptionLibrary
+
+    try:
+        with OptionLibrary.open(path, readonly=True) as lib:
+            return any(r.config.get("stream") == name for r in lib.runs(kind=STREAM_RUN_KIND))
+    except OptlibError:  # not a library (or not one we can read): certainly not ours
+        return False
+
+
+def _library_paths(
+    spec: StreamSpec, db: str | Path | None, seeds: int, out_dir: Path
+) -> tuple[list[Path], list[int]]:
+    """Each seed's library path, and the seeds whose library the stream makes afresh in OUT.
+
+    Refuses (before anything is written) a ``db`` that cannot be opened or created, a ``db``
+    that is one of the stream's own per-seed files, and an existing per-seed file that this
+    stream did not create.
+    """
+    paths = [out_dir / f"seed-{s}.db" for s in range(seeds)]
+    owned = list(range(seeds))
+    if db is not None:
+        paths[0], owned = Path(db), owned[1:]
+        if not _is_memory(db):
+            own = {paths[s].resolve(): s for s in owned}
+            if paths[0].resolve() in own:
+                raise InvalidInputError(
+                    f"--db {db} is the stream's own library of seed {own[paths[0].resolve()]}, "
+                    "which a run makes afresh: give another --db or --out"
+                )
+            _check_user_library(paths[0])  # checked now; grown later, never replaced
+    for s in owned:
+        p = paths[s]
+        if (p.exists() or p.is_symlink()) and not (p.is_file() and _made_by(p, spec.name)):
+            raise InvalidInputError(
+                f"{p} exists and was not made by stream {spec.name!r}: remove it or give "
+                "another --out (a stream only replaces the libraries it created)"
+            )
+    return paths, owned
+
+
+def _check_user_library(path: Path) -> None:
+    """The user's library must open (or be creatable) now, not after the first task trained."""
+    from optlib.library.errors import LibraryFileError, SchemaVersionError
+    from optlib.library.store import OptionLibrary
+
+    if path.exists():
+        # Read-only first: a read-write open would switch a foreign SQLite file to WAL before
+        # finding it is not a library. A version error means it is one (older: the read-write
+        # open migrates it, as the stream would; newer: that open refuses it too).
+        try:
+            OptionLibrary.open(path, readonly=True).close()
+        except SchemaVersionError:
+            OptionLibrary.open(path, create=False).close()
+    elif not path.parent.is_dir():
+        raise LibraryFileError(f"cannot create library {path}: folder {path.parent} does not exist")
+
+
+def _fresh_stream_library(spec: StreamSpec, seed: int, path: Path) -> None:
+    """(Re)create the seed's library in OUT with this stream's mark (a rerun starts afresh)."""
+    from optlib.library.store import OptionLibrary
+
+    for f in (path, Path(f"{path}-wal"), Path(f"{path}-shm")):
+        f.unlink(missing_ok=True)
+    with OptionLibrary.open(path) as lib:
+        lib.add_run(
+            kind=STREAM_RUN_KIND,
+            env=spec.env,
+            task=None,
+            config={"stream": spec.name, "file": spec.path, "seed": seed},
+            seed=seed,
+            status="running",
+        )
+
+
+def _check_explicit_options(spec: StreamSpec, db: str | Path | None) -> None:
+    """A task's explicit ``options`` must be in its library before it runs: checked now for the
+    tasks that no earlier task can have annexed an option for."""
+    from optlib.envs.catalog import family
+    from optlib.library.store import OptionLibrary
+
+    held = set(family(spec.env).option_names())
+    if db is not None and not _is_memory(db) and Path(db).exists():
+        with OptionLibrary.open(db, readonly=True) as lib:
+            held |= {r.name for r in lib.find(env=spec.env)}
+    held -= set(spec.remove)
+    for t in spec.tasks:
+        if t.options is not None:
+            missing = [o for o in t.options if o not in held]
+            if missing:
+                raise NotFoundError(
+                    f"task {t.task}: options not in the library (or removed by the stream): "
+                    f"{missing}"
+                )
+        if t.annex:  # later tasks may name what this one annexes: known only then
+            return

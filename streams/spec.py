@@ -1,0 +1,276 @@
+"""A stream file: its tasks, their settings, and the checks that run before anything is trained.
+
+The stream file's format is documented in ``optlib.streams`` and docs/streams.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+import tomllib
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from optlib.adaptation.config import PRESETS, AgentConfig, for_env, preset
+from optlib.annexation.annex import ABSTRACTIONS
+from optlib.core import limits
+from optlib.core.errors import InvalidInputError, NotFoundError
+
+TASK_KEYS = {
+    "task": str,
+    "steps": int,
+    "options": list,
+    "retrieval": str,
+    "top_p": float,
+    "annex": bool,
+    "abstraction": str,
+    "baseline": bool,
+    "relocate_after_option": bool,
+    "mode": str,
+    "eval_episodes": int,
+    "window": int,
+    "log_every": int,
+    "name": str,
+    "num_envs": int,
+    "config": dict,
+    "preset": str,
+    "learner": str,
+}
+
+
+@dataclass
+class TaskSpec:
+    """One task of a stream (see the module docstring for the keys)."""
+
+    task: str
+    steps: int = 40_000
+    options: list[str] | None = None
+    retrieval: str = "planner"
+    top_p: float = 0.9
+    annex: bool = True
+    abstraction: str = "none"
+    baseline: bool = True
+    relocate_after_option: bool = True
+    mode: str = "teleport"
+    eval_episodes: int = 100
+    window: int = 2_000
+    log_every: int = 1_000
+    name: str | None = None
+    num_envs: int = 10
+    config: dict[str, Any] = field(default_factory=dict)
+    """Any other field of adaptation's ``AgentConfig`` (e.g. ``{base_lr = 1e-3}``)."""
+    preset: str = "thesis"
+    """Named ``AgentConfig`` overrides (``adaptation.config.PRESETS``), applied before ``config``."""
+    learner: str = "rl"
+    """How the task's base network is learnt: ``rl`` (adaptation's augmented agent) or
+    ``imitation`` (DAgger on the env's pre-encoded options, :mod:`optlib.annexation.imitation`:
+    a demonstrated skill to annex, when the point is what later tasks do with it)."""
+
+
+@dataclass
+class StreamSpec:
+    """A parsed, validated stream file."""
+
+    name: str
+    env: str
+    tasks: list[TaskSpec]
+    remove: list[str] = field(default_factory=list)
+    path: str = ""
+    index: dict[str, Any] = field(default_factory=dict)
+    """``[index]``: budget of the retrieval index fitted when a task uses ``retrieval="index"``
+    (``tasks``, ``epochs``, ``eval_tasks``)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+STREAMS_DIR = Path(__file__).resolve().parent / "data"
+"""The shipped stream files (package data; ``experiments/*.toml`` in the checkout link here)."""
+
+_STREAM_NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+\-]{0,127}")
+"""The option-name rule (``library.store.check_name``) without ``/`` and ``:``: a stream's name
+is the folder ``runs/stream/<name>``, so it must never be a path of its own."""
+
+INDEX_KEYS = {
+    "tasks": (1, limits.MAX_INDEX_TASKS),
+    "epochs": (1, limits.MAX_EPOCHS),
+    "eval_tasks": (1, limits.MAX_INDEX_TASKS),
+}
+"""The keys of a stream's ``[index]`` table and their ranges."""
+
+
+def packaged_streams() -> list[str]:
+    """The names of the shipped streams (``optlib stream NAME`` runs one from anywhere)."""
+    return sorted(f.stem for f in STREAMS_DIR.glob("*.toml"))
+
+
+def resolve_stream_file(path: str | Path) -> Path:
+    """``path`` if it is a file; else the shipped stream it names (``craftworld-stream``, or
+    ``experiments/craftworld-stream.toml`` outside the checkout); else :class:`NotFoundError`."""
+    p = Path(path)
+    if p.is_file():
+        return p
+    # Only a bare name or the documented experiments/ path falls back: a typo in some other
+    # folder must not silently run a shipped stream instead.
+    if not p.exists() and (
+        len(p.parts) == 1 or (len(p.parts) == 2 and p.parts[0] == "experiments")
+    ):
+        stem = p.name[: -len(".toml")] if p.name.endswith(".toml") else p.name
+        shipped = STREAMS_DIR / f"{stem}.toml"
+        if shipped.is_file():
+            return shipped
+    known = ", ".join(packaged_streams())
+    raise NotFoundError(f"stream file {p} does not exist (shipped streams: {known})")
+
+
+def check_stream_name(name: Any) -> str:
+    """A stream's name: letters, digits and ``_ . - +`` (it names the output folder)."""
+    if not isinstance(name, str) or not _STREAM_NAME_RE.fullmatch(name):
+        raise InvalidInputError(
+            f"invalid stream name {name!r} (letters, digits and _ . - +, at most 128; "
+            "no '/' - it names the folder runs/stream/<name>)"
+        )
+    return name
+
+
+def _table(value: Any, what: str) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise InvalidInputError(f"{what} must be a table, got {value!r}")
+    return value
+
+
+def _check_task(spec: TaskSpec, env: str, where: str) -> None:
+    """Everything about one task that can be checked before the stream's first step."""
+    from optlib.adaptation.config import validate_for_env
+    from optlib.library.store import check_name
+
+    if not (math.isfinite(spec.top_p) and 0.0 < spec.top_p <= 1.0):
+        raise InvalidInputError(f"{where}: top_p must be in (0, 1], got {spec.top_p}")
+    if not 1 <= spec.steps <= limits.MAX_STEPS:
+        raise InvalidInputError(f"{where}: steps must be in [1, {limits.MAX_STEPS}]")
+    if spec.name is not None:
+        try:
+            check_name(spec.name)
+        except InvalidInputError as exc:
+            raise InvalidInputError(f"{where}: {exc}") from None
+    if spec.options is not None and not all(isinstance(o, str) for o in spec.options):
+        raise InvalidInputError(f"{where}: options must be a list of option names")
+    # The task's agent config, as _train builds it (range, NaN and env checks of every field).
+    try:
+        validate_for_env(task_config(env, spec, [], 0))
+    except (InvalidInputError, NotFoundError) as exc:
+        raise InvalidInputError(f"{where}: {exc}") from None
+
+
+def load_stream(path: str | Path) -> StreamSpec:
+    """Read and validate a stream file; :class:`InvalidInputError` names the bad entry.
+
+    Everything is checked here, before any library is touched: a bad value in the last task
+    must not surface after the first tasks have trained and stored their runs.
+    """
+    from optlib.envs.catalog import family
+
+    p = resolve_stream_file(path)
+    try:
+        raw = tomllib.loads(p.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InvalidInputError(f"stream file {p} is not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise InvalidInputError(f"cannot read stream file {p}: {exc.strerror}") from None
+    unknown = sorted(
+        set(raw) - {"name", "env", "remove", "defaults", "task", "description", "index"}
+    )
+    if unknown:
+        raise InvalidInputError(f"stream file {p}: unknown key(s) {', '.join(unknown)}")
+    env = raw.get("env")
+    if not isinstance(env, str):
+        raise InvalidInputError(f"stream file {p}: 'env' (craftworld or kitchen) is required")
+    api = family(env)
+    name = raw.get("name", p.stem)
+    try:
+        check_stream_name(name)
+    except InvalidInputError as exc:
+        raise InvalidInputError(f"stream file {p}: {exc}") from None
+    if not isinstance(raw.get("description", ""), str):
+        raise InvalidInputError(f"stream file {p}: description must be a string")
+    defaults = _table(raw.get("defaults", {}), f"stream file {p}: [defaults]")
+    tasks_raw = raw.get("task", [])
+    if not isinstance(tasks_raw, list) or not tasks_raw:
+        raise InvalidInputError(f"stream file {p}: needs at least one [[task]]")
+    known_tasks = set(api.task_names())
+    known_options = set(api.option_names())
+    remove = raw.get("remove", [])
+    if not isinstance(remove, list) or not all(isinstance(o, str) for o in remove):
+        raise InvalidInputError(f"stream file {p}: remove must be a list of option names")
+    for o in remove:
+        if o not in known_options:
+            raise InvalidInputError(f"stream file {p}: remove lists unknown {env} option {o!r}")
+    tasks = []
+    for i, t in enumerate(tasks_raw):
+        where = f"stream file {p}, task {i + 1}"
+        merged = {**defaults, **_table(t, where)}
+        for k, v in merged.items():
+            if k not in TASK_KEYS:
+                raise InvalidInputError(f"{where}: unknown key {k!r}")
+            typ = TASK_KEYS[k]
+            if typ is float and isinstance(v, int) and not isinstance(v, bool):
+                v = float(v)
+            if not isinstance(v, typ) or (typ in (int, float) and isinstance(v, bool)):
+                raise InvalidInputError(f"{where}: {k} must be {typ.__name__}, got {v!r}")
+            merged[k] = v
+        if "task" not in merged:
+            raise InvalidInputError(f"{where}: 'task' is required")
+        spec = TaskSpec(**merged)
+        if spec.task not in known_tasks:
+            raise InvalidInputError(f"{where}: unknown {env} task {spec.task!r}")
+        if spec.preset not in PRESETS:
+            raise InvalidInputError(f"{where}: preset must be one of {', '.join(PRESETS)}")
+        if spec.learner not in ("rl", "imitation"):
+            raise InvalidInputError(f"{where}: learner must be rl or imitation")
+        if spec.retrieval not in ("planner", "index"):
+            raise InvalidInputError(f"{where}: retrieval must be planner or index")
+        if spec.abstraction not in ABSTRACTIONS:
+            raise InvalidInputError(
+                f"{where}: abstraction must be one of {', '.join(ABSTRACTIONS)}"
+            )
+        if spec.steps <= 0 or spec.window <= 0 or spec.log_every <= 0:
+            raise InvalidInputError(f"{where}: steps, window and log_every must be positive")
+        _check_task(spec, env, where)
+        for o in spec.options or []:
+            if o in remove:
+                raise InvalidInputError(f"{where}: option {o!r} is in the stream's remove list")
+        tasks.append(spec)
+    index = dict(_table(raw.get("index", {}), f"stream file {p}: [index]"))
+    bad = sorted(set(index) - set(INDEX_KEYS))
+    if bad:
+        raise InvalidInputError(f"stream file {p}: unknown [index] key(s) {', '.join(bad)}")
+    for k, v in index.items():
+        lo, hi = INDEX_KEYS[k]
+        if not isinstance(v, int) or isinstance(v, bool) or not lo <= v <= hi:
+            raise InvalidInputError(f"stream file {p}: [index] {k} must be in [{lo}, {hi}]")
+    return StreamSpec(name, env, tasks, list(remove), str(p), index)
+
+
+def task_config(env: str, spec: TaskSpec, options: list[str], seed: int) -> AgentConfig:
+    """The task's ``AgentConfig``: the stream's settings, its preset, then its ``config`` table."""
+
+    kw: dict[str, Any] = dict(
+        task=spec.task,
+        total_steps=spec.steps,
+        mode=spec.mode,
+        relocate_after_option=spec.relocate_after_option,
+        eval_episodes=spec.eval_episodes,
+        window=spec.window,
+        log_every=spec.log_every,
+        checkpoint_every=0,
+        num_envs=spec.num_envs,
+    )
+    kw.update(preset(spec.preset, env))
+    known = {f.name for f in dataclasses.fields(AgentConfig)}
+    for k in spec.config:
+        if k not in known or k in ("env", "task", "options", "base", "seed"):
+            raise InvalidInputError(f"task {spec.task}: config key {k!r} is not settable here")
+    kw.update(spec.config)
+    return for_env(env, options=options, base=True, seed=seed, **kw)

@@ -57,7 +57,7 @@ def tasks_cmd(env_name: str, as_json: bool) -> None:
     api = _family(env_name)
     names = api.task_names()
     if as_json:
-        emit_json({"env": api.FAMILY, "gym_id": api.GYM_ID, "tasks": names})
+        emit_json({"env": api.FAMILY, "gym_id": getattr(api, "GYM_ID", None), "tasks": names})
     else:
         emit_table([{"task": t} for t in names])
 
@@ -99,7 +99,10 @@ def plan_cmd(env_name: str, task: str, seed: int, as_json: bool) -> None:
 def render_cmd(env_name: str, task: str, seed: int) -> None:
     """Print the start world of TASK for SEED as text."""
     api = _family(env_name)
-    env = api.make_env(task, render_mode="ansi")
+    try:
+        env = api.make_env(task, render_mode="ansi")
+    except TypeError:  # a plugin family whose env takes no render_mode
+        raise InvalidInputError(f"the {api.FAMILY} env family has no text rendering") from None
     env.reset(seed=seed)
     click.echo(env.render())
 
@@ -223,6 +226,8 @@ def bench_env(
 ) -> None:
     """Steps/s with observations: the single env, and the batched env at each size."""
     api = _family(env_name)
+    if not callable(getattr(api, "bench", None)):  # an optional hook (envs.contract.OPTIONAL)
+        raise InvalidInputError(f"the {api.FAMILY} env family has no benchmark")
     kwargs = {"steps": steps, "sizes": _sizes(sizes), "seed": seed}
     if task is not None:
         kwargs["task"] = task

@@ -29,6 +29,7 @@ from optlib.cli._common import (
 )
 from optlib.core.errors import IntegrityError, InvalidInputError
 from optlib.envs.builtins import builtin_specs
+from optlib.envs.catalog import families
 from optlib.library import OptionLibrary, register_options
 
 QUERY_TIMEOUT_S = 10.0
@@ -63,8 +64,6 @@ def _env_filter(env: str | None, lib: OptionLibrary) -> str | None:
     anything else is an error listing the known ones."""
     if env is None:
         return None
-    from optlib.envs.catalog import families
-
     known_families = families()
     key = env.lower().replace("-", "").replace("_", "")
     if key in known_families:
@@ -117,7 +116,11 @@ def migrate_cmd(db: str | None, as_json: bool) -> None:
 
 
 @click.command("ls")
-@click.option("--env", default=None, help="Only options of this env family.")
+@click.option(
+    "--env",
+    default=None,
+    help=f"Only options of this env family ({', '.join(families())}, or one the library holds).",
+)
 @click.option("--kind", default=None, help="Only teleport, scripted or neural options.")
 @click.option("--tag", default=None, help="Only options carrying this tag.")
 @click.option("--all", "all_versions", is_flag=True, help="Every version, not just latest.")

@@ -167,3 +167,21 @@ def test_the_docs_page_shows_the_example_as_it_is():
     for name, lang in (("pyproject.toml", "toml"), ("optlib_corridor.py", "python")):
         block = page.split(f"`examples/corridor/{name}`:\n\n```{lang}\n", 1)[1].split("\n```", 1)[0]
         assert block == (EXAMPLE / name).read_text().rstrip(), name
+
+
+def test_the_envs_commands_take_the_plugin(corridor, capsys):
+    from optlib.cli.main import main
+
+    assert main(["envs", "tasks", "--env", "corridor", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out == {"env": "corridor", "gym_id": None, "tasks": ["get_key", "open_door"]}
+    assert main(["envs", "plan", "--env", "corridor", "--task", "open_door", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["plans"] == [["get_key", "open_door"]]
+    assert main(["envs", "options", "--env", "corridor", "--json"]) == 0
+    assert [r["name"] for r in json.loads(capsys.readouterr().out)] == ["get_key", "open_door"]
+    # optional hooks the corridor lacks: one line each, exit 2
+    for argv in (["bench", "env", "--env", "corridor"], ["envs", "render", "--env", "corridor",
+                 "--task", "open_door"]):  # fmt: skip
+        assert main(argv) == 2
+        (line,) = capsys.readouterr().err.strip().splitlines()
+        assert "corridor env family has no" in line

@@ -185,3 +185,13 @@ def test_the_envs_commands_take_the_plugin(corridor, capsys):
         assert main(argv) == 2
         (line,) = capsys.readouterr().err.strip().splitlines()
         assert "corridor env family has no" in line
+
+
+def test_the_protocol_and_the_check_agree():
+    from optlib.envs.catalog import family
+    from optlib.envs.contract import REQUIRED, EnvFamily
+
+    members = {n for n in vars(EnvFamily) if not n.startswith("_")}
+    assert members | set(EnvFamily.__annotations__) == set(REQUIRED)
+    for name in ("craftworld", "kitchen"):
+        assert isinstance(family(name), EnvFamily)

@@ -9,7 +9,15 @@ import pytest
 from optlib.cli.main import main
 
 
-def test_train_json_stores_runs(tmp_path, capsys, db_file):
+@pytest.fixture
+def made_db(db_file, capsys):
+    """A library made by ``optlib init`` (only init creates one); its output is not the test's."""
+    assert main(["init", "--db", str(db_file)]) == 0
+    capsys.readouterr()
+    return db_file
+
+
+def test_train_json_stores_runs(tmp_path, capsys, made_db):
     out = tmp_path / "out"
     rc = main(
         [
@@ -33,7 +41,7 @@ def test_train_json_stores_runs(tmp_path, capsys, db_file):
             "--set",
             "log_every=100",
             "--db",
-            str(db_file),
+            str(made_db),
             "--json",
         ]
     )
@@ -43,7 +51,7 @@ def test_train_json_stores_runs(tmp_path, capsys, db_file):
     assert (out / "curve.png").exists() and (out / "seed0" / "progress.csv").exists()
     from optlib.library import OptionLibrary
 
-    with OptionLibrary.open(db_file) as lib:
+    with OptionLibrary.open(made_db) as lib:
         run = lib.get_run(payload["seeds"][1]["run_id"])
         assert run.config["options"] == ["get_wood"] and run.seed == 1
         seg = lib.run_artifact(run.id, "base_segments")
@@ -51,7 +59,7 @@ def test_train_json_stores_runs(tmp_path, capsys, db_file):
         assert set(lib.run_artifact(run.id, "base_actor")) >= {"net.0.weight", "net.4.bias"}
 
 
-def test_bad_option_exits_2(capsys, db_file):
+def test_bad_option_exits_2(capsys, made_db):
     rc = main(
         [
             "train",
@@ -64,15 +72,15 @@ def test_bad_option_exits_2(capsys, db_file):
             "--steps",
             "10",
             "--db",
-            str(db_file),
+            str(made_db),
         ]
     )
     assert rc == 2
     assert "get_unobtainium" in capsys.readouterr().err
 
 
-def test_bad_task_and_field_exit_2(capsys, db_file):
-    assert main(["train", "--env", "craftworld", "--task", "nope", "--db", str(db_file)]) == 2
+def test_bad_task_and_field_exit_2(capsys, made_db):
+    assert main(["train", "--env", "craftworld", "--task", "nope", "--db", str(made_db)]) == 2
     assert "nope" in capsys.readouterr().err
     assert (
         main(
@@ -85,7 +93,7 @@ def test_bad_task_and_field_exit_2(capsys, db_file):
                 "--set",
                 "bogus=1",
                 "--db",
-                str(db_file),
+                str(made_db),
             ]
         )
         == 2
@@ -93,7 +101,7 @@ def test_bad_task_and_field_exit_2(capsys, db_file):
     assert "bogus" in capsys.readouterr().err
 
 
-def test_ray_without_ray_is_a_clear_error(capsys, db_file):
+def test_ray_without_ray_is_a_clear_error(capsys, made_db):
     import importlib.util
 
     if importlib.util.find_spec("ray") is not None:
@@ -112,7 +120,7 @@ def test_ray_without_ray_is_a_clear_error(capsys, db_file):
             "--executor",
             "ray",
             "--db",
-            str(db_file),
+            str(made_db),
         ]
     )
     assert rc == 2
@@ -129,7 +137,7 @@ def test_set_overrides_are_coerced_to_the_field_type():
         parse_overrides(("num_envs=x",))
 
 
-def test_preset_tuned_is_recorded_and_unknown_preset_exits_2(tmp_path, capsys, db_file):
+def test_preset_tuned_is_recorded_and_unknown_preset_exits_2(tmp_path, capsys, made_db):
     from optlib.adaptation.config import PRESETS
 
     args = ["train", "--env", "craftworld", "--task", "plank", "--options", "get_wood"]

@@ -16,6 +16,7 @@ def run(capsys, *argv):
 @pytest.fixture(scope="module")
 def fitted_db(tmp_path_factory):
     db = str(tmp_path_factory.mktemp("cli") / "lib.db")
+    assert main(["init", "--db", db]) == 0  # only init creates a library
     rc = main(
         [
             "index",

@@ -195,3 +195,40 @@ def test_the_protocol_and_the_check_agree():
     assert members | set(EnvFamily.__annotations__) == set(REQUIRED)
     for name in ("craftworld", "kitchen"):
         assert isinstance(family(name), EnvFamily)
+
+
+STREAM = """name = "corridor-stream"
+env = "corridor"
+remove = ["open_door"]
+
+[defaults]
+steps = 20000
+eval_episodes = 30
+
+[[task]]
+task = "open_door"
+
+[[task]]
+task = "get_key"
+"""
+
+
+@pytest.mark.slow
+def test_a_stream_runs_on_the_plugin_family_from_python(corridor_site, tmp_path):
+    """optlib.run_stream: open_door is left out of the stream's library, so the base network's
+    open_door is annexed (no near-duplicate) and offered to the next task."""
+    (tmp_path / "corridor-stream.toml").write_text(STREAM)
+    code = (
+        "import json, optlib; "
+        "out = optlib.run_stream('corridor-stream.toml', out='out'); "
+        "print(json.dumps(out['summary'], default=str))"
+    )
+    env = {**os.environ, "PYTHONPATH": str(corridor_site), "OPTLIB_QUIET": "1"}
+    p = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True,
+        timeout=600,
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    first, second = json.loads(p.stdout.strip().splitlines()[-1])
+    assert first["task"] == "open_door" and first["annexed"] == 1
+    assert "make_door_open" in second["options_used"]

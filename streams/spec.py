@@ -170,7 +170,7 @@ def load_stream(path: str | Path) -> StreamSpec:
     Everything is checked here, before any library is touched: a bad value in the last task
     must not surface after the first tasks have trained and stored their runs.
     """
-    from optlib.envs.catalog import family
+    from optlib.envs.catalog import families, family
 
     p = resolve_stream_file(path)
     try:
@@ -186,7 +186,8 @@ def load_stream(path: str | Path) -> StreamSpec:
         raise InvalidInputError(f"stream file {p}: unknown key(s) {', '.join(unknown)}")
     env = raw.get("env")
     if not isinstance(env, str):
-        raise InvalidInputError(f"stream file {p}: 'env' (craftworld or kitchen) is required")
+        known = ", ".join(families())
+        raise InvalidInputError(f"stream file {p}: 'env' (an env family: {known}) is required")
     api = family(env)
     name = raw.get("name", p.stem)
     try:

@@ -24,6 +24,7 @@ one line naming what it lacks, never skipped.
 from __future__ import annotations
 
 import importlib
+import sys
 from importlib.metadata import entry_points
 from types import ModuleType
 
@@ -49,10 +50,18 @@ def _key(name: str) -> str:
     return name.lower().replace("-", "").replace("_", "")
 
 
+_SOURCES: tuple[tuple[str, ...], dict[str, tuple[str, str, str | None]]] | None = None
+
+
 def _sources() -> dict[str, tuple[str, str, str | None]]:
     """Family name -> (module, where it was declared, why it is refused or None): the
     built-ins, then the entry points. Nothing raises here (the CLI lists the names while it
-    starts); :func:`family` raises the refusal."""
+    starts); :func:`family` raises the refusal. Scanning the entry points takes milliseconds
+    and ``family`` sits in loops, so the scan is kept until ``sys.path`` changes."""
+    global _SOURCES
+    path = tuple(sys.path)
+    if _SOURCES is not None and _SOURCES[0] == path:
+        return _SOURCES[1]
     out: dict[str, tuple[str, str, str | None]] = {
         name: (module, "built-in", None) for name, module in BUILTINS.items()
     }
@@ -67,6 +76,7 @@ def _sources() -> dict[str, tuple[str, str, str | None]]:
             out[key] = (module, first, why)
             continue
         out.setdefault(key, (ep.value, where, None))
+    _SOURCES = (path, out)
     return out
 
 

@@ -19,9 +19,9 @@ def demo_cmd(db: str | None, out: str, as_json: bool) -> None:
     (created if missing), then the shipped demo-stream on it - plank's crafting skill
     demonstrated and annexed as a new option, then hammer learnt with it against hammer without
     it. Prints the stream's table."""
-    from optlib.streams import STREAMS_DIR, load_stream, run_stream
     from optlib.envs.builtins import builtin_specs
     from optlib.library import register_options
+    from optlib.streams import STREAMS_DIR, load_stream, run_stream
 
     stream = STREAMS_DIR / "demo-stream.toml"
     load_stream(stream)  # the shipped file is checked before the library is touched

@@ -15,10 +15,12 @@ from optlib.cli._checks import count
 from optlib.cli._common import db_option, emit_json, emit_table, json_option
 from optlib.cli.bench import bench
 from optlib.core.limits import (
+    MAX_BENCH_KEYS,
     MAX_DIM,
     MAX_EPOCHS,
     MAX_INDEX_TASKS,
     MAX_LIBRARY_SIZE,
+    MAX_REPEATS,
     MAX_SEED,
 )
 from optlib.envs.catalog import families
@@ -255,11 +257,17 @@ def retrieve_cmd(
 
 
 @bench.command("retrieval")
-@click.option("--options", type=int, default=1_000_000, show_default=True)
-@click.option("--dim", type=int, default=64, show_default=True)
-@click.option("--top-p", "top_p", type=float, default=0.95, show_default=True)
-@click.option("--repeats", type=int, default=30, show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--options", type=count(1, MAX_BENCH_KEYS), default=1_000_000, show_default=True)
+@click.option("--dim", type=count(1, MAX_DIM), default=64, show_default=True)
+@click.option(
+    "--top-p",
+    "top_p",
+    type=click.FloatRange(0.0, 1.0, min_open=True),
+    default=0.95,
+    show_default=True,
+)
+@click.option("--repeats", type=count(1, MAX_REPEATS), default=30, show_default=True)
+@click.option("--seed", type=count(0, MAX_SEED), default=0, show_default=True)
 @json_option
 def bench_retrieval(
     options: int, dim: int, top_p: float, repeats: int, seed: int, as_json: bool

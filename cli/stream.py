@@ -8,7 +8,7 @@ import click
 
 from optlib.cli._checks import check_out_dir, count
 from optlib.cli._common import emit_json, emit_table, json_option, library_file
-from optlib.core.limits import MAX_SEEDS, MAX_WORKERS
+from optlib.core.limits import MAX_SEEDS, MAX_STEPS, MAX_WORKERS
 
 
 def stream_db(value: str | None) -> str | None:
@@ -43,6 +43,12 @@ def stream_db(value: str | None) -> str | None:
     help="Seed 0's library, grown, never replaced (it must exist: `optlib init` makes one); "
     "default: optlib --db, $OPTLIB_DB, else OUT/seed-0.db.",
 )
+@click.option(
+    "--max-steps",
+    type=count(1, MAX_STEPS),
+    default=None,
+    help="Cap every task's steps (a quick look at the loop; its figures are not the stream's).",
+)
 @json_option
 def stream_cmd(
     args: tuple[str, ...],
@@ -51,6 +57,7 @@ def stream_cmd(
     out: str | None,
     report_dir: str | None,
     db: str | None,
+    max_steps: int | None,
     as_json: bool,
 ) -> None:
     """Run a task stream (retrieve, train, evaluate, annex, next) and print its table.
@@ -60,8 +67,8 @@ def stream_cmd(
     `--report DIR`) rewrites DIR's table and PNG plots from its stream.json. Seeds other than 0
     get OUT/seed-<s>.db; a rerun replaces those only if this stream made them.
     """
-    from optlib.streams import load_stream, run_stream, write_report
     from optlib.core.errors import InvalidInputError
+    from optlib.streams import load_stream, run_stream, write_report
 
     if args and args[0] == "report":
         if len(args) != 2 or report_dir is not None:
@@ -83,7 +90,9 @@ def stream_cmd(
     lib = stream_db(db)
     if lib is not None:  # the user's library: it must exist and be sound (only init makes one)
         library_file(lib, write=True)
-    doc = run_stream(args[0], db=lib, seeds=seeds, out=out, quiet=as_json, workers=workers)
+    doc = run_stream(
+        args[0], db=lib, seeds=seeds, out=out, quiet=as_json, workers=workers, max_steps=max_steps
+    )
     echo_stream(doc, as_json)
 
 

@@ -36,3 +36,6 @@ MAX_REPEATS = 100
 """Repeats of a benchmark (``--repeats``)."""
 MAX_RUN_ID = 2**63 - 1
 """Largest run id (SQLite's INTEGER)."""
+
+MAX_BENCH_KEYS = 10_000_000
+"""Keys of ``optlib bench retrieval``'s synthetic index (10M x 64 float32 is 2.6 GB)."""

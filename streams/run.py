@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from collections.abc import Sequence
@@ -284,10 +285,12 @@ def run_stream(
     out: str | Path | None = None,
     quiet: bool = True,
     workers: int = 1,
+    max_steps: int | None = None,
 ) -> dict[str, Any]:
     """Run the stream file at ``path`` for ``seeds`` seeds; write ``OUT/stream.json`` + report.
 
     ``workers > 1`` runs the seeds in that many processes (the results do not depend on it).
+    ``max_steps`` caps every task's budget (a quick look at the loop, not its figures).
 
     Seed 0 grows the library at ``db`` (created if missing, never replaced; default
     ``OUT/seed-0.db``), seed ``s > 0`` a fresh ``OUT/seed-<s>.db``. A rerun replaces those
@@ -296,6 +299,10 @@ def run_stream(
     with the summary that :func:`summarise` computes (also printed by ``optlib stream``).
     """
     spec = load_stream(path)
+    if max_steps is not None:  # a quick look: every task's budget capped (recorded in stream.json)
+        if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
+            raise InvalidInputError(f"max_steps must be a positive integer, got {max_steps!r}")
+        spec.tasks = [dataclasses.replace(t, steps=min(t.steps, max_steps)) for t in spec.tasks]
     for what, v, hi in (
         ("--seeds", seeds, limits.MAX_SEEDS),
         ("--workers", workers, limits.MAX_WORKERS),

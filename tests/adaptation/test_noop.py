@@ -111,9 +111,9 @@ def test_the_kitchen_has_no_moves_to_take_back():
 
 
 def test_an_annexed_option_keeps_the_rule():
+    from optlib.adaptation.conditions import Condition
     from optlib.adaptation.networks import actor, numpy_state_dict
     from optlib.adaptation.neural_option import NeuralOption
-    from optlib.adaptation.conditions import Condition
 
     torch.manual_seed(0)
     always = Condition.from_spec({"type": "conjunction", "literals": []})

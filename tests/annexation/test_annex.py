@@ -7,11 +7,11 @@ import json
 import numpy as np
 import pytest
 
-from optlib.annexation.annex import AnnexError, AnnexSettings, DuplicateOptionError, annex
 from optlib.adaptation.neural_option import NeuralOption, load_option
-from optlib.streams import prepare_library
+from optlib.annexation.annex import AnnexError, AnnexSettings, DuplicateOptionError, annex
 from optlib.cli.main import main
 from optlib.library.store import OptionLibrary
+from optlib.streams import prepare_library
 
 
 def test_annex_adds_a_neural_option_with_lineage_and_evaluation(plank_lib):

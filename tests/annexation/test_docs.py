@@ -5,9 +5,9 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from optlib.streams import TASK_KEYS, TaskSpec
 from optlib.cli.annex import annex_cmd
 from optlib.cli.stream import stream_cmd
+from optlib.streams import TASK_KEYS, TaskSpec
 
 DOCS = Path(__file__).resolve().parents[2] / "docs"
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from optlib.adaptation.neural_option import load_option
 from optlib.annexation.annex import (
     AnnexSettings,
     DuplicateOptionError,
@@ -12,9 +13,8 @@ from optlib.annexation.annex import (
     prepare,
     sample_start_states,
 )
-from optlib.adaptation.neural_option import load_option
-from optlib.streams import prepare_library
 from optlib.library.store import OptionLibrary
+from optlib.streams import prepare_library
 
 BOTTLE = "put_crockery_bottle_on_table_countertop-v000"
 MUG = "serve_beverage_coffee_on_table_countertop-v002"

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from optlib.annexation.annex import annex
 from optlib.adaptation.neural_option import NeuralOption, load_option
+from optlib.annexation.annex import annex
 from optlib.core.errors import IntegrityError, InvalidInputError
 from optlib.envs.catalog import family
 from optlib.envs.options import Option

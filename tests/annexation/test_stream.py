@@ -6,10 +6,10 @@ import json
 
 import pytest
 
-from optlib.streams import load_stream, run_stream, steps_to_stay, steps_to_success
 from optlib.cli.main import main
 from optlib.core.errors import InvalidInputError
 from optlib.library.store import OptionLibrary
+from optlib.streams import load_stream, run_stream, steps_to_stay, steps_to_success
 
 STREAM = """
 name = "tiny"

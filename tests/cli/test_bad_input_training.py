@@ -666,8 +666,8 @@ def test_stream_without_a_db_uses_its_own_library(tmp_path, monkeypatch, capsys)
 
 
 def test_shipped_streams_are_package_data(tmp_path, monkeypatch, capsys):
-    from optlib.streams.spec import STREAMS_DIR, packaged_streams, resolve_stream_file
     from optlib.cli.main import main
+    from optlib.streams.spec import STREAMS_DIR, packaged_streams, resolve_stream_file
 
     checkout = Path(__file__).resolve().parents[2]
     names = {"craftworld-stream", "craftworld-reuse-stream", "demo-stream", "kitchen-stream"}

@@ -30,10 +30,14 @@ import traceback
 import zipfile
 from collections.abc import Callable
 from contextlib import redirect_stderr, redirect_stdout
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the shared harness, also as a script
+import sweep  # noqa: E402
+from sweep import Counts, Hang  # noqa: E402
 
 HUGE = "99999999999999999999"  # beyond int64
 # A refusal takes well under a second; past this a case is a hang.
@@ -54,40 +58,6 @@ class Case:
     check: Callable[[Path, str], str | None] | None = None
     """Another condition on the folder and stdout after the run: a message when it fails."""
     teardown: Callable[[Path], None] | None = None
-
-
-@dataclass
-class Counts:
-    tried: int = 0
-    clean_exit_2: int = 0
-    tracebacks: int = 0
-    hangs: int = 0
-    accepted: int = 0
-    """Exit 0 where a refusal was due."""
-    other: int = 0
-    """Another exit status, or a refusal that is not one line."""
-    wrote: int = 0
-    """Refusals that changed the case's files anyway (or failed the case's own check)."""
-    ok: int = 0
-    """Cases expecting exit 0 (controls, reads of a partly damaged file) that got it."""
-    skipped: int = 0
-    """Cases this system cannot set up (device nodes where root may not mknod)."""
-    failures: list[str] = field(default_factory=list)
-
-    def add(self, other: Counts) -> None:
-        for k, v in asdict(other).items():
-            if k == "failures":
-                self.failures += v
-            else:
-                setattr(self, k, getattr(self, k) + v)
-
-    def summary(self, name: str = "sweep") -> str:
-        return (
-            f"{name}: tried {self.tried}, clean exit 2 {self.clean_exit_2}, tracebacks "
-            f"{self.tracebacks}, hangs {self.hangs}, accepted {self.accepted}, other "
-            f"{self.other}, wrote on refusal {self.wrote}, exit 0 as due {self.ok}"
-            + (f", skipped {self.skipped}" if self.skipped else "")
-        )
 
 
 # -- set-ups: libraries -------------------------------------------------------------------------
@@ -932,11 +902,6 @@ CLASSES["controls"][-1].setup = both(good, lambda d: shutil.copy(d / "lib.db", d
 # -- running ------------------------------------------------------------------------------------
 
 
-class _Hang(BaseException):
-    """Raised by SIGALRM in a case that ran past its deadline (not an ``Exception``: no
-    ``except Exception`` on the way up may swallow it)."""
-
-
 def _snapshot(d: Path) -> dict[str, str]:
     """Every name under ``d`` and the sha256 of each regular file (never opening a FIFO or a
     device; SQLite's own -wal/-shm side files come and go and are left out)."""
@@ -998,7 +963,7 @@ def _run_in(case: Case, d: Path, seconds: float) -> tuple[str, str]:
     out, err = io.StringIO(), io.StringIO()
 
     def alarm(signum: int, frame: object) -> None:
-        raise _Hang
+        raise Hang
 
     old = signal.signal(signal.SIGALRM, alarm)
     signal.setitimer(signal.ITIMER_REAL, seconds)
@@ -1007,7 +972,7 @@ def _run_in(case: Case, d: Path, seconds: float) -> tuple[str, str]:
     try:
         with redirect_stdout(out), redirect_stderr(err):
             rc = main(argv)
-    except _Hang:
+    except Hang:
         return "hang", f"{shown}: still running after {seconds:.0f} s"
     except SystemExit as exc:
         rc = exc.code if isinstance(exc.code, int) else 1
@@ -1043,58 +1008,10 @@ def _run_in(case: Case, d: Path, seconds: float) -> tuple[str, str]:
     return "clean", detail
 
 
-def _tally(outcomes: list[tuple[str, str]], expected: int, killed: bool = False) -> Counts:
-    c = Counts(tried=expected)
-    key = {
-        "clean": "clean_exit_2",
-        "traceback": "tracebacks",
-        "hang": "hangs",
-        "accepted": "accepted",
-        "other": "other",
-        "wrote": "wrote",
-        "ok": "ok",
-        "failed": "other",
-        "skipped": "skipped",
-    }
-    for outcome, detail in outcomes:
-        setattr(c, key[outcome], getattr(c, key[outcome]) + 1)
-        if outcome not in ("clean", "ok", "skipped"):
-            c.failures.append(f"{outcome}: {detail}")
-    missing = expected - len(outcomes)
-    if missing and killed:  # the child ran past its deadline before reporting these
-        c.hangs += missing
-        c.failures.append(f"hang: the child was killed after {len(outcomes)} of {expected} cases")
-    elif missing:  # the child died (a traceback outside any case's handler)
-        c.tracebacks += missing
-    return c
-
-
 def sweep_class(name: str) -> Counts:
     """Run one class in a child process (this file as a script), under a timeout."""
     cases = CLASSES[name]
-    limit = 120 + len(cases) * 5 + 2 * CASE_SECONDS
-    env = {k: v for k, v in os.environ.items() if k != "OPTLIB_DB"}
-    proc = subprocess.Popen(
-        [sys.executable, __file__, name],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=env,
-    )
-    killed = False
-    try:
-        stdout, stderr = proc.communicate(timeout=limit)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        stdout, stderr = proc.communicate()
-        killed = True
-    outcomes = [
-        tuple(json.loads(line[5:])) for line in stdout.splitlines() if line.startswith("CASE ")
-    ]
-    counts = _tally(outcomes, len(cases), killed)  # type: ignore[arg-type]
-    if not killed and len(outcomes) < len(cases):
-        counts.failures.append(f"child exited {proc.returncode}: {stderr[-2000:]}")
-    return counts
+    return sweep.sweep_class(__file__, name, len(cases), 120 + len(cases) * 5 + 2 * CASE_SECONDS)
 
 
 def _child(name: str) -> None:
@@ -1111,14 +1028,7 @@ def _child(name: str) -> None:
 
 def run_sweep(classes: list[str] | None = None) -> dict[str, Counts]:
     """Counts per class and ``"total"`` (the controls are counted apart)."""
-    out: dict[str, Counts] = {}
-    total = Counts()
-    for name in classes or list(CLASSES):
-        out[name] = sweep_class(name)
-        if name != "controls":
-            total.add(out[name])
-    out["total"] = total
-    return out
+    return sweep.run_sweep(classes or list(CLASSES), sweep_class)
 
 
 # -- the tests: one per class -------------------------------------------------------------------

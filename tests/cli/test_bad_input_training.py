@@ -27,10 +27,14 @@ import time
 import traceback
 from collections.abc import Callable
 from contextlib import redirect_stderr, redirect_stdout
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the shared harness, also as a script
+import sweep  # noqa: E402
+from sweep import Counts, Hang  # noqa: E402
 
 HUGE = "99999999999999999999"  # beyond int64
 # A refusal takes a second or two; past this a case counts as a hang (the environment variable
@@ -47,37 +51,6 @@ class Case:
     env: dict[str, str] = field(default_factory=dict)
     expect: str = "refuse"
     """``refuse``: exit 2 with one error line and nothing written; ``ok``: exit 0."""
-
-
-@dataclass
-class Counts:
-    tried: int = 0
-    clean_exit_2: int = 0
-    tracebacks: int = 0
-    hangs: int = 0
-    accepted: int = 0
-    """Exit 0 where a refusal was due."""
-    other: int = 0
-    """Another exit status, or a refusal that is not one line."""
-    wrote: int = 0
-    """Refusals that changed the case's folder anyway."""
-    ok: int = 0
-    """Control cases (``expect="ok"``) that exited 0."""
-    failures: list[str] = field(default_factory=list)
-
-    def add(self, other: Counts) -> None:
-        for k, v in asdict(other).items():
-            if k == "failures":
-                self.failures += v
-            else:
-                setattr(self, k, getattr(self, k) + v)
-
-    def summary(self, name: str = "sweep") -> str:
-        return (
-            f"{name}: tried {self.tried}, clean exit 2 {self.clean_exit_2}, tracebacks "
-            f"{self.tracebacks}, hangs {self.hangs}, accepted {self.accepted}, other "
-            f"{self.other}, wrote on refusal {self.wrote}, controls ok {self.ok}"
-        )
 
 
 # -- set-ups ----------------------------------------------------------------------------------
@@ -436,11 +409,6 @@ CLASSES["controls"] = [
 # -- running ----------------------------------------------------------------------------------
 
 
-class _Hang(BaseException):
-    """Raised by SIGALRM in a case that ran past its deadline (not an ``Exception``: no
-    ``except Exception`` on the way up may swallow it)."""
-
-
 def _snapshot(d: Path) -> dict[str, str]:
     out = {}
     for p in sorted(d.rglob("*")):
@@ -478,7 +446,7 @@ def run_case(case: Case, root: Path, seconds: float = CASE_SECONDS) -> tuple[str
         # timer repeats, so a wait that swallowed one alarm is interrupted again.
         for child in multiprocessing.active_children():
             child.kill()
-        raise _Hang
+        raise Hang
 
     old = signal.signal(signal.SIGALRM, alarm)
     signal.setitimer(signal.ITIMER_REAL, seconds, 2.0)
@@ -486,7 +454,7 @@ def run_case(case: Case, root: Path, seconds: float = CASE_SECONDS) -> tuple[str
     try:
         with redirect_stdout(out), redirect_stderr(err):
             rc = main(argv)
-    except _Hang:
+    except Hang:
         return "hang", f"{argv}: still running after {seconds:.0f} s"
     except SystemExit as exc:
         rc = exc.code if isinstance(exc.code, int) else 1
@@ -514,71 +482,15 @@ def run_case(case: Case, root: Path, seconds: float = CASE_SECONDS) -> tuple[str
     return "clean", detail
 
 
-def _tally(outcomes: list[tuple[str, str]], expected: int, killed: bool = False) -> Counts:
-    c = Counts(tried=expected)
-    key = {
-        "clean": "clean_exit_2",
-        "traceback": "tracebacks",
-        "hang": "hangs",
-        "accepted": "accepted",
-        "other": "other",
-        "wrote": "wrote",
-        "ok": "ok",
-    }
-    for outcome, detail in outcomes:
-        if outcome in key:
-            setattr(c, key[outcome], getattr(c, key[outcome]) + 1)
-        if outcome not in ("clean", "ok"):
-            c.failures.append(f"{outcome}: {detail}")
-    missing = expected - len(outcomes)
-    if missing and killed:  # the child ran past its deadline before reporting these
-        c.hangs += missing
-        c.failures.append(f"hang: the child was killed after {len(outcomes)} of {expected} cases")
-    elif missing:  # the child died (a traceback outside any case's handler)
-        c.tracebacks += missing
-    return c
-
-
 def sweep_class(name: str) -> Counts:
     """Run one class in a child process (this file as a script), under a timeout."""
     cases = CLASSES[name]
-    limit = 120 + len(cases) * (CASE_SECONDS + 5)
-    env = {k: v for k, v in os.environ.items() if k != "OPTLIB_DB"}
-    proc = subprocess.Popen(
-        [sys.executable, __file__, name],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=env,
-        start_new_session=True,  # its own process group: a timeout ends it with its workers
-    )
-    killed = False
-    try:
-        stdout, stderr = proc.communicate(timeout=limit)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        stdout, stderr = proc.communicate()
-        killed = True
-    outcomes = []
-    for line in stdout.splitlines():
-        if line.startswith("CASE "):
-            outcomes.append(tuple(json.loads(line[5:])))
-    counts = _tally(outcomes, len(cases), killed)
-    if not killed and len(outcomes) < len(cases):
-        counts.failures.append(f"child exited {proc.returncode}: {stderr[-2000:]}")
-    return counts
+    return sweep.sweep_class(__file__, name, len(cases), 120 + len(cases) * (CASE_SECONDS + 5))
 
 
 def run_sweep(classes: list[str] | None = None) -> dict[str, Counts]:
-    """Counts per class and ``"total"`` (the controls are counted apart, as ``controls``)."""
-    out: dict[str, Counts] = {}
-    total = Counts()
-    for name in classes or list(CLASSES):
-        out[name] = sweep_class(name)
-        if name != "controls":
-            total.add(out[name])
-    out["total"] = total
-    return out
+    """Counts per class and ``"total"`` (the controls are counted apart)."""
+    return sweep.run_sweep(classes or list(CLASSES), sweep_class)
 
 
 def _child(name: str) -> None:

@@ -13,14 +13,15 @@ import json
 import os
 import re
 import shlex
-import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-OPTLIB = shutil.which("optlib") or str(Path(os.sys.executable).with_name("optlib"))
+# the optlib of this interpreter, not whichever one PATH finds first
+OPTLIB = str(Path(sys.executable).with_name("optlib"))
 
 #: Per command (its first two words), flags replaced (``{"--steps": "3000"}``) or appended.
 QUICK: dict[str, dict[str, str | None]] = {
@@ -81,7 +82,6 @@ def test_the_tour_runs_in_order(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "OPTLIB_DB"}
     env["OPTLIB_QUIET"] = "1"
     run_id = None
-    annexed = None
     for argv in tour_commands():
         argv = quick(argv)
         if argv[0] == "annex":
@@ -93,17 +93,15 @@ def test_the_tour_runs_in_order(tmp_path):
         where = f"optlib {shlex.join(argv)}: rc {proc.returncode}\n{proc.stderr[-1500:]}"
         assert "Traceback" not in proc.stderr, where
         if argv[0] == "annex":
-            # 3000 steps do not teach the base network plank's craft, so the annex may refuse,
-            # in one line with its reason; the stream docs measure the full budget's annex
-            annexed = proc.returncode == 0
-            assert annexed or (proc.returncode == 2 and proc.stderr.count("\n") == 1), where
+            # 3000 steps do not teach the base network plank's craft (the stream docs measure the
+            # full budget's annex): the reliability gate refuses every candidate, in one line
+            assert proc.returncode == 2 and proc.stderr.count("\n") == 1, where
+            assert "not annexed" in proc.stderr and "training starts (< 50%)" in proc.stderr, where
             continue
-        if argv[:2] == ["lineage", "make_plank"] and not annexed:
+        if argv[:2] == ["lineage", "make_plank"]:  # so the tour's lineage finds no make_plank
             assert proc.returncode == 2 and "make_plank" in proc.stderr, where
             continue
         assert proc.returncode == 0, where
         if argv[0] == "train":
             run_id = json.loads(proc.stdout)["seeds"][0]["run_id"]
-        if argv[:2] == ["lineage", "make_plank"]:
-            assert str(run_id) in proc.stdout, where  # the run it came from
     assert (tmp_path / "optlib.db").is_file() and run_id is not None

@@ -12,8 +12,9 @@ import numpy as np
 
 from optlib.adaptation.config import for_env
 from optlib.adaptation.runner import plot_curves, run_jobs, summarize
-from optlib.adaptation.trainer import TrainResult, first_step_at
+from optlib.adaptation.trainer import TrainResult
 from optlib.core.errors import InvalidInputError
+from optlib.core.metrics import first_step_at
 
 WOOD_IRON_ROCK_GRASS = ["get_wood", "get_iron", "get_rock", "get_grass"]
 

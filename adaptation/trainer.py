@@ -32,6 +32,7 @@ from optlib.adaptation.networks import numpy_state_dict
 from optlib.adaptation.noop import RepeatedNoop
 from optlib.adaptation.sil import SelfImitationBuffer
 from optlib.core.errors import InvalidInputError, NotFoundError
+from optlib.core.metrics import is_success, steps_to_fraction
 from optlib.core.progress import progress
 from optlib.core.seeding import seed_everything
 from optlib.core.version import versions
@@ -65,13 +66,6 @@ def _tensorboard_writer(log_dir: Path, step: int) -> Any:
     return SummaryWriter(
         str(log_dir), purge_step=step, flush_secs=30, filename_suffix=f".step{step:012d}"
     )
-
-
-def _success(terminated: bool, env_reward: float, info: dict[str, Any]) -> bool:
-    for key in ("success", "goal_reached"):
-        if key in info:
-            return bool(info[key])
-    return bool(terminated and env_reward > 0)
 
 
 def missing_last_option(api: Any, task: str, options: list[str], state: Any) -> bool:
@@ -186,9 +180,12 @@ class Trainer:
         )
         self.step = 0
         self.ep_return = np.zeros(config.num_envs)
+        self.ep_rav = np.zeros(config.num_envs)
         self.ep_len = np.zeros(config.num_envs, dtype=np.int64)
-        self.episodes: list[tuple[int, float, bool, int]] = []
-        """(training step at its end, undiscounted return, success, primitive length)."""
+        self.episodes: list[tuple[int, float, bool, int, float]] = []
+        """(training step at its end, undiscounted return, success, primitive length, R_av: the
+        sum of each decision's reward discounted over that decision's own length, the thesis's
+        Table 2 accounting)."""
         self.log_rows: list[dict[str, float]] = []
         self.choice_counts = np.zeros(self.agent.n_choices, dtype=np.int64)
         self.train_seconds = 0.0
@@ -220,6 +217,7 @@ class Trainer:
                 term[i], trunc[i] = te, tr
                 env_r = float(info["env_reward"])
                 self.ep_return[i] += env_r
+                self.ep_rav[i] += r
                 durations[i] = int(info["duration"])
                 self.ep_len[i] += durations[i]
                 if cfg.offpolicy and info.get("trace_actions"):
@@ -235,11 +233,12 @@ class Trainer:
                         (
                             self.step + N,
                             float(self.ep_return[i]),
-                            _success(te, env_r, info),
+                            is_success(te, env_r, info),
                             int(self.ep_len[i]),
+                            float(self.ep_rav[i]),
                         )
                     )
-                    self.ep_return[i], self.ep_len[i] = 0.0, 0
+                    self.ep_return[i], self.ep_rav[i], self.ep_len[i] = 0.0, 0.0, 0
                     o, _ = env.reset()
                 elif cfg.relocate_after_option and choices[i] != agent.base_index:
                     env.env.unwrapped.relocate_agent(self.rng)
@@ -296,6 +295,7 @@ class Trainer:
                 for i in ended:
                     next_obs[i] = final[i]
             self.ep_return += np.asarray(r, dtype=np.float64)
+            self.ep_rav += np.asarray(r, dtype=np.float64)  # one primitive step per decision
             r = np.asarray(r, dtype=np.float32)
             self.ep_len += 1
             for i in ended:
@@ -305,9 +305,10 @@ class Trainer:
                         float(self.ep_return[i]),
                         bool(info["goal_reached"][i]) if "goal_reached" in info else bool(te[i]),
                         int(self.ep_len[i]),
+                        float(self.ep_rav[i]),
                     )
                 )
-                self.ep_return[i], self.ep_len[i] = 0.0, 0
+                self.ep_return[i], self.ep_rav[i], self.ep_len[i] = 0.0, 0.0, 0
             buf.add(self.obs, choices, actions, r, gamma, next_obs, te, tr, ones, None, base_masks)
             if self.noop is not None:
                 self.noop.update(actions, self.obs, o, te | tr)
@@ -373,28 +374,46 @@ class Trainer:
         if self.out_dir is not None:
             self.save_checkpoint()
 
-    def mean_reward(self, upto: int | None = None) -> tuple[float, float, int]:
-        """Mean return and success of the episodes ended in the last ``window`` steps."""
+    def window_stats(self, upto: int | None = None) -> dict[str, float]:
+        """The episodes ended in the last ``window`` steps: ``mean_reward`` (undiscounted),
+        ``mean_rav`` (R_av), ``success_rate``, ``solved_steps`` (mean primitive length of the
+        solved ones) and ``episodes`` (how many; the others are NaN when it is 0)."""
         upto = self.step if upto is None else upto
         lo = upto - self.config.window
         recent = []
-        for st, r, s, _ in reversed(self.episodes):  # appended in step order: scan the tail
+        for st, r, s, n, rav in reversed(self.episodes):  # in step order: scan the tail
             if st <= lo:
                 break
             if st <= upto:
-                recent.append((r, s))
+                recent.append((r, rav, s, n))
+        nan = float("nan")
         if not recent:
-            return float("nan"), float("nan"), 0
+            return dict(mean_reward=nan, mean_rav=nan, success_rate=nan, solved_steps=nan,
+                        episodes=0.0)  # fmt: skip
         rs = np.array(recent, dtype=np.float64)
-        return float(rs[:, 0].mean()), float(rs[:, 1].mean()), len(recent)
+        solved = rs[rs[:, 2] > 0, 3]
+        return {
+            "mean_reward": float(rs[:, 0].mean()),
+            "mean_rav": float(rs[:, 1].mean()),
+            "success_rate": float(rs[:, 2].mean()),
+            "solved_steps": float(solved.mean()) if len(solved) else nan,
+            "episodes": float(len(recent)),
+        }
+
+    def mean_reward(self, upto: int | None = None) -> tuple[float, float, int]:
+        """Mean return and success of the episodes ended in the last ``window`` steps."""
+        w = self.window_stats(upto)
+        return w["mean_reward"], w["success_rate"], int(w["episodes"])
 
     def _log(self, stats: dict[str, float], writer: Any) -> None:
-        mean_r, succ, n = self.mean_reward()
+        w = self.window_stats()
         row: dict[str, float] = {
             "step": float(self.step),
-            "mean_reward": mean_r,
-            "success_rate": succ,
-            "episodes": float(n),
+            "mean_reward": w["mean_reward"],
+            "success_rate": w["success_rate"],
+            "episodes": w["episodes"],
+            "mean_rav": w["mean_rav"],
+            "solved_steps": w["solved_steps"],
         }
         row.update({k: float(v) for k, v in stats.items()})
         self.log_rows.append(row)
@@ -427,9 +446,9 @@ class Trainer:
             if not hasattr(inner, "state_dict"):
                 raise InvalidInputError(f"the {self.config.env} env cannot be checkpointed")
             envs.append(inner.state_dict())
-        steps, returns, successes, lengths = (
+        steps, returns, successes, lengths, ravs = (
             np.array([e[j] for e in self.episodes], dtype=dt)
-            for j, dt in enumerate((np.int64, np.float64, bool, np.int64))
+            for j, dt in enumerate((np.int64, np.float64, bool, np.int64, np.float64))
         )
         return {
             "versions": versions(),
@@ -444,6 +463,7 @@ class Trainer:
             "options": [ckpt.option_state(o) for o in self.options],
             "obs": self.obs,
             "ep_return": self.ep_return,
+            "ep_rav": self.ep_rav,
             "ep_len": self.ep_len,
             # one array per field (a long run ends many thousands of episodes)
             "episodes": {
@@ -451,6 +471,7 @@ class Trainer:
                 "return": returns,
                 "success": successes,
                 "length": lengths,
+                "rav": ravs,
             },
             "log_rows": self.log_rows,
             "choice_counts": self.choice_counts,
@@ -474,14 +495,16 @@ class Trainer:
             ckpt.load_option_state(option, option_state)
         self.obs = state["obs"]
         self.ep_return, self.ep_len = state["ep_return"], state["ep_len"]
+        self.ep_rav = state["ep_rav"]
         ep = state["episodes"]
         self.episodes = [
-            (int(st), float(r), bool(ok), int(n))
-            for st, r, ok, n in zip(
+            (int(st), float(r), bool(ok), int(n), float(rav))
+            for st, r, ok, n, rav in zip(
                 ep["step"].tolist(),
                 ep["return"].tolist(),
                 ep["success"].tolist(),
                 ep["length"].tolist(),
+                ep["rav"].tolist(),
                 strict=True,
             )
         ]
@@ -553,7 +576,9 @@ class Trainer:
         started = n
         active = np.ones(n, dtype=bool)
         ret = np.zeros(n)
+        rav = np.zeros(n)
         returns: list[float] = []
+        ravs: list[float] = []
         successes: list[bool] = []
         seg_open = np.zeros(n, dtype=bool)
         seg_start = np.zeros_like(obs)
@@ -576,9 +601,10 @@ class Trainer:
             actions = self.agent.smdp_actions(choices, base_actions)
             for i in np.flatnonzero(active):
                 env = envs[i]
-                o, _, te, tr, info = env.step(int(actions[i]))
+                o, r, te, tr, info = env.step(int(actions[i]))
                 o = np.asarray(o, np.float32)
                 ret[i] += float(info["env_reward"])
+                rav[i] += float(r)
                 decisions += 1
                 is_base = choices[i] == self.agent.base_index
                 if is_base:
@@ -600,13 +626,14 @@ class Trainer:
                             (seg_start[i].copy(), seg_end[i].copy(), int(seg_len[i]), nxt)
                         )
                         seg_open[i] = False
-                    ok = _success(te, float(info["env_reward"]), info)
+                    ok = is_success(te, float(info["env_reward"]), info)
                     returns.append(float(ret[i]))
+                    ravs.append(float(rav[i]))
                     successes.append(ok)
                     for s0, s1, ln, nx in ep_segments[i]:
                         seg_rows.append((s0, s1, ln, nx, ok, int(ep_id[i])))
                     ep_segments[i] = []
-                    ret[i] = 0.0
+                    ret[i] = rav[i] = 0.0
                     if started < n_ep:
                         o = np.asarray(env.reset()[0], np.float32)
                         ep_id[i] = started
@@ -632,6 +659,7 @@ class Trainer:
         metrics = {
             "eval_episodes": len(returns),
             "eval_mean_reward": float(np.mean(returns)) if returns else float("nan"),
+            "eval_rav": float(np.mean(ravs)) if ravs else float("nan"),
             "eval_success_rate": float(np.mean(successes)) if successes else float("nan"),
             "eval_base_frac": base_steps / max(decisions, 1),
             "eval_segments": len(seg_rows),
@@ -642,12 +670,15 @@ class Trainer:
     def result(self, evaluate: bool = True) -> TrainResult:
         """Final metrics (+ evaluation and the base network's artifacts)."""
         cfg = self.config
-        final, succ, n = self.mean_reward()
+        w = self.window_stats()
+        final = w["mean_reward"]
         metrics: dict[str, Any] = {
             "steps": self.step,
             "final_mean_reward": final,
-            "final_success_rate": succ,
-            "final_episodes": n,
+            "final_rav": w["mean_rav"],
+            "final_success_rate": w["success_rate"],
+            "final_solved_steps": w["solved_steps"],
+            "final_episodes": int(w["episodes"]),
             "steps_to_90pct": steps_to_fraction(self.log_rows, final, 0.9),
             "train_seconds": self.train_seconds,
             "steps_per_second": self.step / self.train_seconds if self.train_seconds else None,
@@ -681,27 +712,6 @@ class Trainer:
         return TrainResult(
             config=config, metrics=metrics, curve=list(self.log_rows), artifacts=artifacts
         )
-
-
-MIN_EPISODES = 30
-"""A logged window counts for ``steps_to_*`` only with this many finished episodes in it (the
-first windows of long-episode tasks hold a handful of lucky episodes)."""
-
-
-def first_step_at(rows: list[dict[str, float]], key: str, level: float) -> int | None:
-    """The first logged step whose windowed ``key`` reached ``level`` (with enough episodes)."""
-    for row in rows:
-        v = row.get(key, float("nan"))
-        if row.get("episodes", 0) >= MIN_EPISODES and np.isfinite(v) and v >= level:
-            return int(row["step"])
-    return None
-
-
-def steps_to_fraction(rows: list[dict[str, float]], final: float, fraction: float) -> int | None:
-    """The first logged step whose windowed mean reward reached ``fraction`` of ``final``."""
-    if not np.isfinite(final) or final <= 0:
-        return None
-    return first_step_at(rows, "mean_reward", fraction * final)
 
 
 def train(

@@ -156,6 +156,7 @@ class AugmentedAgent:
             and config.base_gamma is None
             and not config.base_symmetric
             and not config.base_sil
+            and not config.base_shared_critic
         )
         if config.base:
             self.base_actor = actor(obs_dim, n_primitive, h, input_major=fuse)
@@ -163,8 +164,11 @@ class AugmentedAgent:
             if config.base_symmetric:
                 self.base_actor = symmetric(self.base_actor, config.env, True)
                 self.base_critic = symmetric(self.base_critic, config.env, False)
+            own = list(self.base_critic.parameters())
+            if config.base_shared_critic:  # the thesis: the high level's critic, trained there
+                self.base_critic, own = self.high_critic, []
             self.base_opt = RMSprop(
-                list(self.base_actor.parameters()) + list(self.base_critic.parameters()),
+                list(self.base_actor.parameters()) + own,
                 lr=config.base_lr if config.base_lr is not None else config.lr,
                 alpha=config.rms_alpha,
                 eps=config.rms_eps,
@@ -262,7 +266,12 @@ class AugmentedAgent:
         obs = torch.from_numpy(buf.obs.reshape(T * N, D))
         term, ends = buf.terminated, buf.episode_ends
         reuse = buf.next_is_next_obs()
-        if self.n_choices == 1 and self.base_actor is not None and cfg.base_reward == "true":
+        if (
+            self.n_choices == 1
+            and self.base_actor is not None
+            and cfg.base_reward == "true"
+            and not cfg.base_shared_critic
+        ):
             # Flat A2C (base network alone, raw reward): the high level has nothing to learn.
             zeros = np.zeros((T, N), dtype=np.float32)
             return self._update_base(buf, obs, zeros, zeros, reuse)
@@ -364,7 +373,9 @@ class AugmentedAgent:
             idx = torch.from_numpy(np.flatnonzero(mask.reshape(-1)))
             all_on = n_on == T * N
             x = obs if all_on else obs[idx]
-            value = self.base_critic(x).squeeze(1)
+            shared = cfg.base_shared_critic  # then the critic is the high level's, trained there
+            with torch.set_grad_enabled(not shared):
+                value = self.base_critic(x).squeeze(1)
             v_base = np.zeros((T, N), dtype=np.float32)
             v_base.reshape(-1)[idx.numpy()] = value.detach().numpy()
             # V_base(s') is needed where the base is picked at s (its targets), bootstrapped
@@ -390,7 +401,7 @@ class AugmentedAgent:
             ret_t = torch.from_numpy(ret.reshape(-1)[idx.numpy()])
             old_logp: torch.Tensor | None = None
             for epoch in range(cfg.base_epochs):
-                if epoch:  # a later pass: the networks moved, so evaluate them again
+                if epoch and not shared:  # a later pass: the networks moved, evaluate again
                     value = self.base_critic(x).squeeze(1)
                 logp_all = F.log_softmax(masked_logits(self.base_actor(x), bm), dim=-1)
                 logp = logp_all.gather(1, a[:, None]).squeeze(1)
@@ -403,6 +414,8 @@ class AugmentedAgent:
                     clipped = torch.clamp(ratio, 1.0 - cfg.base_clip, 1.0 + cfg.base_clip)
                     pg = -torch.min(ratio * adv_t, clipped * adv_t).mean()
                 vl = F.mse_loss(value, ret_t)
+                if shared:  # no value term: the high level trains its critic on its own targets
+                    vl = vl.detach()
                 loss = loss + pg + cfg.base_vf_coef * vl - self.base_ent_coef() * entropy
                 if epoch == 0:
                     stats.update(

@@ -12,18 +12,13 @@ from typing import Any
 
 import torch
 
-from optlib.adaptation.config import for_env, preset
+from optlib.adaptation.config import DEFAULT_PRESET, for_env, preset
 from optlib.adaptation.trainer import Trainer
 
 HIERARCHICAL_OPTIONS = ["get_wood"]
-EXTENSIONS: dict[str, Any] = {
-    **preset("tuned", "craftworld"),
-    "base_symmetric": True,
-    "base_sil": True,
-    "mask_backtrack": True,
-}
-"""The hierarchical agent users train (a Table 2 base row with the best settings):
-``--preset tuned --set base_symmetric=true --set base_sil=true --set mask_backtrack=true``."""
+EXTENSIONS: dict[str, Any] = preset(DEFAULT_PRESET, "craftworld")
+"""The hierarchical agent users train: the default preset (a Table 2 base row with the best
+settings: ``tuned`` + symmetric base network + self-imitation + move-back mask)."""
 
 TARGETS = {"optlib_hierarchical / sb3_a2c": 5.0, "optlib_flat_a2c / sb3_a2c": 8.0}
 

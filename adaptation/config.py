@@ -115,6 +115,11 @@ class AgentConfig:
     (CraftWorld: the grid's 8 reflections and rotations; ``networks.SymmetricMLP``): every
     sample teaches all eight views at once, at 8x the base network's compute. Envs without
     symmetries (the Kitchen) refuse it."""
+    base_shared_critic: bool = False
+    """The base network uses the high level's state-value critic instead of its own (the
+    thesis, Sec. 4.1: "the same state-value critic as the higher-level network was used for the
+    base network too"): its advantages are computed from ``V_high`` and only the high level
+    trains that critic. The ``thesis`` preset's ablation; its own critic is the default."""
     base_sil: bool = False
     """Self-imitation for the base network (Oh et al. 2018; ``adaptation.sil``): after each
     update, ``sil_updates`` more steps on a replay of its own decisions from terminated
@@ -218,6 +223,11 @@ class AgentConfig:
             raise InvalidInputError("the agent needs at least one option or the base network")
         if self.base_sil and self.base and (self.base_reward == "thesis" or self.batched):
             raise InvalidInputError("base_sil needs the shaping or true reward and single envs")
+        if self.base_shared_critic and self.base and (self.base_sil or self.offpolicy):
+            raise InvalidInputError(
+                "base_shared_critic cannot be combined with base_sil or offpolicy (they train "
+                "the base network's own critic)"
+            )
         if not 0.0 < self.base_clip < 1.0:
             raise InvalidInputError(f"base_clip must be in (0, 1), got {self.base_clip}")
         for name, (lo, hi) in INT_RANGES.items():
@@ -285,28 +295,50 @@ class AgentConfig:
         return dataclasses.replace(self, **changes)
 
 
-PRESETS: dict[str, dict[str, Any]] = {
-    "thesis": {},
-    "tuned": {
-        "mask_unavailable": True,
-        "base_lr": 1e-3,
-        "base_ent_coef": 0.03,
-        "gae_lambda": 0.95,
-    },
+_TUNED: dict[str, Any] = {
+    "mask_unavailable": True,
+    "base_lr": 1e-3,
+    "base_ent_coef": 0.03,
+    "gae_lambda": 0.95,
 }
-"""Named sets of config overrides. ``thesis``: the thesis's hyperparameters (the defaults).
-``tuned``: ours for the base network's rows - options outside their initiation sets masked, a
-faster and less random base network, GAE lambda 0.95 (the sweep behind it is in
-docs/experiments.md, "The tuned preset"); per env family, ``PRESET_ENV`` adds to it."""
+
+DEFAULT_PRESET = "default"
+"""The preset every command, stream and experiment uses when none is named."""
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "default": dict(_TUNED),
+    "tuned": dict(_TUNED),
+    "thesis": {"base_shared_critic": True},
+}
+"""Named sets of config overrides; per env family, ``PRESET_ENV`` adds to them.
+
+* ``default``: the best agent measured (docs/experiments.md, Table 2): ``tuned`` plus, on
+  CraftWorld, the symmetric base network, self-imitation and the move-back mask. What a command
+  with no ``--preset`` trains.
+* ``tuned``: ours for the base network's rows - options outside their initiation sets masked, a
+  faster and less random base network, GAE lambda 0.95 (the sweep behind it is in
+  docs/experiments.md, "The tuned preset"). The shipped streams name it.
+* ``thesis``: the thesis's hyperparameters exactly (the dataclass's defaults), including the base
+  network sharing the high level's critic (Sec. 4.1): a reproduction and an ablation row.
+"""
+
+_TUNED_CRAFTWORLD: dict[str, Any] = {
+    "mask_repeated_noop": True,
+    "base_ent_coef_final": 0.0,
+    "base_epochs": 2,
+    "base_lr_final": 3e-4,
+}
 
 PRESET_ENV: dict[tuple[str, str], dict[str, Any]] = {
-    ("tuned", "craftworld"): {
-        "mask_repeated_noop": True,
-        "base_ent_coef_final": 0.0,
-        "base_epochs": 2,
-        "base_lr_final": 3e-4,
-    },
+    ("tuned", "craftworld"): dict(_TUNED_CRAFTWORLD),
     ("tuned", "kitchen"): {"ent_coef": 0.01},
+    ("default", "craftworld"): {
+        **_TUNED_CRAFTWORLD,
+        "base_symmetric": True,
+        "base_sil": True,
+        "mask_backtrack": True,
+    },
+    ("default", "kitchen"): {"ent_coef": 0.01},
 }
 """Env-specific additions to a preset. CraftWorld: the base network never repeats an action
 that left the observation unchanged (sound there, see ``adaptation.noop``), its entropy bonus

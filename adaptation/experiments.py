@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import copy
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -14,7 +15,7 @@ from optlib.adaptation.config import for_env
 from optlib.adaptation.runner import plot_curves, run_jobs, summarize
 from optlib.adaptation.trainer import TrainResult
 from optlib.core.errors import InvalidInputError
-from optlib.core.metrics import first_step_at
+from optlib.core.metrics import first_step_at, mean_or_none
 
 WOOD_IRON_ROCK_GRASS = ["get_wood", "get_iron", "get_rock", "get_grass"]
 
@@ -43,14 +44,14 @@ TABLE2: list[Row] = [
         0.947,
         "optimum-0.01",
     ),
-    Row("plank [wood] + base", "plank", ["get_wood"], True, 0.890, ">=0.92"),
+    Row("plank [wood] + base", "plank", ["get_wood"], True, 0.890, "base"),
     Row(
         "plank [wood, iron, rock, grass] + base",
         "plank",
         WOOD_IRON_ROCK_GRASS,
         True,
         0.371,
-        ">=0.85",
+        "base",
     ),
     Row("plank [wood] no base", "plank", ["get_wood"], False, 0.0, "0.0"),
     Row(
@@ -62,7 +63,6 @@ TABLE2: list[Row] = [
         ["get_wood", "get_iron", "use_workshop2"],
         False,
         0.941,
-        # the issue sets no target; 0.941 is above what this world's teleport options allow
         "optimum-0.01",
     ),
     Row(
@@ -71,7 +71,7 @@ TABLE2: list[Row] = [
         ["get_wood", "use_workshop2"],
         True,
         0.223,
-        ">=0.85",
+        "base",
     ),
     Row(
         "bridge [wood, workshop2] no base",
@@ -82,13 +82,29 @@ TABLE2: list[Row] = [
         "0.0",
     ),
 ]
+"""The thesis's Table 2. Targets (the issue's): ``optimum-0.01`` - R_av within 0.01 of the
+row's optimum; ``base`` - R_av >= 0.95, success >= 0.97 and solved episodes within 1.15x the
+shortest primitive path (:data:`BASE_TARGET`); ``0.0`` - nothing is ever solved."""
+
+BASE_TARGET = {"rav": 0.95, "success": 0.97, "steps_ratio": 1.15}
+OPTIMUM_EPISODES = 200
+OPTIMUM_SEED = 123_456
+"""The fixed worlds (seeds 123456..) on which the optima and the shortest paths are computed:
+oracle figures (they read the planner and search the world), never inputs to an agent."""
 
 
+@functools.cache
 def teleport_optimum(
-    env: str, task: str, options: list[str], episodes: int = 200, seed: int = 123_456
+    env: str,
+    task: str,
+    options: tuple[str, ...],
+    episodes: int = OPTIMUM_EPISODES,
+    seed: int = OPTIMUM_SEED,
 ) -> float:
-    """Mean episode reward of the best option sequence (from the planner) that uses only
-    ``options``, run in teleport mode on fresh episodes: the most any agent over them can get."""
+    """R_av of the best option sequence (from the planner) that uses only ``options``, run in
+    teleport mode on fresh episodes: the most any agent over them can get (an oracle column).
+    R_av is the thesis's accounting: the sum of each decision's reward discounted over that
+    decision's own length."""
     from optlib.envs.catalog import family
     from optlib.envs.smdp import SMDPEnv
 
@@ -105,8 +121,8 @@ def teleport_optimum(
             trial = copy.deepcopy(smdp)
             total = 0.0
             for name in plan:
-                _, _, te, tr, info = trial.step(index[name])
-                total += float(info["env_reward"])
+                _, r, te, tr, _ = trial.step(index[name])
+                total += float(r)
                 if te or tr:
                     break
             best = max(best, total)
@@ -114,41 +130,45 @@ def teleport_optimum(
     return float(np.mean(totals))
 
 
-def primitive_optimum(env: str, task: str, episodes: int = 200, seed: int = 123_456) -> float:
-    """Mean episode reward of the fastest primitive path to the goal (an exhaustive search) on
-    the fresh episodes :func:`teleport_optimum` uses: the most any policy can get, options or
-    not (a base network may pick a better-placed ingredient than ``get_X``'s nearest one)."""
+@functools.cache
+def primitive_optimum(
+    env: str, task: str, episodes: int = OPTIMUM_EPISODES, seed: int = OPTIMUM_SEED
+) -> dict[str, float]:
+    """The fastest primitive path to the goal (an exhaustive search) on the fresh episodes
+    :func:`teleport_optimum` uses (an oracle column): ``shortest_steps``, its mean length over
+    the solvable worlds, and ``rav``, the most R_av any agent with a base network can get (a
+    primitive step is a decision of its own, so the goal's +1 is not discounted: the share of
+    solvable worlds)."""
     from optlib.envs.catalog import family
 
     api = family(env)
     if not hasattr(api, "shortest_steps"):
         raise InvalidInputError(f"the {env} env family has no primitive search")
     e = api.make_env(task)
-    totals = []
+    lengths = []
     for ep in range(episodes):
         e.reset(seed=seed + ep)
         t = api.shortest_steps(e, e.max_steps)
-        totals.append(0.0 if t is None else e.gamma**t)
-    return float(np.mean(totals))
+        if t is not None:
+            lengths.append(t)
+    return {
+        "shortest_steps": float(np.mean(lengths)) if lengths else float("nan"),
+        "rav": len(lengths) / episodes,
+    }
 
 
-def reachable(target: str, optimum: float | None) -> bool | None:
-    """Whether a ``>=X`` target is at most the optimum (None: no such target or no optimum)."""
-    if optimum is None or not target.startswith(">="):
-        return None
-    return float(target[2:]) <= optimum
-
-
-def meets(target: str, ours: float, optimum: float | None) -> bool | None:
-    """Whether ``ours`` meets a Row's target (None where the target is only descriptive)."""
+def meets(target: str, ours: dict[str, float], optimum: float | None) -> bool | None:
+    """Whether a row's figures (``rav``, ``success``, ``steps_ratio``) meet its target."""
     if target == "optimum-0.01":
-        return None if optimum is None else ours >= optimum - 0.01
-    if target.startswith(">="):
-        return ours >= float(target[2:])
+        return None if optimum is None else ours["rav"] >= optimum - 0.01
+    if target == "base":
+        return (
+            ours["rav"] >= BASE_TARGET["rav"]
+            and ours["success"] >= BASE_TARGET["success"]
+            and ours["steps_ratio"] <= BASE_TARGET["steps_ratio"]
+        )
     if target == "0.0":
-        return abs(ours) < 1e-9
-    if target.startswith("~"):
-        return abs(ours - float(target[1:])) <= 0.03
+        return abs(ours["rav"]) < 1e-9 and ours["success"] == 0
     return None
 
 
@@ -189,9 +209,12 @@ def table2(
     out_dir: str | Path = "experiments/out/table2",
     overrides: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The thesis's Table 2 on CraftWorld: ours (mean over seeds of the last-10k-steps mean
-    episode reward) beside the thesis's figure, and a PNG of the curves. ``overrides`` are
-    config fields applied to every row (e.g. ``{"mask_unavailable": True}``)."""
+    """The thesis's Table 2 on CraftWorld, per row: the thesis's figure; ours as R_av (the mean
+    over the episodes ended in the last 10k steps of the sum of per-decision discounted rewards,
+    then over seeds); the success rate; the solved episodes' mean primitive steps over the
+    shortest possible (:func:`primitive_optimum`'s worlds); R_av's optimum; per-seed values; and
+    a PNG of the curves beside the thesis's level and the optimum. ``overrides`` are config
+    fields applied to every row (e.g. a preset)."""
     done = run_rows(
         "craftworld",
         TABLE2,
@@ -202,36 +225,65 @@ def table2(
         common=overrides,
     )
     rows = []
+    levels: dict[str, dict[str, float | None]] = {}
     for row, results in done:
-        s = summarize(results)
-        # the most an agent with this row's choices can get: the options' best sequence, or,
-        # with the base network (which can play any path), the fastest primitive path
-        optimum = None
-        if row.base:
-            optimum = primitive_optimum("craftworld", row.task)
-        elif row.target.startswith("optimum"):
-            optimum = teleport_optimum("craftworld", row.task, row.options)
+        prim = primitive_optimum("craftworld", row.task)
+        optimum: float | None = None
+        if row.base:  # the base network can play any path
+            optimum = prim["rav"]
+        else:
+            optimum = teleport_optimum("craftworld", row.task, tuple(row.options))
+        rav = [_nan0(r.metrics["final_rav"]) for r in results]
+        succ = [_nan0(r.metrics["final_success_rate"]) for r in results]
+        solved = [r.metrics["final_solved_steps"] for r in results]
+        solved_ok = [x for x in solved if x is not None and np.isfinite(x)]
+        ratio = float(np.mean(solved_ok)) / prim["shortest_steps"] if solved_ok else None
+        ours = {
+            "rav": float(np.mean(rav)),
+            "success": float(np.mean(succ)),
+            "steps_ratio": float("inf") if ratio is None else ratio,
+        }
         rows.append(
             {
                 "setting": row.label,
                 "thesis": row.thesis,
-                "ours": s["mean_final_reward"],
-                "std": s["std_final_reward"],
-                "target": row.target,
+                "ours": ours["rav"],
+                "std": float(np.std(rav)),
+                "success": ours["success"],
+                "steps_ratio": ratio,
                 "optimum": optimum,
-                "met": meets(row.target, s["mean_final_reward"], optimum),
-                "reachable": reachable(row.target, optimum),
-                "steps_to_90pct": _mean_or_none([p["steps_to_90pct"] for p in s["seeds"]]),
-                "seconds": float(sum(p["train_seconds"] for p in s["seeds"])),
-                "per_seed": [p["final_mean_reward"] for p in s["seeds"]],
+                "target": row.target,
+                "met": meets(row.target, ours, optimum),
+                "steps_to_90pct": mean_or_none(r.metrics["steps_to_90pct"] for r in results),
+                "seconds": float(sum(r.metrics["train_seconds"] for r in results)),
+                "per_seed": rav,
+                "per_seed_success": succ,
+                "per_seed_steps_ratio": [
+                    None if x is None or not np.isfinite(x) else x / prim["shortest_steps"]
+                    for x in solved
+                ],
             }
         )
+        levels[row.label] = {"thesis": row.thesis, "optimum": optimum}
     png = plot_curves(
         {row.label: res for row, res in done},
         Path(out_dir) / "table2.png",
-        title=f"CraftWorld Table 2 ({seeds} seeds, mean and min-max)",
+        title=f"CraftWorld Table 2: R_av ({seeds} seeds, mean and min-max)",
+        key="mean_rav",
+        levels=levels,
     )
-    return {"seeds": seeds, "steps": steps, "rows": rows, "curve_png": str(png)}
+    return {
+        "seeds": seeds,
+        "steps": steps,
+        "rows": rows,
+        "curve_png": str(png),
+        "oracle_worlds": f"{OPTIMUM_EPISODES} worlds, seeds {OPTIMUM_SEED}..",
+    }
+
+
+def _nan0(x: float) -> float:
+    """A seed with no episode in the last window counts as 0 (it solved nothing there)."""
+    return 0.0 if x is None or not np.isfinite(x) else float(x)
 
 
 def _mean_or_none(xs: list[int | None]) -> float | None:

@@ -194,8 +194,11 @@ def plot_curves(
     path: str | Path,
     title: str = "",
     key: str = "mean_reward",
+    levels: dict[str, dict[str, float | None]] | None = None,
 ) -> Path:
-    """Mean and min-max spread over seeds of each group's reward curve (the thesis's Fig. 5)."""
+    """Mean and min-max spread over seeds of each group's reward curve (the thesis's Fig. 5).
+    ``levels``: per group, ``thesis`` (dashed) and ``optimum`` (dotted) drawn as horizontal
+    lines in the group's colour."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -216,9 +219,13 @@ def plot_curves(
             steps, mean, label=label, lw=1.5, color=None if colors is None else colors[k % 20]
         )
         ax.fill_between(steps, lo, hi, color=line.get_color(), alpha=0.2, lw=0)
+        for name, style in (("thesis", "--"), ("optimum", ":")):
+            y = (levels or {}).get(label, {}).get(name)
+            if y is not None and np.isfinite(y):
+                ax.axhline(y, color=line.get_color(), ls=style, lw=0.8, alpha=0.8)
     ax.set_xlabel("training steps (SMDP decisions over all envs)")
     ax.set_ylabel(key.replace("_", " "))
-    ax.set_title(title)
+    ax.set_title(title + ("\n(dashed: the thesis's figure; dotted: the optimum)" if levels else ""))
     ax.grid(alpha=0.3)
     if many:  # a long legend goes beside the plot, not over the curves
         ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))

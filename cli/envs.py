@@ -143,7 +143,7 @@ def figure_cmd(env_name: str, task: str, seed: int, out: str) -> None:
 def returns_cmd(
     env_name: str, tasks: tuple[str, ...], episodes: int, seed: int, as_json: bool
 ) -> None:
-    """Mean undiscounted return of the planner's first sequence (teleport mode) per task."""
+    """R_av (each decision's reward discounted over its own length) of the planner's first sequence (teleport mode) per task."""
     api = _family(env_name)
     if api.FAMILY != "craftworld":
         raise NotFoundError(f"no planner returns for env {env_name!r} (craftworld only)")

@@ -7,6 +7,7 @@ from collections.abc import Callable
 
 import click
 
+from optlib.adaptation.config import DEFAULT_PRESET
 from optlib.cli._checks import check_out_dir, count
 from optlib.cli._common import emit_json, emit_table, json_option
 from optlib.cli.train import config_overrides
@@ -77,9 +78,10 @@ def _config_options(f):
     )(f)
     return click.option(
         "--preset",
-        default="thesis",
+        default=DEFAULT_PRESET,
         show_default=True,
-        help="Named config overrides for every row: thesis (the defaults) or tuned.",
+        help="Named config overrides for every row: default (the best agent measured), tuned, "
+        "or thesis (the thesis's settings exactly).",
     )(f)
 
 
@@ -98,8 +100,9 @@ def table2_cmd(
     out: str | None,
     as_json: bool,
 ) -> None:
-    """The thesis's Table 2 (CraftWorld, 8 settings): our mean episode reward over the last 10k
-    steps (mean over seeds) beside the thesis's, and the curves as a PNG."""
+    """The thesis's Table 2 (CraftWorld, 8 settings): our R_av over the last 10k steps (the
+    thesis's accounting; mean over seeds) beside the thesis's, with the success rate, the solved
+    episodes' steps over the shortest, the optimum and per-seed values, and the curves as a PNG."""
     from optlib.adaptation.experiments import table2
 
     check_out_dir(out)
@@ -122,9 +125,10 @@ def table2_cmd(
             "thesis",
             "ours",
             "std",
-            "target",
+            "success",
+            "steps_ratio",
             "optimum",
-            "reachable",
+            "target",
             "met",
             "steps_to_90pct",
         ],

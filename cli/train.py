@@ -7,6 +7,7 @@ from typing import Any
 
 import click
 
+from optlib.adaptation.config import DEFAULT_PRESET
 from optlib.cli._checks import TOP_P, check_out_dir, count
 from optlib.cli._common import (
     db_option,
@@ -145,9 +146,10 @@ def _needs_library(env: str, names: list[str]) -> bool:
 @click.option("--resume", is_flag=True, help="Continue the checkpoints in --out.")
 @click.option(
     "--preset",
-    default="thesis",
+    default=DEFAULT_PRESET,
     show_default=True,
-    help="Named config overrides: thesis (the defaults) or tuned (see docs/adaptation.md).",
+    help="Named config overrides: default (the best agent measured), tuned, or thesis (the "
+    "thesis's settings exactly; see docs/adaptation.md).",
 )
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Any config field.")
 @click.option("--no-store", is_flag=True, help="Do not record the runs in the library.")

@@ -175,7 +175,7 @@ def train(
     executor: str = "process",
     out: str | os.PathLike[str] | None = None,
     resume: bool = False,
-    preset: str = "thesis",
+    preset: str = "default",
     overrides: dict[str, Any] | None = None,
     store: bool = True,
 ) -> dict[str, Any]:

@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from optlib.adaptation.config import PRESETS, AgentConfig, for_env, preset
+from optlib.adaptation.config import DEFAULT_PRESET, PRESETS, AgentConfig, for_env, preset
 from optlib.annexation.annex import ABSTRACTIONS
 from optlib.core import limits
 from optlib.core.errors import InvalidInputError, NotFoundError
@@ -61,7 +61,7 @@ class TaskSpec:
     num_envs: int = 10
     config: dict[str, Any] = field(default_factory=dict)
     """Any other field of adaptation's ``AgentConfig`` (e.g. ``{base_lr = 1e-3}``)."""
-    preset: str = "thesis"
+    preset: str = DEFAULT_PRESET
     """Named ``AgentConfig`` overrides (``adaptation.config.PRESETS``), applied before ``config``."""
     learner: str = "rl"
     """How the task's base network is learnt: ``rl`` (adaptation's augmented agent) or

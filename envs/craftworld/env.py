@@ -31,6 +31,21 @@ from optlib.envs.craftworld.world import (
 from optlib.envs.options import Option
 from optlib.envs.smdp import StepOutcome
 
+REWARDS = ("thesis", "clock")
+"""Goal-reward rules. ``thesis`` (the default): +1 on reaching the goal (thesis Sec. 4.1), so an
+SMDP learner that discounts each decision by ``gamma**duration`` discounts once. ``clock``: the
+earlier ``gamma**t`` on the whole-episode clock (a reward the observation cannot predict, and
+discounted twice by such a learner), kept as a named variant for comparison only."""
+
+
+def goal_rewards(reward: str, gamma: float, max_steps: int) -> np.ndarray:
+    """The goal reward by episode clock t = 0..max_steps under rule ``reward`` (both envs)."""
+    if reward == "thesis":
+        return np.ones(max_steps + 1, dtype=np.float64)
+    if reward == "clock":
+        return discounts(gamma, max_steps)
+    raise InvalidInputError(f"unknown CraftWorld reward {reward!r} (known: {', '.join(REWARDS)})")
+
 
 def resolve_task(book: Cookbook, task: str) -> str:
     """``task`` if it names a goal of ``book``, else :class:`NotFoundError` naming it."""
@@ -55,7 +70,9 @@ class CraftWorldEnv(gym.Env):
     Args:
         task: the goal item, e.g. ``"plank"`` or ``"gold"`` (see ``api.task_names()``).
         max_steps: primitive steps before truncation (100, as the thesis).
-        gamma: discount of the goal reward ``gamma**t`` and of teleported options.
+        gamma: discount of teleported options' rewards (and of the ``clock`` goal reward).
+        reward: the goal-reward rule, ``thesis`` (+1) or ``clock`` (``gamma**t``): see
+            :data:`REWARDS`.
         render_mode: ``"ansi"`` (text) or ``"rgb_array"``.
         cookbook: path of another cookbook YAML (default: the package's).
     """
@@ -68,6 +85,7 @@ class CraftWorldEnv(gym.Env):
         *,
         max_steps: int = 100,
         gamma: float = 0.99,
+        reward: str = "thesis",
         render_mode: str | None = None,
         cookbook: str | Path | None = None,
     ) -> None:
@@ -82,7 +100,8 @@ class CraftWorldEnv(gym.Env):
         self.spec_task = task_spec(self.book, self.task)
         self.max_steps = max_steps
         self.gamma = float(gamma)
-        self._goal_reward = discounts(gamma, max_steps).tolist()
+        self.reward = reward
+        self._goal_reward = goal_rewards(reward, gamma, max_steps).tolist()
         self.render_mode = render_mode
         self.n_kinds = self.book.n_kinds
         self.action_space = gym.spaces.Discrete(N_ACTIONS)

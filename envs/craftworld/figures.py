@@ -49,7 +49,7 @@ def episode_figure(task: str, seed: int, path: str | Path) -> Path:
 def plan_returns(task: str, episodes: int = 100, seed: int = 0) -> dict:
     """What the planner's sequences score in teleport mode over ``episodes`` worlds (seeds
     ``seed .. seed + episodes - 1``), the reference point for the thesis's Table 2: the mean
-    undiscounted return and length of its first sequence, and the mean of the best return
+    R_av (the thesis's accounting: each decision's reward discounted over its own length) and length of its first sequence, and the mean of the best return
     among all its sequences in each world (the ceiling for an agent given those options)."""
     import numpy as np
 
@@ -66,8 +66,8 @@ def plan_returns(task: str, episodes: int = 100, seed: int = 0) -> dict:
     def play(seq: list[str]) -> tuple[float, int, bool]:
         total, terminated = 0.0, False
         for name in seq:
-            _, _, terminated, truncated, info = smdp.step(names.index(name))
-            total += info["env_reward"]
+            _, r, terminated, truncated, _ = smdp.step(names.index(name))
+            total += r  # R_av: each decision's reward discounted over its own length
             if terminated or truncated:
                 break
         return total, env.state.t, bool(terminated)

@@ -19,7 +19,7 @@ from gymnasium.vector.utils import batch_space
 
 from optlib.core.errors import InvalidInputError
 from optlib.envs.craftworld.cookbook import load_cookbook
-from optlib.envs.craftworld.env import render_rgb, render_text, resolve_task
+from optlib.envs.craftworld.env import goal_rewards, render_rgb, render_text, resolve_task
 from optlib.envs.craftworld.obs import ObsTable
 from optlib.envs.craftworld.world import (
     DX,
@@ -28,7 +28,6 @@ from optlib.envs.craftworld.world import (
     SIZE,
     USE,
     World,
-    discounts,
     generate_batch,
     obs_dim,
     task_spec,
@@ -60,6 +59,7 @@ class CraftWorldVectorEnv(VectorEnv):
         *,
         max_steps: int = 100,
         gamma: float = 0.99,
+        reward: str = "thesis",
         cookbook: str | Path | None = None,
         autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
         render_mode: str | None = None,
@@ -90,7 +90,8 @@ class CraftWorldVectorEnv(VectorEnv):
         self.num_envs = num_envs
         self.max_steps = max_steps
         self.gamma = float(gamma)
-        self._goal_reward = discounts(gamma, max_steps)
+        self.reward = reward
+        self._goal_reward = goal_rewards(reward, gamma, max_steps)
         self.render_mode = render_mode
         self.metadata = dict(self.metadata, autoreset_mode=mode)
         self.autoreset_mode = mode

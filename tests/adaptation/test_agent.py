@@ -195,3 +195,38 @@ def test_collectors_keep_the_buffer_contract(env, kw):
         checked += int(reuse.sum())
         trainer.agent.update(buf)
     assert checked > 0
+
+
+def test_the_thesis_preset_shares_the_high_level_critic():
+    """``--preset thesis``: the base network's advantages come from the high level's critic,
+    which only the high level's update trains (the base optimizer holds the base actor alone)."""
+    import torch
+
+    from optlib.adaptation.config import DEFAULT_PRESET, for_env, preset
+    from optlib.adaptation.trainer import Trainer
+    from optlib.core.errors import InvalidInputError
+
+    cfg = for_env("craftworld", options=["get_wood"], **preset("thesis"), seed=3)
+    assert (
+        cfg.base_shared_critic
+        and not for_env("craftworld", **preset(DEFAULT_PRESET)).base_shared_critic
+    )
+    t = Trainer(cfg)
+    agent = t.agent
+    assert agent.base_critic is agent.high_critic
+    base_params = {id(p) for g in agent.base_opt.param_groups for p in g["params"]}
+    assert base_params == {id(p) for p in agent.base_actor.parameters()}
+    before = [p.detach().clone() for p in agent.high_critic.parameters()]
+    actor_before = [p.detach().clone() for p in agent.base_actor.parameters()]
+    t.collect()
+    stats = agent.update(t.buf)
+    assert stats["base_frac"] > 0
+    assert any(
+        not torch.equal(a, p) for a, p in zip(before, agent.high_critic.parameters(), strict=True)
+    )
+    assert any(
+        not torch.equal(a, p)
+        for a, p in zip(actor_before, agent.base_actor.parameters(), strict=True)
+    )
+    with pytest.raises(InvalidInputError, match="base_shared_critic"):
+        cfg.replace(base_sil=True).validate()

@@ -1,21 +1,25 @@
-"""What Table 2's optimum column holds: the options' best sequence and the fastest primitive path."""
+"""What Table 2's optimum column holds (oracle figures): the options' best sequence's R_av, and
+the fastest primitive path; and how a row's figures meet its target."""
 
 from __future__ import annotations
 
 import pytest
 
-from optlib.adaptation.experiments import primitive_optimum, reachable, teleport_optimum
+from optlib.adaptation.experiments import meets, primitive_optimum, teleport_optimum
 from optlib.core.errors import InvalidInputError
 
 
-def test_any_policy_can_do_at_least_what_the_options_allow():
-    options = teleport_optimum("craftworld", "plank", ["get_wood", "use_workshop0"], episodes=8)
-    anything = primitive_optimum("craftworld", "plank", episodes=8)
-    assert 0.8 < options <= anything < 1.0
+def test_the_options_best_sequence_and_the_fastest_path():
+    options = teleport_optimum("craftworld", "plank", ("get_wood", "use_workshop0"), episodes=8)
+    prim = primitive_optimum("craftworld", "plank", episodes=8)
+    # R_av of the options' sequence: gamma**(d - 1) for the crafting option's length d
+    assert 0.9 < options < 1.0
+    # with a base network the last decision is one primitive step: the +1 arrives undiscounted
+    assert prim["rav"] == 1.0 and 5 <= prim["shortest_steps"] <= 30
 
 
 def test_options_that_cannot_finish_the_task_score_nothing():
-    assert teleport_optimum("craftworld", "plank", ["get_wood"], episodes=3) == 0.0
+    assert teleport_optimum("craftworld", "plank", ("get_wood",), episodes=3) == 0.0
 
 
 def test_the_kitchen_has_no_primitive_search():
@@ -24,13 +28,17 @@ def test_the_kitchen_has_no_primitive_search():
 
 
 @pytest.mark.parametrize(
-    ("target", "optimum", "expected"),
+    ("target", "ours", "optimum", "expected"),
     [
-        (">=0.92", 0.8965, False),
-        (">=0.85", 0.8965, True),
-        (">=0.85", None, None),
-        ("0.0", 0.9, None),
+        ("optimum-0.01", {"rav": 0.935}, 0.9406, True),
+        ("optimum-0.01", {"rav": 0.925}, 0.9406, False),
+        ("base", {"rav": 0.96, "success": 0.98, "steps_ratio": 1.10}, 1.0, True),
+        ("base", {"rav": 0.96, "success": 0.98, "steps_ratio": 1.30}, 1.0, False),
+        ("base", {"rav": 0.90, "success": 0.98, "steps_ratio": 1.10}, 1.0, False),
+        ("0.0", {"rav": 0.0, "success": 0.0}, 0.0, True),
+        ("0.0", {"rav": 0.01, "success": 0.01}, 0.0, False),
+        ("", {"rav": 0.5}, None, None),
     ],
 )
-def test_reachable_compares_a_floor_target_with_the_optimum(target, optimum, expected):
-    assert reachable(target, optimum) is expected
+def test_a_rows_figures_meet_its_target(target, ours, optimum, expected):
+    assert meets(target, ours, optimum) is expected

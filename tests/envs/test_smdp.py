@@ -30,7 +30,7 @@ def test_option_step_reports_duration_and_discount():
     assert info["picked"] == "wood" and not info["goal_reached"]
     assert info["discount"] == pytest.approx(0.99 ** info["duration"])
     _, r, term, _, info = smdp.step(1)
-    assert term and info["env_reward"] == pytest.approx(0.99**env.state.t)
+    assert term and info["env_reward"] == pytest.approx(1.0)  # +1, whatever the clock
     assert info["goal_reached"] and info["picked"] is None
     # the reward the SMDP learner sees is discounted inside the option
     assert r == pytest.approx(0.99 ** (info["duration"] - 1) * info["env_reward"])

@@ -32,7 +32,7 @@ def test_every_task_is_solved_in_both_modes(task, play_plan):
         for mode in ("teleport", "primitive"):
             env, total, terminated, _ = play_plan(task, seed, mode)
             assert terminated, (task, seed, mode)
-            assert total == pytest.approx(0.99**env.state.t)
+            assert total == pytest.approx(1.0)  # the thesis's +1 at the goal, no stray pick-up
             results.append((env.state.t, env.state.grid.tobytes(), env.state.inv.tobytes()))
         assert results[0] == results[1]
 

@@ -24,6 +24,7 @@ one line naming what it lacks, never skipped.
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import sys
 from importlib.metadata import entry_points
 from types import ModuleType
@@ -37,7 +38,27 @@ BUILTINS: dict[str, str] = {
     "craftworld": "optlib.envs.craftworld.api",
     "kitchen": "optlib.envs.kitchen.api",
 }
-"""The built-in families: name -> module, loaded as the entry points are."""
+"""The built-in families: name -> module, loaded as the entry points are. MiniGrid/BabyAI
+(``minigrid``) is one of them when its optional package is installed (:data:`EXTRAS`)."""
+
+EXTRAS: dict[str, tuple[str, str, str]] = {
+    "minigrid": ("optlib.envs.minigrid.api", "minigrid", "optlib[minigrid]"),
+}
+"""Built-in families that need an optional package: name -> (module, the package it imports,
+the extra that installs it). Listed only when the package is importable; otherwise
+:func:`family` refuses the name with one line saying what to install."""
+
+
+def _installed(package: str) -> bool:
+    try:
+        return importlib.util.find_spec(package) is not None
+    except (ImportError, ValueError):  # a broken or blocked package counts as missing
+        return False
+
+
+for _name, (_module, _package, _) in EXTRAS.items():
+    if _installed(_package):
+        BUILTINS[_name] = _module
 
 ENV_FAMILIES: tuple[str, ...] = tuple(BUILTINS)
 """The built-in family names (every family, plugins included: :func:`families`)."""
@@ -96,6 +117,11 @@ def family(name: str) -> ModuleType:
     src = _sources()
     key = _key(name)
     if key not in src:
+        if key in EXTRAS:
+            raise InvalidInputError(
+                f"the {key} env family needs the {EXTRAS[key][1]} package: "
+                f"pip install '{EXTRAS[key][2]}'"
+            )
         raise NotFoundError(f"unknown env {name!r} (known: {', '.join(families())})")
     module, where, refused = src[key]
     if refused is not None:

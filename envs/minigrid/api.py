@@ -1,0 +1,190 @@
+"""The MiniGrid/BabyAI family's door (see :mod:`optlib.envs.catalog`): BabyAI levels of
+Farama's ``minigrid`` package with BabyAI's subgoals as options (docs/envs/minigrid.md).
+
+Needs the optional extra: ``pip install 'optlib[minigrid]'``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from optlib.envs.minigrid import planner as _planner
+from optlib.envs.minigrid.env import (
+    ACTION_NAMES,
+    CELL_DIM,
+    COLORS,
+    DESC_TYPES,
+    LEFT,
+    LEVELS,
+    LOCS,
+    N_ACTIONS,
+    N_COLORS,
+    N_DIRS,
+    N_STATES,
+    N_TYPES,
+    OBS_DIM,
+    RIGHT,
+    VERBS,
+    VIEW,
+    VIEW_DIM,
+    BabyAIEnv,
+    get_level,
+)
+from optlib.envs.minigrid.options import all_options
+from optlib.envs.minigrid.options import make_option as _make_option
+from optlib.envs.minigrid.options import option_names as _option_names
+from optlib.envs.options import Option
+
+FAMILY = "minigrid"
+SUBGOALS = ("go_to", "pick_up", "open", "drop", "put_next_to")
+_LEVEL_SUBGOALS = {
+    "GoToObj": ("go_to",),
+    "PickupLoc": ("pick_up",),
+    "Open": ("open",),
+    "UnlockLocal": ("pick_up", "open"),
+    "UnlockPickup": ("pick_up", "open", "drop"),
+    "BlockedUnlockPickup": ("pick_up", "open", "drop"),
+    "KeyCorridorS3R1": ("pick_up", "open", "drop"),
+    "PutNextLocal": ("pick_up", "put_next_to"),
+}
+GOAL_DIM = len(LEVELS) + len(SUBGOALS)
+__all__ = [
+    "FAMILY",
+    "OBS_DIM",
+    "N_ACTIONS",
+    "GOAL_DIM",
+    "task_names",
+    "make_env",
+    "option_names",
+    "option_specs",
+    "make_option",
+    "plan",
+    "goal_descriptor",
+    "obs_feature_names",
+    "persistent_features",
+    "reverse_moves",
+    "bench",
+]
+
+
+def task_names() -> list[str]:
+    """The BabyAI levels of the family (:data:`optlib.envs.minigrid.env.LEVELS`)."""
+    return list(LEVELS)
+
+
+def make_env(task: str = "UnlockPickup", **kwargs: Any) -> BabyAIEnv:
+    """The raw env (no TimeLimit: it counts the level's BabyAI time limit itself)."""
+    return BabyAIEnv(task, **kwargs)
+
+
+def option_names() -> list[str]:
+    """The 67 pre-encoded options (BabyAI's subgoals per object type and colour)."""
+    return _option_names()
+
+
+def option_specs() -> list[dict[str, Any]]:
+    return [o.spec() for o in all_options()]
+
+
+def make_option(name: str) -> Option:
+    """A pre-encoded option by name; unknown -> NotFoundError."""
+    return _make_option(name)
+
+
+def plan(task: str, state: Any) -> list[list[str]]:
+    """Option sequences that solve this instance of ``task`` (verified in teleport mode on a
+    snapshot), shortest first."""
+    get_level(task)
+    return _planner.plan(task, state)
+
+
+def goal_descriptor(task: str) -> np.ndarray:
+    """(GOAL_DIM,) = (13,) float32: the level (one-hot of 8), then the subgoals it composes
+    (go to, pick up, open, drop, put next to)."""
+    lv = get_level(task)
+    out = np.zeros(GOAL_DIM, dtype=np.float32)
+    out[list(LEVELS).index(lv.name)] = 1.0
+    for s in _LEVEL_SUBGOALS[lv.name]:
+        out[len(LEVELS) + SUBGOALS.index(s)] = 1.0
+    return out
+
+
+def obs_feature_names() -> list[str]:
+    """A name per observation value: ``view[i,j].type=key`` ... ``dir=0`` ... ``mission.*``."""
+    from minigrid.core.constants import IDX_TO_OBJECT
+
+    cell = [
+        *(f"type={IDX_TO_OBJECT[t]}" for t in range(N_TYPES)),
+        *(f"color={c}" for c in COLORS),
+        *(f"state={s}" for s in ("open", "closed", "locked")),
+    ]
+    names = [f"view[{i},{j}].{c}" for i in range(VIEW) for j in range(VIEW) for c in cell]
+    names[(VIEW // 2 * VIEW + VIEW - 1) * CELL_DIM : (VIEW // 2 * VIEW + VIEW) * CELL_DIM] = [
+        f"carrying.{c}" for c in cell
+    ]
+    names += [f"dir={d}" for d in range(N_DIRS)]
+    desc = [*(f"type={t}" for t in (*DESC_TYPES, "any")), *(f"color={c}" for c in (*COLORS, "any"))]
+    names += [f"mission.verb={v}" for v in VERBS]
+    names += [f"mission.object.{d}" for d in desc]
+    names += [f"mission.loc={v}" for v in ("none", *LOCS)]
+    names += [f"mission.fixed.{d}" for d in desc]
+    assert len(names) == OBS_DIM
+    return names
+
+
+def persistent_features() -> np.ndarray:
+    """What an option's effect is read from: the carried object (the agent's own cell of the
+    view) and the mission, not what the agent happens to face."""
+    mask = np.zeros(OBS_DIM, dtype=bool)
+    c = VIEW // 2 * VIEW + VIEW - 1
+    mask[c * CELL_DIM : (c + 1) * CELL_DIM] = True
+    mask[VIEW_DIM + N_DIRS :] = True
+    return mask
+
+
+def reverse_moves() -> np.ndarray:
+    """Turning left undoes turning right and back; nothing else is undone by one action."""
+    out = np.full(N_ACTIONS, -1, dtype=np.int64)
+    out[LEFT], out[RIGHT] = RIGHT, LEFT
+    return out
+
+
+def bench(
+    *, steps: int = 20_000, sizes: Sequence[int] = (), seed: int = 0, task: str = "UnlockPickup"
+) -> dict[str, Any]:
+    """``optlib bench env --env minigrid``: single-env steps/s with observations (uniform random
+    actions) and teleported options/s. There is no batched env (``sizes`` is ignored)."""
+    env = BabyAIEnv(task)
+    env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    actions = rng.integers(0, N_ACTIONS, size=steps).tolist()
+    t0 = time.perf_counter()
+    for a in actions:
+        _, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            env.reset()
+    dt = time.perf_counter() - t0
+    opts = all_options()
+    n = max(20, steps // 100)
+    picks = rng.integers(0, len(opts), size=n).tolist()
+    env.reset(seed=seed)
+    t0 = time.perf_counter()
+    for k in picks:
+        out = env.teleport(opts[k])
+        if out.terminated or out.truncated:
+            env.reset()
+    return {
+        "env": FAMILY,
+        "task": task,
+        "obs": f"float32 ({OBS_DIM},)",
+        "actions": f"uniform random over {N_ACTIONS} ({', '.join(ACTION_NAMES)})",
+        "single_steps_per_s": round(steps / dt),
+        "teleport_options_per_s": round(n / (time.perf_counter() - t0)),
+        "batched": [],
+        "n_states": N_STATES,
+        "n_colors": N_COLORS,
+    }

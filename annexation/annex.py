@@ -35,6 +35,7 @@ from optlib.adaptation.neural_option import (
     _as_dict,
     load_option,
 )
+from optlib.annexation.experience import Experience, decode_state, load_experience
 from optlib.annexation.segments import (
     Segments,
     Subtask,
@@ -131,7 +132,7 @@ def _run_parts(lib: Any, run_id: int) -> tuple[Any, dict, dict[str, np.ndarray],
 # -- start states -----------------------------------------------------------------------------
 
 
-def sample_start_states(
+def oracle_start_states(
     env: str,
     task: str,
     had: Sequence[str],
@@ -140,7 +141,11 @@ def sample_start_states(
     seed: int,
     world_seed_base: int = 900_000,
 ) -> list[StartState]:
-    """Training and random start states of ``task``'s missing subtasks on fresh worlds.
+    """ORACLE: start states of ``task``'s missing subtasks on fresh worlds, from the planner.
+
+    Never used by :func:`annex` (which starts from the agent's own recorded handovers, see
+    :func:`experience_starts`); tests and experiments use it to check an option on a task's
+    steps that they know from the recipe.
 
     Walk the recipe (the planner's shortest option sequence) with the env's pre-encoded options
     in teleport mode; each time the recipe reaches an option not in ``had`` - a subtask the run
@@ -179,6 +184,188 @@ def sample_start_states(
             if out.terminated or out.truncated:
                 break
     return starts
+
+
+def _ready(option: NeuralOption) -> Callable[[np.ndarray], bool]:
+    """Whether ``option`` can start at an observation (its learnt initiation, not yet done)."""
+    from types import SimpleNamespace
+
+    return lambda obs: bool(option.can_start(SimpleNamespace(obs=np.asarray(obs))))
+
+
+def experience_starts(
+    env: str,
+    task: str,
+    exp: Experience,
+    ready: Callable[[np.ndarray], bool],
+    *,
+    split: str = "eval",
+    cap: int = 30,
+    seed: int = 0,
+) -> list[StartState]:
+    """Start states from the agent's recorded handovers where ``ready`` holds.
+
+    A *training start* is a state where the run's high-level policy handed control to its base
+    network in a recorded episode (restored from the recorded env state); its *random start*
+    is the same state with the agent moved to a random free place. ``split``: ``eval`` takes
+    the handovers of episodes ``e % 3 != 2``, ``calib`` those of ``e % 3 == 2`` (the action
+    temperature is chosen on separate states). At most ``cap`` training starts, earliest
+    episodes first.
+    """
+    from optlib.envs.catalog import family
+
+    api = family(env)
+    rng = np.random.default_rng(seed)
+    want = 2 if split == "calib" else None
+    out: list[StartState] = []
+    inner = api.make_env(task)
+    u = inner.unwrapped
+    for h in range(len(exp.handover_obs)):
+        if sum(s.kind == "training" for s in out) >= cap:
+            break
+        e = int(exp.handover_episode[h])
+        if (e % 3 == 2) != (want == 2) or not ready(exp.handover_obs[h]):
+            continue
+        blob = exp.handover_state[h]
+        if blob is None:
+            continue
+        wseed = int(exp.episode_seed[e])
+        inner.reset(seed=wseed)
+        u.load_state_dict(decode_state(blob))
+        snap = u.snapshot()
+        out.append(StartState(snap, np.array(u.state.obs), wseed, "training"))
+        u.relocate_agent(rng)
+        out.append(StartState(u.snapshot(), np.array(u.state.obs), wseed, "random"))
+    inner.close()
+    return out
+
+
+def walk_starts(
+    lib: Any,
+    env: str,
+    task: str,
+    had: Sequence[str],
+    ready: Callable[[np.ndarray], bool],
+    *,
+    worlds: int,
+    seed: int,
+    world_seed_base: int = 900_000,
+    max_decisions: int = 30,
+) -> list[StartState]:
+    """Start states for a run that recorded no handover states: where its own options lead.
+
+    On fresh worlds of ``task``, the run's options (``had``, loaded from the library) are
+    played in a random order, a random one that can start at each decision, until ``ready``
+    holds (the new option's learnt initiation): that state is a training start, and the same
+    state with the agent moved is a random start. No planner, no option the run lacked.
+    """
+    from optlib.envs.catalog import family
+    from optlib.envs.smdp import SMDPEnv
+
+    api = family(env)
+    rng = np.random.default_rng(seed)
+    opts = []
+    for n in had:
+        try:
+            opts.append(load_option(lib, n, seed=seed))
+        except OptlibError:
+            continue
+    out: list[StartState] = []
+    for w in range(worlds):
+        wseed = world_seed_base + seed * 1000 + w
+        inner = api.make_env(task)
+        smdp = SMDPEnv(inner, opts, mode="teleport", base=True)
+        smdp.reset(seed=wseed)
+        u = inner.unwrapped
+        for _ in range(max_decisions):
+            if ready(u.state.obs):
+                snap = u.snapshot()
+                out.append(StartState(snap, np.array(u.state.obs), wseed, "training"))
+                u.relocate_agent(rng)
+                out.append(StartState(u.snapshot(), np.array(u.state.obs), wseed, "random"))
+                break
+            can = [i for i, o in enumerate(opts) if o.can_start(u.state)]
+            if not can:
+                break
+            _, _, te, tr, _ = smdp.step(int(can[int(rng.integers(len(can)))]))
+            if te or tr:
+                break
+        inner.close()
+    return out
+
+
+def experience_labels(
+    lib: Any,
+    env: str,
+    option: NeuralOption,
+    run_id: int,
+    *,
+    runs: Sequence[int] | None = None,
+) -> tuple[list[tuple[str, int, bool]], dict[str, Any]]:
+    """OI-HRL's key labels from the agent's own successful episodes, over ``runs``.
+
+    ``runs``: the runs whose recorded experience is read (a stream: the tasks it has run so
+    far; default: every run of ``env`` in the library with a recorded experience, and
+    ``run_id``). Each successful recorded episode is one task instance ``(task, env seed)``:
+    a **positive** when the option appears in it - chosen by name by the high-level policy, or
+    the base network doing its subtask (a handover where its initiation held and whose end
+    meets its termination) - else a **negative**. Failed episodes say nothing and are left
+    out. Returns the labels and a summary (instances, positives, the tasks by their share).
+    """
+    from types import SimpleNamespace
+
+    if runs is None:
+        runs = [
+            r.id for r in lib.runs(env=env) if "experience" in set(r.artifacts) or r.id == run_id
+        ]
+    ids = list(dict.fromkeys([*(int(r) for r in runs), int(run_id)]))
+    rows: list[tuple[str, int, bool]] = []
+    per_task: dict[str, list[int]] = {}
+    for rid in ids:
+        rec = lib.get_run(rid)
+        exp = load_experience(lib, rid)
+        if exp is None or rec.env != env or rec.task is None:
+            continue
+        names = [*dict(rec.config).get("options", []), "base"]
+        chosen = np.zeros(exp.n_episodes, dtype=bool)
+        for k, nm in enumerate(names[:-1]):
+            if nm == option.name and k < exp.episode_choices.shape[1]:
+                chosen |= exp.episode_choices[:, k] > 0
+        did = np.zeros(exp.n_episodes, dtype=bool)
+        for h in range(len(exp.handover_obs)):
+            e = int(exp.handover_episode[h])
+            if did[e] or not exp.episode_success[e]:
+                continue
+            if option.can_start(SimpleNamespace(obs=exp.handover_obs[h])) and option.should_stop(
+                SimpleNamespace(obs=exp.handover_end_obs[h])
+            ):
+                did[e] = True
+        for e in np.flatnonzero(exp.episode_success):
+            used = bool(chosen[e] or did[e])
+            rows.append((str(rec.task), int(exp.episode_seed[e]), used))
+            per_task.setdefault(str(rec.task), []).append(int(used))
+    info = {
+        "rule": "appears in the agent's successful recorded episodes",
+        "runs": ids,
+        "instances": len(rows),
+        "positives": int(sum(u for _, _, u in rows)),
+        "tasks": {t: round(float(np.mean(v)), 3) for t, v in sorted(per_task.items())},
+    }
+    return rows, info
+
+
+def learner_text(run: Any) -> str:
+    """How the run's base network was learnt, for the lineage (an RL run or a named tool)."""
+    cfg = dict(run.config)
+    im = cfg.get("imitation")
+    if run.kind == "imitation" and isinstance(im, dict):
+        what = ", ".join(im.get("of", [])) or "?"
+        return (
+            f"imitation of {what} (DAgger: {im.get('worlds')} worlds, {im.get('rounds')} rounds, "
+            f"{im.get('labels')} labelled states)"
+        )
+    steps = int(run.metrics.get("steps", cfg.get("total_steps", 0)) or 0)
+    return f"rl ({run.kind} run, {steps} steps)"
 
 
 def _run_option(
@@ -320,90 +507,6 @@ def behaviour_matches(
 # -- the pipeline -----------------------------------------------------------------------------
 
 
-def usage_examples(
-    env: str,
-    option: NeuralOption,
-    *,
-    max_tasks: int | None = None,
-    worlds: int = 2,
-    pairs: Sequence[tuple[str, int]] = (),
-    tries: int = 3,
-    seed: int = 0,
-    world_seed_base: int = 700_000,
-) -> tuple[list[tuple[str, int, bool]], dict[str, Any]]:
-    """Task instances labelled by whether ``option`` can do one of their recipe's steps.
-
-    Retrieval's index learns from the planner's recipes; a new option is not in any recipe, so
-    it is labelled the same way by behaviour: walk each instance's recipe with the env's
-    pre-encoded options and, at every step where the new option can start, run both from that
-    state - an instance is a positive when the new option reaches its own termination making
-    exactly the change the recipe's step makes (e.g. a Mug put on the CounterTop by an option
-    learnt with a Bottle). A learned option samples its actions, so it gets ``tries`` runs per
-    step (one failed run would label a use of the skill as a non-use).
-
-    The instances: ``worlds`` worlds of every task of the env (``max_tasks``: a random subset
-    of that many), plus ``pairs`` (e.g. the retrieval index's own training instances, see
-    :func:`optlib.retrieval.index.rehearsal_pairs`, so that none of them is taken for a
-    negative where the option is in fact used).
-    """
-    from optlib.envs.catalog import family
-    from optlib.envs.smdp import SMDPEnv
-
-    api = family(env)
-    rng = np.random.default_rng(seed)
-    tasks = list(api.task_names())
-    if max_tasks is not None and len(tasks) > max_tasks:
-        tasks = [tasks[i] for i in sorted(rng.choice(len(tasks), max_tasks, replace=False))]
-    todo = [(t, world_seed_base + seed * 1000 + w) for t in tasks for w in range(worlds)]
-    todo = list(dict.fromkeys([*todo, *((str(t), int(s)) for t, s in pairs)]))
-    mask: np.ndarray | None = None
-    out: list[tuple[str, int, bool]] = []
-    hits: dict[str, str] = {}
-    steps: dict[str, int] = {}
-    envs: dict[str, Any] = {}
-    for task, wseed in progress(todo, desc="annex: usage"):
-        inner = envs.get(task) or envs.setdefault(task, api.make_env(task))
-        SMDPEnv(inner, [], mode="teleport", base=True).reset(seed=wseed)
-        u = inner.unwrapped
-        plans = api.plan(task, u.state)
-        used = False
-        for step in plans[0] if plans else []:
-            pre = api.make_option(step)
-            if option.can_start(u.state):
-                st = StartState(u.snapshot(), np.array(u.state.obs), wseed, "usage")
-                if mask is None:
-                    mask = effect_mask(env, len(st.obs))
-                ran2, end2, _ = _run_option(env, task, st, pre)
-                theirs = _outcome(env, st.obs, end2, mask) if ran2 else None
-                for _ in range(max(1, tries) if theirs else 0):
-                    ran, end, reached = _run_option(env, task, st, option)
-                    if ran and reached and _outcome(env, st.obs, end, mask) == theirs:
-                        used = True
-                        break
-                if used:
-                    hits.setdefault(task, step)
-                    steps[step] = steps.get(step, 0) + 1
-                    break
-            if not pre.can_start(u.state):
-                break
-            res = u.teleport(pre)
-            if res.terminated or res.truncated:
-                break
-        out.append((task, wseed, used))
-    for e in envs.values():
-        e.close()
-    named = set(api.task_names())
-    info = {
-        "instances": len(out),
-        "positives": int(sum(u for _, _, u in out)),
-        "positive_tasks": len(hits),
-        "steps": dict(sorted(steps.items())),
-        # the env's named tasks where it does a step (generated composites only counted)
-        "tasks": {t: f"does {s}" for t, s in sorted(hits.items()) if t in named},
-    }
-    return out, info
-
-
 def prepare(
     lib: Any,
     run_id: int,
@@ -414,10 +517,13 @@ def prepare(
     settings: AnnexSettings | None = None,
     usage: bool = True,
     hidden: Sequence[str] = (),
+    label_runs: Sequence[int] | None = None,
 ) -> tuple[Any, list[AnnexPlan], dict[str, Any]]:
     """Steps 1-5 of :func:`annex` (read-only): the options to add, or an :class:`AnnexError`.
 
-    ``usage``: also label other tasks' instances for the key (:func:`usage_examples`).
+    ``usage``: also label task instances for the key from the agent's successful episodes
+    (:func:`experience_labels`, over ``label_runs``: default every run of the env in the
+    library that recorded its experience).
     ``hidden``: library options to treat as absent in the duplicate check (a stream's removed
     options: the library it simulates does not have them)."""
     st = settings or AnnexSettings()
@@ -455,42 +561,59 @@ def prepare(
     else:
         names_out = [s.slug() for s in split.subtasks]
     had = list(config.get("options", []))
-    starts = sample_start_states(
-        env, task, had, worlds=st.eval_worlds, seed=st.seed, world_seed_base=st.world_seed_base
-    )
-    # Separate worlds to choose the action temperature on (the reported figures stay unbiased).
-    calib = [
-        s
-        for s in sample_start_states(
-            env,
-            task,
-            had,
-            worlds=max(5, st.eval_worlds // 3),
-            seed=st.seed + 1,
-            world_seed_base=st.world_seed_base + 500_000,
-        )
-        if s.kind == "training"
-    ]
+    exp = load_experience(lib, run_id)
+    # Where each subtask can start, from the agent's own experience: the handovers of its
+    # recorded episodes (or, for a run that recorded none, states its own options reach).
+    probes = [
+        NeuralOption(nm, actor, initiation=sub.initiation, termination=sub.termination,
+                     abstraction=abs_, lift=lift)
+        for sub, nm in zip(split.subtasks, names_out, strict=True)
+    ]  # fmt: skip
+    source = "recorded handovers" if exp is not None and exp.has_states else "option walk"
+    starts_of: list[list[StartState]] = []
+    calib_of: list[list[StartState]] = []
+    for probe in probes:
+        ready = _ready(probe)
+        if source == "recorded handovers":
+            assert exp is not None
+            ev = experience_starts(env, task, exp, ready, split="eval", cap=st.eval_worlds,
+                                   seed=st.seed)  # fmt: skip
+            cal = experience_starts(env, task, exp, ready, split="calib",
+                                    cap=max(5, st.eval_worlds // 3), seed=st.seed + 1)  # fmt: skip
+        else:
+            ev = walk_starts(lib, env, task, had, ready, worlds=st.eval_worlds, seed=st.seed,
+                             world_seed_base=st.world_seed_base)  # fmt: skip
+            cal = walk_starts(lib, env, task, had, ready, worlds=max(5, st.eval_worlds // 3),
+                              seed=st.seed + 1, world_seed_base=st.world_seed_base + 500_000)  # fmt: skip
+        starts_of.append(ev)
+        calib_of.append([s for s in cal if s.kind == "training"])
+    starts = [s for group in starts_of for s in group]
     distilled: dict[str, Any] | None = None
     if abstraction != "none":
-        # The base network read raw observations; the option reads abstracted ones.
+        # The base network read raw observations; the option reads abstracted ones. It is
+        # distilled on states the agent visited: its recorded visits and segment ends, and the
+        # base network's own runs from the handovers.
         from optlib.annexation.distill import distill
 
+        extra = [segments.end_obs]
+        if exp is not None and len(exp.visited_obs):
+            extra.append(exp.visited_obs)
         actor, distilled = distill(
             actor,
             abs_,
             env=env,
             task=task,
-            starts=starts,
-            extra_obs=segments.end_obs,
+            starts=[s for s in starts if s.kind == "training"],
+            extra_obs=np.concatenate(extra),
             seed=st.seed,
         )
-    # The index's rehearsal instances are labelled by behaviour too (not assumed negatives).
-    reh_pairs = _rehearsal_pairs(lib, env) if usage else None
     plans: list[AnnexPlan] = []
     problems: list[str] = []
     skipped: list[str] = []  # unreliable subtasks are left out; the others may still land
-    for sub, nm in zip(progress(split.subtasks, desc="annex: evaluate"), names_out, strict=True):
+    for j, (sub, nm) in enumerate(
+        zip(progress(split.subtasks, desc="annex: evaluate"), names_out, strict=True)
+    ):
+        starts, calib = starts_of[j], calib_of[j]
         opt = NeuralOption(
             nm,
             actor,
@@ -540,10 +663,8 @@ def prepare(
             f" [abstraction {abstraction}]"
         )
         usage_rows, usage_info = (
-            usage_examples(env, opt, pairs=reh_pairs or (), seed=st.seed) if usage else ([], None)
+            experience_labels(lib, env, opt, run_id, runs=label_runs) if usage else ([], None)
         )
-        if usage_info is not None:
-            usage_info["rehearsal_labelled"] = reh_pairs is not None
         opt.seed(st.seed)
         plans.append(
             AnnexPlan(
@@ -565,8 +686,8 @@ def prepare(
         "distilled": distilled,
         "skipped": skipped,
         "split": split.summary(),
-        "n_start_states": len(starts),
-        "missing": _missing(env, task, had, starts),
+        "n_start_states": sum(len(g) for g in starts_of),
+        "start_source": source,
     }
     return run, plans, info
 
@@ -578,29 +699,6 @@ def _back_moves(config: dict[str, Any]) -> list[int] | None:
     from optlib.envs.catalog import reverse_moves
 
     return [int(b) for b in reverse_moves(str(config.get("env", "craftworld")))]
-
-
-def _rehearsal_pairs(lib: Any, env: str) -> list[tuple[str, int]] | None:
-    """The env index's rehearsal instances (``None`` when the env has no index yet)."""
-    from optlib.retrieval.index import rehearsal_pairs
-
-    try:
-        return rehearsal_pairs(lib, env)
-    except NotFoundError:
-        return None
-
-
-def _missing(env: str, task: str, had: Sequence[str], starts: Sequence[StartState]) -> list[str]:
-    from optlib.envs.catalog import family
-
-    api = family(env)
-    try:
-        env_ = api.make_env(task)
-        env_.reset(seed=starts[0].seed if starts else 0)
-        plan = api.plan(task, env_.unwrapped.state)
-    except OptlibError:
-        return []
-    return [o for o in (plan[0] if plan else []) if o not in set(had)]
 
 
 def _gate_visible(segments: Segments) -> Segments:
@@ -679,8 +777,13 @@ def annex(
     fit_key: bool = True,
     on_stage: Callable[[str], None] | None = None,
     hidden: Sequence[str] = (),
+    label_runs: Sequence[int] | None = None,
 ) -> dict[str, Any]:
     """Package run ``run_id``'s base network as new option version(s); see the module docstring.
+
+    ``label_runs``: the runs whose recorded successful episodes label the new key (a stream
+    passes the runs of the tasks it has run so far; default every run of the env that recorded
+    its experience).
 
     Returns a report: the options added (ref, effect, conditions, evaluation, duplicate check,
     key fit) and the split. Raises :class:`AnnexError` / :class:`DuplicateOptionError` /
@@ -698,6 +801,7 @@ def annex(
         settings=st,
         usage=fit_key,
         hidden=hidden,
+        label_runs=label_runs,
     )
     stage = on_stage or (lambda _s: None)
     stage("prepared")
@@ -730,10 +834,11 @@ def annex(
                     "run_id": int(run.id),
                     "seed": run.seed,
                     "steps": int(run.metrics.get("steps", config.get("total_steps", 0)) or 0),
+                    "learner": learner_text(run),
                     "annexed_from": "base_actor",
                     "effect": p.subtask.effect_text(),
                     "segments": p.subtask.support,
-                    "missing": info["missing"],
+                    "start_source": info["start_source"],
                 },
                 metadata={
                     "max_steps": p.option.max_steps,
@@ -758,9 +863,6 @@ def annex(
                     run,
                     rec.ref,
                     p.extra.get("usage", []),
-                    rehearse=0
-                    if (p.extra.get("usage_info") or {}).get("rehearsal_labelled")
-                    else 500,
                     top_p=st.key_top_p,
                 )
                 if fit_key
@@ -825,25 +927,24 @@ def _fit_key(
 ) -> dict[str, Any]:
     """Fit the new option's key into the env's retrieval index (inside the caller's transaction).
 
-    Positives: the task instances the run trained and was evaluated on (its env seeds), and the
-    instances where the option does one of the recipe's steps (:func:`usage_examples`, on every
-    task of the env and on the index's own training instances; the others there are
-    negatives). The index's other keys and query network stay fixed
-    (:func:`~optlib.retrieval.index.fit_option_key`); ``rehearse`` further training instances
-    of the index are assumed negatives (0 when ``usage`` labelled them by behaviour already).
+    The examples are OI-HRL's labels from the agent's experience (:func:`experience_labels`):
+    a task instance is a positive where a successful episode has the option (or the base
+    network doing its subtask) in it, a negative where a successful episode has not. The
+    index's other keys and query network stay fixed
+    (:func:`~optlib.retrieval.index.fit_option_key`); ``rehearse`` of the index's training
+    instances of other tasks count as negatives (nothing says the option was used there).
     ``top_p``: the p at which the fit's retrieval figures are measured (default the index's).
     """
     from optlib.retrieval.index import fit_option_key
 
-    cfg = dict(run.config)
-    seed, n = int(run.seed or 0), int(cfg.get("num_envs", 10))
-    examples = [tuple(u) for u in usage]  # instances where it does (or not) a recipe's step
-    examples += [(run.task, seed * 1000 + i) for i in range(n)]
-    examples += [(run.task, seed * 1000 + 500 + i) for i in range(n)]
+    examples = [tuple(u) for u in usage]
     try:
         lib.load_index(run.env)
     except NotFoundError as exc:  # no index for the env yet: the option is still annexed
         return {"fitted": False, "reason": str(exc)}
+    if not any(u for _, _, u in examples):
+        return {"fitted": False, "reason": "no successful recorded episode shows the option"}
+    seed = int(run.seed or 0)
     metrics = fit_option_key(lib, run.env, ref, examples, seed=seed, rehearse=rehearse, top_p=top_p)
     return {"fitted": True, **{k: v for k, v in dict(metrics).items() if not k.startswith("_")}}
 

@@ -18,26 +18,40 @@ import torch
 
 from optlib.adaptation.config import for_env
 from optlib.adaptation.networks import actor, numpy_state_dict
+from optlib.annexation.experience import Experience, encode_state
 from optlib.envs.catalog import family
 from optlib.envs.smdp import SMDPEnv
 from optlib.library.store import OptionLibrary
 
 
-def _walk(api: Any, task: str, had: list[str], seed: int, rng: np.random.Generator, relocate: bool):
+def _walk(
+    api: Any,
+    task: str,
+    had: list[str],
+    seed: int,
+    rng: np.random.Generator,
+    relocate: bool,
+    status: dict[str, bool] | None = None,
+):
     """Yield (smdp env, raw env, missing option) at each missing step of the task's recipe.
 
     The consumer plays that step (with the smdp env's primitive actions) before resuming.
+    ``status["success"]`` says, once the walk is over, whether the episode reached its goal.
     """
     inner = api.make_env(task)
     env = SMDPEnv(inner, [], mode="teleport", base=True)
     env.reset(seed=seed)
     u = inner.unwrapped
     done = [False]
+    status = {} if status is None else status
+    status["success"] = False
     step = env.step
 
     def tracked(a):
         out = step(a)
         done[0] = done[0] or bool(out[2] or out[3])
+        if out[2] and float(out[4].get("env_reward", 0.0)) > 0:
+            status["success"] = True
         return out
 
     env.step = tracked  # the walk ends with the episode, whoever ended it
@@ -53,6 +67,8 @@ def _walk(api: Any, task: str, had: list[str], seed: int, rng: np.random.Generat
         if not opt.can_start(u.state):
             return
         out = u.teleport(opt)
+        if out.terminated and out.reward > 0:
+            status["success"] = True
         if out.terminated or out.truncated:
             return
 
@@ -109,6 +125,7 @@ def imitation_actor(
                             break
                 u.restore(snap)
                 u.teleport(opt)  # the expert does the step for real; the walk goes on
+        net.labelled_states = len(ys)
         x, y = torch.from_numpy(np.stack(xs)), torch.tensor(ys)
         for _ in range(4):
             perm = torch.randperm(len(y))
@@ -121,7 +138,7 @@ def imitation_actor(
     return net
 
 
-def record_segments(
+def record_demonstration(
     net: torch.nn.Module,
     task: str,
     had: list[str],
@@ -129,16 +146,25 @@ def record_segments(
     env: str = "craftworld",
     episodes: int = 40,
     seed: int = 0,
-) -> dict[str, np.ndarray]:
-    """Base segments as adaptation records them: the base plays each missing step."""
+) -> tuple[dict[str, np.ndarray], Experience]:
+    """Base segments as adaptation records them (the base plays each missing step), and the
+    same episodes as a recorded experience (:mod:`optlib.annexation.experience`): the states
+    where the base network took over, what it visited, each episode's success."""
     api = family(env)
     rng = np.random.default_rng(seed + 1)
-    starts, ends, lens = [], [], []
+    starts, ends, lens, seg_ep = [], [], [], []
+    states: list[bytes | None] = []
+    visited: list[np.ndarray] = []
+    seeds, success = [], []
     for e in range(episodes):
-        for smdp, u, opt in _walk(api, task, had, 60_000 + e, rng, relocate=False):
+        status: dict[str, bool] = {}
+        for smdp, u, opt in _walk(api, task, had, 60_000 + e, rng, relocate=False, status=status):
             s0 = np.array(u.state.obs, np.float32)
+            states.append(encode_state(u.state_dict()) if hasattr(u, "state_dict") else None)
             n = 0
+            te = tr = False
             for _ in range(40):
+                visited.append(np.array(u.state.obs, np.float32))
                 with torch.no_grad():
                     p = torch.softmax(net(torch.from_numpy(u.state.obs.astype(np.float32))), -1)
                 a = int(rng.choice(len(p), p=p.numpy()))
@@ -150,13 +176,47 @@ def record_segments(
             starts.append(s0)
             ends.append(np.array(u.state.obs, np.float32))
             lens.append(n)
+            seg_ep.append(e)
             if te or tr:
                 break
-    return {
+        seeds.append(60_000 + e)
+        success.append(bool(status.get("success")))
+    segs = {
         "start_obs": np.stack(starts),
         "end_obs": np.stack(ends),
         "lengths": np.array(lens, np.int64),
+        "episode": np.array(seg_ep, np.int64),
+        "success": np.array([success[e] for e in seg_ep], np.int64),
     }
+    n_had = len(had)
+    choices = np.zeros((episodes, n_had + 1), np.int64)
+    for e in seg_ep:
+        choices[e, n_had] += 1
+    exp = Experience(
+        episode_seed=np.array(seeds, np.int64),
+        episode_success=np.array(success, bool),
+        episode_choices=choices,
+        handover_obs=segs["start_obs"],
+        handover_end_obs=segs["end_obs"],
+        handover_length=segs["lengths"],
+        handover_episode=segs["episode"],
+        handover_state=states,
+        visited_obs=np.stack(visited),
+    )
+    return segs, exp
+
+
+def record_segments(
+    net: torch.nn.Module,
+    task: str,
+    had: list[str],
+    *,
+    env: str = "craftworld",
+    episodes: int = 40,
+    seed: int = 0,
+) -> dict[str, np.ndarray]:
+    """Base segments as adaptation records them: the base plays each missing step."""
+    return record_demonstration(net, task, had, env=env, episodes=episodes, seed=seed)[0]
 
 
 def add_imitation_run(
@@ -168,23 +228,45 @@ def add_imitation_run(
     seed: int = 0,
     episodes: int = 40,
     worlds: int = 200,
+    rounds: int = 3,
 ) -> int:
-    """Store a run in adaptation's format whose base network does ``task``'s missing steps."""
-    net = imitation_actor(task, had, env=env, seed=seed, worlds=worlds)
-    segs = record_segments(net, task, had, env=env, seed=seed, episodes=episodes)
+    """Store a run of kind ``imitation`` whose base network does ``task``'s missing steps.
+
+    The run is what it is: no training steps; its config names the tool (``imitation``: the
+    options it imitated, the DAgger budget), so the lineage of an option annexed from it says
+    ``imitation of use_workshop0 (DAgger: ...)``. Artifacts as an RL run's: ``base_actor``,
+    ``base_segments`` and the recorded ``experience`` of its demonstration episodes.
+    """
     api = family(env)
-    cfg = for_env(env, task=task, options=had, seed=seed, total_steps=1000).to_dict()
+    state = api.make_env(task)
+    state.reset(seed=60_000)
+    plan = api.plan(task, state.unwrapped.state)
+    of = [n for n in (plan[0] if plan else []) if n not in had]
+    net = imitation_actor(task, had, env=env, seed=seed, worlds=worlds, rounds=rounds)
+    segs, exp = record_demonstration(net, task, had, env=env, seed=seed, episodes=episodes)
+    cfg = for_env(env, task=task, options=had, seed=seed, total_steps=1).to_dict()
+    cfg["imitation"] = {
+        "of": list(dict.fromkeys(of)),
+        "worlds": int(worlds),
+        "rounds": int(rounds),
+        "labels": int(getattr(net, "labelled_states", 0)),
+        "episodes": int(episodes),
+    }
     cfg["architecture"] = {
         "base_actor": net.architecture(),
         "obs_dim": api.OBS_DIM,
         "n_actions": api.N_ACTIONS,
     }
     return lib.add_run(
-        kind="train",
+        kind="imitation",
         env=env,
         task=task,
         config=cfg,
-        metrics={"steps": 1000, "fixture": "imitation"},
+        metrics={"steps": 0, "learner": "imitation", "imitated": cfg["imitation"]["of"]},
         seed=seed,
-        artifacts={"base_actor": numpy_state_dict(net), "base_segments": segs},
+        artifacts={
+            "base_actor": numpy_state_dict(net),
+            "base_segments": segs,
+            "experience": exp.to_arrays(),
+        },
     )

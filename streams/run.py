@@ -108,16 +108,57 @@ def _imitation_run(lib: Any, env: str, spec: TaskSpec, names: list[str], seed: i
     return add_imitation_run(lib, env=env, task=spec.task, had=names, seed=seed)
 
 
-def _store_run(lib: Any, env: str, task: str, result: Any, seed: int, kind: str = "train") -> int:
+def _store_run(
+    lib: Any,
+    env: str,
+    task: str,
+    result: Any,
+    seed: int,
+    kind: str = "train",
+    experience: Any = None,
+) -> int:
+    artifacts = dict(result.artifacts)
+    if experience is not None:
+        from optlib.annexation.experience import ARTIFACT
+
+        artifacts[ARTIFACT] = experience.to_arrays()
     return lib.add_run(
         kind=kind,
         env=env,
         task=task,
         config=result.config,
-        metrics={**result.metrics, "curve": result.curve},
+        metrics=to_jsonable({**result.metrics, "curve": result.curve}),  # NaN: None
         seed=seed,
-        artifacts=result.artifacts,
+        artifacts=artifacts,
     )
+
+
+class _Unavailable:
+    """A slot of a trained agent whose option the final library no longer retrieves: it never
+    starts (choosing it fails, as an option that is not there), so retention can fail."""
+
+    teleportable = True
+    max_steps = 1
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    def can_start(self, state: Any) -> bool:
+        return False
+
+    def available(self, state: Any) -> bool:
+        return False
+
+    def policy(self, state: Any) -> int:
+        return 0
+
+    def should_stop(self, state: Any) -> bool:
+        return True
+
+    def action_probs(self, state: Any, n_actions: int) -> np.ndarray:
+        p = np.zeros(n_actions, dtype=np.float32)
+        p[0] = 1.0
+        return p
 
 
 def _used(choice_counts: dict[str, int], threshold: float = 0.01) -> list[str]:
@@ -133,6 +174,7 @@ def run_seed(
 
     rows: list[dict[str, Any]] = []
     annexed: list[str] = []
+    label_runs: list[int] = []  # the runs of the tasks run so far (the keys' labels)
     trainers = []
     with OptionLibrary.open(lib_path) as lib:
         prepare_library(lib, spec.env, spec.remove)
@@ -150,9 +192,14 @@ def run_seed(
                 run_id = _imitation_run(lib, spec.env, t, names, seed)
                 m: dict[str, Any] = {"steps": 0, "eval_base_frac": 1.0, "eval_segments": 1}
             else:
+                from optlib.annexation.experience import record_experience
+
                 trainer, result = _train(lib, spec.env, t, names, seed)
-                run_id = _store_run(lib, spec.env, t.task, result, seed)
+                # the agent's own episodes: what annexation learns the new option from
+                exp = record_experience(trainer, t.eval_episodes) if t.annex else None
+                run_id = _store_run(lib, spec.env, t.task, result, seed, experience=exp)
                 m = result.metrics
+            label_runs.append(run_id)
             trainers.append((t, trainer, names))
             row: dict[str, Any] = {
                 "seed": seed,
@@ -203,6 +250,7 @@ def run_seed(
                         abstraction=t.abstraction,
                         settings=AnnexSettings(seed=seed, key_top_p=t.top_p),
                         hidden=spec.remove,
+                        label_runs=list(label_runs),
                     )
                     row["annex"] = {
                         "status": "annexed",
@@ -218,22 +266,57 @@ def run_seed(
             rows.append(row)
             if not quiet:
                 _echo_row(row)
-        # Retention: every agent again, with the final library's options.
+        # Retention: every task solved again with the final library - its options retrieved
+        # again (options added later can change what retrieval returns), the annexed ones
+        # offered; an option of the agent that is not retrieved now is not there for it.
         for (t, trainer, names), row in zip(trainers, rows, strict=True):
             if trainer is None:  # an imitation task has no agent to evaluate again
                 row["final_library_success"] = row["retention"] = None
                 continue
-            trainer.options = [load_option(lib, n, seed=seed) for n in names]
-            ev, _ = trainer.evaluate(t.eval_episodes)
-            own = row["eval_success"]
-            row["final_library_success"] = ev["eval_success_rate"]
-            row["retention"] = (
-                ev["eval_success_rate"] / own if own and np.isfinite(own) and own > 0 else None
-            )
+            row.update(retention_row(lib, spec, t, trainer, names, row, annexed, seed))
         for r in lib.runs(kind=STREAM_RUN_KIND):
             if r.status == "running" and r.config.get("stream") == spec.name:
                 lib.update_run(r.id, status="finished", metrics={"tasks": len(rows)})
     return {"seed": seed, "library": str(lib_path), "index": index_info, "tasks": rows}
+
+
+def retention_row(
+    lib: Any,
+    spec: StreamSpec,
+    t: TaskSpec,
+    trainer: Any,
+    names: list[str],
+    row: dict[str, Any],
+    annexed: Sequence[str],
+    seed: int,
+) -> dict[str, Any]:
+    """Solve task ``t`` again with the final library: re-retrieve, evaluate the trained agent.
+
+    Each of the agent's option slots gets the final library's latest version of its name if
+    that name is retrieved (or offered as annexed) now, else an option that never starts.
+    Returns ``final_library_success``, ``retention`` (over the task's own evaluation success)
+    and ``retrieval_final`` (what was retrieved then and now, what the agent lost, what it
+    gained but has no slot for).
+    """
+    retrieved, _ = retrieve_options(lib, spec.env, t, seed, spec.remove)
+    now = list(dict.fromkeys([*retrieved, *annexed]))
+    slots = [load_option(lib, n, seed=seed) if n in now else _Unavailable(n) for n in names]
+    trainer.options = slots
+    ev, _ = trainer.evaluate(t.eval_episodes)
+    own = row["eval_success"]
+    final = ev["eval_success_rate"]
+    offered_only = set(row.get("annexed_offered", [])) - set(row.get("annexed_retrieved", []))
+    before = [n for n in names if n not in offered_only]
+    return {
+        "final_library_success": final,
+        "retention": final / own if own and np.isfinite(own) and own > 0 else None,
+        "retrieval_final": {
+            "retrieved_before": before,
+            "retrieved_now": retrieved,
+            "lost": [n for n in names if n not in now],
+            "new_unused": [n for n in retrieved if n not in names],
+        },
+    }
 
 
 def _ratio(a: int | None, b: int | None, budget: int) -> float | None:

@@ -11,7 +11,12 @@ import pytest
 
 from optlib.adaptation.config import for_env
 from optlib.adaptation.networks import numpy_state_dict
-from optlib.annexation.imitation import add_imitation_run, imitation_actor, record_segments
+from optlib.annexation.imitation import (
+    add_imitation_run,
+    imitation_actor,
+    record_demonstration,
+    record_segments,
+)
 from optlib.envs.catalog import family
 from optlib.library.store import OptionLibrary
 
@@ -23,23 +28,29 @@ def plank_actor():
 
 @pytest.fixture
 def plank_lib(tmp_path, plank_actor):
-    """A library without use_workshop0, holding a plank run whose base network crafts planks."""
+    """A library without use_workshop0, holding a plank run whose base network crafts planks
+    (an imitation run: its segments and its recorded experience, the handover states)."""
     from optlib.streams import prepare_library
 
     lib = OptionLibrary.open(tmp_path / "lib.db")
     prepare_library(lib, "craftworld", ["use_workshop0"])
-    segs = record_segments(plank_actor, "plank", ["get_wood"])
+    segs, exp = record_demonstration(plank_actor, "plank", ["get_wood"])
     api = family("craftworld")
-    cfg = for_env("craftworld", task="plank", options=["get_wood"], total_steps=1000).to_dict()
+    cfg = for_env("craftworld", task="plank", options=["get_wood"], total_steps=1).to_dict()
     cfg["architecture"] = {"base_actor": plank_actor.architecture(), "obs_dim": api.OBS_DIM}
+    cfg["imitation"] = {"of": ["use_workshop0"], "worlds": 200, "rounds": 3, "labels": 0}
     run = lib.add_run(
-        kind="train",
+        kind="imitation",
         env="craftworld",
         task="plank",
         config=cfg,
-        metrics={"steps": 1000},
+        metrics={"steps": 0},
         seed=0,
-        artifacts={"base_actor": numpy_state_dict(plank_actor), "base_segments": segs},
+        artifacts={
+            "base_actor": numpy_state_dict(plank_actor),
+            "base_segments": segs,
+            "experience": exp.to_arrays(),
+        },
     )
     yield lib, run
     lib.close()
@@ -51,5 +62,8 @@ def imitation():
     from types import SimpleNamespace
 
     return SimpleNamespace(
-        actor=imitation_actor, segments=record_segments, add_run=add_imitation_run
+        actor=imitation_actor,
+        segments=record_segments,
+        demonstration=record_demonstration,
+        add_run=add_imitation_run,
     )

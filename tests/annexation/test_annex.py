@@ -29,6 +29,9 @@ def test_annex_adds_a_neural_option_with_lineage_and_evaluation(plank_lib):
     assert rec.metadata["evaluation"]["training_starts"]["n"] > 0
     lin = lib.lineage("make_plank")
     assert json.dumps(lin).count("get_wood") >= 1  # trained beside get_wood
+    assert lin["lineage"]["learner"].startswith("imitation of use_workshop0 (DAgger")
+    assert lin["lineage"]["start_source"] == "recorded handovers"
+    assert "missing" not in lin["lineage"]  # the recipe's missing step is not annex's to know
     assert lib.runs(kind="annex")[-1].metrics["options"] == ["make_plank@1"]
     opt = load_option(lib, "make_plank")
     assert isinstance(opt, NeuralOption) and opt.max_steps == o["max_steps"]
@@ -127,11 +130,11 @@ def test_annex_fits_the_key_so_retrieval_finds_the_new_option(plank_lib):
     rep = annex(lib, run)
     key = rep["options"][0]["key"]
     assert key["fitted"] and key["new_recall"] >= 0.9
-    # the index's training instances were labelled by behaviour, none rehearsed as assumed
-    # negatives (make_plank does use_workshop0 in many of them)
-    assert key["usage"]["rehearsal_labelled"] and key["rehearsal"] == 0
-    assert key["usage"]["instances"] >= 150 and key["examples"] >= key["usage"]["instances"]
-    assert {"plank", "bed", "ladder"} <= set(key["usage"]["tasks"])  # hammer: wood + rock
+    # OI-HRL's labels from the agent's own successful episodes (no recipe, no probe of other
+    # tasks): the run's plank instances where the base network crafted the plank
+    usage = key["usage"]
+    assert usage["rule"] == "appears in the agent's successful recorded episodes"
+    assert usage["positives"] >= 10 and set(usage["tasks"]) == {"plank"}
     assert "make_plank@1" in lib.keys("craftworld")[0]
     got = retrieve(lib, "craftworld", "plank", seed=0)
     assert "make_plank" in {r.name for r in got}

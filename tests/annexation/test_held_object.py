@@ -11,7 +11,7 @@ from optlib.annexation.annex import (
     annex,
     evaluate_option,
     prepare,
-    sample_start_states,
+    oracle_start_states,
 )
 from optlib.library.store import OptionLibrary
 from optlib.streams import prepare_library
@@ -47,7 +47,8 @@ def test_bottle_skill_is_object_agnostic(kitchen_lib):
     assert rep["distilled"]["argmax_agreement"] >= 0.9  # student on abstract obs ~ teacher
     opt = load_option(lib, "put_held_on_countertop")
     assert opt.abstraction.name == "held-object" and opt.lift["type"] == "held"
-    mug_starts = sample_start_states(
+    # the check knows the mug recipe (an oracle of the test, never of annex)
+    mug_starts = oracle_start_states(
         "kitchen", MUG, ["pickup_mug", "fill_mug_with_coffee"], worlds=10, seed=1
     )
     ev = evaluate_option("kitchen", MUG, opt, mug_starts)
@@ -62,36 +63,3 @@ def test_bottle_skill_is_object_agnostic(kitchen_lib):
     assert plans[0].subtask.termination.text() == "Bottle.in.CounterTop=1"
     ev_raw = evaluate_option("kitchen", MUG, plans[0].option, mug_starts)
     assert ev_raw["training_starts"]["initiated"] == 0.0
-
-
-def test_usage_labels_every_task_and_given_instances(kitchen_lib):
-    """The key's examples: every Kitchen task is labelled by what the option does there, and so
-    are the instances it is given (the index's rehearsal ones, in annex)."""
-    from optlib.annexation.annex import usage_examples
-    from optlib.envs.catalog import family
-    from optlib.retrieval import data as D
-
-    lib, run = kitchen_lib
-    _, plans, _ = prepare(
-        lib,
-        run,
-        abstraction="held-object",
-        force=True,
-        settings=AnnexSettings(eval_worlds=5),
-        usage=False,
-    )
-    opt = plans[0].option
-    api = family("kitchen")
-    given = [(MUG, 4242), ("put_mug_on_diningtable-v000", 4242), (MUG, 4242)]
-    rows, info = usage_examples("kitchen", opt, worlds=1, pairs=given, seed=0)
-    assert len(rows) == len(api.task_names()) + 2  # every task once, the given ones (deduped)
-    label = {(t, s): u for t, s, u in rows}
-    assert label[(MUG, 4242)] and not label[("put_mug_on_diningtable-v000", 4242)]
-    assert MUG in info["tasks"] and info["steps"] == {"puton_countertop": info["positives"]}
-    # a positive is where the recipe puts the held object on the CounterTop
-    for t, s, u in rows:
-        if u:
-            assert "puton_countertop" in D.make_example(api, t, s).plans[0], t
-    # most such instances are found (three tries of the sampled policy)
-    need = [u for t, s, u in rows if "puton_countertop" in D.make_example(api, t, s).plans[0]]
-    assert sum(need) >= 0.8 * len(need)

@@ -41,9 +41,11 @@ def test_two_task_stream(tmp_path):
     assert plank["retrieval"]["recipe"] == ["get_wood", "use_workshop0"]
     assert {"get_wood", "get_rock"} <= set(hammer["options"])
     # 1500 steps do not teach the base network plank's craft: the annex is refused, with the
-    # reason, and nothing is offered to hammer (the annexed path: test_annex, test_held_object)
+    # reason (no consistent subtask, or one too unreliable from the agent's own handovers),
+    # and nothing is offered to hammer (the annexed path: test_annex, test_held_object)
     assert plank["annex"]["status"] == "refused"
-    assert "no consistent subtask" in plank["annex"]["reason"]
+    reason = plank["annex"]["reason"]
+    assert "no consistent subtask" in reason or "training starts (< 50%)" in reason, reason
     assert hammer["annexed_offered"] == []
     for row in (plank, hammer):
         assert row["steps"] >= 1500 and 0.0 <= row["eval_success"] <= 1.0
@@ -116,7 +118,7 @@ def test_stream_preset_applies_before_config(tmp_path):
     assert cfg.mask_unavailable is PRESETS["tuned"]["mask_unavailable"] is True
     assert cfg.gae_lambda == PRESETS["tuned"]["gae_lambda"]
     f.write_text('env = "craftworld"\n[[task]]\ntask = "plank"\npreset = "fast"\n')
-    with pytest.raises(InvalidInputError, match="preset must be one of thesis, tuned"):
+    with pytest.raises(InvalidInputError, match="preset must be one of default, tuned, thesis"):
         load_stream(f)
 
 

@@ -10,8 +10,8 @@ from optlib.annexation.annex import (
     DuplicateOptionError,
     annex,
     evaluate_option,
-    prepare,
     oracle_start_states,
+    prepare,
 )
 from optlib.library.store import OptionLibrary
 from optlib.streams import prepare_library

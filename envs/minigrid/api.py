@@ -52,6 +52,10 @@ _LEVEL_SUBGOALS = {
     "PutNextLocal": ("pick_up", "put_next_to"),
 }
 GOAL_DIM = len(LEVELS) + len(SUBGOALS)
+_AGENT_CELL = VIEW // 2 * VIEW + VIEW - 1
+"""The agent's own cell in the flat view (it shows the carried object); the view's x runs
+left to right, y from the far row to the agent's row."""
+_FRONT_CELL = _AGENT_CELL - 1
 __all__ = [
     "FAMILY",
     "OBS_DIM",
@@ -123,9 +127,8 @@ def obs_feature_names() -> list[str]:
         *(f"state={s}" for s in ("open", "closed", "locked")),
     ]
     names = [f"view[{i},{j}].{c}" for i in range(VIEW) for j in range(VIEW) for c in cell]
-    names[(VIEW // 2 * VIEW + VIEW - 1) * CELL_DIM : (VIEW // 2 * VIEW + VIEW) * CELL_DIM] = [
-        f"carrying.{c}" for c in cell
-    ]
+    for where, k in (("carrying", _AGENT_CELL), ("front", _FRONT_CELL)):
+        names[k * CELL_DIM : (k + 1) * CELL_DIM] = [f"{where}.{c}" for c in cell]
     names += [f"dir={d}" for d in range(N_DIRS)]
     desc = [*(f"type={t}" for t in (*DESC_TYPES, "any")), *(f"color={c}" for c in (*COLORS, "any"))]
     names += [f"mission.verb={v}" for v in VERBS]
@@ -138,10 +141,11 @@ def obs_feature_names() -> list[str]:
 
 def persistent_features() -> np.ndarray:
     """What an option's effect is read from: the carried object (the agent's own cell of the
-    view) and the mission, not what the agent happens to face."""
+    view), the cell in front of it (where BabyAI's subgoals act: the door it opened, the object
+    it dropped or took) and the mission; not the rest of the view, which every move changes."""
     mask = np.zeros(OBS_DIM, dtype=bool)
-    c = VIEW // 2 * VIEW + VIEW - 1
-    mask[c * CELL_DIM : (c + 1) * CELL_DIM] = True
+    for k in (_AGENT_CELL, _FRONT_CELL):
+        mask[k * CELL_DIM : (k + 1) * CELL_DIM] = True
     mask[VIEW_DIM + N_DIRS :] = True
     return mask
 

@@ -494,13 +494,31 @@ class BabyAIEnv(gym.Env):
         self._grid_changed()
         return self._obs()
 
-    def relocate_agent(self, rng: np.random.Generator | None = None) -> np.ndarray:
-        """Put the agent on a random empty cell, facing a random way (same world and mission)."""
-        rng = rng if rng is not None else self.np_random
+    def reachable_cells(self) -> list[tuple[int, int]]:
+        """The empty cells the agent can walk to from where it stands (through open and closed
+        unlocked doors, not locked ones), in grid order."""
         g = self.level.grid
-        free = [i for i, v in enumerate(g.grid) if v is None]
-        i = free[int(rng.integers(0, len(free)))]
-        pos, d = (i % g.width, i // g.width), int(rng.integers(0, N_DIRS))
+        start = (int(self.level.agent_pos[0]), int(self.level.agent_pos[1]))
+        seen, todo = {start}, [start]
+        while todo:
+            x, y = todo.pop()
+            for dx, dy in DIR_VEC:
+                n = (x + dx, y + dy)
+                if n in seen or not (0 <= n[0] < g.width and 0 <= n[1] < g.height):
+                    continue
+                v = g.get(*n)
+                if v is None or v.can_overlap() or (v.type == "door" and not v.is_locked):
+                    seen.add(n)
+                    todo.append(n)
+        return sorted((c for c in seen if g.get(*c) is None), key=lambda c: (c[1], c[0]))
+
+    def relocate_agent(self, rng: np.random.Generator | None = None) -> np.ndarray:
+        """Put the agent on a random empty cell it could walk to (never behind a locked door
+        or into a closed-off room), facing a random way; same world and mission."""
+        rng = rng if rng is not None else self.np_random
+        free = self.reachable_cells()
+        pos = free[int(rng.integers(0, len(free)))]
+        d = int(rng.integers(0, N_DIRS))
         self._place(pos, d)
         self._log.append([-2, pos[0], pos[1], d])
         return self._obs()

@@ -9,7 +9,14 @@ from typing import Any
 import numpy as np
 
 from optlib.core.errors import InvalidInputError, NotFoundError
-from optlib.streams.summary import TABLE_COLUMNS, annex_outcomes, steps_to_stay, summarise
+from optlib.streams.summary import (
+    TABLE_COLUMNS,
+    annex_outcomes,
+    first_at,
+    first_stay,
+    summarise,
+    table_rows,
+)
 
 
 def write_report(out: str | Path) -> dict[str, Any]:
@@ -18,6 +25,7 @@ def write_report(out: str | Path) -> dict[str, Any]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
 
     from optlib.core.text import format_table
 
@@ -36,32 +44,47 @@ def write_report(out: str | Path) -> dict[str, Any]:
     files = {}
 
     # 1. Forward transfer: steps to 0.9 success (first reached; held to the end), grown library
-    # vs without the annexed options.
-    fig, axes = plt.subplots(1, 2, figsize=(2.6 + 2.8 * len(tasks), 3.6))
+    # vs without the annexed options. A seed that never got there within its budget is
+    # censored: drawn as a hatched, unfilled bar up to the budget with an arrow, never as a
+    # measured bar.
+    fig, axes = plt.subplots(1, 2, figsize=(2.6 + 2.8 * len(tasks), 3.8))
     for ax, key, ylabel in (
         (axes[0], "steps_to_0.9", "training steps to 0.9 success"),
         (axes[1], "stays_0.9", "steps until success stays >= 0.9"),
     ):
-        grown = [_seed_vals(doc, k, key) for k in range(len(tasks))]
-        base = [_seed_vals(doc, k, key, baseline=True) for k in range(len(tasks))]
-        ax.bar(
-            x - 0.2,
-            [np.mean(g) if g else 0 for g in grown],
-            0.4,
-            yerr=[np.std(g) if g else 0 for g in grown],
-            label="grown library",
-        )
-        ax.bar(
-            x + 0.2,
-            [np.mean(b) if b else 0 for b in base],
-            0.4,
-            yerr=[np.std(b) if b else 0 for b in base],
-            label="without annexed options",
-        )
+        censored_drawn = False
+        for off, base, color in ((-0.2, False, "C0"), (0.2, True, "C1")):
+            for k in range(len(tasks)):
+                vals, budget = _seed_vals(doc, k, key, baseline=base)
+                got = [v for v in vals if v is not None]
+                never = len(vals) - len(got)
+                if never:
+                    ax.bar(x[k] + off, budget, 0.4, fill=False, hatch="///", edgecolor=color,
+                           lw=0.8)  # fmt: skip
+                    ax.annotate("", (x[k] + off, budget * 1.08), (x[k] + off, budget * 0.9),
+                                arrowprops={"arrowstyle": "->", "color": color})  # fmt: skip
+                    ax.text(x[k] + off, budget * 1.1, f"censored\n{never}/{len(vals)}",
+                            ha="center", va="bottom", fontsize=6, color=color)  # fmt: skip
+                    censored_drawn = True
+                if got:
+                    ax.bar(x[k] + off, np.mean(got), 0.4, yerr=np.std(got) if len(got) > 1 else 0,
+                           color=color)  # fmt: skip
+                    if never:
+                        ax.text(x[k] + off, np.mean(got), f"{len(got)}/{len(vals)}",
+                                ha="center", va="bottom", fontsize=6)  # fmt: skip
+        handles = [
+            Patch(color="C0", label="grown library (mean of seeds that got there)"),
+            Patch(color="C1", label="without annexed options"),
+        ]
+        if censored_drawn:
+            handles.append(
+                Patch(fill=False, hatch="///", label="censored: never within the budget")
+            )
+        ax.set_ylim(0, ax.get_ylim()[1] * 1.15)
         ax.set_xticks(x, [t if len(t) <= 24 else t[:22] + ".." for t in tasks], fontsize=7)
         ax.set_ylabel(ylabel, fontsize=8)
         ax.set_title(f"{name}: forward transfer", fontsize=9)
-    axes[0].legend(fontsize=8)
+    axes[0].legend(handles=handles, fontsize=6)
     fig.tight_layout()
     files["transfer"] = str(out / "transfer.png")
     fig.savefig(files["transfer"], dpi=110)
@@ -96,18 +119,27 @@ def write_report(out: str | Path) -> dict[str, Any]:
     fig.savefig(files["curves"], dpi=110)
     plt.close(fig)
 
-    # 3. Library size and retention along the stream.
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(7.5, 3.0))
+    # 3. Library size, each annexed option's use along the stream, and retention.
+    uses = annexed_uses(doc)
+    fig, (a1, a2, a3) = plt.subplots(1, 3, figsize=(4.0 + 2.4 * len(tasks), 3.2))
+    short = [t if len(t) <= 14 else t[:12] + ".." for t in tasks]
     a1.plot(x, [r["library_size"] or 0 for r in table], "o-")
     a1.yaxis.get_major_locator().set_params(integer=True)
-    a1.set_xticks(x, tasks)
+    a1.set_xticks(x, short, fontsize=7)
     a1.set_ylabel("options in library")
     a1.set_title("library size after each task", fontsize=9)
-    a2.bar(x, [r["retention"] if r["retention"] is not None else 0 for r in table])
-    a2.axhline(0.95, color="grey", lw=0.6)
-    a2.set_xticks(x, tasks)
-    a2.set_ylim(0, 1.1)
-    a2.set_title("retention with the final library", fontsize=9)
+    for opt, per_task in uses.items():
+        a2.plot(x, per_task, "o-", label=opt)
+    a2.set_xticks(x, short, fontsize=7)
+    a2.set_ylabel("decisions (mean over seeds)", fontsize=8)
+    a2.set_title("annexed options' use per task", fontsize=9)
+    if uses:
+        a2.legend(fontsize=6)
+    a3.bar(x, [r["retention"] if r["retention"] is not None else 0 for r in table])
+    a3.axhline(0.95, color="grey", lw=0.6)
+    a3.set_xticks(x, short, fontsize=7)
+    a3.set_ylim(0, 1.1)
+    a3.set_title("retention, final library re-retrieved", fontsize=9)
     fig.tight_layout()
     files["library"] = str(out / "library.png")
     fig.savefig(files["library"], dpi=110)
@@ -119,26 +151,63 @@ def write_report(out: str | Path) -> dict[str, Any]:
         f"Seeds: {doc['seeds']}; stream file `{doc['stream']['path']}`.",
         "",
     ]
-    md += ["```", format_table(table, TABLE_COLUMNS), "```", ""]
+    shown = table_rows(table)
+    md += ["```", format_table(shown, TABLE_COLUMNS), "```", ""]
+    md += [
+        "`never (>N)`: not reached within the budget of N steps (censored, not a measurement);",
+        "transfer_ratio: mean steps to 0.9 with the grown library / without, 95 % bootstrap",
+        "interval over seeds (`<=`: a baseline seed never got there, the ratio is a bound).",
+        "",
+    ]
+    md += ["Annexed options' use (decisions per task, mean over seeds):", ""]
+    md += [f"- {o}: {', '.join(f'{v:.0f}' for v in per)}" for o, per in uses.items()] + [""]
     md += ["Annexation:", ""] + [f"- {line}" for line in annex_outcomes(doc)] + [""]
     md += [f"![{k}]({Path(v).name})" for k, v in files.items()]
     files["report"] = str(out / "report.md")
     Path(files["report"]).write_text("\n".join(md) + "\n")
-    return {"table": table, "files": files, "annex": annex_outcomes(doc)}
+    return {"table": shown, "summary": table, "files": files, "annex": annex_outcomes(doc)}
 
 
-def _seed_vals(doc: dict, k: int, key: str, *, baseline: bool = False) -> list[float]:
-    vals = []
+def _seed_vals(
+    doc: dict, k: int, key: str, *, baseline: bool = False
+) -> tuple[list[int | None], int]:
+    """Task ``k``'s per-seed steps (None: never within the budget) and its budget."""
+    vals: list[int | None] = []
+    budget = int(doc["stream"]["tasks"][k]["steps"])
     for res in doc["results"]:
         r = res["tasks"][k]
-        budget = doc["stream"]["tasks"][k]["steps"]
+        if r.get("learner", "rl") != "rl":
+            continue
         if baseline:
             r = r.get("baseline")
             if not r:
                 continue
-        if key == "stays_0.9":  # from the stored curve
-            vals.append(float(steps_to_stay(r.get("curve") or [], 0.9, budget)))
-            continue
-        v = r.get(key)
-        vals.append(float(v if v is not None else budget))
-    return vals
+        curve = r.get("curve") or []
+        vals.append(first_stay(curve, 0.9) if key == "stays_0.9" else first_at(curve, 0.9))
+    return vals, budget
+
+
+def annexed_uses(doc: dict) -> dict[str, list[float]]:
+    """Each annexed option's decisions in each task of the stream (mean over seeds)."""
+    names: list[str] = []
+    for res in doc["results"]:
+        for r in res["tasks"]:
+            if r["annex"]["status"] == "annexed":
+                names += [o["name"] for o in r["annex"]["options"] if o["name"] not in names]
+    n_tasks = len(doc["stream"]["tasks"])
+    out = {}
+    for nm in names:
+        per = []
+        for k in range(n_tasks):
+            per.append(
+                float(
+                    np.mean(
+                        [
+                            res["tasks"][k].get("choice_counts", {}).get(nm, 0)
+                            for res in doc["results"]
+                        ]
+                    )
+                )  # fmt: skip
+            )
+        out[nm] = per
+    return out

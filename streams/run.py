@@ -21,7 +21,7 @@ from optlib.core.jsonable import to_jsonable
 from optlib.core.progress import progress
 from optlib.streams.report import write_report
 from optlib.streams.spec import StreamSpec, TaskSpec, load_stream, task_config
-from optlib.streams.summary import steps_to_success, success_curve, summarise
+from optlib.streams.summary import steps_to_success, success_curve, summarise, transfer
 
 
 def prepare_library(lib: Any, env: str, remove: Sequence[str]) -> int:
@@ -237,9 +237,10 @@ def run_seed(
                     "steps_to_0.9": steps_to_success(bres.curve),
                     "curve": success_curve(bres.curve),
                 }
-                row["transfer_ratio"] = _ratio(
-                    row["steps_to_0.9"], row["baseline"]["steps_to_0.9"], t.steps
-                )
+                tr = transfer([row["steps_to_0.9"]], [row["baseline"]["steps_to_0.9"]], t.steps)
+                # a bound where an arm never got there ("<=": the baseline did not)
+                row["transfer_ratio"] = tr["ratio"] if tr else None
+                row["transfer_bound"] = tr["bound"] if tr else None
             # Annex the base network (if it did anything) for the tasks after this one.
             if t.annex and m.get("eval_base_frac", 0) and m.get("eval_segments", 0):
                 try:
@@ -317,13 +318,6 @@ def retention_row(
             "new_unused": [n for n in retrieved if n not in names],
         },
     }
-
-
-def _ratio(a: int | None, b: int | None, budget: int) -> float | None:
-    """steps-to-0.9 with the grown library / without it (never-reached counts as the budget)."""
-    if a is None and b is None:
-        return None
-    return (a if a is not None else budget) / (b if b is not None else budget)
 
 
 def _annex_row(o: dict[str, Any]) -> dict[str, Any]:

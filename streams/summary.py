@@ -1,4 +1,5 @@
-"""What a stream's results say: steps to a success level, forward transfer, the summary table."""
+"""What a stream's results say: steps to a success level (core.metrics' rule: windows of >= 30
+episodes; never = censored), forward transfer with a bootstrap interval, the summary table."""
 
 from __future__ import annotations
 
@@ -8,21 +9,32 @@ from typing import Any
 
 import numpy as np
 
+from optlib.core.metrics import MIN_EPISODES, first_step_at, first_step_staying_at
 
-def success_curve(curve: Sequence[dict[str, float]]) -> list[tuple[int, float]]:
+
+def success_curve(curve: Sequence[dict[str, float]]) -> list[tuple[int, float, int]]:
+    """A run's logged rows as stored in ``stream.json``: (step, windowed success, episodes)."""
     return [
-        (int(r["step"]), float(r.get("success_rate", math.nan)))
+        (int(r["step"]), float(r.get("success_rate", math.nan)), int(r.get("episodes", 0) or 0))
         for r in curve
-        if np.isfinite(r.get("success_rate", math.nan))
+        if r.get("success_rate") is not None and np.isfinite(r.get("success_rate", math.nan))
     ]
 
 
+def _rows(curve: Sequence[Sequence[float]]) -> list[dict[str, float]]:
+    """A stored curve as core.metrics' rows (a pre-episodes (step, success) pair counts)."""
+    out = []
+    for c in curve:
+        eps = c[2] if len(c) > 2 else MIN_EPISODES
+        out.append({"step": c[0], "success_rate": math.nan if c[1] is None else c[1],
+                    "episodes": eps})  # fmt: skip
+    return out
+
+
 def steps_to_success(curve: Sequence[dict[str, float]], level: float = 0.9) -> int | None:
-    """The first logged step whose windowed success rate reached ``level`` (None: never)."""
-    for step, s in success_curve(curve):
-        if s >= level:
-            return step
-    return None
+    """The first logged step whose window (>= 30 episodes, core.metrics) reached ``level``
+    (None: never within the run)."""
+    return first_step_at(list(curve), "success_rate", level)
 
 
 def _mean(xs: Sequence[float | None]) -> float | None:
@@ -30,32 +42,99 @@ def _mean(xs: Sequence[float | None]) -> float | None:
     return float(np.mean(v)) if v else None
 
 
-def _s_at(curve: Sequence[Sequence[float]], level: float, budget: int) -> int:
-    """First logged step of a stored (step, success) curve at ``level`` (else the budget)."""
-    return next((int(st) for st, v in curve if v is not None and v >= level), budget)
-
-
 def steps_to_stay(curve: Sequence[Sequence[float]], level: float, budget: int) -> int:
-    """First logged step of a stored (step, success) curve from which it stays >= ``level``.
+    """First logged step of a stored curve from which it stays >= ``level`` (the budget if
+    never; :func:`first_stay` says never as ``None``).
 
     Where every early window is a success (a task whose failures are timeouts: its first
     windows hold only the quick, successful episodes), first reaching a level says nothing;
-    holding it to the end of training does. Never (the last window below): the budget.
+    holding it to the end of training does.
     """
-    out = budget
-    for st, v in reversed(list(curve)):
-        if v is None or not v >= level:
-            break
-        out = int(st)
-    return out
+    v = first_stay(curve, level)
+    return budget if v is None else v
+
+
+def first_stay(curve: Sequence[Sequence[float]], level: float) -> int | None:
+    """First logged step of a stored curve from which every counted window stays >= ``level``
+    (core.metrics' rule; None: never)."""
+    return first_step_staying_at(_rows(curve), "success_rate", level)
+
+
+def first_at(curve: Sequence[Sequence[float]], level: float) -> int | None:
+    """First logged step of a stored curve whose counted window reached ``level`` (None:
+    never)."""
+    return first_step_at(_rows(curve), "success_rate", level)
+
+
+def censored(values: Sequence[int | None], budget: int) -> dict[str, Any]:
+    """Steps-to-X over seeds, where ``None`` is *never within the budget* (right-censored).
+
+    ``mean`` is over the seeds that got there (None if none did); ``reached`` / ``n`` count
+    them; ``budget`` is where the censored ones stopped. Never averaged in as a measurement.
+    """
+    got = [int(v) for v in values if v is not None]
+    return {
+        "mean": float(np.mean(got)) if got else None,
+        "reached": len(got),
+        "n": len(values),
+        "budget": int(budget),
+    }
+
+
+def censored_text(c: dict[str, Any] | None) -> str:
+    """``8800``; ``never (>100000)``; ``8800 in 3/5, never (>100000) in 2``."""
+    if not c or not c["n"]:
+        return ""
+    never = f"never (>{c['budget']})"
+    if not c["reached"]:
+        return never if c["n"] == 1 else f"{never} in {c['n']}/{c['n']}"
+    mean = f"{int(round(c['mean']))}"
+    if c["reached"] == c["n"]:
+        return mean
+    return f"{mean} in {c['reached']}/{c['n']}, {never} in {c['n'] - c['reached']}"
+
+
+def transfer(
+    grown: Sequence[int | None],
+    base: Sequence[int | None],
+    budget: int,
+    *,
+    n_boot: int = 2000,
+    seed: int = 0,
+) -> dict[str, Any] | None:
+    """Forward transfer: mean steps-to-X with the grown library over mean steps without it,
+    with a bootstrap interval over seeds (95 %, percentile).
+
+    A censored seed counts at the budget, so the ratio becomes a bound: ``<=`` when some
+    baseline never got there (the true ratio is smaller), ``>=`` when only grown seeds did not,
+    ``None`` where both arms are censored in every seed (nothing measured).
+    """
+    pairs = [(g, b) for g, b in zip(grown, base, strict=True) if g is not None or b is not None]
+    if not pairs:
+        return None
+    g = np.array([budget if x is None else x for x, _ in pairs], float)
+    b = np.array([budget if y is None else y for _, y in pairs], float)
+    base_cens = any(y is None for _, y in pairs)
+    grown_cens = any(x is None for x, _ in pairs)
+    bound = "<=" if base_cens and not grown_cens else (">=" if grown_cens and not base_cens else "")
+    if base_cens and grown_cens:
+        bound = "~"  # censored on both sides: neither bound holds
+    ratio = float(g.mean() / b.mean())
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, len(g), size=(n_boot, len(g)))
+    boots = g[idx].mean(1) / b[idx].mean(1)
+    lo, hi = np.percentile(boots, [2.5, 97.5])
+    return {"ratio": ratio, "ci": [float(lo), float(hi)], "bound": bound, "seeds": len(pairs)}
+
+
+def transfer_text(t: dict[str, Any] | None) -> str:
+    if not t:
+        return ""
+    return f"{t['bound']}{t['ratio']:.3f} [{t['ci'][0]:.3f}, {t['ci'][1]:.3f}]"
 
 
 def _size(xs: Sequence[int]) -> int | float | None:
     return int(xs[0]) if xs and len(set(xs)) == 1 else _mean(xs)
-
-
-def _round(x: float | None) -> int | None:
-    return None if x is None else int(round(x))
 
 
 def annex_outcomes(doc: dict[str, Any]) -> list[str]:
@@ -77,7 +156,12 @@ def annex_outcomes(doc: dict[str, Any]) -> list[str]:
 
 
 def summarise(doc: dict[str, Any]) -> list[dict[str, Any]]:
-    """One row per task of the stream, averaged over seeds (the table ``optlib stream`` prints)."""
+    """One row per task of the stream over its seeds (the table ``optlib stream`` prints).
+
+    Steps-to-X figures are :func:`censored` records (a seed that never got there within the
+    budget is counted as censored, never as the budget); ``transfer`` is :func:`transfer`'s
+    ratio with its bootstrap interval. :func:`table_rows` turns them into the printed text.
+    """
     results = doc["results"]
     n_tasks = len(doc["stream"]["tasks"])
     table = []
@@ -87,8 +171,11 @@ def summarise(doc: dict[str, Any]) -> list[dict[str, Any]]:
         rl = [r for r in rows if r.get("learner", "rl") == "rl"]
         with_b = [r for r in rows if r.get("baseline")]
 
-        def s90(r: dict, budget: int = budget) -> int:
-            return r["steps_to_0.9"] if r["steps_to_0.9"] is not None else budget
+        def cens(rs, fn, budget=budget):
+            return censored([fn(r) for r in rs], budget) if rs else None
+
+        def s90(r):
+            return r["steps_to_0.9"]
 
         table.append(
             {
@@ -96,35 +183,28 @@ def summarise(doc: dict[str, Any]) -> list[dict[str, Any]]:
                 "learner": rows[0].get("learner", "rl"),
                 "seeds": len(rows),
                 "success": _mean([r["eval_success"] for r in rows]),
-                "steps_to_0.9": _round(_mean([s90(r) for r in rl])),
-                "reached_0.9": sum(r["steps_to_0.9"] is not None for r in rl),
-                "baseline_steps_to_0.9": _round(_mean([s90(r["baseline"]) for r in with_b]))
-                if with_b
-                else None,
-                "baseline_reached_0.9": sum(
-                    r["baseline"]["steps_to_0.9"] is not None for r in with_b
+                "steps_to_0.9": cens(rl, s90),
+                "baseline_steps_to_0.9": cens(with_b, lambda r: s90(r["baseline"])),
+                "transfer": transfer(
+                    [s90(r) for r in with_b], [s90(r["baseline"]) for r in with_b], budget
                 )
                 if with_b
                 else None,
-                "transfer_ratio": _mean([r.get("transfer_ratio") for r in with_b])
-                if with_b
-                else None,
-                "steps_to_0.5": _round(_mean([_s_at(r["curve"], 0.5, budget) for r in rl])),
-                "baseline_steps_to_0.5": _round(
-                    _mean([_s_at(r["baseline"]["curve"], 0.5, budget) for r in with_b])
-                )
-                if with_b
-                else None,
-                "stays_0.9": _round(_mean([steps_to_stay(r["curve"], 0.9, budget) for r in rl])),
-                "baseline_stays_0.9": _round(
-                    _mean([steps_to_stay(r["baseline"]["curve"], 0.9, budget) for r in with_b])
-                )
-                if with_b
-                else None,
+                "steps_to_0.5": cens(rl, lambda r: first_at(r["curve"], 0.5)),
+                "baseline_steps_to_0.5": cens(
+                    with_b, lambda r: first_at(r["baseline"]["curve"], 0.5)
+                ),
+                "stays_0.9": cens(rl, lambda r: first_stay(r["curve"], 0.9)),
+                "baseline_stays_0.9": cens(
+                    with_b, lambda r: first_stay(r["baseline"]["curve"], 0.9)
+                ),
                 "baseline_success": _mean([r["baseline"]["eval_success"] for r in with_b])
                 if with_b
                 else None,
                 "retention": _mean([r.get("retention") for r in rows]),
+                "retrieval_changed": sum(
+                    bool((r.get("retrieval_final") or {}).get("lost")) for r in rows
+                ),
                 # a count: printed as one where every seed's library has the same size
                 "library_size": _size([r["library_size"] for r in rows]),
                 "annexed": sum(r["annex"]["status"] == "annexed" for r in rows),
@@ -135,6 +215,28 @@ def summarise(doc: dict[str, Any]) -> list[dict[str, Any]]:
             }
         )
     return table
+
+
+_CENSORED = (
+    "steps_to_0.9",
+    "baseline_steps_to_0.9",
+    "steps_to_0.5",
+    "baseline_steps_to_0.5",
+    "stays_0.9",
+    "baseline_stays_0.9",
+)
+
+
+def table_rows(table: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The summary as printed: censored steps as ``never (>N)`` text, transfer with its CI."""
+    out = []
+    for row in table:
+        r = dict(row)
+        for key in _CENSORED:
+            r[key] = censored_text(row.get(key))
+        r["transfer_ratio"] = transfer_text(row.get("transfer"))
+        out.append(r)
+    return out
 
 
 TABLE_COLUMNS = (
@@ -151,6 +253,7 @@ TABLE_COLUMNS = (
     "stays_0.9",
     "baseline_stays_0.9",
     "retention",
+    "retrieval_changed",
     "library_size",
     "annexed",
     "annexed_used",

@@ -72,15 +72,81 @@ def test_stream_report_cli_and_bad_files(tmp_path, capsys):
 
 
 def test_steps_to_success():
-    curve = [{"step": 1000, "success_rate": 0.2}, {"step": 2000, "success_rate": 0.95}]
+    curve = [
+        {"step": 1000, "success_rate": 0.2, "episodes": 40},
+        {"step": 2000, "success_rate": 0.95, "episodes": 40},
+    ]
     assert steps_to_success(curve) == 2000
     assert steps_to_success(curve, 0.99) is None
+    # core.metrics' rule: a window of fewer than 30 episodes does not count
+    few = [{"step": 500, "success_rate": 1.0, "episodes": 4}, *curve]
+    assert steps_to_success(few) == 2000
+
+
+def _doc(grown, base, budget=1000):
+    """A stream.json of one two-task stream over len(grown) seeds: steps to 0.9 per seed of the
+    second task with and without the annexed option (None: never)."""
+
+    def curve(at):
+        return [
+            [s, 1.0 if at is not None and s >= at else 0.5, 40] for s in range(100, budget + 1, 100)
+        ]
+
+    def task(k, seed, at, b):
+        row = {"seed": seed, "index": k, "task": ["plank", "hammer"][k], "learner": "rl",
+               "steps_to_0.9": at, "curve": curve(at), "eval_success": 0.9, "retention": 1.0,
+               "library_size": 15, "options_used": ["make_plank"] if k else [],
+               "annexed_offered": ["make_plank"] if k else [],
+               "choice_counts": {"make_plank": 30} if k else {},
+               "annex": {"status": "annexed", "options": [{"ref": "make_plank@1", "name": "make_plank",
+                         "effect": "e", "success_training_starts": 0.8, "success_random_starts": 0.7}]}
+               if k == 0 else {"status": "skipped", "reason": "-"}}  # fmt: skip
+        if k:
+            row["baseline"] = {"steps_to_0.9": b, "curve": curve(b), "eval_success": 0.2}
+        return row
+
+    return {
+        "stream": {"name": "t", "path": "t.toml", "tasks": [{"steps": budget}, {"steps": budget}]},
+        "seeds": len(grown),
+        "results": [
+            {"tasks": [task(0, s, 500, None), task(1, s, g, b)]}
+            for s, (g, b) in enumerate(zip(grown, base, strict=True))
+        ],
+    }
+
+
+def test_censored_steps_are_never_the_budget(tmp_path):
+    from optlib.streams.report import write_report
+    from optlib.streams.summary import table_rows, transfer
+
+    doc = _doc([200, 300, 400], [None, None, 900])
+    (tmp_path / "stream.json").write_text(json.dumps(doc))
+    rep = write_report(tmp_path)
+    hammer = rep["table"][1]
+    assert hammer["steps_to_0.9"] == "300"
+    assert hammer["baseline_steps_to_0.9"] == "900 in 1/3, never (>1000) in 2"
+    # the ratio is a bound (two baselines censored at the budget), with its bootstrap interval
+    t = rep["summary"][1]["transfer"]
+    assert t["bound"] == "<=" and t["ratio"] == pytest.approx(300 / ((1000 + 1000 + 900) / 3))
+    assert t["ci"][0] <= t["ratio"] <= t["ci"][1]
+    assert hammer["transfer_ratio"].startswith("<=0.310 [")
+    assert rep["summary"][1]["baseline_steps_to_0.9"]["mean"] == 900  # never averaged in
+    text = (tmp_path / "report.md").read_text()
+    assert "never (>1000)" in text and "make_plank: 0, 30" in text
+    for png in ("transfer.png", "curves.png", "library.png"):
+        assert (tmp_path / png).stat().st_size > 1000
+    none = table_rows(write_report(tmp_path)["summary"])
+    assert none[1]["baseline_stays_0.9"].startswith("900 in 1/3")
+    assert transfer([None], [None], 1000) is None  # nothing measured
+    assert transfer([None, 100], [200, None], 1000)["bound"] == "~"  # no bound either way
+    assert transfer([100], [None], 1000)["bound"] == "<="
 
 
 def test_steps_to_stay():
     # all early windows succeed (failures are timeouts, logged later), then a dip
     curve = [(500, 1.0), (1000, 1.0), (1500, 0.8), (2000, 0.95), (2500, 0.97)]
-    assert steps_to_success([{"step": s, "success_rate": v} for s, v in curve]) == 500
+    rows = [{"step": s, "success_rate": v, "episodes": 30} for s, v in curve]
+    assert steps_to_success(rows) == 500
     assert steps_to_stay(curve, 0.9, 3000) == 2000
     assert steps_to_stay(curve, 0.5, 3000) == 500
     assert steps_to_stay(curve, 0.99, 3000) == 3000  # never held: the budget

@@ -1,0 +1,180 @@
+"""The loop learns from the agent's own experience: nothing in annexation or a stream reads the
+planner or builds an option the stream removed.
+
+The family's ``plan`` and its ``make_option`` for the removed option are replaced by functions
+that raise whenever the loop calls them. Two callers are let through, by name: the imitation
+tool (``optlib.annexation.imitation``, the named demonstrator of the first task's skill: what it
+imitates is the removed option, and its lineage says so), the catalogue's listing of the
+family's option records (``optlib.envs.builtins``, from which the stream drops the removed one
+before anything sees it) and the retrieval index's own planner labels for its old options
+(``optlib.retrieval``: the index is fitted on recipes; a new key's labels come from annex). Annex - its start states, its reliability
+gate, its temperature, its distillation and its key's labels - and the later task's retrieval,
+training, baseline and retention then run on the CraftWorld and Kitchen streams, and the
+annexed option is found and used.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import pytest
+
+from optlib.envs.catalog import family
+from optlib.library.store import OptionLibrary
+from optlib.streams import run_stream
+
+ALLOWED = ("optlib.annexation.imitation", "optlib.envs.builtins", "optlib.retrieval.")
+LOOP = ("optlib.annexation.", "optlib.streams.", "optlib.adaptation.")
+
+
+class Forbidden(AssertionError):
+    """The loop reached for knowledge that a real agent would not have."""
+
+
+def _callers() -> list[str]:
+    f, names = sys._getframe(2), []
+    while f is not None:
+        names.append(str(f.f_globals.get("__name__", "")))
+        f = f.f_back
+    return names
+
+
+def _guard(what: str, *, allow_retrieval: bool) -> None:
+    names = _callers()
+    allowed = ALLOWED if allow_retrieval else ALLOWED[:2]
+    if any(n.startswith(allowed) for n in names):
+        return
+    if any(n.startswith(LOOP) for n in names):
+        raise Forbidden(f"{what} called from {[n for n in names if n.startswith('optlib')]}")
+
+
+@pytest.fixture
+def blind(monkeypatch):
+    """Make ``env``'s planner and its removed option impossible to use from the loop."""
+    calls: list[str] = []
+
+    def patch(env: str, removed: str) -> list[str]:
+        api = family(env)
+        plan, make_option = api.plan, api.make_option
+
+        def guarded_plan(task, state):
+            _guard(f"{env}.plan({task!r})", allow_retrieval=True)
+            calls.append("plan")
+            return plan(task, state)
+
+        def guarded_make_option(name, *a, **kw):
+            if name == removed:
+                _guard(f"{env}.make_option({name!r})", allow_retrieval=False)
+                calls.append(name)
+            return make_option(name, *a, **kw)
+
+        monkeypatch.setattr(api, "plan", guarded_plan)
+        monkeypatch.setattr(api, "make_option", guarded_make_option)
+        return calls
+
+    return patch
+
+
+def _check(doc, lib_path, annexed_name_part: str) -> None:
+    first, second = doc["results"][0]["tasks"]
+    assert first["annex"]["status"] == "annexed", first["annex"]
+    (opt,) = first["annex"]["options"]
+    assert annexed_name_part in opt["effect"]
+    assert opt["success_training_starts"] >= 0.5
+    key = opt["key"]
+    assert key["fitted"], key
+    assert key["usage"]["rule"] == "appears in the agent's successful recorded episodes"
+    assert key["usage"]["positives"] > 0
+    assert second["annexed_offered"] == [opt["name"]]
+    assert opt["name"] in second["options"]
+    assert second["baseline"]["options"] == [n for n in second["options"] if n != opt["name"]]
+    rf = second["retrieval_final"]
+    assert set(rf) == {"retrieved_before", "retrieved_now", "lost", "new_unused"}
+    assert second["retention"] is None or 0.0 <= second["retention"] <= 2.0
+    with OptionLibrary.open(lib_path, readonly=True) as lib:
+        lin = lib.lineage(opt["ref"])["lineage"]
+        assert lin["start_source"] == "recorded handovers"
+        assert lin["learner"].startswith("imitation of ")
+
+
+CRAFT = """
+name = "blind-craftworld"
+env = "craftworld"
+remove = ["use_workshop0"]
+
+[defaults]
+retrieval = "index"
+steps = 1500
+eval_episodes = 10
+window = 500
+log_every = 500
+num_envs = 4
+
+[index]
+tasks = 120
+epochs = 4
+eval_tasks = 40
+
+[[task]]
+task = "plank"
+learner = "imitation"
+
+[[task]]
+task = "hammer"
+"""
+
+
+def test_craftworld_stream_without_planner_or_removed_option(tmp_path, blind):
+    calls = blind("craftworld", "use_workshop0")
+    f = tmp_path / "s.toml"
+    f.write_text(CRAFT)
+    doc = run_stream(f, db=tmp_path / "lib.db", seeds=1, out=tmp_path / "out")
+    _check(doc, tmp_path / "lib.db", "inventory.plank 0->1")
+    assert "use_workshop0" in calls  # the imitation tool did build it: the guard was live
+
+
+KITCHEN = """
+name = "blind-kitchen"
+env = "kitchen"
+remove = ["puton_countertop"]
+
+[defaults]
+retrieval = "index"
+abstraction = "held-object"
+steps = 1000
+eval_episodes = 6
+window = 500
+log_every = 500
+num_envs = 3
+
+[index]
+tasks = 100
+epochs = 3
+eval_tasks = 30
+
+[[task]]
+task = "put_crockery_bottle_on_table_countertop-v000"
+learner = "imitation"
+
+[[task]]
+task = "serve_beverage_coffee_on_table_countertop-v002"
+"""
+
+
+@pytest.mark.slow
+def test_kitchen_stream_without_planner_or_removed_option(tmp_path, blind):
+    calls = blind("kitchen", "puton_countertop")
+    f = tmp_path / "s.toml"
+    f.write_text(KITCHEN)
+    doc = run_stream(f, db=tmp_path / "lib.db", seeds=1, out=tmp_path / "out")
+    _check(doc, tmp_path / "lib.db", "held.in.CounterTop 0->1")
+    assert "puton_countertop" in calls
+
+
+def test_the_guard_bites(blind):
+    """The guard raises for the loop's own calls (so the tests above would catch a leak)."""
+    from optlib.annexation.annex import oracle_start_states
+
+    blind("craftworld", "use_workshop0")
+    with pytest.raises(Forbidden, match="plan"):
+        oracle_start_states("craftworld", "plank", ["get_wood"], worlds=1, seed=0)

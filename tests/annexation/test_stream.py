@@ -205,3 +205,22 @@ def test_seeds_in_worker_processes_give_the_same_results(tmp_path):
     assert [res["tasks"][0]["seed"] for res in docs[1]["results"]] == [0, 1]
     with pytest.raises(InvalidInputError, match="--workers must be at least 1"):
         run_stream(f, seeds=2, out=tmp_path / "bad", workers=0)
+
+
+def test_the_long_stream_annexes_three_skills_each_reused_later():
+    """craftworld-long-stream: >= 6 tasks; each removed skill is needed by the task that learns
+    it and by a later one (checked here with the planner: the test's oracle, not the stream's)."""
+    from optlib.envs.catalog import family
+
+    spec = load_stream("craftworld-long-stream")
+    assert len(spec.tasks) >= 6 and len(spec.remove) >= 3
+    assert all(t.retrieval == "index" and t.learner == "rl" for t in spec.tasks)
+    api = family("craftworld")
+    needs = []
+    for t in spec.tasks:
+        env = api.make_env(t.task)
+        env.reset(seed=0)
+        needs.append(set(api.plan(t.task, env.unwrapped.state)[0]) & set(spec.remove))
+    for removed in spec.remove:
+        users = [k for k, n in enumerate(needs) if removed in n]
+        assert len(users) >= 2, (removed, needs)

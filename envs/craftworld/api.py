@@ -34,6 +34,25 @@ def make_env(task: str, **kwargs: Any) -> CraftWorldEnv:
     return CraftWorldEnv(task, **kwargs)
 
 
+def reset_instance(env: Any, seed: int, *, vary: bool = True) -> np.ndarray:
+    """Reset ``env`` (a CraftWorld env) with ``seed`` to a task instance; returns its obs.
+
+    ``vary``: the world varies as retrieval's instances do (``world.RETRIEVAL_VARIANTS``: the
+    agent may hold ingredients, a resource may be missing, a pocket open), so that the needed
+    options depend on the initial state; without it, the training envs' default world.
+    """
+    from optlib.envs.craftworld.world import RETRIEVAL_VARIANTS
+    from optlib.envs.craftworld.world import vary as vary_world
+
+    obs, _ = env.reset(seed=int(seed))
+    if not vary:
+        return obs
+    raw = env.unwrapped
+    w = raw.state
+    grid, inv = vary_world(raw.book, w.spec, w.grid, w.y, w.x, raw.np_random, RETRIEVAL_VARIANTS)
+    return raw.set_world(grid, w.y, w.x, facing=w.facing, inventory=inv)
+
+
 def symmetries() -> tuple[np.ndarray, np.ndarray]:
     """The grid's 8 symmetries as permutations of the observation and of the actions
     (:mod:`optlib.envs.craftworld.symmetry`)."""
@@ -135,6 +154,20 @@ def goal_descriptor(task: str) -> np.ndarray:
     resolve_task(book, task)
     out = np.zeros(book.n_kinds, dtype=np.float32)
     out[book.index[task]] = 1.0
+    return out
+
+
+def state_descriptor(state: Any) -> np.ndarray:
+    """float32 (82,): what an initial state offers, for retrieval's query: the inventory
+    (count per kind, 1/3 per item up to 1), then which kinds lie anywhere in the grid (0/1).
+    Both are in the observation too (inventory bits, pooled blocks covering the whole grid);
+    here they are summed up and kept apart from the observation's dropout."""
+    world = _world(state)
+    out = np.zeros(2 * N_KINDS, dtype=np.float32)
+    out[:N_KINDS] = np.minimum(world.inv, 3) / 3.0
+    codes = np.unique(world.grid)
+    codes = codes[codes > 0] - 1
+    out[N_KINDS + codes] = 1.0
     return out
 
 

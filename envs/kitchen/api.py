@@ -34,6 +34,8 @@ __all__ = [
     "plan",
     "goal_descriptor",
     "sample_tasks",
+    "reset_instance",
+    "state_descriptor",
     "bench",
     "obs_feature_names",
 ]
@@ -77,6 +79,35 @@ def goal_descriptor(task: str) -> np.ndarray:
 def sample_tasks(n: int, rng: np.random.Generator) -> list[str]:
     """``n`` further recipe tasks (single and two-part composites) for retrieval training."""
     return _tasks.sample_tasks(n, rng)
+
+
+def reset_instance(env: Any, seed: int, *, vary: bool = True) -> np.ndarray:
+    """Reset ``env`` with ``seed`` to a task instance; returns its obs. ``vary``: part of the
+    task may be done already (``tasks.vary_world``: an egg already cracked, a mug already
+    filled), as retrieval's instances are, so that the needed options depend on the kitchen."""
+    obs, _ = env.reset(seed=int(seed), options={"vary": True} if vary else None)
+    return obs
+
+
+def state_descriptor(state: Any) -> np.ndarray:
+    """float32 (600,): the symbolic kitchen a task starts from, for retrieval's query: each
+    object's attributes (20 x 8), what is inside/on what (20 x 20, transitive), which object is
+    held (20) and which are present (20). The first-person observation shows only what is in
+    view; which options a task needs depends on the whole kitchen (an egg already cracked)."""
+    from optlib.envs.kitchen.spec import N_OBJECTS
+
+    w = getattr(state, "world", state)
+    held = np.zeros(N_OBJECTS, dtype=np.float32)
+    if w.held >= 0:
+        held[w.held] = 1.0
+    return np.concatenate(
+        [
+            w.attr.astype(np.float32).ravel(),
+            w.containment().ravel(),
+            held,
+            w.present.astype(np.float32),
+        ]
+    )
 
 
 def bench(

@@ -44,7 +44,7 @@ from optlib.envs.kitchen.spec import (
     OPEN,
     SPEC,
 )
-from optlib.envs.kitchen.tasks import Task, get_task, run_recipe
+from optlib.envs.kitchen.tasks import VARY_P, Task, get_task, run_recipe, vary_world
 from optlib.envs.kitchen.world import World
 from optlib.envs.smdp import StepOutcome
 
@@ -189,6 +189,8 @@ class KitchenEnv(gym.Env):
     def reset(
         self, *, seed: int | None = None, options: dict | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
+        """A new episode; ``options={"vary": True}`` (or a probability) starts part-way along
+        the task (:func:`tasks.vary_world`: retrieval's instances; off by default)."""
         super().reset(seed=seed)
         if self.layout_seed is not None:
             layout, world0, goal = self._fixed_kitchen()
@@ -196,6 +198,12 @@ class KitchenEnv(gym.Env):
             layout, world0, goal = self._build(self.np_random)
         self.layout, self.world, self.goal = layout, world0.copy(), goal
         self.pose = layout.random_pose(self.np_random)
+        if options and options.get("vary"):
+            # retrieval's instances: part of the task may be done already (tasks.vary_world);
+            # drawn after the kitchen and the pose, which stay those of the default reset
+            p = options["vary"]
+            p = VARY_P if p is True else float(p)
+            self.world = vary_world(self.task, self.world, self.np_random, p)
         self.t = 0
         self._world_changed()
         return self._obs(), {"success": False, "action_ok": True, "failure": ""}

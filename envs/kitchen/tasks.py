@@ -369,3 +369,48 @@ def _plan_composite(t: Task, world: World, max_plans: int, max_depth: int) -> li
                 found.append(seq)
     found.sort(key=len)
     return found[:max_plans]
+
+
+# -- initial-state variation (retrieval's task instances) ------------------------------------
+VARY_P = 0.6
+"""Share of varied kitchens that start part-way along the task (retrieval's instances)."""
+_VARY_TRIES = 40
+
+
+def vary_world(task: Task, world: World, rng: np.random.Generator, p: float = VARY_P) -> World:
+    """A kitchen where some of the task is already done, so that which options it needs depends
+    on the initial state: with probability ``p``, some steps of the task's recipe (a random
+    subsequence, in order: an egg already cracked, a mug already filled, a mug already on the
+    table but empty, one part of a composite task finished) have been played out symbolically.
+
+    A draw is kept only if every chosen step works (a last pickup leaves the object held), the task is not
+    yet solved, and the rest of the recipe still solves it; else another subsequence is drawn
+    (after ``_VARY_TRIES`` failures, or with probability ``1 - p``, ``world`` itself is returned).
+    The same generator state gives the same kitchen.
+    """
+    if p <= 0 or rng.random() >= p:
+        return world
+    recipe = [make_option(o) for o in task.recipe]
+    n = len(recipe)
+    for _ in range(_VARY_TRIES):
+        q = 0.2 + 0.6 * rng.random()
+        keep = rng.random(n) < q
+        if not keep.any() or keep.all():
+            continue
+        w: World | None = world
+        for o, k in zip(recipe, keep.tolist(), strict=True):
+            if k:
+                w = o.simulate(w)
+                if w is None:
+                    break
+        if w is None or task.satisfied(w):
+            continue
+        rest: World | None = w
+        for o, k in zip(recipe, keep.tolist(), strict=True):
+            if not k:
+                rest = o.simulate(rest)
+                if rest is None:
+                    break
+        if rest is not None and task.satisfied(rest):
+            return w
+    return world

@@ -114,6 +114,10 @@ def _no_obs() -> None:
     return None
 
 
+def _walkable(v: Any) -> bool:
+    return v is None or v.can_overlap() or (v.type == "door" and not v.is_locked)
+
+
 def _clone_obj(v: Any, memo: dict[int, Any]) -> Any:
     if v is None or v.type == "wall":  # walls never change: shared
         return v
@@ -282,6 +286,7 @@ class BabyAIEnv(gym.Env):
         self._episode_seed = 0
         self._state = MiniGridState(self)
         self._objects: tuple[int, dict[tuple[str, str], list[tuple[int, int]]]] | None = None
+        self._components: tuple[int, dict[tuple[int, int], int]] | None = None
 
     # -- gymnasium -------------------------------------------------------------------------
     def reset(
@@ -493,6 +498,30 @@ class BabyAIEnv(gym.Env):
         self._mission = mission_vector(lv.instrs)
         self._grid_changed()
         return self._obs()
+
+    def component(self, cell: tuple[int, int]) -> int:
+        """The label of the walkable region ``cell`` lies in (-1: not walkable): cells joined
+        through free cells and open or closed unlocked doors, not locked ones. Cached until
+        the grid changes; options ask it whether their target is within reach."""
+        if self._components is None or self._components[0] != self.version:
+            g = self.level.grid
+            labels: dict[tuple[int, int], int] = {}
+            for i, v in enumerate(g.grid):
+                start = (i % g.width, i // g.width)
+                if start in labels or not _walkable(v):
+                    continue
+                label, todo = len(labels), [start]
+                labels[start] = label
+                while todo:
+                    x, y = todo.pop()
+                    for dx, dy in DIR_VEC:
+                        n = (x + dx, y + dy)
+                        if n not in labels and 0 <= n[0] < g.width and 0 <= n[1] < g.height:
+                            if _walkable(g.get(*n)):
+                                labels[n] = label
+                                todo.append(n)
+            self._components = (self.version, labels)
+        return self._components[1].get(cell, -1)
 
     def reachable_cells(self) -> list[tuple[int, int]]:
         """The empty cells the agent can walk to from where it stands (through open and closed

@@ -209,13 +209,25 @@ class MiniGridOption(Option):
         )  # open
 
     def available(self, state: MiniGridState) -> bool:
+        """Where it can start and its target is within reach (a cell beside it lies in the
+        agent's walkable region: not behind a locked door); ``go_to`` not while facing it."""
         if not self.can_start(state):
             return False
+        env = state.env
+        if self.verb == "drop":
+            return True
+        x, y, d = env.pose
         if self.verb == "go_to":  # already facing it: pointless
-            g = state.env.level.grid
-            f = _front(*state.env.pose)
-            return not (0 <= f[0] < g.width and 0 <= f[1] < g.height and self._is_target(g.get(*f)))
-        return True
+            g = env.level.grid
+            f = _front(x, y, d)
+            if 0 <= f[0] < g.width and 0 <= f[1] < g.height and self._is_target(g.get(*f)):
+                return False
+        here = env.component((x, y))
+        return any(
+            env.component((p[0] + a, p[1] + b)) == here
+            for p in self._targets(env)
+            for a, b in DIR_VEC
+        )
 
     def policy(self, state: MiniGridState) -> int:
         env = state.env

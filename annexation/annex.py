@@ -7,15 +7,21 @@
    effect (:func:`optlib.annexation.segments.learn_subtasks`): initiation, termination and a
    duration cap - splitting when one base network covered two subtasks, refusing when the
    segments show no consistent one;
-3. samples start states of the run's task from fresh worlds: *training starts* are where the
-   task's recipe reaches an option the run did not have (where the base network took over in
-   training), *random starts* are the same worlds with the agent moved to a random free cell;
+3. takes start states from the agent's own experience (:mod:`optlib.annexation.experience`):
+   *training starts* are the states where the run's high-level policy handed control to its
+   base network in its recorded episodes and the new option's learnt initiation holds,
+   *random starts* the same states with the agent moved to a random free place (a run that
+   recorded no states: where a random walk of the run's own options makes the initiation
+   hold). No planner, no recipe, no option the run lacked;
 4. evaluates each packaged option from both (success = its termination reached within its cap);
+   the action temperature is chosen on the handovers of other episodes;
 5. compares its behaviour on those start states with every option of the env in the library
    (same persistent-feature change = same behaviour) and refuses a near-duplicate unless
    ``force`` (then the new option becomes a new version of the matching name);
 6. in ONE transaction: adds the option version(s) with weights, conditions, evaluation and
-   lineage, fits each one's key into the env's retrieval index, and records an ``annex`` run.
+   lineage, fits each one's key into the env's retrieval index - labelled by OI-HRL's rule,
+   whether the option appears in the agent's successful recorded episodes of the runs so far
+   (:func:`experience_labels`) - and records an ``annex`` run.
    A process killed anywhere in it leaves the library as it was.
 """
 

@@ -10,11 +10,13 @@ A stream file (TOML) lists tasks of one env family. For each task, in order, and
 3. **baseline**: when annexed options were offered, train the same task with the same budget
    and seed without them (the base network has to learn the missing part again) - the
    forward-transfer comparison;
-4. **annex** the run's base network (:func:`optlib.annexation.annex.annex`); a refusal
-   (duplicate, no consistent subtask, unreliable option) is recorded, and the stream goes on.
+4. **record** the trained agent's own episodes (:mod:`optlib.annexation.experience`) and
+   **annex** the run's base network from them (:func:`optlib.annexation.annex.annex`: no
+   planner, no removed option); a refusal (duplicate, no consistent subtask, unreliable
+   option) is recorded, and the stream goes on.
 
-At the end every trained agent is evaluated again with the final library's options
-(**retention**). Each seed has its own library (``--db`` is seed 0's, the others go to
+At the end every earlier task is solved again with the final library, its options retrieved
+again (**retention**, which can fail: an option no longer retrieved is not there). Each seed has its own library (``--db`` is seed 0's, the others go to
 ``OUT/seed-<s>.db``, which a rerun replaces only if this stream made them), seeded with the
 env's pre-encoded options minus the stream's ``remove`` list (the options retrieval "misses"
 all along). The stream's ``name`` names its output folder, so it is a plain name (no ``/``).

@@ -87,6 +87,9 @@ def test_cli_annex_json_and_errors(plank_lib, capsys):
     assert main(["annex", str(run), "--db", path, "--json", "--name", "craft_plank"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["options"][0]["ref"] == "craft_plank@1"
+    # the lineage names what the skill came from: the imitation tool and what it imitated
+    assert main(["lineage", "craft_plank", "--db", path]) == 0
+    assert "learnt by imitation of use_workshop0 (DAgger" in capsys.readouterr().out
     # the same run again: a near-duplicate of what it just added
     assert main(["annex", str(run), "--db", path]) == 2
     assert "near-duplicate" in capsys.readouterr().err

@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import copy
 import functools
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,7 +14,7 @@ from optlib.adaptation.config import for_env
 from optlib.adaptation.runner import plot_curves, run_jobs, summarize
 from optlib.adaptation.trainer import TrainResult
 from optlib.core.errors import InvalidInputError
-from optlib.core.metrics import first_step_at, mean_or_none
+from optlib.core.metrics import first_step_at, first_step_staying_at, mean_or_none
 
 WOOD_IRON_ROCK_GRASS = ["get_wood", "get_iron", "get_rock", "get_grass"]
 
@@ -100,33 +99,44 @@ def teleport_optimum(
     options: tuple[str, ...],
     episodes: int = OPTIMUM_EPISODES,
     seed: int = OPTIMUM_SEED,
+    extra: int = 2,
 ) -> float:
-    """R_av of the best option sequence (from the planner) that uses only ``options``, run in
-    teleport mode on fresh episodes: the most any agent over them can get (an oracle column).
-    R_av is the thesis's accounting: the sum of each decision's reward discounted over that
-    decision's own length."""
+    """The best R_av any agent over ``options`` can get in teleport mode on fresh episodes (an
+    oracle column): every sequence of options up to ``extra`` longer than the planner's
+    shortest, searched exhaustively per world (0 where none solves it: the agent can always let
+    the clock run out). R_av counts only the last option's length, so a longer sequence can
+    beat the planner's: walking to the workshop first (``use_workshop0`` with nothing to use),
+    then fetching the wood nearest to it, shortens the crafting option that is paid."""
     from optlib.envs.catalog import family
     from optlib.envs.smdp import SMDPEnv
 
     api = family(env)
     opts = [api.make_option(n) for n in options]
-    index = {o.name: i for i, o in enumerate(opts)}
     smdp = SMDPEnv(api.make_env(task), opts, mode="teleport", base=False)
+    raw = smdp.env.unwrapped
+
+    def best_from(depth: int) -> float:
+        if depth == 0:
+            return float("-inf")
+        best = float("-inf")
+        snap = raw.snapshot()
+        for i in range(len(opts)):  # initiation sets are not enforced without the mask
+            _, r, te, tr, _ = smdp.step(i)
+            if te:
+                best = max(best, float(r))
+            elif not tr:
+                best = max(best, float(r) + best_from(depth - 1))
+            raw.restore(snap)
+        return best
+
     totals = []
     for ep in range(episodes):
         smdp.reset(seed=seed + ep)
-        plans = [p for p in api.plan(task, smdp.state) if all(n in index for n in p)]
-        best = 0.0
-        for plan in plans:
-            trial = copy.deepcopy(smdp)
-            total = 0.0
-            for name in plan:
-                _, r, te, tr, _ = trial.step(index[name])
-                total += float(r)
-                if te or tr:
-                    break
-            best = max(best, total)
-        totals.append(best)
+        plans = [p for p in api.plan(task, smdp.state) if all(n in options for n in p)]
+        if not plans:
+            totals.append(0.0)
+            continue
+        totals.append(max(0.0, best_from(len(plans[0]) + extra)))
     return float(np.mean(totals))
 
 
@@ -182,6 +192,7 @@ def run_rows(
     out_dir: str | Path | None,
     common: dict[str, Any] | None = None,
     seed_start: int = 0,
+    numbers: list[int] | None = None,
 ) -> list[tuple[Row, list[TrainResult]]]:
     """Train every row for ``seeds`` seeds (``seed_start`` on), all (row, seed) runs in one pool
     of ``workers``."""
@@ -195,7 +206,8 @@ def run_rows(
             kw["total_steps"] = steps
         cfg = for_env(env, **kw)
         for seed in range(seed_start, seed_start + seeds):
-            sub = None if out_dir is None else Path(out_dir) / f"row{i}" / f"seed{seed}"
+            n = i if numbers is None else numbers[i]
+            sub = None if out_dir is None else Path(out_dir) / f"row{n}" / f"seed{seed}"
             jobs.append((cfg.replace(seed=seed), sub))
     results = run_jobs(jobs, workers=workers, desc=env)
     return [(row, results[i * seeds : (i + 1) * seeds]) for i, row in enumerate(rows)]
@@ -208,31 +220,40 @@ def table2(
     workers: int = 2,
     out_dir: str | Path = "experiments/out/table2",
     overrides: dict[str, Any] | None = None,
+    oracle_worlds: int = OPTIMUM_EPISODES,
+    rows: list[int] | None = None,
 ) -> dict[str, Any]:
     """The thesis's Table 2 on CraftWorld, per row: the thesis's figure; ours as R_av (the mean
     over the episodes ended in the last 10k steps of the sum of per-decision discounted rewards,
     then over seeds); the success rate; the solved episodes' mean primitive steps over the
     shortest possible (:func:`primitive_optimum`'s worlds); R_av's optimum; per-seed values; and
     a PNG of the curves beside the thesis's level and the optimum. ``overrides`` are config
-    fields applied to every row (e.g. a preset)."""
+    fields applied to every row (e.g. a preset); ``oracle_worlds``: how many fixed worlds the
+    optimum and the shortest paths are searched on; ``rows``: the row numbers to run (0-7,
+    default all; a run's folders are ``row<N>`` whichever are run)."""
+    numbers = list(range(len(TABLE2))) if rows is None else sorted(set(rows))
+    bad = [n for n in numbers if not 0 <= n < len(TABLE2)]
+    if bad:
+        raise InvalidInputError(f"Table 2 has rows 0-{len(TABLE2) - 1}, not {bad[0]}")
     done = run_rows(
         "craftworld",
-        TABLE2,
+        [TABLE2[n] for n in numbers],
         seeds=seeds,
         steps=steps,
         workers=workers,
         out_dir=out_dir,
         common=overrides,
+        numbers=numbers,
     )
-    rows = []
+    out_rows = []
     levels: dict[str, dict[str, float | None]] = {}
-    for row, results in done:
-        prim = primitive_optimum("craftworld", row.task)
+    for number, (row, results) in zip(numbers, done, strict=True):
+        prim = primitive_optimum("craftworld", row.task, oracle_worlds)
         optimum: float | None = None
         if row.base:  # the base network can play any path
             optimum = prim["rav"]
         else:
-            optimum = teleport_optimum("craftworld", row.task, tuple(row.options))
+            optimum = teleport_optimum("craftworld", row.task, tuple(row.options), oracle_worlds)
         rav = [_nan0(r.metrics["final_rav"]) for r in results]
         succ = [_nan0(r.metrics["final_success_rate"]) for r in results]
         solved = [r.metrics["final_solved_steps"] for r in results]
@@ -243,8 +264,9 @@ def table2(
             "success": float(np.mean(succ)),
             "steps_ratio": float("inf") if ratio is None else ratio,
         }
-        rows.append(
+        out_rows.append(
             {
+                "row": number,
                 "setting": row.label,
                 "thesis": row.thesis,
                 "ours": ours["rav"],
@@ -275,20 +297,15 @@ def table2(
     return {
         "seeds": seeds,
         "steps": steps,
-        "rows": rows,
+        "rows": out_rows,
         "curve_png": str(png),
-        "oracle_worlds": f"{OPTIMUM_EPISODES} worlds, seeds {OPTIMUM_SEED}..",
+        "oracle_worlds": f"{oracle_worlds} worlds, seeds {OPTIMUM_SEED}..",
     }
 
 
 def _nan0(x: float) -> float:
     """A seed with no episode in the last window counts as 0 (it solved nothing there)."""
     return 0.0 if x is None or not np.isfinite(x) else float(x)
-
-
-def _mean_or_none(xs: list[int | None]) -> float | None:
-    vals = [x for x in xs if x is not None]
-    return float(np.mean(vals)) if vals else None
 
 
 def ablation(
@@ -323,7 +340,7 @@ def ablation(
                     "variant": vname,
                     "ours": s["mean_final_reward"],
                     "std": s["std_final_reward"],
-                    "steps_to_90pct": _mean_or_none([p["steps_to_90pct"] for p in s["seeds"]]),
+                    "steps_to_90pct": mean_or_none(p["steps_to_90pct"] for p in s["seeds"]),
                     "per_seed": [p["final_mean_reward"] for p in s["seeds"]],
                 }
             )
@@ -400,6 +417,72 @@ def kitchen_rows(tasks: list[str] | None = None) -> list[Row]:
     return rows
 
 
+@functools.cache
+def kitchen_reference(
+    task: str,
+    options: tuple[str, ...],
+    base: bool,
+    mask: bool,
+    mode: str = "teleport",
+    episodes: int = 50,
+    seed: int = OPTIMUM_SEED,
+) -> dict[str, float]:
+    """What chance and the optimum give on a Kitchen setting, on fresh episodes:
+    ``random_reward`` / ``random_success``, a uniformly random agent with the same choices and
+    masks (the high level uniform over the available options and the base network, the base
+    uniform over its primitive actions); ``optimum``, the reward of the planner's shortest
+    sequence (``1 - step_penalty x`` its steps) with the setting's options in its mode and the
+    missing ones played step by step, as a perfect base network would (an oracle column: it
+    reads the planner)."""
+    from optlib.envs.catalog import family
+    from optlib.envs.smdp import SMDPEnv
+
+    api = family("kitchen")
+    rng = np.random.default_rng(seed)
+    opts = [api.make_option(n) for n in options]
+    rand = SMDPEnv(api.make_env(task), opts, mode=mode, base=base)
+    n_prim = rand.n_primitive
+    rewards, wins = [], []
+    for ep in range(episodes):
+        rand.reset(seed=seed + ep)
+        total, done = 0.0, False
+        while not done:
+            avail = np.flatnonzero(rand.option_mask()).tolist() if mask else list(range(len(opts)))
+            choices = avail + (["base"] if base else [])
+            if not choices:  # nothing can start: the clock runs out
+                choices = list(range(len(opts)))
+            c = choices[int(rng.integers(len(choices)))]
+            action = len(opts) + int(rng.integers(n_prim)) if c == "base" else int(c)
+            _, _, te, tr, info = rand.step(action)
+            total += float(info["env_reward"])
+            done = bool(te or tr)
+        rewards.append(total)
+        wins.append(bool(info.get("success", te)))
+    # The planner's sequence: the setting's options in its mode, the missing ones step by step
+    # (what a perfect base network would play), on one env.
+    names = api.option_names()
+    raw = api.make_env(task)
+    kept = SMDPEnv(raw, [api.make_option(n) for n in names], mode=mode, base=False)
+    stepwise = SMDPEnv(raw, [api.make_option(n) for n in names], mode="primitive", base=False)
+    optima = []
+    for ep in range(episodes):
+        kept.reset(seed=seed + ep)
+        plans = api.plan(task, kept.state)
+        total = 0.0
+        for name in plans[0] if plans else []:
+            smdp = kept if name in options else stepwise
+            _, _, te, tr, info = smdp.step(names.index(name))
+            total += float(info["env_reward"])
+            if te or tr:
+                break
+        optima.append(total)
+    return {
+        "random_reward": float(np.mean(rewards)),
+        "random_success": float(np.mean(wins)),
+        "optimum": float(np.mean(optima)),
+    }
+
+
 def kitchen(
     *,
     seeds: int = 1,
@@ -411,8 +494,10 @@ def kitchen(
     adapt_only: bool = False,
     seed_start: int = 0,
 ) -> dict[str, Any]:
-    """The thesis's Figure 13 on the Kitchen: success rate (last window) and steps to 0.9 success
-    for HRL-Full, HRL-N and HRL-ADAPT_N-1/N-2, and a PNG of the success curves. ``overrides``:
+    """The thesis's Figure 13 on the Kitchen, per setting and seed: success rate (last window),
+    mean reward beside the optimum and a random agent's (:func:`kitchen_reference`), steps to
+    first reach and to stay at 0.9 success (``optlib.core.metrics``; None = never, counted in
+    ``censored_0.9``), for HRL-Full, HRL-N and HRL-ADAPT_N-1/N-2, and a PNG of the curves. ``overrides``:
     config fields for every row; ``adapt_only``: only the settings with the base network."""
     rows = [r for r in kitchen_rows(tasks) if r.base or not adapt_only]
     done = run_rows(
@@ -427,24 +512,46 @@ def kitchen(
     )
     table = []
     for row, results in done:
-        succ = [r.metrics["final_success_rate"] for r in results]
+        cfg = results[0].config
+        ref = kitchen_reference(
+            row.task, tuple(row.options), row.base, bool(cfg["mask_unavailable"]), cfg["mode"]
+        )
+        succ = [_nan0(r.metrics["final_success_rate"]) for r in results]
+        reward = [_nan0(r.metrics["final_mean_reward"]) for r in results]
         first90 = [first_step_at(r.curve, "success_rate", 0.9) for r in results]
-        ok = float(np.nanmean(succ)) if succ else float("nan")
+        stay90 = [first_step_staying_at(r.curve, "success_rate", 0.9) for r in results]
+        ok, mean_r = float(np.mean(succ)), float(np.mean(reward))
         table.append(
             {
                 "setting": row.label,
                 "options": len(row.options),
                 "base": row.base,
                 "success_rate": ok,
-                "mean_reward": float(np.mean([r.metrics["final_mean_reward"] for r in results])),
-                "steps_to_0.9_success": _mean_or_none(first90),
-                "met": (ok >= 0.9) if row.base else None,
+                "mean_reward": mean_r,
+                "optimum": ref["optimum"],
+                "of_optimum": mean_r / ref["optimum"] if ref["optimum"] > 0 else None,
+                "random_reward": ref["random_reward"],
+                "random_success": ref["random_success"],
+                "steps_to_0.9_success": mean_or_none(first90),
+                "steps_to_stay_0.9": mean_or_none(stay90),
+                "censored_0.9": sum(x is None for x in first90),
+                "met": (ok >= 0.95 and mean_r >= 0.9 * ref["optimum"]) if row.base else None,
+                "per_seed": [
+                    {
+                        "seed": r.config["seed"],
+                        "success": s,
+                        "mean_reward": m,
+                        "steps_to_0.9": f,
+                        "steps_to_stay_0.9": st,
+                    }
+                    for r, s, m, f, st in zip(results, succ, reward, first90, stay90, strict=True)
+                ],
             }
         )
     png = plot_curves(
         {row.label: res for row, res in done},
         Path(out_dir) / "kitchen.png",
-        title=f"Kitchen, Figure 13 settings ({seeds} seed(s))",
+        title=f"Kitchen, Figure 13 settings ({seeds} seed(s)): success, mean and min-max",
         key="success_rate",
     )
     return {"seeds": seeds, "steps": steps, "rows": table, "curve_png": str(png)}

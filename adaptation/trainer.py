@@ -149,9 +149,13 @@ class Trainer:
             )
         self.n_primitive = self.envs[0].n_primitive
         if config.base and config.base_reward == "thesis" and config.base_missing_last is None:
-            # The thesis's rule needs to know which option is missing: read it off the planner.
-            config.base_missing_last = missing_last_option(
-                self.api, config.task, config.options, self.envs[0].state
+            # The thesis's rule needs to know which option is missing: read it off the planner
+            # (privileged, as the thesis's rule is; an ablation, never a default). The caller's
+            # config is left as it is: this run's copy records it.
+            config = self.config = config.replace(
+                base_missing_last=missing_last_option(
+                    self.api, config.task, config.options, self.envs[0].state
+                )
             )
         self.agent = AugmentedAgent(config, self.obs_dim, self.n_primitive)
         self.buf = RolloutBuffer(

@@ -85,11 +85,36 @@ def _config_options(f):
     )(f)
 
 
+def _row_numbers(text: str | None) -> list[int] | None:
+    """``--rows 1,2,6`` as numbers (a one-line error for anything else)."""
+    if text is None:
+        return None
+    try:
+        out = [int(x) for x in text.split(",")]
+    except ValueError:
+        raise InvalidInputError(f"--rows takes row numbers like 1,2,6, not {text!r}") from None
+    return out
+
+
 @experiment.command("table2")
 @_seeds(5)
 @_steps(200_000)
 @_config_options
 @_common
+@click.option(
+    "--oracle-worlds",
+    type=click.IntRange(1, 10_000),
+    default=200,
+    show_default=True,
+    help="Fixed worlds the optimum and the shortest paths are searched on (oracle columns).",
+)
+@click.option(
+    "--rows",
+    "row_numbers",
+    default=None,
+    metavar="N,N,...",
+    help="Only these rows (0-7, as the table numbers them; default: all).",
+)
 @json_option
 def table2_cmd(
     seeds: int,
@@ -98,6 +123,8 @@ def table2_cmd(
     overrides: tuple[str, ...],
     workers: int | None,
     out: str | None,
+    oracle_worlds: int,
+    row_numbers: str | None,
     as_json: bool,
 ) -> None:
     """The thesis's Table 2 (CraftWorld, 8 settings): our R_av over the last 10k steps (the
@@ -113,6 +140,8 @@ def table2_cmd(
         workers=_workers(workers),
         out_dir=out or "experiments/out/table2",
         overrides=common,
+        oracle_worlds=oracle_worlds,
+        rows=_row_numbers(row_numbers),
     )
     res["preset"] = preset
     if as_json:
@@ -121,6 +150,7 @@ def table2_cmd(
     emit_table(
         res["rows"],
         [
+            "row",
             "setting",
             "thesis",
             "ours",
@@ -249,7 +279,20 @@ def kitchen_cmd(
         emit_json(res)
         return
     emit_table(
-        res["rows"], ["setting", "options", "base", "success_rate", "steps_to_0.9_success", "met"]
+        res["rows"],
+        [
+            "setting",
+            "options",
+            "base",
+            "success_rate",
+            "mean_reward",
+            "optimum",
+            "random_reward",
+            "random_success",
+            "steps_to_0.9_success",
+            "steps_to_stay_0.9",
+            "met",
+        ],
     )
     click.echo(f"curves: {res['curve_png']}")
 

@@ -28,7 +28,12 @@ QUICK: dict[str, dict[str, str | None]] = {
     "index fit": {"--tasks": "60", "--epochs": "2", "--eval-tasks": "5"},
     "train": {"--steps": "3000", "--seeds": "1", "--json": None},
     "stream": {"--max-steps": "1500"},
-    "experiment table2": {"--seeds": "1", "--steps": "1500", "--workers": "1"},
+    "experiment table2": {
+        "--seeds": "1",
+        "--steps": "1500",
+        "--workers": "1",
+        "--oracle-worlds": "3",
+    },
     "bench library": {"--options": "2000"},
     "bench env": {"--steps": "2000", "--sizes": "16"},
     "bench retrieval": {"--options": "20000", "--repeats": "3"},

@@ -151,4 +151,4 @@ def test_preset_tuned_is_recorded_and_unknown_preset_exits_2(tmp_path, capsys, m
     for key in ("mask_unavailable", "base_ent_coef", "gae_lambda"):
         assert config[key] == PRESETS["tuned"][key]
     assert main([*args, *small, "--preset", "fast"]) == 2
-    assert "unknown preset 'fast' (known: thesis, tuned)" in capsys.readouterr().err
+    assert "unknown preset 'fast' (known: default, tuned, thesis)" in capsys.readouterr().err

@@ -44,3 +44,27 @@ def test_tuned_preset_per_env_family():
     assert "ent_coef" not in craft
     assert for_env("kitchen", **preset("tuned", "kitchen")).ent_coef == 0.01
     assert for_env("kitchen", **preset("thesis", "kitchen")).ent_coef == 0.5
+
+
+def test_table2_rows_outside_the_table_exit_2(capsys):
+    assert main(["experiment", "table2", "--rows", "9", "--steps", "100"]) == 2
+    assert "Table 2 has rows 0-7, not 9" in capsys.readouterr().err
+    assert main(["experiment", "table2", "--rows", "one"]) == 2
+    assert "--rows takes row numbers" in capsys.readouterr().err
+
+
+def test_kitchen_reference_is_chance_and_the_optimum():
+    from optlib.adaptation.experiments import kitchen_reference, kitchen_rows
+
+    task = "put_egg_on_countertop-v000"
+    rows = {r.label.split()[-1]: r for r in kitchen_rows([task])}
+    adapt = rows["HRL-ADAPT_N-1"]
+    ref = kitchen_reference(adapt.task, tuple(adapt.options), True, True, episodes=4)
+    assert 0.0 <= ref["random_success"] <= 1.0
+    # the optimum: every step costs 0.002 after the +1, and a perfect base network plays the
+    # missing option step by step
+    assert 0.9 < ref["optimum"] < 1.0
+    assert ref["random_reward"] < ref["optimum"]
+    exact = rows["HRL-N"]
+    teleport = kitchen_reference(exact.task, tuple(exact.options), False, True, episodes=4)
+    assert teleport["optimum"] >= ref["optimum"]  # nothing missing: no steps to walk

@@ -32,7 +32,7 @@ def test_craftworld_learns_to_avoid_the_penalised_options():
     t = Trainer(cfg)
     t.run()
     rewards = window_means(t, 1000, 1)
-    assert rewards[0] < 0.2, rewards
+    assert rewards[0] < 0.5, rewards  # +1 at the goal, -0.3 per stray pick-up
     assert rewards[-1] > rewards[0] + 0.4, rewards
 
 

@@ -1,4 +1,4 @@
-"""The option store: a SQLite library of options, their weights, keys, lineage, tasks and runs.
+"""The option store: a SQLite library of options, their weights, keys, lineage and runs.
 
 >>> from optlib.library import OptionLibrary
 >>> with OptionLibrary.open("optlib.db") as lib:

@@ -32,7 +32,7 @@ from optlib.library import tensors as _tensors
 from optlib.library.paths import check_new_or_regular, require_regular, stat_path
 
 if TYPE_CHECKING:
-    from optlib.library.store import OptionRecord
+    from optlib.library.records import OptionRecord
 
 FORMAT = "optlib-option"
 FORMAT_VERSION = 1

@@ -59,11 +59,14 @@ def test_doc_lists_every_command_and_method():
                 if opt.startswith("--"):
                     assert opt in text, f"{cmd.name} {opt}"
     assert "`optlib bench library" in text
+    # The facade and its mixins (options, weights, keys, runs, lineage), each name once.
+    members = {n: v for k in reversed(OptionLibrary.__mro__[:-1]) for n, v in vars(k).items()}
     public = [
         n
-        for n, v in vars(OptionLibrary).items()
+        for n, v in members.items()
         if not n.startswith("_") and (callable(v) or isinstance(v, (property, classmethod)))
     ]
+    assert {"add", "weights", "keys", "runs", "lineage", "export"} <= set(public)
     for name in public:
         if name in ("conn", "db"):
             continue

@@ -1,4 +1,4 @@
-"""Tasks, runs and run artifacts."""
+"""Runs and run artifacts."""
 
 from __future__ import annotations
 
@@ -8,18 +8,7 @@ import pytest
 from optlib.core.errors import InvalidInputError, NotFoundError
 
 
-def test_task_upsert(lib):
-    a = lib.add_task("craftworld", "plank", {"goal": "plank"})
-    b = lib.add_task("craftworld", "plank", {"goal": "plank", "horizon": 100})
-    assert a == b
-    assert lib.get_task("craftworld", "plank")["spec"] == {"goal": "plank", "horizon": 100}
-    assert [t["name"] for t in lib.tasks("craftworld")] == ["plank"]
-    with pytest.raises(NotFoundError):
-        lib.get_task("kitchen", "plank")
-
-
 def test_run_life_cycle(lib):
-    lib.add_task("craftworld", "plank", {})
     rid = lib.add_run(
         kind="train", env="craftworld", task="plank", config={"lr": 0.01}, seed=3, status="running"
     )

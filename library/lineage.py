@@ -1,0 +1,101 @@
+"""Lineage: where an option version came from (parents, task, run, seed, steps, code version).
+
+:class:`LineageMixin` is mixed into :class:`~optlib.library.store.OptionLibrary` (it uses the
+library's ``conn`` and the options mixin's ``_row``).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from typing import Any
+
+from optlib.core.errors import InvalidInputError, NotFoundError
+from optlib.core.version import code_version
+from optlib.library.connection import named_rows
+from optlib.library.records import _check_int, _dumps, _loads, parse_ref
+
+_LINEAGE_FIELDS = ("parents", "task", "run_id", "seed", "steps", "code_version")
+"""The lineage keys with a column of their own; any other key is kept in ``extra``."""
+
+
+class LineageMixin:
+    """The lineage of an :class:`OptionLibrary`'s options."""
+
+    def _check_lineage(self, name: str, lineage: dict | None) -> dict[str, Any]:
+        """Validate ``lineage`` of a new version of ``name`` into its column values."""
+        lineage = dict(lineage or {})
+        if not isinstance(lineage, dict):
+            raise InvalidInputError(f"lineage of {name} must be a dict")
+        parents = lineage.pop("parents", None) or []
+        if isinstance(parents, str) or not isinstance(parents, Sequence):
+            raise InvalidInputError(f"lineage parents of {name} must be a list of option refs")
+        for p in parents:
+            parse_ref(p)
+        task = lineage.pop("task", None)
+        if task is not None and not isinstance(task, str):
+            raise InvalidInputError(f"lineage task of {name} must be a string")
+        cv = lineage.pop("code_version", None) or code_version()
+        if not isinstance(cv, str):
+            raise InvalidInputError(f"lineage code_version of {name} must be a string")
+        return {
+            "parents": list(parents),
+            "task": task,
+            "run_id": _check_int(f"lineage run_id of {name}", lineage.pop("run_id", None)),
+            "seed": _check_int(f"lineage seed of {name}", lineage.pop("seed", None)),
+            "steps": _check_int(f"lineage steps of {name}", lineage.pop("steps", None), minimum=0),
+            "code_version": cv,
+            "extra": _dumps(f"lineage of {name}", lineage),
+        }
+
+    def _insert_lineage(self, option_id: int, lin: dict[str, Any]) -> None:
+        """Store the lineage row of a new option row (``lin`` as :meth:`_check_lineage` gives)."""
+        self.conn.execute(
+            "INSERT INTO lineage (option_id, parents, task, run_id, seed, steps, "
+            "code_version, extra) VALUES (:option_id, :parents, :task, :run_id, :seed, :steps, "
+            ":code_version, :extra)",
+            {**lin, "option_id": option_id, "parents": json.dumps(lin["parents"])},
+        )
+
+    def _lineage_row(self, option_id: int) -> dict[str, Any]:
+        row = named_rows(
+            self.conn,
+            f"SELECT {', '.join(_LINEAGE_FIELDS)}, extra FROM lineage WHERE option_id = ?",
+            (option_id,),
+        ).fetchone()
+        if row is None:
+            return {"parents": []}
+        what = f"lineage of option row {option_id}"
+        out = {k: row[k] for k in _LINEAGE_FIELDS}
+        out["parents"] = _loads(f"{what}: parents", row["parents"], list)
+        out.update(_loads(f"{what}: extra", row["extra"]))
+        return out
+
+    def lineage(self, ref: str) -> dict:
+        """The option's ancestry: ``{"ref", "lineage": {...}, "parents": [subtrees]}``.
+
+        A parent that is not in this library (e.g. after an import) appears as
+        ``{"ref": ..., "missing": True, "parents": []}``.
+        """
+        row = self._row(ref)
+        return self._lineage_tree(row["id"], f"{row['name']}@{row['version']}", set())
+
+    def _lineage_tree(self, option_id: int, ref: str, seen: set[int]) -> dict:
+        lin = self._lineage_row(option_id)
+        node: dict[str, Any] = {"ref": ref, "lineage": lin, "parents": []}
+        if option_id in seen:  # cannot happen through add(); guards hand-edited files
+            node["cycle"] = True
+            return node
+        seen = seen | {option_id}
+        for parent in lin.get("parents", []):
+            try:
+                prow = self._row(parent)
+            except (NotFoundError, InvalidInputError):
+                node["parents"].append(
+                    {"ref": parent, "missing": True, "lineage": {}, "parents": []}
+                )
+                continue
+            node["parents"].append(
+                self._lineage_tree(prow["id"], f"{prow['name']}@{prow['version']}", seen)
+            )
+        return node

@@ -379,6 +379,21 @@ def learn_subtasks(
         for j, b, _a in effect:
             if np.mean(start[fit, j] == b) >= min_freq:
                 pre.append(Literal(j, b, nm(j)))
+        # Enablers: a persistent feature the subtask keeps but needs (a key held to open the
+        # door) - present at min_freq of its starts, and at no more than half of the starts of
+        # the base network's other segments (where it was handed control and did not do it).
+        contrast = np.setdiff1d(np.arange(n), idx)
+        if len(contrast) >= min_support:
+            in_effect = {j for j, _b, _a in effect}
+            for j in np.flatnonzero(mask):
+                if int(j) in in_effect:
+                    continue
+                if (
+                    np.mean(start[fit, j] == 1) >= min_freq
+                    and np.mean(start[contrast, j] == 1) <= 0.5
+                ):
+                    pre.append(Literal(int(j), 1, nm(int(j))))
+            pre.sort(key=lambda lit: lit.dim)
         # Termination: the additions reached (a pure removal: the removals).
         term = [Literal(j, a, nm(j)) for j, _b, a in (adds or dels)]
         init_c, term_c = Condition(pre), Condition(term)

@@ -221,7 +221,7 @@ def test_a_stream_runs_on_the_plugin_family_from_python(corridor_site, tmp_path)
     code = (
         "import json, optlib; "
         "out = optlib.run_stream('corridor-stream.toml', out='out'); "
-        "print(json.dumps(out['summary'], default=str))"
+        "print(json.dumps([out['summary'], out['results'][0]['tasks'][1]['options']], default=str))"
     )
     env = {**os.environ, "PYTHONPATH": str(corridor_site), "OPTLIB_QUIET": "1"}
     p = subprocess.run(
@@ -229,6 +229,8 @@ def test_a_stream_runs_on_the_plugin_family_from_python(corridor_site, tmp_path)
         timeout=600,
     )  # fmt: skip
     assert p.returncode == 0, p.stderr
-    first, second = json.loads(p.stdout.strip().splitlines()[-1])
+    (first, second), offered = json.loads(p.stdout.strip().splitlines()[-1])
     assert first["task"] == "open_door" and first["annexed"] == 1
-    assert "make_door_open" in second["options_used"]
+    # offered to get_key; its learnt initiation (has_key=1, door_open=0) never holds there, so
+    # the agent cannot use it in that task
+    assert "make_door_open" in offered and second["task"] == "get_key"

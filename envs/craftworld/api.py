@@ -41,16 +41,8 @@ def reset_instance(env: Any, seed: int, *, vary: bool = True) -> np.ndarray:
     agent may hold ingredients, a resource may be missing, a pocket open), so that the needed
     options depend on the initial state; without it, the training envs' default world.
     """
-    from optlib.envs.craftworld.world import RETRIEVAL_VARIANTS
-    from optlib.envs.craftworld.world import vary as vary_world
-
-    obs, _ = env.reset(seed=int(seed))
-    if not vary:
-        return obs
-    raw = env.unwrapped
-    w = raw.state
-    grid, inv = vary_world(raw.book, w.spec, w.grid, w.y, w.x, raw.np_random, RETRIEVAL_VARIANTS)
-    return raw.set_world(grid, w.y, w.x, facing=w.facing, inventory=inv)
+    obs, _ = env.reset(seed=int(seed), options={"vary": True} if vary else None)
+    return obs
 
 
 def symmetries() -> tuple[np.ndarray, np.ndarray]:

@@ -20,6 +20,7 @@ from optlib.envs.craftworld.options import CraftOption
 from optlib.envs.craftworld.world import (
     ACTION_NAMES,
     N_ACTIONS,
+    RETRIEVAL_VARIANTS,
     SIZE,
     World,
     _reach,
@@ -27,6 +28,7 @@ from optlib.envs.craftworld.world import (
     generate,
     obs_dim,
     task_spec,
+    vary,
 )
 from optlib.envs.options import Option
 from optlib.envs.smdp import StepOutcome
@@ -111,9 +113,22 @@ class CraftWorldEnv(gym.Env):
 
     # -- gymnasium ----------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """A new world; ``options={"vary": True}`` (or a ``world.Variants``) varies it as
+        retrieval's instances are (``world.vary``: ingredients held, a resource missing, a
+        pocket open); off by default, so training envs get the default world."""
         super().reset(seed=seed)
         grid, y, x = generate(self.book, self.spec_task, self.np_random)
+        held: dict[str, int] = {}
+        v = (options or {}).get("vary")
+        if v:
+            v = RETRIEVAL_VARIANTS if v is True else v
+            grid, held = vary(self.book, self.spec_task, grid, y, x, self.np_random, v)
         self._world = World(self.book, self.spec_task, grid, y, x)
+        if held:
+            for name, n in held.items():
+                self._world.inv[self.book.index[name]] = n
+            self._world.inventory_changed()
+            self._world.obs = self._world.observe()
         self._done = False
         return self._world.obs, self._info()
 

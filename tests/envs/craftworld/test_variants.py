@@ -28,6 +28,20 @@ def test_same_seed_same_world_and_off_is_the_default_world():
         assert np.array_equal(off, ref) and np.array_equal(env.state.grid, plain.state.grid)
 
 
+def test_the_env_reset_option():
+    from gymnasium.utils.env_checker import check_env
+
+    env, plain = api.make_env("gem"), api.make_env("gem")
+    for seed in range(4):
+        a, _ = env.reset(seed=seed, options={"vary": True})
+        b = api.reset_instance(plain, seed)
+        assert np.array_equal(a, b) and np.array_equal(env.state.inv, plain.state.inv)
+        c, _ = env.reset(seed=seed, options={"vary": NO_VARIANTS})
+        d, _ = plain.reset(seed=seed)
+        assert np.array_equal(c, d)
+    check_env(api.make_env("gem"), skip_render_check=True)
+
+
 def test_no_variants_is_the_world_itself():
     env = api.make_env("bridge")
     env.reset(seed=3)

@@ -57,9 +57,24 @@ def _split_rows(metrics: dict[str, Any]) -> list[dict[str, Any]]:
                 "mean_set": m["mean_set"],
                 "mean_needed": m["mean_needed"],
                 "set_ratio": m["set_ratio"],
+                **_baseline_cols(m),
             }
         )
     return rows
+
+
+def _baseline_cols(m: dict[str, Any]) -> dict[str, Any]:
+    """The varying share and the goal-only lookup beside ours (fits before them had none)."""
+    if "baselines" not in m:
+        return {}
+    look = m["baselines"]["goal_lookup"]
+    return {
+        "varying": m["varying_share"],
+        "lookup_recall": look["recall"],
+        "lookup_set": look["mean_set"],
+        "ours_at_lookup_size": m["ours_at_lookup_size"]["recall"],
+        "ece": m["calibration"]["ece"],
+    }
 
 
 @click.group("index")
@@ -212,6 +227,53 @@ def scale_cmd(
             "mean_needed",
             "set_ratio",
             "distractors_retrieved",
+        ],
+    )
+
+
+@index_group.command("continual")
+@_ENV
+@click.option(
+    "--additions", type=count(1, 1000), default=100, show_default=True, help="Options to add."
+)
+@click.option("--tasks", type=_TASKS, default=2000, show_default=True)
+@click.option("--epochs", type=_EPOCHS, default=20, show_default=True)
+@click.option("--eval-tasks", type=_TASKS, default=300, show_default=True)
+@click.option("--seed", type=_SEED, default=0, show_default=True)
+@click.option("--png", type=click.Path(dir_okay=False), default=None, help="Write the curve.")
+@json_option
+def continual_cmd(
+    env: str,
+    additions: int,
+    tasks: int,
+    epochs: int,
+    eval_tasks: int,
+    seed: int,
+    png: str | None,
+    as_json: bool,
+) -> None:
+    """Held-out recall of the earlier options while options are added one at a time, each key
+    fitted with the query network and the other keys frozen (in memory)."""
+    from optlib.retrieval.continual import continual_experiment, plot_curves
+
+    res = continual_experiment(
+        env, additions=additions, tasks=tasks, epochs=epochs, eval_tasks=eval_tasks, seed=seed
+    )
+    if png:
+        plot_curves([res], png)
+    if as_json:
+        emit_json(res)
+        return
+    step = max(1, additions // 10)
+    emit_table(
+        [r for r in res["rows"] if r["added"] % step == 0 or r["added"] == additions],
+        [
+            "added",
+            "old_recall",
+            "old_full_recall",
+            "old_mean_set",
+            "new_recall",
+            "new_false_positive",
         ],
     )
 

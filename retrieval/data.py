@@ -39,6 +39,8 @@ class Example:
     goal: np.ndarray
     plans: list[list[str]]
     """Option-name sequences that solve the task from the initial state (first = shortest)."""
+    state: np.ndarray | None = None
+    """The family's ``state_descriptor`` of the initial state (None where it has none)."""
     extra: set[str] = field(default_factory=set)
     """Further option names used in successful runs (usage labels), beyond the planner's."""
 
@@ -62,18 +64,35 @@ def check_task(api: ModuleType, task: str) -> None:
     raise NotFoundError(f"unknown task {task!r} for env {api.FAMILY} (e.g. {', '.join(names[:5])})")
 
 
-def make_example(api: ModuleType, task: str, seed: int, env=None) -> Example:
-    """Reset ``task`` with ``seed`` and ask the planner what solves it."""
+def make_example(api: ModuleType, task: str, seed: int, env=None, *, vary: bool = False) -> Example:
+    """Reset ``task`` with ``seed`` and ask the planner what solves it.
+
+    ``vary``: the family's varied instance of that seed (its ``reset_instance`` hook: the agent
+    may hold ingredients, part of the task may be done...), so that what is needed depends on
+    the initial state; without it (or without the hook), the env's default world.
+    """
     env = env if env is not None else api.make_env(task)
-    obs, _ = env.reset(seed=int(seed))
+    hook = getattr(api, "reset_instance", None)
+    if hook is not None:
+        obs = hook(env, int(seed), vary=vary)
+    else:
+        obs, _ = env.reset(seed=int(seed))
     state = env.unwrapped.state
     plans = [list(p) for p in api.plan(task, state)]
     goal = np.asarray(api.goal_descriptor(task), dtype=np.float32)
-    return Example(task, int(seed), np.asarray(obs, dtype=np.float32).ravel(), goal, plans)
+    desc = getattr(api, "state_descriptor", None)
+    sd = None if desc is None else np.asarray(desc(state), dtype=np.float32).ravel()
+    return Example(
+        task, int(seed), np.asarray(obs, dtype=np.float32).ravel(), goal, plans, state=sd
+    )
 
 
 def collect(
-    api: ModuleType, pairs: Iterable[tuple[str, int]], *, desc: str = "examples"
+    api: ModuleType,
+    pairs: Iterable[tuple[str, int]],
+    *,
+    desc: str = "examples",
+    vary: bool = False,
 ) -> list[Example]:
     """Examples for (task, seed) pairs; one env per task is reused across its seeds."""
     pairs = list(pairs)
@@ -82,7 +101,7 @@ def collect(
     for task, seed in progress(pairs, total=len(pairs), desc=desc):
         if task not in envs:
             envs[task] = api.make_env(task)
-        ex = make_example(api, task, seed, envs[task])
+        ex = make_example(api, task, seed, envs[task], vary=vary)
         if ex.plans:  # an unsolvable instance teaches nothing about what is needed
             out.append(ex)
     for env in envs.values():

@@ -28,7 +28,16 @@ from optlib.core.seeding import seed_everything
 from optlib.core.version import versions
 from optlib.envs.catalog import family
 from optlib.retrieval import data as D
-from optlib.retrieval.metrics import calibrate_top_p, evaluate
+from optlib.retrieval.metrics import (
+    baselines,
+    calibrate_top_p,
+    calibration,
+    evaluate,
+    modal_sets,
+    set_metrics,
+    top_k_sets,
+    varying_share,
+)
 from optlib.retrieval.model import IndexModel, ModelConfig, features, predict_logits, train_bce
 from optlib.retrieval.scoring import KeyScorer
 from optlib.retrieval.topp import Selection, selection
@@ -165,21 +174,38 @@ class RetrievalIndex:
         return float(self.config.get("default_top_p", FALLBACK_TOP_P))
 
     @torch.no_grad()
-    def query(self, obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
-        """The query vector for one task instance."""
-        x = features(np.asarray(obs, dtype=np.float32).ravel(), np.asarray(goal).ravel())
-        if x.shape[1] != self.model_cfg.obs_dim + self.model_cfg.goal_dim:
+    def query(
+        self, obs: np.ndarray, goal: np.ndarray, state: np.ndarray | None = None
+    ) -> np.ndarray:
+        """The query vector for one task instance (``state``: the family's state descriptor
+        of the initial state, which an index fitted with one needs)."""
+        cfg = self.model_cfg
+        obs = np.asarray(obs, dtype=np.float32).ravel()
+        if cfg.obs_dim == 0:  # an index that reads only the state descriptor
+            obs = obs[:0]
+        if cfg.state_dim and state is None:
             raise InvalidInputError(
-                f"index {self.name!r} expects obs of {self.model_cfg.obs_dim} and goal of "
-                f"{self.model_cfg.goal_dim} values, got {x.shape[1]} in all"
+                f"index {self.name!r} reads the initial state's descriptor "
+                f"({cfg.state_dim} values): pass state="
+            )
+        sd = None
+        if cfg.state_dim:
+            sd = np.asarray(state, dtype=np.float32).ravel()
+        x = features(obs, np.asarray(goal).ravel(), sd)
+        if x.shape[1] != cfg.obs_dim + cfg.state_dim + cfg.goal_dim:
+            raise InvalidInputError(
+                f"index {self.name!r} expects obs of {cfg.obs_dim}, state of {cfg.state_dim} "
+                f"and goal of {cfg.goal_dim} values, got {x.shape[1]} in all"
             )
         return self.model.query_net(torch.from_numpy(x))[0].numpy()
 
-    def affinities(self, obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    def affinities(
+        self, obs: np.ndarray, goal: np.ndarray, state: np.ndarray | None = None
+    ) -> np.ndarray:
         """sigmoid(query . key) for every option of the index (float32 [n])."""
         from optlib.retrieval.topp import sigmoid
 
-        return sigmoid(self.keys @ self.query(obs, goal))
+        return sigmoid(self.keys @ self.query(obs, goal, state))
 
     def select(
         self,
@@ -190,12 +216,13 @@ class RetrievalIndex:
         top_k: int | None = None,
         threshold: float | None = None,
         needed: set[str] | None = None,
+        state: np.ndarray | None = None,
     ) -> list[Retrieved]:
         """The retrieved options (best first); default mode: top-p at the calibrated p."""
         sel = selection(top_p=top_p, top_k=top_k, threshold=threshold) or Selection(
             "top_p", self.default_top_p
         )
-        idx, aff = self.scorer.retrieve(self.query(obs, goal), sel)
+        idx, aff = self.scorer.retrieve(self.query(obs, goal, state), sel)
         return [
             Retrieved(
                 name=self.names[i],
@@ -270,9 +297,20 @@ def _plan_sets(examples: Sequence[D.Example], names: Sequence[str]) -> list[list
     return [[{col[o] for o in p if o in col} for p in ex.plans] for ex in examples]
 
 
-def _xy(examples: Sequence[D.Example], names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
-    x = features(np.stack([e.obs for e in examples]), np.stack([e.goal for e in examples]))
+def _xy(
+    examples: Sequence[D.Example], names: Sequence[str], state: bool = False, obs: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
+    """Inputs (with the state descriptors when ``state``, without the observations unless
+    ``obs``) and labels of ``examples``."""
+    sd = np.stack([e.state for e in examples]) if state else None
+    o = np.stack([e.obs if obs else e.obs[:0] for e in examples])
+    x = features(o, np.stack([e.goal for e in examples]), sd)
     return x, _labels(examples, names)
+
+
+def _io(model: IndexModel) -> tuple[bool, bool]:
+    """(reads the state descriptor, reads the observation): :func:`_xy`'s flags for ``model``."""
+    return model.cfg.state_dim > 0, model.cfg.obs_dim > 0
 
 
 def fit_model(
@@ -288,17 +326,23 @@ def fit_model(
     dropout: float = 0.0,
     weight_decay: float = 0.0,
     desc: str = "index",
+    state: bool = False,
+    obs: bool = True,
 ) -> tuple[IndexModel, list[float]]:
     """Train a fresh index model on examples labelled over option ``names`` (no library);
-    ``desc`` labels its progress bar of epochs."""
+    ``desc`` labels its progress bar of epochs; ``state``: the query also reads the examples'
+    state descriptors (where they have them); ``obs=False``: not their observations."""
     seed_everything(seed)
-    x, y = _xy(train, names)
+    state = bool(state and train[0].state is not None)
+    obs = bool(obs or not state)  # a query reads at least one of them
+    x, y = _xy(train, names, state, obs)
     cfg = ModelConfig(
-        obs_dim=int(train[0].obs.shape[0]),
+        obs_dim=int(train[0].obs.shape[0]) if obs else 0,
         goal_dim=int(train[0].goal.shape[0]),
         dim=int(dim),
         hidden=[int(h) for h in hidden],
         dropout=float(dropout),
+        state_dim=int(train[0].state.shape[0]) if state else 0,
     )
     model = IndexModel(cfg, len(names))
     hist = train_bce(
@@ -322,8 +366,43 @@ def evaluate_model(
     sel: Selection,
 ) -> dict[str, float]:
     """Held-out metrics of ``model`` on ``examples`` with selection ``sel``."""
-    x, y = _xy(examples, names)
+    x, y = _xy(examples, names, *_io(model))
     return evaluate(predict_logits(model, x), y, sel, _plan_sets(examples, names))
+
+
+def _needed_cols(examples: Sequence[D.Example], names: Sequence[str]) -> list[set[int]]:
+    return [set(np.flatnonzero(row > 0.5).tolist()) for row in _labels(examples, names)]
+
+
+def compare(
+    model: IndexModel,
+    examples: Sequence[D.Example],
+    names: Sequence[str],
+    sel: Selection,
+    table: dict[str, frozenset[int]],
+    family_cols: Sequence[int],
+) -> dict[str, Any]:
+    """Our held-out metrics beside the baselines on the same instances: the goal-only lookup
+    (``table``), all the family's options, OI-HRL's full pool; ``ours_at_lookup_size``: our
+    ``k`` best options with ``k`` the lookup's set size for that goal (equal set sizes);
+    ``varying_share``: instances whose needed set is not their goal's most common one;
+    ``calibration``: the affinities' expected calibration error."""
+    from optlib.retrieval.metrics import lookup
+
+    x, y = _xy(examples, names, *_io(model))
+    logits = predict_logits(model, x)
+    plans = _plan_sets(examples, names)
+    out: dict[str, Any] = evaluate(logits, y, sel, plans)
+    needed = _needed_cols(examples, names)
+    tasks = [e.task for e in examples]
+    out["varying_share"] = varying_share(tasks, needed, table)
+    out["baselines"] = baselines(tasks, needed, table, len(names), family_cols, plans)
+    ks = [len(lookup(table, t) or ()) for t in tasks]
+    out["ours_at_lookup_size"] = set_metrics(top_k_sets(logits, ks), needed, plans)
+    cal = calibration(logits, y)
+    out["calibration"] = {k: v for k, v in cal.items() if k != "bins"}
+    out["calibration_bins"] = cal["bins"]
+    return out
 
 
 def fit_index(
@@ -345,8 +424,17 @@ def fit_index(
     target_recall: float = 0.995,
     generated_tasks: int | None = None,
     task_names: Sequence[str] | None = None,
+    vary: bool = True,
+    state: bool = True,
+    obs: bool = False,
 ) -> dict[str, Any]:
     """Train the index of ``env`` over the library's options for it and store it.
+
+    ``vary``: the instances are the family's varied ones (its ``reset_instance`` hook), whose
+    needed options depend on the initial state, not only on the goal; ``state``: the query
+    reads the family's state descriptor of the initial state; ``obs``: and the observation too
+    (off by default: beside the descriptor, the 2091 / 680 observation values only add noise,
+    see docs/retrieval.md).
 
     ``tasks`` training (task, seed) instances labelled by the planner and by ``usage`` labels
     (default: those recorded with :func:`add_usage_labels`); ``epochs`` passes of BCE. The default p is the smallest that reaches
@@ -383,7 +471,7 @@ def fit_index(
     ex = {}
     for k, v in splits.items():
         phases.set_postfix_str(f"examples: {k}")
-        ex[k] = D.collect(api, v, desc=f"{env} {k}")
+        ex[k] = D.collect(api, v, desc=f"{env} {k}", vary=vary)
         phases.update(1)
     usage = usage_labels(lib, env) if usage is None else list(usage)
     usage_by: dict[tuple[str, int], set[str]] = {}
@@ -398,7 +486,7 @@ def fit_index(
     for e in ex["train"]:
         e.extra |= usage_by.pop((e.task, e.seed), set())
     # usage labels on instances outside the sampled grid become training examples of their own
-    extra_ex = D.collect(api, list(usage_by), desc="usage") if usage_by else []
+    extra_ex = D.collect(api, list(usage_by), desc="usage", vary=vary) if usage_by else []
     for e in extra_ex:
         e.extra |= usage_by[(e.task, e.seed)]
     train = ex["train"] + extra_ex
@@ -418,17 +506,24 @@ def fit_index(
         dropout=dropout,
         weight_decay=weight_decay,
         desc=f"{env} epochs",
+        state=state,
+        obs=obs,
     )
     phases.update(1)
     phases.set_postfix_str("evaluation")
-    xv, yv = _xy(ex["val"], names)
+    xv, yv = _xy(ex["val"], names, *_io(model))
     p, _ = calibrate_top_p(predict_logits(model, xv), yv, target_recall=target_recall)
     sel = Selection("top_p", p)
     metrics: dict[str, Any] = {"top_p": p, "train_loss": hist[-1], "options": len(refs)}
+    table = modal_sets([e.task for e in train], _needed_cols(train, names))
+    own = set(api.option_names())
+    family_cols = [j for j, n in enumerate(names) if n in own]
     for split in ("val", "unseen_seeds", "unseen_combos", "unseen_tasks"):
         if ex.get(split):
-            metrics[split] = evaluate_model(model, ex[split], names, sel)
+            metrics[split] = compare(model, ex[split], names, sel, table, family_cols)
     metrics["train_examples"] = len(train)
+    metrics["vary"] = bool(vary)
+    metrics["state_dim"] = model.cfg.state_dim
     phases.update(1)
     phases.set_postfix_str("storing")
 
@@ -448,6 +543,9 @@ def fit_index(
         "generated_tasks": generated_tasks,
         "task_names": None if task_names is None else list(task_names),
         "usage_labels": len(usage),
+        "vary": bool(vary),
+        "state": model.cfg.state_dim > 0,
+        "obs": model.cfg.obs_dim > 0,
         "versions": versions(),
     }
     keys = model.keys.detach().numpy().astype(np.float32)
@@ -487,11 +585,16 @@ def retrieve(
     threshold: float | None = None,
     obs: np.ndarray | None = None,
     index: str | None = None,
+    vary: bool = False,
+    state: np.ndarray | None = None,
 ) -> list[Retrieved]:
-    """The options retrieved for ``task`` on the world of ``seed`` (or for a given ``obs``).
+    """The options retrieved for ``task`` on the world of ``seed`` (or for a given ``obs``,
+    with ``state``, its state descriptor, for an index that reads one).
 
-    ``needed`` marks the options of the planner's shortest plan from the reset state (``None``
-    when ``obs`` is given, since the state behind it is unknown).
+    ``vary``: the family's varied instance of ``seed`` (as the index's instances are, see
+    :func:`fit_index`) rather than the env's default world of that seed (what a training env
+    resets to). ``needed`` marks the options of the planner's shortest plan from the reset state
+    (``None`` when ``obs`` is given, since the state behind it is unknown).
     """
     sel = selection(top_p=top_p, top_k=top_k, threshold=threshold)  # validate first
     env = _env_key(env)
@@ -501,9 +604,9 @@ def retrieve(
     kw = {} if sel is None else {sel.mode: sel.value}
     goal = np.asarray(api.goal_descriptor(task), dtype=np.float32)
     if obs is not None:
-        return idx.select(obs, goal, **kw)
-    ex = D.make_example(api, task, seed)
-    return idx.select(ex.obs, goal, needed=ex.needed if ex.plans else None, **kw)
+        return idx.select(obs, goal, state=state, **kw)
+    ex = D.make_example(api, task, seed, vary=vary)
+    return idx.select(ex.obs, goal, needed=ex.needed if ex.plans else None, state=ex.state, **kw)
 
 
 def _mean_or_nan(x: np.ndarray) -> float:
@@ -602,9 +705,10 @@ def fit_option_key(
     # rehearsal negatives: earlier instances of other tasks (on the new option's own tasks its
     # use elsewhere is unknown, not absent)
     reh = [p for p in splits["train"] if p[0] not in pos_tasks and p not in used][:rehearse]
-    own = D.collect(api, list(used), desc="new option")
-    old = D.collect(api, reh, desc="rehearsal")
-    held = D.collect(api, splits["unseen_seeds"], desc="held-out")
+    vary = bool(cfg.get("vary", False))  # the instances of the index's own fit
+    own = D.collect(api, list(used), desc="new option", vary=vary)
+    old = D.collect(api, reh, desc="rehearsal", vary=vary)
+    held = D.collect(api, splits["unseen_seeds"], desc="held-out", vary=vary)
     # fresh worlds of the new option's tasks: does its key generalise beyond its examples?
     # (at most 40 of them, 10 worlds each, when it is used on many tasks)
     fresh_tasks = sorted(pos_tasks)
@@ -619,11 +723,12 @@ def fit_option_key(
             for i in range(10)
         ],
         desc="new option held-out",
+        vary=vary,
     )
 
     def queries(exs: Sequence[D.Example]) -> np.ndarray:
         return (
-            np.stack([ri.query(e.obs, e.goal) for e in exs])
+            np.stack([ri.query(e.obs, e.goal, e.state) for e in exs])
             if exs
             else np.zeros((0, ri.model_cfg.dim), np.float32)
         )

@@ -86,3 +86,106 @@ def calibrate_top_p(
             break
     assert best is not None
     return best
+
+
+# -- baselines and the varying-set share --------------------------------------------------------
+def modal_sets(tasks: Sequence[str], needed: Sequence[set[int]]) -> dict[str, frozenset[int]]:
+    """Each task's most common needed set (ties: the smaller set, then the smaller sorted
+    tuple): the goal-only lookup table."""
+    counts: dict[str, dict[frozenset[int], int]] = {}
+    for t, n in zip(tasks, needed, strict=True):
+        c = counts.setdefault(t, {})
+        c[frozenset(n)] = c.get(frozenset(n), 0) + 1
+    return {
+        t: min(c, key=lambda s, c=c: (-c[s], len(s), tuple(sorted(s)))) for t, c in counts.items()
+    }
+
+
+def lookup(table: dict[str, frozenset[int]], task: str) -> frozenset[int] | None:
+    """The goal-only lookup's set for ``task``: its most common training set; for a composite
+    ``a+b`` never trained on, the union of its parts' sets (if every part has one); else None."""
+    if task in table:
+        return table[task]
+    parts = task.split("+")
+    if len(parts) > 1 and all(p in table for p in parts):
+        return frozenset().union(*(table[p] for p in parts))
+    return None
+
+
+def varying_share(
+    tasks: Sequence[str], needed: Sequence[set[int]], table: dict[str, frozenset[int]]
+) -> float:
+    """Share of instances whose needed set differs from their goal's most common set: the
+    training one (``table``) where the goal was trained on, else the goal's most common set
+    among these instances."""
+    own = modal_sets(tasks, needed)
+    diff = [frozenset(n) != table.get(t, own[t]) for t, n in zip(tasks, needed, strict=True)]
+    return float(np.mean(diff)) if diff else float("nan")
+
+
+def top_k_sets(logits: np.ndarray, ks: Sequence[int]) -> list[set[int]]:
+    """Per row, the ``ks[i]`` best columns (ties by column order)."""
+    out = []
+    for row, k in zip(np.asarray(logits, dtype=np.float32), ks, strict=True):
+        order = np.argsort(-row, kind="stable")
+        out.append(set(order[: int(k)].tolist()))
+    return out
+
+
+def baselines(
+    tasks: Sequence[str],
+    needed: Sequence[set[int]],
+    table: dict[str, frozenset[int]],
+    n_options: int,
+    family_cols: Sequence[int],
+    plans: Sequence[Sequence[set[int]]] | None = None,
+) -> dict[str, dict[str, float]]:
+    """:func:`set_metrics` of the goal-only lookup (``table``; an unknown goal retrieves
+    nothing), of all the family's own options (``family_cols``) and of OI-HRL's full pool (the
+    high level over every option of the index), on the same instances."""
+    look = [set(lookup(table, t) or ()) for t in tasks]
+    out = {
+        "goal_lookup": set_metrics(look, needed, plans),
+        "all_options": set_metrics([set(family_cols)] * len(needed), needed, plans),
+        "full_pool": set_metrics([set(range(n_options))] * len(needed), needed, plans),
+    }
+    out["goal_lookup"]["unknown_goals"] = float(np.mean([lookup(table, t) is None for t in tasks]))
+    return out
+
+
+def calibration(
+    logits: np.ndarray, labels: np.ndarray, *, bins: int = 10
+) -> dict[str, float | list]:
+    """Expected calibration error of the affinities sigmoid(logit) as probabilities of the
+    labels, over every (instance, option) pair, in ``bins`` equal-width bins: ``ece`` (mean
+    |mean affinity - share of positives| weighted by bin size), ``mce`` (the worst bin),
+    ``ece_positive_bins`` (the same over pairs with affinity >= 0.05: the 0/1 mass of
+    never-needed options dominates ``ece``), and the bins (``[lo, hi, n, affinity, share]``)."""
+    a = sigmoid(np.asarray(logits, dtype=np.float32)).astype(np.float64).ravel()
+    y = np.asarray(labels, dtype=np.float64).ravel()
+    edges = np.linspace(0.0, 1.0, bins + 1)
+    which = np.clip(np.searchsorted(edges, a, side="right") - 1, 0, bins - 1)
+    rows, ece, mce = [], 0.0, 0.0
+    for b in range(bins):
+        m = which == b
+        if not m.any():
+            continue
+        gap = abs(float(a[m].mean()) - float(y[m].mean()))
+        ece += gap * m.sum() / len(a)
+        mce = max(mce, gap)
+        rows.append(
+            [
+                float(edges[b]),
+                float(edges[b + 1]),
+                int(m.sum()),
+                float(a[m].mean()),
+                float(y[m].mean()),
+            ]
+        )
+    hi = a >= 0.05
+    ece_hi = 0.0
+    for b in range(bins):
+        m = (which == b) & hi
+        if m.any():
+            ece_hi += abs(float(a[m].mean()) - float(y[m].mean())) * m.sum() / max(hi.sum(), 1)
+    return {"ece": float(ece), "mce": float(mce), "ece_positive_bins": float(ece_hi), "bins": rows}

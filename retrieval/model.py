@@ -29,6 +29,8 @@ class ModelConfig:
     dropout: float = 0.0
     """Dropout on the observation part of the input while training (worlds vary, the goal
     descriptor is never dropped: it alone names what the task is)."""
+    state_dim: int = 0
+    """Size of the state descriptor between observation and goal (0: none; never dropped)."""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -41,18 +43,19 @@ class ModelConfig:
             dim=int(d["dim"]),
             hidden=[int(h) for h in d["hidden"]],
             dropout=float(d.get("dropout", 0.0)),
+            state_dim=int(d.get("state_dim", 0)),
         )
 
 
 class QueryNet(nn.Module):
-    """MLP over [initial observation, goal descriptor] -> query vector of size ``dim``."""
+    """MLP over [initial observation, state descriptor, goal descriptor] -> query (``dim``)."""
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
         self.obs_dim = cfg.obs_dim
         self.obs_dropout = nn.Dropout(cfg.dropout) if cfg.dropout > 0 else nn.Identity()
         layers: list[nn.Module] = []
-        width = cfg.obs_dim + cfg.goal_dim
+        width = cfg.obs_dim + cfg.state_dim + cfg.goal_dim
         for h in cfg.hidden:
             layers += [nn.Linear(width, h), nn.ReLU()]
             width = h
@@ -102,13 +105,19 @@ class IndexModel(nn.Module):
         self.query_net.load_state_dict(state)
 
 
-def features(obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
-    """QGN input rows: observation and goal descriptor side by side (float32)."""
+def features(obs: np.ndarray, goal: np.ndarray, state: np.ndarray | None = None) -> np.ndarray:
+    """QGN input rows: observation, state descriptor (if any) and goal descriptor side by side
+    (float32)."""
     obs = np.atleast_2d(np.asarray(obs, dtype=np.float32))
     goal = np.atleast_2d(np.asarray(goal, dtype=np.float32))
     if obs.shape[0] != goal.shape[0]:
         raise InvalidInputError(f"{obs.shape[0]} observations but {goal.shape[0]} goal descriptors")
-    return np.concatenate([obs, goal], axis=1)
+    if state is None:
+        return np.concatenate([obs, goal], axis=1)
+    state = np.atleast_2d(np.asarray(state, dtype=np.float32))
+    if state.shape[0] != obs.shape[0]:
+        raise InvalidInputError(f"{obs.shape[0]} observations but {state.shape[0]} state rows")
+    return np.concatenate([obs, state, goal], axis=1)
 
 
 def train_bce(

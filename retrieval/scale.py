@@ -26,7 +26,7 @@ from optlib.core.errors import InvalidInputError
 from optlib.core.seeding import seed_everything
 from optlib.envs.catalog import family
 from optlib.retrieval import data as D
-from optlib.retrieval.index import _xy, evaluate_model, fit_model
+from optlib.retrieval.index import _io, _xy, evaluate_model, fit_model
 from optlib.retrieval.metrics import calibrate_top_p, retrieved_sets
 from optlib.retrieval.model import IndexModel, predict_logits, train_bce
 from optlib.retrieval.topp import Selection
@@ -37,7 +37,7 @@ EVAL_SPLITS = ("unseen_seeds", "unseen_combos", "unseen_tasks")
 def _measure(
     model: IndexModel, ex: dict[str, list[D.Example]], names: Sequence[str], n_real: int
 ) -> list[dict[str, Any]]:
-    xv, yv = _xy(ex["val"], names)
+    xv, yv = _xy(ex["val"], names, *_io(model))
     p, _ = calibrate_top_p(predict_logits(model, xv), yv)
     sel = Selection("top_p", p)
     rows = []
@@ -45,7 +45,7 @@ def _measure(
         if not ex.get(split):
             continue
         m = evaluate_model(model, ex[split], names, sel)
-        x, _ = _xy(ex[split], names)
+        x, _ = _xy(ex[split], names, *_io(model))
         sets = retrieved_sets(predict_logits(model, x), sel)
         m["distractors_retrieved"] = float(np.mean([sum(i >= n_real for i in s) for s in sets]))
         rows.append({"split": split, "top_p": p, **m})
@@ -120,7 +120,7 @@ def scale_experiment(
             model.keys.copy_(torch.from_numpy(np.concatenate([k_real, copies]).astype(np.float32)))
         for r in _measure(model, ex, names, n_real):
             rows.append({"size": size, "distractors": n_d, "kind": kind, "stage": "inserted", **r})
-        x, y = _xy(ex["train"], names)
+        x, y = _xy(ex["train"], names, *_io(model))
         train_bce(
             model,
             x,

@@ -18,7 +18,7 @@ from optlib.retrieval.index import (
     usage_labels,
 )
 
-SMALL = dict(tasks=400, epochs=12, eval_tasks=100, seed=0, hidden=(256, 256))
+SMALL = dict(tasks=600, epochs=20, eval_tasks=100, seed=0, hidden=(256, 256))
 
 
 @pytest.fixture(scope="module")
@@ -73,13 +73,21 @@ def test_retrieve_marks_needed_options(fitted):
     assert retrieve(lib, "craftworld", "bridge", seed=12345) == got
     # an observation given directly: needed is unknown
     from optlib.envs.catalog import family
+    from optlib.retrieval import data as D
 
     api = family("craftworld")
     env = api.make_env("bridge")
     obs, _ = env.reset(seed=12345)
-    direct = retrieve(lib, "craftworld", "bridge", obs=obs)
+    state = api.state_descriptor(env)
+    direct = retrieve(lib, "craftworld", "bridge", obs=obs, state=state)
     assert [r.ref for r in direct] == [r.ref for r in got]
     assert all(r.needed is None for r in direct)
+    with pytest.raises(InvalidInputError, match="state"):  # the index reads the state too
+        retrieve(lib, "craftworld", "bridge", obs=obs)
+    # the varied instance of a seed (as the index's own instances): needed follows its world
+    varied = retrieve(lib, "craftworld", "bridge", seed=12345, vary=True)
+    ex = D.make_example(api, "bridge", 12345, vary=True)
+    assert {r.name for r in varied if r.needed} <= ex.needed
 
 
 def test_bad_input(fitted, tmp_path):
@@ -140,12 +148,12 @@ def test_labelled_rehearsal_replaces_assumed_negatives(fitted):
     api = family("craftworld")
     pairs = rehearsal_pairs(lib, "craftworld", 300)
     assert len(pairs) == 300 and len(set(pairs)) == 300
-    first = D.split_pairs(api, n_train=400, n_eval=1, seed=0)["train"][:300]
+    first = D.split_pairs(api, n_train=SMALL["tasks"], n_eval=1, seed=0)["train"][:300]
     assert pairs == first  # the index's own training instances (its stored budget and seed)
     labelled = [
         (t, s, "get_wood" in ex.plans[0])
         for t, s in pairs
-        if t != "stick" and (ex := D.make_example(api, t, s)).plans
+        if t != "stick" and (ex := D.make_example(api, t, s, vary=True)).plans
     ]
     plank = [("plank", s) for s in range(2000, 2030)]
 
@@ -153,7 +161,7 @@ def test_labelled_rehearsal_replaces_assumed_negatives(fitted):
         idx = load_index(lib, "craftworld")
         j = idx.refs.index(ref)
         exs = [D.make_example(api, "stick", 4000 + i) for i in range(10)]
-        return float(np.mean([idx.affinities(e.obs, e.goal)[j] for e in exs]))
+        return float(np.mean([idx.affinities(e.obs, e.goal, e.state)[j] for e in exs]))
 
     assumed = lib.add("wood_user", env="craftworld", kind="neural", description="test option")
     m_a = fit_option_key(lib, "craftworld", assumed.ref, plank, rehearse=300, eval_tasks=60)

@@ -11,9 +11,12 @@ from optlib.retrieval.topp import Selection, select, sigmoid
 
 # p values tried when calibrating the default top-p (fine near 1, where the trade-off lives)
 P_GRID: tuple[float, ...] = tuple(
-    sorted(
-        {round(x, 4) for x in [*np.arange(0.5, 0.95, 0.05), *np.arange(0.95, 1.0, 0.005), 0.999]}
+    float(p)
+    for p in sorted(
+        {round(x, 4) for x in [*np.arange(0.5, 0.95, 0.05), *np.arange(0.95, 1.0, 0.005)]}
+        | {0.999, 0.9995, 0.9998}
     )
+    if p < 1.0
 )
 
 
@@ -77,7 +80,8 @@ def calibrate_top_p(
     logits: np.ndarray, labels: np.ndarray, *, target_recall: float = 0.995
 ) -> tuple[float, dict[str, float]]:
     """The smallest p on :data:`P_GRID` whose recall on these (validation) tasks reaches
-    ``target_recall`` (the largest p if none does), and its metrics."""
+    ``target_recall`` (the largest p of the grid if none does: p = 1 retrieves the whole index,
+    which a calibration never picks), and its metrics."""
     best = None
     for p in P_GRID:
         m = evaluate(logits, labels, Selection("top_p", p))

@@ -90,10 +90,11 @@ def reset_instance(env: Any, seed: int, *, vary: bool = True) -> np.ndarray:
 
 
 def state_descriptor(state: Any) -> np.ndarray:
-    """float32 (600,): the symbolic kitchen a task starts from, for retrieval's query: each
+    """float32 (601,): the symbolic kitchen a task starts from, for retrieval's query: each
     object's attributes (20 x 8), what is inside/on what (20 x 20, transitive), which object is
-    held (20) and which are present (20). The first-person observation shows only what is in
-    view; which options a task needs depends on the whole kitchen (an egg already cracked)."""
+    held (20), which are present (20) and whether the Microwave runs (1). The first-person
+    observation shows only what is in view; which options a task needs depends on the whole
+    kitchen (an egg already cracked)."""
     from optlib.envs.kitchen.spec import N_OBJECTS
 
     w = getattr(state, "world", state)
@@ -106,6 +107,7 @@ def state_descriptor(state: Any) -> np.ndarray:
             w.containment().ravel(),
             held,
             w.present.astype(np.float32),
+            np.array([float(w.microwave_on)], dtype=np.float32),
         ]
     )
 

@@ -84,5 +84,5 @@ def test_state_descriptor():
     env = KitchenEnv(MUG)
     env.reset(seed=0)
     d = api.state_descriptor(env.state)
-    assert d.shape == (600,) and d.dtype == np.float32
-    assert d[-20:].sum() == env.world.present.sum()
+    assert d.shape == (601,) and d.dtype == np.float32
+    assert d[-21:-1].sum() == env.world.present.sum() and d[-1] == float(env.world.microwave_on)

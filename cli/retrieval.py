@@ -169,10 +169,11 @@ def show_cmd(env: str, db: str | None, as_json: bool) -> None:
 )
 @click.option(
     "--kind",
-    type=click.Choice(["random", "copies"]),
+    type=click.Choice(["random", "copies", "realistic"]),
     default="random",
     show_default=True,
-    help="Distractors: random keys, or perturbed copies of the real options' keys.",
+    help="Distractors: random keys, perturbed copies of the real options' keys, or a realistic "
+    "library (older versions, annexed and perturbed copies, another family's options).",
 )
 @click.option("--tasks", type=_TASKS, default=2000, show_default=True)
 @click.option("--epochs", type=_EPOCHS, default=20, show_default=True)
@@ -202,6 +203,34 @@ def scale_cmd(
         raise InvalidInputError(
             f"--sizes must be integers in [1, {MAX_LIBRARY_SIZE}], got {sizes!r}"
         )
+    if kind == "realistic":
+        from optlib.retrieval.scale import realistic_experiment
+
+        runs = [
+            realistic_experiment(
+                env, size=n, tasks=tasks, epochs=epochs, eval_tasks=eval_tasks, seed=seed
+            )
+            for n in size_list
+        ]
+        rows = [{"size": r["size"], **row} for r in runs for row in r["rows"]]
+        if as_json:
+            emit_json({"env": env, "kind": kind, "runs": runs})
+            return
+        emit_table(
+            rows,
+            [
+                "size",
+                "stage",
+                "split",
+                "top_p",
+                "recall",
+                "redundant",
+                "preferred",
+                "mean_set",
+                "mean_needed",
+            ],
+        )
+        return
     res = scale_experiment(
         env,
         sizes=size_list,

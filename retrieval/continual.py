@@ -182,6 +182,17 @@ def plot_curves(results: list[dict[str, Any]], path: str) -> None:
             label=f"{res['env']}: added options (own tasks)",
         )
     ax.axhline(0.98, color="grey", linewidth=0.8, linestyle=":")
+    right = ax.twinx()  # what the growing library costs: the retrieved set
+    for res in results:
+        right.plot(
+            [r["added"] for r in res["rows"]],
+            [r["mean_set"] for r in res["rows"]],
+            color="tab:green",
+            linewidth=0.9,
+            label=f"{res['env']}: mean retrieved set (right)",
+        )
+    right.set_ylabel("mean retrieved set")
+    right.legend(fontsize=8, loc="lower right")
     ax.set_xlabel("options added (each key fitted, the rest frozen)")
     ax.set_ylabel("held-out recall")
     ax.set_ylim(0.0, 1.02)

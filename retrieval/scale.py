@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from optlib.core.errors import InvalidInputError
+from optlib.core.progress import progress
 from optlib.core.seeding import seed_everything
 from optlib.envs.catalog import family
 from optlib.retrieval import data as D
@@ -142,4 +143,214 @@ def scale_experiment(
         "seed": seed,
         "skipped": skipped,
         "rows": rows,
+    }
+
+
+# -- a realistic 1,000-option library -----------------------------------------------------------
+REALISTIC_KINDS = ("pre-encoded", "older", "annexed", "perturbed", "other-family")
+
+
+def _realistic_library(api, size: int, rng: np.random.Generator) -> list[dict[str, Any]]:
+    """The env's options plus, per option, an older version, two copies annexed from different
+    runs (learned options) and perturbed copies, and every option of another family; each
+    with a role (what it does: the option it duplicates) and a recorded evaluation success."""
+    from optlib.envs.catalog import families
+
+    real = list(api.option_names())
+    rows = [
+        {"name": n, "role": n, "kind": "pre-encoded", "success": float(rng.uniform(0.9, 1.0))}
+        for n in real
+    ]
+    for n in real:
+        rows.append(
+            {
+                "name": f"{n}@old",
+                "role": n,
+                "kind": "older",
+                "success": float(rng.uniform(0.5, 0.9)),
+            }
+        )
+        for run in ("a", "b"):
+            rows.append(
+                {
+                    "name": f"{n}~annex-{run}",
+                    "role": n,
+                    "kind": "annexed",
+                    "success": float(rng.uniform(0.8, 1.0)),
+                }
+            )
+    others = [f for f in families() if f != api.FAMILY and f in ("craftworld", "kitchen")]
+    for f in others[:1]:
+        for n in family(f).option_names():
+            rows.append(
+                {
+                    "name": f"{f}:{n}",
+                    "role": f"{f}:{n}",
+                    "kind": "other-family",
+                    "success": float(rng.uniform(0.9, 1.0)),
+                }
+            )
+    i = 0
+    while len(rows) < size:
+        n = real[i % len(real)]
+        rows.append(
+            {
+                "name": f"{n}~perturbed{i:04d}",
+                "role": n,
+                "kind": "perturbed",
+                "success": float(rng.uniform(0.1, 0.7)),
+            }
+        )
+        i += 1
+    return rows[:size]
+
+
+def _role_metrics(
+    sets: list[set[int]],
+    needed_roles: list[set[str]],
+    rows: list[dict[str, Any]],
+    best: dict[str, int],
+) -> dict[str, float]:
+    rec, red, pref, size = [], [], [], []
+    for s, n in zip(sets, needed_roles, strict=True):
+        roles = {rows[i]["role"] for i in s}
+        if n:
+            rec.append(len(roles & n) / len(n))
+        red.append(len(s) - len(roles))
+        size.append(len(s))
+        got = [r for r in n if r in roles]
+        pref += [best[r] in s for r in got]
+    return {
+        "recall": float(np.mean(rec)),
+        "redundant": float(np.mean(red)),
+        "preferred": float(np.mean(pref)) if pref else float("nan"),
+        "mean_set": float(np.mean(size)),
+        "mean_needed": float(np.mean([len(n) for n in needed_roles])),
+    }
+
+
+def dedupe(idx: Sequence[int], roles: Sequence[str], success: Sequence[float]) -> set[int]:
+    """One option per role among retrieved options ``idx``: the one with the best recorded
+    evaluation success (ties: the earlier index)."""
+    keep: dict[str, int] = {}
+    for i in sorted(idx):
+        r = roles[i]
+        if r not in keep or success[i] > success[keep[r]]:
+            keep[r] = i
+    return set(keep.values())
+
+
+def realistic_experiment(
+    env: str,
+    *,
+    size: int = 1000,
+    tasks: int = 2000,
+    epochs: int = 20,
+    eval_tasks: int = 300,
+    seed: int = 0,
+    hidden: Sequence[int] = (256, 256),
+    key_epochs: int = 200,
+) -> dict[str, Any]:
+    """Retrieval from a ``size``-option library of near-duplicates (:func:`_realistic_library`)
+    on varied instances. ``trained``: the index fitted over every option, labelled with the
+    most reliable option of each needed role (the others never); ``inserted``: an index of the
+    env's own options, every other option's key then fitted on the frozen queries as
+    :func:`optlib.retrieval.continual.fit_key` does, positive wherever its role is needed (a
+    perturbed copy only where it succeeded, with its success rate), and the retrieved set taken
+    as is and after :func:`dedupe`. Per split: recall over roles, ``redundant`` options per set
+    (beyond one per role), ``preferred`` (share of retrieved roles whose most reliable option
+    is in the set), set sizes."""
+    from optlib.retrieval.continual import fit_key
+
+    if size < 1 or tasks < 1 or eval_tasks < 1:
+        raise InvalidInputError("size, tasks and eval tasks must all be >= 1")
+    api = family(env)
+    rng = seed_everything(seed)
+    rows = _realistic_library(api, size, np.random.default_rng([seed, 7]))
+    names = [r["name"] for r in rows]
+    roles = [r["role"] for r in rows]
+    success = [r["success"] for r in rows]
+    best: dict[str, int] = {}
+    for i, r in enumerate(rows):
+        if r["role"] not in best or r["success"] > rows[best[r["role"]]]["success"]:
+            best[r["role"]] = i
+    preferred_names = [names[best[r]] for r in api.option_names()]
+    splits = D.split_pairs(api, n_train=tasks, n_eval=eval_tasks, seed=seed, generated_tasks=0)
+    ex = {k: D.collect(api, v, desc=f"{api.FAMILY} {k}", vary=True) for k, v in splits.items()}
+    role_of_real = dict(zip(api.option_names(), preferred_names, strict=True))
+
+    def relabel(exs: list[D.Example]) -> list[D.Example]:
+        # the planner names roles; the preferred option of each needed role is the label
+        out = []
+        for e in exs:
+            plans = [[role_of_real[o] for o in p] for p in e.plans]
+            out.append(D.Example(e.task, e.seed, e.obs, e.goal, plans, state=e.state))
+        return out
+
+    def needed_roles(exs: list[D.Example]) -> list[set[str]]:
+        return [set(e.plans[0]) for e in exs]
+
+    out_rows: list[dict[str, Any]] = []
+    # trained: every option in the fit, the preferred ones labelled
+    kw = dict(
+        epochs=epochs,
+        seed=seed,
+        hidden=hidden,
+        dropout=0.2,
+        weight_decay=0.01,
+        state=True,
+        obs=False,
+    )
+    model, _ = fit_model(relabel(ex["train"]), names, **kw)
+    xv, yv = _xy(relabel(ex["val"]), names, *_io(model))
+    p, _ = calibrate_top_p(predict_logits(model, xv), yv)
+    for split in ("unseen_seeds", "unseen_combos"):
+        x, _ = _xy(ex[split], names, *_io(model))
+        sets = retrieved_sets(predict_logits(model, x), Selection("top_p", p))
+        m = _role_metrics(sets, needed_roles(ex[split]), rows, best)
+        out_rows.append({"stage": "trained", "split": split, "top_p": p, **m})
+    # inserted: the env's own options fitted, every other key added on the frozen queries
+    real = list(api.option_names())
+    base, _ = fit_model(ex["train"], real, **kw)
+    xv, yv = _xy(ex["val"], real, *_io(base))
+    p0, _ = calibrate_top_p(predict_logits(base, xv), yv)
+
+    @torch.no_grad()
+    def queries(exs: list[D.Example]) -> np.ndarray:
+        return base.query_net(torch.from_numpy(_xy(exs, real, *_io(base))[0])).numpy()
+
+    q_train = queries(ex["train"])
+    role_needed = {r: np.array([r in e.needed for e in ex["train"]]) for r in real}
+    keys = np.zeros((size, base.cfg.dim), dtype=np.float32)
+    k_real = base.keys.detach().numpy()
+    pos = {n: j for j, n in enumerate(real)}
+    for i, r in enumerate(progress(rows, total=len(rows), desc=f"{env} keys")):
+        if r["kind"] == "pre-encoded":
+            keys[i] = k_real[pos[r["name"]]]
+            continue
+        if r["kind"] == "other-family":
+            y = np.zeros(len(q_train), np.float32)
+        else:
+            y = role_needed[r["role"]].astype(np.float32)
+            if r["kind"] == "perturbed":  # used where it worked
+                y = y * (rng.random(len(y)) < r["success"])
+        keys[i] = fit_key(q_train, y, seed=seed + i, epochs=key_epochs)
+    for split in ("unseen_seeds", "unseen_combos"):
+        q = queries(ex[split])
+        sets = retrieved_sets(q @ keys.T, Selection("top_p", p0))
+        nr = needed_roles(ex[split])
+        m = _role_metrics(sets, nr, rows, best)
+        out_rows.append({"stage": "inserted", "split": split, "top_p": p0, **m})
+        dd = [dedupe(sorted(s), roles, success) for s in sets]
+        m = _role_metrics(dd, nr, rows, best)
+        out_rows.append({"stage": "inserted+dedupe", "split": split, "top_p": p0, **m})
+    kinds = {k: sum(r["kind"] == k for r in rows) for k in REALISTIC_KINDS}
+    return {
+        "env": api.FAMILY,
+        "size": size,
+        "kinds": kinds,
+        "tasks": tasks,
+        "epochs": epochs,
+        "seed": seed,
+        "rows": out_rows,
     }

@@ -661,7 +661,8 @@ def fit_option_key(
 ) -> dict[str, Any]:
     """Fit the key of a (new) option ``ref`` with the query network and all other keys frozen.
 
-    ``examples``: task instances ``(task, seed)`` where the option was used (or
+    ``examples``: task instances ``(task, seed)`` - the env's default world of that seed, as a
+    training run resets to - where the option was used (or
     ``(task, seed, used)`` / :class:`UsageLabel`; an instance given twice is a positive if
     either says so). ``rehearse`` earlier training instances of the index (of tasks with no
     positive, not among the examples) count as negatives (the option was not part of their
@@ -705,8 +706,11 @@ def fit_option_key(
     # rehearsal negatives: earlier instances of other tasks (on the new option's own tasks its
     # use elsewhere is unknown, not absent)
     reh = [p for p in splits["train"] if p[0] not in pos_tasks and p not in used][:rehearse]
-    vary = bool(cfg.get("vary", False))  # the instances of the index's own fit
-    own = D.collect(api, list(used), desc="new option", vary=vary)
+    # the caller's (task, seed) examples are the env's worlds of those seeds (what a training
+    # run resets to, where the option's use was seen); rehearsal and held-out instances are
+    # the index's own kind (varied if it was fitted on varied instances)
+    vary = bool(cfg.get("vary", False))
+    own = D.collect(api, list(used), desc="new option")
     old = D.collect(api, reh, desc="rehearsal", vary=vary)
     held = D.collect(api, splits["unseen_seeds"], desc="held-out", vary=vary)
     # fresh worlds of the new option's tasks: does its key generalise beyond its examples?
@@ -723,7 +727,6 @@ def fit_option_key(
             for i in range(10)
         ],
         desc="new option held-out",
-        vary=vary,
     )
 
     def queries(exs: Sequence[D.Example]) -> np.ndarray:

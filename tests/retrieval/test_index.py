@@ -153,7 +153,7 @@ def test_labelled_rehearsal_replaces_assumed_negatives(fitted):
     labelled = [
         (t, s, "get_wood" in ex.plans[0])
         for t, s in pairs
-        if t != "stick" and (ex := D.make_example(api, t, s, vary=True)).plans
+        if t != "stick" and (ex := D.make_example(api, t, s)).plans
     ]
     plank = [("plank", s) for s in range(2000, 2030)]
 

@@ -172,9 +172,10 @@ def returns_cmd(
 def optimum_cmd(
     env_name: str, tasks: tuple[str, ...], options: str | None, episodes: int, as_json: bool
 ) -> None:
-    """The most any agent can score per task: the mean episode reward of the fastest primitive
-    path (an exhaustive search) and, with --options, of those options' best sequence, over the
-    fresh episodes that Table 2's optimum column uses."""
+    """The most any agent can score per task (R_av, the thesis's accounting), over the fresh
+    worlds that Table 2's optimum column uses: with a base network (the share of worlds where the
+    goal can be reached, and the fastest primitive path's mean length, an exhaustive search) and,
+    with --options, of those options' best sequence (an exhaustive search over sequences)."""
     from optlib.adaptation.experiments import primitive_optimum, teleport_optimum
 
     api = _family(env_name)
@@ -185,10 +186,15 @@ def optimum_cmd(
         _task(api, task)  # every task is checked before the first (slow) search
     rows = []
     for task in tasks or api.task_names():
-        row = {"task": task, "primitive": primitive_optimum(api.FAMILY, task, episodes)}
+        prim = primitive_optimum(api.FAMILY, task, episodes)
+        row = {
+            "task": task,
+            "shortest_steps": prim["shortest_steps"],
+            "primitive": prim["rav"],
+        }
         if names:
             row["options"] = ",".join(names)
-            row["with_options"] = teleport_optimum(api.FAMILY, task, names, episodes)
+            row["with_options"] = teleport_optimum(api.FAMILY, task, tuple(names), episodes)
         rows.append(row)
     if as_json:
         emit_json(rows)

@@ -50,7 +50,9 @@ def test_the_quickstart_runs(tmp_path):
     )
     assert p.returncode == 0, p.stderr
     out = p.stdout.strip().splitlines()
-    assert out[0] == "['craftworld', 'kitchen', 'corridor']"
+    assert (
+        out[0] == "['craftworld', 'kitchen', 'minigrid', 'corridor']"
+    )  # minigrid: the extra make setup installs
     assert "get_key" in out[1] and "open_door" in out[1]
     assert float(out[2]) >= 0.9
     assert out[3] == "open_door@2"

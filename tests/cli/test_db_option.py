@@ -15,14 +15,17 @@ def test_group_level_db_option(tmp_path, capsys):
 
 
 def test_subcommand_db_wins_and_env_var_is_the_fallback(tmp_path, capsys, monkeypatch):
+    from optlib.envs.catalog import families, family
+
+    shipped = sum(len(family(f).option_names()) for f in families())  # every family's options
     a, b = tmp_path / "a.db", tmp_path / "b.db"
     assert main(["init", "--db", str(a)]) == 0
     monkeypatch.setenv("OPTLIB_DB", str(a))
     capsys.readouterr()
     assert main(["ls", "--json"]) == 0  # from OPTLIB_DB
-    assert len(json.loads(capsys.readouterr().out)) == 57
+    assert len(json.loads(capsys.readouterr().out)) == shipped
     assert main(["--db", str(b), "ls", "--db", str(a), "--json"]) == 0  # own --db wins
-    assert len(json.loads(capsys.readouterr().out)) == 57
+    assert len(json.loads(capsys.readouterr().out)) == shipped
     assert main(["--db", str(b), "ls"]) == 2  # b does not exist: one-line error, exit 2
     assert "does not exist" in capsys.readouterr().err
     assert not b.exists()

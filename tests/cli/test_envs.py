@@ -66,7 +66,8 @@ def test_optimum_json_and_its_bad_input(capsys):
     args = ["envs", "optimum", "--env", "craftworld", "--task", "plank", "--episodes", "4"]
     assert main([*args, "--options", "get_wood,use_workshop0", "--json"]) == 0
     (row,) = json.loads(capsys.readouterr().out)
-    assert 0.8 < row["with_options"] <= row["primitive"] < 1.0
+    assert 0.9 < row["with_options"] < row["primitive"] == 1.0  # R_av: a base step is undiscounted
+    assert 5 < row["shortest_steps"] < 30
     assert main([*args, "--options", "get_nope"]) == 2
     assert main(["envs", "optimum", "--env", "craftworld", "--task", "nope"]) == 2
     assert main(["envs", "optimum", "--env", "kitchen"]) == 2

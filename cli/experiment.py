@@ -13,7 +13,6 @@ from optlib.cli._common import emit_json, emit_table, json_option
 from optlib.cli.train import config_overrides
 from optlib.core.errors import InvalidInputError
 from optlib.core.limits import MAX_SEED, MAX_SEEDS, MAX_STEPS, MAX_WORKERS
-from optlib.envs.catalog import ENV_FAMILIES
 
 
 @click.group("experiment")
@@ -170,7 +169,7 @@ def _ablation_cmd(name: str, variants_attr: str, help_text: str) -> click.Comman
     @click.option(
         "--env",
         "env",
-        type=click.Choice(ENV_FAMILIES),  # the thesis's rows exist for the built-ins only
+        type=click.Choice(["craftworld", "kitchen"]),  # the thesis's rows exist for these only
         default="craftworld",
         show_default=True,
         help="craftworld: Table 2's adaptation rows; kitchen: Figure 13's ADAPT settings.",

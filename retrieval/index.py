@@ -45,7 +45,7 @@ from optlib.retrieval.topp import Selection, selection
 DEFAULTS: dict[str, dict[str, Any]] = {
     # budgets that reach the targets on the held-out splits (see docs/retrieval.md)
     "craftworld": {"tasks": 4000, "epochs": 20, "eval_tasks": 500},
-    "kitchen": {"tasks": 4000, "epochs": 20, "eval_tasks": 500},
+    "kitchen": {"tasks": 8000, "epochs": 20, "eval_tasks": 500},  # 4000: set ratio 1.17-1.24
 }
 FALLBACK_TOP_P = 0.95
 HIDDEN = (512, 512)

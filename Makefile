@@ -10,7 +10,7 @@ $(STAMP): pyproject.toml constraints.txt
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "need $(PYTHON)"; exit 1; }
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -c constraints.txt -e '.[dev,ray,minigrid]'
+	$(BIN)/pip install -q -c constraints.txt -e '.[dev,ray,minigrid,bench]'
 	@touch $(STAMP)
 
 setup: $(STAMP)

@@ -14,7 +14,7 @@ from optlib.adaptation.config import for_env
 from optlib.adaptation.runner import plot_curves, run_jobs, summarize
 from optlib.adaptation.trainer import TrainResult
 from optlib.core.errors import InvalidInputError
-from optlib.core.metrics import first_step_at, first_step_staying_at, mean_or_none
+from optlib.core.metrics import first_step_at, first_step_staying_at, is_success, mean_or_none
 
 WOOD_IRON_ROCK_GRASS = ["get_wood", "get_iron", "get_rock", "get_grass"]
 
@@ -457,7 +457,7 @@ def kitchen_reference(
             total += float(info["env_reward"])
             done = bool(te or tr)
         rewards.append(total)
-        wins.append(bool(info.get("success", te)))
+        wins.append(is_success(te, total, info))
     # The planner's sequence: the setting's options in its mode, the missing ones step by step
     # (what a perfect base network would play), on one env.
     names = api.option_names()

@@ -299,7 +299,6 @@ class Trainer:
                 for i in ended:
                     next_obs[i] = final[i]
             self.ep_return += np.asarray(r, dtype=np.float64)
-            self.ep_rav += np.asarray(r, dtype=np.float64)  # one primitive step per decision
             r = np.asarray(r, dtype=np.float32)
             self.ep_len += 1
             for i in ended:
@@ -309,10 +308,10 @@ class Trainer:
                         float(self.ep_return[i]),
                         bool(info["goal_reached"][i]) if "goal_reached" in info else bool(te[i]),
                         int(self.ep_len[i]),
-                        float(self.ep_rav[i]),
+                        float(self.ep_return[i]),  # R_av: one primitive step per decision
                     )
                 )
-                self.ep_return[i], self.ep_rav[i], self.ep_len[i] = 0.0, 0.0, 0
+                self.ep_return[i], self.ep_len[i] = 0.0, 0
             buf.add(self.obs, choices, actions, r, gamma, next_obs, te, tr, ones, None, base_masks)
             if self.noop is not None:
                 self.noop.update(actions, self.obs, o, te | tr)
@@ -390,18 +389,15 @@ class Trainer:
                 break
             if st <= upto:
                 recent.append((r, rav, s, n))
-        nan = float("nan")
-        if not recent:
-            return dict(mean_reward=nan, mean_rav=nan, success_rate=nan, solved_steps=nan,
-                        episodes=0.0)  # fmt: skip
-        rs = np.array(recent, dtype=np.float64)
+        rs = np.array(recent, dtype=np.float64).reshape(-1, 4)
         solved = rs[rs[:, 2] > 0, 3]
+        nan = float("nan")
         return {
-            "mean_reward": float(rs[:, 0].mean()),
-            "mean_rav": float(rs[:, 1].mean()),
-            "success_rate": float(rs[:, 2].mean()),
+            "mean_reward": float(rs[:, 0].mean()) if len(rs) else nan,
+            "mean_rav": float(rs[:, 1].mean()) if len(rs) else nan,
+            "success_rate": float(rs[:, 2].mean()) if len(rs) else nan,
             "solved_steps": float(solved.mean()) if len(solved) else nan,
-            "episodes": float(len(recent)),
+            "episodes": float(len(rs)),
         }
 
     def mean_reward(self, upto: int | None = None) -> tuple[float, float, int]:

@@ -3,7 +3,7 @@
 A learning run that masters a subtask takes minutes; checking annexation (tests, the figures in
 docs/annexation.md) needs one in seconds. :func:`imitation_actor` trains adaptation's own base
 actor MLP by DAgger imitation of the env's pre-encoded options on real states of a task;
-:func:`record_segments` records its segments the way adaptation's evaluation does (the run's
+:func:`record_demonstration` records its segments the way adaptation's evaluation does (the run's
 options play their part of the recipe, the base network plays the missing part, one segment
 per handover); :func:`add_imitation_run` stores the lot as a run in adaptation's format
 (config with architecture, ``base_actor``, ``base_segments``), ready for ``annex``.
@@ -204,19 +204,6 @@ def record_demonstration(
         visited_obs=np.stack(visited),
     )
     return segs, exp
-
-
-def record_segments(
-    net: torch.nn.Module,
-    task: str,
-    had: list[str],
-    *,
-    env: str = "craftworld",
-    episodes: int = 40,
-    seed: int = 0,
-) -> dict[str, np.ndarray]:
-    """Base segments as adaptation records them: the base plays each missing step."""
-    return record_demonstration(net, task, had, env=env, episodes=episodes, seed=seed)[0]
 
 
 def add_imitation_run(

@@ -25,35 +25,8 @@ from optlib.envs.catalog import family
 from optlib.retrieval import data as D
 from optlib.retrieval.index import _io, _xy, fit_model
 from optlib.retrieval.metrics import calibrate_top_p, retrieved_sets
-from optlib.retrieval.model import predict_logits
+from optlib.retrieval.model import fit_key, predict_logits
 from optlib.retrieval.topp import Selection
-
-
-def fit_key(
-    q: np.ndarray,
-    y: np.ndarray,
-    *,
-    seed: int,
-    epochs: int = 1000,
-    lr: float = 0.05,
-    balance: float = 0.5,
-) -> np.ndarray:
-    """A key for frozen queries ``q`` [n, dim] and 0/1 labels ``y``: a logistic regression
-    (full batch Adam, positives weighted by (negatives / positives) ** ``balance``)."""
-    qt = torch.from_numpy(np.ascontiguousarray(q, dtype=np.float32))
-    yt = torch.from_numpy(np.ascontiguousarray(y, dtype=np.float32))
-    g = torch.Generator().manual_seed(int(seed))
-    key = torch.nn.Parameter(torch.randn(q.shape[1], generator=g) * 0.01)
-    n_pos = float(yt.sum())
-    pos_weight = torch.tensor(max(1.0, (len(yt) - n_pos) / max(n_pos, 1.0)) ** balance)
-    opt = torch.optim.Adam([key], lr=lr)
-    loss_fn = torch.nn.BCEWithLogitsLoss(pos_weight=pos_weight)
-    for _ in range(int(epochs)):
-        loss = loss_fn(qt @ key, yt) + 1e-4 * key.pow(2).sum()
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-    return key.detach().numpy().astype(np.float32)
 
 
 def continual_experiment(

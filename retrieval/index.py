@@ -38,7 +38,14 @@ from optlib.retrieval.metrics import (
     top_k_sets,
     varying_share,
 )
-from optlib.retrieval.model import IndexModel, ModelConfig, features, predict_logits, train_bce
+from optlib.retrieval.model import (
+    IndexModel,
+    ModelConfig,
+    features,
+    fit_key,
+    predict_logits,
+    train_bce,
+)
 from optlib.retrieval.scoring import KeyScorer
 from optlib.retrieval.topp import Selection, selection
 
@@ -738,21 +745,9 @@ def fit_option_key(
 
     q_own, q_old, q_held, q_fresh = queries(own), queries(old), queries(held), queries(fresh_pos)
     y = np.array([float(used[(e.task, e.seed)]) for e in own] + [0.0] * len(old), np.float32)
-    q = torch.from_numpy(np.concatenate([q_own, q_old]).astype(np.float32))
-    yt = torch.from_numpy(y)
-    g = torch.Generator().manual_seed(int(seed))
-    key = torch.nn.Parameter(torch.randn(ri.model_cfg.dim, generator=g) * 0.01)
-    n_pos = float(y.sum())
-    # balance positives against negatives only partly: full balance buys recall with false hits
-    pos_weight = torch.tensor(max(1.0, (len(y) - n_pos) / max(n_pos, 1.0)) ** balance)
-    opt = torch.optim.Adam([key], lr=lr)
-    loss_fn = torch.nn.BCEWithLogitsLoss(pos_weight=pos_weight)
-    for _ in range(int(epochs)):  # full batch: a logistic regression on frozen queries
-        loss = loss_fn(q @ key, yt) + 1e-4 * key.pow(2).sum()
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-    k_new = key.detach().numpy().astype(np.float32)
+    k_new = fit_key(
+        np.concatenate([q_own, q_old]), y, seed=seed, epochs=epochs, lr=lr, balance=balance
+    )
 
     old_refs = [r for r in ri.refs if r != ref]
     keep = [i for i, r in enumerate(ri.refs) if r != ref]

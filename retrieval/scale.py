@@ -255,12 +255,12 @@ def realistic_experiment(
     on varied instances. ``trained``: the index fitted over every option, labelled with the
     most reliable option of each needed role (the others never); ``inserted``: an index of the
     env's own options, every other option's key then fitted on the frozen queries as
-    :func:`optlib.retrieval.continual.fit_key` does, positive wherever its role is needed (a
+    :func:`optlib.retrieval.model.fit_key` does, positive wherever its role is needed (a
     perturbed copy only where it succeeded, with its success rate), and the retrieved set taken
     as is and after :func:`dedupe`. Per split: recall over roles, ``redundant`` options per set
     (beyond one per role), ``preferred`` (share of retrieved roles whose most reliable option
     is in the set), set sizes."""
-    from optlib.retrieval.continual import fit_key
+    from optlib.retrieval.model import fit_key
 
     if size < 1 or tasks < 1 or eval_tasks < 1:
         raise InvalidInputError("size, tasks and eval tasks must all be >= 1")

@@ -15,7 +15,6 @@ from optlib.annexation.imitation import (
     add_imitation_run,
     imitation_actor,
     record_demonstration,
-    record_segments,
 )
 from optlib.envs.catalog import family
 from optlib.library.store import OptionLibrary
@@ -63,7 +62,6 @@ def imitation():
 
     return SimpleNamespace(
         actor=imitation_actor,
-        segments=record_segments,
         demonstration=record_demonstration,
         add_run=add_imitation_run,
     )

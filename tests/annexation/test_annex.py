@@ -41,7 +41,7 @@ def test_near_duplicate_is_refused_then_forced_as_new_version(tmp_path, plank_ac
     # This library still holds the pre-encoded use_workshop0: the packaged option repeats it.
     lib = OptionLibrary.open(tmp_path / "dup.db")
     prepare_library(lib, "craftworld", [])
-    segs = imitation.segments(plank_actor, "plank", ["get_wood"])
+    segs = imitation.demonstration(plank_actor, "plank", ["get_wood"])[0]
     run = _add_run(lib, plank_actor, segs)
     n = len(lib.find(env="craftworld", all_versions=True))
     with pytest.raises(DuplicateOptionError, match="use_workshop0@1"):

@@ -24,7 +24,7 @@ def _learn(segs: dict) -> object:
 
 
 def test_plank_segments_give_the_crafting_effect(plank_actor, imitation):
-    split = _learn(imitation.segments(plank_actor, "plank", ["get_wood"]))
+    split = _learn(imitation.demonstration(plank_actor, "plank", ["get_wood"])[0])
     assert len(split.subtasks) == 1
     sub = split.subtasks[0]
     assert sub.effect_text() == "inventory.wood 1->0, inventory.plank 0->1"
@@ -44,7 +44,7 @@ def test_untrained_base_network_is_refused(imitation):
     torch.manual_seed(0)
     net = actor(2091, 5, 64)  # a fresh policy: its segments achieve nothing consistent
     with pytest.raises(SplitError, match="no consistent subtask"):
-        _learn(imitation.segments(net, "plank", ["get_wood"], episodes=20))
+        _learn(imitation.demonstration(net, "plank", ["get_wood"], episodes=20)[0])
 
 
 def test_condition_spec_round_trip_and_bad_input():

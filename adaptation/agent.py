@@ -22,7 +22,7 @@ from optlib.adaptation.buffer import OptionTrace, RolloutBuffer
 from optlib.adaptation.config import AgentConfig
 from optlib.adaptation.fused import FusedA2C
 from optlib.adaptation.gae import gae
-from optlib.adaptation.networks import actor, critic, shared_views, symmetric
+from optlib.adaptation.networks import actor, critic, symmetric
 from optlib.adaptation.optim import RMSprop
 from optlib.adaptation.sil import SelfImitationBuffer
 from optlib.core.errors import InvalidInputError
@@ -108,7 +108,7 @@ def next_values(
     rows = np.flatnonzero(todo.reshape(-1))
     if len(rows):
         x = torch.from_numpy(buf.next_obs.reshape(T * N, -1)[rows])
-        out.reshape(-1)[rows] = critic.act_forward(x, cache=False).squeeze(1).numpy()
+        out.reshape(-1)[rows] = critic.act_forward(x).squeeze(1).numpy()
     return out
 
 
@@ -159,8 +159,8 @@ class AugmentedAgent:
             and not config.base_shared_critic
         )
         if config.base:
-            self.base_actor = actor(obs_dim, n_primitive, h, input_major=fuse)
-            self.base_critic = critic(obs_dim, h, input_major=fuse)
+            self.base_actor = actor(obs_dim, n_primitive, h)
+            self.base_critic = critic(obs_dim, h)
             if config.base_symmetric:
                 self.base_actor = symmetric(self.base_actor, config.env, True)
                 self.base_critic = symmetric(self.base_critic, config.env, False)
@@ -333,9 +333,7 @@ class AugmentedAgent:
             return alive * v_base_next
         picked_next = _shift_up(buf.choices == self.base_index).astype(np.float32)
         last = torch.from_numpy(buf.next_obs[-1])
-        p = torch.softmax(self.high_actor.act_forward(last, cache=False), dim=-1)[
-            :, self.base_index
-        ].numpy()
+        p = torch.softmax(self.high_actor.act_forward(last), dim=-1)[:, self.base_index].numpy()
         picked_next[-1] = p
         return (1.0 - buf.episode_ends) * picked_next * v_base_next
 
@@ -347,8 +345,7 @@ class AugmentedAgent:
         v_high_next: np.ndarray,
         reuse: np.ndarray,
     ) -> dict[str, float]:
-        with shared_views(self.base_actor, self.base_critic):  # one gather of the 8 views
-            return self._update_base_nets(buf, obs, v_high, v_high_next, reuse)
+        return self._update_base_nets(buf, obs, v_high, v_high_next, reuse)
 
     def _update_base_nets(
         self,
@@ -436,8 +433,7 @@ class AugmentedAgent:
         shaping rule the base critic values what follows *beyond* ``V_high``, so the return is
         compared with ``V_high(s) + V_base(s)``."""
         assert self.base_actor is not None and self.base_critic is not None
-        with shared_views(self.base_actor, self.base_critic):
-            return self._sil_steps(replay)
+        return self._sil_steps(replay)
 
     def _sil_steps(self, replay: SelfImitationBuffer) -> dict[str, float]:
         cfg = self.config

@@ -14,7 +14,7 @@ modules' tensors (numpy views share their memory), so evaluation, checkpoints an
 see one network, and a checkpoint holds the optimizer's state exactly as the next update needs
 it. Results equal the autograd path to float rounding (``tests/adaptation/test_fused.py``).
 
-The first layers are stored input-major (``networks.MLP(input_major=True)``), so a rollout's
+The first layers are stored input-major (every ``networks.MLP`` is), so a rollout's
 input columns are rows of the parameter's own memory, gathered and updated in place. An input
 column that no observation of the rollout touched has gradient 0: its average only decays and
 its weights do not move, so its decay is applied when the column is next touched (``alpha ** k``
@@ -66,7 +66,7 @@ def _log_softmax(logits: np.ndarray) -> np.ndarray:
 class _FirstLayer:
     """A first layer's RMSprop update on the input columns a rollout touched (module docstring).
 
-    The weight is stored input-major (``networks.MLP(input_major=True)``), so ``wt = W1.T`` is a
+    The weight is stored input-major (every ``networks.MLP`` is), so ``wt = W1.T`` is a
     contiguous ``[in, hidden]`` view of the torch parameter, one row per input, and its square
     average is kept the same way. A column's average is brought up to date only when the column
     is touched: ``state["row_step"]`` records the step at which each was last current, so the
@@ -76,9 +76,7 @@ class _FirstLayer:
         self.weight, self.opt = weight, opt
         self.wt = weight.detach().numpy().T  # [in, hidden], the parameter's own memory
         if not self.wt.flags.c_contiguous:
-            raise ValueError(
-                "the fused update needs an input-major first layer (networks.MLP(input_major=True))"
-            )
+            raise ValueError("the fused update needs an input-major first layer (a networks.MLP)")
         self._powers: tuple[float, np.ndarray] | None = None
         """(alpha, alpha ** k for k = 0, 1, ...): the decay an untouched column owes."""
         self._tensors: tuple[torch.Tensor, ...] = ()

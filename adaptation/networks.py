@@ -2,13 +2,64 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
+
+_last_touched: list[Any] = [None, -1, None]
+"""(tensor, its version, its touched columns): an update passes one observation tensor through
+four networks and several epochs; the columns are found once (the tensor is kept alive, so no
+other tensor can take its identity meanwhile)."""
+
+
+def touched_columns(x: torch.Tensor) -> torch.Tensor:
+    """The input columns that are nonzero in some row of ``x [B, in]`` (sorted, int64).
+
+    numpy's reduction: torch's ``ne(0).any(0)`` over a [50, 2091] batch takes ~10x longer."""
+    if _last_touched[0] is x and _last_touched[1] == x._version:
+        return _last_touched[2]
+    cols = torch.from_numpy(np.flatnonzero((x.detach().numpy() != 0).any(0)))
+    _last_touched[:] = [x, x._version, cols]
+    return cols
+
+
+def first_layer(
+    x: torch.Tensor,
+    w_in: torch.Tensor,
+    bias: torch.Tensor,
+    inv_perms: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """``x @ w_in + bias`` over the columns that ``x`` touches only.
+
+    Why: observations are sparse (a CraftWorld one is 40 ones in 2,091 inputs, and a rollout
+    of 50 rows touches ~320 columns), so the product over the touched columns is the same
+    function (zero inputs add exactly nothing) at a fraction of the work, forward and
+    backward (the weight's gradient is nonzero on those rows only). ``w_in`` is the
+    weight input-major, ``[in, hidden]``.
+
+    With ``inv_perms [G, in]`` (the inverse input permutations of a :class:`SymmetricMLP`) it
+    returns the ``G`` views' first layers at once, view-major ``[G * B, hidden]``: view ``g``
+    of a row is ``x[obs_perms[g]]``, whose product with the weight is ``x`` times the weight
+    with its rows permuted by ``inv_perms[g]``; one product with the permuted rows side by
+    side replaces ``G`` products over the permuted inputs.
+
+    Inputs of other shapes than ``[B, in]`` (one row, or more leading dims) are taken as rows.
+    """
+    if x.dim() != 2:
+        lead = x.shape[:-1]
+        h = first_layer(x.reshape(-1, x.shape[-1]), w_in, bias, inv_perms)
+        return h.reshape(*lead, h.shape[-1]) if inv_perms is None else h
+    cols = touched_columns(x)
+    xs = x.index_select(1, cols)  # [B, c]
+    if inv_perms is None:
+        return torch.addmm(bias, xs, w_in.index_select(0, cols))
+    G, B, H = inv_perms.shape[0], x.shape[0], w_in.shape[1]
+    rows = inv_perms.index_select(1, cols).t().reshape(-1)  # [c * G]: col-major, then view
+    w = w_in.index_select(0, rows).reshape(len(cols), G * H)
+    h = torch.mm(xs, w).reshape(B, G, H).transpose(0, 1) + bias  # [G, B, H], contiguous
+    return h.reshape(G * B, H)
 
 
 class MLP(nn.Module):
@@ -20,7 +71,6 @@ class MLP(nn.Module):
         n_out: int,
         hidden: int = 64,
         out_gain: float = 1.0,
-        input_major: bool = False,
     ) -> None:
         super().__init__()
         self.n_in, self.n_out, self.hidden = int(n_in), int(n_out), int(hidden)
@@ -37,42 +87,21 @@ class MLP(nn.Module):
             gain = out_gain if i == 2 else np.sqrt(2)
             nn.init.orthogonal_(layer.weight, gain=gain)
             nn.init.zeros_(layer.bias)
-        if input_major:
-            # The first layer's weight [hidden, in] stored input-major (each input's weights
-            # contiguous), for the fused flat A2C (adaptation.fused), which gathers and updates
-            # the rows of the inputs a rollout touched in place. Values, shape and state dict
-            # are a plain nn.Linear's; only float rounding of the products differs, so it is
-            # not the default (every other run reproduces its recorded figures).
-            first = self.net[0]
-            first.weight = nn.Parameter(first.weight.detach().t().contiguous().t())
+        # The first layer's weight [hidden, in] is stored input-major (each input's weights
+        # contiguous): the forward pass gathers the rows of the inputs that a batch touches
+        # (``first_layer``) and the fused flat A2C (adaptation.fused) updates them in place.
+        # Values, shape and state dict are a plain nn.Linear's.
+        first = self.net[0]
+        first.weight = nn.Parameter(first.weight.detach().t().contiguous().t())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.net(x)
+        first, rest = self.net[0], self.net[1:]
+        return rest(first_layer(x, first.weight.t(), first.bias))
 
     @torch.inference_mode()
-    def act_forward(self, x: torch.Tensor, cache: bool = True) -> torch.Tensor:
-        """``forward`` without autograd, for acting: the same function, computed faster.
-
-        At acting batch sizes (one row per env) ``x @ W1.T`` with the 2091-wide first layer is
-        about twice as fast against a contiguous copy of ``W1.T`` as against ``W1`` itself; with
-        ``cache`` the copy is kept and rebuilt whenever the optimizer has changed ``W1`` (its
-        version counter), which pays off when a network acts several times per update. Equal to
-        ``forward`` up to float rounding.
-        """
-        l1, l2, l3 = (m for m in self.net if isinstance(m, nn.Linear))
-        w1 = l1.weight
-        if w1.t().is_contiguous():  # input-major: the product is already the fast one
-            h = torch.addmm(l1.bias, x, w1.t()).tanh_()
-        elif cache:
-            key = (id(w1), w1._version)
-            if getattr(self, "_w1t_key", None) != key:
-                self._w1t = w1.detach().t().contiguous()
-                self._w1t_key = key
-            h = torch.addmm(l1.bias, x, self._w1t).tanh_()
-        else:
-            h = torch.addmm(l1.bias, x, w1.t()).tanh_()
-        h = torch.addmm(l2.bias, h, l2.weight.t()).tanh_()
-        return torch.addmm(l3.bias, h, l3.weight.t())
+    def act_forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``forward`` without autograd, for acting."""
+        return self.forward(x)
 
     def architecture(self) -> dict[str, Any]:
         """What it takes to rebuild the network from its numpy state dict."""
@@ -91,7 +120,7 @@ class SymmetricMLP(MLP):
     ``f_sym(x)[a] = mean_g f(x[obs_perms[g]])[out_perms[g][a]]``.
 
     Why: navigation learnt in one direction is then learnt in all eight at once (each sample
-    trains every view), at 8x the compute per row. The state dict is the plain MLP's; the
+    trains every view), at 8x the compute of the layers above the first per row. The state dict is the plain MLP's; the
     architecture names the env family whose symmetries rebuild it."""
 
     def __init__(
@@ -112,40 +141,15 @@ class SymmetricMLP(MLP):
         )
         if self.obs_perms.shape[1] != n_in:
             raise ValueError(f"symmetries permute {self.obs_perms.shape[1]} inputs, not {n_in}")
+        self.inv_perms = torch.argsort(self.obs_perms, dim=1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         G, B = self.obs_perms.shape[0], x.shape[0]
-        out = self.net(self.views(x)).reshape(G, B, -1)
+        first, rest = self.net[0], self.net[1:]
+        out = rest(first_layer(x, first.weight.t(), first.bias, self.inv_perms)).reshape(G, B, -1)
         if self.out_perms is not None:
             out = torch.gather(out, 2, self.out_perms[:, None, :].expand(G, B, -1))
         return out.mean(0)
-
-    def views(self, x: torch.Tensor) -> torch.Tensor:
-        """The ``G`` transformed views of rows ``x [B, in]``, view-major: ``[G * B, in]``, row
-        ``g * B + b`` = ``x[b, obs_perms[g]]``. ``index_select`` rather than advanced indexing
-        (``x[:, idx]``, a slow generic path): 3-5x faster at the update's sizes, and the same
-        values, so the network's output is bit for bit what it was."""
-        memo = None if torch.is_inference_mode_enabled() else getattr(self, "_memo", None)
-        key = (id(x), self.family)
-        if memo is not None and key in memo:
-            return memo[key][1]
-        G, D = self.obs_perms.shape
-        B = x.shape[0]
-        cols = x.index_select(1, self._flat_perms())  # [B, G * in]
-        views = cols.reshape(B, G, D).transpose(0, 1).reshape(G * B, D)
-        if memo is not None:
-            memo[key] = (x, views)  # x kept alive: its id names no other tensor meanwhile
-        return views
-
-    def _flat_perms(self) -> torch.Tensor:
-        flat = getattr(self, "_flat", None)
-        if flat is None or flat.numel() != self.obs_perms.numel():
-            flat = self._flat = self.obs_perms.reshape(-1).contiguous()
-        return flat
-
-    @torch.inference_mode()
-    def act_forward(self, x: torch.Tensor, cache: bool = True) -> torch.Tensor:
-        return self.forward(x)
 
     def architecture(self) -> dict[str, Any]:
         return {
@@ -153,23 +157,6 @@ class SymmetricMLP(MLP):
             "symmetries": self.family,
             "equivariant_outputs": self.out_perms is not None,
         }
-
-
-@contextmanager
-def shared_views(*nets: nn.Module) -> Iterator[None]:
-    """Within the block, the :class:`SymmetricMLP` s among ``nets`` gather the views of one
-    input tensor once between them (an update evaluates the actor and the critic, in every
-    pass, on the same rows). Only for inputs that the block does not change in place; acting
-    (``inference_mode``) never shares."""
-    memo: dict[tuple[int, str], tuple[torch.Tensor, torch.Tensor]] = {}
-    sym = [n for n in nets if isinstance(n, SymmetricMLP)]
-    for n in sym:
-        n._memo = memo
-    try:
-        yield
-    finally:
-        for n in sym:
-            n._memo = None
 
 
 def symmetric(net: MLP, family: str, equivariant_outputs: bool) -> SymmetricMLP:
@@ -191,14 +178,14 @@ def symmetric(net: MLP, family: str, equivariant_outputs: bool) -> SymmetricMLP:
     return out
 
 
-def actor(n_in: int, n_actions: int, hidden: int = 64, input_major: bool = False) -> MLP:
+def actor(n_in: int, n_actions: int, hidden: int = 64) -> MLP:
     """A policy head: logits over ``n_actions``."""
-    return MLP(n_in, n_actions, hidden, out_gain=0.01, input_major=input_major)
+    return MLP(n_in, n_actions, hidden, out_gain=0.01)
 
 
-def critic(n_in: int, hidden: int = 64, input_major: bool = False) -> MLP:
+def critic(n_in: int, hidden: int = 64) -> MLP:
     """A state-value head."""
-    return MLP(n_in, 1, hidden, out_gain=1.0, input_major=input_major)
+    return MLP(n_in, 1, hidden, out_gain=1.0)
 
 
 def numpy_state_dict(module: nn.Module) -> dict[str, np.ndarray]:

@@ -42,10 +42,10 @@ class RMSprop(torch.optim.Optimizer):
                 loss = closure()
         for group in self.param_groups:
             lr, alpha, eps = group["lr"], group["alpha"], group["eps"]
+            params, grads, sqs = [], [], []
             for p in group["params"]:
                 if p.grad is None:
                     continue
-                grad = p.grad
                 state = self.state[p]
                 if not state:
                     state["step"] = torch.zeros(())
@@ -54,11 +54,17 @@ class RMSprop(torch.optim.Optimizer):
                     state["square_avg"] = current_square_avg(state, alpha)
                     del state["row_step"]
                 state["step"] += 1
-                sq = state["square_avg"]
-                sq.mul_(alpha).addcmul_(grad, grad, value=1 - alpha)
-                avg = torch.from_numpy(np.sqrt(sq.numpy())) if sq.is_cpu else sq.sqrt()
-                avg.add_(eps)
-                p.addcdiv_(grad, avg, value=-lr)
+                params.append(p)
+                grads.append(p.grad)
+                sqs.append(state["square_avg"])
+            if not params:
+                continue
+            # torch's update, operation for operation, on all the group's tensors at once
+            torch._foreach_mul_(sqs, alpha)
+            torch._foreach_addcmul_(sqs, grads, grads, value=1 - alpha)
+            avgs = [torch.from_numpy(np.sqrt(sq.numpy())) if sq.is_cpu else sq.sqrt() for sq in sqs]
+            torch._foreach_add_(avgs, eps)
+            torch._foreach_addcdiv_(params, grads, avgs, value=-lr)
         return loss
 
 

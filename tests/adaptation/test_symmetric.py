@@ -10,10 +10,11 @@ import torch
 from optlib.adaptation.agent import AugmentedAgent
 from optlib.adaptation.config import for_env
 from optlib.adaptation.networks import (
+    MLP,
     SymmetricMLP,
+    first_layer,
     mlp_from_numpy,
     numpy_state_dict,
-    shared_views,
 )
 from optlib.core.errors import InvalidInputError
 from optlib.envs.craftworld import api
@@ -94,9 +95,11 @@ def test_an_env_without_symmetries_refuses_it():
         AugmentedAgent(cfg, 10, 4)
 
 
-def reference_forward(net: SymmetricMLP, x: torch.Tensor) -> torch.Tensor:
-    """``SymmetricMLP.forward`` as first written: the views by advanced indexing (the oracle
-    for the faster gather, which must give the same bits)."""
+def reference_forward(net: MLP, x: torch.Tensor) -> torch.Tensor:
+    """The network as first written: every view of every row by advanced indexing, dense
+    products over all 2,091 inputs (the oracle for the touched-columns product)."""
+    if not isinstance(net, SymmetricMLP):
+        return net.net(x)
     G, B = net.obs_perms.shape[0], x.shape[0]
     views = x[:, net.obs_perms.reshape(-1)].reshape(B, G, -1).transpose(0, 1)
     out = net.net(views.reshape(G * B, -1)).reshape(G, B, -1)
@@ -105,34 +108,35 @@ def reference_forward(net: SymmetricMLP, x: torch.Tensor) -> torch.Tensor:
     return out.mean(0)
 
 
-def test_the_views_and_their_gradients_are_the_reference_bit_for_bit():
-    a = agent()
+@pytest.mark.parametrize("which", ["base_actor", "base_critic", "high_actor", "high_critic"])
+def test_outputs_and_gradients_are_the_dense_reference(which):
+    """Only the columns a batch touches enter the products: same function, same gradients
+    (to float rounding: the sums run in another order)."""
+    net = getattr(agent(), which)
     x = observations(7)
-    for net in (a.base_actor, a.base_critic):
-        G, B = net.obs_perms.shape[0], x.shape[0]
-        ref_views = x[:, net.obs_perms.reshape(-1)].reshape(B, G, -1).transpose(0, 1)
-        assert torch.equal(net.views(x), ref_views.reshape(G * B, -1))
-        grads = []
-        for forward in (net.forward, lambda x, net=net: reference_forward(net, x)):
-            net.zero_grad(set_to_none=True)
-            out = forward(x)
-            (out * torch.linspace(-1, 1, out.numel()).reshape(out.shape)).sum().backward()
-            grads.append((out.detach(), [p.grad.clone() for p in net.parameters()]))
-        assert torch.equal(grads[0][0], grads[1][0])
-        assert all(torch.equal(g, h) for g, h in zip(grads[0][1], grads[1][1], strict=True))
+    grads = []
+    for forward in (net.forward, lambda x, net=net: reference_forward(net, x)):
+        net.zero_grad(set_to_none=True)
+        out = forward(x)
+        (out * torch.linspace(-1, 1, out.numel()).reshape(out.shape)).sum().backward()
+        grads.append((out.detach(), [p.grad.clone() for p in net.parameters()]))
+    torch.testing.assert_close(grads[0][0], grads[1][0], rtol=1e-5, atol=1e-6)
+    for g, h in zip(grads[0][1], grads[1][1], strict=True):
+        torch.testing.assert_close(g, h, rtol=1e-5, atol=1e-6)
 
 
-def test_shared_views_gather_once_and_only_inside_the_block():
-    a = agent()
-    x, y = observations(5), observations(3)
-    actor, critic = a.base_actor, a.base_critic
-    plain = (actor(x), critic(x))
-    with shared_views(actor, critic):
-        v = actor.views(x)
-        assert critic.views(x) is v  # the critic reuses the actor's gather
-        assert critic.views(y) is not v and critic.views(y).shape[0] == 8 * 3
-        with torch.inference_mode():  # acting never shares (inference tensors)
-            assert actor.views(x) is not v
-        assert torch.equal(actor(x), plain[0]) and torch.equal(critic(x), plain[1])
-    assert actor._memo is None and critic._memo is None
-    assert actor.views(x) is not actor.views(x)
+def test_first_layer_skips_exactly_the_untouched_columns():
+    """Columns no row touches contribute exactly nothing, and their weights get no gradient;
+    negative and fractional inputs count as touched (a nonzero test, not a sum)."""
+    torch.manual_seed(1)
+    w = torch.randn(6, 3, requires_grad=True)
+    b = torch.zeros(3)
+    x = torch.tensor([[0.0, -1.5, 0.0, 0.0, 2.0, 0.0], [0.0, 0.5, 0.0, 0.0, 0.0, 0.0]])
+    out = first_layer(x, w, b)
+    torch.testing.assert_close(out, x @ w)
+    out.sum().backward()
+    assert torch.count_nonzero(w.grad[[0, 2, 3, 5]]) == 0
+    assert torch.count_nonzero(w.grad[[1, 4]]) == 6
+    x2 = x.clone()
+    x2[0, 0] = 1.0  # same shape, a new tensor: its own columns, not the cached ones
+    torch.testing.assert_close(first_layer(x2, w, b), x2 @ w)

@@ -161,6 +161,44 @@ def _phases(task: str, steps: int) -> dict[str, float]:
     }
 
 
+def _op_floor(task: str, rollouts: int = 20) -> dict[str, float]:
+    """Why the hierarchical agent cannot reach its target through torch's eager ops: torch calls
+    that Python makes per rollout (counted by a ``TorchFunctionMode`` over ``rollouts`` rollouts
+    of the default agent, after as many warm-up ones) and the cost of the cheapest such call
+    (``a.add(b)`` on one-element tensors, best of 5 x 2,000, in CPU seconds: load on a shared
+    machine does not inflate it), whose product is a floor on a rollout's time that no faster
+    kernel lowers."""
+    from torch.overrides import TorchFunctionMode
+
+    class Count(TorchFunctionMode):
+        calls = 0
+
+        def __torch_function__(self, func, types, args=(), kwargs=None):  # type: ignore[override]
+            Count.calls += 1
+            return func(*args, **(kwargs or {}))
+
+    per_rollout = 10 * 5
+    trainer = _trainer(
+        task, 4 * rollouts * per_rollout, HIERARCHICAL_OPTIONS, "shaping", extra=EXTENSIONS
+    )
+    trainer.run(until=rollouts * per_rollout)
+    with Count():
+        trainer.run(until=2 * rollouts * per_rollout)
+    a, b = torch.zeros(1), torch.zeros(1)
+    best = float("inf")
+    for _ in range(5):
+        t0 = time.process_time()
+        for _ in range(2000):
+            a.add(b)
+        best = min(best, (time.process_time() - t0) / 2000)
+    calls = Count.calls / rollouts
+    return {
+        "torch_calls_per_rollout": calls,
+        "us_per_cheapest_call": 1e6 * best,
+        "floor_ms_per_rollout": 1e3 * best * calls,
+    }
+
+
 def _sqrt_on_zeros(n: int = 2091 * 64, repeats: int = 200) -> dict[str, float]:
     """Why ``adaptation.optim.RMSprop`` takes its square root through numpy: microseconds per
     square root of a first layer's worth of RMSprop averages, best of ``repeats``."""
@@ -269,6 +307,11 @@ def bench_training(
     def ratio(name: str) -> float | None:
         return agents[name]["steps_per_second"] / sb["steps_per_second"] if sb else None
 
+    floor = _op_floor(task)
+    if sb:  # a rollout's time at the target: 50 env-steps at 5x SB3's speed
+        floor["target_ms_per_rollout"] = (
+            1e3 * 50 / (TARGETS["optlib_hierarchical / sb3_a2c"] * sb["steps_per_second"])
+        )
     ratios = {
         "optlib_hierarchical / sb3_a2c": ratio("optlib_hierarchical"),
         "optlib_flat_a2c / sb3_a2c": ratio("optlib_flat_a2c"),
@@ -292,6 +335,7 @@ def bench_training(
         "optlib_flat_a2c_phases": _phases(task, steps),
         "optlib_hierarchical_phases": phases["optlib_hierarchical"],
         "optlib_hierarchical_thesis_phases": phases["optlib_hierarchical_thesis"],
+        "optlib_hierarchical_op_floor": floor,
         "sqrt_on_zeros": _sqrt_on_zeros(),
         "speedup_vs_sb3": ratios["optlib_flat_a2c / sb3_a2c"],
         "fused_vs_autograd": agents["optlib_flat_a2c"]["steps_per_second"]

@@ -267,9 +267,18 @@ def bench_train(task: str, steps: int, no_sb3: bool, repeats: int, as_json: bool
             [{"agent": k, **v} for k, v in out["agents"].items()],
             ["agent", "steps_per_second", "seconds", "steps"],
         )
-        if out.get("speedup_vs_sb3") is not None:
-            click.echo(f"ours / SB3 = {out['speedup_vs_sb3']:.2f}x (target >= 5x)")
+        for name, target in out["targets"].items():
+            if out["ratios"][name] is not None:
+                click.echo(f"{name} = {out['ratios'][name]:.2f}x (target >= {target:g}x)")
         click.echo(f"fused / autograd = {out['fused_vs_autograd']:.2f}x")
+        fl = out["optlib_hierarchical_op_floor"]
+        target = fl.get("target_ms_per_rollout")
+        click.echo(
+            f"hierarchical per rollout: {fl['torch_calls_per_rollout']:.0f} torch calls x "
+            f"{fl['us_per_cheapest_call']:.1f} us (the cheapest call) = a floor of "
+            f"{fl['floor_ms_per_rollout']:.1f} ms"
+            + (f"; the 5x target allows {target:.1f} ms" if target is not None else "")
+        )
         ph, sq = out["optlib_flat_a2c_phases"], out["sqrt_on_zeros"]
         click.echo(
             f"flat A2C per rollout: collect {ph['collect_ms']:.2f} ms "

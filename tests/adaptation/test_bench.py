@@ -50,7 +50,12 @@ def test_bench_train_reports_speeds_phases_and_the_sqrt_figures(capsys):
         assert abs(sum(hp[k] for k in parts) - hp["update_ms"]) < 1e-6 * hp["update_ms"]
         assert hp["act_ms"] + hp["env_ms"] + hp["option_resolution_ms"] < hp["collect_ms"]
     assert out["optlib_hierarchical_thesis_phases"]["option_resolution_ms"] > 0
+    floor = out["optlib_hierarchical_op_floor"]
+    assert floor["torch_calls_per_rollout"] > 100 and floor["us_per_cheapest_call"] > 0
+    expected = floor["torch_calls_per_rollout"] * floor["us_per_cheapest_call"] / 1e3
+    assert abs(floor["floor_ms_per_rollout"] - expected) < 1e-9 * expected
+    assert "target_ms_per_rollout" not in floor  # SB3 skipped: no target to compare with
     assert main(["bench", "train", "--steps", "500", "--no-sb3", "--repeats", "1"]) == 0
     text = capsys.readouterr().out
     assert "flat A2C per rollout: collect" in text and "numpy on zeros" in text
-    assert "fused / autograd" in text
+    assert "fused / autograd" in text and "torch calls x" in text

@@ -17,6 +17,10 @@ from sqlite_utils.migrations import Migrations
 APPLICATION_ID = 0x4F50544C  # "OPTL": marks a file as an optlib library (PRAGMA application_id)
 OPTION_KINDS = ("teleport", "scripted", "neural")
 RUN_STATUSES = ("pending", "running", "finished", "failed", "killed")
+ROLE_SOURCES = ("declared", "behaviour", "keys")
+"""Where a recorded role comes from: a person or caller (``declared``), a behaviour check
+(``behaviour``: the option was run and makes the same change as another), or the retrieval
+index (``keys``: its affinities coincide with another option's on the index's instances)."""
 
 
 class _LibraryMigrations(Migrations):
@@ -164,6 +168,43 @@ def _m0003_compact_artifacts(db: Database) -> None:
     manifest entry (``optlib.library.tensors``). An older optlib would misread such a blob,
     so the version moves and an older optlib refuses the file as newer."""
     db.execute("SELECT 1")
+
+
+@migrations(name="0004_roles_evaluations")
+def _m0004_roles_evaluations(db: Database) -> None:
+    """What an option does and how reliable it is, for retrieval's one option per role.
+
+    ``option_roles``: an option version's recorded role (options of one role do the same
+    thing; without a row an option's role is that of another version of its name that has
+    one, else its name). ``option_evaluations``: recorded evaluation successes, append-only.
+    Options are unchanged, so a file of schema 3 reads the same after the migration (``IF NOT
+    EXISTS``: a file whose record of this migration was lost is brought back to it)."""
+    sources = ", ".join(f"'{s}'" for s in ROLE_SOURCES)
+    db.executescript(
+        f"""
+        CREATE TABLE IF NOT EXISTS option_roles (
+            option_id INTEGER PRIMARY KEY REFERENCES options (id),
+            role TEXT NOT NULL,
+            source TEXT NOT NULL CHECK (source IN ({sources})),
+            evidence TEXT NOT NULL DEFAULT '{{}}',
+            updated_at TEXT NOT NULL
+        );
+        CREATE INDEX IF NOT EXISTS option_roles_role ON option_roles (role);
+
+        CREATE TABLE IF NOT EXISTS option_evaluations (
+            id INTEGER PRIMARY KEY,
+            option_id INTEGER NOT NULL REFERENCES options (id),
+            success REAL NOT NULL CHECK (success >= 0.0 AND success <= 1.0),
+            episodes INTEGER CHECK (episodes IS NULL OR episodes >= 0),
+            source TEXT NOT NULL DEFAULT '',
+            run_id INTEGER REFERENCES runs (id),
+            created_at TEXT NOT NULL
+        );
+        CREATE INDEX IF NOT EXISTS option_evaluations_option ON option_evaluations (option_id);
+        CREATE TRIGGER IF NOT EXISTS option_evaluations_immutable BEFORE UPDATE ON option_evaluations
+        BEGIN SELECT RAISE(ABORT, 'option evaluations are immutable'); END;
+        """
+    )
 
 
 MIGRATION_NAMES: tuple[str, ...] = tuple(m.name for m in migrations._migrations)

@@ -11,7 +11,8 @@ process killed mid-write, or a bad argument, leaves either the whole change or n
 :class:`OptionLibrary` is the facade. This module holds opening, the schema and its migration,
 transactions, export/import and ``verify``; each other concern is a mixin in its own module:
 options, versions, aliases and refs (``options``), weights (``weights``), keys and indexes
-(``keys``), runs and artifacts (``runs``), lineage (``lineage``). Records and validation live
+(``keys``), runs and artifacts (``runs``), lineage (``lineage``), roles and evaluations
+(``roles``). Records and validation live
 in ``records``, the file checks and connection set-up in ``connection``.
 """
 
@@ -57,12 +58,13 @@ from optlib.library.records import (
 # Re-exported (``X as X``): cli and tests import these from here.
 from optlib.library.records import INT64_MAX as INT64_MAX
 from optlib.library.records import _check_alias as _check_alias
+from optlib.library.roles import RolesMixin
 from optlib.library.runs import RunsMixin
 from optlib.library.schema import APPLICATION_ID, MIGRATION_NAMES, SCHEMA_VERSION, migrations
 from optlib.library.weights import WeightsMixin
 
 
-class OptionLibrary(OptionsMixin, WeightsMixin, KeysMixin, RunsMixin, LineageMixin):
+class OptionLibrary(OptionsMixin, WeightsMixin, KeysMixin, RunsMixin, LineageMixin, RolesMixin):
     """A library file. Open it with :meth:`open` (a context manager); close it with :meth:`close`."""
 
     def __init__(self, conn: sqlite3.Connection, path: Path, *, readonly: bool) -> None:

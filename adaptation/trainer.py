@@ -1,14 +1,17 @@
-"""Training one seed of the augmented agent: rollouts, updates, logs, checkpoints, evaluation.
+"""Training one seed of the augmented agent: rollouts, updates, logs and checkpoints.
 
-The loop steps ``num_envs`` SMDP envs in lock-step with batched forward passes (one per
-decision for all envs) and resets each env by hand when its episode ends, keeping the episode's
-final observation for the truncation bootstrap. A checkpoint holds everything the loop's future
-depends on (networks, optimizers, numpy/torch/python RNG states, each env's episode state, the
-learned options' generators, the self-imitation replay, the current observations and the episode
-log) as plain data in one safetensors file (:mod:`optlib.adaptation.checkpoint`), so ``resume``
-continues a killed run to exactly the result of an unbroken one, and reading a checkpoint runs
-no code. The log goes to ``progress.csv`` and, as the same scalars, to TensorBoard event files
-beside it.
+Each rollout is ``rollout`` decisions of ``num_envs`` envs, made by the one collector
+(:mod:`optlib.adaptation.collector`, shared with evaluation, :mod:`optlib.adaptation.evaluation`,
+and with annexation's experience recording), stored in the buffer, then one update. A checkpoint
+holds everything the loop's future depends on (networks, optimizers, numpy/torch/python RNG
+states, each env's episode state, the learned options' generators, the self-imitation replay,
+the current observations and the episode log) as plain data in one safetensors file
+(:mod:`optlib.adaptation.checkpoint`), so ``resume`` continues a killed run to exactly the
+result of an unbroken one, and reading a checkpoint runs no code. The log goes to
+``progress.csv`` and, as the same scalars, to TensorBoard event files beside it.
+
+Why one module above 500 lines: the loop's state and its checkpoint are one list of fields
+(``state_dict`` / ``load_state_dict`` must name every one the loop keeps), kept side by side.
 """
 
 from __future__ import annotations
@@ -27,12 +30,14 @@ import torch
 from optlib.adaptation import checkpoint as ckpt
 from optlib.adaptation.agent import AugmentedAgent
 from optlib.adaptation.buffer import OptionTrace, RolloutBuffer
+from optlib.adaptation.collector import BatchedEnvs, Collector, SingleEnvs
 from optlib.adaptation.config import AgentConfig
+from optlib.adaptation.evaluation import evaluate
 from optlib.adaptation.networks import numpy_state_dict
 from optlib.adaptation.noop import RepeatedNoop
 from optlib.adaptation.sil import SelfImitationBuffer
 from optlib.core.errors import InvalidInputError, NotFoundError
-from optlib.core.metrics import is_success, steps_to_fraction
+from optlib.core.metrics import steps_to_fraction
 from optlib.core.progress import progress
 from optlib.core.seeding import seed_everything
 from optlib.core.version import versions
@@ -182,6 +187,14 @@ class Trainer:
             if config.base_sil and config.base
             else None
         )
+        envs = (
+            BatchedEnvs(self.vec, config.gamma)
+            if self.vec is not None
+            else SingleEnvs(self.envs, self.rng, relocate=config.relocate_after_option)
+        )
+        self.collector = Collector(
+            self.agent, envs, self.rng, self.noop, config.mask_unavailable and config.base
+        )
         self.step = 0
         self.ep_return = np.zeros(config.num_envs)
         self.ep_rav = np.zeros(config.num_envs)
@@ -198,125 +211,54 @@ class Trainer:
     # -- the loop --------------------------------------------------------------------------
     def collect(self) -> None:
         """One rollout of ``rollout`` decisions of every env into the buffer."""
-        if self.vec is not None:
-            return self._collect_batched()
-        cfg, agent, buf = self.config, self.agent, self.buf
+        cfg, buf = self.config, self.buf
         N = cfg.num_envs
         buf.reset()
-        rewards = np.zeros(N, dtype=np.float32)
-        discounts = np.ones(N, dtype=np.float32)
-        term = np.zeros(N, dtype=np.float32)
-        trunc = np.zeros(N, dtype=np.float32)
-        next_obs = np.zeros_like(self.obs)
-        durations = np.ones(N, dtype=np.int64)
         for _ in range(cfg.rollout):
-            masks = self.choice_masks(self.envs) if cfg.mask_unavailable and cfg.base else None
-            base_masks = self.noop.masks() if self.noop is not None else None
-            choices, base_actions = agent.act(self.obs, self.rng, masks, base_masks)
-            actions = agent.smdp_actions(choices, base_actions)
-            new_obs = np.empty_like(self.obs)
-            for i, env in enumerate(self.envs):
-                o, r, te, tr, info = env.step(int(actions[i]))
-                rewards[i], discounts[i] = r, info["discount"]
-                term[i], trunc[i] = te, tr
-                env_r = float(info["env_reward"])
-                self.ep_return[i] += env_r
-                self.ep_rav[i] += r
-                durations[i] = int(info["duration"])
-                self.ep_len[i] += durations[i]
-                if cfg.offpolicy and info.get("trace_actions"):
-                    self._add_trace(info, o, env_r, te)
-                if self.sil is not None:
-                    bm = None if base_masks is None else base_masks[i]
-                    self.sil.record(i, self.obs[i], base_actions[i], bm, r, info["discount"])
-                    if te or tr:
-                        self.sil.end_episode(i, bool(te))
-                if te or tr:
-                    next_obs[i] = o
-                    self.episodes.append(
-                        (
-                            self.step + N,
-                            float(self.ep_return[i]),
-                            is_success(te, env_r, info),
-                            int(self.ep_len[i]),
-                            float(self.ep_rav[i]),
+            d = self.collector.step(self.obs)
+            self.ep_return += d.env_rewards
+            self.ep_rav += d.rewards
+            self.ep_len += d.durations
+            if cfg.offpolicy and d.infos is not None:
+                for i, info in enumerate(d.infos):
+                    if info.get("trace_actions"):
+                        self._add_trace(
+                            info, d.end_obs[i], float(d.env_rewards[i]), d.terminated[i]
                         )
+            if self.sil is not None:
+                for i in range(N):
+                    bm = None if d.base_masks is None else d.base_masks[i]
+                    self.sil.record(
+                        i, d.obs[i], d.base_actions[i], bm, d.rewards[i], d.discounts[i]
                     )
-                    self.ep_return[i], self.ep_rav[i], self.ep_len[i] = 0.0, 0.0, 0
-                    o, _ = env.reset()
-                elif cfg.relocate_after_option and choices[i] != agent.base_index:
-                    env.env.unwrapped.relocate_agent(self.rng)
-                    o = env.state.obs
-                    next_obs[i] = o
-                else:
-                    next_obs[i] = o
-                new_obs[i] = o
-            buf.add(
-                self.obs,
-                choices,
-                base_actions,
-                rewards,
-                discounts,
-                next_obs,
-                term,
-                trunc,
-                durations,
-                masks,
-                base_masks,
-            )
-            if self.noop is not None:
-                self.noop.update(base_actions, self.obs, new_obs, (term + trunc) > 0)
-            np.add.at(self.choice_counts, choices, 1)
-            self.obs = new_obs
-            self.step += N
-
-    def choice_masks(self, envs: list[Any]) -> np.ndarray:
-        """Available high-level choices per env ``[N, K+1]``: the options' initiation sets
-        (``SMDPEnv.option_mask``) and the base network, which is always available."""
-        masks = np.ones((len(envs), self.agent.n_choices), dtype=bool)
-        k = self.agent.n_options
-        for i, env in enumerate(envs):
-            masks[i, :k] = env.option_mask()
-        return masks
-
-    def _collect_batched(self) -> None:
-        """The flat agent on the batched env: one numpy step for all envs per decision."""
-        cfg, agent, buf = self.config, self.agent, self.buf
-        N = cfg.num_envs
-        buf.reset()
-        ones = np.ones(N, dtype=np.float32)
-        gamma = np.full(N, cfg.gamma, dtype=np.float32)
-        for _ in range(cfg.rollout):
-            base_masks = self.noop.masks() if self.noop is not None else None
-            choices, actions = agent.act(self.obs, self.rng, None, base_masks)
-            o, r, te, tr, info = self.vec.step(actions)
-            o = np.asarray(o, dtype=np.float32)
-            ended = (te | tr).nonzero()[0].tolist()
-            next_obs = o
-            if ended:
-                next_obs = o.copy()
-                final = info["final_obs"]
-                for i in ended:
-                    next_obs[i] = final[i]
-            self.ep_return += np.asarray(r, dtype=np.float64)
-            r = np.asarray(r, dtype=np.float32)
-            self.ep_len += 1
-            for i in ended:
+                for i in np.flatnonzero(d.ended):
+                    self.sil.end_episode(int(i), bool(d.terminated[i]))
+            for i in np.flatnonzero(d.ended):
                 self.episodes.append(
                     (
                         self.step + N,
                         float(self.ep_return[i]),
-                        bool(info["goal_reached"][i]) if "goal_reached" in info else bool(te[i]),
+                        bool(d.success[i]),
                         int(self.ep_len[i]),
-                        float(self.ep_return[i]),  # R_av: one primitive step per decision
+                        float(self.ep_rav[i]),
                     )
                 )
-                self.ep_return[i], self.ep_len[i] = 0.0, 0
-            buf.add(self.obs, choices, actions, r, gamma, next_obs, te, tr, ones, None, base_masks)
-            if self.noop is not None:
-                self.noop.update(actions, self.obs, o, te | tr)
-            self.choice_counts[0] += N
-            self.obs = o
+                self.ep_return[i], self.ep_rav[i], self.ep_len[i] = 0.0, 0.0, 0
+            buf.add(
+                d.obs,
+                d.choices,
+                d.base_actions,
+                d.rewards,
+                d.discounts,
+                d.next_obs,
+                d.terminated,
+                d.truncated,
+                d.durations,
+                d.masks,
+                d.base_masks,
+            )
+            np.add.at(self.choice_counts, d.choices, 1)
+            self.obs = d.new_obs
             self.step += N
 
     def _add_trace(self, info: dict[str, Any], end_obs: np.ndarray, reward: float, te: bool):
@@ -548,123 +490,9 @@ class Trainer:
     def evaluate(
         self, episodes: int | None = None
     ) -> tuple[dict[str, float], dict[str, np.ndarray]]:
-        """Run the trained agent (sampling, as in training) on fresh envs; record base segments.
-
-        A *segment* is a maximal run of consecutive base-network decisions within an episode:
-        ``start_obs`` where the high level handed control to the base, ``end_obs`` after its last
-        primitive action, ``lengths``, ``next_option`` (index of the option chosen next; -1 if the
-        episode ended first; -2 if the base was last picked at the time limit) and ``success``
-        (whether that episode reached the goal). The annexation part turns these into an option's
-        initiation and termination.
-        """
-        from optlib.envs.smdp import SMDPEnv
-
-        cfg = self.config
-        n_ep = cfg.eval_episodes if episodes is None else int(episodes)
-        rng = np.random.default_rng(cfg.seed + 7919)  # its own stream: training RNG untouched
-        n = min(cfg.num_envs, max(n_ep, 1))
-        envs = [
-            SMDPEnv(self.api.make_env(cfg.task), self.options, mode=cfg.mode, base=cfg.base)
-            for _ in range(n)
-        ]
-        obs = np.stack(
-            [
-                np.asarray(e.reset(seed=cfg.seed * 1000 + 500 + i)[0], np.float32)
-                for i, e in enumerate(envs)
-            ]
-        )
-        started = n
-        active = np.ones(n, dtype=bool)
-        ret = np.zeros(n)
-        rav = np.zeros(n)
-        returns: list[float] = []
-        ravs: list[float] = []
-        successes: list[bool] = []
-        seg_open = np.zeros(n, dtype=bool)
-        seg_start = np.zeros_like(obs)
-        seg_end = np.zeros_like(obs)
-        seg_len = np.zeros(n, dtype=np.int64)
-        ep_segments: list[list[tuple[np.ndarray, np.ndarray, int, int]]] = [[] for _ in range(n)]
-        seg_rows: list[tuple[np.ndarray, np.ndarray, int, int, bool, int]] = []
-        ep_id = np.arange(n)
-        base_steps = 0
-        decisions = 0
-        noop = None
-        if self.noop is not None:
-            noop = RepeatedNoop(n, self.n_primitive, noop=self.noop.noop, back=self.noop.back)
-        while active.any():
-            masks = self.choice_masks(envs) if cfg.mask_unavailable and cfg.base else None
-            base_masks = noop.masks() if noop is not None else None
-            choices, base_actions = self.agent.act(obs, rng, masks, base_masks)
-            before = obs.copy() if noop is not None else None
-            ended = np.zeros(n, dtype=bool)
-            actions = self.agent.smdp_actions(choices, base_actions)
-            for i in np.flatnonzero(active):
-                env = envs[i]
-                o, r, te, tr, info = env.step(int(actions[i]))
-                o = np.asarray(o, np.float32)
-                ret[i] += float(info["env_reward"])
-                rav[i] += float(r)
-                decisions += 1
-                is_base = choices[i] == self.agent.base_index
-                if is_base:
-                    base_steps += 1
-                    if not seg_open[i]:
-                        seg_open[i], seg_start[i], seg_len[i] = True, obs[i], 0
-                    seg_len[i] += 1
-                    seg_end[i] = o
-                elif seg_open[i]:
-                    ep_segments[i].append(
-                        (seg_start[i].copy(), seg_end[i].copy(), int(seg_len[i]), int(choices[i]))
-                    )
-                    seg_open[i] = False
-                if te or tr:
-                    ended[i] = True
-                    if seg_open[i]:
-                        nxt = -1 if te else -2
-                        ep_segments[i].append(
-                            (seg_start[i].copy(), seg_end[i].copy(), int(seg_len[i]), nxt)
-                        )
-                        seg_open[i] = False
-                    ok = is_success(te, float(info["env_reward"]), info)
-                    returns.append(float(ret[i]))
-                    ravs.append(float(rav[i]))
-                    successes.append(ok)
-                    for s0, s1, ln, nx in ep_segments[i]:
-                        seg_rows.append((s0, s1, ln, nx, ok, int(ep_id[i])))
-                    ep_segments[i] = []
-                    ret[i] = rav[i] = 0.0
-                    if started < n_ep:
-                        o = np.asarray(env.reset()[0], np.float32)
-                        ep_id[i] = started
-                        started += 1
-                    else:
-                        active[i] = False
-                obs[i] = o
-            if noop is not None:
-                noop.update(np.where(active | ended, base_actions, -1), before, obs, ended)
-        D = self.obs_dim
-        segments = {
-            "start_obs": np.stack([r[0] for r in seg_rows])
-            if seg_rows
-            else np.zeros((0, D), np.float32),
-            "end_obs": np.stack([r[1] for r in seg_rows])
-            if seg_rows
-            else np.zeros((0, D), np.float32),
-            "lengths": np.array([r[2] for r in seg_rows], dtype=np.int64),
-            "next_option": np.array([r[3] for r in seg_rows], dtype=np.int64),
-            "success": np.array([r[4] for r in seg_rows], dtype=np.int64),
-            "episode": np.array([r[5] for r in seg_rows], dtype=np.int64),
-        }
-        metrics = {
-            "eval_episodes": len(returns),
-            "eval_mean_reward": float(np.mean(returns)) if returns else float("nan"),
-            "eval_rav": float(np.mean(ravs)) if ravs else float("nan"),
-            "eval_success_rate": float(np.mean(successes)) if successes else float("nan"),
-            "eval_base_frac": base_steps / max(decisions, 1),
-            "eval_segments": len(seg_rows),
-        }
-        return metrics, segments
+        """The trained agent on fresh envs, with its base segments
+        (:func:`optlib.adaptation.evaluation.evaluate`)."""
+        return evaluate(self, episodes)
 
     # -- results ---------------------------------------------------------------------------
     def result(self, evaluate: bool = True) -> TrainResult:

@@ -147,13 +147,6 @@ def load_experience(lib: Any, run_id: int) -> Experience | None:
     return Experience.from_arrays(lib.run_artifact(run_id, ARTIFACT))
 
 
-def _success(terminated: bool, reward: float, info: Mapping[str, Any]) -> bool:
-    for key in ("success", "goal_reached"):
-        if key in info:
-            return bool(info[key])
-    return bool(terminated and reward > 0)
-
-
 def record_experience(
     trainer: Any, episodes: int, *, max_visited: int = 4000, seed: int | None = None
 ) -> Experience:
@@ -165,6 +158,7 @@ def record_experience(
     the family's env has ``state_dict`` (the built-ins do); visits are capped at
     ``max_visited`` (a regular subsample).
     """
+    from optlib.adaptation.collector import Collector, SingleEnvs
     from optlib.adaptation.noop import RepeatedNoop
     from optlib.envs.smdp import SMDPEnv
 
@@ -182,11 +176,18 @@ def record_experience(
     seeds = [s * 1000 + SEED_OFFSET + e for e in range(n_ep)]
     ep_of = np.full(n, -1, dtype=np.int64)
     obs = np.zeros((n, trainer.obs_dim), np.float32)
-    started = 0
+    started = [0]
+
+    def next_episode(i: int) -> dict[str, Any] | None:
+        if started[0] >= n_ep:
+            return None
+        ep_of[i], started[0] = started[0], started[0] + 1
+        return {"seed": seeds[ep_of[i]]}
+
     for i in range(n):
-        if started < n_ep:
-            obs[i] = np.asarray(envs[i].reset(seed=seeds[started])[0], np.float32)
-            ep_of[i], started = started, started + 1
+        kwargs = next_episode(i)
+        if kwargs is not None:
+            obs[i] = np.asarray(envs[i].reset(**kwargs)[0], np.float32)
     active = ep_of >= 0
     success = np.zeros(n_ep, dtype=bool)
     choices_n = np.zeros((n_ep, k + 1), dtype=np.int64)
@@ -200,50 +201,47 @@ def record_experience(
     noop = None
     if getattr(trainer, "noop", None) is not None:
         noop = RepeatedNoop(n, trainer.n_primitive, noop=trainer.noop.noop, back=trainer.noop.back)
-    while active.any():
-        masks = trainer.choice_masks(envs) if cfg.mask_unavailable and cfg.base else None
-        base_masks = noop.masks() if noop is not None else None
-        choices, base_actions = agent.act(obs, rng, masks, base_masks)
-        before = obs.copy() if noop is not None else None
-        ended = np.zeros(n, dtype=bool)
-        actions = agent.smdp_actions(choices, base_actions)
+    collector = Collector(
+        agent,
+        SingleEnvs(envs, rng, next_episode=next_episode),
+        rng,
+        noop,
+        cfg.mask_unavailable and cfg.base,
+    )
+
+    def handover(choices: np.ndarray, is_base: np.ndarray) -> None:
+        """A segment opens where the base takes control: the env's state then, before it acts."""
         for i in np.flatnonzero(active):
-            env, e = envs[i], int(ep_of[i])
-            c = int(choices[i])
-            is_base = c == agent.base_index
-            choices_n[e, k if is_base else c] += 1
-            if is_base:
-                visited.append(obs[i].copy())
-                if open_h[i] < 0:
-                    u = env.env.unwrapped
-                    state = None
-                    if callable(getattr(u, "state_dict", None)):
-                        state = encode_state(u.state_dict())
-                    open_h[i] = len(h_obs)
-                    h_obs.append(obs[i].copy())
-                    h_end.append(obs[i].copy())
-                    h_len.append(0)
-                    h_ep.append(e)
-                    h_state.append(state)
-            elif open_h[i] >= 0:
+            e = int(ep_of[i])
+            choices_n[e, k if is_base[i] else int(choices[i])] += 1
+            if not is_base[i]:
                 open_h[i] = -1
-            o, _, te, tr, info = env.step(int(actions[i]))
-            o = np.asarray(o, np.float32)
-            if is_base:
-                h_end[open_h[i]] = o
+                continue
+            visited.append(obs[i].copy())
+            if open_h[i] < 0:
+                u = envs[i].env.unwrapped
+                state = None
+                if callable(getattr(u, "state_dict", None)):
+                    state = encode_state(u.state_dict())
+                open_h[i] = len(h_obs)
+                h_obs.append(obs[i].copy())
+                h_end.append(obs[i].copy())
+                h_len.append(0)
+                h_ep.append(e)
+                h_state.append(state)
+
+    while active.any():
+        episode = ep_of.copy()
+        d = collector.step(obs, active, before=handover)
+        for i in np.flatnonzero(active):
+            if d.choices[i] == agent.base_index:
+                h_end[open_h[i]] = d.end_obs[i]
                 h_len[open_h[i]] += 1
-            if te or tr:
-                ended[i] = True
+            if d.ended[i]:
                 open_h[i] = -1
-                success[e] = _success(bool(te), float(info.get("env_reward", 0.0)), info)
-                if started < n_ep:
-                    o = np.asarray(env.reset(seed=seeds[started])[0], np.float32)
-                    ep_of[i], started = started, started + 1
-                else:
-                    active[i] = False
-            obs[i] = o
-        if noop is not None:
-            noop.update(np.where(active | ended, base_actions, -1), before, obs, ended)
+                success[episode[i]] = bool(d.success[i])
+                active[i] = ep_of[i] != episode[i]
+        obs = d.new_obs
     for env in envs:
         env.close()
     d = trainer.obs_dim

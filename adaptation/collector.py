@@ -1,0 +1,243 @@
+"""The one collector: the agent makes one SMDP decision in each of N envs, which step.
+
+Training (:meth:`optlib.adaptation.trainer.Trainer.collect`) and evaluation
+(:mod:`optlib.adaptation.evaluation`) both step their envs through :meth:`Collector.step`; they
+differ only in what they keep of a :class:`Decision`. Two kinds of envs sit behind it:
+
+* :class:`SingleEnvs`: N :class:`~optlib.envs.smdp.SMDPEnv` (options and the base network), each
+  reset by hand when its episode ends, with the episode's final observation kept for the
+  truncation bootstrap; optionally the agent is relocated after an option (``relocate``).
+* :class:`BatchedEnvs`: the flat agent (base network alone) on a family's batched gymnasium
+  env, one numpy step for all N worlds (``AgentConfig.batched``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from optlib.core.metrics import is_success
+
+
+@dataclass
+class Decision:
+    """One decision of every env (rows: envs)."""
+
+    obs: np.ndarray
+    """Observations the decision was made on ``[N, D]``."""
+    choices: np.ndarray
+    """High-level choices ``[N]`` (the base network is ``agent.base_index``)."""
+    base_actions: np.ndarray
+    """The base network's primitive action, -1 where an option was chosen ``[N]``."""
+    rewards: np.ndarray
+    """The SMDP reward: the decision's rewards discounted over its own length ``[N]``."""
+    discounts: np.ndarray
+    """``gamma ** duration`` ``[N]``."""
+    env_rewards: np.ndarray
+    """The env's undiscounted reward summed over the decision ``[N]``."""
+    durations: np.ndarray
+    """Primitive steps the decision took ``[N]``."""
+    terminated: np.ndarray
+    truncated: np.ndarray
+    ended: np.ndarray
+    """``terminated | truncated`` as bools ``[N]``."""
+    success: np.ndarray
+    """Whether an ended episode reached its goal ``[N]`` (False where none ended)."""
+    end_obs: np.ndarray
+    """The observation the env's step returned, before any reset or relocation ``[N, D]``."""
+    next_obs: np.ndarray
+    """The observation after the decision: an ended episode's final one, or the relocated
+    agent's (what the critic bootstraps from) ``[N, D]``."""
+    new_obs: np.ndarray
+    """The observation the next decision is made on (a reset where an episode ended)."""
+    masks: np.ndarray | None
+    """Available high-level choices ``[N, K+1]`` (None without ``mask_unavailable``)."""
+    base_masks: np.ndarray | None
+    """Available primitive actions of the base network ``[N, A]`` (None without a mask rule)."""
+    infos: list[dict[str, Any]] | None
+    """Each env's step info (single envs only; the option traces of primitive mode)."""
+
+
+class SingleEnvs:
+    """N single SMDP envs stepped in turn; an ended episode is reset at once.
+
+    ``relocate``: after an option (any choice but ``base_index``) the agent is moved to a
+    random free cell with ``rng`` (``AgentConfig.relocate_after_option``). ``next_episode(i)``
+    (default: always ``{}``) gives the ``reset`` arguments of env ``i``'s next episode when one
+    ends, or None: the env is left as it is (evaluation stops stepping it)."""
+
+    def __init__(
+        self,
+        envs: list[Any],
+        rng: np.random.Generator,
+        relocate: bool = False,
+        next_episode: Callable[[int], dict[str, Any] | None] | None = None,
+    ) -> None:
+        self.envs = envs
+        self.rng = rng
+        self.relocate = relocate
+        self.next_episode = next_episode
+
+    def __len__(self) -> int:
+        return len(self.envs)
+
+    def option_masks(self, n_choices: int) -> np.ndarray:
+        """Available high-level choices ``[N, n_choices]``: the options' initiation sets
+        (``SMDPEnv.option_mask``) and the base network, always available (the last)."""
+        masks = np.ones((len(self.envs), n_choices), dtype=bool)
+        for i, env in enumerate(self.envs):
+            m = env.option_mask()
+            masks[i, : len(m)] = m
+        return masks
+
+    def step(
+        self, obs: np.ndarray, actions: np.ndarray, is_base: np.ndarray, active: np.ndarray
+    ) -> dict[str, Any]:
+        N = len(self.envs)
+        out = _empty(N, obs)
+        infos: list[dict[str, Any]] = [{} for _ in range(N)]
+        for i in np.flatnonzero(active):
+            env = self.envs[i]
+            o, r, te, tr, info = env.step(int(actions[i]))
+            o = np.asarray(o, dtype=np.float32)
+            out["end_obs"][i] = o
+            infos[i] = info
+            env_r = float(info["env_reward"])
+            out["rewards"][i], out["discounts"][i] = r, info["discount"]
+            out["env_rewards"][i], out["durations"][i] = env_r, int(info["duration"])
+            out["terminated"][i], out["truncated"][i] = te, tr
+            if te or tr:
+                out["ended"][i] = True
+                out["success"][i] = is_success(te, env_r, info)
+                out["next_obs"][i] = o
+                kwargs = {} if self.next_episode is None else self.next_episode(i)
+                if kwargs is not None:
+                    o = np.asarray(env.reset(**kwargs)[0], dtype=np.float32)
+            elif self.relocate and not is_base[i]:
+                env.env.unwrapped.relocate_agent(self.rng)
+                o = np.asarray(env.state.obs, dtype=np.float32)
+                out["next_obs"][i] = o
+            else:
+                out["next_obs"][i] = o
+            out["new_obs"][i] = o
+        out["infos"] = infos
+        return out
+
+
+class BatchedEnvs:
+    """The flat agent's batched env (``gym.make_vec``, same-step autoreset): every decision is
+    one primitive step of every world."""
+
+    def __init__(self, vec: Any, gamma: float) -> None:
+        self.vec = vec
+        self.gamma = np.float32(gamma)
+
+    def __len__(self) -> int:
+        return int(self.vec.num_envs)
+
+    def step(
+        self, obs: np.ndarray, actions: np.ndarray, is_base: np.ndarray, active: np.ndarray
+    ) -> dict[str, Any]:
+        o, r, te, tr, info = self.vec.step(actions)
+        o = np.asarray(o, dtype=np.float32)
+        te, tr = np.asarray(te), np.asarray(tr)
+        ended = te | tr
+        next_obs = o
+        if ended.any():
+            next_obs = o.copy()
+            final = info["final_obs"]
+            for i in np.flatnonzero(ended):
+                next_obs[i] = final[i]
+        n = len(o)
+        raw = np.asarray(r, dtype=np.float64)
+        success = np.asarray(info["goal_reached"], dtype=bool) if "goal_reached" in info else te
+        return {
+            "rewards": raw,
+            "discounts": np.full(n, self.gamma, dtype=np.float32),
+            "env_rewards": raw,
+            "durations": np.ones(n, dtype=np.int64),
+            "terminated": te,
+            "truncated": tr,
+            "ended": ended,
+            "success": success & ended,
+            "end_obs": next_obs,
+            "next_obs": next_obs,
+            "new_obs": o,
+            "infos": None,
+        }
+
+
+def _empty(n: int, obs: np.ndarray) -> dict[str, Any]:
+    return {
+        # float64 as the envs return them: the episode sums and the self-imitation returns
+        # add these; the rollout buffer stores float32
+        "rewards": np.zeros(n, dtype=np.float64),
+        "discounts": np.ones(n, dtype=np.float64),
+        "env_rewards": np.zeros(n, dtype=np.float64),
+        "durations": np.ones(n, dtype=np.int64),
+        "terminated": np.zeros(n, dtype=np.float32),
+        "truncated": np.zeros(n, dtype=np.float32),
+        "ended": np.zeros(n, dtype=bool),
+        "success": np.zeros(n, dtype=bool),
+        "end_obs": obs.copy(),
+        "next_obs": obs.copy(),
+        "new_obs": obs.copy(),
+    }
+
+
+class Collector:
+    """The agent acting in ``envs``: masks, sampling, the env steps and the move-back masks'
+    memory (``noop``), one decision per call."""
+
+    def __init__(
+        self,
+        agent: Any,
+        envs: SingleEnvs | BatchedEnvs,
+        rng: np.random.Generator,
+        noop: Any = None,
+        mask_unavailable: bool = False,
+    ) -> None:
+        self.agent = agent
+        self.envs = envs
+        self.rng = rng
+        self.noop = noop
+        self.mask_unavailable = mask_unavailable and isinstance(envs, SingleEnvs)
+
+    def step(
+        self,
+        obs: np.ndarray,
+        active: np.ndarray | None = None,
+        before: Callable[[np.ndarray, np.ndarray], None] | None = None,
+    ) -> Decision:
+        """One decision of every env (of the ``active`` ones; the others keep their rows).
+        ``before(choices, is_base)`` runs once the agent has chosen, before the envs step (to
+        read an env's state at the decision)."""
+        agent = self.agent
+        n = len(obs)
+        active = np.ones(n, dtype=bool) if active is None else active
+        masks = (
+            self.envs.option_masks(agent.n_choices)  # type: ignore[union-attr]
+            if self.mask_unavailable
+            else None
+        )
+        base_masks = self.noop.masks() if self.noop is not None else None
+        choices, base_actions = agent.act(obs, self.rng, masks, base_masks)
+        is_base = choices == agent.base_index
+        actions = agent.smdp_actions(choices, base_actions)
+        if before is not None:
+            before(choices, is_base)
+        out = self.envs.step(obs, actions, is_base, active)
+        if self.noop is not None:
+            moved = base_actions if active.all() else np.where(active, base_actions, -1)
+            self.noop.update(moved, obs, out["new_obs"], out["ended"])
+        return Decision(
+            obs=obs,
+            choices=choices,
+            base_actions=base_actions,
+            masks=masks,
+            base_masks=base_masks,
+            **out,
+        )

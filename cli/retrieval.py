@@ -1,4 +1,4 @@
-"""Retrieval commands: ``optlib index fit|show|scale``, ``optlib retrieve`` and
+"""Retrieval commands: ``optlib index fit|show|roles|scale|continual``, ``optlib retrieve`` and
 ``optlib bench retrieval``."""
 
 from __future__ import annotations
@@ -316,6 +316,18 @@ def continual_cmd(
     "--top-k", "top_k", type=count(1, MAX_LIBRARY_SIZE), default=None, help="The k best options."
 )
 @click.option("--threshold", type=float, default=None, help="Every option with affinity >= X.")
+@click.option(
+    "--all-options",
+    "all_options",
+    is_flag=True,
+    help="Every selected option, not one per role (duplicates included).",
+)
+@click.option(
+    "--exclude",
+    default="",
+    help="Options never offered (comma list of names or refs); their roles are answered by "
+    "their other options.",
+)
 @db_option
 @json_option
 def retrieve_cmd(
@@ -325,18 +337,33 @@ def retrieve_cmd(
     top_p: float | None,
     top_k: int | None,
     threshold: float | None,
+    all_options: bool,
+    exclude: str,
     db: str | None,
     as_json: bool,
 ) -> None:
-    """The options retrieved for a task instance, with affinities; ``needed`` marks the options
-    of the planner's shortest plan (default mode: top-p at the index's calibrated p)."""
+    """The options retrieved for a task instance, with affinities: one option per role (options
+    that do the same thing come back once, as the one with the best recorded evaluation
+    success); ``needed`` marks the options (or roles) of the planner's shortest plan (default
+    mode: top-p over roles at the index's calibrated p)."""
     import optlib
     from optlib.retrieval.topp import selection
 
     selection(top_p=top_p, top_k=top_k, threshold=threshold)  # bad p: error before opening
+    names = [x.strip() for x in exclude.split(",") if x.strip()]
     with _open(db, create=False) as lib:
+        for ref in names:
+            lib.get(ref)  # an unknown option is an error, not silently nothing excluded
         out = optlib.retrieve(
-            lib, env, task, seed=seed, top_p=top_p, top_k=top_k, threshold=threshold
+            lib,
+            env,
+            task,
+            seed=seed,
+            top_p=top_p,
+            top_k=top_k,
+            threshold=threshold,
+            dedupe=not all_options,
+            exclude=names,
         )
     if as_json:
         emit_json(out)
@@ -344,7 +371,53 @@ def retrieve_cmd(
     rows = out["retrieved"]
     for r in rows:
         r["needed"] = {True: "yes", False: "no", None: "?"}[r["needed"]]
-    emit_table(rows, ["ref", "prob", "needed"])
+    emit_table(rows, ["ref", "prob", "needed", "role", "members", "success"])
+
+
+@index_group.command("roles")
+@_ENV
+@click.option("--all", "show_all", is_flag=True, help="Also the options alone in their role.")
+@db_option
+@json_option
+def roles_cmd(env: str, show_all: bool, db: str | None, as_json: bool) -> None:
+    """The roles of the env's index: options that do the same thing, of which retrieval returns
+    one (``preferred``: the best recorded success; among equals the higher affinity decides at
+    query time). ``source`` says where a role comes from: ``name`` (its name; versions share
+    it), ``declared``, ``behaviour`` or ``keys`` (the index found its affinities to coincide
+    with an option of that role)."""
+    import numpy as np
+
+    from optlib.retrieval.index import load_index
+
+    with _open(db, create=False) as lib:
+        idx = load_index(lib, env)
+        recs = lib.role_records(idx.refs) if idx.refs else {}
+    rt = idx.roles
+    rows = []
+    for g, role in enumerate(rt.names.tolist()):
+        m = rt.members(g)
+        if len(m) < 2 and not show_all:
+            continue
+        best = rt.pick(m, np.zeros(len(m), np.float32))
+        for i in m.tolist():
+            ref = idx.refs[i]
+            s = rt.success[i]
+            rows.append(
+                {
+                    "role": role,
+                    "ref": ref,
+                    "source": recs[ref]["source"],
+                    "success": None if np.isnan(s) else float(s),
+                    "preferred": i == best,
+                    "evidence": recs[ref]["evidence"],
+                }
+            )
+    out = {"index": idx.name, "options": len(idx.refs), "roles": len(rt.names), "rows": rows}
+    if as_json:
+        emit_json(out)
+        return
+    click.echo(f"index {idx.name}: {out['options']} options in {out['roles']} roles")
+    emit_table(rows, ["role", "ref", "source", "success", "preferred"])
 
 
 @bench.command("retrieval")

@@ -143,15 +143,29 @@ def retrieve(
     top_p: float | None = None,
     top_k: int | None = None,
     threshold: float | None = None,
+    dedupe: bool = True,
+    exclude: Sequence[str] = (),
 ) -> dict[str, Any]:
     """The options the index retrieves for one instance of ``task``: ``optlib retrieve``
-    (``{env, task, seed, retrieved: [{name, ref, version, prob, needed}]}``)."""
+    (``{env, task, seed, retrieved: [{name, ref, version, prob, needed, role, role_prob,
+    success, members}]}``): one option per role, the most reliable one, unless ``dedupe`` is
+    False; never one of ``exclude`` (names or refs)."""
     from optlib.retrieval.index import retrieve as _retrieve
     from optlib.retrieval.topp import selection
 
     selection(top_p=top_p, top_k=top_k, threshold=threshold)  # a bad p fails before the open
     with _opened(lib, write=False) as o:
-        got = _retrieve(o, env, task, seed=seed, top_p=top_p, top_k=top_k, threshold=threshold)
+        got = _retrieve(
+            o,
+            env,
+            task,
+            seed=seed,
+            top_p=top_p,
+            top_k=top_k,
+            threshold=threshold,
+            dedupe=dedupe,
+            exclude=exclude,
+        )
     return {"env": env, "task": task, "seed": seed, "retrieved": [r.to_dict() for r in got]}
 
 

@@ -46,8 +46,9 @@ from optlib.retrieval.model import (
     predict_logits,
     train_bce,
 )
+from optlib.retrieval.roles import RoleTable, coinciding_role
 from optlib.retrieval.scoring import KeyScorer
-from optlib.retrieval.topp import Selection, selection
+from optlib.retrieval.topp import Selection, select, selection, sigmoid
 
 DEFAULTS: dict[str, dict[str, Any]] = {
     # budgets that reach the issue's targets on the held-out splits (see docs/retrieval.md)
@@ -69,7 +70,15 @@ class Retrieved:
     prob: float
     """Affinity: the model's probability that the option is in a successful trajectory."""
     needed: bool | None
-    """Whether the task's planner needs it (shortest plan); ``None`` when unknown."""
+    """Whether the task's planner needs it, or its role (shortest plan); ``None`` when unknown."""
+    role: str | None = None
+    """What it does (the library's role): the retrieved set holds one option per role."""
+    role_prob: float | None = None
+    """The role's affinity: the highest affinity among the index's options of the role."""
+    success: float | None = None
+    """Its recorded evaluation success (``None``: none recorded), which chose it in its role."""
+    members: int = 1
+    """How many of the index's options play its role (the others were not returned)."""
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -153,6 +162,8 @@ class RetrievalIndex:
         config: dict[str, Any],
         *,
         backend: str = "float32",
+        roles: Sequence[str] | None = None,
+        success: Sequence[float | None] | None = None,
     ) -> None:
         self.env = env
         self.name = name
@@ -171,6 +182,12 @@ class RetrievalIndex:
                 f"index {name!r}: keys have shape {keys.shape}, expected ({len(self.refs)}, {model_cfg.dim})"
             )
         self.scorer = KeyScorer(keys, backend=backend)
+        roles = list(self.names) if roles is None else list(roles)
+        success = [None] * len(self.refs) if success is None else list(success)
+        if len(roles) != len(self.refs) or len(success) != len(self.refs):
+            raise InvalidInputError(f"index {name!r}: one role and one success per option")
+        self.roles = RoleTable.build(roles, success)
+        """The options' roles (default: their names) and recorded successes."""
 
     @property
     def keys(self) -> np.ndarray:
@@ -224,22 +241,87 @@ class RetrievalIndex:
         threshold: float | None = None,
         needed: set[str] | None = None,
         state: np.ndarray | None = None,
+        dedupe: bool = True,
+        exclude: Iterable[str] = (),
     ) -> list[Retrieved]:
-        """The retrieved options (best first); default mode: top-p at the calibrated p."""
+        """The retrieved options (best first); default mode: top-p at the calibrated p.
+
+        ``dedupe`` (default): one option per role (:mod:`optlib.retrieval.roles`): the mode
+        selects roles by their affinity (the best of their options'), and each is answered by
+        its most reliable option (recorded success, then affinity). ``exclude``: option names
+        or refs never returned (e.g. a stream's removed options): their roles are answered by
+        their other options, and they take no part in the normaliser."""
         sel = selection(top_p=top_p, top_k=top_k, threshold=threshold) or Selection(
             "top_p", self.default_top_p
         )
-        idx, aff = self.scorer.retrieve(self.query(obs, goal, state), sel)
-        return [
-            Retrieved(
-                name=self.names[i],
-                ref=self.refs[i],
-                version=int(self.versions[i]),
-                prob=float(a),
-                needed=None if needed is None else self.names[i] in needed,
-            )
-            for i, a in zip(idx.tolist(), aff.tolist(), strict=True)
-        ]
+        q = self.query(obs, goal, state)
+        allowed = self._allowed(exclude)
+        rt = self.roles
+        if allowed is None and not (dedupe and rt.grouped):
+            idx, aff = self.scorer.retrieve(q, sel)  # every option its own role: as ever
+            return [
+                self._retrieved(i, float(a), float(a), needed)
+                for i, a in zip(idx, aff, strict=True)
+            ]
+        logits = np.array(self.scorer.logits(q), dtype=np.float32)
+        if allowed is not None:
+            logits[~allowed] = -np.inf
+        if not dedupe:
+            idx, _ = select(logits, sel)
+            if allowed is not None:
+                idx = idx[allowed[idx]]
+            aff = sigmoid(self.keys[idx] @ q) if len(idx) else np.zeros(0, np.float32)
+            order = np.lexsort((idx, -aff))
+            return [self._retrieved(int(idx[k]), float(aff[k]), None, needed) for k in order]
+        groups, _ = select(rt.role_logits(logits), sel)
+        out = []
+        for g in groups.tolist():
+            m = rt.members(g)
+            if allowed is not None:
+                m = m[allowed[m]]
+            if len(m) == 0:  # every option of the role excluded
+                continue
+            lg = self.keys[m] @ q  # exact float32 (the int8 backend's logits are approximate)
+            i = rt.pick(m, lg)
+            a = sigmoid(lg)
+            out.append(self._retrieved(i, float(a[m == i][0]), float(a.max()), needed, len(m)))
+        return out
+
+    def _allowed(self, exclude: Iterable[str]) -> np.ndarray | None:
+        """Bool mask of the options not excluded by name or ref (None: nothing excluded)."""
+        if isinstance(exclude, str):
+            raise InvalidInputError("exclude must be a list of option names or refs")
+        ex = set(exclude)
+        if not ex:
+            return None
+        return np.array(
+            [not (n in ex or r in ex) for n, r in zip(self.names, self.refs, strict=True)],
+            dtype=bool,
+        )
+
+    def _retrieved(
+        self,
+        i: int,
+        prob: float,
+        role_prob: float | None,
+        needed: set[str] | None,
+        members: int | None = None,
+    ) -> Retrieved:
+        i = int(i)
+        rt = self.roles
+        role = str(rt.roles[i])
+        s = rt.success[i]
+        return Retrieved(
+            name=self.names[i],
+            ref=self.refs[i],
+            version=int(self.versions[i]),
+            prob=prob,
+            needed=None if needed is None else (self.names[i] in needed or role in needed),
+            role=role,
+            role_prob=role_prob,
+            success=None if np.isnan(s) else float(s),
+            members=int(rt.counts[rt.role_id[i]]) if members is None else int(members),
+        )
 
 
 # -- library plumbing -------------------------------------------------------------------------
@@ -284,7 +366,20 @@ def load_index(
         known = [r for r in order if r in pos] + [r for r in refs if r not in set(order)]
         keys = np.asarray(keys)[[pos[r] for r in known]]
         refs = known
-    return RetrievalIndex(env, name, refs, keys, model_cfg, weights, config, backend=backend)
+    roles = lib.roles(refs) if refs else {}
+    success = lib.success(refs) if refs else {}
+    return RetrievalIndex(
+        env,
+        name,
+        refs,
+        keys,
+        model_cfg,
+        weights,
+        config,
+        backend=backend,
+        roles=[roles[r] for r in refs],
+        success=[success[r] for r in refs],
+    )
 
 
 def _labels(examples: Sequence[D.Example], names: Sequence[str]) -> np.ndarray:
@@ -594,9 +689,15 @@ def retrieve(
     index: str | None = None,
     vary: bool = False,
     state: np.ndarray | None = None,
+    dedupe: bool = True,
+    exclude: Iterable[str] = (),
 ) -> list[Retrieved]:
     """The options retrieved for ``task`` on the world of ``seed`` (or for a given ``obs``,
     with ``state``, its state descriptor, for an index that reads one).
+
+    One option per role (``dedupe``, the default; :meth:`RetrievalIndex.select`): options that
+    do the same thing come back once, as the one with the best recorded success. ``exclude``:
+    names or refs never offered (their roles are answered by their other options).
 
     ``vary``: the family's varied instance of ``seed`` (as the index's instances are, see
     :func:`fit_index`) rather than the env's default world of that seed (what a training env
@@ -608,7 +709,8 @@ def retrieve(
     api = family(env)
     D.check_task(api, task)
     idx = load_index(lib, env, index=index)
-    kw = {} if sel is None else {sel.mode: sel.value}
+    kw: dict[str, Any] = {} if sel is None else {sel.mode: sel.value}
+    kw.update(dedupe=dedupe, exclude=list(exclude) if not isinstance(exclude, str) else exclude)
     goal = np.asarray(api.goal_descriptor(task), dtype=np.float32)
     if obs is not None:
         return idx.select(obs, goal, state=state, **kw)
@@ -650,6 +752,32 @@ def rehearsal_pairs(lib, env: str, n: int = 500, *, index: str | None = None) ->
     """
     ri = load_index(lib, env, index=index)
     return list(_index_splits(family(ri.env), ri.config, n_eval=1)["train"][: int(n)])
+
+
+def _record_keys_role(lib, ref: str, match: dict[str, Any], index: str) -> bool:
+    """Record the role :func:`coinciding_role` found for ``ref`` (source ``keys``), unless a
+    declared or behaviour role stands; a ``keys`` role that no longer holds is cleared. Returns
+    whether a role was written."""
+    have = lib.role_records([ref])[ref]
+    if have["source"] not in ("name", "keys"):
+        return False
+    name = ref.rpartition("@")[0]
+    if len(lib.versions(name)) > 1:  # a version of a name does what the name does
+        match["reason"] = f"a version of {name}: its role is the name's"
+        return False
+    if match.get("role") is None:
+        if have["source"] == "keys" and have["from"] == ref:
+            lib.clear_role(ref)
+        return False
+    evidence = {
+        "index": index,
+        "with": match["with"],
+        "agreement": round(float(match["agreement"]), 4),
+        "runner_up": match.get("runner_up"),
+        "instances": match["instances"],
+    }
+    lib.set_role(ref, match["role"], source="keys", evidence=evidence)
+    return True
 
 
 def fit_option_key(
@@ -745,8 +873,18 @@ def fit_option_key(
 
     q_own, q_old, q_held, q_fresh = queries(own), queries(old), queries(held), queries(fresh_pos)
     y = np.array([float(used[(e.task, e.seed)]) for e in own] + [0.0] * len(old), np.float32)
-    k_new = fit_key(
-        np.concatenate([q_own, q_old]), y, seed=seed, epochs=epochs, lr=lr, balance=balance
+    q_fit = np.concatenate([q_own, q_old])
+    k_new = fit_key(q_fit, y, seed=seed, epochs=epochs, lr=lr, balance=balance)
+    # the role it plays: the option whose affinities its own coincide with on these instances
+    others = [i for i, r in enumerate(ri.refs) if r != ref]
+    closest = (rec.metadata.get("duplicate_check") or {}).get("closest") or []
+    match = coinciding_role(
+        ri.keys[others],
+        [ri.refs[i] for i in others],
+        [ri.roles.roles[i] for i in others],
+        q_fit,
+        k_new,
+        closest=closest if isinstance(closest, list) else [],
     )
 
     old_refs = [r for r in ri.refs if r != ref]
@@ -793,6 +931,7 @@ def fit_option_key(
         "new_affinity_fresh": _mean_or_nan(sigmoid(q_fresh @ k_new)),
         "new_affinity_other": _mean_or_nan(sigmoid(q_held[other] @ k_new)),
         "top_p": sel.value,
+        "role": match,
     }
     weights = ri.model.query_state()
     config = dict(ri.config)
@@ -816,6 +955,7 @@ def fit_option_key(
             run_id=run_id,
         )
         lib.set_keys(index, {ref: k_new})
+        match["recorded"] = _record_keys_role(lib, ref, match, index)
         # the positives become usage labels, so a later full refit keeps retrieving the option
         positives = [UsageLabel(t, s, [ref]) for (t, s), u in used.items() if u]
         add_usage_labels(lib, ri.env, positives, run_id=run_id)

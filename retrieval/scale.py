@@ -151,93 +151,139 @@ REALISTIC_KINDS = ("pre-encoded", "older", "annexed", "perturbed", "other-family
 
 
 def _realistic_library(api, size: int, rng: np.random.Generator) -> list[dict[str, Any]]:
-    """The env's options plus, per option, an older version, two copies annexed from different
-    runs (learned options) and perturbed copies, and every option of another family; each
-    with a role (what it does: the option it duplicates) and a recorded evaluation success."""
+    """The env's options (their current version, 2) plus, per option, an older version (1), two
+    copies annexed from different runs (learned options) and perturbed copies, and every
+    option of another family. Each row: ``ref``, ``name``, ``env``, ``kind``, a recorded
+    evaluation ``success`` and the ground-truth ``role`` (what it does: the option it
+    duplicates), which only the measurement reads: the library is never told it."""
     from optlib.envs.catalog import families
 
     real = list(api.option_names())
-    rows = [
-        {"name": n, "role": n, "kind": "pre-encoded", "success": float(rng.uniform(0.9, 1.0))}
-        for n in real
-    ]
+
+    def row(name: str, version: int, role: str, kind: str, lo: float, hi: float, env: str):
+        return {
+            "ref": f"{name}@{version}",
+            "name": name,
+            "env": env,
+            "role": role,
+            "kind": kind,
+            "success": float(rng.uniform(lo, hi)),
+        }
+
+    fam = api.FAMILY
+    rows = [row(n, 2, n, "pre-encoded", 0.9, 1.0, fam) for n in real]
     for n in real:
-        rows.append(
-            {
-                "name": f"{n}@old",
-                "role": n,
-                "kind": "older",
-                "success": float(rng.uniform(0.5, 0.9)),
-            }
-        )
+        rows.append(row(n, 1, n, "older", 0.5, 0.9, fam))
         for run in ("a", "b"):
-            rows.append(
-                {
-                    "name": f"{n}~annex-{run}",
-                    "role": n,
-                    "kind": "annexed",
-                    "success": float(rng.uniform(0.8, 1.0)),
-                }
-            )
-    others = [f for f in families() if f != api.FAMILY and f in ("craftworld", "kitchen")]
+            rows.append(row(f"{n}.annex-{run}", 1, n, "annexed", 0.8, 1.0, fam))
+    others = [f for f in families() if f != fam and f in ("craftworld", "kitchen")]
     for f in others[:1]:
         for n in family(f).option_names():
-            rows.append(
-                {
-                    "name": f"{f}:{n}",
-                    "role": f"{f}:{n}",
-                    "kind": "other-family",
-                    "success": float(rng.uniform(0.9, 1.0)),
-                }
-            )
+            rows.append(row(n, 1, f"{f}:{n}", "other-family", 0.9, 1.0, f))
     i = 0
     while len(rows) < size:
         n = real[i % len(real)]
-        rows.append(
-            {
-                "name": f"{n}~perturbed{i:04d}",
-                "role": n,
-                "kind": "perturbed",
-                "success": float(rng.uniform(0.1, 0.7)),
-            }
-        )
+        rows.append(row(f"{n}.perturbed{i:04d}", 1, n, "perturbed", 0.1, 0.7, fam))
         i += 1
     return rows[:size]
 
 
+def _build_library(rows: list[dict[str, Any]]):
+    """An in-memory library holding ``rows`` as options: pre-encoded ones from the families'
+    specs (an older version first, then the current one), annexed copies as neural options
+    whose metadata records their evaluation as annexation does, perturbed copies as neural
+    options with a recorded evaluation. Roles are not recorded: the index has to find them."""
+    from optlib.envs.builtins import builtin_specs
+    from optlib.library import OptionLibrary
+
+    envs = sorted({r["env"] for r in rows})
+    specs = {(e, f["name"]): f for e, f in builtin_specs(envs)}
+    lib = OptionLibrary.open(":memory:")
+    order = sorted(rows, key=lambda r: int(r["ref"].rpartition("@")[2]))  # versions in order
+    with lib.transaction():
+        for r in order:
+            if r["kind"] in ("pre-encoded", "older", "other-family"):
+                fields = dict(specs[(r["env"], r["name"])])
+                fields.pop("name")
+                rec = lib.add(r["name"], env=r["env"], **fields)
+                lib.record_evaluation(rec.ref, r["success"], source="scale-experiment")
+            elif r["kind"] == "annexed":
+                rec = lib.add(
+                    r["name"],
+                    env=r["env"],
+                    kind="neural",
+                    description="annexed from a training run (scale experiment)",
+                    tags=["learned"],
+                    metadata={"evaluation": {"training_starts": {"success": r["success"]}}},
+                )
+            else:
+                rec = lib.add(
+                    r["name"],
+                    env=r["env"],
+                    kind="neural",
+                    description="a learned option (scale experiment)",
+                    tags=["learned"],
+                )
+                lib.record_evaluation(rec.ref, r["success"], source="scale-experiment")
+            if rec.ref != r["ref"]:
+                raise AssertionError(f"{rec.ref} != {r['ref']}")  # the rows' versions hold
+    return lib
+
+
 def _role_metrics(
-    sets: list[set[int]],
+    sets: list[list[str]],
     needed_roles: list[set[str]],
-    rows: list[dict[str, Any]],
-    best: dict[str, int],
+    role: dict[str, str],
+    best: dict[str, str],
 ) -> dict[str, float]:
-    rec, red, pref, size = [], [], [], []
+    """Recall over (true) roles, redundant options per set (beyond one per role), preferred
+    (share of retrieved roles answered by their most reliable option), set sizes."""
+    rec, full, red, pref, size = [], [], [], [], []
     for s, n in zip(sets, needed_roles, strict=True):
-        roles = {rows[i]["role"] for i in s}
+        roles = {role[r] for r in s}
         if n:
             rec.append(len(roles & n) / len(n))
+            full.append(n <= roles)
         red.append(len(s) - len(roles))
         size.append(len(s))
-        got = [r for r in n if r in roles]
-        pref += [best[r] in s for r in got]
+        pref += [best[r] in s for r in n if r in roles]
     return {
         "recall": float(np.mean(rec)),
+        "full_recall": float(np.mean(full)),
         "redundant": float(np.mean(red)),
+        "redundant_sets": float(np.mean([x > 0 for x in red])),
         "preferred": float(np.mean(pref)) if pref else float("nan"),
         "mean_set": float(np.mean(size)),
         "mean_needed": float(np.mean([len(n) for n in needed_roles])),
     }
 
 
-def dedupe(idx: Sequence[int], roles: Sequence[str], success: Sequence[float]) -> set[int]:
-    """One option per role among retrieved options ``idx``: the one with the best recorded
-    evaluation success (ties: the earlier index)."""
-    keep: dict[str, int] = {}
-    for i in sorted(idx):
-        r = roles[i]
-        if r not in keep or success[i] > success[keep[r]]:
-            keep[r] = i
-    return set(keep.values())
+def _grouping(lib, rows: list[dict[str, Any]]) -> dict[str, dict[str, int]]:
+    """Per kind: how many options the library put in their true role (``right``), in another
+    role (``wrong``) or in a role of their own (``alone``)."""
+    recorded = lib.role_records([r["ref"] for r in rows])
+    out: dict[str, dict[str, int]] = {}
+    for r in rows:
+        got = recorded[r["ref"]]["role"]
+        truth = r["role"] if r["kind"] != "other-family" else None
+        verdict = "right" if got == truth else "alone" if got == r["name"] else "wrong"
+        d = out.setdefault(r["kind"], {"right": 0, "wrong": 0, "alone": 0, "by_keys": 0})
+        d[verdict] += 1
+        d["by_keys"] += recorded[r["ref"]]["source"] == "keys"
+    return out
+
+
+def _known(success: float | None) -> float:
+    return -1.0 if success is None else float(success)
+
+
+def _store_index(lib, name: str, env: str, model: IndexModel, refs: list[str], p: float, **cfg):
+    """Store ``model`` as index ``name`` over ``refs`` (what :func:`fit_index` stores)."""
+    config = {"model": model.cfg.to_dict(), "refs": refs, "default_top_p": p, **cfg}
+    with lib.transaction():
+        lib.save_index(name, env=env, dim=model.cfg.dim, weights=model.query_state(), config=config)
+        keys = model.keys.detach().numpy().astype(np.float32)
+        lib.set_keys(name, {r: keys[i] for i, r in enumerate(refs)})
 
 
 def realistic_experiment(
@@ -251,47 +297,43 @@ def realistic_experiment(
     hidden: Sequence[int] = (256, 256),
     key_epochs: int = 200,
 ) -> dict[str, Any]:
-    """Retrieval from a ``size``-option library of near-duplicates (:func:`_realistic_library`)
-    on varied instances. ``trained``: the index fitted over every option, labelled with the
-    most reliable option of each needed role (the others never); ``inserted``: an index of the
-    env's own options, every other option's key then fitted on the frozen queries as
-    :func:`optlib.retrieval.model.fit_key` does, positive wherever its role is needed (a
-    perturbed copy only where it succeeded, with its success rate), and the retrieved set taken
-    as is and after :func:`dedupe`. Per split: recall over roles, ``redundant`` options per set
-    (beyond one per role), ``preferred`` (share of retrieved roles whose most reliable option
-    is in the set), set sizes."""
+    """Retrieval from a ``size``-option library of near-duplicates (:func:`_realistic_library`,
+    held in an in-memory :class:`~optlib.library.OptionLibrary`) on varied instances, every
+    retrieved set from :func:`optlib.retrieval.index.retrieve`.
+
+    ``inserted``: the index of the env's own options (fitted jointly), then every other
+    option's key fitted on the frozen queries as :func:`optlib.retrieval.model.fit_key` does,
+    positive wherever its role is needed (a perturbed copy only where it succeeded, with its
+    success rate), one at a time; each new option's role is what the index finds
+    (:func:`optlib.retrieval.roles.coinciding_role` over the training instances, recorded as
+    :func:`optlib.retrieval.index.fit_option_key` records it). Measured with ``retrieve``'s one
+    option per role (``inserted+roles``, the default) and without (``inserted``, every copy).
+    ``trained``: an index fitted jointly over every option, labelled with the option each
+    needed role's recorded successes prefer among the library's recorded roles (the others
+    never), retrieved the same way. Per split: recall over roles, ``redundant`` options per set
+    (beyond one per role), ``preferred`` (share of retrieved roles answered by their most
+    reliable option), set sizes; ``grouping``: per kind, options put in their true role, in
+    another or alone."""
+    from optlib.retrieval.index import _record_keys_role, retrieve
     from optlib.retrieval.model import fit_key
+    from optlib.retrieval.roles import coinciding_role
 
     if size < 1 or tasks < 1 or eval_tasks < 1:
         raise InvalidInputError("size, tasks and eval tasks must all be >= 1")
     api = family(env)
+    env = api.FAMILY
     rng = seed_everything(seed)
     rows = _realistic_library(api, size, np.random.default_rng([seed, 7]))
-    names = [r["name"] for r in rows]
-    roles = [r["role"] for r in rows]
-    success = [r["success"] for r in rows]
-    best: dict[str, int] = {}
-    for i, r in enumerate(rows):
-        if r["role"] not in best or r["success"] > rows[best[r["role"]]]["success"]:
-            best[r["role"]] = i
-    preferred_names = [names[best[r]] for r in api.option_names()]
+    lib = _build_library(rows)
+    true_role = {r["ref"]: r["role"] for r in rows}
+    rows_by = {r["ref"]: r for r in rows}
+    best: dict[str, str] = {}  # true role -> its most reliable option
+    for r in rows:
+        if r["role"] not in best or r["success"] > rows_by[best[r["role"]]]["success"]:
+            best[r["role"]] = r["ref"]
     splits = D.split_pairs(api, n_train=tasks, n_eval=eval_tasks, seed=seed, generated_tasks=0)
-    ex = {k: D.collect(api, v, desc=f"{api.FAMILY} {k}", vary=True) for k, v in splits.items()}
-    role_of_real = dict(zip(api.option_names(), preferred_names, strict=True))
-
-    def relabel(exs: list[D.Example]) -> list[D.Example]:
-        # the planner names roles; the preferred option of each needed role is the label
-        out = []
-        for e in exs:
-            plans = [[role_of_real[o] for o in p] for p in e.plans]
-            out.append(D.Example(e.task, e.seed, e.obs, e.goal, plans, state=e.state))
-        return out
-
-    def needed_roles(exs: list[D.Example]) -> list[set[str]]:
-        return [set(e.plans[0]) for e in exs]
-
-    out_rows: list[dict[str, Any]] = []
-    # trained: every option in the fit, the preferred ones labelled
+    ex = {k: D.collect(api, v, desc=f"{env} {k}", vary=True) for k, v in splits.items()}
+    real = list(api.option_names())
     kw = dict(
         epochs=epochs,
         seed=seed,
@@ -301,19 +343,34 @@ def realistic_experiment(
         state=True,
         obs=False,
     )
-    model, _ = fit_model(relabel(ex["train"]), names, **kw)
-    xv, yv = _xy(relabel(ex["val"]), names, *_io(model))
-    p, _ = calibrate_top_p(predict_logits(model, xv), yv)
-    for split in ("unseen_seeds", "unseen_combos"):
-        x, _ = _xy(ex[split], names, *_io(model))
-        sets = retrieved_sets(predict_logits(model, x), Selection("top_p", p))
-        m = _role_metrics(sets, needed_roles(ex[split]), rows, best)
-        out_rows.append({"stage": "trained", "split": split, "top_p": p, **m})
-    # inserted: the env's own options fitted, every other key added on the frozen queries
-    real = list(api.option_names())
+    stored = dict(vary=True, tasks=tasks, eval_tasks=eval_tasks, seed=seed, generated_tasks=0)
+    eval_splits = ("unseen_seeds", "unseen_combos")
+
+    def needed_roles(exs: list[D.Example]) -> list[set[str]]:
+        return [set(e.plans[0]) for e in exs]
+
+    def measure(stage: str, index: str, p: float, dedupe: bool) -> list[dict[str, Any]]:
+        out = []
+        for split in eval_splits:
+            sets = [
+                [
+                    g.ref
+                    for g in retrieve(
+                        lib, env, e.task, seed=e.seed, vary=True, index=index, dedupe=dedupe
+                    )
+                ]
+                for e in progress(ex[split], desc=f"{stage} {split}")
+            ]
+            m = _role_metrics(sets, needed_roles(ex[split]), true_role, best)
+            out.append({"stage": stage, "split": split, "top_p": p, **m})
+        return out
+
+    # inserted: the env's own options fitted jointly, every other key added on frozen queries
     base, _ = fit_model(ex["train"], real, **kw)
     xv, yv = _xy(ex["val"], real, *_io(base))
     p0, _ = calibrate_top_p(predict_logits(base, xv), yv)
+    own = [f"{n}@2" for n in real]
+    _store_index(lib, env, env, base, own, p0, **stored)
 
     @torch.no_grad()
     def queries(exs: list[D.Example]) -> np.ndarray:
@@ -322,11 +379,11 @@ def realistic_experiment(
     q_train = queries(ex["train"])
     role_needed = {r: np.array([r in e.needed for e in ex["train"]]) for r in real}
     keys = np.zeros((size, base.cfg.dim), dtype=np.float32)
-    k_real = base.keys.detach().numpy()
-    pos = {n: j for j, n in enumerate(real)}
+    keys[: len(own)] = base.keys.detach().numpy()
+    refs_in = list(own)
+    roles_in = [lib.roles([r])[r] for r in own]
     for i, r in enumerate(progress(rows, total=len(rows), desc=f"{env} keys")):
         if r["kind"] == "pre-encoded":
-            keys[i] = k_real[pos[r["name"]]]
             continue
         if r["kind"] == "other-family":
             y = np.zeros(len(q_train), np.float32)
@@ -334,23 +391,58 @@ def realistic_experiment(
             y = role_needed[r["role"]].astype(np.float32)
             if r["kind"] == "perturbed":  # used where it worked
                 y = y * (rng.random(len(y)) < r["success"])
-        keys[i] = fit_key(q_train, y, seed=seed + i, epochs=key_epochs)
-    for split in ("unseen_seeds", "unseen_combos"):
-        q = queries(ex[split])
-        sets = retrieved_sets(q @ keys.T, Selection("top_p", p0))
-        nr = needed_roles(ex[split])
-        m = _role_metrics(sets, nr, rows, best)
-        out_rows.append({"stage": "inserted", "split": split, "top_p": p0, **m})
-        dd = [dedupe(sorted(s), roles, success) for s in sets]
-        m = _role_metrics(dd, nr, rows, best)
-        out_rows.append({"stage": "inserted+dedupe", "split": split, "top_p": p0, **m})
+        k = fit_key(q_train, y, seed=seed + i, epochs=key_epochs)
+        n = len(refs_in)
+        match = coinciding_role(keys[:n], refs_in, roles_in, q_train, k)
+        with lib.transaction():
+            lib.set_keys(env, {r["ref"]: k})
+            _record_keys_role(lib, r["ref"], match, env)
+        keys[n] = k
+        refs_in.append(r["ref"])
+        roles_in.append(lib.roles([r["ref"]])[r["ref"]])
+    grouping = _grouping(lib, rows)
+    out_rows = measure("inserted", env, p0, dedupe=False)
+    out_rows += measure("inserted+roles", env, p0, dedupe=True)
+
+    # trained: every option in one fit, the option the library's roles and successes prefer
+    # for each needed role labelled
+    recorded = lib.roles(refs_in)
+    succ = lib.success(refs_in)
+    pref: dict[str, str] = {}
+    for ref in refs_in:
+        ro = recorded[ref]
+        have = pref.get(ro)
+        if have is None or _known(succ[ref]) > _known(succ[have]):
+            pref[ro] = ref
+    role_of_name = {n: recorded[f"{n}@2"] for n in real}
+
+    def relabel(exs: list[D.Example]) -> list[D.Example]:
+        return [
+            D.Example(
+                e.task,
+                e.seed,
+                e.obs,
+                e.goal,
+                [[pref[role_of_name[o]] for o in p] for p in e.plans],
+                state=e.state,
+            )
+            for e in exs
+        ]
+
+    joint, _ = fit_model(relabel(ex["train"]), refs_in, **kw)
+    xv, yv = _xy(relabel(ex["val"]), refs_in, *_io(joint))
+    p1, _ = calibrate_top_p(predict_logits(joint, xv), yv)
+    _store_index(lib, f"{env}-joint", env, joint, refs_in, p1, **stored)
+    out_rows += measure("trained", f"{env}-joint", p1, dedupe=True)
     kinds = {k: sum(r["kind"] == k for r in rows) for k in REALISTIC_KINDS}
+    lib.close()
     return {
-        "env": api.FAMILY,
+        "env": env,
         "size": size,
         "kinds": kinds,
         "tasks": tasks,
         "epochs": epochs,
         "seed": seed,
+        "grouping": grouping,
         "rows": out_rows,
     }

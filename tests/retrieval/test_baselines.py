@@ -73,26 +73,20 @@ def test_calibration():
     assert [b[2] for b in cal["bins"]] == [4]
 
 
-def test_dedupe_keeps_the_most_reliable_option_per_role():
-    from optlib.retrieval.scale import dedupe
-
-    roles = ["get_wood", "get_wood", "get_iron", "get_wood", "use_workshop2"]
-    success = [0.9, 0.95, 0.8, 0.3, 1.0]
-    assert dedupe([0, 1, 2, 3], roles, success) == {1, 2}
-    assert dedupe([3, 4], roles, success) == {3, 4}
-    assert dedupe([], roles, success) == set()
-
-
 def test_realistic_library_composition():
     from optlib.envs.catalog import family
     from optlib.retrieval.scale import _realistic_library
 
     api = family("craftworld")
     rows = _realistic_library(api, 1000, np.random.default_rng(0))
-    assert len(rows) == 1000 and len({r["name"] for r in rows}) == 1000
+    assert len(rows) == 1000 and len({r["ref"] for r in rows}) == 1000
     kinds = {k: sum(r["kind"] == k for r in rows) for k in {r["kind"] for r in rows}}
     assert kinds["pre-encoded"] == 15 and kinds["older"] == 15 and kinds["annexed"] == 30
     assert kinds["other-family"] == len(family("kitchen").option_names())
     assert kinds["perturbed"] == 1000 - 60 - kinds["other-family"]
     real = set(api.option_names())
     assert all(r["role"] in real for r in rows if r["kind"] != "other-family")
+    # an older version is version 1 of the name whose current version (2) is pre-encoded
+    older = {r["ref"] for r in rows if r["kind"] == "older"}
+    assert older == {f"{n}@1" for n in real}
+    assert {r["ref"] for r in rows if r["kind"] == "pre-encoded"} == {f"{n}@2" for n in real}

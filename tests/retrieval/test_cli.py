@@ -84,6 +84,9 @@ def test_retrieve_json_and_table(fitted_db, capsys):
         (["retrieve", "--env", "craftworld", "--task", "plank", "--top-p", "0"], "top-p"),
         (["retrieve", "--env", "craftworld", "--task", "nothing"], "nothing"),
         (["retrieve", "--env", "kitchen", "--task", "put_egg_on_plate-v000"], "no index"),
+        (["retrieve", "--env", "craftworld", "--task", "plank", "--exclude", "nope"], "nope"),
+        (["retrieve", "--env", "craftworld", "--task", "plank", "--exclude", "a b"], "a b"),
+        (["index", "roles", "--env", "kitchen"], "no index"),
         (
             [
                 "retrieve",
@@ -105,6 +108,53 @@ def test_bad_input_exits_2_with_one_line(fitted_db, capsys, argv, needle):
     assert rc == 2
     assert needle in err and len(err.strip().splitlines()) == 1
     assert out == ""
+
+
+def test_roles_and_one_option_per_role(fitted_db, capsys):
+    from optlib.library import OptionLibrary
+
+    args = ["--env", "craftworld", "--task", "plank", "--seed", "3", "--top-k", "15", "--db"]
+    rc, out, _ = run(capsys, "retrieve", *args, fitted_db, "--json")
+    base = json.loads(out)["retrieved"]
+    assert rc == 0 and len(base) == 15 and all(r["members"] == 1 for r in base)
+    # a copy of the top option, declared to do what it does, with a better record
+    top = base[0]
+    with OptionLibrary.open(fitted_db) as lib:
+        refs, keys = lib.keys("craftworld")
+        lib.add("twin", env="craftworld", kind="neural")
+        lib.set_keys("craftworld", {"twin": keys[refs.index(top["ref"])]})
+        lib.set_role("twin", top["role"])
+        lib.record_evaluation("twin", 0.99)
+    rc, out, _ = run(capsys, "retrieve", *args, fitted_db, "--json")
+    got = json.loads(out)["retrieved"]
+    assert rc == 0 and len(got) == 15  # 15 roles, not 16 options
+    assert got[0]["ref"] == "twin@1" and got[0]["role"] == top["role"] and got[0]["members"] == 2
+    assert got[0]["success"] == 0.99 and [r["ref"] for r in got[1:]] == [r["ref"] for r in base[1:]]
+    rc, out, _ = run(
+        capsys,
+        "retrieve",
+        *args[:-3],
+        "--top-k",
+        "16",
+        "--all-options",
+        "--db",
+        fitted_db,
+        "--json",
+    )
+    assert rc == 0 and {r["ref"] for r in json.loads(out)["retrieved"]} == {
+        *(r["ref"] for r in base),
+        "twin@1",
+    }
+    rc, out, _ = run(capsys, "retrieve", *args, fitted_db, "--exclude", "twin", "--json")
+    assert rc == 0 and json.loads(out)["retrieved"][0]["ref"] == top["ref"]
+    rc, out, _ = run(capsys, "index", "roles", "--env", "craftworld", "--db", fitted_db, "--json")
+    roles = json.loads(out)
+    assert rc == 0 and roles["options"] == 16 and roles["roles"] == 15
+    assert sorted((r["ref"], r["source"], r["preferred"]) for r in roles["rows"]) == sorted(
+        [(top["ref"], "name", False), ("twin@1", "declared", True)]
+    )
+    rc, out, _ = run(capsys, "index", "roles", "--env", "craftworld", "--all", "--db", fitted_db)
+    assert rc == 0 and "16 options in 15 roles" in out and out.count("@1") == 16
 
 
 def test_retrieve_without_a_library_file(tmp_path, capsys):

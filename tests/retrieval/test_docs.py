@@ -18,6 +18,7 @@ DOC = (Path(__file__).resolve().parents[2] / "docs" / "retrieval.md").read_text(
     [
         ("index", "fit"),
         ("index", "show"),
+        ("index", "roles"),
         ("index", "scale"),
         ("retrieve",),
         ("bench", "retrieval"),

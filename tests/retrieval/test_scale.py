@@ -33,3 +33,32 @@ def test_bad_input():
         scale_experiment("craftworld", kind="clones")
     with pytest.raises(InvalidInputError, match="sizes"):
         scale_experiment("craftworld", sizes=(0,))
+
+
+def test_realistic_library_through_retrieve():
+    from optlib.retrieval.scale import realistic_experiment
+
+    res = realistic_experiment(
+        "craftworld", size=70, tasks=150, epochs=4, eval_tasks=12, hidden=(32,), key_epochs=40
+    )
+    stages = [(r["stage"], r["split"]) for r in res["rows"]]
+    assert stages == [
+        (s, sp)
+        for s in ("inserted", "inserted+roles", "trained")
+        for sp in ("unseen_seeds", "unseen_combos")
+    ]
+    kinds = res["kinds"]
+    assert kinds["pre-encoded"] == 15 and kinds["older"] == 15 and sum(kinds.values()) == 70
+    # every option's role is accounted for; the older versions share their name's
+    g = res["grouping"]
+    assert all(
+        sum(v[k] for k in ("right", "wrong", "alone")) == kinds[kind] for kind, v in g.items()
+    )
+    assert g["older"]["right"] == 15 and g["pre-encoded"]["right"] == 15
+    by = {(r["stage"], r["split"]): r for r in res["rows"]}
+    for sp in ("unseen_seeds", "unseen_combos"):
+        flat, roles = by[("inserted", sp)], by[("inserted+roles", sp)]
+        assert roles["redundant"] <= flat["redundant"] and roles["mean_set"] <= flat["mean_set"]
+        assert flat["redundant"] > 0  # copies and older versions all come back without roles
+        for r in (flat, roles, by[("trained", sp)]):
+            assert 0.0 <= r["recall"] <= 1.0 and 0.0 <= r["redundant"] <= r["mean_set"]

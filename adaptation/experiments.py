@@ -193,9 +193,12 @@ def run_rows(
     common: dict[str, Any] | None = None,
     seed_start: int = 0,
     numbers: list[int] | None = None,
+    resume: bool = False,
 ) -> list[tuple[Row, list[TrainResult]]]:
     """Train every row for ``seeds`` seeds (``seed_start`` on), all (row, seed) runs in one pool
-    of ``workers``."""
+    of ``workers``; with ``resume`` a run whose folder holds a checkpoint goes on from it (a
+    finished one is only evaluated again), so a killed experiment loses at most the steps since
+    each run's last checkpoint."""
     jobs = []
     for i, row in enumerate(rows):
         kw: dict[str, Any] = dict(
@@ -209,7 +212,7 @@ def run_rows(
             n = i if numbers is None else numbers[i]
             sub = None if out_dir is None else Path(out_dir) / f"row{n}" / f"seed{seed}"
             jobs.append((cfg.replace(seed=seed), sub))
-    results = run_jobs(jobs, workers=workers, desc=env)
+    results = run_jobs(jobs, workers=workers, desc=env, resume=resume)
     return [(row, results[i * seeds : (i + 1) * seeds]) for i, row in enumerate(rows)]
 
 
@@ -222,6 +225,7 @@ def table2(
     overrides: dict[str, Any] | None = None,
     oracle_worlds: int = OPTIMUM_EPISODES,
     rows: list[int] | None = None,
+    resume: bool = False,
 ) -> dict[str, Any]:
     """The thesis's Table 2 on CraftWorld, per row: the thesis's figure; ours as R_av (the mean
     over the episodes ended in the last 10k steps of the sum of per-decision discounted rewards,
@@ -230,7 +234,8 @@ def table2(
     a PNG of the curves beside the thesis's level and the optimum. ``overrides`` are config
     fields applied to every row (e.g. a preset); ``oracle_worlds``: how many fixed worlds the
     optimum and the shortest paths are searched on; ``rows``: the row numbers to run (0-7,
-    default all; a run's folders are ``row<N>`` whichever are run)."""
+    default all; a run's folders are ``row<N>`` whichever are run); ``resume``: go on from the
+    checkpoints in ``out_dir`` (:func:`run_rows`)."""
     numbers = list(range(len(TABLE2))) if rows is None else sorted(set(rows))
     bad = [n for n in numbers if not 0 <= n < len(TABLE2)]
     if bad:
@@ -244,6 +249,7 @@ def table2(
         out_dir=out_dir,
         common=overrides,
         numbers=numbers,
+        resume=resume,
     )
     out_rows = []
     levels: dict[str, dict[str, float | None]] = {}

@@ -114,6 +114,11 @@ def _row_numbers(text: str | None) -> list[int] | None:
     metavar="N,N,...",
     help="Only these rows (0-7, as the table numbers them; default: all).",
 )
+@click.option(
+    "--resume",
+    is_flag=True,
+    help="Go on from the runs' checkpoints in --out (a finished run is only evaluated again).",
+)
 @json_option
 def table2_cmd(
     seeds: int,
@@ -124,6 +129,7 @@ def table2_cmd(
     out: str | None,
     oracle_worlds: int,
     row_numbers: str | None,
+    resume: bool,
     as_json: bool,
 ) -> None:
     """The thesis's Table 2 (CraftWorld, 8 settings): our R_av over the last 10k steps (the
@@ -141,6 +147,7 @@ def table2_cmd(
         overrides=common,
         oracle_worlds=oracle_worlds,
         rows=_row_numbers(row_numbers),
+        resume=resume,
     )
     res["preset"] = preset
     if as_json:

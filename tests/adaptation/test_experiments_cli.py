@@ -68,3 +68,21 @@ def test_kitchen_reference_is_chance_and_the_optimum():
     exact = rows["HRL-N"]
     teleport = kitchen_reference(exact.task, tuple(exact.options), False, True, episodes=4)
     assert teleport["optimum"] >= ref["optimum"]  # nothing missing: no steps to walk
+
+
+def test_table2_resume_goes_on_from_the_checkpoints(tmp_path, capsys):
+    """A killed Table 2 run goes on with ``--resume``: finished runs are only evaluated again,
+    and the table is the one an unbroken run prints."""
+    args = ["experiment", "table2", "--rows", "0", "--seeds", "1", "--steps", "300"]
+    more = ["--workers", "1", "--oracle-worlds", "2", "--set", "eval_episodes=2", "--json"]
+    assert main([*args, *more, "--out", str(tmp_path / "a")]) == 0
+    first = json.loads(capsys.readouterr().out)
+    assert (tmp_path / "a" / "row0" / "seed0" / "checkpoint.safetensors").is_file()
+    assert first["rows"][0]["ours"] != 0  # a row that learns something, not a trivial zero
+    assert main([*args, *more, "--out", str(tmp_path / "a"), "--resume"]) == 0
+    again = json.loads(capsys.readouterr().out)
+
+    def same(rows):  # the seconds of a resumed run add the moment it took to find it done
+        return [{k: v for k, v in r.items() if k != "seconds"} for r in rows]
+
+    assert same(again["rows"]) == same(first["rows"])

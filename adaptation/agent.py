@@ -18,46 +18,15 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from optlib.adaptation.base_reward import base_rewards
 from optlib.adaptation.buffer import OptionTrace, RolloutBuffer
 from optlib.adaptation.config import AgentConfig
 from optlib.adaptation.fused import FusedA2C
 from optlib.adaptation.gae import gae
 from optlib.adaptation.networks import actor, critic, symmetric
+from optlib.adaptation.offpolicy import offpolicy_loss
 from optlib.adaptation.optim import RMSprop
 from optlib.adaptation.sil import SelfImitationBuffer
-from optlib.core.errors import InvalidInputError
-
-
-def base_rewards(
-    rule: str,
-    rewards: np.ndarray,
-    discounts: np.ndarray,
-    terminated: np.ndarray,
-    v_high: np.ndarray,
-    v_high_next: np.ndarray,
-    missing_last: bool = False,
-) -> np.ndarray:
-    """The reward the base network learns from, per decision.
-
-    * ``shaping`` (default): ``r + discount * V_high(s') - V_high(s)`` - potential-based shaping
-      with the high-level value (Ng et al. 1999). It does not depend on where the base network
-      sits in the recipe: a segment's summed shaped reward is the high-level advantage of what the
-      segment achieved, whether the task's reward comes inside the segment or after it.
-    * ``thesis``: the thesis's two cases - ``r + V_high(s')`` when an intermediate option is
-      missing, plain ``r`` when the last one is (``missing_last``); needs to know which is missing.
-    * ``true``: the env reward alone.
-
-    ``V_high(s')`` counts as 0 where the episode terminated.
-    """
-    r = np.asarray(rewards, dtype=np.float32)
-    alive = 1.0 - np.asarray(terminated, dtype=np.float32)
-    if rule == "shaping":
-        return r + discounts * alive * v_high_next - v_high
-    if rule == "thesis":
-        return r if missing_last else r + alive * v_high_next
-    if rule == "true":
-        return r
-    raise InvalidInputError(f"unknown base reward rule {rule!r}")
 
 
 def sample_categorical(probs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -462,7 +431,7 @@ class AugmentedAgent:
     def _offpolicy_term(self, traces: list[OptionTrace], stats: dict[str, float]) -> torch.Tensor:
         if not traces:
             return torch.zeros(())
-        off, off_stats = self._offpolicy_loss(traces)
+        off, off_stats = offpolicy_loss(self, traces)
         stats.update(off_stats)
         return self.config.offpolicy_coef * off
 
@@ -486,55 +455,6 @@ class AugmentedAgent:
         params = [p for g in opt.param_groups for p in g["params"]]
         nn.utils.clip_grad_norm_(params, self.config.max_grad_norm)
         opt.step()
-
-    def _offpolicy_loss(self, traces: list[OptionTrace]) -> tuple[torch.Tensor, dict[str, float]]:
-        """The A2T rule on the options' primitive actions, with truncated importance weights.
-
-        Every primitive step (s, a, s') that an option played is a one-step transition for the
-        base network: advantage = the one-step TD error of the base critic on the base reward
-        (GAE with lambda 0, so no product of ratios is needed), policy-gradient term weighted by
-        ``rho = min(rho_bar, pi_base(a|s) / mu(a|s))`` (mu = the option's own probability), which
-        keeps the update an importance-weighted estimate of the base policy's gradient.
-        """
-        cfg = self.config
-        s = np.concatenate([t.obs for t in traces]).astype(np.float32)
-        a = np.concatenate([t.actions for t in traces]).astype(np.int64)
-        mu = np.concatenate([t.behaviour_probs for t in traces]).astype(np.float32)
-        s_next = np.concatenate(
-            [np.concatenate([t.obs[1:], t.end_obs[None]]) for t in traces]
-        ).astype(np.float32)
-        M = len(a)
-        r = np.zeros(M, dtype=np.float32)
-        term = np.zeros(M, dtype=np.float32)
-        last = np.zeros(M, dtype=np.float32)
-        ends = np.cumsum([len(t.actions) for t in traces]) - 1
-        r[ends] = [t.reward for t in traces]
-        term[ends] = [float(t.terminated) for t in traces]
-        last[ends] = 1.0
-        disc = np.full(M, cfg.gamma if cfg.base_gamma is None else cfg.base_gamma, np.float32)
-        xs, xn = torch.from_numpy(s), torch.from_numpy(s_next)
-        with torch.no_grad():
-            vh = self.high_critic(xs).squeeze(1).numpy()
-            vh_next = self.high_critic(xn).squeeze(1).numpy()
-            vb = self.base_critic(xs).squeeze(1).numpy()
-            vb_next = self.base_critic(xn).squeeze(1).numpy()
-        rb = base_rewards(cfg.base_reward, r, disc, term, vh, vh_next, self.missing_last)
-        if cfg.base_reward == "shaping":
-            nv = (1.0 - last) * vb_next  # the option's run ends the segment
-        else:
-            nv = (1.0 - term) * vb_next
-        # T = 1, N = M: one-step TD errors through the same tested GAE function.
-        adv, ret = gae(rb[None], vb[None], nv[None], disc[None], last[None], 0.0)
-        logp_all = F.log_softmax(self.base_actor(xs), dim=-1)
-        at = torch.from_numpy(a)
-        logp = logp_all.gather(1, at[:, None]).squeeze(1)
-        with torch.no_grad():
-            rho = torch.clamp(logp.exp() / torch.from_numpy(mu).clamp_min(1e-8), max=cfg.rho_bar)
-        value = self.base_critic(xs).squeeze(1)
-        pg = -(rho * torch.from_numpy(adv[0]) * logp).mean()
-        vl = (rho * (value - torch.from_numpy(ret[0])) ** 2).mean()
-        loss = pg + cfg.base_vf_coef * vl
-        return loss, {"off_pg_loss": pg.item(), "off_rho": rho.mean().item(), "off_n": float(M)}
 
     # -- persistence -----------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from optlib.adaptation.agent import base_rewards
+from optlib.adaptation.base_reward import base_rewards
 from optlib.core.errors import InvalidInputError
 
 G = 0.99

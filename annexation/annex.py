@@ -453,9 +453,9 @@ def _outcome(
     """The persistent-feature change from ``start_obs`` to ``end`` as a hashable tuple."""
     if end is None:
         return None
-    if env == "kitchen":  # objects that merely left the view did not change
-        g = _gate_visible(Segments(np.asarray(start_obs)[None], np.asarray(end)[None], [0]))
-        start_obs, end = g.start_obs[0], g.end_obs[0]
+    # what merely left the view did not change (the family's hook; Kitchen's objects)
+    g = _gate_visible(env, Segments(np.asarray(start_obs)[None], np.asarray(end)[None], [0]))
+    start_obs, end = g.start_obs[0], g.end_obs[0]
     d = (np.asarray(end) > 0.5).astype(np.int8) - (np.asarray(start_obs) > 0.5).astype(np.int8)
     d = d * mask
     return tuple(int(i) * int(d[i]) for i in np.flatnonzero(d))
@@ -548,15 +548,12 @@ def prepare(
             f"network reads {in_dim}"
         )
     raw_names = feature_names(env, segments.obs_dim)
-    if env == "kitchen":
-        segments_fx = _gate_visible(segments)
-    else:
-        segments_fx = segments
+    segments_fx = _gate_visible(env, segments)
     segs = segments_fx.map_obs(abs_) if abstraction != "none" else segments_fx
     names = abs_.feature_names(raw_names)
     lift = None
     if abstraction == "held-object":
-        segs, names, lift = _lift_held(segments_fx, segs, names)
+        segs, names, lift = _lift_held(env, segments_fx, segs, names)
     mask = effect_mask(env, segs.obs_dim, names)
     split = learn_subtasks(segs, mask=mask, names=names, min_support=st.min_support, seed=st.seed)
     if name is not None and len(split.subtasks) > 1:
@@ -707,68 +704,33 @@ def _back_moves(config: dict[str, Any]) -> list[int] | None:
     return [int(b) for b in reverse_moves(str(config.get("env", "craftworld")))]
 
 
-def _gate_visible(segments: Segments) -> Segments:
-    """Kitchen: an object's row counts only where the object is in view at both ends.
+def _hook(env: str, name: str) -> Callable[..., Any] | None:
+    """The env family's optional annexation hook ``name`` (envs/contract.py), or None."""
+    from optlib.envs.catalog import family
 
-    A Kitchen observation zeroes the row of every object out of view, so an object that merely
-    left the field of view would look as if it lost its attributes and its place. Rows of
-    objects not visible at a segment's start and end are cleared at both (isPickedUp kept: the
-    held object is always in view), so that only real changes remain effects.
-    """
-    from optlib.envs.kitchen.spec import N_ATTRS, N_OBJECTS, PICKED
+    return getattr(family(env), name, None)
 
-    rows, cols = N_OBJECTS, N_ATTRS + N_OBJECTS
-    visible_col = 8  # the "visible" attribute column (docs/envs/kitchen.md)
-    s = segments.start_obs.reshape(len(segments), rows, cols).copy()
-    e = segments.end_obs.reshape(len(segments), rows, cols).copy()
-    hidden = (s[:, :, visible_col] < 0.5) | (e[:, :, visible_col] < 0.5)
-    keep_cols = np.ones(cols, dtype=bool)
-    keep_cols[PICKED] = False
-    for a in (s, e):
-        sub = a[:, :, keep_cols]
-        sub[hidden] = 0
-        a[:, :, keep_cols] = sub
-    return Segments(
-        s.reshape(len(segments), -1),
-        e.reshape(len(segments), -1),
-        segments.lengths,
-        dict(segments.extra),
-    )
+
+def _gate_visible(env: str, segments: Segments) -> Segments:
+    """The segments with what the family's ``visible_effects`` hook says merely left the view
+    cleared (Kitchen: objects out of view); as they are where the family has no such hook."""
+    hook = _hook(env, "visible_effects")
+    if hook is None:
+        return segments
+    start, end = hook(segments.start_obs, segments.end_obs)
+    return Segments(start, end, segments.lengths, dict(segments.extra))
 
 
 def _lift_held(
-    raw: Segments, abstract: Segments, names: list[str]
+    env: str, raw: Segments, abstract: Segments, names: list[str]
 ) -> tuple[Segments, list[str], dict[str, Any]]:
-    """Add the raw row of the object held at each segment's start as ``held.*`` features.
-
-    Over the held-object abstraction the held object is anonymous (its row and containment
-    column are cleared while it is held), so what happens to it - e.g. it ends on the
-    CounterTop - shows up on its own row only, object by object. The lifted row states it for
-    "the object held at the start", whatever it is; the held object's own row and column are
-    left out of the abstract part so that the effect is not counted twice.
-    """
-    from optlib.envs.kitchen.spec import N_ATTRS, N_OBJECTS, PICKED
-
-    rows, cols = N_OBJECTS, N_ATTRS + N_OBJECTS
-    s_raw = raw.start_obs.reshape(len(raw), rows, cols)
-    e_raw = raw.end_obs.reshape(len(raw), rows, cols)
-    held = np.where(s_raw[:, :, PICKED].max(1) > 0.5, s_raw[:, :, PICKED].argmax(1), -1)
-    a_s = abstract.start_obs.reshape(len(raw), rows, cols).copy()
-    a_e = abstract.end_obs.reshape(len(raw), rows, cols).copy()
-    lift_s = np.zeros((len(raw), cols), np.float32)
-    lift_e = np.zeros((len(raw), cols), np.float32)
-    for i, h in enumerate(held):
-        if h < 0:
-            continue
-        lift_s[i], lift_e[i] = s_raw[i, h], e_raw[i, h]
-        for a in (a_s, a_e):
-            a[i, h, :] = 0
-            a[i, :, N_ATTRS + h] = 0
-    start = np.concatenate([a_s.reshape(len(raw), -1), lift_s], axis=1)
-    end = np.concatenate([a_e.reshape(len(raw), -1), lift_e], axis=1)
-    row_names = [n.split(".", 1)[1] for n in names[cols : 2 * cols]]  # the 2nd object's row
-    out_names = [*names, *(f"held.{n}" for n in row_names)]
-    lift = {"type": "held", "rows": rows, "cols": cols, "picked": PICKED}
+    """The held object's own row added as ``held.*`` features (the family's ``lift_held``)."""
+    hook = _hook(env, "lift_held")
+    if hook is None:
+        raise AnnexError(f"the {env} env family has no lift_held hook (held-object abstraction)")
+    start, end, out_names, lift = hook(
+        raw.start_obs, raw.end_obs, abstract.start_obs, abstract.end_obs, names
+    )
     return Segments(start, end, raw.lengths, dict(raw.extra)), out_names, lift
 
 

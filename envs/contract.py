@@ -101,6 +101,8 @@ OPTIONAL: dict[str, str] = {
     "reverse_moves": "() -> [n_actions] the action undoing each, -1 for none (mask_backtrack)",
     "obs_feature_names": "() -> a name per observation value (annexation's effect texts)",
     "persistent_features": "() -> bool [obs_dim]: the values an option's effect is read from",
+    "visible_effects": "(start, end) -> (start, end) with what only left the view cleared (annex)",
+    "lift_held": "(raw_start, raw_end, start, end, names) -> held-object features (annex)",
     "sample_tasks": "(n, rng) -> further task names (retrieval training)",
     "shortest_steps": "(state, max_steps) -> primitive steps to the goal (experiments)",
     "bench": "(**kwargs) -> steps/s figures (optlib bench env)",
@@ -124,7 +126,14 @@ def check_family(api: ModuleType | Any, where: str) -> None:
             raise InvalidInputError(
                 f"env family {where} breaks the contract: {attr} is not callable"
             )
-    for attr in ("symmetries", "reverse_moves", "obs_feature_names", "persistent_features"):
+    for attr in (
+        "symmetries",
+        "reverse_moves",
+        "obs_feature_names",
+        "persistent_features",
+        "visible_effects",
+        "lift_held",
+    ):
         hook: Callable[..., Any] | None = getattr(api, attr, None)
         if hook is not None and not callable(hook):
             raise InvalidInputError(

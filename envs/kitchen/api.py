@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from optlib.envs.kitchen import tasks as _tasks
+from optlib.envs.kitchen.effects import lift_held, visible_effects
 from optlib.envs.kitchen.env import DEFAULT_TASK, MAX_STEPS, KitchenEnv
 from optlib.envs.kitchen.options import KitchenOption, all_options
 from optlib.envs.kitchen.options import make_option as _make_option
@@ -38,6 +39,8 @@ __all__ = [
     "state_descriptor",
     "bench",
     "obs_feature_names",
+    "visible_effects",
+    "lift_held",
 ]
 
 

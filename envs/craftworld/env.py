@@ -69,6 +69,29 @@ class Snapshot:
 class CraftWorldEnv(gym.Env):
     """One CraftWorld world; the episode's goal is ``task`` (an item of the cookbook).
 
+    ## Action Space
+    ``Discrete(5)``: 0 DOWN, 1 UP, 2 LEFT, 3 RIGHT, 4 USE (pick up the primitive ahead, or craft
+    at the workshop ahead whatever its recipes allow from the inventory).
+
+    ## Observation Space
+    ``Box(0, 1, (2091,), uint8)``: 51 rows of the cookbook's 41 kinds, one-hot or counts present
+    - the 5 x 5 cells around the agent, 25 pooled 5 x 5 blocks of the 25 x 25 window around it,
+    and the inventory (``obs.py``; docs/envs/craftworld.md draws the layout).
+
+    ## Rewards
+    +1 on the step the goal item enters the inventory (``reward="thesis"``, the default;
+    ``"clock"`` pays ``gamma**t`` instead), and -0.3 for each primitive picked up that the goal
+    never needs. A teleported option's reward is its primitive run's (``StepOutcome``).
+
+    ## Starting State
+    ``reset(seed=s)`` draws the whole world from the generator: the 12 x 12 grid's primitives,
+    workshops and the agent's cell; ``options={"vary": True}`` draws a world variant (starting
+    ingredients, a missing resource, items lying about: ``world.Variants``).
+
+    ## Episode End
+    Terminated when the goal item is in the inventory; truncated after ``max_steps`` primitive
+    steps (a teleported option counts every step it stands for).
+
     Args:
         task: the goal item, e.g. ``"plank"`` or ``"gold"`` (see ``api.task_names()``).
         max_steps: primitive steps before truncation (100, as the thesis).

@@ -93,6 +93,30 @@ class KitchenState:
 class KitchenEnv(gym.Env):
     """A procedurally generated iTHOR-like kitchen with one of the recipe tasks.
 
+    ## Action Space
+    ``Discrete(44)``: 0-7 navigation (``MoveAhead``, five rotations, ``LookUp``, ``LookDown``),
+    8-43 interactions with an object in view (pick up, put, open, close, toggle, slice,
+    break...; the action table is in docs/envs/kitchen.md). A failed action costs a step.
+
+    ## Observation Space
+    ``Box(0, 1, (680,), float32)``: the thesis's 20 x 34 matrix, row-major: a row per object
+    type, 14 attribute columns (isPickedUp, isCooked, ..., visible) and 20 containment columns
+    (which object holds it); an object out of view has its row zeroed.
+
+    ## Rewards
+    -0.002 per primitive step (``step_penalty``, the thesis's) and +1.0 on the step whose state
+    matches the task's goal.
+
+    ## Starting State
+    A kitchen drawn from the episode's generator (room, counters, stove, microwave, table,
+    fridge, the 13 movable objects on compatible receptacles; or the one kitchen of
+    ``layout_seed``), accepted only if the task's recipe works in it and its goal does not hold;
+    the agent on a random floor cell and yaw, camera level.
+
+    ## Episode End
+    Terminated when the goal state is matched; truncated after ``max_steps`` primitive steps
+    (an option's teleport counts one).
+
     Args:
         task: a task name (``api.task_names()``, or any name of the task grammar).
         layout_seed: if given, every reset uses this one kitchen (geometry and objects; the

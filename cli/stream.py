@@ -106,10 +106,12 @@ def echo_stream(doc: dict, as_json: bool) -> None:
 
 
 def echo_report(rep: dict) -> None:
-    """A stream report as a table, its annexation lines and the files written."""
+    """A stream report as a table, its retrieval and annexation lines and the files written."""
     from optlib.streams import TABLE_COLUMNS
 
     emit_table(rep["table"], TABLE_COLUMNS)
+    for line in rep.get("retrieval", []):
+        click.echo(f"retrieval: {line}")
     for line in rep.get("annex", []):
         click.echo(line)
     click.echo("wrote " + ", ".join(rep["files"].values()))

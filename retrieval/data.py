@@ -64,12 +64,16 @@ def check_task(api: ModuleType, task: str) -> None:
     raise NotFoundError(f"unknown task {task!r} for env {api.FAMILY} (e.g. {', '.join(names[:5])})")
 
 
-def make_example(api: ModuleType, task: str, seed: int, env=None, *, vary: bool = False) -> Example:
+def make_example(
+    api: ModuleType, task: str, seed: int, env=None, *, vary: bool = False, plan: bool = True
+) -> Example:
     """Reset ``task`` with ``seed`` and ask the planner what solves it.
 
     ``vary``: the family's varied instance of that seed (its ``reset_instance`` hook: the agent
     may hold ingredients, part of the task may be done...), so that what is needed depends on
     the initial state; without it (or without the hook), the env's default world.
+    ``plan=False``: the planner is not asked (``plans`` is empty): what an agent sees of the
+    instance and nothing more - a query at run time, or examples labelled by other means.
     """
     env = env if env is not None else api.make_env(task)
     hook = getattr(api, "reset_instance", None)
@@ -78,7 +82,7 @@ def make_example(api: ModuleType, task: str, seed: int, env=None, *, vary: bool 
     else:
         obs, _ = env.reset(seed=int(seed))
     state = env.unwrapped.state
-    plans = [list(p) for p in api.plan(task, state)]
+    plans = [list(p) for p in api.plan(task, state)] if plan else []
     goal = np.asarray(api.goal_descriptor(task), dtype=np.float32)
     desc = getattr(api, "state_descriptor", None)
     sd = None if desc is None else np.asarray(desc(state), dtype=np.float32).ravel()
@@ -93,16 +97,21 @@ def collect(
     *,
     desc: str = "examples",
     vary: bool = False,
+    plan: bool = True,
 ) -> list[Example]:
-    """Examples for (task, seed) pairs; one env per task is reused across its seeds."""
+    """Examples for (task, seed) pairs; one env per task is reused across its seeds.
+
+    With the planner (``plan``) an instance it cannot solve is left out; ``plan=False`` keeps
+    every instance and asks no planner (examples whose labels come from elsewhere).
+    """
     pairs = list(pairs)
     envs: dict[str, object] = {}
     out = []
     for task, seed in progress(pairs, total=len(pairs), desc=desc):
         if task not in envs:
             envs[task] = api.make_env(task)
-        ex = make_example(api, task, seed, envs[task], vary=vary)
-        if ex.plans:  # an unsolvable instance teaches nothing about what is needed
+        ex = make_example(api, task, seed, envs[task], vary=vary, plan=plan)
+        if ex.plans or not plan:  # an unsolvable instance teaches nothing about what is needed
             out.append(ex)
     for env in envs.values():
         env.close()

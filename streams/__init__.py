@@ -2,10 +2,12 @@
 
 A stream file (TOML) lists tasks of one env family. For each task, in order, and for each seed:
 
-1. **retrieve** the task's options from the seed's library (``retrieval = "planner"``: the
-   recipe's options that the library holds, the oracle retrieval; ``"index"``: the env's
-   retrieval index, top-p) plus the options annexed earlier in the stream (the thesis's first
-   heuristic: a base policy learnt on task 1 is offered to task 2 as a new option);
+1. **retrieve** the task's options from the seed's library (``retrieval = "index"``, the
+   default: the env's retrieval index, top-p over what the agent sees of the task's world - no
+   planner at run time, only the index's training labels came from it; ``"planner"``: the
+   recipe's options that the library holds, an ORACLE for ablations only) plus the options
+   annexed earlier in the stream (the thesis's first heuristic: a base policy learnt on task 1
+   is offered to task 2 as a new option);
 2. **train** the augmented agent (those options + the base network) and store the run;
 3. **baseline**: when annexed options were offered, train the same task with the same budget
    and seed without them (the base network has to learn the missing part again) - the
@@ -29,16 +31,19 @@ Stream file::
     remove = ["use_workshop0"]          # never in the stream's libraries
     [defaults]                          # any task key; these are the built-in defaults
     steps = 40000
+    retrieval = "index"
+    [index]                             # the index fitted if the library has none
+    tasks = 1000
     [[task]]
     task = "plank"
     [[task]]
     task = "hammer"
 
 Task keys: ``task`` (required), ``steps``, ``options`` (explicit list instead of retrieval),
-``retrieval`` (planner | index), ``top_p``, ``annex`` (bool), ``abstraction`` (none |
+``retrieval`` (index | planner: the oracle), ``top_p``, ``annex`` (bool), ``abstraction`` (none |
 held-object), ``baseline`` (bool), ``relocate_after_option`` (bool), ``mode`` (teleport |
 primitive), ``eval_episodes``, ``window``, ``log_every``, ``num_envs``, ``name`` (the annexed
-option's name), ``preset`` (a named set of ``AgentConfig`` overrides: thesis | tuned, applied
+option's name), ``preset`` (a named set of ``AgentConfig`` overrides: default | tuned | thesis, applied
 before ``config``), ``config`` (a table of any other ``AgentConfig`` field).
 """
 

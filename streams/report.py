@@ -14,6 +14,7 @@ from optlib.streams.summary import (
     annex_outcomes,
     first_at,
     first_stay,
+    retrieval_outcomes,
     summarise,
     table_rows,
 )
@@ -159,13 +160,26 @@ def write_report(out: str | Path) -> dict[str, Any]:
         "interval over seeds (`<=`: a baseline seed never got there, the ratio is a bound).",
         "",
     ]
+    md += [
+        "Retrieval (`index`: the library's retrieval index, top-p over what the agent sees of",
+        "the task's world, with each option's affinity; `planner (oracle)`: the planner's",
+        "recipe, an ablation; `explicit`: named in the stream file):",
+        "",
+    ]
+    md += [f"- {line}" for line in retrieval_outcomes(doc)] + [""]
     md += ["Annexed options' use (decisions per task, mean over seeds):", ""]
     md += [f"- {o}: {', '.join(f'{v:.0f}' for v in per)}" for o, per in uses.items()] + [""]
     md += ["Annexation:", ""] + [f"- {line}" for line in annex_outcomes(doc)] + [""]
     md += [f"![{k}]({Path(v).name})" for k, v in files.items()]
     files["report"] = str(out / "report.md")
     Path(files["report"]).write_text("\n".join(md) + "\n")
-    return {"table": shown, "summary": table, "files": files, "annex": annex_outcomes(doc)}
+    return {
+        "table": shown,
+        "summary": table,
+        "files": files,
+        "annex": annex_outcomes(doc),
+        "retrieval": retrieval_outcomes(doc),
+    }
 
 
 def _seed_vals(

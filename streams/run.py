@@ -38,7 +38,8 @@ def prepare_library(lib: Any, env: str, remove: Sequence[str]) -> int:
 
 
 def _recipe_options(env: str, task: str, seed: int) -> list[str]:
-    """The options of the task's shortest recipe (the planner's) on the seed's first world."""
+    """ORACLE (``retrieval = "planner"``, for ablations only): the options of the task's
+    shortest recipe (the planner's) on the seed's first world."""
     from optlib.envs.catalog import family
 
     api = family(env)
@@ -48,10 +49,31 @@ def _recipe_options(env: str, task: str, seed: int) -> list[str]:
     return list(dict.fromkeys(plans[0])) if plans else []
 
 
+def index_retrieve(
+    lib: Any, env: str, task: str, seed: int, top_p: float, hidden: Sequence[str] = ()
+) -> list[Any]:
+    """Top-p over the env's index for what the agent sees of ``task``'s world ``seed``.
+
+    The query is the instance's observation, goal descriptor and state descriptor, and no
+    planner is asked (``retrieval.index.retrieve`` without ``obs`` would mark the planner's
+    needed options: a stream must not know them). One option per role, the most reliable;
+    ``hidden`` options (the stream's removed ones) are never returned, their roles answered by
+    their other options. The index's training labels came from the planner when it was fitted:
+    the one place a stream reads it.
+    """
+    from optlib.envs.catalog import family
+    from optlib.retrieval import data as D
+    from optlib.retrieval.index import retrieve
+
+    ex = D.make_example(family(env), task, seed, plan=False)
+    return retrieve(lib, env, task, obs=ex.obs, state=ex.state, top_p=top_p, exclude=list(hidden))
+
+
 def retrieve_options(
     lib: Any, env: str, spec: TaskSpec, seed: int, hidden: Sequence[str] = ()
 ) -> tuple[list[str], dict]:
-    """The option names task ``spec`` gets from ``lib`` before the stream's annexed ones.
+    """The option names task ``spec`` gets from ``lib`` before the stream's annexed ones, and
+    how they were found (``mode``: ``index``, ``planner`` - the oracle - or ``explicit``).
 
     ``hidden`` names (the stream's removed options) are never offered, even if the library
     holds them.
@@ -67,13 +89,19 @@ def retrieve_options(
         return list(spec.options), {"mode": "explicit"}
     if spec.retrieval == "planner":
         recipe = _recipe_options(env, spec.task, seed)
-        return [o for o in recipe if o in held], {"mode": "planner", "recipe": recipe}
-    from optlib.retrieval.index import retrieve
-
-    got = retrieve(lib, env, spec.task, seed=seed * 1000, top_p=spec.top_p)
+        return [o for o in recipe if o in held], {
+            "mode": "planner",
+            "oracle": True,
+            "recipe": recipe,
+        }
+    got = index_retrieve(lib, env, spec.task, seed * 1000, spec.top_p, sorted(hide))
     probs = {r.name: float(r.prob) for r in got}
-    names = [r.name for r in got if r.name not in hide]
-    return names, {"mode": "index", "top_p": spec.top_p, "probabilities": probs}
+    names = list(dict.fromkeys(r.name for r in got if r.name not in hide))
+    info = {"mode": "index", "oracle": False, "top_p": spec.top_p, "probabilities": probs}
+    roles = {r.name: r.role for r in got if getattr(r, "role", None) not in (None, r.name)}
+    if roles:  # answered for a role another option plays too (e.g. a removed option's)
+        info["roles"] = roles
+    return names, info
 
 
 def ensure_index(lib: Any, env: str, settings: dict[str, Any], seed: int) -> dict[str, Any]:
@@ -169,7 +197,20 @@ def _used(choice_counts: dict[str, int], threshold: float = 0.01) -> list[str]:
 def run_seed(
     spec: StreamSpec, seed: int, lib_path: Path, out: Path, *, quiet: bool = True
 ) -> dict[str, Any]:
-    """One seed of the stream on the library at ``lib_path``; returns its per-task rows."""
+    """One seed of the stream on the library at ``lib_path``; returns its per-task rows.
+
+    A seed runs on one thread (numpy's BLAS and torch, :mod:`optlib.core.threads`): seeds run
+    as processes, and so a seed's result does not depend on the machine's cores or load.
+    """
+    from optlib.core.threads import single_threaded
+
+    with single_threaded():
+        return _run_seed(spec, seed, lib_path, out, quiet=quiet)
+
+
+def _run_seed(
+    spec: StreamSpec, seed: int, lib_path: Path, out: Path, *, quiet: bool = True
+) -> dict[str, Any]:
     from optlib.library.store import OptionLibrary
 
     rows: list[dict[str, Any]] = []
@@ -179,7 +220,7 @@ def run_seed(
     with OptionLibrary.open(lib_path) as lib:
         prepare_library(lib, spec.env, spec.remove)
         index_info = None
-        if any(t.retrieval == "index" for t in spec.tasks):
+        if spec.uses_index():
             index_info = ensure_index(lib, spec.env, spec.index, seed)
         baseline_cache: dict[tuple, Any] = {}
         for k, t in enumerate(spec.tasks):

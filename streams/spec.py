@@ -47,7 +47,10 @@ class TaskSpec:
     task: str
     steps: int = 40_000
     options: list[str] | None = None
-    retrieval: str = "planner"
+    retrieval: str = "index"
+    """How the task's options are found: ``index`` (the library's retrieval index, top-p over
+    what the agent sees of the task's first world; no planner) or ``planner`` (ORACLE, for
+    ablations only: the options of the planner's shortest recipe that the library holds)."""
     top_p: float = 0.9
     annex: bool = True
     abstraction: str = "none"
@@ -79,8 +82,13 @@ class StreamSpec:
     remove: list[str] = field(default_factory=list)
     path: str = ""
     index: dict[str, Any] = field(default_factory=dict)
-    """``[index]``: budget of the retrieval index fitted when a task uses ``retrieval="index"``
-    (``tasks``, ``epochs``, ``eval_tasks``)."""
+    """``[index]``: budget of the retrieval index fitted when a task retrieves through it
+    (``retrieval = "index"``, the default, without explicit ``options``) and the library has
+    none (``tasks``, ``epochs``, ``eval_tasks``)."""
+
+    def uses_index(self) -> bool:
+        """Whether some task retrieves through the index (so the library needs one)."""
+        return any(t.retrieval == "index" and t.options is None for t in self.tasks)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -92,6 +100,9 @@ STREAMS_DIR = Path(__file__).resolve().parent / "data"
 _STREAM_NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+\-]{0,127}")
 """The option-name rule (``library.store.check_name``) without ``/`` and ``:``: a stream's name
 is the folder ``runs/stream/<name>``, so it must never be a path of its own."""
+
+RETRIEVALS = ("index", "planner")
+"""A task's ``retrieval``: ``index`` (the default) or ``planner``, an oracle for ablations."""
 
 INDEX_KEYS = {
     "tasks": (1, limits.MAX_INDEX_TASKS),
@@ -230,8 +241,10 @@ def load_stream(path: str | Path) -> StreamSpec:
             raise InvalidInputError(f"{where}: preset must be one of {', '.join(PRESETS)}")
         if spec.learner not in ("rl", "imitation"):
             raise InvalidInputError(f"{where}: learner must be rl or imitation")
-        if spec.retrieval not in ("planner", "index"):
-            raise InvalidInputError(f"{where}: retrieval must be planner or index")
+        if spec.retrieval not in RETRIEVALS:
+            raise InvalidInputError(
+                f"{where}: retrieval must be index or planner (an oracle, for ablations)"
+            )
         if spec.abstraction not in ABSTRACTIONS:
             raise InvalidInputError(
                 f"{where}: abstraction must be one of {', '.join(ABSTRACTIONS)}"

@@ -11,6 +11,20 @@ import numpy as np
 
 from optlib.core.metrics import MIN_EPISODES, first_step_at, first_step_staying_at
 
+RETRIEVAL_TEXT = {
+    "index": "index",
+    "planner": "planner (oracle)",
+    "explicit": "explicit",
+}
+"""How a task's retrieval mode is named in a stream's table and report (``planner`` is the
+oracle: the planner's recipe, for ablations only)."""
+
+
+def retrieval_text(rows: Sequence[dict[str, Any]]) -> str:
+    """Which retrieval ran for a task over its seeds (``index``, ``planner (oracle)``...)."""
+    modes = dict.fromkeys((r.get("retrieval") or {}).get("mode", "?") for r in rows)
+    return ", ".join(RETRIEVAL_TEXT.get(m, m) for m in modes)
+
 
 def success_curve(curve: Sequence[dict[str, float]]) -> list[tuple[int, float, int]]:
     """A run's logged rows as stored in ``stream.json``: (step, windowed success, episodes)."""
@@ -155,6 +169,35 @@ def annex_outcomes(doc: dict[str, Any]) -> list[str]:
     return lines
 
 
+def retrieval_outcomes(doc: dict[str, Any]) -> list[str]:
+    """One line per seed and task: how its options were found and what came back (with the
+    index's affinities; the annexed options offered beside them, and which retrieval returned)."""
+    lines = []
+    for res in doc["results"]:
+        for r in res["tasks"]:
+            info = r.get("retrieval") or {}
+            mode = info.get("mode", "?")
+            probs = info.get("probabilities") or {}
+            offered = r.get("annexed_offered", [])
+            retrieved = r.get("annexed_retrieved", [])
+            got = [
+                f"{n} {probs[n]:.2f}" if n in probs else n
+                for n in r.get("options", [])
+                if n not in offered or n in retrieved
+            ]
+            what = RETRIEVAL_TEXT.get(mode, mode)
+            if mode == "index":
+                what += f" (top-p {info.get('top_p')})"
+            line = f"seed {r['seed']} {r['task']}: {what}: {', '.join(got) or 'nothing'}"
+            for n, role in (info.get("roles") or {}).items():
+                line += f"; {n} answers role {role}"
+            extra = [a for a in offered if a not in retrieved]
+            if extra:
+                line += f"; annexed, offered without being retrieved: {', '.join(extra)}"
+            lines.append(line)
+    return lines
+
+
 def summarise(doc: dict[str, Any]) -> list[dict[str, Any]]:
     """One row per task of the stream over its seeds (the table ``optlib stream`` prints).
 
@@ -181,6 +224,7 @@ def summarise(doc: dict[str, Any]) -> list[dict[str, Any]]:
             {
                 "task": rows[0]["task"],
                 "learner": rows[0].get("learner", "rl"),
+                "retrieval": retrieval_text(rows),
                 "seeds": len(rows),
                 "success": _mean([r["eval_success"] for r in rows]),
                 "steps_to_0.9": cens(rl, s90),
@@ -242,6 +286,7 @@ def table_rows(table: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
 TABLE_COLUMNS = (
     "task",
     "learner",
+    "retrieval",
     "seeds",
     "success",
     "baseline_success",

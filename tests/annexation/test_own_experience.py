@@ -2,15 +2,19 @@
 planner or builds an option the stream removed.
 
 The family's ``plan`` and its ``make_option`` for the removed option are replaced by functions
-that raise whenever the loop calls them. Two callers are let through, by name: the imitation
-tool (``optlib.annexation.imitation``, the named demonstrator of the first task's skill: what it
+that raise whenever the loop calls them. The callers let through, by name: the imitation tool
+(``optlib.annexation.imitation``, the named demonstrator of the first task's skill: what it
 imitates is the removed option, and its lineage says so), the catalogue's listing of the
 family's option records (``optlib.envs.builtins``, from which the stream drops the removed one
-before anything sees it) and the retrieval index's own planner labels for its old options
-(``optlib.retrieval``: the index is fitted on recipes; a new key's labels come from annex). Annex - its start states, its reliability
-gate, its temperature, its distillation and its key's labels - and the later task's retrieval,
-training, baseline and retention then run on the CraftWorld and Kitchen streams, and the
-annexed option is found and used.
+before anything sees it) and - for the planner only - the fitting of the retrieval index
+(``optlib.retrieval.index.fit_index``, whose training labels are the planner's recipes: the
+one allowed exception) and of a new option's key (``fit_option_key``: its rehearsal of the
+index's own training instances and its held-out figures; the new key's labels come from
+annex). Retrieval at run time is not let through: a stream's index retrieval queries the index
+with what the agent sees and asks no planner. Annex - its start states, its reliability gate,
+its temperature, its distillation and its key's labels - and each task's retrieval, training,
+baseline and retention then run on the CraftWorld and Kitchen streams, and the annexed option is
+found and used; a stream with the default retrieval and every task learnt by RL completes too.
 """
 
 from __future__ import annotations
@@ -23,29 +27,33 @@ from optlib.envs.catalog import family
 from optlib.library.store import OptionLibrary
 from optlib.streams import run_stream
 
-ALLOWED = ("optlib.annexation.imitation", "optlib.envs.builtins", "optlib.retrieval.")
-LOOP = ("optlib.annexation.", "optlib.streams.", "optlib.adaptation.")
+ALLOWED = ("optlib.annexation.imitation", "optlib.envs.builtins")
+INDEX_FITS = {("optlib.retrieval.index", "fit_index"), ("optlib.retrieval.index", "fit_option_key")}
+"""Where the planner may be read: the index's training labels (and a key fit's rehearsal)."""
+LOOP = ("optlib.annexation.", "optlib.streams.", "optlib.adaptation.", "optlib.retrieval.")
 
 
 class Forbidden(AssertionError):
     """The loop reached for knowledge that a real agent would not have."""
 
 
-def _callers() -> list[str]:
-    f, names = sys._getframe(2), []
+def _callers() -> list[tuple[str, str]]:
+    f, frames = sys._getframe(2), []
     while f is not None:
-        names.append(str(f.f_globals.get("__name__", "")))
+        frames.append((str(f.f_globals.get("__name__", "")), f.f_code.co_name))
         f = f.f_back
-    return names
+    return frames
 
 
-def _guard(what: str, *, allow_retrieval: bool) -> None:
-    names = _callers()
-    allowed = ALLOWED if allow_retrieval else ALLOWED[:2]
-    if any(n.startswith(allowed) for n in names):
+def _guard(what: str, *, allow_index_fit: bool) -> None:
+    frames = _callers()
+    if any(m.startswith(ALLOWED) for m, _ in frames):
         return
-    if any(n.startswith(LOOP) for n in names):
-        raise Forbidden(f"{what} called from {[n for n in names if n.startswith('optlib')]}")
+    if allow_index_fit and any(fr in INDEX_FITS for fr in frames):
+        return
+    if any(m.startswith(LOOP) for m, _ in frames):
+        where = [f"{m}.{fn}" for m, fn in frames if m.startswith("optlib")]
+        raise Forbidden(f"{what} called from {where}")
 
 
 @pytest.fixture
@@ -58,13 +66,13 @@ def blind(monkeypatch):
         plan, make_option = api.plan, api.make_option
 
         def guarded_plan(task, state):
-            _guard(f"{env}.plan({task!r})", allow_retrieval=True)
+            _guard(f"{env}.plan({task!r})", allow_index_fit=True)
             calls.append("plan")
             return plan(task, state)
 
         def guarded_make_option(name, *a, **kw):
             if name == removed:
-                _guard(f"{env}.make_option({name!r})", allow_retrieval=False)
+                _guard(f"{env}.make_option({name!r})", allow_index_fit=False)
                 calls.append(name)
             return make_option(name, *a, **kw)
 
@@ -171,10 +179,70 @@ def test_kitchen_stream_without_planner_or_removed_option(tmp_path, blind):
     assert "puton_countertop" in calls
 
 
+RL = """
+name = "blind-rl"
+env = "craftworld"
+remove = ["use_workshop0"]
+
+[defaults]
+steps = 1500
+eval_episodes = 10
+window = 500
+log_every = 500
+num_envs = 4
+
+[index]
+tasks = 120
+epochs = 4
+eval_tasks = 40
+
+[[task]]
+task = "plank"
+
+[[task]]
+task = "hammer"
+"""
+
+
+def test_a_stream_with_the_default_retrieval_reads_no_planner(tmp_path, blind):
+    """No ``retrieval`` key, every task learnt by RL: each task retrieves through the index
+    (fitted first, on the planner's labels: the allowed exception) and the stream completes -
+    retrieval, training, annex (here refused: 1500 steps teach no crafting), the baseline-free
+    second task and the retention pass with the final library re-retrieved."""
+    calls = blind("craftworld", "use_workshop0")
+    f = tmp_path / "s.toml"
+    f.write_text(RL)
+    doc = run_stream(f, db=tmp_path / "lib.db", seeds=1, out=tmp_path / "out")
+    rows = doc["results"][0]["tasks"]
+    assert [r["task"] for r in rows] == ["plank", "hammer"]
+    for r in rows:
+        assert r["retrieval"]["mode"] == "index" and r["retrieval"]["oracle"] is False
+        assert "use_workshop0" not in r["options"]
+        assert r["annex"]["status"] in ("annexed", "refused", "skipped")
+        assert set(r["retrieval_final"]) >= {"retrieved_before", "retrieved_now"}
+    assert [r["retrieval"] for r in doc["summary"]] == ["index", "index"]
+    assert "plan" in calls  # the index fit read its labels: the guard was live
+
+
 def test_the_guard_bites(blind):
-    """The guard raises for the loop's own calls (so the tests above would catch a leak)."""
+    """The guard raises for the loop's own calls (so the tests above would catch a leak): the
+    oracles of annexation and of a stream's retrieval, and the index's run-time retrieval when
+    it marks the planner's needed options."""
     from optlib.annexation.annex import oracle_start_states
+    from optlib.library.store import OptionLibrary
+    from optlib.retrieval.index import fit_index, retrieve
+    from optlib.streams.run import _recipe_options, index_retrieve
 
     blind("craftworld", "use_workshop0")
     with pytest.raises(Forbidden, match="plan"):
         oracle_start_states("craftworld", "plank", ["get_wood"], worlds=1, seed=0)
+    with pytest.raises(Forbidden, match="plan"):
+        _recipe_options("craftworld", "plank", 0)
+    with OptionLibrary.open(":memory:") as lib:
+        from optlib.streams import prepare_library
+
+        prepare_library(lib, "craftworld", ["use_workshop0"])
+        fit_index(lib, "craftworld", tasks=30, epochs=1, eval_tasks=5)  # allowed: the labels
+        with pytest.raises(Forbidden, match="plan"):
+            retrieve(lib, "craftworld", "plank")
+        assert index_retrieve(lib, "craftworld", "plank", 0, 0.9)  # what a stream calls

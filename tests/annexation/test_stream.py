@@ -23,6 +23,11 @@ window = 500
 log_every = 500
 num_envs = 4
 
+[index]
+tasks = 120
+epochs = 4
+eval_tasks = 40
+
 [[task]]
 task = "plank"
 
@@ -33,13 +38,22 @@ task = "hammer"
 
 def test_two_task_stream(tmp_path):
     f = tmp_path / "tiny.toml"
-    f.write_text(STREAM)
+    # plank retrieves through the index (the default); hammer names the planner: the oracle,
+    # an ablation, which the table and the report say
+    f.write_text(STREAM.replace('task = "hammer"', 'task = "hammer"\nretrieval = "planner"'))
     out = tmp_path / "out"
     doc = run_stream(f, db=tmp_path / "lib.db", seeds=1, out=out)
     plank, hammer = doc["results"][0]["tasks"]
-    assert plank["options"] == ["get_wood"]  # the recipe's options the library holds
-    assert plank["retrieval"]["recipe"] == ["get_wood", "use_workshop0"]
-    assert {"get_wood", "get_rock"} <= set(hammer["options"])
+    assert doc["stream"]["tasks"][0]["retrieval"] == "index"
+    assert plank["retrieval"]["mode"] == "index" and plank["retrieval"]["oracle"] is False
+    assert "get_wood" in plank["options"] and "use_workshop0" not in plank["options"]
+    assert set(plank["options"]) <= set(plank["retrieval"]["probabilities"])
+    assert hammer["retrieval"]["mode"] == "planner" and hammer["retrieval"]["oracle"] is True
+    assert {"get_wood", "get_rock"} <= set(hammer["options"])  # the recipe's options held
+    assert "use_workshop0" in hammer["retrieval"]["recipe"]
+    assert [r["retrieval"] for r in doc["summary"]] == ["index", "planner (oracle)"]
+    report = (out / "report.md").read_text()
+    assert "planner (oracle)" in report and "seed 0 plank: index (top-p 0.9): " in report
     # 1500 steps do not teach the base network plank's craft: the annex is refused, with the
     # reason (no consistent subtask, or one too unreliable from the agent's own handovers),
     # and nothing is offered to hammer (the annexed path: test_annex, test_held_object)
@@ -190,13 +204,14 @@ def test_stream_preset_applies_before_config(tmp_path):
 
 def test_seeds_in_worker_processes_give_the_same_results(tmp_path):
     one_task = STREAM.replace('[[task]]\ntask = "hammer"\n', "").replace("1500", "500")
+    assert "hammer" not in one_task
     f = tmp_path / "one.toml"
     f.write_text(one_task)
     docs = [run_stream(f, seeds=2, out=tmp_path / f"w{w}", workers=w) for w in (1, 2)]
 
-    def key(doc):
+    def key(doc):  # each seed fits its own index: the same retrieval in either case
         return [
-            (t["seed"], t["task"], t["eval_success"], t["final_success"])
+            (t["seed"], t["task"], t["eval_success"], t["final_success"], t["retrieval"])
             for res in doc["results"]
             for t in res["tasks"]
         ]

@@ -90,10 +90,12 @@ TINY_TASK = (
     "steps = 200\nnum_envs = 2\neval_episodes = 2\nwindow = 100\nlog_every = 100\n"
     "annex = false\nbaseline = false\n"
 )
+TINY_INDEX = "[index]\ntasks = 30\nepochs = 1\neval_tasks = 5\n"
+"""The index a stream fits first for its default retrieval (``index``), kept small."""
 
 
 def stream_file(
-    body: str = "", *, name: str | None = "tiny", env: str = "craftworld", head: str = ""
+    body: str = "", *, name: str | None = "tiny", env: str = "craftworld", head: str = TINY_INDEX
 ) -> Callable[[Path], None]:
     """A set-up writing ``{tmp}/s.toml``: a one-task stream with ``body`` added to its task."""
 

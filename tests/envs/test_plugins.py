@@ -205,6 +205,11 @@ remove = ["open_door"]
 steps = 20000
 eval_episodes = 30
 
+[index]                 # the stream retrieves through the index (the default), fitted first
+tasks = 100
+epochs = 3
+eval_tasks = 10
+
 [[task]]
 task = "open_door"
 

@@ -15,10 +15,11 @@ from optlib.cli.stream import echo_stream
 @click.option("--out", "out", default="runs/demo", show_default=True, help="Output folder.")
 @json_option
 def demo_cmd(db: str | None, out: str, as_json: bool) -> None:
-    """A short task stream end to end (about a minute of CPU): `optlib init` on the library
-    (created if missing), then the shipped demo-stream on it - plank's crafting skill
-    demonstrated and annexed as a new option, then hammer learnt with it against hammer without
-    it. Prints the stream's table."""
+    """The whole loop, learnt by RL: `optlib init` on the library (created if missing), then the
+    shipped demo-stream on it - the retrieval index fitted, plank (without use_workshop0)
+    learnt by the augmented agent and its base network annexed as make_plank, then hammer and
+    bed retrieved through the index and learnt with it, each against its baseline without it.
+    Prints the stream's table and writes its PNGs."""
     from optlib.envs.builtins import builtin_specs
     from optlib.library import register_options
     from optlib.streams import STREAMS_DIR, load_stream, run_stream

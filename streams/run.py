@@ -301,6 +301,8 @@ def _run_seed(
                     annexed += [o["name"] for o in rep["options"] if o["name"] not in annexed]
                 except (AnnexError, SplitError) as exc:
                     row["annex"] = {"status": "refused", "reason": str(exc)}
+            elif not t.annex:
+                row["annex"] = {"status": "skipped", "reason": "annex = false"}
             else:
                 row["annex"] = {"status": "skipped", "reason": "the base network was not used"}
             row["library_size"] = len(lib.find(env=spec.env))

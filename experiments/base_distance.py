@@ -23,6 +23,7 @@ import sys
 import numpy as np
 import torch
 
+from optlib.adaptation.collector import SingleEnvs
 from optlib.adaptation.noop import RepeatedNoop
 from optlib.adaptation.trainer import Trainer
 from optlib.envs.craftworld.options import build_options
@@ -43,7 +44,9 @@ def episodes(trainer: Trainer, seeds: range):
         noop, done, steps, te = RepeatedNoop(1, trainer.n_primitive), False, [], False
         while not done:
             x = np.asarray(obs, np.float32)[None]
-            choices, base = agent.act(x, rng, trainer.choice_masks([env]), noop.masks())
+            choices, base = agent.act(
+                x, rng, SingleEnvs([env], rng).option_masks(agent.n_choices), noop.masks()
+            )
             action = int(agent.smdp_actions(choices, base)[0])
             probs = None
             if action >= agent.n_options:

@@ -23,6 +23,7 @@ from collections.abc import Iterator
 
 import numpy as np
 
+from optlib.adaptation.collector import SingleEnvs
 from optlib.adaptation.config import for_env, preset
 from optlib.adaptation.noop import RepeatedNoop
 from optlib.adaptation.trainer import Trainer
@@ -73,7 +74,7 @@ def play(trainer: Trainer, episodes: int) -> Iterator[list[dict]]:
         steps: list[dict] = []
         done = False
         while not done:
-            masks = trainer.choice_masks([env])
+            masks = SingleEnvs([env], rng).option_masks(agent.n_choices)
             base_masks = noop.masks() if noop is not None else None
             x = np.asarray(obs, np.float32)[None]
             choices, base_actions = agent.act(x, rng, masks, base_masks)

@@ -648,9 +648,23 @@ def test_demo_is_make_demo_in_one_command(tmp_path, monkeypatch, capsys):
     monkeypatch.delenv("OPTLIB_DB", raising=False)
     assert main(["demo", "--json"]) == 0, capsys.readouterr().err
     doc = json.loads(capsys.readouterr().out)
-    assert [r["task"] for r in doc["summary"]] == ["plank", "hammer"]
+    assert [r["task"] for r in doc["summary"]] == ["plank", "hammer", "bed"]
+    assert [r["retrieval"] for r in doc["summary"]] == ["index"] * 3
+    assert [r["learner"] for r in doc["summary"]] == ["rl"] * 3  # no imitation in the main job
     assert _stream_runs(tmp_path / "optlib.db")[0] >= 57  # initialised: every built-in option
-    assert (tmp_path / "runs" / "demo" / "report.md").is_file()
+    for png in ("transfer.png", "curves.png", "library.png", "report.md"):
+        assert (tmp_path / "runs" / "demo" / png).is_file()
+    # the whole loop (docs/streams.md, "The demo"): plank's base network, learnt by RL, annexed
+    # as make_plank, whose lineage is that run; hammer and bed are offered it and use it
+    plank, hammer, bed = doc["results"][0]["tasks"]
+    assert plank["annex"]["status"] == "annexed", plank["annex"]
+    assert [o["name"] for o in plank["annex"]["options"]] == ["make_plank"]
+    for row in (hammer, bed):
+        assert "make_plank" in row["annexed_offered"] and "make_plank" in row["options_used"]
+        assert row["baseline"]["options"] == [n for n in row["options"] if n != "make_plank"]
+    assert main(["lineage", "make_plank", "--db", "optlib.db"]) == 0
+    assert f"run_id={plank['run']}" in (out := capsys.readouterr().out), out
+    assert "learnt by rl (train run, 30000 steps)" in out
 
 
 if __name__ == "__main__":

@@ -18,9 +18,9 @@ name share one; a caller declares one; and when a key is fitted one by one
 (:func:`optlib.retrieval.index.fit_option_key`), the new option joins the role of the option
 whose affinities coincide with its own over the index's training instances
 (:func:`coinciding_role`): a Pearson correlation of at least :data:`COINCIDE` with that role's
-best match and below it with every other role. Where two roles coincide with it (options that
-are always needed together, e.g. the Kitchen's toaster steps), it is left a role of its own:
-a redundant option is kept rather than a needed role lost. Behaviour recorded at annexation
+best match, and no other role within :data:`MARGIN` of it. Where two roles coincide with it
+alike (options that are always needed together, e.g. the Kitchen's toaster steps), it is left
+a role of its own: a redundant option is kept rather than a needed role lost. Behaviour recorded at annexation
 (the option's closest library options by behaviour, ``metadata.duplicate_check.closest``) vetoes
 a match it contradicts.
 """
@@ -35,10 +35,14 @@ import numpy as np
 
 from optlib.retrieval.topp import sigmoid
 
-COINCIDE = 0.9
+COINCIDE = 0.8
 """Least correlation of affinities over the index's instances for a new option to join a role
-(distinct CraftWorld options correlate <= 0.40 on varied instances, the Kitchen's <= 0.88 but
-for three toaster steps always needed together, see docs/retrieval.md)."""
+(the planner's needs of distinct CraftWorld options correlate <= 0.40 on varied instances, the
+Kitchen's <= 0.88 but for three toaster steps always needed together; copies fitted on where
+their role worked correlate 0.79-1.0 with it, see docs/retrieval.md)."""
+MARGIN = 0.05
+"""A second role within this of the best one's correlation (and above :data:`COINCIDE`) makes
+the match ambiguous: the new option could be either."""
 MIN_AFFINITY = 0.05
 """A new option whose affinity stays below this on every instance is never retrieved: not
 grouped (its correlations would be noise)."""
@@ -123,7 +127,7 @@ def coinciding_role(
     }
     if r[i1] < threshold:
         return {**out, "role": None, "reason": "coincides with no role"}
-    if second is not None and r[second[1]] >= threshold:
+    if second is not None and r[second[1]] >= threshold and r[i1] - r[second[1]] < MARGIN:
         return {**out, "role": None, "reason": "ambiguous: coincides with two roles"}
     members = {refs[i] for i, ro in enumerate(roles) if ro == role1}
     if _vetoed(closest, members, {m.rpartition("@")[0] for m in members}):

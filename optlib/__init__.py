@@ -147,8 +147,8 @@ def retrieve(
     exclude: Sequence[str] = (),
 ) -> dict[str, Any]:
     """The options the index retrieves for one instance of ``task``: ``optlib retrieve``
-    (``{env, task, seed, retrieved: [{name, ref, version, prob, needed, role, role_prob,
-    success, members}]}``): one option per role, the most reliable one, unless ``dedupe`` is
+    (``{env, task, seed, retrieved: [{name, ref, version, prob, needed, role, success,
+    members}]}``): one option per role, the most reliable one, unless ``dedupe`` is
     False; never one of ``exclude`` (names or refs)."""
     from optlib.retrieval.index import retrieve as _retrieve
     from optlib.retrieval.topp import selection

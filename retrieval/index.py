@@ -73,8 +73,6 @@ class Retrieved:
     """Whether the task's planner needs it, or its role (shortest plan); ``None`` when unknown."""
     role: str | None = None
     """What it does (the library's role): the retrieved set holds one option per role."""
-    role_prob: float | None = None
-    """The role's affinity: the highest affinity among the index's options of the role."""
     success: float | None = None
     """Its recorded evaluation success (``None``: none recorded), which chose it in its role."""
     members: int = 1
@@ -246,9 +244,9 @@ class RetrievalIndex:
     ) -> list[Retrieved]:
         """The retrieved options (best first); default mode: top-p at the calibrated p.
 
-        ``dedupe`` (default): one option per role (:mod:`optlib.retrieval.roles`): the mode
-        selects roles by their affinity (the best of their options'), and each is answered by
-        its most reliable option (recorded success, then affinity). ``exclude``: option names
+        ``dedupe`` (default): one option per role (:mod:`optlib.retrieval.roles`): each role is
+        answered by its most reliable option (recorded success, then affinity), and the mode
+        selects roles by that option's affinity. ``exclude``: option names
         or refs never returned (e.g. a stream's removed options): their roles are answered by
         their other options, and they take no part in the normaliser."""
         sel = selection(top_p=top_p, top_k=top_k, threshold=threshold) or Selection(
@@ -259,10 +257,7 @@ class RetrievalIndex:
         rt = self.roles
         if allowed is None and not (dedupe and rt.grouped):
             idx, aff = self.scorer.retrieve(q, sel)  # every option its own role: as ever
-            return [
-                self._retrieved(i, float(a), float(a), needed)
-                for i, a in zip(idx, aff, strict=True)
-            ]
+            return [self._retrieved(i, float(a), needed) for i, a in zip(idx, aff, strict=True)]
         logits = np.array(self.scorer.logits(q), dtype=np.float32)
         if allowed is not None:
             logits[~allowed] = -np.inf
@@ -272,8 +267,8 @@ class RetrievalIndex:
                 idx = idx[allowed[idx]]
             aff = sigmoid(self.keys[idx] @ q) if len(idx) else np.zeros(0, np.float32)
             order = np.lexsort((idx, -aff))
-            return [self._retrieved(int(idx[k]), float(aff[k]), None, needed) for k in order]
-        groups, _ = select(rt.role_logits(logits), sel)
+            return [self._retrieved(int(idx[k]), float(aff[k]), needed) for k in order]
+        groups, _ = select(rt.role_logits(logits, allowed), sel)
         out = []
         for g in groups.tolist():
             m = rt.members(g)
@@ -283,8 +278,8 @@ class RetrievalIndex:
                 continue
             lg = self.keys[m] @ q  # exact float32 (the int8 backend's logits are approximate)
             i = rt.pick(m, lg)
-            a = sigmoid(lg)
-            out.append(self._retrieved(i, float(a[m == i][0]), float(a.max()), needed, len(m)))
+            a = float(sigmoid(lg[m == i])[0])
+            out.append(self._retrieved(i, a, needed, len(m)))
         return out
 
     def _allowed(self, exclude: Iterable[str]) -> np.ndarray | None:
@@ -303,7 +298,6 @@ class RetrievalIndex:
         self,
         i: int,
         prob: float,
-        role_prob: float | None,
         needed: set[str] | None,
         members: int | None = None,
     ) -> Retrieved:
@@ -318,7 +312,6 @@ class RetrievalIndex:
             prob=prob,
             needed=None if needed is None else (self.names[i] in needed or role in needed),
             role=role,
-            role_prob=role_prob,
             success=None if np.isnan(s) else float(s),
             members=int(rt.counts[rt.role_id[i]]) if members is None else int(members),
         )

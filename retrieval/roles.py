@@ -6,12 +6,12 @@ needed role (the labelled one); keys fitted one by one cannot tell them apart, s
 a needed role comes back. Retrieval therefore works on **roles** (the library's
 ``option_roles``, :mod:`optlib.library.roles`):
 
-* a role's affinity is the highest affinity among its options (the probability that the role is
-  in a successful trajectory, by its best-informed key); top-p, top-k and thresholds select
-  roles, so copies neither come back twice nor inflate the top-p normaliser;
-* each selected role is answered by its most reliable option: the highest recorded evaluation
-  success (an option with none ranks below every recorded one), then the higher affinity, then
-  index order (:class:`RoleTable`).
+* each role is answered by its most reliable option: the highest recorded evaluation success
+  (an option with none ranks below every recorded one), then the higher affinity, then index
+  order (:class:`RoleTable`);
+* a role's affinity is that option's (the probability that the option offered for it is in a
+  successful trajectory); top-p, top-k and thresholds select roles, so copies neither come
+  back twice nor inflate the top-p normaliser.
 
 Roles come from the library and need no knowledge of the options at run time: versions of a
 name share one; a caller declares one; and when a key is fitted one by one
@@ -153,6 +153,17 @@ class RoleTable:
         self.starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
         self.counts = counts
         self.grouped = bool(len(self.names) < len(self.roles))
+        # reliability rank: the recorded success, -1 (below any) where unknown
+        self.rank = np.where(np.isnan(self.success), -1.0, self.success)
+        self._top = self.top_tier(None)
+
+    def top_tier(self, allowed: np.ndarray | None) -> np.ndarray:
+        """Bool mask of the options that answer their role (among ``allowed``): those of the
+        role's best recorded success (unknown counts below any); the logit decides among them."""
+        rank = self.rank if allowed is None else np.where(allowed, self.rank, -np.inf)
+        best = np.maximum.reduceat(rank[self.order], self.starts)
+        top = rank == best[self.role_id]
+        return top if allowed is None else top & allowed
 
     @classmethod
     def build(cls, roles: Sequence[str], success: Sequence[float | None]) -> RoleTable:
@@ -163,9 +174,13 @@ class RoleTable:
         """Option indices of role ``g`` (index order)."""
         return self.order[self.starts[g] : self.starts[g] + self.counts[g]]
 
-    def role_logits(self, logits: np.ndarray) -> np.ndarray:
-        """Per role, the highest logit among its options (float32 [n_roles])."""
-        return np.maximum.reduceat(np.asarray(logits, dtype=np.float32)[self.order], self.starts)
+    def role_logits(self, logits: np.ndarray, allowed: np.ndarray | None = None) -> np.ndarray:
+        """Per role, the logit of the option that answers it (:meth:`pick`: the highest logit
+        among its options of the best recorded success; ``allowed``: among those), float32
+        [n_roles]; -inf for a role with no allowed option."""
+        top = self._top if allowed is None else self.top_tier(allowed)
+        lg = np.where(top, np.asarray(logits, dtype=np.float32), np.float32(-np.inf))
+        return np.maximum.reduceat(lg[self.order], self.starts)
 
     def pick(self, members: np.ndarray, logits: np.ndarray) -> int:
         """The option answering a role among ``members`` (option indices) with their

@@ -21,7 +21,11 @@ def test_role_table_groups_and_picks_by_success_then_logit():
     assert rt.grouped and list(rt.names) == ["a", "b", "c"]
     assert rt.members(0).tolist() == [0, 2, 4]
     logits = np.array([5.0, 1.0, 3.0, -2.0, 9.0], np.float32)
-    assert rt.role_logits(logits).tolist() == [9.0, 1.0, -2.0]
+    # a role's logit is that of the option answering it: the best success's, not the highest
+    assert rt.role_logits(logits).tolist() == [3.0, 1.0, -2.0]
+    allowed = np.array([True, True, False, True, True])
+    assert rt.role_logits(logits, allowed).tolist() == [5.0, 1.0, -2.0]
+    assert rt.role_logits(logits, np.array([False, True, False, True, False]))[0] == -np.inf
     m = rt.members(0)
     assert rt.pick(m, logits[m]) == 2  # best recorded success, though 4 has the top logit
     assert rt.pick(np.array([4]), logits[[4]]) == 4
@@ -129,7 +133,7 @@ def test_retrieve_returns_one_option_per_role_the_most_reliable(lib):
         wood = [r for r in got if r.role == "get_wood"]
         assert [r.ref for r in wood] == [a]  # success 0.97 beats unknown and 0.5
         assert wood[0].members == 3 and wood[0].success == 0.97 and wood[0].needed is True
-        assert wood[0].role_prob >= wood[0].prob > 0
+        assert wood[0].prob > 0
         assert [r.ref for r in got if r.role != "get_wood"] == [
             r.ref for r in before if r.name != "get_wood"
         ]

@@ -150,8 +150,23 @@ class NeuralOption(Option):
         """Env family whose symmetries the policy averages over (a network trained with
         ``base_symmetric``, ``adaptation.networks.SymmetricMLP``); None: a plain MLP."""
         self._perms: tuple[np.ndarray, np.ndarray] | None = None
+        w_in, b_in = self.layers[0]
+        self._w_in = np.ascontiguousarray(w_in.T)  # [in, hidden]
+        self._b_in = b_in
+        self._views = 1
+        self._act_index: np.ndarray | None = None
         if symmetries:
             self._perms = _symmetries(name, symmetries, self.in_dim, self.abstraction)
+            obs_perms, act_perms = self._perms
+            # view g reads x[obs_perms[g]], so its first layer is x times the weight with its
+            # input rows permuted by the inverse permutation: all views side by side, [in, G*H]
+            inv = np.argsort(obs_perms, axis=1)
+            self._w_in = np.ascontiguousarray(self._w_in[inv].transpose(1, 0, 2))
+            self._w_in = self._w_in.reshape(self.in_dim, -1)
+            self._views = len(obs_perms)
+            self._b_in = np.tile(b_in, self._views)
+            # view g's logit of action a sits at g * A + act_perms[g, a] of a row's G * A logits
+            self._act_index = (np.arange(self._views)[:, None] * self.n_actions + act_perms).ravel()
         self.seed(seed)
 
     def seed(self, seed: int) -> None:
@@ -172,25 +187,34 @@ class NeuralOption(Option):
             )
         return x
 
-    def _mlp(self, h: np.ndarray) -> np.ndarray:
-        for i, (w, b) in enumerate(self.layers):
-            h = h @ w.T + b
-            if i < len(self.layers) - 1:
-                h = np.tanh(h)
+    def _first_layer(self, rows: np.ndarray) -> np.ndarray:
+        """The first layer's pre-activations of ``rows [B, in]`` over the inputs they touch:
+        ``[B, hidden]``, or ``[B * G, hidden]`` (row-major, then view) with symmetries.
+
+        Why: observations are sparse (a CraftWorld one is ~40 ones in 2,091 values), and zero
+        inputs add exactly nothing, so the product over the touched columns is the same function
+        at a fraction of the work (as ``adaptation.networks.first_layer`` in training).
+        """
+        cols = np.flatnonzero(rows.any(axis=0))
+        h = rows[:, cols] @ self._w_in[cols] + self._b_in  # [B, G * hidden]
+        return h.reshape(len(rows) * self._views, -1)
+
+    def _mlp(self, rows: np.ndarray) -> np.ndarray:
+        h = self._first_layer(rows)
+        for w, b in self.layers[1:]:
+            h = np.tanh(h) @ w.T + b
         return h
 
     def logits(self, x: np.ndarray) -> np.ndarray:
         """Policy logits for one abstracted observation or a batch (averaged over the
         symmetric views, as ``SymmetricMLP``, where the option has ``symmetries``)."""
         h = np.asarray(x, dtype=np.float32)
-        if self._perms is None:
-            return self._mlp(h)
-        obs_perms, act_perms = self._perms
         rows = h.reshape(-1, h.shape[-1])
-        G, B = len(obs_perms), len(rows)
-        out = self._mlp(rows[:, obs_perms].reshape(B * G, -1)).reshape(B, G, -1)
-        out = np.take_along_axis(out, np.broadcast_to(act_perms, (B, *act_perms.shape)), axis=2)
-        return out.mean(axis=1).reshape(*h.shape[:-1], -1)
+        out = self._mlp(rows)
+        if self._act_index is not None:
+            B, G = len(rows), self._views
+            out = out.reshape(B, -1)[:, self._act_index].reshape(B, G, -1).mean(axis=1)
+        return out.reshape(*h.shape[:-1], -1)
 
     def probs(self, x: np.ndarray) -> np.ndarray:
         """The action distribution it samples from: softmax(logits / temperature)."""

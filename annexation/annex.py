@@ -899,11 +899,11 @@ def _fit_key(
     a task instance is a positive where a successful episode has the option (or the base
     network doing its subtask) in it, a negative where a successful episode has not. The
     index's other keys and query network stay fixed
-    (:func:`~optlib.retrieval.index.fit_option_key`); ``rehearse`` of the index's training
+    (:func:`~optlib.retrieval.keys.fit_option_key`); ``rehearse`` of the index's training
     instances of other tasks count as negatives (nothing says the option was used there).
     ``top_p``: the p at which the fit's retrieval figures are measured (default the index's).
     """
-    from optlib.retrieval.index import fit_option_key
+    from optlib.retrieval.keys import fit_option_key
 
     examples = [tuple(u) for u in usage]
     try:

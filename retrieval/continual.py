@@ -5,7 +5,7 @@ after each addition (the curve of docs/retrieval.md).
 Option ``k`` (k = 1 .. additions) stands for a learned option of task ``t_k`` (the seen tasks in
 turn, so every task gets several): it is used on that task's training instances (positives;
 at most ``positives`` of them) and not on rehearsed training instances of the other tasks
-(negatives), as :func:`optlib.retrieval.index.fit_option_key` fits one. Its key is the same
+(negatives), as :func:`optlib.retrieval.keys.fit_option_key` fits one. Its key is the same
 logistic regression on frozen queries. Measured after every addition, on held-out instances
 (unseen seeds) of the earlier tasks, at the base index's calibrated p: the old options' recall
 and the mean set, the new options' recall on their own tasks and how often they are retrieved
@@ -23,7 +23,7 @@ from optlib.core.errors import InvalidInputError
 from optlib.core.progress import progress
 from optlib.envs.catalog import family
 from optlib.retrieval import data as D
-from optlib.retrieval.index import _io, _xy, fit_model
+from optlib.retrieval.fitting import _io, _xy, fit_model
 from optlib.retrieval.metrics import calibrate_top_p, retrieved_sets
 from optlib.retrieval.model import fit_key, predict_logits
 from optlib.retrieval.topp import Selection

@@ -1,4 +1,4 @@
-"""The option index of an env family, stored in the library: fit, load, retrieve, grow.
+"""The option index of an env family, stored in the library: fit, load, retrieve.
 
 An index is named after its env family (``"craftworld"``, ``"kitchen"``). Its keys live in the
 library's keys table (one row per option ref); the query network's weights, the model shapes and
@@ -10,311 +10,50 @@ with its metrics.
 >>> metrics = fit_index(lib, "craftworld", tasks=2000, epochs=30, seed=0)
 >>> for r in retrieve(lib, "craftworld", "bridge", seed=7):
 ...     print(r.ref, round(r.prob, 3), r.needed)
+
+Beside it: :mod:`optlib.retrieval.query` (a loaded index answering queries),
+:mod:`optlib.retrieval.fitting` (the model fitted on task instances in memory),
+:mod:`optlib.retrieval.keys` (the index grown by one option's key) and
+:mod:`optlib.retrieval.usage` (usage labels, extra training labels).
 """
 
 from __future__ import annotations
 
-from collections import Counter
 from collections.abc import Iterable, Sequence
-from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
-import torch
 
 from optlib.core.errors import InvalidInputError, NotFoundError
 from optlib.core.progress import progress
-from optlib.core.seeding import seed_everything
 from optlib.core.version import versions
 from optlib.envs.catalog import family
 from optlib.retrieval import data as D
-from optlib.retrieval.metrics import (
-    baselines,
-    calibrate_top_p,
-    calibration,
-    evaluate,
-    modal_sets,
-    set_metrics,
-    top_k_sets,
-    varying_share,
+from optlib.retrieval.fitting import (
+    HIDDEN,
+    _io,
+    _needed_cols,
+    _xy,
+    compare,
+    fit_model,
 )
-from optlib.retrieval.model import (
-    IndexModel,
-    ModelConfig,
-    features,
-    fit_key,
-    predict_logits,
-    train_bce,
-)
-from optlib.retrieval.roles import RoleTable, coinciding_role
-from optlib.retrieval.scoring import KeyScorer
-from optlib.retrieval.topp import Selection, select, selection, sigmoid
+from optlib.retrieval.metrics import calibrate_top_p, modal_sets
+from optlib.retrieval.model import ModelConfig, predict_logits
+from optlib.retrieval.query import RetrievalIndex, Retrieved
+from optlib.retrieval.topp import Selection, selection
+from optlib.retrieval.usage import UsageLabel, usage_labels
+from optlib.retrieval.usage import add_usage_labels as add_usage_labels  # documented here too
 
 DEFAULTS: dict[str, dict[str, Any]] = {
     # budgets that reach the issue's targets on the held-out splits (see docs/retrieval.md)
     "craftworld": {"tasks": 4000, "epochs": 20, "eval_tasks": 500},
     "kitchen": {"tasks": 8000, "epochs": 20, "eval_tasks": 500},  # 4000: set ratio 1.17-1.24
 }
-FALLBACK_TOP_P = 0.95
-HIDDEN = (512, 512)
-"""QGN hidden widths (512 over 256: unseen Kitchen composites 0.944 -> 0.969 recall)."""
-
-
-@dataclass
-class Retrieved:
-    """One retrieved option."""
-
-    name: str
-    ref: str
-    version: int
-    prob: float
-    """Affinity: the model's probability that the option is in a successful trajectory."""
-    needed: bool | None
-    """Whether the task's planner needs it, or its role (shortest plan); ``None`` when unknown."""
-    role: str | None = None
-    """What it does (the library's role): the retrieved set holds one option per role."""
-    success: float | None = None
-    """Its recorded evaluation success (``None``: none recorded), which chose it in its role."""
-    members: int = 1
-    """How many of the index's options play its role (the others were not returned)."""
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-
-@dataclass
-class UsageLabel:
-    """An option set seen in a successful run of a task instance (extra training labels)."""
-
-    task: str
-    seed: int
-    refs: list[str]
-
-
-USAGE_RUN_KIND = "retrieval-usage"
-
-
-def add_usage_labels(
-    lib, env: str, labels: Iterable[UsageLabel], *, run_id: int | None = None
-) -> int:
-    """Record option sets used in successful runs as extra training labels for ``env``'s index.
-
-    The next :func:`fit_index` of ``env`` adds them to the planner's labels (an option in a
-    usage label counts as needed on that task instance). Stored as one run row of kind
-    ``retrieval-usage`` (``run_id``: the training run they came from); returns its id.
-    """
-    env = _env_key(env)
-    labels = list(labels)
-    if not labels:
-        raise InvalidInputError("no usage labels given")
-    api = family(env)
-    rows = []
-    for u in labels:
-        if not isinstance(u, UsageLabel):
-            raise InvalidInputError(f"a usage label must be a UsageLabel, got {u!r}")
-        D.check_task(api, u.task)
-        refs = [lib.get(r).ref for r in u.refs]  # NotFoundError for an unknown option
-        rows.append({"task": u.task, "seed": int(u.seed), "refs": refs})
-    return lib.add_run(
-        kind=USAGE_RUN_KIND,
-        env=env,
-        task=None,
-        config={"labels": rows, "source_run": run_id},
-        metrics={"labels": len(rows)},
-    )
-
-
-def usage_labels(lib, env: str) -> list[UsageLabel]:
-    """Every usage label recorded for ``env`` (oldest first)."""
-    out = []
-    for run in lib.runs(kind=USAGE_RUN_KIND, env=_env_key(env)):
-        for row in run.config.get("labels", []):
-            out.append(UsageLabel(row["task"], int(row["seed"]), list(row["refs"])))
-    return out
-
-
-def _split_ref(ref: str) -> tuple[str, int]:
-    name, _, v = ref.rpartition("@")
-    try:
-        return name, int(v)
-    except ValueError as exc:
-        raise InvalidInputError(f"malformed option ref {ref!r} (want name@version)") from exc
 
 
 def _env_key(env: str) -> str:
     api = family(env)  # raises NotFoundError for an unknown env
     return api.FAMILY
-
-
-class RetrievalIndex:
-    """A loaded index: the QGN and the key matrix, ready to answer queries."""
-
-    def __init__(
-        self,
-        env: str,
-        name: str,
-        refs: Sequence[str],
-        keys: np.ndarray,
-        model_cfg: ModelConfig,
-        query_weights: dict[str, np.ndarray],
-        config: dict[str, Any],
-        *,
-        backend: str = "float32",
-        roles: Sequence[str] | None = None,
-        success: Sequence[float | None] | None = None,
-    ) -> None:
-        self.env = env
-        self.name = name
-        self.refs = list(refs)
-        self.names, self.versions = (
-            zip(*(_split_ref(r) for r in self.refs), strict=True) if refs else ((), ())
-        )
-        self.config = dict(config)
-        self.model_cfg = model_cfg
-        self.model = IndexModel(model_cfg, n_options=0)
-        self.model.load_query_state(query_weights)
-        self.model.eval()
-        keys = np.asarray(keys, dtype=np.float32)
-        if keys.shape != (len(self.refs), model_cfg.dim):
-            raise InvalidInputError(
-                f"index {name!r}: keys have shape {keys.shape}, expected ({len(self.refs)}, {model_cfg.dim})"
-            )
-        self.scorer = KeyScorer(keys, backend=backend)
-        roles = list(self.names) if roles is None else list(roles)
-        success = [None] * len(self.refs) if success is None else list(success)
-        if len(roles) != len(self.refs) or len(success) != len(self.refs):
-            raise InvalidInputError(f"index {name!r}: one role and one success per option")
-        self.roles = RoleTable.build(roles, success)
-        """The options' roles (default: their names) and recorded successes."""
-
-    @property
-    def keys(self) -> np.ndarray:
-        return self.scorer.keys
-
-    @property
-    def default_top_p(self) -> float:
-        return float(self.config.get("default_top_p", FALLBACK_TOP_P))
-
-    @torch.no_grad()
-    def query(
-        self, obs: np.ndarray, goal: np.ndarray, state: np.ndarray | None = None
-    ) -> np.ndarray:
-        """The query vector for one task instance (``state``: the family's state descriptor
-        of the initial state, which an index fitted with one needs)."""
-        cfg = self.model_cfg
-        obs = np.asarray(obs, dtype=np.float32).ravel()
-        if cfg.obs_dim == 0:  # an index that reads only the state descriptor
-            obs = obs[:0]
-        if cfg.state_dim and state is None:
-            raise InvalidInputError(
-                f"index {self.name!r} reads the initial state's descriptor "
-                f"({cfg.state_dim} values): pass state="
-            )
-        sd = None
-        if cfg.state_dim:
-            sd = np.asarray(state, dtype=np.float32).ravel()
-        x = features(obs, np.asarray(goal).ravel(), sd)
-        if x.shape[1] != cfg.obs_dim + cfg.state_dim + cfg.goal_dim:
-            raise InvalidInputError(
-                f"index {self.name!r} expects obs of {cfg.obs_dim}, state of {cfg.state_dim} "
-                f"and goal of {cfg.goal_dim} values, got {x.shape[1]} in all"
-            )
-        return self.model.query_net(torch.from_numpy(x))[0].numpy()
-
-    def affinities(
-        self, obs: np.ndarray, goal: np.ndarray, state: np.ndarray | None = None
-    ) -> np.ndarray:
-        """sigmoid(query . key) for every option of the index (float32 [n])."""
-        from optlib.retrieval.topp import sigmoid
-
-        return sigmoid(self.keys @ self.query(obs, goal, state))
-
-    def select(
-        self,
-        obs: np.ndarray,
-        goal: np.ndarray,
-        *,
-        top_p: float | None = None,
-        top_k: int | None = None,
-        threshold: float | None = None,
-        needed: set[str] | None = None,
-        state: np.ndarray | None = None,
-        dedupe: bool = True,
-        exclude: Iterable[str] = (),
-    ) -> list[Retrieved]:
-        """The retrieved options (best first); default mode: top-p at the calibrated p.
-
-        ``dedupe`` (default): one option per role (:mod:`optlib.retrieval.roles`): each role is
-        answered by its most reliable option (recorded success, then affinity), and the mode
-        selects roles by that option's affinity. ``exclude``: option names
-        or refs never returned (e.g. a stream's removed options): their roles are answered by
-        their other options, and they take no part in the normaliser."""
-        sel = selection(top_p=top_p, top_k=top_k, threshold=threshold) or Selection(
-            "top_p", self.default_top_p
-        )
-        q = self.query(obs, goal, state)
-        allowed = self._allowed(exclude)
-        rt = self.roles
-        if allowed is None and not (dedupe and rt.grouped):
-            idx, aff = self.scorer.retrieve(q, sel)  # every option its own role: as ever
-            return [self._retrieved(i, float(a), needed) for i, a in zip(idx, aff, strict=True)]
-        logits = np.array(self.scorer.logits(q), dtype=np.float32)
-        if allowed is not None:
-            logits[~allowed] = -np.inf
-        if not dedupe:
-            idx, _ = select(logits, sel)
-            if allowed is not None:
-                idx = idx[allowed[idx]]
-            aff = sigmoid(self.keys[idx] @ q) if len(idx) else np.zeros(0, np.float32)
-            order = np.lexsort((idx, -aff))
-            return [self._retrieved(int(idx[k]), float(aff[k]), needed) for k in order]
-        groups, _ = select(rt.role_logits(logits, allowed), sel)
-        out = []
-        for g in groups.tolist():
-            m = rt.members(g)
-            if allowed is not None:
-                m = m[allowed[m]]
-            if len(m) == 0:  # every option of the role excluded
-                continue
-            lg = self.keys[m] @ q  # exact float32 (the int8 backend's logits are approximate)
-            i = rt.pick(m, lg)
-            a = float(sigmoid(lg[m == i])[0])
-            out.append(self._retrieved(i, a, needed, len(m)))
-        return out
-
-    def _allowed(self, exclude: Iterable[str]) -> np.ndarray | None:
-        """Bool mask of the options not excluded by name or ref (None: nothing excluded)."""
-        if isinstance(exclude, str):
-            raise InvalidInputError("exclude must be a list of option names or refs")
-        ex = set(exclude)
-        if not ex:
-            return None
-        return np.array(
-            [not (n in ex or r in ex) for n, r in zip(self.names, self.refs, strict=True)],
-            dtype=bool,
-        )
-
-    def _retrieved(
-        self,
-        i: int,
-        prob: float,
-        needed: set[str] | None,
-        members: int | None = None,
-    ) -> Retrieved:
-        i = int(i)
-        rt = self.roles
-        role = str(rt.roles[i])
-        s = rt.success[i]
-        return Retrieved(
-            name=self.names[i],
-            ref=self.refs[i],
-            version=int(self.versions[i]),
-            prob=prob,
-            needed=None if needed is None else (self.names[i] in needed or role in needed),
-            role=role,
-            success=None if np.isnan(s) else float(s),
-            members=int(rt.counts[rt.role_id[i]]) if members is None else int(members),
-        )
 
 
 # -- library plumbing -------------------------------------------------------------------------
@@ -373,131 +112,6 @@ def load_index(
         roles=[roles[r] for r in refs],
         success=[success[r] for r in refs],
     )
-
-
-def _labels(examples: Sequence[D.Example], names: Sequence[str]) -> np.ndarray:
-    col = {}
-    for j, n in enumerate(names):
-        col.setdefault(n, []).append(j)
-    y = np.zeros((len(examples), len(names)), dtype=np.float32)
-    for i, ex in enumerate(examples):
-        for n in ex.needed:
-            for j in col.get(n, ()):
-                y[i, j] = 1.0
-    return y
-
-
-def _plan_sets(examples: Sequence[D.Example], names: Sequence[str]) -> list[list[set[int]]]:
-    col = {n: j for j, n in enumerate(names)}
-    return [[{col[o] for o in p if o in col} for p in ex.plans] for ex in examples]
-
-
-def _xy(
-    examples: Sequence[D.Example], names: Sequence[str], state: bool = False, obs: bool = True
-) -> tuple[np.ndarray, np.ndarray]:
-    """Inputs (with the state descriptors when ``state``, without the observations unless
-    ``obs``) and labels of ``examples``."""
-    sd = np.stack([e.state for e in examples]) if state else None
-    o = np.stack([e.obs if obs else e.obs[:0] for e in examples])
-    x = features(o, np.stack([e.goal for e in examples]), sd)
-    return x, _labels(examples, names)
-
-
-def _io(model: IndexModel) -> tuple[bool, bool]:
-    """(reads the state descriptor, reads the observation): :func:`_xy`'s flags for ``model``."""
-    return model.cfg.state_dim > 0, model.cfg.obs_dim > 0
-
-
-def fit_model(
-    train: Sequence[D.Example],
-    names: Sequence[str],
-    *,
-    epochs: int,
-    seed: int,
-    dim: int = 64,
-    hidden: Sequence[int] = HIDDEN,
-    lr: float = 3e-3,
-    batch_size: int = 32,
-    dropout: float = 0.0,
-    weight_decay: float = 0.0,
-    desc: str = "index",
-    state: bool = False,
-    obs: bool = True,
-) -> tuple[IndexModel, list[float]]:
-    """Train a fresh index model on examples labelled over option ``names`` (no library);
-    ``desc`` labels its progress bar of epochs; ``state``: the query also reads the examples'
-    state descriptors (where they have them); ``obs=False``: not their observations."""
-    seed_everything(seed)
-    state = bool(state and train[0].state is not None)
-    obs = bool(obs or not state)  # a query reads at least one of them
-    x, y = _xy(train, names, state, obs)
-    cfg = ModelConfig(
-        obs_dim=int(train[0].obs.shape[0]) if obs else 0,
-        goal_dim=int(train[0].goal.shape[0]),
-        dim=int(dim),
-        hidden=[int(h) for h in hidden],
-        dropout=float(dropout),
-        state_dim=int(train[0].state.shape[0]) if state else 0,
-    )
-    model = IndexModel(cfg, len(names))
-    hist = train_bce(
-        model,
-        x,
-        y,
-        epochs=epochs,
-        seed=seed,
-        lr=lr,
-        batch_size=batch_size,
-        weight_decay=weight_decay,
-        desc=desc,
-    )
-    return model, hist
-
-
-def evaluate_model(
-    model: IndexModel,
-    examples: Sequence[D.Example],
-    names: Sequence[str],
-    sel: Selection,
-) -> dict[str, float]:
-    """Held-out metrics of ``model`` on ``examples`` with selection ``sel``."""
-    x, y = _xy(examples, names, *_io(model))
-    return evaluate(predict_logits(model, x), y, sel, _plan_sets(examples, names))
-
-
-def _needed_cols(examples: Sequence[D.Example], names: Sequence[str]) -> list[set[int]]:
-    return [set(np.flatnonzero(row > 0.5).tolist()) for row in _labels(examples, names)]
-
-
-def compare(
-    model: IndexModel,
-    examples: Sequence[D.Example],
-    names: Sequence[str],
-    sel: Selection,
-    table: dict[str, frozenset[int]],
-    family_cols: Sequence[int],
-) -> dict[str, Any]:
-    """Our held-out metrics beside the baselines on the same instances: the goal-only lookup
-    (``table``), all the family's options, OI-HRL's full pool; ``ours_at_lookup_size``: our
-    ``k`` best options with ``k`` the lookup's set size for that goal (equal set sizes);
-    ``varying_share``: instances whose needed set is not their goal's most common one;
-    ``calibration``: the affinities' expected calibration error."""
-    from optlib.retrieval.metrics import lookup
-
-    x, y = _xy(examples, names, *_io(model))
-    logits = predict_logits(model, x)
-    plans = _plan_sets(examples, names)
-    out: dict[str, Any] = evaluate(logits, y, sel, plans)
-    needed = _needed_cols(examples, names)
-    tasks = [e.task for e in examples]
-    out["varying_share"] = varying_share(tasks, needed, table)
-    out["baselines"] = baselines(tasks, needed, table, len(names), family_cols, plans)
-    ks = [len(lookup(table, t) or ()) for t in tasks]
-    out["ours_at_lookup_size"] = set_metrics(top_k_sets(logits, ks), needed, plans)
-    cal = calibration(logits, y)
-    out["calibration"] = {k: v for k, v in cal.items() if k != "bins"}
-    out["calibration_bins"] = cal["bins"]
-    return out
 
 
 def fit_index(
@@ -711,246 +325,11 @@ def retrieve(
     return idx.select(ex.obs, goal, needed=ex.needed if ex.plans else None, state=ex.state, **kw)
 
 
-def _mean_or_nan(x: np.ndarray) -> float:
-    return float(np.mean(x)) if len(x) else float("nan")
+def __getattr__(name: str) -> Any:
+    """The key fitting lives in :mod:`optlib.retrieval.keys` (which imports this module); its
+    public names stay importable from here, where docs/retrieval.md documents them."""
+    if name in ("fit_option_key", "rehearsal_pairs"):
+        from optlib.retrieval import keys
 
-
-def _as_label(ex, ref: str) -> tuple[str, int, bool]:
-    if isinstance(ex, UsageLabel):
-        return ex.task, int(ex.seed), ref in ex.refs
-    if isinstance(ex, (tuple, list)) and len(ex) in (2, 3):
-        return str(ex[0]), int(ex[1]), bool(ex[2]) if len(ex) == 3 else True
-    raise InvalidInputError(f"an example must be UsageLabel or (task, seed[, used]), got {ex!r}")
-
-
-def _index_splits(api, cfg: dict[str, Any], *, n_eval: int, n_train: int = 500):
-    """The index's own (task, seed) splits, re-derived from its stored config."""
-    return D.split_pairs(
-        api,
-        n_train=int(cfg.get("tasks", n_train)),
-        n_eval=n_eval,
-        seed=int(cfg.get("seed", 0)),
-        generated_tasks=cfg.get("generated_tasks"),
-        task_names=cfg.get("task_names"),
-    )
-
-
-def rehearsal_pairs(lib, env: str, n: int = 500, *, index: str | None = None) -> list[tuple]:
-    """The first ``n`` training instances ``(task, seed)`` of ``env``'s index.
-
-    They are what :func:`fit_option_key` rehearses as negatives; a caller that can tell where a
-    new option is used (annexation labels instances by behaviour) labels them and passes them as
-    examples with ``rehearse=0``, so that no instance that needs the option is taken for a
-    negative. Raises :class:`NotFoundError` when the env has no index yet.
-    """
-    ri = load_index(lib, env, index=index)
-    return list(_index_splits(family(ri.env), ri.config, n_eval=1)["train"][: int(n)])
-
-
-def _record_keys_role(lib, ref: str, match: dict[str, Any], index: str) -> bool:
-    """Record the role :func:`coinciding_role` found for ``ref`` (source ``keys``), unless a
-    declared or behaviour role stands; a ``keys`` role that no longer holds is cleared. Returns
-    whether a role was written."""
-    have = lib.role_records([ref])[ref]
-    if have["source"] not in ("name", "keys"):
-        return False
-    name = ref.rpartition("@")[0]
-    if len(lib.versions(name)) > 1:  # a version of a name does what the name does
-        match["reason"] = f"a version of {name}: its role is the name's"
-        return False
-    if match.get("role") is None:
-        if have["source"] == "keys" and have["from"] == ref:
-            lib.clear_role(ref)
-        return False
-    evidence = {
-        "index": index,
-        "with": match["with"],
-        "agreement": round(float(match["agreement"]), 4),
-        "runner_up": match.get("runner_up"),
-        "instances": match["instances"],
-    }
-    lib.set_role(ref, match["role"], source="keys", evidence=evidence)
-    return True
-
-
-def fit_option_key(
-    lib,
-    index: str,
-    ref: str,
-    examples: Iterable[UsageLabel | tuple],
-    *,
-    epochs: int = 1000,
-    seed: int = 0,
-    rehearse: int = 500,
-    lr: float = 0.05,
-    eval_tasks: int = 300,
-    balance: float = 0.5,
-    top_p: float | None = None,
-) -> dict[str, Any]:
-    """Fit the key of a (new) option ``ref`` with the query network and all other keys frozen.
-
-    ``examples``: task instances ``(task, seed)`` - the env's default world of that seed, as a
-    training run resets to - where the option was used (or
-    ``(task, seed, used)`` / :class:`UsageLabel`; an instance given twice is a positive if
-    either says so). ``rehearse`` earlier training instances of the index (of tasks with no
-    positive, not among the examples) count as negatives (the option was not part of their
-    solutions), so that the new key does not crowd the old options out of their top-p sets; a
-    caller that labelled them itself (:func:`rehearsal_pairs`) passes ``rehearse=0``. Stores the
-    key, adds ``ref`` to the index and records a run. Returns ``old_recall_before`` /
-    ``old_recall_after`` (held-out recall of the old needed options at ``top_p``, default the
-    index's p, without / with the new key), ``new_recall`` (share of fresh worlds of the
-    option's tasks whose retrieved set holds ``ref``), ``new_recall_train`` (the same on its
-    positive examples), ``new_false_positive`` (share of held-out instances of other tasks that
-    retrieve it) and the mean affinities behind them (``new_affinity_train``,
-    ``new_affinity_fresh``, ``new_affinity_other``: independent of p). The positives are also
-    recorded as usage labels (:func:`add_usage_labels`), so that a later :func:`fit_index` keeps
-    the option.
-    """
-    try:
-        meta, _ = lib.load_index(index)
-    except NotFoundError as exc:
-        raise NotFoundError(f"no index {index!r} in the library (fit one first)") from exc
-    env = meta["env"] if isinstance(meta, dict) else meta.env
-    ri = load_index(lib, env, index=index)
-    rec = lib.get(ref)
-    if rec.env != ri.env:
-        raise InvalidInputError(
-            f"option {ref} is for env {rec.env!r}, index {index!r} for {ri.env!r}"
-        )
-    ref = rec.ref
-    labels = [_as_label(e, ref) for e in examples]
-    if not any(u for _, _, u in labels):
-        raise InvalidInputError(f"no example where {ref} was used: nothing to fit its key on")
-    api = family(ri.env)
-    for t in {t for t, _, _ in labels}:
-        D.check_task(api, t)
-    seed_everything(seed)
-    cfg = ri.config
-    splits = _index_splits(api, cfg, n_eval=eval_tasks, n_train=rehearse)
-    used: dict[tuple[str, int], bool] = {}
-    for t, s_, u in labels:
-        used[(t, s_)] = used.get((t, s_), False) or u
-    pos_tasks = {t for (t, _), u in used.items() if u}
-    # rehearsal negatives: earlier instances of other tasks (on the new option's own tasks its
-    # use elsewhere is unknown, not absent)
-    reh = [p for p in splits["train"] if p[0] not in pos_tasks and p not in used][:rehearse]
-    # the caller's (task, seed) examples are the env's worlds of those seeds (what a training
-    # run resets to, where the option's use was seen); rehearsal and held-out instances are
-    # the index's own kind (varied if it was fitted on varied instances)
-    vary = bool(cfg.get("vary", False))
-    own = D.collect(api, list(used), desc="new option")
-    old = D.collect(api, reh, desc="rehearsal", vary=vary)
-    held = D.collect(api, splits["unseen_seeds"], desc="held-out", vary=vary)
-    # fresh worlds of the new option's tasks: does its key generalise beyond its examples?
-    # (at most 40 of them, 10 worlds each, when it is used on many tasks)
-    fresh_tasks = sorted(pos_tasks)
-    if len(fresh_tasks) > 40:
-        pick = np.random.default_rng(int(seed)).choice(len(fresh_tasks), 40, replace=False)
-        fresh_tasks = [fresh_tasks[i] for i in sorted(pick)]
-    fresh_pos = D.collect(
-        api,
-        [
-            (t, D.UNSEEN_SEED_BASE // 2 + 7919 * k + i)
-            for k, t in enumerate(fresh_tasks)
-            for i in range(10)
-        ],
-        desc="new option held-out",
-    )
-
-    def queries(exs: Sequence[D.Example]) -> np.ndarray:
-        return (
-            np.stack([ri.query(e.obs, e.goal, e.state) for e in exs])
-            if exs
-            else np.zeros((0, ri.model_cfg.dim), np.float32)
-        )
-
-    q_own, q_old, q_held, q_fresh = queries(own), queries(old), queries(held), queries(fresh_pos)
-    y = np.array([float(used[(e.task, e.seed)]) for e in own] + [0.0] * len(old), np.float32)
-    q_fit = np.concatenate([q_own, q_old])
-    k_new = fit_key(q_fit, y, seed=seed, epochs=epochs, lr=lr, balance=balance)
-    # the role it plays: the option whose affinities its own coincide with on these instances
-    others = [i for i, r in enumerate(ri.refs) if r != ref]
-    closest = (rec.metadata.get("duplicate_check") or {}).get("closest") or []
-    match = coinciding_role(
-        ri.keys[others],
-        [ri.refs[i] for i in others],
-        [ri.roles.roles[i] for i in others],
-        q_fit,
-        k_new,
-        closest=closest if isinstance(closest, list) else [],
-    )
-
-    old_refs = [r for r in ri.refs if r != ref]
-    keep = [i for i, r in enumerate(ri.refs) if r != ref]
-    keys_before = ri.keys[keep]
-    keys_after = np.concatenate([keys_before, k_new[None]])
-    names_before = [ri.names[i] for i in keep]
-    names_after = [*names_before, rec.name]
-    sel = selection(top_p=top_p) or Selection("top_p", ri.default_top_p)
-    from optlib.retrieval.metrics import retrieved_sets
-    from optlib.retrieval.topp import sigmoid
-
-    def old_metrics(keys: np.ndarray, names: Sequence[str]) -> dict[str, float]:
-        # the planner never names the new option, so its label column is 0: recall of old ones
-        return evaluate(q_held @ keys.T, _labels(held, names), sel, _plan_sets(held, names))
-
-    before = old_metrics(keys_before, names_before)
-    after = old_metrics(keys_after, names_after)
-    j = len(names_before)
-    held_sets = retrieved_sets(q_held @ keys_after.T, sel)
-    other = [i for i, e in enumerate(held) if e.task not in pos_tasks]
-    fresh_sets = retrieved_sets(q_fresh @ keys_after.T, sel)
-    pos = [i for i, e in enumerate(own) if used[(e.task, e.seed)]]
-    own_sets = retrieved_sets(q_own[pos] @ keys_after.T, sel)
-    metrics = {
-        "ref": ref,
-        "index": index,
-        "examples": len(own),
-        "positives": len(pos),
-        "rehearsal": len(old),
-        "old_recall_before": before["recall"],
-        "old_recall_after": after["recall"],
-        "old_set_before": before["mean_set"],
-        "old_set_after": after["mean_set"],
-        "new_recall_train": float(np.mean([j in s for s in own_sets])),
-        "new_recall": float(np.mean([j in s for s in fresh_sets])) if fresh_sets else float("nan"),
-        "new_false_positive": (
-            float(np.mean([j in held_sets[i] for i in other])) if other else float("nan")
-        ),
-        "new_false_positive_tasks": dict(
-            Counter(held[i].task for i in other if j in held_sets[i]).most_common(5)
-        ),
-        "new_affinity_train": _mean_or_nan(sigmoid(q_own[pos] @ k_new)),
-        "new_affinity_fresh": _mean_or_nan(sigmoid(q_fresh @ k_new)),
-        "new_affinity_other": _mean_or_nan(sigmoid(q_held[other] @ k_new)),
-        "top_p": sel.value,
-        "role": match,
-    }
-    weights = ri.model.query_state()
-    config = dict(ri.config)
-    config["refs"] = [*old_refs, ref]
-    with lib.transaction():
-        run_id = lib.add_run(
-            kind="index-add-key",
-            env=ri.env,
-            task=None,
-            config={"index": index, "ref": ref, "epochs": epochs, "rehearse": rehearse, "lr": lr},
-            metrics=metrics,
-            seed=seed,
-        )
-        lib.save_index(
-            index,
-            env=ri.env,
-            dim=ri.model_cfg.dim,
-            weights=weights,
-            config=config,
-            metrics=meta.get("metrics") if isinstance(meta, dict) else None,
-            run_id=run_id,
-        )
-        lib.set_keys(index, {ref: k_new})
-        match["recorded"] = _record_keys_role(lib, ref, match, index)
-        # the positives become usage labels, so a later full refit keeps retrieving the option
-        positives = [UsageLabel(t, s, [ref]) for (t, s), u in used.items() if u]
-        add_usage_labels(lib, ri.env, positives, run_id=run_id)
-    metrics["run_id"] = run_id
-    return metrics
+        return getattr(keys, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

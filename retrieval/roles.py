@@ -15,7 +15,7 @@ a needed role comes back. Retrieval therefore works on **roles** (the library's
 
 Roles come from the library and need no knowledge of the options at run time: versions of a
 name share one; a caller declares one; and when a key is fitted one by one
-(:func:`optlib.retrieval.index.fit_option_key`), the new option joins the role of the option
+(:func:`optlib.retrieval.keys.fit_option_key`), the new option joins the role of the option
 whose affinities coincide with its own over the index's training instances
 (:func:`coinciding_role`): a Pearson correlation of at least :data:`COINCIDE` with that role's
 best match, and no other role within :data:`MARGIN` of it. Where two roles coincide with it

@@ -27,7 +27,7 @@ from optlib.core.progress import progress
 from optlib.core.seeding import seed_everything
 from optlib.envs.catalog import family
 from optlib.retrieval import data as D
-from optlib.retrieval.index import _io, _xy, evaluate_model, fit_model
+from optlib.retrieval.fitting import _io, _xy, evaluate_model, fit_model
 from optlib.retrieval.metrics import calibrate_top_p, retrieved_sets
 from optlib.retrieval.model import IndexModel, predict_logits, train_bce
 from optlib.retrieval.topp import Selection
@@ -306,7 +306,7 @@ def realistic_experiment(
     positive wherever its role is needed (a perturbed copy only where it succeeded, with its
     success rate), one at a time; each new option's role is what the index finds
     (:func:`optlib.retrieval.roles.coinciding_role` over the training instances, recorded as
-    :func:`optlib.retrieval.index.fit_option_key` records it). Measured with ``retrieve``'s one
+    :func:`optlib.retrieval.keys.fit_option_key` records it). Measured with ``retrieve``'s one
     option per role (``inserted+roles``, the default) and without (``inserted``, every copy).
     ``trained``: an index fitted jointly over every option, labelled with the option each
     needed role's recorded successes prefer among the library's recorded roles (the others
@@ -314,7 +314,8 @@ def realistic_experiment(
     (beyond one per role), ``preferred`` (share of retrieved roles answered by their most
     reliable option), set sizes; ``grouping``: per kind, options put in their true role, in
     another or alone."""
-    from optlib.retrieval.index import _record_keys_role, retrieve
+    from optlib.retrieval.index import retrieve
+    from optlib.retrieval.keys import _record_keys_role
     from optlib.retrieval.model import fit_key
     from optlib.retrieval.roles import coinciding_role
 

@@ -28,7 +28,7 @@ from optlib.library.store import OptionLibrary
 from optlib.streams import run_stream
 
 ALLOWED = ("optlib.annexation.imitation", "optlib.envs.builtins")
-INDEX_FITS = {("optlib.retrieval.index", "fit_index"), ("optlib.retrieval.index", "fit_option_key")}
+INDEX_FITS = {("optlib.retrieval.index", "fit_index"), ("optlib.retrieval.keys", "fit_option_key")}
 """Where the planner may be read: the index's training labels (and a key fit's rehearsal)."""
 LOOP = ("optlib.annexation.", "optlib.streams.", "optlib.adaptation.", "optlib.retrieval.")
 

@@ -9,6 +9,8 @@ import pytest
 
 from optlib.cli.main import cli
 from optlib.retrieval import index as I
+from optlib.retrieval import keys as K
+from optlib.retrieval import usage as U
 
 DOC = (Path(__file__).resolve().parents[2] / "docs" / "retrieval.md").read_text()
 
@@ -41,7 +43,7 @@ def _doc_signature(name: str) -> str:
 
 
 @pytest.mark.parametrize(
-    "fn", [I.fit_index, I.load_index, I.retrieve, I.fit_option_key, I.add_usage_labels]
+    "fn", [I.fit_index, I.load_index, I.retrieve, K.fit_option_key, U.add_usage_labels]
 )
 def test_public_signatures_match(fn):
     doc = _doc_signature(fn.__name__)

@@ -6,17 +6,10 @@ import pytest
 
 from optlib.core.errors import InvalidInputError, NotFoundError
 from optlib.library import OptionLibrary
-from optlib.retrieval.index import (
-    Retrieved,
-    UsageLabel,
-    add_usage_labels,
-    fit_index,
-    fit_option_key,
-    load_index,
-    rehearsal_pairs,
-    retrieve,
-    usage_labels,
-)
+from optlib.retrieval.index import fit_index, load_index, retrieve
+from optlib.retrieval.keys import fit_option_key, rehearsal_pairs
+from optlib.retrieval.query import Retrieved
+from optlib.retrieval.usage import UsageLabel, add_usage_labels, usage_labels
 
 SMALL = dict(tasks=600, epochs=20, eval_tasks=100, seed=0, hidden=(256, 256))
 

@@ -10,7 +10,8 @@ from optlib.core.errors import InvalidInputError
 from optlib.envs.catalog import family
 from optlib.library import OptionLibrary
 from optlib.retrieval import data as D
-from optlib.retrieval.index import fit_index, fit_option_key, load_index, rehearsal_pairs, retrieve
+from optlib.retrieval.index import fit_index, load_index, retrieve
+from optlib.retrieval.keys import fit_option_key, rehearsal_pairs
 from optlib.retrieval.roles import RoleTable, coinciding_role, correlations
 from optlib.retrieval.topp import sigmoid
 

@@ -64,8 +64,13 @@ def main(argv: list[str] | None = None) -> int:
     """
     import sqlite3
 
+    from optlib.core.threads import single_threaded
+
     try:
-        cli.main(args=argv, prog_name="optlib", standalone_mode=False)
+        # one thread: the loop's products are small, and a fixed count keeps a seed's figures
+        # the same whatever the machine's cores and load (core.threads)
+        with single_threaded():
+            cli.main(args=argv, prog_name="optlib", standalone_mode=False)
     except OptlibError as exc:
         _error(exc)
         return exc.exit_code

@@ -12,14 +12,16 @@ keeps a seed's result the same on machines with another number of cores.
 from __future__ import annotations
 
 import ctypes
+import functools
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
 
+@functools.cache
 def _openblas() -> list[tuple[object, object]]:
     """(get, set) thread-count functions of each OpenBLAS loaded in this process (Linux; empty
-    elsewhere, or when none is loaded)."""
+    elsewhere, or when none is loaded). Looked up once (reading the maps costs ~2 ms)."""
     try:
         maps = Path("/proc/self/maps").read_text()
     except OSError:

@@ -16,6 +16,7 @@ from torch import nn
 
 from optlib.core.errors import IntegrityError, InvalidInputError
 from optlib.core.progress import progress
+from optlib.core.threads import single_threaded
 
 
 @dataclass
@@ -155,22 +156,23 @@ def train_bce(
     history: list[float] = []
     model.train()
     n = xt.shape[0]
-    for _ in progress(range(epochs), total=epochs, desc=desc):
-        perm = torch.randperm(n, generator=gen)
-        total, seen = 0.0, 0
-        for i in range(0, n, batch_size):
-            b = perm[i : i + batch_size]
-            logits = model(xt[b])
-            target = yt[b]
-            if cols is not None:
-                logits, target = logits[:, cols], target[:, cols]
-            loss = loss_fn(logits, target)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            total += float(loss.detach()) * b.shape[0]
-            seen += b.shape[0]
-        history.append(total / seen)
+    with single_threaded():  # the same rounding whatever the cores and their load
+        for _ in progress(range(epochs), total=epochs, desc=desc):
+            perm = torch.randperm(n, generator=gen)
+            total, seen = 0.0, 0
+            for i in range(0, n, batch_size):
+                b = perm[i : i + batch_size]
+                logits = model(xt[b])
+                target = yt[b]
+                if cols is not None:
+                    logits, target = logits[:, cols], target[:, cols]
+                loss = loss_fn(logits, target)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                total += float(loss.detach()) * b.shape[0]
+                seen += b.shape[0]
+            history.append(total / seen)
     model.eval()
     return history
 
@@ -195,11 +197,12 @@ def fit_key(
     pos_weight = torch.tensor(max(1.0, (len(yt) - n_pos) / max(n_pos, 1.0)) ** balance)
     opt = torch.optim.Adam([key], lr=lr)
     loss_fn = torch.nn.BCEWithLogitsLoss(pos_weight=pos_weight)
-    for _ in range(int(epochs)):
-        loss = loss_fn(qt @ key, yt) + 1e-4 * key.pow(2).sum()
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
+    with single_threaded():
+        for _ in range(int(epochs)):
+            loss = loss_fn(qt @ key, yt) + 1e-4 * key.pow(2).sum()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
     return key.detach().numpy().astype(np.float32)
 
 
@@ -208,8 +211,8 @@ def predict_logits(model: IndexModel, x: np.ndarray, *, batch_size: int = 1024) 
     """Logits [n, n_options] as float32 numpy."""
     model.eval()
     out = []
-    for i in range(0, x.shape[0], batch_size):
-        out.append(
-            model(torch.from_numpy(np.ascontiguousarray(x[i : i + batch_size], dtype=np.float32)))
-        )
+    with single_threaded():
+        for i in range(0, x.shape[0], batch_size):
+            xb = np.ascontiguousarray(x[i : i + batch_size], dtype=np.float32)
+            out.append(model(torch.from_numpy(xb)))
     return torch.cat(out).numpy() if out else np.zeros((0, model.keys.shape[0]), np.float32)

@@ -93,3 +93,29 @@ def test_set_metrics_by_hand():
     assert m["full_recall"] == pytest.approx(0.5)
     assert m["solvable"] == pytest.approx(1.0)
     assert m["set_ratio"] == pytest.approx(2.0 / 2.0)
+
+
+def test_fit_is_single_threaded_whatever_the_callers_threads():
+    """A fixed thread count keeps the rounding, so a seed's index is the same on any machine
+    and load; the caller's own count is restored."""
+    import torch
+
+    class Recording(IndexModel):
+        threads: set[int] = set()
+
+        def forward(self, x):
+            self.threads.add(torch.get_num_threads())
+            return super().forward(x)
+
+    x, y = synthetic(300, seed=1)
+    cfg = ModelConfig(obs_dim=N_ITEMS, goal_dim=N_GOALS, dim=16, hidden=[64])
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        model = Recording(cfg, N_OPT)
+        train_bce(model, x, y, epochs=2, seed=0)
+        predict_logits(model, x)
+        assert Recording.threads == {1}
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)

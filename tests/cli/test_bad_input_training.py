@@ -664,7 +664,7 @@ def test_demo_is_make_demo_in_one_command(tmp_path, monkeypatch, capsys):
         assert row["baseline"]["options"] == [n for n in row["options"] if n != "make_plank"]
     assert main(["lineage", "make_plank", "--db", "optlib.db"]) == 0
     assert f"run_id={plank['run']}" in (out := capsys.readouterr().out), out
-    assert "learnt by rl (train run, 30000 steps)" in out
+    assert "learnt by rl (train run, 40000 steps)" in out
 
 
 if __name__ == "__main__":

@@ -7,27 +7,28 @@
    effect (:func:`optlib.annexation.segments.learn_subtasks`): initiation, termination and a
    duration cap - splitting when one base network covered two subtasks, refusing when the
    segments show no consistent one;
-3. takes start states from the agent's own experience (:mod:`optlib.annexation.experience`):
+3. takes start states from the agent's own experience (:mod:`optlib.annexation.starts`, over
+   :mod:`optlib.annexation.experience`):
    *training starts* are the states where the run's high-level policy handed control to its
    base network in its recorded episodes and the new option's learnt initiation holds,
    *random starts* the same states with the agent moved to a random free place (a run that
    recorded no states: where a random walk of the run's own options makes the initiation
    hold). No planner, no recipe, no option the run lacked;
-4. evaluates each packaged option from both (success = its termination reached within its cap);
-   the action temperature is chosen on the handovers of other episodes;
+4. evaluates each packaged option from both (success = its termination reached within its cap;
+   :mod:`optlib.annexation.evaluate`); the action temperature is chosen on the handovers of
+   other episodes;
 5. compares its behaviour on those start states with every option of the env in the library
    (same persistent-feature change = same behaviour) and refuses a near-duplicate unless
    ``force`` (then the new option becomes a new version of the matching name);
 6. in ONE transaction: adds the option version(s) with weights, conditions, evaluation and
    lineage, fits each one's key into the env's retrieval index - labelled by OI-HRL's rule,
    whether the option appears in the agent's successful recorded episodes of the runs so far
-   (:func:`experience_labels`) - and records an ``annex`` run.
+   (:mod:`optlib.annexation.key`) - and records an ``annex`` run.
    A process killed anywhere in it leaves the library as it was.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -39,9 +40,12 @@ from optlib.adaptation.neural_option import (
     Abstraction,
     NeuralOption,
     _as_dict,
-    load_option,
 )
-from optlib.annexation.experience import Experience, decode_state, load_experience
+from optlib.annexation.errors import AnnexError, DuplicateOptionError
+from optlib.annexation.evaluate import _calibrate_temperature, behaviour_matches, evaluate_option
+from optlib.annexation.experience import load_experience
+from optlib.annexation.hooks import _gate_visible, _lift_held
+from optlib.annexation.key import _fit_key, experience_labels
 from optlib.annexation.segments import (
     Segments,
     Subtask,
@@ -49,32 +53,13 @@ from optlib.annexation.segments import (
     feature_names,
     learn_subtasks,
 )
+from optlib.annexation.starts import StartState, _ready, experience_starts, walk_starts
 from optlib.core.errors import InvalidInputError, NotFoundError, OptlibError
 from optlib.core.progress import progress
 from optlib.envs.abstraction import abstraction_names
-from optlib.envs.options import Option
 
 # The names come from the env layer's registry, so a newly registered abstraction is annexable.
 ABSTRACTIONS = tuple(abstraction_names())
-
-
-class AnnexError(OptlibError):
-    """The run cannot be annexed (no base network, duplicate, too unreliable...)."""
-
-
-class DuplicateOptionError(AnnexError):
-    """The packaged option behaves like one the library already has (use ``force``)."""
-
-
-@dataclass
-class StartState:
-    """A sampled start state: the world snapshot and where it came from."""
-
-    snapshot: Any
-    obs: np.ndarray
-    seed: int
-    kind: str
-    """``training`` (where the recipe needed a missing option) or ``random`` (agent moved)."""
 
 
 @dataclass
@@ -135,231 +120,6 @@ def _run_parts(lib: Any, run_id: int) -> tuple[Any, dict, dict[str, np.ndarray],
     return run, config, actor, segments
 
 
-# -- start states -----------------------------------------------------------------------------
-
-
-def oracle_start_states(
-    env: str,
-    task: str,
-    had: Sequence[str],
-    *,
-    worlds: int,
-    seed: int,
-    world_seed_base: int = 900_000,
-) -> list[StartState]:
-    """ORACLE: start states of ``task``'s missing subtasks on fresh worlds, from the planner.
-
-    Never used by :func:`annex` (which starts from the agent's own recorded handovers, see
-    :func:`experience_starts`); tests and experiments use it to check an option on a task's
-    steps that they know from the recipe.
-
-    Walk the recipe (the planner's shortest option sequence) with the env's pre-encoded options
-    in teleport mode; each time the recipe reaches an option not in ``had`` - a subtask the run
-    lacked, where its base network had to take over - record the state (a *training start*),
-    and the same state with the agent moved to a random free cell (a *random start*), then let
-    the pre-encoded option do that step so that the walk goes on to later missing steps.
-    """
-    from optlib.envs.catalog import family
-    from optlib.envs.smdp import SMDPEnv
-
-    api = family(env)
-    rng = np.random.default_rng(seed)
-    have = set(had)
-    starts: list[StartState] = []
-    cache: dict[str, Option] = {}
-    for w in range(worlds):
-        wseed = world_seed_base + seed * 1000 + w
-        inner_env = api.make_env(task)
-        smdp = SMDPEnv(inner_env, [], mode="teleport", base=True)
-        smdp.reset(seed=wseed)
-        u = inner_env.unwrapped
-        plans = api.plan(task, u.state)
-        if not plans:
-            continue
-        for step_name in plans[0]:
-            opt = cache.get(step_name) or cache.setdefault(step_name, api.make_option(step_name))
-            if step_name not in have:
-                snap = u.snapshot()
-                starts.append(StartState(snap, np.array(u.state.obs), wseed, "training"))
-                u.relocate_agent(rng)
-                starts.append(StartState(u.snapshot(), np.array(u.state.obs), wseed, "random"))
-                u.restore(snap)
-            if not opt.can_start(u.state):
-                break
-            out = u.teleport(opt)
-            if out.terminated or out.truncated:
-                break
-    return starts
-
-
-def _ready(option: NeuralOption) -> Callable[[np.ndarray], bool]:
-    """Whether ``option`` can start at an observation (its learnt initiation, not yet done)."""
-    from types import SimpleNamespace
-
-    return lambda obs: bool(option.can_start(SimpleNamespace(obs=np.asarray(obs))))
-
-
-def experience_starts(
-    env: str,
-    task: str,
-    exp: Experience,
-    ready: Callable[[np.ndarray], bool],
-    *,
-    split: str = "eval",
-    cap: int = 30,
-    seed: int = 0,
-) -> list[StartState]:
-    """Start states from the agent's recorded handovers where ``ready`` holds.
-
-    A *training start* is a state where the run's high-level policy handed control to its base
-    network in a recorded episode (restored from the recorded env state); its *random start*
-    is the same state with the agent moved to a random free place. ``split``: ``eval`` takes
-    the handovers of episodes ``e % 3 != 2``, ``calib`` those of ``e % 3 == 2`` (the action
-    temperature is chosen on separate states). At most ``cap`` training starts, earliest
-    episodes first.
-    """
-    from optlib.envs.catalog import family
-
-    api = family(env)
-    rng = np.random.default_rng(seed)
-    want = 2 if split == "calib" else None
-    out: list[StartState] = []
-    inner = api.make_env(task)
-    u = inner.unwrapped
-    for h in range(len(exp.handover_obs)):
-        if sum(s.kind == "training" for s in out) >= cap:
-            break
-        e = int(exp.handover_episode[h])
-        if (e % 3 == 2) != (want == 2) or not ready(exp.handover_obs[h]):
-            continue
-        blob = exp.handover_state[h]
-        if blob is None:
-            continue
-        wseed = int(exp.episode_seed[e])
-        inner.reset(seed=wseed)
-        u.load_state_dict(decode_state(blob))
-        snap = u.snapshot()
-        out.append(StartState(snap, np.array(u.state.obs), wseed, "training"))
-        u.relocate_agent(rng)
-        out.append(StartState(u.snapshot(), np.array(u.state.obs), wseed, "random"))
-    inner.close()
-    return out
-
-
-def walk_starts(
-    lib: Any,
-    env: str,
-    task: str,
-    had: Sequence[str],
-    ready: Callable[[np.ndarray], bool],
-    *,
-    worlds: int,
-    seed: int,
-    world_seed_base: int = 900_000,
-    max_decisions: int = 30,
-) -> list[StartState]:
-    """Start states for a run that recorded no handover states: where its own options lead.
-
-    On fresh worlds of ``task``, the run's options (``had``, loaded from the library) are
-    played in a random order, a random one that can start at each decision, until ``ready``
-    holds (the new option's learnt initiation): that state is a training start, and the same
-    state with the agent moved is a random start. No planner, no option the run lacked.
-    """
-    from optlib.envs.catalog import family
-    from optlib.envs.smdp import SMDPEnv
-
-    api = family(env)
-    rng = np.random.default_rng(seed)
-    opts = []
-    for n in had:
-        try:
-            opts.append(load_option(lib, n, seed=seed))
-        except OptlibError:
-            continue
-    out: list[StartState] = []
-    for w in range(worlds):
-        wseed = world_seed_base + seed * 1000 + w
-        inner = api.make_env(task)
-        smdp = SMDPEnv(inner, opts, mode="teleport", base=True)
-        smdp.reset(seed=wseed)
-        u = inner.unwrapped
-        for _ in range(max_decisions):
-            if ready(u.state.obs):
-                snap = u.snapshot()
-                out.append(StartState(snap, np.array(u.state.obs), wseed, "training"))
-                u.relocate_agent(rng)
-                out.append(StartState(u.snapshot(), np.array(u.state.obs), wseed, "random"))
-                break
-            can = [i for i, o in enumerate(opts) if o.can_start(u.state)]
-            if not can:
-                break
-            _, _, te, tr, _ = smdp.step(int(can[int(rng.integers(len(can)))]))
-            if te or tr:
-                break
-        inner.close()
-    return out
-
-
-def experience_labels(
-    lib: Any,
-    env: str,
-    option: NeuralOption,
-    run_id: int,
-    *,
-    runs: Sequence[int] | None = None,
-) -> tuple[list[tuple[str, int, bool]], dict[str, Any]]:
-    """OI-HRL's key labels from the agent's own successful episodes, over ``runs``.
-
-    ``runs``: the runs whose recorded experience is read (a stream: the tasks it has run so
-    far; default: every run of ``env`` in the library with a recorded experience, and
-    ``run_id``). Each successful recorded episode is one task instance ``(task, env seed)``:
-    a **positive** when the option appears in it - chosen by name by the high-level policy, or
-    the base network doing its subtask (a handover where its initiation held and whose end
-    meets its termination) - else a **negative**. Failed episodes say nothing and are left
-    out. Returns the labels and a summary (instances, positives, the tasks by their share).
-    """
-    from types import SimpleNamespace
-
-    if runs is None:
-        runs = [
-            r.id for r in lib.runs(env=env) if "experience" in set(r.artifacts) or r.id == run_id
-        ]
-    ids = list(dict.fromkeys([*(int(r) for r in runs), int(run_id)]))
-    rows: list[tuple[str, int, bool]] = []
-    per_task: dict[str, list[int]] = {}
-    for rid in ids:
-        rec = lib.get_run(rid)
-        exp = load_experience(lib, rid)
-        if exp is None or rec.env != env or rec.task is None:
-            continue
-        names = [*dict(rec.config).get("options", []), "base"]
-        chosen = np.zeros(exp.n_episodes, dtype=bool)
-        for k, nm in enumerate(names[:-1]):
-            if nm == option.name and k < exp.episode_choices.shape[1]:
-                chosen |= exp.episode_choices[:, k] > 0
-        did = np.zeros(exp.n_episodes, dtype=bool)
-        for h in range(len(exp.handover_obs)):
-            e = int(exp.handover_episode[h])
-            if did[e] or not exp.episode_success[e]:
-                continue
-            if option.can_start(SimpleNamespace(obs=exp.handover_obs[h])) and option.should_stop(
-                SimpleNamespace(obs=exp.handover_end_obs[h])
-            ):
-                did[e] = True
-        for e in np.flatnonzero(exp.episode_success):
-            used = bool(chosen[e] or did[e])
-            rows.append((str(rec.task), int(exp.episode_seed[e]), used))
-            per_task.setdefault(str(rec.task), []).append(int(used))
-    info = {
-        "rule": "appears in the agent's successful recorded episodes",
-        "runs": ids,
-        "instances": len(rows),
-        "positives": int(sum(u for _, _, u in rows)),
-        "tasks": {t: round(float(np.mean(v)), 3) for t, v in sorted(per_task.items())},
-    }
-    return rows, info
-
-
 def learner_text(run: Any) -> str:
     """How the run's base network was learnt, for the lineage (an RL run or a named tool)."""
     cfg = dict(run.config)
@@ -372,142 +132,6 @@ def learner_text(run: Any) -> str:
         )
     steps = int(run.metrics.get("steps", cfg.get("total_steps", 0)) or 0)
     return f"rl ({run.kind} run, {steps} steps)"
-
-
-def _run_option(
-    env: str, task: str, start: StartState, option: Option
-) -> tuple[bool, np.ndarray | None, bool]:
-    """Run ``option`` from ``start``: (started, end observation or None, stopped by itself)."""
-    from optlib.envs.catalog import family
-    from optlib.envs.smdp import SMDPEnv
-
-    api = family(env)
-    inner_env = api.make_env(task)
-    smdp = SMDPEnv(inner_env, [option], mode="teleport", base=True)
-    smdp.reset(seed=start.seed)
-    u = inner_env.unwrapped
-    u.restore(start.snapshot)
-    if not option.can_start(u.state):
-        return False, None, False
-    if getattr(option, "teleportable", True):
-        u.teleport(option)
-    else:
-        smdp.run_primitive(option)
-    return True, np.array(u.state.obs), bool(option.should_stop(u.state))
-
-
-def _calibrate_temperature(
-    env: str, task: str, option: NeuralOption, starts: Sequence[StartState], temps: Sequence[float]
-) -> tuple[float, dict[str, float]]:
-    """The temperature (of ``temps``) with the best success from ``starts``; ties: the first."""
-    scores: dict[str, float] = {}
-    best, best_t = -1.0, float(temps[0])
-    for t in temps:
-        option.temperature = float(t)
-        option.seed(0)
-        ok = n = 0
-        for s in starts:
-            ran, _end, reached = _run_option(env, task, s, option)
-            n += int(ran)
-            ok += int(ran and reached)
-        score = ok / n if n else 0.0
-        scores[str(t)] = score
-        if score > best:
-            best, best_t = score, float(t)
-    return best_t, scores
-
-
-def evaluate_option(
-    env: str, task: str, option: NeuralOption, starts: Sequence[StartState]
-) -> dict[str, Any]:
-    """Success of ``option`` from the training starts and from the random starts.
-
-    Success = its termination condition holds when it stops (it reached its effect within its
-    duration cap). ``initiated`` is the share of start states where it could start.
-    """
-    out: dict[str, Any] = {}
-    for kind in ("training", "random"):
-        group = [s for s in starts if s.kind == kind]
-        started = ok = 0
-        for s in group:
-            ran, _end, reached = _run_option(env, task, s, option)
-            if not ran:
-                continue
-            started += 1
-            ok += int(reached)
-        out[f"{kind}_starts"] = {
-            "n": len(group),
-            "initiated": started / len(group) if group else math.nan,
-            "success": ok / started if started else math.nan,
-            "n_started": started,
-        }
-    return out
-
-
-# -- duplicates -------------------------------------------------------------------------------
-
-
-def _outcome(
-    env: str, start_obs: np.ndarray, end: np.ndarray | None, mask: np.ndarray
-) -> tuple | None:
-    """The persistent-feature change from ``start_obs`` to ``end`` as a hashable tuple."""
-    if end is None:
-        return None
-    # what merely left the view did not change (the family's hook; Kitchen's objects)
-    g = _gate_visible(env, Segments(np.asarray(start_obs)[None], np.asarray(end)[None], [0]))
-    start_obs, end = g.start_obs[0], g.end_obs[0]
-    d = (np.asarray(end) > 0.5).astype(np.int8) - (np.asarray(start_obs) > 0.5).astype(np.int8)
-    d = d * mask
-    return tuple(int(i) * int(d[i]) for i in np.flatnonzero(d))
-
-
-def behaviour_matches(
-    lib: Any,
-    env: str,
-    task: str,
-    option: NeuralOption,
-    starts: Sequence[StartState],
-    *,
-    exclude: Sequence[str] = (),
-) -> list[dict[str, Any]]:
-    """How often each library option of ``env`` does what ``option`` does, on ``starts``.
-
-    ``option`` is run from every start state; where it changed the persistent features (its
-    successes: what it achieves), each library option is run from the same state, and agrees
-    when it makes exactly the same change. A library option that agrees almost everywhere
-    already does this subtask: the new one would be redundant. A learned library option (it
-    samples its actions) agrees when one of three tries makes the change. Returns one row per library
-    option, most similar first: ``{ref, name, agreement, n}`` (n = states the option changed).
-    """
-    mask = effect_mask(env, len(starts[0].obs)) if starts else None
-    mine = []
-    for s in starts:
-        ran, end, _ = _run_option(env, task, s, option)
-        mine.append(_outcome(env, s.obs, end, mask) if ran else None)
-    rows = []
-    for rec in lib.find(env=env):
-        if rec.ref in exclude or rec.name in exclude:
-            continue
-        try:
-            other = load_option(lib, rec.ref, seed=0)
-        except OptlibError:
-            continue
-        agree = n = 0
-        for s, m in zip(starts, mine, strict=True):
-            if not m:  # not started, or changed nothing
-                continue
-            n += 1
-            # A learned (stochastic) option gets three tries: can it make this change here?
-            for _ in range(1 if getattr(other, "teleportable", True) else 3):
-                ran, end, _ = _run_option(env, task, s, other)
-                if ran and _outcome(env, s.obs, end, mask) == m:
-                    agree += 1
-                    break
-        rows.append(
-            {"ref": rec.ref, "name": rec.name, "agreement": agree / n if n else 0.0, "n": n}
-        )
-    rows.sort(key=lambda r: -r["agreement"])
-    return rows
 
 
 # -- the pipeline -----------------------------------------------------------------------------
@@ -528,7 +152,7 @@ def prepare(
     """Steps 1-5 of :func:`annex` (read-only): the options to add, or an :class:`AnnexError`.
 
     ``usage``: also label task instances for the key from the agent's successful episodes
-    (:func:`experience_labels`, over ``label_runs``: default every run of the env in the
+    (:func:`~optlib.annexation.key.experience_labels`, over ``label_runs``: default every run of the env in the
     library that recorded its experience).
     ``hidden``: library options to treat as absent in the duplicate check (a stream's removed
     options: the library it simulates does not have them)."""
@@ -704,36 +328,6 @@ def _back_moves(config: dict[str, Any]) -> list[int] | None:
     return [int(b) for b in reverse_moves(str(config.get("env", "craftworld")))]
 
 
-def _hook(env: str, name: str) -> Callable[..., Any] | None:
-    """The env family's optional annexation hook ``name`` (envs/contract.py), or None."""
-    from optlib.envs.catalog import family
-
-    return getattr(family(env), name, None)
-
-
-def _gate_visible(env: str, segments: Segments) -> Segments:
-    """The segments with what the family's ``visible_effects`` hook says merely left the view
-    cleared (Kitchen: objects out of view); as they are where the family has no such hook."""
-    hook = _hook(env, "visible_effects")
-    if hook is None:
-        return segments
-    start, end = hook(segments.start_obs, segments.end_obs)
-    return Segments(start, end, segments.lengths, dict(segments.extra))
-
-
-def _lift_held(
-    env: str, raw: Segments, abstract: Segments, names: list[str]
-) -> tuple[Segments, list[str], dict[str, Any]]:
-    """The held object's own row added as ``held.*`` features (the family's ``lift_held``)."""
-    hook = _hook(env, "lift_held")
-    if hook is None:
-        raise AnnexError(f"the {env} env family has no lift_held hook (held-object abstraction)")
-    start, end, out_names, lift = hook(
-        raw.start_obs, raw.end_obs, abstract.start_obs, abstract.end_obs, names
-    )
-    return Segments(start, end, raw.lengths, dict(raw.extra)), out_names, lift
-
-
 def annex(
     lib: Any,
     run_id: int,
@@ -882,39 +476,6 @@ def _parent_ref(lib: Any, name: str) -> str | None:
         return lib.get(name).ref
     except (NotFoundError, OptlibError):
         return None
-
-
-def _fit_key(
-    lib: Any,
-    run: Any,
-    ref: str,
-    usage: Sequence[tuple[str, int, bool]] = (),
-    *,
-    rehearse: int = 500,
-    top_p: float | None = None,
-) -> dict[str, Any]:
-    """Fit the new option's key into the env's retrieval index (inside the caller's transaction).
-
-    The examples are OI-HRL's labels from the agent's experience (:func:`experience_labels`):
-    a task instance is a positive where a successful episode has the option (or the base
-    network doing its subtask) in it, a negative where a successful episode has not. The
-    index's other keys and query network stay fixed
-    (:func:`~optlib.retrieval.keys.fit_option_key`); ``rehearse`` of the index's training
-    instances of other tasks count as negatives (nothing says the option was used there).
-    ``top_p``: the p at which the fit's retrieval figures are measured (default the index's).
-    """
-    from optlib.retrieval.keys import fit_option_key
-
-    examples = [tuple(u) for u in usage]
-    try:
-        lib.load_index(run.env)
-    except NotFoundError as exc:  # no index for the env yet: the option is still annexed
-        return {"fitted": False, "reason": str(exc)}
-    if not any(u for _, _, u in examples):
-        return {"fitted": False, "reason": "no successful recorded episode shows the option"}
-    seed = int(run.seed or 0)
-    metrics = fit_option_key(lib, run.env, ref, examples, seed=seed, rehearse=rehearse, top_p=top_p)
-    return {"fitted": True, **{k: v for k, v in dict(metrics).items() if not k.startswith("_")}}
 
 
 def _record_dict(rec: Any) -> dict[str, Any]:

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from optlib.adaptation.neural_option import NeuralOption, load_option
-from optlib.annexation.annex import AnnexError, AnnexSettings, DuplicateOptionError, annex
+from optlib.annexation.annex import AnnexSettings, annex
+from optlib.annexation.errors import AnnexError, DuplicateOptionError
 from optlib.cli.main import main
 from optlib.library.store import OptionLibrary
 from optlib.streams import prepare_library

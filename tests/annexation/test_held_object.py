@@ -5,14 +5,10 @@ from __future__ import annotations
 import pytest
 
 from optlib.adaptation.neural_option import load_option
-from optlib.annexation.annex import (
-    AnnexSettings,
-    DuplicateOptionError,
-    annex,
-    evaluate_option,
-    oracle_start_states,
-    prepare,
-)
+from optlib.annexation.annex import AnnexSettings, annex, prepare
+from optlib.annexation.errors import DuplicateOptionError
+from optlib.annexation.evaluate import evaluate_option
+from optlib.annexation.starts import oracle_start_states
 from optlib.library.store import OptionLibrary
 from optlib.streams import prepare_library
 

@@ -228,7 +228,7 @@ def test_the_guard_bites(blind):
     """The guard raises for the loop's own calls (so the tests above would catch a leak): the
     oracles of annexation and of a stream's retrieval, and the index's run-time retrieval when
     it marks the planner's needed options."""
-    from optlib.annexation.annex import oracle_start_states
+    from optlib.annexation.starts import oracle_start_states
     from optlib.library.store import OptionLibrary
     from optlib.retrieval.index import fit_index, retrieve
     from optlib.streams.run import _recipe_options, index_retrieve

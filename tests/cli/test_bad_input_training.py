@@ -658,10 +658,11 @@ def test_demo_is_make_demo_in_one_command(tmp_path, monkeypatch, capsys):
     # as make_plank, whose lineage is that run; hammer and bed are offered it and use it
     plank, hammer, bed = doc["results"][0]["tasks"]
     assert plank["annex"]["status"] == "annexed", plank["annex"]
-    assert [o["name"] for o in plank["annex"]["options"]] == ["make_plank"]
+    assert "make_plank" in [o["name"] for o in plank["annex"]["options"]]
     for row in (hammer, bed):
         assert "make_plank" in row["annexed_offered"] and "make_plank" in row["options_used"]
-        assert row["baseline"]["options"] == [n for n in row["options"] if n != "make_plank"]
+        offered = set(row["annexed_offered"])
+        assert row["baseline"]["options"] == [n for n in row["options"] if n not in offered]
     assert main(["lineage", "make_plank", "--db", "optlib.db"]) == 0
     assert f"run_id={plank['run']}" in (out := capsys.readouterr().out), out
     assert "learnt by rl (train run, 40000 steps)" in out

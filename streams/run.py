@@ -1,4 +1,8 @@
-"""Running a stream: per seed, each task is retrieved, trained, compared with its baseline and annexed."""
+"""Running a stream: per seed, each task is retrieved, trained, compared with its baseline and annexed.
+
+Where each seed's library lives, and the checks made before any is touched:
+:mod:`optlib.streams.libraries`.
+"""
 
 from __future__ import annotations
 
@@ -13,12 +17,19 @@ import numpy as np
 
 from optlib.adaptation.neural_option import load_option
 from optlib.adaptation.runner import map_in_processes
-from optlib.annexation.annex import AnnexError, AnnexSettings, annex
+from optlib.annexation.annex import AnnexSettings, annex
+from optlib.annexation.errors import AnnexError
 from optlib.annexation.segments import SplitError
 from optlib.core import limits
 from optlib.core.errors import InvalidInputError, NotFoundError
 from optlib.core.jsonable import to_jsonable
 from optlib.core.progress import progress
+from optlib.streams.libraries import (
+    STREAM_RUN_KIND,
+    _check_explicit_options,
+    _fresh_stream_library,
+    _library_paths,
+)
 from optlib.streams.report import write_report
 from optlib.streams.spec import StreamSpec, TaskSpec, load_stream, task_config
 from optlib.streams.summary import steps_to_success, success_curve, summarise, transfer
@@ -469,112 +480,3 @@ def run_stream(
 
 def _run_seed_quietly(spec: StreamSpec, seed: int, lib_path: Path, out_dir: Path) -> dict:
     return run_seed(spec, seed, lib_path, out_dir, quiet=True)
-
-
-STREAM_RUN_KIND = "stream"
-"""The run that marks a library as made by a stream (its config names the stream): a rerun
-replaces a library in ``OUT`` only if it carries this stream's mark."""
-
-
-def _is_memory(db: str | Path | None) -> bool:
-    return db is not None and str(db) == ":memory:"
-
-
-def _made_by(path: Path, name: str) -> bool:
-    """Whether the library file at ``path`` was created by the stream ``name``."""
-    from optlib.core.errors import OptlibError
-    from optlib.library.store import OptionLibrary
-
-    try:
-        with OptionLibrary.open(path, readonly=True) as lib:
-            return any(r.config.get("stream") == name for r in lib.runs(kind=STREAM_RUN_KIND))
-    except OptlibError:  # not a library (or not one we can read): certainly not ours
-        return False
-
-
-def _library_paths(
-    spec: StreamSpec, db: str | Path | None, seeds: int, out_dir: Path
-) -> tuple[list[Path], list[int]]:
-    """Each seed's library path, and the seeds whose library the stream makes afresh in OUT.
-
-    Refuses (before anything is written) a ``db`` that cannot be opened or created, a ``db``
-    that is one of the stream's own per-seed files, and an existing per-seed file that this
-    stream did not create.
-    """
-    paths = [out_dir / f"seed-{s}.db" for s in range(seeds)]
-    owned = list(range(seeds))
-    if db is not None:
-        paths[0], owned = Path(db), owned[1:]
-        if not _is_memory(db):
-            own = {paths[s].resolve(): s for s in owned}
-            if paths[0].resolve() in own:
-                raise InvalidInputError(
-                    f"--db {db} is the stream's own library of seed {own[paths[0].resolve()]}, "
-                    "which a run makes afresh: give another --db or --out"
-                )
-            _check_user_library(paths[0])  # checked now; grown later, never replaced
-    for s in owned:
-        p = paths[s]
-        if (p.exists() or p.is_symlink()) and not (p.is_file() and _made_by(p, spec.name)):
-            raise InvalidInputError(
-                f"{p} exists and was not made by stream {spec.name!r}: remove it or give "
-                "another --out (a stream only replaces the libraries it created)"
-            )
-    return paths, owned
-
-
-def _check_user_library(path: Path) -> None:
-    """The user's library must open (or be creatable) now, not after the first task trained."""
-    from optlib.library.errors import LibraryFileError, SchemaVersionError
-    from optlib.library.store import OptionLibrary
-
-    if path.exists():
-        # Read-only first: a read-write open would switch a foreign SQLite file to WAL before
-        # finding it is not a library. A version error means it is one (older: the read-write
-        # open migrates it, as the stream would; newer: that open refuses it too).
-        try:
-            OptionLibrary.open(path, readonly=True).close()
-        except SchemaVersionError:
-            OptionLibrary.open(path, create=False).close()
-    elif not path.parent.is_dir():
-        raise LibraryFileError(f"cannot create library {path}: folder {path.parent} does not exist")
-
-
-def _fresh_stream_library(spec: StreamSpec, seed: int, path: Path) -> None:
-    """(Re)create the seed's library in OUT with this stream's mark (a rerun starts afresh)."""
-    from optlib.library.store import OptionLibrary
-
-    for f in (path, Path(f"{path}-wal"), Path(f"{path}-shm")):
-        f.unlink(missing_ok=True)
-    with OptionLibrary.open(path) as lib:
-        lib.add_run(
-            kind=STREAM_RUN_KIND,
-            env=spec.env,
-            task=None,
-            config={"stream": spec.name, "file": spec.path, "seed": seed},
-            seed=seed,
-            status="running",
-        )
-
-
-def _check_explicit_options(spec: StreamSpec, db: str | Path | None) -> None:
-    """A task's explicit ``options`` must be in its library before it runs: checked now for the
-    tasks that no earlier task can have annexed an option for."""
-    from optlib.envs.catalog import family
-    from optlib.library.store import OptionLibrary
-
-    held = set(family(spec.env).option_names())
-    if db is not None and not _is_memory(db) and Path(db).exists():
-        with OptionLibrary.open(db, readonly=True) as lib:
-            held |= {r.name for r in lib.find(env=spec.env)}
-    held -= set(spec.remove)
-    for t in spec.tasks:
-        if t.options is not None:
-            missing = [o for o in t.options if o not in held]
-            if missing:
-                raise NotFoundError(
-                    f"task {t.task}: options not in the library (or removed by the stream): "
-                    f"{missing}"
-                )
-        if t.annex:  # later tasks may name what this one annexes: known only then
-            return

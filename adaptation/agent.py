@@ -94,7 +94,11 @@ def critic_values(
 class AugmentedAgent:
     """Networks, optimizers and the A2C update of the augmented agent."""
 
-    def __init__(self, config: AgentConfig, obs_dim: int, n_primitive: int) -> None:
+    def __init__(
+        self, config: AgentConfig, obs_dim: int, n_primitive: int, fused: bool = True
+    ) -> None:
+        """``fused=False`` keeps the flat agent on torch's autograd (a comparison of the two
+        paths): the code otherwise picks ``adaptation.fused`` wherever it applies."""
         self.config = config
         self.obs_dim = int(obs_dim)
         self.n_options = len(config.options)
@@ -114,23 +118,24 @@ class AugmentedAgent:
         self.base_critic: nn.Module | None = None
         self.base_opt: torch.optim.Optimizer | None = None
         # The flat agent (nothing to choose, the env's reward, one pass) updates through
-        # adaptation.fused, whose first layers are stored input-major.
+        # adaptation.fused, whose first layers are stored input-major: the same update to float
+        # rounding, faster; every other agent runs through torch's autograd.
         fuse = (
-            config.fused
+            fused
             and config.base
             and self.n_choices == 1
             and config.base_reward == "true"
-            and config.base_epochs == 1
-            and not config.offpolicy
+            and config.passes.epochs == 1
+            and not config.offpolicy.enabled
             and config.base_gamma is None
-            and not config.base_symmetric
-            and not config.base_sil
+            and not config.symmetric.enabled
+            and not config.sil.enabled
             and not config.base_shared_critic
         )
         if config.base:
             self.base_actor = actor(obs_dim, n_primitive, h)
             self.base_critic = critic(obs_dim, h)
-            if config.base_symmetric:
+            if config.symmetric.enabled:
                 self.base_actor = symmetric(self.base_actor, config.env, True)
                 self.base_critic = symmetric(self.base_critic, config.env, False)
             own = list(self.base_critic.parameters())
@@ -161,19 +166,19 @@ class AugmentedAgent:
     def base_ent_coef(self) -> float:
         """The base entropy bonus at the current ``progress`` (0 at the start, 1 at the end)."""
         cfg = self.config
-        if cfg.base_ent_coef_final is None:
+        if cfg.schedule.base_ent_coef_final is None:
             return cfg.base_ent_coef
         f = min(max(self.progress, 0.0), 1.0)
-        return cfg.base_ent_coef + f * (cfg.base_ent_coef_final - cfg.base_ent_coef)
+        return cfg.base_ent_coef + f * (cfg.schedule.base_ent_coef_final - cfg.base_ent_coef)
 
     def base_lr(self) -> float:
         """The base network's learning rate at the current ``progress``."""
         cfg = self.config
         lr = cfg.base_lr if cfg.base_lr is not None else cfg.lr
-        if cfg.base_lr_final is None:
+        if cfg.schedule.base_lr_final is None:
             return lr
         f = min(max(self.progress, 0.0), 1.0)
-        return lr + f * (cfg.base_lr_final - lr)
+        return lr + f * (cfg.schedule.base_lr_final - lr)
 
     # -- acting ----------------------------------------------------------------------------
     def act(
@@ -226,7 +231,7 @@ class AugmentedAgent:
     def update(self, buf: RolloutBuffer) -> dict[str, float]:
         """One A2C update of the high level and one of the base network from a full rollout."""
         cfg = self.config
-        if self.base_opt is not None and cfg.base_lr_final is not None:
+        if self.base_opt is not None and cfg.schedule.base_lr_final is not None:
             for group in self.base_opt.param_groups:
                 group["lr"] = self.base_lr()
         if self.fused is not None:
@@ -248,7 +253,7 @@ class AugmentedAgent:
         adv, ret = gae(
             buf.rewards, v_high, (1.0 - term) * v_high_next, buf.discounts, ends, cfg.gae_lambda
         )
-        masks = buf.masks.reshape(T * N, -1) if cfg.mask_unavailable and cfg.base else None
+        masks = buf.masks.reshape(T * N, -1) if cfg.masks.unavailable and cfg.base else None
         stats = self._update_high(obs, value, buf.choices, adv, ret, masks)
         if self.base_actor is not None:
             stats.update(self._update_base(buf, obs, v_high, v_high_next, reuse))
@@ -328,7 +333,7 @@ class AugmentedAgent:
         T, N = buf.T, buf.N
         mask = (buf.choices == self.base_index).astype(np.float32)
         n_on = int(mask.sum())
-        traces = buf.traces if cfg.offpolicy else []
+        traces = buf.traces if cfg.offpolicy.enabled else []
         if n_on == 0 and not traces:
             return {"base_frac": 0.0}
         assert self.base_actor is not None and self.base_critic is not None
@@ -366,7 +371,7 @@ class AugmentedAgent:
             adv_t = torch.from_numpy(adv.reshape(-1)[idx.numpy()])
             ret_t = torch.from_numpy(ret.reshape(-1)[idx.numpy()])
             old_logp: torch.Tensor | None = None
-            for epoch in range(cfg.base_epochs):
+            for epoch in range(cfg.passes.epochs):
                 if epoch and not shared:  # a later pass: the networks moved, evaluate again
                     value = self.base_critic(x).squeeze(1)
                 logp_all = F.log_softmax(masked_logits(self.base_actor(x), bm), dim=-1)
@@ -377,7 +382,7 @@ class AugmentedAgent:
                     pg = -(adv_t * logp).mean()
                 else:  # PPO's clipped surrogate keeps the re-used samples' update bounded
                     ratio = torch.exp(logp - old_logp)
-                    clipped = torch.clamp(ratio, 1.0 - cfg.base_clip, 1.0 + cfg.base_clip)
+                    clipped = torch.clamp(ratio, 1.0 - cfg.passes.clip, 1.0 + cfg.passes.clip)
                     pg = -torch.min(ratio * adv_t, clipped * adv_t).mean()
                 vl = F.mse_loss(value, ret_t)
                 if shared:  # no value term: the high level trains its critic on its own targets
@@ -388,7 +393,7 @@ class AugmentedAgent:
                         base_pg_loss=pg.item(), base_v_loss=vl.item(), base_entropy=entropy.item()
                     )
                     loss = loss + self._offpolicy_term(traces, stats)
-                if epoch < cfg.base_epochs - 1:
+                if epoch < cfg.passes.epochs - 1:
                     self._step_base(loss)
                     loss = torch.zeros(())
         else:
@@ -408,8 +413,8 @@ class AugmentedAgent:
         cfg = self.config
         assert self.base_actor is not None and self.base_critic is not None
         stats: dict[str, float] = {}
-        for _ in range(cfg.sil_updates):
-            batch = replay.sample(cfg.sil_batch)
+        for _ in range(cfg.sil.updates):
+            batch = replay.sample(cfg.sil.batch)
             if batch is None:
                 return stats
             obs_np, actions, masks, returns = batch
@@ -424,7 +429,7 @@ class AugmentedAgent:
             gap = (ret - value).clamp_min(0.0)
             pg = -(logp * gap.detach()).mean()
             vl = 0.5 * (gap**2).mean()
-            self._step_base(pg + cfg.sil_vf_coef * vl)
+            self._step_base(pg + cfg.sil.vf_coef * vl)
             stats = {"sil_pg_loss": pg.item(), "sil_active": float((gap > 0).float().mean())}
         return stats
 
@@ -433,7 +438,7 @@ class AugmentedAgent:
             return torch.zeros(())
         off, off_stats = offpolicy_loss(self, traces)
         stats.update(off_stats)
-        return self.config.offpolicy_coef * off
+        return self.config.offpolicy.coef * off
 
     def _step_base(self, loss: torch.Tensor) -> None:
         assert self.base_opt is not None

@@ -43,11 +43,9 @@ def _trainer(
         eval_episodes=0,
         log_every=max(steps, 1),
         checkpoint_every=0,
-        batched=batched,
-        fused=fused,
         **(extra or {}),
     )
-    return Trainer(cfg)
+    return Trainer(cfg, batched=batched, fused=fused)
 
 
 def _ours(task: str, steps: int, options: list[str], base_reward: str, **kw: Any) -> dict[str, Any]:

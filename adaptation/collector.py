@@ -8,7 +8,7 @@ differ only in what they keep of a :class:`Decision`. Two kinds of envs sit behi
   reset by hand when its episode ends, with the episode's final observation kept for the
   truncation bootstrap; optionally the agent is relocated after an option (``relocate``).
 * :class:`BatchedEnvs`: the flat agent (base network alone) on a family's batched gymnasium
-  env, one numpy step for all N worlds (``AgentConfig.batched``).
+  env, one numpy step for all N worlds (``Trainer(batched=True)``).
 """
 
 from __future__ import annotations

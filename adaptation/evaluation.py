@@ -28,8 +28,8 @@ def evaluate(trainer: Any, episodes: int | None = None) -> tuple[dict[str, float
     from optlib.envs.smdp import SMDPEnv
 
     cfg = trainer.config
-    n_ep = cfg.eval_episodes if episodes is None else int(episodes)
-    rng = np.random.default_rng(cfg.seed + 7919)
+    n_ep = cfg.run.eval_episodes if episodes is None else int(episodes)
+    rng = np.random.default_rng(cfg.run.seed + 7919)
     n = min(cfg.num_envs, max(n_ep, 1))
     envs = [
         SMDPEnv(trainer.api.make_env(cfg.task), trainer.options, mode=cfg.mode, base=cfg.base)
@@ -37,7 +37,7 @@ def evaluate(trainer: Any, episodes: int | None = None) -> tuple[dict[str, float
     ]
     obs = np.stack(
         [
-            np.asarray(e.reset(seed=cfg.seed * 1000 + EVAL_SEED_OFFSET + i)[0], np.float32)
+            np.asarray(e.reset(seed=cfg.run.seed * 1000 + EVAL_SEED_OFFSET + i)[0], np.float32)
             for i, e in enumerate(envs)
         ]
     )
@@ -58,7 +58,7 @@ def evaluate(trainer: Any, episodes: int | None = None) -> tuple[dict[str, float
         SingleEnvs(envs, rng, next_episode=next_episode),
         rng,
         noop,
-        cfg.mask_unavailable and cfg.base,
+        cfg.masks.unavailable and cfg.base,
     )
     base_index = trainer.agent.base_index
     active = np.ones(n, dtype=bool)

@@ -520,7 +520,7 @@ def kitchen(
     for row, results in done:
         cfg = results[0].config
         ref = kitchen_reference(
-            row.task, tuple(row.options), row.base, bool(cfg["mask_unavailable"]), cfg["mode"]
+            row.task, tuple(row.options), row.base, bool(cfg["masks"]["unavailable"]), cfg["mode"]
         )
         succ = [_nan0(r.metrics["final_success_rate"]) for r in results]
         reward = [_nan0(r.metrics["final_mean_reward"]) for r in results]
@@ -544,7 +544,7 @@ def kitchen(
                 "met": (ok >= 0.95 and mean_r >= 0.9 * ref["optimum"]) if row.base else None,
                 "per_seed": [
                     {
-                        "seed": r.config["seed"],
+                        "seed": r.config["run"]["seed"],
                         "success": s,
                         "mean_reward": m,
                         "steps_to_0.9": f,

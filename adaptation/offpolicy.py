@@ -56,7 +56,9 @@ def offpolicy_loss(agent: Any, traces: list[OptionTrace]) -> tuple[torch.Tensor,
     at = torch.from_numpy(a)
     logp = logp_all.gather(1, at[:, None]).squeeze(1)
     with torch.no_grad():
-        rho = torch.clamp(logp.exp() / torch.from_numpy(mu).clamp_min(1e-8), max=cfg.rho_bar)
+        rho = torch.clamp(
+            logp.exp() / torch.from_numpy(mu).clamp_min(1e-8), max=cfg.offpolicy.rho_bar
+        )
     value = agent.base_critic(xs).squeeze(1)
     pg = -(rho * torch.from_numpy(adv[0]) * logp).mean()
     vl = (rho * (value - torch.from_numpy(ret[0])) ** 2).mean()

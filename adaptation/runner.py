@@ -145,7 +145,7 @@ def store_results(db: str | Path, results: Sequence[TrainResult], kind: str = "t
                     task=cfg["task"],
                     config=cfg,
                     metrics=to_jsonable(res.metrics),
-                    seed=int(cfg["seed"]),
+                    seed=int(cfg["run"]["seed"]),
                     status="finished",
                     artifacts=arts,
                 )
@@ -157,7 +157,7 @@ def summarize(results: Sequence[TrainResult]) -> dict[str, Any]:
     """Per-seed final mean reward and steps to 0.9 of it, and their mean / std over seeds."""
     per_seed = [
         {
-            "seed": r.config["seed"],
+            "seed": r.config["run"]["seed"],
             "final_mean_reward": r.metrics["final_mean_reward"],
             "steps_to_90pct": r.metrics["steps_to_90pct"],
             "final_success_rate": r.metrics["final_success_rate"],

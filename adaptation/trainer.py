@@ -102,22 +102,38 @@ def make_options(api: Any, names: list[str], library: str | None, seed: int = 0)
 class Trainer:
     """One seed of the augmented agent on one task (see the module docstring)."""
 
-    def __init__(self, config: AgentConfig, out_dir: str | Path | None = None) -> None:
+    def __init__(
+        self,
+        config: AgentConfig,
+        out_dir: str | Path | None = None,
+        *,
+        batched: bool = False,
+        fused: bool = True,
+    ) -> None:
+        """``batched``: the flat agent (no options, base on) steps the env family's batched
+        numpy env (``vector_entry_point``) instead of ``num_envs`` single envs - the same
+        transitions, faster; such a run cannot be checkpointed for ``resume``. ``fused=False``:
+        the flat agent's update through torch's autograd instead of ``adaptation.fused``
+        (``AugmentedAgent``). Neither changes what is learned, so neither is in the config."""
         from optlib.envs.catalog import family, reverse_moves
         from optlib.envs.smdp import SMDPEnv
 
         config.validate()
+        if batched and (config.options or not config.base):
+            raise InvalidInputError("batched=True is for the flat agent: no options, base on")
+        if batched and config.sil.enabled and config.base:
+            raise InvalidInputError("base_sil needs the shaping or true reward and single envs")
         self.config = config
         self.out_dir = Path(out_dir) if out_dir is not None else None
-        torch.set_num_threads(config.threads)
-        self.rng = seed_everything(config.seed)
+        torch.set_num_threads(config.run.threads)
+        self.rng = seed_everything(config.run.seed)
         self.api = family(config.env)
         if config.task not in self.api.task_names():
             raise NotFoundError(
                 f"unknown {config.env} task {config.task!r} "
                 f"(known: {', '.join(self.api.task_names())})"
             )
-        self.options = make_options(self.api, config.options, config.library, config.seed)
+        self.options = make_options(self.api, config.options, config.run.library, config.run.seed)
         self.envs = [
             SMDPEnv(
                 self.api.make_env(config.task),
@@ -128,7 +144,7 @@ class Trainer:
             for _ in range(config.num_envs)
         ]
         self.vec = None
-        if config.batched:
+        if batched:
             import gymnasium as gym
 
             # Sub-env i of the batched env behaves as a single env reset with seed base + i.
@@ -139,11 +155,11 @@ class Trainer:
                 task=config.task,
                 autoreset_mode="same_step",
             )
-            self.obs = np.asarray(self.vec.reset(seed=config.seed * 1000)[0], dtype=np.float32)
+            self.obs = np.asarray(self.vec.reset(seed=config.run.seed * 1000)[0], dtype=np.float32)
         else:
             self.obs = np.stack(
                 [
-                    np.asarray(env.reset(seed=config.seed * 1000 + i)[0], dtype=np.float32)
+                    np.asarray(env.reset(seed=config.run.seed * 1000 + i)[0], dtype=np.float32)
                     for i, env in enumerate(self.envs)
                 ]
             )
@@ -162,7 +178,7 @@ class Trainer:
                     self.api, config.task, config.options, self.envs[0].state
                 )
             )
-        self.agent = AugmentedAgent(config, self.obs_dim, self.n_primitive)
+        self.agent = AugmentedAgent(config, self.obs_dim, self.n_primitive, fused=fused)
         self.buf = RolloutBuffer(
             config.rollout,
             config.num_envs,
@@ -174,17 +190,21 @@ class Trainer:
             RepeatedNoop(
                 config.num_envs,
                 self.n_primitive,
-                noop=config.mask_repeated_noop,
-                back=reverse_moves(config.env) if config.mask_backtrack else None,
+                noop=config.masks.repeated_noop,
+                back=reverse_moves(config.env) if config.masks.backtrack else None,
             )
             if config.base and config.masks_base_actions
             else None
         )
         self.sil = (
             SelfImitationBuffer(
-                config.num_envs, self.obs_dim, self.n_primitive, config.sil_capacity, config.seed
+                config.num_envs,
+                self.obs_dim,
+                self.n_primitive,
+                config.sil.capacity,
+                config.run.seed,
             )
-            if config.base_sil and config.base
+            if config.sil.enabled and config.base
             else None
         )
         envs = (
@@ -193,7 +213,7 @@ class Trainer:
             else SingleEnvs(self.envs, self.rng, relocate=config.relocate_after_option)
         )
         self.collector = Collector(
-            self.agent, envs, self.rng, self.noop, config.mask_unavailable and config.base
+            self.agent, envs, self.rng, self.noop, config.masks.unavailable and config.base
         )
         self.step = 0
         self.ep_return = np.zeros(config.num_envs)
@@ -219,7 +239,7 @@ class Trainer:
             self.ep_return += d.env_rewards
             self.ep_rav += d.rewards
             self.ep_len += d.durations
-            if cfg.offpolicy and d.infos is not None:
+            if cfg.offpolicy.enabled and d.infos is not None:
                 for i, info in enumerate(d.infos):
                     if info.get("trace_actions"):
                         self._add_trace(
@@ -279,32 +299,32 @@ class Trainer:
     def run(self, until: int | None = None, desc: str = "") -> None:
         """Train until ``until`` steps (default: ``total_steps``), logging and checkpointing."""
         cfg = self.config
-        stop = min(cfg.total_steps, until if until is not None else cfg.total_steps)
+        stop = min(cfg.run.total_steps, until if until is not None else cfg.run.total_steps)
         writer = None
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             writer = _tensorboard_writer(self.out_dir, self.step)
-        bar = progress(total=stop, desc=desc or f"{cfg.task} seed {cfg.seed}")
+        bar = progress(total=stop, desc=desc or f"{cfg.task} seed {cfg.run.seed}")
         bar.update(self.step)
         t0 = time.perf_counter()
         try:
             while self.step < stop:
                 before = self.step
                 self.collect()
-                self.agent.progress = self.step / cfg.total_steps
+                self.agent.progress = self.step / cfg.run.total_steps
                 stats = self.agent.update(self.buf)
                 if self.sil is not None:
                     stats.update(self.agent.sil_update(self.sil))
                 bar.update(self.step - before)
                 if (
-                    self.step // cfg.log_every > before // cfg.log_every
-                    or self.step >= cfg.total_steps
+                    self.step // cfg.run.log_every > before // cfg.run.log_every
+                    or self.step >= cfg.run.total_steps
                 ):
                     self._log(stats, writer)
                 if (
                     self.out_dir is not None
-                    and cfg.checkpoint_every > 0
-                    and self.step // cfg.checkpoint_every > before // cfg.checkpoint_every
+                    and cfg.run.checkpoint_every > 0
+                    and self.step // cfg.run.checkpoint_every > before // cfg.run.checkpoint_every
                 ):
                     self.train_seconds += time.perf_counter() - t0
                     t0 = time.perf_counter()
@@ -324,7 +344,7 @@ class Trainer:
         ``mean_rav`` (R_av), ``success_rate``, ``solved_steps`` (mean primitive length of the
         solved ones) and ``episodes`` (how many; the others are NaN when it is 0)."""
         upto = self.step if upto is None else upto
-        lo = upto - self.config.window
+        lo = upto - self.config.run.window
         recent = []
         for st, r, s, n, rav in reversed(self.episodes):  # in step order: scan the tail
             if st <= lo:
@@ -463,7 +483,7 @@ class Trainer:
         """Write :meth:`state_dict` atomically to ``path`` (default: ``out_dir``'s
         checkpoint); None if batched."""
         if self.vec is not None:
-            return None  # the batched env's state is not checkpointed (see AgentConfig.batched)
+            return None  # the batched env's state is not checkpointed (see Trainer's batched)
         if path is None:
             if self.out_dir is None:
                 raise InvalidInputError("no checkpoint path and no out_dir")
@@ -521,7 +541,7 @@ class Trainer:
         if self.resumed_from is not None:
             metrics["resumed_from_step"] = self.resumed_from
         artifacts: dict[str, dict[str, np.ndarray]] = {}
-        if evaluate and cfg.eval_episodes > 0:
+        if evaluate and cfg.run.eval_episodes > 0:
             ev, segments = self.evaluate()
             metrics.update(ev)
             if cfg.base:

@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from optlib.adaptation.config import stored_field
 from optlib.adaptation.neural_option import (
     ACTOR_PREFIX,
     Abstraction,
@@ -130,7 +131,7 @@ def learner_text(run: Any) -> str:
             f"imitation of {what} (DAgger: {im.get('worlds')} worlds, {im.get('rounds')} rounds, "
             f"{im.get('labels')} labelled states)"
         )
-    steps = int(run.metrics.get("steps", cfg.get("total_steps", 0)) or 0)
+    steps = int(run.metrics.get("steps", stored_field(cfg, "run.total_steps", 0)) or 0)
     return f"rl ({run.kind} run, {steps} steps)"
 
 
@@ -251,7 +252,7 @@ def prepare(
             greedy=st.greedy,
             seed=st.seed,
             lift=lift,
-            mask_repeated_noop=bool(config.get("mask_repeated_noop", False)),
+            mask_repeated_noop=bool(stored_field(config, "masks.repeated_noop", False)),
             back_moves=_back_moves(config),
             symmetries=arch.get("symmetries"),
         )
@@ -321,7 +322,7 @@ def prepare(
 
 def _back_moves(config: dict[str, Any]) -> list[int] | None:
     """The move-back table a run trained with ``mask_backtrack`` masks by (its env family's)."""
-    if not config.get("mask_backtrack"):
+    if not stored_field(config, "masks.backtrack"):
         return None
     from optlib.envs.catalog import reverse_moves
 
@@ -395,7 +396,9 @@ def annex(
                     "task": run.task,
                     "run_id": int(run.id),
                     "seed": run.seed,
-                    "steps": int(run.metrics.get("steps", config.get("total_steps", 0)) or 0),
+                    "steps": int(
+                        run.metrics.get("steps", stored_field(config, "run.total_steps", 0)) or 0
+                    ),
                     "learner": learner_text(run),
                     "annexed_from": "base_actor",
                     "effect": p.subtask.effect_text(),

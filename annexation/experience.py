@@ -164,7 +164,7 @@ def record_experience(
 
     cfg = trainer.config
     agent = trainer.agent
-    s = int(cfg.seed if seed is None else seed)
+    s = int(cfg.run.seed if seed is None else seed)
     rng = np.random.default_rng(s + 104_729)
     n_ep = max(int(episodes), 0)
     k = len(trainer.options)
@@ -206,7 +206,7 @@ def record_experience(
         SingleEnvs(envs, rng, next_episode=next_episode),
         rng,
         noop,
-        cfg.mask_unavailable and cfg.base,
+        cfg.masks.unavailable and cfg.base,
     )
 
     def handover(choices: np.ndarray, is_base: np.ndarray) -> None:

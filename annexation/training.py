@@ -70,5 +70,5 @@ def train_with_options(
     # that evaluating again later with the same option versions gives the same result.
     for opt in trainer.options:
         if hasattr(opt, "seed") and callable(opt.seed):
-            opt.seed(config.seed)
+            opt.seed(config.run.seed)
     return trainer, trainer.result()

@@ -24,34 +24,34 @@ FLAG_FIELDS = {
     "env": "--env",
     "task": "--task",
     "options": "--options",
-    "seed": "--seed-start",
+    "run.seed": "--seed-start",
 }
 """Config fields that have their own flag: ``--set`` of them would be overridden or conflict."""
 
 
 def parse_overrides(pairs: tuple[str, ...]) -> dict[str, Any]:
-    """``--set key=value`` pairs as config overrides (values parsed as YAML scalars)."""
+    """``--set key=value`` pairs as config overrides by dotted name (``sil.batch=32``; the flat
+    names of ``adaptation.config.FLAT_NAMES`` are accepted too), values parsed as YAML
+    scalars."""
     import yaml
 
-    from optlib.adaptation.config import AgentConfig
+    from optlib.adaptation.config import dotted_name, field_type
 
-    known = set(AgentConfig.__dataclass_fields__)
-    # The annotations as written (``float | None``, ``int``, ...): the module uses
-    # ``from __future__ import annotations``, so they are strings.
-    hints = {k: str(f.type) for k, f in AgentConfig.__dataclass_fields__.items()}
     out: dict[str, Any] = {}
     for pair in pairs:
         if "=" not in pair:
             raise InvalidInputError(f"--set {pair!r}: expected key=value")
         key, value = pair.split("=", 1)
         key = key.strip().replace("-", "_")
-        if key not in known:
+        name = dotted_name(key)
+        if name is None:
             raise InvalidInputError(f"--set {key!r}: no such config field")
-        if key in FLAG_FIELDS:
-            raise InvalidInputError(f"--set {key}: use {FLAG_FIELDS[key]} instead")
+        if name in FLAG_FIELDS:
+            raise InvalidInputError(f"--set {key}: use {FLAG_FIELDS[name]} instead")
         parsed = yaml.safe_load(value)
-        # YAML 1.1 reads "5e-5" as a string: coerce to the field's declared type.
-        kind = hints[key]
+        # YAML 1.1 reads "5e-5" as a string: coerce to the field's declared type (as written:
+        # ``float | None``, ``int``, ...; the module uses ``from __future__ import annotations``).
+        kind = field_type(name)
         if parsed is None and "None" in kind:
             pass
         elif kind.startswith("float"):
@@ -63,7 +63,8 @@ def parse_overrides(pairs: tuple[str, ...]) -> dict[str, Any]:
             raise InvalidInputError(f"--set {key}={value}: expected true or false")
         elif kind.startswith("int") and (not isinstance(parsed, int) or isinstance(parsed, bool)):
             raise InvalidInputError(f"--set {key}={value}: expected an integer")
-        out[key] = parsed
+        out.pop(name, None)
+        out[name] = parsed
     return out
 
 
@@ -151,7 +152,13 @@ def _needs_library(env: str, names: list[str]) -> bool:
     help="Named config overrides: default (the best agent measured), tuned, or thesis (the "
     "thesis's settings exactly; see docs/adaptation.md).",
 )
-@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Any config field.")
+@click.option(
+    "--set",
+    "overrides",
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="Any config field, by its dotted name (sil.batch=32) or its flat one (sil_batch=32).",
+)
 @click.option("--no-store", is_flag=True, help="Do not record the runs in the library.")
 @db_option
 @json_option

@@ -67,7 +67,7 @@ def play(trainer: Trainer, episodes: int) -> Iterator[list[dict]]:
     ``terminated`` (on the last step), ``t`` (the world's clock after it: primitive steps)."""
     env, agent = trainer.envs[0], trainer.agent
     rng = np.random.default_rng(5)
-    noop_on = trainer.config.mask_repeated_noop
+    noop_on = trainer.config.masks.repeated_noop
     for ep in range(episodes):
         obs, _ = env.reset(seed=10_000 + ep)
         noop = RepeatedNoop(1, trainer.n_primitive) if noop_on else None

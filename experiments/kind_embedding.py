@@ -63,7 +63,7 @@ def main() -> None:
     def factored_init(self, config, obs_dim, n_primitive):
         init(self, config, obs_dim, n_primitive)
         for net in (self.base_actor, self.base_critic):
-            net.net[0] = FactoredLinear(net.net[0], width, config.seed)
+            net.net[0] = FactoredLinear(net.net[0], width, config.run.seed)
         params = list(self.base_actor.parameters()) + list(self.base_critic.parameters())
         self.base_opt = RMSprop(
             params, lr=config.base_lr, alpha=config.rms_alpha, eps=config.rms_eps

@@ -198,7 +198,7 @@ def train(
     figures (``seeds: [{seed, run_id, final_mean_reward, steps_to_90pct, ...}]``), the config
     and the curve's PNG (written when ``out`` is given). ``lib`` may be None without ``store``,
     ``retrieve`` or learned options."""
-    from optlib.adaptation.config import AgentConfig, for_env, validate_for_env
+    from optlib.adaptation.config import canonical, dotted_name, for_env, validate_for_env
     from optlib.adaptation.config import preset as preset_overrides
     from optlib.adaptation.runner import plot_curves, run_seeds, store_results, summarize
     from optlib.adaptation.trainer import make_options
@@ -244,24 +244,24 @@ def train(
     if steps is not None:
         kw["total_steps"] = steps
     kw.update(preset_overrides(preset, env))
-    fields = set(AgentConfig.__dataclass_fields__)
     for key in overrides or {}:
-        if key not in fields:
+        name = dotted_name(key)
+        if name is None:
             raise InvalidInputError(f"override {key!r}: no such config field")
-        if key in ("env", "task", "options", "seed"):
+        if name in ("env", "task", "options", "run.seed"):
             raise InvalidInputError(f"override {key!r}: pass it as train's own argument")
-    kw.update(overrides or {})
+    kw.update(canonical(overrides or {}))
     config = for_env(env, **kw)
     validate_for_env(config)  # a bad task, gamma or option fails now, not in a worker process
-    if config.library is not None:  # learned options are read from it: it must exist already
-        if path is None or not Path(config.library).exists():
+    if config.run.library is not None:  # learned options are read from it: it must exist already
+        if path is None or not Path(config.run.library).exists():
             raise NotFoundError(
                 f"unknown option(s) {', '.join(learned)}: not a {config.env} option, and "
                 + ("no library was given" if path is None else f"library {path} does not exist")
             )
         with _opened(lib, write=False):
             pass
-    make_options(api, names, config.library)
+    make_options(api, names, config.run.library)
     if store:  # a library that cannot take the runs fails now, not after training
         if path is None:
             raise InvalidInputError("store=True needs a library")
@@ -285,15 +285,20 @@ def train(
         "task": task,
         "options": names,
         "base": base,
-        "steps": config.total_steps,
+        "steps": config.run.total_steps,
         "preset": preset,
-        "config": {k: v for k, v in config.to_dict().items() if k != "seed"},
+        "config": _without_seed(config.to_dict()),
         **summary,
         "curve_png": png,
     }
     if retrieved:
         payload["retrieved"] = retrieved
     return payload
+
+
+def _without_seed(config: dict[str, Any]) -> dict[str, Any]:
+    """A run's saved config less its seed (the payload's config is every seed's)."""
+    return {**config, "run": {k: v for k, v in config["run"].items() if k != "seed"}}
 
 
 def annex(

@@ -5,7 +5,6 @@ The stream file's format is documented in ``optlib.streams`` and docs/streams.md
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import re
 import tomllib
@@ -13,7 +12,15 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from optlib.adaptation.config import DEFAULT_PRESET, PRESETS, AgentConfig, for_env, preset
+from optlib.adaptation.config import (
+    DEFAULT_PRESET,
+    PRESETS,
+    AgentConfig,
+    canonical,
+    dotted_name,
+    for_env,
+    preset,
+)
 from optlib.annexation.annex import ABSTRACTIONS
 from optlib.core import limits
 from optlib.core.errors import InvalidInputError, NotFoundError
@@ -63,7 +70,8 @@ class TaskSpec:
     name: str | None = None
     num_envs: int = 10
     config: dict[str, Any] = field(default_factory=dict)
-    """Any other field of adaptation's ``AgentConfig`` (e.g. ``{base_lr = 1e-3}``)."""
+    """Any other field of adaptation's ``AgentConfig``, by its dotted or flat name (e.g.
+    ``{base_lr = 1e-3, sil.batch = 64}``)."""
     preset: str = DEFAULT_PRESET
     """Named ``AgentConfig`` overrides (``adaptation.config.PRESETS``), applied before ``config``."""
     learner: str = "rl"
@@ -282,9 +290,15 @@ def task_config(env: str, spec: TaskSpec, options: list[str], seed: int) -> Agen
         num_envs=spec.num_envs,
     )
     kw.update(preset(spec.preset, env))
-    known = {f.name for f in dataclasses.fields(AgentConfig)}
-    for k in spec.config:
-        if k not in known or k in ("env", "task", "options", "base", "seed"):
+    # Keys by flat or dotted name; TOML's dotted keys (``{sil.batch = 16}``) arrive as tables.
+    flat = {
+        f"{k}.{sub}" if isinstance(v, dict) else k: w
+        for k, v in spec.config.items()
+        for sub, w in (v.items() if isinstance(v, dict) else [(None, v)])
+    }
+    for k in flat:
+        name = dotted_name(k)
+        if name is None or name in ("env", "task", "options", "base", "run.seed"):
             raise InvalidInputError(f"task {spec.task}: config key {k!r} is not settable here")
-    kw.update(spec.config)
+    kw.update(canonical(flat))
     return for_env(env, options=options, base=True, seed=seed, **kw)

@@ -15,7 +15,7 @@ D, A = 6, 3
 
 def make(**kw) -> AugmentedAgent:
     torch.manual_seed(0)
-    cfg = AgentConfig(options=["a", "b"], base=True, num_envs=2, rollout=3, **kw)
+    cfg = AgentConfig.from_dict(dict(options=["a", "b"], base=True, num_envs=2, rollout=3, **kw))
     return AugmentedAgent(cfg, D, A)
 
 
@@ -185,7 +185,9 @@ def test_collectors_keep_the_buffer_contract(env, kw):
     from optlib.adaptation.config import for_env
     from optlib.adaptation.trainer import Trainer
 
-    trainer = Trainer(for_env(env, total_steps=1000, num_envs=4, eval_episodes=0, **kw))
+    batched = kw.pop("batched", False)
+    cfg = for_env(env, total_steps=1000, num_envs=4, eval_episodes=0, **kw)
+    trainer = Trainer(cfg, batched=batched)
     checked = 0
     for _ in range(60):
         trainer.collect()

@@ -34,8 +34,8 @@ def test_bench_train_reports_speeds_phases_and_the_sqrt_figures(capsys):
     # the agent users train: [get_wood] + base with the extensions on
     assert out["hierarchical_options"] == ["get_wood"]
     ext = out["hierarchical_extensions"]
-    assert ext["base_symmetric"] and ext["base_sil"] and ext["mask_backtrack"]
-    assert ext["base_epochs"] == 2 and ext["mask_unavailable"]
+    assert ext["symmetric.enabled"] and ext["sil.enabled"] and ext["masks.backtrack"]
+    assert ext["passes.epochs"] == 2 and ext["masks.unavailable"]
     assert out["targets"] == {
         "optlib_hierarchical / sb3_a2c": 5.0,
         "optlib_flat_a2c / sb3_a2c": 8.0,

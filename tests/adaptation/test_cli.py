@@ -137,8 +137,31 @@ def test_set_overrides_are_coerced_to_the_field_type():
         parse_overrides(("num_envs=x",))
 
 
+def test_set_takes_dotted_names_and_the_flat_ones():
+    from optlib.cli.train import parse_overrides
+    from optlib.core.errors import InvalidInputError
+
+    got = parse_overrides(("sil.batch=16", "sil_updates=2", "run.log_every=500", "offpolicy=true"))
+    assert got == {
+        "sil.batch": 16,
+        "sil.updates": 2,
+        "run.log_every": 500,
+        "offpolicy.enabled": True,
+    }
+    assert parse_overrides(("base_lr_final=5e-5",)) == {"schedule.base_lr_final": 5e-5}
+    for bad, match in [
+        ("sil.bogus=1", "no such config field"),
+        ("fused=false", "no such config field"),
+        ("run.seed=3", "--seed-start"),
+        ("seed=3", "--seed-start"),
+        ("passes.epochs=x", "expected an integer"),
+    ]:
+        with pytest.raises(InvalidInputError, match=match):
+            parse_overrides((bad,))
+
+
 def test_preset_tuned_is_recorded_and_unknown_preset_exits_2(tmp_path, capsys, made_db):
-    from optlib.adaptation.config import PRESETS
+    from optlib.adaptation.config import PRESETS, stored_field
 
     args = ["train", "--env", "craftworld", "--task", "plank", "--options", "get_wood"]
     small = ["--steps", "100", "--workers", "1", "--set", "eval_episodes=1", "--no-store"]
@@ -148,7 +171,8 @@ def test_preset_tuned_is_recorded_and_unknown_preset_exits_2(tmp_path, capsys, m
     assert payload["preset"] == "tuned"
     config = payload["config"]
     assert config["base_lr"] == 0.002  # --set wins over the preset
+    assert config["masks"]["unavailable"] is True  # saved nested, by the dotted names
     for key in ("mask_unavailable", "base_ent_coef", "gae_lambda"):
-        assert config[key] == PRESETS["tuned"][key]
+        assert stored_field(config, key) == PRESETS["tuned"][key]
     assert main([*args, *small, "--preset", "fast"]) == 2
     assert "unknown preset 'fast' (known: default, tuned, thesis)" in capsys.readouterr().err

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from optlib.adaptation.config import AgentConfig, config_table_markdown, field_docs
+from optlib.adaptation.config import SECTIONS, config_table_markdown, field_docs, field_names
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "adaptation.md"
 
@@ -18,8 +18,9 @@ def test_config_table_matches_the_dataclass():
 
 def test_every_config_field_has_a_docstring():
     docs = field_docs()
-    missing = [f for f in AgentConfig.__dataclass_fields__ if not docs.get(f)]
+    missing = [f for f in [*field_names(), *SECTIONS] if not docs.get(f)]
     assert not missing, missing
+    assert all(cls.__doc__ for cls in SECTIONS.values())
 
 
 def test_segment_tensors_are_documented():

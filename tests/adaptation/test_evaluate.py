@@ -71,7 +71,7 @@ def test_batched_flat_agent_matches_single_envs():
         checkpoint_every=0,
     )
     a = Trainer(for_env("craftworld", **kw))
-    b = Trainer(for_env("craftworld", batched=True, **kw))
+    b = Trainer(for_env("craftworld", **kw), batched=True)
     a.run()
     b.run()
     assert a.episodes == b.episodes and len(a.episodes) > 0

@@ -22,11 +22,10 @@ def flat(fused: bool, **kw) -> Trainer:
         checkpoint_every=0,
         eval_episodes=0,
         base_ent_coef=0.05,
-        fused=fused,
         seed=1,
     )
     base.update(kw)
-    return Trainer(for_env("craftworld", **base))
+    return Trainer(for_env("craftworld", **base), fused=fused)
 
 
 def params(t: Trainer) -> list[np.ndarray]:

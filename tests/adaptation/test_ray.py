@@ -45,7 +45,7 @@ def test_ray_executor_gives_the_same_results(local_ray):
     assert ray.cluster_resources()["CPU"] == 2  # the runner used the test's cluster
     # the same worker function run here (worker processes would only add their start-up time)
     here = run_seeds(cfg, [0, 1], workers=1)
-    assert [r.config["seed"] for r in by_ray] == [0, 1]
+    assert [r.config["run"]["seed"] for r in by_ray] == [0, 1]
     for a, b in zip(by_ray, here, strict=True):
         assert np.isfinite(a.metrics["final_mean_reward"])  # episodes ended: a real comparison
         assert a.metrics["final_mean_reward"] == b.metrics["final_mean_reward"]

@@ -100,10 +100,12 @@ def test_a_worse_than_expected_return_changes_nothing():
         assert torch.equal(p, q)
 
 
-@pytest.mark.parametrize("kw", [dict(base_reward="thesis"), dict(batched=True)])
-def test_sil_refuses_what_it_cannot_serve(kw):
+def test_sil_refuses_what_it_cannot_serve():
     with pytest.raises(InvalidInputError, match="base_sil"):
-        for_env("craftworld", base_sil=True, **kw)
+        for_env("craftworld", base_sil=True, base_reward="thesis")
+    flat = for_env("craftworld", options=[], base_sil=True, **{"sil.batch": 8})
+    with pytest.raises(InvalidInputError, match="base_sil"):
+        Trainer(flat, batched=True)  # refused before any env is made
 
 
 def test_without_the_base_network_it_does_nothing():

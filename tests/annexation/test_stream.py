@@ -195,7 +195,7 @@ def test_stream_preset_applies_before_config(tmp_path):
     spec = load_stream(f).tasks[0]
     cfg = task_config("craftworld", spec, ["get_wood"], 0)
     assert cfg.base_lr == 0.002  # config wins over the preset
-    assert cfg.mask_unavailable is PRESETS["tuned"]["mask_unavailable"] is True
+    assert cfg.masks.unavailable is PRESETS["tuned"]["mask_unavailable"] is True
     assert cfg.gae_lambda == PRESETS["tuned"]["gae_lambda"]
     f.write_text('env = "craftworld"\n[[task]]\ntask = "plank"\npreset = "fast"\n')
     with pytest.raises(InvalidInputError, match="preset must be one of default, tuned, thesis"):

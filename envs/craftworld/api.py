@@ -37,9 +37,9 @@ def make_env(task: str, **kwargs: Any) -> CraftWorldEnv:
 def reset_instance(env: Any, seed: int, *, vary: bool = True) -> np.ndarray:
     """Reset ``env`` (a CraftWorld env) with ``seed`` to a task instance; returns its obs.
 
-    ``vary``: the world varies as retrieval's instances do (``world.RETRIEVAL_VARIANTS``: the
-    agent may hold ingredients, a resource may be missing, a pocket open), so that the needed
-    options depend on the initial state; without it, the training envs' default world.
+    ``vary``: the world varies as retrieval's instances do (``variants.RETRIEVAL_VARIANTS``:
+    the agent may hold ingredients, a resource may be missing, a pocket open), so that the
+    needed options depend on the initial state; without it, the training envs' default world.
     """
     obs, _ = env.reset(seed=int(seed), options={"vary": True} if vary else None)
     return obs

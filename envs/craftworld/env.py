@@ -17,10 +17,10 @@ import numpy as np
 from optlib.core.errors import InvalidInputError, NotFoundError
 from optlib.envs.craftworld.cookbook import Cookbook, load_cookbook
 from optlib.envs.craftworld.options import CraftOption
+from optlib.envs.craftworld.variants import RETRIEVAL_VARIANTS, vary
 from optlib.envs.craftworld.world import (
     ACTION_NAMES,
     N_ACTIONS,
-    RETRIEVAL_VARIANTS,
     SIZE,
     World,
     _reach,
@@ -28,7 +28,6 @@ from optlib.envs.craftworld.world import (
     generate,
     obs_dim,
     task_spec,
-    vary,
 )
 from optlib.envs.options import Option
 from optlib.envs.smdp import StepOutcome
@@ -86,7 +85,7 @@ class CraftWorldEnv(gym.Env):
     ## Starting State
     ``reset(seed=s)`` draws the whole world from the generator: the 12 x 12 grid's primitives,
     workshops and the agent's cell; ``options={"vary": True}`` draws a world variant (starting
-    ingredients, a missing resource, items lying about: ``world.Variants``).
+    ingredients, a missing resource, items lying about: ``variants.Variants``).
 
     ## Episode End
     Terminated when the goal item is in the inventory; truncated after ``max_steps`` primitive
@@ -136,8 +135,8 @@ class CraftWorldEnv(gym.Env):
 
     # -- gymnasium ----------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """A new world; ``options={"vary": True}`` (or a ``world.Variants``) varies it as
-        retrieval's instances are (``world.vary``: ingredients held, a resource missing, a
+        """A new world; ``options={"vary": True}`` (or a ``variants.Variants``) varies it as
+        retrieval's instances are (``variants.vary``: ingredients held, a resource missing, a
         pocket open); off by default, so training envs get the default world."""
         super().reset(seed=seed)
         grid, y, x = generate(self.book, self.spec_task, self.np_random)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from optlib.envs.craftworld import api
-from optlib.envs.craftworld.world import NO_VARIANTS, Variants, vary
+from optlib.envs.craftworld.variants import NO_VARIANTS, Variants, vary
 
 
 def _needed(task: str, seed: int, vary_: bool = True) -> frozenset[str]:

@@ -14,6 +14,7 @@ import gymnasium as gym
 import numpy as np
 
 from optlib.core.errors import InvalidInputError
+from optlib.envs.kitchen.generation import build_layout
 from optlib.envs.kitchen.layout import (
     _YAW_DIR,
     BLOCK,
@@ -29,7 +30,6 @@ from optlib.envs.kitchen.layout import (
     TABLE,
     TOASTER,
     Layout,
-    build_layout,
 )
 from optlib.envs.kitchen.options import DONE, FAIL, NAV, KitchenOption, make_option
 from optlib.envs.kitchen.spec import (

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from optlib.core.errors import OptlibError
-from optlib.envs.kitchen.layout import FLOOR, POSES_PER_CELL, LayoutError, build_layout
+from optlib.envs.kitchen.generation import LayoutError, build_layout
+from optlib.envs.kitchen.layout import FLOOR, POSES_PER_CELL
 from optlib.envs.kitchen.spec import FIXTURE_MASK, OBJ, SPEC
 
 

@@ -4,6 +4,11 @@ See docs/envs/kitchen.md for the action table, the observation columns, rewards 
 The env is raw (no ``TimeLimit``): it counts its own time limit of ``max_steps`` primitive
 steps and implements the SMDP protocol of :mod:`optlib.envs.smdp` (``state``, ``teleport``,
 ``wait``, ``gamma``), plus ``relocate_agent`` and ``snapshot``/``restore``.
+
+Why one module above 500 lines: one env class, :class:`KitchenEnv`, over one episode state (the
+layout, the world, the pose, the clock, the goal, the observation cache): reset, step and the
+SMDP protocol change it, snapshot / restore and state_dict / load_state_dict must name every
+part of it, and the renderers read it.
 """
 
 from __future__ import annotations

@@ -9,6 +9,11 @@ time limit it counts itself, and the SMDP protocol (``state``, ``teleport``, ``w
 minigrid draws the view with Python objects on every step (about 0.4 ms); here its ``gen_obs``
 is switched off on the level and the same view is cut from a numpy copy of the grid kept up to
 date cell by cell (``tests/envs/minigrid`` checks it equals minigrid's own ``gen_obs``).
+
+Why one module above 500 lines: one env class, :class:`BabyAIEnv`, and the state it keeps beside
+minigrid's level: the grid copy that step, teleport and restore update and the view is cut
+from, the world clones behind snapshot / restore and the action log that state_dict replays all
+follow the same level; the constants above them are its observation's layout.
 """
 
 from __future__ import annotations

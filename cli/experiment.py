@@ -57,7 +57,7 @@ def _kitchen_tasks(tasks: str | None) -> list[str] | None:
     """``--tasks A,B``: a subset of the five Figure 13 tasks (an unknown one is refused now)."""
     if tasks is None:
         return None
-    from optlib.adaptation.experiments import KITCHEN_MISSING
+    from optlib.adaptation.kitchen_experiment import KITCHEN_MISSING
 
     names = [t.strip() for t in tasks.split(",") if t.strip()]
     unknown = [t for t in names if t not in KITCHEN_MISSING]
@@ -196,10 +196,11 @@ def _ablation_cmd(name: str, variants_attr: str, help_text: str) -> click.Comman
         as_json: bool,
     ) -> None:
         from optlib.adaptation import experiments as ex
+        from optlib.adaptation.kitchen_experiment import kitchen_rows
 
         check_out_dir(out)
         if env == "kitchen":
-            rows = [r for r in ex.kitchen_rows(_kitchen_tasks(tasks)) if r.base]
+            rows = [r for r in kitchen_rows(_kitchen_tasks(tasks)) if r.base]
         elif tasks is not None:
             raise InvalidInputError("--tasks is for --env kitchen")
         else:
@@ -265,7 +266,7 @@ def kitchen_cmd(
 ) -> None:
     """The thesis's Figure 13 on the Kitchen: HRL-Full, HRL-N, HRL-ADAPT_N-1 / N-2 per task;
     success rate and steps to 0.9 success, and the success curves as a PNG."""
-    from optlib.adaptation.experiments import kitchen
+    from optlib.adaptation.kitchen_experiment import kitchen
 
     check_out_dir(out)
     if seed_start + seeds - 1 > MAX_SEED:

@@ -54,7 +54,7 @@ def test_table2_rows_outside_the_table_exit_2(capsys):
 
 
 def test_kitchen_reference_is_chance_and_the_optimum():
-    from optlib.adaptation.experiments import kitchen_reference, kitchen_rows
+    from optlib.adaptation.kitchen_experiment import kitchen_reference, kitchen_rows
 
     task = "put_egg_on_countertop-v000"
     rows = {r.label.split()[-1]: r for r in kitchen_rows([task])}

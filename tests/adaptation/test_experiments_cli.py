@@ -30,16 +30,17 @@ def test_unknown_preset_and_field_exit_2(capsys):
 
 
 def test_tuned_preset_per_env_family():
-    from optlib.adaptation.config import PRESETS, for_env, preset
+    from optlib.adaptation.config import PRESETS, canonical, for_env, preset
 
-    assert preset("tuned", "kitchen") == {**PRESETS["tuned"], "ent_coef": 0.01}
+    # the presets spell the flat names; preset() gives them by their dotted homes
+    assert preset("tuned", "kitchen") == canonical({**PRESETS["tuned"], "ent_coef": 0.01})
     craft = preset("tuned", "craftworld")
     assert craft == {
-        **PRESETS["tuned"],
-        "mask_repeated_noop": True,
-        "base_ent_coef_final": 0.0,
-        "base_epochs": 2,
-        "base_lr_final": 3e-4,
+        **canonical(PRESETS["tuned"]),
+        "masks.repeated_noop": True,
+        "schedule.base_ent_coef_final": 0.0,
+        "passes.epochs": 2,
+        "schedule.base_lr_final": 3e-4,
     }
     assert "ent_coef" not in craft
     assert for_env("kitchen", **preset("tuned", "kitchen")).ent_coef == 0.01

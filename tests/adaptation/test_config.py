@@ -88,3 +88,12 @@ def test_stream_config_tables_take_dotted_names():
     assert cfg.sil.batch == 8 and cfg.schedule.base_lr_final == 5e-4 and cfg.run.seed == 1
     with pytest.raises(InvalidInputError, match="not settable here"):
         task_config("craftworld", TaskSpec(task="plank", config={"run": {"seed": 2}}), [], 1)
+
+
+def test_annexation_reads_the_masks_of_stored_runs_old_and_new():
+    from optlib.annexation.annex import _back_moves
+
+    new = for_env("craftworld", mask_backtrack=True).to_dict()
+    old = {"env": "craftworld", "mask_backtrack": True}
+    assert _back_moves(new) == _back_moves(old) is not None
+    assert _back_moves(for_env("craftworld").to_dict()) is None

@@ -42,7 +42,6 @@ from optlib.retrieval.model import ModelConfig, predict_logits
 from optlib.retrieval.query import RetrievalIndex, Retrieved
 from optlib.retrieval.topp import Selection, selection
 from optlib.retrieval.usage import UsageLabel, usage_labels
-from optlib.retrieval.usage import add_usage_labels as add_usage_labels  # documented here too
 
 DEFAULTS: dict[str, dict[str, Any]] = {
     # budgets that reach the issue's targets on the held-out splits (see docs/retrieval.md)
@@ -146,7 +145,7 @@ def fit_index(
     see docs/retrieval.md).
 
     ``tasks`` training (task, seed) instances labelled by the planner and by ``usage`` labels
-    (default: those recorded with :func:`add_usage_labels`); ``epochs`` passes of BCE. The default p is the smallest that reaches
+    (default: those recorded with :func:`~optlib.retrieval.usage.add_usage_labels`); ``epochs`` passes of BCE. The default p is the smallest that reaches
     ``target_recall`` on validation instances. Returns the metrics (also stored in a run row):
     per held-out split ``recall``, ``precision``, ``mean_set``, ``mean_needed``, ``set_ratio``...
     """
@@ -323,13 +322,3 @@ def retrieve(
         return idx.select(obs, goal, state=state, **kw)
     ex = D.make_example(api, task, seed, vary=vary)
     return idx.select(ex.obs, goal, needed=ex.needed if ex.plans else None, state=ex.state, **kw)
-
-
-def __getattr__(name: str) -> Any:
-    """The key fitting lives in :mod:`optlib.retrieval.keys` (which imports this module); its
-    public names stay importable from here, where docs/retrieval.md documents them."""
-    if name in ("fit_option_key", "rehearsal_pairs"):
-        from optlib.retrieval import keys
-
-        return getattr(keys, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -60,8 +60,8 @@ def main() -> None:
     seed = int(sys.argv[5]) if len(sys.argv) > 5 else 0
     init = agent_mod.AugmentedAgent.__init__
 
-    def factored_init(self, config, obs_dim, n_primitive):
-        init(self, config, obs_dim, n_primitive)
+    def factored_init(self, config, obs_dim, n_primitive, **kwargs):
+        init(self, config, obs_dim, n_primitive, **kwargs)
         for net in (self.base_actor, self.base_critic):
             net.net[0] = FactoredLinear(net.net[0], width, config.run.seed)
         params = list(self.base_actor.parameters()) + list(self.base_critic.parameters())

@@ -35,27 +35,11 @@ TOP_P = FiniteFloatRange(0.0, 1.0, min_open=True)
 
 
 def check_library_file(path: str | os.PathLike) -> None:
-    """Refuse a library path that a later write would fail on, without creating anything.
-
-    An existing file is opened once (so a directory, random bytes, a foreign SQLite file or one
-    from a newer optlib fail now, not after training); a missing one needs an existing folder.
-    """
+    """Refuse a library path that a later write would fail on, without creating anything
+    (:meth:`~optlib.library.OptionLibrary.check_openable`)."""
     from optlib.library import OptionLibrary
-    from optlib.library.errors import LibraryFileError, SchemaVersionError
 
-    p = Path(path)
-    if os.fspath(path) == ":memory:":
-        return
-    if p.exists():
-        # Read-only first: a read-write open would switch a foreign SQLite file to WAL before
-        # finding it is not a library. A version error means it is one (older: the write
-        # migrates it; newer: the read-write open refuses it too).
-        try:
-            OptionLibrary.open(p, readonly=True).close()
-        except SchemaVersionError:
-            OptionLibrary.open(p, create=False).close()
-    elif not p.parent.is_dir():
-        raise LibraryFileError(f"cannot create library {p}: folder {p.parent} does not exist")
+    OptionLibrary.check_openable(path)
 
 
 def check_out_dir(path: str | os.PathLike | None, what: str = "--out") -> None:

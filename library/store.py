@@ -133,6 +133,28 @@ class OptionLibrary(OptionsMixin, WeightsMixin, KeysMixin, RunsMixin, LineageMix
             raise database_error(p, exc) from None
         return lib
 
+    @classmethod
+    def check_openable(cls, path: str | os.PathLike) -> None:
+        """Refuse a library path that a later write would fail on, without creating anything.
+
+        An existing file is opened once (so a directory, random bytes, a foreign SQLite file or
+        one from a newer optlib fail now, not after training); a missing one needs an existing
+        folder; ``":memory:"`` always opens.
+        """
+        if os.fspath(path) == ":memory:":
+            return
+        p = Path(path)
+        if p.exists():
+            # Read-only first: a read-write open would switch a foreign SQLite file to WAL
+            # before finding it is not a library. A version error means it is one (older: the
+            # write migrates it; newer: the read-write open refuses it too).
+            try:
+                cls.open(p, readonly=True).close()
+            except SchemaVersionError:
+                cls.open(p, create=False).close()
+        elif not p.parent.is_dir():
+            raise LibraryFileError(f"cannot create library {p}: folder {p.parent} does not exist")
+
     def _setup(self, busy_timeout: float, *, create: bool, quick_check: bool = False) -> None:
         c = self._conn
         c.execute(f"PRAGMA busy_timeout = {int(busy_timeout * 1000)}")

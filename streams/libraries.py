@@ -51,7 +51,10 @@ def _library_paths(
                     f"--db {db} is the stream's own library of seed {own[paths[0].resolve()]}, "
                     "which a run makes afresh: give another --db or --out"
                 )
-            _check_user_library(paths[0])  # checked now; grown later, never replaced
+            from optlib.library.store import OptionLibrary
+
+            # checked now, not after the first task trained; grown later, never replaced
+            OptionLibrary.check_openable(paths[0])
     for s in owned:
         p = paths[s]
         if (p.exists() or p.is_symlink()) and not (p.is_file() and _made_by(p, spec.name)):
@@ -60,23 +63,6 @@ def _library_paths(
                 "another --out (a stream only replaces the libraries it created)"
             )
     return paths, owned
-
-
-def _check_user_library(path: Path) -> None:
-    """The user's library must open (or be creatable) now, not after the first task trained."""
-    from optlib.library.errors import LibraryFileError, SchemaVersionError
-    from optlib.library.store import OptionLibrary
-
-    if path.exists():
-        # Read-only first: a read-write open would switch a foreign SQLite file to WAL before
-        # finding it is not a library. A version error means it is one (older: the read-write
-        # open migrates it, as the stream would; newer: that open refuses it too).
-        try:
-            OptionLibrary.open(path, readonly=True).close()
-        except SchemaVersionError:
-            OptionLibrary.open(path, create=False).close()
-    elif not path.parent.is_dir():
-        raise LibraryFileError(f"cannot create library {path}: folder {path.parent} does not exist")
 
 
 def _fresh_stream_library(spec: StreamSpec, seed: int, path: Path) -> None:

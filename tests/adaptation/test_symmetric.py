@@ -65,6 +65,29 @@ def test_state_dict_is_the_plain_mlps_and_the_architecture_rebuilds_it():
     assert critic.out_perms is None
 
 
+def test_the_annexed_option_computes_the_trained_networks_logits():
+    """NeuralOption's numpy forward (the touched inputs only, all views in one product) is the
+    SymmetricMLP it was packaged from, for one observation and a batch."""
+    from optlib.adaptation.conditions import Condition
+    from optlib.adaptation.neural_option import NeuralOption
+
+    a = agent()
+    always = Condition.from_spec({"type": "conjunction"}, obs_dim=api.OBS_DIM)
+    opt = NeuralOption(
+        "o",
+        numpy_state_dict(a.base_actor),
+        initiation=always,
+        termination=always,
+        symmetries="craftworld",
+    )
+    x = observations(4)
+    with torch.no_grad():
+        want = a.base_actor(x).numpy()
+    np.testing.assert_allclose(opt.logits(x.numpy()), want, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(opt.logits(x[1].numpy()), want[1], rtol=1e-5, atol=1e-6)
+    assert opt.logits(np.zeros(api.OBS_DIM, np.float32)).shape == (api.N_ACTIONS,)  # touches none
+
+
 def test_an_update_learns_and_keeps_it_symmetric():
     from optlib.adaptation.trainer import Trainer
 

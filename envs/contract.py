@@ -104,6 +104,8 @@ OPTIONAL: dict[str, str] = {
     "visible_effects": "(start, end) -> (start, end) with what only left the view cleared (annex)",
     "lift_held": "(raw_start, raw_end, start, end, names) -> held-object features (annex)",
     "sample_tasks": "(n, rng) -> further task names (retrieval training)",
+    "reset_instance": "(env, seed, vary=) -> obs: a varied instance of a task (retrieval data)",
+    "state_descriptor": "(state) -> float32 vector of the whole initial world (retrieval query)",
     "shortest_steps": "(state, max_steps) -> primitive steps to the goal (experiments)",
     "bench": "(**kwargs) -> steps/s figures (optlib bench env)",
 }
@@ -133,6 +135,9 @@ def check_family(api: ModuleType | Any, where: str) -> None:
         "persistent_features",
         "visible_effects",
         "lift_held",
+        "sample_tasks",
+        "reset_instance",
+        "state_descriptor",
     ):
         hook: Callable[..., Any] | None = getattr(api, attr, None)
         if hook is not None and not callable(hook):

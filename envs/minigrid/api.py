@@ -26,6 +26,7 @@ from optlib.envs.minigrid.env import (
     N_DIRS,
     N_STATES,
     N_TYPES,
+    OBJ_TYPES,
     OBS_DIM,
     RIGHT,
     VERBS,
@@ -68,6 +69,7 @@ __all__ = [
     "make_option",
     "plan",
     "goal_descriptor",
+    "state_descriptor",
     "obs_feature_names",
     "persistent_features",
     "reverse_moves",
@@ -114,6 +116,37 @@ def goal_descriptor(task: str) -> np.ndarray:
     out[list(LEVELS).index(lv.name)] = 1.0
     for s in _LEVEL_SUBGOALS[lv.name]:
         out[len(LEVELS) + SUBGOALS.index(s)] = 1.0
+    return out
+
+
+_WORLD_TYPES = (*OBJ_TYPES, "door")
+STATE_DIM = (len(_WORLD_TYPES) + 1 + len(OBJ_TYPES)) * N_COLORS
+"""Size of :func:`state_descriptor`: per colour, each object type on the grid, a locked door,
+and the carried object's type."""
+
+
+def state_descriptor(state: Any) -> np.ndarray:
+    """(STATE_DIM,) = (48,) float32: what the level holds, for retrieval's query (0/1 each):
+    which (type, colour) of key, ball, box and door lie anywhere on the grid (24), which
+    colours of door are locked (6), and what the agent carries (type x colour, 18). The
+    egocentric view shows only the 7x7 cells in front of the agent, and the mission of
+    UnlockLocal or KeyCorridor does not name the key's colour: which ``pick_up_<colour>_key``
+    an instance needs depends on the whole level, as Kitchen's options depend on the whole
+    kitchen."""
+    lv = getattr(state, "level", state)
+    out = np.zeros(STATE_DIM, dtype=np.float32)
+    n_present = len(_WORLD_TYPES) * N_COLORS
+    for v in lv.grid.grid:
+        if v is None or v.type not in _WORLD_TYPES:
+            continue
+        c = COLORS.index(v.color)
+        out[_WORLD_TYPES.index(v.type) * N_COLORS + c] = 1.0
+        if v.type == "door" and v.is_locked:
+            out[n_present + c] = 1.0
+    held = lv.carrying
+    if held is not None and held.type in OBJ_TYPES:
+        k = OBJ_TYPES.index(held.type)
+        out[n_present + N_COLORS + k * N_COLORS + COLORS.index(held.color)] = 1.0
     return out
 
 

@@ -114,3 +114,31 @@ def test_bad_input_is_refused():
             env.step(bad)
     with pytest.raises(InvalidInputError):
         BabyAIEnv("GoToObj", max_steps=0)
+
+
+def test_the_state_descriptor_names_the_key_the_instance_needs():
+    """The descriptor of a level's first world holds the colour of the key the planner picks up
+    (the test's oracle) and of the locked door, though the mission names neither; what the
+    agent carries shows after a pick-up."""
+    n = len(api.OBJ_TYPES) + 1  # key, ball, box, door: the present block
+    env = api.make_env("UnlockLocal")
+    seen = set()
+    for seed in range(6):
+        env.reset(seed=seed)
+        d = api.state_descriptor(env.unwrapped.state)
+        assert d.shape == (api.STATE_DIM,) == (48,) and d.dtype == np.float32
+        (plan, *_) = api.plan("UnlockLocal", env.unwrapped.state)
+        key = next(o for o in plan if o.startswith("pick_up_") and o.endswith("_key"))
+        colour = key.removeprefix("pick_up_").removesuffix("_key")
+        c = api.COLORS.index(colour)
+        assert d[c] == 1.0  # a key of that colour on the grid
+        assert d[n * api.N_COLORS + c] == 1.0  # and the locked door of that colour
+        assert d[n * api.N_COLORS : (n + 1) * api.N_COLORS].sum() == 1.0
+        assert d[(n + 1) * api.N_COLORS :].sum() == 0.0  # nothing carried yet
+        seen.add(colour)
+        out = env.unwrapped.teleport(api.make_option(key))
+        assert not out.terminated
+        held = api.state_descriptor(env.unwrapped.state)
+        assert held[(n + 1) * api.N_COLORS + c] == 1.0  # the key is carried...
+        assert held[c] == 0.0  # ...and no longer on the grid
+    assert len(seen) >= 2  # the colour varies, so the query needs the descriptor

@@ -47,6 +47,8 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     # budgets that reach the targets on the held-out splits (see docs/retrieval.md)
     "craftworld": {"tasks": 4000, "epochs": 20, "eval_tasks": 500},
     "kitchen": {"tasks": 8000, "epochs": 20, "eval_tasks": 500},  # 4000: set ratio 1.17-1.24
+    # seed 100: 4000 tasks reach recall 1.0 at set ratio 1.17-1.24 (1500: 0.99-1.0 at 1.7-2.0)
+    "minigrid": {"tasks": 4000, "epochs": 20, "eval_tasks": 500},
 }
 
 

@@ -120,19 +120,30 @@ def goal_descriptor(task: str) -> np.ndarray:
 
 
 _WORLD_TYPES = (*OBJ_TYPES, "door")
-STATE_DIM = (len(_WORLD_TYPES) + 1 + len(OBJ_TYPES)) * N_COLORS
+_MISSION_SLOTS = (len(DESC_TYPES) + 1) * (N_COLORS + 1)
+STATE_DIM = (len(_WORLD_TYPES) + 1 + len(OBJ_TYPES)) * N_COLORS + 2 * _MISSION_SLOTS
 """Size of :func:`state_descriptor`: per colour, each object type on the grid, a locked door,
-and the carried object's type."""
+and the carried object's type; then the mission's two objects as (type, colour) pairs."""
+
+
+def _mission_object(desc: Any, out: np.ndarray) -> None:
+    if desc is None:
+        return
+    t = DESC_TYPES.index(desc.type) if desc.type in DESC_TYPES else len(DESC_TYPES)
+    c = COLORS.index(desc.color) if desc.color in COLORS else N_COLORS
+    out[t * (N_COLORS + 1) + c] = 1.0
 
 
 def state_descriptor(state: Any) -> np.ndarray:
-    """(STATE_DIM,) = (48,) float32: what the level holds, for retrieval's query (0/1 each):
-    which (type, colour) of key, ball, box and door lie anywhere on the grid (24), which
-    colours of door are locked (6), and what the agent carries (type x colour, 18). The
-    egocentric view shows only the 7x7 cells in front of the agent, and the mission of
-    UnlockLocal or KeyCorridor does not name the key's colour: which ``pick_up_<colour>_key``
-    an instance needs depends on the whole level, as Kitchen's options depend on the whole
-    kitchen."""
+    """(STATE_DIM,) = (118,) float32: what the level holds and what its mission names, for
+    retrieval's query (0/1 each): which (type, colour) of key, ball, box and door lie anywhere
+    on the grid (24), which colours of door are locked (6), what the agent carries (type x
+    colour, 18), and the mission's object and second object each as one (type, colour) pair
+    (5 x 7 with the "any" slots, twice). The egocentric view shows only the 7x7 cells in front
+    of the agent and the mission of UnlockLocal or KeyCorridor does not name the key's colour:
+    which ``pick_up_<colour>_key`` an instance needs depends on the whole level, as Kitchen's
+    options depend on the whole kitchen. The observation's mission gives the object's type and
+    colour apart; an option names the pair (``pick_up_purple_key``)."""
     lv = getattr(state, "level", state)
     out = np.zeros(STATE_DIM, dtype=np.float32)
     n_present = len(_WORLD_TYPES) * N_COLORS
@@ -147,6 +158,11 @@ def state_descriptor(state: Any) -> np.ndarray:
     if held is not None and held.type in OBJ_TYPES:
         k = OBJ_TYPES.index(held.type)
         out[n_present + N_COLORS + k * N_COLORS + COLORS.index(held.color)] = 1.0
+    o = (len(_WORLD_TYPES) + 1 + len(OBJ_TYPES)) * N_COLORS
+    instrs = lv.instrs
+    _mission_object(getattr(instrs, "desc", None) or getattr(instrs, "desc_move", None),
+                    out[o : o + _MISSION_SLOTS])  # fmt: skip
+    _mission_object(getattr(instrs, "desc_fixed", None), out[o + _MISSION_SLOTS :])
     return out
 
 

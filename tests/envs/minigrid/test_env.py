@@ -118,15 +118,15 @@ def test_bad_input_is_refused():
 
 def test_the_state_descriptor_names_the_key_the_instance_needs():
     """The descriptor of a level's first world holds the colour of the key the planner picks up
-    (the test's oracle) and of the locked door, though the mission names neither; what the
-    agent carries shows after a pick-up."""
+    (the test's oracle) and of the locked door, and the mission's object as a (type, colour)
+    pair; what the agent carries shows after a pick-up."""
     n = len(api.OBJ_TYPES) + 1  # key, ball, box, door: the present block
     env = api.make_env("UnlockLocal")
     seen = set()
     for seed in range(6):
         env.reset(seed=seed)
         d = api.state_descriptor(env.unwrapped.state)
-        assert d.shape == (api.STATE_DIM,) == (48,) and d.dtype == np.float32
+        assert d.shape == (api.STATE_DIM,) == (118,) and d.dtype == np.float32
         (plan, *_) = api.plan("UnlockLocal", env.unwrapped.state)
         key = next(o for o in plan if o.startswith("pick_up_") and o.endswith("_key"))
         colour = key.removeprefix("pick_up_").removesuffix("_key")
@@ -134,7 +134,11 @@ def test_the_state_descriptor_names_the_key_the_instance_needs():
         assert d[c] == 1.0  # a key of that colour on the grid
         assert d[n * api.N_COLORS + c] == 1.0  # and the locked door of that colour
         assert d[n * api.N_COLORS : (n + 1) * api.N_COLORS].sum() == 1.0
-        assert d[(n + 1) * api.N_COLORS :].sum() == 0.0  # nothing carried yet
+        assert d[(n + 1) * api.N_COLORS : (n + 4) * api.N_COLORS].sum() == 0.0  # nothing carried
+        # the mission ("open the door": no colour) as one (type, colour) pair, "any" colour
+        mission = d[(n + 4) * api.N_COLORS :].reshape(2, len(api.DESC_TYPES) + 1, api.N_COLORS + 1)
+        assert mission[0, api.DESC_TYPES.index("door"), api.N_COLORS] == 1.0
+        assert mission.sum() == 1.0  # no second object
         seen.add(colour)
         out = env.unwrapped.teleport(api.make_option(key))
         assert not out.terminated
@@ -142,3 +146,11 @@ def test_the_state_descriptor_names_the_key_the_instance_needs():
         assert held[(n + 1) * api.N_COLORS + c] == 1.0  # the key is carried...
         assert held[c] == 0.0  # ...and no longer on the grid
     assert len(seen) >= 2  # the colour varies, so the query needs the descriptor
+    env = api.make_env("PutNextLocal")  # "put the <colour> <type> next to the <colour> <type>"
+    env.reset(seed=0)
+    instrs = env.unwrapped.level.instrs
+    mission = api.state_descriptor(env.unwrapped.state)[(n + 4) * api.N_COLORS :]
+    mission = mission.reshape(2, len(api.DESC_TYPES) + 1, api.N_COLORS + 1)
+    for k, desc in enumerate((instrs.desc_move, instrs.desc_fixed)):
+        t, c = api.DESC_TYPES.index(desc.type), api.COLORS.index(desc.color)
+        assert mission[k, t, c] == 1.0 and mission[k].sum() == 1.0

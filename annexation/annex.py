@@ -149,6 +149,7 @@ def prepare(
     usage: bool = True,
     hidden: Sequence[str] = (),
     label_runs: Sequence[int] | None = None,
+    skip_duplicates: bool = False,
 ) -> tuple[Any, list[AnnexPlan], dict[str, Any]]:
     """Steps 1-5 of :func:`annex` (read-only): the options to add, or an :class:`AnnexError`.
 
@@ -156,7 +157,9 @@ def prepare(
     (:func:`~optlib.annexation.key.experience_labels`, over ``label_runs``: default every run of the env in the
     library that recorded its experience).
     ``hidden``: library options to treat as absent in the duplicate check (a stream's removed
-    options: the library it simulates does not have them)."""
+    options: the library it simulates does not have them).
+    ``skip_duplicates``: leave a near-duplicate subtask out (the library already does it) and
+    annex the others, instead of refusing the whole run (a stream; ``force`` wins)."""
     st = settings or AnnexSettings()
     if abstraction not in ABSTRACTIONS:
         raise InvalidInputError(
@@ -277,6 +280,13 @@ def prepare(
         dup = next((m for m in matches if m["agreement"] >= st.duplicate_threshold), None)
         new_version_of = None
         if dup is not None:
+            if skip_duplicates and not force:
+                skipped.append(
+                    f"option {nm!r} ({sub.effect_text()}) behaves like {dup['ref']} on "
+                    f"{dup['agreement']:.0%} of {dup['n']} start states: a near-duplicate; "
+                    "not annexed"
+                )
+                continue
             if not force:
                 problems.append(
                     f"option {nm!r} ({sub.effect_text()}) behaves like {dup['ref']} on "
@@ -341,12 +351,13 @@ def annex(
     on_stage: Callable[[str], None] | None = None,
     hidden: Sequence[str] = (),
     label_runs: Sequence[int] | None = None,
+    skip_duplicates: bool = False,
 ) -> dict[str, Any]:
     """Package run ``run_id``'s base network as new option version(s); see the module docstring.
 
     ``label_runs``: the runs whose recorded successful episodes label the new key (a stream
     passes the runs of the tasks it has run so far; default every run of the env that recorded
-    its experience).
+    its experience). ``skip_duplicates``: see :func:`prepare`.
 
     Returns a report: the options added (ref, effect, conditions, evaluation, duplicate check,
     key fit) and the split. Raises :class:`AnnexError` / :class:`DuplicateOptionError` /
@@ -365,6 +376,7 @@ def annex(
         usage=fit_key,
         hidden=hidden,
         label_runs=label_runs,
+        skip_duplicates=skip_duplicates,
     )
     stage = on_stage or (lambda _s: None)
     stage("prepared")

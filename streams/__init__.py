@@ -43,8 +43,10 @@ Task keys: ``task`` (required), ``steps``, ``options`` (explicit list instead of
 ``retrieval`` (index | planner: the oracle), ``top_p``, ``annex`` (bool), ``abstraction`` (none |
 held-object), ``baseline`` (bool), ``relocate_after_option`` (bool), ``mode`` (teleport |
 primitive), ``eval_episodes``, ``window``, ``log_every``, ``num_envs``, ``name`` (the annexed
-option's name), ``preset`` (a named set of ``AgentConfig`` overrides: default | tuned | thesis, applied
-before ``config``), ``config`` (a table of any other ``AgentConfig`` field).
+option's name), ``duplicates`` (refuse | skip: a learnt subtask that repeats a library option),
+``learner`` (rl | imitation), ``preset`` (a named set of ``AgentConfig`` overrides: default |
+tuned | thesis, applied before ``config``), ``config`` (a table of any other ``AgentConfig``
+field).
 """
 
 from optlib.streams.report import write_report

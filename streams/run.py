@@ -304,10 +304,12 @@ def _run_seed(
                         settings=AnnexSettings(seed=seed, key_top_p=t.top_p),
                         hidden=spec.remove,
                         label_runs=list(label_runs),
+                        skip_duplicates=t.duplicates == "skip",
                     )
                     row["annex"] = {
                         "status": "annexed",
                         "options": [_annex_row(o) for o in rep["options"]],
+                        "left_out": list(rep.get("skipped", [])),
                     }
                     annexed += [o["name"] for o in rep["options"] if o["name"] not in annexed]
                 except (AnnexError, SplitError) as exc:

@@ -44,6 +44,7 @@ TASK_KEYS = {
     "config": dict,
     "preset": str,
     "learner": str,
+    "duplicates": str,
 }
 
 
@@ -74,6 +75,10 @@ class TaskSpec:
     ``{base_lr = 1e-3, sil.batch = 64}``)."""
     preset: str = DEFAULT_PRESET
     """Named ``AgentConfig`` overrides (``adaptation.config.PRESETS``), applied before ``config``."""
+    duplicates: str = "refuse"
+    """What annex does with a learnt subtask that repeats a library option: ``refuse`` the
+    task's annexation (the CLI's ``optlib annex`` without ``--force``; the shipped CraftWorld and
+    Kitchen streams' figures) or ``skip`` it and annex the task's other subtasks."""
     learner: str = "rl"
     """How the task's base network is learnt: ``rl`` (adaptation's augmented agent) or
     ``imitation`` (DAgger on the env's pre-encoded options, :mod:`optlib.annexation.imitation`:
@@ -249,6 +254,8 @@ def load_stream(path: str | Path) -> StreamSpec:
             raise InvalidInputError(f"{where}: preset must be one of {', '.join(PRESETS)}")
         if spec.learner not in ("rl", "imitation"):
             raise InvalidInputError(f"{where}: learner must be rl or imitation")
+        if spec.duplicates not in ("refuse", "skip"):
+            raise InvalidInputError(f"{where}: duplicates must be refuse or skip")
         if spec.retrieval not in RETRIEVALS:
             raise InvalidInputError(
                 f"{where}: retrieval must be index or planner (an oracle, for ablations)"

@@ -56,6 +56,27 @@ def test_near_duplicate_is_refused_then_forced_as_new_version(tmp_path, plank_ac
     lib.close()
 
 
+def test_a_near_duplicate_subtask_is_skipped_and_the_others_annexed(tmp_path, imitation):
+    # bridge beside get_iron in a library that still holds get_wood: of the base network's two
+    # subtasks, fetching the wood repeats get_wood (on 82 % of its start states: the bar is
+    # lowered to 80 % for this weak imitation) and crafting the bridge is new.
+    lib = OptionLibrary.open(tmp_path / "skip.db")
+    prepare_library(lib, "craftworld", ["use_workshop2"])
+    run = imitation.add_run(lib, "bridge", ["get_iron"], episodes=80)
+    st = AnnexSettings(min_success=0.25, duplicate_threshold=0.8)
+    n = len(lib.find(env="craftworld", all_versions=True))
+    with pytest.raises(DuplicateOptionError, match="get_wood@1"):
+        annex(lib, run, settings=st)  # the CLI's rule: the whole run is refused
+    assert len(lib.find(env="craftworld", all_versions=True)) == n
+    rep = annex(lib, run, settings=st, skip_duplicates=True, hidden=["use_workshop2"])
+    assert [o["name"] for o in rep["options"]] == ["make_bridge"]
+    (left,) = [m for m in rep["skipped"] if "near-duplicate" in m]
+    assert "get_wood@1" in left and "not annexed" in left
+    assert len(lib.find(env="craftworld", all_versions=True)) == n + 1
+    assert lib.get("get_wood").kind == "scripted"  # untouched
+    lib.close()
+
+
 def test_two_missing_options_are_split(tmp_path, imitation):
     # bridge = wood + iron at workshop2, trained beside get_iron only: the base network both
     # fetches the wood and crafts the bridge, two subtasks in two separate segments.

@@ -200,6 +200,9 @@ def test_stream_preset_applies_before_config(tmp_path):
     f.write_text('env = "craftworld"\n[[task]]\ntask = "plank"\npreset = "fast"\n')
     with pytest.raises(InvalidInputError, match="preset must be one of default, tuned, thesis"):
         load_stream(f)
+    f.write_text('env = "craftworld"\n[[task]]\ntask = "plank"\nduplicates = "keep"\n')
+    with pytest.raises(InvalidInputError, match="duplicates must be refuse or skip"):
+        load_stream(f)
 
 
 def test_seeds_in_worker_processes_give_the_same_results(tmp_path):

@@ -318,7 +318,8 @@ def _run_seed(
                 row["annex"] = {"status": "skipped", "reason": "annex = false"}
             else:
                 row["annex"] = {"status": "skipped", "reason": "the base network was not used"}
-            row["library_size"] = len(lib.find(env=spec.env))
+            # what the stream's library offers: seed 0's may still hold the removed options
+            row["library_size"] = sum(o.name not in spec.remove for o in lib.find(env=spec.env))
             row["seconds"] = time.perf_counter() - t0
             rows.append(row)
             if not quiet:

@@ -204,6 +204,11 @@ remove = ["open_door"]
 [defaults]
 steps = 20000
 eval_episodes = 30
+# no random relocation after options: with it, the base network's segments also start before
+# the key is fetched and annex packages a "door_open 0->1" that succeeds from 20 % of its
+# starts on an AVX2 CPU (refused at the 50 % gate); without it, "has_key=1 and door_open=0"
+# from 97 %
+relocate_after_option = false
 
 [index]                 # the stream retrieves through the index (the default), fitted first
 tasks = 100

@@ -23,6 +23,10 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from optlib.core.isa import pin_isa
+
+pin_isa()  # before numpy or torch loads: the same kernels, so the same results, on every x86 CPU
+
 if TYPE_CHECKING:
     from collections.abc import Iterator
 

@@ -6,6 +6,8 @@ import os
 
 import pytest
 
+import optlib  # noqa: F401 - first: it pins the numeric libraries' kernels (core.isa)
+
 os.environ.setdefault("OPTLIB_QUIET", "1")
 
 

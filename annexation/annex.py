@@ -316,6 +316,11 @@ def prepare(
                 extra={"closest": matches[:3], "usage": usage_rows, "usage_info": usage_info},
             )
         )
+    if name is not None and len(names_out) > 1:
+        # number only what lands: one new option left of several subtasks takes the bare name
+        fresh = [p for p in plans if p.new_version_of is None]
+        for i, p in enumerate(fresh):
+            p.name = p.option.name = name if len(fresh) == 1 else f"{name}_{i + 1}"
     if problems:  # near-duplicates: the caller decides (force)
         raise DuplicateOptionError("; ".join(problems))
     if not plans:

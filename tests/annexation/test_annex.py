@@ -68,10 +68,14 @@ def test_a_near_duplicate_subtask_is_skipped_and_the_others_annexed(tmp_path, im
     with pytest.raises(DuplicateOptionError, match="get_wood@1"):
         annex(lib, run, settings=st)  # the CLI's rule: the whole run is refused
     assert len(lib.find(env="craftworld", all_versions=True)) == n
-    rep = annex(lib, run, settings=st, skip_duplicates=True, hidden=["use_workshop2"])
-    assert [o["name"] for o in rep["options"]] == ["make_bridge"]
+    rep = annex(
+        lib, run, name="bridge_skill", settings=st, skip_duplicates=True, hidden=["use_workshop2"]
+    )
+    # of the two numbered subtasks one lands: it takes the bare name
+    assert [o["name"] for o in rep["options"]] == ["bridge_skill"]
+    assert rep["options"][0]["effect"].endswith("inventory.bridge 0->1")
     (left,) = [m for m in rep["skipped"] if "near-duplicate" in m]
-    assert "get_wood@1" in left and "not annexed" in left
+    assert "get_wood@1" in left and "not annexed" in left and "bridge_skill_1" in left
     assert len(lib.find(env="craftworld", all_versions=True)) == n + 1
     assert lib.get("get_wood").kind == "scripted"  # untouched
     lib.close()

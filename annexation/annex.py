@@ -280,19 +280,17 @@ def prepare(
         dup = next((m for m in matches if m["agreement"] >= st.duplicate_threshold), None)
         new_version_of = None
         if dup is not None:
-            if skip_duplicates and not force:
-                skipped.append(
-                    f"option {nm!r} ({sub.effect_text()}) behaves like {dup['ref']} on "
-                    f"{dup['agreement']:.0%} of {dup['n']} start states: a near-duplicate; "
-                    "not annexed"
-                )
-                continue
             if not force:
-                problems.append(
+                why = (
                     f"option {nm!r} ({sub.effect_text()}) behaves like {dup['ref']} on "
-                    f"{dup['agreement']:.0%} of {dup['n']} start states: a near-duplicate "
-                    "(use --force to add it as a new version of that option)"
+                    f"{dup['agreement']:.0%} of {dup['n']} start states: a near-duplicate"
                 )
+                if skip_duplicates:
+                    skipped.append(f"{why}; not annexed")
+                else:
+                    problems.append(
+                        f"{why} (use --force to add it as a new version of that option)"
+                    )
                 continue
             new_version_of = dup["name"]
             opt.name = dup["name"]

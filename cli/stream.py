@@ -8,7 +8,7 @@ import click
 
 from optlib.cli._checks import check_out_dir, count
 from optlib.cli._common import emit_json, emit_table, json_option, library_file
-from optlib.core.limits import MAX_SEEDS, MAX_STEPS, MAX_WORKERS
+from optlib.core.limits import MAX_SEED, MAX_SEEDS, MAX_STEPS, MAX_WORKERS
 
 
 def stream_db(value: str | None) -> str | None:
@@ -40,8 +40,15 @@ def stream_db(value: str | None) -> str | None:
     "db",
     default=None,
     metavar="PATH",
-    help="Seed 0's library, grown, never replaced (it must exist: `optlib init` makes one); "
-    "default: optlib --db, $OPTLIB_DB, else OUT/seed-0.db.",
+    help="The first seed's library, grown, never replaced (it must exist: `optlib init` makes "
+    "one); default: optlib --db, $OPTLIB_DB, else OUT/seed-<s>.db.",
+)
+@click.option(
+    "--seed-start",
+    type=count(0, MAX_SEED),
+    default=0,
+    show_default=True,
+    help="First seed (tuning runs: 100 and up; reported figures: 0-4).",
 )
 @click.option(
     "--max-steps",
@@ -57,6 +64,7 @@ def stream_cmd(
     out: str | None,
     report_dir: str | None,
     db: str | None,
+    seed_start: int,
     max_steps: int | None,
     as_json: bool,
 ) -> None:
@@ -64,8 +72,8 @@ def stream_cmd(
 
     STREAM.toml is a stream file, or NAME a shipped one (craftworld-stream, demo-stream, ...;
     experiments/NAME.toml also finds it outside the checkout). `optlib stream report DIR` (or
-    `--report DIR`) rewrites DIR's table and PNG plots from its stream.json. Seeds other than 0
-    get OUT/seed-<s>.db; a rerun replaces those only if this stream made them.
+    `--report DIR`) rewrites DIR's table and PNG plots from its stream.json. Seeds other than the
+    first get OUT/seed-<s>.db; a rerun replaces those only if this stream made them.
     """
     from optlib.core.errors import InvalidInputError
     from optlib.streams import load_stream, run_stream, write_report
@@ -91,7 +99,14 @@ def stream_cmd(
     if lib is not None:  # the user's library: it must exist and be sound (only init makes one)
         library_file(lib, write=True)
     doc = run_stream(
-        args[0], db=lib, seeds=seeds, out=out, quiet=as_json, workers=workers, max_steps=max_steps
+        args[0],
+        db=lib,
+        seeds=seeds,
+        out=out,
+        quiet=as_json,
+        workers=workers,
+        max_steps=max_steps,
+        seed_start=seed_start,
     )
     echo_stream(doc, as_json)
 

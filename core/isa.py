@@ -21,9 +21,23 @@ PINNED: dict[str, str] = {
     "MKL_CBWR": "AVX2",  # MKL's conditional numerical reproducibility (torch's BLAS)
     "ONEDNN_MAX_CPU_ISA": "AVX2",  # oneDNN (torch's mkldnn kernels)
     "OPENBLAS_CORETYPE": "Haswell",  # numpy's OpenBLAS (its AVX2 kernels)
-    "NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR",  # numpy 2.4's AVX-512 groups
+    "NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR",  # numpy's own SIMD dispatch
 }
 """The variable of each library and the AVX2 setting it gets."""
+
+NUMPY_GROUPS_SINCE = (2, 4)
+"""numpy names its AVX-512 dispatch groups ``X86_V4 ...`` from 2.4 on (checked with 2.4.6);
+an older numpy has other names, so its own dispatch is left alone there."""
+
+
+def _numpy_has_groups() -> bool:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:  # the installed version, without importing numpy (that would load it too early)
+        major, minor = (int(x) for x in version("numpy").split(".")[:2])
+    except (PackageNotFoundError, ValueError):
+        return False
+    return (major, minor) >= NUMPY_GROUPS_SINCE
 
 
 def pin_isa(environ: dict[str, str] | None = None) -> dict[str, str]:
@@ -32,6 +46,7 @@ def pin_isa(environ: dict[str, str] | None = None) -> dict[str, str]:
     env = os.environ if environ is None else environ
     if env.get("OPTLIB_NATIVE_ISA") == "1":
         return {}
-    set_now = {k: v for k, v in PINNED.items() if k not in env}
+    skip = set() if _numpy_has_groups() else {"NPY_DISABLE_CPU_FEATURES"}
+    set_now = {k: v for k, v in PINNED.items() if k not in env and k not in skip}
     env.update(set_now)
     return set_now

@@ -338,9 +338,11 @@ def run_stream(
     out: str | os.PathLike[str] | None = None,
     workers: int = 1,
     quiet: bool = True,
+    seed_start: int = 0,
 ) -> dict[str, Any]:
     """Run a task stream (a stream file, or a shipped one's name): retrieve, train, evaluate,
-    annex, next; ``lib`` is seed 0's library (grown; default the stream's own OUT/seed-0.db).
+    annex, next, for seeds ``seed_start ..``; ``lib`` is the first seed's library (grown;
+    default the stream's own OUT/seed-<s>.db).
     Returns ``{summary, files, results}``, as ``optlib stream --json``."""
     from optlib.streams import load_stream
     from optlib.streams import run_stream as _run_stream
@@ -350,5 +352,7 @@ def run_stream(
     if path is not None:
         with _opened(path, write=True):  # it must exist and be sound (only init makes one)
             pass
-    doc = _run_stream(stream, db=path, seeds=seeds, out=out, quiet=quiet, workers=workers)
+    doc = _run_stream(
+        stream, db=path, seeds=seeds, out=out, quiet=quiet, workers=workers, seed_start=seed_start
+    )
     return {"summary": doc["summary"], "files": doc["report"]["files"], "results": doc["results"]}

@@ -1,10 +1,11 @@
-"""The libraries of a stream's seeds: where each one lives (``--db`` for seed 0, ``OUT/seed-<s>.db``
-for the others), the checks made before anything is written, and the mark that lets a rerun
+"""The libraries of a stream's seeds: where each one lives (``--db`` for the first seed,
+``OUT/seed-<s>.db`` for the others), the checks made before anything is written, and the mark that lets a rerun
 replace only the libraries this stream created (:data:`STREAM_RUN_KIND`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 from optlib.core.errors import InvalidInputError, NotFoundError
@@ -32,23 +33,25 @@ def _made_by(path: Path, name: str) -> bool:
 
 
 def _library_paths(
-    spec: StreamSpec, db: str | Path | None, seeds: int, out_dir: Path
+    spec: StreamSpec, db: str | Path | None, seeds: Sequence[int], out_dir: Path
 ) -> tuple[list[Path], list[int]]:
-    """Each seed's library path, and the seeds whose library the stream makes afresh in OUT.
+    """Each seed's library path (in the order of ``seeds``), and the positions of the seeds
+    whose library the stream makes afresh in OUT; ``db`` is the first seed's.
 
     Refuses (before anything is written) a ``db`` that cannot be opened or created, a ``db``
     that is one of the stream's own per-seed files, and an existing per-seed file that this
     stream did not create.
     """
-    paths = [out_dir / f"seed-{s}.db" for s in range(seeds)]
-    owned = list(range(seeds))
+    paths = [out_dir / f"seed-{s}.db" for s in seeds]
+    owned = list(range(len(paths)))
     if db is not None:
         paths[0], owned = Path(db), owned[1:]
         if not _is_memory(db):
             own = {paths[s].resolve(): s for s in owned}
             if paths[0].resolve() in own:
+                mine = seeds[own[paths[0].resolve()]]
                 raise InvalidInputError(
-                    f"--db {db} is the stream's own library of seed {own[paths[0].resolve()]}, "
+                    f"--db {db} is the stream's own library of seed {mine}, "
                     "which a run makes afresh: give another --db or --out"
                 )
             from optlib.library.store import OptionLibrary

@@ -420,14 +420,17 @@ def run_stream(
     quiet: bool = True,
     workers: int = 1,
     max_steps: int | None = None,
+    seed_start: int = 0,
 ) -> dict[str, Any]:
     """Run the stream file at ``path`` for ``seeds`` seeds; write ``OUT/stream.json`` + report.
 
     ``workers > 1`` runs the seeds in that many processes (the results do not depend on it).
     ``max_steps`` caps every task's budget (a quick look at the loop, not its figures).
+    ``seed_start``: the seeds are ``seed_start .. seed_start + seeds - 1`` (tuning runs use
+    seeds 100 and up; reported figures seeds 0-4).
 
-    Seed 0 grows the library at ``db`` (created if missing, never replaced; default
-    ``OUT/seed-0.db``), seed ``s > 0`` a fresh ``OUT/seed-<s>.db``. A rerun replaces those
+    The first seed grows the library at ``db`` (created if missing, never replaced; default
+    ``OUT/seed-<s>.db``), every other seed ``s`` a fresh ``OUT/seed-<s>.db``. A rerun replaces those
     ``OUT`` libraries only if this stream created them; any other file there is refused.
     Everything is validated before the first library is touched. Returns the stream's results
     with the summary that :func:`summarise` computes (also printed by ``optlib stream``).
@@ -447,31 +450,38 @@ def run_stream(
             raise InvalidInputError(f"{what} must be at least 1, got {v}")
         if v > hi:
             raise InvalidInputError(f"{what} must be at most {hi}, got {v}")
+    if isinstance(seed_start, bool) or not isinstance(seed_start, int) or seed_start < 0:
+        raise InvalidInputError(f"--seed-start must be an integer >= 0, got {seed_start!r}")
+    if seed_start + seeds - 1 > limits.MAX_SEED:
+        raise InvalidInputError(f"--seed-start + --seeds - 1 must be <= {limits.MAX_SEED}")
     out_dir = Path(out) if out is not None else Path("runs") / "stream" / spec.name
     if out_dir.exists() and not out_dir.is_dir():
         raise InvalidInputError(f"output folder {out_dir} is a file")
-    lib_paths, owned = _library_paths(spec, db, seeds, out_dir)
+    seed_list = list(range(seed_start, seed_start + seeds))
+    lib_paths, owned = _library_paths(spec, db, seed_list, out_dir)
     _check_explicit_options(spec, db if seeds == 1 else None)
     out_dir.mkdir(parents=True, exist_ok=True)
-    for s in owned:
-        _fresh_stream_library(spec, s, lib_paths[s])
+    for k in owned:
+        _fresh_stream_library(spec, seed_list[k], lib_paths[k])
+    jobs = list(zip(seed_list, lib_paths, strict=True))
     t0 = time.perf_counter()
     if int(workers) == 1 or int(seeds) == 1:
         results = [
-            run_seed(spec, s, lib_paths[s], out_dir, quiet=quiet)
-            for s in progress(range(int(seeds)), desc=f"stream {spec.name}")
+            run_seed(spec, s, path, out_dir, quiet=quiet)
+            for s, path in progress(jobs, desc=f"stream {spec.name}")
         ]
     else:
         # Seeds are independent (each has its own library file): one process per seed.
         results = map_in_processes(
             _run_seed_quietly,
-            [(spec, s, lib_paths[s], out_dir) for s in range(int(seeds))],
+            [(spec, s, path, out_dir) for s, path in jobs],
             workers=int(workers),
             desc=f"stream {spec.name}",
         )
     doc = {
         "stream": spec.to_dict(),
         "seeds": int(seeds),
+        "seed_start": int(seed_start),
         "seconds": time.perf_counter() - t0,
         "results": results,
     }

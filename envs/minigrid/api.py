@@ -144,15 +144,13 @@ def state_descriptor(state: Any) -> np.ndarray:
     which ``pick_up_<colour>_key`` an instance needs depends on the whole level, as Kitchen's
     options depend on the whole kitchen. The observation's mission gives the object's type and
     colour apart; an option names the pair (``pick_up_purple_key``)."""
-    lv = getattr(state, "level", state)
+    lv = state.level
     out = np.zeros(STATE_DIM, dtype=np.float32)
     n_present = len(_WORLD_TYPES) * N_COLORS
-    for v in lv.grid.grid:
-        if v is None or v.type not in _WORLD_TYPES:
-            continue
-        c = COLORS.index(v.color)
-        out[_WORLD_TYPES.index(v.type) * N_COLORS + c] = 1.0
-        if v.type == "door" and v.is_locked:
+    for (kind, colour), cells in state.env.objects().items():  # the env's cached grid scan
+        c = COLORS.index(colour)
+        out[_WORLD_TYPES.index(kind) * N_COLORS + c] = 1.0
+        if kind == "door" and any(lv.grid.get(*xy).is_locked for xy in cells):
             out[n_present + c] = 1.0
     held = lv.carrying
     if held is not None and held.type in OBJ_TYPES:

@@ -244,6 +244,8 @@ CLASSES["numbers_out_of_range"] = (
         Case(["stream", "demo-stream", "--seeds", "0"]),
         Case(["stream", "demo-stream", "--workers", "0"]),
         Case(["stream", "demo-stream", "--seeds", HUGE]),
+        Case(["stream", "demo-stream", "--seed-start", "-1"]),
+        Case(["stream", "demo-stream", "--seed-start", str(2**31 - 1), "--seeds", "2"]),
         Case(["experiment", "table2", "--seeds", "0"]),
         Case(["experiment", "table2", "--workers", "0"]),
         Case(["experiment", "table2", "--steps", "-1"]),
@@ -577,6 +579,28 @@ def test_stream_without_a_db_uses_its_own_library(tmp_path, monkeypatch, capsys)
     assert main(["stream", "s.toml", "--json"]) == 0, capsys.readouterr().err
     assert (tmp_path / "runs" / "stream" / "tiny" / "seed-0.db").is_file()
     assert not (tmp_path / "optlib.db").exists()  # ./optlib.db is not grown unasked
+
+
+def test_a_tuning_stream_runs_on_seeds_from_seed_start(tmp_path, monkeypatch, capsys):
+    """--seed-start 100: the seeds a tuning run uses (100 and up), each on its own library;
+    the same seed gives the same result as a run that reaches it from seed 99."""
+    from optlib.cli.main import main
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("OPTLIB_DB", raising=False)
+    stream_file()(tmp_path)
+    argv = ["stream", "s.toml", "--json", "--seed-start", "100", "--out", "a"]
+    assert main(argv) == 0, capsys.readouterr().err
+    one = json.loads(capsys.readouterr().out)
+    (row,) = one["results"][0]["tasks"]
+    assert row["seed"] == 100 and (tmp_path / "a" / "seed-100.db").is_file()
+    assert not (tmp_path / "a" / "seed-0.db").exists()
+    argv = ["stream", "s.toml", "--json", "--seed-start", "99", "--seeds", "2", "--out", "b"]
+    assert main(argv) == 0, capsys.readouterr().err
+    two = json.loads(capsys.readouterr().out)
+    assert [r["tasks"][0]["seed"] for r in two["results"]] == [99, 100]
+    again = two["results"][1]["tasks"][0]
+    assert (again["eval_success"], again["curve"]) == (row["eval_success"], row["curve"])
 
 
 def test_shipped_streams_are_package_data(tmp_path, monkeypatch, capsys):

@@ -106,3 +106,57 @@ def _fit_key(
     seed = int(run.seed or 0)
     metrics = fit_option_key(lib, run.env, ref, examples, seed=seed, rehearse=rehearse, top_p=top_p)
     return {"fitted": True, **{k: v for k, v in dict(metrics).items() if not k.startswith("_")}}
+
+
+def refit_key(
+    lib: Any,
+    env: str,
+    ref: str,
+    runs: Sequence[int],
+    *,
+    seed: int = 0,
+    top_p: float | None = None,
+    rehearse: int = 500,
+) -> dict[str, Any]:
+    """Refit an annexed option's key from the agent's successful episodes over ``runs`` (a
+    stream's tasks so far, the last one included): OI-HRL's labels (:func:`experience_labels`)
+    with the index's gap prior where the agent has no experience, as at annexation. Returns the
+    key fit's figures (or why it was not fitted) and the labels' summary (``usage``)."""
+    from types import SimpleNamespace
+
+    from optlib.adaptation.neural_option import load_option
+
+    opt = load_option(lib, ref)
+    if not isinstance(opt, NeuralOption):
+        raise NotFoundError(f"{ref} is not an annexed (neural) option")
+    rows, info = experience_labels(lib, env, opt, int(runs[-1]), runs=runs)
+    run = SimpleNamespace(env=env, seed=seed)
+    with lib.transaction():
+        key = _fit_key(lib, run, lib.get(ref).ref, rows, rehearse=rehearse, top_p=top_p)
+    key["usage"] = info
+    return key
+
+
+def refit_keys(
+    lib: Any,
+    env: str,
+    names: Sequence[str],
+    runs: Sequence[int],
+    *,
+    seed: int = 0,
+    top_p: float | None = None,
+) -> dict[str, Any]:
+    """:func:`refit_key` for each of ``names`` (a stream's annexed options that a task was
+    offered); per name its labels' share per task and its affinity on its positives after, or
+    why it was not refitted."""
+    out: dict[str, Any] = {}
+    for n in names:
+        try:
+            k = refit_key(lib, env, n, list(runs), seed=seed, top_p=top_p)
+        except NotFoundError as exc:
+            out[n] = {"fitted": False, "reason": str(exc)}
+            continue
+        keep = ("fitted", "reason", "positives", "examples", "new_affinity_train")
+        out[n] = {key: k[key] for key in keep if key in k}
+        out[n]["tasks"] = (k.get("usage") or {}).get("tasks", {})
+    return out

@@ -27,7 +27,9 @@ from optlib.retrieval.model import (
     IndexModel,
     ModelConfig,
     features,
+    fit_key,
     predict_logits,
+    predict_queries,
     train_bce,
 )
 from optlib.retrieval.topp import Selection
@@ -113,6 +115,33 @@ def fit_model(
         desc=desc,
     )
     return model, hist
+
+
+def gap_labels(examples: Sequence[D.Example], names: Sequence[str]) -> np.ndarray:
+    """1 where no plan of the instance lies within ``names`` (the library's options cannot
+    solve it: a task the base network is for), else 0 - index training labels, from the
+    planner at fit time like every other label of the index."""
+    have = set(names)
+    return np.array(
+        [float(bool(e.plans) and not any(set(p) <= have for p in e.plans)) for e in examples],
+        dtype=np.float32,
+    )
+
+
+def fit_gap_key(
+    model: IndexModel, train: Sequence[D.Example], names: Sequence[str], *, seed: int
+) -> np.ndarray | None:
+    """The index's key of the library's gap: an affinity for "something the library's options
+    lack is needed here" (:func:`gap_labels`), fitted over the frozen queries of the training
+    instances like a new option's key (:func:`~optlib.retrieval.model.fit_key`). It is the
+    prior of a key annexed from a base network before the agent has experience of it on a task
+    (:func:`optlib.retrieval.keys.fit_option_key`). ``None`` where the library solves every
+    training instance."""
+    y = gap_labels(train, names)
+    if y.sum() == 0 or y.sum() == len(y):
+        return None
+    x, _ = _xy(train, names, *_io(model))
+    return fit_key(predict_queries(model, x), y, seed=seed)
 
 
 def evaluate_model(

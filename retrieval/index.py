@@ -35,10 +35,12 @@ from optlib.retrieval.fitting import (
     _needed_cols,
     _xy,
     compare,
+    fit_gap_key,
     fit_model,
+    gap_labels,
 )
 from optlib.retrieval.metrics import calibrate_top_p, modal_sets
-from optlib.retrieval.model import ModelConfig, predict_logits
+from optlib.retrieval.model import ModelConfig, predict_logits, predict_queries
 from optlib.retrieval.query import RetrievalIndex, Retrieved
 from optlib.retrieval.topp import Selection, selection
 from optlib.retrieval.usage import UsageLabel, usage_labels
@@ -137,8 +139,13 @@ def fit_index(
     vary: bool = True,
     state: bool = True,
     obs: bool = False,
+    exclude: Sequence[str] = (),
 ) -> dict[str, Any]:
     """Train the index of ``env`` over the library's options for it and store it.
+
+    ``exclude``: option names left out of the index as if the library lacked them (a stream's
+    removed options: no key of theirs exists, and the instances they were needed for are the
+    library's gap, :func:`~optlib.retrieval.fitting.fit_gap_key`).
 
     ``vary``: the instances are the family's varied ones (its ``reset_instance`` hook), whose
     needed options depend on the initial state, not only on the goal; ``state``: the query
@@ -162,7 +169,9 @@ def fit_index(
     name = index or env
     if generated_tasks is None and task_names is None:
         generated_tasks = D.default_generated(api)  # stored resolved: later rehearsal matches
-    recs = _env_options(lib, env)
+    recs = [r for r in _env_options(lib, env) if r.name not in set(exclude)]
+    if not recs:
+        raise InvalidInputError(f"every {env} option of the library is excluded from the index")
     refs = [r.ref for r in recs]
     names = [r.name for r in recs]
 
@@ -231,6 +240,8 @@ def fit_index(
     for split in ("val", "unseen_seeds", "unseen_combos", "unseen_tasks"):
         if ex.get(split):
             metrics[split] = compare(model, ex[split], names, sel, table, family_cols)
+    gap_key = fit_gap_key(model, train, names, seed=seed)
+    metrics["gap"] = _gap_metrics(model, gap_key, train, ex["val"], names)
     metrics["train_examples"] = len(train)
     metrics["vary"] = bool(vary)
     metrics["state_dim"] = model.cfg.state_dim
@@ -257,6 +268,8 @@ def fit_index(
         "state": model.cfg.state_dim > 0,
         "obs": model.cfg.obs_dim > 0,
         "versions": versions(),
+        "excluded": sorted(set(exclude)),
+        "gap_key": None if gap_key is None else [float(v) for v in gap_key],
     }
     keys = model.keys.detach().numpy().astype(np.float32)
     with lib.transaction():
@@ -282,6 +295,27 @@ def fit_index(
     metrics["run_id"] = run_id
     metrics["index"] = name
     return metrics
+
+
+def _gap_metrics(model, gap_key, train, val, names) -> dict[str, Any]:
+    """How the gap key (:func:`~optlib.retrieval.fitting.fit_gap_key`) separates validation
+    instances the library cannot solve from those it can (mean affinities, share > 0.5)."""
+    from optlib.retrieval.topp import sigmoid
+
+    out: dict[str, Any] = {"train_share": float(gap_labels(train, names).mean())}
+    if gap_key is None or not val:
+        return {**out, "fitted": False}
+    x, _ = _xy(val, names, *_io(model))
+    a = sigmoid(predict_queries(model, x) @ gap_key)
+    y = gap_labels(val, names) > 0.5
+    out.update(fitted=True, val_share=float(y.mean()))
+    if y.any():
+        out["affinity_gap"] = float(a[y].mean())
+        out["hit_gap"] = float((a[y] > 0.5).mean())
+    if (~y).any():
+        out["affinity_solved"] = float(a[~y].mean())
+        out["hit_solved"] = float((a[~y] > 0.5).mean())
+    return out
 
 
 def retrieve(

@@ -18,17 +18,22 @@ from optlib.core.errors import InvalidInputError, NotFoundError
 from optlib.core.seeding import seed_everything
 from optlib.envs.catalog import family
 from optlib.retrieval import data as D
-from optlib.retrieval.fitting import _labels, _plan_sets
+from optlib.retrieval.fitting import _labels, _plan_sets, gap_labels
 from optlib.retrieval.index import load_index
 from optlib.retrieval.metrics import evaluate
 from optlib.retrieval.model import fit_key
 from optlib.retrieval.roles import coinciding_role
-from optlib.retrieval.topp import Selection, selection
+from optlib.retrieval.topp import Selection, selection, sigmoid
 from optlib.retrieval.usage import UsageLabel, add_usage_labels
 
 
 def _mean_or_nan(x: np.ndarray) -> float:
     return float(np.mean(x)) if len(x) else float("nan")
+
+
+def old_refs_names(ri, ref: str) -> list[str]:
+    """The names of the index's options other than ``ref``."""
+    return [n for r, n in zip(ri.refs, ri.names, strict=True) if r != ref]
 
 
 def _as_label(ex, ref: str) -> tuple[str, int, bool]:
@@ -87,6 +92,22 @@ def _record_keys_role(lib, ref: str, match: dict[str, Any], index: str) -> bool:
     }
     lib.set_role(ref, match["role"], source="keys", evidence=evidence)
     return True
+
+
+def _veto_other_effect(lib, rec, match: dict[str, Any]) -> None:
+    """No ``keys`` role with an option whose recorded effect (the state features an annexed
+    option changes, ``metadata.effect``) differs from the new option's: keys that coincide
+    because both came from a base network in the same place (the gap prior) do not make
+    ``clear_wood`` (wood 1 -> 0) an alternative to ``make_plank`` (wood 1 -> 0, plank 0 -> 1)."""
+    if match.get("role") is None or "effect" not in rec.metadata:
+        return
+    other = lib.get(match["with"]).metadata.get("effect")
+    if other is not None and sorted(map(tuple, other)) != sorted(
+        map(tuple, rec.metadata["effect"])
+    ):
+        match.update(
+            role=None, reason=f"coincides with {match['with']}, whose recorded effect differs"
+        )
 
 
 def fit_option_key(
@@ -181,7 +202,11 @@ def fit_option_key(
         )
 
     q_own, q_old, q_held, q_fresh = queries(own), queries(old), queries(held), queries(fresh_pos)
-    y = np.array([float(used[(e.task, e.seed)]) for e in own] + [0.0] * len(old), np.float32)
+    # where the agent has no experience of it, the new option is expected where the library
+    # was found lacking (the index's gap key: the base network's place), else nowhere
+    gap = cfg.get("gap_key")
+    prior = sigmoid(q_old @ np.asarray(gap, np.float32)) if gap and len(old) else np.zeros(len(old))
+    y = np.array([float(used[(e.task, e.seed)]) for e in own] + list(prior), np.float32)
     q_fit = np.concatenate([q_own, q_old])
     k_new = fit_key(q_fit, y, seed=seed, epochs=epochs, lr=lr, balance=balance)
     # the role it plays: the option whose affinities its own coincide with on these instances
@@ -195,6 +220,7 @@ def fit_option_key(
         k_new,
         closest=closest if isinstance(closest, list) else [],
     )
+    _veto_other_effect(lib, rec, match)
 
     old_refs = [r for r in ri.refs if r != ref]
     keep = [i for i, r in enumerate(ri.refs) if r != ref]
@@ -204,7 +230,6 @@ def fit_option_key(
     names_after = [*names_before, rec.name]
     sel = selection(top_p=top_p) or Selection("top_p", ri.default_top_p)
     from optlib.retrieval.metrics import retrieved_sets
-    from optlib.retrieval.topp import sigmoid
 
     def old_metrics(keys: np.ndarray, names: Sequence[str]) -> dict[str, float]:
         # the planner never names the new option, so its label column is 0: recall of old ones
@@ -215,6 +240,9 @@ def fit_option_key(
     j = len(names_before)
     held_sets = retrieved_sets(q_held @ keys_after.T, sel)
     other = [i for i, e in enumerate(held) if e.task not in pos_tasks]
+    lacking = gap_labels([held[i] for i in other], old_refs_names(ri, ref))
+    other_gap = [i for i, g in zip(other, lacking, strict=True) if g > 0.5]
+    other_solved = [i for i, g in zip(other, lacking, strict=True) if g <= 0.5]
     fresh_sets = retrieved_sets(q_fresh @ keys_after.T, sel)
     pos = [i for i, e in enumerate(own) if used[(e.task, e.seed)]]
     own_sets = retrieved_sets(q_own[pos] @ keys_after.T, sel)
@@ -236,10 +264,19 @@ def fit_option_key(
         "new_false_positive_tasks": dict(
             Counter(held[i].task for i in other if j in held_sets[i]).most_common(5)
         ),
+        # evaluation only (the planner's plans of held-out instances): other tasks' instances
+        # the library cannot solve, which the gap prior sends the new option to
+        "new_hit_gap": (
+            float(np.mean([j in held_sets[i] for i in other_gap])) if other_gap else None
+        ),
+        "new_hit_solved": (
+            float(np.mean([j in held_sets[i] for i in other_solved])) if other_solved else None
+        ),
         "new_affinity_train": _mean_or_nan(sigmoid(q_own[pos] @ k_new)),
         "new_affinity_fresh": _mean_or_nan(sigmoid(q_fresh @ k_new)),
         "new_affinity_other": _mean_or_nan(sigmoid(q_held[other] @ k_new)),
         "top_p": sel.value,
+        "gap_prior": bool(gap),
         "role": match,
     }
     weights = ri.model.query_state()

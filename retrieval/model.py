@@ -216,3 +216,11 @@ def predict_logits(model: IndexModel, x: np.ndarray, *, batch_size: int = 1024) 
             xb = np.ascontiguousarray(x[i : i + batch_size], dtype=np.float32)
             out.append(model(torch.from_numpy(xb)))
     return torch.cat(out).numpy() if out else np.zeros((0, model.keys.shape[0]), np.float32)
+
+
+@torch.no_grad()
+def predict_queries(model: IndexModel, x: np.ndarray) -> np.ndarray:
+    """Queries [n, dim] of the QGN as float32 numpy (single-threaded: the same rounding)."""
+    model.eval()
+    with single_threaded():
+        return model.query_net(torch.from_numpy(np.ascontiguousarray(x, np.float32))).numpy()

@@ -50,7 +50,8 @@ field).
 """
 
 from optlib.streams.report import write_report
-from optlib.streams.run import prepare_library, retrieve_options, run_seed, run_stream
+from optlib.streams.retrieve import prepare_library, retrieve_options
+from optlib.streams.run import run_seed, run_stream
 from optlib.streams.spec import STREAMS_DIR, TASK_KEYS, StreamSpec, TaskSpec, load_stream
 from optlib.streams.summary import TABLE_COLUMNS, steps_to_stay, steps_to_success, summarise
 

@@ -19,9 +19,10 @@ from optlib.adaptation.neural_option import load_option
 from optlib.adaptation.runner import map_in_processes
 from optlib.annexation.annex import AnnexSettings, annex
 from optlib.annexation.errors import AnnexError
+from optlib.annexation.key import refit_keys
 from optlib.annexation.segments import SplitError
 from optlib.core import limits
-from optlib.core.errors import InvalidInputError, NotFoundError
+from optlib.core.errors import InvalidInputError
 from optlib.core.jsonable import to_jsonable
 from optlib.core.progress import progress
 from optlib.streams.libraries import (
@@ -31,105 +32,9 @@ from optlib.streams.libraries import (
     _library_paths,
 )
 from optlib.streams.report import write_report
+from optlib.streams.retrieve import ensure_index, prepare_library, retrieve_options
 from optlib.streams.spec import StreamSpec, TaskSpec, load_stream, task_config
 from optlib.streams.summary import steps_to_success, success_curve, summarise, transfer
-
-
-def prepare_library(lib: Any, env: str, remove: Sequence[str]) -> int:
-    """Add the env's pre-encoded options (minus ``remove``) that ``lib`` lacks; return how many.
-
-    A library that already holds a removed option (e.g. one made by ``optlib init``) keeps it:
-    versions are immutable, so the stream *hides* it instead (:func:`retrieve_options` never
-    offers a hidden name), which is what "retrieval missed it" means to the agent.
-    """
-    from optlib.envs.builtins import builtin_specs
-    from optlib.library.builtins import register_options
-
-    return register_options(lib, builtin_specs([env], exclude=remove))
-
-
-def _recipe_options(env: str, task: str, seed: int) -> list[str]:
-    """ORACLE (``retrieval = "planner"``, for ablations only): the options of the task's
-    shortest recipe (the planner's) on the seed's first world."""
-    from optlib.envs.catalog import family
-
-    api = family(env)
-    e = api.make_env(task)
-    e.reset(seed=seed * 1000)
-    plans = api.plan(task, e.unwrapped.state)
-    return list(dict.fromkeys(plans[0])) if plans else []
-
-
-def index_retrieve(
-    lib: Any, env: str, task: str, seed: int, top_p: float, hidden: Sequence[str] = ()
-) -> list[Any]:
-    """Top-p over the env's index for what the agent sees of ``task``'s world ``seed``.
-
-    The query is the instance's observation, goal descriptor and state descriptor, and no
-    planner is asked (``retrieval.index.retrieve`` without ``obs`` would mark the planner's
-    needed options: a stream must not know them). One option per role, the most reliable;
-    ``hidden`` options (the stream's removed ones) are never returned, their roles answered by
-    their other options. The index's training labels came from the planner when it was fitted:
-    the one place a stream reads it.
-    """
-    from optlib.envs.catalog import family
-    from optlib.retrieval import data as D
-    from optlib.retrieval.index import retrieve
-
-    ex = D.make_example(family(env), task, seed, plan=False)
-    return retrieve(lib, env, task, obs=ex.obs, state=ex.state, top_p=top_p, exclude=list(hidden))
-
-
-def retrieve_options(
-    lib: Any, env: str, spec: TaskSpec, seed: int, hidden: Sequence[str] = ()
-) -> tuple[list[str], dict]:
-    """The option names task ``spec`` gets from ``lib`` before the stream's annexed ones, and
-    how they were found (``mode``: ``index``, ``planner`` - the oracle - or ``explicit``).
-
-    ``hidden`` names (the stream's removed options) are never offered, even if the library
-    holds them.
-    """
-    hide = set(hidden)
-    held = {r.name for r in lib.find(env=env)} - hide
-    if spec.options is not None:
-        missing = [o for o in spec.options if o not in held]
-        if missing:
-            raise NotFoundError(
-                f"task {spec.task}: options not in the library (or removed by the stream): {missing}"
-            )
-        return list(spec.options), {"mode": "explicit"}
-    if spec.retrieval == "planner":
-        recipe = _recipe_options(env, spec.task, seed)
-        return [o for o in recipe if o in held], {
-            "mode": "planner",
-            "oracle": True,
-            "recipe": recipe,
-        }
-    got = index_retrieve(lib, env, spec.task, seed * 1000, spec.top_p, sorted(hide))
-    probs = {r.name: float(r.prob) for r in got}
-    names = list(dict.fromkeys(r.name for r in got if r.name not in hide))
-    info = {"mode": "index", "oracle": False, "top_p": spec.top_p, "probabilities": probs}
-    roles = {r.name: r.role for r in got if getattr(r, "role", None) not in (None, r.name)}
-    if roles:  # answered for a role another option plays too (e.g. a removed option's)
-        info["roles"] = roles
-    return names, info
-
-
-def ensure_index(lib: Any, env: str, settings: dict[str, Any], seed: int) -> dict[str, Any]:
-    """Fit the env's retrieval index over the library's options unless it has one."""
-    from optlib.retrieval.index import fit_index
-
-    try:
-        lib.load_index(env)
-        return {"fitted": False, "reason": "exists"}
-    except NotFoundError:
-        pass
-    kw = {k: settings[k] for k in ("tasks", "epochs", "eval_tasks") if k in settings}
-    metrics = fit_index(lib, env, seed=seed, **kw)
-    return {"fitted": True, **{k: v for k, v in metrics.items() if isinstance(v, (int, float))}}
-
-
-# -- one task ---------------------------------------------------------------------------------
 
 
 def _train(lib: Any, env: str, spec: TaskSpec, names: list[str], seed: int):
@@ -232,7 +137,7 @@ def _run_seed(
         prepare_library(lib, spec.env, spec.remove)
         index_info = None
         if spec.uses_index():
-            index_info = ensure_index(lib, spec.env, spec.index, seed)
+            index_info = ensure_index(lib, spec.env, spec.index, seed, spec.remove)
         baseline_cache: dict[tuple, Any] = {}
         for k, t in enumerate(spec.tasks):
             t0 = time.perf_counter()
@@ -248,7 +153,9 @@ def _run_seed(
 
                 trainer, result = _train(lib, spec.env, t, names, seed)
                 # the agent's own episodes: what annexation learns the new option from
-                exp = record_experience(trainer, t.eval_episodes) if t.annex else None
+                # (and where it used annexed options: their keys are refitted from it)
+                keep = t.annex or (t.refit_keys and any(a in names for a in annexed))
+                exp = record_experience(trainer, t.eval_episodes) if keep else None
                 run_id = _store_run(lib, spec.env, t.task, result, seed, experience=exp)
                 m = result.metrics
             label_runs.append(run_id)
@@ -293,6 +200,12 @@ def _run_seed(
                 # a bound where an arm never got there ("<=": the baseline did not)
                 row["transfer_ratio"] = tr["ratio"] if tr else None
                 row["transfer_bound"] = tr["bound"] if tr else None
+            # OI-HRL's key labels over the tasks so far: where the offered annexed options
+            # appeared in this task's successful episodes, or did not.
+            if t.refit_keys and t.learner == "rl" and row["annexed_offered"]:
+                row["key_refits"] = refit_keys(
+                    lib, spec.env, row["annexed_offered"], label_runs, seed=seed, top_p=t.top_p
+                )
             # Annex the base network (if it did anything) for the tasks after this one.
             if t.annex and m.get("eval_base_frac", 0) and m.get("eval_segments", 0):
                 try:

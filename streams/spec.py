@@ -45,6 +45,7 @@ TASK_KEYS = {
     "preset": str,
     "learner": str,
     "duplicates": str,
+    "refit_keys": bool,
 }
 
 
@@ -79,6 +80,10 @@ class TaskSpec:
     """What annex does with a learnt subtask that repeats a library option: ``refuse`` the
     task's annexation (the CLI's ``optlib annex`` without ``--force``; the shipped CraftWorld and
     Kitchen streams' figures) or ``skip`` it and annex the task's other subtasks."""
+    refit_keys: bool = True
+    """After the task, refit the keys of the annexed options it was offered from the agent's
+    successful episodes over the stream's tasks so far (OI-HRL's rule; their experience is
+    recorded for it), so that what retrieval returns later follows where they were used."""
     learner: str = "rl"
     """How the task's base network is learnt: ``rl`` (adaptation's augmented agent) or
     ``imitation`` (DAgger on the env's pre-encoded options, :mod:`optlib.annexation.imitation`:

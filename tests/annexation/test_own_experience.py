@@ -231,7 +231,7 @@ def test_the_guard_bites(blind):
     from optlib.annexation.starts import oracle_start_states
     from optlib.library.store import OptionLibrary
     from optlib.retrieval.index import fit_index, retrieve
-    from optlib.streams.run import _recipe_options, index_retrieve
+    from optlib.streams.retrieve import _recipe_options, index_retrieve
 
     blind("craftworld", "use_workshop0")
     with pytest.raises(Forbidden, match="plan"):

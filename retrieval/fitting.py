@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+import torch
 
 from optlib.core.seeding import seed_everything
 from optlib.retrieval import data as D
@@ -27,9 +28,7 @@ from optlib.retrieval.model import (
     IndexModel,
     ModelConfig,
     features,
-    fit_key,
     predict_logits,
-    predict_queries,
     train_bce,
 )
 from optlib.retrieval.topp import Selection
@@ -86,14 +85,19 @@ def fit_model(
     desc: str = "index",
     state: bool = False,
     obs: bool = True,
+    extra: np.ndarray | None = None,
 ) -> tuple[IndexModel, list[float]]:
     """Train a fresh index model on examples labelled over option ``names`` (no library);
     ``desc`` labels its progress bar of epochs; ``state``: the query also reads the examples'
-    state descriptors (where they have them); ``obs=False``: not their observations."""
+    state descriptors (where they have them); ``obs=False``: not their observations.
+    ``extra``: further label columns [n, m] trained with the rest, their keys the model's last
+    ``m`` rows (the gap, :func:`gap_labels`)."""
     seed_everything(seed)
     state = bool(state and train[0].state is not None)
     obs = bool(obs or not state)  # a query reads at least one of them
     x, y = _xy(train, names, state, obs)
+    if extra is not None:
+        y = np.concatenate([y, np.asarray(extra, np.float32).reshape(len(train), -1)], axis=1)
     cfg = ModelConfig(
         obs_dim=int(train[0].obs.shape[0]) if obs else 0,
         goal_dim=int(train[0].goal.shape[0]),
@@ -102,7 +106,7 @@ def fit_model(
         dropout=float(dropout),
         state_dim=int(train[0].state.shape[0]) if state else 0,
     )
-    model = IndexModel(cfg, len(names))
+    model = IndexModel(cfg, y.shape[1])
     hist = train_bce(
         model,
         x,
@@ -128,20 +132,15 @@ def gap_labels(examples: Sequence[D.Example], names: Sequence[str]) -> np.ndarra
     )
 
 
-def fit_gap_key(
-    model: IndexModel, train: Sequence[D.Example], names: Sequence[str], *, seed: int
-) -> np.ndarray | None:
-    """The index's key of the library's gap: an affinity for "something the library's options
-    lack is needed here" (:func:`gap_labels`), fitted over the frozen queries of the training
-    instances like a new option's key (:func:`~optlib.retrieval.model.fit_key`). It is the
-    prior of a key annexed from a base network before the agent has experience of it on a task
-    (:func:`optlib.retrieval.keys.fit_option_key`). ``None`` where the library solves every
-    training instance."""
-    y = gap_labels(train, names)
-    if y.sum() == 0 or y.sum() == len(y):
-        return None
-    x, _ = _xy(train, names, *_io(model))
-    return fit_key(predict_queries(model, x), y, seed=seed)
+def split_gap_key(model: IndexModel) -> np.ndarray:
+    """Take the last key row off ``model`` (trained as :func:`gap_labels`' column, see
+    :func:`fit_model`'s ``extra``) and return it: the index's key of the library's gap, an
+    affinity for "something the library's options lack is needed here". It is the prior of a
+    key annexed from a base network where the agent has no experience of it
+    (:func:`optlib.retrieval.keys.fit_option_key`)."""
+    keys = model.keys.detach()
+    model.keys = torch.nn.Parameter(keys[:-1].clone())
+    return keys[-1].numpy().astype(np.float32).copy()
 
 
 def evaluate_model(

@@ -35,9 +35,9 @@ from optlib.retrieval.fitting import (
     _needed_cols,
     _xy,
     compare,
-    fit_gap_key,
     fit_model,
     gap_labels,
+    split_gap_key,
 )
 from optlib.retrieval.metrics import calibrate_top_p, modal_sets
 from optlib.retrieval.model import ModelConfig, predict_logits, predict_queries
@@ -212,6 +212,10 @@ def fit_index(
     if not train:
         raise InvalidInputError(f"no solvable training instances for env {env}")
 
+    # the library's gap (instances no plan of which lies within its options) is trained as one
+    # more column, where there is one to learn
+    y_gap = gap_labels(train, names)
+    has_gap = 0 < y_gap.sum() < len(y_gap)
     phases.set_postfix_str("training")
     model, hist = fit_model(
         train,
@@ -227,7 +231,9 @@ def fit_index(
         desc=f"{env} epochs",
         state=state,
         obs=obs,
+        extra=y_gap[:, None] if has_gap else None,
     )
+    gap_key = split_gap_key(model) if has_gap else None
     phases.update(1)
     phases.set_postfix_str("evaluation")
     xv, yv = _xy(ex["val"], names, *_io(model))
@@ -240,7 +246,6 @@ def fit_index(
     for split in ("val", "unseen_seeds", "unseen_combos", "unseen_tasks"):
         if ex.get(split):
             metrics[split] = compare(model, ex[split], names, sel, table, family_cols)
-    gap_key = fit_gap_key(model, train, names, seed=seed)
     metrics["gap"] = _gap_metrics(model, gap_key, train, ex["val"], names)
     metrics["train_examples"] = len(train)
     metrics["vary"] = bool(vary)

@@ -205,8 +205,8 @@ def fit_option_key(
     # where the agent has no experience of it, the new option is expected where the library
     # was found lacking (the index's gap key: the base network's place), else nowhere
     gap = cfg.get("gap_key")
-    prior = sigmoid(q_old @ np.asarray(gap, np.float32)) if gap and len(old) else np.zeros(len(old))
-    y = np.array([float(used[(e.task, e.seed)]) for e in own] + list(prior), np.float32)
+    prior = (q_old @ np.asarray(gap, np.float32) > 0) if gap else np.zeros(len(old), bool)
+    y = np.array([float(used[(e.task, e.seed)]) for e in own] + [float(p) for p in prior])
     q_fit = np.concatenate([q_own, q_old])
     k_new = fit_key(q_fit, y, seed=seed, epochs=epochs, lr=lr, balance=balance)
     # the role it plays: the option whose affinities its own coincide with on these instances

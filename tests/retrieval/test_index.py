@@ -218,3 +218,58 @@ def test_kitchen_small_budget(tmp_path):
         assert m[split]["set_ratio"] <= 1.5, (split, m[split])
     got = retrieve(lib, "kitchen", "put_egg_on_plate-v000", seed=77)
     assert {"pickup_egg", "puton_plate"} <= {r.name for r in got}
+
+
+@pytest.fixture(scope="module")
+def gapped(tmp_path_factory):
+    """An index fitted as a stream fits it when ``use_workshop0`` is removed."""
+    lib = OptionLibrary.open(tmp_path_factory.mktemp("gap") / "lib.db")
+    metrics = fit_index(lib, "craftworld", exclude=["use_workshop0"], **SMALL)
+    yield lib, metrics
+    lib.close()
+
+
+def test_gap_key_marks_what_the_library_cannot_solve(gapped, fitted):
+    from optlib.envs.catalog import family
+    from optlib.retrieval import data as D
+    from optlib.retrieval.fitting import gap_labels
+
+    lib, m = gapped
+    idx = load_index(lib, "craftworld")
+    assert "use_workshop0" not in idx.names and idx.config["excluded"] == ["use_workshop0"]
+    # the labels: no plan within the index's options (plank needs use_workshop0, bridge not)
+    api = family("craftworld")
+    plank, bridge = D.make_example(api, "plank", 3), D.make_example(api, "bridge", 3)
+    assert gap_labels([plank, bridge], idx.names).tolist() == [1.0, 0.0]
+    assert gap_labels([plank], [*idx.names, "use_workshop0"]).tolist() == [0.0]
+    g = m["gap"]
+    assert g["fitted"] and 0.1 < g["train_share"] < 0.5
+    assert g["affinity_gap"] >= g["affinity_solved"] + 0.3, g
+    # a library that solves everything has no gap to learn
+    assert fitted[0].load_index("craftworld")[0]["config"]["gap_key"] is None
+    assert fitted[1]["gap"] == {"train_share": 0.0, "fitted": False}
+
+
+def test_gap_prior_sends_a_new_key_where_the_library_lacks(gapped):
+    """A key fitted on plank's instances only: with the gap prior it is retrieved for hammer
+    (it needs what the library lacks too, no label says so) and not for bridge (solvable)."""
+    from optlib.envs.catalog import family
+    from optlib.retrieval import data as D
+
+    lib, _ = gapped
+    rec = lib.add("plank_maker", env="craftworld", kind="neural", description="test option")
+    m = fit_option_key(
+        lib, "craftworld", rec.ref, [("plank", s) for s in range(2000, 2030)], eval_tasks=60
+    )
+    assert m["gap_prior"] and m["new_recall"] >= 0.9
+    assert m["new_hit_gap"] >= 0.8 and m["new_hit_solved"] <= 0.2, m
+    api, idx = family("craftworld"), load_index(lib, "craftworld")
+    j = idx.refs.index(rec.ref)
+
+    def affinity(task: str) -> float:
+        exs = [D.make_example(api, task, 5000 + i) for i in range(10)]
+        return float(np.mean([idx.affinities(e.obs, e.goal, e.state)[j] for e in exs]))
+
+    assert affinity("hammer") >= 0.5 and affinity("bridge") <= 0.2
+    got = retrieve(lib, "craftworld", "hammer", seed=4243)
+    assert rec.ref in {r.ref for r in got}

@@ -96,6 +96,13 @@ def _check(doc, lib_path, annexed_name_part: str) -> None:
     assert second["annexed_offered"] == [opt["name"]]
     assert opt["name"] in second["options"]
     assert second["baseline"]["options"] == [n for n in second["options"] if n != opt["name"]]
+    # its key refitted after the second task, over both tasks' successful episodes
+    refit = second["key_refits"][opt["name"]]
+    if refit["fitted"]:
+        assert set(refit["tasks"]) <= {first["task"], second["task"]}
+        assert refit["positives"] > 0
+    else:
+        assert "no successful recorded episode" in refit["reason"]
     rf = second["retrieval_final"]
     assert set(rf) == {"retrieved_before", "retrieved_now", "lost", "new_unused"}
     assert second["retention"] is None or 0.0 <= second["retention"] <= 2.0

@@ -60,7 +60,10 @@ def test_two_task_stream(tmp_path):
     assert plank["annex"]["status"] == "refused"
     reason = plank["annex"]["reason"]
     assert "no consistent subtask" in reason or "training starts (< 50%)" in reason, reason
-    assert hammer["annexed_offered"] == []
+    assert hammer["annexed_offered"] == [] and "key_refits" not in hammer
+    # the stream's index knows no removed option: their tasks are its gap
+    index = doc["results"][0]["index"]
+    assert index["excluded"] == ["use_workshop0"] and index["gap"]["train_share"] > 0
     for row in (plank, hammer):
         assert row["steps"] >= 1500 and 0.0 <= row["eval_success"] <= 1.0
         assert row["library_size"] == 14  # the 15 built-ins less the removed use_workshop0
@@ -199,6 +202,11 @@ def test_stream_preset_applies_before_config(tmp_path):
     assert cfg.gae_lambda == PRESETS["tuned"]["gae_lambda"]
     f.write_text('env = "craftworld"\n[[task]]\ntask = "plank"\npreset = "fast"\n')
     with pytest.raises(InvalidInputError, match="preset must be one of default, tuned, thesis"):
+        load_stream(f)
+    f.write_text('env = "craftworld"\n[[task]]\ntask = "plank"\nrefit_keys = false\n')
+    assert load_stream(f).tasks[0].refit_keys is False
+    f.write_text('env = "craftworld"\n[[task]]\ntask = "plank"\nrefit_keys = "no"\n')
+    with pytest.raises(InvalidInputError, match="refit_keys must be bool"):
         load_stream(f)
     f.write_text('env = "craftworld"\n[[task]]\ntask = "plank"\nduplicates = "keep"\n')
     with pytest.raises(InvalidInputError, match="duplicates must be refuse or skip"):

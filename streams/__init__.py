@@ -12,10 +12,15 @@ A stream file (TOML) lists tasks of one env family. For each task, in order, and
 3. **baseline**: when annexed options were offered, train the same task with the same budget
    and seed without them (the base network has to learn the missing part again) - the
    forward-transfer comparison;
-4. **record** the trained agent's own episodes (:mod:`optlib.annexation.experience`) and
-   **annex** the run's base network from them (:func:`optlib.annexation.annex.annex`: no
-   planner, no removed option); a refusal (duplicate, no consistent subtask, unreliable
-   option) is recorded, and the stream goes on.
+4. **record** the trained agent's own episodes (:mod:`optlib.annexation.experience`),
+   **refit** the keys of the annexed options it was offered from the successful episodes of the
+   tasks so far (``refit_keys``; OI-HRL's rule) and **annex** the run's base network from them
+   (:func:`optlib.annexation.annex.annex`: no planner, no removed option); a refusal
+   (duplicate, no consistent subtask, unreliable option) is recorded, and the stream goes on.
+
+The seed's retrieval index is fitted over its library without the removed options, so the
+tasks they were needed for are the index's gap, where a newly annexed option's key is sent
+before the agent has used it there (:mod:`optlib.streams.retrieve`).
 
 At the end every earlier task is solved again with the final library, its options retrieved
 again (**retention**, which can fail: an option no longer retrieved is not there). Each seed has its own library (``--db`` is seed 0's, the others go to
@@ -44,7 +49,7 @@ Task keys: ``task`` (required), ``steps``, ``options`` (explicit list instead of
 held-object), ``baseline`` (bool), ``relocate_after_option`` (bool), ``mode`` (teleport |
 primitive), ``eval_episodes``, ``window``, ``log_every``, ``num_envs``, ``name`` (the annexed
 option's name), ``duplicates`` (refuse | skip: a learnt subtask that repeats a library option),
-``learner`` (rl | imitation), ``preset`` (a named set of ``AgentConfig`` overrides: default |
+``learner`` (rl | imitation), ``refit_keys`` (bool), ``preset`` (a named set of ``AgentConfig`` overrides: default |
 tuned | thesis, applied before ``config``), ``config`` (a table of any other ``AgentConfig``
 field).
 """

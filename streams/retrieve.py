@@ -99,10 +99,18 @@ def ensure_index(
     from optlib.retrieval.index import fit_index
 
     try:
-        lib.load_index(env)
-        return {"fitted": False, "reason": "exists"}
+        meta, _ = lib.load_index(env)
     except NotFoundError:
         pass
+    else:  # the library's own index: say whether it knows the removed options (no gap then)
+        cfg = dict(meta.get("config") or {})
+        names = {r.rpartition("@")[0] for r in cfg.get("refs", [])}
+        return {
+            "fitted": False,
+            "reason": "exists",
+            "indexes_removed": sorted(names & set(remove)),
+            "gap_key": cfg.get("gap_key") is not None,
+        }
     kw = {k: settings[k] for k in ("tasks", "epochs", "eval_tasks") if k in settings}
     metrics = fit_index(lib, env, seed=seed, exclude=list(remove), **kw)
     nums = {k: v for k, v in metrics.items() if isinstance(v, (int, float))}

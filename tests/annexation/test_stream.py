@@ -250,3 +250,29 @@ def test_the_long_stream_annexes_three_skills_each_reused_later():
     for removed in spec.remove:
         users = [k for k, n in enumerate(needs) if removed in n]
         assert len(users) >= 2, (removed, needs)
+
+
+def test_a_library_index_is_kept_and_described(tmp_path):
+    """A library with its own index (here one over every option) keeps it; the stream says it
+    indexes the removed option and has no gap key. Without one the stream fits it without the
+    removed options."""
+    from optlib.retrieval.index import fit_index
+    from optlib.streams import prepare_library
+    from optlib.streams.retrieve import ensure_index
+
+    with OptionLibrary.open(tmp_path / "own.db") as lib:
+        prepare_library(lib, "craftworld", [])
+        fit_index(lib, "craftworld", tasks=30, epochs=1, eval_tasks=5)
+        info = ensure_index(lib, "craftworld", {}, 0, ["use_workshop0"])
+        assert info == {
+            "fitted": False,
+            "reason": "exists",
+            "indexes_removed": ["use_workshop0"],
+            "gap_key": False,
+        }
+    with OptionLibrary.open(tmp_path / "fresh.db") as lib:
+        prepare_library(lib, "craftworld", ["use_workshop0"])
+        settings = {"tasks": 30, "epochs": 1, "eval_tasks": 5}
+        info = ensure_index(lib, "craftworld", settings, 0, ["use_workshop0"])
+        assert info["fitted"] and info["excluded"] == ["use_workshop0"]
+        assert ensure_index(lib, "craftworld", settings, 0, ["use_workshop0"])["gap_key"]

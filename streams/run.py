@@ -110,6 +110,12 @@ def _used(choice_counts: dict[str, int], threshold: float = 0.01) -> list[str]:
     return [k for k, v in choice_counts.items() if v / total >= threshold]
 
 
+def grown(annexed: Sequence[str], landed: Sequence[str]) -> list[str]:
+    """The stream's annexed names after an annex landed ``landed``: each name once, in order
+    (two subtasks of one run can land as versions of one name; a task is offered a name once)."""
+    return list(dict.fromkeys([*annexed, *landed]))
+
+
 def run_seed(
     spec: StreamSpec, seed: int, lib_path: Path, out: Path, *, quiet: bool = True
 ) -> dict[str, Any]:
@@ -224,7 +230,7 @@ def _run_seed(
                         "options": [_annex_row(o) for o in rep["options"]],
                         "left_out": list(rep.get("skipped", [])),
                     }
-                    annexed += [o["name"] for o in rep["options"] if o["name"] not in annexed]
+                    annexed = grown(annexed, [o["name"] for o in rep["options"]])
                 except (AnnexError, SplitError) as exc:
                     row["annex"] = {"status": "refused", "reason": str(exc)}
             elif not t.annex:

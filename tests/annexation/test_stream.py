@@ -276,3 +276,13 @@ def test_a_library_index_is_kept_and_described(tmp_path):
         info = ensure_index(lib, "craftworld", settings, 0, ["use_workshop0"])
         assert info["fitted"] and info["excluded"] == ["use_workshop0"]
         assert ensure_index(lib, "craftworld", settings, 0, ["use_workshop0"])["gap_key"]
+
+
+def test_annexed_names_are_offered_once():
+    """Two subtasks of one run can land as versions of one name (make_bridge@1, @2): the stream
+    offers the name once (a task given a name twice is refused as a duplicate option)."""
+    from optlib.streams.run import grown
+
+    assert grown(["make_plank"], ["make_bridge", "make_bridge"]) == ["make_plank", "make_bridge"]
+    assert grown(["make_plank"], ["make_plank"]) == ["make_plank"]
+    assert grown([], []) == []

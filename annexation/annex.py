@@ -52,6 +52,7 @@ from optlib.annexation.segments import (
     Subtask,
     effect_mask,
     feature_names,
+    landing_names,
     learn_subtasks,
 )
 from optlib.annexation.starts import StartState, _ready, experience_starts, walk_starts
@@ -314,11 +315,9 @@ def prepare(
                 extra={"closest": matches[:3], "usage": usage_rows, "usage_info": usage_info},
             )
         )
-    if name is not None and len(names_out) > 1:
-        # number only what lands: one new option left of several subtasks takes the bare name
-        fresh = [p for p in plans if p.new_version_of is None]
-        for i, p in enumerate(fresh):
-            p.name = p.option.name = name if len(fresh) == 1 else f"{name}_{i + 1}"
+    fresh = [p for p in plans if p.new_version_of is None]
+    for p, nm in zip(fresh, landing_names([p.name for p in fresh], name, lib.exists), strict=True):
+        p.name = p.option.name = nm
     if problems:  # near-duplicates: the caller decides (force)
         raise DuplicateOptionError("; ".join(problems))
     if not plans:

@@ -414,3 +414,25 @@ def learn_subtasks(
     explained = np.concatenate([g for g, _e in groups])
     unexplained = np.setdiff1d(np.arange(n), explained)
     return SubtaskSplit(subtasks, unexplained, n)
+
+
+def landing_names(
+    names: Sequence[str], given: str | None, exists: Callable[[str], bool]
+) -> list[str]:
+    """The names of the new options that land (``names``: their effect slugs, in order).
+
+    With a ``given`` name: that name for one, ``NAME_1``, ``NAME_2``... for several (only what
+    lands is numbered). Without: the slugs, where one is taken - by a library option
+    (``exists``) or an earlier new one - numbered from 2 (``make_bridge_2``): one name, one
+    behaviour, since a later version of a name would stand in for it wherever it is offered.
+    """
+    if given is not None:
+        return [given] if len(names) == 1 else [f"{given}_{i + 1}" for i in range(len(names))]
+    out: list[str] = []
+    for n in names:
+        cand, k = n, 1
+        while cand in out or exists(cand):
+            k += 1
+            cand = f"{n}_{k}"
+        out.append(cand)
+    return out

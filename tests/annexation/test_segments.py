@@ -63,3 +63,23 @@ def test_condition_spec_round_trip_and_bad_input():
         Condition.from_spec({"type": "reachable"})
     with pytest.raises(InvalidInputError, match="matching"):
         Segments(np.zeros((3, 4)), np.zeros((2, 4)), np.zeros(3))
+
+
+def test_landing_names_one_name_one_behaviour():
+    from optlib.annexation.segments import landing_names
+
+    taken = {"make_plank"}
+    # two subtasks of one run with the same effect slug, and one already in the library
+    assert landing_names(
+        ["make_bridge", "make_bridge", "make_plank"], None, taken.__contains__
+    ) == [
+        "make_bridge",
+        "make_bridge_2",
+        "make_plank_2",
+    ]
+    assert landing_names(["make_a", "clear_b"], "skill", taken.__contains__) == [
+        "skill_1",
+        "skill_2",
+    ]
+    assert landing_names(["make_a"], "skill", taken.__contains__) == ["skill"]
+    assert landing_names([], None, taken.__contains__) == []

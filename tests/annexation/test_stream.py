@@ -279,8 +279,9 @@ def test_a_library_index_is_kept_and_described(tmp_path):
 
 
 def test_annexed_names_are_offered_once():
-    """Two subtasks of one run can land as versions of one name (make_bridge@1, @2): the stream
-    offers the name once (a task given a name twice is refused as a duplicate option)."""
+    """A name lands once in the stream's list even if an annex reports it twice (annex numbers
+    colliding effect names, ``landing_names``; a task given a name twice is refused as a
+    duplicate option)."""
     from optlib.streams.run import grown
 
     assert grown(["make_plank"], ["make_bridge", "make_bridge"]) == ["make_plank", "make_bridge"]

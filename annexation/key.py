@@ -12,7 +12,7 @@ import numpy as np
 
 from optlib.adaptation.neural_option import NeuralOption
 from optlib.annexation.experience import load_experience
-from optlib.core.errors import NotFoundError
+from optlib.core.errors import InvalidInputError, NotFoundError
 
 
 def experience_labels(
@@ -84,14 +84,17 @@ def _fit_key(
     rehearse: int = 500,
     top_p: float | None = None,
 ) -> dict[str, Any]:
-    """Fit the new option's key into the env's retrieval index (inside the caller's transaction).
+    """Fit the new option's key into the env's retrieval index (annex calls it inside its
+    transaction; the key fit's writes are one of their own).
 
     The examples are OI-HRL's labels from the agent's experience (:func:`experience_labels`):
     a task instance is a positive where a successful episode has the option (or the base
     network doing its subtask) in it, a negative where a successful episode has not. The
     index's other keys and query network stay fixed
     (:func:`~optlib.retrieval.keys.fit_option_key`); ``rehearse`` of the index's training
-    instances of other tasks count as negatives (nothing says the option was used there).
+    instances of other tasks, where the agent has no experience, are labelled by the gap prior
+    (``prior="gap"``: the option was annexed from a base network, so it is expected where the
+    library falls short, and not elsewhere).
     ``top_p``: the p at which the fit's retrieval figures are measured (default the index's).
     """
     from optlib.retrieval.keys import fit_option_key
@@ -104,7 +107,9 @@ def _fit_key(
     if not any(u for _, _, u in examples):
         return {"fitted": False, "reason": "no successful recorded episode shows the option"}
     seed = int(run.seed or 0)
-    metrics = fit_option_key(lib, run.env, ref, examples, seed=seed, rehearse=rehearse, top_p=top_p)
+    metrics = fit_option_key(
+        lib, run.env, ref, examples, seed=seed, rehearse=rehearse, top_p=top_p, prior="gap"
+    )
     return {"fitted": True, **{k: v for k, v in dict(metrics).items() if not k.startswith("_")}}
 
 
@@ -128,11 +133,11 @@ def refit_key(
 
     opt = load_option(lib, ref)
     if not isinstance(opt, NeuralOption):
-        raise NotFoundError(f"{ref} is not an annexed (neural) option")
+        raise InvalidInputError(f"{ref} is not an annexed (neural) option")
     rows, info = experience_labels(lib, env, opt, int(runs[-1]), runs=runs)
     run = SimpleNamespace(env=env, seed=seed)
-    with lib.transaction():
-        key = _fit_key(lib, run, lib.get(ref).ref, rows, rehearse=rehearse, top_p=top_p)
+    # (fit_option_key's writes are one transaction of their own)
+    key = _fit_key(lib, run, lib.get(ref).ref, rows, rehearse=rehearse, top_p=top_p)
     key["usage"] = info
     return key
 
@@ -153,7 +158,7 @@ def refit_keys(
     for n in names:
         try:
             k = refit_key(lib, env, n, list(runs), seed=seed, top_p=top_p)
-        except NotFoundError as exc:
+        except (NotFoundError, InvalidInputError) as exc:
             out[n] = {"fitted": False, "reason": str(exc)}
             continue
         keep = ("fitted", "reason", "positives", "examples", "new_affinity_train")

@@ -145,7 +145,7 @@ def fit_index(
 
     ``exclude``: option names left out of the index as if the library lacked them (a stream's
     removed options: no key of theirs exists, and the instances they were needed for are the
-    library's gap, :func:`~optlib.retrieval.fitting.fit_gap_key`).
+    library's gap, :func:`~optlib.retrieval.fitting.gap_labels`).
 
     ``vary``: the instances are the family's varied ones (its ``reset_instance`` hook), whose
     needed options depend on the initial state, not only on the goal; ``state``: the query
@@ -246,7 +246,7 @@ def fit_index(
     for split in ("val", "unseen_seeds", "unseen_combos", "unseen_tasks"):
         if ex.get(split):
             metrics[split] = compare(model, ex[split], names, sel, table, family_cols)
-    metrics["gap"] = _gap_metrics(model, gap_key, train, ex["val"], names)
+    metrics["gap"] = _gap_metrics(model, gap_key, float(y_gap.mean()), ex["val"], names)
     metrics["train_examples"] = len(train)
     metrics["vary"] = bool(vary)
     metrics["state_dim"] = model.cfg.state_dim
@@ -302,12 +302,13 @@ def fit_index(
     return metrics
 
 
-def _gap_metrics(model, gap_key, train, val, names) -> dict[str, Any]:
-    """How the gap key (:func:`~optlib.retrieval.fitting.fit_gap_key`) separates validation
-    instances the library cannot solve from those it can (mean affinities, share > 0.5)."""
+def _gap_metrics(model, gap_key, train_share: float, val, names) -> dict[str, Any]:
+    """How the gap key (:func:`~optlib.retrieval.fitting.split_gap_key`) separates validation
+    instances the library cannot solve from those it can (mean affinities, share > 0.5);
+    ``train_share``: the training instances' share of the gap."""
     from optlib.retrieval.topp import sigmoid
 
-    out: dict[str, Any] = {"train_share": float(gap_labels(train, names).mean())}
+    out: dict[str, Any] = {"train_share": train_share}
     if gap_key is None or not val:
         return {**out, "fitted": False}
     x, _ = _xy(val, names, *_io(model))

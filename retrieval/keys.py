@@ -26,14 +26,12 @@ from optlib.retrieval.roles import coinciding_role
 from optlib.retrieval.topp import Selection, selection, sigmoid
 from optlib.retrieval.usage import UsageLabel, add_usage_labels
 
+PRIORS = ("none", "gap")
+"""What a new key expects on the rehearsed instances: nothing (``none``) or the index's gap."""
+
 
 def _mean_or_nan(x: np.ndarray) -> float:
     return float(np.mean(x)) if len(x) else float("nan")
-
-
-def old_refs_names(ri, ref: str) -> list[str]:
-    """The names of the index's options other than ``ref``."""
-    return [n for r, n in zip(ri.refs, ri.names, strict=True) if r != ref]
 
 
 def _as_label(ex, ref: str) -> tuple[str, int, bool]:
@@ -123,6 +121,7 @@ def fit_option_key(
     eval_tasks: int = 300,
     balance: float = 0.5,
     top_p: float | None = None,
+    prior: str = "none",
 ) -> dict[str, Any]:
     """Fit the key of a (new) option ``ref`` with the query network and all other keys frozen.
 
@@ -132,7 +131,10 @@ def fit_option_key(
     either says so). ``rehearse`` earlier training instances of the index (of tasks with no
     positive, not among the examples) count as negatives (the option was not part of their
     solutions), so that the new key does not crowd the old options out of their top-p sets; a
-    caller that labelled them itself (:func:`rehearsal_pairs`) passes ``rehearse=0``. Stores the
+    caller that labelled them itself (:func:`rehearsal_pairs`) passes ``rehearse=0``.
+    ``prior="gap"`` (for an option annexed from a base network: what the library lacked) labels
+    the rehearsed instances by the index's gap key instead - positive where the library cannot
+    solve them - where the index has one (``gap_prior`` in the result says). Stores the
     key, adds ``ref`` to the index and records a run. Returns ``old_recall_before`` /
     ``old_recall_after`` (held-out recall of the old needed options at ``top_p``, default the
     index's p, without / with the new key), ``new_recall`` (share of fresh worlds of the
@@ -143,6 +145,8 @@ def fit_option_key(
     recorded as usage labels (:func:`~optlib.retrieval.usage.add_usage_labels`), so that a later
     :func:`~optlib.retrieval.index.fit_index` keeps the option.
     """
+    if prior not in PRIORS:
+        raise InvalidInputError(f"prior must be one of {', '.join(PRIORS)}, got {prior!r}")
     try:
         meta, _ = lib.load_index(index)
     except NotFoundError as exc:
@@ -202,11 +206,11 @@ def fit_option_key(
         )
 
     q_own, q_old, q_held, q_fresh = queries(own), queries(old), queries(held), queries(fresh_pos)
-    # where the agent has no experience of it, the new option is expected where the library
-    # was found lacking (the index's gap key: the base network's place), else nowhere
-    gap = cfg.get("gap_key")
-    prior = (q_old @ np.asarray(gap, np.float32) > 0) if gap else np.zeros(len(old), bool)
-    y = np.array([float(used[(e.task, e.seed)]) for e in own] + [float(p) for p in prior])
+    # with the gap prior, where the agent has no experience of it the new option is expected
+    # where the library was found lacking (the base network's place), else nowhere
+    gap = cfg.get("gap_key") if prior == "gap" else None
+    expect = (q_old @ np.asarray(gap, np.float32) > 0) if gap else np.zeros(len(old), bool)
+    y = np.array([float(used[(e.task, e.seed)]) for e in own] + [float(p) for p in expect])
     q_fit = np.concatenate([q_own, q_old])
     k_new = fit_key(q_fit, y, seed=seed, epochs=epochs, lr=lr, balance=balance)
     # the role it plays: the option whose affinities its own coincide with on these instances
@@ -240,7 +244,7 @@ def fit_option_key(
     j = len(names_before)
     held_sets = retrieved_sets(q_held @ keys_after.T, sel)
     other = [i for i, e in enumerate(held) if e.task not in pos_tasks]
-    lacking = gap_labels([held[i] for i in other], old_refs_names(ri, ref))
+    lacking = gap_labels([held[i] for i in other], names_before)
     other_gap = [i for i, g in zip(other, lacking, strict=True) if g > 0.5]
     other_solved = [i for i, g in zip(other, lacking, strict=True) if g <= 0.5]
     fresh_sets = retrieved_sets(q_fresh @ keys_after.T, sel)

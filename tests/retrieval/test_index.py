@@ -252,17 +252,22 @@ def test_gap_key_marks_what_the_library_cannot_solve(gapped, fitted):
 
 def test_gap_prior_sends_a_new_key_where_the_library_lacks(gapped):
     """A key fitted on plank's instances only: with the gap prior it is retrieved for hammer
-    (it needs what the library lacks too, no label says so) and not for bridge (solvable)."""
+    (it needs what the library lacks too, no label says so) and not for bridge (solvable);
+    without it, the rehearsed instances of other tasks are its negatives."""
     from optlib.envs.catalog import family
     from optlib.retrieval import data as D
 
     lib, _ = gapped
+    plank = [("plank", s) for s in range(2000, 2030)]
+    plain = lib.add("plank_plain", env="craftworld", kind="neural", description="test option")
+    m0 = fit_option_key(lib, "craftworld", plain.ref, plank, eval_tasks=60)  # prior "none"
+    assert not m0["gap_prior"] and m0["new_hit_gap"] <= 0.5, m0  # rehearsed as negatives
     rec = lib.add("plank_maker", env="craftworld", kind="neural", description="test option")
-    m = fit_option_key(
-        lib, "craftworld", rec.ref, [("plank", s) for s in range(2000, 2030)], eval_tasks=60
-    )
+    m = fit_option_key(lib, "craftworld", rec.ref, plank, eval_tasks=60, prior="gap")
     assert m["gap_prior"] and m["new_recall"] >= 0.9
     assert m["new_hit_gap"] >= 0.8 and m["new_hit_solved"] <= 0.2, m
+    with pytest.raises(InvalidInputError, match="prior must be one of none, gap"):
+        fit_option_key(lib, "craftworld", rec.ref, plank, prior="base")
     api, idx = family("craftworld"), load_index(lib, "craftworld")
     j = idx.refs.index(rec.ref)
 

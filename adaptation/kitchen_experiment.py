@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from optlib.adaptation.experiments import OPTIMUM_SEED, Row, _nan0, run_rows
-from optlib.adaptation.runner import plot_curves
+from optlib.adaptation.runner import plot_panels
 from optlib.core.metrics import first_step_at, first_step_staying_at, is_success, mean_or_none
 
 KITCHEN_MISSING: dict[str, list[list[str]]] = {
@@ -158,11 +158,17 @@ def kitchen(
         seed_start=seed_start,
     )
     table = []
+    levels: dict[str, dict[str, dict[str, dict[str, float | None]]]] = {}
     for row, results in done:
         cfg = results[0].config
         ref = kitchen_reference(
             row.task, tuple(row.options), row.base, bool(cfg["masks"]["unavailable"]), cfg["mode"]
         )
+        setting = row.label.split(" ", 1)[1]
+        # The planner's sequence always reaches the goal: the optimum's success is 1.
+        panel = levels.setdefault(row.task, {"success_rate": {}, "mean_reward": {}})
+        panel["success_rate"][setting] = {"optimum": 1.0, "random": ref["random_success"]}
+        panel["mean_reward"][setting] = {"optimum": ref["optimum"], "random": ref["random_reward"]}
         succ = [_nan0(r.metrics["final_success_rate"]) for r in results]
         reward = [_nan0(r.metrics["final_mean_reward"]) for r in results]
         first90 = [first_step_at(r.curve, "success_rate", 0.9) for r in results]
@@ -195,10 +201,14 @@ def kitchen(
                 ],
             }
         )
-    png = plot_curves(
-        {row.label: res for row, res in done},
+    png = plot_panels(
+        {
+            task: {row.label.split(" ", 1)[1]: res for row, res in done if row.task == task}
+            for task in dict.fromkeys(row.task for row, _ in done)
+        },
         Path(out_dir) / "kitchen.png",
-        title=f"Kitchen, Figure 13 settings ({seeds} seed(s)): success, mean and min-max",
-        key="success_rate",
+        keys=("success_rate", "mean_reward"),
+        levels=levels,
+        title=f"Kitchen, Figure 13 settings ({seeds} seed(s)): mean and min-max over seeds",
     )
     return {"seeds": seeds, "steps": steps, "rows": table, "curve_png": str(png)}

@@ -189,24 +189,20 @@ def curve_matrix(
     return steps, mat
 
 
-def plot_curves(
+LEVEL_STYLES: tuple[tuple[str, str], ...] = (("thesis", "--"), ("optimum", ":"), ("random", "-."))
+"""How a reference level is drawn beside the curves: the thesis's figure dashed, the optimum
+dotted, a uniformly random agent's dash-dotted (each in its group's colour)."""
+
+
+def draw_curves(
+    ax: Any,
     groups: dict[str, Sequence[TrainResult]],
-    path: str | Path,
-    title: str = "",
     key: str = "mean_reward",
     levels: dict[str, dict[str, float | None]] | None = None,
-) -> Path:
-    """Mean and min-max spread over seeds of each group's reward curve (the thesis's Fig. 5).
-    ``levels``: per group, ``thesis`` (dashed) and ``optimum`` (dotted) drawn as horizontal
-    lines in the group's colour."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    many = len(groups) > 8
-    fig, ax = plt.subplots(figsize=(11, 5) if many else (7, 4.2))
-    colors = plt.get_cmap("tab20").colors if many else None
+    colors: Sequence[Any] | None = None,
+) -> None:
+    """Mean and min-max spread over seeds of each group's ``key`` curve on the axes ``ax``, and
+    the group's ``levels`` (``LEVEL_STYLES``) as horizontal lines in its colour."""
     for k, (label, results) in enumerate(groups.items()):
         if not results:
             continue
@@ -215,22 +211,90 @@ def plot_curves(
             warnings.simplefilter("ignore", RuntimeWarning)
             mean = np.nanmean(mat, axis=0)
             lo, hi = np.nanmin(mat, axis=0), np.nanmax(mat, axis=0)
-        (line,) = ax.plot(
-            steps, mean, label=label, lw=1.5, color=None if colors is None else colors[k % 20]
-        )
+        color = None if colors is None else colors[k % len(colors)]
+        (line,) = ax.plot(steps, mean, label=label, lw=1.5, color=color)
         ax.fill_between(steps, lo, hi, color=line.get_color(), alpha=0.2, lw=0)
-        for name, style in (("thesis", "--"), ("optimum", ":")):
+        for name, style in LEVEL_STYLES:
             y = (levels or {}).get(label, {}).get(name)
             if y is not None and np.isfinite(y):
                 ax.axhline(y, color=line.get_color(), ls=style, lw=0.8, alpha=0.8)
     ax.set_xlabel("training steps (SMDP decisions over all envs)")
     ax.set_ylabel(key.replace("_", " "))
-    ax.set_title(title + ("\n(dashed: the thesis's figure; dotted: the optimum)" if levels else ""))
     ax.grid(alpha=0.3)
+
+
+def _level_note(names: set[str]) -> str:
+    said = {
+        "thesis": "dashed: the thesis's figure",
+        "optimum": "dotted: the optimum",
+        "random": "dash-dot: a random agent",
+    }
+    parts = [said[n] for n, _ in LEVEL_STYLES if n in names]
+    return f"\n({'; '.join(parts)})" if parts else ""
+
+
+def plot_curves(
+    groups: dict[str, Sequence[TrainResult]],
+    path: str | Path,
+    title: str = "",
+    key: str = "mean_reward",
+    levels: dict[str, dict[str, float | None]] | None = None,
+) -> Path:
+    """Mean and min-max spread over seeds of each group's reward curve (the thesis's Fig. 5).
+    ``levels``: per group, ``thesis`` (dashed), ``optimum`` (dotted) and ``random``
+    (dash-dotted) drawn as horizontal lines in the group's colour."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    many = len(groups) > 8
+    fig, ax = plt.subplots(figsize=(11, 5) if many else (7, 4.2))
+    colors = plt.get_cmap("tab20").colors if many else None
+    draw_curves(ax, groups, key, levels, colors)
+    named = {n for lv in (levels or {}).values() for n, y in lv.items() if y is not None}
+    ax.set_title(title + _level_note(named))
     if many:  # a long legend goes beside the plot, not over the curves
         ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     else:
         ax.legend(fontsize=7, loc="best")
+    return _save(fig, path)
+
+
+def plot_panels(
+    panels: dict[str, dict[str, Sequence[TrainResult]]],
+    path: str | Path,
+    keys: Sequence[str],
+    levels: dict[str, dict[str, dict[str, dict[str, float | None]]]] | None = None,
+    title: str = "",
+) -> Path:
+    """One column per panel (e.g. a task: its settings' curves, as in the thesis's Fig. 13), one
+    row per curve key; ``levels[panel][key][label]`` as in :func:`plot_curves`."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cols, rows = max(1, len(panels)), len(keys)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.0 * rows + 0.8), squeeze=False)
+    named: set[str] = set()
+    for c, (name, groups) in enumerate(panels.items()):
+        for r, key in enumerate(keys):
+            lv = (levels or {}).get(name, {}).get(key)
+            named |= {n for v in (lv or {}).values() for n, y in v.items() if y is not None}
+            ax = axes[r][c]
+            draw_curves(ax, groups, key, lv)
+            ax.xaxis.label.set_size(7)
+            if r == 0:
+                ax.set_title(name, fontsize=8)
+                ax.legend(fontsize=6, loc="best")
+    fig.suptitle(title + _level_note(named), fontsize=9)
+    return _save(fig, path)
+
+
+def _save(fig: Any, path: str | Path) -> Path:
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,50 @@
+"""``adaptation.runner``'s curves: mean and spread over seeds, reference levels as lines, one
+panel per task (the Kitchen's Figure 13)."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+import pytest
+
+from optlib.adaptation.runner import LEVEL_STYLES, draw_curves, plot_panels
+from optlib.adaptation.trainer import TrainResult
+
+
+def _result(values: list[float]) -> TrainResult:
+    curve = [{"step": 100.0 * (i + 1), "success_rate": v} for i, v in enumerate(values)]
+    return TrainResult(config={}, metrics={}, curve=curve)
+
+
+def test_draw_curves_is_the_seeds_mean_with_each_level_a_line():
+    fig, ax = plt.subplots()
+    groups = {"ADAPT": [_result([0.0, 0.5, 1.0]), _result([0.2, 0.7, 0.8])]}
+    levels = {"ADAPT": {"optimum": 1.0, "random": 0.05, "thesis": None}}
+    draw_curves(ax, groups, "success_rate", levels)
+    mean = ax.lines[0]
+    np.testing.assert_allclose(mean.get_ydata(), [0.1, 0.6, 0.9])
+    drawn = {line.get_linestyle(): line.get_ydata()[0] for line in ax.lines[1:]}
+    styles = dict(LEVEL_STYLES)
+    assert drawn == {styles["optimum"]: 1.0, styles["random"]: 0.05}
+    assert len(ax.lines) == 3  # no line for the thesis's missing figure
+    # the spread is the seeds' min-max band
+    band = ax.collections[0].get_paths()[0].vertices[:, 1]
+    assert band.min() == pytest.approx(0.0) and band.max() == pytest.approx(1.0)
+    plt.close(fig)
+
+
+def test_plot_panels_writes_one_column_per_task(tmp_path):
+    runs = {"HRL-N": [_result([1.0, 1.0])], "HRL-ADAPT_N-1": [_result([0.1, 0.9])]}
+    levels = {"task-a": {"success_rate": {"HRL-N": {"optimum": 1.0, "random": 0.1}}}}
+    png = plot_panels(
+        {"task-a": runs, "task-b": runs},
+        tmp_path / "k.png",
+        keys=("success_rate",),
+        levels=levels,
+        title="t",
+    )
+    img = plt.imread(png)
+    assert img.shape[1] > img.shape[0]  # two panels side by side

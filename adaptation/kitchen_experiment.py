@@ -15,6 +15,7 @@ import numpy as np
 
 from optlib.adaptation.experiments import OPTIMUM_SEED, Row, _nan0, run_rows
 from optlib.adaptation.runner import plot_panels
+from optlib.core.errors import InvalidInputError
 from optlib.core.metrics import first_step_at, first_step_staying_at, is_success, mean_or_none
 
 KITCHEN_MISSING: dict[str, list[list[str]]] = {
@@ -42,6 +43,11 @@ def recipe_options(env: str, task: str, seed: int = 0) -> list[str]:
     if not plans:
         raise RuntimeError(f"the {env} planner finds no plan for {task!r}")
     return list(dict.fromkeys(plans[0]))
+
+
+SETTINGS = ("HRL-Full", "HRL-N", "HRL-ADAPT_N-1", "HRL-ADAPT_N-2")
+"""Figure 13's settings: every option, the exact ones, and the exact ones less one or two
+(with the base network)."""
 
 
 def kitchen_rows(tasks: list[str] | None = None) -> list[Row]:
@@ -140,13 +146,27 @@ def kitchen(
     overrides: dict[str, Any] | None = None,
     adapt_only: bool = False,
     seed_start: int = 0,
+    settings: list[str] | None = None,
+    resume: bool = False,
 ) -> dict[str, Any]:
     """The thesis's Figure 13 on the Kitchen, per setting and seed: success rate (last window),
     mean reward beside the optimum and a random agent's (:func:`kitchen_reference`), steps to
     first reach and to stay at 0.9 success (``optlib.core.metrics``; None = never, counted in
     ``censored_0.9``), for HRL-Full, HRL-N and HRL-ADAPT_N-1/N-2, and a PNG of the curves. ``overrides``:
-    config fields for every row; ``adapt_only``: only the settings with the base network."""
-    rows = [r for r in kitchen_rows(tasks) if r.base or not adapt_only]
+    config fields for every row; ``adapt_only``: only the settings with the base network;
+    ``settings``: only these (``HRL-Full``, ``HRL-N``, ``HRL-ADAPT_N-1``, ``HRL-ADAPT_N-2``);
+    ``resume``: go on from the runs' checkpoints in ``out_dir``."""
+    if settings is not None:
+        unknown = sorted(set(settings) - set(SETTINGS))
+        if unknown:
+            raise InvalidInputError(
+                f"unknown Kitchen setting(s) {', '.join(unknown)} (one of {', '.join(SETTINGS)})"
+            )
+    rows = [
+        r
+        for r in kitchen_rows(tasks)
+        if (r.base or not adapt_only) and (settings is None or r.label.split(" ", 1)[1] in settings)
+    ]
     done = run_rows(
         "kitchen",
         rows,
@@ -156,6 +176,7 @@ def kitchen(
         out_dir=out_dir,
         common=overrides,
         seed_start=seed_start,
+        resume=resume,
     )
     table = []
     levels: dict[str, dict[str, dict[str, dict[str, float | None]]]] = {}

@@ -247,6 +247,17 @@ experiment.add_command(
 @click.option("--tasks", default=None, help="Comma-separated subset of the five Table 6 tasks.")
 @click.option("--adapt-only", is_flag=True, help="Only the HRL-ADAPT settings (with the base).")
 @click.option(
+    "--settings",
+    default=None,
+    metavar="S,S,...",
+    help="Only these settings: HRL-Full, HRL-N, HRL-ADAPT_N-1, HRL-ADAPT_N-2 (default: all).",
+)
+@click.option(
+    "--resume",
+    is_flag=True,
+    help="Go on from the runs' checkpoints in --out (a finished run is only evaluated again).",
+)
+@click.option(
     "--seed-start", type=count(0, MAX_SEED), default=0, show_default=True, help="First seed."
 )
 @_config_options
@@ -257,6 +268,8 @@ def kitchen_cmd(
     steps: int,
     tasks: str | None,
     adapt_only: bool,
+    settings: str | None,
+    resume: bool,
     seed_start: int,
     preset: str,
     overrides: tuple[str, ...],
@@ -280,6 +293,8 @@ def kitchen_cmd(
         overrides=_common_overrides(preset, overrides, "kitchen"),
         adapt_only=adapt_only,
         seed_start=seed_start,
+        settings=None if settings is None else [x.strip() for x in settings.split(",")],
+        resume=resume,
     )
     res["preset"] = preset
     if as_json:

@@ -189,34 +189,56 @@ class Layout:
         view there (0.5 outside the middle bins, up to 0.2 by angle) and for a floor distance
         away from iTHOR's typical 0.93 m. Cached."""
         hit = self._cand.get(point)
-        if hit is not None:
-            return hit
-        x, y, z = self.points[point]
-        # only cells within reach can see it interactable: compute their 48 poses alone
+        if hit is None:
+            self._fill_candidates([point])
+            hit = self._cand[point]
+        return hit
+
+    def _fill_candidates(self, points) -> None:
+        """Cache :meth:`candidates` of every point not cached yet, in one broadcast.
+
+        A new kitchen every episode makes this the teleport options' main cost, so the
+        trigonometry runs once per (point, cell in reach); the 12 yaws and 4 horizons of a cell
+        only shift its angles (the same floats as evaluating every pose on its own)."""
+        todo = [p for p in dict.fromkeys(int(q) for q in points) if p not in self._cand]
+        if not todo:
+            return
+        pts = self.points[todo]
+        x, y, z = pts[:, 0:1], pts[:, 1:2], pts[:, 2:3]
         dy = y - CFG["camera_height"]
-        near = np.flatnonzero(
-            np.hypot(self.floor_xz[:, 0] - x, self.floor_xz[:, 1] - z) ** 2 + dy * dy
-            <= CFG["interact_range"] ** 2
+        fx, fz = self.floor_xz[None, :, 0], self.floor_xz[None, :, 1]
+        # only cells within reach can see a point interactable
+        near = np.hypot(fx - x, fz - z) ** 2 + dy * dy <= CFG["interact_range"] ** 2
+        k, cell = np.nonzero(near)  # row-major: each point's cells in ascending order
+        dx, dz, dyk = x[k, 0] - fx[0, cell], z[k, 0] - fz[0, cell], dy[k, 0]
+        d = np.hypot(dx, dz)
+        dist = np.sqrt(d * d + dyk * dyk)
+        rel_a = (np.degrees(np.arctan2(dx, dz))[:, None] - _YAWS[None] + 180.0) % 360.0 - 180.0
+        rel_p = np.degrees(np.arctan2(dyk, d))[:, None] + HORIZONS[None]
+        half, b = CFG["fov"] / 2.0, CFG["bin"]
+        ok = (
+            (np.abs(rel_a) <= half)[:, :, None]
+            & (np.abs(rel_p) <= half)[:, None, :]
+            & (dist <= CFG["view_range"])[:, None, None]
+            & (dist <= CFG["interact_range"])[:, None, None]
         )
-        poses = (near[:, None] * POSES_PER_CELL + np.arange(POSES_PER_CELL)[None, :]).ravel()
-        px, pz = self.pose_xz[poses, 0], self.pose_xz[poses, 1]
-        yaw, hz = self.pose_yaw[poses], self.pose_hz[poses]
-        feat, _, centred = self._features(px, pz, yaw, hz, x, y, z)
-        ok = feat[:, 1] > 0
+        centred = (np.abs(rel_a) <= b)[:, :, None] & (np.abs(rel_p) <= b)[:, None, :]
         # prefer a centred view (as iTHOR's agents look 30 degrees down at counters), then
         # the most centred horizon/yaw of a cell
-        dx, dz = x - px[ok], z - pz[ok]
-        rel_a = (np.degrees(np.arctan2(dx, dz)) - yaw[ok] + 180.0) % 360.0 - 180.0
-        rel_p = np.degrees(np.arctan2(dy, np.hypot(dx, dz))) + hz[ok]
         pref = CFG["interact_distance"]  # iTHOR agents interact from ~0.93 m of floor distance
         penalty = (
-            np.where(centred[ok], 0.0, 0.5)
-            + 0.1 * (np.abs(rel_a) + np.abs(rel_p)) / 90.0
-            + pref["weight"] * np.abs(np.hypot(dx, dz) - pref["median"])
+            np.where(centred, 0.0, 0.5)
+            + 0.1 * (np.abs(rel_a)[:, :, None] + np.abs(rel_p)[:, None, :]) / 90.0
+            + pref["weight"] * np.abs(d - pref["median"])[:, None, None]
         )
-        out = (poses[ok], penalty)
-        self._cand[point] = out
-        return out
+        poses = cell[:, None, None] * POSES_PER_CELL + np.arange(POSES_PER_CELL).reshape(
+            1, N_YAW, N_HZ
+        )
+        bounds = np.searchsorted(k, np.arange(len(todo) + 1))
+        for j, p in enumerate(todo):
+            sl = slice(bounds[j], bounds[j + 1])
+            m = ok[sl]
+            self._cand[p] = (poses[sl][m].astype(np.int64), penalty[sl][m])
 
     def nearest_pose(self, pose: int, points: np.ndarray) -> int:
         """The pose nearest to ``pose`` (floor distance plus the off-centre penalty of
@@ -224,9 +246,10 @@ class Layout:
         key = points.tobytes()
         hit = self._union.get(key)
         if hit is None:
-            cands = [self.candidates(int(p)) for p in points]
-            if not cands:
+            if len(points) == 0:
                 return -1
+            self._fill_candidates(points)
+            cands = [self._cand[int(p)] for p in points]
             hit = (np.concatenate([c[0] for c in cands]), np.concatenate([c[1] for c in cands]))
             if len(self._union) > 256:
                 self._union.clear()
@@ -245,7 +268,8 @@ class Layout:
         if hit is not None:
             return hit
         dist = np.full(self.n_poses, -1, dtype=np.int32)
-        frontier = np.concatenate([self.candidates(int(p))[0] for p in points])
+        self._fill_candidates(points)
+        frontier = np.concatenate([self._cand[int(p)][0] for p in points])
         dist[frontier] = 0
         ptr, src = self.reverse_edges
         k = 0

@@ -22,6 +22,24 @@ def test_kitchen_adapt_only_with_preset_runs_only_base_rows(tmp_path, capsys):
     capsys.readouterr()
 
 
+def test_kitchen_settings_filter_and_resume(tmp_path, capsys):
+    task = "put_egg_on_countertop-v000"
+    args = ["experiment", "kitchen", "--tasks", task, "--settings", "HRL-N", "--steps", "100"]
+    more = ["--workers", "1", "--out", str(tmp_path), "--set", "eval_episodes=1", "--json"]
+    assert main([*args, *more]) == 0
+    first = json.loads(capsys.readouterr().out)
+    assert [r["setting"] for r in first["rows"]] == [f"{task} HRL-N"]
+    csv = (tmp_path / "row0" / "seed0" / "progress.csv").read_bytes()
+    # a finished run is only evaluated again: the same figures, the log not rewritten
+    assert main([*args, *more, "--resume"]) == 0
+    again = json.loads(capsys.readouterr().out)
+    assert again["rows"] == first["rows"]
+    assert (tmp_path / "row0" / "seed0" / "progress.csv").read_bytes() == csv
+    assert main(["experiment", "kitchen", "--settings", "HRL-Half", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "unknown Kitchen setting(s) HRL-Half" in err and len(err.strip().splitlines()) == 1
+
+
 def test_unknown_preset_and_field_exit_2(capsys):
     assert main(["experiment", "table2", "--preset", "fast"]) == 2
     assert "unknown preset 'fast'" in capsys.readouterr().err

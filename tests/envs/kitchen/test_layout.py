@@ -64,6 +64,47 @@ def test_cell_features_match_direct_geometry():
         assert (feat[:, 1] <= feat[:, 0]).all() and (feat[:, 2:].max(1) <= feat[:, 0]).all()
 
 
+def _candidates_pose_by_pose(lay, point):
+    """The candidates' definition evaluated on every pose of the cells in reach, one by one."""
+    cfg = SPEC.layout
+    x, y, z = lay.points[point]
+    dy = y - cfg["camera_height"]
+    near = np.flatnonzero(
+        np.hypot(lay.floor_xz[:, 0] - x, lay.floor_xz[:, 1] - z) ** 2 + dy * dy
+        <= cfg["interact_range"] ** 2
+    )
+    poses = (near[:, None] * POSES_PER_CELL + np.arange(POSES_PER_CELL)[None, :]).ravel()
+    px, pz = lay.pose_xz[poses, 0], lay.pose_xz[poses, 1]
+    yaw, hz = lay.pose_yaw[poses], lay.pose_hz[poses]
+    feat, _, centred = lay._features(px, pz, yaw, hz, x, y, z)
+    ok = feat[:, 1] > 0
+    dx, dz = x - px[ok], z - pz[ok]
+    rel_a = (np.degrees(np.arctan2(dx, dz)) - yaw[ok] + 180.0) % 360.0 - 180.0
+    rel_p = np.degrees(np.arctan2(dy, np.hypot(dx, dz))) + hz[ok]
+    pref = cfg["interact_distance"]
+    penalty = (
+        np.where(centred[ok], 0.0, 0.5)
+        + 0.1 * (np.abs(rel_a) + np.abs(rel_p)) / 90.0
+        + pref["weight"] * np.abs(np.hypot(dx, dz) - pref["median"])
+    )
+    return poses[ok], penalty
+
+
+@pytest.mark.parametrize("seed", [1, 7, 11])
+def test_batched_candidates_are_the_pose_by_pose_ones_exactly(seed):
+    lay, _ = build_layout(np.random.default_rng(seed))
+    every = np.arange(len(lay.points))
+    lay._fill_candidates(every[::2])  # a batch, then single points and a mixed batch
+    lay.candidates(1)
+    lay.nearest_pose(0, every)
+    for q in every:
+        poses, penalty = lay.candidates(int(q))
+        want_poses, want_penalty = _candidates_pose_by_pose(lay, int(q))
+        assert poses.dtype == want_poses.dtype and penalty.dtype == want_penalty.dtype
+        assert np.array_equal(poses, want_poses) and np.array_equal(penalty, want_penalty)
+    assert lay.nearest_pose(0, every[:0]) == -1
+
+
 def test_interactable_means_within_reach_and_in_view():
     lay, _ = build_layout(np.random.default_rng(4))
     q = int(lay.fixture_points[OBJ["Toaster"]][0])

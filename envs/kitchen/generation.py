@@ -56,22 +56,13 @@ def _try_build(
     }[kind]
     runs = []  # (front row cells, back row cells), in order along the wall
     for w in walls:
-        front, back = [], []
         length = nx if w in (0, 2) else nz
-        for s in range(length):
-            rc = []
-            for d in range(depth):
-                i, j = {
-                    0: (s, d),
-                    2: (s, nz - 1 - d),
-                    3: (d, s),
-                    1: (nx - 1 - d, s),
-                }[w]
-                cells[i, j] = COUNTER
-                rc.append((i, j))
-            back.append(rc[0])
-            front.append(rc[-1])
-        runs.append((front, back))
+        # row d of the counter along wall w, d = 0 against the wall
+        rows = [[_wall_cell(w, s, d, nx, nz) for s in range(length)] for d in range(depth)]
+        for row in rows:
+            for c in row:
+                cells[c] = COUNTER
+        runs.append((rows[-1], rows[0]))
     if rng.random() < CFG["p_fridge"]:  # a fridge block at one end of a run
         front, back = runs[int(rng.integers(len(runs)))]
         at = 0 if rng.random() < 0.5 else len(front) - 2
@@ -144,23 +135,7 @@ def _try_build(
 
     # Walkable: the largest 4-connected floor region (stray pockets become obstacles).
     floor_mask = cells == FLOOR
-    comp = np.full(cells.shape, -1, dtype=np.int64)
-    best, best_n, label = -1, 0, -1
-    for start in map(tuple, np.argwhere(floor_mask)):
-        if comp[start] >= 0:
-            continue
-        label, stack, n = label + 1, [start], 0
-        comp[start] = label
-        while stack:
-            i, j = stack.pop()
-            n += 1
-            for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1)):
-                a, b = i + di, j + dj
-                if 0 <= a < nx and 0 <= b < nz and floor_mask[a, b] and comp[a, b] < 0:
-                    comp[a, b] = label
-                    stack.append((a, b))
-        if n > best_n:
-            best, best_n = label, n
+    comp, best, best_n = _components(floor_mask)
     cells[floor_mask & (comp != best)] = BLOCK
     wlo, whi = CFG["walkable"]
     if not wlo <= best_n <= whi:
@@ -194,6 +169,43 @@ def _try_build(
     if why:
         return why
     return layout, world
+
+
+def _wall_cell(w: int, s: int, d: int, nx: int, nz: int) -> tuple[int, int]:
+    """Cell ``s`` along wall ``w`` (0 south, 1 east, 2 north, 3 west), ``d`` cells into the room."""
+    if w == 0:
+        return s, d
+    if w == 2:
+        return s, nz - 1 - d
+    if w == 3:
+        return d, s
+    return nx - 1 - d, s
+
+
+def _components(mask: np.ndarray) -> tuple[np.ndarray, int, int]:
+    """4-connected components of ``mask``, labelled in row-major order of their first cell;
+    returns the labels (-1 off the mask), the largest's label (the first of equals) and size.
+    On Python lists: a new kitchen every episode makes numpy's per-element indexing the cost."""
+    nx, nz = mask.shape
+    free = mask.tolist()
+    comp = [[-1] * nz for _ in range(nx)]
+    best, best_n, label = -1, 0, -1
+    for i0 in range(nx):
+        for j0 in range(nz):
+            if not free[i0][j0] or comp[i0][j0] >= 0:
+                continue
+            label, stack, n = label + 1, [(i0, j0)], 0
+            comp[i0][j0] = label
+            while stack:
+                i, j = stack.pop()
+                n += 1
+                for a, b in ((i + 1, j), (i - 1, j), (i, j + 1), (i, j - 1)):
+                    if 0 <= a < nx and 0 <= b < nz and free[a][b] and comp[a][b] < 0:
+                        comp[a][b] = label
+                        stack.append((a, b))
+            if n > best_n:
+                best, best_n = label, n
+    return np.array(comp, dtype=np.int64).reshape(nx, nz), best, best_n
 
 
 def _place_objects(

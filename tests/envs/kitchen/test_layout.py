@@ -130,3 +130,20 @@ def test_navigation_table_and_fields():
     assert (field >= 0).all()  # one connected floor: reachable from everywhere
     assert (field[lay.candidates(int(pts[0]))[0]] == 0).all()
     assert POSES_PER_CELL == 48 and FIXTURE_MASK.sum() == 5
+
+
+def test_components_label_in_row_major_order_and_pick_the_first_largest():
+    from optlib.envs.kitchen.generation import _components
+
+    mask = np.array(
+        [
+            [1, 1, 0, 1],
+            [0, 0, 0, 1],
+            [1, 0, 1, 0],
+        ],
+        dtype=bool,
+    )
+    comp, best, n = _components(mask)
+    # (0,0)-(0,1) first, then (0,3)-(1,3), then (2,0), then (2,2); the first of the two pairs wins
+    assert comp.tolist() == [[0, 0, -1, 1], [-1, -1, -1, 1], [2, -1, 3, -1]]
+    assert (best, n) == (0, 2)

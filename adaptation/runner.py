@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import threading
+import time
 import warnings
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -95,7 +97,10 @@ def map_in_processes(
     import multiprocessing as mp
 
     with ProcessPoolExecutor(
-        max_workers=max(1, min(workers, len(calls))), mp_context=mp.get_context("spawn")
+        max_workers=max(1, min(workers, len(calls))),
+        mp_context=mp.get_context("spawn"),
+        initializer=_exit_with_parent,
+        initargs=(os.getpid(),),
     ) as pool:
         futures = [pool.submit(fn, *c) for c in calls]
         bar = progress(total=len(futures), desc=desc)
@@ -105,6 +110,19 @@ def map_in_processes(
             bar.update(1)
         bar.close()
         return results
+
+
+def _exit_with_parent(parent: int) -> None:
+    """Pool worker start-up: exit once ``parent`` is gone. A parent killed by SIGTERM (``kill``,
+    a scheduler; Ctrl-C reaches the whole group) leaves its workers training on, into the same
+    run folders that a rerun or ``--resume`` then writes too."""
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
 def _run_ray(jobs: list[tuple[dict[str, Any], str | None, bool]]) -> list[TrainResult]:

@@ -1,0 +1,62 @@
+"""The runner's worker pool: workers do not outlive a killed parent."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+SLEEPER = """
+import os, pathlib, time
+
+def note_and_sleep(folder):
+    pathlib.Path(folder, f"{os.getpid()}.pid").write_text("")
+    time.sleep(120)
+"""
+
+PARENT = """
+import sys
+import sleeper
+from optlib.adaptation.runner import map_in_processes
+
+map_in_processes(sleeper.note_and_sleep, [(sys.argv[1],), (sys.argv[1],)], workers=2)
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:  # a zombie (no init to reap it in some containers) has exited too
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state != "Z"
+
+
+def _wait(cond, seconds: float) -> bool:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.2)
+    return cond()
+
+
+def test_workers_exit_when_the_parent_is_killed(tmp_path):
+    (tmp_path / "sleeper.py").write_text(SLEEPER)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), *sys.path])}
+    env["OPTLIB_QUIET"] = "1"
+    parent = subprocess.Popen([sys.executable, "-c", PARENT, str(tmp_path)], env=env)
+    try:
+        assert _wait(lambda: len(list(tmp_path.glob("*.pid"))) == 2, 120), "workers never began"
+        workers = [int(p.stem) for p in tmp_path.glob("*.pid")]
+        assert all(_alive(w) for w in workers)
+        parent.send_signal(signal.SIGTERM)  # the parent alone, as `kill PID` does
+        parent.wait(timeout=30)
+        assert _wait(lambda: not any(_alive(w) for w in workers), 20), "workers outlived it"
+    finally:
+        parent.kill()
+        for p in tmp_path.glob("*.pid"):
+            if _alive(int(p.stem)):
+                os.kill(int(p.stem), signal.SIGKILL)

@@ -167,6 +167,8 @@ def kitchen(
         for r in kitchen_rows(tasks)
         if (r.base or not adapt_only) and (settings is None or r.label.split(" ", 1)[1] in settings)
     ]
+    if not rows:
+        raise InvalidInputError("no Kitchen setting left: --settings names no HRL-ADAPT setting")
     done = run_rows(
         "kitchen",
         rows,

@@ -38,6 +38,8 @@ def test_kitchen_settings_filter_and_resume(tmp_path, capsys):
     assert main(["experiment", "kitchen", "--settings", "HRL-Half", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "unknown Kitchen setting(s) HRL-Half" in err and len(err.strip().splitlines()) == 1
+    assert main(["experiment", "kitchen", "--settings", "HRL-N", "--adapt-only"]) == 2
+    assert "no Kitchen setting left" in capsys.readouterr().err
 
 
 def test_unknown_preset_and_field_exit_2(capsys):

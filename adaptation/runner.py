@@ -18,6 +18,7 @@ from optlib.adaptation.trainer import TrainResult, train
 from optlib.core.errors import InvalidInputError
 from optlib.core.jsonable import to_jsonable
 from optlib.core.limits import MAX_WORKERS
+from optlib.core.metrics import MIN_EPISODES
 from optlib.core.progress import progress
 
 EXECUTORS = ("process", "ray")
@@ -194,14 +195,23 @@ def summarize(results: Sequence[TrainResult]) -> dict[str, Any]:
 
 
 def curve_matrix(
-    results: Sequence[TrainResult], key: str = "mean_reward"
+    results: Sequence[TrainResult], key: str = "mean_reward", min_episodes: int = 0
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Steps ``[n]`` and values ``[seeds, n]`` on a common step grid (NaN before any episode)."""
+    """Steps ``[n]`` and values ``[seeds, n]`` on a common step grid (NaN before any episode,
+    and where a window holds fewer than ``min_episodes`` finished episodes)."""
     steps = np.array(sorted({row["step"] for r in results for row in r.curve}), dtype=np.float64)
     mat = np.full((len(results), len(steps)), np.nan)
     for i, r in enumerate(results):
         xs = np.array([row["step"] for row in r.curve])
-        ys = np.array([row.get(key, np.nan) for row in r.curve], dtype=np.float64)
+        ys = np.array(
+            [
+                row.get(key, np.nan)
+                if row.get("episodes", min_episodes) >= min_episodes
+                else np.nan
+                for row in r.curve
+            ],
+            dtype=np.float64,
+        )
         if len(xs):
             mat[i] = np.interp(steps, xs, ys, left=np.nan, right=ys[-1])
     return steps, mat
@@ -220,11 +230,13 @@ def draw_curves(
     colors: Sequence[Any] | None = None,
 ) -> None:
     """Mean and min-max spread over seeds of each group's ``key`` curve on the axes ``ax``, and
-    the group's ``levels`` (``LEVEL_STYLES``) as horizontal lines in its colour."""
+    the group's ``levels`` (``LEVEL_STYLES``) as horizontal lines in its colour. A window of
+    fewer than ``MIN_EPISODES`` episodes is a gap (the first windows hold the few short, lucky
+    episodes that finished: a success rate of 1 that no policy earned)."""
     for k, (label, results) in enumerate(groups.items()):
         if not results:
             continue
-        steps, mat = curve_matrix(results, key)
+        steps, mat = curve_matrix(results, key, min_episodes=MIN_EPISODES)
         with warnings.catch_warnings():  # all-NaN columns (no episode yet) plot as gaps
             warnings.simplefilter("ignore", RuntimeWarning)
             mean = np.nanmean(mat, axis=0)

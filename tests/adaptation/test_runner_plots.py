@@ -48,3 +48,17 @@ def test_plot_panels_writes_one_column_per_task(tmp_path):
     )
     img = plt.imread(png)
     assert img.shape[1] > img.shape[0]  # two panels side by side
+
+
+def test_windows_of_too_few_episodes_are_gaps_not_points():
+    # the first window holds 3 short, lucky episodes: a success rate of 1 no policy earned
+    curve = [
+        {"step": 100.0, "success_rate": 1.0, "episodes": 3},
+        {"step": 200.0, "success_rate": 0.2, "episodes": 40},
+        {"step": 300.0, "success_rate": 0.6, "episodes": 45},
+    ]
+    fig, ax = plt.subplots()
+    draw_curves(ax, {"Full": [TrainResult(config={}, metrics={}, curve=curve)]}, "success_rate")
+    y = np.asarray(ax.lines[0].get_ydata(), dtype=float)
+    assert np.isnan(y[0]) and y[1:].tolist() == [0.2, 0.6]
+    plt.close(fig)

@@ -248,9 +248,15 @@ def draw_curves(
             y = (levels or {}).get(label, {}).get(name)
             if y is not None and np.isfinite(y):
                 ax.axhline(y, color=line.get_color(), ls=style, lw=0.8, alpha=0.8)
+    ax.set_xlim(left=0)  # a curve that starts late (gaps) still reads from step 0
+    ax.xaxis.set_major_formatter(_steps_label)
     ax.set_xlabel("training steps (SMDP decisions over all envs)")
     ax.set_ylabel(key.replace("_", " "))
     ax.grid(alpha=0.3)
+
+
+def _steps_label(x: float, _pos: int) -> str:
+    return f"{x / 1e6:g}M" if x >= 1e6 else f"{x / 1e3:g}k" if x else "0"
 
 
 def _level_note(names: set[str]) -> str:

@@ -230,19 +230,22 @@ def draw_curves(
     colors: Sequence[Any] | None = None,
 ) -> None:
     """Mean and min-max spread over seeds of each group's ``key`` curve on the axes ``ax``, and
-    the group's ``levels`` (``LEVEL_STYLES``) as horizontal lines in its colour. A window of
-    fewer than ``MIN_EPISODES`` episodes is a gap (the first windows hold the few short, lucky
-    episodes that finished: a success rate of 1 that no policy earned)."""
+    the group's ``levels`` (``LEVEL_STYLES``) as horizontal lines in its colour. Windows of
+    fewer than ``MIN_EPISODES`` episodes, which the steps-to-X rule does not count, are drawn
+    thin and faint under the solid line of the counted ones (the first windows hold the few
+    short, lucky episodes that finished; a task that is never solved has only long ones)."""
     for k, (label, results) in enumerate(groups.items()):
         if not results:
             continue
         steps, mat = curve_matrix(results, key, min_episodes=MIN_EPISODES)
+        _, every = curve_matrix(results, key)
         with warnings.catch_warnings():  # all-NaN columns (no episode yet) plot as gaps
             warnings.simplefilter("ignore", RuntimeWarning)
-            mean = np.nanmean(mat, axis=0)
+            mean, mean_every = np.nanmean(mat, axis=0), np.nanmean(every, axis=0)
             lo, hi = np.nanmin(mat, axis=0), np.nanmax(mat, axis=0)
         color = None if colors is None else colors[k % len(colors)]
         (line,) = ax.plot(steps, mean, label=label, lw=1.5, color=color)
+        ax.plot(steps, mean_every, lw=0.7, alpha=0.4, color=line.get_color())
         ax.fill_between(steps, lo, hi, color=line.get_color(), alpha=0.2, lw=0)
         for name, style in LEVEL_STYLES:
             y = (levels or {}).get(label, {}).get(name)
@@ -256,7 +259,7 @@ def draw_curves(
 
 
 def _steps_label(x: float, _pos: int) -> str:
-    return f"{x / 1e6:g}M" if x >= 1e6 else f"{x / 1e3:g}k" if x else "0"
+    return f"{x / 1e6:g}M" if x >= 1e6 else f"{x / 1e3:g}k" if x >= 1e3 else f"{x:g}"
 
 
 def _level_note(names: set[str]) -> str:
@@ -266,7 +269,8 @@ def _level_note(names: set[str]) -> str:
         "random": "dash-dot: a random agent",
     }
     parts = [said[n] for n, _ in LEVEL_STYLES if n in names]
-    return f"\n({'; '.join(parts)})" if parts else ""
+    parts.append(f"thin, faint: windows of fewer than {MIN_EPISODES} episodes, not counted")
+    return f"\n({'; '.join(parts)})"
 
 
 def plot_curves(

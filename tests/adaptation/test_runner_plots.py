@@ -26,10 +26,10 @@ def test_draw_curves_is_the_seeds_mean_with_each_level_a_line():
     draw_curves(ax, groups, "success_rate", levels)
     mean = ax.lines[0]
     np.testing.assert_allclose(mean.get_ydata(), [0.1, 0.6, 0.9])
-    drawn = {line.get_linestyle(): line.get_ydata()[0] for line in ax.lines[1:]}
+    drawn = {line.get_linestyle(): line.get_ydata()[0] for line in ax.lines[2:]}
     styles = dict(LEVEL_STYLES)
     assert drawn == {styles["optimum"]: 1.0, styles["random"]: 0.05}
-    assert len(ax.lines) == 3  # no line for the thesis's missing figure
+    assert len(ax.lines) == 4  # mean, its faint all-windows twin, two levels (no thesis line)
     # the spread is the seeds' min-max band
     band = ax.collections[0].get_paths()[0].vertices[:, 1]
     assert band.min() == pytest.approx(0.0) and band.max() == pytest.approx(1.0)
@@ -50,7 +50,7 @@ def test_plot_panels_writes_one_column_per_task(tmp_path):
     assert img.shape[1] > img.shape[0]  # two panels side by side
 
 
-def test_windows_of_too_few_episodes_are_gaps_not_points():
+def test_windows_of_too_few_episodes_are_faint_not_counted():
     # the first window holds 3 short, lucky episodes: a success rate of 1 no policy earned
     curve = [
         {"step": 100.0, "success_rate": 1.0, "episodes": 3},
@@ -59,6 +59,8 @@ def test_windows_of_too_few_episodes_are_gaps_not_points():
     ]
     fig, ax = plt.subplots()
     draw_curves(ax, {"Full": [TrainResult(config={}, metrics={}, curve=curve)]}, "success_rate")
-    y = np.asarray(ax.lines[0].get_ydata(), dtype=float)
-    assert np.isnan(y[0]) and y[1:].tolist() == [0.2, 0.6]
+    counted, every = (np.asarray(line.get_ydata(), dtype=float) for line in ax.lines[:2])
+    assert np.isnan(counted[0]) and counted[1:].tolist() == [0.2, 0.6]
+    assert every.tolist() == [1.0, 0.2, 0.6]  # the faint line under it shows them all
+    assert ax.lines[1].get_alpha() < 1 and ax.lines[0].get_alpha() is None  # faint under solid
     plt.close(fig)

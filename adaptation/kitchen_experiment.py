@@ -50,6 +50,11 @@ SETTINGS = ("HRL-Full", "HRL-N", "HRL-ADAPT_N-1", "HRL-ADAPT_N-2")
 (with the base network)."""
 
 
+def setting_of(row: Row) -> str:
+    """A Kitchen row's setting (its label is ``"<task> <setting>"``)."""
+    return row.label.split(" ", 1)[1]
+
+
 def kitchen_rows(tasks: list[str] | None = None) -> list[Row]:
     """HRL-Full (all 42 options), HRL-N (the exact ones) and HRL-ADAPT_N-k (+ base) per task."""
     from optlib.envs.catalog import family
@@ -165,7 +170,7 @@ def kitchen(
     rows = [
         r
         for r in kitchen_rows(tasks)
-        if (r.base or not adapt_only) and (settings is None or r.label.split(" ", 1)[1] in settings)
+        if (r.base or not adapt_only) and (settings is None or setting_of(r) in settings)
     ]
     if not rows:
         raise InvalidInputError("no Kitchen setting left: --settings names no HRL-ADAPT setting")
@@ -187,7 +192,7 @@ def kitchen(
         ref = kitchen_reference(
             row.task, tuple(row.options), row.base, bool(cfg["masks"]["unavailable"]), cfg["mode"]
         )
-        setting = row.label.split(" ", 1)[1]
+        setting = setting_of(row)
         # The planner's sequence always reaches the goal: the optimum's success is 1.
         panel = levels.setdefault(row.task, {"success_rate": {}, "mean_reward": {}})
         panel["success_rate"][setting] = {"optimum": 1.0, "random": ref["random_success"]}
@@ -226,7 +231,7 @@ def kitchen(
         )
     png = plot_panels(
         {
-            task: {row.label.split(" ", 1)[1]: res for row, res in done if row.task == task}
+            task: {setting_of(row): res for row, res in done if row.task == task}
             for task in dict.fromkeys(row.task for row, _ in done)
         },
         Path(out_dir) / "kitchen.png",

@@ -158,20 +158,26 @@ def bench(
         if out.terminated or out.truncated:
             env.reset()
     result["teleport_options_per_s"] = round(len(picks) / (time.perf_counter() - t0))
+    episodes = max(10, steps // 2000)
     result["primitive_recipe_steps_per_s"] = {
-        "new_kitchen": _time_primitive(None, max(10, steps // 2000), seed),
-        "fixed_kitchen": _time_primitive(seed, max(10, steps // 2000), seed),
+        "new_kitchen": _time_recipe("primitive", None, episodes, seed),
+        "fixed_kitchen": _time_recipe("primitive", seed, episodes, seed),
+    }
+    # what a trained teleporting agent meets: a new kitchen every few decisions
+    result["teleport_recipe_decisions_per_s"] = {
+        "new_kitchen": _time_recipe("teleport", None, 10 * episodes, seed)
     }
     return result
 
 
-def _time_primitive(layout_seed: int | None, episodes: int, seed: int) -> int:
-    """Primitive steps/s of options walking and acting: the microwaved-egg recipe, solved."""
+def _time_recipe(mode: str, layout_seed: int | None, episodes: int, seed: int) -> int:
+    """Primitive steps/s (in teleport mode: decisions/s, one step each) of the microwaved-egg
+    recipe's options, solving it, a new kitchen per episode unless ``layout_seed``."""
     from optlib.envs.smdp import SMDPEnv
 
     task = "serve_microwaved_egg_on_table_countertop-v000"
     env = KitchenEnv(task, layout_seed=layout_seed)
-    smdp = SMDPEnv(env, [_make_option(n) for n in env.task.recipe], mode="primitive", base=False)
+    smdp = SMDPEnv(env, [_make_option(n) for n in env.task.recipe], mode=mode, base=False)
     steps, t0 = 0, time.perf_counter()
     for ep in range(episodes):
         smdp.reset(seed=seed + ep)

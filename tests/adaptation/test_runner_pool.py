@@ -9,6 +9,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 SLEEPER = """
 import os, pathlib, time
 
@@ -43,6 +45,7 @@ def _wait(cond, seconds: float) -> bool:
     return cond()
 
 
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads process states in /proc")
 def test_workers_exit_when_the_parent_is_killed(tmp_path):
     (tmp_path / "sleeper.py").write_text(SLEEPER)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), *sys.path])}

@@ -21,6 +21,17 @@ def test_bench_craftworld_reports_every_figure():
         assert smdp["smdp_steps"] > 0 and smdp["primitive_steps_per_s"] >= smdp["smdp_steps_per_s"]
 
 
+def test_bench_kitchen_reports_the_recipe_figures():
+    from optlib.envs.kitchen.api import bench
+
+    out = bench(steps=400, sizes=(1,))
+    assert out["env"] == "kitchen" and out["single"]["steps"] == 400
+    assert out["resets_per_s"] > 0 and out["teleport_options_per_s"] > 0
+    assert set(out["primitive_recipe_steps_per_s"]) == {"new_kitchen", "fixed_kitchen"}
+    assert all(v > 0 for v in out["primitive_recipe_steps_per_s"].values())
+    assert out["teleport_recipe_decisions_per_s"]["new_kitchen"] > 0
+
+
 def test_bench_bad_input():
     with pytest.raises(InvalidInputError, match="steps"):
         bench_craftworld(steps=0)

@@ -253,7 +253,7 @@ class AugmentedAgent:
         adv, ret = gae(
             buf.rewards, v_high, (1.0 - term) * v_high_next, buf.discounts, ends, cfg.gae_lambda
         )
-        masks = buf.masks.reshape(T * N, -1) if cfg.masks.unavailable and cfg.base else None
+        masks = buf.masks.reshape(T * N, -1) if cfg.masks_options else None
         stats = self._update_high(obs, value, buf.choices, adv, ret, masks)
         if self.base_actor is not None:
             stats.update(self._update_base(buf, obs, v_high, v_high_next, reuse))

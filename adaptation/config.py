@@ -191,6 +191,15 @@ class AgentConfig:
         self.validate()
 
     @property
+    def masks_options(self) -> bool:
+        """Whether the high level's choices are masked by the options' initiation sets: with
+        ``mask_unavailable`` and the base network only. Without the base network, a task that the
+        options cannot solve would leave only harmful choices (extra pick-ups) unmasked. The one
+        rule that training, evaluation, annexation's replays and the random-agent references
+        follow."""
+        return self.masks.unavailable and self.base
+
+    @property
     def masks_base_actions(self) -> bool:
         """Whether a rule masks the base network's primitive actions (``base_masks``)."""
         return self.masks.base_actions

@@ -58,7 +58,7 @@ def evaluate(trainer: Any, episodes: int | None = None) -> tuple[dict[str, float
         SingleEnvs(envs, rng, next_episode=next_episode),
         rng,
         noop,
-        cfg.masks.unavailable and cfg.base,
+        cfg.masks_options,
     )
     base_index = trainer.agent.base_index
     active = np.ones(n, dtype=bool)

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from optlib.adaptation.config import AgentConfig
 from optlib.adaptation.experiments import OPTIMUM_SEED, Row, _nan0, run_rows
 from optlib.adaptation.runner import plot_panels
 from optlib.core.errors import InvalidInputError
@@ -188,10 +189,9 @@ def kitchen(
     table = []
     levels: dict[str, dict[str, dict[str, dict[str, float | None]]]] = {}
     for row, results in done:
-        cfg = results[0].config
-        ref = kitchen_reference(
-            row.task, tuple(row.options), row.base, bool(cfg["masks"]["unavailable"]), cfg["mode"]
-        )
+        cfg = AgentConfig.from_dict(results[0].config)
+        # the random agent chooses under the masks that the trained agent chose under
+        ref = kitchen_reference(row.task, tuple(row.options), row.base, cfg.masks_options, cfg.mode)
         setting = setting_of(row)
         # The planner's sequence always reaches the goal: the optimum's success is 1.
         panel = levels.setdefault(row.task, {"success_rate": {}, "mean_reward": {}})

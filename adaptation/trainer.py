@@ -212,9 +212,7 @@ class Trainer:
             if self.vec is not None
             else SingleEnvs(self.envs, self.rng, relocate=config.relocate_after_option)
         )
-        self.collector = Collector(
-            self.agent, envs, self.rng, self.noop, config.masks.unavailable and config.base
-        )
+        self.collector = Collector(self.agent, envs, self.rng, self.noop, config.masks_options)
         self.step = 0
         self.ep_return = np.zeros(config.num_envs)
         self.ep_rav = np.zeros(config.num_envs)

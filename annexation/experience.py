@@ -206,7 +206,7 @@ def record_experience(
         SingleEnvs(envs, rng, next_episode=next_episode),
         rng,
         noop,
-        cfg.masks.unavailable and cfg.base,
+        cfg.masks_options,
     )
 
     def handover(choices: np.ndarray, is_base: np.ndarray) -> None:

@@ -29,6 +29,13 @@ def test_kitchen_settings_filter_and_resume(tmp_path, capsys):
     assert main([*args, *more]) == 0
     first = json.loads(capsys.readouterr().out)
     assert [r["setting"] for r in first["rows"]] == [f"{task} HRL-N"]
+    # the random agent chooses as the trained one does: HRL-N has no base network, so no masks
+    from optlib.adaptation.kitchen_experiment import kitchen_reference, kitchen_rows
+
+    exact = next(r for r in kitchen_rows([task]) if r.label.endswith("HRL-N"))
+    unmasked = kitchen_reference(task, tuple(exact.options), False, False)
+    assert first["rows"][0]["random_reward"] == unmasked["random_reward"]
+    assert unmasked != kitchen_reference(task, tuple(exact.options), False, True)
     csv = (tmp_path / "row0" / "seed0" / "progress.csv").read_bytes()
     # a finished run is only evaluated again: the same figures, the log not rewritten
     assert main([*args, *more, "--resume"]) == 0

@@ -224,6 +224,7 @@ def _sb3(task: str, steps: int) -> dict[str, Any] | None:
     """SB3's A2C with the same env, 10 envs, rollout 5, 64x64 tanh MLPs, RMSprop (None if absent)."""
     try:
         from stable_baselines3 import A2C
+        from stable_baselines3.common.logger import Logger
         from stable_baselines3.common.vec_env import DummyVecEnv
     except ImportError:
         return None
@@ -248,6 +249,8 @@ def _sb3(task: str, steps: int) -> dict[str, Any] | None:
         seed=0,
         verbose=0,
     )
+    # a logger with no outputs: SB3's default one makes an empty SB3-<date> folder in /tmp
+    model.set_logger(Logger(folder=None, output_formats=[]))
     t0 = time.perf_counter()
     model.learn(total_timesteps=steps)
     dt = time.perf_counter() - t0

@@ -59,3 +59,17 @@ def test_bench_train_reports_speeds_phases_and_the_sqrt_figures(capsys):
     text = capsys.readouterr().out
     assert "flat A2C per rollout: collect" in text and "numpy on zeros" in text
     assert "fused / autograd" in text and "torch calls x" in text
+
+
+def test_the_sb3_baseline_leaves_no_folder_behind(tmp_path, monkeypatch):
+    """SB3's default logger makes an empty ``SB3-<date>`` folder in the temp dir per run."""
+    import tempfile
+
+    import pytest
+
+    pytest.importorskip("stable_baselines3")
+    from optlib.adaptation.bench import _sb3
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    assert _sb3("plank", 100)["steps"] >= 100
+    assert list(tmp_path.glob("SB3-*")) == []

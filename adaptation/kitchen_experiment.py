@@ -13,7 +13,6 @@ from typing import Any
 
 import numpy as np
 
-from optlib.adaptation.config import AgentConfig
 from optlib.adaptation.experiments import OPTIMUM_SEED, Row, _nan0, run_rows
 from optlib.adaptation.runner import plot_panels
 from optlib.core.errors import InvalidInputError
@@ -189,7 +188,7 @@ def kitchen(
     table = []
     levels: dict[str, dict[str, dict[str, dict[str, float | None]]]] = {}
     for row, results in done:
-        cfg = AgentConfig.from_dict(results[0].config)
+        cfg = results[0].agent_config()
         # the random agent chooses under the masks that the trained agent chose under
         ref = kitchen_reference(row.task, tuple(row.options), row.base, cfg.masks_options, cfg.mode)
         setting = setting_of(row)

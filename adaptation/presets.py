@@ -26,8 +26,9 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 """Named sets of config overrides; per env family, ``PRESET_ENV`` adds to them.
 
-* ``default``: the best agent measured (docs/experiments.md, Table 2): ``tuned`` plus, on
-  CraftWorld, the symmetric base network, self-imitation and the move-back mask. What a command
+* ``default``: the best agent measured (docs/experiments.md, Table 2 and Figure 13): ``tuned``
+  plus, on CraftWorld, the symmetric base network, self-imitation and the move-back mask, and on
+  the Kitchen self-imitation, a second pass and the base network's schedules. What a command
   with no ``--preset`` trains.
 * ``tuned``: ours for the base network's rows - options outside their initiation sets masked, a
   faster and less random base network, GAE lambda 0.95 (the sweep behind it is in
@@ -52,11 +53,19 @@ PRESET_ENV: dict[tuple[str, str], dict[str, Any]] = {
         "base_sil": True,
         "mask_backtrack": True,
     },
-    ("default", "kitchen"): {"ent_coef": 0.01},
+    ("default", "kitchen"): {
+        "ent_coef": 0.01,
+        "base_ent_coef_final": 0.0,
+        "base_lr_final": 3e-4,
+        "base_epochs": 2,
+        "base_sil": True,
+    },
 }
 """Env-specific additions to a preset. CraftWorld: the base network never repeats an action
 that left the observation unchanged (sound there, see ``adaptation.noop``), its entropy bonus
 falls to 0 over the run, it makes two passes over each rollout (the second with PPO's clipped
 surrogate) and its learning rate falls from 1e-3 to 3e-4 over the run. Kitchen: the thesis's
 high-level entropy bonus of 0.5 keeps that policy near uniform, so ``tuned`` lowers it to 0.01
-(CraftWorld's is already 0)."""
+(CraftWorld's is already 0); ``default`` adds CraftWorld's base-network schedules, the second
+pass and self-imitation (chosen on seed 100, docs/experiments.md "Kitchen: the default's base
+network"), not the move masks (the Kitchen has no moves) nor the symmetric network."""

@@ -57,6 +57,10 @@ class TrainResult:
     artifacts: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
     """``base_actor``, ``base_critic`` (numpy state dicts) and ``base_segments``."""
 
+    def agent_config(self) -> AgentConfig:
+        """The run's :class:`AgentConfig` (``config`` less the networks' ``architecture``)."""
+        return AgentConfig.from_dict({k: v for k, v in self.config.items() if k != "architecture"})
+
 
 def _tensorboard_writer(log_dir: Path, step: int) -> Any:
     """A TensorBoard event writer in ``log_dir`` for a run going on from ``step``.

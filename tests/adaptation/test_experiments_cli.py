@@ -114,3 +114,19 @@ def test_table2_resume_goes_on_from_the_checkpoints(tmp_path, capsys):
         return [{k: v for k, v in r.items() if k != "seconds"} for r in rows]
 
     assert same(again["rows"]) == same(first["rows"])
+
+
+def test_kitchen_default_adds_the_base_networks_extensions_to_tuned():
+    """The Kitchen's default (chosen on seed 100): ``tuned`` plus self-imitation, a second pass
+    and the base network's schedules; no move masks (no moves) and no symmetries (none known)."""
+    from optlib.adaptation.config import for_env, preset
+
+    tuned = for_env("kitchen", **preset("tuned", "kitchen"))
+    default = for_env("kitchen", **preset("default", "kitchen"))
+    assert default.sil.enabled and default.passes.epochs == 2
+    assert default.schedule.base_ent_coef_final == 0.0 and default.schedule.base_lr_final == 3e-4
+    assert not (default.masks.backtrack or default.masks.repeated_noop or default.symmetric.enabled)
+    assert (
+        default.replace(sil={"enabled": False}, passes={"epochs": 1}, schedule=tuned.schedule)
+        == tuned
+    )

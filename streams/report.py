@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from optlib.core.errors import InvalidInputError, NotFoundError
+from optlib.core.metrics import MIN_EPISODES
 from optlib.streams.summary import (
     TABLE_COLUMNS,
     annex_outcomes,
@@ -100,13 +102,15 @@ def write_report(out: str | Path) -> dict[str, Any]:
                 r = res["tasks"][k]
                 c = r["curve"] if key == "curve" else (r.get("baseline") or {}).get("curve")
                 if c:
-                    curves.append(np.array(c, dtype=float))
+                    curves.append(c)
             if curves:
-                n = min(len(c) for c in curves)
-                steps = curves[0][:n, 0]
-                ys = np.stack([c[:n, 1] for c in curves])
-                ax.plot(steps, ys.mean(0), style, label=label)
-                ax.fill_between(steps, ys.min(0), ys.max(0), alpha=0.15)
+                steps, counted, every = success_band(curves)
+                with warnings.catch_warnings():  # all-NaN columns (no counted window) are gaps
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    mean, lo, hi = (f(counted, axis=0) for f in (np.nanmean, np.nanmin, np.nanmax))
+                (line,) = ax.plot(steps, mean, style, label=label)
+                ax.plot(steps, every.mean(0), style, lw=0.7, alpha=0.4, color=line.get_color())
+                ax.fill_between(steps, lo, hi, alpha=0.15, color=line.get_color(), lw=0)
         ax.axhline(0.9, color="grey", lw=0.6)
         ax.set_title(tasks[k] if len(tasks[k]) <= 30 else tasks[k][:28] + "..", fontsize=8)
         ax.set_xlabel("steps")
@@ -115,6 +119,11 @@ def write_report(out: str | Path) -> dict[str, Any]:
             ax.set_ylabel("success rate")
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7)
+    fig.suptitle(
+        f"{name}: success, mean and min-max over seeds (thin, faint: windows of fewer than "
+        f"{MIN_EPISODES} episodes, not counted)",
+        fontsize=8,
+    )
     fig.tight_layout()
     files["curves"] = str(out / "curves.png")
     fig.savefig(files["curves"], dpi=110)
@@ -180,6 +189,23 @@ def write_report(out: str | Path) -> dict[str, Any]:
         "annex": annex_outcomes(doc),
         "retrieval": retrieval_outcomes(doc),
     }
+
+
+def success_band(
+    curves: list[list[list[float]]], min_episodes: int = MIN_EPISODES
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Stored success curves of seeds (rows of step, success, episodes) on their common steps:
+    ``(steps [n], counted [S, n], every [S, n])``; ``counted`` is NaN where a window holds fewer
+    than ``min_episodes`` episodes (the windows that steps-to-X does not count, core.metrics),
+    ``every`` keeps them. A curve stored before episodes were (step, success) counts them all."""
+    n = min(len(c) for c in curves)
+    rows = [
+        np.array([list(r) + [min_episodes] * (3 - len(r)) for r in c[:n]], float) for c in curves
+    ]
+    steps = rows[0][:, 0]
+    every = np.stack([r[:, 1] for r in rows])
+    counted = np.where(np.stack([r[:, 2] for r in rows]) >= min_episodes, every, np.nan)
+    return steps, counted, every
 
 
 def _seed_vals(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from optlib.cli.main import main
@@ -287,3 +288,20 @@ def test_annexed_names_are_offered_once():
     assert grown(["make_plank"], ["make_bridge", "make_bridge"]) == ["make_plank", "make_bridge"]
     assert grown(["make_plank"], ["make_plank"]) == ["make_plank"]
     assert grown([], []) == []
+
+
+def test_stream_curves_count_the_windows_that_steps_to_x_counts():
+    """The curves PNG draws the windows of fewer than MIN_EPISODES episodes apart (thin, faint),
+    as Table 2's and the Kitchen's curves do; a curve stored without episodes counts them all."""
+    from optlib.core.metrics import MIN_EPISODES
+    from optlib.streams.report import success_band
+
+    a = [[100, 1.0, 3], [200, 0.5, MIN_EPISODES], [300, 0.9, 40], [400, 1.0, 50]]
+    b = [[100, 0.0, 2], [200, 0.7, 10], [300, 1.0, 30]]
+    steps, counted, every = success_band([a, b])
+    assert steps.tolist() == [100, 200, 300]  # the steps both seeds logged
+    assert every.tolist() == [[1.0, 0.5, 0.9], [0.0, 0.7, 1.0]]
+    assert np.isnan(counted[0, 0]) and counted[0, 1:].tolist() == [0.5, 0.9]
+    assert np.isnan(counted[1, :2]).all() and counted[1, 2] == 1.0
+    _, old, _ = success_band([[[100, 0.2], [200, 0.4]]])
+    assert old.tolist() == [[0.2, 0.4]]

@@ -56,6 +56,12 @@ def stream_db(value: str | None) -> str | None:
     default=None,
     help="Cap every task's steps (a quick look at the loop; its figures are not the stream's).",
 )
+@click.option(
+    "--resume",
+    is_flag=True,
+    help="Keep the seeds that OUT holds finished results of (OUT/seed-<s>.json, from the same "
+    "stream) and run only the others again, e.g. after one seed failed.",
+)
 @json_option
 def stream_cmd(
     args: tuple[str, ...],
@@ -66,6 +72,7 @@ def stream_cmd(
     db: str | None,
     seed_start: int,
     max_steps: int | None,
+    resume: bool,
     as_json: bool,
 ) -> None:
     """Run a task stream (retrieve, train, evaluate, annex, next) and print its table.
@@ -107,6 +114,7 @@ def stream_cmd(
         workers=workers,
         max_steps=max_steps,
         seed_start=seed_start,
+        resume=resume,
     )
     echo_stream(doc, as_json)
 

@@ -22,3 +22,10 @@ class InvalidInputError(OptlibError):
 
 class IntegrityError(OptlibError):
     """Stored data fails verification (checksum, shape, NaN, tampered export)."""
+
+
+class RunFailed(OptlibError):
+    """Work that had started failed partway (e.g. one seed of a stream raised); what finished
+    is kept, and the message says how to go on. Exit status 1: not bad input."""
+
+    exit_code = 1

@@ -339,10 +339,13 @@ def run_stream(
     workers: int = 1,
     quiet: bool = True,
     seed_start: int = 0,
+    resume: bool = False,
 ) -> dict[str, Any]:
     """Run a task stream (a stream file, or a shipped one's name): retrieve, train, evaluate,
     annex, next, for seeds ``seed_start ..``; ``lib`` is the first seed's library (grown;
-    default the stream's own OUT/seed-<s>.db).
+    default the stream's own OUT/seed-<s>.db). A seed that raises does not stop the others:
+    what finished is written, then :class:`~optlib.core.errors.RunFailed` names the failures;
+    ``resume`` runs only the seeds that OUT holds no finished result of.
     Returns ``{summary, files, results}``, as ``optlib stream --json``."""
     from optlib.streams import load_stream
     from optlib.streams import run_stream as _run_stream
@@ -353,6 +356,13 @@ def run_stream(
         with _opened(path, write=True):  # it must exist and be sound (only init makes one)
             pass
     doc = _run_stream(
-        stream, db=path, seeds=seeds, out=out, quiet=quiet, workers=workers, seed_start=seed_start
+        stream,
+        db=path,
+        seeds=seeds,
+        out=out,
+        quiet=quiet,
+        workers=workers,
+        seed_start=seed_start,
+        resume=resume,
     )
     return {"summary": doc["summary"], "files": doc["report"]["files"], "results": doc["results"]}

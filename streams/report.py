@@ -161,6 +161,8 @@ def write_report(out: str | Path) -> dict[str, Any]:
         f"Seeds: {doc['seeds']}; stream file `{doc['stream']['path']}`.",
         "",
     ]
+    for o in doc.get("failed", []):  # the seeds that raised: not in any figure below
+        md += [f"Seed {o['seed']} failed (not in the figures): {o['failed']}", ""]
     shown = table_rows(table)
     md += ["```", format_table(shown, TABLE_COLUMNS), "```", ""]
     md += [

@@ -22,7 +22,7 @@ from optlib.annexation.errors import AnnexError
 from optlib.annexation.key import refit_keys
 from optlib.annexation.segments import SplitError
 from optlib.core import limits
-from optlib.core.errors import InvalidInputError
+from optlib.core.errors import InvalidInputError, RunFailed
 from optlib.core.jsonable import to_jsonable
 from optlib.core.progress import progress
 from optlib.streams.libraries import (
@@ -340,8 +340,15 @@ def run_stream(
     workers: int = 1,
     max_steps: int | None = None,
     seed_start: int = 0,
+    resume: bool = False,
 ) -> dict[str, Any]:
     """Run the stream file at ``path`` for ``seeds`` seeds; write ``OUT/stream.json`` + report.
+
+    Each finished seed is also kept as ``OUT/seed-<s>.json``. A seed that raises does not stop
+    the others: ``stream.json`` and the report are written from the finished ones, with the
+    failures listed (``failed``), and then :class:`RunFailed` names them. ``resume`` keeps the
+    seeds whose ``OUT/seed-<s>.json`` this same stream (file contents and ``max_steps``) wrote,
+    with their libraries, and runs the others again on fresh ones.
 
     ``workers > 1`` runs the seeds in that many processes (the results do not depend on it).
     ``max_steps`` caps every task's budget (a quick look at the loop, not its figures).
@@ -379,36 +386,102 @@ def run_stream(
     seed_list = list(range(seed_start, seed_start + seeds))
     lib_paths, owned = _library_paths(spec, db, seed_list, out_dir)
     _check_explicit_options(spec, db if seeds == 1 else None)
+    done = _finished_seeds(spec, seed_list, lib_paths, out_dir) if resume else {}
+    if resume and 0 not in owned and seed_list[0] not in done:
+        raise InvalidInputError(
+            f"--resume: seed {seed_list[0]} has no finished result in {out_dir}, and its library "
+            f"{db} (not the stream's own) may hold what its run had grown: rerun without --resume"
+        )
     out_dir.mkdir(parents=True, exist_ok=True)
     for k in owned:
-        _fresh_stream_library(spec, seed_list[k], lib_paths[k])
-    jobs = list(zip(seed_list, lib_paths, strict=True))
+        if seed_list[k] not in done:
+            _fresh_stream_library(spec, seed_list[k], lib_paths[k])
+    jobs = [(s, p) for s, p in zip(seed_list, lib_paths, strict=True) if s not in done]
     t0 = time.perf_counter()
-    if int(workers) == 1 or int(seeds) == 1:
-        results = [
-            run_seed(spec, s, path, out_dir, quiet=quiet)
+    if int(workers) == 1 or len(jobs) <= 1:
+        outcomes = [
+            _run_seed_kept(spec, s, path, out_dir, quiet)
             for s, path in progress(jobs, desc=f"stream {spec.name}")
         ]
     else:
         # Seeds are independent (each has its own library file): one process per seed.
-        results = map_in_processes(
-            _run_seed_quietly,
-            [(spec, s, path, out_dir) for s, path in jobs],
+        outcomes = map_in_processes(
+            _run_seed_kept,
+            [(spec, s, path, out_dir, True) for s, path in jobs],
             workers=int(workers),
             desc=f"stream {spec.name}",
         )
-    doc = {
+    failed = [o for o in outcomes if "failed" in o]
+    got = {o["seed"]: o for o in outcomes if "failed" not in o} | done
+    results = [got[s] for s in seed_list if s in got]
+    doc: dict[str, Any] = {
         "stream": spec.to_dict(),
-        "seeds": int(seeds),
+        "seeds": len(results),
         "seed_start": int(seed_start),
         "seconds": time.perf_counter() - t0,
         "results": results,
     }
-    doc["summary"] = summarise(doc)
-    (out_dir / "stream.json").write_text(json.dumps(to_jsonable(doc), indent=1))
-    doc["report"] = write_report(out_dir)
+    if resume:
+        doc["resumed_seeds"] = sorted(done)
+    if failed:
+        doc["failed"] = failed
+    if results:
+        doc["summary"] = summarise(doc)
+        (out_dir / "stream.json").write_text(json.dumps(to_jsonable(doc), indent=1))
+        doc["report"] = write_report(out_dir)
+    if failed:
+        what = "; ".join(f"seed {o['seed']}: {o['failed']}" for o in failed)
+        kept = f"the {len(results)} finished in {out_dir / 'stream.json'}, " if results else ""
+        raise RunFailed(
+            f"stream {spec.name}: {len(failed)} seed(s) failed ({what}); {kept}"
+            "--resume runs only the failed ones again"
+        )
     return doc
 
 
-def _run_seed_quietly(spec: StreamSpec, seed: int, lib_path: Path, out_dir: Path) -> dict:
-    return run_seed(spec, seed, lib_path, out_dir, quiet=True)
+def _seed_file(out_dir: Path, seed: int) -> Path:
+    return out_dir / f"seed-{seed}.json"
+
+
+def _stream_key(spec: StreamSpec) -> dict[str, Any]:
+    """What a kept seed must have run: the stream as parsed, wherever its file was read from."""
+    return {k: v for k, v in spec.to_dict().items() if k != "path"}
+
+
+def _run_seed_kept(
+    spec: StreamSpec, seed: int, lib_path: Path, out_dir: Path, quiet: bool = True
+) -> dict[str, Any]:
+    """One seed, kept as ``OUT/seed-<s>.json`` once it finished; a seed that raises returns
+    ``{"seed", "failed": "<type>: <message>"}`` so that the others go on."""
+    try:
+        res = run_seed(spec, seed, lib_path, out_dir, quiet=quiet)
+    except Exception as exc:  # noqa: BLE001 - reported per seed; the stream raises after all
+        return {"seed": seed, "library": str(lib_path), "failed": f"{type(exc).__name__}: {exc}"}
+    f = _seed_file(out_dir, seed)
+    tmp = f.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(to_jsonable({"stream": _stream_key(spec), "result": res})))
+    tmp.replace(f)  # a kill mid-write leaves no half a result
+    return res
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Equal as JSON (a kept file's lists against a spec's tuples)."""
+    return json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
+
+
+def _finished_seeds(
+    spec: StreamSpec, seeds: list[int], lib_paths: list[Path], out_dir: Path
+) -> dict[int, dict[str, Any]]:
+    """The seeds whose kept result this same stream wrote, with their library still there."""
+    done = {}
+    for s, lib in zip(seeds, lib_paths, strict=True):
+        f = _seed_file(out_dir, s)
+        if not (f.is_file() and lib.is_file()):
+            continue
+        try:
+            kept = json.loads(f.read_text())
+        except json.JSONDecodeError:
+            continue  # not a result this stream finished writing
+        if _same(kept.get("stream"), _stream_key(spec)):
+            done[s] = kept["result"]
+    return done

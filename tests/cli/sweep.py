@@ -22,6 +22,17 @@ class Hang(BaseException):
     ``except Exception`` on the way up may swallow it)."""
 
 
+def load_stretch() -> float:
+    """How much slower than idle this machine runs now: the load per core, at least 1. A
+    case's deadline is a hang detector, not a timing; on a shared 2-core machine at load 6 a
+    case takes about 3x its idle time, and a fixed deadline then calls a slow case a hang."""
+    try:
+        load = os.getloadavg()[0]
+    except OSError:  # no load average on this system
+        return 1.0
+    return max(1.0, load / (os.cpu_count() or 1))
+
+
 @dataclass
 class Counts:
     tried: int = 0
@@ -98,7 +109,7 @@ def sweep_class(script: str, name: str, cases: int, limit: float) -> Counts:
     )
     killed = False
     try:
-        stdout, stderr = proc.communicate(timeout=limit)
+        stdout, stderr = proc.communicate(timeout=limit * load_stretch())
     except subprocess.TimeoutExpired:
         os.killpg(proc.pid, signal.SIGKILL)
         stdout, stderr = proc.communicate()

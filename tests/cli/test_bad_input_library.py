@@ -965,6 +965,7 @@ def _run_in(case: Case, d: Path, seconds: float) -> tuple[str, str]:
     def alarm(signum: int, frame: object) -> None:
         raise Hang
 
+    seconds *= sweep.load_stretch()  # a deadline for hangs, not a timing
     old = signal.signal(signal.SIGALRM, alarm)
     signal.setitimer(signal.ITIMER_REAL, seconds)
     t0 = time.monotonic()

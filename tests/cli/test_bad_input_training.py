@@ -452,6 +452,7 @@ def run_case(case: Case, root: Path, seconds: float = CASE_SECONDS) -> tuple[str
             child.kill()
         raise Hang
 
+    seconds *= sweep.load_stretch()  # a deadline for hangs, not a timing
     old = signal.signal(signal.SIGALRM, alarm)
     signal.setitimer(signal.ITIMER_REAL, seconds, 2.0)
     t0 = time.monotonic()

@@ -398,7 +398,13 @@ def preset(name: str, env: str = "craftworld") -> dict[str, Any]:
     InvalidInputError naming the known presets."""
     if name not in PRESETS:
         raise InvalidInputError(f"unknown preset {name!r} (known: {', '.join(PRESETS)})")
-    return canonical({**PRESETS[name], **PRESET_ENV.get((name, env.lower()), {})})
+    key = env.lower()
+    extra = PRESET_ENV.get((name, key))
+    if extra is None and key not in ("craftworld", "kitchen"):  # a plugin family's own hook
+        from optlib.envs.catalog import agent_presets
+
+        extra = agent_presets(key).get(name)
+    return canonical({**PRESETS[name], **(extra or {})})
 
 
 def for_env(env: str, **overrides: Any) -> AgentConfig:

@@ -28,6 +28,7 @@ import importlib.util
 import sys
 from importlib.metadata import entry_points
 from types import ModuleType
+from typing import Any
 
 import numpy as np
 
@@ -160,6 +161,12 @@ def symmetries(name: str) -> tuple[np.ndarray, np.ndarray]:
     """An env family's symmetries ``(obs_perms [G, obs_dim], act_perms [G, n_actions])`` (e.g.
     ``envs.craftworld.symmetry``), else an InvalidInputError: the family has none."""
     return _extra(name, "symmetries", "symmetries")()
+
+
+def agent_presets(name: str) -> dict[str, dict[str, Any]]:
+    """A family's additions to the named agent presets (``{}`` where it declares none)."""
+    api = family(name)
+    return dict(api.agent_presets()) if hasattr(api, "agent_presets") else {}
 
 
 def reverse_moves(name: str) -> np.ndarray:

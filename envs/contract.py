@@ -108,6 +108,8 @@ OPTIONAL: dict[str, str] = {
     "state_descriptor": "(state) -> float32 vector of the whole initial world (retrieval query)",
     "shortest_steps": "(state, max_steps) -> primitive steps to the goal (experiments)",
     "bench": "(**kwargs) -> steps/s figures (optlib bench env)",
+    "agent_presets": "() -> {preset: {config field: value}}: the family's additions to the named "
+    "presets (its measured best agent as 'default')",
 }
 """The optional hooks: a family without one is refused only by what needs it."""
 

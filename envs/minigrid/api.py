@@ -197,6 +197,13 @@ def persistent_features() -> np.ndarray:
     return mask
 
 
+def agent_presets() -> dict[str, dict[str, Any]]:
+    """The best agent measured here is ``tuned`` plus both move masks and self-imitation
+    (UnlockPickup without its door option: 1.00 success in 3 of 3 seeds against 0.00-0.03
+    with ``tuned`` alone; docs/envs/minigrid.md), so that is ``default`` on MiniGrid."""
+    return {"default": {"mask_repeated_noop": True, "mask_backtrack": True, "base_sil": True}}
+
+
 def reverse_moves() -> np.ndarray:
     """Turning left undoes turning right and back; nothing else is undone by one action."""
     out = np.full(N_ACTIONS, -1, dtype=np.int64)

@@ -130,3 +130,20 @@ def test_kitchen_default_adds_the_base_networks_extensions_to_tuned():
         default.replace(sil={"enabled": False}, passes={"epochs": 1}, schedule=tuned.schedule)
         == tuned
     )
+
+
+def test_a_family_declares_its_default_agent_through_its_hook():
+    """``agent_presets`` (envs.contract.OPTIONAL): MiniGrid's measured best agent is its
+    ``default``; a family without the hook gets the shared presets as they are."""
+    import pytest
+
+    pytest.importorskip("minigrid")
+    from optlib.adaptation.config import PRESETS, canonical, for_env, preset
+
+    default = for_env("minigrid", **preset("default", "minigrid"))
+    assert default.masks.repeated_noop and default.masks.backtrack and default.sil.enabled
+    assert preset("tuned", "minigrid") == canonical(PRESETS["tuned"])
+    # docs/envs/minigrid.md's commands spell it out: --preset tuned and three --set flags
+    spelt = {"mask_repeated_noop": True, "mask_backtrack": True, "base_sil": True}
+    assert for_env("minigrid", **preset("tuned", "minigrid"), **spelt) == default
+    assert preset("thesis", "minigrid") == canonical(PRESETS["thesis"])

@@ -398,12 +398,11 @@ def preset(name: str, env: str = "craftworld") -> dict[str, Any]:
     InvalidInputError naming the known presets."""
     if name not in PRESETS:
         raise InvalidInputError(f"unknown preset {name!r} (known: {', '.join(PRESETS)})")
-    key = env.lower()
-    extra = PRESET_ENV.get((name, key))
-    if extra is None and key not in ("craftworld", "kitchen"):  # a plugin family's own hook
+    extra = PRESET_ENV.get((name, env.lower()))
+    if extra is None and env.lower() not in ("craftworld", "kitchen"):  # a family's own hook
         from optlib.envs.catalog import agent_presets
 
-        extra = agent_presets(key).get(name)
+        extra = agent_presets(env.lower()).get(name)
     return canonical({**PRESETS[name], **(extra or {})})
 
 

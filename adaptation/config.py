@@ -29,7 +29,7 @@ from optlib.adaptation.extensions import (
     check_ranges,
     check_types,
 )
-from optlib.adaptation.presets import DEFAULT_PRESET, PRESET_ENV, PRESETS
+from optlib.adaptation.presets import DEFAULT_PRESET, PRESETS
 from optlib.core import limits
 from optlib.core.errors import InvalidInputError
 
@@ -38,7 +38,6 @@ __all__ = [
     "DEFAULT_PRESET",
     "FLAT_NAMES",
     "PRESETS",
-    "PRESET_ENV",
     "SECTIONS",
     "AgentConfig",
     "MaskConfig",
@@ -398,12 +397,9 @@ def preset(name: str, env: str = "craftworld") -> dict[str, Any]:
     InvalidInputError naming the known presets."""
     if name not in PRESETS:
         raise InvalidInputError(f"unknown preset {name!r} (known: {', '.join(PRESETS)})")
-    extra = PRESET_ENV.get((name, env.lower()))
-    if extra is None and env.lower() not in ("craftworld", "kitchen"):  # a family's own hook
-        from optlib.envs.catalog import agent_presets
+    from optlib.envs.catalog import agent_presets
 
-        extra = agent_presets(env.lower()).get(name)
-    return canonical({**PRESETS[name], **(extra or {})})
+    return canonical({**PRESETS[name], **agent_presets(env.lower()).get(name, {})})
 
 
 def for_env(env: str, **overrides: Any) -> AgentConfig:

@@ -14,6 +14,7 @@ from optlib.core.metrics import MIN_EPISODES
 from optlib.streams.summary import (
     TABLE_COLUMNS,
     annex_outcomes,
+    curve_rows,
     first_at,
     first_stay,
     retrieval_outcomes,
@@ -193,21 +194,17 @@ def write_report(out: str | Path) -> dict[str, Any]:
     }
 
 
-def success_band(
-    curves: list[list[list[float]]], min_episodes: int = MIN_EPISODES
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Stored success curves of seeds (rows of step, success, episodes) on their common steps:
-    ``(steps [n], counted [S, n], every [S, n])``; ``counted`` is NaN where a window holds fewer
-    than ``min_episodes`` episodes (the windows that steps-to-X does not count, core.metrics),
-    ``every`` keeps them. A curve stored before episodes were (step, success) counts them all."""
+def success_band(curves: list[list[list[float]]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Stored success curves of seeds on their common steps: ``(steps [n], counted [S, n],
+    every [S, n])``; ``counted`` is NaN where a window holds fewer than ``MIN_EPISODES``
+    episodes (the windows that steps-to-X does not count: :func:`curve_rows`, core.metrics),
+    ``every`` keeps them."""
     n = min(len(c) for c in curves)
-    rows = [
-        np.array([list(r) + [min_episodes] * (3 - len(r)) for r in c[:n]], float) for c in curves
-    ]
-    steps = rows[0][:, 0]
-    every = np.stack([r[:, 1] for r in rows])
-    counted = np.where(np.stack([r[:, 2] for r in rows]) >= min_episodes, every, np.nan)
-    return steps, counted, every
+    rows = [curve_rows(c[:n]) for c in curves]
+    steps = np.array([r["step"] for r in rows[0]], dtype=float)
+    every = np.array([[r["success_rate"] for r in seed] for seed in rows], dtype=float)
+    eps = np.array([[r["episodes"] for r in seed] for seed in rows], dtype=float)
+    return steps, np.where(eps >= MIN_EPISODES, every, np.nan), every
 
 
 def _seed_vals(

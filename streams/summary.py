@@ -35,7 +35,7 @@ def success_curve(curve: Sequence[dict[str, float]]) -> list[tuple[int, float, i
     ]
 
 
-def _rows(curve: Sequence[Sequence[float]]) -> list[dict[str, float]]:
+def curve_rows(curve: Sequence[Sequence[float]]) -> list[dict[str, float]]:
     """A stored curve as core.metrics' rows (a pre-episodes (step, success) pair counts)."""
     out = []
     for c in curve:
@@ -71,13 +71,13 @@ def steps_to_stay(curve: Sequence[Sequence[float]], level: float, budget: int) -
 def first_stay(curve: Sequence[Sequence[float]], level: float) -> int | None:
     """First logged step of a stored curve from which every counted window stays >= ``level``
     (core.metrics' rule; None: never)."""
-    return first_step_staying_at(_rows(curve), "success_rate", level)
+    return first_step_staying_at(curve_rows(curve), "success_rate", level)
 
 
 def first_at(curve: Sequence[Sequence[float]], level: float) -> int | None:
     """First logged step of a stored curve whose counted window reached ``level`` (None:
     never)."""
-    return first_step_at(_rows(curve), "success_rate", level)
+    return first_step_at(curve_rows(curve), "success_rate", level)
 
 
 def censored(values: Sequence[int | None], budget: int) -> dict[str, Any]:

@@ -131,6 +131,23 @@ def shortest_steps(state: Any, max_steps: int = 100) -> int | None:
     return search(_world(state), max_steps)
 
 
+def agent_presets() -> dict[str, dict[str, Any]]:
+    """CraftWorld's additions to the named agent presets (``adaptation.presets``). ``tuned``:
+    the base network never repeats an action that left the observation unchanged (sound here,
+    ``adaptation.noop``), its entropy bonus falls to 0 over the run, it makes two passes over
+    each rollout (the second with PPO's clipped surrogate) and its learning rate falls from 1e-3
+    to 3e-4. ``default`` adds the symmetric base network, self-imitation and the move-back mask
+    (docs/experiments.md, Table 2)."""
+    tuned = {
+        "mask_repeated_noop": True,
+        "base_ent_coef_final": 0.0,
+        "base_epochs": 2,
+        "base_lr_final": 3e-4,
+    }
+    default = {**tuned, "base_symmetric": True, "base_sil": True, "mask_backtrack": True}
+    return {"tuned": tuned, "default": default}
+
+
 def reverse_moves() -> np.ndarray:
     """``[5]`` int64: the action that undoes each action (UP for DOWN, ...; -1 for USE), for
     ``mask_backtrack`` (``adaptation.noop``)."""

@@ -79,6 +79,23 @@ def goal_descriptor(task: str) -> np.ndarray:
     return _tasks.goal_descriptor(task)
 
 
+def agent_presets() -> dict[str, dict[str, Any]]:
+    """The Kitchen's additions to the named agent presets (``adaptation.presets``). ``tuned``:
+    the thesis's high-level entropy bonus of 0.5 keeps that policy near uniform, so 0.01.
+    ``default`` adds CraftWorld's base-network schedules, the second pass and self-imitation
+    (chosen on seed 100, docs/experiments.md "The Kitchen default's base network"); not the move
+    masks (no moves here) nor the symmetric network (no symmetries)."""
+    tuned = {"ent_coef": 0.01}
+    default = {
+        **tuned,
+        "base_ent_coef_final": 0.0,
+        "base_lr_final": 3e-4,
+        "base_epochs": 2,
+        "base_sil": True,
+    }
+    return {"tuned": tuned, "default": default}
+
+
 def sample_tasks(n: int, rng: np.random.Generator) -> list[str]:
     """``n`` further recipe tasks (single and two-part composites) for retrieval training."""
     return _tasks.sample_tasks(n, rng)

@@ -21,6 +21,7 @@ SCRIPTS = {
     "diagnose_loops.py": ["300", "noop"],
     "kind_embedding.py": ["4", "plank", "get_wood", "300", "0"],
     "observation_extras.py": ["last", "plank", "get_wood", "300", "tuned"],
+    "profile_hierarchical.py": ["300"],
 }
 
 
@@ -42,6 +43,9 @@ def test_script_runs_with_a_tiny_budget(script):
     assert proc.returncode == 0, proc.stderr[-2000:]
     out = json.loads(proc.stdout)
     assert out["steps" if "steps" in out else "task"]  # the run's own settings come back
+    if script == "profile_hierarchical.py":  # the two first layers compute the same sums
+        assert out["top_ops"] and out["first_layer"]["max_abs_difference"] < 1e-4
+        assert out["first_layer"]["dense_us"] > 0 and out["first_layer"]["embedding_bag_us"] > 0
     if script in ("diagnose_loops.py", "base_distance.py"):
         counted = sum(v for k, v in out.items() if k in ("success", "repeat", "oscillate", "other"))
         assert counted == 3 or out.get("solved", 0) + out.get("failed", 0) == 3

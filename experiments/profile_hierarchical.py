@@ -6,7 +6,11 @@ whether a sparser first layer would be cheaper than the dense product of the tou
   the most CPU time (share, calls, mean microseconds);
 * times the symmetric network's first layer, forward and backward, on a rollout's 50
   observations: ``networks.first_layer`` (the touched columns times the 8 views' weights side
-  by side) against an embedding bag over each row's nonzero inputs per view (the same sums).
+  by side) against an embedding bag over each row's nonzero inputs per view (the same sums);
+* times S = 5 seeds' symmetric base actors, forward and backward on each seed's own rollout of
+  50 observations: five separate networks (as five processes train them) against one stacked
+  computation (the weights stacked, ``bmm`` over the seeds, each seed's touched columns padded
+  to the widest), the issue's "seeds batched" choice; outputs and gradients compared.
 
 Usage: python experiments/profile_hierarchical.py STEPS
 Prints JSON (docs/adaptation.md, "Speed of the hierarchical agent").
@@ -24,7 +28,7 @@ import torch.nn.functional as F
 from torch.profiler import ProfilerActivity, profile
 
 from optlib.adaptation.bench import EXTENSIONS, HIERARCHICAL_OPTIONS, _trainer
-from optlib.adaptation.networks import first_layer
+from optlib.adaptation.networks import actor, first_layer, symmetric, touched_columns
 from optlib.envs.catalog import symmetries
 
 
@@ -35,6 +39,98 @@ def _us(f, n: int = 100) -> float:
     for _ in range(n):
         f()
     return 1e6 * (time.perf_counter() - t) / n
+
+
+def _rollout(env, seed: int, envs: int = 10, steps: int = 5) -> torch.Tensor:
+    """A rollout's observations, as training sees them: ``steps`` random actions in each of
+    ``envs`` fresh episodes (seeds ``seed``, ``seed + 1``, ...), ``[envs * steps, D]``."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    for e in range(envs):
+        obs, _ = env.reset(seed=seed + e)
+        for _ in range(steps):
+            rows.append(np.asarray(obs, dtype=np.float32))
+            obs, _, te, tr, _ = env.step(int(rng.integers(1, env.action_space.n)))
+            if te or tr:
+                obs, _ = env.reset()
+    return torch.from_numpy(np.stack(rows))
+
+
+def stacked_seeds(env, n_seeds: int = 5) -> dict[str, float]:
+    """Separate vs stacked forward and backward of ``n_seeds`` symmetric base actors."""
+    nets = []
+    for s in range(n_seeds):
+        torch.manual_seed(s)
+        nets.append(
+            symmetric(actor(env.observation_space.shape[0], env.n_primitive), "craftworld", True)
+        )
+    xs = [_rollout(env, 1000 + 100 * s) for s in range(n_seeds)]
+    acts = [
+        torch.as_tensor(np.random.default_rng(s).integers(0, env.n_primitive, len(x)))
+        for s, x in enumerate(xs)
+    ]
+    inv, out_perms = nets[0].inv_perms, nets[0].out_perms
+    G = inv.shape[0]
+    # input-major weights [S, in, out] and biases [S, out] of the three layers, stacked
+    leaves = [
+        torch.stack([n.net[i].weight.detach().t() for n in nets]).requires_grad_()
+        for i in (0, 2, 4)
+    ]
+    biases = [
+        torch.stack([n.net[i].bias.detach() for n in nets]).requires_grad_() for i in (0, 2, 4)
+    ]
+
+    def separate() -> list[torch.Tensor]:
+        outs = []
+        for net, x, a in zip(nets, xs, acts, strict=True):
+            net.zero_grad()
+            logp = torch.log_softmax(net(x), -1)
+            logp.gather(1, a[:, None]).sum().backward()
+            outs.append(logp)
+        return outs
+
+    cols = [touched_columns(x) for x in xs]
+    width = max(len(c) for c in cols)
+    idx = torch.zeros(n_seeds, width, dtype=torch.int64)
+    keep = torch.zeros(n_seeds, 1, width)
+    for s, c in enumerate(cols):
+        idx[s, : len(c)], keep[s, 0, : len(c)] = c, 1.0
+    xg = (
+        torch.stack([x.index_select(1, i) for x, i in zip(xs, idx, strict=True)]) * keep
+    )  # [S, B, c]
+    rows = inv[:, idx].permute(1, 2, 0).reshape(n_seeds, -1)  # [S, c * G]
+    a_all = torch.stack(acts)
+
+    def stacked() -> torch.Tensor:
+        for t in (*leaves, *biases):
+            t.grad = None
+        w1, w2, w3 = leaves
+        b1, b2, b3 = biases
+        S, B, H = n_seeds, xg.shape[1], w1.shape[2]
+        w = w1[torch.arange(S)[:, None], rows].reshape(S, width, G * H)
+        h = torch.tanh(torch.bmm(xg, w).reshape(S, B, G, H) + b1[:, None, None, :])
+        h = torch.tanh(torch.bmm(h.reshape(S, B * G, H), w2) + b2[:, None, :])
+        out = (torch.bmm(h, w3) + b3[:, None, :]).reshape(S, B, G, -1)
+        out = torch.gather(out, 3, out_perms[None, None].expand(S, B, G, -1)).mean(2)
+        logp = torch.log_softmax(out, -1)
+        logp.gather(2, a_all[..., None]).sum().backward()
+        return logp
+
+    ref, got = separate(), stacked()
+    diff = max(float((r - g).abs().max()) for r, g in zip(ref, got.detach(), strict=True))
+    grad = max(
+        float((n.net[0].weight.grad.t() - leaves[0].grad[s]).abs().max())
+        for s, n in enumerate(nets)
+    )
+    sep, stk = _us(separate, 50), _us(stacked, 50)
+    return {
+        "seeds": n_seeds,
+        "padded_columns": width,
+        "separate_us_per_seed": round(sep / n_seeds, 1),
+        "stacked_us_per_seed": round(stk / n_seeds, 1),
+        "stacked_speedup": round(sep / stk, 2),
+        "max_abs_difference": max(diff, grad),
+    }
 
 
 def main() -> None:
@@ -57,15 +153,8 @@ def main() -> None:
     ]
 
     # a rollout's observations: 50 random-action steps of one env
-    env, rng = trainer.envs[0], np.random.default_rng(0)
-    obs, _ = env.reset(seed=0)
-    rows = []
-    for _ in range(50):
-        obs, _, te, tr, _ = env.step(int(rng.integers(1, env.action_space.n)))
-        rows.append(np.asarray(obs, dtype=np.float32))
-        if te or tr:
-            obs, _ = env.reset()
-    x = torch.from_numpy(np.stack(rows))
+    env = trainer.envs[0]
+    x = _rollout(env, 0)
     inv = torch.argsort(torch.as_tensor(symmetries("craftworld")[0]), dim=1)
     g = inv.shape[0]
     w = torch.randn(x.shape[1], 64, requires_grad=True)
@@ -102,6 +191,7 @@ def main() -> None:
             "embedding_bag_us": round(_us(fwd_bwd(bag)), 1),
             "max_abs_difference": diff,
         },
+        "stacked_seeds": stacked_seeds(env),
     }
     print(json.dumps(out, indent=1))
 

@@ -46,6 +46,9 @@ def test_script_runs_with_a_tiny_budget(script):
     if script == "profile_hierarchical.py":  # the two first layers compute the same sums
         assert out["top_ops"] and out["first_layer"]["max_abs_difference"] < 1e-4
         assert out["first_layer"]["dense_us"] > 0 and out["first_layer"]["embedding_bag_us"] > 0
+        stacked = out["stacked_seeds"]  # the stacked seeds compute each seed's own network
+        assert stacked["seeds"] == 5 and stacked["max_abs_difference"] < 1e-4
+        assert stacked["separate_us_per_seed"] > 0 and stacked["stacked_us_per_seed"] > 0
     if script in ("diagnose_loops.py", "base_distance.py"):
         counted = sum(v for k, v in out.items() if k in ("success", "repeat", "oscillate", "other"))
         assert counted == 3 or out.get("solved", 0) + out.get("failed", 0) == 3

@@ -290,6 +290,7 @@ FLAT_NAMES: dict[str, str] = {
     "mask_unavailable": "masks.unavailable",
     "mask_repeated_noop": "masks.repeated_noop",
     "mask_backtrack": "masks.backtrack",
+    "mask_revisit": "masks.revisit",
     "base_symmetric": "symmetric.enabled",
     "offpolicy": "offpolicy.enabled",
     "offpolicy_coef": "offpolicy.coef",

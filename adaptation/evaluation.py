@@ -15,7 +15,6 @@ from typing import Any
 import numpy as np
 
 from optlib.adaptation.collector import Collector, SingleEnvs
-from optlib.adaptation.noop import RepeatedNoop
 
 EVAL_SEED_OFFSET = 500
 """Env ``i``'s first evaluation episode is reset with ``seed * 1000 + 500 + i``."""
@@ -52,7 +51,7 @@ def evaluate(trainer: Any, episodes: int | None = None) -> tuple[dict[str, float
 
     noop = None
     if trainer.noop is not None:
-        noop = RepeatedNoop(n, trainer.n_primitive, noop=trainer.noop.noop, back=trainer.noop.back)
+        noop = trainer.noop.fresh(n)
     collector = Collector(
         trainer.agent,
         SingleEnvs(envs, rng, next_episode=next_episode),

@@ -140,23 +140,31 @@ class MaskConfig:
     back for the next decision (``adaptation.noop``; the env family's ``reverse_moves``, so
     CraftWorld only): a shortest path never steps straight back there, and a memoryless policy
     loses its commonest loop. Annexed options keep the rule."""
+    revisit: int = 0
+    """Mask, during a run of base decisions, a move into any of the last ``revisit`` cells the
+    agent stood on (0: off; ``adaptation.noop``; the env family's ``move_offsets``, so CraftWorld
+    only): a shortest path never enters a cell twice, and the cycles round an obstacle go. In a
+    dead end the rule is lifted until a new cell is reached."""
 
     @property
     def base_actions(self) -> bool:
         """Whether a rule masks the base network's primitive actions."""
-        return self.repeated_noop or self.backtrack
+        return self.repeated_noop or self.backtrack or self.revisit > 0
 
     def validate(self, prefix: str = "masks.") -> None:
         check_types(self, prefix)
+        check_ranges(self, prefix, {"revisit": (0, 10_000)})
 
     def check(self, config: AgentConfig) -> None:
         pass
 
     def check_env(self, config: AgentConfig) -> None:
-        from optlib.envs.catalog import reverse_moves
+        from optlib.envs.catalog import move_offsets, reverse_moves
 
         if config.base and self.backtrack:
             reverse_moves(config.env)
+        if config.base and self.revisit:
+            move_offsets(config.env)
 
 
 @dataclass

@@ -15,9 +15,20 @@ did change the observation masks the move straight back for the next decision: t
 loop left, two cells visited in turn. In CraftWorld a shortest path never steps straight back
 (facing any way at a cell takes at most one bump), so no optimal behaviour is lost, and a bump
 after it (a dead end) changes nothing, so the way back opens again one decision later.
+
+With ``offsets`` (an env's move table, ``api.move_offsets()``) and ``revisit = k`` the rule looks
+further back: during a run of base decisions, a move into one of the last ``k`` cells the agent
+stood on is masked (the cells are tracked relative to where the run began, from the moves that
+changed the observation). A shortest path never enters a cell twice (re-facing at a cell takes
+one bump, a way back and forth at least two steps), so the rule removes only detours: the cycles
+round an obstacle that a memoryless policy follows until chance breaks them. Where every move
+is ruled out (by the trail, or by a bump earlier in the run: a dead end), the trail rule is
+lifted until the agent enters a cell it has not stood on.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 
@@ -33,6 +44,8 @@ class RepeatedNoop:
         *,
         noop: bool = True,
         back: np.ndarray | None = None,
+        offsets: np.ndarray | None = None,
+        revisit: int = 0,
     ) -> None:
         self.n_actions = int(n_actions)
         self.noop = bool(noop)
@@ -44,13 +57,71 @@ class RepeatedNoop:
         self._undo = None if back is None else np.append(self.back, -1)
         self.last = np.full(int(n_envs), -1, dtype=np.int64)
         """The action to mask in each env (-1: none)."""
+        self.revisit = int(revisit)
+        self.offsets = None if offsets is None else np.asarray(offsets, dtype=np.int64)
+        """``offsets[a]``: the cell move ``a`` steps to, ``(dy, dx)`` ((0, 0): not a move)."""
+        if self.revisit and (self.offsets is None or self.offsets.shape != (self.n_actions, 2)):
+            raise ValueError(f"the revisit rule needs a move table of {self.n_actions} x 2")
+        n = int(n_envs)
+        self.trail: list[list[tuple[int, int]]] = [[(0, 0)] for _ in range(n)]
+        """Per env, the cells of the current run of base decisions, in order (relative)."""
+        self.bumped: list[set[tuple[int, int]]] = [set() for _ in range(n)]
+        """Per env, cells a move of this run bumped into (relative)."""
+        self.lifted = np.zeros(n, dtype=bool)
+        """Where the trail rule is off until the agent enters a new cell (a dead end)."""
+
+    def fresh(self, n_envs: int) -> RepeatedNoop:
+        """The same rules for ``n_envs`` other envs, with no memory yet (evaluation, replays)."""
+        return RepeatedNoop(
+            n_envs,
+            self.n_actions,
+            noop=self.noop,
+            back=self.back,
+            offsets=self.offsets,
+            revisit=self.revisit,
+        )
+
+    def state_dict(self) -> dict[str, Any]:
+        """The rules' memory as plain data (``adaptation.checkpoint``)."""
+        return {
+            "last": self.last,
+            "trail": [list(t) for t in self.trail],
+            "bumped": [sorted(b) for b in self.bumped],
+            "lifted": self.lifted,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Put :meth:`state_dict` back (a checkpoint of an older optlib has ``last`` only)."""
+        self.last = np.asarray(state["last"], dtype=np.int64)
+        if "trail" in state:
+            self.trail = [[tuple(c) for c in t] for t in state["trail"]]
+            self.bumped = [{tuple(c) for c in b} for b in state["bumped"]]
+            self.lifted = np.asarray(state["lifted"], dtype=bool)
 
     def masks(self) -> np.ndarray:
         """``[N, A]`` bool, True where the action may be played."""
         m = np.ones((len(self.last), self.n_actions), dtype=bool)
         rows = np.flatnonzero(self.last >= 0)
         m[rows, self.last[rows]] = False
+        if self.revisit:
+            self._mask_trail(m)
         return m
+
+    def _mask_trail(self, m: np.ndarray) -> None:
+        moves = np.flatnonzero(self.offsets.any(axis=1)).tolist()
+        for i, trail in enumerate(self.trail):
+            if self.lifted[i] or len(trail) < 2:
+                continue
+            y, x = trail[-1]
+            recent = set(trail[-self.revisit - 1 : -1])
+            ahead = [(y + int(self.offsets[a, 0]), x + int(self.offsets[a, 1])) for a in moves]
+            known = recent | self.bumped[i]
+            if all(c in known for c in ahead):  # a dead end: lift until a new cell
+                self.lifted[i] = True
+                continue
+            for a, c in zip(moves, ahead, strict=True):
+                if c in recent:
+                    m[i, a] = False
 
     def update(
         self,
@@ -69,6 +140,25 @@ class RepeatedNoop:
         if self._undo is not None:
             last = np.where(live & ~same, self._undo[a], last)
         self.last = last
+        if self.revisit:
+            self._follow(a, same, live)
+
+    def _follow(self, a: np.ndarray, same: np.ndarray, live: np.ndarray) -> None:
+        for i in range(len(a)):
+            if not live[i]:  # an option ran or the episode ended: a new run begins
+                self.trail[i], self.bumped[i], self.lifted[i] = [(0, 0)], set(), False
+                continue
+            dy, dx = (int(v) for v in self.offsets[a[i]])
+            if dy == 0 and dx == 0:  # not a move (USE)
+                continue
+            y, x = self.trail[i][-1]
+            cell = (y + dy, x + dx)
+            if same[i]:
+                self.bumped[i].add(cell)
+                continue
+            if self.lifted[i] and cell not in self.trail[i]:
+                self.lifted[i] = False
+            self.trail[i].append(cell)
 
 
 def mask_probs(p: np.ndarray, blocked: int) -> np.ndarray:

@@ -119,7 +119,7 @@ class Trainer:
         transitions, faster; such a run cannot be checkpointed for ``resume``. ``fused=False``:
         the flat agent's update through torch's autograd instead of ``adaptation.fused``
         (``AugmentedAgent``). Neither changes what is learned, so neither is in the config."""
-        from optlib.envs.catalog import family, reverse_moves
+        from optlib.envs.catalog import family, move_offsets, reverse_moves
         from optlib.envs.smdp import SMDPEnv
 
         config.validate()
@@ -196,6 +196,8 @@ class Trainer:
                 self.n_primitive,
                 noop=config.masks.repeated_noop,
                 back=reverse_moves(config.env) if config.masks.backtrack else None,
+                offsets=move_offsets(config.env) if config.masks.revisit else None,
+                revisit=config.masks.revisit,
             )
             if config.base and config.masks_base_actions
             else None
@@ -440,7 +442,7 @@ class Trainer:
             "log_rows": self.log_rows,
             "choice_counts": self.choice_counts,
             "train_seconds": self.train_seconds,
-            "noop_last": None if self.noop is None else self.noop.last,
+            "noop": None if self.noop is None else self.noop.state_dict(),
             "sil": None if self.sil is None else self.sil.state_dict(),
         }
 
@@ -475,7 +477,9 @@ class Trainer:
         self.log_rows = state["log_rows"]
         self.choice_counts = state["choice_counts"]
         self.train_seconds = state["train_seconds"]
-        if self.noop is not None and state["noop_last"] is not None:
+        if self.noop is not None and state.get("noop") is not None:
+            self.noop.load_state_dict(state["noop"])
+        elif self.noop is not None and state.get("noop_last") is not None:  # older checkpoints
             self.noop.last = state["noop_last"]
         if self.sil is not None and state["sil"] is not None:
             self.sil.load_state_dict(state["sil"])

@@ -159,7 +159,6 @@ def record_experience(
     ``max_visited`` (a regular subsample).
     """
     from optlib.adaptation.collector import Collector, SingleEnvs
-    from optlib.adaptation.noop import RepeatedNoop
     from optlib.envs.smdp import SMDPEnv
 
     cfg = trainer.config
@@ -200,7 +199,7 @@ def record_experience(
     visited: list[np.ndarray] = []
     noop = None
     if getattr(trainer, "noop", None) is not None:
-        noop = RepeatedNoop(n, trainer.n_primitive, noop=trainer.noop.noop, back=trainer.noop.back)
+        noop = trainer.noop.fresh(n)
     collector = Collector(
         agent,
         SingleEnvs(envs, rng, next_episode=next_episode),

@@ -173,3 +173,9 @@ def reverse_moves(name: str) -> np.ndarray:
     """An env family's move-back table (``[n_actions]``, the action that undoes each, -1 for
     none; ``mask_backtrack``), else an InvalidInputError: the family has no moves."""
     return _extra(name, "reverse_moves", "moves")()
+
+
+def move_offsets(name: str) -> np.ndarray:
+    """An env family's move table (``[n_actions, 2]``, the cell offset ``(dy, dx)`` of each
+    action, (0, 0) for none; ``mask_revisit``), else an InvalidInputError: it has no moves."""
+    return _extra(name, "move_offsets", "moves")()

@@ -157,6 +157,14 @@ def reverse_moves() -> np.ndarray:
     return np.array([*back, -1], dtype=np.int64)
 
 
+def move_offsets() -> np.ndarray:
+    """``[5, 2]`` int64: the cell each action moves to, ``(dy, dx)`` ((0, 0) for USE), for
+    ``mask_revisit`` (``adaptation.noop``)."""
+    from optlib.envs.craftworld.symmetry import MOVES
+
+    return np.array([*MOVES, (0, 0)], dtype=np.int64)
+
+
 def goal_descriptor(task: str) -> np.ndarray:
     """float32 one-hot over the 41 kinds naming the goal item."""
     book = load_cookbook()

@@ -121,6 +121,8 @@ class NeuralOption(Option):
         mask_repeated_noop: bool = False,
         symmetries: str | None = None,
         back_moves: Sequence[int] | None = None,
+        move_offsets: Sequence[Sequence[int]] | None = None,
+        revisit: int = 0,
     ) -> None:
         self.name = name
         self.actor_state = {k: np.asarray(v, dtype=np.float32) for k, v in actor.items()}
@@ -145,6 +147,14 @@ class NeuralOption(Option):
         self.back_moves = None if back_moves is None else [int(b) for b in back_moves]
         """After a move that changed the observation, leave out the move back (``back_moves[a]``,
         ``mask_backtrack``): the other rule the base network may have been trained with."""
+        self.move_offsets = (
+            None if move_offsets is None else [[int(v) for v in row] for row in move_offsets]
+        )
+        self.revisit = int(revisit)
+        """With ``move_offsets``: leave out a move into the run's last ``revisit`` cells
+        (``mask_revisit``, ``adaptation.noop``): the third rule the base may have trained with."""
+        self._trail: Any = None  # the revisit rule's memory of this run (adaptation.noop)
+        self._pending = False  # the last action is not in the trail yet
         self._last: tuple[np.ndarray, int] | None = None
         self.symmetries = symmetries
         """Env family whose symmetries the policy averages over (a network trained with
@@ -255,9 +265,34 @@ class NeuralOption(Option):
         ok = self.initiation.holds(f) and not self.termination.holds(f)
         if ok:  # remember what it started with (the lifted conditions refer to it)
             self._anchor = self.held_row(np.asarray(state.obs)) if self.lift else None
-            if self.back_moves is not None:  # a run starts with no move to take back
+            if (
+                self.back_moves is not None or self.revisit
+            ):  # a run starts with no move to take back
                 self._last = None
+            if self.revisit:
+                from optlib.adaptation.noop import RepeatedNoop
+
+                self._trail = RepeatedNoop(
+                    1, self.n_actions, noop=False, offsets=self.move_offsets, revisit=self.revisit
+                )
+                self._pending = False
         return ok
+
+    def _masked(self, state: Any) -> np.ndarray:
+        """The action distribution in ``state`` with the trained-with rules applied."""
+        from optlib.adaptation.noop import mask_probs
+
+        p = mask_probs(self.probs(self.observe(state)), self._blocked(state))
+        if self._trail is None:
+            return p
+        if self._pending and self._last is not None:  # fold the last step in, once
+            before, a = self._last
+            now = np.asarray(state.obs)
+            self._trail.update(np.array([a]), before[None], now[None], np.array([False]))
+            self._pending = False
+        q = np.where(self._trail.masks()[0], p, 0.0)
+        total = q.sum()
+        return q / total if total > 0 else p
 
     def _blocked(self, state: Any) -> int:
         """The action to leave out now: the last one, if the observation is still the one it
@@ -270,21 +305,18 @@ class NeuralOption(Option):
         return -1 if self.back_moves is None else self.back_moves[a]
 
     def policy(self, state: Any) -> int:
-        from optlib.adaptation.noop import mask_probs
-
-        p = mask_probs(self.probs(self.observe(state)), self._blocked(state))
+        p = self._masked(state)
         a = int(np.argmax(p)) if self.greedy else int(self._rng.choice(self.n_actions, p=p))
-        if self.mask_repeated_noop or self.back_moves is not None:
+        if self.mask_repeated_noop or self.back_moves is not None or self._trail is not None:
             self._last = (np.array(state.obs, copy=True), a)
+            self._pending = self._trail is not None
         return a
 
     def should_stop(self, state: Any) -> bool:
         return self.termination.holds(self.features(state, self._anchor))
 
     def action_probs(self, state: Any, n_actions: int) -> np.ndarray:
-        from optlib.adaptation.noop import mask_probs
-
-        p = mask_probs(self.probs(self.observe(state)), self._blocked(state)).astype(np.float32)
+        p = self._masked(state).astype(np.float32)
         if n_actions != self.n_actions:
             raise InvalidInputError(
                 f"option {self.name!r} has {self.n_actions} actions, asked for {n_actions}"
@@ -331,6 +363,8 @@ class NeuralOption(Option):
             temperature=float(meta.get("temperature", 1.0)),
             mask_repeated_noop=bool(meta.get("mask_repeated_noop", False)),
             back_moves=meta.get("back_moves"),
+            move_offsets=meta.get("move_offsets"),
+            revisit=int(meta.get("revisit", 0)),
             symmetries=(meta.get("architecture") or {}).get("symmetries"),
         )
         opt.version = rec.get("version")  # type: ignore[attr-defined]

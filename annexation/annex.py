@@ -258,6 +258,8 @@ def prepare(
             lift=lift,
             mask_repeated_noop=bool(stored_field(config, "masks.repeated_noop", False)),
             back_moves=_back_moves(config),
+            move_offsets=_move_offsets(config),
+            revisit=int(stored_field(config, "masks.revisit", 0)),
             symmetries=arch.get("symmetries"),
         )
         if not st.greedy and st.temperatures:
@@ -339,6 +341,15 @@ def _back_moves(config: dict[str, Any]) -> list[int] | None:
     from optlib.envs.catalog import reverse_moves
 
     return [int(b) for b in reverse_moves(str(config.get("env", "craftworld")))]
+
+
+def _move_offsets(config: dict[str, Any]) -> list[list[int]] | None:
+    """The move table a run trained with ``mask_revisit`` tracks its cells by."""
+    if not stored_field(config, "masks.revisit", 0):
+        return None
+    from optlib.envs.catalog import move_offsets
+
+    return move_offsets(str(config.get("env", "craftworld"))).tolist()
 
 
 def annex(
@@ -425,6 +436,8 @@ def annex(
                     "temperature": p.option.temperature,
                     "mask_repeated_noop": p.option.mask_repeated_noop,
                     "back_moves": p.option.back_moves,
+                    "move_offsets": p.option.move_offsets,
+                    "revisit": p.option.revisit,
                     "evaluation": p.evaluation,
                     "effect": [list(e) for e in p.subtask.effect],
                     "duplicate_check": {

@@ -135,3 +135,107 @@ def test_an_annexed_option_keeps_the_rule():
     opt.policy(here)
     assert opt.can_start(there)  # a new run starts with no move to take back
     assert (opt.action_probs(there, 5) > 0).all()
+
+
+OFFSETS = api.move_offsets()
+DOWN, UP, LEFT, RIGHT = 0, 1, 2, 3
+
+
+def _walk(noop: RepeatedNoop, moves: list[tuple[int, bool]]) -> None:
+    """Env 0 plays ``(action, changed the observation)`` in turn."""
+    for a, changed in moves:
+        before, after = np.zeros((1, 2)), np.zeros((1, 2))
+        after[0, 0] = float(changed)
+        noop.update(np.array([a]), before, after, np.array([False]))
+
+
+def test_the_move_offsets_are_the_moves():
+    for a in range(USE):
+        assert tuple(OFFSETS[a]) == (DY[a], DX[a])
+    assert tuple(OFFSETS[USE]) == (0, 0)
+
+
+def test_revisit_blocks_the_moves_into_the_recent_cells_of_the_run():
+    # (0,0) -DOWN-> (1,0) -RIGHT-> (1,1) -UP-> (0,1): LEFT would re-enter the start cell
+    far = RepeatedNoop(1, 5, noop=False, offsets=OFFSETS, revisit=8)
+    _walk(far, [(DOWN, True), (RIGHT, True), (UP, True)])
+    assert far.masks()[0].tolist() == [False, True, False, True, True]  # DOWN, LEFT closed
+    near = RepeatedNoop(1, 5, noop=False, offsets=OFFSETS, revisit=1)
+    _walk(near, [(DOWN, True), (RIGHT, True), (UP, True)])
+    assert near.masks()[0].tolist() == [False, True, True, True, True]  # the move back only
+    # a bump and a USE move nobody; an option ends the run, and with it the trail
+    _walk(far, [(UP, False), (USE, True)])
+    assert far.trail[0] == [(0, 0), (1, 0), (1, 1), (0, 1)]
+    _walk(far, [(-1, True)])
+    assert far.trail[0] == [(0, 0)] and far.masks()[0].all()
+
+
+def test_revisit_is_lifted_in_a_dead_end_until_a_new_cell():
+    noop = RepeatedNoop(1, 5, noop=False, offsets=OFFSETS, revisit=8)
+    _walk(noop, [(DOWN, True), (DOWN, False), (LEFT, False)])  # (1,0): walls below and left
+    assert noop.masks()[0].tolist() == [True, False, True, True, True]  # RIGHT still unknown
+    _walk(noop, [(RIGHT, False)])  # a wall too: every move is ruled out
+    assert noop.masks()[0].all() and noop.lifted[0]
+    _walk(noop, [(UP, True)])  # back onto the start cell: still lifted
+    assert noop.lifted[0] and noop.masks()[0].all()
+    _walk(noop, [(RIGHT, True)])  # a new cell: the rule is back
+    assert not noop.lifted[0]
+    assert noop.masks()[0].tolist() == [True, True, False, True, True]
+
+
+def test_revisit_memory_round_trips_and_copies_fresh():
+    noop = RepeatedNoop(1, 5, offsets=OFFSETS, revisit=8)
+    _walk(noop, [(DOWN, True), (RIGHT, True), (UP, False)])
+    again = RepeatedNoop(1, 5, offsets=OFFSETS, revisit=8)
+    again.load_state_dict(noop.state_dict())
+    assert again.trail == noop.trail and again.bumped == noop.bumped
+    assert (again.masks() == noop.masks()).all()
+    blank = noop.fresh(3)
+    assert blank.revisit == 8 and blank.trail == [[(0, 0)]] * 3 and blank.masks().all()
+
+
+def test_training_with_revisit_plays_only_unmasked_actions():
+    closed = 0
+    for trainer, buf in _rollouts(mask_revisit=8):
+        assert trainer.noop.revisit == 8
+        base = buf.choices == trainer.agent.base_index
+        played = buf.base_actions[base]
+        assert buf.base_masks[base][np.arange(len(played)), played].all()
+        closed += int((~buf.base_masks[base]).sum())
+    assert closed > 0  # the situation occurs
+
+
+def test_the_kitchen_has_no_cells_to_revisit():
+    cfg = for_env("kitchen", task="put_egg_on_countertop-v000", options=["pickup_egg"])
+    with pytest.raises(InvalidInputError, match="has no moves"):
+        Trainer(cfg.replace(mask_revisit=4))
+
+
+def test_an_annexed_option_keeps_the_revisit_rule():
+    from optlib.adaptation.conditions import Condition
+    from optlib.adaptation.networks import actor, numpy_state_dict
+    from optlib.adaptation.neural_option import NeuralOption
+
+    torch.manual_seed(0)
+    always = Condition.from_spec({"type": "conjunction", "literals": []})
+    off = Condition.from_spec({"type": "conjunction", "literals": [{"dim": 3, "value": 1}]})
+    opt = NeuralOption(
+        "walk",
+        numpy_state_dict(actor(4, 5)),
+        initiation=always,
+        termination=off,
+        move_offsets=OFFSETS.tolist(),
+        revisit=8,
+    )
+    cells = [SimpleNamespace(obs=np.eye(4)[i % 3]) for i in range(4)]  # each move changes it
+    assert opt.can_start(cells[0])
+    # (0,0) -DOWN-> (1,0) -RIGHT-> (1,1) -UP-> (0,1), as if the policy had played them
+    for state, a in zip(cells[:3], (DOWN, RIGHT, UP), strict=True):
+        opt.action_probs(state, 5)  # folds the step before in
+        opt._last, opt._pending = (np.asarray(state.obs), a), True
+    p = opt.action_probs(cells[3], 5)
+    assert opt._trail.trail[0] == [(0, 0), (1, 0), (1, 1), (0, 1)]
+    assert p[LEFT] == 0.0 and p[DOWN] == 0.0 and p.sum() == pytest.approx(1.0)
+    assert (p[[UP, RIGHT, USE]] > 0).all()
+    assert (opt.action_probs(cells[3], 5) == p).all()  # asking again folds nothing twice
+    assert opt.can_start(cells[0]) and opt._trail.trail[0] == [(0, 0)]  # a new run

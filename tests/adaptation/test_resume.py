@@ -56,6 +56,8 @@ def weights(t: Trainer) -> dict[str, torch.Tensor]:
         ("craftworld", dict(base_epochs=2, base_lr=1e-3, base_lr_final=3e-4)),
         # the move-back mask's memory
         ("craftworld", dict(mask_backtrack=True, mask_repeated_noop=True)),
+        # the revisit mask's trails, bumps and lifted rules
+        ("craftworld", dict(mask_revisit=8, mask_repeated_noop=True)),
         # self-imitation: its replay and the replay's own RNG
         ("craftworld", dict(base_sil=True, sil_batch=16)),
         # the flat agent's fused update: its lazily decayed optimizer state is flushed and reread

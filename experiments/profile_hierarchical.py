@@ -3,7 +3,7 @@ whether a sparser first layer would be cheaper than the dense product of the tou
 
 * trains [get_wood] + base on plank with the default preset (``optlib bench train``'s
   hierarchical agent) for STEPS steps under ``torch.profiler`` and reports the operators with
-  the most CPU time (share, calls, mean microseconds);
+  the most CPU time (share, calls, mean microseconds, milliseconds per rollout);
 * times the symmetric network's first layer, forward and backward, on a rollout's 50
   observations: ``networks.first_layer`` (the touched columns times the 8 views' weights side
   by side) against an embedding bag over each row's nonzero inputs per view (the same sums);
@@ -139,6 +139,8 @@ def main() -> None:
     trainer = _trainer("plank", steps, HIERARCHICAL_OPTIONS, "shaping", extra=EXTENSIONS)
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         trainer.run()
+    cfg = trainer.config
+    rollouts = trainer.step / (cfg.num_envs * cfg.rollout)  # rollouts of 50 decisions
     events = [e for e in prof.key_averages() if not e.key.startswith("autograd::")]
     total = sum(e.self_cpu_time_total for e in events)
     top = sorted(events, key=lambda e: -e.self_cpu_time_total)[:8]
@@ -148,6 +150,7 @@ def main() -> None:
             "share": round(e.self_cpu_time_total / total, 3),
             "calls": e.count,
             "us_per_call": round(e.self_cpu_time_total / max(e.count, 1), 1),
+            "ms_per_rollout": round(e.self_cpu_time_total / 1000 / rollouts, 3),
         }
         for e in top
     ]

@@ -18,7 +18,7 @@ from optlib.adaptation.trainer import Trainer
 HIERARCHICAL_OPTIONS = ["get_wood"]
 EXTENSIONS: dict[str, Any] = preset(DEFAULT_PRESET, "craftworld")
 """The hierarchical agent users train: the default preset (a Table 2 base row with the best
-settings: ``tuned`` + symmetric base network + self-imitation + move-back mask)."""
+settings: ``tuned`` + symmetric base network + self-imitation + move-back and revisit masks)."""
 
 TARGETS = {"optlib_hierarchical / sb3_a2c": 5.0, "optlib_flat_a2c / sb3_a2c": 8.0}
 

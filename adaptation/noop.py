@@ -169,3 +169,24 @@ def mask_probs(p: np.ndarray, blocked: int) -> np.ndarray:
     q[blocked] = 0.0
     total = q.sum()
     return q / total if total > 0 else p
+
+
+def option_rules(config: dict[str, Any]) -> dict[str, Any]:
+    """The ``NeuralOption`` arguments that keep the rules a stored run's base network trained
+    with (``mask_repeated_noop``, ``back_moves``, ``move_offsets``, ``revisit``): an option
+    annexed from it masks what the network learnt under."""
+    from optlib.adaptation.config import stored_field
+    from optlib.envs.catalog import move_offsets, reverse_moves
+
+    env = str(config.get("env", "craftworld"))
+    revisit = int(stored_field(config, "masks.revisit", 0) or 0)
+    return {
+        "mask_repeated_noop": bool(stored_field(config, "masks.repeated_noop", False)),
+        "back_moves": (
+            [int(b) for b in reverse_moves(env)]
+            if stored_field(config, "masks.backtrack")
+            else None
+        ),
+        "move_offsets": move_offsets(env).tolist() if revisit else None,
+        "revisit": revisit,
+    }

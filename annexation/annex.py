@@ -42,6 +42,7 @@ from optlib.adaptation.neural_option import (
     NeuralOption,
     _as_dict,
 )
+from optlib.adaptation.noop import option_rules
 from optlib.annexation.errors import AnnexError, DuplicateOptionError
 from optlib.annexation.evaluate import _calibrate_temperature, behaviour_matches, evaluate_option
 from optlib.annexation.experience import load_experience
@@ -256,10 +257,7 @@ def prepare(
             greedy=st.greedy,
             seed=st.seed,
             lift=lift,
-            mask_repeated_noop=bool(stored_field(config, "masks.repeated_noop", False)),
-            back_moves=_back_moves(config),
-            move_offsets=_move_offsets(config),
-            revisit=int(stored_field(config, "masks.revisit", 0)),
+            **option_rules(config),
             symmetries=arch.get("symmetries"),
         )
         if not st.greedy and st.temperatures:
@@ -332,24 +330,6 @@ def prepare(
         "start_source": source,
     }
     return run, plans, info
-
-
-def _back_moves(config: dict[str, Any]) -> list[int] | None:
-    """The move-back table a run trained with ``mask_backtrack`` masks by (its env family's)."""
-    if not stored_field(config, "masks.backtrack"):
-        return None
-    from optlib.envs.catalog import reverse_moves
-
-    return [int(b) for b in reverse_moves(str(config.get("env", "craftworld")))]
-
-
-def _move_offsets(config: dict[str, Any]) -> list[list[int]] | None:
-    """The move table a run trained with ``mask_revisit`` tracks its cells by."""
-    if not stored_field(config, "masks.revisit", 0):
-        return None
-    from optlib.envs.catalog import move_offsets
-
-    return move_offsets(str(config.get("env", "craftworld"))).tolist()
 
 
 def annex(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import textwrap
 import threading
 import time
 import warnings
@@ -270,7 +271,8 @@ def _level_note(names: set[str]) -> str:
     }
     parts = [said[n] for n, _ in LEVEL_STYLES if n in names]
     parts.append(f"thin, faint: windows of fewer than {MIN_EPISODES} episodes, not counted")
-    return f"\n({'; '.join(parts)})"
+    # wrapped: one long line ran off both sides of the figure
+    return "\n" + textwrap.fill(f"({'; '.join(parts)})", 72)
 
 
 def plot_curves(

@@ -117,7 +117,7 @@ def stacked_seeds(env, n_seeds: int = 5) -> dict[str, float]:
         return logp
 
     ref, got = separate(), stacked()
-    diff = max(float((r - g).abs().max()) for r, g in zip(ref, got.detach(), strict=True))
+    diff = max(float((r.detach() - g).abs().max()) for r, g in zip(ref, got.detach(), strict=True))
     grad = max(
         float((n.net[0].weight.grad.t() - leaves[0].grad[s]).abs().max())
         for s, n in enumerate(nets)

@@ -91,9 +91,13 @@ def test_stream_config_tables_take_dotted_names():
 
 
 def test_annexation_reads_the_masks_of_stored_runs_old_and_new():
-    from optlib.annexation.annex import _back_moves
+    from optlib.adaptation.noop import option_rules
 
-    new = for_env("craftworld", mask_backtrack=True).to_dict()
-    old = {"env": "craftworld", "mask_backtrack": True}
-    assert _back_moves(new) == _back_moves(old) is not None
-    assert _back_moves(for_env("craftworld").to_dict()) is None
+    new = for_env("craftworld", mask_backtrack=True, mask_revisit=8).to_dict()
+    old = {"env": "craftworld", "mask_backtrack": True, "mask_revisit": 8}
+    assert option_rules(new) == option_rules(old)
+    assert option_rules(new)["back_moves"] is not None and option_rules(new)["revisit"] == 8
+    assert len(option_rules(new)["move_offsets"]) == 5
+    plain = option_rules(for_env("craftworld").to_dict())
+    assert plain["back_moves"] is None and plain["move_offsets"] is None
+    assert plain["revisit"] == 0 and not plain["mask_repeated_noop"]

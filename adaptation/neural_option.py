@@ -265,9 +265,7 @@ class NeuralOption(Option):
         ok = self.initiation.holds(f) and not self.termination.holds(f)
         if ok:  # remember what it started with (the lifted conditions refer to it)
             self._anchor = self.held_row(np.asarray(state.obs)) if self.lift else None
-            if (
-                self.back_moves is not None or self.revisit
-            ):  # a run starts with no move to take back
+            if self.back_moves is not None or self.revisit:  # nothing to take back yet
                 self._last = None
             if self.revisit:
                 from optlib.adaptation.noop import RepeatedNoop

@@ -62,6 +62,11 @@ class RepeatedNoop:
         """``offsets[a]``: the cell move ``a`` steps to, ``(dy, dx)`` ((0, 0): not a move)."""
         if self.revisit and (self.offsets is None or self.offsets.shape != (self.n_actions, 2)):
             raise ValueError(f"the revisit rule needs a move table of {self.n_actions} x 2")
+        self._moves = (
+            []
+            if self.offsets is None
+            else [(a, int(dy), int(dx)) for a, (dy, dx) in enumerate(self.offsets) if dy or dx]
+        )  # (action, dy, dx) of each move
         n = int(n_envs)
         self.trail: list[list[tuple[int, int]]] = [[(0, 0)] for _ in range(n)]
         """Per env, the cells of the current run of base decisions, in order (relative)."""
@@ -108,18 +113,17 @@ class RepeatedNoop:
         return m
 
     def _mask_trail(self, m: np.ndarray) -> None:
-        moves = np.flatnonzero(self.offsets.any(axis=1)).tolist()
         for i, trail in enumerate(self.trail):
             if self.lifted[i] or len(trail) < 2:
                 continue
             y, x = trail[-1]
             recent = set(trail[-self.revisit - 1 : -1])
-            ahead = [(y + int(self.offsets[a, 0]), x + int(self.offsets[a, 1])) for a in moves]
+            ahead = [(a, (y + dy, x + dx)) for a, dy, dx in self._moves]
             known = recent | self.bumped[i]
-            if all(c in known for c in ahead):  # a dead end: lift until a new cell
+            if all(c in known for _, c in ahead):  # a dead end: lift until a new cell
                 self.lifted[i] = True
                 continue
-            for a, c in zip(moves, ahead, strict=True):
+            for a, c in ahead:
                 if c in recent:
                     m[i, a] = False
 

@@ -110,7 +110,9 @@ def test_the_kitchen_has_no_moves_to_take_back():
         Trainer(cfg.replace(mask_backtrack=True))
 
 
-def test_an_annexed_option_keeps_the_rule():
+def _walker(**rules):
+    """A 4-input annexed option that always starts and stops when input 3 is set, with the
+    masking ``rules`` it was trained under (NeuralOption's keywords)."""
     from optlib.adaptation.conditions import Condition
     from optlib.adaptation.networks import actor, numpy_state_dict
     from optlib.adaptation.neural_option import NeuralOption
@@ -118,13 +120,13 @@ def test_an_annexed_option_keeps_the_rule():
     torch.manual_seed(0)
     always = Condition.from_spec({"type": "conjunction", "literals": []})
     off = Condition.from_spec({"type": "conjunction", "literals": [{"dim": 3, "value": 1}]})
-    opt = NeuralOption(
-        "walk",
-        numpy_state_dict(actor(4, 5)),
-        initiation=always,
-        termination=off,
-        back_moves=BACK.tolist(),
+    return NeuralOption(
+        "walk", numpy_state_dict(actor(4, 5)), initiation=always, termination=off, **rules
     )
+
+
+def test_an_annexed_option_keeps_the_rule():
+    opt = _walker(back_moves=BACK.tolist())
     here, there = SimpleNamespace(obs=np.zeros(4)), SimpleNamespace(obs=np.eye(4)[0])
     a = opt.policy(here)
     p = opt.action_probs(there, 5)  # the observation changed: the way back is closed
@@ -212,21 +214,7 @@ def test_the_kitchen_has_no_cells_to_revisit():
 
 
 def test_an_annexed_option_keeps_the_revisit_rule():
-    from optlib.adaptation.conditions import Condition
-    from optlib.adaptation.networks import actor, numpy_state_dict
-    from optlib.adaptation.neural_option import NeuralOption
-
-    torch.manual_seed(0)
-    always = Condition.from_spec({"type": "conjunction", "literals": []})
-    off = Condition.from_spec({"type": "conjunction", "literals": [{"dim": 3, "value": 1}]})
-    opt = NeuralOption(
-        "walk",
-        numpy_state_dict(actor(4, 5)),
-        initiation=always,
-        termination=off,
-        move_offsets=OFFSETS.tolist(),
-        revisit=8,
-    )
+    opt = _walker(move_offsets=OFFSETS.tolist(), revisit=8)
     cells = [SimpleNamespace(obs=np.eye(4)[i % 3]) for i in range(4)]  # each move changes it
     assert opt.can_start(cells[0])
     # (0,0) -DOWN-> (1,0) -RIGHT-> (1,1) -UP-> (0,1), as if the policy had played them

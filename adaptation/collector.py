@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from optlib.core.metrics import is_success
+from optlib.envs.starts import episode_start
 
 
 @dataclass
@@ -59,6 +60,9 @@ class Decision:
     """Available primitive actions of the base network ``[N, A]`` (None without a mask rule)."""
     infos: list[dict[str, Any]] | None
     """Each env's step info (single envs only; the option traces of primitive mode)."""
+    starts: list[dict[str, Any] | None] | None = None
+    """Where each ended episode began (``envs.starts``; None elsewhere), where the envs record
+    it (single envs given their first starts)."""
 
 
 class SingleEnvs:
@@ -67,7 +71,9 @@ class SingleEnvs:
     ``relocate``: after an option (any choice but ``base_index``) the agent is moved to a
     random free cell with ``rng`` (``AgentConfig.relocate_after_option``). ``next_episode(i)``
     (default: always ``{}``) gives the ``reset`` arguments of env ``i``'s next episode when one
-    ends, or None: the env is left as it is (evaluation stops stepping it)."""
+    ends, or None: the env is left as it is (evaluation stops stepping it). ``starts``: where
+    each env's current episode began (``envs.starts``); given, every reset records its own and
+    an ended episode's is handed back in the step's ``starts``."""
 
     def __init__(
         self,
@@ -75,11 +81,13 @@ class SingleEnvs:
         rng: np.random.Generator,
         relocate: bool = False,
         next_episode: Callable[[int], dict[str, Any] | None] | None = None,
+        starts: list[dict[str, Any]] | None = None,
     ) -> None:
         self.envs = envs
         self.rng = rng
         self.relocate = relocate
         self.next_episode = next_episode
+        self.starts = starts
 
     def __len__(self) -> int:
         return len(self.envs)
@@ -99,6 +107,7 @@ class SingleEnvs:
         N = len(self.envs)
         out = _empty(N, obs)
         infos: list[dict[str, Any]] = [{} for _ in range(N)]
+        ended_starts: list[dict[str, Any] | None] = [None] * N
         for i in np.flatnonzero(active):
             env = self.envs[i]
             o, r, te, tr, info = env.step(int(actions[i]))
@@ -113,8 +122,13 @@ class SingleEnvs:
                 out["ended"][i] = True
                 out["success"][i] = is_success(te, env_r, info)
                 out["next_obs"][i] = o
+                if self.starts is not None:
+                    ended_starts[i] = self.starts[i]
                 kwargs = {} if self.next_episode is None else self.next_episode(i)
                 if kwargs is not None:
+                    if self.starts is not None:
+                        # the family env's generator (SMDPEnv's own draws nothing)
+                        self.starts[i] = episode_start(env.env, kwargs.get("seed"))
                     o = np.asarray(env.reset(**kwargs)[0], dtype=np.float32)
             elif self.relocate and not is_base[i]:
                 env.env.unwrapped.relocate_agent(self.rng)
@@ -124,6 +138,8 @@ class SingleEnvs:
                 out["next_obs"][i] = o
             out["new_obs"][i] = o
         out["infos"] = infos
+        if self.starts is not None:
+            out["starts"] = ended_starts
         return out
 
 

@@ -13,7 +13,8 @@ from typing import Any
 import numpy as np
 
 from optlib.adaptation.config import for_env
-from optlib.adaptation.runner import plot_curves, run_jobs, summarize
+from optlib.adaptation.paired_shortest import paired_steps
+from optlib.adaptation.runner import map_in_processes, plot_curves, run_jobs, summarize
 from optlib.adaptation.trainer import TrainResult
 from optlib.core.errors import InvalidInputError
 from optlib.core.metrics import mean_or_none
@@ -232,10 +233,12 @@ def table2(
     """The thesis's Table 2 on CraftWorld, per row: the thesis's figure; ours as R_av (the mean
     over the episodes ended in the last 10k steps of the sum of per-decision discounted rewards,
     then over seeds); the success rate; the solved episodes' mean primitive steps over the
-    shortest possible (:func:`primitive_optimum`'s worlds); R_av's optimum; per-seed values; and
+    shortest possible from the same episodes' worlds (:mod:`~optlib.adaptation.paired_shortest`;
+    per seed, then the mean); R_av's optimum (on :func:`primitive_optimum`'s and
+    :func:`teleport_optimum`'s fixed worlds); per-seed values; and
     a PNG of the curves beside the thesis's level and the optimum. ``overrides`` are config
     fields applied to every row (e.g. a preset); ``oracle_worlds``: how many fixed worlds the
-    optimum and the shortest paths are searched on; ``rows``: the row numbers to run (0-7,
+    optima are searched on; ``rows``: the row numbers to run (0-7,
     default all; a run's folders are ``row<N>`` whichever are run); ``resume``: go on from the
     checkpoints in ``out_dir`` (:func:`run_rows`)."""
     numbers = list(range(len(TABLE2))) if rows is None else sorted(set(rows))
@@ -253,9 +256,10 @@ def table2(
         numbers=numbers,
         resume=resume,
     )
+    paired = _paired_steps(done, numbers, out_dir, workers)
     out_rows = []
     levels: dict[str, dict[str, float | None]] = {}
-    for number, (row, results) in zip(numbers, done, strict=True):
+    for number, (row, results), pairs in zip(numbers, done, paired, strict=True):
         prim = primitive_optimum("craftworld", row.task, oracle_worlds)
         optimum: float | None = None
         if row.base:  # the base network can play any path
@@ -264,9 +268,9 @@ def table2(
             optimum = teleport_optimum("craftworld", row.task, tuple(row.options), oracle_worlds)
         rav = [_nan0(r.metrics["final_rav"]) for r in results]
         succ = [_nan0(r.metrics["final_success_rate"]) for r in results]
-        solved = [r.metrics["final_solved_steps"] for r in results]
-        solved_ok = [x for x in solved if x is not None and np.isfinite(x)]
-        ratio = float(np.mean(solved_ok)) / prim["shortest_steps"] if solved_ok else None
+        seed_ratios = [None if p is None else p["ratio"] for p in pairs]
+        known = [x for x in seed_ratios if x is not None]
+        ratio = float(np.mean(known)) if known else None
         ours = {
             "rav": float(np.mean(rav)),
             "success": float(np.mean(succ)),
@@ -288,10 +292,12 @@ def table2(
                 "seconds": float(sum(r.metrics["train_seconds"] for r in results)),
                 "per_seed": rav,
                 "per_seed_success": succ,
-                "per_seed_steps_ratio": [
-                    None if x is None or not np.isfinite(x) else x / prim["shortest_steps"]
-                    for x in solved
-                ],
+                "per_seed_steps_ratio": seed_ratios,
+                "per_seed_solved": [None if p is None else p["episodes"] for p in pairs],
+                "shortest_same_worlds": mean_or_none(
+                    None if p is None else p["shortest"] for p in pairs
+                ),
+                "shortest_oracle_worlds": prim["shortest_steps"],
             }
         )
         levels[row.label] = {"thesis": row.thesis, "optimum": optimum}
@@ -309,6 +315,33 @@ def table2(
         "curve_png": str(png),
         "oracle_worlds": f"{oracle_worlds} worlds, seeds {OPTIMUM_SEED}..",
     }
+
+
+def _paired_steps(
+    done: list[tuple[Row, list[TrainResult]]], numbers: list[int], out_dir: str | Path, workers: int
+) -> list[list[dict[str, Any] | None]]:
+    """Per row and seed, the window's solved episodes beside the shortest paths of their own
+    worlds (:func:`optlib.adaptation.paired_shortest.paired_steps`), searched ``workers`` runs
+    at a time."""
+    calls = [
+        (
+            "craftworld",
+            row.task,
+            r.window,
+            Path(out_dir) / f"row{n}" / f"seed{r.agent_config().run.seed}",
+        )
+        for n, (row, results) in zip(numbers, done, strict=True)
+        for r in results
+    ]
+    if workers > 1 and len(calls) > 1:
+        flat = map_in_processes(paired_steps, calls, workers=workers, desc="shortest paths")
+    else:
+        flat = [paired_steps(*c) for c in calls]
+    out, k = [], 0
+    for _, results in done:
+        out.append(flat[k : k + len(results)])
+        k += len(results)
+    return out
 
 
 def _nan0(x: float) -> float:

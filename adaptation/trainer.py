@@ -20,6 +20,7 @@ import csv
 import io
 import random
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -41,6 +42,7 @@ from optlib.core.metrics import steps_to_fraction
 from optlib.core.progress import progress
 from optlib.core.seeding import seed_everything
 from optlib.core.version import versions
+from optlib.envs.starts import episode_start
 
 CHECKPOINT = ckpt.CHECKPOINT
 LOG_CSV = "progress.csv"
@@ -56,6 +58,9 @@ class TrainResult:
     """The log rows: ``step``, ``mean_reward`` (episodes ended in the last ``window`` steps)..."""
     artifacts: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
     """``base_actor``, ``base_critic`` (numpy state dicts) and ``base_segments``."""
+    window: list[dict[str, Any]] = field(default_factory=list)
+    """The episodes of the final window with where each began (``Trainer.window_episodes``):
+    experiments replay those worlds for oracle columns."""
 
     def agent_config(self) -> AgentConfig:
         """The run's :class:`AgentConfig` (``config`` less the networks' ``architecture``)."""
@@ -216,7 +221,15 @@ class Trainer:
         envs = (
             BatchedEnvs(self.vec, config.gamma)
             if self.vec is not None
-            else SingleEnvs(self.envs, self.rng, relocate=config.relocate_after_option)
+            else SingleEnvs(
+                self.envs,
+                self.rng,
+                relocate=config.relocate_after_option,
+                starts=[
+                    episode_start(env, config.run.seed * 1000 + i)
+                    for i, env in enumerate(self.envs)
+                ],
+            )
         )
         self.collector = Collector(self.agent, envs, self.rng, self.noop, config.masks_options)
         self.step = 0
@@ -227,6 +240,10 @@ class Trainer:
         """(training step at its end, undiscounted return, success, primitive length, R_av: the
         sum of each decision's reward discounted over that decision's own length, the thesis's
         Table 2 accounting)."""
+        self.window_starts: deque[tuple[int, dict[str, Any]]] = deque()
+        """(index into ``episodes``, where it began: ``envs.starts``) of the episodes ended in the
+        last ``window`` steps (single envs only): experiments replay those worlds for their
+        oracle columns, after the run."""
         self.log_rows: list[dict[str, float]] = []
         self.choice_counts = np.zeros(self.agent.n_choices, dtype=np.int64)
         self.train_seconds = 0.0
@@ -267,6 +284,8 @@ class Trainer:
                         float(self.ep_rav[i]),
                     )
                 )
+                if d.starts is not None and d.starts[i] is not None:
+                    self.window_starts.append((len(self.episodes) - 1, d.starts[i]))
                 self.ep_return[i], self.ep_rav[i], self.ep_len[i] = 0.0, 0.0, 0
             buf.add(
                 d.obs,
@@ -284,6 +303,9 @@ class Trainer:
             np.add.at(self.choice_counts, d.choices, 1)
             self.obs = d.new_obs
             self.step += N
+        lo = self.step - cfg.run.window
+        while self.window_starts and self.episodes[self.window_starts[0][0]][0] <= lo:
+            self.window_starts.popleft()
 
     def _add_trace(self, info: dict[str, Any], end_obs: np.ndarray, reward: float, te: bool):
         acts = np.asarray(info["trace_actions"], dtype=np.int64)
@@ -366,6 +388,17 @@ class Trainer:
             "episodes": float(len(rs)),
         }
 
+    def window_episodes(self) -> list[dict[str, Any]]:
+        """The episodes ended in the last ``window`` steps whose start is known: ``steps``
+        (primitive), ``success`` and ``start`` (``envs.starts``), in the order they ended."""
+        lo = self.step - self.config.run.window
+        out = []
+        for i, start in self.window_starts:
+            st, _, ok, n, _ = self.episodes[i]
+            if st > lo:
+                out.append({"steps": n, "success": ok, "start": start})
+        return out
+
     def mean_reward(self, upto: int | None = None) -> tuple[float, float, int]:
         """Mean return and success of the episodes ended in the last ``window`` steps."""
         w = self.window_stats(upto)
@@ -444,6 +477,8 @@ class Trainer:
             "train_seconds": self.train_seconds,
             "noop": None if self.noop is None else self.noop.state_dict(),
             "sil": None if self.sil is None else self.sil.state_dict(),
+            "env_starts": getattr(self.collector.envs, "starts", None),
+            "window_starts": [[i, start] for i, start in self.window_starts],
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -483,6 +518,10 @@ class Trainer:
             self.noop.last = state["noop_last"]
         if self.sil is not None and state["sil"] is not None:
             self.sil.load_state_dict(state["sil"])
+        envs = self.collector.envs
+        if isinstance(envs, SingleEnvs):  # older checkpoints: the running episodes' are unknown
+            envs.starts = state.get("env_starts") or [None] * len(self.envs)
+        self.window_starts = deque((int(i), start) for i, start in state.get("window_starts", []))
         self.step = state["step"]
 
     def save_checkpoint(self, path: str | Path | None = None) -> Path | None:
@@ -564,7 +603,11 @@ class Trainer:
                 "n_actions": self.n_primitive,
             }
         return TrainResult(
-            config=config, metrics=metrics, curve=list(self.log_rows), artifacts=artifacts
+            config=config,
+            metrics=metrics,
+            curve=list(self.log_rows),
+            artifacts=artifacts,
+            window=self.window_episodes(),
         )
 
 

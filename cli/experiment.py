@@ -105,7 +105,8 @@ def _row_numbers(text: str | None) -> list[int] | None:
     type=click.IntRange(1, 10_000),
     default=200,
     show_default=True,
-    help="Fixed worlds the optimum and the shortest paths are searched on (oracle columns).",
+    help="Fixed worlds the optima are searched on (oracle columns; the steps column uses the "
+    "worlds the agent played).",
 )
 @click.option(
     "--rows",
@@ -134,7 +135,8 @@ def table2_cmd(
 ) -> None:
     """The thesis's Table 2 (CraftWorld, 8 settings): our R_av over the last 10k steps (the
     thesis's accounting; mean over seeds) beside the thesis's, with the success rate, the solved
-    episodes' steps over the shortest, the optimum and per-seed values, and the curves as a PNG."""
+    episodes' steps over the shortest from the same worlds, the optimum and per-seed values, and
+    the curves as a PNG."""
     from optlib.adaptation.experiments import table2
 
     check_out_dir(out)

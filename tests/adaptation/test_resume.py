@@ -84,6 +84,9 @@ def test_resume_matches_unbroken_run(tmp_path, env, extra):
     ra, rb = unbroken.result(), resumed.result()
     assert ra.metrics["final_mean_reward"] == rb.metrics["final_mean_reward"]
     assert rb.metrics["resumed_from_step"] == 700
+    assert rb.window == ra.window  # where the window's episodes began (the steps column)
+    if env == "craftworld" and extra.get("options") != []:  # single envs record starts
+        assert ra.window and all("start" in w for w in ra.window)
     np.testing.assert_array_equal(
         ra.artifacts["base_segments"]["lengths"], rb.artifacts["base_segments"]["lengths"]
     )

@@ -36,6 +36,14 @@ def sample_categorical(probs: np.ndarray, rng: np.random.Generator) -> np.ndarra
     return np.minimum((cum < u).sum(axis=1), probs.shape[1] - 1).astype(np.int64)
 
 
+def pick(probs: np.ndarray, rng: np.random.Generator, greedy: bool = False) -> np.ndarray:
+    """A sample per row of ``probs`` (:func:`sample_categorical`), or with ``greedy`` the most
+    probable entry (the first of ties), drawing nothing from ``rng``."""
+    if greedy:
+        return probs.argmax(axis=1).astype(np.int64)
+    return sample_categorical(probs, rng)
+
+
 def masked_logits(logits: torch.Tensor, mask: np.ndarray | None) -> torch.Tensor:
     """Logits with unavailable choices at -inf; a row with nothing available is left as is."""
     if mask is None:
@@ -187,8 +195,10 @@ class AugmentedAgent:
         rng: np.random.Generator,
         mask: np.ndarray | None = None,
         base_mask: np.ndarray | None = None,
+        greedy: bool = False,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Sample a high-level choice per env and, where it is the base, a primitive action.
+        """Sample a high-level choice per env and, where it is the base, a primitive action
+        (``greedy``: the most probable of each instead, as evaluations may ask).
 
         ``mask [N, K+1]`` (optional) marks the available choices, ``base_mask [N, A]`` the
         available primitive actions. Returns ``(choices [N],
@@ -196,8 +206,8 @@ class AugmentedAgent:
         """
         if self.fused is not None:  # numpy only: no autograd to switch off
             probs = self.fused.probs(obs, None if base_mask is None else np.asarray(base_mask))
-            return np.zeros(len(obs), dtype=np.int64), sample_categorical(probs, rng)
-        return self._act_torch(obs, rng, mask, base_mask)
+            return np.zeros(len(obs), dtype=np.int64), pick(probs, rng, greedy)
+        return self._act_torch(obs, rng, mask, base_mask, greedy)
 
     @torch.no_grad()
     def _act_torch(
@@ -206,6 +216,7 @@ class AugmentedAgent:
         rng: np.random.Generator,
         mask: np.ndarray | None,
         base_mask: np.ndarray | None,
+        greedy: bool = False,
     ) -> tuple[np.ndarray, np.ndarray]:
         x = torch.from_numpy(obs)
         if self.n_choices == 1:  # nothing to choose (flat A2C, or a single option)
@@ -213,14 +224,14 @@ class AugmentedAgent:
         else:
             logits = masked_logits(self.high_actor.act_forward(x), mask)
             probs = torch.softmax(logits, dim=-1).numpy()
-            choices = sample_categorical(probs, rng)
+            choices = pick(probs, rng, greedy)
         base_actions = np.full(len(obs), -1, dtype=np.int64)
         picked = choices == self.base_index
         if picked.any():
             xb = x if picked.all() else x[torch.from_numpy(picked)]
             bm = None if base_mask is None else np.asarray(base_mask)[picked]
             bp = torch.softmax(masked_logits(self.base_actor.act_forward(xb), bm), -1).numpy()
-            base_actions[picked] = sample_categorical(bp, rng)
+            base_actions[picked] = pick(bp, rng, greedy)
         return choices, base_actions
 
     def smdp_actions(self, choices: np.ndarray, base_actions: np.ndarray) -> np.ndarray:

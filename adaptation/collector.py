@@ -221,6 +221,8 @@ class Collector:
         self.rng = rng
         self.noop = noop
         self.mask_unavailable = mask_unavailable and isinstance(envs, SingleEnvs)
+        self.greedy = False
+        """Act on the most probable choice and action instead of sampling (evaluations)."""
 
     def step(
         self,
@@ -240,7 +242,7 @@ class Collector:
             else None
         )
         base_masks = self.noop.masks() if self.noop is not None else None
-        choices, base_actions = agent.act(obs, self.rng, masks, base_masks)
+        choices, base_actions = agent.act(obs, self.rng, masks, base_masks, self.greedy)
         is_base = choices == agent.base_index
         actions = agent.smdp_actions(choices, base_actions)
         if before is not None:

@@ -10,6 +10,7 @@ option's initiation and termination.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -134,3 +135,63 @@ def _segments(rows: list[tuple], obs_dim: int) -> dict[str, np.ndarray]:
         "success": np.array([r[4] for r in rows], dtype=np.int64),
         "episode": np.array([r[5] for r in rows], dtype=np.int64),
     }
+
+
+def play(trainer: Any, seeds: Sequence[int], greedy: bool = False) -> list[dict[str, Any]]:
+    """One episode of ``trainer``'s agent in each world ``env.reset(seed=s)`` of ``seeds``
+    (sampling as in training, or ``greedy``: the most probable choice and action), with its
+    own generator, so the training state is untouched. Per episode, in ``seeds``' order:
+    ``seed``, ``steps`` (primitive), ``success`` and ``rav`` (R_av's per-episode sum)."""
+    from optlib.envs.smdp import SMDPEnv
+
+    cfg = trainer.config
+    seeds = [int(s) for s in seeds]
+    n = min(cfg.num_envs, len(seeds))
+    if n == 0:
+        return []
+    envs = [
+        SMDPEnv(trainer.api.make_env(cfg.task), trainer.options, mode=cfg.mode, base=cfg.base)
+        for _ in range(n)
+    ]
+    obs = np.stack([np.asarray(e.reset(seed=seeds[i])[0], np.float32) for i, e in enumerate(envs)])
+    ep_id = np.arange(n)
+    started = [n]
+
+    def next_episode(i: int) -> dict[str, Any] | None:
+        if started[0] >= len(seeds):
+            return None
+        ep_id[i], started[0] = started[0], started[0] + 1
+        return {"seed": seeds[ep_id[i]]}
+
+    rng = np.random.default_rng(cfg.run.seed + 7919)
+    noop = None if trainer.noop is None else trainer.noop.fresh(n)
+    collector = Collector(
+        trainer.agent,
+        SingleEnvs(envs, rng, next_episode=next_episode),
+        rng,
+        noop,
+        cfg.masks_options,
+    )
+    collector.greedy = greedy
+    out: list[dict[str, Any] | None] = [None] * len(seeds)
+    active = np.ones(n, dtype=bool)
+    steps, rav = np.zeros(n, dtype=np.int64), np.zeros(n)
+    while active.any():
+        episode = ep_id.copy()
+        d = collector.step(obs, active)
+        steps[active] += d.durations[active]
+        rav[active] += d.rewards[active]
+        for i in np.flatnonzero(active & d.ended):
+            k = int(episode[i])
+            out[k] = {
+                "seed": seeds[k],
+                "steps": int(steps[i]),
+                "success": bool(d.success[i]),
+                "rav": float(rav[i]),
+            }
+            steps[i], rav[i] = 0, 0.0
+            active[i] = ep_id[i] != episode[i]
+        obs = d.new_obs
+    for env in envs:
+        env.close()
+    return [o for o in out if o is not None]

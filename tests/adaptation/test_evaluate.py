@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from optlib.adaptation.agent import pick
 from optlib.adaptation.config import for_env
+from optlib.adaptation.evaluation import play
 from optlib.adaptation.networks import mlp_from_numpy
 from optlib.adaptation.trainer import Trainer
 
@@ -95,3 +97,29 @@ def test_relocate_after_option_moves_the_agent_and_keeps_next_obs_consistent():
     option_steps = buf.choices == 0
     assert option_steps.any()
     assert not np.array_equal(moved.buf.next_obs, stay.buf.next_obs)
+
+
+def test_play_runs_one_episode_per_world_in_order_and_greedy_draws_nothing():
+    cfg = for_env(
+        "craftworld", task="plank", options=["get_wood"], base=True, total_steps=800, seed=2
+    )
+    t = Trainer(cfg)
+    t.run()
+    seeds = [50, 51, 52, 53, 54, 55, 56, 57, 58, 59, 60, 61]  # more worlds than envs
+    sampled = play(t, seeds)
+    assert [e["seed"] for e in sampled] == seeds
+    assert all(1 <= e["steps"] <= t.envs[0].env.unwrapped.max_steps for e in sampled)
+    assert play(t, seeds) == sampled  # its own generator: the same again
+    greedy = play(t, seeds, greedy=True)
+    assert [e["seed"] for e in greedy] == seeds
+    assert play(t, seeds[::-1], greedy=True) == greedy[::-1]  # a world's episode is its own
+    assert play(t, []) == []
+
+
+def test_greedy_pick_is_the_most_probable_entry():
+    probs = np.array([[0.1, 0.6, 0.3], [0.5, 0.2, 0.3]])
+    rng = np.random.default_rng(0)
+    state = rng.bit_generator.state
+    np.testing.assert_array_equal(pick(probs, rng, greedy=True), [1, 0])
+    assert rng.bit_generator.state == state
+    assert pick(probs, rng).shape == (2,)

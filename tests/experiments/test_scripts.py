@@ -22,6 +22,7 @@ SCRIPTS = {
     "kind_embedding.py": ["4", "plank", "get_wood", "300", "0"],
     "observation_extras.py": ["last", "plank", "get_wood", "300", "tuned"],
     "profile_hierarchical.py": ["300"],
+    "steps_excess.py": ["300", "1", "{tmp}"],
 }
 
 
@@ -30,10 +31,11 @@ def test_every_script_is_covered():
 
 
 @pytest.mark.parametrize("script", sorted(SCRIPTS))
-def test_script_runs_with_a_tiny_budget(script):
+def test_script_runs_with_a_tiny_budget(script, tmp_path):
     env = {**os.environ, "OPTLIB_EXPERIMENT_EPISODES": "3"}
+    args = [a.replace("{tmp}", str(tmp_path)) for a in SCRIPTS[script]]
     proc = subprocess.run(
-        [sys.executable, str(ROOT / "experiments" / script), *SCRIPTS[script]],
+        [sys.executable, str(ROOT / "experiments" / script), *args],
         capture_output=True,
         text=True,
         env=env,
@@ -49,6 +51,9 @@ def test_script_runs_with_a_tiny_budget(script):
         stacked = out["stacked_seeds"]  # the stacked seeds compute each seed's own network
         assert stacked["seeds"] == 5 and stacked["max_abs_difference"] < 1e-4
         assert stacked["separate_us_per_seed"] > 0 and stacked["stacked_us_per_seed"] > 0
+    if script == "steps_excess.py":  # every base row, each split beside the option-first bound
+        assert [r["row"] for r in out["rows"]] == [1, 2, 6]
+        assert all(r["option_first"] >= 1.0 and len(r["per_seed"]) == 1 for r in out["rows"])
     if script in ("diagnose_loops.py", "base_distance.py"):
         counted = sum(v for k, v in out.items() if k in ("success", "repeat", "oscillate", "other"))
         assert counted == 3 or out.get("solved", 0) + out.get("failed", 0) == 3

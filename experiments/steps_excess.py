@@ -1,0 +1,122 @@
+"""Diagnostic: where Table 2's base rows spend their steps beyond the shortest path.
+
+Table 2's steps column (training episodes of the last 10k steps, each beside the shortest path of
+its own world) reads 1.4-1.6x on the base rows against the issue's 1.15x. This splits it, on
+the rows' finished runs (their checkpoints), on the same fixed worlds (seeds 123456..):
+
+* ``sampled``: the trained agent playing each world once, sampling as in training;
+* ``greedy``: the same agent taking its most probable choice and action at every decision;
+* ``option_first``: no agent: ``get_wood`` teleported first (as every base row's agent
+  starts: its choice counts), then the fastest primitive path from there (an exhaustive search):
+  the least any agent that opens with the option can take.
+
+Each figure is the mean primitive length of the solved episodes over the mean shortest path of
+the same worlds (``adaptation.paired_shortest``), beside the success rate.
+
+Usage: python experiments/steps_excess.py STEPS SEEDS [OUT]
+``OUT`` (default experiments/out/table2) holds a Table 2 run (``optlib experiment table2``);
+rows 1, 2 and 6 are trained there first where they are not (as ``--resume``: finished runs are
+only read). Prints JSON (docs/experiments.md, "Where the steps go").
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from optlib.adaptation.evaluation import play
+from optlib.adaptation.experiments import OPTIMUM_SEED, TABLE2, run_rows
+from optlib.adaptation.paired_shortest import paired_steps, shortest_of_starts
+from optlib.adaptation.trainer import CHECKPOINT, Trainer
+from optlib.envs.catalog import family
+from optlib.envs.smdp import SMDPEnv
+
+BASE_ROWS = [1, 2, 6]
+
+
+def episode_count(default: int) -> int:
+    return int(os.environ.get("OPTLIB_EXPERIMENT_EPISODES", default))
+
+
+def option_first(task: str, option: str, seeds: list[int]) -> list[int | None]:
+    """Steps when ``option`` is teleported first and the rest is the fastest primitive path."""
+    api = family("craftworld")
+    raw = api.make_env(task)
+    smdp = SMDPEnv(raw, [api.make_option(option)], mode="teleport", base=True)
+    out = []
+    for s in seeds:
+        smdp.reset(seed=s)
+        smdp.step(0)
+        out.append(api.shortest_steps(raw, raw.max_steps))
+    return out
+
+
+def ratio(episodes: list[dict], shortest: dict[int, int]) -> dict[str, float | None]:
+    solved = [e for e in episodes if e["success"]]
+    if not solved:
+        return {"success": 0.0, "ratio": None}
+    steps = np.mean([e["steps"] for e in solved])
+    best = np.mean([shortest[e["seed"]] for e in solved])
+    return {"success": len(solved) / len(episodes), "ratio": float(steps / best)}
+
+
+def seed_mean(per_seed: list[dict], kind: str, key: str) -> float | None:
+    xs = [p[kind][key] for p in per_seed if p[kind][key] is not None]
+    return float(np.mean(xs)) if xs else None
+
+
+def main() -> None:
+    steps, seeds = int(sys.argv[1]), int(sys.argv[2])
+    out = Path(sys.argv[3] if len(sys.argv) > 3 else "experiments/out/table2")
+    done = run_rows(
+        "craftworld",
+        [TABLE2[n] for n in BASE_ROWS],
+        seeds=seeds,
+        steps=steps,
+        workers=1,
+        out_dir=out,
+        numbers=BASE_ROWS,
+        resume=True,
+    )
+    worlds = [OPTIMUM_SEED + k for k in range(episode_count(200))]
+    report: dict = {"steps": steps, "seeds": seeds, "worlds": len(worlds), "rows": []}
+    for number, (row, results) in zip(BASE_ROWS, done, strict=True):
+        window = [
+            paired_steps("craftworld", row.task, r.window, out / f"row{number}" / f"seed{k}")
+            for k, r in enumerate(results)
+        ]
+        best = shortest_of_starts("craftworld", row.task, [{"seed": s} for s in worlds])
+        shortest = dict(zip(worlds, best, strict=True))
+        first = option_first(row.task, "get_wood", worlds)
+        per_seed = []
+        for seed in range(seeds):
+            trainer = Trainer.resume(out / f"row{number}" / f"seed{seed}" / CHECKPOINT)
+            per_seed.append(
+                {
+                    "sampled": ratio(play(trainer, worlds), shortest),
+                    "greedy": ratio(play(trainer, worlds, greedy=True), shortest),
+                }
+            )
+
+        report["rows"].append(
+            {
+                "row": number,
+                "setting": row.label,
+                "training_window": float(np.mean([w["ratio"] for w in window if w])),
+                "sampled": seed_mean(per_seed, "sampled", "ratio"),
+                "sampled_success": seed_mean(per_seed, "sampled", "success"),
+                "greedy": seed_mean(per_seed, "greedy", "ratio"),
+                "greedy_success": seed_mean(per_seed, "greedy", "success"),
+                "option_first": float(np.mean(first) / np.mean(best)),
+                "per_seed": per_seed,
+            }
+        )
+    print(json.dumps(report))
+
+
+if __name__ == "__main__":
+    main()

@@ -96,6 +96,76 @@ oracle figures (they read the planner and search the world), never inputs to an 
 
 
 @functools.cache
+def teleport_optima(
+    env: str,
+    task: str,
+    options: tuple[str, ...],
+    episodes: int = OPTIMUM_EPISODES,
+    seed: int = OPTIMUM_SEED,
+    extra: int = 2,
+) -> dict[str, float]:
+    """Oracle columns of an options-only row in teleport mode, over fresh episodes: every
+    sequence of options up to ``extra`` longer than the planner's shortest is searched
+    exhaustively per world (a world no sequence solves scores 0: the agent can always let the
+    clock run out).
+
+    * ``rav``: the best R_av any agent over ``options`` can get. R_av counts only the last
+      option's length, so a longer sequence can beat the planner's: walking to the workshop
+      first (``use_workshop0`` with nothing to use), then fetching the wood nearest to it,
+      shortens the crafting option that is paid.
+    * ``return_rav``: R_av of the sequence with the best discounted return (what the SMDP
+      learner maximises: each decision's reward discounted over the clock so far), the best
+      R_av of those where several tie; ``return``: that return. An agent that learns its
+      objective perfectly scores this R_av, not ``rav``: the walk that R_av rewards costs
+      steps that the return pays for.
+    """
+    from optlib.envs.catalog import family
+    from optlib.envs.smdp import SMDPEnv
+
+    api = family(env)
+    opts = [api.make_option(n) for n in options]
+    smdp = SMDPEnv(api.make_env(task), opts, mode="teleport", base=False)
+    raw = smdp.env.unwrapped
+    worst = (float("-inf"), float("-inf"), float("-inf"))
+
+    def best_from(depth: int) -> tuple[float, float, float]:
+        """(best R_av, best return, R_av at the best return) from here in ``depth`` options."""
+        if depth == 0:
+            return worst
+        best_rav, best = float("-inf"), (float("-inf"), float("-inf"))
+        snap = raw.snapshot()
+        for i in range(len(opts)):  # initiation sets are not enforced without the mask
+            _, r, te, tr, info = smdp.step(i)
+            r = float(r)
+            cand = None
+            if te:
+                cand = (r, r, r)
+            elif not tr:
+                rest = best_from(depth - 1)
+                if rest[0] > float("-inf"):
+                    cand = (r + rest[0], r + info["discount"] * rest[1], r + rest[2])
+            if cand is not None:
+                best_rav = max(best_rav, cand[0])
+                best = max(best, (cand[1], cand[2]))
+            raw.restore(snap)
+        return best_rav, best[0], best[1]
+
+    rav, ret, ret_rav = [], [], []
+    for ep in range(episodes):
+        smdp.reset(seed=seed + ep)
+        plans = [p for p in api.plan(task, smdp.state) if all(n in options for n in p)]
+        found = best_from(len(plans[0]) + extra) if plans else worst
+        solved = found[0] > 0
+        rav.append(found[0] if solved else 0.0)
+        ret.append(found[1] if solved else 0.0)
+        ret_rav.append(found[2] if solved else 0.0)
+    return {
+        "rav": float(np.mean(rav)),
+        "return": float(np.mean(ret)),
+        "return_rav": float(np.mean(ret_rav)),
+    }
+
+
 def teleport_optimum(
     env: str,
     task: str,
@@ -104,43 +174,9 @@ def teleport_optimum(
     seed: int = OPTIMUM_SEED,
     extra: int = 2,
 ) -> float:
-    """The best R_av any agent over ``options`` can get in teleport mode on fresh episodes (an
-    oracle column): every sequence of options up to ``extra`` longer than the planner's
-    shortest, searched exhaustively per world (0 where none solves it: the agent can always let
-    the clock run out). R_av counts only the last option's length, so a longer sequence can
-    beat the planner's: walking to the workshop first (``use_workshop0`` with nothing to use),
-    then fetching the wood nearest to it, shortens the crafting option that is paid."""
-    from optlib.envs.catalog import family
-    from optlib.envs.smdp import SMDPEnv
-
-    api = family(env)
-    opts = [api.make_option(n) for n in options]
-    smdp = SMDPEnv(api.make_env(task), opts, mode="teleport", base=False)
-    raw = smdp.env.unwrapped
-
-    def best_from(depth: int) -> float:
-        if depth == 0:
-            return float("-inf")
-        best = float("-inf")
-        snap = raw.snapshot()
-        for i in range(len(opts)):  # initiation sets are not enforced without the mask
-            _, r, te, tr, _ = smdp.step(i)
-            if te:
-                best = max(best, float(r))
-            elif not tr:
-                best = max(best, float(r) + best_from(depth - 1))
-            raw.restore(snap)
-        return best
-
-    totals = []
-    for ep in range(episodes):
-        smdp.reset(seed=seed + ep)
-        plans = [p for p in api.plan(task, smdp.state) if all(n in options for n in p)]
-        if not plans:
-            totals.append(0.0)
-            continue
-        totals.append(max(0.0, best_from(len(plans[0]) + extra)))
-    return float(np.mean(totals))
+    """The best R_av any agent over ``options`` can get in teleport mode on fresh episodes
+    (:func:`teleport_optima`'s ``rav``, an oracle column)."""
+    return teleport_optima(env, task, options, episodes, seed, extra)["rav"]
 
 
 @functools.cache
@@ -234,8 +270,10 @@ def table2(
     over the episodes ended in the last 10k steps of the sum of per-decision discounted rewards,
     then over seeds); the success rate; the solved episodes' mean primitive steps over the
     shortest possible from the same episodes' worlds (:mod:`~optlib.adaptation.paired_shortest`;
-    per seed, then the mean); R_av's optimum (on :func:`primitive_optimum`'s and
-    :func:`teleport_optimum`'s fixed worlds); per-seed values; and
+    per seed, then the mean); R_av's optimum and the R_av of the policy with the best
+    discounted return, what a perfect learner of its objective scores (on
+    :func:`primitive_optimum`'s and :func:`teleport_optima`'s fixed worlds; the target is met
+    against each, ``met`` and ``met_return_optimal``); per-seed values; and
     a PNG of the curves beside the thesis's level and the optimum. ``overrides`` are config
     fields applied to every row (e.g. a preset); ``oracle_worlds``: how many fixed worlds the
     optima are searched on; ``rows``: the row numbers to run (0-7,
@@ -262,10 +300,11 @@ def table2(
     for number, (row, results), pairs in zip(numbers, done, paired, strict=True):
         prim = primitive_optimum("craftworld", row.task, oracle_worlds)
         optimum: float | None = None
-        if row.base:  # the base network can play any path
-            optimum = prim["rav"]
+        if row.base:  # the base network can play any path; its shortest is also the best return
+            optimum = return_optimal = prim["rav"]
         else:
-            optimum = teleport_optimum("craftworld", row.task, tuple(row.options), oracle_worlds)
+            optima = teleport_optima("craftworld", row.task, tuple(row.options), oracle_worlds)
+            optimum, return_optimal = optima["rav"], optima["return_rav"]
         rav = [_nan0(r.metrics["final_rav"]) for r in results]
         succ = [_nan0(r.metrics["final_success_rate"]) for r in results]
         seed_ratios = [None if p is None else p["ratio"] for p in pairs]
@@ -286,8 +325,10 @@ def table2(
                 "success": ours["success"],
                 "steps_ratio": ratio,
                 "optimum": optimum,
+                "return_optimal_rav": return_optimal,
                 "target": row.target,
                 "met": meets(row.target, ours, optimum),
+                "met_return_optimal": meets(row.target, ours, return_optimal),
                 "steps_to_90pct": mean_or_none(r.metrics["steps_to_90pct"] for r in results),
                 "seconds": float(sum(r.metrics["train_seconds"] for r in results)),
                 "per_seed": rav,

@@ -175,8 +175,9 @@ def optimum_cmd(
     """The most any agent can score per task (R_av, the thesis's accounting), over the fresh
     worlds that Table 2's optimum column uses: with a base network (the share of worlds where the
     goal can be reached, and the fastest primitive path's mean length, an exhaustive search) and,
-    with --options, of those options' best sequence (an exhaustive search over sequences)."""
-    from optlib.adaptation.experiments import primitive_optimum, teleport_optimum
+    with --options, of those options' best sequence (an exhaustive search over sequences), beside
+    the R_av of the sequence with the best discounted return, which a perfect learner scores."""
+    from optlib.adaptation.experiments import primitive_optimum, teleport_optima
 
     api = _family(env_name)
     names = [o for o in (options or "").split(",") if o]
@@ -194,7 +195,9 @@ def optimum_cmd(
         }
         if names:
             row["options"] = ",".join(names)
-            row["with_options"] = teleport_optimum(api.FAMILY, task, tuple(names), episodes)
+            optima = teleport_optima(api.FAMILY, task, tuple(names), episodes)
+            row["with_options"] = optima["rav"]
+            row["with_options_best_return_rav"] = optima["return_rav"]
         rows.append(row)
     if as_json:
         emit_json(rows)

@@ -166,8 +166,10 @@ def table2_cmd(
             "success",
             "steps_ratio",
             "optimum",
+            "return_optimal_rav",
             "target",
             "met",
+            "met_return_optimal",
             "steps_to_90pct",
         ],
     )

@@ -5,7 +5,12 @@ from __future__ import annotations
 
 import pytest
 
-from optlib.adaptation.experiments import meets, primitive_optimum, teleport_optimum
+from optlib.adaptation.experiments import (
+    meets,
+    primitive_optimum,
+    teleport_optima,
+    teleport_optimum,
+)
 from optlib.core.errors import InvalidInputError
 
 
@@ -16,6 +21,31 @@ def test_the_options_best_sequence_and_the_fastest_path():
     assert 0.9 < options < 1.0
     # with a base network the last decision is one primitive step: the +1 arrives undiscounted
     assert prim["rav"] == 1.0 and 5 <= prim["shortest_steps"] <= 30
+
+
+def test_the_best_return_pays_for_the_walk_that_r_av_rewards():
+    """R_av pays only the last option's length, the learner's return the whole clock: the
+    sequence with the best return is the shortest in all, and its R_av is at most the best."""
+    got = teleport_optima("craftworld", "plank", ("get_wood", "use_workshop0"), episodes=8)
+    assert got["rav"] == teleport_optimum(
+        "craftworld", "plank", ("get_wood", "use_workshop0"), episodes=8
+    )
+    assert 0.9 < got["return_rav"] <= got["rav"]
+    assert 0.0 < got["return"] < got["return_rav"]  # discounted over the wood's walk too
+    # by hand on one world: the planner's order is the return's best; gamma**(d - 1) per option
+    from optlib.envs.catalog import family
+    from optlib.envs.smdp import SMDPEnv
+
+    api = family("craftworld")
+    opts = [api.make_option(n) for n in ("get_wood", "use_workshop0")]
+    smdp = SMDPEnv(api.make_env("plank"), opts, mode="teleport", base=False)
+    smdp.reset(seed=123_456)
+    _, r1, _, _, i1 = smdp.step(0)
+    _, r2, te, _, i2 = smdp.step(1)
+    assert te and r1 == 0.0 and r2 == pytest.approx(0.99 ** (i2["duration"] - 1))
+    one = teleport_optima("craftworld", "plank", ("get_wood", "use_workshop0"), episodes=1)
+    assert one["return"] == pytest.approx(0.99 ** i1["duration"] * r2)
+    assert one["return_rav"] == pytest.approx(r2)
 
 
 def test_options_that_cannot_finish_the_task_score_nothing():

@@ -113,11 +113,12 @@ def teleport_optima(
       option's length, so a longer sequence can beat the planner's: walking to the workshop
       first (``use_workshop0`` with nothing to use), then fetching the wood nearest to it,
       shortens the crafting option that is paid.
-    * ``return_rav``: R_av of the sequence with the best discounted return (what the SMDP
-      learner maximises: each decision's reward discounted over the clock so far), the best
-      R_av of those where several tie; ``return``: that return. An agent that learns its
-      objective perfectly scores this R_av, not ``rav``: the walk that R_av rewards costs
-      steps that the return pays for.
+    * ``return_rav`` / ``return_rav_low``: the highest / lowest R_av among the sequences with
+      the best discounted return (what the SMDP learner maximises: each decision's reward
+      discounted over the clock so far; grid paths tie often, and a learner is indifferent
+      among ties); ``return``: that return. An agent that learns its objective perfectly
+      scores between the two, not ``rav``: the walk that R_av rewards costs steps that the
+      return pays for.
     """
     from optlib.envs.catalog import family
     from optlib.envs.smdp import SMDPEnv
@@ -126,43 +127,51 @@ def teleport_optima(
     opts = [api.make_option(n) for n in options]
     smdp = SMDPEnv(api.make_env(task), opts, mode="teleport", base=False)
     raw = smdp.env.unwrapped
-    worst = (float("-inf"), float("-inf"), float("-inf"))
+    inf = float("inf")
+    worst = (-inf, -inf, -inf, inf)
 
-    def best_from(depth: int) -> tuple[float, float, float]:
-        """(best R_av, best return, R_av at the best return) from here in ``depth`` options."""
+    def best_from(depth: int) -> tuple[float, float, float, float]:
+        """From here in at most ``depth`` options: the best R_av, the best return, and the
+        highest and lowest R_av among the sequences with that return."""
         if depth == 0:
             return worst
-        best_rav, best = float("-inf"), (float("-inf"), float("-inf"))
+        best_rav, ret, hi, lo = worst
         snap = raw.snapshot()
         for i in range(len(opts)):  # initiation sets are not enforced without the mask
             _, r, te, tr, info = smdp.step(i)
             r = float(r)
             cand = None
             if te:
-                cand = (r, r, r)
+                cand = (r, r, r, r)
             elif not tr:
                 rest = best_from(depth - 1)
-                if rest[0] > float("-inf"):
-                    cand = (r + rest[0], r + info["discount"] * rest[1], r + rest[2])
-            if cand is not None:
-                best_rav = max(best_rav, cand[0])
-                best = max(best, (cand[1], cand[2]))
+                if rest[0] > -inf:
+                    g = r + info["discount"] * rest[1]
+                    cand = (r + rest[0], g, r + rest[2], r + rest[3])
             raw.restore(snap)
-        return best_rav, best[0], best[1]
+            if cand is None:
+                continue
+            best_rav = max(best_rav, cand[0])
+            # returns equal up to rounding are ties (the same clock, multiplied in other orders)
+            if cand[1] > ret + 1e-12:
+                ret, hi, lo = cand[1], cand[2], cand[3]
+            elif cand[1] >= ret - 1e-12:
+                hi, lo = max(hi, cand[2]), min(lo, cand[3])
+        return best_rav, ret, hi, lo
 
-    rav, ret, ret_rav = [], [], []
+    rav, ret, hi, lo = [], [], [], []
     for ep in range(episodes):
         smdp.reset(seed=seed + ep)
         plans = [p for p in api.plan(task, smdp.state) if all(n in options for n in p)]
         found = best_from(len(plans[0]) + extra) if plans else worst
         solved = found[0] > 0
-        rav.append(found[0] if solved else 0.0)
-        ret.append(found[1] if solved else 0.0)
-        ret_rav.append(found[2] if solved else 0.0)
+        for out, x in zip((rav, ret, hi, lo), found, strict=True):
+            out.append(x if solved else 0.0)
     return {
         "rav": float(np.mean(rav)),
         "return": float(np.mean(ret)),
-        "return_rav": float(np.mean(ret_rav)),
+        "return_rav": float(np.mean(hi)),
+        "return_rav_low": float(np.mean(lo)),
     }
 
 

@@ -30,7 +30,7 @@ def test_the_best_return_pays_for_the_walk_that_r_av_rewards():
     assert got["rav"] == teleport_optimum(
         "craftworld", "plank", ("get_wood", "use_workshop0"), episodes=8
     )
-    assert 0.9 < got["return_rav"] <= got["rav"]
+    assert 0.9 < got["return_rav_low"] <= got["return_rav"] <= got["rav"]
     assert 0.0 < got["return"] < got["return_rav"]  # discounted over the wood's walk too
     # by hand on one world: the planner's order is the return's best; gamma**(d - 1) per option
     from optlib.envs.catalog import family

@@ -53,3 +53,17 @@ def test_never_longer_than_the_planners_option_sequence(task, play_plan):
         played, _, terminated, _ = play_plan(task, seed, "teleport")
         assert terminated and fastest is not None
         assert fastest <= played.state.t
+
+
+@pytest.mark.parametrize("task", ["plank", "bridge", "axe", "gold"])
+def test_the_layout_search_finds_what_copying_every_node_finds(task):
+    """The fast search (a world kept per grid-and-inventory layout, USE memoised per faced
+    cell) and the plainest one (a copy of the world per node) agree, reachable or not."""
+    from optlib.envs.craftworld.shortest import shortest_steps, shortest_steps_by_copies
+
+    for seed in range(6):
+        env = api.make_env(task)
+        env.reset(seed=seed)
+        world = env.unwrapped.state
+        for limit in (env.max_steps, 9):
+            assert shortest_steps(world, limit) == shortest_steps_by_copies(world, limit)

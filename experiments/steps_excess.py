@@ -15,7 +15,7 @@ the same worlds (``adaptation.paired_shortest``), beside the success rate.
 
 Usage: python experiments/steps_excess.py STEPS SEEDS [OUT]
 ``OUT`` (default experiments/out/table2) holds a Table 2 run (``optlib experiment table2``);
-rows 1, 2 and 6 are trained there first where they are not (as ``--resume``: finished runs are
+rows 1, 2 and 6 are trained there first (the default agent) where they are not (as ``--resume``: finished runs are
 only read). Prints JSON (docs/experiments.md, "Where the steps go").
 """
 
@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from optlib.adaptation.config import preset
 from optlib.adaptation.evaluation import play
 from optlib.adaptation.experiments import OPTIMUM_SEED, TABLE2, run_rows
 from optlib.adaptation.paired_shortest import paired_steps, shortest_of_starts
@@ -80,6 +81,7 @@ def main() -> None:
         workers=1,
         out_dir=out,
         numbers=BASE_ROWS,
+        common=preset("default"),  # the agent `optlib experiment table2` trains, no flags
         resume=True,
     )
     worlds = [OPTIMUM_SEED + k for k in range(episode_count(200))]

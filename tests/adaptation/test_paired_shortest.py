@@ -77,3 +77,22 @@ def test_a_run_records_the_starts_of_its_last_window():
     assert [w["success"] for w in window] == [e[2] for e in ended]
     assert len(t.window_starts) == len(window)  # the older ones are let go as the run goes
     assert t.result(evaluate=False).window == window
+
+
+def test_a_checkpoint_from_before_the_starts_resumes_and_records_the_next_episodes():
+    cfg = for_env(
+        "craftworld", task="plank", options=["get_wood"], base=True, total_steps=4000, window=2000
+    )
+    t = Trainer(cfg, None)
+    t.run(until=1000)
+    state = t.state_dict()
+    del state["env_starts"], state["window_starts"]  # as an older optlib wrote it
+    resumed = Trainer(cfg, None)
+    resumed.load_state_dict(state)
+    resumed.run()
+    window = resumed.window_episodes()
+    unbroken = Trainer(cfg, None)
+    unbroken.run()
+    # the episodes running at step 1000 lost their starts, but all ended before the window
+    assert window and window == unbroken.window_episodes()
+    assert resumed.collector.envs.starts.count(None) == 0  # each env has begun a named one

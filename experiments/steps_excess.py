@@ -108,7 +108,7 @@ def main() -> None:
             {
                 "row": number,
                 "setting": row.label,
-                "training_window": float(np.mean([w["ratio"] for w in window if w])),
+                "training_window": seed_mean([{"w": w} for w in window if w], "w", "ratio"),
                 "sampled": seed_mean(per_seed, "sampled", "ratio"),
                 "sampled_success": seed_mean(per_seed, "sampled", "success"),
                 "greedy": seed_mean(per_seed, "greedy", "ratio"),

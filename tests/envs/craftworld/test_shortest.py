@@ -55,7 +55,7 @@ def test_never_longer_than_the_planners_option_sequence(task, play_plan):
         assert fastest <= played.state.t
 
 
-@pytest.mark.parametrize("task", ["plank", "bridge", "axe", "gold"])
+@pytest.mark.parametrize("task", ["plank", "bridge", "axe", "rope"])
 def test_the_layout_search_finds_what_copying_every_node_finds(task):
     """The fast search (a world kept per grid-and-inventory layout, USE memoised per faced
     cell) and the plainest one (a copy of the world per node) agree, reachable or not."""

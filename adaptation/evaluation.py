@@ -10,7 +10,7 @@ option's initiation and termination.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -25,40 +25,12 @@ def evaluate(trainer: Any, episodes: int | None = None) -> tuple[dict[str, float
     """Run ``trainer``'s agent (sampling, as in training; its own generator, so the training
     state is untouched) for ``episodes`` (default ``eval_episodes``) episodes on fresh envs.
     Returns the metrics and the base segments (module docstring)."""
-    from optlib.envs.smdp import SMDPEnv
-
     cfg = trainer.config
     n_ep = cfg.run.eval_episodes if episodes is None else int(episodes)
-    rng = np.random.default_rng(cfg.run.seed + 7919)
+    first = cfg.run.seed * 1000 + EVAL_SEED_OFFSET  # then unseeded: the envs' own generators
     n = min(cfg.num_envs, max(n_ep, 1))
-    envs = [
-        SMDPEnv(trainer.api.make_env(cfg.task), trainer.options, mode=cfg.mode, base=cfg.base)
-        for _ in range(n)
-    ]
-    obs = np.stack(
-        [
-            np.asarray(e.reset(seed=cfg.run.seed * 1000 + EVAL_SEED_OFFSET + i)[0], np.float32)
-            for i, e in enumerate(envs)
-        ]
-    )
-    ep_id = np.arange(n)
-    started = [n]
-
-    def next_episode(i: int) -> dict[str, Any] | None:
-        if started[0] >= n_ep:
-            return None
-        ep_id[i], started[0] = started[0], started[0] + 1
-        return {}
-
-    noop = None
-    if trainer.noop is not None:
-        noop = trainer.noop.fresh(n)
-    collector = Collector(
-        trainer.agent,
-        SingleEnvs(envs, rng, next_episode=next_episode),
-        rng,
-        noop,
-        cfg.masks_options,
+    envs, obs, ep_id, collector = _episodes(
+        trainer, n, n_ep, lambda k: first + k if k < n else None
     )
     base_index = trainer.agent.base_index
     active = np.ones(n, dtype=bool)
@@ -142,37 +114,11 @@ def play(trainer: Any, seeds: Sequence[int], greedy: bool = False) -> list[dict[
     (sampling as in training, or ``greedy``: the most probable choice and action), with its
     own generator, so the training state is untouched. Per episode, in ``seeds``' order:
     ``seed``, ``steps`` (primitive), ``success`` and ``rav`` (R_av's per-episode sum)."""
-    from optlib.envs.smdp import SMDPEnv
-
-    cfg = trainer.config
     seeds = [int(s) for s in seeds]
-    n = min(cfg.num_envs, len(seeds))
+    n = min(trainer.config.num_envs, len(seeds))
     if n == 0:
         return []
-    envs = [
-        SMDPEnv(trainer.api.make_env(cfg.task), trainer.options, mode=cfg.mode, base=cfg.base)
-        for _ in range(n)
-    ]
-    obs = np.stack([np.asarray(e.reset(seed=seeds[i])[0], np.float32) for i, e in enumerate(envs)])
-    ep_id = np.arange(n)
-    started = [n]
-
-    def next_episode(i: int) -> dict[str, Any] | None:
-        if started[0] >= len(seeds):
-            return None
-        ep_id[i], started[0] = started[0], started[0] + 1
-        return {"seed": seeds[ep_id[i]]}
-
-    rng = np.random.default_rng(cfg.run.seed + 7919)
-    noop = None if trainer.noop is None else trainer.noop.fresh(n)
-    collector = Collector(
-        trainer.agent,
-        SingleEnvs(envs, rng, next_episode=next_episode),
-        rng,
-        noop,
-        cfg.masks_options,
-    )
-    collector.greedy = greedy
+    envs, obs, ep_id, collector = _episodes(trainer, n, len(seeds), seeds.__getitem__, greedy)
     out: list[dict[str, Any] | None] = [None] * len(seeds)
     active = np.ones(n, dtype=bool)
     steps, rav = np.zeros(n, dtype=np.int64), np.zeros(n)
@@ -195,3 +141,47 @@ def play(trainer: Any, seeds: Sequence[int], greedy: bool = False) -> list[dict[
     for env in envs:
         env.close()
     return [o for o in out if o is not None]
+
+
+def _episodes(
+    trainer: Any,
+    n: int,
+    n_episodes: int,
+    seed_of: Callable[[int], int | None],
+    greedy: bool = False,
+) -> tuple[list[Any], np.ndarray, np.ndarray, Collector]:
+    """``n`` fresh SMDP envs for ``n_episodes`` episodes, episode ``k`` reset with
+    ``seed_of(k)`` (None: unseeded), and a collector with the evaluation generator and fresh
+    mask memories: the envs, their first observations, each env's episode number (advanced as
+    the collector starts the next episode; an env with none left stops) and the collector."""
+    from optlib.envs.smdp import SMDPEnv
+
+    cfg = trainer.config
+    envs = [
+        SMDPEnv(trainer.api.make_env(cfg.task), trainer.options, mode=cfg.mode, base=cfg.base)
+        for _ in range(n)
+    ]
+    obs = np.stack(
+        [np.asarray(e.reset(seed=seed_of(i))[0], np.float32) for i, e in enumerate(envs)]
+    )
+    ep_id = np.arange(n)
+    started = [n]
+
+    def next_episode(i: int) -> dict[str, Any] | None:
+        if started[0] >= n_episodes:
+            return None
+        ep_id[i], started[0] = started[0], started[0] + 1
+        seed = seed_of(int(ep_id[i]))
+        return {} if seed is None else {"seed": seed}
+
+    rng = np.random.default_rng(cfg.run.seed + 7919)
+    noop = None if trainer.noop is None else trainer.noop.fresh(n)
+    collector = Collector(
+        trainer.agent,
+        SingleEnvs(envs, rng, next_episode=next_episode),
+        rng,
+        noop,
+        cfg.masks_options,
+    )
+    collector.greedy = greedy
+    return envs, obs, ep_id, collector

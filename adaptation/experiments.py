@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from optlib.adaptation.config import for_env
-from optlib.adaptation.paired_shortest import paired_steps
+from optlib.adaptation.paired_shortest import paired_steps, shortest_of_starts
 from optlib.adaptation.runner import map_in_processes, plot_curves, run_jobs, summarize
 from optlib.adaptation.trainer import TrainResult
 from optlib.core.errors import InvalidInputError
@@ -175,40 +175,21 @@ def teleport_optima(
     }
 
 
-def teleport_optimum(
-    env: str,
-    task: str,
-    options: tuple[str, ...],
-    episodes: int = OPTIMUM_EPISODES,
-    seed: int = OPTIMUM_SEED,
-    extra: int = 2,
-) -> float:
-    """The best R_av any agent over ``options`` can get in teleport mode on fresh episodes
-    (:func:`teleport_optima`'s ``rav``, an oracle column)."""
-    return teleport_optima(env, task, options, episodes, seed, extra)["rav"]
-
-
 @functools.cache
 def primitive_optimum(
     env: str, task: str, episodes: int = OPTIMUM_EPISODES, seed: int = OPTIMUM_SEED
 ) -> dict[str, float]:
     """The fastest primitive path to the goal (an exhaustive search) on the fresh episodes
-    :func:`teleport_optimum` uses (an oracle column): ``shortest_steps``, its mean length over
+    :func:`teleport_optima` uses (an oracle column): ``shortest_steps``, its mean length over
     the solvable worlds, and ``rav``, the most R_av any agent with a base network can get (a
     primitive step is a decision of its own, so the goal's +1 is not discounted: the share of
     solvable worlds)."""
     from optlib.envs.catalog import family
 
-    api = family(env)
-    if not hasattr(api, "shortest_steps"):
+    if not hasattr(family(env), "shortest_steps"):
         raise InvalidInputError(f"the {env} env family has no primitive search")
-    e = api.make_env(task)
-    lengths = []
-    for ep in range(episodes):
-        e.reset(seed=seed + ep)
-        t = api.shortest_steps(e, e.max_steps)
-        if t is not None:
-            lengths.append(t)
+    worlds = [{"seed": seed + ep} for ep in range(episodes)]
+    lengths = [t for t in shortest_of_starts(env, task, worlds) if t is not None]
     return {
         "shortest_steps": float(np.mean(lengths)) if lengths else float("nan"),
         "rav": len(lengths) / episodes,

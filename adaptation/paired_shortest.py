@@ -5,8 +5,8 @@ An oracle column, computed after the run. The trainer only records where each ep
 last window began (``envs.starts``: the seed or the generator state before the reset); here each
 of those worlds is rebuilt and searched exhaustively (the family's ``shortest_steps``). The
 ratio is the mean length of the solved episodes over the mean shortest of the same episodes.
-The searches cost 3-12 ms a world on CraftWorld (plank, bridge), and a run folder keeps them
-(:data:`CACHE`), keyed by the starts they belong to.
+A run folder keeps the searches (:data:`CACHE`), keyed by the starts they belong to, so that
+reading a finished run again does not search again.
 """
 
 from __future__ import annotations

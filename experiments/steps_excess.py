@@ -11,7 +11,9 @@ the rows' finished runs (their checkpoints), on the same fixed worlds (seeds 123
   the least any agent that opens with the option can take.
 
 Each figure is the mean primitive length of the solved episodes over the mean shortest path of
-the same worlds (``adaptation.paired_shortest``), beside the success rate.
+the same worlds (``adaptation.paired_shortest``), beside the success rate. ``search_ms``: the
+milliseconds per world of the primitive search, and of the plainest search that copies the
+world at every node (on the first 20 worlds), which it is tested against.
 
 Usage: python experiments/steps_excess.py STEPS SEEDS [OUT]
 ``OUT`` (default experiments/out/table2) holds a Table 2 run (``optlib experiment table2``);
@@ -24,6 +26,7 @@ from __future__ import annotations
 import json
 import os
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +37,7 @@ from optlib.adaptation.experiments import OPTIMUM_SEED, TABLE2, run_rows
 from optlib.adaptation.paired_shortest import paired_steps, shortest_of_starts
 from optlib.adaptation.trainer import CHECKPOINT, Trainer
 from optlib.envs.catalog import family
+from optlib.envs.craftworld.shortest import shortest_steps, shortest_steps_by_copies
 from optlib.envs.smdp import SMDPEnv
 
 BASE_ROWS = [1, 2, 6]
@@ -68,6 +72,19 @@ def ratio(episodes: list[dict], shortest: dict[int, int]) -> dict[str, float | N
 def seed_mean(per_seed: list[dict], kind: str, key: str) -> float | None:
     xs = [p[kind][key] for p in per_seed if p[kind][key] is not None]
     return float(np.mean(xs)) if xs else None
+
+
+def search_ms(task: str, seeds: list[int]) -> dict[str, float]:
+    """Milliseconds per world of each primitive search, on the same worlds."""
+    env = family("craftworld").make_env(task)
+    out = {}
+    for name, search in (("layouts", shortest_steps), ("copies", shortest_steps_by_copies)):
+        t0 = time.perf_counter()
+        for s in seeds:
+            env.reset(seed=s)
+            search(env.unwrapped.state, env.max_steps)
+        out[name] = 1000 * (time.perf_counter() - t0) / len(seeds)
+    return out
 
 
 def main() -> None:
@@ -114,6 +131,7 @@ def main() -> None:
                 "greedy": seed_mean(per_seed, "greedy", "ratio"),
                 "greedy_success": seed_mean(per_seed, "greedy", "success"),
                 "option_first": float(np.mean(first) / np.mean(best)),
+                "search_ms": search_ms(row.task, worlds[:20]),
                 "per_seed": per_seed,
             }
         )

@@ -5,17 +5,14 @@ from __future__ import annotations
 
 import pytest
 
-from optlib.adaptation.experiments import (
-    meets,
-    primitive_optimum,
-    teleport_optima,
-    teleport_optimum,
-)
+from optlib.adaptation.experiments import meets, primitive_optimum, teleport_optima
 from optlib.core.errors import InvalidInputError
 
 
 def test_the_options_best_sequence_and_the_fastest_path():
-    options = teleport_optimum("craftworld", "plank", ("get_wood", "use_workshop0"), episodes=8)
+    options = teleport_optima("craftworld", "plank", ("get_wood", "use_workshop0"), episodes=8)[
+        "rav"
+    ]
     prim = primitive_optimum("craftworld", "plank", episodes=8)
     # R_av of the options' sequence: gamma**(d - 1) for the crafting option's length d
     assert 0.9 < options < 1.0
@@ -27,9 +24,6 @@ def test_the_best_return_pays_for_the_walk_that_r_av_rewards():
     """R_av pays only the last option's length, the learner's return the whole clock: the
     sequence with the best return is the shortest in all, and its R_av is at most the best."""
     got = teleport_optima("craftworld", "plank", ("get_wood", "use_workshop0"), episodes=8)
-    assert got["rav"] == teleport_optimum(
-        "craftworld", "plank", ("get_wood", "use_workshop0"), episodes=8
-    )
     assert 0.9 < got["return_rav_low"] <= got["return_rav"] <= got["rav"]
     assert 0.0 < got["return"] < got["return_rav"]  # discounted over the wood's walk too
     # by hand on one world: the planner's order is the return's best; gamma**(d - 1) per option
@@ -49,7 +43,7 @@ def test_the_best_return_pays_for_the_walk_that_r_av_rewards():
 
 
 def test_options_that_cannot_finish_the_task_score_nothing():
-    assert teleport_optimum("craftworld", "plank", ("get_wood",), episodes=3) == 0.0
+    assert teleport_optima("craftworld", "plank", ("get_wood",), episodes=3)["rav"] == 0.0
 
 
 def test_the_kitchen_has_no_primitive_search():

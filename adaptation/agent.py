@@ -136,6 +136,7 @@ class AugmentedAgent:
             and config.passes.epochs == 1
             and not config.offpolicy.enabled
             and config.base_gamma is None
+            and config.base_step_cost == 0.0
             and not config.symmetric.enabled
             and not config.sil.enabled
             and not config.base_shared_critic
@@ -372,6 +373,7 @@ class AugmentedAgent:
                 v_high,
                 v_high_next,
                 self.missing_last,
+                cfg.base_step_cost,
             )
             nv = self._base_next_values(buf, v_base_next)
             adv, ret = gae(rb, v_base, nv, disc, buf.episode_ends, cfg.gae_lambda, mask)

@@ -152,6 +152,11 @@ class AgentConfig:
     and the shaping term (None: ``gamma``). Below ``gamma`` it presses harder for short paths
     (with 0.99 a wasted step costs the base about 1 % of the value); the task, the high level
     and every reported reward keep ``gamma``."""
+    base_step_cost: float = 0.0
+    """Taken off the base network's learning reward at each of its decisions (one primitive
+    step each): a price on a wasted step that, unlike a lower ``base_gamma``, leaves the goal's
+    signal undiscounted however far away it is. The task, the high level, self-imitation's
+    returns and every reported reward are unchanged."""
     base_reward: str = "shaping"
     """Base reward rule: ``shaping`` r + gamma^d V_high(s') - V_high(s) (default, position-free);
     ``thesis`` true reward + V_high(s') unless the missing option is the last one of the recipe
@@ -232,7 +237,7 @@ class AgentConfig:
             ints=ints,
             unit=("gamma", "gae_lambda", "base_gamma"),
             positive=("lr", "base_lr", "rms_eps", "max_grad_norm"),
-            non_negative=("vf_coef", "ent_coef", "base_vf_coef", "base_ent_coef"),
+            non_negative=("vf_coef", "ent_coef", "base_vf_coef", "base_ent_coef", "base_step_cost"),
         )
         if not 0.0 <= self.rms_alpha < 1.0:
             raise InvalidInputError(f"rms_alpha must be in [0, 1), got {self.rms_alpha}")

@@ -255,6 +255,7 @@ def table2(
     oracle_worlds: int = OPTIMUM_EPISODES,
     rows: list[int] | None = None,
     resume: bool = False,
+    seed_start: int = 0,
 ) -> dict[str, Any]:
     """The thesis's Table 2 on CraftWorld, per row: the thesis's figure; ours as R_av (the mean
     over the episodes ended in the last 10k steps of the sum of per-decision discounted rewards,
@@ -268,7 +269,8 @@ def table2(
     fields applied to every row (e.g. a preset); ``oracle_worlds``: how many fixed worlds the
     optima are searched on; ``rows``: the row numbers to run (0-7,
     default all; a run's folders are ``row<N>`` whichever are run); ``resume``: go on from the
-    checkpoints in ``out_dir`` (:func:`run_rows`)."""
+    checkpoints in ``out_dir`` (:func:`run_rows`); ``seed_start``: the first seed (tuning runs
+    use 100 and up, the reported figures 0-4)."""
     numbers = list(range(len(TABLE2))) if rows is None else sorted(set(rows))
     bad = [n for n in numbers if not 0 <= n < len(TABLE2)]
     if bad:
@@ -281,6 +283,7 @@ def table2(
         workers=workers,
         out_dir=out_dir,
         common=overrides,
+        seed_start=seed_start,
         numbers=numbers,
         resume=resume,
     )
@@ -341,6 +344,7 @@ def table2(
     )
     return {
         "seeds": seeds,
+        "seed_start": seed_start,
         "steps": steps,
         "rows": out_rows,
         "curve_png": str(png),

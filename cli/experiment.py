@@ -120,6 +120,13 @@ def _row_numbers(text: str | None) -> list[int] | None:
     is_flag=True,
     help="Go on from the runs' checkpoints in --out (a finished run is only evaluated again).",
 )
+@click.option(
+    "--seed-start",
+    type=count(0, MAX_SEED),
+    default=0,
+    show_default=True,
+    help="First seed (tuning runs: 100 and up; reported figures: 0).",
+)
 @json_option
 def table2_cmd(
     seeds: int,
@@ -131,6 +138,7 @@ def table2_cmd(
     oracle_worlds: int,
     row_numbers: str | None,
     resume: bool,
+    seed_start: int,
     as_json: bool,
 ) -> None:
     """The thesis's Table 2 (CraftWorld, 8 settings): our R_av over the last 10k steps (the
@@ -140,9 +148,12 @@ def table2_cmd(
     from optlib.adaptation.experiments import table2
 
     check_out_dir(out)
+    if seed_start + seeds - 1 > MAX_SEED:
+        raise InvalidInputError(f"--seed-start + --seeds - 1 must be <= {MAX_SEED}")
     common = _common_overrides(preset, overrides, "craftworld")
     res = table2(
         seeds=seeds,
+        seed_start=seed_start,
         steps=steps,
         workers=_workers(workers),
         out_dir=out or "experiments/out/table2",

@@ -114,6 +114,12 @@ def test_table2_resume_goes_on_from_the_checkpoints(tmp_path, capsys):
         return [{k: v for k, v in r.items() if k != "seconds"} for r in rows]
 
     assert same(again["rows"]) == same(first["rows"])
+    # a tuning run names its seeds: seed 100's run is its own folder, with its own figures
+    assert main([*args, *more, "--out", str(tmp_path / "b"), "--seed-start", "100"]) == 0
+    tuning = json.loads(capsys.readouterr().out)
+    assert tuning["seed_start"] == 100 and first["seed_start"] == 0
+    assert (tmp_path / "b" / "row0" / "seed100" / "checkpoint.safetensors").is_file()
+    assert not (tmp_path / "b" / "row0" / "seed0").exists()
 
 
 def test_kitchen_default_adds_the_base_networks_extensions_to_tuned():

@@ -249,6 +249,8 @@ CLASSES["numbers_out_of_range"] = (
         Case(["experiment", "table2", "--seeds", "0"]),
         Case(["experiment", "table2", "--workers", "0"]),
         Case(["experiment", "table2", "--steps", "-1"]),
+        Case(["experiment", "table2", "--seed-start", "-1"]),
+        Case(["experiment", "table2", "--seed-start", str(2**31 - 1), "--seeds", "2"]),
         Case(["experiment", "base-reward", "--seeds", "-2"]),
         Case(["experiment", "offpolicy", "--workers", HUGE]),
         Case(["experiment", "kitchen", "--seed-start", "-1"]),

@@ -17,6 +17,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPTS = {
     "base_distance.py": ["300"],
+    "base_imitation_bound.py": ["3", "2", "3"],
     "base_sharpness.py": ["300"],
     "diagnose_loops.py": ["300", "noop"],
     "kind_embedding.py": ["4", "plank", "get_wood", "300", "0"],
@@ -54,6 +55,9 @@ def test_script_runs_with_a_tiny_budget(script, tmp_path):
     if script == "steps_excess.py":  # every base row, each split beside the option-first bound
         assert [r["row"] for r in out["rows"]] == [1, 2, 6]
         assert all(r["option_first"] >= 1.0 and len(r["per_seed"]) == 1 for r in out["rows"])
+    if script == "base_imitation_bound.py":  # the teacher walks the search's paths
+        assert out["teacher"]["success"] == 1.0 and out["teacher"]["ratio"] >= 1.0
+        assert 0.0 <= out["aliased_share"] <= 1.0 and len(out["iterations"]) == 2
     if script in ("diagnose_loops.py", "base_distance.py"):
         counted = sum(v for k, v in out.items() if k in ("success", "repeat", "oscillate", "other"))
         assert counted == 3 or out.get("solved", 0) + out.get("failed", 0) == 3

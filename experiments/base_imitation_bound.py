@@ -1,0 +1,213 @@
+"""Diagnostic: can the base network's own architecture, on its own observation, walk 1.15x the
+shortest path at all? (An oracle bound: it reads the exhaustive search, never the learner.)
+
+Table 2's base rows walk 1.4-1.6x the shortest path (docs/experiments.md, "Where the steps go"),
+and their greedy policy 1.2x with 4-20 % of the worlds lost to cycles. That was read as the limit
+of a memoryless policy over an aliased observation. This tests the reading directly: the same
+network as the default agent's base (``networks.actor`` made symmetric over CraftWorld's 8
+views, 2,091 x 64 x 64 x 5) is trained by supervised learning to take the search's optimal
+actions, with DAgger (Ross et al. 2011): the states it is taught on are the ones its own
+policy reaches. Each state's label is every action after which the search's shortest path is
+one step shorter (no unneeded pick-up). Then it plays plank [wood] + base as the Table 2 agents
+do: ``get_wood`` teleported first, then the network, under the default agent's masks (no-op,
+move-back, revisit over the last 8 cells), on the fixed worlds of Table 2's optimum columns
+(seeds 123456..), sampling and greedily. Each figure is the solved episodes' mean primitive
+steps over the mean shortest of the same worlds, beside the success rate.
+
+If the network reaches 1.15x, the observation and the memoryless network allow the target and
+what is missing is learning it from reward in 200k steps; if not, the network cannot represent
+it on this observation.
+
+Usage: python experiments/base_imitation_bound.py WORLDS ITERATIONS EVAL_WORLDS [SEED]
+(docs/experiments.md: 600 4 200). Prints JSON.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+
+import numpy as np
+import torch
+
+from optlib.adaptation.experiments import OPTIMUM_SEED
+from optlib.adaptation.networks import actor, symmetric
+from optlib.adaptation.noop import RepeatedNoop
+from optlib.adaptation.paired_shortest import shortest_of_starts
+from optlib.envs.catalog import family, move_offsets, reverse_moves
+from optlib.envs.craftworld.shortest import shortest_steps
+from optlib.envs.craftworld.world import N_ACTIONS
+from optlib.envs.smdp import SMDPEnv
+
+TASK, OPTION = "plank", "get_wood"
+TRAIN_SEED = 2_000_000  # worlds apart from the evaluation's (123456..)
+UPDATES = int(os.environ.get("BC_UPDATES", 1_000))  # minibatches per iteration
+
+
+def optimal_actions(world, max_steps: int) -> np.ndarray | None:
+    """``[5]`` bool: the actions after which the shortest path is one step shorter (None: the
+    goal cannot be reached in time)."""
+    best = shortest_steps(world.copy(), max_steps)
+    if best is None:
+        return None
+    out = np.zeros(N_ACTIONS, dtype=bool)
+    for a in range(N_ACTIONS):
+        w = world.copy()
+        if w.apply(a) < 0:  # an unneeded pick-up
+            continue
+        out[a] = shortest_steps(w, max_steps) == best
+    return out
+
+
+class Player:
+    """plank [wood] + base: ``get_wood`` teleported first, then one policy under the masks."""
+
+    def __init__(self) -> None:
+        api = family("craftworld")
+        self.raw = api.make_env(TASK)
+        self.smdp = SMDPEnv(self.raw, [api.make_option(OPTION)], mode="teleport", base=True)
+        self.rules = RepeatedNoop(
+            1,
+            N_ACTIONS,
+            noop=True,
+            back=reverse_moves("craftworld"),
+            offsets=move_offsets("craftworld"),
+            revisit=8,
+        )
+
+    def play(self, seed: int, policy, label: bool = False) -> dict:
+        """One episode; ``policy(obs, mask) -> action``. With ``label`` the base part's
+        observations and their optimal actions come back too."""
+        self.smdp.reset(seed=seed)
+        obs, _, term, trunc, info = self.smdp.step(0)
+        steps = int(info["duration"])
+        rules = self.rules.fresh(1)
+        xs, ys = [], []
+        while not (term or trunc):
+            world = self.raw.unwrapped.state
+            if label:
+                best = optimal_actions(world, self.raw.max_steps)
+                if best is not None and best.any():
+                    xs.append(obs.copy())
+                    ys.append(best)
+            a = int(policy(obs, rules.masks()[0]))
+            nxt, _, term, trunc, _ = self.smdp.step(1 + a)
+            rules.update(np.array([a]), obs[None], nxt[None], np.array([term or trunc]))
+            obs = nxt
+            steps += 1
+        return {
+            "seed": seed,
+            "steps": steps,
+            "success": bool(self.raw.unwrapped.state.goal_reached),
+            "x": xs,
+            "y": ys,
+        }
+
+
+def expert(player: Player, rng: np.random.Generator):
+    """A random optimal action (the first iteration's teacher), masks permitting."""
+
+    def act(obs: np.ndarray, mask: np.ndarray) -> int:
+        best = optimal_actions(player.raw.unwrapped.state, player.raw.max_steps)
+        allowed = mask if best is None or not (best & mask).any() else best & mask
+        return int(rng.choice(np.flatnonzero(allowed)))
+
+    return act
+
+
+def learner(net, rng: np.random.Generator, greedy: bool):
+    def act(obs: np.ndarray, mask: np.ndarray) -> int:
+        with torch.no_grad():
+            logits = net(torch.as_tensor(obs[None], dtype=torch.float32))[0].numpy()
+        logits = np.where(mask, logits.astype(np.float64), -np.inf)
+        if greedy:
+            return int(np.argmax(logits))
+        p = np.exp(logits - logits.max())
+        return int(rng.choice(N_ACTIONS, p=p / p.sum()))
+
+    return act
+
+
+def fit(net, x: np.ndarray, y: np.ndarray, updates: int, rng: np.random.Generator) -> float:
+    """Maximise the probability of the optimal set, ``log sum_{a optimal} pi(a|s)``, over
+    ``updates`` minibatches of 256 (Adam); returns the last minibatch's loss."""
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    xt, yt = torch.as_tensor(x, dtype=torch.float32), torch.as_tensor(y)
+    loss = 0.0
+    for _ in range(updates):
+        idx = torch.as_tensor(rng.integers(0, len(x), size=256))
+        logp = torch.log_softmax(net(xt[idx]), dim=-1)
+        batch = -torch.logsumexp(logp.masked_fill(~yt[idx], -torch.inf), dim=-1).mean()
+        opt.zero_grad()
+        batch.backward()
+        opt.step()
+        loss = batch.item()
+    return loss
+
+
+def aliased_share(xs: list[np.ndarray], ys: list[np.ndarray]) -> float:
+    """The share of the labelled states whose observation is shared with a state that has no
+    optimal action in common with it (no policy of the observation takes both optimally)."""
+    common: dict[bytes, np.ndarray] = {}
+    keys = [x.tobytes() for x in xs]
+    for k, y in zip(keys, ys, strict=True):
+        common[k] = common.get(k, np.ones_like(y)) & y
+    return float(np.mean([not common[k].any() for k in keys]))
+
+
+def ratio(episodes: list[dict], shortest: dict[int, int]) -> dict:
+    solved = [e for e in episodes if e["success"]]
+    out = {"success": len(solved) / len(episodes), "ratio": None, "steps": None}
+    if solved:
+        steps = float(np.mean([e["steps"] for e in solved]))
+        best = float(np.mean([shortest[e["seed"]] for e in solved]))
+        out.update(ratio=steps / best, steps=steps)
+    return out
+
+
+def main() -> None:
+    worlds, iterations, n_eval = (int(v) for v in sys.argv[1:4])
+    seed = int(sys.argv[4]) if len(sys.argv) > 4 else 0
+    t0 = time.perf_counter()
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    player = Player()
+    net = symmetric(actor(player.raw.observation_space.shape[0], N_ACTIONS), "craftworld", True)
+    xs: list[np.ndarray] = []
+    ys: list[np.ndarray] = []
+    history = []
+    for it in range(iterations):
+        teacher = expert(player, rng) if it == 0 else learner(net, rng, greedy=False)
+        base = TRAIN_SEED + it * worlds
+        for s in range(base, base + worlds):
+            ep = player.play(s, teacher, label=True)
+            xs += ep["x"]
+            ys += ep["y"]
+        loss = fit(net, np.asarray(xs), np.asarray(ys), updates=UPDATES, rng=rng)
+        history.append({"iteration": it, "states": len(xs), "loss": loss})
+        print(json.dumps(history[-1]), file=sys.stderr)
+    evals = [OPTIMUM_SEED + k for k in range(n_eval)]
+    shortest = dict(
+        zip(
+            evals, shortest_of_starts("craftworld", TASK, [{"seed": s} for s in evals]), strict=True
+        )
+    )
+    report = {
+        "task": TASK,
+        "option": OPTION,
+        "worlds_per_iteration": worlds,
+        "iterations": history,
+        "aliased_share": aliased_share(xs, ys),
+        "eval_worlds": n_eval,
+        "sampled": ratio([player.play(s, learner(net, rng, False)) for s in evals], shortest),
+        "greedy": ratio([player.play(s, learner(net, rng, True)) for s in evals], shortest),
+        "teacher": ratio([player.play(s, expert(player, rng)) for s in evals], shortest),
+        "seconds": time.perf_counter() - t0,
+    }
+    print(json.dumps(report))
+
+
+if __name__ == "__main__":
+    main()

@@ -18,8 +18,12 @@ If the network reaches 1.15x, the observation and the memoryless network allow t
 what is missing is learning it from reward in 200k steps; if not, the network cannot represent
 it on this observation.
 
-Usage: python experiments/base_imitation_bound.py WORLDS ITERATIONS EVAL_WORLDS [SEED]
-(docs/experiments.md: 600 4 200). Prints JSON.
+With ``facing`` the network also reads the agent's facing (one-hot, turned with the views),
+which the observation leaves out: what the aliasing costs when that is known.
+
+Usage: python experiments/base_imitation_bound.py WORLDS ITERATIONS EVAL_WORLDS [SEED] [facing]
+(docs/experiments.md: 600 8 200 0, with ``BC_UPDATES=3000``; ``BC_HIDDEN`` sets the width, 64
+as the default agent's). Prints JSON.
 """
 
 from __future__ import annotations
@@ -33,10 +37,10 @@ import numpy as np
 import torch
 
 from optlib.adaptation.experiments import OPTIMUM_SEED
-from optlib.adaptation.networks import actor, symmetric
+from optlib.adaptation.networks import SymmetricMLP, actor, symmetric
 from optlib.adaptation.noop import RepeatedNoop
 from optlib.adaptation.paired_shortest import shortest_of_starts
-from optlib.envs.catalog import family, move_offsets, reverse_moves
+from optlib.envs.catalog import family, move_offsets, reverse_moves, symmetries
 from optlib.envs.craftworld.shortest import shortest_steps
 from optlib.envs.craftworld.world import N_ACTIONS
 from optlib.envs.smdp import SMDPEnv
@@ -44,6 +48,7 @@ from optlib.envs.smdp import SMDPEnv
 TASK, OPTION = "plank", "get_wood"
 TRAIN_SEED = 2_000_000  # worlds apart from the evaluation's (123456..)
 UPDATES = int(os.environ.get("BC_UPDATES", 1_000))  # minibatches per iteration
+HIDDEN = int(os.environ.get("BC_HIDDEN", 64))  # the default agent's width
 
 
 def optimal_actions(world, max_steps: int) -> np.ndarray | None:
@@ -77,11 +82,23 @@ class Player:
             revisit=8,
         )
 
+    facing = False
+    """Append the agent's facing to the observation (the ``facing`` variant)."""
+
+    def observe(self, obs: np.ndarray) -> np.ndarray:
+        if not self.facing:
+            return obs
+        out = np.zeros(len(obs) + 4, dtype=obs.dtype)
+        out[: len(obs)] = obs
+        out[len(obs) + self.raw.unwrapped.state.facing] = 1
+        return out
+
     def play(self, seed: int, policy, label: bool = False) -> dict:
         """One episode; ``policy(obs, mask) -> action``. With ``label`` the base part's
         observations and their optimal actions come back too."""
         self.smdp.reset(seed=seed)
         obs, _, term, trunc, info = self.smdp.step(0)
+        obs = self.observe(obs)
         steps = int(info["duration"])
         rules = self.rules.fresh(1)
         xs, ys = [], []
@@ -94,6 +111,7 @@ class Player:
                     ys.append(best)
             a = int(policy(obs, rules.masks()[0]))
             nxt, _, term, trunc, _ = self.smdp.step(1 + a)
+            nxt = self.observe(nxt)
             rules.update(np.array([a]), obs[None], nxt[None], np.array([term or trunc]))
             obs = nxt
             steps += 1
@@ -128,6 +146,19 @@ def learner(net, rng: np.random.Generator, greedy: bool):
         return int(rng.choice(N_ACTIONS, p=p / p.sum()))
 
     return act
+
+
+def network(n_obs: int, facing: bool) -> SymmetricMLP:
+    """The default agent's base actor; with ``facing`` 4 more inputs, which each view permutes
+    as it permutes the moves (a view's facing j is the original facing its action j stands for)."""
+    if not facing:
+        return symmetric(actor(n_obs, N_ACTIONS, HIDDEN), "craftworld", True)
+    obs_perms, act_perms = symmetries("craftworld")
+    inv = np.argsort(act_perms, axis=1)[:, :4]
+    perms = np.concatenate([obs_perms, n_obs + inv], axis=1)
+    net = SymmetricMLP(n_obs + 4, N_ACTIONS, HIDDEN, 0.01, "craftworld", perms, act_perms)
+    net.load_state_dict(actor(n_obs + 4, N_ACTIONS, HIDDEN).state_dict())
+    return net
 
 
 def fit(net, x: np.ndarray, y: np.ndarray, updates: int, rng: np.random.Generator) -> float:
@@ -174,7 +205,8 @@ def main() -> None:
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     player = Player()
-    net = symmetric(actor(player.raw.observation_space.shape[0], N_ACTIONS), "craftworld", True)
+    player.facing = len(sys.argv) > 5 and sys.argv[5] == "facing"
+    net = network(player.raw.observation_space.shape[0], player.facing)
     xs: list[np.ndarray] = []
     ys: list[np.ndarray] = []
     history = []
@@ -196,6 +228,9 @@ def main() -> None:
     )
     report = {
         "task": TASK,
+        "facing": player.facing,
+        "hidden": HIDDEN,
+        "updates_per_iteration": UPDATES,
         "option": OPTION,
         "worlds_per_iteration": worlds,
         "iterations": history,

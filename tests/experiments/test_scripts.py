@@ -1,7 +1,8 @@
 """Every script in experiments/ runs end to end with a tiny budget (so none can rot unseen).
 
 Each is run as a user runs it (``python experiments/NAME.py ARGS``) in a subprocess, with
-``OPTLIB_EXPERIMENT_EPISODES`` cutting its evaluation episodes; its JSON output is checked.
+``OPTLIB_EXPERIMENT_EPISODES`` cutting its evaluation episodes (``BC_UPDATES`` the imitation
+bound's minibatches); its JSON output is checked.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPTS = {
     "base_distance.py": ["300"],
-    "base_imitation_bound.py": ["3", "2", "3"],
+    "base_imitation_bound.py": ["1", "2", "2"],
     "base_sharpness.py": ["300"],
     "diagnose_loops.py": ["300", "noop"],
     "kind_embedding.py": ["4", "plank", "get_wood", "300", "0"],
@@ -33,7 +34,7 @@ def test_every_script_is_covered():
 
 @pytest.mark.parametrize("script", sorted(SCRIPTS))
 def test_script_runs_with_a_tiny_budget(script, tmp_path):
-    env = {**os.environ, "OPTLIB_EXPERIMENT_EPISODES": "3"}
+    env = {**os.environ, "OPTLIB_EXPERIMENT_EPISODES": "3", "BC_UPDATES": "20"}
     args = [a.replace("{tmp}", str(tmp_path)) for a in SCRIPTS[script]]
     proc = subprocess.run(
         [sys.executable, str(ROOT / "experiments" / script), *args],

@@ -19,9 +19,12 @@ what is missing is learning it from reward in 200k steps; if not, the network ca
 it on this observation.
 
 With ``facing`` the network also reads the agent's facing (one-hot, turned with the views),
-which the observation leaves out: what the aliasing costs when that is known.
+which the observation leaves out: what the aliasing costs when that is known. With
+``factored`` its first layer is factored (:class:`Factored`): a kind embedding shared by every
+cell, so that what is learnt at one position holds at all of them.
 
-Usage: python experiments/base_imitation_bound.py WORLDS ITERATIONS EVAL_WORLDS [SEED] [facing]
+Usage: python experiments/base_imitation_bound.py WORLDS ITERATIONS EVAL_WORLDS [SEED]
+[facing|factored]
 (docs/experiments.md: 600 8 200 0, with ``BC_UPDATES=3000``; ``BC_HIDDEN`` sets the width, 64
 as the default agent's). Prints JSON.
 """
@@ -161,6 +164,41 @@ def network(n_obs: int, facing: bool) -> SymmetricMLP:
     return net
 
 
+class Factored(torch.nn.Module):
+    """A base actor whose first layer is factored: each of the 50 grid slots (25 local cells,
+    25 pooled blocks) embeds its kind through one table shared by its group (41 x 16), then the
+    slots' embeddings and the inventory feed the same 64 x 64 tanh layers. What a cell holds is
+    then learnt once for every position, instead of once per (position, kind) weight; averaged
+    over the 8 views as the default's network is."""
+
+    def __init__(self, n_kinds: int = 41, width: int = 16) -> None:
+        super().__init__()
+        obs_perms, act_perms = symmetries("craftworld")
+        self.obs_perms = torch.as_tensor(obs_perms)
+        self.act_perms = torch.as_tensor(act_perms)
+        self.k = n_kinds
+        self.local = torch.nn.Linear(n_kinds, width, bias=False)
+        self.pooled = torch.nn.Linear(n_kinds, width, bias=False)
+        self.rest = torch.nn.Sequential(
+            torch.nn.Linear(50 * width + n_kinds, HIDDEN),
+            torch.nn.Tanh(),
+            torch.nn.Linear(HIDDEN, HIDDEN),
+            torch.nn.Tanh(),
+            torch.nn.Linear(HIDDEN, N_ACTIONS),
+        )
+
+    def once(self, x: torch.Tensor) -> torch.Tensor:
+        slots = x.reshape(len(x), 51, self.k)
+        parts = [self.local(slots[:, :25]).flatten(1), self.pooled(slots[:, 25:50]).flatten(1)]
+        return self.rest(torch.cat([*parts, slots[:, 50]], dim=1))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        views = [
+            self.once(x[:, p])[:, a] for p, a in zip(self.obs_perms, self.act_perms, strict=True)
+        ]
+        return torch.stack(views).mean(0)
+
+
 def fit(net, x: np.ndarray, y: np.ndarray, updates: int, rng: np.random.Generator) -> float:
     """Maximise the probability of the optimal set, ``log sum_{a optimal} pi(a|s)``, over
     ``updates`` minibatches of 256 (Adam); returns the last minibatch's loss."""
@@ -205,8 +243,12 @@ def main() -> None:
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     player = Player()
-    player.facing = len(sys.argv) > 5 and sys.argv[5] == "facing"
-    net = network(player.raw.observation_space.shape[0], player.facing)
+    variant = sys.argv[5] if len(sys.argv) > 5 else "plain"
+    player.facing = variant == "facing"
+    if variant == "factored":
+        net = Factored()
+    else:
+        net = network(player.raw.observation_space.shape[0], player.facing)
     xs: list[np.ndarray] = []
     ys: list[np.ndarray] = []
     history = []
@@ -228,6 +270,7 @@ def main() -> None:
     )
     report = {
         "task": TASK,
+        "variant": variant,
         "facing": player.facing,
         "hidden": HIDDEN,
         "updates_per_iteration": UPDATES,

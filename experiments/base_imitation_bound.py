@@ -174,7 +174,8 @@ class Factored(torch.nn.Module):
     def __init__(self, n_kinds: int = 41, width: int = 16) -> None:
         super().__init__()
         obs_perms, act_perms = symmetries("craftworld")
-        self.obs_perms = torch.as_tensor(obs_perms)
+        # CraftWorld's views move whole slots (a cell's 41 kinds together): slot permutations
+        self.slot_perms = torch.as_tensor(obs_perms[:, ::n_kinds] // n_kinds)
         self.act_perms = torch.as_tensor(act_perms)
         self.k = n_kinds
         self.local = torch.nn.Linear(n_kinds, width, bias=False)
@@ -187,15 +188,14 @@ class Factored(torch.nn.Module):
             torch.nn.Linear(HIDDEN, N_ACTIONS),
         )
 
-    def once(self, x: torch.Tensor) -> torch.Tensor:
-        slots = x.reshape(len(x), 51, self.k)
-        parts = [self.local(slots[:, :25]).flatten(1), self.pooled(slots[:, 25:50]).flatten(1)]
-        return self.rest(torch.cat([*parts, slots[:, 50]], dim=1))
-
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        views = [
-            self.once(x[:, p])[:, a] for p, a in zip(self.obs_perms, self.act_perms, strict=True)
-        ]
+        slots = x.reshape(len(x), 51, self.k)
+        emb = torch.cat([self.local(slots[:, :25]), self.pooled(slots[:, 25:50])], dim=1)
+        inv = slots[:, 50]
+        views = []
+        for p, a in zip(self.slot_perms, self.act_perms, strict=True):
+            seen = emb[:, p[:50]].flatten(1)  # the view's slots, each embedded once
+            views.append(self.rest(torch.cat([seen, inv], dim=1))[:, a])
         return torch.stack(views).mean(0)
 
 
@@ -240,6 +240,7 @@ def main() -> None:
     worlds, iterations, n_eval = (int(v) for v in sys.argv[1:4])
     seed = int(sys.argv[4]) if len(sys.argv) > 4 else 0
     t0 = time.perf_counter()
+    torch.set_num_threads(1)  # one core per run: two runs side by side on two cores
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     player = Player()

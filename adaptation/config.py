@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from optlib.adaptation.extensions import (
+    FactoredConfig,
     MaskConfig,
     OffPolicyConfig,
     PassesConfig,
@@ -40,6 +41,7 @@ __all__ = [
     "PRESETS",
     "SECTIONS",
     "AgentConfig",
+    "FactoredConfig",
     "MaskConfig",
     "OffPolicyConfig",
     "PassesConfig",
@@ -180,6 +182,9 @@ class AgentConfig:
     """Masks of pointless choices (``extensions.MaskConfig``; off)."""
     symmetric: SymmetricConfig = field(default_factory=SymmetricConfig)
     """The symmetric base network (``extensions.SymmetricConfig``; off)."""
+    factored: FactoredConfig = field(default_factory=FactoredConfig)
+    """The base network's first layer factored over slots (``extensions.FactoredConfig``;
+    off)."""
     offpolicy: OffPolicyConfig = field(default_factory=OffPolicyConfig)
     """Intra-option off-policy base learning (``extensions.OffPolicyConfig``; off)."""
     schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
@@ -270,6 +275,7 @@ SECTIONS: dict[str, type] = {
     "sil": SILConfig,
     "masks": MaskConfig,
     "symmetric": SymmetricConfig,
+    "factored": FactoredConfig,
     "offpolicy": OffPolicyConfig,
     "schedule": ScheduleConfig,
     "passes": PassesConfig,
@@ -297,6 +303,8 @@ FLAT_NAMES: dict[str, str] = {
     "mask_backtrack": "masks.backtrack",
     "mask_revisit": "masks.revisit",
     "base_symmetric": "symmetric.enabled",
+    "base_factored": "factored.enabled",
+    "base_factored_width": "factored.width",
     "offpolicy": "offpolicy.enabled",
     "offpolicy_coef": "offpolicy.coef",
     "rho_bar": "offpolicy.rho_bar",
@@ -453,6 +461,7 @@ def validate_for_env(config: AgentConfig) -> None:
     if abs(gamma - config.gamma) > 1e-12:
         raise InvalidInputError(f"gamma {config.gamma} differs from the {config.env} env's {gamma}")
     config.symmetric.check_env(config)
+    config.factored.check_env(config)
     config.masks.check_env(config)
 
 

@@ -191,6 +191,33 @@ class SymmetricConfig:
 
 
 @dataclass
+class FactoredConfig:
+    """The base network's first layer factored over the observation's slots
+    (``networks.factor``): each slot's one-hot kind goes through an embedding that every slot
+    of its group shares, and a layer mixes the slots' embeddings."""
+
+    enabled: bool = False
+    """Turn it on (CraftWorld: 25 local cells and 25 pooled blocks over 41 kinds): what a kind
+    means is then learnt once for every position, instead of one weight per (position, kind).
+    Envs whose observation has no slots (the family's ``obs_slots``) refuse it."""
+    width: int = 16
+    """Width of each group's kind embedding."""
+
+    def validate(self, prefix: str = "factored.") -> None:
+        check_types(self, prefix)
+        check_ranges(self, prefix, {"width": (1, 1_024)})
+
+    def check(self, config: AgentConfig) -> None:
+        pass
+
+    def check_env(self, config: AgentConfig) -> None:
+        from optlib.envs.catalog import obs_slots
+
+        if config.base and self.enabled:
+            obs_slots(config.env)
+
+
+@dataclass
 class OffPolicyConfig:
     """Intra-option off-policy learning of the base network from the options' primitive
     actions (``adaptation.offpolicy``), weighted by truncated importance ratios."""

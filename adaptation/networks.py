@@ -178,6 +178,74 @@ def symmetric(net: MLP, family: str, equivariant_outputs: bool) -> SymmetricMLP:
     return out
 
 
+class FactoredLinear(nn.Module):
+    """A first layer whose weight is a product over the observation's slots (``factor``):
+    ``W[slot s of group g, kind k] = mix[s] . embed_g[k]``, the ``rest`` inputs mixed directly.
+
+    Why: the base network's input is 50 one-hot slots (CraftWorld: cells and pooled blocks) of
+    41 kinds, and a plain layer learns each (slot, kind) weight on its own from the rows where
+    that pair occurs; with one kind embedding per group, what is learnt about a kind at one
+    slot holds at every slot. Taught the shortest paths, a network with this layer walks 1.17x
+    the shortest on unseen worlds against 1.30x with the plain one
+    (``experiments/base_imitation_bound.py``). The weight is rebuilt from the factors at every
+    call (input-major, ``[in, hidden]``, as ``first_layer`` reads it; cached while no factor
+    changes and no gradient is taken), so a network with it is a plain :class:`MLP` in every
+    other respect, and :func:`numpy_state_dict` stores the product: a library option rebuilt
+    from it is the same function, with no factors."""
+
+    def __init__(
+        self, kinds: int, groups: tuple[int, ...], rest: int, hidden: int, width: int
+    ) -> None:
+        super().__init__()
+        self.kinds, self.groups, self.rest = int(kinds), tuple(int(g) for g in groups), int(rest)
+        self.embed = nn.ParameterList(
+            [nn.Parameter(torch.empty(self.kinds, width)) for _ in self.groups]
+        )
+        slots = sum(self.groups)
+        self.mix = nn.Parameter(torch.empty(slots, width, hidden))  # per slot: width -> hidden
+        self.mix_rest = nn.Parameter(torch.empty(self.rest, hidden))
+        self.bias = nn.Parameter(torch.zeros(hidden))
+        for e in self.embed:
+            nn.init.orthogonal_(e)
+        # the product's scale as a plain layer's: orthogonal mix with the hidden layers' gain
+        nn.init.orthogonal_(self.mix.view(slots * width, hidden), gain=float(np.sqrt(2)))
+        nn.init.orthogonal_(self.mix_rest, gain=float(np.sqrt(2)))
+        self._cache: tuple[tuple[int, ...], torch.Tensor] | None = None
+
+    @property
+    def w_in(self) -> torch.Tensor:
+        """The weight, input-major ``[in, hidden]``."""
+        versions = tuple(p._version for p in self.parameters())
+        if not torch.is_grad_enabled() and self._cache and self._cache[0] == versions:
+            return self._cache[1]
+        parts, start = [], 0
+        for e, n in zip(self.embed, self.groups, strict=True):
+            block = torch.einsum("kw,swh->skh", e, self.mix[start : start + n])
+            parts.append(block.reshape(n * self.kinds, -1))
+            start += n
+        w = torch.cat([*parts, self.mix_rest])
+        if not torch.is_grad_enabled():
+            self._cache = (versions, w)
+        return w
+
+    @property
+    def weight(self) -> torch.Tensor:
+        """``[hidden, in]``, as an ``nn.Linear``'s."""
+        return self.w_in.t()
+
+
+def factor(net: MLP, kinds: int, groups: tuple[int, ...], rest: int, width: int) -> MLP:
+    """``net`` (an :class:`MLP` or :class:`SymmetricMLP`, in place) with its first layer a
+    :class:`FactoredLinear` over the slots ``(kinds, groups, rest)`` (an env family's
+    ``obs_slots``)."""
+    if kinds * sum(groups) + rest != net.n_in:
+        raise ValueError(
+            f"{sum(groups)} slots of {kinds} and {rest} more are not {net.n_in} inputs"
+        )
+    net.net[0] = FactoredLinear(kinds, groups, rest, net.hidden, width)
+    return net
+
+
 def actor(n_in: int, n_actions: int, hidden: int = 64) -> MLP:
     """A policy head: logits over ``n_actions``."""
     return MLP(n_in, n_actions, hidden, out_gain=0.01)
@@ -189,8 +257,17 @@ def critic(n_in: int, hidden: int = 64) -> MLP:
 
 
 def numpy_state_dict(module: nn.Module) -> dict[str, np.ndarray]:
-    """Weights as float32 numpy arrays (what the library stores as an artifact)."""
-    return {k: v.detach().cpu().numpy().astype(np.float32) for k, v in module.state_dict().items()}
+    """Weights as float32 numpy arrays (what the library stores as an artifact); a
+    :class:`FactoredLinear` is stored as the plain layer it computes (``weight``, ``bias``)."""
+    state = dict(module.state_dict())
+    with torch.no_grad():
+        for name, sub in module.named_modules():
+            if isinstance(sub, FactoredLinear):
+                for key in [k for k in state if k.startswith(f"{name}.")]:
+                    del state[key]
+                state[f"{name}.weight"] = sub.weight.contiguous()
+                state[f"{name}.bias"] = sub.bias
+    return {k: v.detach().cpu().numpy().astype(np.float32) for k, v in state.items()}
 
 
 def mlp_from_numpy(state: dict[str, np.ndarray], architecture: dict[str, Any]) -> MLP:

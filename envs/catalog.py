@@ -163,6 +163,13 @@ def symmetries(name: str) -> tuple[np.ndarray, np.ndarray]:
     return _extra(name, "symmetries", "symmetries")()
 
 
+def obs_slots(name: str) -> tuple[int, tuple[int, ...], int]:
+    """An env family's observation as slots (``base_factored``): ``(kinds, groups, rest)``, the
+    observation being ``sum(groups)`` one-hot slots of ``kinds`` values each, group after group,
+    then ``rest`` plain values; else an InvalidInputError: the family has no slots."""
+    return _extra(name, "obs_slots", "observation slots")()
+
+
 def agent_presets(name: str) -> dict[str, dict[str, Any]]:
     """A family's additions to the named agent presets (``{}`` where it declares none)."""
     api = family(name)

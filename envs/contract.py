@@ -99,6 +99,7 @@ OPTIONAL: dict[str, str] = {
     "N_ACTIONS": "primitive action count (imitation-learned options)",
     "symmetries": "() -> (obs_perms [G, obs_dim], act_perms [G, n_actions]) (base_symmetric)",
     "reverse_moves": "() -> [n_actions] the action undoing each, -1 for none (mask_backtrack)",
+    "obs_slots": "() -> (kinds, groups, rest): the observation as one-hot slots (base_factored)",
     "move_offsets": "() -> [n_actions, 2] each action's cell offset (dy, dx) (mask_revisit)",
     "obs_feature_names": "() -> a name per observation value (annexation's effect texts)",
     "persistent_features": "() -> bool [obs_dim]: the values an option's effect is read from",

@@ -53,6 +53,14 @@ def symmetries() -> tuple[np.ndarray, np.ndarray]:
     return _symmetries(N_KINDS)
 
 
+def obs_slots() -> tuple[int, tuple[int, ...], int]:
+    """The 2,091 values as slots (``base_factored``): 25 local cells and 25 pooled blocks, each
+    a one-hot over the 41 kinds, then the 41 inventory bits."""
+    from optlib.envs.craftworld.obs import BLOCK, LOCAL
+
+    return N_KINDS, (LOCAL * LOCAL, BLOCK * BLOCK), N_KINDS
+
+
 def option_names() -> list[str]:
     """``get_<primitive>`` x10, then ``use_<workshop>`` x5."""
     return _option_names(load_cookbook())

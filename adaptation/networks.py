@@ -18,10 +18,12 @@ def touched_columns(x: torch.Tensor) -> torch.Tensor:
     """The input columns that are nonzero in some row of ``x [B, in]`` (sorted, int64).
 
     numpy's reduction: torch's ``ne(0).any(0)`` over a [50, 2091] batch takes ~10x longer."""
-    if _last_touched[0] is x and _last_touched[1] == x._version:
+    # keyed on inference mode too: columns made while acting cannot serve a tracked forward
+    key = (x._version, torch.is_inference_mode_enabled())
+    if _last_touched[0] is x and _last_touched[1] == key:
         return _last_touched[2]
     cols = torch.from_numpy(np.flatnonzero((x.detach().numpy() != 0).any(0)))
-    _last_touched[:] = [x, x._version, cols]
+    _last_touched[:] = [x, key, cols]
     return cols
 
 

@@ -188,7 +188,7 @@ class FactoredLinear(nn.Module):
     41 kinds, and a plain layer learns each (slot, kind) weight on its own from the rows where
     that pair occurs; with one kind embedding per group, what is learnt about a kind at one
     slot holds at every slot. Taught the shortest paths, a network with this layer walks 1.17x
-    the shortest on unseen worlds against 1.30x with the plain one
+    the shortest on unseen worlds against 1.29x with the plain one
     (``experiments/base_imitation_bound.py``). The weight is rebuilt from the factors at every
     call (input-major, ``[in, hidden]``, as ``first_layer`` reads it; cached while no factor
     changes and no gradient is taken), so a network with it is a plain :class:`MLP` in every

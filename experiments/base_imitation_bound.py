@@ -24,7 +24,7 @@ which the observation leaves out: what the aliasing costs when that is known. Wi
 cell, so that what is learnt at one position holds at all of them.
 
 Usage: python experiments/base_imitation_bound.py WORLDS ITERATIONS EVAL_WORLDS [SEED]
-[facing|factored]
+[plain|facing|factored]
 (docs/experiments.md: 600 8 200 0, with ``BC_UPDATES=3000``; ``BC_HIDDEN`` sets the width, 64
 as the default agent's). Prints JSON.
 """

@@ -23,7 +23,7 @@ from optlib.adaptation.buffer import OptionTrace, RolloutBuffer
 from optlib.adaptation.config import AgentConfig
 from optlib.adaptation.fused import FusedA2C
 from optlib.adaptation.gae import gae
-from optlib.adaptation.networks import actor, critic, factor, symmetric
+from optlib.adaptation.networks import actor, base_networks, critic
 from optlib.adaptation.offpolicy import offpolicy_loss
 from optlib.adaptation.optim import RMSprop
 from optlib.adaptation.sil import SelfImitationBuffer
@@ -136,24 +136,15 @@ class AugmentedAgent:
             and config.passes.epochs == 1
             and not config.offpolicy.enabled
             and config.base_gamma is None
-            and config.base_step_cost == 0.0
             and not config.symmetric.enabled
             and not config.factored.enabled
             and not config.sil.enabled
             and not config.base_shared_critic
         )
         if config.base:
-            self.base_actor = actor(obs_dim, n_primitive, h)
-            self.base_critic = critic(obs_dim, h)
-            if config.symmetric.enabled:
-                self.base_actor = symmetric(self.base_actor, config.env, True)
-                self.base_critic = symmetric(self.base_critic, config.env, False)
-            if config.factored.enabled:
-                from optlib.envs.catalog import obs_slots
-
-                slots = obs_slots(config.env)
-                for net in (self.base_actor, self.base_critic):
-                    factor(net, *slots, config.factored.width)
+            self.base_actor, self.base_critic = base_networks(
+                obs_dim, n_primitive, h, config.env, config.symmetric.enabled, config.factored
+            )
             own = list(self.base_critic.parameters())
             if config.base_shared_critic:  # the thesis: the high level's critic, trained there
                 self.base_critic, own = self.high_critic, []
@@ -380,7 +371,6 @@ class AugmentedAgent:
                 v_high,
                 v_high_next,
                 self.missing_last,
-                cfg.base_step_cost,
             )
             nv = self._base_next_values(buf, v_base_next)
             adv, ret = gae(rb, v_base, nv, disc, buf.episode_ends, cfg.gae_lambda, mask)

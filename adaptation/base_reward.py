@@ -19,7 +19,6 @@ def base_rewards(
     v_high: np.ndarray,
     v_high_next: np.ndarray,
     missing_last: bool = False,
-    step_cost: float = 0.0,
 ) -> np.ndarray:
     """The reward the base network learns from, per decision.
 
@@ -31,11 +30,9 @@ def base_rewards(
       missing, plain ``r`` when the last one is (``missing_last``); needs to know which is missing.
     * ``true``: the env reward alone.
 
-    ``V_high(s')`` counts as 0 where the episode terminated. ``step_cost`` is taken off every
-    decision's reward under each rule (``base_step_cost``: each decision the base learns from is
-    one primitive step).
+    ``V_high(s')`` counts as 0 where the episode terminated.
     """
-    r = np.asarray(rewards, dtype=np.float32) - np.float32(step_cost)
+    r = np.asarray(rewards, dtype=np.float32)
     alive = 1.0 - np.asarray(terminated, dtype=np.float32)
     if rule == "shaping":
         return r + discounts * alive * v_high_next - v_high

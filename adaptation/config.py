@@ -3,8 +3,8 @@ extensions, each a small dataclass; thesis defaults, saved (nested, every field)
 
 ``AgentConfig`` holds the thesis's algorithm; nested in it are ``run`` (:class:`RunConfig`: the
 seed, the budget, what is logged and kept) and one small dataclass per extension
-(``adaptation.extensions``: ``sil``, ``masks``, ``symmetric``, ``offpolicy``, ``schedule``,
-``passes``), each with its own rules. A field is named by its dotted path (``lr``, ``run.seed``,
+(``adaptation.extensions``: ``sil``, ``masks``, ``symmetric``, ``factored``, ``offpolicy``,
+``schedule``, ``passes``), each with its own rules. A field is named by its dotted path (``lr``, ``run.seed``,
 ``sil.batch``); the names of the flat config before (``seed``, ``sil_batch``, ``base_sil``)
 are still accepted wherever a name is given (``--set``, stream files, presets, stored runs and
 checkpoints), through the one table :data:`FLAT_NAMES`.
@@ -104,12 +104,9 @@ class RunConfig:
 
 @dataclass
 class AgentConfig:
-    """Hyperparameters of the augmented hierarchical A2C agent (defaults: the thesis, CraftWorld).
-
-    Every field, nested ones included, is saved in the run's config in the library, so a stored
-    run says exactly how it was trained. ``for_env`` returns the thesis's defaults for an env
-    family.
-    """
+    """Hyperparameters of the augmented hierarchical A2C agent (defaults: the thesis, CraftWorld;
+    ``for_env``: an env family's). Every field, nested ones included, is saved with the run, so a
+    stored run says exactly how it was trained."""
 
     env: str = "craftworld"
     """Env family (``craftworld`` or ``kitchen``)."""
@@ -154,11 +151,6 @@ class AgentConfig:
     and the shaping term (None: ``gamma``). Below ``gamma`` it presses harder for short paths
     (with 0.99 a wasted step costs the base about 1 % of the value); the task, the high level
     and every reported reward keep ``gamma``."""
-    base_step_cost: float = 0.0
-    """Taken off the base network's learning reward at each of its decisions (one primitive
-    step each): a price on a wasted step that, unlike a lower ``base_gamma``, leaves the goal's
-    signal undiscounted however far away it is. The task, the high level, self-imitation's
-    returns and every reported reward are unchanged."""
     base_reward: str = "shaping"
     """Base reward rule: ``shaping`` r + gamma^d V_high(s') - V_high(s) (default, position-free);
     ``thesis`` true reward + V_high(s') unless the missing option is the last one of the recipe
@@ -183,8 +175,7 @@ class AgentConfig:
     symmetric: SymmetricConfig = field(default_factory=SymmetricConfig)
     """The symmetric base network (``extensions.SymmetricConfig``; off)."""
     factored: FactoredConfig = field(default_factory=FactoredConfig)
-    """The base network's first layer factored over slots (``extensions.FactoredConfig``;
-    off)."""
+    """The base first layer factored over slots (``extensions.FactoredConfig``; off)."""
     offpolicy: OffPolicyConfig = field(default_factory=OffPolicyConfig)
     """Intra-option off-policy base learning (``extensions.OffPolicyConfig``; off)."""
     schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
@@ -202,10 +193,9 @@ class AgentConfig:
     @property
     def masks_options(self) -> bool:
         """Whether the high level's choices are masked by the options' initiation sets: with
-        ``mask_unavailable`` and the base network only. Without the base network, a task that the
-        options cannot solve would leave only harmful choices (extra pick-ups) unmasked. The one
-        rule that training, evaluation, annexation's replays and the random-agent references
-        follow."""
+        ``mask_unavailable`` and the base network only (without it, a task the options cannot
+        solve would leave only harmful choices unmasked). The one rule that training,
+        evaluation, annexation's replays and the random-agent references follow."""
         return self.masks.unavailable and self.base
 
     @property
@@ -242,7 +232,7 @@ class AgentConfig:
             ints=ints,
             unit=("gamma", "gae_lambda", "base_gamma"),
             positive=("lr", "base_lr", "rms_eps", "max_grad_norm"),
-            non_negative=("vf_coef", "ent_coef", "base_vf_coef", "base_ent_coef", "base_step_cost"),
+            non_negative=("vf_coef", "ent_coef", "base_vf_coef", "base_ent_coef"),
         )
         if not 0.0 <= self.rms_alpha < 1.0:
             raise InvalidInputError(f"rms_alpha must be in [0, 1), got {self.rms_alpha}")
@@ -460,9 +450,8 @@ def validate_for_env(config: AgentConfig) -> None:
         env.close()
     if abs(gamma - config.gamma) > 1e-12:
         raise InvalidInputError(f"gamma {config.gamma} differs from the {config.env} env's {gamma}")
-    config.symmetric.check_env(config)
-    config.factored.check_env(config)
-    config.masks.check_env(config)
+    for section in (config.symmetric, config.factored, config.masks):
+        section.check_env(config)
 
 
 def _docstrings(cls: type) -> dict[str, str]:

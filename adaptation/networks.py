@@ -248,6 +248,23 @@ def factor(net: MLP, kinds: int, groups: tuple[int, ...], rest: int, width: int)
     return net
 
 
+def base_networks(
+    n_in: int, n_actions: int, hidden: int, env: str, symmetric_views: bool, factored: Any
+) -> tuple[MLP, MLP]:
+    """The base network's actor and critic: plain, made :func:`symmetric` over ``env``'s views,
+    and with the first layer factored over ``env``'s slots where ``factored.enabled``
+    (``extensions.FactoredConfig``)."""
+    nets = actor(n_in, n_actions, hidden), critic(n_in, hidden)
+    if symmetric_views:
+        nets = symmetric(nets[0], env, True), symmetric(nets[1], env, False)
+    if factored.enabled:
+        from optlib.envs.catalog import obs_slots
+
+        for net in nets:
+            factor(net, *obs_slots(env), factored.width)
+    return nets
+
+
 def actor(n_in: int, n_actions: int, hidden: int = 64) -> MLP:
     """A policy head: logits over ``n_actions``."""
     return MLP(n_in, n_actions, hidden, out_gain=0.01)

@@ -45,9 +45,7 @@ def offpolicy_loss(agent: Any, traces: list[OptionTrace]) -> tuple[torch.Tensor,
         vh_next = agent.high_critic(xn).squeeze(1).numpy()
         vb = agent.base_critic(xs).squeeze(1).numpy()
         vb_next = agent.base_critic(xn).squeeze(1).numpy()
-    rb = base_rewards(
-        cfg.base_reward, r, disc, term, vh, vh_next, agent.missing_last, cfg.base_step_cost
-    )
+    rb = base_rewards(cfg.base_reward, r, disc, term, vh, vh_next, agent.missing_last)
     if cfg.base_reward == "shaping":
         nv = (1.0 - last) * vb_next  # the option's run ends the segment
     else:

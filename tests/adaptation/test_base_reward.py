@@ -73,24 +73,3 @@ def test_base_gamma_is_validated():
 
     with pytest.raises(InvalidInputError, match="base_gamma"):
         for_env("craftworld", base_gamma=1.5).validate()
-
-
-@pytest.mark.parametrize("rule", ["shaping", "thesis", "true"])
-def test_step_cost_comes_off_every_decision_under_every_rule(rule):
-    r, d, term, vh, vh_next = arrays()
-    plain = base_rewards(rule, r, d, term, vh, vh_next)
-    priced = base_rewards(rule, r, d, term, vh, vh_next, step_cost=0.01)
-    np.testing.assert_allclose(priced, plain - 0.01, rtol=1e-6)
-    np.testing.assert_array_equal(base_rewards(rule, r, d, term, vh, vh_next, step_cost=0.0), plain)
-
-
-def test_step_cost_is_validated_and_keeps_the_flat_agent_off_the_fused_path():
-    from optlib.adaptation.agent import AugmentedAgent
-    from optlib.adaptation.config import for_env
-
-    with pytest.raises(InvalidInputError, match="base_step_cost"):
-        for_env("craftworld", base_step_cost=-0.1).validate()
-    flat = dict(options=[], base_reward="true")
-    assert AugmentedAgent(for_env("craftworld", **flat), 2091, 5).fused is not None
-    priced = for_env("craftworld", base_step_cost=0.01, **flat)
-    assert AugmentedAgent(priced, 2091, 5).fused is None

@@ -244,3 +244,10 @@ def test_a_stream_runs_on_the_plugin_family_from_python(corridor_site, tmp_path)
     # offered to get_key; its learnt initiation (has_key=1, door_open=0) never holds there, so
     # the agent cannot use it in that task
     assert "make_door_open" in offered and second["task"] == "get_key"
+
+
+def test_the_docs_page_names_every_optional_hook():
+    from optlib.envs.contract import OPTIONAL
+
+    page = (ROOT / "docs" / "envs" / "plugins.md").read_text()
+    assert [hook for hook in OPTIONAL if f"`{hook}" not in page] == []

@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 from torch import nn
 
+if TYPE_CHECKING:
+    from optlib.adaptation.extensions import FactoredConfig
+
 _last_touched: list[Any] = [None, -1, None]
-"""(tensor, its version, its touched columns): an update passes one observation tensor through
+"""(tensor, (its version, inference mode), its touched columns): an update passes one observation tensor through
 four networks and several epochs; the columns are found once (the tensor is kept alive, so no
 other tensor can take its identity meanwhile)."""
 
@@ -187,7 +190,7 @@ class FactoredLinear(nn.Module):
     Why: the base network's input is 50 one-hot slots (CraftWorld: cells and pooled blocks) of
     41 kinds, and a plain layer learns each (slot, kind) weight on its own from the rows where
     that pair occurs; with one kind embedding per group, what is learnt about a kind at one
-    slot holds at every slot. Taught the shortest paths, a network with this layer walks 1.17x
+    slot holds at every slot. Taught the shortest paths, a network with this layer walks 1.25x
     the shortest on unseen worlds against 1.29x with the plain one
     (``experiments/base_imitation_bound.py``). The weight is rebuilt from the factors at every
     call (input-major, ``[in, hidden]``, as ``first_layer`` reads it; cached while no factor
@@ -249,7 +252,12 @@ def factor(net: MLP, kinds: int, groups: tuple[int, ...], rest: int, width: int)
 
 
 def base_networks(
-    n_in: int, n_actions: int, hidden: int, env: str, symmetric_views: bool, factored: Any
+    n_in: int,
+    n_actions: int,
+    hidden: int,
+    env: str,
+    symmetric_views: bool,
+    factored: FactoredConfig,
 ) -> tuple[MLP, MLP]:
     """The base network's actor and critic: plain, made :func:`symmetric` over ``env``'s views,
     and with the first layer factored over ``env``'s slots where ``factored.enabled``

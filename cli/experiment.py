@@ -35,6 +35,21 @@ def _seeds(default: int) -> Callable:
     return click.option("--seeds", type=count(1, MAX_SEEDS), default=default, show_default=True)
 
 
+def _seed_start(f: Callable) -> Callable:
+    return click.option(
+        "--seed-start",
+        type=count(0, MAX_SEED),
+        default=0,
+        show_default=True,
+        help="First seed (tuning runs: 100 and up; reported figures: 0).",
+    )(f)
+
+
+def _check_seed_range(seed_start: int, seeds: int) -> None:
+    if seed_start + seeds - 1 > MAX_SEED:
+        raise InvalidInputError(f"--seed-start + --seeds - 1 must be <= {MAX_SEED}")
+
+
 def _steps(default: int, help_text: str | None = None) -> Callable:
     return click.option(
         "--steps", type=count(1, MAX_STEPS), default=default, show_default=True, help=help_text
@@ -120,13 +135,7 @@ def _row_numbers(text: str | None) -> list[int] | None:
     is_flag=True,
     help="Go on from the runs' checkpoints in --out (a finished run is only evaluated again).",
 )
-@click.option(
-    "--seed-start",
-    type=count(0, MAX_SEED),
-    default=0,
-    show_default=True,
-    help="First seed (tuning runs: 100 and up; reported figures: 0).",
-)
+@_seed_start
 @json_option
 def table2_cmd(
     seeds: int,
@@ -148,8 +157,7 @@ def table2_cmd(
     from optlib.adaptation.experiments import table2
 
     check_out_dir(out)
-    if seed_start + seeds - 1 > MAX_SEED:
-        raise InvalidInputError(f"--seed-start + --seeds - 1 must be <= {MAX_SEED}")
+    _check_seed_range(seed_start, seeds)
     common = _common_overrides(preset, overrides, "craftworld")
     res = table2(
         seeds=seeds,
@@ -272,9 +280,7 @@ experiment.add_command(
     is_flag=True,
     help="Go on from the runs' checkpoints in --out (a finished run is only evaluated again).",
 )
-@click.option(
-    "--seed-start", type=count(0, MAX_SEED), default=0, show_default=True, help="First seed."
-)
+@_seed_start
 @_config_options
 @_common
 @json_option
@@ -297,8 +303,7 @@ def kitchen_cmd(
     from optlib.adaptation.kitchen_experiment import kitchen
 
     check_out_dir(out)
-    if seed_start + seeds - 1 > MAX_SEED:
-        raise InvalidInputError(f"--seed-start + --seeds - 1 must be <= {MAX_SEED}")
+    _check_seed_range(seed_start, seeds)
     res = kitchen(
         seeds=seeds,
         steps=steps,

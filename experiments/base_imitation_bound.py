@@ -20,8 +20,9 @@ it on this observation.
 
 With ``facing`` the network also reads the agent's facing (one-hot, turned with the views),
 which the observation leaves out: what the aliasing costs when that is known. With
-``factored`` its first layer is factored (:class:`Factored`): a kind embedding shared by every
-cell, so that what is learnt at one position holds at all of them.
+``factored`` its first layer is the agent's ``base_factored`` one (``networks.FactoredLinear``,
+width 16): a kind embedding shared by every cell, so that what is learnt at one position holds
+at all of them.
 
 Usage: python experiments/base_imitation_bound.py WORLDS ITERATIONS EVAL_WORLDS [SEED]
 [plain|facing|factored]
@@ -40,13 +41,16 @@ import numpy as np
 import torch
 
 from optlib.adaptation.experiments import OPTIMUM_SEED
-from optlib.adaptation.networks import SymmetricMLP, actor, symmetric
+from optlib.adaptation.networks import SymmetricMLP, actor, factor, symmetric
 from optlib.adaptation.noop import RepeatedNoop
 from optlib.adaptation.paired_shortest import shortest_of_starts
-from optlib.envs.catalog import family, move_offsets, reverse_moves, symmetries
+from optlib.envs.catalog import family, move_offsets, obs_slots, reverse_moves, symmetries
 from optlib.envs.craftworld.shortest import shortest_steps
 from optlib.envs.craftworld.world import N_ACTIONS
 from optlib.envs.smdp import SMDPEnv
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from steps_excess import ratio  # noqa: E402  (the sibling script's steps-over-shortest)
 
 TASK, OPTION = "plank", "get_wood"
 TRAIN_SEED = 2_000_000  # worlds apart from the evaluation's (123456..)
@@ -164,41 +168,6 @@ def network(n_obs: int, facing: bool) -> SymmetricMLP:
     return net
 
 
-class Factored(torch.nn.Module):
-    """A base actor whose first layer is factored: each of the 50 grid slots (25 local cells,
-    25 pooled blocks) embeds its kind through one table shared by its group (41 x 16), then the
-    slots' embeddings and the inventory feed the same 64 x 64 tanh layers. What a cell holds is
-    then learnt once for every position, instead of once per (position, kind) weight; averaged
-    over the 8 views as the default's network is."""
-
-    def __init__(self, n_kinds: int = 41, width: int = 16) -> None:
-        super().__init__()
-        obs_perms, act_perms = symmetries("craftworld")
-        # CraftWorld's views move whole slots (a cell's 41 kinds together): slot permutations
-        self.slot_perms = torch.as_tensor(obs_perms[:, ::n_kinds] // n_kinds)
-        self.act_perms = torch.as_tensor(act_perms)
-        self.k = n_kinds
-        self.local = torch.nn.Linear(n_kinds, width, bias=False)
-        self.pooled = torch.nn.Linear(n_kinds, width, bias=False)
-        self.rest = torch.nn.Sequential(
-            torch.nn.Linear(50 * width + n_kinds, HIDDEN),
-            torch.nn.Tanh(),
-            torch.nn.Linear(HIDDEN, HIDDEN),
-            torch.nn.Tanh(),
-            torch.nn.Linear(HIDDEN, N_ACTIONS),
-        )
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        slots = x.reshape(len(x), 51, self.k)
-        emb = torch.cat([self.local(slots[:, :25]), self.pooled(slots[:, 25:50])], dim=1)
-        inv = slots[:, 50]
-        views = []
-        for p, a in zip(self.slot_perms, self.act_perms, strict=True):
-            seen = emb[:, p[:50]].flatten(1)  # the view's slots, each embedded once
-            views.append(self.rest(torch.cat([seen, inv], dim=1))[:, a])
-        return torch.stack(views).mean(0)
-
-
 def fit(net, x: np.ndarray, y: np.ndarray, updates: int, rng: np.random.Generator) -> float:
     """Maximise the probability of the optimal set, ``log sum_{a optimal} pi(a|s)``, over
     ``updates`` minibatches of 256 (Adam); returns the last minibatch's loss."""
@@ -226,16 +195,6 @@ def aliased_share(xs: list[np.ndarray], ys: list[np.ndarray]) -> float:
     return float(np.mean([not common[k].any() for k in keys]))
 
 
-def ratio(episodes: list[dict], shortest: dict[int, int]) -> dict:
-    solved = [e for e in episodes if e["success"]]
-    out = {"success": len(solved) / len(episodes), "ratio": None, "steps": None}
-    if solved:
-        steps = float(np.mean([e["steps"] for e in solved]))
-        best = float(np.mean([shortest[e["seed"]] for e in solved]))
-        out.update(ratio=steps / best, steps=steps)
-    return out
-
-
 def main() -> None:
     worlds, iterations, n_eval = (int(v) for v in sys.argv[1:4])
     seed = int(sys.argv[4]) if len(sys.argv) > 4 else 0
@@ -246,10 +205,9 @@ def main() -> None:
     player = Player()
     variant = sys.argv[5] if len(sys.argv) > 5 else "plain"
     player.facing = variant == "facing"
-    if variant == "factored":
-        net = Factored()
-    else:
-        net = network(player.raw.observation_space.shape[0], player.facing)
+    net = network(player.raw.observation_space.shape[0], player.facing)
+    if variant == "factored":  # the agent's own layer (``base_factored``, width 16)
+        net = factor(net, *obs_slots("craftworld"), 16)
     xs: list[np.ndarray] = []
     ys: list[np.ndarray] = []
     history = []

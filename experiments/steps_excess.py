@@ -61,12 +61,14 @@ def option_first(task: str, option: str, seeds: list[int]) -> list[int | None]:
 
 
 def ratio(episodes: list[dict], shortest: dict[int, int]) -> dict[str, float | None]:
+    """The success rate and, over the solved episodes, their mean primitive ``steps`` and its
+    ``ratio`` to the mean shortest path of the same worlds (``shortest`` by seed)."""
     solved = [e for e in episodes if e["success"]]
     if not solved:
-        return {"success": 0.0, "ratio": None}
-    steps = np.mean([e["steps"] for e in solved])
-    best = np.mean([shortest[e["seed"]] for e in solved])
-    return {"success": len(solved) / len(episodes), "ratio": float(steps / best)}
+        return {"success": 0.0, "ratio": None, "steps": None}
+    steps = float(np.mean([e["steps"] for e in solved]))
+    best = float(np.mean([shortest[e["seed"]] for e in solved]))
+    return {"success": len(solved) / len(episodes), "ratio": steps / best, "steps": steps}
 
 
 def seed_mean(per_seed: list[dict], kind: str, key: str) -> float | None:

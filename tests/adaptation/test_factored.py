@@ -47,11 +47,13 @@ def test_the_weight_is_the_product_of_the_factors_slot_by_slot():
     want = layer.embed[1][40] @ layer.mix[groups[0] + 2]
     torch.testing.assert_close(w[(groups[0] + 2) * kinds + 40], want.detach())
     torch.testing.assert_close(w[sum(groups) * kinds :], layer.mix_rest.detach())  # inventory
-    # the forward is the plain layer's with that weight
+    # the network is the plain MLP with that weight as its first layer
+    a = agent()
     x = observations(2)
+    first = a.base_actor.net[0]
     with torch.no_grad():
-        h = agent().base_actor.net[1:](x @ w + layer.bias)
-        torch.testing.assert_close(agent().base_actor.net[1:](x @ layer.w_in + layer.bias), h)
+        plain = a.base_actor.net[1:](x @ first.w_in + first.bias)
+        torch.testing.assert_close(a.base_actor(x), plain)
 
 
 def test_it_stays_symmetric_and_learns_through_the_factors():

@@ -6,6 +6,7 @@ ablations (base reward rule, intra-option off-policy learning). The rows and the
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -13,8 +14,8 @@ from typing import Any
 import numpy as np
 
 from optlib.adaptation.config import for_env
-from optlib.adaptation.paired_shortest import paired_steps, shortest_of_starts
-from optlib.adaptation.runner import map_in_processes, plot_curves, run_jobs, summarize
+from optlib.adaptation.paired_shortest import paired_steps, search_window, shortest_of_starts
+from optlib.adaptation.runner import plot_curves, run_jobs, summarize
 from optlib.adaptation.trainer import TrainResult
 from optlib.core.errors import InvalidInputError
 from optlib.core.metrics import mean_or_none
@@ -223,11 +224,13 @@ def run_rows(
     seed_start: int = 0,
     numbers: list[int] | None = None,
     resume: bool = False,
+    then: Callable[[TrainResult, str | None], None] | None = None,
 ) -> list[tuple[Row, list[TrainResult]]]:
     """Train every row for ``seeds`` seeds (``seed_start`` on), all (row, seed) runs in one pool
     of ``workers``; with ``resume`` a run whose folder holds a checkpoint goes on from it (a
     finished one is only evaluated again), so a killed experiment loses at most the steps since
-    each run's last checkpoint."""
+    each run's last checkpoint. ``then``: post-processing of each run in its worker
+    (:func:`~optlib.adaptation.runner.run_jobs`)."""
     jobs = []
     for i, row in enumerate(rows):
         kw: dict[str, Any] = dict(
@@ -241,7 +244,13 @@ def run_rows(
             n = i if numbers is None else numbers[i]
             sub = None if out_dir is None else Path(out_dir) / f"row{n}" / f"seed{seed}"
             jobs.append((cfg.replace(seed=seed), sub))
-    results = run_jobs(jobs, workers=workers, desc=env, resume=resume)
+    # the base network's runs first, the longest by far: the pool's last minutes are then the
+    # short runs on both cores, not one long run on one (results keep the rows' order)
+    order = sorted(range(len(jobs)), key=lambda j: not jobs[j][0].base)
+    ran = run_jobs([jobs[j] for j in order], workers=workers, desc=env, resume=resume, then=then)
+    results: list[TrainResult] = [None] * len(jobs)  # type: ignore[list-item]
+    for k, j in enumerate(order):
+        results[j] = ran[k]
     return [(row, results[i * seeds : (i + 1) * seeds]) for i, row in enumerate(rows)]
 
 
@@ -286,8 +295,9 @@ def table2(
         seed_start=seed_start,
         numbers=numbers,
         resume=resume,
+        then=search_window,
     )
-    paired = _paired_steps(done, numbers, out_dir, workers)
+    paired = _paired_steps(done, numbers, out_dir)
     out_rows = []
     levels: dict[str, dict[str, float | None]] = {}
     for number, (row, results), pairs in zip(numbers, done, paired, strict=True):
@@ -353,11 +363,12 @@ def table2(
 
 
 def _paired_steps(
-    done: list[tuple[Row, list[TrainResult]]], numbers: list[int], out_dir: str | Path, workers: int
+    done: list[tuple[Row, list[TrainResult]]], numbers: list[int], out_dir: str | Path
 ) -> list[list[dict[str, Any] | None]]:
     """Per row and seed, the window's solved episodes beside the shortest paths of their own
-    worlds (:func:`optlib.adaptation.paired_shortest.paired_steps`), searched ``workers`` runs
-    at a time."""
+    worlds (:func:`optlib.adaptation.paired_shortest.paired_steps`): read from each run
+    folder's cache, which each training worker filled as it finished
+    (:func:`~optlib.adaptation.paired_shortest.search_window`)."""
     calls = [
         (
             "craftworld",
@@ -368,10 +379,7 @@ def _paired_steps(
         for n, (row, results) in zip(numbers, done, strict=True)
         for r in results
     ]
-    if workers > 1 and len(calls) > 1:
-        flat = map_in_processes(paired_steps, calls, workers=workers, desc="shortest paths")
-    else:
-        flat = [paired_steps(*c) for c in calls]
+    flat = [paired_steps(*c) for c in calls]
     out, k = [], 0
     for _, results in done:
         out.append(flat[k : k + len(results)])

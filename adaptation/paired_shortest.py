@@ -43,6 +43,14 @@ def shortest_of_starts(env: str, task: str, starts: list[dict[str, Any]]) -> lis
     return out
 
 
+def search_window(result: Any, run_dir: str | Path | None) -> None:
+    """Fill ``run_dir``'s cache with the searches of a finished run's window (``TrainResult``):
+    a training worker's last step (``runner.run_jobs(then=...)``), so that the searches of the
+    runs that finish early share the pool with those still training."""
+    if run_dir is not None and result.window:
+        paired_steps(result.config["env"], result.config["task"], result.window, run_dir)
+
+
 def paired_steps(
     env: str, task: str, window: list[dict[str, Any]], run_dir: str | Path | None = None
 ) -> dict[str, Any] | None:

@@ -26,7 +26,11 @@ EXECUTORS = ("process", "ray")
 
 
 def _train_worker(
-    config: dict[str, Any], out_dir: str | None, resume: bool, quiet: bool = False
+    config: dict[str, Any],
+    out_dir: str | None,
+    resume: bool,
+    quiet: bool = False,
+    then: Callable[[TrainResult, str | None], None] | None = None,
 ) -> TrainResult:
     # One torch thread per worker: seeds run side by side instead (2-core machines).
     import torch
@@ -35,7 +39,10 @@ def _train_worker(
         os.environ["OPTLIB_QUIET"] = "1"
 
     torch.set_num_threads(1)
-    return train(AgentConfig.from_dict(config), out_dir, resume=resume)
+    result = train(AgentConfig.from_dict(config), out_dir, resume=resume)
+    if then is not None:
+        then(result, out_dir)
+    return result
 
 
 def seed_dir(out_dir: str | Path | None, seed: int) -> str | None:
@@ -68,10 +75,14 @@ def run_jobs(
     executor: str = "process",
     resume: bool = False,
     desc: str = "runs",
+    then: Callable[[TrainResult, str | None], None] | None = None,
 ) -> list[TrainResult]:
     """Train every ``(config, out_dir)`` job, ``workers`` at a time in one pool; results in order.
 
     One pool for all jobs keeps every worker busy (e.g. 8 settings x 3 seeds on 2 cores).
+    ``then(result, out_dir)``, a module-level function (the workers are spawned processes),
+    runs in the worker after each job's training: post-processing that then shares the pool
+    with the runs still training instead of waiting for the last of them (processes only).
     """
     if executor not in EXECUTORS:
         raise InvalidInputError(f"unknown executor {executor!r} (one of {', '.join(EXECUTORS)})")
@@ -83,11 +94,13 @@ def run_jobs(
         return []
     args = [(cfg.to_dict(), None if d is None else str(d), resume) for cfg, d in jobs]
     if executor == "ray":
+        if then is not None:
+            raise InvalidInputError("post-processing in the workers (then) needs processes")
         return _run_ray(args)
     if workers == 1 or len(args) == 1:
-        return [_train_worker(*a) for a in args]
+        return [_train_worker(*a, False, then) for a in args]
     return map_in_processes(
-        _train_worker, [(*a, True) for a in args], workers=workers, desc=f"{desc}: runs"
+        _train_worker, [(*a, True, then) for a in args], workers=workers, desc=f"{desc}: runs"
     )
 
 

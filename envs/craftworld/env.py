@@ -22,6 +22,7 @@ from optlib.envs.craftworld.world import (
     ACTION_NAMES,
     N_ACTIONS,
     SIZE,
+    USE,
     World,
     _reach,
     discounts,
@@ -212,7 +213,8 @@ class CraftWorldEnv(gym.Env):
         world = self._live()
         if not option.can_start(world):
             return self.wait()
-        needs_obs = not isinstance(option, CraftOption)
+        if isinstance(option, CraftOption):
+            return self._walk(world, option)
         actions: list[int] = []
         total = disc = 0.0
         terminated = truncated = False
@@ -222,13 +224,41 @@ class CraftWorldEnv(gym.Env):
                 raise InvalidInputError(f"option {option.name!r} chose action {a} (0-4 only)")
             r = world.apply(a)
             terminated, truncated, r = self._score(world, r)
-            if needs_obs:
-                world.obs = world.observe()
+            world.obs = world.observe()
             actions.append(a)
             total += r
             disc += self.gamma**i * r
             if terminated or truncated or option.should_stop(world):
                 break
+        world.obs = world.observe()
+        return StepOutcome(
+            world.obs, total, disc, terminated, truncated, len(actions), actions, None, self._info()
+        )
+
+    def _walk(self, world: World, option: CraftOption) -> StepOutcome:
+        """:meth:`teleport` for a pre-encoded option: the same steps as its ``policy`` and
+        ``should_stop``, with its distance field looked up once per leg instead of at every
+        step (moves leave the grid as it is, so the field stays the one to follow; only a USE
+        can end the option or open its second leg)."""
+        leg = option.leg(world)
+        actions: list[int] = []
+        total = disc = 0.0
+        terminated = truncated = False
+        for i in range(option.max_steps):
+            a = leg.descend(world.y * SIZE + world.x, world.facing)
+            r = world.apply(a)
+            terminated, truncated, r = self._score(world, r)
+            actions.append(a)
+            total += r
+            disc += self.gamma**i * r
+            if terminated or truncated:
+                break
+            if a == USE:
+                if world.used_on == option.kind:
+                    break
+                leg = option.leg(world)
+                if leg is None:
+                    break
         world.obs = world.observe()
         return StepOutcome(
             world.obs, total, disc, terminated, truncated, len(actions), actions, None, self._info()

@@ -93,6 +93,8 @@ def _one_cell() -> list[tuple[np.ndarray, np.ndarray]]:
 
 
 _ONE_CELL = _one_cell()
+_ROWS_ONE: dict[int, np.ndarray] = {}
+"""A one-world table's observation rows per agent cell, by the number of kinds (never written)."""
 
 
 class ObsTable:
@@ -200,10 +202,14 @@ class ObsTable:
         """The observation of world 0 with its agent at (y, x) (the single env's fast path:
         index rows per agent cell are prepared once, the local window is a slice)."""
         if self._rows_one is None:
-            cells = np.arange(SIZE * SIZE)
-            self._rows_one = self.rows(
-                np.zeros(SIZE * SIZE, dtype=np.int64), cells // SIZE, cells % SIZE
-            )
+            # the same for every one-world table of k kinds (row indices, not contents): made
+            # once per process, not once per reset
+            self._rows_one = _ROWS_ONE.get(self.k)
+            if self._rows_one is None:
+                cells = np.arange(SIZE * SIZE)
+                self._rows_one = _ROWS_ONE[self.k] = self.rows(
+                    np.zeros(SIZE * SIZE, dtype=np.int64), cells // SIZE, cells % SIZE
+                )
         rows = self._rows_one[y * SIZE + x].copy()
         rows[: LOCAL * LOCAL] = self.local[0, y : y + LOCAL, x : x + LOCAL].ravel()
         return np.take(self.table, rows, axis=0).reshape(N_SLOTS * self.k)

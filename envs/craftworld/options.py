@@ -141,8 +141,9 @@ class CraftOption(Option):
         self._last = (grid, gate, hit)
         return hit
 
-    def _leg(self, world: World) -> Field | None:
-        """The field to follow now: straight to the target, else to its pocket's wall."""
+    def leg(self, world: World) -> Field | None:
+        """The field to follow now: straight to the target, else to its pocket's wall (None:
+        neither can be reached). Moves leave it the same; only a USE can change it."""
         cell = world.y * SIZE + world.x
         field = self._field(world, False)
         if field.walk[cell] < UNREACHABLE:
@@ -156,27 +157,29 @@ class CraftOption(Option):
     # -- the option interface ------------------------------------------------------------------
     def can_start(self, state: World) -> bool:
         """A target cell can be reached (for a closed pocket: with its tool held)."""
-        return self._leg(state) is not None
+        return self.leg(state) is not None
 
     def available(self, state: World) -> bool:
         """Startable, and not pointless: ``get_X`` while X is held, or ``use_W`` where nothing
         can be crafted with the inventory, would change nothing that matters."""
-        if not self.can_start(state):
-            return False
+        # the inventory first: it is cheaper than the distance field that can_start builds
         if self.kind in self.book.at_workshop:
-            return self.book.craft(self.kind, state.inv) is not None
-        return state.inv[self.kind] == 0
+            if self.book.craft(self.kind, state.inv) is None:
+                return False
+        elif state.inv[self.kind] != 0:
+            return False
+        return self.can_start(state)
 
     def policy(self, state: World) -> int:
         """The next action of the shortest path; USE when no path is left (``should_stop``)."""
-        leg = self._leg(state)
+        leg = self.leg(state)
         if leg is None:
             return USE
         return leg.descend(state.y * SIZE + state.x, state.facing)
 
     def should_stop(self, state: World) -> bool:
         """Stop once the last USE acted on the target kind, or when it cannot be reached."""
-        return state.used_on == self.kind or self._leg(state) is None
+        return state.used_on == self.kind or self.leg(state) is None
 
     def distance(self, state: World) -> int:
         """Primitive steps the option takes from ``state`` (its teleport duration)."""

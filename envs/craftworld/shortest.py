@@ -13,7 +13,9 @@ from __future__ import annotations
 
 from collections import deque
 
-from optlib.envs.craftworld.world import DX, DY, N_ACTIONS, USE, World
+import numpy as np
+
+from optlib.envs.craftworld.world import DX, DY, N_ACTIONS, SIZE, USE, World
 
 
 def _key(w: World) -> tuple:
@@ -24,48 +26,86 @@ def shortest_steps(world: World, max_steps: int) -> int | None:
     """The clock ``t`` at which the fastest way to the goal gets there from ``world`` (whose own
     ``t`` counts), or None if the goal cannot be reached within ``max_steps``.
 
-    Moves change only the agent's cell and facing, so a search node is ``(layout, y, x,
-    facing)``: a *layout* (grid and inventory, one :class:`World` kept per layout) is copied and
-    played only where USE changes it. The same search as :func:`shortest_steps_by_copies`, which
-    copies the world at every node, 20-50 times faster."""
+    Moves change only the agent's cell and facing, so the search runs per *layout* (grid and
+    inventory, one :class:`World` kept per layout, copied and played only where USE changes it)
+    and, within a layout, on whole layers of states at once: the states of one facing are the
+    bits of a Python int (bit ``r * SIZE + c``), and a move is a shift of the layer (into a
+    free cell) or the layer kept in place (against a blocked one, a turn). Only the states that
+    face a non-empty cell are looked at one by one, for USE. The same breadth-first search as
+    :func:`shortest_steps_by_copies`, which copies the world at every node (tested against it),
+    about 25 times faster (0.25 against 6.1 ms a plank world, 1.0 against 25 ms a bridge one)."""
     if world.goal_reached:
         return world.t
     layouts = [world]
     index = {(world.grid_key(), world.inv.tobytes()): 0}
+    masks: list[tuple[tuple[int, ...], tuple[int, ...]]] = [_masks(world)]
     used: dict[tuple[int, int, int], int | None] = {}
-    """USE's outcome per (layout, faced cell): the new layout, -1 for the goal, None for none
-    (nothing changes, or an unneeded pick-up)."""
-    start = (0, world.y, world.x, world.facing)
-    seen = {start}
-    layer = [start]
+    """USE's outcome per (layout, faced cell): as in ``_use``."""
+    # per layout: the states reached (one int per facing) and the layer being grown
+    seen = [[0, 0, 0, 0]]
+    layer = {0: [0, 0, 0, 0]}
+    cell = world.y * SIZE + world.x
+    seen[0][world.facing] = layer[0][world.facing] = 1 << cell
     t = world.t
     while layer and t < max_steps:
         t += 1
-        nxt = []
-        for lid, y, x, facing in layer:
-            grid = layouts[lid].grid
-            for a in range(USE):  # moves: a turn, and a step where the cell is free
-                ny, nx = y + DY[a], x + DX[a]
-                n = (lid, ny, nx, a) if grid[ny, nx] == 0 else (lid, y, x, a)
-                if n not in seen:
-                    seen.add(n)
-                    nxt.append(n)
-            r, c = y + DY[facing], x + DX[facing]
-            if grid[r, c] == 0:
-                continue  # USE on an empty cell changes nothing
-            cell = (lid, r, c)
-            if cell not in used:
-                used[cell] = _use(layouts, index, lid, y, x, facing)
-            out = used[cell]
-            if out == -1:
-                return t
-            if out is not None:
-                n = (out, y, x, facing)
-                if n not in seen:
-                    seen.add(n)
-                    nxt.append(n)
-        layer = nxt
+        nxt: dict[int, list[int]] = {}
+        for lid, planes in layer.items():
+            ahead, faces = masks[lid]
+            here = planes[0] | planes[1] | planes[2] | planes[3]
+            grown = nxt.setdefault(lid, [0, 0, 0, 0])
+            for a in range(USE):  # moves: a step where the cell ahead is free, else a turn
+                grown[a] |= _shift(here & ahead[a], _STEP[a]) | (here & ~ahead[a])
+            for f in range(USE):  # USE: only from the states that face a non-empty cell
+                m = planes[f] & faces[f]
+                while m:
+                    low = m & -m
+                    m ^= low
+                    c = low.bit_length() - 1
+                    y, x = divmod(c, SIZE)
+                    key = (lid, y + DY[f], x + DX[f])
+                    if key not in used:
+                        used[key] = _use(layouts, index, lid, y, x, f)
+                        while len(masks) < len(layouts):
+                            masks.append(_masks(layouts[len(masks)]))
+                            seen.append([0, 0, 0, 0])
+                    out = used[key]
+                    if out == -1:
+                        return t
+                    if out is not None:
+                        nxt.setdefault(out, [0, 0, 0, 0])[f] |= low
+        layer = {}
+        for lid, grown in nxt.items():
+            s = seen[lid]
+            fresh = [grown[f] & ~s[f] for f in range(USE)]
+            if fresh[0] | fresh[1] | fresh[2] | fresh[3]:
+                for f in range(USE):
+                    s[f] |= fresh[f]
+                layer[lid] = fresh
     return None
+
+
+_STEP = tuple(DY[a] * SIZE + DX[a] for a in range(USE))
+
+
+def _shift(bits: int, step: int) -> int:
+    """Every set cell moved by ``step`` flat cells."""
+    return bits << step if step > 0 else bits >> -step
+
+
+def _masks(w: World) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """Per direction, the cells whose neighbour that way is free (a move steps there) and those
+    whose neighbour that way holds something USE may act on (not empty, not the boundary:
+    ``World.apply`` changes nothing there)."""
+    flat = w.grid.ravel()
+    free = int.from_bytes(np.packbits(flat == 0, bitorder="little").tobytes(), "little")
+    full = int.from_bytes(
+        np.packbits((flat != 0) & (flat != w.book.boundary + 1), bitorder="little").tobytes(),
+        "little",
+    )
+    ahead = tuple(_shift(free, -st) for st in _STEP)
+    faces = tuple(_shift(full, -st) for st in _STEP)
+    return ahead, faces
 
 
 def _use(layouts: list[World], index: dict, lid: int, y: int, x: int, facing: int) -> int | None:
@@ -73,7 +113,7 @@ def _use(layouts: list[World], index: dict, lid: int, y: int, x: int, facing: in
     (added where new), -1 if that reaches the goal, None if nothing changes or it picks up
     what the goal never needs."""
     base = layouts[lid]
-    w = base.copy()
+    w = base.copy(observe=False)
     w.y, w.x, w.facing = y, x, facing
     if w.apply(USE) < 0:
         return None

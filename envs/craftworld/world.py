@@ -147,10 +147,37 @@ def generate(
 ) -> tuple[np.ndarray, int, int]:
     """A random world for ``spec``: (grid of kind+1 codes, agent row, agent col).
 
-    One world of :func:`generate_batch` (the single and the batched env draw alike).
+    The world :func:`generate_batch` draws from ``rng`` (the single and the batched env draw
+    alike; tested), by the same steps on one world's 1-D arrays: a single env resets one world
+    at a time, where the batch's 2-D bookkeeping costs more than the draw.
     """
-    grids, ys, xs = generate_batch(book, spec, [rng])
-    return grids[0], int(ys[0]), int(xs[0])
+    t = _templates(book.boundary, spec)
+    n_pockets, n_free, n_obj = len(spec.pockets), t.free.shape[1], len(spec.objects)
+    n_corners = len(CORNERS)
+    n_draw = n_corners + n_free + 1
+    for _ in range(1000):
+        u = rng.random(n_draw)
+        corners = np.argsort(u[:n_corners])[:n_pockets]
+        pid = int((corners * t.radix).sum())
+        cells = t.free[pid][np.argsort(u[n_corners : n_corners + n_free])[:n_obj]]
+        flat = t.base[pid].copy()
+        flat[cells] = t.codes
+        empty = flat == 0
+        agent = int(np.flatnonzero(empty)[int(u[-1] * t.n_open)])
+        free = int.from_bytes(np.packbits(empty, bitorder="little").tobytes(), "little")
+        near = _grow(_reach(free, agent))
+        if n_pockets and not all(
+            any((near >> int(c)) & 1 for c in pocket)
+            for pocket in t.walls[pid].reshape(n_pockets, -1)
+        ):
+            continue
+        if len(t.starts):
+            seen = [(near >> int(c)) & 1 for c in cells[t.order]]
+            got = np.add.reduceat(np.asarray(seen, dtype=np.int64), t.starts)
+            if not (got >= t.needs).all():
+                continue
+        return flat.reshape(SIZE, SIZE), agent // SIZE, agent % SIZE
+    raise RuntimeError(f"could not place a reachable world for task {spec.name!r}")
 
 
 def generate_batch(
@@ -314,14 +341,17 @@ class World:
         self.obs = self.observe()
 
     # -- copying ------------------------------------------------------------------------------
-    def copy(self) -> World:
+    def copy(self, observe: bool = True) -> World:
+        """A copy; ``observe=False`` leaves out the observation and its caches (``obs`` and
+        ``observe`` are then unusable): searches that only play the rules skip their upkeep."""
         w = object.__new__(World)
         w.book, w.spec = self.book, self.spec
         w.grid, w.inv = self.grid.copy(), self.inv.copy()
         w.y, w.x, w.facing, w.t = self.y, self.x, self.facing, self.t
         w.used_on, w.picked = self.used_on, self.picked
-        w.obs = self.obs.copy()
-        w._table = self._table.copy()
+        observed = observe and self._table is not None
+        w.obs = self.obs.copy() if observed else None
+        w._table = self._table.copy() if observed else None
         w._key = self._key
         return w
 
@@ -339,7 +369,8 @@ class World:
         """Empty cell (r, c) and keep the observation caches in step."""
         self.grid[r, c] = 0
         self._key = None
-        self._table.clear_one(r, c)
+        if self._table is not None:
+            self._table.clear_one(r, c)
 
     def apply(self, action: int) -> float:
         """One primitive step (the clock advances); returns the pick-up penalty part of reward."""
@@ -385,7 +416,8 @@ class World:
 
     def inventory_changed(self) -> None:
         """The inventory changed: refresh its observation row."""
-        self._table.held[0] = self.inv > 0
+        if self._table is not None:
+            self._table.held[0] = self.inv > 0
 
     @property
     def goal_reached(self) -> bool:

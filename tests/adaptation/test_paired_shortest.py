@@ -9,7 +9,8 @@ import pytest
 
 from optlib.adaptation.collector import SingleEnvs
 from optlib.adaptation.config import for_env
-from optlib.adaptation.paired_shortest import CACHE, paired_steps, shortest_of_starts
+from optlib.adaptation.experiments import TABLE2, run_rows
+from optlib.adaptation.paired_shortest import CACHE, paired_steps, search_window, shortest_of_starts
 from optlib.adaptation.trainer import Trainer
 from optlib.envs.catalog import family
 from optlib.envs.craftworld.shortest import shortest_steps
@@ -96,3 +97,24 @@ def test_a_checkpoint_from_before_the_starts_resumes_and_records_the_next_episod
     # the episodes running at step 1000 lost their starts, but all ended before the window
     assert window and window == unbroken.window_episodes()
     assert resumed.collector.envs.starts.count(None) == 0  # each env has begun a named one
+
+
+def test_the_workers_search_each_window_as_their_run_ends(tmp_path):
+    """Table 2's runs: the base rows go to the pool first, the results come back in the rows'
+    order, and each worker leaves its run's searches in the run folder (``then``)."""
+    rows = [TABLE2[0], TABLE2[1]]  # options only (learns in 300 steps), then a base row
+    done = run_rows(
+        "craftworld", rows, seeds=1, steps=300, workers=2, out_dir=tmp_path, then=search_window
+    )
+    assert [(row.label, r.agent_config().base) for row, (r,) in done] == [
+        (rows[0].label, False),
+        (rows[1].label, True),
+    ]
+    (row0,) = done[0][1]
+    assert any(w["success"] for w in row0.window)
+    cache = tmp_path / "row0" / "seed0" / CACHE
+    kept = json.loads(cache.read_text())
+    solved = [w for w in row0.window if w["success"]]
+    assert kept["shortest"] == shortest_of_starts(
+        "craftworld", "plank", [w["start"] for w in solved]
+    )

@@ -12,7 +12,7 @@ from optlib.adaptation.checkpoint import encode, from_bytes, to_bytes
 from optlib.core.errors import InvalidInputError, NotFoundError
 from optlib.envs.craftworld import api
 from optlib.envs.craftworld.env import CraftWorldEnv
-from optlib.envs.craftworld.world import SIZE, reachable
+from optlib.envs.craftworld.world import SIZE, generate, generate_batch, reachable, task_spec
 
 
 def test_spaces_and_api_constants():
@@ -61,6 +61,16 @@ def test_generated_worlds_hold_what_the_task_needs(book):
             assert (
                 reachable(grid, env.state.y, env.state.x) >> (env.state.y * SIZE + env.state.x)
             ) & 1
+
+
+def test_the_one_world_generator_draws_the_batchs_world(book):
+    # the single env's generate and the batched env's generate_batch: one rule, two codes
+    for task in ("plank", "bridge", "gold", "gem", "goldbar"):
+        spec = task_spec(book, task)
+        for seed in range(300):
+            grid, y, x = generate(book, spec, np.random.default_rng(seed))
+            grids, ys, xs = generate_batch(book, spec, [np.random.default_rng(seed)])
+            assert (grid == grids[0]).all() and (y, x) == (ys[0], xs[0]), (task, seed)
 
 
 def test_moves_turn_and_step_only_into_empty_cells(world_grid):

@@ -88,7 +88,7 @@ class SelfImitationBuffer:
         """The replay, its generator and the unfinished episodes, as plain data (JSON values and
         numpy arrays; ``adaptation.checkpoint``)."""
         return {
-            "obs": self.obs[: self.size],
+            **_obs_state(self.obs[: self.size]),
             "actions": self.actions[: self.size],
             "masks": self.masks[: self.size],
             "returns": self.returns[: self.size],
@@ -103,12 +103,29 @@ class SelfImitationBuffer:
         if size > self.capacity or len(state["pending"]) != len(self._pending):
             raise ValueError("self-imitation state of another size")
         self.size, self.pos = size, int(state["pos"])
-        self.obs[:size] = state["obs"]
+        if "obs_bits" in state:
+            self.obs[:size] = np.unpackbits(state["obs_bits"], axis=1, count=self.obs.shape[1])
+        else:
+            self.obs[:size] = state["obs"]
         self.actions[:size] = state["actions"]
         self.masks[:size] = state["masks"]
         self.returns[:size] = state["returns"]
         self.rng.bit_generator.state = state["rng"]
         self._pending = [_pending_steps(p) for p in state["pending"]]
+
+
+_ONE = np.float16(1.0).view(np.uint16)
+
+
+def _obs_state(obs: np.ndarray) -> dict[str, np.ndarray]:
+    """The stored observations for a checkpoint: one bit each where every value is 0 or 1 (a
+    CraftWorld replay: 2.6 MB for 10,000 rows instead of 42, and a write a sixth as long), else
+    as they are."""
+    bits = obs.view(np.uint16)
+    nonzero = bits != 0
+    if (bits[nonzero] == _ONE).all():  # only +0.0 and 1.0
+        return {"obs_bits": np.packbits(nonzero, axis=1)}
+    return {"obs": obs}
 
 
 def _pending_state(steps: list[tuple], obs_dim: int) -> dict[str, Any]:

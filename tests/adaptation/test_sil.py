@@ -62,6 +62,21 @@ def test_the_ring_keeps_the_newest_and_sampling_is_seeded():
     assert SelfImitationBuffer(1, D, A, capacity=3, seed=7).sample(4) is None
 
 
+def test_a_checkpoint_keeps_zero_one_observations_as_bits_and_others_as_they_are():
+    for values, stored in ((np.eye(D)[[0, 3, 5]], "obs_bits"), (np.full((3, D), 0.5), "obs")):
+        buf = SelfImitationBuffer(1, D, A, capacity=4, seed=0)
+        for row in values:
+            buf.record(0, row.astype(np.float32), 1, None, 1.0, 0.99)
+        buf.end_episode(0, terminated=True)
+        state = buf.state_dict()
+        other = ({"obs", "obs_bits"} - {stored}).pop()
+        assert stored in state and other not in state
+        back = SelfImitationBuffer(1, D, A, capacity=4, seed=0)
+        back.load_state_dict(state)
+        np.testing.assert_array_equal(back.obs, buf.obs)
+        assert back.obs.dtype == np.float16
+
+
 def _agent(**kw) -> AugmentedAgent:
     torch.manual_seed(0)
     cfg = for_env("craftworld", options=["get_wood"], base_sil=True, sil_batch=8, **kw)

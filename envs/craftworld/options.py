@@ -38,10 +38,11 @@ class Field:
     ``walk`` the walking distance to the nearest cell that is next to a target (then turn) or one
     step behind such a cell in line with the target (then step in, arriving face to face).
     Cells are bits of Python ints (bit ``r * SIZE + c``): the breadth-first search grows whole
-    layers at once.
+    layers at once and keeps them as they are (``layers[d]``: the cells at walking distance
+    ``d``), so a field costs a few shifts per layer, and a lookup one bit test per layer.
     """
 
-    __slots__ = ("free", "targets", "beside", "walk")
+    __slots__ = ("free", "targets", "beside", "layers", "reach")
 
     def __init__(self, free: int, targets: int) -> None:
         beside = sources = 0
@@ -49,39 +50,57 @@ class Field:
             c = _shift(targets, -st) & free  # standing at c facing along st looks at a target
             beside |= c
             sources |= c | (_shift(c, -st) & free)
-        walk = [UNREACHABLE] * (SIZE * SIZE)
-        layer, seen, d = sources, sources, 0
+        layers = []
+        layer, seen = sources, sources
         while layer:
-            m = layer
-            while m:
-                low = m & -m
-                walk[low.bit_length() - 1] = d
-                m ^= low
+            layers.append(layer)
             grown = layer << 1 | layer >> 1 | layer << SIZE | layer >> SIZE
             layer = grown & free & ~seen
             seen |= layer
-            d += 1
-        self.free, self.targets, self.beside, self.walk = free, targets, beside, walk
+        self.free, self.targets, self.beside = free, targets, beside
+        self.layers, self.reach = layers, seen
+
+    def reaches(self, cell: int) -> bool:
+        """Whether a target can be faced from ``cell``."""
+        return bool((self.reach >> cell) & 1)
+
+    def walk(self, cell: int) -> int:
+        """The walking distance from ``cell`` (see the class); ``UNREACHABLE`` if none."""
+        if not (self.reach >> cell) & 1:
+            return UNREACHABLE
+        for d, layer in enumerate(self.layers):
+            if (layer >> cell) & 1:
+                return d
+        raise AssertionError("a reached cell is in some layer")
 
     def at(self, cell: int, facing: int) -> int:
         """Steps to USE from (cell, facing); ``UNREACHABLE`` if no target can be faced."""
-        w = self.walk[cell]
-        if w == UNREACHABLE:
+        if not (self.reach >> cell) & 1:
             return UNREACHABLE
         if (self.beside >> cell) & 1:
             return 0 if (self.targets >> (cell + _STEP[facing])) & 1 else 1
-        return 1 + w
+        return 1 + self.walk(cell)
 
     def descend(self, cell: int, facing: int) -> int:
         """The action that lowers the distance: USE at 0, else the lowest move that does."""
         here = self.at(cell, facing)
         if here == 0:
             return USE
+        if here == UNREACHABLE:
+            raise RuntimeError("descend called from an unreachable state")
+        # at(m, a) == here - 1, tested bit by bit: a cell beside a target is 0 facing it and 1
+        # otherwise, any other reached cell at walking distance here - 2
+        below = self.layers[here - 2] if here >= 2 else 0
         for a in range(4):
             n = cell + _STEP[a]
-            if self.at(n if (self.free >> n) & 1 else cell, a) == here - 1:
+            m = n if (self.free >> n) & 1 else cell
+            if (self.beside >> m) & 1:
+                step = 0 if (self.targets >> (m + _STEP[a])) & 1 else 1
+                if step == here - 1:
+                    return a
+            elif (below >> m) & 1:
                 return a
-        raise RuntimeError("descend called from an unreachable state")
+        raise RuntimeError("descend found no move down from a reached state")
 
 
 def _bits(cells) -> int:
@@ -146,11 +165,11 @@ class CraftOption(Option):
         neither can be reached). Moves leave it the same; only a USE can change it."""
         cell = world.y * SIZE + world.x
         field = self._field(world, False)
-        if field.walk[cell] < UNREACHABLE:
+        if field.reaches(cell):
             return field
         if self.wall is not None and world.inv[self.tool] > 0:
             field = self._field(world, True)
-            if field.walk[cell] < UNREACHABLE:
+            if field.reaches(cell):
                 return field
         return None
 

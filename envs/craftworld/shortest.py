@@ -11,11 +11,13 @@ can score from that state (``adaptation.experiments.primitive_optimum``).
 
 from __future__ import annotations
 
+import functools
 from collections import deque
 
 import numpy as np
 
-from optlib.envs.craftworld.world import DX, DY, N_ACTIONS, SIZE, USE, World
+from optlib.envs.craftworld.cookbook import Cookbook
+from optlib.envs.craftworld.world import DX, DY, N_ACTIONS, SIZE, USE, TaskSpec, World
 
 
 def _key(w: World) -> tuple:
@@ -33,7 +35,7 @@ def shortest_steps(world: World, max_steps: int) -> int | None:
     free cell) or the layer kept in place (against a blocked one, a turn). Only the states that
     face a non-empty cell are looked at one by one, for USE. The same breadth-first search as
     :func:`shortest_steps_by_copies`, which copies the world at every node (tested against it),
-    about 25 times faster (0.25 against 6.1 ms a plank world, 1.0 against 25 ms a bridge one)."""
+    about 30 times faster (0.19 against 5.9 ms a plank world, 0.74 against 24 ms a bridge one)."""
     if world.goal_reached:
         return world.t
     layouts = [world]
@@ -95,17 +97,27 @@ def _shift(bits: int, step: int) -> int:
 
 def _masks(w: World) -> tuple[tuple[int, ...], tuple[int, ...]]:
     """Per direction, the cells whose neighbour that way is free (a move steps there) and those
-    whose neighbour that way holds something USE may act on (not empty, not the boundary:
-    ``World.apply`` changes nothing there)."""
+    whose neighbour that way holds something the search may USE (:func:`_acts_on`)."""
     flat = w.grid.ravel()
     free = int.from_bytes(np.packbits(flat == 0, bitorder="little").tobytes(), "little")
     full = int.from_bytes(
-        np.packbits((flat != 0) & (flat != w.book.boundary + 1), bitorder="little").tobytes(),
-        "little",
+        np.packbits(_acts_on(w.book, w.spec)[flat], bitorder="little").tobytes(), "little"
     )
     ahead = tuple(_shift(free, -st) for st in _STEP)
     faces = tuple(_shift(full, -st) for st in _STEP)
     return ahead, faces
+
+
+@functools.cache
+def _acts_on(book: Cookbook, spec: TaskSpec) -> np.ndarray:
+    """Per cell code: whether USE facing it can change anything that the search keeps. Not an
+    empty cell, not the boundary (``World.apply`` changes nothing there) and not a primitive
+    that the goal never needs (its pick-up costs the penalty, and the search skips it)."""
+    out = np.zeros(book.n_kinds + 1, dtype=bool)
+    for k in range(book.n_kinds):
+        primitive = k not in book.obstacles and k not in book.at_workshop and k != book.boundary
+        out[k + 1] = k != book.boundary and not (primitive and spec.penalty[k] < 0)
+    return out
 
 
 def _use(layouts: list[World], index: dict, lid: int, y: int, x: int, facing: int) -> int | None:

@@ -244,9 +244,13 @@ def run_rows(
             n = i if numbers is None else numbers[i]
             sub = None if out_dir is None else Path(out_dir) / f"row{n}" / f"seed{seed}"
             jobs.append((cfg.replace(seed=seed), sub))
-    # the base network's runs first, the longest by far: the pool's last minutes are then the
+    # the longest runs first (the base network's, then those with every option the task needs,
+    # then those that can never reach the goal, the shortest): the pool's last minutes are then
     # short runs on both cores, not one long run on one (results keep the rows' order)
-    order = sorted(range(len(jobs)), key=lambda j: not jobs[j][0].base)
+    cost = [
+        2 if row.base else 0 if row.target == "0.0" else 1 for row in rows for _ in range(seeds)
+    ]
+    order = sorted(range(len(jobs)), key=lambda j: -cost[j])
     ran = run_jobs([jobs[j] for j in order], workers=workers, desc=env, resume=resume, then=then)
     results: list[TrainResult] = [None] * len(jobs)  # type: ignore[list-item]
     for k, j in enumerate(order):

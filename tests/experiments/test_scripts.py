@@ -20,6 +20,7 @@ SCRIPTS = {
     "base_distance.py": ["300"],
     "base_imitation_bound.py": ["1", "2", "2"],
     "base_sharpness.py": ["300"],
+    "batched_field.py": ["bridge", "12"],
     "diagnose_loops.py": ["300", "noop"],
     "kind_embedding.py": ["4", "plank", "get_wood", "300", "0"],
     "observation_extras.py": ["last", "plank", "get_wood", "300", "tuned"],
@@ -53,6 +54,8 @@ def test_script_runs_with_a_tiny_budget(script, tmp_path):
         stacked = out["stacked_seeds"]  # the stacked seeds compute each seed's own network
         assert stacked["seeds"] == 5 and stacked["max_abs_difference"] < 1e-4
         assert stacked["separate_us_per_seed"] > 0 and stacked["stacked_us_per_seed"] > 0
+    if script == "batched_field.py":  # the batched field is the same field
+        assert out["same_distances"] and set(out["per_world_us"]) >= {"bitset", "numpy_10"}
     if script == "steps_excess.py":  # every base row, each split beside the option-first bound
         assert [r["row"] for r in out["rows"]] == [1, 2, 6]
         assert all(r["option_first"] >= 1.0 and len(r["per_seed"]) == 1 for r in out["rows"])

@@ -63,3 +63,14 @@ def test_workers_exit_when_the_parent_is_killed(tmp_path):
         for p in tmp_path.glob("*.pid"):
             if _alive(int(p.stem)):
                 os.kill(int(p.stem), signal.SIGKILL)
+
+
+def test_post_processing_in_the_workers_needs_processes():
+    from optlib.adaptation.config import for_env
+    from optlib.adaptation.paired_shortest import search_window
+    from optlib.adaptation.runner import run_jobs
+    from optlib.core.errors import InvalidInputError
+
+    jobs = [(for_env("craftworld", total_steps=10), None)]
+    with pytest.raises(InvalidInputError, match="needs processes"):
+        run_jobs(jobs, executor="ray", then=search_window)

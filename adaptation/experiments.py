@@ -244,18 +244,21 @@ def run_rows(
             n = i if numbers is None else numbers[i]
             sub = None if out_dir is None else Path(out_dir) / f"row{n}" / f"seed{seed}"
             jobs.append((cfg.replace(seed=seed), sub))
-    # the longest runs first (the base network's, then those with every option the task needs,
-    # then those that can never reach the goal, the shortest): the pool's last minutes are then
-    # short runs on both cores, not one long run on one (results keep the rows' order)
-    cost = [
-        2 if row.base else 0 if row.target == "0.0" else 1 for row in rows for _ in range(seeds)
-    ]
-    order = sorted(range(len(jobs)), key=lambda j: -cost[j])
+    order = longest_first(rows, seeds)
     ran = run_jobs([jobs[j] for j in order], workers=workers, desc=env, resume=resume, then=then)
     results: list[TrainResult] = [None] * len(jobs)  # type: ignore[list-item]
-    for k, j in enumerate(order):
-        results[j] = ran[k]
+    for j, result in zip(order, ran, strict=True):
+        results[j] = result
     return [(row, results[i * seeds : (i + 1) * seeds]) for i, row in enumerate(rows)]
+
+
+def longest_first(rows: list[Row], seeds: int) -> list[int]:
+    """The order in which :func:`run_rows` hands its (row, seed) jobs to the pool: the base
+    network's rows first (the longest by far), then the others but those that can never reach
+    the goal (target ``0.0``, the shortest), rows in order within each. The pool's last
+    minutes are then short runs on both cores, not one long run on one."""
+    cost = [2 if row.base else 0 if row.target == "0.0" else 1 for row in rows]
+    return sorted(range(len(rows) * seeds), key=lambda j: -cost[j // seeds])
 
 
 def table2(

@@ -106,8 +106,7 @@ class MLP(nn.Module):
 
     def above_first(self, h: torch.Tensor) -> torch.Tensor:
         """``self.net[1:](h)``: the same ops called directly (slicing a ``Sequential`` builds a
-        new one per call, and every module call has its hooks' overhead: 6 % of a training
-        step of the default agent)."""
+        new one per call, and every module call has its hooks' overhead)."""
         hidden, out = self.net[2], self.net[4]
         h = torch.tanh(F.linear(torch.tanh(h), hidden.weight, hidden.bias))
         return F.linear(h, out.weight, out.bias)

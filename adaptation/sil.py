@@ -119,7 +119,7 @@ _ONE = np.float16(1.0).view(np.uint16)
 
 def _obs_state(obs: np.ndarray) -> dict[str, np.ndarray]:
     """The stored observations for a checkpoint: one bit each where every value is 0 or 1 (a
-    CraftWorld replay: 2.6 MB for 10,000 rows instead of 42, and a write a sixth as long), else
+    CraftWorld replay: 2.6 MB for 10,000 rows instead of 42), else
     as they are."""
     bits = obs.view(np.uint16)
     nonzero = bits != 0

@@ -25,8 +25,8 @@ import time
 import numpy as np
 
 from optlib.envs.craftworld import api
-from optlib.envs.craftworld.options import UNREACHABLE, Field, _bits
-from optlib.envs.craftworld.world import SIZE
+from optlib.envs.craftworld.options import UNREACHABLE, Field
+from optlib.envs.craftworld.world import SIZE, bitmask
 
 # (dy, dx) of DOWN, UP, LEFT, RIGHT, as the world's moves
 DIRECTIONS = ((1, 0), (-1, 0), (0, -1), (0, 1))
@@ -72,8 +72,7 @@ def numpy_walk(grids: np.ndarray, code: int) -> np.ndarray:
 
 def bitset_field(grid: np.ndarray, code: int) -> Field:
     flat = grid.ravel()
-    free = int.from_bytes(np.packbits(flat == 0, bitorder="little").tobytes(), "little")
-    return Field(free, _bits(np.flatnonzero(flat == code)))
+    return Field(bitmask(flat == 0), bitmask(flat == code))
 
 
 def _per_world_us(f, n_worlds: int, repeats: int = 3) -> float:

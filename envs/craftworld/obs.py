@@ -93,8 +93,8 @@ def _one_cell() -> list[tuple[np.ndarray, np.ndarray]]:
 
 
 _ONE_CELL = _one_cell()
-_ROWS_ONE: dict[int, np.ndarray] = {}
-"""A one-world table's observation rows per agent cell, by the number of kinds (never written)."""
+_ROWS_ONE: dict[tuple[int, int], np.ndarray] = {}
+"""World 0's observation rows per agent cell, by (kinds, worlds) of the table (never written)."""
 
 
 class ObsTable:
@@ -114,7 +114,6 @@ class ObsTable:
         self.table[1 : k + 1] = np.eye(k, dtype=np.uint8)
         self.local = np.zeros((n, _LSIZE, _LSIZE), dtype=np.uint8)
         self.wide = np.zeros((n, _WSIZE, _WSIZE), dtype=np.uint8)
-        self._rows_one: np.ndarray | None = None
         self._views()
 
     def _views(self) -> None:
@@ -137,7 +136,6 @@ class ObsTable:
         out = object.__new__(ObsTable)
         out.n, out.k, out.pool_base, out.held_base = self.n, self.k, self.pool_base, self.held_base
         out.table, out.local, out.wide = self.table.copy(), self.local.copy(), self.wide.copy()
-        out._rows_one = self._rows_one  # never written in place
         out._views()
         return out
 
@@ -201,16 +199,13 @@ class ObsTable:
     def observe_one(self, y: int, x: int) -> np.ndarray:
         """The observation of world 0 with its agent at (y, x) (the single env's fast path:
         index rows per agent cell are prepared once, the local window is a slice)."""
-        if self._rows_one is None:
-            # the same for every one-world table of k kinds (row indices, not contents): made
-            # once per process, not once per reset
-            self._rows_one = _ROWS_ONE.get(self.k)
-            if self._rows_one is None:
-                cells = np.arange(SIZE * SIZE)
-                self._rows_one = _ROWS_ONE[self.k] = self.rows(
-                    np.zeros(SIZE * SIZE, dtype=np.int64), cells // SIZE, cells % SIZE
-                )
-        rows = self._rows_one[y * SIZE + x].copy()
+        table = _ROWS_ONE.get((self.k, self.n))
+        if table is None:  # row indices, the same for every table of this size: made once
+            cells = np.arange(SIZE * SIZE)
+            table = _ROWS_ONE[self.k, self.n] = self.rows(
+                np.zeros(SIZE * SIZE, dtype=np.int64), cells // SIZE, cells % SIZE
+            )
+        rows = table[y * SIZE + x].copy()
         rows[: LOCAL * LOCAL] = self.local[0, y : y + LOCAL, x : x + LOCAL].ravel()
         return np.take(self.table, rows, axis=0).reshape(N_SLOTS * self.k)
 

@@ -17,16 +17,10 @@ from __future__ import annotations
 import numpy as np
 
 from optlib.envs.craftworld.cookbook import Cookbook
-from optlib.envs.craftworld.world import DX, DY, SIZE, USE, World
+from optlib.envs.craftworld.world import CELL_STEP, SIZE, USE, World, bitmask, shift_cells
 from optlib.envs.options import Option, TeleportResult
 
 UNREACHABLE = 1 << 30
-_STEP = tuple(DY[a] * SIZE + DX[a] for a in range(4))
-
-
-def _shift(bits: int, step: int) -> int:
-    """Move every set cell by ``step`` flat cells (the boundary ring absorbs row wrap-around)."""
-    return bits << step if step > 0 else bits >> -step
 
 
 class Field:
@@ -46,10 +40,10 @@ class Field:
 
     def __init__(self, free: int, targets: int) -> None:
         beside = sources = 0
-        for st in _STEP:
-            c = _shift(targets, -st) & free  # standing at c facing along st looks at a target
+        for st in CELL_STEP:
+            c = shift_cells(targets, -st) & free  # standing at c facing along st looks at a target
             beside |= c
-            sources |= c | (_shift(c, -st) & free)
+            sources |= c | (shift_cells(c, -st) & free)
         layers = []
         layer, seen = sources, sources
         while layer:
@@ -78,7 +72,7 @@ class Field:
         if not (self.reach >> cell) & 1:
             return UNREACHABLE
         if (self.beside >> cell) & 1:
-            return 0 if (self.targets >> (cell + _STEP[facing])) & 1 else 1
+            return 0 if (self.targets >> (cell + CELL_STEP[facing])) & 1 else 1
         return 1 + self.walk(cell)
 
     def descend(self, cell: int, facing: int) -> int:
@@ -92,10 +86,10 @@ class Field:
         # otherwise, any other reached cell at walking distance here - 2
         below = self.layers[here - 2] if here >= 2 else 0
         for a in range(4):
-            n = cell + _STEP[a]
+            n = cell + CELL_STEP[a]
             m = n if (self.free >> n) & 1 else cell
             if (self.beside >> m) & 1:
-                step = 0 if (self.targets >> (m + _STEP[a])) & 1 else 1
+                step = 0 if (self.targets >> (m + CELL_STEP[a])) & 1 else 1
                 if step == here - 1:
                     return a
             elif (below >> m) & 1:
@@ -152,7 +146,7 @@ class CraftOption(Option):
             )
         else:
             targets = _bits(cells)
-        free = int.from_bytes(np.packbits(flat == 0, bitorder="little").tobytes(), "little")
+        free = bitmask(flat == 0)
         hit = Field(free, targets)
         if len(self._cache) > 256:  # bounded memory
             self._cache.clear()

@@ -17,7 +17,18 @@ from collections import deque
 import numpy as np
 
 from optlib.envs.craftworld.cookbook import Cookbook
-from optlib.envs.craftworld.world import DX, DY, N_ACTIONS, SIZE, USE, TaskSpec, World
+from optlib.envs.craftworld.world import (
+    CELL_STEP,
+    DX,
+    DY,
+    N_ACTIONS,
+    SIZE,
+    USE,
+    TaskSpec,
+    World,
+    bitmask,
+    shift_cells,
+)
 
 
 def _key(w: World) -> tuple:
@@ -33,9 +44,10 @@ def shortest_steps(world: World, max_steps: int) -> int | None:
     and, within a layout, on whole layers of states at once: the states of one facing are the
     bits of a Python int (bit ``r * SIZE + c``), and a move is a shift of the layer (into a
     free cell) or the layer kept in place (against a blocked one, a turn). Only the states that
-    face a non-empty cell are looked at one by one, for USE. The same breadth-first search as
+    face something USE may act on are looked at one by one. The same breadth-first search as
     :func:`shortest_steps_by_copies`, which copies the world at every node (tested against it),
-    about 30 times faster (0.19 against 5.9 ms a plank world, 0.74 against 24 ms a bridge one)."""
+    20-35 times faster (``experiments/steps_excess.py``'s ``search_ms``: 0.33 against 6.8 ms a
+    plank world, 1.0 against 37 ms a bridge one, each world's reset included)."""
     if world.goal_reached:
         return world.t
     layouts = [world]
@@ -57,8 +69,8 @@ def shortest_steps(world: World, max_steps: int) -> int | None:
             here = planes[0] | planes[1] | planes[2] | planes[3]
             grown = nxt.setdefault(lid, [0, 0, 0, 0])
             for a in range(USE):  # moves: a step where the cell ahead is free, else a turn
-                grown[a] |= _shift(here & ahead[a], _STEP[a]) | (here & ~ahead[a])
-            for f in range(USE):  # USE: only from the states that face a non-empty cell
+                grown[a] |= shift_cells(here & ahead[a], CELL_STEP[a]) | (here & ~ahead[a])
+            for f in range(USE):  # USE: only from the states that face what it may act on
                 m = planes[f] & faces[f]
                 while m:
                     low = m & -m
@@ -87,24 +99,13 @@ def shortest_steps(world: World, max_steps: int) -> int | None:
     return None
 
 
-_STEP = tuple(DY[a] * SIZE + DX[a] for a in range(USE))
-
-
-def _shift(bits: int, step: int) -> int:
-    """Every set cell moved by ``step`` flat cells."""
-    return bits << step if step > 0 else bits >> -step
-
-
 def _masks(w: World) -> tuple[tuple[int, ...], tuple[int, ...]]:
     """Per direction, the cells whose neighbour that way is free (a move steps there) and those
     whose neighbour that way holds something the search may USE (:func:`_acts_on`)."""
     flat = w.grid.ravel()
-    free = int.from_bytes(np.packbits(flat == 0, bitorder="little").tobytes(), "little")
-    full = int.from_bytes(
-        np.packbits(_acts_on(w.book, w.spec)[flat], bitorder="little").tobytes(), "little"
-    )
-    ahead = tuple(_shift(free, -st) for st in _STEP)
-    faces = tuple(_shift(full, -st) for st in _STEP)
+    free, acted_on = bitmask(flat == 0), bitmask(_acts_on(w.book, w.spec)[flat])
+    ahead = tuple(shift_cells(free, -st) for st in CELL_STEP)
+    faces = tuple(shift_cells(acted_on, -st) for st in CELL_STEP)
     return ahead, faces
 
 

@@ -124,9 +124,19 @@ def _reach(free: int, start: int) -> int:
         reach = grown
 
 
-def _bits(mask: np.ndarray) -> int:
-    """A flat bool array as a Python int (bit i = mask[i])."""
+def bitmask(mask: np.ndarray) -> int:
+    """A flat bool array as a Python int (bit i = mask[i]): the cell sets that the options'
+    distance fields, the flood fills and the shortest-path search shift and combine."""
     return int.from_bytes(np.packbits(mask, bitorder="little").tobytes(), "little")
+
+
+CELL_STEP = tuple(DY[a] * SIZE + DX[a] for a in range(4))
+"""The flat-cell offset of each move (DOWN, UP, LEFT, RIGHT)."""
+
+
+def shift_cells(bits: int, step: int) -> int:
+    """Move every set cell by ``step`` flat cells (the boundary ring absorbs row wrap-around)."""
+    return bits << step if step > 0 else bits >> -step
 
 
 def _grow(bits: int) -> int:
@@ -135,7 +145,7 @@ def _grow(bits: int) -> int:
 
 def reachable(grid: np.ndarray, y: int, x: int) -> int:
     """Bitmask of the free cells the agent at (y, x) can walk to."""
-    return _reach(_bits(grid.ravel() == 0), y * SIZE + x)
+    return _reach(bitmask(grid.ravel() == 0), y * SIZE + x)
 
 
 _INTERIOR = np.array([r * SIZE + c for r in range(1, SIZE - 1) for c in range(1, SIZE - 1)])
@@ -164,7 +174,7 @@ def generate(
         flat[cells] = t.codes
         empty = flat == 0
         agent = int(np.flatnonzero(empty)[int(u[-1] * t.n_open)])
-        free = int.from_bytes(np.packbits(empty, bitorder="little").tobytes(), "little")
+        free = bitmask(empty)
         near = _grow(_reach(free, agent))
         if n_pockets and not all(
             any((near >> int(c)) & 1 for c in pocket)

@@ -9,7 +9,7 @@ import pytest
 
 from optlib.adaptation.collector import SingleEnvs
 from optlib.adaptation.config import for_env
-from optlib.adaptation.experiments import TABLE2, run_rows
+from optlib.adaptation.experiments import TABLE2, longest_first, run_rows
 from optlib.adaptation.paired_shortest import CACHE, paired_steps, search_window, shortest_of_starts
 from optlib.adaptation.trainer import Trainer
 from optlib.envs.catalog import family
@@ -99,9 +99,16 @@ def test_a_checkpoint_from_before_the_starts_resumes_and_records_the_next_episod
     assert resumed.collector.envs.starts.count(None) == 0  # each env has begun a named one
 
 
+def test_the_pool_gets_the_base_rows_first_then_the_rows_that_can_solve():
+    # Table 2's rows: 0 options, 1-2 base, 3-4 never solved, 5 options, 6 base, 7 never solved
+    order = longest_first(TABLE2, seeds=2)
+    assert [j // 2 for j in order] == [1, 1, 2, 2, 6, 6, 0, 0, 5, 5, 3, 3, 4, 4, 7, 7]
+    assert order[:2] == [2, 3]  # seeds in order within a row
+
+
 def test_the_workers_search_each_window_as_their_run_ends(tmp_path):
-    """Table 2's runs: the base rows go to the pool first, the results come back in the rows'
-    order, and each worker leaves its run's searches in the run folder (``then``)."""
+    """Table 2's runs come back in the rows' order, whatever order the pool ran them in, and
+    each worker leaves its run's searches in the run folder (``then``)."""
     rows = [TABLE2[0], TABLE2[1]]  # options only (learns in 300 steps), then a base row
     done = run_rows(
         "craftworld", rows, seeds=1, steps=300, workers=2, out_dir=tmp_path, then=search_window

@@ -25,6 +25,7 @@ SCRIPTS = {
     "kind_embedding.py": ["4", "plank", "get_wood", "300", "0"],
     "observation_extras.py": ["last", "plank", "get_wood", "300", "tuned"],
     "profile_hierarchical.py": ["300"],
+    "speed_against.py": ["{python}", "300", "3"],
     "steps_excess.py": ["300", "1", "{tmp}"],
 }
 
@@ -36,7 +37,10 @@ def test_every_script_is_covered():
 @pytest.mark.parametrize("script", sorted(SCRIPTS))
 def test_script_runs_with_a_tiny_budget(script, tmp_path):
     env = {**os.environ, "OPTLIB_EXPERIMENT_EPISODES": "3", "BC_UPDATES": "20"}
-    args = [a.replace("{tmp}", str(tmp_path)) for a in SCRIPTS[script]]
+    args = [
+        a.replace("{tmp}", str(tmp_path)).replace("{python}", sys.executable)
+        for a in SCRIPTS[script]
+    ]
     proc = subprocess.run(
         [sys.executable, str(ROOT / "experiments" / script), *args],
         capture_output=True,
@@ -54,6 +58,10 @@ def test_script_runs_with_a_tiny_budget(script, tmp_path):
         stacked = out["stacked_seeds"]  # the stacked seeds compute each seed's own network
         assert stacked["seeds"] == 5 and stacked["max_abs_difference"] < 1e-4
         assert stacked["separate_us_per_seed"] > 0 and stacked["stacked_us_per_seed"] > 0
+    if script == "speed_against.py":  # against itself: every run the same, both sides timed
+        figures = out["figures"]
+        assert set(figures) == {"options_only", "no_base", "base", "search_plank", "search_bridge"}
+        assert all(f["same_result"] and f["old_seconds"] > 0 for f in figures.values())
     if script == "batched_field.py":  # the batched field is the same field
         assert out["same_distances"] and set(out["per_world_us"]) >= {"bitset", "numpy_10"}
     if script == "steps_excess.py":  # every base row, each split beside the option-first bound

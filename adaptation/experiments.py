@@ -197,6 +197,42 @@ def primitive_optimum(
     }
 
 
+@functools.cache
+def base_return_band(
+    env: str,
+    task: str,
+    options: tuple[str, ...],
+    episodes: int = OPTIMUM_EPISODES,
+    seed: int = OPTIMUM_SEED,
+) -> dict[str, float]:
+    """R_av among the best-return policies of a base row, on :func:`primitive_optimum`'s fresh
+    episodes (an oracle column). Each walks a fastest primitive path; the SMDP learner is
+    indifferent to who takes each step, R_av is not: the last decision's +1 is discounted over
+    its length. ``return_rav``: the base network takes the last step (the share of solvable
+    worlds); ``return_rav_low``: the latest handover a fastest path allows, to an option
+    (the family's ``finishing_legs``: ``gamma**(d - 1)`` for the longest run that ends one, 1
+    where none can). An agent that learns its objective perfectly scores between the two."""
+    from optlib.envs.catalog import family
+
+    api = family(env)
+    if not hasattr(api, "finishing_legs"):
+        raise InvalidInputError(f"the {env} env family has no primitive search of option legs")
+    raw = api.make_env(task)
+    gamma = float(raw.gamma)
+    low, high = [], []
+    for ep in range(episodes):
+        raw.reset(seed=seed + ep)
+        found = api.finishing_legs(raw, list(options), raw.max_steps)
+        if found is None:
+            low.append(0.0)
+            high.append(0.0)
+            continue
+        legs = found[1]
+        low.append(gamma ** (max(legs) - 1) if legs else 1.0)
+        high.append(1.0)
+    return {"return_rav": float(np.mean(high)), "return_rav_low": float(np.mean(low))}
+
+
 def meets(target: str, ours: dict[str, float], optimum: float | None) -> bool | None:
     """Whether a row's figures (``rav``, ``success``, ``steps_ratio``) meet its target."""
     if target == "optimum-0.01":
@@ -311,10 +347,12 @@ def table2(
         prim = primitive_optimum("craftworld", row.task, oracle_worlds)
         optimum: float | None = None
         if row.base:  # the base network can play any path; its shortest is also the best return
-            optimum = return_optimal = prim["rav"]
+            band = base_return_band("craftworld", row.task, tuple(row.options), oracle_worlds)
+            optimum = prim["rav"]
         else:
-            optima = teleport_optima("craftworld", row.task, tuple(row.options), oracle_worlds)
-            optimum, return_optimal = optima["rav"], optima["return_rav"]
+            band = teleport_optima("craftworld", row.task, tuple(row.options), oracle_worlds)
+            optimum = band["rav"]
+        return_optimal, return_low = band["return_rav"], band["return_rav_low"]
         rav = [_nan0(r.metrics["final_rav"]) for r in results]
         succ = [_nan0(r.metrics["final_success_rate"]) for r in results]
         seed_ratios = [None if p is None else p["ratio"] for p in pairs]
@@ -336,6 +374,7 @@ def table2(
                 "steps_ratio": ratio,
                 "optimum": optimum,
                 "return_optimal_rav": return_optimal,
+                "return_optimal_rav_low": return_low,
                 "target": row.target,
                 "met": meets(row.target, ours, optimum),
                 "met_return_optimal": meets(row.target, ours, return_optimal),

@@ -176,8 +176,11 @@ def optimum_cmd(
     worlds that Table 2's optimum column uses: with a base network (the share of worlds where the
     goal can be reached, and the fastest primitive path's mean length, an exhaustive search) and,
     with --options, of those options' best sequence (an exhaustive search over sequences), beside
-    the R_av of the sequence with the best discounted return, which a perfect learner scores."""
-    from optlib.adaptation.experiments import primitive_optimum, teleport_optima
+    the R_av of the sequences with the best discounted return, which a perfect learner scores
+    (the highest and the lowest; and the lowest with those options and a base network, where the
+    family's search can tell: the base network handing over to an option as early as a fastest
+    path allows)."""
+    from optlib.adaptation.experiments import base_return_band, primitive_optimum, teleport_optima
 
     api = _family(env_name)
     names = [o for o in (options or "").split(",") if o]
@@ -198,6 +201,10 @@ def optimum_cmd(
             optima = teleport_optima(api.FAMILY, task, tuple(names), episodes)
             row["with_options"] = optima["rav"]
             row["with_options_best_return_rav"] = optima["return_rav"]
+            row["with_options_best_return_rav_low"] = optima["return_rav_low"]
+            if hasattr(api, "finishing_legs"):
+                band = base_return_band(api.FAMILY, task, tuple(names), episodes)
+                row["with_options_and_base_best_return_rav_low"] = band["return_rav_low"]
         rows.append(row)
     if as_json:
         emit_json(rows)

@@ -185,6 +185,7 @@ def table2_cmd(
             "success",
             "steps_ratio",
             "optimum",
+            "return_optimal_rav_low",
             "return_optimal_rav",
             "target",
             "met",

@@ -109,6 +109,8 @@ OPTIONAL: dict[str, str] = {
     "reset_instance": "(env, seed, vary=) -> obs: a varied instance of a task (retrieval data)",
     "state_descriptor": "(state) -> float32 vector of the whole initial world (retrieval query)",
     "shortest_steps": "(state, max_steps) -> primitive steps to the goal (experiments)",
+    "finishing_legs": "(state, options, max_steps) -> (fastest clock, lengths of the option runs "
+    "that end a fastest path) or None (experiments)",
     "bench": "(**kwargs) -> steps/s figures (optlib bench env)",
     "agent_presets": "() -> {preset: {config field: value}}: the family's additions to the named "
     "presets (its measured best agent as 'default')",

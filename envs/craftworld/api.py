@@ -139,6 +139,18 @@ def shortest_steps(state: Any, max_steps: int = 100) -> int | None:
     return search(_world(state), max_steps)
 
 
+def finishing_legs(
+    state: Any, options: list[str], max_steps: int = 100
+) -> tuple[int, list[int]] | None:
+    """The fastest primitive path's clock from ``state`` (as :func:`shortest_steps`) and the
+    lengths of the runs of ``options`` (names) that can end such a path, or None within
+    ``max_steps`` (:func:`optlib.envs.craftworld.shortest.finishing_legs`)."""
+    from optlib.envs.craftworld.shortest import finishing_legs as search
+
+    best, legs = search(_world(state), [make_option(n) for n in options], max_steps)
+    return None if best < 0 else (best, legs)
+
+
 def agent_presets() -> dict[str, dict[str, Any]]:
     """CraftWorld's additions to the named agent presets (``adaptation.presets``). ``tuned``:
     the base network never repeats an action that left the observation unchanged (sound here,

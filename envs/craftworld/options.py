@@ -176,12 +176,14 @@ class CraftOption(Option):
         """Startable, and not pointless: ``get_X`` while X is held, or ``use_W`` where nothing
         can be crafted with the inventory, would change nothing that matters."""
         # the inventory first: it is cheaper than the distance field that can_start builds
+        return self.useful(state.inv) and self.can_start(state)
+
+    def useful(self, inv: np.ndarray) -> bool:
+        """Whether :meth:`available` can hold with inventory ``inv``: ``get_X`` with no X held,
+        ``use_W`` with something to craft there."""
         if self.kind in self.book.at_workshop:
-            if self.book.craft(self.kind, state.inv) is None:
-                return False
-        elif state.inv[self.kind] != 0:
-            return False
-        return self.can_start(state)
+            return self.book.craft(self.kind, inv) is not None
+        return inv[self.kind] == 0
 
     def policy(self, state: World) -> int:
         """The next action of the shortest path; USE when no path is left (``should_stop``)."""

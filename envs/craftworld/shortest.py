@@ -13,10 +13,12 @@ from __future__ import annotations
 
 import functools
 from collections import deque
+from collections.abc import Callable
 
 import numpy as np
 
 from optlib.envs.craftworld.cookbook import Cookbook
+from optlib.envs.craftworld.options import CraftOption
 from optlib.envs.craftworld.world import (
     CELL_STEP,
     DX,
@@ -48,6 +50,16 @@ def shortest_steps(world: World, max_steps: int) -> int | None:
     :func:`shortest_steps_by_copies`, which copies the world at every node (tested against it),
     20-35 times faster (``experiments/steps_excess.py``'s ``search_ms``: 0.33 against 6.8 ms a
     plank world, 1.0 against 37 ms a bridge one, each world's reset included)."""
+    return _search(world, max_steps, None)
+
+
+Visit = Callable[[int, World, list[int]], None]
+"""``visit(t, layout, fresh)``: the states first reached at clock ``t`` in one layout (a world
+of that grid and inventory; ``fresh[f]``: the cells, as bits, reached facing ``f``)."""
+
+
+def _search(world: World, max_steps: int, visit: Visit | None) -> int | None:
+    """:func:`shortest_steps`, calling ``visit`` with every layer of new states as it grows."""
     if world.goal_reached:
         return world.t
     layouts = [world]
@@ -61,6 +73,8 @@ def shortest_steps(world: World, max_steps: int) -> int | None:
     cell = world.y * SIZE + world.x
     seen[0][world.facing] = layer[0][world.facing] = 1 << cell
     t = world.t
+    if visit is not None:
+        visit(t, world, layer[0])
     while layer and t < max_steps:
         t += 1
         nxt: dict[int, list[int]] = {}
@@ -96,7 +110,85 @@ def shortest_steps(world: World, max_steps: int) -> int | None:
                 for f in range(USE):
                     s[f] |= fresh[f]
                 layer[lid] = fresh
+                if visit is not None:
+                    visit(t, layouts[lid], fresh)
     return None
+
+
+def finishing_legs(
+    world: World, options: list[CraftOption], max_steps: int
+) -> tuple[int, list[int]]:
+    """The fastest clock ``T`` to the goal from ``world`` (as :func:`shortest_steps`), and the
+    lengths of every option run that ends a fastest path: from each state first reached at
+    ``t`` where an option of ``options`` is available, its run (its own shortest walk) whose end
+    reaches the goal at ``t + d == T``, with no stray pick-up. ``(T, [])`` if no option can end
+    one; ``(-1, [])`` if the goal cannot be reached within ``max_steps``.
+
+    A fastest path's last decision pays the goal's +1 discounted over its own length, so these
+    lengths bound R_av among the paths with the best return (``adaptation.experiments``): an
+    agent that hands over to an option as early as a fastest path allows scores
+    ``gamma**(max(d) - 1)``, one that plays the last step itself 1. What a pre-encoded option's
+    run makes (its kind, used with the layout's inventory) is the same from every state of a
+    layout, so each option is tried once per layout and timed only in the layouts where it
+    finishes."""
+    runs: list[tuple[int, int]] = []
+    finishes: dict[tuple[int, int], bool] = {}
+    """Per (layout, option): whether the option's run ends at the goal there."""
+
+    def visit(t: int, layout: World, fresh: list[int]) -> None:
+        ready = [
+            (i, o)
+            for i, o in enumerate(options)
+            if finishes.get((id(layout), i), True) and o.useful(layout.inv)
+        ]
+        if not ready:
+            return
+        w = layout.copy(observe=False)  # one probe per layer, moved from state to state
+        w.t = t
+        for f, cells in enumerate(fresh):
+            while cells:
+                low = cells & -cells
+                cells ^= low
+                w.y, w.x = divmod(low.bit_length() - 1, SIZE)
+                w.facing = f
+                for i, o in ready:
+                    key = (id(layout), i)
+                    if key not in finishes:  # its first run in the layout says what it makes
+                        if not o.can_start(w):
+                            continue
+                        d = _finishes(o, w)
+                        finishes[key] = d is not None
+                    elif finishes[key]:
+                        d = _duration(o, w)
+                    else:
+                        continue
+                    if d is not None:
+                        runs.append((t, d))
+
+    best = _search(world, max_steps, visit)
+    if best is None:
+        return -1, []
+    return best, [d for t, d in runs if t + d == best]
+
+
+def _duration(option: CraftOption, world: World) -> int | None:
+    """Steps of ``option``'s run from ``world`` (None: it cannot start): with one leg, its
+    field's steps to USE and the USE; with a pocket's wall on the way, its whole run."""
+    if option.wall is not None:
+        return option.teleport(world).duration or None
+    leg = option.leg(world)
+    return None if leg is None else 1 + leg.at(world.y * SIZE + world.x, world.facing)
+
+
+def _finishes(option: CraftOption, world: World) -> int | None:
+    """The length of ``option``'s run from ``world`` if its end reaches the goal with no stray
+    pick-up, else None (``world`` is left as it was)."""
+    run = option.teleport(world)
+    w = world.copy(observe=False)
+    for a in run.actions:
+        if w.apply(a) < 0:
+            return None
+    return run.duration if run.actions and w.goal_reached else None
 
 
 def _masks(w: World) -> tuple[tuple[int, ...], tuple[int, ...]]:

@@ -66,3 +66,24 @@ def test_the_kitchen_has_no_primitive_search():
 )
 def test_a_rows_figures_meet_its_target(target, ours, optimum, expected):
     assert meets(target, ours, optimum) is expected
+
+
+def test_the_base_rows_best_return_band():
+    """With a base network every best-return policy walks a fastest path; R_av then ranges from
+    1 (the base network's own last step) down to the latest handover to an option that a
+    fastest path allows, ``gamma**(d - 1)`` for the longest such run (by hand per world)."""
+    from optlib.adaptation.experiments import base_return_band
+    from optlib.envs.catalog import family
+
+    band = base_return_band("craftworld", "bridge", ("get_wood", "use_workshop2"), episodes=4)
+    api = family("craftworld")
+    env = api.make_env("bridge")
+    by_hand = []
+    for ep in range(4):
+        env.reset(seed=123_456 + ep)
+        _, legs = api.finishing_legs(env, ["get_wood", "use_workshop2"])
+        by_hand.append(0.99 ** (max(legs) - 1))
+    assert band["return_rav"] == 1.0
+    assert band["return_rav_low"] == pytest.approx(sum(by_hand) / 4) and by_hand[0] < 1.0
+    # no option of plank [wood] + base can craft the plank: the last step is the base network's
+    assert base_return_band("craftworld", "plank", ("get_wood",), episodes=4)["return_rav_low"] == 1

@@ -113,7 +113,9 @@ def play(trainer: Any, seeds: Sequence[int], greedy: bool = False) -> list[dict[
     """One episode of ``trainer``'s agent in each world ``env.reset(seed=s)`` of ``seeds``
     (sampling as in training, or ``greedy``: the most probable choice and action), with its
     own generator, so the training state is untouched. Per episode, in ``seeds``' order:
-    ``seed``, ``steps`` (primitive), ``success`` and ``rav`` (R_av's per-episode sum)."""
+    ``seed``, ``steps`` (primitive), ``success``, ``rav`` (R_av's per-episode sum) and the last
+    decision's ``last_choice`` (``trainer.agent.base_index`` for the base network) and
+    ``last_steps`` (its primitive length, which discounts the goal's +1 in R_av)."""
     seeds = [int(s) for s in seeds]
     n = min(trainer.config.num_envs, len(seeds))
     if n == 0:
@@ -134,6 +136,8 @@ def play(trainer: Any, seeds: Sequence[int], greedy: bool = False) -> list[dict[
                 "steps": int(steps[i]),
                 "success": bool(d.success[i]),
                 "rav": float(rav[i]),
+                "last_choice": int(d.choices[i]),
+                "last_steps": int(d.durations[i]),
             }
             steps[i], rav[i] = 0, 0.0
             active[i] = ep_id[i] != episode[i]

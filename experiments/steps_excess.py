@@ -11,7 +11,11 @@ the rows' finished runs (their checkpoints), on the same fixed worlds (seeds 123
   the least any agent that opens with the option can take.
 
 Each figure is the mean primitive length of the solved episodes over the mean shortest path of
-the same worlds (``adaptation.paired_shortest``), beside the success rate. ``search_ms``: the
+the same worlds (``adaptation.paired_shortest``), beside the success rate. ``last``: where the
+sampled episodes' R_av goes (its mean, the share of solved episodes that an option ends and that
+option run's mean length, which discounts the goal's +1), beside the lowest R_av of the
+policies with the best return (``adaptation.experiments.base_return_band``: handing over to an
+option as early as a fastest path allows), an oracle column. ``search_ms``: the
 milliseconds per world of the primitive search, and of the plainest search that copies the
 world at every node (on the first 20 worlds), which it is tested against.
 
@@ -33,7 +37,7 @@ import numpy as np
 
 from optlib.adaptation.config import preset
 from optlib.adaptation.evaluation import play
-from optlib.adaptation.experiments import OPTIMUM_SEED, TABLE2, run_rows
+from optlib.adaptation.experiments import OPTIMUM_SEED, TABLE2, base_return_band, run_rows
 from optlib.adaptation.paired_shortest import paired_steps, shortest_of_starts
 from optlib.adaptation.trainer import CHECKPOINT, Trainer
 from optlib.envs.catalog import family
@@ -69,6 +73,18 @@ def ratio(episodes: list[dict], shortest: dict[int, int]) -> dict[str, float | N
     steps = float(np.mean([e["steps"] for e in solved]))
     best = float(np.mean([shortest[e["seed"]] for e in solved]))
     return {"success": len(solved) / len(episodes), "ratio": steps / best, "steps": steps}
+
+
+def last_decisions(episodes: list[dict], base_index: int) -> dict[str, float | None]:
+    """R_av's mean, and for the solved episodes the share that an option ends and the mean
+    length of that last option run."""
+    solved = [e for e in episodes if e["success"]]
+    by_option = [e["last_steps"] for e in solved if e["last_choice"] != base_index]
+    return {
+        "rav": float(np.mean([e["rav"] for e in episodes])) if episodes else None,
+        "option_ends": len(by_option) / len(solved) if solved else None,
+        "option_steps": float(np.mean(by_option)) if by_option else None,
+    }
 
 
 def seed_mean(per_seed: list[dict], kind: str, key: str) -> float | None:
@@ -116,12 +132,15 @@ def main() -> None:
         per_seed = []
         for seed in range(seeds):
             trainer = Trainer.resume(out / f"row{number}" / f"seed{seed}" / CHECKPOINT)
+            sampled = play(trainer, worlds)
             per_seed.append(
                 {
-                    "sampled": ratio(play(trainer, worlds), shortest),
+                    "sampled": ratio(sampled, shortest),
                     "greedy": ratio(play(trainer, worlds, greedy=True), shortest),
+                    "last": last_decisions(sampled, trainer.agent.base_index),
                 }
             )
+        band = base_return_band("craftworld", row.task, tuple(row.options), len(worlds))
 
         report["rows"].append(
             {
@@ -133,6 +152,10 @@ def main() -> None:
                 "greedy": seed_mean(per_seed, "greedy", "ratio"),
                 "greedy_success": seed_mean(per_seed, "greedy", "success"),
                 "option_first": float(np.mean(first) / np.mean(best)),
+                "sampled_rav": seed_mean(per_seed, "last", "rav"),
+                "option_ends": seed_mean(per_seed, "last", "option_ends"),
+                "option_steps": seed_mean(per_seed, "last", "option_steps"),
+                "best_return_rav_low": band["return_rav_low"],
                 "search_ms": search_ms(row.task, worlds[:20]),
                 "per_seed": per_seed,
             }

@@ -75,6 +75,30 @@ def patch(mode: str) -> None:
     craft_world.World.__init__ = reset_forgets(craft_world.World.__init__)
     obs_dim = craft_env.obs_dim
     craft_env.obs_dim = lambda n: obs_dim(n) + extra
+    symmetric_extras(last_on, facing_on)
+
+
+def symmetric_extras(last_on: bool, facing_on: bool) -> None:
+    """Extend the family's symmetries (``base_symmetric``) over the appended values: a one-hot of
+    an action or of the facing turns with the world as the actions do (``act_perms``)."""
+    import optlib.envs.craftworld.api as craft_api
+
+    symmetries = craft_api.symmetries
+
+    def extended() -> tuple[np.ndarray, np.ndarray]:
+        obs_perms, act_perms = symmetries()
+        blocks = []
+        start = obs_perms.shape[1]
+        for on, n in ((last_on, 5), (facing_on, 4)):
+            if on:
+                block = np.empty((len(act_perms), n), dtype=obs_perms.dtype)
+                for g, acts in enumerate(act_perms):
+                    block[g, acts[:n]] = start + np.arange(n)  # x_g[acts[a]] = x[a]
+                blocks.append(block)
+                start += n
+        return np.concatenate([obs_perms, *blocks], axis=1), act_perms
+
+    craft_api.symmetries = extended
 
 
 def patch_memory(extra: int, remember, features) -> None:
@@ -185,6 +209,7 @@ def main() -> None:
     trainer = Trainer(cfg)
     trainer.run()
     reward, success, episodes = trainer.mean_reward()
+    stats = trainer.window_stats()
     print(
         json.dumps(
             {
@@ -194,7 +219,9 @@ def main() -> None:
                 "seed": seed,
                 "obs_dim": trainer.obs_dim,
                 "mean_reward": round(reward, 3),
-                "success": round(success, 3),
+                "rav": round(stats["mean_rav"], 4),
+                "success": round(success, 4),
+                "solved_steps": round(stats["solved_steps"], 2),
                 "episodes": episodes,
             }
         )

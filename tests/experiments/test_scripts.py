@@ -23,7 +23,7 @@ SCRIPTS = {
     "batched_field.py": ["bridge", "12"],
     "diagnose_loops.py": ["300", "noop"],
     "kind_embedding.py": ["4", "plank", "get_wood", "300", "0"],
-    "observation_extras.py": ["last", "plank", "get_wood", "300", "tuned"],
+    "observation_extras.py": ["facing", "plank", "get_wood", "300", "default"],
     "profile_hierarchical.py": ["300"],
     "speed_against.py": ["{python}", "300", "3"],
     "steps_excess.py": ["300", "1", "{tmp}"],

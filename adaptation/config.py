@@ -290,6 +290,7 @@ FLAT_NAMES: dict[str, str] = {
     "sil_vf_coef": "sil.vf_coef",
     "mask_unavailable": "masks.unavailable",
     "mask_repeated_noop": "masks.repeated_noop",
+    "mask_tried": "masks.tried",
     "mask_backtrack": "masks.backtrack",
     "mask_revisit": "masks.revisit",
     "base_symmetric": "symmetric.enabled",

@@ -145,11 +145,17 @@ class MaskConfig:
     agent stood on (0: off; ``adaptation.noop``; the env family's ``move_offsets``, so CraftWorld
     only): a shortest path never enters a cell twice, and the cycles round an obstacle go. In a
     dead end the rule is lifted until a new cell is reached."""
+    tried: bool = False
+    """Mask every move of the base network that has left the observation unchanged since it
+    last changed, not only the last action (``adaptation.noop``; the env family's
+    ``move_offsets``, so CraftWorld only): two blocked moves in turn can no longer alternate for
+    the rest of an episode. A USE on nothing stays masked until the next move (a blocked move
+    turns the agent). Annexed options keep the rule."""
 
     @property
     def base_actions(self) -> bool:
         """Whether a rule masks the base network's primitive actions."""
-        return self.repeated_noop or self.backtrack or self.revisit > 0
+        return self.repeated_noop or self.backtrack or self.revisit > 0 or self.tried
 
     def validate(self, prefix: str = "masks.") -> None:
         check_types(self, prefix)

@@ -123,6 +123,7 @@ class NeuralOption(Option):
         back_moves: Sequence[int] | None = None,
         move_offsets: Sequence[Sequence[int]] | None = None,
         revisit: int = 0,
+        mask_tried: bool = False,
     ) -> None:
         self.name = name
         self.actor_state = {k: np.asarray(v, dtype=np.float32) for k, v in actor.items()}
@@ -153,6 +154,9 @@ class NeuralOption(Option):
         self.revisit = int(revisit)
         """With ``move_offsets``: leave out a move into the run's last ``revisit`` cells
         (``mask_revisit``, ``adaptation.noop``): the third rule the base may have trained with."""
+        self.mask_tried = bool(mask_tried)
+        """Leave out every action that left the observation unchanged since it last changed
+        (``mask_tried``, ``adaptation.noop``): the fourth."""
         self._trail: Any = None  # the revisit rule's memory of this run (adaptation.noop)
         self._pending = False  # the last action is not in the trail yet
         self._last: tuple[np.ndarray, int] | None = None
@@ -265,13 +269,18 @@ class NeuralOption(Option):
         ok = self.initiation.holds(f) and not self.termination.holds(f)
         if ok:  # remember what it started with (the lifted conditions refer to it)
             self._anchor = self.held_row(np.asarray(state.obs)) if self.lift else None
-            if self.back_moves is not None or self.revisit:  # nothing to take back yet
-                self._last = None
-            if self.revisit:
+            if self.back_moves is not None or self.revisit or self.mask_tried:
+                self._last = None  # nothing to take back yet
+            if self.revisit or self.mask_tried:
                 from optlib.adaptation.noop import RepeatedNoop
 
                 self._trail = RepeatedNoop(
-                    1, self.n_actions, noop=False, offsets=self.move_offsets, revisit=self.revisit
+                    1,
+                    self.n_actions,
+                    noop=False,
+                    offsets=self.move_offsets,
+                    revisit=self.revisit,
+                    tried=self.mask_tried,
                 )
                 self._pending = False
         return ok
@@ -363,6 +372,7 @@ class NeuralOption(Option):
             back_moves=meta.get("back_moves"),
             move_offsets=meta.get("move_offsets"),
             revisit=int(meta.get("revisit", 0)),
+            mask_tried=bool(meta.get("mask_tried", False)),
             symmetries=(meta.get("architecture") or {}).get("symmetries"),
         )
         opt.version = rec.get("version")  # type: ignore[attr-defined]

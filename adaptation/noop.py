@@ -24,6 +24,15 @@ one bump, a way back and forth at least two steps), so the rule removes only det
 round an obstacle that a memoryless policy follows until chance breaks them. Where every move
 is ruled out (by the trail, or by a bump earlier in the run: a dead end), the trail rule is
 lifted until the agent enters a cell it has not stood on.
+
+With ``tried`` (and ``offsets``, which say which actions are moves) the first rule remembers
+more than the last action: every move that left the observation unchanged since it last changed
+stays masked. Two blocked moves in turn (into a workshop, then into a rock) each turn the agent,
+so the last-action rule alone lets it alternate them for the rest of an episode, the policy
+seeing one observation throughout. A blocked move turns the agent, so what an action that is
+not a move does (USE) may change with it: such an action stays masked only until the next
+move. The rule costs a way back to a facing already tried (the agent must leave the cell and
+return), and it is lifted where it would leave nothing to play.
 """
 
 from __future__ import annotations
@@ -46,9 +55,14 @@ class RepeatedNoop:
         back: np.ndarray | None = None,
         offsets: np.ndarray | None = None,
         revisit: int = 0,
+        tried: bool = False,
     ) -> None:
         self.n_actions = int(n_actions)
         self.noop = bool(noop)
+        self.tried_rule = bool(tried)
+        self.tried = np.zeros((int(n_envs), self.n_actions), dtype=bool)
+        """Per env (``tried``): the actions that left the observation unchanged since it last
+        changed."""
         self.back = None if back is None else np.asarray(back, dtype=np.int64)
         """``back[a]``: the move that undoes action ``a`` (-1: none)."""
         if self.back is not None and self.back.shape != (self.n_actions,):
@@ -60,13 +74,19 @@ class RepeatedNoop:
         self.revisit = int(revisit)
         self.offsets = None if offsets is None else np.asarray(offsets, dtype=np.int64)
         """``offsets[a]``: the cell move ``a`` steps to, ``(dy, dx)`` ((0, 0): not a move)."""
-        if self.revisit and (self.offsets is None or self.offsets.shape != (self.n_actions, 2)):
-            raise ValueError(f"the revisit rule needs a move table of {self.n_actions} x 2")
+        if (self.revisit or self.tried_rule) and (
+            self.offsets is None or self.offsets.shape != (self.n_actions, 2)
+        ):
+            raise ValueError(
+                f"the revisit and tried rules need a move table of {self.n_actions} x 2"
+            )
         self._moves = (
             []
             if self.offsets is None
             else [(a, int(dy), int(dx)) for a, (dy, dx) in enumerate(self.offsets) if dy or dx]
         )  # (action, dy, dx) of each move
+        self._is_move = np.zeros(self.n_actions, dtype=bool)
+        self._is_move[[m[0] for m in self._moves]] = True
         n = int(n_envs)
         self.trail: list[list[tuple[int, int]]] = [[(0, 0)] for _ in range(n)]
         """Per env, the cells of the current run of base decisions, in order (relative)."""
@@ -84,6 +104,7 @@ class RepeatedNoop:
             back=self.back,
             offsets=self.offsets,
             revisit=self.revisit,
+            tried=self.tried_rule,
         )
 
     def state_dict(self) -> dict[str, Any]:
@@ -93,6 +114,7 @@ class RepeatedNoop:
             "trail": [list(t) for t in self.trail],
             "bumped": [sorted(b) for b in self.bumped],
             "lifted": self.lifted,
+            "tried": self.tried,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -102,12 +124,18 @@ class RepeatedNoop:
             self.trail = [[tuple(c) for c in t] for t in state["trail"]]
             self.bumped = [{tuple(c) for c in b} for b in state["bumped"]]
             self.lifted = np.asarray(state["lifted"], dtype=bool)
+        if "tried" in state:
+            self.tried = np.asarray(state["tried"], dtype=bool).reshape(self.tried.shape)
 
     def masks(self) -> np.ndarray:
         """``[N, A]`` bool, True where the action may be played."""
         m = np.ones((len(self.last), self.n_actions), dtype=bool)
         rows = np.flatnonzero(self.last >= 0)
         m[rows, self.last[rows]] = False
+        if self.tried_rule:
+            left = m & ~self.tried
+            keep = left.any(axis=1)  # never mask every action
+            m[keep] = left[keep]
         if self.revisit:
             self._mask_trail(m)
         return m
@@ -144,6 +172,12 @@ class RepeatedNoop:
         if self._undo is not None:
             last = np.where(live & ~same, self._undo[a], last)
         self.last = last
+        if self.tried_rule:
+            self.tried[~(live & same)] = False
+            rows = np.flatnonzero(live & same)
+            self.tried[rows, a[rows]] = True
+            turned = rows[self._is_move[a[rows]]]  # a blocked move turned the agent
+            self.tried[np.ix_(turned, ~self._is_move)] = False
         if self.revisit:
             self._follow(a, same, live)
 
@@ -177,13 +211,14 @@ def mask_probs(p: np.ndarray, blocked: int) -> np.ndarray:
 
 def option_rules(config: dict[str, Any]) -> dict[str, Any]:
     """The ``NeuralOption`` arguments that keep the rules a stored run's base network trained
-    with (``mask_repeated_noop``, ``back_moves``, ``move_offsets``, ``revisit``): an option
-    annexed from it masks what the network learnt under."""
+    with (``mask_repeated_noop``, ``back_moves``, ``move_offsets``, ``revisit``, ``mask_tried``):
+    an option annexed from it masks what the network learnt under."""
     from optlib.adaptation.config import stored_field
     from optlib.envs.catalog import move_offsets, reverse_moves
 
     env = str(config.get("env", "craftworld"))
     revisit = int(stored_field(config, "masks.revisit", 0) or 0)
+    tried = bool(stored_field(config, "masks.tried", False))
     return {
         "mask_repeated_noop": bool(stored_field(config, "masks.repeated_noop", False)),
         "back_moves": (
@@ -191,6 +226,7 @@ def option_rules(config: dict[str, Any]) -> dict[str, Any]:
             if stored_field(config, "masks.backtrack")
             else None
         ),
-        "move_offsets": move_offsets(env).tolist() if revisit else None,
+        "move_offsets": move_offsets(env).tolist() if revisit or tried else None,
         "revisit": revisit,
+        "mask_tried": tried,
     }

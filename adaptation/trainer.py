@@ -201,8 +201,11 @@ class Trainer:
                 self.n_primitive,
                 noop=config.masks.repeated_noop,
                 back=reverse_moves(config.env) if config.masks.backtrack else None,
-                offsets=move_offsets(config.env) if config.masks.revisit else None,
+                offsets=(
+                    move_offsets(config.env) if config.masks.revisit or config.masks.tried else None
+                ),
                 revisit=config.masks.revisit,
+                tried=config.masks.tried,
             )
             if config.base and config.masks_base_actions
             else None

@@ -418,6 +418,7 @@ def annex(
                     "back_moves": p.option.back_moves,
                     "move_offsets": p.option.move_offsets,
                     "revisit": p.option.revisit,
+                    "mask_tried": p.option.mask_tried,
                     "evaluation": p.evaluation,
                     "effect": [list(e) for e in p.subtask.effect],
                     "duplicate_check": {

@@ -211,6 +211,8 @@ def test_the_kitchen_has_no_cells_to_revisit():
     cfg = for_env("kitchen", task="put_egg_on_countertop-v000", options=["pickup_egg"])
     with pytest.raises(InvalidInputError, match="has no moves"):
         Trainer(cfg.replace(mask_revisit=4))
+    with pytest.raises(InvalidInputError, match="has no moves"):
+        Trainer(cfg.replace(mask_tried=True))
 
 
 def test_an_annexed_option_keeps_the_revisit_rule():
@@ -227,3 +229,57 @@ def test_an_annexed_option_keeps_the_revisit_rule():
     assert (p[[UP, RIGHT, USE]] > 0).all()
     assert (opt.action_probs(cells[3], 5) == p).all()  # asking again folds nothing twice
     assert opt.can_start(cells[0]) and opt._trail.trail[0] == [(0, 0)]  # a new run
+
+
+def test_tried_keeps_every_no_op_since_the_observation_changed():
+    """Two blocked moves in turn (UP into a workshop, RIGHT into a rock) each leave the
+    observation as it was: the last-action rule lets them alternate, the tried rule masks both
+    until a move changes the observation; it never masks every action."""
+    last = RepeatedNoop(1, 5)
+    tried = RepeatedNoop(1, 5, offsets=OFFSETS, tried=True)
+    for noop in (last, tried):
+        _walk(noop, [(UP, False), (RIGHT, False)])
+    assert last.masks()[0].tolist() == [True, True, True, False, True]  # UP open again
+    assert tried.masks()[0].tolist() == [True, False, True, False, True]
+    _walk(tried, [(DOWN, False), (LEFT, False), (USE, False)])
+    assert tried.masks()[0].tolist() == [True] * 4 + [False]  # nothing left: the last only
+    _walk(tried, [(DOWN, True)])
+    assert tried.masks()[0].all() and not tried.tried.any()
+    _walk(tried, [(UP, False), (-1, True)])  # an option ran: a new start
+    assert not tried.tried.any()
+    again = RepeatedNoop(1, 5, offsets=OFFSETS, tried=True)
+    _walk(tried, [(LEFT, False)])
+    again.load_state_dict(tried.state_dict())
+    assert (again.masks() == tried.masks()).all() and tried.fresh(2).tried_rule
+    with pytest.raises(ValueError, match="move table"):
+        RepeatedNoop(1, 5, tried=True)
+
+
+def test_a_blocked_move_opens_use_again():
+    """USE on nothing is masked until the next move: a blocked move turns the agent, and USE
+    may then face the workshop."""
+    tried = RepeatedNoop(1, 5, offsets=OFFSETS, tried=True)
+    _walk(tried, [(USE, False)])
+    assert tried.masks()[0].tolist() == [True] * 4 + [False]
+    _walk(tried, [(UP, False)])  # turned to face something: USE may act on it now
+    assert tried.masks()[0].tolist() == [True, False, True, True, True]
+
+
+def test_training_and_an_annexed_option_keep_the_tried_rule():
+    from optlib.adaptation.noop import option_rules
+
+    for trainer, buf in _rollouts(mask_tried=True):
+        assert trainer.noop.tried_rule
+        base = buf.choices == trainer.agent.base_index
+        played = buf.base_actions[base]
+        assert buf.base_masks[base][np.arange(len(played)), played].all()
+        assert option_rules(trainer.config.to_dict())["mask_tried"]
+        break
+    opt = _walker(mask_tried=True, move_offsets=OFFSETS.tolist())
+    still = SimpleNamespace(obs=np.zeros(4))
+    assert opt.can_start(still)
+    for a in (UP, RIGHT):  # two blocked moves: the observation never changes
+        opt.action_probs(still, 5)
+        opt._last, opt._pending = (np.asarray(still.obs), a), True
+    p = opt.action_probs(still, 5)
+    assert p[UP] == 0.0 and p[RIGHT] == 0.0 and p.sum() == pytest.approx(1.0)

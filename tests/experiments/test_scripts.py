@@ -27,6 +27,7 @@ SCRIPTS = {
     "profile_hierarchical.py": ["300"],
     "speed_against.py": ["{python}", "300", "3"],
     "steps_excess.py": ["300", "1", "{tmp}"],
+    "tried_rule.py": ["300", "1", "{tmp}"],
 }
 
 

@@ -258,6 +258,9 @@ class Trainer:
         cfg, buf = self.config, self.buf
         N = cfg.num_envs
         buf.reset()
+        scheduled = self.noop is not None and cfg.masks.tried and cfg.masks.tried_from > 0
+        if scheduled:  # the rule's training schedule; evaluation and replays always apply it
+            self.noop.tried_rule = self.step >= cfg.masks.tried_from
         for _ in range(cfg.rollout):
             d = self.collector.step(self.obs)
             self.ep_return += d.env_rewards
@@ -306,6 +309,8 @@ class Trainer:
             np.add.at(self.choice_counts, d.choices, 1)
             self.obs = d.new_obs
             self.step += N
+        if scheduled:
+            self.noop.tried_rule = True
         lo = self.step - cfg.run.window
         while self.window_starts and self.episodes[self.window_starts[0][0]][0] <= lo:
             self.window_starts.popleft()

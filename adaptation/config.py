@@ -291,7 +291,7 @@ FLAT_NAMES: dict[str, str] = {
     "mask_unavailable": "masks.unavailable",
     "mask_repeated_noop": "masks.repeated_noop",
     "mask_tried": "masks.tried",
-    "mask_tried_from": "masks.tried_from",
+    "mask_tried_after": "masks.tried_after",
     "mask_backtrack": "masks.backtrack",
     "mask_revisit": "masks.revisit",
     "base_symmetric": "symmetric.enabled",

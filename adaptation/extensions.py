@@ -151,11 +151,11 @@ class MaskConfig:
     ``move_offsets``, so CraftWorld only): two blocked moves in turn can no longer alternate for
     the rest of an episode. A USE on nothing stays masked until the next move (a blocked move
     turns the agent). Annexed options keep the rule."""
-    tried_from: int = 0
-    """With ``tried``: the training step from which the rule applies (0: from the start). A
-    masked blocked move is an action the policy never tries, so an early rule can cut the
-    exploration a young policy still needs; evaluation and annexed options apply the rule
-    whenever ``tried`` is on."""
+    tried_after: float = 0.0
+    """With ``tried``: the share of the run's steps (0-1) before the rule applies in training
+    (0: from the start). A masked blocked move is an action the policy never tries, so an early
+    rule can cut the exploration a young policy still needs; evaluation and annexed options
+    apply the rule whenever ``tried`` is on."""
 
     @property
     def base_actions(self) -> bool:
@@ -164,7 +164,7 @@ class MaskConfig:
 
     def validate(self, prefix: str = "masks.") -> None:
         check_types(self, prefix)
-        check_ranges(self, prefix, {"revisit": (0, 10_000), "tried_from": (0, 10**12)})
+        check_ranges(self, prefix, {"revisit": (0, 10_000)}, unit=("tried_after",))
 
     def check(self, config: AgentConfig) -> None:
         pass

@@ -258,9 +258,9 @@ class Trainer:
         cfg, buf = self.config, self.buf
         N = cfg.num_envs
         buf.reset()
-        scheduled = self.noop is not None and cfg.masks.tried and cfg.masks.tried_from > 0
+        scheduled = self.noop is not None and cfg.masks.tried and cfg.masks.tried_after > 0
         if scheduled:  # the rule's training schedule; evaluation and replays always apply it
-            self.noop.tried_rule = self.step >= cfg.masks.tried_from
+            self.noop.tried_rule = self.step >= cfg.masks.tried_after * cfg.run.total_steps
         for _ in range(cfg.rollout):
             d = self.collector.step(self.obs)
             self.ep_return += d.env_rewards

@@ -286,12 +286,12 @@ def test_training_and_an_annexed_option_keep_the_tried_rule():
 
 
 def test_the_tried_rule_starts_at_its_step_and_always_applies_outside_training():
-    """Before ``tried_from`` the rule keeps no memory (it is off while collecting); from it on
+    """Before ``tried_after`` of the run the rule keeps no memory (it is off while collecting); from it on
     the blocked moves are remembered; between rollouts (evaluation, replays) it is on."""
     remembered = []
-    for trainer, _ in _rollouts(mask_tried=True, mask_tried_from=80):
+    for trainer, _ in _rollouts(mask_tried=True, mask_tried_after=0.2):
         assert trainer.noop.tried_rule
         remembered.append((trainer.step, int(trainer.noop.tried.sum())))
-    early = [n for step, n in remembered if step <= 80]  # rollouts begun before step 80
+    early = [n for step, n in remembered if step <= 80]  # begun before step 80 = 0.2 x 400
     late = [n for step, n in remembered if step > 100]
     assert early and not any(early) and late and any(late)

@@ -156,9 +156,9 @@ def agent_presets() -> dict[str, dict[str, Any]]:
     the base network never repeats an action that left the observation unchanged (sound here,
     ``adaptation.noop``), its entropy bonus falls to 0 over the run, it makes two passes over
     each rollout (the second with PPO's clipped surrogate) and its learning rate falls from 1e-3
-    to 3e-4. ``default`` adds the symmetric base network, self-imitation, the move-back mask and
-    the revisit mask over the last 8 cells (docs/experiments.md, Table 2 and its tuning on seeds
-    100-101)."""
+    to 3e-4. ``default`` adds the symmetric base network, self-imitation, the move-back mask,
+    the revisit mask over the last 8 cells and, from halfway through the run, the tried-actions
+    mask (docs/experiments.md, Table 2 and its tuning on seeds 100-103)."""
     tuned = {
         "mask_repeated_noop": True,
         "base_ent_coef_final": 0.0,
@@ -171,6 +171,8 @@ def agent_presets() -> dict[str, dict[str, Any]]:
         "base_sil": True,
         "mask_backtrack": True,
         "mask_revisit": 8,
+        "mask_tried": True,
+        "mask_tried_after": 0.5,
     }
     return {"tuned": tuned, "default": default}
 

@@ -30,7 +30,7 @@ are in their ``api`` modules).
 
 * ``default``: the best agent measured (docs/experiments.md, Table 2 and Figure 13): ``tuned``
   plus, on CraftWorld, the symmetric base network, self-imitation, the move-back and the revisit
-  masks, and on
+  masks and, from halfway through the run, the tried-actions mask, and on
   the Kitchen self-imitation, a second pass and the base network's schedules. What a command
   with no ``--preset`` trains.
 * ``tuned``: ours for the base network's rows - options outside their initiation sets masked, a

@@ -4,10 +4,9 @@ extensions, each a small dataclass; thesis defaults, saved (nested, every field)
 ``AgentConfig`` holds the thesis's algorithm; nested in it are ``run`` (:class:`RunConfig`: the
 seed, the budget, what is logged and kept) and one small dataclass per extension
 (``adaptation.extensions``: ``sil``, ``masks``, ``symmetric``, ``factored``, ``offpolicy``,
-``schedule``, ``passes``), each with its own rules. A field is named by its dotted path (``lr``, ``run.seed``,
-``sil.batch``); the names of the flat config before (``seed``, ``sil_batch``, ``base_sil``)
-are still accepted wherever a name is given (``--set``, stream files, presets, stored runs and
-checkpoints), through the one table :data:`FLAT_NAMES`.
+``schedule``, ``passes``), each with its own rules. A field is named by its dotted path (``lr``,
+``run.seed``, ``sil.batch``); the flat names before (``seed``, ``sil_batch``) are accepted
+wherever a name is given (``--set``, streams, presets, stored runs), through :data:`FLAT_NAMES`.
 
 Which implementation runs a config (the fused flat A2C, autograd, the batched env) is chosen by
 the code (``AugmentedAgent``, ``Trainer``), not stored: it does not change what is learned.
@@ -85,8 +84,7 @@ class RunConfig:
     threads: int = 1
     """torch threads per worker process (1: seeds run in parallel processes instead)."""
     library: str | None = None
-    """Library file that learned (annexed) options are loaded from: an entry of ``options`` that
-    the env family does not ship is read there as a library ref (``name``, ``name@3``)."""
+    """Library file of learned options: an unshipped ``options`` entry is a ref there (``x@3``)."""
 
     def validate(self, prefix: str = "run.") -> None:
         check_types(self, prefix)

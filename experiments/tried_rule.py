@@ -1,9 +1,9 @@
-"""Diagnostic: how the default agent's base network fails on plank, and what ``mask_tried`` stops.
+"""Diagnostic: how a base network fails on plank, and what ``mask_tried`` stops.
 
 Plays the agents of Table 2's plank [wood] + base row (their checkpoints) on 500 fixed worlds
-(seeds 123456..), sampling as in training, twice: with the rules the run trained with, and with the tried-actions rule
-(``masks.tried``) switched on for the evaluation only. Each failed episode is sorted by its last
-20 decisions:
+(seeds 123456..), sampling as in training: with the rules each run trained with and, where it
+trained without the tried-actions rule (``masks.tried``), again with it switched on for the
+evaluation only. Each failed episode is sorted by its last 20 decisions:
 
 * ``bump_loop``: every one a base-network move that left the observation unchanged, at one cell
   (blocked moves in turn: each turns the agent, whose facing the observation does not show);

@@ -58,6 +58,9 @@ def weights(t: Trainer) -> dict[str, torch.Tensor]:
         ("craftworld", dict(mask_backtrack=True, mask_repeated_noop=True)),
         # the revisit mask's trails, bumps and lifted rules
         ("craftworld", dict(mask_revisit=8, mask_repeated_noop=True)),
+        # the tried-actions mask's memory and its schedule (on from step 600 of 1500)
+        ("craftworld", dict(mask_tried=True, mask_tried_after=0.4, mask_repeated_noop=True)),
+        ("craftworld", dict(mask_tried=True, mask_tried_after=0.6)),  # switched on after resume
         # self-imitation: its replay and the replay's own RNG
         ("craftworld", dict(base_sil=True, sil_batch=16)),
         # the flat agent's fused update: its lazily decayed optimizer state is flushed and reread

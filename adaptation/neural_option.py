@@ -155,8 +155,9 @@ class NeuralOption(Option):
         """With ``move_offsets``: leave out a move into the run's last ``revisit`` cells
         (``mask_revisit``, ``adaptation.noop``): the third rule the base may have trained with."""
         self.mask_tried = bool(mask_tried)
-        """Leave out every action that left the observation unchanged since it last changed
-        (``mask_tried``, ``adaptation.noop``): the fourth."""
+        """With ``move_offsets``: leave out every move that left the observation unchanged
+        since it last changed, and a USE on nothing until the next move (``mask_tried``,
+        ``adaptation.noop``): the fourth."""
         self._trail: Any = None  # the revisit rule's memory of this run (adaptation.noop)
         self._pending = False  # the last action is not in the trail yet
         self._last: tuple[np.ndarray, int] | None = None

@@ -60,6 +60,10 @@ class RepeatedNoop:
         self.n_actions = int(n_actions)
         self.noop = bool(noop)
         self.tried_rule = bool(tried)
+        """Whether the rules include ``tried`` (what :meth:`fresh` copies)."""
+        self.tried_on = self.tried_rule
+        """Whether ``tried`` applies now: a trainer holds it off early in a run
+        (``masks.tried_after``)."""
         self.tried = np.zeros((int(n_envs), self.n_actions), dtype=bool)
         """Per env (``tried``): the actions that left the observation unchanged since it last
         changed."""
@@ -132,7 +136,7 @@ class RepeatedNoop:
         m = np.ones((len(self.last), self.n_actions), dtype=bool)
         rows = np.flatnonzero(self.last >= 0)
         m[rows, self.last[rows]] = False
-        if self.tried_rule:
+        if self.tried_on:
             left = m & ~self.tried
             keep = left.any(axis=1)  # never mask every action
             m[keep] = left[keep]
@@ -172,7 +176,7 @@ class RepeatedNoop:
         if self._undo is not None:
             last = np.where(live & ~same, self._undo[a], last)
         self.last = last
-        if self.tried_rule:
+        if self.tried_on:
             self.tried[~(live & same)] = False
             rows = np.flatnonzero(live & same)
             self.tried[rows, a[rows]] = True

@@ -258,9 +258,8 @@ class Trainer:
         cfg, buf = self.config, self.buf
         N = cfg.num_envs
         buf.reset()
-        scheduled = self.noop is not None and cfg.masks.tried and cfg.masks.tried_after > 0
-        if scheduled:  # the rule's training schedule; evaluation and replays always apply it
-            self.noop.tried_rule = self.step >= cfg.masks.tried_after * cfg.run.total_steps
+        if self.noop is not None and cfg.masks.tried:  # the rule's schedule in training only
+            self.noop.tried_on = self.step >= cfg.masks.tried_after * cfg.run.total_steps
         for _ in range(cfg.rollout):
             d = self.collector.step(self.obs)
             self.ep_return += d.env_rewards
@@ -309,8 +308,6 @@ class Trainer:
             np.add.at(self.choice_counts, d.choices, 1)
             self.obs = d.new_obs
             self.step += N
-        if scheduled:
-            self.noop.tried_rule = True
         lo = self.step - cfg.run.window
         while self.window_starts and self.episodes[self.window_starts[0][0]][0] <= lo:
             self.window_starts.popleft()

@@ -286,12 +286,14 @@ def test_training_and_an_annexed_option_keep_the_tried_rule():
 
 
 def test_the_tried_rule_starts_at_its_step_and_always_applies_outside_training():
-    """Before ``tried_after`` of the run the rule keeps no memory (it is off while collecting); from it on
-    the blocked moves are remembered; between rollouts (evaluation, replays) it is on."""
+    """Before ``tried_after`` of the run the rule is off while collecting and keeps no memory;
+    from it on the blocked moves are remembered; an evaluation's or a replay's copy of the
+    rules (``fresh``) always applies it."""
     remembered = []
     for trainer, _ in _rollouts(mask_tried=True, mask_tried_after=0.2):
-        assert trainer.noop.tried_rule
-        remembered.append((trainer.step, int(trainer.noop.tried.sum())))
-    early = [n for step, n in remembered if step <= 80]  # begun before step 80 = 0.2 x 400
-    late = [n for step, n in remembered if step > 100]
+        begun = trainer.step - 20  # each rollout: 4 envs x 5 decisions
+        assert trainer.noop.tried_on == (begun >= 80) and trainer.noop.fresh(1).tried_on
+        remembered.append((begun, int(trainer.noop.tried.sum())))
+    early = [n for begun, n in remembered if begun < 80]  # 0.2 x 400 steps
+    late = [n for begun, n in remembered if begun >= 100]
     assert early and not any(early) and late and any(late)

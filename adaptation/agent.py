@@ -23,7 +23,7 @@ from optlib.adaptation.buffer import OptionTrace, RolloutBuffer
 from optlib.adaptation.config import AgentConfig
 from optlib.adaptation.fused import FusedA2C
 from optlib.adaptation.gae import gae
-from optlib.adaptation.networks import actor, base_networks, critic
+from optlib.adaptation.networks import actor, base_networks, critic, symmetric
 from optlib.adaptation.offpolicy import offpolicy_loss
 from optlib.adaptation.optim import RMSprop
 from optlib.adaptation.sil import SelfImitationBuffer
@@ -54,8 +54,7 @@ def masked_logits(logits: torch.Tensor, mask: np.ndarray | None) -> torch.Tensor
 
 
 def masked_entropy(logp_all: torch.Tensor) -> torch.Tensor:
-    """Mean entropy of rows of log-probabilities in which masked entries are -inf (probability
-    0): they are left out of the sum (``0 * -inf`` would be nan)."""
+    """Mean entropy of log-probability rows; masked (-inf) entries are left out (0 * -inf: nan)."""
     p_all = logp_all.exp()
     return -(p_all * logp_all.masked_fill(p_all == 0, 0.0)).sum(-1).mean()
 
@@ -116,6 +115,9 @@ class AugmentedAgent:
         h = config.hidden
         self.high_actor = actor(obs_dim, self.n_choices, h)
         self.high_critic = critic(obs_dim, h)
+        if config.symmetric.high:  # an option is the same choice in every view: invariant outputs
+            self.high_actor = symmetric(self.high_actor, config.env, False)
+            self.high_critic = symmetric(self.high_critic, config.env, False)
         self.high_opt = RMSprop(
             list(self.high_actor.parameters()) + list(self.high_critic.parameters()),
             lr=config.lr,

@@ -174,17 +174,21 @@ def to_bytes(state: Any) -> bytes:
 
 def from_bytes(data: bytes, what: str = "checkpoint") -> Any:
     """The state in a checkpoint file's bytes; an :class:`OptlibError` for anything else."""
-    if len(data) > 1 and data[0] == 0x80 and 2 <= data[1] <= 5:
-        raise legacy_refusal(what)  # the first two bytes of pickle protocols 2 to 5
-    if len(data) < 8:
-        raise InvalidInputError(f"{what} is not an optlib checkpoint (too short)")
-    (n,) = struct.unpack("<Q", data[:8])
-    try:
-        header = json.loads(data[8 : 8 + n]) if 8 + n <= len(data) else None
-    except (UnicodeDecodeError, ValueError):
-        header = None
+    header = None
+    if len(data) >= 8:
+        (n,) = struct.unpack("<Q", data[:8])
+        try:
+            header = json.loads(data[8 : 8 + n]) if 8 + n <= len(data) else None
+        except (UnicodeDecodeError, ValueError):
+            header = None
     meta = header.get("__metadata__") if isinstance(header, dict) else None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        # Only now the pickle test: a safetensors header's length can begin with the same two
+        # bytes (0x80, 2..5: a header of 0x050380 bytes does), so it must not come first.
+        if len(data) > 1 and data[0] == 0x80 and 2 <= data[1] <= 5:
+            raise legacy_refusal(what)  # the first two bytes of pickle protocols 2 to 5
+        if len(data) < 8:
+            raise InvalidInputError(f"{what} is not an optlib checkpoint (too short)")
         raise InvalidInputError(f"{what} is not an optlib checkpoint")
     version = int(meta.get("format_version", 0))
     if version > FORMAT_VERSION:

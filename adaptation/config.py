@@ -8,8 +8,8 @@ seed, the budget, what is logged and kept) and one small dataclass per extension
 ``run.seed``, ``sil.batch``); the flat names before (``seed``, ``sil_batch``) are accepted
 wherever a name is given (``--set``, streams, presets, stored runs), through :data:`FLAT_NAMES`.
 
-Which implementation runs a config (the fused flat A2C, autograd, the batched env) is chosen by
-the code (``AugmentedAgent``, ``Trainer``), not stored: it does not change what is learned.
+Which implementation runs a config (the fused flat A2C, autograd, the batched env) is chosen by the
+code (``AugmentedAgent``, ``Trainer``), not stored: it does not change what is learned.
 """
 
 from __future__ import annotations
@@ -171,7 +171,7 @@ class AgentConfig:
     masks: MaskConfig = field(default_factory=MaskConfig)
     """Masks of pointless choices (``extensions.MaskConfig``; off)."""
     symmetric: SymmetricConfig = field(default_factory=SymmetricConfig)
-    """The symmetric base network (``extensions.SymmetricConfig``; off)."""
+    """The symmetric base (and high-level) networks (``extensions.SymmetricConfig``; off)."""
     factored: FactoredConfig = field(default_factory=FactoredConfig)
     """The base first layer factored over slots (``extensions.FactoredConfig``; off)."""
     offpolicy: OffPolicyConfig = field(default_factory=OffPolicyConfig)
@@ -191,9 +191,8 @@ class AgentConfig:
     @property
     def masks_options(self) -> bool:
         """Whether the high level's choices are masked by the options' initiation sets: with
-        ``mask_unavailable`` and the base network only (without it, a task the options cannot
-        solve would leave only harmful choices unmasked). The one rule that training,
-        evaluation, annexation's replays and the random-agent references follow."""
+        ``mask_unavailable`` and the base network only (else a task the options cannot solve
+        leaves only harmful choices): training, evaluation, annex replays and references too."""
         return self.masks.unavailable and self.base
 
     @property
@@ -293,6 +292,7 @@ FLAT_NAMES: dict[str, str] = {
     "mask_backtrack": "masks.backtrack",
     "mask_revisit": "masks.revisit",
     "base_symmetric": "symmetric.enabled",
+    "high_symmetric": "symmetric.high",
     "base_factored": "factored.enabled",
     "base_factored_width": "factored.width",
     "offpolicy": "offpolicy.enabled",

@@ -180,13 +180,18 @@ class MaskConfig:
 
 @dataclass
 class SymmetricConfig:
-    """The base network's actor and critic made equivariant under the env's symmetries
-    (``networks.SymmetricMLP``)."""
+    """The base network's actor and critic (and optionally the high level's) made equivariant
+    under the env's symmetries (``networks.SymmetricMLP``)."""
 
     enabled: bool = False
     """Turn it on (CraftWorld: the grid's 8 reflections and rotations): every sample teaches
     all eight views at once, at 8x the base network's compute. Envs without symmetries (the
     Kitchen) refuse it."""
+    high: bool = False
+    """The high level's actor and critic too (an option is the same choice in every view, so
+    their outputs are invariant). Off: on bridge's base row it stops the high level dithering
+    between the base network and ``get_wood`` at the start, not the base network's longer
+    routes, at 9-11 % more time (docs/experiments.md, "Bridge's R_av")."""
 
     def validate(self, prefix: str = "symmetric.") -> None:
         check_types(self, prefix)
@@ -197,7 +202,7 @@ class SymmetricConfig:
     def check_env(self, config: AgentConfig) -> None:
         from optlib.envs.catalog import symmetries
 
-        if config.base and self.enabled:
+        if (config.base and self.enabled) or self.high:
             symmetries(config.env)
 
 

@@ -18,6 +18,13 @@ If the network reaches 1.15x, the observation and the memoryless network allow t
 what is missing is learning it from reward in 200k steps; if not, the network cannot represent
 it on this observation.
 
+With ``bridge`` as TASK it plays bridge [wood, workshop2] + base instead: ``get_wood`` first,
+then the network until ``use_workshop2`` is available (wood and iron held), which then
+teleports, as every bridge agent of Table 2 hands the last leg over. Each episode also reports
+R_av's sum (the thesis's accounting: each decision's reward discounted over its own length),
+the Table 2 figure whose bridge row misses 0.95: what a base network taught the fastest paths
+earns under it.
+
 With ``facing`` the network also reads the agent's facing (one-hot, turned with the views),
 which the observation leaves out: what the aliasing costs when that is known. With
 ``factored`` its first layer is the agent's ``base_factored`` one (``networks.FactoredLinear``,
@@ -25,7 +32,7 @@ width 16): a kind embedding shared by every cell, so that what is learnt at one 
 at all of them.
 
 Usage: python experiments/base_imitation_bound.py WORLDS ITERATIONS EVAL_WORLDS [SEED]
-[plain|facing|factored]
+[plain|facing|factored] [plank|bridge]
 (docs/experiments.md: 600 8 200 0, with ``BC_UPDATES=3000``; ``BC_HIDDEN`` sets the width, 64
 as the default agent's). Prints JSON.
 """
@@ -52,7 +59,9 @@ from optlib.envs.smdp import SMDPEnv
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from steps_excess import ratio  # noqa: E402  (the sibling script's steps-over-shortest)
 
-TASK, OPTION = "plank", "get_wood"
+TASKS = {"plank": ["get_wood"], "bridge": ["get_wood", "use_workshop2"]}
+"""Each task's options as its Table 2 base row has them: the first opens every episode, the
+others take over where they are available (the last leg)."""
 TRAIN_SEED = 2_000_000  # worlds apart from the evaluation's (123456..)
 UPDATES = int(os.environ.get("BC_UPDATES", 1_000))  # minibatches per iteration
 HIDDEN = int(os.environ.get("BC_HIDDEN", 64))  # the default agent's width
@@ -74,12 +83,15 @@ def optimal_actions(world, max_steps: int) -> np.ndarray | None:
 
 
 class Player:
-    """plank [wood] + base: ``get_wood`` teleported first, then one policy under the masks."""
+    """A base row of Table 2: its first option teleported first, then one policy under the
+    masks, until a later option is available, which then runs (bridge's ``use_workshop2``)."""
 
-    def __init__(self) -> None:
+    def __init__(self, task: str = "plank") -> None:
         api = family("craftworld")
-        self.raw = api.make_env(TASK)
-        self.smdp = SMDPEnv(self.raw, [api.make_option(OPTION)], mode="teleport", base=True)
+        self.task = task
+        self.raw = api.make_env(task)
+        self.options = [api.make_option(name) for name in TASKS[task]]
+        self.smdp = SMDPEnv(self.raw, self.options, mode="teleport", base=True)
         self.rules = RepeatedNoop(
             1,
             N_ACTIONS,
@@ -104,28 +116,39 @@ class Player:
         """One episode; ``policy(obs, mask) -> action``. With ``label`` the base part's
         observations and their optimal actions come back too."""
         self.smdp.reset(seed=seed)
-        obs, _, term, trunc, info = self.smdp.step(0)
+        obs, rav, term, trunc, info = self.smdp.step(0)
         obs = self.observe(obs)
         steps = int(info["duration"])
         rules = self.rules.fresh(1)
         xs, ys = [], []
+        k = len(self.options)
         while not (term or trunc):
             world = self.raw.unwrapped.state
+            later = [i for i in range(1, k) if self.options[i].available(world)]
+            if later:  # the last leg, handed over as soon as it can be
+                obs, r, term, trunc, info = self.smdp.step(later[0])
+                obs = self.observe(obs)
+                rav += r
+                steps += int(info["duration"])
+                rules = self.rules.fresh(1)
+                continue
             if label:
                 best = optimal_actions(world, self.raw.max_steps)
                 if best is not None and best.any():
                     xs.append(obs.copy())
                     ys.append(best)
             a = int(policy(obs, rules.masks()[0]))
-            nxt, _, term, trunc, _ = self.smdp.step(1 + a)
+            nxt, r, term, trunc, _ = self.smdp.step(k + a)
             nxt = self.observe(nxt)
             rules.update(np.array([a]), obs[None], nxt[None], np.array([term or trunc]))
             obs = nxt
+            rav += r
             steps += 1
         return {
             "seed": seed,
             "steps": steps,
             "success": bool(self.raw.unwrapped.state.goal_reached),
+            "rav": float(rav),
             "x": xs,
             "y": ys,
         }
@@ -202,8 +225,9 @@ def main() -> None:
     torch.set_num_threads(1)  # one core per run: two runs side by side on two cores
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
-    player = Player()
     variant = sys.argv[5] if len(sys.argv) > 5 else "plain"
+    task = sys.argv[6] if len(sys.argv) > 6 else "plank"
+    player = Player(task)
     player.facing = variant == "facing"
     net = network(player.raw.observation_space.shape[0], player.facing)
     if variant == "factored":  # the agent's own layer (``base_factored``, width 16)
@@ -224,23 +248,32 @@ def main() -> None:
     evals = [OPTIMUM_SEED + k for k in range(n_eval)]
     shortest = dict(
         zip(
-            evals, shortest_of_starts("craftworld", TASK, [{"seed": s} for s in evals]), strict=True
+            evals, shortest_of_starts("craftworld", task, [{"seed": s} for s in evals]), strict=True
         )
     )
+    played = {
+        name: [player.play(s, policy) for s in evals]
+        for name, policy in (
+            ("sampled", learner(net, rng, False)),
+            ("greedy", learner(net, rng, True)),
+            ("teacher", expert(player, rng)),
+        )
+    }
     report = {
-        "task": TASK,
+        "task": task,
         "variant": variant,
         "facing": player.facing,
         "hidden": HIDDEN,
         "updates_per_iteration": UPDATES,
-        "option": OPTION,
+        "options": TASKS[task],
         "worlds_per_iteration": worlds,
         "iterations": history,
         "aliased_share": aliased_share(xs, ys),
         "eval_worlds": n_eval,
-        "sampled": ratio([player.play(s, learner(net, rng, False)) for s in evals], shortest),
-        "greedy": ratio([player.play(s, learner(net, rng, True)) for s in evals], shortest),
-        "teacher": ratio([player.play(s, expert(player, rng)) for s in evals], shortest),
+        **{
+            name: {**ratio(eps, shortest), "rav": float(np.mean([e["rav"] for e in eps]))}
+            for name, eps in played.items()
+        },
         "seconds": time.perf_counter() - t0,
     }
     print(json.dumps(report))

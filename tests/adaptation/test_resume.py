@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 import torch
 
-from optlib.adaptation.checkpoint import LEGACY_CHECKPOINT, LegacyCheckpointError, read_checkpoint
+from optlib.adaptation.checkpoint import (
+    LEGACY_CHECKPOINT,
+    LegacyCheckpointError,
+    from_bytes,
+    read_checkpoint,
+    to_bytes,
+)
 from optlib.adaptation.config import for_env
 from optlib.adaptation.trainer import CHECKPOINT, LOG_CSV, Trainer, train
 from optlib.core.errors import IntegrityError, InvalidInputError, OptlibError
@@ -61,6 +67,8 @@ def weights(t: Trainer) -> dict[str, torch.Tensor]:
         # the tried-actions mask's memory and its schedule (on from step 600 of 1500)
         ("craftworld", dict(mask_tried=True, mask_tried_after=0.4, mask_repeated_noop=True)),
         ("craftworld", dict(mask_tried=True, mask_tried_after=0.6)),  # switched on after resume
+        # the symmetric high level (its networks rebuilt from the config, the plain state dict)
+        ("craftworld", dict(high_symmetric=True)),
         # self-imitation: its replay and the replay's own RNG
         ("craftworld", dict(base_sil=True, sil_batch=16)),
         # the flat agent's fused update: its lazily decayed optimizer state is flushed and reread
@@ -132,6 +140,21 @@ def test_a_legacy_checkpoint_is_refused_unread(tmp_path):
     with pytest.raises(LegacyCheckpointError):
         Trainer.resume(tmp_path / CHECKPOINT)
     assert not (tmp_path / "ran").exists()
+
+
+def test_a_checkpoint_whose_length_bytes_look_like_a_pickle_loads():
+    """A safetensors file begins with its header's length (8 bytes, little-endian): a header of
+    0x0380 bytes, as a run's checkpoint of 0x050380 was, begins with a protocol-3 pickle's two
+    bytes. Such a checkpoint loads; it is not refused as a pickle."""
+    for k in range(4000):
+        state = {"note": "x" * k, "w": np.arange(3, dtype=np.float32)}
+        data = to_bytes(state)
+        if data[0] == 0x80 and 2 <= data[1] <= 5:
+            break
+    else:
+        pytest.fail("no padding gave a header length that begins like a pickle")
+    back = from_bytes(data)
+    assert back["note"] == state["note"] and np.array_equal(back["w"], state["w"])
 
 
 def test_a_damaged_checkpoint_is_an_error(tmp_path):

@@ -112,10 +112,29 @@ def test_an_update_learns_and_keeps_it_symmetric():
         torch.testing.assert_close(t.agent.base_actor(xg)[:, ACT_PERMS[5]], t.agent.base_actor(x))
 
 
-def test_an_env_without_symmetries_refuses_it():
-    cfg = for_env("kitchen", options=[], base_symmetric=True)
+@pytest.mark.parametrize("key", ["base_symmetric", "high_symmetric"])
+def test_an_env_without_symmetries_refuses_it(key):
+    cfg = for_env("kitchen", options=[], **{key: True})
     with pytest.raises(InvalidInputError, match="no symmetries"):
         AugmentedAgent(cfg, 10, 4)
+
+
+def test_the_symmetric_high_level_is_invariant():
+    """``high_symmetric``: the high level's choice and value are the same in every view (an
+    option is no direction); the base network stays plain unless asked (resuming it:
+    tests/adaptation/test_resume.py)."""
+    torch.manual_seed(0)
+    cfg = for_env("craftworld", options=["get_wood"], high_symmetric=True)
+    a = AugmentedAgent(cfg, api.OBS_DIM, api.N_ACTIONS)
+    assert isinstance(a.high_actor, SymmetricMLP) and isinstance(a.high_critic, SymmetricMLP)
+    assert not isinstance(a.base_actor, SymmetricMLP)
+    x = observations()
+    with torch.no_grad():
+        logits, value = a.high_actor(x), a.high_critic(x)
+        for g in range(8):
+            xg = x[:, torch.from_numpy(OBS_PERMS[g])]
+            torch.testing.assert_close(a.high_actor(xg), logits)
+            torch.testing.assert_close(a.high_critic(xg), value)
 
 
 def reference_forward(net: MLP, x: torch.Tensor) -> torch.Tensor:

@@ -18,9 +18,10 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPTS = {
     "base_distance.py": ["300"],
-    "base_imitation_bound.py": ["1", "2", "2"],
+    "base_imitation_bound.py": ["1", "2", "2", "0", "plain", "bridge"],
     "base_sharpness.py": ["300"],
     "batched_field.py": ["bridge", "12"],
+    "bridge_legs.py": ["300", "1", "{tmp}"],
     "diagnose_loops.py": ["300", "noop"],
     "kind_embedding.py": ["4", "plank", "get_wood", "300", "0"],
     "observation_extras.py": ["facing", "plank", "get_wood", "300", "default"],
@@ -70,7 +71,15 @@ def test_script_runs_with_a_tiny_budget(script, tmp_path):
         assert all(r["option_first"] >= 1.0 and len(r["per_seed"]) == 1 for r in out["rows"])
     if script == "base_imitation_bound.py":  # the teacher walks the search's paths
         assert out["teacher"]["success"] == 1.0 and out["teacher"]["ratio"] >= 1.0
+        # bridge's last leg is teleported, so its +1 comes discounted: R_av below 1
+        assert out["task"] == "bridge" and 0.5 < out["teacher"]["rav"] < 1.0
         assert 0.0 <= out["aliased_share"] <= 1.0 and len(out["iterations"]) == 2
+    if script == "bridge_legs.py":  # no part beats the search's shortest
+        for p in out["per_seed"]:
+            if p["split"]:
+                assert p["with_its_iron_shortest"] >= p["after_wood_shortest"]
+                assert p["base_steps"] + p["last_leg"] >= p["with_its_iron_shortest"]
+                assert p["last_leg"] >= p["from_handover_shortest"]
     if script in ("diagnose_loops.py", "base_distance.py"):
         counted = sum(v for k, v in out.items() if k in ("success", "repeat", "oscillate", "other"))
         assert counted == 3 or out.get("solved", 0) + out.get("failed", 0) == 3

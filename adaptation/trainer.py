@@ -38,6 +38,7 @@ from optlib.adaptation.networks import numpy_state_dict
 from optlib.adaptation.noop import RepeatedNoop
 from optlib.adaptation.sil import SelfImitationBuffer
 from optlib.core.errors import InvalidInputError, NotFoundError
+from optlib.core.locks import folder_lock
 from optlib.core.metrics import steps_to_fraction
 from optlib.core.progress import progress
 from optlib.core.seeding import seed_everything
@@ -619,7 +620,14 @@ class Trainer:
 def train(
     config: AgentConfig, out_dir: str | Path | None = None, resume: bool = False
 ) -> TrainResult:
-    """Train one seed (continuing ``out_dir``'s checkpoint when ``resume``) and evaluate it."""
+    """Train one seed (continuing ``out_dir``'s checkpoint when ``resume``) and evaluate it;
+    ``out_dir`` is held by this run throughout (``core.locks.folder_lock``: another process
+    given the same folder is refused, never interleaved with it)."""
+    with folder_lock(out_dir):
+        return _train(config, out_dir, resume)
+
+
+def _train(config: AgentConfig, out_dir: str | Path | None, resume: bool) -> TrainResult:
     path = Path(out_dir) / CHECKPOINT if out_dir is not None else None
     if resume and path is not None and not path.exists():
         legacy = path.with_name(ckpt.LEGACY_CHECKPOINT)

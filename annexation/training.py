@@ -16,6 +16,7 @@ from typing import Any
 
 from optlib.adaptation.config import AgentConfig
 from optlib.adaptation.trainer import Trainer, TrainResult
+from optlib.core.locks import folder_lock
 from optlib.envs.options import Option
 
 
@@ -63,12 +64,14 @@ class LibraryTrainer(Trainer):
 def train_with_options(
     config: AgentConfig, options: Mapping[str, Option], out_dir: str | Path | None = None
 ) -> tuple[LibraryTrainer, TrainResult]:
-    """Train one seed over ``options`` (name -> Option) and evaluate it; keep the trainer."""
-    trainer = LibraryTrainer(config, options, out_dir)
-    trainer.run()
-    # Learned options sample their actions: restart their generators for the evaluation, so
-    # that evaluating again later with the same option versions gives the same result.
-    for opt in trainer.options:
-        if hasattr(opt, "seed") and callable(opt.seed):
-            opt.seed(config.run.seed)
-    return trainer, trainer.result()
+    """Train one seed over ``options`` (name -> Option) and evaluate it; keep the trainer.
+    ``out_dir`` is held by this run throughout (``core.locks.folder_lock``)."""
+    with folder_lock(out_dir):
+        trainer = LibraryTrainer(config, options, out_dir)
+        trainer.run()
+        # Learned options sample their actions: restart their generators for the evaluation,
+        # so that evaluating again later with the same option versions gives the same result.
+        for opt in trainer.options:
+            if hasattr(opt, "seed") and callable(opt.seed):
+                opt.seed(config.run.seed)
+        return trainer, trainer.result()

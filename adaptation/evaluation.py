@@ -29,7 +29,7 @@ def evaluate(trainer: Any, episodes: int | None = None) -> tuple[dict[str, float
     n_ep = cfg.run.eval_episodes if episodes is None else int(episodes)
     first = cfg.run.seed * 1000 + EVAL_SEED_OFFSET  # then unseeded: the envs' own generators
     n = min(cfg.num_envs, max(n_ep, 1))
-    envs, obs, ep_id, collector = _episodes(
+    envs, obs, ep_id, collector = episode_players(
         trainer, n, n_ep, lambda k: first + k if k < n else None
     )
     base_index = trainer.agent.base_index
@@ -120,7 +120,7 @@ def play(trainer: Any, seeds: Sequence[int], greedy: bool = False) -> list[dict[
     n = min(trainer.config.num_envs, len(seeds))
     if n == 0:
         return []
-    envs, obs, ep_id, collector = _episodes(trainer, n, len(seeds), seeds.__getitem__, greedy)
+    envs, obs, ep_id, collector = episode_players(trainer, n, len(seeds), seeds.__getitem__, greedy)
     out: list[dict[str, Any] | None] = [None] * len(seeds)
     active = np.ones(n, dtype=bool)
     steps, rav = np.zeros(n, dtype=np.int64), np.zeros(n)
@@ -147,7 +147,7 @@ def play(trainer: Any, seeds: Sequence[int], greedy: bool = False) -> list[dict[
     return [o for o in out if o is not None]
 
 
-def _episodes(
+def episode_players(
     trainer: Any,
     n: int,
     n_episodes: int,
@@ -157,7 +157,10 @@ def _episodes(
     """``n`` fresh SMDP envs for ``n_episodes`` episodes, episode ``k`` reset with
     ``seed_of(k)`` (None: unseeded), and a collector with the evaluation generator and fresh
     mask memories: the envs, their first observations, each env's episode number (advanced as
-    the collector starts the next episode; an env with none left stops) and the collector."""
+    the collector starts the next episode; an env with none left stops) and the collector.
+    Public for diagnostics that step the agent themselves (``experiments/tried_rule.py``,
+    ``experiments/bridge_legs.py``): ``collector.step(obs, active)`` per decision, as
+    :func:`play` does."""
     from optlib.envs.smdp import SMDPEnv
 
     cfg = trainer.config

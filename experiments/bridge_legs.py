@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from optlib.adaptation.evaluation import _episodes
+from optlib.adaptation.evaluation import episode_players
 from optlib.adaptation.experiments import OPTIMUM_SEED, TABLE2, run_rows
 from optlib.adaptation.trainer import CHECKPOINT, Trainer
 from optlib.cli.train import config_overrides
@@ -67,7 +67,7 @@ def legs(trainer: Trainer, seeds: list[int]) -> dict[str, object]:
     """Play one episode per seed; the mean of each of :data:`KEYS` over the episodes that
     qualify (see the module docstring), and how many did."""
     n = min(trainer.config.num_envs, len(seeds))
-    envs, obs, ep_id, collector = _episodes(trainer, n, len(seeds), seeds.__getitem__)
+    envs, obs, ep_id, collector = episode_players(trainer, n, len(seeds), seeds.__getitem__)
     names = [o.name for o in trainer.options] + ["base"]
     wood = [None] * n  # each env's world right after its episode's first get_wood
     first: list[str | None] = [None] * n  # each env's episode's first choice

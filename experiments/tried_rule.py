@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from optlib.adaptation.config import preset
-from optlib.adaptation.evaluation import _episodes
+from optlib.adaptation.evaluation import episode_players
 from optlib.adaptation.experiments import OPTIMUM_SEED, TABLE2, run_rows
 from optlib.adaptation.trainer import CHECKPOINT, Trainer
 
@@ -46,7 +46,7 @@ def kind(steps: list[tuple[tuple[int, int], bool]]) -> str:
 def failures(trainer: Trainer, seeds: list[int]) -> dict[str, object]:
     """Play one episode per seed; success count and the failed episodes by :func:`kind`."""
     n = min(trainer.config.num_envs, len(seeds))
-    envs, obs, ep_id, collector = _episodes(trainer, n, len(seeds), seeds.__getitem__)
+    envs, obs, ep_id, collector = episode_players(trainer, n, len(seeds), seeds.__getitem__)
     active = np.ones(n, dtype=bool)
     steps: list[list[tuple[tuple[int, int], bool]]] = [[] for _ in range(n)]
     solved, kinds = 0, Counter()

@@ -191,7 +191,8 @@ class SymmetricConfig:
     """The high level's actor and critic too (an option is the same choice in every view, so
     their outputs are invariant). Off: on bridge's base row it stops the high level dithering
     between the base network and ``get_wood`` at the start, not the base network's longer
-    routes, at 14 % more time (docs/experiments.md, "Bridge's R_av")."""
+    routes; the plank base rows score lower with it; 14-20 % more time (docs/experiments.md,
+    "Bridge's R_av")."""
 
     def validate(self, prefix: str = "symmetric.") -> None:
         check_types(self, prefix)

@@ -23,6 +23,7 @@ SCRIPTS = {
     "batched_field.py": ["bridge", "12"],
     "bridge_legs.py": ["300", "1", "{tmp}"],
     "diagnose_loops.py": ["300", "noop"],
+    "fixed_orders.py": ["3"],
     "kind_embedding.py": ["4", "plank", "get_wood", "300", "0"],
     "observation_extras.py": ["facing", "plank", "get_wood", "300", "default"],
     "profile_hierarchical.py": ["300"],
@@ -80,6 +81,12 @@ def test_script_runs_with_a_tiny_budget(script, tmp_path):
                 assert p["with_its_iron_shortest"] >= p["after_wood_shortest"]
                 assert p["base_steps"] + p["last_leg"] >= p["with_its_iron_shortest"]
                 assert p["last_leg"] >= p["from_handover_shortest"]
+    if script == "fixed_orders.py":  # no single order beats choosing per world
+        for row in out["rows"]:
+            assert row["orders"] and all(
+                o["return"] <= row["per_world"]["return"] + 1e-9 for o in row["orders"]
+            )
+            assert row["best_order_rav"] == max(o["rav"] for o in row["orders"])
     if script in ("diagnose_loops.py", "base_distance.py"):
         counted = sum(v for k, v in out.items() if k in ("success", "repeat", "oscillate", "other"))
         assert counted == 3 or out.get("solved", 0) + out.get("failed", 0) == 3

@@ -11,7 +11,7 @@ agents have learnt the best policy that ignores the world, and the band needs ch
 depend on where things are.
 
 Usage: python experiments/fixed_orders.py [WORLDS] (default 200). Prints JSON
-(docs/experiments.md, "The options-only rows: one order for every world").
+(docs/experiments.md, "One order for every world").
 """
 
 from __future__ import annotations

@@ -46,6 +46,8 @@ def folder_lock(folder: str | Path | None) -> Iterator[None]:
                     f"{folder} is in use by another run (wait for it to end, or give another "
                     "folder)"
                 ) from None
+            except OSError:  # a file system without locks (some network mounts): unguarded
+                pass
         try:
             yield
         except BaseException:

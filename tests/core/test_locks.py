@@ -91,3 +91,18 @@ def test_a_failed_block_leaves_no_empty_folder_it_made(tmp_path):
         with folder_lock(tmp_path / "old"):
             raise RuntimeError("a folder that was there stays")
     assert (tmp_path / "old").is_dir()
+
+
+def test_a_file_system_without_locks_runs_unguarded(tmp_path, monkeypatch):
+    """Where ``flock`` itself fails (ENOLCK on some network mounts), the run goes on unguarded
+    rather than failing: the lock protects, it is not a requirement."""
+    import errno
+    import fcntl
+
+    def no_locks(fd, op):
+        raise OSError(errno.ENOLCK, "No locks available")
+
+    monkeypatch.setattr(fcntl, "flock", no_locks)
+    with folder_lock(tmp_path / "run"):
+        (tmp_path / "run" / "written").write_text("ok")
+    assert (tmp_path / "run" / "written").read_text() == "ok"

@@ -5,7 +5,8 @@ iron, workshop2]), below the band of the best-return sequences (0.945-0.947 and 
 which picks the order per world. This plays each order of the row's options (every permutation
 that solves the task, teleported) on the same fixed worlds as the optimum columns (seeds
 123456..) and reports its mean R_av (the thesis's accounting), its mean discounted return and
-its mean primitive steps, beside the per-world best (``adaptation.experiments.teleport_optima``).
+its mean primitive steps, beside the per-world best (``adaptation.experiments.teleport_optima``),
+and how often (and by how much of the return) another order beats the best single one in a world.
 An oracle: it reads no learner. If the best single order scores what the agents score, the
 agents have learnt the best policy that ignores the world, and the band needs choices that
 depend on where things are.
@@ -55,12 +56,13 @@ def main() -> None:
         smdp = SMDPEnv(
             api.make_env(task), [api.make_option(n) for n in names], mode="teleport", base=False
         )
-        orders = []
+        orders, returns = [], []
         for order in itertools.permutations(range(len(names))):
             played = [play(smdp, order, OPTIMUM_SEED + k) for k in range(worlds)]
             if any(p is None for p in played):
                 continue  # not a way to the goal in every world
             rav, ret, steps = (np.array(x, dtype=float) for x in zip(*played, strict=True))
+            returns.append(ret)
             orders.append(
                 {
                     "order": [names[i] for i in order],
@@ -69,12 +71,22 @@ def main() -> None:
                     "steps": float(steps.mean()),
                 }
             )
+        # per world, the better of the orders against the best single one: how often and by
+        # how much a per-world choice of order pays
+        ret = np.stack(returns)
+        best = int(np.argmax(ret.mean(axis=1)))
+        gain = ret.max(axis=0) - ret[best]
         report["rows"].append(
             {
                 "task": task,
                 "options": list(names),
                 "orders": orders,
                 "best_order_rav": max(o["rav"] for o in orders),
+                "worlds_another_order_returns_more": float(np.mean(gain > 1e-12)),
+                "mean_return_gain_there": float(gain[gain > 1e-12].mean())
+                if (gain > 1e-12).any()
+                else 0.0,
+                "mean_return_gain": float(gain.mean()),
                 "per_world": teleport_optima("craftworld", task, names, worlds),
             }
         )

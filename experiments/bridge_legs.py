@@ -40,10 +40,12 @@ from pathlib import Path
 import numpy as np
 
 from optlib.adaptation.evaluation import episode_players
-from optlib.adaptation.experiments import OPTIMUM_SEED, TABLE2, run_rows
+from optlib.adaptation.experiments import OPTIMUM_SEED
 from optlib.adaptation.trainer import CHECKPOINT, Trainer
-from optlib.cli.train import config_overrides
 from optlib.envs.craftworld.shortest import shortest_steps
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from steps_excess import trained  # noqa: E402  (the sibling script's way to Table 2's runs)
 
 ROW = 6
 KEYS = (
@@ -128,19 +130,7 @@ def main() -> None:
     steps, n_seeds = int(sys.argv[1]), int(sys.argv[2])
     out = Path(sys.argv[3] if len(sys.argv) > 3 else "experiments/out/table2")
     start = int(sys.argv[4]) if len(sys.argv) > 4 else 0
-    run_rows(
-        "craftworld",
-        [TABLE2[ROW]],
-        seeds=n_seeds,
-        steps=steps,
-        workers=1,
-        out_dir=out,
-        numbers=[ROW],
-        # the agent `optlib experiment table2` trains, no flags (or with these as --set)
-        common=config_overrides("default", tuple(sys.argv[5:]), "craftworld"),
-        resume=True,
-        seed_start=start,
-    )
+    trained([ROW], n_seeds, steps, out, start, sys.argv[5:])
     seeds = [
         OPTIMUM_SEED + k for k in range(int(os.environ.get("OPTLIB_EXPERIMENT_EPISODES", 200)))
     ]

@@ -35,7 +35,6 @@ from pathlib import Path
 
 import numpy as np
 
-from optlib.adaptation.config import preset
 from optlib.adaptation.evaluation import play
 from optlib.adaptation.experiments import OPTIMUM_SEED, TABLE2, base_return_band, run_rows
 from optlib.adaptation.paired_shortest import paired_steps, shortest_of_starts
@@ -45,6 +44,28 @@ from optlib.envs.craftworld.shortest import shortest_steps, shortest_steps_by_co
 from optlib.envs.smdp import SMDPEnv
 
 BASE_ROWS = [1, 2, 6]
+
+
+def trained(
+    numbers: list[int], seeds: int, steps: int, out: Path, seed_start: int = 0, sets=()
+) -> list:
+    """Table 2's rows ``numbers`` in ``out`` (seeds ``seed_start``..): trained there first where
+    they are not (the agent `optlib experiment table2` trains, no flags, or with ``sets`` as its
+    ``--set``), finished runs only read (as ``--resume``). The diagnostics' one way to their runs."""
+    from optlib.cli.train import config_overrides
+
+    return run_rows(
+        "craftworld",
+        [TABLE2[n] for n in numbers],
+        seeds=seeds,
+        steps=steps,
+        workers=1,
+        out_dir=out,
+        numbers=numbers,
+        common=config_overrides("default", tuple(sets), "craftworld"),
+        seed_start=seed_start,
+        resume=True,
+    )
 
 
 def episode_count(default: int) -> int:
@@ -108,17 +129,7 @@ def search_ms(task: str, seeds: list[int]) -> dict[str, float]:
 def main() -> None:
     steps, seeds = int(sys.argv[1]), int(sys.argv[2])
     out = Path(sys.argv[3] if len(sys.argv) > 3 else "experiments/out/table2")
-    done = run_rows(
-        "craftworld",
-        [TABLE2[n] for n in BASE_ROWS],
-        seeds=seeds,
-        steps=steps,
-        workers=1,
-        out_dir=out,
-        numbers=BASE_ROWS,
-        common=preset("default"),  # the agent `optlib experiment table2` trains, no flags
-        resume=True,
-    )
+    done = trained(BASE_ROWS, seeds, steps, out)
     worlds = [OPTIMUM_SEED + k for k in range(episode_count(200))]
     report: dict = {"steps": steps, "seeds": seeds, "worlds": len(worlds), "rows": []}
     for number, (row, results) in zip(BASE_ROWS, done, strict=True):

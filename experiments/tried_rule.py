@@ -26,10 +26,12 @@ from pathlib import Path
 
 import numpy as np
 
-from optlib.adaptation.config import preset
 from optlib.adaptation.evaluation import episode_players
-from optlib.adaptation.experiments import OPTIMUM_SEED, TABLE2, run_rows
+from optlib.adaptation.experiments import OPTIMUM_SEED
 from optlib.adaptation.trainer import CHECKPOINT, Trainer
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from steps_excess import trained  # noqa: E402  (the sibling script's way to Table 2's runs)
 
 LAST = 20
 ROW = 1
@@ -74,17 +76,7 @@ def failures(trainer: Trainer, seeds: list[int]) -> dict[str, object]:
 def main() -> None:
     steps, n_seeds = int(sys.argv[1]), int(sys.argv[2])
     out = Path(sys.argv[3] if len(sys.argv) > 3 else "experiments/out/table2")
-    run_rows(
-        "craftworld",
-        [TABLE2[ROW]],
-        seeds=n_seeds,
-        steps=steps,
-        workers=1,
-        out_dir=out,
-        numbers=[ROW],
-        common=preset("default"),  # the agent `optlib experiment table2` trains, no flags
-        resume=True,
-    )
+    trained([ROW], n_seeds, steps, out)
     seeds = [
         OPTIMUM_SEED + k for k in range(int(os.environ.get("OPTLIB_EXPERIMENT_EPISODES", 500)))
     ]

@@ -22,41 +22,15 @@ from optlib.adaptation.base_reward import base_rewards
 from optlib.adaptation.buffer import OptionTrace, RolloutBuffer
 from optlib.adaptation.config import AgentConfig
 from optlib.adaptation.fused import FusedA2C
+from optlib.adaptation.fused_base import FusedBase
 from optlib.adaptation.gae import gae
 from optlib.adaptation.networks import actor, base_networks, critic, symmetric
 from optlib.adaptation.offpolicy import offpolicy_loss
 from optlib.adaptation.optim import RMSprop
+from optlib.adaptation.policy import masked_entropy, masked_logits, pick, sample_categorical
 from optlib.adaptation.sil import SelfImitationBuffer
 
-
-def sample_categorical(probs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """One sample per row of ``probs`` ``[N, n]`` with the numpy generator (reproducible)."""
-    cum = np.cumsum(probs, axis=1)
-    u = rng.random((probs.shape[0], 1)) * cum[:, -1:]
-    return np.minimum((cum < u).sum(axis=1), probs.shape[1] - 1).astype(np.int64)
-
-
-def pick(probs: np.ndarray, rng: np.random.Generator, greedy: bool = False) -> np.ndarray:
-    """A sample per row of ``probs`` (:func:`sample_categorical`), or with ``greedy`` the most
-    probable entry (the first of ties), drawing nothing from ``rng``."""
-    if greedy:
-        return probs.argmax(axis=1).astype(np.int64)
-    return sample_categorical(probs, rng)
-
-
-def masked_logits(logits: torch.Tensor, mask: np.ndarray | None) -> torch.Tensor:
-    """Logits with unavailable choices at -inf; a row with nothing available is left as is."""
-    if mask is None:
-        return logits
-    m = torch.from_numpy(np.asarray(mask, dtype=bool))
-    m = m | ~m.any(dim=-1, keepdim=True)  # never mask every choice
-    return logits.masked_fill(~m, float("-inf"))
-
-
-def masked_entropy(logp_all: torch.Tensor) -> torch.Tensor:
-    """Mean entropy of log-probability rows; masked (-inf) entries are left out (0 * -inf: nan)."""
-    p_all = logp_all.exp()
-    return -(p_all * logp_all.masked_fill(p_all == 0, 0.0)).sum(-1).mean()
+__all__ = ["AugmentedAgent", "masked_entropy", "masked_logits", "pick", "sample_categorical"]
 
 
 def _shift_up(mask: np.ndarray) -> np.ndarray:
@@ -104,8 +78,10 @@ class AugmentedAgent:
     def __init__(
         self, config: AgentConfig, obs_dim: int, n_primitive: int, fused: bool = True
     ) -> None:
-        """``fused=False`` keeps the flat agent on torch's autograd (a comparison of the two
-        paths): the code otherwise picks ``adaptation.fused`` wherever it applies."""
+        """``fused=False`` keeps every network on torch's autograd (a comparison of the two
+        paths): the code otherwise picks ``adaptation.fused`` (the flat agent) and
+        ``adaptation.fused_base`` (the base network's own critic, plain or symmetric first
+        layers, no off-policy term) wherever they apply."""
         self.config = config
         self.obs_dim = int(obs_dim)
         self.n_options = len(config.options)
@@ -168,6 +144,10 @@ class AugmentedAgent:
                 gae_lambda=config.gae_lambda,
                 max_grad_norm=config.max_grad_norm,
             )
+        self.fused_base: FusedBase | None = None
+        if fused and config.base and not fuse and not config.base_shared_critic:
+            if not config.offpolicy.enabled and not config.factored.enabled:
+                self.fused_base = FusedBase(self)
         self.missing_last = bool(config.base_missing_last)
         self.progress = 0.0
         """Fraction of ``total_steps`` done (the trainer sets it before each update)."""
@@ -229,9 +209,12 @@ class AugmentedAgent:
         base_actions = np.full(len(obs), -1, dtype=np.int64)
         picked = choices == self.base_index
         if picked.any():
-            xb = x if picked.all() else x[torch.from_numpy(picked)]
             bm = None if base_mask is None else np.asarray(base_mask)[picked]
-            bp = torch.softmax(masked_logits(self.base_actor.act_forward(xb), bm), -1).numpy()
+            if self.fused_base is not None:
+                bp = self.fused_base.actor.probs(obs if picked.all() else obs[picked], bm)
+            else:
+                xb = x if picked.all() else x[torch.from_numpy(picked)]
+                bp = torch.softmax(masked_logits(self.base_actor.act_forward(xb), bm), -1).numpy()
             base_actions[picked] = pick(bp, rng, greedy)
         return choices, base_actions
 
@@ -323,6 +306,40 @@ class AugmentedAgent:
         picked_next[-1] = p
         return (1.0 - buf.episode_ends) * picked_next * v_base_next
 
+    def base_targets(
+        self,
+        buf: RolloutBuffer,
+        mask: np.ndarray,
+        value: np.ndarray,
+        v_high: np.ndarray,
+        v_high_next: np.ndarray,
+        reuse: np.ndarray,
+        critic: Any,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The base network's advantages and returns on its steps (``mask [T, N]``, in order),
+        from its critic's ``value`` there; ``critic.act_forward`` values the next observations
+        that no stored step holds (the torch critic, or ``adaptation.fused_base``'s)."""
+        cfg = self.config
+        on = np.flatnonzero(mask.reshape(-1))
+        v_base = np.zeros(mask.shape, dtype=np.float32)
+        v_base.reshape(-1)[on] = value
+        # V_base(s') is needed where the base is picked at s (its targets), bootstrapped
+        # from the stored values where s' is the next picked step's s.
+        v_base_next = next_values(critic, v_base, buf, reuse & _shift_up(mask), mask)
+        disc = self._base_discounts(buf.discounts, mask)
+        rb = base_rewards(
+            cfg.base_reward,
+            buf.rewards,
+            disc,
+            buf.terminated,
+            v_high,
+            v_high_next,
+            self.missing_last,
+        )
+        nv = self._base_next_values(buf, v_base_next)
+        adv, ret = gae(rb, v_base, nv, disc, buf.episode_ends, cfg.gae_lambda, mask)
+        return adv.reshape(-1)[on], ret.reshape(-1)[on]
+
     def _update_base(
         self,
         buf: RolloutBuffer,
@@ -331,6 +348,8 @@ class AugmentedAgent:
         v_high_next: np.ndarray,
         reuse: np.ndarray,
     ) -> dict[str, float]:
+        if self.fused_base is not None:
+            return self.fused_base.update(buf, v_high, v_high_next, reuse)
         return self._update_base_nets(buf, obs, v_high, v_high_next, reuse)
 
     def _update_base_nets(
@@ -359,29 +378,14 @@ class AugmentedAgent:
             shared = cfg.base_shared_critic  # then the critic is the high level's, trained there
             with torch.set_grad_enabled(not shared):
                 value = self.base_critic(x).squeeze(1)
-            v_base = np.zeros((T, N), dtype=np.float32)
-            v_base.reshape(-1)[idx.numpy()] = value.detach().numpy()
-            # V_base(s') is needed where the base is picked at s (its targets), bootstrapped
-            # from the stored values where s' is the next picked step's s.
-            v_base_next = next_values(self.base_critic, v_base, buf, reuse & _shift_up(mask), mask)
-            disc = self._base_discounts(buf.discounts, mask)
-            rb = base_rewards(
-                cfg.base_reward,
-                buf.rewards,
-                disc,
-                buf.terminated,
-                v_high,
-                v_high_next,
-                self.missing_last,
+            adv, ret = self.base_targets(
+                buf, mask, value.detach().numpy(), v_high, v_high_next, reuse, self.base_critic
             )
-            nv = self._base_next_values(buf, v_base_next)
-            adv, ret = gae(rb, v_base, nv, disc, buf.episode_ends, cfg.gae_lambda, mask)
             a = torch.from_numpy(buf.base_actions.reshape(-1)[idx.numpy()])
             bm = None
             if cfg.masks_base_actions:
                 bm = buf.base_masks.reshape(T * N, -1)[idx.numpy()]
-            adv_t = torch.from_numpy(adv.reshape(-1)[idx.numpy()])
-            ret_t = torch.from_numpy(ret.reshape(-1)[idx.numpy()])
+            adv_t, ret_t = torch.from_numpy(adv), torch.from_numpy(ret)
             old_logp: torch.Tensor | None = None
             for epoch in range(cfg.passes.epochs):
                 if epoch and not shared:  # a later pass: the networks moved, evaluate again
@@ -419,6 +423,8 @@ class AugmentedAgent:
         shaping rule the base critic values what follows *beyond* ``V_high``, so the return is
         compared with ``V_high(s) + V_base(s)``."""
         assert self.base_actor is not None and self.base_critic is not None
+        if self.fused_base is not None:
+            return self.fused_base.sil(replay)
         return self._sil_steps(replay)
 
     def _sil_steps(self, replay: SelfImitationBuffer) -> dict[str, float]:

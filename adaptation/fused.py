@@ -25,7 +25,7 @@ the rest of the update together.
 Small matrix products go through numpy (less call overhead), the large ones through torch, whose
 thread count the trainer sets: above a size numpy's BLAS would start its own threads and
 oversubscribe the cores that parallel seeds already use. The small layers' parameters and
-RMSprop averages are views of one flat array each (:class:`_SmallLayers`), so their update is
+RMSprop averages are views of one flat array each (:class:`SmallLayers`), so their update is
 one pass.
 """
 
@@ -43,7 +43,7 @@ _SINGLE_THREAD_MNK = 65536 * 4
 that it may start threads of its own."""
 
 
-def _mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``a @ b``: numpy for small products (a third of torch's call overhead), torch for the
     large ones (its thread count, see the module docstring)."""
     if a.shape[0] * a.shape[1] * b.shape[1] <= _SINGLE_THREAD_MNK:
@@ -51,19 +51,20 @@ def _mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return torch.mm(torch.from_numpy(a), torch.from_numpy(b)).numpy()
 
 
-def _masked(logits: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
-    """``agent.masked_logits`` in numpy: unavailable actions at -inf, a row with none left as is."""
+def masked(logits: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
+    """``policy.masked_logits`` in numpy: unavailable actions at -inf, a row with none left as is."""
     if mask is None:
         return logits
+    mask = np.asarray(mask, dtype=bool)
     return np.where(mask | ~mask.any(axis=1, keepdims=True), logits, -np.inf)
 
 
-def _log_softmax(logits: np.ndarray) -> np.ndarray:
+def log_softmax(logits: np.ndarray) -> np.ndarray:
     z = logits - logits.max(axis=1, keepdims=True)
     return z - np.log(np.exp(z).sum(axis=1, keepdims=True))
 
 
-class _FirstLayer:
+class FirstLayer:
     """A first layer's RMSprop update on the input columns a rollout touched (module docstring).
 
     The weight is stored input-major (every ``networks.MLP`` is), so ``wt = W1.T`` is a
@@ -131,7 +132,7 @@ class _FirstLayer:
         self.wt[cols] -= sq
 
 
-class _SmallLayers:
+class SmallLayers:
     """RMSprop on every parameter but the first layers, as one flat array: the optimizer's
     square averages of those parameters are views of this object's memory,
     so one pass of numpy updates them all, and a checkpoint still holds torch's state."""
@@ -208,10 +209,10 @@ class FusedA2C:
         self.vf_coef, self.lam, self.max_norm = float(vf_coef), float(gae_lambda), max_grad_norm
         self.params = list(actor.parameters()) + list(critic.parameters())
         self.first = (
-            _FirstLayer(self.params[0], optimizer),
-            _FirstLayer(self.params[6], optimizer),
+            FirstLayer(self.params[0], optimizer),
+            FirstLayer(self.params[6], optimizer),
         )
-        self.small = _SmallLayers([p for i, p in enumerate(self.params) if i % 6], optimizer)
+        self.small = SmallLayers([p for i, p in enumerate(self.params) if i % 6], optimizer)
         # numpy views of the parameters: stable, since torch loads weights in place
         self.views = [p.detach().numpy() for p in self.params]
 
@@ -221,23 +222,23 @@ class FusedA2C:
         """Hidden activations and output of net 0 (actor) or 1 (critic) on ``xc = x[:, cols]``
         (``x``'s other columns are 0)."""
         _, b1, w2, b2, w3, b3 = self.views[6 * net : 6 * net + 6]
-        h1 = np.tanh(_mm(xc, self.first[net].wt[cols]) + b1)
-        h2 = np.tanh(_mm(h1, w2.T) + b2)
-        return h1, h2, _mm(h2, w3.T) + b3
+        h1 = np.tanh(mm(xc, self.first[net].wt[cols]) + b1)
+        h2 = np.tanh(mm(h1, w2.T) + b2)
+        return h1, h2, mm(h2, w3.T) + b3
 
     def _backward(
         self, net: int, xc: np.ndarray, h1: np.ndarray, h2: np.ndarray, dout: np.ndarray
     ) -> list[np.ndarray]:
         """Gradients of ``sum(dout * out)``: ``[dW1[:, cols].T, db1, dW2, db2, dW3, db3]``."""
         _, _, w2, _, w3, _ = self.views[6 * net : 6 * net + 6]
-        dz2 = _mm(dout, w3) * (1.0 - h2 * h2)
-        dz1 = _mm(dz2, w2) * (1.0 - h1 * h1)
+        dz2 = mm(dout, w3) * (1.0 - h2 * h2)
+        dz1 = mm(dz2, w2) * (1.0 - h1 * h1)
         return [
-            _mm(xc.T, dz1),
+            mm(xc.T, dz1),
             dz1.sum(0),
-            _mm(dz2.T, h1),
+            mm(dz2.T, h1),
             dz2.sum(0),
-            _mm(dout.T, h2),
+            mm(dout.T, h2),
             dout.sum(0),
         ]
 
@@ -245,7 +246,7 @@ class FusedA2C:
     def probs(self, obs: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
         """The actor's action probabilities for rows ``obs`` (``mask``: available actions)."""
         cols = obs.any(axis=0).nonzero()[0]
-        logits = _masked(self._forward(0, obs[:, cols], cols)[2], mask)
+        logits = masked(self._forward(0, obs[:, cols], cols)[2], mask)
         e = np.exp(logits - logits.max(axis=1, keepdims=True))
         return e / e.sum(axis=1, keepdims=True)
 
@@ -280,8 +281,8 @@ class FusedA2C:
 
         # d(loss)/d(logits) of -mean(adv * logp) - ent_coef * mean(entropy), and d/d(value)
         ha1, ha2, logits = self._forward(0, xc, cols)
-        logp_all = _log_softmax(
-            _masked(logits, buf.base_masks.reshape(B, -1) if base_masks else None)
+        logp_all = log_softmax(
+            masked(logits, buf.base_masks.reshape(B, -1) if base_masks else None)
         )
         p = np.exp(logp_all)
         plogp = p * np.where(p > 0, logp_all, 0.0)  # masked actions: 0, not 0 * -inf
@@ -317,8 +318,8 @@ class FusedA2C:
 
     def _rmsprop(self, grads: list[np.ndarray], cols: np.ndarray) -> None:
         """``optim.RMSprop.step`` with ``grads = [actor's first layer, critic's first layer, the
-        rest gathered]``: the first layers through :class:`_FirstLayer`, the rest as one flat
-        array (:class:`_SmallLayers`). The same update written in numpy: calling that step with
+        rest gathered]``: the first layers through :class:`FirstLayer`, the rest as one flat
+        array (:class:`SmallLayers`). The same update written in numpy: calling that step with
         the gradients costs 10 parameters x 6 torch calls, 6 % of a rollout (measured), which is
         the whole point of this module; ``test_fused`` checks both against each other."""
         group = self.opt.param_groups[0]

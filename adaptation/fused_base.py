@@ -1,0 +1,287 @@
+"""The hierarchical agent's base network without autograd: numpy on the torch networks' memory.
+
+Why: the base network (symmetric over CraftWorld's 8 views, two passes, self-imitation, the
+masks: the default agent) took about three quarters of a Table 2 base row's time, and at its
+sizes (50 rows per update, 10 per action) most of a torch step is per-operation overhead and
+autograd bookkeeping (``optlib bench train``'s phases). As :mod:`optlib.adaptation.fused` does for
+the flat agent, :class:`FusedBase` computes the same losses as
+``AugmentedAgent._update_base_nets`` and ``_sil_steps`` (A2C's first pass, PPO's clipped
+surrogate on later ones, the masked entropy, the value terms, the self-imitation terms) with the
+gradients written out by hand, torch's global-norm clipping and
+:class:`optlib.adaptation.optim.RMSprop`'s update, on the modules' own parameters (evaluation,
+checkpoints and annexation see one network). The targets (base rewards, GAE) are the agent's
+own function, :meth:`AugmentedAgent.base_targets`, for both paths. Results equal the autograd
+path to float rounding (``tests/adaptation/test_fused_base.py``).
+
+A symmetric network's first layer gathers the permuted weight rows of the touched columns for
+all views side by side, as ``networks.first_layer`` does; its gradient is summed back onto the
+distinct rows (two views may permute a column onto the same row), and RMSprop's lazy per-row
+update (``fused.FirstLayer``) runs on those rows only.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+
+from optlib.adaptation.fused import FirstLayer, SmallLayers, log_softmax, masked, mm
+from optlib.adaptation.networks import MLP, SymmetricMLP
+
+if TYPE_CHECKING:
+    from optlib.adaptation.agent import AugmentedAgent
+    from optlib.adaptation.buffer import RolloutBuffer
+    from optlib.adaptation.sil import SelfImitationBuffer
+
+
+class _Columns:
+    """The input columns that a batch touches and, for G views, the weight rows they read:
+    found once per batch for the actor, the critic and every pass (the batch is kept alive, so
+    no other array can take its identity meanwhile)."""
+
+    def __init__(self, inv_perms: np.ndarray | None) -> None:
+        self.inv_perms = inv_perms
+        self._last: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._distinct: tuple[np.ndarray, tuple[np.ndarray, np.ndarray]] | None = None
+
+    def of(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(cols, rows)`` of ``x [B, in]``: with G views the rows are column-major, then
+        view; with one view they are the columns."""
+        if self._last is not None and self._last[0] is x:
+            return self._last[1], self._last[2]
+        cols = np.flatnonzero(x.any(axis=0))
+        rows = cols if self.inv_perms is None else self.inv_perms[:, cols].T.reshape(-1)
+        self._last = (x, cols, rows)
+        return cols, rows
+
+    def distinct(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The distinct ``rows`` (sorted) and each row's index among them (for gradients only,
+        so not found while acting)."""
+        if self._distinct is None or self._distinct[0] is not rows:
+            self._distinct = (rows, np.unique(rows, return_inverse=True))
+        return self._distinct[1]
+
+
+class FusedNet:
+    """Forward and backward of a :class:`~optlib.adaptation.networks.MLP` (or its symmetric
+    form, the mean over G views) in numpy, on the parameters' memory."""
+
+    def __init__(self, net: MLP, columns: _Columns | None = None) -> None:
+        """``columns``: shared with the other networks of the same inputs (the critic's)."""
+        self.net, self.views_n = net, 1
+        self.inv_perms: np.ndarray | None = None
+        self.out_perms: np.ndarray | None = None
+        self.out_inv: np.ndarray | None = None
+        if isinstance(net, SymmetricMLP):
+            self.inv_perms = net.inv_perms.numpy()
+            self.views_n = self.inv_perms.shape[0]
+            if net.out_perms is not None:
+                self.out_perms = net.out_perms.numpy()
+                self.out_inv = np.argsort(self.out_perms, axis=1)
+        self.columns = columns if columns is not None else _Columns(self.inv_perms)
+        self.refresh()
+
+    def refresh(self) -> None:
+        """numpy views of the parameters (again after their memory moved: ``SmallLayers``)."""
+        self.params = [p.detach().numpy() for p in self.net.parameters()]
+
+    def forward(self, x: np.ndarray) -> tuple[np.ndarray, tuple[Any, ...]]:
+        """The network's outputs on rows ``x [B, in]`` and what :meth:`backward` needs."""
+        w1, b1, w2, b2, w3, b3 = self.params
+        cols, rows = self.columns.of(x)
+        xc, G, B, H = x[:, cols], self.views_n, len(x), len(b1)
+        if self.inv_perms is None:
+            z1 = mm(xc, w1.T[cols])
+        else:  # view g of a row is x times the weight's rows permuted by inv_perms[g]
+            z = mm(xc, w1.T[rows].reshape(len(cols), G * H))
+            z1 = z.reshape(B, G, H).transpose(1, 0, 2).reshape(G * B, H)
+        h1 = np.tanh(z1 + b1)
+        h2 = np.tanh(mm(h1, w2.T) + b2)
+        out = mm(h2, w3.T) + b3
+        if G > 1:
+            out = out.reshape(G, B, -1)
+            if self.out_perms is not None:  # each view's actions mapped back
+                out = np.take_along_axis(out, self.out_perms[:, None, :], axis=2)
+            out = out.mean(axis=0)
+        return out, (xc, rows, h1, h2, B)
+
+    def backward(
+        self, cache: tuple[Any, ...], dout: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+        """Gradients of ``sum(dout * out)``: the first layer's distinct rows, its gradient on
+        them ``[rows, hidden]``, and ``[db1, dW2, db2, dW3, db3]``."""
+        xc, rows, h1, h2, B = cache
+        _, _, w2, _, w3, _ = self.params
+        G = self.views_n
+        dout = dout.astype(np.float32)
+        if G > 1:  # d mean_g out_g[:, perm_g]: each view's share, its actions permuted back
+            d = np.broadcast_to(dout / np.float32(G), (G, *dout.shape))
+            if self.out_inv is not None:
+                d = np.take_along_axis(d, self.out_inv[:, None, :], axis=2)
+            dout = np.ascontiguousarray(d).reshape(G * B, -1)
+        dz2 = mm(dout, w3) * (1.0 - h2 * h2)
+        dz1 = mm(dz2, w2) * (1.0 - h1 * h1)
+        small = [dz1.sum(0), mm(dz2.T, h1), dz2.sum(0), mm(dout.T, h2), dout.sum(0)]
+        if G == 1:
+            return rows, mm(xc.T, dz1), small
+        H, (uniq, inverse) = dz1.shape[1], self.columns.distinct(rows)
+        dz = dz1.reshape(G, B, H).transpose(1, 0, 2).reshape(B, G * H)
+        per_row = torch.from_numpy(mm(xc.T, dz).reshape(len(inverse), H))
+        # two views may read one row: its gradient is the sum of theirs
+        g = torch.zeros(len(uniq), H).index_add_(0, torch.from_numpy(inverse), per_row)
+        return uniq, g.numpy(), small
+
+    def probs(self, x: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+        """Softmax of the (masked) outputs: an actor's action probabilities."""
+        logits = masked(self.forward(x)[0], mask)
+        e = np.exp(logits - logits.max(axis=1, keepdims=True))
+        return e / e.sum(axis=1, keepdims=True)
+
+    def act_forward(self, x: torch.Tensor) -> torch.Tensor:
+        """The outputs as the torch module's ``act_forward`` gives them (``agent.next_values``)."""
+        return torch.from_numpy(self.forward(x.numpy())[0])
+
+
+class FusedBase:
+    """The base network's A2C / PPO passes and self-imitation steps, without autograd."""
+
+    def __init__(self, agent: AugmentedAgent) -> None:
+        assert agent.base_actor is not None and agent.base_critic is not None
+        assert agent.base_opt is not None
+        self.agent, self.opt = agent, agent.base_opt
+        params = list(agent.base_actor.parameters()) + list(agent.base_critic.parameters())
+        if [p for g in self.opt.param_groups for p in g["params"]] != params:
+            raise ValueError("the fused base update needs the base network's own optimizer")
+        self.first = (FirstLayer(params[0], self.opt), FirstLayer(params[6], self.opt))
+        self.small = SmallLayers([p for i, p in enumerate(params) if i % 6], self.opt)
+        self.actor = FusedNet(agent.base_actor)
+        self.critic = FusedNet(agent.base_critic, self.actor.columns)
+
+    # -- learning --------------------------------------------------------------------------
+    def update(
+        self,
+        buf: RolloutBuffer,
+        v_high: np.ndarray,
+        v_high_next: np.ndarray,
+        reuse: np.ndarray,
+    ) -> dict[str, float]:
+        """``AugmentedAgent._update_base_nets`` (own critic, no off-policy term): one A2C pass,
+        then ``passes.epochs - 1`` PPO passes, each a step of the base optimizer."""
+        agent, cfg = self.agent, self.agent.config
+        T, N = buf.T, buf.N
+        mask = (buf.choices == agent.base_index).astype(np.float32)
+        on = np.flatnonzero(mask.reshape(-1))
+        if not len(on):
+            return {"base_frac": 0.0}
+        x = buf.obs.reshape(T * N, -1)[on]
+        value, c_cache = self.critic.forward(x)
+        adv, ret = agent.base_targets(
+            buf, mask, value[:, 0], v_high, v_high_next, reuse, self.critic
+        )
+        a = buf.base_actions.reshape(-1)[on]
+        bm = buf.base_masks.reshape(T * N, -1)[on] if cfg.masks_base_actions else None
+        stats: dict[str, float] = {"base_frac": len(on) / (T * N)}
+        old_logp: np.ndarray | None = None
+        n, ent_coef = len(on), agent.base_ent_coef()
+        for epoch in range(cfg.passes.epochs):
+            if epoch:  # a later pass: the networks moved, evaluate again
+                value, c_cache = self.critic.forward(x)
+            logits, a_cache = self.actor.forward(x)
+            logp_all = log_softmax(masked(logits, bm))
+            p = np.exp(logp_all)
+            plogp = p * np.where(p > 0, logp_all, 0.0)  # masked actions: 0, not 0 * -inf
+            entropy = -plogp.sum(axis=1)
+            logp = logp_all[np.arange(n), a]
+            if old_logp is None:  # the first pass is A2C's update
+                old_logp = logp
+                pg, dlogp = -float(np.dot(adv, logp)) / n, adv
+            else:  # PPO's clipped surrogate: the gradient where the unclipped term is the min
+                ratio = np.exp(logp - old_logp)
+                clipped = np.clip(ratio, 1.0 - cfg.passes.clip, 1.0 + cfg.passes.clip)
+                pg = -float(np.minimum(ratio * adv, clipped * adv).mean())
+                dlogp = np.where(ratio * adv <= clipped * adv, ratio * adv, 0.0)
+            # d/dlogits of -mean(dlogp-weighted logp) - ent_coef * mean(entropy)
+            dlogits = dlogp[:, None] * p + ent_coef * (plogp + p * entropy[:, None])
+            dlogits[np.arange(n), a] -= dlogp
+            err = value[:, 0] - ret
+            dvalue = (2.0 * cfg.base_vf_coef) * err
+            self._step(x, a_cache, c_cache, dlogits / n, dvalue[:, None] / n)
+            if epoch == 0:
+                stats.update(
+                    base_pg_loss=pg,
+                    base_v_loss=float(np.dot(err, err)) / n,
+                    base_entropy=float(entropy.sum()) / n,
+                )
+        return stats
+
+    def sil(self, replay: SelfImitationBuffer) -> dict[str, float]:
+        """``AugmentedAgent._sil_steps``: ``sil.updates`` steps of the policy term
+        ``-log pi(a|s) (R - V(s))+`` and the value term ``(R - V(s))+^2 / 2``."""
+        agent, cfg = self.agent, self.agent.config
+        stats: dict[str, float] = {}
+        for _ in range(cfg.sil.updates):
+            batch = replay.sample(cfg.sil.batch)
+            if batch is None:
+                return stats
+            obs, actions, masks, returns = batch
+            ret = returns
+            if cfg.base_reward == "shaping":  # the base critic values what follows V_high
+                ret = returns - agent.high_critic.act_forward(torch.from_numpy(obs))[:, 0].numpy()
+            n = len(obs)
+            logits, a_cache = self.actor.forward(obs)
+            logp_all = log_softmax(masked(logits, masks if cfg.masks_base_actions else None))
+            p = np.exp(logp_all)
+            logp = logp_all[np.arange(n), actions]
+            value, c_cache = self.critic.forward(obs)
+            gap = np.maximum(ret - value[:, 0], 0.0)
+            dlogits = gap[:, None] * p
+            dlogits[np.arange(n), actions] -= gap
+            dvalue = -cfg.sil.vf_coef * gap
+            self._step(obs, a_cache, c_cache, dlogits / n, dvalue[:, None] / n)
+            stats = {
+                "sil_pg_loss": -float(np.dot(logp, gap)) / n,
+                "sil_active": float((gap > 0).mean()),
+            }
+        return stats
+
+    def _step(
+        self,
+        x: np.ndarray,
+        a_cache: tuple[Any, ...],
+        c_cache: tuple[Any, ...],
+        dlogits: np.ndarray,
+        dvalue: np.ndarray,
+    ) -> None:
+        """One step of the base optimizer from the gradients of the loss by the actor's logits
+        and the critic's values: backward, then clip and RMSprop (two stages, as the autograd
+        path's, so that ``optlib bench train`` can time them)."""
+        grads = self._backward(a_cache, c_cache, dlogits, dvalue)
+        self._optimize(grads)
+
+    def _backward(
+        self,
+        a_cache: tuple[Any, ...],
+        c_cache: tuple[Any, ...],
+        dlogits: np.ndarray,
+        dvalue: np.ndarray,
+    ) -> list[Any]:
+        a_rows, a_first, a_small = self.actor.backward(a_cache, dlogits)
+        c_rows, c_first, c_small = self.critic.backward(c_cache, dvalue)
+        return [a_rows, a_first, c_rows, c_first, self.small.gather(a_small + c_small)]
+
+    def _optimize(self, grads: list[Any]) -> None:
+        """``torch.nn.utils.clip_grad_norm_`` over all the base parameters, then RMSprop: the
+        first layers on their touched rows (``fused.FirstLayer``), the rest as one flat array."""
+        a_rows, a_first, c_rows, c_first, flat = grads
+        parts = (a_first, c_first, flat)
+        norm = float(np.sqrt(sum(float(np.dot(g.ravel(), g.ravel())) for g in parts)))
+        coef = self.agent.config.max_grad_norm / (norm + 1e-6)
+        if coef < 1.0:
+            for g in parts:
+                g *= np.float32(coef)
+        group = self.opt.param_groups[0]
+        lr, alpha, eps = group["lr"], group["alpha"], group["eps"]
+        self.first[0].step(a_first, a_rows, lr, alpha, eps)
+        self.first[1].step(c_first, c_rows, lr, alpha, eps)
+        self.small.step(lr, alpha, eps)

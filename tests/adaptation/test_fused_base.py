@@ -1,0 +1,134 @@
+"""The base network's fused update (numpy, no autograd) is the autograd update, to float rounding:
+symmetric and plain first layers, A2C's and PPO's passes, masks, self-imitation."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+import torch
+
+from optlib.adaptation.config import for_env, preset
+from optlib.adaptation.optim import current_square_avg
+from optlib.adaptation.trainer import Trainer
+
+SETTINGS = {
+    # the default agent: symmetric base network, two passes, self-imitation, masks
+    "default": dict(preset("default")),
+    # a plain base network, the env's reward, one pass
+    "plain": dict(base_reward="true", mask_unavailable=True, base_gamma=0.95),
+}
+
+
+def hierarchical(fused: bool, setting: str, **kw) -> Trainer:
+    base = dict(
+        task="plank",
+        options=["get_wood"],
+        base=True,
+        total_steps=3000,
+        log_every=3000,
+        checkpoint_every=0,
+        eval_episodes=0,
+        seed=3,
+        **SETTINGS[setting],
+    )
+    base.update(kw)
+    return Trainer(for_env("craftworld", **base), fused=fused)
+
+
+def params(t: Trainer) -> list[np.ndarray]:
+    nets = (t.agent.base_actor, t.agent.base_critic)
+    return [p.detach().numpy().copy() for net in nets for p in net.parameters()]
+
+
+def test_the_base_network_is_fused_where_it_has_its_own_critic_and_plain_layers():
+    assert hierarchical(True, "default").agent.fused_base is not None
+    assert hierarchical(True, "plain").agent.fused_base is not None
+    assert hierarchical(False, "default").agent.fused_base is None
+    for kw in ({"base_shared_critic": True}, {"base_factored": True}, {"offpolicy": True, "mode": "primitive"}, {"base": False}):
+        assert hierarchical(True, "plain", **kw).agent.fused_base is None, kw
+    flat = hierarchical(True, "plain", options=[], base_gamma=None, mask_unavailable=False)
+    assert flat.agent.fused is not None and flat.agent.fused_base is None  # adaptation.fused's
+
+
+@pytest.mark.parametrize("setting", sorted(SETTINGS))
+def test_updates_equal_autograd(setting):
+    """The autograd agent collects; both learn from its rollouts and, with self-imitation, from
+    the same replay samples: the same weights, losses and optimizer state after 20 updates."""
+    a, b = hierarchical(False, setting), hierarchical(True, setting)
+    b.agent.load_state_dict(a.agent.state_dict())  # the same start (their inits are equal too)
+    if a.sil is not None:  # a replay to imitate from the start: a rollout's episodes, as ended
+        a.collect()
+        buf, base = a.buf, a.agent.base_index
+        for i in range(buf.N):
+            for t in range(buf.T):
+                act = buf.base_actions[t, i] if buf.choices[t, i] == base else -1
+                a.sil.record(i, buf.obs[t, i], act, buf.base_masks[t, i], 1.0, 0.99)
+            a.sil.end_episode(i, True)
+    sil_steps = 0
+    for _ in range(20):
+        a.collect()
+        sa, sb = a.agent.update(a.buf), b.agent.update(a.buf)
+        if a.sil is not None:
+            replay = copy.deepcopy(a.sil)  # the same batches for both
+            sa.update(a.agent.sil_update(a.sil))
+            sb.update(b.agent.sil_update(replay))
+            sil_steps += "sil_pg_loss" in sa
+        assert sa.keys() == sb.keys()
+        for k in sa:
+            assert sa[k] == pytest.approx(sb[k], rel=1e-4, abs=1e-6), k
+        for x, y in zip(params(a), params(b), strict=True):
+            np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-6)
+    assert sa["base_frac"] > 0
+    assert sil_steps > 0 or a.sil is None
+    oa, ob = a.agent.base_opt.state_dict()["state"], b.agent.base_opt.state_dict()["state"]
+    alpha = a.agent.base_opt.param_groups[0]["alpha"]
+    for i in oa:  # b's untouched rows owe their decay (optim.current_square_avg applies it)
+        assert float(oa[i]["step"]) == float(ob[i]["step"])
+        np.testing.assert_allclose(
+            oa[i]["square_avg"].numpy(),
+            current_square_avg(ob[i], alpha).numpy(),
+            rtol=1e-3,
+            atol=1e-12,
+        )
+
+
+def test_symmetric_forward_and_backward_match_autograd():
+    """The symmetric actor's outputs and its weight gradients on a batch of real observations."""
+    t = hierarchical(True, "default")
+    t.collect()
+    x = t.buf.obs.reshape(-1, t.buf.obs_dim)
+    net, fused = t.agent.base_actor, t.agent.fused_base.actor
+    out, cache = fused.forward(x)
+    dout = np.random.default_rng(0).standard_normal(out.shape).astype(np.float32)
+    ref = net(torch.from_numpy(x))
+    (ref * torch.from_numpy(dout)).sum().backward()
+    np.testing.assert_allclose(out, ref.detach().numpy(), rtol=1e-5, atol=1e-6)
+    rows, first, small = fused.backward(cache, dout)
+    grads = [p.grad.numpy() for p in net.parameters()]
+    dense = grads[0].T  # input-major, as the fused rows
+    np.testing.assert_allclose(first, dense[rows], rtol=1e-4, atol=1e-6)
+    untouched = np.setdiff1d(np.arange(dense.shape[0]), rows)
+    assert not dense[untouched].any()  # rows no view read have no gradient
+    for g, ref_g in zip(small, grads[1:], strict=True):
+        np.testing.assert_allclose(g, ref_g, rtol=1e-4, atol=1e-6)
+
+
+def test_acting_matches_the_torch_actor():
+    t = hierarchical(True, "default")
+    t.collect()
+    obs = t.buf.obs[0]
+    with torch.no_grad():
+        ref = torch.softmax(t.agent.base_actor(torch.from_numpy(obs)), -1).numpy()
+    np.testing.assert_allclose(t.agent.fused_base.actor.probs(obs), ref, rtol=1e-5, atol=1e-7)
+
+
+def test_whole_runs_match():
+    """Whole default-agent runs: the same episodes and nearly the same weights."""
+    a, b = hierarchical(False, "default"), hierarchical(True, "default")
+    a.run()
+    b.run()
+    assert [e[1:] for e in a.episodes] == [e[1:] for e in b.episodes]
+    for x, y in zip(params(a), params(b), strict=True):
+        np.testing.assert_allclose(x, y, rtol=1e-3, atol=1e-5)

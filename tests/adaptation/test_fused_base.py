@@ -46,7 +46,12 @@ def test_the_base_network_is_fused_where_it_has_its_own_critic_and_plain_layers(
     assert hierarchical(True, "default").agent.fused_base is not None
     assert hierarchical(True, "plain").agent.fused_base is not None
     assert hierarchical(False, "default").agent.fused_base is None
-    for kw in ({"base_shared_critic": True}, {"base_factored": True}, {"offpolicy": True, "mode": "primitive"}, {"base": False}):
+    for kw in (
+        {"base_shared_critic": True},
+        {"base_factored": True},
+        {"offpolicy": True, "mode": "primitive"},
+        {"base": False},
+    ):
         assert hierarchical(True, "plain", **kw).agent.fused_base is None, kw
     flat = hierarchical(True, "plain", options=[], base_gamma=None, mask_unavailable=False)
     assert flat.agent.fused is not None and flat.agent.fused_base is None  # adaptation.fused's

@@ -22,54 +22,24 @@ from optlib.adaptation.base_reward import base_rewards
 from optlib.adaptation.buffer import OptionTrace, RolloutBuffer
 from optlib.adaptation.config import AgentConfig
 from optlib.adaptation.fused import FusedA2C
-from optlib.adaptation.fused_base import FusedBase
+from optlib.adaptation.fused_agent import FusedBase, FusedHigh
 from optlib.adaptation.gae import gae
 from optlib.adaptation.networks import actor, base_networks, critic, symmetric
 from optlib.adaptation.offpolicy import offpolicy_loss
 from optlib.adaptation.optim import RMSprop
 from optlib.adaptation.policy import masked_entropy, masked_logits, pick, sample_categorical
 from optlib.adaptation.sil import SelfImitationBuffer
+from optlib.adaptation.values import critic_values, next_values, shift_up
 
-__all__ = ["AugmentedAgent", "masked_entropy", "masked_logits", "pick", "sample_categorical"]
-
-
-def _shift_up(mask: np.ndarray) -> np.ndarray:
-    """``out[t] = mask[t + 1]`` (False at the last step)."""
-    out = np.zeros(mask.shape, dtype=bool)
-    out[:-1] = mask[1:] > 0
-    return out
-
-
-def next_values(
-    critic: nn.Module,
-    v: np.ndarray,
-    buf: RolloutBuffer,
-    known: np.ndarray,
-    needed: np.ndarray | None = None,
-) -> np.ndarray:
-    """``V(next_obs)`` ``[T, N]``: copied from ``v[t + 1]`` where ``known`` (the next observation
-    is the one stored at ``t + 1``, whose value ``v`` holds), one no-grad forward pass for the
-    rest of the ``needed`` steps (default all); 0 elsewhere. Saves most of a forward pass per
-    update over evaluating every next observation."""
-    T, N = v.shape
-    out = np.zeros((T, N), dtype=np.float32)
-    out[:-1][known[:-1]] = v[1:][known[:-1]]
-    todo = ~known if needed is None else (~known & (needed > 0))
-    rows = np.flatnonzero(todo.reshape(-1))
-    if len(rows):
-        x = torch.from_numpy(buf.next_obs.reshape(T * N, -1)[rows])
-        out.reshape(-1)[rows] = critic.act_forward(x).squeeze(1).numpy()
-    return out
-
-
-def critic_values(
-    critic: nn.Module, obs: torch.Tensor, buf: RolloutBuffer, reuse: np.ndarray
-) -> tuple[torch.Tensor, np.ndarray, np.ndarray]:
-    """The critic on every stored observation (with autograd, for its loss) and, from it and
-    :func:`next_values`, ``V(s)`` and ``V(s')`` as ``[T, N]`` arrays."""
-    value = critic(obs).squeeze(1)
-    v = value.detach().numpy().reshape(buf.T, buf.N).copy()
-    return value, v, next_values(critic, v, buf, reuse)
+__all__ = [
+    "AugmentedAgent",
+    "critic_values",
+    "masked_entropy",
+    "masked_logits",
+    "next_values",
+    "pick",
+    "sample_categorical",
+]
 
 
 class AugmentedAgent:
@@ -80,8 +50,8 @@ class AugmentedAgent:
     ) -> None:
         """``fused=False`` keeps every network on torch's autograd (a comparison of the two
         paths): the code otherwise picks ``adaptation.fused`` (the flat agent) and
-        ``adaptation.fused_base`` (the base network's own critic, plain or symmetric first
-        layers, no off-policy term) wherever they apply."""
+        ``adaptation.fused_agent`` (the high level; the base network with its own critic,
+        plain or symmetric first layers, no off-policy term) wherever they apply."""
         self.config = config
         self.obs_dim = int(obs_dim)
         self.n_options = len(config.options)
@@ -144,6 +114,7 @@ class AugmentedAgent:
                 gae_lambda=config.gae_lambda,
                 max_grad_norm=config.max_grad_norm,
             )
+        self.fused_high = FusedHigh(self) if fused and not fuse else None
         self.fused_base: FusedBase | None = None
         if fused and config.base and not fuse and not config.base_shared_critic:
             if not config.offpolicy.enabled and not config.factored.enabled:
@@ -203,8 +174,11 @@ class AugmentedAgent:
         if self.n_choices == 1:  # nothing to choose (flat A2C, or a single option)
             choices = np.zeros(len(obs), dtype=np.int64)
         else:
-            logits = masked_logits(self.high_actor.act_forward(x), mask)
-            probs = torch.softmax(logits, dim=-1).numpy()
+            if self.fused_high is not None:
+                probs = self.fused_high.actor.probs(obs, mask)
+            else:
+                logits = masked_logits(self.high_actor.act_forward(x), mask)
+                probs = torch.softmax(logits, dim=-1).numpy()
             choices = pick(probs, rng, greedy)
         base_actions = np.full(len(obs), -1, dtype=np.int64)
         picked = choices == self.base_index
@@ -244,12 +218,15 @@ class AugmentedAgent:
             # Flat A2C (base network alone, raw reward): the high level has nothing to learn.
             zeros = np.zeros((T, N), dtype=np.float32)
             return self._update_base(buf, obs, zeros, zeros, reuse)
-        value, v_high, v_high_next = critic_values(self.high_critic, obs, buf, reuse)
-        adv, ret = gae(
-            buf.rewards, v_high, (1.0 - term) * v_high_next, buf.discounts, ends, cfg.gae_lambda
-        )
-        masks = buf.masks.reshape(T * N, -1) if cfg.masks_options else None
-        stats = self._update_high(obs, value, buf.choices, adv, ret, masks)
+        if self.fused_high is not None:
+            stats, v_high, v_high_next = self.fused_high.update(buf)
+        else:
+            value, v_high, v_high_next = critic_values(self.high_critic, obs, buf, reuse)
+            adv, ret = gae(
+                buf.rewards, v_high, (1.0 - term) * v_high_next, buf.discounts, ends, cfg.gae_lambda
+            )
+            masks = buf.masks.reshape(T * N, -1) if cfg.masks_options else None
+            stats = self._update_high(obs, value, buf.choices, adv, ret, masks)
         if self.base_actor is not None:
             stats.update(self._update_base(buf, obs, v_high, v_high_next, reuse))
         return stats
@@ -300,7 +277,7 @@ class AugmentedAgent:
         alive = 1.0 - buf.terminated
         if self.config.base_reward != "shaping":
             return alive * v_base_next
-        picked_next = _shift_up(buf.choices == self.base_index).astype(np.float32)
+        picked_next = shift_up(buf.choices == self.base_index).astype(np.float32)
         last = torch.from_numpy(buf.next_obs[-1])
         p = torch.softmax(self.high_actor.act_forward(last), dim=-1)[:, self.base_index].numpy()
         picked_next[-1] = p
@@ -318,14 +295,14 @@ class AugmentedAgent:
     ) -> tuple[np.ndarray, np.ndarray]:
         """The base network's advantages and returns on its steps (``mask [T, N]``, in order),
         from its critic's ``value`` there; ``critic.act_forward`` values the next observations
-        that no stored step holds (the torch critic, or ``adaptation.fused_base``'s)."""
+        that no stored step holds (the torch critic, or ``adaptation.fused_agent``'s)."""
         cfg = self.config
         on = np.flatnonzero(mask.reshape(-1))
         v_base = np.zeros(mask.shape, dtype=np.float32)
         v_base.reshape(-1)[on] = value
         # V_base(s') is needed where the base is picked at s (its targets), bootstrapped
         # from the stored values where s' is the next picked step's s.
-        v_base_next = next_values(critic, v_base, buf, reuse & _shift_up(mask), mask)
+        v_base_next = next_values(critic, v_base, buf, reuse & shift_up(mask), mask)
         disc = self._base_discounts(buf.discounts, mask)
         rb = base_rewards(
             cfg.base_reward,

@@ -88,7 +88,7 @@ def _hierarchical(task: str, steps: int, extra: dict[str, Any] | None) -> dict[s
     agent.act = clock.wrap("act", agent.act)
     agent._backward = clock.wrap("backward", agent._backward)
     agent._optimize = clock.wrap("optimizer", agent._optimize)
-    if agent.fused_base is not None:  # the base network's steps (adaptation.fused_base)
+    if agent.fused_base is not None:  # the base network's steps (adaptation.fused_agent)
         agent.fused_base._backward = clock.wrap("backward", agent.fused_base._backward)
         agent.fused_base._optimize = clock.wrap("optimizer", agent.fused_base._optimize)
     trainer.collect = clock.wrap("collect", trainer.collect)

@@ -1,17 +1,22 @@
-"""The hierarchical agent's base network without autograd: numpy on the torch networks' memory.
+"""The hierarchical agent's networks without autograd: numpy on the torch networks' memory.
 
-Why: the base network (symmetric over CraftWorld's 8 views, two passes, self-imitation, the
-masks: the default agent) took about three quarters of a Table 2 base row's time, and at its
-sizes (50 rows per update, 10 per action) most of a torch step is per-operation overhead and
-autograd bookkeeping (``optlib bench train``'s phases). As :mod:`optlib.adaptation.fused` does for
-the flat agent, :class:`FusedBase` computes the same losses as
-``AugmentedAgent._update_base_nets`` and ``_sil_steps`` (A2C's first pass, PPO's clipped
-surrogate on later ones, the masked entropy, the value terms, the self-imitation terms) with the
-gradients written out by hand, torch's global-norm clipping and
+Why: the default agent's base network (symmetric over CraftWorld's 8 views, two passes,
+self-imitation, the masks) took about three quarters of a Table 2 base row's time, the high
+level most of the rest, and at their sizes (50 rows per update, 10 per action) most of a torch
+step is per-operation overhead and autograd bookkeeping (``optlib bench train``'s phases). As
+:mod:`optlib.adaptation.fused` does for the flat agent, this module computes the same losses
+with the gradients written out by hand, torch's global-norm clipping and
 :class:`optlib.adaptation.optim.RMSprop`'s update, on the modules' own parameters (evaluation,
-checkpoints and annexation see one network). The targets (base rewards, GAE) are the agent's
-own function, :meth:`AugmentedAgent.base_targets`, for both paths. Results equal the autograd
-path to float rounding (``tests/adaptation/test_fused_base.py``).
+checkpoints and annexation see one network):
+
+* :class:`FusedHigh`: ``AugmentedAgent._update_high`` (A2C over the options and the base, the
+  options' masks, the SMDP's discounts) and the high level's acting;
+* :class:`FusedBase`: ``AugmentedAgent._update_base_nets`` and ``_sil_steps`` (A2C's first
+  pass, PPO's clipped surrogate on later ones, the masked entropy, the value terms, the
+  self-imitation terms) and the base network's acting. Its targets (base rewards, GAE) are the
+  agent's own function, :meth:`AugmentedAgent.base_targets`, for both paths.
+
+Results equal the autograd path to float rounding (``tests/adaptation/test_fused_agent.py``).
 
 A symmetric network's first layer gathers the permuted weight rows of the touched columns for
 all views side by side, as ``networks.first_layer`` does; its gradient is summed back onto the
@@ -27,7 +32,9 @@ import numpy as np
 import torch
 
 from optlib.adaptation.fused import FirstLayer, SmallLayers, log_softmax, masked, mm
+from optlib.adaptation.gae import gae
 from optlib.adaptation.networks import MLP, SymmetricMLP
+from optlib.adaptation.values import next_values
 
 if TYPE_CHECKING:
     from optlib.adaptation.agent import AugmentedAgent
@@ -143,22 +150,121 @@ class FusedNet:
         return torch.from_numpy(self.forward(x.numpy())[0])
 
 
-class FusedBase:
+def policy_terms(
+    logits: np.ndarray, mask: np.ndarray | None, actions: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(p, p * log p, entropy, log p(action))`` per row of the (masked) ``logits``."""
+    logp_all = log_softmax(masked(logits, mask))
+    p = np.exp(logp_all)
+    plogp = p * np.where(p > 0, logp_all, 0.0)  # masked actions: 0, not 0 * -inf
+    return p, plogp, -plogp.sum(axis=1), logp_all[np.arange(len(logits)), actions]
+
+
+def dlogits(
+    terms: tuple[np.ndarray, ...], actions: np.ndarray, weight: np.ndarray, ent_coef: float
+) -> np.ndarray:
+    """d/dlogits of ``sum(-weight * log p(action) - ent_coef * entropy)`` (``terms``: from
+    :func:`policy_terms`)."""
+    p, plogp, entropy, _ = terms
+    d = weight[:, None] * p + ent_coef * (plogp + p * entropy[:, None])
+    d[np.arange(len(d)), actions] -= weight
+    return d
+
+
+class _ActorCritic:
+    """An actor and a critic with one RMSprop over both (actor's parameters first), stepped in
+    numpy: backward, then clip and RMSprop (two stages, as the autograd path's, so that
+    ``optlib bench train`` can time them)."""
+
+    def __init__(self, agent: AugmentedAgent, actor: MLP, critic: MLP, opt: Any) -> None:
+        params = list(actor.parameters()) + list(critic.parameters())
+        if [p for g in opt.param_groups for p in g["params"]] != params:
+            raise ValueError("a fused update needs one optimizer of the actor and the critic")
+        self.agent, self.opt = agent, opt
+        self.first = (FirstLayer(params[0], opt), FirstLayer(params[6], opt))
+        self.small = SmallLayers([p for i, p in enumerate(params) if i % 6], opt)
+        self.actor = FusedNet(actor)  # after SmallLayers moved the parameters' memory
+        self.critic = FusedNet(critic, self.actor.columns)
+
+    def _step(
+        self,
+        a_cache: tuple[Any, ...],
+        c_cache: tuple[Any, ...],
+        dlogits: np.ndarray,
+        dvalue: np.ndarray,
+    ) -> None:
+        """One step of the optimizer from the loss's gradients by the actor's logits and the
+        critic's values."""
+        self._optimize(self._backward(a_cache, c_cache, dlogits, dvalue))
+
+    def _backward(
+        self,
+        a_cache: tuple[Any, ...],
+        c_cache: tuple[Any, ...],
+        dlogits: np.ndarray,
+        dvalue: np.ndarray,
+    ) -> list[Any]:
+        a_rows, a_first, a_small = self.actor.backward(a_cache, dlogits)
+        c_rows, c_first, c_small = self.critic.backward(c_cache, dvalue)
+        return [a_rows, a_first, c_rows, c_first, self.small.gather(a_small + c_small)]
+
+    def _optimize(self, grads: list[Any]) -> None:
+        """``torch.nn.utils.clip_grad_norm_`` over all the parameters, then RMSprop: the first
+        layers on their touched rows (``fused.FirstLayer``), the rest as one flat array."""
+        a_rows, a_first, c_rows, c_first, flat = grads
+        parts = (a_first, c_first, flat)
+        norm = float(np.sqrt(sum(float(np.dot(g.ravel(), g.ravel())) for g in parts)))
+        coef = self.agent.config.max_grad_norm / (norm + 1e-6)
+        if coef < 1.0:
+            for g in parts:
+                g *= np.float32(coef)
+        group = self.opt.param_groups[0]
+        lr, alpha, eps = group["lr"], group["alpha"], group["eps"]
+        self.first[0].step(a_first, a_rows, lr, alpha, eps)
+        self.first[1].step(c_first, c_rows, lr, alpha, eps)
+        self.small.step(lr, alpha, eps)
+
+
+class FusedHigh(_ActorCritic):
+    """The high level's A2C update over the options and the base network, without autograd."""
+
+    def __init__(self, agent: AugmentedAgent) -> None:
+        super().__init__(agent, agent.high_actor, agent.high_critic, agent.high_opt)
+
+    def update(self, buf: RolloutBuffer) -> tuple[dict[str, float], np.ndarray, np.ndarray]:
+        """``AugmentedAgent._update_high`` with its targets: the stats, and ``V_high(s)`` and
+        ``V_high(s')`` ``[T, N]`` before the step (the base network's targets read them)."""
+        cfg = self.agent.config
+        T, N, D = buf.T, buf.N, buf.obs_dim
+        x = buf.obs.reshape(T * N, D)
+        value, c_cache = self.critic.forward(x)
+        v = value[:, 0].reshape(T, N).copy()
+        v_next = next_values(self.critic, v, buf, buf.next_is_next_obs())
+        term, ends = buf.terminated, buf.episode_ends
+        adv, ret = gae(buf.rewards, v, (1.0 - term) * v_next, buf.discounts, ends, cfg.gae_lambda)
+        adv, ret = adv.reshape(-1), ret.reshape(-1)
+        masks = buf.masks.reshape(T * N, -1) if cfg.masks_options else None
+        logits, a_cache = self.actor.forward(x)
+        choices = buf.choices.reshape(-1)
+        terms = policy_terms(logits, masks, choices)
+        n, err = T * N, value[:, 0] - ret
+        d = dlogits(terms, choices, adv, cfg.ent_coef) / n
+        self._step(a_cache, c_cache, d, (2.0 * cfg.vf_coef / n) * err[:, None])
+        stats = {
+            "high_pg_loss": -float(np.dot(adv, terms[3])) / n,
+            "high_v_loss": float(np.dot(err, err)) / n,
+            "high_entropy": float(terms[2].sum()) / n,
+        }
+        return stats, v, v_next
+
+
+class FusedBase(_ActorCritic):
     """The base network's A2C / PPO passes and self-imitation steps, without autograd."""
 
     def __init__(self, agent: AugmentedAgent) -> None:
         assert agent.base_actor is not None and agent.base_critic is not None
-        assert agent.base_opt is not None
-        self.agent, self.opt = agent, agent.base_opt
-        params = list(agent.base_actor.parameters()) + list(agent.base_critic.parameters())
-        if [p for g in self.opt.param_groups for p in g["params"]] != params:
-            raise ValueError("the fused base update needs the base network's own optimizer")
-        self.first = (FirstLayer(params[0], self.opt), FirstLayer(params[6], self.opt))
-        self.small = SmallLayers([p for i, p in enumerate(params) if i % 6], self.opt)
-        self.actor = FusedNet(agent.base_actor)
-        self.critic = FusedNet(agent.base_critic, self.actor.columns)
+        super().__init__(agent, agent.base_actor, agent.base_critic, agent.base_opt)
 
-    # -- learning --------------------------------------------------------------------------
     def update(
         self,
         buf: RolloutBuffer,
@@ -188,30 +294,24 @@ class FusedBase:
             if epoch:  # a later pass: the networks moved, evaluate again
                 value, c_cache = self.critic.forward(x)
             logits, a_cache = self.actor.forward(x)
-            logp_all = log_softmax(masked(logits, bm))
-            p = np.exp(logp_all)
-            plogp = p * np.where(p > 0, logp_all, 0.0)  # masked actions: 0, not 0 * -inf
-            entropy = -plogp.sum(axis=1)
-            logp = logp_all[np.arange(n), a]
+            terms = policy_terms(logits, bm, a)
+            logp = terms[3]
             if old_logp is None:  # the first pass is A2C's update
                 old_logp = logp
-                pg, dlogp = -float(np.dot(adv, logp)) / n, adv
+                pg, weight = -float(np.dot(adv, logp)) / n, adv
             else:  # PPO's clipped surrogate: the gradient where the unclipped term is the min
                 ratio = np.exp(logp - old_logp)
                 clipped = np.clip(ratio, 1.0 - cfg.passes.clip, 1.0 + cfg.passes.clip)
                 pg = -float(np.minimum(ratio * adv, clipped * adv).mean())
-                dlogp = np.where(ratio * adv <= clipped * adv, ratio * adv, 0.0)
-            # d/dlogits of -mean(dlogp-weighted logp) - ent_coef * mean(entropy)
-            dlogits = dlogp[:, None] * p + ent_coef * (plogp + p * entropy[:, None])
-            dlogits[np.arange(n), a] -= dlogp
+                weight = np.where(ratio * adv <= clipped * adv, ratio * adv, 0.0)
             err = value[:, 0] - ret
-            dvalue = (2.0 * cfg.base_vf_coef) * err
-            self._step(x, a_cache, c_cache, dlogits / n, dvalue[:, None] / n)
+            dvalue = (2.0 * cfg.base_vf_coef / n) * err[:, None]
+            self._step(a_cache, c_cache, dlogits(terms, a, weight, ent_coef) / n, dvalue)
             if epoch == 0:
                 stats.update(
                     base_pg_loss=pg,
                     base_v_loss=float(np.dot(err, err)) / n,
-                    base_entropy=float(entropy.sum()) / n,
+                    base_entropy=float(terms[2].sum()) / n,
                 )
         return stats
 
@@ -230,58 +330,13 @@ class FusedBase:
                 ret = returns - agent.high_critic.act_forward(torch.from_numpy(obs))[:, 0].numpy()
             n = len(obs)
             logits, a_cache = self.actor.forward(obs)
-            logp_all = log_softmax(masked(logits, masks if cfg.masks_base_actions else None))
-            p = np.exp(logp_all)
-            logp = logp_all[np.arange(n), actions]
+            terms = policy_terms(logits, masks if cfg.masks_base_actions else None, actions)
             value, c_cache = self.critic.forward(obs)
             gap = np.maximum(ret - value[:, 0], 0.0)
-            dlogits = gap[:, None] * p
-            dlogits[np.arange(n), actions] -= gap
-            dvalue = -cfg.sil.vf_coef * gap
-            self._step(obs, a_cache, c_cache, dlogits / n, dvalue[:, None] / n)
+            d = dlogits(terms, actions, gap, 0.0) / n
+            self._step(a_cache, c_cache, d, (-cfg.sil.vf_coef / n) * gap[:, None])
             stats = {
-                "sil_pg_loss": -float(np.dot(logp, gap)) / n,
+                "sil_pg_loss": -float(np.dot(terms[3], gap)) / n,
                 "sil_active": float((gap > 0).mean()),
             }
         return stats
-
-    def _step(
-        self,
-        x: np.ndarray,
-        a_cache: tuple[Any, ...],
-        c_cache: tuple[Any, ...],
-        dlogits: np.ndarray,
-        dvalue: np.ndarray,
-    ) -> None:
-        """One step of the base optimizer from the gradients of the loss by the actor's logits
-        and the critic's values: backward, then clip and RMSprop (two stages, as the autograd
-        path's, so that ``optlib bench train`` can time them)."""
-        grads = self._backward(a_cache, c_cache, dlogits, dvalue)
-        self._optimize(grads)
-
-    def _backward(
-        self,
-        a_cache: tuple[Any, ...],
-        c_cache: tuple[Any, ...],
-        dlogits: np.ndarray,
-        dvalue: np.ndarray,
-    ) -> list[Any]:
-        a_rows, a_first, a_small = self.actor.backward(a_cache, dlogits)
-        c_rows, c_first, c_small = self.critic.backward(c_cache, dvalue)
-        return [a_rows, a_first, c_rows, c_first, self.small.gather(a_small + c_small)]
-
-    def _optimize(self, grads: list[Any]) -> None:
-        """``torch.nn.utils.clip_grad_norm_`` over all the base parameters, then RMSprop: the
-        first layers on their touched rows (``fused.FirstLayer``), the rest as one flat array."""
-        a_rows, a_first, c_rows, c_first, flat = grads
-        parts = (a_first, c_first, flat)
-        norm = float(np.sqrt(sum(float(np.dot(g.ravel(), g.ravel())) for g in parts)))
-        coef = self.agent.config.max_grad_norm / (norm + 1e-6)
-        if coef < 1.0:
-            for g in parts:
-                g *= np.float32(coef)
-        group = self.opt.param_groups[0]
-        lr, alpha, eps = group["lr"], group["alpha"], group["eps"]
-        self.first[0].step(a_first, a_rows, lr, alpha, eps)
-        self.first[1].step(c_first, c_rows, lr, alpha, eps)
-        self.small.step(lr, alpha, eps)

@@ -1,5 +1,6 @@
-"""The base network's fused update (numpy, no autograd) is the autograd update, to float rounding:
-symmetric and plain first layers, A2C's and PPO's passes, masks, self-imitation."""
+"""The hierarchical agent's fused updates (numpy, no autograd) are the autograd updates, to float
+rounding: the high level (plain and symmetric, option masks, an entropy bonus) and the base
+network (symmetric and plain first layers, A2C's and PPO's passes, masks, self-imitation)."""
 
 from __future__ import annotations
 
@@ -16,8 +17,12 @@ from optlib.adaptation.trainer import Trainer
 SETTINGS = {
     # the default agent: symmetric base network, two passes, self-imitation, masks
     "default": dict(preset("default")),
-    # a plain base network, the env's reward, one pass
-    "plain": dict(base_reward="true", mask_unavailable=True, base_gamma=0.95),
+    # a plain base network, the env's reward, one pass; a symmetric high level with entropy
+    "plain": dict(base_reward="true", mask_unavailable=True, base_gamma=0.95, high_symmetric=True),
+    # options only, masked where they cannot start, an entropy bonus
+    "options": dict(
+        base=False, options=["get_wood", "use_workshop0"], mask_unavailable=True, ent_coef=0.05
+    ),
 }
 
 
@@ -31,18 +36,21 @@ def hierarchical(fused: bool, setting: str, **kw) -> Trainer:
         checkpoint_every=0,
         eval_episodes=0,
         seed=3,
-        **SETTINGS[setting],
     )
+    base.update(SETTINGS[setting])
     base.update(kw)
     return Trainer(for_env("craftworld", **base), fused=fused)
 
 
 def params(t: Trainer) -> list[np.ndarray]:
-    nets = (t.agent.base_actor, t.agent.base_critic)
-    return [p.detach().numpy().copy() for net in nets for p in net.parameters()]
+    nets = (t.agent.high_actor, t.agent.high_critic, t.agent.base_actor, t.agent.base_critic)
+    return [p.detach().numpy().copy() for net in nets if net is not None for p in net.parameters()]
 
 
 def test_the_base_network_is_fused_where_it_has_its_own_critic_and_plain_layers():
+    assert hierarchical(True, "default").agent.fused_high is not None
+    assert hierarchical(True, "options").agent.fused_high is not None
+    assert hierarchical(False, "options").agent.fused_high is None
     assert hierarchical(True, "default").agent.fused_base is not None
     assert hierarchical(True, "plain").agent.fused_base is not None
     assert hierarchical(False, "default").agent.fused_base is None
@@ -54,7 +62,8 @@ def test_the_base_network_is_fused_where_it_has_its_own_critic_and_plain_layers(
     ):
         assert hierarchical(True, "plain", **kw).agent.fused_base is None, kw
     flat = hierarchical(True, "plain", options=[], base_gamma=None, mask_unavailable=False)
-    assert flat.agent.fused is not None and flat.agent.fused_base is None  # adaptation.fused's
+    assert flat.agent.fused is not None  # adaptation.fused's
+    assert flat.agent.fused_base is None and flat.agent.fused_high is None
 
 
 @pytest.mark.parametrize("setting", sorted(SETTINGS))
@@ -85,18 +94,21 @@ def test_updates_equal_autograd(setting):
             assert sa[k] == pytest.approx(sb[k], rel=1e-4, abs=1e-6), k
         for x, y in zip(params(a), params(b), strict=True):
             np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-6)
-    assert sa["base_frac"] > 0
+    assert sa.get("base_frac", 1.0) > 0
     assert sil_steps > 0 or a.sil is None
-    oa, ob = a.agent.base_opt.state_dict()["state"], b.agent.base_opt.state_dict()["state"]
-    alpha = a.agent.base_opt.param_groups[0]["alpha"]
-    for i in oa:  # b's untouched rows owe their decay (optim.current_square_avg applies it)
-        assert float(oa[i]["step"]) == float(ob[i]["step"])
-        np.testing.assert_allclose(
-            oa[i]["square_avg"].numpy(),
-            current_square_avg(ob[i], alpha).numpy(),
-            rtol=1e-3,
-            atol=1e-12,
-        )
+    for opt in ("high_opt", "base_opt"):
+        if getattr(a.agent, opt) is None:
+            continue
+        oa, ob = (getattr(t.agent, opt).state_dict()["state"] for t in (a, b))
+        alpha = getattr(a.agent, opt).param_groups[0]["alpha"]
+        for i in oa:  # b's untouched rows owe their decay (optim.current_square_avg applies it)
+            assert float(oa[i]["step"]) == float(ob[i]["step"])
+            np.testing.assert_allclose(
+                oa[i]["square_avg"].numpy(),
+                current_square_avg(ob[i], alpha).numpy(),
+                rtol=1e-3,
+                atol=1e-12,
+            )
 
 
 def test_symmetric_forward_and_backward_match_autograd():
@@ -120,18 +132,21 @@ def test_symmetric_forward_and_backward_match_autograd():
         np.testing.assert_allclose(g, ref_g, rtol=1e-4, atol=1e-6)
 
 
-def test_acting_matches_the_torch_actor():
+@pytest.mark.parametrize("level", ["high", "base"])
+def test_acting_matches_the_torch_actor(level):
     t = hierarchical(True, "default")
     t.collect()
     obs = t.buf.obs[0]
+    net, fused = getattr(t.agent, f"{level}_actor"), getattr(t.agent, f"fused_{level}")
     with torch.no_grad():
-        ref = torch.softmax(t.agent.base_actor(torch.from_numpy(obs)), -1).numpy()
-    np.testing.assert_allclose(t.agent.fused_base.actor.probs(obs), ref, rtol=1e-5, atol=1e-7)
+        ref = torch.softmax(net(torch.from_numpy(obs)), -1).numpy()
+    np.testing.assert_allclose(fused.actor.probs(obs), ref, rtol=1e-5, atol=1e-7)
 
 
-def test_whole_runs_match():
-    """Whole default-agent runs: the same episodes and nearly the same weights."""
-    a, b = hierarchical(False, "default"), hierarchical(True, "default")
+@pytest.mark.parametrize("setting", ["default", "options"])
+def test_whole_runs_match(setting):
+    """Whole runs: the same episodes and nearly the same weights."""
+    a, b = hierarchical(False, setting), hierarchical(True, setting)
     a.run()
     b.run()
     assert [e[1:] for e in a.episodes] == [e[1:] for e in b.episodes]

@@ -26,7 +26,20 @@ SETTINGS = {
 }
 
 
+def kitchen_setting() -> dict:
+    """The Kitchen's default agent on put_egg_on_countertop with one recipe option removed (a
+    plain base network, two passes, self-imitation, the thesis's entropy on the high level)."""
+    from optlib.adaptation.kitchen_experiment import recipe_options
+
+    task = "put_egg_on_countertop-v000"
+    return dict(task=task, options=recipe_options("kitchen", task)[:-1])
+
+
 def hierarchical(fused: bool, setting: str, **kw) -> Trainer:
+    if setting == "kitchen":
+        cfg = dict(preset("default", "kitchen"), **kitchen_setting())
+        cfg.update(total_steps=3000, log_every=3000, checkpoint_every=0, eval_episodes=0, seed=3)
+        return Trainer(for_env("kitchen", **{**cfg, **kw}), fused=fused)
     base = dict(
         task="plank",
         options=["get_wood"],
@@ -66,7 +79,7 @@ def test_the_base_network_is_fused_where_it_has_its_own_critic_and_plain_layers(
     assert flat.agent.fused_base is None and flat.agent.fused_high is None
 
 
-@pytest.mark.parametrize("setting", sorted(SETTINGS))
+@pytest.mark.parametrize("setting", [*sorted(SETTINGS), "kitchen"])
 def test_updates_equal_autograd(setting):
     """The autograd agent collects; both learn from its rollouts and, with self-imitation, from
     the same replay samples: the same weights, losses and optimizer state after 20 updates."""

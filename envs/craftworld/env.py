@@ -20,7 +20,6 @@ from optlib.envs.craftworld.options import CraftOption
 from optlib.envs.craftworld.variants import RETRIEVAL_VARIANTS, vary
 from optlib.envs.craftworld.world import (
     ACTION_NAMES,
-    CELL_STEP,
     N_ACTIONS,
     SIZE,
     USE,
@@ -247,17 +246,6 @@ class CraftWorldEnv(gym.Env):
         terminated = truncated = False
         for i in range(option.max_steps):
             a = leg.descend(world.y * SIZE + world.x, world.facing)
-            if a != USE and world.t + 1 < self.max_steps:
-                # a move: ``World.apply``'s move without its bookkeeping (no reward, the grid
-                # and the inventory unchanged, so only the clock could end the episode here)
-                world.t += 1
-                world.used_on = world.picked = -1
-                world.facing = a
-                cell = world.y * SIZE + world.x + CELL_STEP[a]
-                if (leg.free >> cell) & 1:
-                    world.y, world.x = divmod(cell, SIZE)
-                actions.append(a)
-                continue
             r = world.apply(a)
             terminated, truncated, r = self._score(world, r)
             actions.append(a)

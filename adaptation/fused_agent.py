@@ -44,8 +44,9 @@ if TYPE_CHECKING:
 
 class _Columns:
     """The input columns that a batch touches and, for G views, the weight rows they read:
-    found once per batch for the actor, the critic and every pass (the batch is kept alive, so
-    no other array can take its identity meanwhile)."""
+    found once per batch for the actor, the critic and every pass. Only a read-only batch is
+    remembered (the updates make theirs so): a writeable one could change in place between two
+    calls. The batch is kept alive, so no other array can take its identity meanwhile."""
 
     def __init__(self, inv_perms: np.ndarray | None) -> None:
         self.inv_perms = inv_perms
@@ -55,7 +56,7 @@ class _Columns:
     def of(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(cols, rows)`` of ``x [B, in]``: with G views the rows are column-major, then
         view; with one view they are the columns."""
-        if self._last is not None and self._last[0] is x:
+        if self._last is not None and self._last[0] is x and not x.flags.writeable:
             return self._last[1], self._last[2]
         cols = np.flatnonzero(x.any(axis=0))
         rows = cols if self.inv_perms is None else self.inv_perms[:, cols].T.reshape(-1)
@@ -237,6 +238,7 @@ class FusedHigh(_ActorCritic):
         cfg = self.agent.config
         T, N, D = buf.T, buf.N, buf.obs_dim
         x = buf.obs.reshape(T * N, D)
+        x.flags.writeable = False  # this view, for this update: its columns are found once
         value, c_cache = self.critic.forward(x)
         v = value[:, 0].reshape(T, N).copy()
         v_next = next_values(self.critic, v, buf, buf.next_is_next_obs())
@@ -281,6 +283,7 @@ class FusedBase(_ActorCritic):
         if not len(on):
             return {"base_frac": 0.0}
         x = buf.obs.reshape(T * N, -1)[on]
+        x.flags.writeable = False  # its columns are found once for every pass
         value, c_cache = self.critic.forward(x)
         adv, ret = agent.base_targets(
             buf, mask, value[:, 0], v_high, v_high_next, reuse, self.critic
@@ -325,6 +328,7 @@ class FusedBase(_ActorCritic):
             if batch is None:
                 return stats
             obs, actions, masks, returns = batch
+            obs.flags.writeable = False  # its columns are found once for both networks
             ret = returns
             if cfg.base_reward == "shaping":  # the base critic values what follows V_high
                 ret = returns - agent.high_critic.act_forward(torch.from_numpy(obs))[:, 0].numpy()

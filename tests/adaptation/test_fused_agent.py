@@ -156,6 +156,20 @@ def test_acting_matches_the_torch_actor(level):
     np.testing.assert_allclose(fused.actor.probs(obs), ref, rtol=1e-5, atol=1e-7)
 
 
+def test_a_batch_changed_in_place_is_read_again():
+    """The touched columns are remembered for a read-only batch only: the same writeable array
+    changed between two calls gives the second call's outputs."""
+    t = hierarchical(True, "default")
+    t.collect()
+    net, fused = t.agent.base_actor, t.agent.fused_base.actor
+    x = t.buf.obs[0].copy()
+    fused.probs(x)
+    x[:] = t.buf.obs[1]
+    with torch.no_grad():
+        ref = torch.softmax(net(torch.from_numpy(x)), -1).numpy()
+    np.testing.assert_allclose(fused.probs(x), ref, rtol=1e-5, atol=1e-7)
+
+
 @pytest.mark.parametrize("setting", ["default", "options"])
 def test_whole_runs_match(setting):
     """Whole runs: the same episodes and nearly the same weights."""

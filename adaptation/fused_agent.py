@@ -64,10 +64,15 @@ class _Columns:
         return cols, rows
 
     def distinct(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The distinct ``rows`` (sorted) and each row's index among them (for gradients only,
-        so not found while acting)."""
+        """The distinct ``rows`` (sorted) and each row's index among them, as ``np.unique``
+        gives them (marked in one array over the inputs: cheaper); for gradients only, so not
+        found while acting."""
         if self._distinct is None or self._distinct[0] is not rows:
-            self._distinct = (rows, np.unique(rows, return_inverse=True))
+            assert self.inv_perms is not None
+            mark = np.zeros(self.inv_perms.shape[1], dtype=bool)
+            mark[rows] = True
+            index = np.cumsum(mark) - 1
+            self._distinct = (rows, (np.flatnonzero(mark), index[rows]))
         return self._distinct[1]
 
 
@@ -88,7 +93,21 @@ class FusedNet:
                 self.out_perms = net.out_perms.numpy()
                 self.out_inv = np.argsort(self.out_perms, axis=1)
         self.columns = columns if columns is not None else _Columns(self.inv_perms)
+        self._gathers: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.refresh()
+
+    def _gather(self, B: int) -> tuple[np.ndarray, np.ndarray]:
+        """Flat indices for ``B`` rows of G views' outputs: ``out[g, b, perm_g[a]]`` (forward)
+        and ``dout[b, perm_g^-1[j]]`` (backward), made once per batch size."""
+        hit = self._gathers.get(B)
+        if hit is None:
+            assert self.out_perms is not None and self.out_inv is not None
+            G, n_out = self.out_perms.shape
+            rows = np.arange(G * B).reshape(G, B, 1) * n_out
+            back = np.arange(B)[None, :, None] * n_out + self.out_inv[:, None, :]
+            hit = (rows + self.out_perms[:, None, :], back)
+            self._gathers[B] = hit
+        return hit
 
     def refresh(self) -> None:
         """numpy views of the parameters (again after their memory moved: ``SmallLayers``)."""
@@ -108,10 +127,10 @@ class FusedNet:
         h2 = np.tanh(mm(h1, w2.T) + b2)
         out = mm(h2, w3.T) + b3
         if G > 1:
-            out = out.reshape(G, B, -1)
             if self.out_perms is not None:  # each view's actions mapped back
-                out = np.take_along_axis(out, self.out_perms[:, None, :], axis=2)
-            out = out.mean(axis=0)
+                out = out.take(self._gather(B)[0])
+            # the mean over the views, as ``ndarray.mean`` sums and divides
+            out = np.add.reduce(out.reshape(G, B, -1), axis=0) / G
         return out, (xc, rows, h1, h2, B)
 
     def backward(
@@ -124,10 +143,11 @@ class FusedNet:
         G = self.views_n
         dout = dout.astype(np.float32)
         if G > 1:  # d mean_g out_g[:, perm_g]: each view's share, its actions permuted back
-            d = np.broadcast_to(dout / np.float32(G), (G, *dout.shape))
+            share = dout / np.float32(G)
             if self.out_inv is not None:
-                d = np.take_along_axis(d, self.out_inv[:, None, :], axis=2)
-            dout = np.ascontiguousarray(d).reshape(G * B, -1)
+                dout = share.take(self._gather(B)[1]).reshape(G * B, -1)
+            else:
+                dout = np.tile(share, (G, 1))
         dz2 = mm(dout, w3) * (1.0 - h2 * h2)
         dz1 = mm(dz2, w2) * (1.0 - h1 * h1)
         small = [dz1.sum(0), mm(dz2.T, h1), dz2.sum(0), mm(dout.T, h2), dout.sum(0)]

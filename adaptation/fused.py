@@ -129,7 +129,9 @@ class FirstLayer:
         sq += np.float32(eps)
         np.divide(gt, sq, out=sq)
         sq *= np.float32(lr)
-        self.wt[cols] -= sq
+        w = self.wt.take(cols, axis=0)  # take: a faster gather than fancy indexing
+        w -= sq
+        self.wt[cols] = w
 
 
 class SmallLayers:
@@ -222,7 +224,7 @@ class FusedA2C:
         """Hidden activations and output of net 0 (actor) or 1 (critic) on ``xc = x[:, cols]``
         (``x``'s other columns are 0)."""
         _, b1, w2, b2, w3, b3 = self.views[6 * net : 6 * net + 6]
-        h1 = np.tanh(mm(xc, self.first[net].wt[cols]) + b1)
+        h1 = np.tanh(mm(xc, self.first[net].wt.take(cols, axis=0)) + b1)
         h2 = np.tanh(mm(h1, w2.T) + b2)
         return h1, h2, mm(h2, w3.T) + b3
 

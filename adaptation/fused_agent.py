@@ -119,9 +119,9 @@ class FusedNet:
         cols, rows = self.columns.of(x)
         xc, G, B, H = x[:, cols], self.views_n, len(x), len(b1)
         if self.inv_perms is None:
-            z1 = mm(xc, w1.T[cols])
+            z1 = mm(xc, w1.T.take(cols, axis=0))
         else:  # view g of a row is x times the weight's rows permuted by inv_perms[g]
-            z = mm(xc, w1.T[rows].reshape(len(cols), G * H))
+            z = mm(xc, w1.T.take(rows, axis=0).reshape(len(cols), G * H))
             z1 = z.reshape(B, G, H).transpose(1, 0, 2).reshape(G * B, H)
         h1 = np.tanh(z1 + b1)
         h2 = np.tanh(mm(h1, w2.T) + b2)

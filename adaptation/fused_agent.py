@@ -348,10 +348,10 @@ class FusedBase(_ActorCritic):
             if batch is None:
                 return stats
             obs, actions, masks, returns = batch
-            obs.flags.writeable = False  # its columns are found once for both networks
             ret = returns
             if cfg.base_reward == "shaping":  # the base critic values what follows V_high
                 ret = returns - agent.high_critic.act_forward(torch.from_numpy(obs))[:, 0].numpy()
+            obs.flags.writeable = False  # its columns are found once for both networks
             n = len(obs)
             logits, a_cache = self.actor.forward(obs)
             terms = policy_terms(logits, masks if cfg.masks_base_actions else None, actions)

@@ -115,10 +115,11 @@ class AugmentedAgent:
                 max_grad_norm=config.max_grad_norm,
             )
         self.fused_high = FusedHigh(self) if fused and not fuse else None
-        self.fused_base: FusedBase | None = None
-        if fused and config.base and not fuse and not config.base_shared_critic:
-            if not config.offpolicy.enabled and not config.factored.enabled:
-                self.fused_base = FusedBase(self)
+        # the base network with its own critic and a plain or symmetric first layer; the
+        # off-policy term stays on autograd
+        own = config.base and not config.base_shared_critic and not config.factored.enabled
+        numpy_base = fused and not fuse and own and not config.offpolicy.enabled
+        self.fused_base = FusedBase(self) if numpy_base else None
         self.missing_last = bool(config.base_missing_last)
         self.progress = 0.0
         """Fraction of ``total_steps`` done (the trainer sets it before each update)."""

@@ -64,6 +64,37 @@ def log_softmax(logits: np.ndarray) -> np.ndarray:
     return z - np.log(np.exp(z).sum(axis=1, keepdims=True))
 
 
+def policy_terms(
+    logits: np.ndarray, mask: np.ndarray | None, actions: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(p, p * log p, entropy, log p(action))`` per row of the (masked) ``logits``."""
+    logp_all = log_softmax(masked(logits, mask))
+    p = np.exp(logp_all)
+    plogp = p * np.where(p > 0, logp_all, 0.0)  # masked actions: 0, not 0 * -inf
+    return p, plogp, -plogp.sum(axis=1), logp_all[np.arange(len(logits)), actions]
+
+
+def dlogits(
+    terms: tuple[np.ndarray, ...], actions: np.ndarray, weight: np.ndarray, ent_coef: float
+) -> np.ndarray:
+    """d/dlogits of ``sum(-weight * log p(action) - ent_coef * entropy)`` (``terms``: from
+    :func:`policy_terms`)."""
+    p, plogp, entropy, _ = terms
+    d = weight[:, None] * p + ent_coef * (plogp + p * entropy[:, None])
+    d[np.arange(len(d)), actions] -= weight
+    return d
+
+
+def clip_grad_norm(grads: list[np.ndarray] | tuple[np.ndarray, ...], max_norm: float) -> None:
+    """``torch.nn.utils.clip_grad_norm_`` in place: scale all by ``max_norm / (norm + 1e-6)``
+    if that is below 1."""
+    norm = float(np.sqrt(sum(float(np.dot(g.ravel(), g.ravel())) for g in grads)))
+    coef = max_norm / (norm + 1e-6)
+    if coef < 1.0:
+        for g in grads:
+            g *= np.float32(coef)
+
+
 class FirstLayer:
     """A first layer's RMSprop update on the input columns a rollout touched (module docstring).
 
@@ -283,24 +314,18 @@ class FusedA2C:
 
         # d(loss)/d(logits) of -mean(adv * logp) - ent_coef * mean(entropy), and d/d(value)
         ha1, ha2, logits = self._forward(0, xc, cols)
-        logp_all = log_softmax(
-            masked(logits, buf.base_masks.reshape(B, -1) if base_masks else None)
-        )
-        p = np.exp(logp_all)
-        plogp = p * np.where(p > 0, logp_all, 0.0)  # masked actions: 0, not 0 * -inf
-        ent_rows = -plogp.sum(axis=1)
         a = buf.base_actions.reshape(-1)
-        logp = logp_all[np.arange(B), a]
-        dlogits = adv[:, None] * p + ent_coef * (plogp + p * ent_rows[:, None])
-        dlogits[np.arange(B), a] -= adv
-        dlogits /= B
+        terms = policy_terms(logits, buf.base_masks.reshape(B, -1) if base_masks else None, a)
+        _, _, ent_rows, logp = terms
+        d_logits = dlogits(terms, a, adv, ent_coef)
+        d_logits /= B
         dvalue = (2.0 * self.vf_coef / B) * (value - ret)
 
-        grads = self._backward(0, xc, ha1, ha2, dlogits.astype(np.float32))
+        grads = self._backward(0, xc, ha1, ha2, d_logits.astype(np.float32))
         grads += self._backward(1, xc, hc1, hc2, dvalue[:, None].astype(np.float32))
         # the first layers' gradients (touched columns only) and the rest as one flat array
         flat = [grads[0], grads[6], self.small.gather([g for i, g in enumerate(grads) if i % 6])]
-        self._clip(flat)
+        clip_grad_norm(flat, self.max_norm)
         self._rmsprop(flat, cols)
         err = value - ret
         return {
@@ -309,14 +334,6 @@ class FusedA2C:
             "base_v_loss": float(np.dot(err, err)) / B,
             "base_entropy": float(ent_rows.sum()) / B,
         }
-
-    def _clip(self, grads: list[np.ndarray]) -> None:
-        """``torch.nn.utils.clip_grad_norm_``: scale all by ``max_norm / (norm + 1e-6)`` if < 1."""
-        norm = float(np.sqrt(sum(float(np.dot(g.ravel(), g.ravel())) for g in grads)))
-        coef = self.max_norm / (norm + 1e-6)
-        if coef < 1.0:
-            for g in grads:
-                g *= np.float32(coef)
 
     def _rmsprop(self, grads: list[np.ndarray], cols: np.ndarray) -> None:
         """``optim.RMSprop.step`` with ``grads = [actor's first layer, critic's first layer, the

@@ -31,7 +31,15 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from optlib.adaptation.fused import FirstLayer, SmallLayers, log_softmax, masked, mm
+from optlib.adaptation.fused import (
+    FirstLayer,
+    SmallLayers,
+    clip_grad_norm,
+    dlogits,
+    masked,
+    mm,
+    policy_terms,
+)
 from optlib.adaptation.gae import gae
 from optlib.adaptation.networks import MLP, SymmetricMLP
 from optlib.adaptation.values import next_values
@@ -82,7 +90,7 @@ class FusedNet:
 
     def __init__(self, net: MLP, columns: _Columns | None = None) -> None:
         """``columns``: shared with the other networks of the same inputs (the critic's)."""
-        self.net, self.views_n = net, 1
+        self.views_n = 1
         self.inv_perms: np.ndarray | None = None
         self.out_perms: np.ndarray | None = None
         self.out_inv: np.ndarray | None = None
@@ -94,7 +102,9 @@ class FusedNet:
                 self.out_inv = np.argsort(self.out_perms, axis=1)
         self.columns = columns if columns is not None else _Columns(self.inv_perms)
         self._gathers: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        self.refresh()
+        # numpy views of the parameters: made after SmallLayers moved their memory, and stable
+        # since (torch loads weights in place)
+        self.params = [p.detach().numpy() for p in net.parameters()]
 
     def _gather(self, B: int) -> tuple[np.ndarray, np.ndarray]:
         """Flat indices for ``B`` rows of G views' outputs: ``out[g, b, perm_g[a]]`` (forward)
@@ -108,10 +118,6 @@ class FusedNet:
             hit = (rows + self.out_perms[:, None, :], back)
             self._gathers[B] = hit
         return hit
-
-    def refresh(self) -> None:
-        """numpy views of the parameters (again after their memory moved: ``SmallLayers``)."""
-        self.params = [p.detach().numpy() for p in self.net.parameters()]
 
     def forward(self, x: np.ndarray) -> tuple[np.ndarray, tuple[Any, ...]]:
         """The network's outputs on rows ``x [B, in]`` and what :meth:`backward` needs."""
@@ -171,27 +177,6 @@ class FusedNet:
         return torch.from_numpy(self.forward(x.numpy())[0])
 
 
-def policy_terms(
-    logits: np.ndarray, mask: np.ndarray | None, actions: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """``(p, p * log p, entropy, log p(action))`` per row of the (masked) ``logits``."""
-    logp_all = log_softmax(masked(logits, mask))
-    p = np.exp(logp_all)
-    plogp = p * np.where(p > 0, logp_all, 0.0)  # masked actions: 0, not 0 * -inf
-    return p, plogp, -plogp.sum(axis=1), logp_all[np.arange(len(logits)), actions]
-
-
-def dlogits(
-    terms: tuple[np.ndarray, ...], actions: np.ndarray, weight: np.ndarray, ent_coef: float
-) -> np.ndarray:
-    """d/dlogits of ``sum(-weight * log p(action) - ent_coef * entropy)`` (``terms``: from
-    :func:`policy_terms`)."""
-    p, plogp, entropy, _ = terms
-    d = weight[:, None] * p + ent_coef * (plogp + p * entropy[:, None])
-    d[np.arange(len(d)), actions] -= weight
-    return d
-
-
 class _ActorCritic:
     """An actor and a critic with one RMSprop over both (actor's parameters first), stepped in
     numpy: backward, then clip and RMSprop (two stages, as the autograd path's, so that
@@ -211,21 +196,21 @@ class _ActorCritic:
         self,
         a_cache: tuple[Any, ...],
         c_cache: tuple[Any, ...],
-        dlogits: np.ndarray,
+        d_logits: np.ndarray,
         dvalue: np.ndarray,
     ) -> None:
         """One step of the optimizer from the loss's gradients by the actor's logits and the
         critic's values."""
-        self._optimize(self._backward(a_cache, c_cache, dlogits, dvalue))
+        self._optimize(self._backward(a_cache, c_cache, d_logits, dvalue))
 
     def _backward(
         self,
         a_cache: tuple[Any, ...],
         c_cache: tuple[Any, ...],
-        dlogits: np.ndarray,
+        d_logits: np.ndarray,
         dvalue: np.ndarray,
     ) -> list[Any]:
-        a_rows, a_first, a_small = self.actor.backward(a_cache, dlogits)
+        a_rows, a_first, a_small = self.actor.backward(a_cache, d_logits)
         c_rows, c_first, c_small = self.critic.backward(c_cache, dvalue)
         return [a_rows, a_first, c_rows, c_first, self.small.gather(a_small + c_small)]
 
@@ -233,12 +218,7 @@ class _ActorCritic:
         """``torch.nn.utils.clip_grad_norm_`` over all the parameters, then RMSprop: the first
         layers on their touched rows (``fused.FirstLayer``), the rest as one flat array."""
         a_rows, a_first, c_rows, c_first, flat = grads
-        parts = (a_first, c_first, flat)
-        norm = float(np.sqrt(sum(float(np.dot(g.ravel(), g.ravel())) for g in parts)))
-        coef = self.agent.config.max_grad_norm / (norm + 1e-6)
-        if coef < 1.0:
-            for g in parts:
-                g *= np.float32(coef)
+        clip_grad_norm((a_first, c_first, flat), self.agent.config.max_grad_norm)
         group = self.opt.param_groups[0]
         lr, alpha, eps = group["lr"], group["alpha"], group["eps"]
         self.first[0].step(a_first, a_rows, lr, alpha, eps)

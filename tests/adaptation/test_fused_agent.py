@@ -75,7 +75,9 @@ def params(t: Trainer) -> list[np.ndarray]:
     return [p.detach().numpy().copy() for net in nets if net is not None for p in net.parameters()]
 
 
-def test_the_base_network_is_fused_where_it_has_its_own_critic_and_plain_layers():
+def test_each_network_is_fused_where_the_numpy_path_covers_it():
+    """The high level always (unless fused=False); the base network with its own critic and a
+    plain or symmetric first layer, no off-policy term; the flat agent through adaptation.fused."""
     assert hierarchical(True, "default").agent.fused_high is not None
     assert hierarchical(True, "options").agent.fused_high is not None
     assert hierarchical(False, "options").agent.fused_high is None

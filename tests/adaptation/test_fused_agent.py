@@ -100,8 +100,8 @@ def test_each_network_is_fused_where_the_numpy_path_covers_it():
 def test_updates_equal_autograd(setting):
     """The autograd agent collects; both learn from its rollouts and, with self-imitation, from
     the same replay samples: the same weights, losses and optimizer state after 20 updates. On
-    MiniGrid, whose base network learns faster, a rounding difference grows ~1.3x per update
-    (2e-7 after the first, 5e-5 after twenty): 6 updates there, weights to 1e-5."""
+    MiniGrid, whose base network learns faster, a rounding difference grows from update to
+    update (past 1e-5 within twenty): 6 updates there, weights to 1e-5."""
     a, b = hierarchical(False, setting), hierarchical(True, setting)
     b.agent.load_state_dict(a.agent.state_dict())  # the same start (their inits are equal too)
     if a.sil is not None:  # a replay to imitate from the start: a rollout's episodes, as ended

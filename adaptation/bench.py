@@ -200,6 +200,99 @@ def _op_floor(task: str, rollouts: int = 20) -> dict[str, float]:
     }
 
 
+_PEAK_SIZES = (256, 512, 1024)
+
+_NUMPY_PEAK = """
+import sys, time
+import numpy as np
+best = 0.0
+for s in map(int, sys.argv[1:]):
+    a, b = np.ones((s, s), np.float32), np.ones((s, s), np.float32)
+    for _ in range(10):
+        t = time.process_time()
+        a @ b
+        best = max(best, s**3 / (time.process_time() - t))
+print(best)
+"""
+
+
+def peak_macs_per_second(sizes: tuple[int, ...] = _PEAK_SIZES) -> dict[str, float]:
+    """The fastest that one core of this machine multiplies float32 matrices, in multiply-adds
+    per CPU second (load on a shared machine does not lower it): square products of ``sizes``
+    (large enough for the kernels' best rate), best of 10 each, through torch on one thread and
+    through numpy's BLAS in a child process pinned to one thread (``OPENBLAS_NUM_THREADS=1``:
+    this process's numpy may use every core)."""
+    import os
+    import subprocess
+    import sys
+
+    best_torch = 0.0
+    for s in sizes:
+        a, b = torch.ones(s, s), torch.ones(s, s)
+        for _ in range(10):
+            t = time.process_time()
+            torch.mm(a, b)
+            best_torch = max(best_torch, s**3 / (time.process_time() - t))
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    out = subprocess.run(
+        [sys.executable, "-c", _NUMPY_PEAK, *map(str, sizes)],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    best_numpy = float(out.stdout.strip())
+    return {
+        "torch_one_thread": best_torch,
+        "numpy_one_thread": best_numpy,
+        "best": max(best_torch, best_numpy),
+    }
+
+
+def _arithmetic_floor(task: str, rollouts: int = 20) -> dict[str, float]:
+    """Why the default hierarchical agent cannot reach its target on one core, however lean its
+    code: the multiply-adds of its matrix products per rollout (every product of the fused
+    agent goes through ``adaptation.fused.mm``, counted there over ``rollouts`` rollouts after
+    as many warm-up ones; a product made elsewhere would only add to them) at the fastest rate
+    this core multiplies (:func:`peak_macs_per_second`). Their quotient is a floor on a
+    rollout's time that no faster code lowers; the flat agent's beside it."""
+    import optlib.adaptation.fused as fused
+    import optlib.adaptation.fused_agent as fused_agent
+
+    per_rollout = 10 * 5
+    counted = {"macs": 0, "calls": 0}
+    plain = fused.mm
+
+    def counting_mm(a, b):
+        counted["macs"] += a.shape[0] * a.shape[1] * b.shape[1]
+        counted["calls"] += 1
+        return plain(a, b)
+
+    def macs(options: list[str], reward: str, extra: dict[str, Any] | None, **kw: Any) -> float:
+        trainer = _trainer(task, 4 * rollouts * per_rollout, options, reward, extra=extra, **kw)
+        trainer.run(until=rollouts * per_rollout)
+        counted["macs"] = 0
+        fused.mm = fused_agent.mm = counting_mm
+        try:
+            trainer.run(until=2 * rollouts * per_rollout)
+        finally:
+            fused.mm = fused_agent.mm = plain
+        return counted["macs"] / rollouts
+
+    hierarchical = macs(HIERARCHICAL_OPTIONS, "shaping", EXTENSIONS)
+    flat = macs([], "true", None, batched=True)
+    peak = peak_macs_per_second()
+    return {
+        "macs_per_rollout": hierarchical,
+        "flat_macs_per_rollout": flat,
+        "peak_macs_per_second": peak["best"],
+        "peak_torch_one_thread": peak["torch_one_thread"],
+        "peak_numpy_one_thread": peak["numpy_one_thread"],
+        "floor_ms_per_rollout": 1e3 * hierarchical / peak["best"],
+        "flat_floor_ms_per_rollout": 1e3 * flat / peak["best"],
+    }
+
+
 def _sqrt_on_zeros(n: int = 2091 * 64, repeats: int = 200) -> dict[str, float]:
     """Why ``adaptation.optim.RMSprop`` takes its square root through numpy: microseconds per
     square root of a first layer's worth of RMSprop averages, best of ``repeats``."""
@@ -311,10 +404,14 @@ def bench_training(
     def ratio(name: str) -> float | None:
         return agents[name]["steps_per_second"] / sb["steps_per_second"] if sb else None
 
-    floor = _op_floor(task)
-    if sb:  # a rollout's time at the target: 50 env-steps at 5x SB3's speed
-        floor["target_ms_per_rollout"] = (
-            1e3 * 50 / (TARGETS["optlib_hierarchical / sb3_a2c"] * sb["steps_per_second"])
+    floor, arithmetic = _op_floor(task), _arithmetic_floor(task)
+    if sb:  # a rollout's time at the targets: 50 env-steps at 5x (8x) SB3's speed
+        at = {k: 1e3 * 50 / (x * sb["steps_per_second"]) for k, x in TARGETS.items()}
+        floor["target_ms_per_rollout"] = at["optlib_hierarchical / sb3_a2c"]
+        arithmetic["target_ms_per_rollout"] = at["optlib_hierarchical / sb3_a2c"]
+        arithmetic["flat_target_ms_per_rollout"] = at["optlib_flat_a2c / sb3_a2c"]
+        arithmetic["floor_over_target"] = (
+            arithmetic["floor_ms_per_rollout"] / arithmetic["target_ms_per_rollout"]
         )
     ratios = {
         "optlib_hierarchical / sb3_a2c": ratio("optlib_hierarchical"),
@@ -340,6 +437,7 @@ def bench_training(
         "optlib_hierarchical_phases": phases["optlib_hierarchical"],
         "optlib_hierarchical_thesis_phases": phases["optlib_hierarchical_thesis"],
         "optlib_hierarchical_op_floor": floor,
+        "optlib_hierarchical_arithmetic_floor": arithmetic,
         "sqrt_on_zeros": _sqrt_on_zeros(),
         "speedup_vs_sb3": ratios["optlib_flat_a2c / sb3_a2c"],
         "fused_vs_autograd": agents["optlib_flat_a2c"]["steps_per_second"]

@@ -286,6 +286,19 @@ def bench_train(task: str, steps: int, no_sb3: bool, repeats: int, as_json: bool
             f"{fl['floor_ms_per_rollout']:.1f} ms"
             + (f"; the 5x target allows {target:.1f} ms" if target is not None else "")
         )
+        ar = out["optlib_hierarchical_arithmetic_floor"]
+        click.echo(
+            f"hierarchical per rollout: {ar['macs_per_rollout'] / 1e6:.1f}M multiply-adds at this "
+            f"core's best {ar['peak_macs_per_second'] / 1e9:.0f}G/s = a floor of "
+            f"{ar['floor_ms_per_rollout']:.2f} ms"
+            + (
+                f" ({ar['floor_over_target']:.1f}x the 5x target's)"
+                if "floor_over_target" in ar
+                else ""
+            )
+            + f"; the flat agent's {ar['flat_macs_per_rollout'] / 1e6:.1f}M, "
+            f"{ar['flat_floor_ms_per_rollout']:.2f} ms"
+        )
         ph, sq = out["optlib_flat_a2c_phases"], out["sqrt_on_zeros"]
         click.echo(
             f"flat A2C per rollout: collect {ph['collect_ms']:.2f} ms "

@@ -55,10 +55,21 @@ def test_bench_train_reports_speeds_phases_and_the_sqrt_figures(capsys):
     expected = floor["torch_calls_per_rollout"] * floor["us_per_cheapest_call"] / 1e3
     assert abs(floor["floor_ms_per_rollout"] - expected) < 1e-9 * expected
     assert "target_ms_per_rollout" not in floor  # SB3 skipped: no target to compare with
+    ar = out["optlib_hierarchical_arithmetic_floor"]
+    # the default agent's products (symmetric base network: 8 views, two passes, self-imitation)
+    # are many times the flat agent's, and both floors are their multiply-adds at the peak rate
+    assert ar["macs_per_rollout"] > 10 * ar["flat_macs_per_rollout"] > 0
+    assert ar["peak_macs_per_second"] == max(
+        ar["peak_torch_one_thread"], ar["peak_numpy_one_thread"]
+    )
+    for key, macs in (("floor", "macs"), ("flat_floor", "flat_macs")):
+        expected = 1e3 * ar[f"{macs}_per_rollout"] / ar["peak_macs_per_second"]
+        assert abs(ar[f"{key}_ms_per_rollout"] - expected) < 1e-9 * expected
+    assert "floor_over_target" not in ar
     assert main(["bench", "train", "--steps", "500", "--no-sb3", "--repeats", "1"]) == 0
     text = capsys.readouterr().out
     assert "flat A2C per rollout: collect" in text and "numpy on zeros" in text
-    assert "fused / autograd" in text and "torch calls x" in text
+    assert "fused / autograd" in text and "torch calls x" in text and "multiply-adds at" in text
 
 
 def test_the_sb3_baseline_leaves_no_folder_behind(tmp_path, monkeypatch):

@@ -233,7 +233,8 @@ def peak_macs_per_second(sizes: tuple[int, ...] = _PEAK_SIZES) -> dict[str, floa
             t = time.process_time()
             torch.mm(a, b)
             best_torch = max(best_torch, s**3 / (time.process_time() - t))
-    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    one = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    env = {**os.environ, **one}
     out = subprocess.run(
         [sys.executable, "-c", _NUMPY_PEAK, *map(str, sizes)],
         env=env,

@@ -127,7 +127,8 @@ def _hierarchical(task: str, steps: int, extra: dict[str, Any] | None) -> dict[s
 
 def _phases(task: str, steps: int) -> dict[str, float]:
     """Where the flat A2C's time goes, per rollout (50 env-steps): ms collecting (of it, ms in the
-    env's steps) and updating, and how many of the observation's input columns the rollout's
+    env's steps and in acting: the forward pass and sampling; the rest is bookkeeping) and
+    updating, and how many of the observation's input columns the rollout's
     rows and one action's rows touch (what the fused update works on)."""
     trainer = _trainer(task, steps, [], "true", batched=True)
     vec_step, env = trainer.vec.step, [0.0]
@@ -139,6 +140,8 @@ def _phases(task: str, steps: int) -> dict[str, float]:
         return out
 
     trainer.vec.step = timed_step
+    clock = _Clock()
+    trainer.agent.act = clock.wrap("act", trainer.agent.act)  # this instance only
     collect = update = 0.0
     cols_rollout = cols_action = 0
     n = 0
@@ -154,6 +157,7 @@ def _phases(task: str, steps: int) -> dict[str, float]:
     return {
         "collect_ms": 1e3 * collect / n,
         "env_ms": 1e3 * env[0] / n,
+        "act_ms": 1e3 * clock.seconds["act"] / n,
         "update_ms": 1e3 * update / n,
         "rollouts": n,
         "input_columns": trainer.obs_dim,

@@ -302,7 +302,8 @@ def bench_train(task: str, steps: int, no_sb3: bool, repeats: int, as_json: bool
         ph, sq = out["optlib_flat_a2c_phases"], out["sqrt_on_zeros"]
         click.echo(
             f"flat A2C per rollout: collect {ph['collect_ms']:.2f} ms "
-            f"(env {ph['env_ms']:.2f} ms), update {ph['update_ms']:.2f} ms; input columns "
+            f"(env {ph['env_ms']:.2f} ms, acting {ph['act_ms']:.2f} ms), "
+            f"update {ph['update_ms']:.2f} ms; input columns "
             f"touched: {ph['columns_per_rollout']:.0f} of {ph['input_columns']} per rollout, "
             f"{ph['columns_per_action']:.0f} per action"
         )

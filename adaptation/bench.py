@@ -222,7 +222,8 @@ print(best)
 
 def peak_macs_per_second(sizes: tuple[int, ...] = _PEAK_SIZES) -> dict[str, float]:
     """The fastest that one core of this machine multiplies float32 matrices, in multiply-adds
-    per CPU second (load on a shared machine does not lower it): square products of ``sizes``
+    per CPU second (other processes' time is not counted, but a shared host's slow spells still
+    lower it: measure it in the same run as what it is compared with): square products of ``sizes``
     (large enough for the kernels' best rate), best of 10 each, through torch on one thread and
     through numpy's BLAS in a child process pinned to one thread (``OPENBLAS_NUM_THREADS=1``:
     this process's numpy may use every core)."""
@@ -257,20 +258,21 @@ def peak_macs_per_second(sizes: tuple[int, ...] = _PEAK_SIZES) -> dict[str, floa
 def _arithmetic_floor(task: str, rollouts: int = 20) -> dict[str, float]:
     """Why the default hierarchical agent cannot reach its target on one core, however lean its
     code: the multiply-adds of its matrix products per rollout (every product of the fused
-    agent goes through ``adaptation.fused.mm``, counted there over ``rollouts`` rollouts after
-    as many warm-up ones; a product made elsewhere would only add to them) at the fastest rate
-    this core multiplies (:func:`peak_macs_per_second`). Their quotient is a floor on a
+    networks goes through ``adaptation.fused.mm``, counted there over ``rollouts`` rollouts
+    after as many warm-up ones; the high level's two small torch passes a rollout, its actor on
+    the last next observations and its critic on the self-imitation batch, are not counted, so
+    the count is a lower bound) at the fastest rate this core multiplies
+    (:func:`peak_macs_per_second`). Their quotient is a floor on a
     rollout's time that no faster code lowers; the flat agent's beside it."""
     import optlib.adaptation.fused as fused
     import optlib.adaptation.fused_agent as fused_agent
 
     per_rollout = 10 * 5
-    counted = {"macs": 0, "calls": 0}
+    counted = {"macs": 0}
     plain = fused.mm
 
     def counting_mm(a, b):
         counted["macs"] += a.shape[0] * a.shape[1] * b.shape[1]
-        counted["calls"] += 1
         return plain(a, b)
 
     def macs(options: list[str], reward: str, extra: dict[str, Any] | None, **kw: Any) -> float:

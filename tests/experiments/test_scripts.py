@@ -29,6 +29,7 @@ SCRIPTS = {
     "profile_hierarchical.py": ["300"],
     "speed_against.py": ["{python}", "300", "3"],
     "steps_excess.py": ["300", "1", "{tmp}"],
+    "torch_threads.py": ["300", "2"],
     "tried_rule.py": ["300", "1", "{tmp}"],
 }
 
@@ -55,6 +56,9 @@ def test_script_runs_with_a_tiny_budget(script, tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     out = json.loads(proc.stdout)
     assert out["steps" if "steps" in out else "task"]  # the run's own settings come back
+    if script == "torch_threads.py":  # same seed, same thread count: the same run
+        assert out["repeatable"] and len(out["seconds_two_threads"]) == 2
+        assert out["best_one_over_two"] > 0
     if script == "profile_hierarchical.py":  # the two first layers compute the same sums
         assert out["top_ops"] and out["first_layer"]["max_abs_difference"] < 1e-4
         assert out["first_layer"]["dense_us"] > 0 and out["first_layer"]["embedding_bag_us"] > 0

@@ -256,47 +256,57 @@ def peak_macs_per_second(sizes: tuple[int, ...] = _PEAK_SIZES) -> dict[str, floa
 
 
 def _arithmetic_floor(task: str, rollouts: int = 20) -> dict[str, float]:
-    """Why the default hierarchical agent cannot reach its target on one core, however lean its
-    code: the multiply-adds of its matrix products per rollout (every product of the fused
-    networks goes through ``adaptation.fused.mm``, counted there over ``rollouts`` rollouts
-    after as many warm-up ones; the high level's two small torch passes a rollout, its actor on
-    the last next observations and its critic on the self-imitation batch, are not counted, so
-    the count is a lower bound) at the fastest rate this core multiplies
-    (:func:`peak_macs_per_second`). Their quotient is a floor on a
-    rollout's time that no faster code lowers; the flat agent's beside it."""
+    """Arithmetic's floor under the default hierarchical agent's time on one core: the
+    multiply-adds of its matrix products per rollout (every dense product of the fused networks
+    goes through ``adaptation.fused.mm``, every sparse first-layer sum through
+    ``adaptation.sparse.FirstLayerBatch``, one add counted as one multiply-add; counted over
+    ``rollouts`` rollouts after as many warm-up ones; the high level's two small torch passes a
+    rollout, its actor on the last next observations and its critic on the self-imitation
+    batch, are not counted, so the count is a lower bound) at the fastest rate this core
+    multiplies (:func:`peak_macs_per_second`). Their quotient is a floor on a rollout's time
+    that no faster code of the same products lowers; the flat agent's beside it."""
     import optlib.adaptation.fused as fused
     import optlib.adaptation.fused_agent as fused_agent
+    from optlib.adaptation.sparse import FirstLayerBatch
 
     per_rollout = 10 * 5
-    counted = {"macs": 0}
-    plain = fused.mm
+    counted = {"macs": 0, "adds": 0}
+    plain, plain_sum = fused.mm, FirstLayerBatch._sum
 
     def counting_mm(a, b):
         counted["macs"] += a.shape[0] * a.shape[1] * b.shape[1]
         return plain(a, b)
 
-    def macs(options: list[str], reward: str, extra: dict[str, Any] | None, **kw: Any) -> float:
+    def counting_sum(bags, table):
+        counted["adds"] += bags[0].numel() * table.shape[1]
+        return plain_sum(bags, table)
+
+    def macs(options: list[str], reward: str, extra: dict[str, Any] | None, **kw: Any) -> dict:
         trainer = _trainer(task, 4 * rollouts * per_rollout, options, reward, extra=extra, **kw)
         trainer.run(until=rollouts * per_rollout)
-        counted["macs"] = 0
+        counted.update(macs=0, adds=0)
         fused.mm = fused_agent.mm = counting_mm
+        FirstLayerBatch._sum = staticmethod(counting_sum)
         try:
             trainer.run(until=2 * rollouts * per_rollout)
         finally:
             fused.mm = fused_agent.mm = plain
-        return counted["macs"] / rollouts
+            FirstLayerBatch._sum = staticmethod(plain_sum)
+        return {k: v / rollouts for k, v in counted.items()}
 
     hierarchical = macs(HIERARCHICAL_OPTIONS, "shaping", EXTENSIONS)
     flat = macs([], "true", None, batched=True)
     peak = peak_macs_per_second()
+    total, flat_total = sum(hierarchical.values()), sum(flat.values())
     return {
-        "macs_per_rollout": hierarchical,
-        "flat_macs_per_rollout": flat,
+        "macs_per_rollout": total,
+        "sparse_adds_per_rollout": hierarchical["adds"],
+        "flat_macs_per_rollout": flat_total,
         "peak_macs_per_second": peak["best"],
         "peak_torch_one_thread": peak["torch_one_thread"],
         "peak_numpy_one_thread": peak["numpy_one_thread"],
-        "floor_ms_per_rollout": 1e3 * hierarchical / peak["best"],
-        "flat_floor_ms_per_rollout": 1e3 * flat / peak["best"],
+        "floor_ms_per_rollout": 1e3 * total / peak["best"],
+        "flat_floor_ms_per_rollout": 1e3 * flat_total / peak["best"],
     }
 
 

@@ -37,6 +37,7 @@ import torch
 from optlib.adaptation.buffer import RolloutBuffer
 from optlib.adaptation.gae import gae
 from optlib.adaptation.networks import MLP
+from optlib.adaptation.sparse import FirstLayerBatch
 
 _SINGLE_THREAD_MNK = 65536 * 4
 """OpenBLAS (numpy's BLAS) multiplies single-threaded up to ``m * n * k`` of 4 x 65536; above
@@ -250,24 +251,24 @@ class FusedA2C:
         self.views = [p.detach().numpy() for p in self.params]
 
     def _forward(
-        self, net: int, xc: np.ndarray, cols: np.ndarray
+        self, net: int, xc: FirstLayerBatch, cols: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Hidden activations and output of net 0 (actor) or 1 (critic) on ``xc = x[:, cols]``
         (``x``'s other columns are 0)."""
         _, b1, w2, b2, w3, b3 = self.views[6 * net : 6 * net + 6]
-        h1 = np.tanh(mm(xc, self.first[net].wt.take(cols, axis=0)) + b1)
+        h1 = np.tanh(xc.times(self.first[net].wt.take(cols, axis=0)) + b1)
         h2 = np.tanh(mm(h1, w2.T) + b2)
         return h1, h2, mm(h2, w3.T) + b3
 
     def _backward(
-        self, net: int, xc: np.ndarray, h1: np.ndarray, h2: np.ndarray, dout: np.ndarray
+        self, net: int, xc: FirstLayerBatch, h1: np.ndarray, h2: np.ndarray, dout: np.ndarray
     ) -> list[np.ndarray]:
         """Gradients of ``sum(dout * out)``: ``[dW1[:, cols].T, db1, dW2, db2, dW3, db3]``."""
         _, _, w2, _, w3, _ = self.views[6 * net : 6 * net + 6]
         dz2 = mm(dout, w3) * (1.0 - h2 * h2)
         dz1 = mm(dz2, w2) * (1.0 - h1 * h1)
         return [
-            mm(xc.T, dz1),
+            xc.t_times(dz1),
             dz1.sum(0),
             mm(dz2.T, h1),
             dz2.sum(0),
@@ -279,14 +280,14 @@ class FusedA2C:
     def probs(self, obs: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
         """The actor's action probabilities for rows ``obs`` (``mask``: available actions)."""
         cols = obs.any(axis=0).nonzero()[0]
-        logits = masked(self._forward(0, obs[:, cols], cols)[2], mask)
+        logits = masked(self._forward(0, FirstLayerBatch(obs[:, cols], mm), cols)[2], mask)
         e = np.exp(logits - logits.max(axis=1, keepdims=True))
         return e / e.sum(axis=1, keepdims=True)
 
     def values(self, obs: np.ndarray) -> np.ndarray:
         """The critic's values of rows ``obs``."""
         cols = obs.any(axis=0).nonzero()[0]
-        return self._forward(1, obs[:, cols], cols)[2][:, 0]
+        return self._forward(1, FirstLayerBatch(obs[:, cols], mm), cols)[2][:, 0]
 
     # -- learning --------------------------------------------------------------------------
     def update(self, buf: RolloutBuffer, ent_coef: float, base_masks: bool) -> dict[str, float]:
@@ -296,7 +297,7 @@ class FusedA2C:
         B = T * N
         x = buf.obs.reshape(B, D)
         cols = x.any(axis=0).nonzero()[0]
-        xc = x[:, cols]
+        xc = FirstLayerBatch(x[:, cols], mm)
 
         # critic and its targets: V(s') read from the next stored step where the episode goes on
         hc1, hc2, v = self._forward(1, xc, cols)

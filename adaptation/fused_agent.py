@@ -42,6 +42,7 @@ from optlib.adaptation.fused import (
 )
 from optlib.adaptation.gae import gae
 from optlib.adaptation.networks import MLP, SymmetricMLP
+from optlib.adaptation.sparse import FirstLayerBatch
 from optlib.adaptation.values import next_values
 
 if TYPE_CHECKING:
@@ -58,18 +59,20 @@ class _Columns:
 
     def __init__(self, inv_perms: np.ndarray | None) -> None:
         self.inv_perms = inv_perms
-        self._last: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._last: tuple[np.ndarray, np.ndarray, np.ndarray, Any] | None = None
         self._distinct: tuple[np.ndarray, tuple[np.ndarray, np.ndarray]] | None = None
 
-    def of(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(cols, rows)`` of ``x [B, in]``: with G views the rows are column-major, then
-        view; with one view they are the columns."""
+    def of(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, FirstLayerBatch]:
+        """``(cols, rows, x[:, cols])`` of ``x [B, in]``, the last as its first-layer products
+        (:mod:`optlib.adaptation.sparse`): with G views the rows are column-major, then view;
+        with one view they are the columns."""
         if self._last is not None and self._last[0] is x and not x.flags.writeable:
-            return self._last[1], self._last[2]
+            return self._last[1], self._last[2], self._last[3]
         cols = np.flatnonzero(x.any(axis=0))
         rows = cols if self.inv_perms is None else self.inv_perms[:, cols].T.reshape(-1)
-        self._last = (x, cols, rows)
-        return cols, rows
+        xc = FirstLayerBatch(x[:, cols], mm)
+        self._last = (x, cols, rows, xc)
+        return cols, rows, xc
 
     def distinct(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The distinct ``rows`` (sorted) and each row's index among them, as ``np.unique``
@@ -122,12 +125,12 @@ class FusedNet:
     def forward(self, x: np.ndarray) -> tuple[np.ndarray, tuple[Any, ...]]:
         """The network's outputs on rows ``x [B, in]`` and what :meth:`backward` needs."""
         w1, b1, w2, b2, w3, b3 = self.params
-        cols, rows = self.columns.of(x)
-        xc, G, B, H = x[:, cols], self.views_n, len(x), len(b1)
+        cols, rows, xc = self.columns.of(x)
+        G, B, H = self.views_n, len(x), len(b1)
         if self.inv_perms is None:
-            z1 = mm(xc, w1.T.take(cols, axis=0))
+            z1 = xc.times(w1.T.take(cols, axis=0))
         else:  # view g of a row is x times the weight's rows permuted by inv_perms[g]
-            z = mm(xc, w1.T.take(rows, axis=0).reshape(len(cols), G * H))
+            z = xc.times(w1.T.take(rows, axis=0).reshape(len(cols), G * H))
             z1 = z.reshape(B, G, H).transpose(1, 0, 2).reshape(G * B, H)
         h1 = np.tanh(z1 + b1)
         h2 = np.tanh(mm(h1, w2.T) + b2)
@@ -158,10 +161,10 @@ class FusedNet:
         dz1 = mm(dz2, w2) * (1.0 - h1 * h1)
         small = [dz1.sum(0), mm(dz2.T, h1), dz2.sum(0), mm(dout.T, h2), dout.sum(0)]
         if G == 1:
-            return rows, mm(xc.T, dz1), small
+            return rows, xc.t_times(dz1), small
         H, (uniq, inverse) = dz1.shape[1], self.columns.distinct(rows)
         dz = dz1.reshape(G, B, H).transpose(1, 0, 2).reshape(B, G * H)
-        per_row = torch.from_numpy(mm(xc.T, dz).reshape(len(inverse), H))
+        per_row = torch.from_numpy(xc.t_times(dz).reshape(len(inverse), H))
         # two views may read one row: its gradient is the sum of theirs
         g = torch.zeros(len(uniq), H).index_add_(0, torch.from_numpy(inverse), per_row)
         return uniq, g.numpy(), small

@@ -9,6 +9,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from optlib.adaptation.sparse import row_sums, sparse_enough
+
 if TYPE_CHECKING:
     from optlib.adaptation.extensions import FactoredConfig
 
@@ -60,11 +62,17 @@ def first_layer(
     cols = touched_columns(x)
     xs = x.index_select(1, cols)  # [B, c]
     if inv_perms is None:
-        return torch.addmm(bias, xs, w_in.index_select(0, cols))
+        w = w_in.index_select(0, cols)
+        if sparse_enough(xs.detach().numpy(), w.shape[1]):
+            return row_sums(xs.detach().numpy(), w) + bias
+        return torch.addmm(bias, xs, w)
     G, B, H = inv_perms.shape[0], x.shape[0], w_in.shape[1]
     rows = inv_perms.index_select(1, cols).t().reshape(-1)  # [c * G]: col-major, then view
     w = w_in.index_select(0, rows).reshape(len(cols), G * H)
-    h = torch.mm(xs, w).reshape(B, G, H).transpose(0, 1) + bias  # [G, B, H], contiguous
+    # the sums that adaptation.sparse gives the fused networks, in the same order
+    xn = xs.detach().numpy()
+    z = row_sums(xn, w) if sparse_enough(xn, G * H) else torch.mm(xs, w)
+    h = z.reshape(B, G, H).transpose(0, 1) + bias  # [G, B, H], contiguous
     return h.reshape(G * B, H)
 
 

@@ -57,8 +57,10 @@ def test_bench_train_reports_speeds_phases_and_the_sqrt_figures(capsys):
     assert "target_ms_per_rollout" not in floor  # SB3 skipped: no target to compare with
     ar = out["optlib_hierarchical_arithmetic_floor"]
     # the default agent's products (symmetric base network: 8 views, two passes, self-imitation)
-    # are many times the flat agent's, and both floors are their multiply-adds at the peak rate
-    assert ar["macs_per_rollout"] > 10 * ar["flat_macs_per_rollout"] > 0
+    # are many times the flat agent's, its wide first layers summed over the nonzeros (counted
+    # in), and both floors are their multiply-adds at the peak rate
+    assert ar["macs_per_rollout"] > 4 * ar["flat_macs_per_rollout"] > 0
+    assert 0 < ar["sparse_adds_per_rollout"] < ar["macs_per_rollout"] / 2
     assert ar["peak_macs_per_second"] == max(
         ar["peak_torch_one_thread"], ar["peak_numpy_one_thread"]
     )

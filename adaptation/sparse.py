@@ -27,7 +27,7 @@ import torch.nn.functional as F
 
 MIN_WIDTH = 256
 """Products at least this wide are summed sparsely (measured on 50 rows at 13 % nonzeros:
-31 us against 123 us at 512 wide, 8 against 20 at 64, but finding the nonzeros takes ~50)."""
+31 us against 123 us at 512 wide, 8 against 20 at 64, and finding the nonzeros takes ~30)."""
 
 MIN_ROWS = 32
 """Batches of at least this many rows are summed sparsely: an update's (50 rows, 2-4 products

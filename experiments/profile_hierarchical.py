@@ -1,12 +1,15 @@
 """Diagnostic: where the default hierarchical agent's training time goes, by torch operator, and
-whether a sparser first layer would be cheaper than the dense product of the touched columns.
+which form of the symmetric first layer's sums is cheapest.
 
 * trains [get_wood] + base on plank with the default preset (``optlib bench train``'s
   hierarchical agent) for STEPS steps under ``torch.profiler`` and reports the operators with
   the most CPU time (share, calls, mean microseconds, milliseconds per rollout);
-* times the symmetric network's first layer, forward and backward, on a rollout's 50
-  observations: ``networks.first_layer`` (the touched columns times the 8 views' weights side
-  by side) against an embedding bag over each row's nonzero inputs per view (the same sums);
+* times the symmetric network's first layer, forward and backward through autograd, on a
+  rollout's 50 observations, in three forms of the same sums: the dense product of the touched
+  columns with the 8 views' weights side by side (``dense_us``), ``networks.first_layer``
+  (since 293a508 those 512-wide rows summed over each row's nonzeros, ``adaptation.sparse``;
+  ``first_layer_us``) and an embedding bag over each row's nonzeros per view, 64 wide
+  (``embedding_bag_us``, the form measured before 293a508);
 * times S = 5 seeds' symmetric base actors, forward and backward on each seed's own rollout of
   50 observations: five separate networks (as five processes train them) against one stacked
   computation (the weights stacked, ``bmm`` over the seeds, each seed's touched columns padded
@@ -164,6 +167,13 @@ def main() -> None:
     b = torch.zeros(64, requires_grad=True)
 
     def dense() -> torch.Tensor:
+        cols = touched_columns(x)
+        rows = inv.index_select(1, cols).t().reshape(-1)
+        side_by_side = w.index_select(0, rows).reshape(len(cols), g * w.shape[1])
+        h = torch.mm(x.index_select(1, cols), side_by_side).reshape(len(x), g, -1)
+        return h.transpose(0, 1).reshape(g * len(x), -1) + b
+
+    def rows_512() -> torch.Tensor:
         return first_layer(x, w, b, inv)
 
     def bag() -> torch.Tensor:
@@ -183,7 +193,7 @@ def main() -> None:
         return run
 
     with torch.no_grad():
-        diff = float((dense() - bag()).abs().max())
+        diff = max(float((dense() - f()).abs().max()) for f in (bag, rows_512))
     out = {
         "steps": trainer.step,
         "top_ops": ops,
@@ -191,6 +201,7 @@ def main() -> None:
             "rows": len(x),
             "nonzeros_per_row": float((x != 0).sum(1).float().mean()),
             "dense_us": round(_us(fwd_bwd(dense)), 1),
+            "first_layer_us": round(_us(fwd_bwd(rows_512)), 1),
             "embedding_bag_us": round(_us(fwd_bwd(bag)), 1),
             "max_abs_difference": diff,
         },

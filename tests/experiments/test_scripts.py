@@ -59,9 +59,10 @@ def test_script_runs_with_a_tiny_budget(script, tmp_path):
     if script == "torch_threads.py":  # same seed, same thread count: the same run
         assert out["repeatable"] and len(out["seconds_two_threads"]) == 2
         assert out["best_one_over_two"] > 0
-    if script == "profile_hierarchical.py":  # the two first layers compute the same sums
+    if script == "profile_hierarchical.py":  # the three first layers compute the same sums
         assert out["top_ops"] and out["first_layer"]["max_abs_difference"] < 1e-4
-        assert out["first_layer"]["dense_us"] > 0 and out["first_layer"]["embedding_bag_us"] > 0
+        assert all(out["first_layer"][k] > 0 for k in ("dense_us", "first_layer_us"))
+        assert out["first_layer"]["embedding_bag_us"] > 0
         stacked = out["stacked_seeds"]  # the stacked seeds compute each seed's own network
         assert stacked["seeds"] == 5 and stacked["max_abs_difference"] < 1e-4
         assert stacked["separate_us_per_seed"] > 0 and stacked["stacked_us_per_seed"] > 0

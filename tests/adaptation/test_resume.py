@@ -15,7 +15,7 @@ from optlib.adaptation.checkpoint import (
     read_checkpoint,
     to_bytes,
 )
-from optlib.adaptation.config import for_env
+from optlib.adaptation.config import DEFAULT_PRESET, for_env, preset
 from optlib.adaptation.trainer import CHECKPOINT, LOG_CSV, Trainer, train
 from optlib.core.errors import IntegrityError, InvalidInputError, OptlibError
 
@@ -71,6 +71,9 @@ def weights(t: Trainer) -> dict[str, torch.Tensor]:
         ("craftworld", dict(high_symmetric=True)),
         # self-imitation: its replay and the replay's own RNG
         ("craftworld", dict(base_sil=True, sil_batch=16)),
+        # the default agent: its symmetric base network's update batches (32+ rows) sum over
+        # their nonzeros (adaptation.sparse)
+        ("craftworld", preset(DEFAULT_PRESET, "craftworld")),
         # the flat agent's fused update: its lazily decayed optimizer state is flushed and reread
         ("craftworld", dict(options=[], base_reward="true", mask_repeated_noop=True)),
     ],

@@ -7,9 +7,11 @@ import pytest
 import torch
 
 from optlib.adaptation import sparse
+from optlib.adaptation.config import DEFAULT_PRESET, for_env, preset
 from optlib.adaptation.fused import mm
 from optlib.adaptation.networks import first_layer
 from optlib.adaptation.sparse import FirstLayerBatch, row_sums, sparse_enough
+from optlib.adaptation.trainer import Trainer
 
 
 def batch(rows: int, cols: int, ones: int, seed: int = 0) -> np.ndarray:
@@ -123,3 +125,31 @@ def test_symmetric_first_layer_matches_dense_views():
     got = first_layer(torch.from_numpy(x), w_in, bias, inv).numpy().reshape(G, 50, H)
     for g in range(G):
         np.testing.assert_allclose(got[g], x @ w_in.numpy()[inv[g].numpy()], rtol=0, atol=1e-5)
+
+
+def test_training_takes_the_sparse_sums_and_repeats_itself(monkeypatch):
+    """The default agent's symmetric base network trains through the sparse sums (its update
+    batches), the same seed twice gives the same weights bit for bit, and the high level's
+    narrow products never take them."""
+    widths: list[int] = []
+    plain = FirstLayerBatch._sum
+
+    def counted(bags, table):
+        widths.append(table.shape[1])
+        return plain(bags, table)
+
+    monkeypatch.setattr(FirstLayerBatch, "_sum", staticmethod(counted))
+
+    def run() -> dict[str, torch.Tensor]:
+        cfg = for_env(
+            "craftworld", task="plank", options=["get_wood"], base=True, total_steps=600,
+            eval_episodes=0, seed=5, **preset(DEFAULT_PRESET, "craftworld"),
+        )  # fmt: skip
+        trainer = Trainer(cfg)
+        trainer.run()
+        return {k: v.clone() for k, v in trainer.agent.state_dict()["base_actor"].items()}
+
+    first = run()
+    assert widths and set(widths) == {512}  # 8 views x 64, the only wide products
+    second = run()
+    assert all(torch.equal(first[k], second[k]) for k in first)

@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from optlib.adaptation.fused import (
     FirstLayer,
@@ -53,37 +54,47 @@ if TYPE_CHECKING:
 
 class _Columns:
     """The input columns that a batch touches and, for G views, the weight rows they read:
-    found once per batch for the actor, the critic and every pass. Only a read-only batch is
-    remembered (the updates make theirs so): a writeable one could change in place between two
-    calls. The batch is kept alive, so no other array can take its identity meanwhile."""
+    found once per batch for the actor, the critic and every pass. The last two read-only
+    batches are remembered (the updates make theirs so; two, because an update's first pass
+    reads the next observations between the critic's forward pass and the actor's); a
+    writeable one could change in place between two calls. The batches are kept alive, so no
+    other array can take their identity meanwhile."""
 
     def __init__(self, inv_perms: np.ndarray | None) -> None:
         self.inv_perms = inv_perms
-        self._last: tuple[np.ndarray, np.ndarray, np.ndarray, Any] | None = None
-        self._distinct: tuple[np.ndarray, tuple[np.ndarray, np.ndarray]] | None = None
+        self._recent: list[tuple[np.ndarray, np.ndarray, np.ndarray, FirstLayerBatch]] = []
+        self._distinct: (
+            tuple[np.ndarray, tuple[np.ndarray, tuple[torch.Tensor, torch.Tensor]]] | None
+        ) = None
 
     def of(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, FirstLayerBatch]:
         """``(cols, rows, x[:, cols])`` of ``x [B, in]``, the last as its first-layer products
         (:mod:`optlib.adaptation.sparse`): with G views the rows are column-major, then view;
         with one view they are the columns."""
-        if self._last is not None and self._last[0] is x and not x.flags.writeable:
-            return self._last[1], self._last[2], self._last[3]
+        if not x.flags.writeable:
+            for seen in self._recent:
+                if seen[0] is x:
+                    return seen[1], seen[2], seen[3]
         cols = np.flatnonzero(x.any(axis=0))
         rows = cols if self.inv_perms is None else self.inv_perms[:, cols].T.reshape(-1)
         xc = FirstLayerBatch(x[:, cols], mm)
-        self._last = (x, cols, rows, xc)
+        self._recent = [(x, cols, rows, xc), *self._recent[:1]]
         return cols, rows, xc
 
-    def distinct(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The distinct ``rows`` (sorted) and each row's index among them, as ``np.unique``
-        gives them (marked in one array over the inputs: cheaper); for gradients only, so not
-        found while acting."""
+    def distinct(self, rows: np.ndarray) -> tuple[np.ndarray, tuple[torch.Tensor, torch.Tensor]]:
+        """The distinct ``rows`` (sorted) and, as ``embedding_bag``'s ``(input, offsets)``, the
+        positions in ``rows`` of each one's copies, ascending (marked in one array over the
+        inputs: cheaper than ``np.unique``); for gradients only, so not found while acting."""
         if self._distinct is None or self._distinct[0] is not rows:
             assert self.inv_perms is not None
             mark = np.zeros(self.inv_perms.shape[1], dtype=bool)
             mark[rows] = True
-            index = np.cumsum(mark) - 1
-            self._distinct = (rows, (np.flatnonzero(mark), index[rows]))
+            uniq = np.flatnonzero(mark)
+            inverse = (np.cumsum(mark) - 1)[rows]
+            offsets = np.zeros(len(uniq), dtype=np.int64)
+            np.cumsum(np.bincount(inverse, minlength=len(uniq))[:-1], out=offsets[1:])
+            order = torch.from_numpy(np.argsort(inverse, kind="stable"))
+            self._distinct = (rows, (uniq, (order, torch.from_numpy(offsets))))
         return self._distinct[1]
 
 
@@ -162,11 +173,12 @@ class FusedNet:
         small = [dz1.sum(0), mm(dz2.T, h1), dz2.sum(0), mm(dout.T, h2), dout.sum(0)]
         if G == 1:
             return rows, xc.t_times(dz1), small
-        H, (uniq, inverse) = dz1.shape[1], self.columns.distinct(rows)
+        H, (uniq, (copies, offsets)) = dz1.shape[1], self.columns.distinct(rows)
         dz = dz1.reshape(G, B, H).transpose(1, 0, 2).reshape(B, G * H)
-        per_row = torch.from_numpy(xc.t_times(dz).reshape(len(inverse), H))
-        # two views may read one row: its gradient is the sum of theirs
-        g = torch.zeros(len(uniq), H).index_add_(0, torch.from_numpy(inverse), per_row)
+        per_row = torch.from_numpy(xc.t_times(dz).reshape(len(rows), H))
+        # two views may read one row: its gradient is the sum of theirs, in the order of rows
+        # (what index_add_ adds, at a quarter of its time)
+        g = F.embedding_bag(copies, per_row, offsets, mode="sum")
         return uniq, g.numpy(), small
 
     def probs(self, x: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:

@@ -54,8 +54,8 @@ if TYPE_CHECKING:
 
 class _Columns:
     """The input columns that a batch touches and, for G views, the weight rows they read:
-    found once per batch for the actor, the critic and every pass. The last two read-only
-    batches are remembered (the updates make theirs so; two, because an update's first pass
+    found once per batch for the actor, the critic and every pass. The two read-only batches
+    used last are remembered (the updates make theirs so; two, because an update's first pass
     reads the next observations between the critic's forward pass and the actor's); a
     writeable one could change in place between two calls. The batches are kept alive, so no
     other array can take their identity meanwhile."""
@@ -72,8 +72,9 @@ class _Columns:
         (:mod:`optlib.adaptation.sparse`): with G views the rows are column-major, then view;
         with one view they are the columns."""
         if not x.flags.writeable:
-            for seen in self._recent:
+            for i, seen in enumerate(self._recent):
                 if seen[0] is x:
+                    self._recent = [seen, *self._recent[:i], *self._recent[i + 1 :]]
                     return seen[1], seen[2], seen[3]
         cols = np.flatnonzero(x.any(axis=0))
         rows = cols if self.inv_perms is None else self.inv_perms[:, cols].T.reshape(-1)

@@ -199,3 +199,30 @@ def test_whole_runs_match(setting):
     assert [e[1:] for e in a.episodes] == [e[1:] for e in b.episodes]
     for x, y in zip(params(a), params(b), strict=True):
         np.testing.assert_allclose(x, y, rtol=1e-3, atol=1e-5)
+
+
+def test_columns_are_found_once_for_the_last_two_read_only_batches():
+    """An update's batch, then its next observations, then the batch again: the columns, weight
+    rows and first-layer products of the batch are the ones found first (no search again); a
+    third batch pushes the oldest out, and a writeable batch is never remembered."""
+    from optlib.adaptation.fused_agent import _Columns
+
+    rng = np.random.default_rng(0)
+    inv = np.stack([rng.permutation(40) for _ in range(8)])
+    columns = _Columns(inv)
+
+    def batch(rows: int) -> np.ndarray:
+        x = (rng.random((rows, 40)) < 0.1).astype(np.float32)
+        x.flags.writeable = False
+        return x
+
+    x, nxt, third = batch(50), batch(10), batch(32)
+    first = columns.of(x)
+    assert np.array_equal(first[0], np.flatnonzero(x.any(axis=0)))
+    columns.of(nxt)
+    assert all(a is b for a, b in zip(columns.of(x), first, strict=True))
+    columns.of(third)  # x was used last: still remembered, nxt pushed out
+    assert columns.of(x)[2] is first[2]
+    assert columns.of(nxt)[2] is not columns.of(third)[2]
+    live = np.array(x)  # writeable: found again on every call
+    assert columns.of(live)[2] is not columns.of(live)[2]

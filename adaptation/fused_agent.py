@@ -43,7 +43,7 @@ from optlib.adaptation.fused import (
 )
 from optlib.adaptation.gae import gae
 from optlib.adaptation.networks import MLP, SymmetricMLP
-from optlib.adaptation.sparse import FirstLayerBatch
+from optlib.adaptation.sparse import FirstLayerBatch, bag_offsets
 from optlib.adaptation.values import next_values
 
 if TYPE_CHECKING:
@@ -92,10 +92,9 @@ class _Columns:
             mark[rows] = True
             uniq = np.flatnonzero(mark)
             inverse = (np.cumsum(mark) - 1)[rows]
-            offsets = np.zeros(len(uniq), dtype=np.int64)
-            np.cumsum(np.bincount(inverse, minlength=len(uniq))[:-1], out=offsets[1:])
             order = torch.from_numpy(np.argsort(inverse, kind="stable"))
-            self._distinct = (rows, (uniq, (order, torch.from_numpy(offsets))))
+            offsets = torch.from_numpy(bag_offsets(inverse, len(uniq)))
+            self._distinct = (rows, (uniq, (order, offsets)))
         return self._distinct[1]
 
 

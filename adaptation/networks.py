@@ -61,16 +61,13 @@ def first_layer(
         return h.reshape(*lead, h.shape[-1]) if inv_perms is None else h
     cols = touched_columns(x)
     xs = x.index_select(1, cols)  # [B, c]
+    xn = xs.detach().numpy()  # the sums adaptation.sparse gives the fused networks, if wide
     if inv_perms is None:
         w = w_in.index_select(0, cols)
-        if sparse_enough(xs.detach().numpy(), w.shape[1]):
-            return row_sums(xs.detach().numpy(), w) + bias
-        return torch.addmm(bias, xs, w)
+        return row_sums(xn, w) + bias if sparse_enough(xn, w.shape[1]) else torch.addmm(bias, xs, w)
     G, B, H = inv_perms.shape[0], x.shape[0], w_in.shape[1]
     rows = inv_perms.index_select(1, cols).t().reshape(-1)  # [c * G]: col-major, then view
     w = w_in.index_select(0, rows).reshape(len(cols), G * H)
-    # the sums that adaptation.sparse gives the fused networks, in the same order
-    xn = xs.detach().numpy()
     z = row_sums(xn, w) if sparse_enough(xn, G * H) else torch.mm(xs, w)
     h = z.reshape(B, G, H).transpose(0, 1) + bias  # [G, B, H], contiguous
     return h.reshape(G * B, H)

@@ -38,19 +38,25 @@ DENSE_FRACTION = 0.25
 """A batch with more nonzeros than this fraction is multiplied densely."""
 
 
+def bag_offsets(keys: np.ndarray, n: int) -> np.ndarray:
+    """``embedding_bag``'s ``offsets`` for bags ``0..n-1`` that hold the entries of each key
+    in turn (``keys`` in any order; its entries sorted by key): where each key's bag starts
+    (an empty bag sums to 0)."""
+    offsets = np.zeros(n, dtype=np.int64)
+    np.cumsum(np.bincount(keys, minlength=n)[:-1], out=offsets[1:])
+    return offsets
+
+
 def _bags(x: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
     """``embedding_bag``'s ``(input, offsets, per_sample_weights)`` for ``x @ w``: each row's
     nonzero columns in order, where each row's start, and their values (``None`` for a 0/1
-    batch, every CraftWorld observation: each term is then a plain add). An empty row is a bag
-    that sums to 0."""
-    xt = torch.from_numpy(x)  # torch's nonzero: a third of numpy's time here
-    nonzero = torch.nonzero(xt).numpy()
-    offsets = np.zeros(len(x), dtype=np.int64)
-    np.cumsum(np.bincount(nonzero[:, 0], minlength=len(x))[:-1], out=offsets[1:])
+    batch, every CraftWorld observation: each term is then a plain add)."""
+    nonzero = torch.nonzero(torch.from_numpy(x)).numpy()  # torch's: a third of numpy's time
     index = np.ascontiguousarray(nonzero[:, 1])
     weights = None
     if np.count_nonzero(x == 1) != len(nonzero):
         weights = torch.from_numpy(x[nonzero[:, 0], index].astype(np.float32))
+    offsets = bag_offsets(nonzero[:, 0], len(x))
     return torch.from_numpy(index), torch.from_numpy(offsets), weights
 
 
@@ -63,10 +69,8 @@ def _transposed(
     B, c = shape
     rows = np.repeat(np.arange(B), np.diff(offsets, append=len(index)))
     by_col = np.argsort(index, kind="stable")
-    col_offsets = np.zeros(c, dtype=np.int64)
-    np.cumsum(np.bincount(index, minlength=c)[:-1], out=col_offsets[1:])
     w = None if weights is None else torch.from_numpy(weights.take(by_col))
-    return torch.from_numpy(rows.take(by_col)), torch.from_numpy(col_offsets), w
+    return torch.from_numpy(rows.take(by_col)), torch.from_numpy(bag_offsets(index, c)), w
 
 
 def sparse_enough(x: np.ndarray, width: int) -> bool:
@@ -96,9 +100,9 @@ class FirstLayerBatch:
         self._cols: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None] | None = None
 
     def _is_sparse(self, width: int) -> bool:
-        if width < MIN_WIDTH or len(self.x) < MIN_ROWS:
+        if width < MIN_WIDTH:
             return False
-        if self._sparse is None:
+        if self._sparse is None:  # rows and density: the batch's, found once
             self._sparse = sparse_enough(self.x, width)
         return self._sparse
 

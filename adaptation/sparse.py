@@ -1,7 +1,7 @@
 """A wide first layer's two products on a sparse batch, as sums of weight rows in index order.
 
-Why: CraftWorld's observations are 0/1 rows with about 42 ones among the ~320 columns that a
-rollout's 50 rows touch, so a dense ``x @ W`` spends seven of every eight multiply-adds on
+Why: CraftWorld's observations are 0/1 rows with about 42 ones among the 320-360 columns that
+a rollout's rows touch, so a dense ``x @ W`` spends seven of every eight multiply-adds on
 zeros. The symmetric base network's first layer (8 views x 64 = 512 outputs) made about three
 quarters of the default hierarchical agent's arithmetic (``optlib bench train``'s
 ``optlib_hierarchical_arithmetic_floor``). Written as the nonzeros of ``x``, ``x @ W`` is for
@@ -26,13 +26,17 @@ import torch
 import torch.nn.functional as F
 
 MIN_WIDTH = 256
-"""Products at least this wide are summed sparsely (measured on 50 rows at 13 % nonzeros:
-31 us against 123 us at 512 wide, 8 against 20 at 64, and finding the nonzeros takes ~30)."""
+"""Products at least this wide are summed sparsely. ``python experiments/first_layer_sums.py
+3000`` on the default agent's base batch (49 rows, 42 ones of 355 touched columns, a slow
+spell of the host): forward and gradient 61 + 56 us against 269 + 233 dense at 512 wide, but
+12 + 12 against 36 + 34 at 64, where finding the nonzeros (56 us) and their column order (55)
+cost more than the sums save."""
 
 MIN_ROWS = 32
-"""Batches of at least this many rows are summed sparsely: an update's (50 rows, 2-4 products
-share one search for the nonzeros), not an acting step's (10 rows: the search alone costs
-about what the dense product does)."""
+"""Batches of at least this many rows are summed sparsely: an update's (50 rows), not an acting
+step's (10 rows), so that acting keeps the dense product's bits. (The same script finds the
+sparse forward cheaper there too on a slow spell, 19 + 20 us against 63: left so, because a
+change would move every acting step's last bits and every figure with them.)"""
 
 DENSE_FRACTION = 0.25
 """A batch with more nonzeros than this fraction is multiplied densely."""

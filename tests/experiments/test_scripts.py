@@ -27,6 +27,7 @@ SCRIPTS = {
     "kind_embedding.py": ["4", "plank", "get_wood", "300", "0"],
     "observation_extras.py": ["facing", "plank", "get_wood", "300", "default"],
     "profile_hierarchical.py": ["300"],
+    "first_layer_sums.py": ["600"],
     "speed_against.py": ["{python}", "300", "3"],
     "steps_excess.py": ["300", "1", "{tmp}"],
     "torch_threads.py": ["300", "2"],
@@ -66,6 +67,11 @@ def test_script_runs_with_a_tiny_budget(script, tmp_path):
         stacked = out["stacked_seeds"]  # the stacked seeds compute each seed's own network
         assert stacked["seeds"] == 5 and stacked["max_abs_difference"] < 1e-4
         assert stacked["separate_us_per_seed"] > 0 and stacked["stacked_us_per_seed"] > 0
+    if script == "first_layer_sums.py":  # the sums are the dense products' function
+        for part in ("products", "products_acting"):
+            assert out[part]["max_abs_difference"] < 1e-4 and out[part]["find_nonzeros_us"] > 0
+        assert out["distinct_rows"]["same_bits"] and out["calls_per_rollout"]["into_c"] > 0
+        assert 0 < out["batch"]["nonzeros_per_row"] < out["batch"]["touched_columns"]
     if script == "speed_against.py":  # against itself: every run the same, both sides timed
         figures = out["figures"]
         assert set(figures) == {"options_only", "no_base", "base", "search_plank", "search_bridge"}

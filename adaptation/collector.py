@@ -7,6 +7,9 @@ differ only in what they keep of a :class:`Decision`. Two kinds of envs sit behi
 * :class:`SingleEnvs`: N :class:`~optlib.envs.smdp.SMDPEnv` (options and the base network), each
   reset by hand when its episode ends, with the episode's final observation kept for the
   truncation bootstrap; optionally the agent is relocated after an option (``relocate``).
+* :class:`BatchedSMDPEnvs`: the same N SMDP worlds as ``SingleEnvs`` in training (options and
+  the base network), stepped in one numpy pass by a family's ``make_smdp_vector`` layer: the
+  same decisions, bit for bit (``Trainer(smdp_batched=...)``; tested).
 * :class:`BatchedEnvs`: the flat agent (base network alone) on a family's batched gymnasium
   env, one numpy step for all N worlds (``Trainer(batched=True)``).
 """
@@ -143,6 +146,71 @@ class SingleEnvs:
         return out
 
 
+class BatchedSMDPEnvs:
+    """:class:`SingleEnvs`' training decisions over a family's batched SMDP layer (CraftWorld's
+    ``smdp_vector``): every env's decision in one pass; an ended episode is reset at once from
+    the world's own generator, and ``relocate`` moves the agent after an option with ``rng``,
+    in env order as ``SingleEnvs`` does. ``starts``: where each world's episode began."""
+
+    def __init__(
+        self,
+        smdp: Any,
+        rng: np.random.Generator,
+        relocate: bool = False,
+        starts: list[dict[str, Any]] | None = None,
+    ) -> None:
+        self.smdp = smdp
+        self.rng = rng
+        self.relocate = relocate
+        self.starts = starts
+
+    def __len__(self) -> int:
+        return int(self.smdp.num_envs)
+
+    def option_masks(self, n_choices: int) -> np.ndarray:
+        masks = np.ones((len(self), n_choices), dtype=bool)
+        masks[:, : self.smdp.n_options] = self.smdp.option_masks()
+        return masks
+
+    def step(
+        self, obs: np.ndarray, actions: np.ndarray, is_base: np.ndarray, active: np.ndarray
+    ) -> dict[str, Any]:
+        N = len(self)
+        res = self.smdp.step(actions, active)
+        out = _empty(N, obs)
+        o = np.asarray(res["obs"], dtype=np.float32)
+        rows = np.flatnonzero(active)
+        te, tr = res["terminated"], res["truncated"]
+        out["end_obs"][rows] = o[rows]
+        out["rewards"][rows], out["discounts"][rows] = res["reward"][rows], res["discount"][rows]
+        out["env_rewards"][rows], out["durations"][rows] = (
+            res["env_reward"][rows],
+            res["duration"][rows],
+        )
+        out["terminated"][rows], out["truncated"][rows] = te[rows], tr[rows]
+        ended = active & (te | tr)
+        out["ended"], out["success"] = ended, ended & te
+        out["next_obs"][rows] = o[rows]
+        ended_starts: list[dict[str, Any] | None] = [None] * N
+        done = np.flatnonzero(ended)
+        if len(done):
+            for i in done.tolist():
+                if self.starts is not None:
+                    ended_starts[i] = self.starts[i]
+                    self.starts[i] = self.smdp.start(i)
+            o[done] = self.smdp.reset_worlds(done)
+        if self.relocate:
+            moved = np.flatnonzero(active & ~ended & ~is_base)
+            if len(moved):
+                o[moved] = self.smdp.relocate(moved, self.rng)
+                out["next_obs"][moved] = o[moved]
+        out["new_obs"][rows] = o[rows]
+        out["infos"] = None
+        if self.starts is not None:
+            out["starts"] = ended_starts
+        return out
+
+
 class BatchedEnvs:
     """The flat agent's batched env (``gym.make_vec``, same-step autoreset): every decision is
     one primitive step of every world."""
@@ -211,7 +279,7 @@ class Collector:
     def __init__(
         self,
         agent: Any,
-        envs: SingleEnvs | BatchedEnvs,
+        envs: SingleEnvs | BatchedSMDPEnvs | BatchedEnvs,
         rng: np.random.Generator,
         noop: Any = None,
         mask_unavailable: bool = False,
@@ -220,7 +288,7 @@ class Collector:
         self.envs = envs
         self.rng = rng
         self.noop = noop
-        self.mask_unavailable = mask_unavailable and isinstance(envs, SingleEnvs)
+        self.mask_unavailable = mask_unavailable and isinstance(envs, SingleEnvs | BatchedSMDPEnvs)
         self.greedy = False
         """Act on the most probable choice and action instead of sampling (evaluations)."""
 

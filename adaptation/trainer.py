@@ -31,7 +31,7 @@ import torch
 from optlib.adaptation import checkpoint as ckpt
 from optlib.adaptation.agent import AugmentedAgent
 from optlib.adaptation.buffer import OptionTrace, RolloutBuffer
-from optlib.adaptation.collector import BatchedEnvs, Collector, SingleEnvs
+from optlib.adaptation.collector import BatchedEnvs, BatchedSMDPEnvs, Collector, SingleEnvs
 from optlib.adaptation.config import AgentConfig
 from optlib.adaptation.evaluation import evaluate
 from optlib.adaptation.networks import numpy_state_dict
@@ -109,6 +109,13 @@ def make_options(api: Any, names: list[str], library: str | None, seed: int = 0)
     return out
 
 
+SMDP_BATCH_FROM = 64
+"""Envs from which training steps the batched SMDP layer unless told: below, numpy's cost per
+call outweighs the single envs' Python loop (``optlib bench env --json``, ``smdp``: on the
+2-core AMD machine 0.82x at 10 worlds, 1.09x at 64 and 1.11x at 256 with ``get_wood``). Either
+way the run is the same, bit for bit."""
+
+
 class Trainer:
     """One seed of the augmented agent on one task (see the module docstring)."""
 
@@ -119,12 +126,17 @@ class Trainer:
         *,
         batched: bool = False,
         fused: bool = True,
+        smdp_batched: bool | None = None,
     ) -> None:
         """``batched``: the flat agent (no options, base on) steps the env family's batched
         numpy env (``vector_entry_point``) instead of ``num_envs`` single envs - the same
         transitions, faster; such a run cannot be checkpointed for ``resume``. ``fused=False``:
         the flat agent's update through torch's autograd instead of ``adaptation.fused``
-        (``AugmentedAgent``). Neither changes what is learned, so neither is in the config."""
+        (``AugmentedAgent``). ``smdp_batched``: the options and the base network step the
+        family's batched SMDP layer (``make_smdp_vector``) where it has one for these options,
+        else ``num_envs`` single envs; None (the default) batches from
+        :data:`SMDP_BATCH_FROM` envs up. None of the three changes what is learned, so none is in
+        the config."""
         from optlib.envs.catalog import family, move_offsets, reverse_moves
         from optlib.envs.smdp import SMDPEnv
 
@@ -154,7 +166,25 @@ class Trainer:
             for _ in range(config.num_envs)
         ]
         self.vec = None
-        if batched:
+        make_smdp = getattr(self.api, "make_smdp_vector", None)
+        self.smdp = (
+            make_smdp(
+                config.task,
+                self.options,
+                num_envs=config.num_envs,
+                mode=config.mode,
+                base=config.base,
+            )
+            if (config.num_envs >= SMDP_BATCH_FROM if smdp_batched is None else smdp_batched)
+            and not batched
+            and make_smdp is not None
+            else None
+        )
+        seeds = [config.run.seed * 1000 + i for i in range(config.num_envs)]
+        if self.smdp is not None:
+            # world i of the batched SMDP layer behaves as single env i reset with seeds[i]
+            self.obs = np.asarray(self.smdp.reset(seeds), dtype=np.float32)
+        elif batched:
             import gymnasium as gym
 
             # Sub-env i of the batched env behaves as a single env reset with seed base + i.
@@ -169,8 +199,8 @@ class Trainer:
         else:
             self.obs = np.stack(
                 [
-                    np.asarray(env.reset(seed=config.run.seed * 1000 + i)[0], dtype=np.float32)
-                    for i, env in enumerate(self.envs)
+                    np.asarray(env.reset(seed=seed)[0], dtype=np.float32)
+                    for seed, env in zip(seeds, self.envs, strict=True)
                 ]
             )
         self.obs_dim = int(self.obs.shape[1])
@@ -185,7 +215,10 @@ class Trainer:
             # config is left as it is: this run's copy records it.
             config = self.config = config.replace(
                 base_missing_last=missing_last_option(
-                    self.api, config.task, config.options, self.envs[0].state
+                    self.api,
+                    config.task,
+                    config.options,
+                    self.envs[0].state if self.smdp is None else self.smdp.world(0),
                 )
             )
         self.agent = AugmentedAgent(config, self.obs_dim, self.n_primitive, fused=fused)
@@ -222,19 +255,25 @@ class Trainer:
             if config.sil.enabled and config.base
             else None
         )
-        envs = (
-            BatchedEnvs(self.vec, config.gamma)
-            if self.vec is not None
-            else SingleEnvs(
+        envs: SingleEnvs | BatchedSMDPEnvs | BatchedEnvs
+        if self.vec is not None:
+            envs = BatchedEnvs(self.vec, config.gamma)
+        elif self.smdp is not None:
+            envs = BatchedSMDPEnvs(
+                self.smdp,
+                self.rng,
+                relocate=config.relocate_after_option,
+                starts=[{"seed": seed} for seed in seeds],
+            )
+        else:
+            envs = SingleEnvs(
                 self.envs,
                 self.rng,
                 relocate=config.relocate_after_option,
                 starts=[
-                    episode_start(env, config.run.seed * 1000 + i)
-                    for i, env in enumerate(self.envs)
+                    episode_start(env, seed) for seed, env in zip(seeds, self.envs, strict=True)
                 ],
             )
-        )
         self.collector = Collector(self.agent, envs, self.rng, self.noop, config.masks_options)
         self.step = 0
         self.ep_return = np.zeros(config.num_envs)
@@ -446,7 +485,10 @@ class Trainer:
         """Everything the rest of the run depends on, as plain data (JSON values, numpy arrays
         and torch tensors: :mod:`optlib.adaptation.checkpoint` stores it)."""
         envs = []
-        for env in self.envs:
+        for i, env in enumerate(self.envs):
+            if self.smdp is not None:
+                envs.append(self.smdp.state_dict(i))
+                continue
             inner = env.env.unwrapped
             if not hasattr(inner, "state_dict"):
                 raise InvalidInputError(f"the {self.config.env} env cannot be checkpointed")
@@ -496,8 +538,11 @@ class Trainer:
         np.random.set_state(state["np_global_rng"])
         if len(state["envs"]) != len(self.envs) or len(state["options"]) != len(self.options):
             raise InvalidInputError("the checkpoint's envs or options do not match its config")
-        for env, env_state in zip(self.envs, state["envs"], strict=True):
-            env.env.unwrapped.load_state_dict(env_state)
+        for i, (env, env_state) in enumerate(zip(self.envs, state["envs"], strict=True)):
+            if self.smdp is not None:
+                self.smdp.load_state_dict(i, env_state)
+            else:
+                env.env.unwrapped.load_state_dict(env_state)
         for option, option_state in zip(self.options, state["options"], strict=True):
             ckpt.load_option_state(option, option_state)
         self.obs = state["obs"]
@@ -525,7 +570,7 @@ class Trainer:
         if self.sil is not None and state["sil"] is not None:
             self.sil.load_state_dict(state["sil"])
         envs = self.collector.envs
-        if isinstance(envs, SingleEnvs):  # older checkpoints: the running episodes' are unknown
+        if isinstance(envs, SingleEnvs | BatchedSMDPEnvs):  # older checkpoints: not recorded
             envs.starts = state.get("env_starts") or [None] * len(self.envs)
         self.window_starts = deque((int(i), start) for i, start in state.get("window_starts", []))
         self.step = state["step"]

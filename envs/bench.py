@@ -93,6 +93,55 @@ def time_smdp(env: gym.Env, seconds: float, *, seed: int = 0) -> dict[str, Any]:
     }
 
 
+def time_smdp_batched(
+    make_single: Callable[[], gym.Env],
+    make_batched: Callable[[int], Any],
+    sizes: Sequence[int],
+    *,
+    decisions: int = 6000,
+    seed: int = 0,
+) -> list[dict[str, Any]]:
+    """Decisions/s of B single SMDP envs stepped in turn against the family's batched SMDP
+    layer over B worlds (``make_smdp_vector``), the same seeded random choices for both, per
+    size B; ``batched_over_single`` is their ratio (the same decisions: tested elsewhere)."""
+    out = []
+    for size in sizes:
+        n_batches = max(30, decisions // size)
+        envs = [make_single() for _ in range(size)]
+        for i, env in enumerate(envs):
+            env.reset(seed=seed + i)
+        n = int(envs[0].action_space.n)
+        choices = np.random.default_rng(seed).integers(0, n, size=(n_batches, size))
+        start = time.perf_counter()
+        for row in choices.tolist():
+            for env, a in zip(envs, row, strict=True):
+                _, _, terminated, truncated, _ = env.step(a)
+                if terminated or truncated:
+                    env.reset()
+        single = time.perf_counter() - start
+        smdp = make_batched(size)
+        smdp.reset([seed + i for i in range(size)])
+        active = np.ones(size, dtype=bool)
+        start = time.perf_counter()
+        for row in choices:
+            res = smdp.step(row, active)
+            ended = np.flatnonzero(res["terminated"] | res["truncated"])
+            if len(ended):
+                smdp.reset_worlds(ended)
+        batched = time.perf_counter() - start
+        world_decisions = n_batches * size
+        out.append(
+            {
+                "num_envs": size,
+                "decisions": world_decisions,
+                "single_decisions_per_s": round(world_decisions / single),
+                "batched_decisions_per_s": round(world_decisions / batched),
+                "batched_over_single": round(single / batched, 3),
+            }
+        )
+    return out
+
+
 def machine() -> dict[str, Any]:
     """Where the figures were taken (they only compare on the same machine and load)."""
     try:
@@ -119,6 +168,8 @@ def run_bench(
     targets: dict[str, int],
     extra: dict[str, Any] | None = None,
     make_smdp: Callable[[str], gym.Env] | None = None,
+    make_smdp_vector: Callable[[int], Any] | None = None,
+    smdp_sizes: Sequence[int] = (),
 ) -> dict[str, Any]:
     """The ``optlib bench env`` JSON: single env, then each batch size, against ``targets``."""
     single = time_single(make_single(), steps, seed=seed)
@@ -138,6 +189,10 @@ def run_bench(
             mode: time_smdp(make_smdp(mode), seconds, seed=seed)
             for mode in ("teleport", "primitive")
         }
+        if make_smdp_vector is not None:
+            result["smdp_batched"] = time_smdp_batched(
+                lambda: make_smdp("teleport"), make_smdp_vector, smdp_sizes, seed=seed
+            )
     result["targets"] = targets
     meets = {}
     if "single_steps_per_s" in targets:
@@ -159,7 +214,8 @@ def bench_craftworld(
     seed: int = 0,
 ) -> dict[str, Any]:
     """CraftWorld's figures: targets 30k steps/s single, 1M steps/s at 1024 worlds (one core);
-    also the SMDP layer's steps/s over the 15 options and the base slot, in both modes."""
+    also the SMDP layer's steps/s over the 15 options and the base slot, in both modes, and
+    its batched form (``smdp_vector``) against as many single envs at 10, 64 and 256 worlds."""
     from optlib.envs.craftworld import api
     from optlib.envs.craftworld.env import CraftWorldEnv
     from optlib.envs.craftworld.vector import CraftWorldVectorEnv
@@ -179,4 +235,12 @@ def bench_craftworld(
         targets={"single_steps_per_s": 30_000, "batched_1024_steps_per_s": 1_000_000},
         extra={"task": task, "obs": "uint8 (2091,)", "actions": "uniform random"},
         make_smdp=make_smdp,
+        make_smdp_vector=lambda n: api.make_smdp_vector(
+            task,
+            [api.make_option(name) for name in api.option_names()],
+            num_envs=n,
+            mode="teleport",
+            base=True,
+        ),
+        smdp_sizes=(10, 64, 256),
     )

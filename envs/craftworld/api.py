@@ -12,6 +12,7 @@ from optlib.envs.craftworld.env import CraftWorldEnv, resolve_task
 from optlib.envs.craftworld.options import CraftOption, build_options
 from optlib.envs.craftworld.planner import option_names as _option_names
 from optlib.envs.craftworld.planner import plan as _plan
+from optlib.envs.craftworld.smdp_vector import CraftWorldSMDPVector, supports
 from optlib.envs.craftworld.world import N_ACTIONS as _N_ACTIONS
 from optlib.envs.craftworld.world import World, obs_dim
 
@@ -32,6 +33,17 @@ def task_names() -> list[str]:
 def make_env(task: str, **kwargs: Any) -> CraftWorldEnv:
     """The raw env for ``task`` (no TimeLimit wrapper: it counts its 100 steps itself)."""
     return CraftWorldEnv(task, **kwargs)
+
+
+def make_smdp_vector(
+    task: str, options: list[Any], *, num_envs: int, mode: str, base: bool
+) -> CraftWorldSMDPVector | None:
+    """``num_envs`` worlds of ``task`` under the SMDP layer in one numpy pass
+    (``smdp_vector``): world ``i`` as ``SMDPEnv(make_env(task), options, ...)``; None where
+    the options do not resolve in batch (a learnt option, primitive mode)."""
+    if not supports(options, mode):
+        return None
+    return CraftWorldSMDPVector(num_envs, task, options, base=base)
 
 
 def reset_instance(env: Any, seed: int, *, vary: bool = True) -> np.ndarray:

@@ -133,6 +133,9 @@ class CraftWorldVectorEnv(VectorEnv):
         self.used_on = np.full(n, -1, dtype=np.int64)
         self.picked = np.full(n, -1, dtype=np.int64)
         self._done = np.zeros(n, dtype=bool)
+        self.version = np.zeros(n, dtype=np.int64)
+        """Each world's grid version: it counts the cells emptied and the resets (the SMDP
+        layer's distance fields are kept until it changes)."""
         self._rngs: list[np.random.Generator] = []
         self._ar = np.arange(n)
 
@@ -159,6 +162,7 @@ class CraftWorldVectorEnv(VectorEnv):
             grids, self.y[chunk], self.x[chunk] = generate_batch(self.book, self.spec_task, rngs)
             self.grid[chunk] = grids
             self._table.load(chunk, grids)
+        self.version[idx] += 1
         self.facing[idx] = 0
         self.inv[idx] = 0
         self.t[idx] = 0
@@ -186,22 +190,57 @@ class CraftWorldVectorEnv(VectorEnv):
         if restart is not None and restart.any():
             self._reset_worlds(np.flatnonzero(restart))
             live = ~restart
-        self.used_on.fill(-1)
-        self.picked.fill(-1)
-        self.t += 1 if live is None else live
+        e = self._ar if live is None else np.flatnonzero(live)
+        self.apply_actions(e, a if live is None else a[e], reward)
+
+        terminated = self.inv[:, self.spec_task.goal] > 0
+        truncated = self.t >= self.max_steps
+        if live is not None:
+            terminated &= live
+            truncated &= live
+        truncated &= ~terminated
+        if terminated.any():
+            reward[terminated] += self._goal_reward[self.t[terminated]]
+        done = terminated | truncated
+        self._done = done.copy()
+        obs = self._observe()
+        info = self._info()
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
+            # as gymnasium's SyncVectorEnv: the reset worlds' observation and info are the new
+            # episode's; the ended episode's are under final_obs / final_info
+            idx = np.flatnonzero(done)
+            final = np.empty(n, dtype=object)
+            for i in idx.tolist():
+                final[i] = obs[i].copy()
+            self._reset_worlds(idx)
+            obs[idx] = self._observe(idx)
+            final_info = info
+            info = self._info()
+            info["final_obs"], info["_final_obs"] = final, done.copy()
+            info["final_info"], info["_final_info"] = final_info, done.copy()
+        return obs, reward, terminated, truncated, info
+
+    def apply_actions(self, e: np.ndarray, a: np.ndarray, reward: np.ndarray) -> None:
+        """One primitive step of the worlds ``e`` (distinct indices) playing ``a`` (int64, one
+        per world, already checked): the clock, moves and USE; each world's pick-up penalty is
+        added to ``reward[world]``. Goal, truncation and resets are the caller's (``step``; the
+        SMDP layer's option walks, ``smdp_vector``)."""
+        self.used_on[e] = -1
+        self.picked[e] = -1
+        self.t[e] += 1
 
         # moves: turn, and step if the cell ahead is empty
         grid = self.grid.reshape(-1)
-        e = (a < USE if live is None else live & (a < USE)).nonzero()[0]
-        if len(e):
-            d = a[e]
-            self.facing[e] = d
-            ny, nx = self.y[e] + _DY[d], self.x[e] + _DX[d]
-            ok = grid.take(e * _CELLS + ny * SIZE + nx) == 0
-            self.y[e[ok]], self.x[e[ok]] = ny[ok], nx[ok]
+        m = a < USE
+        if m.any():
+            ee, d = e[m], a[m]
+            self.facing[ee] = d
+            ny, nx = self.y[ee] + _DY[d], self.x[ee] + _DX[d]
+            ok = grid.take(ee * _CELLS + ny * SIZE + nx) == 0
+            self.y[ee[ok]], self.x[ee[ok]] = ny[ok], nx[ok]
 
         # USE on the faced cell
-        e = (a == USE if live is None else live & (a == USE)).nonzero()[0]
+        e = e[a == USE]
         if len(e):
             f = self.facing[e]
             r, c = self.y[e] + _DY[f], self.x[e] + _DX[f]
@@ -236,33 +275,6 @@ class CraftWorldVectorEnv(VectorEnv):
                 ee = np.concatenate(changed)
                 self._table.set_held(ee, self.inv[ee])
 
-        terminated = self.inv[:, self.spec_task.goal] > 0
-        truncated = self.t >= self.max_steps
-        if live is not None:
-            terminated &= live
-            truncated &= live
-        truncated &= ~terminated
-        if terminated.any():
-            reward[terminated] += self._goal_reward[self.t[terminated]]
-        done = terminated | truncated
-        self._done = done.copy()
-        obs = self._observe()
-        info = self._info()
-        if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
-            # as gymnasium's SyncVectorEnv: the reset worlds' observation and info are the new
-            # episode's; the ended episode's are under final_obs / final_info
-            idx = np.flatnonzero(done)
-            final = np.empty(n, dtype=object)
-            for i in idx.tolist():
-                final[i] = obs[i].copy()
-            self._reset_worlds(idx)
-            obs[idx] = self._observe(idx)
-            final_info = info
-            info = self._info()
-            info["final_obs"], info["_final_obs"] = final, done.copy()
-            info["final_info"], info["_final_info"] = final_info, done.copy()
-        return obs, reward, terminated, truncated, info
-
     def world(self, i: int) -> World:
         """A copy of world ``i`` as the single env's :class:`World` (for rendering, planning)."""
         if not self._rngs:
@@ -284,6 +296,7 @@ class CraftWorldVectorEnv(VectorEnv):
     def _clear(self, e: np.ndarray, r: np.ndarray, c: np.ndarray) -> None:
         """Empty cells (e, r, c) and rebuild those worlds' observation caches."""
         self.grid[e, r, c] = 0
+        self.version[e] += 1
         self._table.clear(e, r, c)
 
     def _craft(self, e: np.ndarray, ws: np.ndarray) -> np.ndarray:

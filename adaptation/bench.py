@@ -31,6 +31,7 @@ def _trainer(
     batched: bool = False,
     fused: bool = True,
     extra: dict[str, Any] | None = None,
+    smdp_batched: bool | None = None,
 ) -> Trainer:
     """A benchmark run: no evaluation, no checkpoints, one log row."""
     cfg = for_env(
@@ -45,7 +46,7 @@ def _trainer(
         checkpoint_every=0,
         **(extra or {}),
     )
-    return Trainer(cfg, batched=batched, fused=fused)
+    return Trainer(cfg, batched=batched, fused=fused, smdp_batched=smdp_batched)
 
 
 def _ours(task: str, steps: int, options: list[str], base_reward: str, **kw: Any) -> dict[str, Any]:
@@ -75,14 +76,22 @@ class _Clock:
         return timed
 
 
-def _hierarchical(task: str, steps: int, extra: dict[str, Any] | None) -> dict[str, Any]:
+def _hierarchical(
+    task: str, steps: int, extra: dict[str, Any] | None, smdp_batched: bool | None = None
+) -> dict[str, Any]:
     """One run of the hierarchical agent with where its time goes, per rollout (ms): collect
     (of it: option resolution, the primitive env steps, acting = the forward passes and
     sampling), update (of it: forward passes and losses, backward, optimizer = clipping and
     RMSprop; the self-imitation steps included)."""
-    trainer = _trainer(task, steps, HIERARCHICAL_OPTIONS, "shaping", extra=extra)
+    trainer = _trainer(
+        task, steps, HIERARCHICAL_OPTIONS, "shaping", extra=extra, smdp_batched=smdp_batched
+    )
     clock, agent = _Clock(), trainer.agent
-    for env in trainer.envs:  # this benchmark's own instances only
+    smdp = trainer.smdp
+    if smdp is not None:  # this benchmark's own instance only
+        smdp._run_options = clock.wrap("option", smdp._run_options)
+        smdp._primitive = clock.wrap("env", smdp._primitive)
+    for env in trainer.envs if smdp is None else []:
         env._run_option = clock.wrap("option", env._run_option)
         env._primitive = clock.wrap("env", env._primitive)
     agent.act = clock.wrap("act", agent.act)
@@ -411,10 +420,15 @@ def bench_training(
         )
         runs.setdefault("optlib_hierarchical", []).append(_hierarchical(task, h_steps, EXTENSIONS))
         runs.setdefault("optlib_hierarchical_thesis", []).append(_hierarchical(task, h_steps, None))
-    phases = {
-        k: _summed_phases([r.pop("phases") for r in runs[k]])
-        for k in ("optlib_hierarchical", "optlib_hierarchical_thesis")
-    }
+        runs.setdefault("optlib_hierarchical_smdp_batched", []).append(
+            _hierarchical(task, h_steps, EXTENSIONS, smdp_batched=True)
+        )
+    hierarchical = (
+        "optlib_hierarchical",
+        "optlib_hierarchical_thesis",
+        "optlib_hierarchical_smdp_batched",
+    )
+    phases = {k: _summed_phases([r.pop("phases") for r in runs[k]]) for k in hierarchical}
     agents: dict[str, Any] = {k: _median_run(v) for k, v in runs.items()}
     sb = agents.get("sb3_a2c")
 
@@ -435,6 +449,7 @@ def bench_training(
         "optlib_flat_a2c / sb3_a2c": ratio("optlib_flat_a2c"),
         "optlib_hierarchical_thesis / sb3_a2c": ratio("optlib_hierarchical_thesis"),
         "optlib_flat_a2c_autograd / sb3_a2c": ratio("optlib_flat_a2c_autograd"),
+        "optlib_hierarchical_smdp_batched / sb3_a2c": ratio("optlib_hierarchical_smdp_batched"),
     }
     out: dict[str, Any] = {
         "env": "craftworld",
@@ -453,6 +468,9 @@ def bench_training(
         "optlib_flat_a2c_phases": _phases(task, steps),
         "optlib_hierarchical_phases": phases["optlib_hierarchical"],
         "optlib_hierarchical_thesis_phases": phases["optlib_hierarchical_thesis"],
+        "optlib_hierarchical_smdp_batched_phases": phases["optlib_hierarchical_smdp_batched"],
+        "smdp_batched_over_single": agents["optlib_hierarchical_smdp_batched"]["steps_per_second"]
+        / agents["optlib_hierarchical"]["steps_per_second"],
         "optlib_hierarchical_op_floor": floor,
         "optlib_hierarchical_arithmetic_floor": arithmetic,
         "sqrt_on_zeros": _sqrt_on_zeros(),

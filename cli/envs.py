@@ -257,6 +257,18 @@ def bench_env(
         for b in result["batched"]
     ]
     emit_table(rows)
+    if result.get("smdp_batched"):  # the SMDP layer: batched against as many single envs
+        emit_table(
+            [
+                {
+                    "smdp worlds": b["num_envs"],
+                    "single decisions/s": b["single_decisions_per_s"],
+                    "batched decisions/s": b["batched_decisions_per_s"],
+                    "batched / single": b["batched_over_single"],
+                }
+                for b in result["smdp_batched"]
+            ]
+        )
     click.echo(f"meets targets: {result.get('meets_targets')}")
 
 

@@ -278,6 +278,10 @@ def bench_train(task: str, steps: int, no_sb3: bool, repeats: int, as_json: bool
             if out["ratios"][name] is not None:
                 click.echo(f"{name} = {out['ratios'][name]:.2f}x (target >= {target:g}x)")
         click.echo(f"fused / autograd = {out['fused_vs_autograd']:.2f}x")
+        click.echo(
+            "hierarchical on the batched SMDP layer / on single envs (10 worlds) = "
+            f"{out['smdp_batched_over_single']:.2f}x"
+        )
         fl = out["optlib_hierarchical_op_floor"]
         target = fl.get("target_ms_per_rollout")
         click.echo(

@@ -212,6 +212,7 @@ def bench_craftworld(
     steps: int = 200_000,
     sizes: Sequence[int] = (1, 64, 1024),
     seed: int = 0,
+    smdp_sizes: Sequence[int] = (10, 64, 256),
 ) -> dict[str, Any]:
     """CraftWorld's figures: targets 30k steps/s single, 1M steps/s at 1024 worlds (one core);
     also the SMDP layer's steps/s over the 15 options and the base slot, in both modes, and
@@ -242,5 +243,5 @@ def bench_craftworld(
             mode="teleport",
             base=True,
         ),
-        smdp_sizes=(10, 64, 256),
+        smdp_sizes=smdp_sizes,
     )

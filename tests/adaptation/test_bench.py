@@ -17,6 +17,7 @@ def test_bench_train_reports_speeds_phases_and_the_sqrt_figures(capsys):
         "optlib_flat_a2c_autograd",
         "optlib_hierarchical",
         "optlib_hierarchical_thesis",
+        "optlib_hierarchical_smdp_batched",  # the default agent on the batched SMDP layer
     }
     for a in agents.values():
         assert a["steps"] >= 500 and a["steps_per_second"] > 0
@@ -42,7 +43,12 @@ def test_bench_train_reports_speeds_phases_and_the_sqrt_figures(capsys):
     }
     assert set(out["targets"]) <= set(out["ratios"])
     assert all(v is None for v in out["ratios"].values())  # SB3 skipped: no ratio
-    for key in ("optlib_hierarchical_phases", "optlib_hierarchical_thesis_phases"):
+    assert out["smdp_batched_over_single"] > 0
+    for key in (
+        "optlib_hierarchical_phases",
+        "optlib_hierarchical_thesis_phases",
+        "optlib_hierarchical_smdp_batched_phases",
+    ):
         hp = out[key]
         assert hp["rollouts"] >= 2 * 10
         parts = ("forward_ms", "backward_ms", "optimizer_ms")

@@ -9,7 +9,7 @@ from optlib.envs.bench import bench_craftworld
 
 
 def test_bench_craftworld_reports_every_figure():
-    out = bench_craftworld(steps=300, sizes=(1, 8))
+    out = bench_craftworld(steps=300, sizes=(1, 8), smdp_sizes=(4,))
     assert out["env"] == "craftworld" and out["single"]["steps"] == 300
     assert [b["num_envs"] for b in out["batched"]] == [1, 8]
     assert all(b["steps_per_s"] > 0 for b in out["batched"])
@@ -19,6 +19,9 @@ def test_bench_craftworld_reports_every_figure():
     for mode in ("teleport", "primitive"):
         smdp = out["smdp"][mode]
         assert smdp["smdp_steps"] > 0 and smdp["primitive_steps_per_s"] >= smdp["smdp_steps_per_s"]
+    (row,) = out["smdp_batched"]  # the batched SMDP layer against as many single envs
+    assert row["num_envs"] == 4 and row["decisions"] >= 120
+    assert row["batched_decisions_per_s"] > 0 and row["batched_over_single"] > 0
 
 
 def test_bench_kitchen_reports_the_recipe_figures():

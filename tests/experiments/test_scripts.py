@@ -28,6 +28,7 @@ SCRIPTS = {
     "observation_extras.py": ["facing", "plank", "get_wood", "300", "default"],
     "profile_hierarchical.py": ["300"],
     "first_layer_sums.py": ["600"],
+    "smdp_batched.py": ["300", "1", "4"],
     "speed_against.py": ["{python}", "300", "3"],
     "steps_excess.py": ["300", "1", "{tmp}"],
     "torch_threads.py": ["300", "2"],
@@ -76,6 +77,9 @@ def test_script_runs_with_a_tiny_budget(script, tmp_path):
         figures = out["figures"]
         assert set(figures) == {"options_only", "no_base", "base", "search_plank", "search_bridge"}
         assert all(f["same_result"] and f["old_seconds"] > 0 for f in figures.values())
+    if script == "smdp_batched.py":  # both sides timed, the same run each way
+        assert [r["agent"] for r in out["rows"]] == ["default", "options"]
+        assert all(r["same_result"] and r["batched_steps_per_s"] > 0 for r in out["rows"])
     if script == "batched_field.py":  # the batched field is the same field
         assert out["same_distances"] and set(out["per_world_us"]) >= {"bitset", "numpy_10"}
     if script == "steps_excess.py":  # every base row, each split beside the option-first bound

@@ -86,3 +86,11 @@ def test_returns_table_rows_are_current():
             f"| {r['best_return']:.4f} |"
         )
         assert rows[task] == expected
+
+
+def test_the_batched_smdp_threshold_in_the_doc_is_the_trainers():
+    from optlib.adaptation.trainer import SMDP_BATCH_FROM
+
+    text = DOC.read_text()
+    assert f"`SMDP_BATCH_FROM` = {SMDP_BATCH_FROM} envs up" in text
+    assert "| `make_smdp_vector` |" in text and callable(api.make_smdp_vector)

@@ -174,6 +174,7 @@ class Trainer:
                 num_envs=config.num_envs,
                 mode=config.mode,
                 base=config.base,
+                traces=config.offpolicy.enabled,  # primitive mode's traces: single envs
             )
             if (config.num_envs >= SMDP_BATCH_FROM if smdp_batched is None else smdp_batched)
             and not batched

@@ -95,8 +95,8 @@ REQUIRED: tuple[str, ...] = (
 
 OPTIONAL: dict[str, str] = {
     "GYM_ID": "gymnasium id with a vector entry point (``batched=True`` flat training)",
-    "make_smdp_vector": "(task, options, num_envs=, mode=, base=) -> the SMDP layer over "
-    "num_envs worlds in one pass, or None (training's batched collection)",
+    "make_smdp_vector": "(task, options, num_envs=, mode=, base=, traces=) -> the SMDP layer "
+    "over num_envs worlds in one pass, or None (training's batched collection)",
     "OBS_DIM": "observation size (imitation-learned options)",
     "N_ACTIONS": "primitive action count (imitation-learned options)",
     "symmetries": "() -> (obs_perms [G, obs_dim], act_perms [G, n_actions]) (base_symmetric)",

@@ -36,12 +36,13 @@ def make_env(task: str, **kwargs: Any) -> CraftWorldEnv:
 
 
 def make_smdp_vector(
-    task: str, options: list[Any], *, num_envs: int, mode: str, base: bool
+    task: str, options: list[Any], *, num_envs: int, mode: str, base: bool, traces: bool = False
 ) -> CraftWorldSMDPVector | None:
     """``num_envs`` worlds of ``task`` under the SMDP layer in one numpy pass
-    (``smdp_vector``): world ``i`` as ``SMDPEnv(make_env(task), options, ...)``; None where
-    the options do not resolve in batch (a learnt option, primitive mode)."""
-    if not supports(options, mode):
+    (``smdp_vector``): world ``i`` as ``SMDPEnv(make_env(task), options, mode=mode, ...)``;
+    None where the options do not resolve in batch (a learnt option; primitive mode with
+    ``traces``, the per-step observations and actions that the batched walk does not make)."""
+    if not supports(options, mode, traces):
         return None
     return CraftWorldSMDPVector(num_envs, task, options, base=base)
 

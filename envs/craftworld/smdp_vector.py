@@ -20,8 +20,9 @@ by the same shifts at once, since every world's boundary ring stops a shift from
 its neighbour. One search serves the B worlds, and a field is kept until some world's grid
 changes (``CraftWorldVectorEnv.version``: a cell emptied or a reset).
 
-Only pre-encoded options in teleport mode resolve here (:func:`supports`); a learnt option or
-primitive mode (whose per-step traces the off-policy learner reads) stays on single envs.
+Only pre-encoded options resolve here (:func:`supports`), in teleport mode or in primitive mode
+without traces (the same runs); a learnt option (whose one generator draws world after world),
+or primitive mode's per-step traces for the off-policy learner, stay on single envs.
 """
 
 from __future__ import annotations
@@ -42,9 +43,13 @@ _STEP = np.array(CELL_STEP, dtype=np.int64)
 _NO_LAYER = np.int64(UNREACHABLE)
 
 
-def supports(options: Sequence[Option], mode: str) -> bool:
-    """Whether these options resolve in batch: pre-encoded ones, in teleport mode."""
-    return mode == "teleport" and all(isinstance(o, CraftOption) for o in options)
+def supports(options: Sequence[Option], mode: str, traces: bool = False) -> bool:
+    """Whether these options resolve in batch: pre-encoded ones, in teleport mode, or in
+    primitive mode where nobody reads the per-step traces (a pre-encoded option's primitive run
+    is its teleport's trajectory, reward and world: ``CraftWorldEnv.teleport``)."""
+    if mode not in ("teleport", "primitive") or (mode == "primitive" and traces):
+        return False
+    return all(isinstance(o, CraftOption) for o in options)
 
 
 _LIFT = 7

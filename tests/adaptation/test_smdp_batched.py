@@ -48,6 +48,7 @@ def same(a, b):
         dict(options=["get_wood", "use_workshop0"], task="plank"),  # options-only solvable
         dict(relocate_after_option=True),  # the trainer's rng moves agents after options
         dict(task="gold", options=["get_wood", "get_iron", "use_workshop2", "get_gold"]),
+        dict(mode="primitive"),  # the options' primitive runs, without the traces
     ],
 )
 def test_batched_smdp_training_is_the_single_envs_run(extra):
@@ -63,9 +64,9 @@ def test_batched_smdp_training_is_the_single_envs_run(extra):
 def test_the_default_batches_from_SMDP_BATCH_FROM_envs():
     assert isinstance(Trainer(cfg(num_envs=4)).collector.envs, SingleEnvs)
     assert isinstance(Trainer(cfg(num_envs=SMDP_BATCH_FROM)).collector.envs, BatchedSMDPEnvs)
-    # options the layer cannot batch (primitive mode) fall back to single envs
-    t = Trainer(cfg(num_envs=SMDP_BATCH_FROM, mode="primitive"), smdp_batched=True)
-    assert isinstance(t.collector.envs, SingleEnvs)
+    # what the layer does not make (primitive mode's traces, read off-policy): single envs
+    c = cfg(num_envs=SMDP_BATCH_FROM, mode="primitive", offpolicy=True)
+    assert isinstance(Trainer(c, smdp_batched=True).collector.envs, SingleEnvs)
 
 
 def test_checkpoints_cross_between_batched_and_single(tmp_path):

@@ -160,11 +160,14 @@ def test_state_dict_is_the_single_envs_and_loads_into_either():
     )
 
 
-def test_only_pre_encoded_options_in_teleport_mode_are_batched():
+def test_only_pre_encoded_options_without_traces_are_batched():
     wood = api.make_option("get_wood")
     assert supports([wood], "teleport")
-    assert not supports([wood], "primitive")
-    assert api.make_smdp_vector("plank", [wood], num_envs=2, mode="primitive", base=True) is None
+    assert supports([wood], "primitive")  # its primitive run is its teleport's
+    assert not supports([wood], "primitive", traces=True)  # the per-step traces are not made
+    kw = dict(num_envs=2, mode="primitive", base=True)
+    assert api.make_smdp_vector("plank", [wood], traces=True, **kw) is None
+    assert api.make_smdp_vector("plank", [wood], **kw) is not None
 
     class Learnt(type(wood).__mro__[-2]):  # an Option that is not a CraftOption
         name = "learnt"

@@ -52,8 +52,24 @@ def supports(options: Sequence[Option], mode: str, traces: bool = False) -> bool
     return all(isinstance(o, CraftOption) for o in options)
 
 
+SCALAR_BELOW = 8
+"""Fewer walking worlds than this walk one at a time: numpy's cost per call makes the jump
+tables (:class:`_Descent`) dearer than a few Python walks over cached bit-set fields."""
+
 _LIFT = 7
 """Jump tables of 1, 2, 4, ... 64 steps: any walk of up to 127 steps in 7 lookups."""
+
+
+class _Grid:
+    """A world's grid as :meth:`CraftOption._field` reads one (``grid``, ``grid_key``)."""
+
+    __slots__ = ("grid",)
+
+    def __init__(self, grid: np.ndarray) -> None:
+        self.grid = grid
+
+    def grid_key(self) -> bytes:
+        return self.grid.tobytes()
 
 
 def _unpack(bits: int, n: int) -> np.ndarray:
@@ -167,6 +183,8 @@ class CraftWorldSMDPVector:
         (:meth:`Field.reaches`; leg 0 to the option's target, 1 to its pocket's wall), kept
         per world until its grid changes: ``_reach_version``."""
         self._reach_version = np.full((2, num_envs, K), -1, dtype=np.int64)
+        self.scalar_below = SCALAR_BELOW
+        """Walks of fewer worlds than this go one world at a time (:meth:`_walk_each`)."""
         self._seeds: list[int | None] = [None] * num_envs
         book = self.vec.book
         self._useful_kind = np.array(
@@ -354,13 +372,16 @@ class CraftWorldSMDPVector:
         rew = np.zeros(self.num_envs)
         steps = out["duration"]  # the option's steps so far, by world
         while len(walking):
-            m = len(walking)
-            rows = np.arange(m)
-            descent = _Descent(*self._field(walking, k, leg == 1), m)
             left = self.max_steps - vec.t[walking]
-            c = rows * _CELLS + vec.y[walking] * SIZE + vec.x[walking]
-            h, c, facing, moves = descent.walk(c, vec.facing[walking], left)
-            vec.y[walking], vec.x[walking] = np.divmod(c - rows * _CELLS, SIZE)
+            if len(walking) < self.scalar_below:
+                h, cell, facing, moves = self._walk_each(walking, k, leg, left)
+            else:
+                rows = np.arange(len(walking))
+                descent = _Descent(*self._field(walking, k, leg == 1), len(walking))
+                c = rows * _CELLS + vec.y[walking] * SIZE + vec.x[walking]
+                h, c, facing, moves = descent.walk(c, vec.facing[walking], left)
+                cell = c - rows * _CELLS
+            vec.y[walking], vec.x[walking] = np.divmod(cell, SIZE)
             vec.facing[walking] = facing
             moved = walking[moves > 0]
             vec.used_on[moved] = vec.picked[moved] = -1
@@ -384,6 +405,29 @@ class CraftWorldSMDPVector:
             walking, k, leg = walking[leg >= 0], k[leg >= 0], leg[leg >= 0]
         out["reward"][started] = disc[started]
         out["env_reward"][started] = total[started]
+
+    def _walk_each(
+        self, walking: np.ndarray, k: np.ndarray, leg: np.ndarray, left: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`_Descent.walk` for a few worlds, one at a time: each world's field from its
+        option's own cache (bit sets keyed by the grid, as the single env reads them) and its
+        descent step by step. Below ``scalar_below`` walkers this is the cheaper of the two;
+        both walk the same path (tested)."""
+        vec = self.vec
+        m = len(walking)
+        h, cell, facing, moves = (np.empty(m, dtype=np.int64) for _ in range(4))
+        at = zip(walking.tolist(), k.tolist(), leg.tolist(), left.tolist(), strict=True)
+        for j, (w, option, gate, budget) in enumerate(at):
+            field = self.options[option]._field(_Grid(vec.grid[w]), bool(gate))
+            c, f = int(vec.y[w]) * SIZE + int(vec.x[w]), int(vec.facing[w])
+            here = field.at(c, f)
+            n = min(here, budget)
+            for _ in range(n):
+                a = field.descend(c, f)
+                step = c + CELL_STEP[a]
+                c, f = (step if (field.free >> step) & 1 else c), a
+            h[j], cell[j], facing[j], moves[j] = here, c, f, n
+        return h, cell, facing, moves
 
     # -- checkpoints -------------------------------------------------------------------------
     def state_dict(self, i: int) -> dict[str, Any]:

@@ -32,9 +32,12 @@ def _pair(task: str, names: list[str], n: int, seed: int = 0):
         ("plank", ["get_wood"]),
     ],
 )
-def test_every_decision_matches_the_single_envs(task, names):
+@pytest.mark.parametrize("walk", ["each", "jumps", "by size"])
+def test_every_decision_matches_the_single_envs(task, names, walk):
     n, decisions = 12, 400
     singles, smdp = _pair(task, names, n)
+    # walks one world at a time, all by jump tables, or each by its size (the default)
+    smdp.scalar_below = {"each": n + 1, "jumps": 0, "by size": smdp.scalar_below}[walk]
     legs = []
     legs_of = smdp._legs
 

@@ -35,7 +35,7 @@ import numpy as np
 from optlib.core.errors import InvalidInputError
 from optlib.envs.craftworld.options import UNREACHABLE, CraftOption, Field
 from optlib.envs.craftworld.vector import CraftWorldVectorEnv
-from optlib.envs.craftworld.world import CELL_STEP, SIZE, USE, World, bitmask
+from optlib.envs.craftworld.world import CELL_STEP, N_ACTIONS, SIZE, USE, World, bitmask
 from optlib.envs.options import Option
 
 _CELLS = SIZE * SIZE
@@ -161,13 +161,17 @@ class CraftWorldSMDPVector:
     ) -> None:
         if not supports(options, "teleport"):
             raise InvalidInputError("the batched SMDP layer takes pre-encoded CraftWorld options")
+        if any(o.max_steps < max_steps for o in options):  # walks are cut by the clock only
+            raise InvalidInputError(
+                f"the batched SMDP layer needs options that may run {max_steps} steps"
+            )
         self.vec = CraftWorldVectorEnv(
             num_envs, task, max_steps=max_steps, gamma=gamma, reward=reward, cookbook=cookbook
         )
         self.num_envs = num_envs
         self.options: list[CraftOption] = list(options)  # type: ignore[arg-type]
         self.n_options = len(self.options)
-        self.n_primitive = 4 + 1
+        self.n_primitive = N_ACTIONS
         self.base = base
         self.gamma = float(gamma)
         self.max_steps = max_steps

@@ -170,6 +170,7 @@ def run_bench(
     make_smdp: Callable[[str], gym.Env] | None = None,
     make_smdp_vector: Callable[[int], Any] | None = None,
     smdp_sizes: Sequence[int] = (),
+    smdp_decisions: int = 6000,
 ) -> dict[str, Any]:
     """The ``optlib bench env`` JSON: single env, then each batch size, against ``targets``."""
     single = time_single(make_single(), steps, seed=seed)
@@ -191,7 +192,11 @@ def run_bench(
         }
         if make_smdp_vector is not None:
             result["smdp_batched"] = time_smdp_batched(
-                lambda: make_smdp("teleport"), make_smdp_vector, smdp_sizes, seed=seed
+                lambda: make_smdp("teleport"),
+                make_smdp_vector,
+                smdp_sizes,
+                decisions=smdp_decisions,
+                seed=seed,
             )
     result["targets"] = targets
     meets = {}
@@ -244,4 +249,5 @@ def bench_craftworld(
             base=True,
         ),
         smdp_sizes=smdp_sizes,
+        smdp_decisions=min(6000, max(300, steps // 30)),  # 6,000 at the default 200k steps
     )

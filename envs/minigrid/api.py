@@ -215,17 +215,13 @@ def bench(
     *, steps: int = 20_000, sizes: Sequence[int] = (), seed: int = 0, task: str = "UnlockPickup"
 ) -> dict[str, Any]:
     """``optlib bench env --env minigrid``: single-env steps/s with observations (uniform random
-    actions) and teleported options/s. There is no batched env (``sizes`` is ignored)."""
+    actions; ``envs.bench.time_single``, the shape every family reports) and teleported
+    options/s. There is no batched env (``sizes`` is ignored)."""
+    from optlib.envs.bench import machine, time_single
+
+    single = time_single(BabyAIEnv(task), steps, seed=seed)
     env = BabyAIEnv(task)
-    env.reset(seed=seed)
     rng = np.random.default_rng(seed)
-    actions = rng.integers(0, N_ACTIONS, size=steps).tolist()
-    t0 = time.perf_counter()
-    for a in actions:
-        _, _, term, trunc, _ = env.step(a)
-        if term or trunc:
-            env.reset()
-    dt = time.perf_counter() - t0
     opts = all_options()
     n = max(20, steps // 100)
     picks = rng.integers(0, len(opts), size=n).tolist()
@@ -240,9 +236,12 @@ def bench(
         "task": task,
         "obs": f"float32 ({OBS_DIM},)",
         "actions": f"uniform random over {N_ACTIONS} ({', '.join(ACTION_NAMES)})",
-        "single_steps_per_s": round(steps / dt),
+        "single": single,
         "teleport_options_per_s": round(n / (time.perf_counter() - t0)),
         "batched": [],
         "n_states": N_STATES,
         "n_colors": N_COLORS,
+        "targets": {},
+        "meets_targets": {},
+        "machine": machine(),
     }

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from optlib.cli.main import main
 
 
@@ -31,6 +33,15 @@ def test_bench_env_json(capsys):
     assert code == 0
     out = json.loads(capsys.readouterr().out)
     assert out["env"] == "craftworld" and [b["num_envs"] for b in out["batched"]] == [1, 4]
+
+
+@pytest.mark.parametrize("family", ["craftworld", "kitchen", "minigrid"])
+def test_bench_env_prints_its_table_for_every_family(family, capsys):
+    assert main(["bench", "env", "--env", family, "--steps", "200", "--sizes", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "single" in out and "meets targets" in out
+    if family == "craftworld":  # the batched SMDP layer against as many single envs
+        assert "batched / single" in out
 
 
 def test_bad_input_exits_2(capsys):

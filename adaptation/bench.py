@@ -264,6 +264,11 @@ def peak_macs_per_second(sizes: tuple[int, ...] = _PEAK_SIZES) -> dict[str, floa
     }
 
 
+def _copy(x: Any) -> Any:
+    """A tensor's copy (None, an absent weight, as it is)."""
+    return None if x is None else x.clone()
+
+
 def _arithmetic_floor(task: str, rollouts: int = 20) -> dict[str, float]:
     """Arithmetic's floor under the default hierarchical agent's time on one core: the
     multiply-adds of its matrix products per rollout (every dense product of the fused networks
@@ -273,7 +278,12 @@ def _arithmetic_floor(task: str, rollouts: int = 20) -> dict[str, float]:
     rollout, its actor on the last next observations and its critic on the self-imitation
     batch, are not counted, so the count is a lower bound) at the fastest rate this core
     multiplies (:func:`peak_macs_per_second`). Their quotient is a floor on a rollout's time
-    that no faster code of the same products lowers; the flat agent's beside it."""
+    that no faster code of the same products lowers; the flat agent's beside it.
+
+    ``replay_ms_per_rollout``: two rollouts' products themselves, recorded with their operands
+    and run again back to back through the same kernels (best of 5): the time those products
+    take at their own shapes, with nothing between them but the loop (at these small shapes a
+    kernel runs far below its peak rate)."""
     import optlib.adaptation.fused as fused
     import optlib.adaptation.fused_agent as fused_agent
     from optlib.adaptation.sparse import FirstLayerBatch
@@ -281,33 +291,51 @@ def _arithmetic_floor(task: str, rollouts: int = 20) -> dict[str, float]:
     per_rollout = 10 * 5
     counted = {"macs": 0, "adds": 0}
     plain, plain_sum = fused.mm, FirstLayerBatch._sum
+    recorded: list[tuple[Any, tuple[Any, ...]]] | None = None  # the products, to replay
 
     def counting_mm(a, b):
         counted["macs"] += a.shape[0] * a.shape[1] * b.shape[1]
+        if recorded is not None:
+            recorded.append((plain, (a.copy(), b.copy())))
         return plain(a, b)
 
     def counting_sum(bags, table):
         counted["adds"] += bags[0].numel() * table.shape[1]
+        if recorded is not None:
+            recorded.append((plain_sum, (tuple(_copy(x) for x in bags), table.copy())))
         return plain_sum(bags, table)
 
     def macs(options: list[str], reward: str, extra: dict[str, Any] | None, **kw: Any) -> dict:
-        trainer = _trainer(task, 4 * rollouts * per_rollout, options, reward, extra=extra, **kw)
+        nonlocal recorded
+        trainer = _trainer(task, 5 * rollouts * per_rollout, options, reward, extra=extra, **kw)
         trainer.run(until=rollouts * per_rollout)
         counted.update(macs=0, adds=0)
         fused.mm = fused_agent.mm = counting_mm
         FirstLayerBatch._sum = staticmethod(counting_sum)
         try:
             trainer.run(until=2 * rollouts * per_rollout)
+            recorded = []  # two more rollouts, their products kept (not counted)
+            trainer.run(until=2 * rollouts * per_rollout + 2 * per_rollout)
         finally:
             fused.mm = fused_agent.mm = plain
             FirstLayerBatch._sum = staticmethod(plain_sum)
         return {k: v / rollouts for k, v in counted.items()}
 
     hierarchical = macs(HIERARCHICAL_OPTIONS, "shaping", EXTENSIONS)
+    products, recorded = recorded or [], None
+    replay = float("inf")
+    for _ in range(5):  # the same products through the same kernels, nothing between them
+        start = time.perf_counter()
+        for fn, args in products:
+            fn(*args)
+        replay = min(replay, (time.perf_counter() - start) / 2)
     flat = macs([], "true", None, batched=True)
+    recorded = None
     peak = peak_macs_per_second()
     total, flat_total = sum(hierarchical.values()), sum(flat.values())
     return {
+        "replay_products_per_rollout": len(products) / 2,
+        "replay_ms_per_rollout": 1e3 * replay,
         "macs_per_rollout": total,
         "sparse_adds_per_rollout": hierarchical["adds"],
         "flat_macs_per_rollout": flat_total,
@@ -443,6 +471,9 @@ def bench_training(
         arithmetic["flat_target_ms_per_rollout"] = at["optlib_flat_a2c / sb3_a2c"]
         arithmetic["floor_over_target"] = (
             arithmetic["floor_ms_per_rollout"] / arithmetic["target_ms_per_rollout"]
+        )
+        arithmetic["replay_over_target"] = (
+            arithmetic["replay_ms_per_rollout"] / arithmetic["target_ms_per_rollout"]
         )
     ratios = {
         "optlib_hierarchical / sb3_a2c": ratio("optlib_hierarchical"),

@@ -303,6 +303,15 @@ def bench_train(task: str, steps: int, no_sb3: bool, repeats: int, as_json: bool
             + f"; the flat agent's {ar['flat_macs_per_rollout'] / 1e6:.1f}M, "
             f"{ar['flat_floor_ms_per_rollout']:.2f} ms"
         )
+        click.echo(
+            f"hierarchical per rollout: its {ar['replay_products_per_rollout']:.0f} products "
+            f"replayed back to back take {ar['replay_ms_per_rollout']:.2f} ms"
+            + (
+                f" ({ar['replay_over_target']:.1f}x the 5x target's)"
+                if "replay_over_target" in ar
+                else ""
+            )
+        )
         ph, sq = out["optlib_flat_a2c_phases"], out["sqrt_on_zeros"]
         click.echo(
             f"flat A2C per rollout: collect {ph['collect_ms']:.2f} ms "

@@ -74,6 +74,9 @@ def test_bench_train_reports_speeds_phases_and_the_sqrt_figures(capsys):
         expected = 1e3 * ar[f"{macs}_per_rollout"] / ar["peak_macs_per_second"]
         assert abs(ar[f"{key}_ms_per_rollout"] - expected) < 1e-9 * expected
     assert "floor_over_target" not in ar
+    # the products themselves, replayed back to back: slower than the peak rate allows
+    assert ar["replay_products_per_rollout"] >= 50
+    assert ar["replay_ms_per_rollout"] > ar["floor_ms_per_rollout"] > 0
     assert main(["bench", "train", "--steps", "500", "--no-sb3", "--repeats", "1"]) == 0
     text = capsys.readouterr().out
     assert "flat A2C per rollout: collect" in text and "numpy on zeros" in text

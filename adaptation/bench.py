@@ -264,6 +264,17 @@ def peak_macs_per_second(sizes: tuple[int, ...] = _PEAK_SIZES) -> dict[str, floa
     }
 
 
+def _replay(products: list[tuple[Any, tuple[Any, ...]]], rollouts: int = 2) -> float:
+    """Seconds a rollout of recorded products takes run again back to back (best of 5)."""
+    best = float("inf")
+    for _ in range(5):  # the same products through the same kernels, nothing between them
+        start = time.perf_counter()
+        for fn, args in products:
+            fn(*args)
+        best = min(best, (time.perf_counter() - start) / rollouts)
+    return best
+
+
 def _copy(x: Any) -> Any:
     """A tensor's copy (None, an absent weight, as it is)."""
     return None if x is None else x.clone()
@@ -323,18 +334,14 @@ def _arithmetic_floor(task: str, rollouts: int = 20) -> dict[str, float]:
 
     hierarchical = macs(HIERARCHICAL_OPTIONS, "shaping", EXTENSIONS)
     products, recorded = recorded or [], None
-    replay = float("inf")
-    for _ in range(5):  # the same products through the same kernels, nothing between them
-        start = time.perf_counter()
-        for fn, args in products:
-            fn(*args)
-        replay = min(replay, (time.perf_counter() - start) / 2)
     flat = macs([], "true", None, batched=True)
-    recorded = None
+    flat_products, recorded = recorded or [], None
     peak = peak_macs_per_second()
     total, flat_total = sum(hierarchical.values()), sum(flat.values())
+    replay, flat_replay = _replay(products), _replay(flat_products)
     return {
         "replay_products_per_rollout": len(products) / 2,
+        "flat_replay_ms_per_rollout": 1e3 * flat_replay,
         "replay_ms_per_rollout": 1e3 * replay,
         "macs_per_rollout": total,
         "sparse_adds_per_rollout": hierarchical["adds"],
@@ -474,6 +481,9 @@ def bench_training(
         )
         arithmetic["replay_over_target"] = (
             arithmetic["replay_ms_per_rollout"] / arithmetic["target_ms_per_rollout"]
+        )
+        arithmetic["flat_replay_over_target"] = (
+            arithmetic["flat_replay_ms_per_rollout"] / arithmetic["flat_target_ms_per_rollout"]
         )
     ratios = {
         "optlib_hierarchical / sb3_a2c": ratio("optlib_hierarchical"),

@@ -311,6 +311,12 @@ def bench_train(task: str, steps: int, no_sb3: bool, repeats: int, as_json: bool
                 if "replay_over_target" in ar
                 else ""
             )
+            + f"; the flat agent's {ar['flat_replay_ms_per_rollout']:.2f} ms"
+            + (
+                f" ({ar['flat_replay_over_target']:.1f}x the 8x target's)"
+                if "flat_replay_over_target" in ar
+                else ""
+            )
         )
         ph, sq = out["optlib_flat_a2c_phases"], out["sqrt_on_zeros"]
         click.echo(

@@ -77,6 +77,7 @@ def test_bench_train_reports_speeds_phases_and_the_sqrt_figures(capsys):
     # the products themselves, replayed back to back: slower than the peak rate allows
     assert ar["replay_products_per_rollout"] >= 50
     assert ar["replay_ms_per_rollout"] > ar["floor_ms_per_rollout"] > 0
+    assert ar["flat_replay_ms_per_rollout"] > ar["flat_floor_ms_per_rollout"] > 0
     assert main(["bench", "train", "--steps", "500", "--no-sb3", "--repeats", "1"]) == 0
     text = capsys.readouterr().out
     assert "flat A2C per rollout: collect" in text and "numpy on zeros" in text

@@ -34,7 +34,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from optlib.adaptation.bench import EXTENSIONS, HIERARCHICAL_OPTIONS, _trainer
+from optlib.adaptation.bench_agents import EXTENSIONS, HIERARCHICAL_OPTIONS, make_trainer
 from optlib.adaptation.fused import mm
 from optlib.adaptation.sparse import FirstLayerBatch, _bags, _transposed
 
@@ -92,7 +92,7 @@ def distinct_rows(columns, rows: np.ndarray, hidden: int = 64) -> dict[str, floa
 def main() -> None:
     steps = int(sys.argv[1])
     torch.set_num_threads(1)
-    trainer = _trainer("plank", 2 * steps, HIERARCHICAL_OPTIONS, "shaping", extra=EXTENSIONS)
+    trainer = make_trainer("plank", 2 * steps, HIERARCHICAL_OPTIONS, "shaping", extra=EXTENSIONS)
     trainer.run(until=steps)
     base = trainer.agent.fused_base
     buf = trainer.buf

@@ -30,7 +30,7 @@ import torch
 import torch.nn.functional as F
 from torch.profiler import ProfilerActivity, profile
 
-from optlib.adaptation.bench import EXTENSIONS, HIERARCHICAL_OPTIONS, _trainer
+from optlib.adaptation.bench_agents import EXTENSIONS, HIERARCHICAL_OPTIONS, make_trainer
 from optlib.adaptation.networks import actor, first_layer, symmetric, touched_columns
 from optlib.envs.catalog import symmetries
 
@@ -139,7 +139,7 @@ def stacked_seeds(env, n_seeds: int = 5) -> dict[str, float]:
 def main() -> None:
     steps = int(sys.argv[1])
     torch.set_num_threads(1)
-    trainer = _trainer("plank", steps, HIERARCHICAL_OPTIONS, "shaping", extra=EXTENSIONS)
+    trainer = make_trainer("plank", steps, HIERARCHICAL_OPTIONS, "shaping", extra=EXTENSIONS)
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         trainer.run()
     cfg = trainer.config

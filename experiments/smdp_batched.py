@@ -18,7 +18,7 @@ import json
 import sys
 import time
 
-from optlib.adaptation.bench import EXTENSIONS, HIERARCHICAL_OPTIONS, _trainer
+from optlib.adaptation.bench_agents import EXTENSIONS, HIERARCHICAL_OPTIONS, make_trainer
 
 AGENTS = {
     "default": (HIERARCHICAL_OPTIONS, EXTENSIONS),
@@ -28,7 +28,7 @@ AGENTS = {
 
 def one_run(agent: str, steps: int, num_envs: int, batched: bool) -> tuple[float, str]:
     options, extra = AGENTS[agent]
-    trainer = _trainer(
+    trainer = make_trainer(
         "plank",
         steps,
         options,

@@ -112,8 +112,8 @@ def make_options(api: Any, names: list[str], library: str | None, seed: int = 0)
 SMDP_BATCH_FROM = 64
 """Envs from which training steps the batched SMDP layer unless told: below, numpy's cost per
 call outweighs the single envs' Python loop. On the 2-core AMD machine the layer alone
-(``optlib bench env --json``, ``smdp_batched``) ran 0.61-0.72x as fast as single envs at 10
-worlds, 1.87-1.97x at 64, 2.88-2.98x at 256; training (``experiments/smdp_batched.py``) the
+(``optlib bench env --json``, ``smdp_batched``) ran 0.61-0.83x as fast as single envs at 10
+worlds, 1.87-1.95x at 64, 2.78-2.88x at 256; training (``experiments/smdp_batched.py``) the
 default agent 0.99-1.09x at 10 envs and 1.10-1.14x at 64, an options-only agent 0.91-0.93x and
 1.18-1.49x. Either way the run is the same, bit for bit."""
 

@@ -20,7 +20,13 @@ def episode_start(env: Any, seed: int | None = None) -> dict[str, Any]:
     for a seeded reset, else ``{"rng": ...}``, the generator's state before the reset."""
     if seed is not None:
         return {"seed": int(seed)}
-    return {"rng": env.unwrapped.np_random.bit_generator.state}  # a fresh dict per read
+    return rng_start(env.unwrapped.np_random)
+
+
+def rng_start(rng: Any) -> dict[str, Any]:
+    """The start of the episode that a reset drawing from generator ``rng`` is about to begin
+    (:func:`episode_start` of an unseeded reset; a batched env keeps a generator per world)."""
+    return {"rng": rng.bit_generator.state}  # a fresh dict per read
 
 
 def reset_to_start(env: Any, start: dict[str, Any]) -> tuple[Any, dict[str, Any]]:

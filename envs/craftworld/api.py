@@ -42,8 +42,8 @@ def make_smdp_vector(
     (``smdp_vector``): world ``i`` as ``SMDPEnv(make_env(task), options, mode=mode, ...)``;
     None where the options do not resolve in batch (a learnt option; primitive mode with
     ``traces``, the per-step observations and actions that the batched walk does not make)."""
-    if not supports(options, mode, traces) or any(o.max_steps < 100 for o in options):
-        return None  # (an option cut before the env's 100 steps: single envs cut it)
+    if not supports(options, mode, traces):
+        return None
     return CraftWorldSMDPVector(num_envs, task, options, base=base)
 
 

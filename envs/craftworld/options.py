@@ -128,8 +128,9 @@ class CraftOption(Option):
         self._last: tuple = (None, None, None)
 
     # -- fields -------------------------------------------------------------------------------
-    def _field(self, world: World, gate: bool) -> Field:
-        """The distance field of this grid, cached: grids only change on a USE."""
+    def field(self, world: World, gate: bool) -> Field:
+        """The distance field of this grid (``gate``: to its pocket's wall), cached by the grid's
+        bytes: grids only change on a USE. ``world`` needs only ``grid`` and ``grid_key()``."""
         grid = world.grid_key()
         if grid is self._last[0] and gate is self._last[1]:  # the same grid as the last call
             return self._last[2]
@@ -158,11 +159,11 @@ class CraftOption(Option):
         """The field to follow now: straight to the target, else to its pocket's wall (None:
         neither can be reached). Moves leave it the same; only a USE can change it."""
         cell = world.y * SIZE + world.x
-        field = self._field(world, False)
+        field = self.field(world, False)
         if field.reaches(cell):
             return field
         if self.wall is not None and world.inv[self.tool] > 0:
-            field = self._field(world, True)
+            field = self.field(world, True)
             if field.reaches(cell):
                 return field
         return None

@@ -35,21 +35,34 @@ import numpy as np
 from optlib.core.errors import InvalidInputError
 from optlib.envs.craftworld.options import UNREACHABLE, CraftOption, Field
 from optlib.envs.craftworld.vector import CraftWorldVectorEnv
-from optlib.envs.craftworld.world import CELL_STEP, N_ACTIONS, SIZE, USE, World, bitmask
+from optlib.envs.craftworld.world import (
+    CELL_STEP,
+    N_ACTIONS,
+    SIZE,
+    USE,
+    World,
+    _grow,
+    bitmask,
+    flood,
+)
 from optlib.envs.options import Option
+from optlib.envs.starts import rng_start
 
 _CELLS = SIZE * SIZE
 _STEP = np.array(CELL_STEP, dtype=np.int64)
 _NO_LAYER = np.int64(UNREACHABLE)
 
 
-def supports(options: Sequence[Option], mode: str, traces: bool = False) -> bool:
-    """Whether these options resolve in batch: pre-encoded ones, in teleport mode, or in
-    primitive mode where nobody reads the per-step traces (a pre-encoded option's primitive run
-    is its teleport's trajectory, reward and world: ``CraftWorldEnv.teleport``)."""
+def supports(
+    options: Sequence[Option], mode: str, traces: bool = False, max_steps: int = 100
+) -> bool:
+    """Whether these options resolve in batch: pre-encoded ones that may run a whole episode of
+    ``max_steps`` (a walk is cut by the clock only), in teleport mode, or in primitive mode
+    where nobody reads the per-step traces (a pre-encoded option's primitive run is its
+    teleport's trajectory, reward and world: ``CraftWorldEnv.teleport``)."""
     if mode not in ("teleport", "primitive") or (mode == "primitive" and traces):
         return False
-    return all(isinstance(o, CraftOption) for o in options)
+    return all(isinstance(o, CraftOption) and o.max_steps >= max_steps for o in options)
 
 
 SCALAR_BELOW = 8
@@ -61,7 +74,7 @@ _LIFT = 7
 
 
 class _Grid:
-    """A world's grid as :meth:`CraftOption._field` reads one (``grid``, ``grid_key``)."""
+    """A world's grid as :meth:`CraftOption.field` reads one (``grid``, ``grid_key``)."""
 
     __slots__ = ("grid",)
 
@@ -72,14 +85,9 @@ class _Grid:
         return self.grid.tobytes()
 
 
-def _unpack(bits: int, n: int) -> np.ndarray:
-    """A cell set over ``n`` worlds (a Python int) as bools by ``w * 144 + cell``."""
-    raw = np.frombuffer(bits.to_bytes(n * _CELLS // 8, "little"), dtype=np.uint8)
-    return np.unpackbits(raw, bitorder="little").view(bool)
-
-
-def _unpack_all(bits: Sequence[int], n: int) -> np.ndarray:
-    """:func:`_unpack` of several cell sets at once, ``[len(bits), n * 144]``."""
+def _unpack(bits: Sequence[int], n: int) -> np.ndarray:
+    """Cell sets over ``n`` worlds (Python ints) as bools by ``w * 144 + cell``,
+    ``[len(bits), n * 144]``."""
     size = n * _CELLS // 8
     raw = np.frombuffer(b"".join(x.to_bytes(size, "little") for x in bits), dtype=np.uint8)
     return np.unpackbits(raw, bitorder="little").view(bool).reshape(len(bits), n * _CELLS)
@@ -97,7 +105,7 @@ class _Descent:
     __slots__ = ("steps", "jump", "face", "beside", "targets")
 
     def __init__(self, field: Field, free: np.ndarray, m: int) -> None:
-        sets = _unpack_all([field.beside, field.targets, *field.layers], m)
+        sets = _unpack([field.beside, field.targets, *field.layers], m)
         beside, targets, layers = sets[0], sets[1], sets[2:]
         dist = np.full(m * _CELLS, _NO_LAYER, dtype=np.int64)
         if len(layers):  # layers are disjoint: a cell's walking distance is the one holding it
@@ -159,11 +167,10 @@ class CraftWorldSMDPVector:
         reward: str = "thesis",
         cookbook: str | None = None,
     ) -> None:
-        if not supports(options, "teleport"):
-            raise InvalidInputError("the batched SMDP layer takes pre-encoded CraftWorld options")
-        if any(o.max_steps < max_steps for o in options):  # walks are cut by the clock only
+        if not supports(options, "teleport", max_steps=max_steps):
             raise InvalidInputError(
-                f"the batched SMDP layer needs options that may run {max_steps} steps"
+                "the batched SMDP layer takes pre-encoded CraftWorld options that may run the "
+                f"whole episode ({max_steps} steps)"
             )
         self.vec = CraftWorldVectorEnv(
             num_envs, task, max_steps=max_steps, gamma=gamma, reward=reward, cookbook=cookbook
@@ -204,7 +211,7 @@ class CraftWorldSMDPVector:
 
     def start(self, i: int) -> dict[str, Any]:
         """Where world ``i``'s next unseeded episode will begin (``envs.starts``)."""
-        return {"rng": self.vec._rngs[i].bit_generator.state}
+        return rng_start(self.vec._rngs[i])
 
     def reset_worlds(self, idx: np.ndarray) -> np.ndarray:
         """New episodes in worlds ``idx`` from their own generators; their observations."""
@@ -215,18 +222,10 @@ class CraftWorldSMDPVector:
         """``CraftWorldEnv.relocate_agent`` for worlds ``idx`` (ascending: ``rng`` draws in
         that order); their observations."""
         vec = self.vec
-        free = bitmask(vec.grid[idx].reshape(-1) == 0)
-        at = np.arange(len(idx)) * _CELLS + vec.y[idx] * SIZE + vec.x[idx]
-        reach = 0
-        for p in at.tolist():
-            reach |= 1 << p
-        while True:  # one flood for every world (the boundary rings keep them apart)
-            grown = (reach | reach << 1 | reach >> 1 | reach << SIZE | reach >> SIZE) & free
-            grown |= reach
-            if grown == reach:
-                break
-            reach = grown
-        cells = _unpack(reach, len(idx)).reshape(len(idx), _CELLS)
+        at = np.zeros((len(idx), _CELLS), dtype=bool)
+        at[np.arange(len(idx)), vec.y[idx] * SIZE + vec.x[idx]] = True
+        reach = flood(bitmask(vec.grid[idx].reshape(-1) == 0), bitmask(at.reshape(-1)))
+        cells = _unpack([reach], len(idx)).reshape(len(idx), _CELLS)
         counts = cells.sum(axis=1)
         for row, (w, count) in enumerate(zip(idx.tolist(), counts.tolist(), strict=True)):
             cell = int(np.flatnonzero(cells[row])[int(rng.integers(count))])
@@ -258,17 +257,13 @@ class CraftWorldSMDPVector:
         (row j's grid is world ``w[j]``'s; its targets option ``k[j]``'s cells, or for leg 1
         the pocket's wall cells next to them), and the rows' free cells."""
         flat = self.vec.grid[w].reshape(len(w), _CELLS)
-        targets = flat == self._code[k][:, None]
+        cells = flat == self._code[k][:, None]
+        targets = bitmask((cells & ~gate[:, None]).reshape(-1))
         if gate.any():  # wall cells next to a target cell (the pocket's wall)
-            g = np.flatnonzero(gate)
-            near = np.zeros((len(g), SIZE + 2, SIZE + 2), dtype=bool)
-            t = targets[g].reshape(len(g), SIZE, SIZE)
-            for dy, dx in ((0, 1), (2, 1), (1, 0), (1, 2)):
-                near[:, dy : dy + SIZE, dx : dx + SIZE] |= t
-            near = near[:, 1:-1, 1:-1].reshape(len(g), _CELLS)
-            targets[g] = near & (flat[g] == self._wall[k[g]][:, None])
+            walls = bitmask(((flat == self._wall[k][:, None]) & gate[:, None]).reshape(-1))
+            targets |= walls & _grow(bitmask((cells & gate[:, None]).reshape(-1)))
         free = flat.reshape(-1) == 0
-        return Field(bitmask(free), bitmask(targets.reshape(-1))), free
+        return Field(bitmask(free), targets), free
 
     def _reaches(self, w: np.ndarray, k: np.ndarray, gate: int) -> np.ndarray:
         """Whether leg ``gate`` of option ``k[j]`` reaches its target from world ``w[j]``'s
@@ -280,7 +275,7 @@ class CraftWorldSMDPVector:
             pairs = np.unique(sw * self.n_options + sk)  # a world may ask twice for an option
             sw, sk = np.divmod(pairs, self.n_options)
             field, _ = self._field(sw, sk, np.full(len(sw), bool(gate)))
-            self._reach[gate, sw, sk] = _unpack(field.reach, len(sw)).reshape(len(sw), _CELLS)
+            self._reach[gate, sw, sk] = _unpack([field.reach], len(sw)).reshape(len(sw), _CELLS)
             self._reach_version[gate, sw, sk] = vec.version[sw]
         return self._reach[gate, w, k, vec.y[w] * SIZE + vec.x[w]]
 
@@ -344,19 +339,18 @@ class CraftWorldSMDPVector:
     def _primitive(self, e: np.ndarray, a: np.ndarray, out: dict[str, np.ndarray]) -> None:
         rew = np.zeros(self.num_envs)
         self.vec.apply_actions(e, a, rew)
-        te, tr, r = self._score(e, rew[e])
-        out["reward"][e] = r
-        out["env_reward"][e] = r
-        out["duration"][e] = 1
-        out["terminated"][e], out["truncated"][e] = te, tr
+        self._one_step(e, rew[e], out)
 
     def _wait(self, e: np.ndarray, out: dict[str, np.ndarray]) -> None:
         vec = self.vec
         vec.t[e] += 1
         vec.used_on[e] = vec.picked[e] = -1
-        te, tr, r = self._score(e, np.zeros(len(e)))
-        out["reward"][e] = r
-        out["env_reward"][e] = r
+        self._one_step(e, np.zeros(len(e)), out)
+
+    def _one_step(self, e: np.ndarray, r: np.ndarray, out: dict[str, np.ndarray]) -> None:
+        """A one-step decision's row of ``out`` for worlds ``e`` with step rewards ``r``."""
+        te, tr, r = self._score(e, r)
+        out["reward"][e] = out["env_reward"][e] = r
         out["duration"][e] = 1
         out["terminated"][e], out["truncated"][e] = te, tr
 
@@ -422,7 +416,7 @@ class CraftWorldSMDPVector:
         h, cell, facing, moves = (np.empty(m, dtype=np.int64) for _ in range(4))
         at = zip(walking.tolist(), k.tolist(), leg.tolist(), left.tolist(), strict=True)
         for j, (w, option, gate, budget) in enumerate(at):
-            field = self.options[option]._field(_Grid(vec.grid[w]), bool(gate))
+            field = self.options[option].field(_Grid(vec.grid[w]), bool(gate))
             c, f = int(vec.y[w]) * SIZE + int(vec.x[w]), int(vec.facing[w])
             here = field.at(c, f)
             n = min(here, budget)

@@ -225,9 +225,14 @@ class CraftWorldVectorEnv(VectorEnv):
         per world, already checked): the clock, moves and USE; each world's pick-up penalty is
         added to ``reward[world]``. Goal, truncation and resets are the caller's (``step``; the
         SMDP layer's option walks, ``smdp_vector``)."""
-        self.used_on[e] = -1
-        self.picked[e] = -1
-        self.t[e] += 1
+        if e is self._ar:  # every world (the flat agent's every step): no index needed
+            self.used_on.fill(-1)
+            self.picked.fill(-1)
+            self.t += 1
+        else:
+            self.used_on[e] = -1
+            self.picked[e] = -1
+            self.t[e] += 1
 
         # moves: turn, and step if the cell ahead is empty
         grid = self.grid.reshape(-1)

@@ -115,7 +115,13 @@ def task_spec(book: Cookbook, name: str) -> TaskSpec:
 
 def _reach(free: int, start: int) -> int:
     """Flood fill on a SIZE*SIZE bitmask (bit r*SIZE+c); the boundary ring stops wrap-around."""
-    reach = 1 << start
+    return flood(free, 1 << start)
+
+
+def flood(free: int, reach: int) -> int:
+    """The free cells connected to the cells of ``reach`` (and those cells): a flood fill on
+    bitmasks, of one world or of many laid end to end (each world's boundary ring keeps the
+    fills apart)."""
     while True:
         grown = (reach | (reach << 1) | (reach >> 1) | (reach << SIZE) | (reach >> SIZE)) & free
         grown |= reach

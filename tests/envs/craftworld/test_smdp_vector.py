@@ -7,6 +7,8 @@ import pytest
 
 from optlib.core.errors import InvalidInputError
 from optlib.envs.craftworld import api
+from optlib.envs.craftworld.cookbook import load_cookbook
+from optlib.envs.craftworld.options import build_options
 from optlib.envs.craftworld.smdp_vector import CraftWorldSMDPVector, supports
 from optlib.envs.smdp import SMDPEnv
 
@@ -171,6 +173,10 @@ def test_only_pre_encoded_options_without_traces_are_batched():
     kw = dict(num_envs=2, mode="primitive", base=True)
     assert api.make_smdp_vector("plank", [wood], traces=True, **kw) is None
     assert api.make_smdp_vector("plank", [wood], **kw) is not None
+    short = build_options(load_cookbook())["get_iron"]  # its own instance, not the shared one
+    short.max_steps = 50  # cut before the episode's 100 steps: single envs cut it so
+    assert not supports([wood, short], "teleport")
+    assert api.make_smdp_vector("plank", [short], num_envs=2, mode="teleport", base=True) is None
 
     class Learnt(type(wood).__mro__[-2]):  # an Option that is not a CraftOption
         name = "learnt"

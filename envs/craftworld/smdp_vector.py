@@ -21,7 +21,8 @@ its neighbour. One search serves the B worlds, and a field is kept until some wo
 changes (``CraftWorldVectorEnv.version``: a cell emptied or a reset).
 
 Only pre-encoded options resolve here (:func:`supports`), in teleport mode or in primitive mode
-without traces (the same runs); a learnt option (whose one generator draws world after world),
+without traces (the same runs); a learnt option (whose one generator draws world after world,
+and whose network on a batch of rows is not the bits of one row: ``experiments/neural_batch.py``),
 or primitive mode's per-step traces for the off-policy learner, stay on single envs.
 """
 

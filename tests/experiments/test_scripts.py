@@ -28,6 +28,7 @@ SCRIPTS = {
     "observation_extras.py": ["facing", "plank", "get_wood", "300", "default"],
     "profile_hierarchical.py": ["300"],
     "first_layer_sums.py": ["600"],
+    "neural_batch.py": ["12", "2"],
     "smdp_batched.py": ["300", "1", "4"],
     "speed_against.py": ["{python}", "300", "3"],
     "steps_excess.py": ["300", "1", "{tmp}"],

@@ -250,6 +250,13 @@ def bench_training(
         arithmetic["flat_replay_over_target"] = (
             arithmetic["flat_replay_ms_per_rollout"] / arithmetic["flat_target_ms_per_rollout"]
         )
+    flat = _phases(task, steps)
+    # the env's steps, acting and the update alone: what the flat agent's time is made of
+    # once the trainer's bookkeeping (episodes, buffer, masks) is left out
+    flat["components_ms"] = flat["env_ms"] + flat["act_ms"] + flat["update_ms"]
+    if sb:
+        flat["target_ms_per_rollout"] = at["optlib_flat_a2c / sb3_a2c"]
+        flat["components_over_target"] = flat["components_ms"] / flat["target_ms_per_rollout"]
     ratios = {
         "optlib_hierarchical / sb3_a2c": ratio("optlib_hierarchical"),
         "optlib_flat_a2c / sb3_a2c": ratio("optlib_flat_a2c"),
@@ -271,7 +278,7 @@ def bench_training(
         "sb3_installed": have_sb3,
         "ratios": ratios,
         "targets": TARGETS,
-        "optlib_flat_a2c_phases": _phases(task, steps),
+        "optlib_flat_a2c_phases": flat,
         "optlib_hierarchical_phases": phases["optlib_hierarchical"],
         "optlib_hierarchical_thesis_phases": phases["optlib_hierarchical_thesis"],
         "optlib_hierarchical_smdp_batched_phases": phases["optlib_hierarchical_smdp_batched"],

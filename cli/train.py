@@ -322,7 +322,15 @@ def bench_train(task: str, steps: int, no_sb3: bool, repeats: int, as_json: bool
         click.echo(
             f"flat A2C per rollout: collect {ph['collect_ms']:.2f} ms "
             f"(env {ph['env_ms']:.2f} ms, acting {ph['act_ms']:.2f} ms), "
-            f"update {ph['update_ms']:.2f} ms; input columns "
+            f"update {ph['update_ms']:.2f} ms"
+            + (
+                f" (env + acting + update {ph['components_ms']:.2f} ms: "
+                f"{ph['components_over_target']:.1f}x the 8x target's "
+                f"{ph['target_ms_per_rollout']:.2f} ms)"
+                if "components_over_target" in ph
+                else ""
+            )
+            + "; input columns "
             f"touched: {ph['columns_per_rollout']:.0f} of {ph['input_columns']} per rollout, "
             f"{ph['columns_per_action']:.0f} per action"
         )

@@ -26,6 +26,8 @@ def test_bench_train_reports_speeds_phases_and_the_sqrt_figures(capsys):
     ph = out["optlib_flat_a2c_phases"]
     assert ph["rollouts"] == 10 and ph["collect_ms"] > 0 and ph["update_ms"] > 0
     assert 0 < ph["env_ms"] + ph["act_ms"] < ph["collect_ms"] and ph["act_ms"] > 0
+    assert ph["components_ms"] == ph["env_ms"] + ph["act_ms"] + ph["update_ms"]
+    assert "components_over_target" not in ph  # SB3 skipped: no target
     assert ph["input_columns"] == 2091
     assert 0 < ph["columns_per_action"] <= ph["columns_per_rollout"] < 2091
     sq = out["sqrt_on_zeros"]

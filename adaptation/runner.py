@@ -200,11 +200,12 @@ def summarize(results: Sequence[TrainResult]) -> dict[str, Any]:
         for r in results
     ]
     finals = np.array([p["final_mean_reward"] for p in per_seed], dtype=np.float64)
-    finals = np.nan_to_num(finals, nan=0.0)
+    # over the seeds that finished an episode; None where none did (no data is not a 0)
+    finals = finals[~np.isnan(finals)]
     return {
         "seeds": per_seed,
-        "mean_final_reward": float(finals.mean()) if len(finals) else float("nan"),
-        "std_final_reward": float(finals.std()) if len(finals) else float("nan"),
+        "mean_final_reward": float(finals.mean()) if len(finals) else None,
+        "std_final_reward": float(finals.std()) if len(finals) else None,
     }
 
 

@@ -94,7 +94,8 @@ def missing_last_option(api: Any, task: str, options: list[str], state: Any) -> 
 
 def make_options(api: Any, names: list[str], library: str | None, seed: int = 0) -> list[Any]:
     """The env family's pre-encoded options by name; other names are library refs of learned
-    options (loaded from ``library``), else a NotFoundError naming them."""
+    options (loaded from ``library``), else a NotFoundError naming them. A library option of
+    another family is refused: it would read states this family's env does not have."""
     shipped = set(api.option_names())
     out = []
     for name in names:
@@ -105,6 +106,12 @@ def make_options(api: Any, names: list[str], library: str | None, seed: int = 0)
         from optlib.library import OptionLibrary
 
         with OptionLibrary.open(library) as lib:
+            env = lib.get(name).env
+            if env != api.FAMILY:
+                raise InvalidInputError(
+                    f"option {name!r} is a {env} option, not a {api.FAMILY} one "
+                    f"(see: optlib ls --env {api.FAMILY})"
+                )
             out.append(load_option(lib, name, seed=seed))
     return out
 
@@ -675,6 +682,18 @@ def train(
         return _train(config, out_dir, resume)
 
 
+def _differences(there: dict[str, Any], here: dict[str, Any], stem: str = "") -> list[str]:
+    """``"field: A there, B here"`` for every (dotted) field where two configs differ."""
+    out = []
+    for key in sorted(set(there) | set(here)):
+        a, b = there.get(key), here.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _differences(a, b, f"{stem}{key}.")
+        elif a != b:
+            out.append(f"{stem}{key}: {a!r} there, {b!r} here")
+    return out
+
+
 def _train(config: AgentConfig, out_dir: str | Path | None, resume: bool) -> TrainResult:
     path = Path(out_dir) / CHECKPOINT if out_dir is not None else None
     if resume and path is not None and not path.exists():
@@ -683,12 +702,13 @@ def _train(config: AgentConfig, out_dir: str | Path | None, resume: bool) -> Tra
             raise ckpt.legacy_refusal(legacy)
     if resume and path is not None and path.exists():
         trainer = Trainer.resume(path, out_dir)
-        if trainer.config.to_dict() != {
-            **config.to_dict(),
-            "base_missing_last": trainer.config.base_missing_last,
-        }:
+        there = trainer.config.to_dict()
+        here = {**config.to_dict(), "base_missing_last": trainer.config.base_missing_last}
+        if there != here:
+            differ = _differences(there, here)
             raise InvalidInputError(
-                f"checkpoint {path} was made with another config; drop --resume"
+                f"checkpoint {path} was made with another config ({'; '.join(differ[:3])}"
+                f"{f'; {len(differ) - 3} more' if len(differ) > 3 else ''}); drop --resume"
             )
     else:
         trainer = Trainer(config, out_dir)

@@ -44,7 +44,13 @@ from optlib.adaptation.neural_option import (
 )
 from optlib.adaptation.noop import option_rules
 from optlib.annexation.errors import AnnexError, DuplicateOptionError
-from optlib.annexation.evaluate import _calibrate_temperature, behaviour_matches, evaluate_option
+from optlib.annexation.evaluate import (
+    _calibrate_temperature,
+    behaviour_matches,
+    duplicate_text,
+    evaluate_option,
+    same_run_twin,
+)
 from optlib.annexation.experience import load_experience
 from optlib.annexation.hooks import _gate_visible, _lift_held
 from optlib.annexation.key import _fit_key, experience_labels
@@ -277,15 +283,13 @@ def prepare(
                 f"(< {st.min_success:.0%}); not annexed"
             )
             continue
+        twin = same_run_twin(lib, env, run_id, sub.effect, abstraction, exclude=hidden)
         matches = behaviour_matches(lib, env, task, opt, starts, exclude=hidden)
-        dup = next((m for m in matches if m["agreement"] >= st.duplicate_threshold), None)
+        dup = twin or next((m for m in matches if m["agreement"] >= st.duplicate_threshold), None)
         new_version_of = None
         if dup is not None:
             if not force:
-                why = (
-                    f"option {nm!r} ({sub.effect_text()}) behaves like {dup['ref']} on "
-                    f"{dup['agreement']:.0%} of {dup['n']} start states: a near-duplicate"
-                )
+                why = f"option {nm!r} ({sub.effect_text()}) " + duplicate_text(dup, run_id)
                 if skip_duplicates:
                     skipped.append(f"{why}; not annexed")
                 else:

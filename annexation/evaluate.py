@@ -154,3 +154,38 @@ def behaviour_matches(
         )
     rows.sort(key=lambda r: -r["agreement"])
     return rows
+
+
+def same_run_twin(
+    lib: Any,
+    env: str,
+    run_id: int,
+    effect: Sequence[Sequence[int]],
+    abstraction: str,
+    *,
+    exclude: Sequence[str] = (),
+) -> dict[str, Any] | None:
+    """A library option annexed from the same run with the same effect and abstraction: the
+    same skill annexed again. Found by provenance, since the behaviour check samples: an
+    unreliable option (one that succeeds from about half its starts) repeats itself within
+    three tries on too few states to reach the 90 % threshold, so annexing one run twice
+    would add it twice. Returned as a match row of agreement 1 (``same_run``), else None."""
+    want = [list(map(int, e)) for e in effect]
+    for rec in lib.find(env=env):
+        if rec.ref in exclude or rec.name in exclude or rec.kind != "neural":
+            continue
+        if rec.abstraction != abstraction or rec.metadata.get("effect") != want:
+            continue
+        if lib.lineage(rec.ref)["lineage"].get("run_id") == run_id:
+            return {"ref": rec.ref, "name": rec.name, "agreement": 1.0, "n": 0, "same_run": True}
+    return None
+
+
+def duplicate_text(dup: dict[str, Any], run_id: int) -> str:
+    """Why a match row (:func:`same_run_twin`, :func:`behaviour_matches`) is a duplicate."""
+    if dup.get("same_run"):
+        return f"is {dup['ref']} again: annexed from run {run_id} with the same effect"
+    return (
+        f"behaves like {dup['ref']} on {dup['agreement']:.0%} of {dup['n']} start states: "
+        "a near-duplicate"
+    )

@@ -92,7 +92,7 @@ def _needs_library(env: str, names: list[str]) -> bool:
     "--options", default=None, help="Comma-separated option names (e.g. get_wood,get_iron)."
 )
 @click.option("--retrieve", is_flag=True, help="Retrieve the options from the library's index.")
-@click.option("--top-p", type=TOP_P, default=0.9, show_default=True, help="Top-p of --retrieve.")
+@click.option("--top-p", type=TOP_P, default=None, help="Top-p of --retrieve.  [default: 0.9]")
 @click.option("--base/--no-base", default=True, show_default=True, help="Add the base network.")
 @click.option(
     "--mode",
@@ -167,7 +167,7 @@ def train_cmd(
     task: str,
     options: str | None,
     retrieve: bool,
-    top_p: float,
+    top_p: float | None,
     base: bool,
     mode: str,
     base_reward: str,
@@ -195,6 +195,11 @@ def train_cmd(
     if options is not None and retrieve:
         raise InvalidInputError("give --options or --retrieve, not both")
     names = [s.strip() for s in options.split(",") if s.strip()] if options is not None else None
+    if options is not None and not names and options.strip():  # "," names nothing: a slip
+        raise InvalidInputError(f"--options {options!r} names no option")
+    if top_p is not None and not retrieve:
+        raise InvalidInputError("--top-p is the cut of --retrieve: give --retrieve too")
+    top_p = 0.9 if top_p is None else top_p
     path = db_path(db)
     if retrieve or not no_store or _needs_library(env, names or []):
         check_db_path(path)  # the CLI's own path checks (an empty --db, a FIFO, :memory:)
@@ -236,8 +241,13 @@ def train_cmd(
         ],
     )
     png = payload["curve_png"]
+    mean, std = payload["mean_final_reward"], payload["std_final_reward"]
     click.echo(
-        f"mean final reward {payload['mean_final_reward']:.3f} +- {payload['std_final_reward']:.3f}"
+        (
+            f"mean final reward {mean:.3f} +- {std:.3f}"
+            if mean is not None
+            else "mean final reward n/a (no episode finished)"
+        )
         + (f"  (curves: {png})" if png else "")
     )
 

@@ -176,3 +176,75 @@ def test_preset_tuned_is_recorded_and_unknown_preset_exits_2(tmp_path, capsys, m
         assert stored_field(config, key) == PRESETS["tuned"][key]
     assert main([*args, *small, "--preset", "fast"]) == 2
     assert "unknown preset 'fast' (known: default, tuned, thesis)" in capsys.readouterr().err
+
+
+def _train(db, *args):
+    base = ["train", "--env", "craftworld", "--task", "plank", "--db", str(db)]
+    return main([*base, "--steps", "100", "--set", "eval_episodes=1", *args])
+
+
+def _one_error_line(capsys) -> str:
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "Traceback" not in err
+    return err
+
+
+@pytest.mark.parametrize(
+    ("env", "task", "option", "family"),
+    [
+        ("craftworld", "plank", "pickup_egg", "kitchen"),
+        ("kitchen", "put_egg_on_plate-v000", "get_wood", "craftworld"),
+        ("minigrid", "GoToObj", "get_wood", "craftworld"),
+    ],
+)
+def test_another_familys_option_is_refused(capsys, made_db, env, task, option, family):
+    """A library option of another env family would read states this env lacks (it crashed
+    with an AttributeError deep in the option): refused up front, naming both families."""
+    argv = ["train", "--env", env, "--task", task, "--options", option, "--db", str(made_db)]
+    assert main([*argv, "--steps", "100", "--no-store"]) == 2
+    assert f"'{option}' is a {family} option, not a {env} one" in _one_error_line(capsys)
+
+
+def test_resume_with_nothing_to_resume_is_refused(tmp_path, capsys, made_db):
+    """``--resume`` on a folder with no checkpoint used to start afresh, silently."""
+    (tmp_path / "foreign" / "seed0").mkdir(parents=True)
+    (tmp_path / "foreign" / "readme").write_text("someone's notes\n")
+    for folder in ("missing", "foreign"):
+        out = tmp_path / folder
+        assert _train(made_db, "--out", str(out), "--resume", "--no-store") == 2
+        assert f"nothing to resume in {out}" in _one_error_line(capsys)
+    assert not (tmp_path / "missing").exists()
+
+
+def test_resume_names_what_differs_from_the_checkpoint(tmp_path, capsys, made_db):
+    out = tmp_path / "run"
+    assert _train(made_db, "--out", str(out), "--no-store") == 0
+    capsys.readouterr()
+    assert _train(made_db, "--out", str(out), "--resume", "--no-store", "--seeds", "2") == 0
+    capsys.readouterr()  # seed 1 had no checkpoint beside seed 0's: it started afresh
+    argv = ["--out", str(out), "--resume", "--no-store", "--set", "lr=0.001"]
+    assert _train(made_db, *argv) == 2
+    err = _one_error_line(capsys)
+    assert "another config (lr: " in err and " there, 0.001 here); drop --resume" in err
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--options", ","], "--options ',' names no option"),
+        (["--options", " , "], "names no option"),
+        (["--top-p", "0.5"], "--top-p is the cut of --retrieve"),
+    ],
+)
+def test_flags_that_would_be_ignored_are_refused(capsys, made_db, args, message):
+    assert _train(made_db, *args, "--no-store") == 2
+    assert message in _one_error_line(capsys)
+
+
+def test_no_finished_episode_gives_no_mean(capsys, made_db):
+    """100 steps of 10 envs end no 100-step episode: no data, not a mean of 0.000."""
+    assert _train(made_db, "--no-store", "--json") == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert payload["mean_final_reward"] is None and payload["std_final_reward"] is None
+    assert _train(made_db, "--no-store") == 0
+    assert "mean final reward n/a (no episode finished)" in capsys.readouterr().out

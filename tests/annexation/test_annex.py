@@ -116,9 +116,13 @@ def test_cli_annex_json_and_errors(plank_lib, capsys):
     # the lineage names what the skill came from: the imitation tool and what it imitated
     assert main(["lineage", "craft_plank", "--db", path]) == 0
     assert "learnt by imitation of use_workshop0 (DAgger" in capsys.readouterr().out
-    # the same run again: a near-duplicate of what it just added
+    # the same run again: the same skill, found by provenance (the behaviour check samples,
+    # and an unreliable option would pass it on too few states to reach the threshold)
     assert main(["annex", str(run), "--db", path]) == 2
-    assert "near-duplicate" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert f"is craft_plank@1 again: annexed from run {run} with the same effect" in err
+    assert main(["annex", str(run), "--db", path, "--force", "--json"]) == 0  # a new version
+    assert json.loads(capsys.readouterr().out)["options"][0]["ref"] == "craft_plank@2"
     assert main(["annex", "999", "--db", path]) == 2
     assert "unknown run 999" in capsys.readouterr().err
     assert main(["annex", str(run), "--db", path, "--abstraction", "held-object"]) == 2

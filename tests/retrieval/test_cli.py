@@ -86,6 +86,11 @@ def test_retrieve_json_and_table(fitted_db, capsys):
         (["retrieve", "--env", "kitchen", "--task", "put_egg_on_plate-v000"], "no index"),
         (["retrieve", "--env", "craftworld", "--task", "plank", "--exclude", "nope"], "nope"),
         (["retrieve", "--env", "craftworld", "--task", "plank", "--exclude", "a b"], "a b"),
+        (["retrieve", "--env", "craftworld", "--task", "plank", "--exclude", ","], "names no"),
+        (
+            ["retrieve", "--env", "craftworld", "--task", "plank", "--exclude", "pickup_egg"],
+            "'pickup_egg' is a kitchen option, not a craftworld one",
+        ),
         (["index", "roles", "--env", "kitchen"], "no index"),
         (
             [

@@ -225,10 +225,12 @@ def lineage_cmd(ref: str, db: str | None, as_json: bool) -> None:
 @db_option
 @json_option
 def alias_cmd(ref: str, name: str, db: str | None, as_json: bool) -> None:
-    """Point alias NAME of the option at the version REF names."""
-    from optlib.library.store import _check_alias
+    """Point alias NAME of the option at the version REF names.
 
-    _check_alias(name)  # a bad alias fails before the file is opened
+    The alias latest is optlib's own (each new version moves it) and cannot be set by hand."""
+    from optlib.library.store import check_settable_alias
+
+    check_settable_alias(name)  # a bad or managed alias fails before the file is opened
     with _open(db) as lib:
         target = lib.get(ref)
         lib.set_alias(target.ref, name)
@@ -269,9 +271,11 @@ def export_cmd(ref: str, file: str, force: bool, db: str | None, as_json: bool) 
 @json_option
 def import_cmd(file: str, db: str | None, as_json: bool) -> None:
     """Add the option in an export FILE (verified first) as a new version."""
+    from optlib.cli._records import check_env_fields
     from optlib.library.transfer import read_export
 
-    read_export(file)  # a bad file fails before the library is opened for writing
+    # a bad file fails before the library is opened for writing
+    check_env_fields(read_export(file)["option"], safe_text(file))
     with _open(db) as lib:
         rec = lib.import_(file)
     if as_json:
@@ -320,8 +324,12 @@ def query_cmd(sql: str, timeout: float, max_rows: int, db: str | None, as_json: 
     and a row cap."""
     if not sql.strip():
         raise InvalidInputError("the query is empty (give one SQL statement)")
+    from optlib.library.connection import _read_only_authorizer, query_authorizer
+
     with _open(db, readonly=True) as lib:
         conn = lib.conn
+        refused: list[str] = []
+        conn.set_authorizer(query_authorizer(refused))
         deadline = time.monotonic() + timeout
         conn.set_progress_handler(lambda: int(time.monotonic() > deadline), 10_000)
         if hasattr(conn, "setlimit"):
@@ -332,6 +340,11 @@ def query_cmd(sql: str, timeout: float, max_rows: int, db: str | None, as_json: 
             fetched = cur.fetchmany(max_rows + 1)
         except (sqlite3.Error, sqlite3.Warning) as exc:
             msg = str(exc).replace("\n", " ")
+            if refused:
+                raise InvalidInputError(
+                    f"query refused: {safe_text(sql.split()[0].upper()[:20])} is transaction control (optlib query runs "
+                    "one read-only statement)"
+                ) from None
             if "interrupted" in msg and time.monotonic() > deadline:
                 raise InvalidInputError(
                     f"query stopped at the time limit of {timeout:g} s "
@@ -346,6 +359,7 @@ def query_cmd(sql: str, timeout: float, max_rows: int, db: str | None, as_json: 
             raise InvalidInputError(f"query failed: {msg}") from None
         finally:
             conn.set_progress_handler(None, 0)
+            conn.set_authorizer(_read_only_authorizer)
         if len(fetched) > max_rows:
             raise InvalidInputError(
                 f"query returns more than {max_rows} rows (add LIMIT, or raise --max-rows)"

@@ -175,6 +175,39 @@ def _switch_to_wal(conn: sqlite3.Connection, busy_timeout: float) -> str:
             time.sleep(0.005)
 
 
+def check_lines(rows: Sequence[Any]) -> list[str]:
+    """The problems of a ``quick_check`` / ``integrity_check`` result, one per line.
+
+    SQLite may pack every problem into one row, newline-separated, after a ``*** in database
+    main ***`` heading; split them (so a message can name the first and count the rest), and
+    drop the heading and ``ok``."""
+    lines = (" ".join(line.split()) for r in rows for line in str(r).splitlines())
+    return [x for x in lines if x and x != "ok" and not x.startswith("*** in database")]
+
+
+def damage_summary(problems: Sequence[str], limit: int = 160) -> str:
+    """The first problem (cut to ``limit`` characters) and a count of the rest, for one
+    readable error line."""
+    first = problems[0] if len(problems[0]) <= limit else problems[0][: limit - 3] + "..."
+    more = len(problems) - 1
+    return first + (f" (and {more} more problem{'s' if more > 1 else ''})" if more else "")
+
+
+def query_authorizer(refused: list[str]) -> Any:
+    """The read-only authorizer, also denying transaction control (BEGIN, COMMIT, ROLLBACK,
+    SAVEPOINT, RELEASE) for one user statement of ``optlib query``; the denied statement's
+    kind is appended to ``refused`` so the caller can say why. The store's own reads keep
+    :func:`_read_only_authorizer` (they open read transactions for consistent reads)."""
+
+    def authorize(action: int, arg1: Any, arg2: Any, *rest: Any) -> int:
+        if action in (sqlite3.SQLITE_TRANSACTION, sqlite3.SQLITE_SAVEPOINT):
+            refused.append(str(arg1 or "transaction").upper())
+            return sqlite3.SQLITE_DENY
+        return _read_only_authorizer(action, arg1, arg2, *rest)
+
+    return authorize
+
+
 def _read_only_authorizer(action: int, arg1: Any, arg2: Any, *_: Any) -> int:
     """Deny ATTACH/DETACH and setting PRAGMAs on a read-only connection (``optlib query``)."""
     if action in (sqlite3.SQLITE_ATTACH, sqlite3.SQLITE_DETACH):

@@ -22,13 +22,15 @@ from optlib.library.records import (
     _IDENT_RE,
     _OPTION_COLS,
     OptionRecord,
-    _check_alias,
     _check_str,
     _dumps,
     _now,
     _record,
     _tags,
+    check_action_space,
+    check_condition,
     check_name,
+    check_settable_alias,
     parse_ref,
 )
 from optlib.library.schema import OPTION_KINDS
@@ -202,6 +204,10 @@ class OptionsMixin:
             raise InvalidInputError(f"description of {name} must be a string")
         _check_str("abstraction", abstraction, _IDENT_RE)
         cols = {c: _dumps(f"{c} of {name}", f[c]) for c in _JSON_FIELDS}
+        # checked as stored (JSON), so numpy scalars and tuples read as what comes back
+        check_action_space(f"action_space of {name}", json.loads(cols["action_space"]))
+        for c in ("initiation", "termination"):
+            check_condition(f"{c} of {name}", json.loads(cols[c]))
         tag_list = _tags(f["tags"])
         blob = encoded_weights
         if weights is not None:
@@ -349,8 +355,9 @@ class OptionsMixin:
         ]
 
     def set_alias(self, ref: str, alias: str) -> None:
-        """Point ``name@alias`` at the version ``ref`` names (creating or moving the alias)."""
-        _check_alias(alias)
+        """Point ``name@alias`` at the version ``ref`` names (creating or moving the alias);
+        ``latest`` is the store's own (:data:`~optlib.library.records.MANAGED_ALIASES`)."""
+        check_settable_alias(alias)
         with self.transaction():
             row = self._row(ref)
             self._move_alias(row["name"], alias, row["id"], _now())

@@ -171,6 +171,99 @@ def _check_alias(alias: Any) -> str:
     return alias
 
 
+MANAGED_ALIASES = frozenset({"latest"})
+"""Aliases the store moves itself (``latest``: the newest version, moved by every add)."""
+
+
+def check_settable_alias(alias: Any) -> str:
+    """An alias a caller may point: well-formed and not one of :data:`MANAGED_ALIASES` (set by
+    hand, ``latest`` would stop naming the newest version until the next add)."""
+    _check_alias(alias)
+    if alias in MANAGED_ALIASES:
+        raise InvalidInputError(
+            f"alias {alias!r} is managed by optlib (it always names the newest version); "
+            "choose another alias, e.g. stable"
+        )
+    return alias
+
+
+# Gymnasium's spaces an option may act in: the keys each requires, then those it may carry.
+_SPACES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    "discrete": (("n",), ("start",)),
+    "box": (("shape",), ("low", "high", "dtype")),
+    "multidiscrete": (("nvec",), ("dtype", "start")),
+    "multibinary": (("n",), ()),
+}
+
+
+def _ints(what: str, value: Any, minimum: int, *, listed: bool) -> None:
+    values = value if listed and isinstance(value, list) else [value]
+    if (listed and not isinstance(value, list)) or not all(
+        isinstance(v, int) and not isinstance(v, bool) and minimum <= v <= INT64_MAX for v in values
+    ):
+        kind = "a list of integers" if listed else "an integer"
+        raise InvalidInputError(f"{what} must be {kind} >= {minimum}, got {_short(value)}")
+
+
+def check_action_space(what: str, space: Any) -> None:
+    """An action space spec: ``{}`` (unspecified) or a Gymnasium space by ``type`` (any case)
+    with the keys it needs: Discrete ``n``, Box ``shape``, MultiDiscrete ``nvec``,
+    MultiBinary ``n``. Anything else (a Box without a shape, a stray key) is refused."""
+    if not space:
+        return
+    kind = space.get("type")
+    if not isinstance(kind, str) or kind.lower() not in _SPACES:
+        raise InvalidInputError(
+            f"{what}: unknown type {_short(kind)} (one of Discrete, Box, MultiDiscrete, "
+            "MultiBinary)"
+        )
+    required, optional = _SPACES[kind.lower()]
+    missing = [k for k in required if k not in space]
+    if missing:
+        raise InvalidInputError(f"{what}: a {kind} space needs {', '.join(missing)}")
+    extra = sorted(str(k) for k in space if k not in ("type", *required, *optional))
+    if extra:
+        raise InvalidInputError(f"{what}: unknown field {_short(extra[0])} for a {kind} space")
+    lower = kind.lower()
+    if lower in ("discrete", "multibinary"):
+        _ints(
+            f"{what}: n",
+            space["n"],
+            1,
+            listed=lower == "multibinary" and isinstance(space["n"], list),
+        )
+    elif lower == "box":
+        _ints(f"{what}: shape", space["shape"], 0, listed=True)
+    else:
+        _ints(f"{what}: nvec", space["nvec"], 1, listed=True)
+        if not space["nvec"]:
+            raise InvalidInputError(f"{what}: nvec must not be empty")
+
+
+def check_condition(what: str, spec: Any) -> None:
+    """An initiation or termination spec. Its vocabulary belongs to the env family (the store
+    holds any env), so only the form is checked here: a ``type``, when present, is a name, and
+    a ``conjunction`` (a learnt option's condition) holds literals ``{dim >= 0, value 0|1}``."""
+    if "type" not in spec:
+        return
+    kind = spec["type"]
+    if not isinstance(kind, str) or not _IDENT_RE.fullmatch(kind):
+        raise InvalidInputError(f"{what}: type must be a name, got {_short(kind)}")
+    if kind != "conjunction":
+        return
+    lits = spec.get("literals", [])
+    if not isinstance(lits, list):
+        raise InvalidInputError(f"{what}: literals must be a list, got {_short(lits)}")
+    for lit in lits:
+        if not isinstance(lit, Mapping):
+            raise InvalidInputError(f"{what}: a literal must be a dict, got {_short(lit)}")
+        _ints(f"{what}: literal dim", lit.get("dim"), 0, listed=False)
+        if lit.get("value") not in (0, 1) or isinstance(lit.get("value"), bool):
+            raise InvalidInputError(
+                f"{what}: a literal's value must be 0 or 1, got {_short(lit.get('value'))}"
+            )
+
+
 def _check_int(
     what: str, value: Any, *, minimum: int | None = None, maximum: int = INT64_MAX
 ) -> int | None:

@@ -36,6 +36,8 @@ from optlib.library.connection import (
     _read_only_authorizer,
     _switch_to_wal,
     check_library_path,
+    check_lines,
+    damage_summary,
     database_error,
     named_rows,
 )
@@ -58,6 +60,7 @@ from optlib.library.records import (
 # Re-exported (``X as X``): cli and tests import these from here.
 from optlib.library.records import INT64_MAX as INT64_MAX
 from optlib.library.records import _check_alias as _check_alias
+from optlib.library.records import check_settable_alias as check_settable_alias
 from optlib.library.roles import RolesMixin
 from optlib.library.runs import RunsMixin
 from optlib.library.schema import APPLICATION_ID, MIGRATION_NAMES, SCHEMA_VERSION, migrations
@@ -161,9 +164,8 @@ class OptionLibrary(OptionsMixin, WeightsMixin, KeysMixin, RunsMixin, LineageMix
         if quick_check:
             bad = self.quick_check()
             if bad:
-                more = f" (and {len(bad) - 1} more problems)" if len(bad) > 1 else ""
                 raise LibraryFileError(
-                    f"{self.path} is damaged (quick_check: {bad[0]}{more}); nothing was "
+                    f"{self.path} is damaged (quick_check: {damage_summary(bad)}); nothing was "
                     f"written: see `optlib check --db {self.path}`"
                 )
         c.execute("PRAGMA foreign_keys = ON")
@@ -263,10 +265,9 @@ class OptionLibrary(OptionsMixin, WeightsMixin, KeysMixin, RunsMixin, LineageMix
         A file too damaged for the check to run gives the SQLite error as its one problem.
         """
         try:
-            rows = [" ".join(str(r[0]).split()) for r in self.conn.execute("PRAGMA quick_check")]
+            return check_lines([r[0] for r in self.conn.execute("PRAGMA quick_check")])
         except sqlite3.DatabaseError as exc:
             return [" ".join(str(exc).split())]
-        return [r for r in rows if r != "ok"]
 
     def close(self) -> None:
         """Close the file (idempotent)."""
@@ -436,7 +437,7 @@ class OptionLibrary(OptionsMixin, WeightsMixin, KeysMixin, RunsMixin, LineageMix
 
         lines = step("integrity_check", self.integrity_check)
         if lines is not None:
-            problems += [f"integrity_check: {r}" for r in lines.splitlines() if r != "ok"]
+            problems += [f"integrity_check: {r}" for r in check_lines([lines])]
         fks = step("foreign_key_check", lambda: conn.execute("PRAGMA foreign_key_check").fetchall())
         problems += [
             f"foreign key: {t} row {rowid} -> {parent}" for t, rowid, parent, _ in fks or []
@@ -445,6 +446,15 @@ class OptionLibrary(OptionsMixin, WeightsMixin, KeysMixin, RunsMixin, LineageMix
             "options",
             lambda: [_record(r) for r in named_rows(conn, f"SELECT {_OPTION_COLS} FROM options")],
         )
+        no_weights = (
+            "SELECT name || '@' || version FROM options o WHERE kind = 'neural' AND NOT "
+            "EXISTS (SELECT 1 FROM weights w WHERE w.option_id = o.id) ORDER BY id"
+        )
+        # a neural option is its network: without weights it can never be loaded or run
+        problems += [
+            f"option {ref} is kind 'neural' but has no weights (it cannot be loaded)"
+            for (ref,) in step("neural weights", lambda: conn.execute(no_weights).fetchall()) or []
+        ]
         blob_lists = (
             (
                 "weights",

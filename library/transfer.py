@@ -23,6 +23,7 @@ import os
 import struct
 import tempfile
 import zipfile
+import zlib
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -30,6 +31,7 @@ from optlib.core.errors import IntegrityError, InvalidInputError, NotFoundError
 from optlib.core.version import code_version
 from optlib.library import tensors as _tensors
 from optlib.library.paths import check_new_or_regular, require_regular, stat_path
+from optlib.library.records import check_action_space, check_condition
 
 if TYPE_CHECKING:
     from optlib.library.records import OptionRecord
@@ -50,6 +52,17 @@ MAX_UNCOMPRESSED_BYTES = MAX_MANIFEST_BYTES + MAX_CHECKSUM_BYTES + MAX_WEIGHTS_B
 """Unpacked size of all entries together."""
 _LIMITS = {MANIFEST: MAX_MANIFEST_BYTES, CHECKSUM: MAX_CHECKSUM_BYTES, WEIGHTS: MAX_WEIGHTS_BYTES}
 _EOCD = b"PK\x05\x06"
+MANIFEST_FIELDS = frozenset(
+    ("format", "format_version", "option", "lineage", "weights", "exported_by")
+)
+"""The keys of ``manifest.json``; any other is refused (it would be dropped on import)."""
+OPTION_FIELDS = frozenset(
+    "name version env kind description abstraction abstraction_params action_space initiation "
+    "termination tags metadata created_at".split()
+)
+"""The keys of the manifest's option record (:class:`OptionRecord` without ``id`` and ``ref``)."""
+WEIGHTS_FIELDS = frozenset(("file", "sha256", "nbytes", "tensors"))
+"""The keys of the manifest's weights entry."""
 
 
 def _label(file: Any) -> str:
@@ -178,6 +191,15 @@ def _read_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, label: str) -> byte
     return data
 
 
+def _refuse_unknown(label: str, where: str, obj: dict, known: frozenset[str]) -> None:
+    """Refuse keys this format does not define: import would drop them silently."""
+    unknown = sorted(str(k) for k in obj if k not in known)
+    if unknown:
+        names = ", ".join(repr(k[:40]) for k in unknown[:3])
+        more = f" and {len(unknown) - 3} more" if len(unknown) > 3 else ""
+        raise IntegrityError(f"{label}: unknown field {names}{more} in {where}")
+
+
 def read_export(file: str | os.PathLike | Any) -> dict[str, Any]:
     """Read and verify an export: ``{"option", "lineage", "weights": (bytes, sha, manifest) | None,
     "sha256": manifest checksum}``. Raises :class:`IntegrityError` for anything off."""
@@ -228,6 +250,7 @@ def read_export(file: str | os.PathLike | Any) -> dict[str, Any]:
         NotImplementedError,
         RuntimeError,
         struct.error,
+        zlib.error,  # a damaged deflate stream fails before zipfile's CRC check can
     ) as exc:
         raise IntegrityError(
             f"{label} is not a readable optlib export (truncated or corrupt: {exc})"
@@ -246,17 +269,29 @@ def read_export(file: str | os.PathLike | Any) -> dict[str, Any]:
             f"this optlib reads {FORMAT_VERSION}"
         )
     option, winfo = manifest.get("option"), manifest.get("weights")
+    _refuse_unknown(label, "the manifest", manifest, MANIFEST_FIELDS)
     if not isinstance(option, dict) or not isinstance(manifest.get("lineage"), dict):
         raise IntegrityError(f"{label}: manifest lacks the option record")
+    _refuse_unknown(label, "the option record", option, OPTION_FIELDS)
     for key in ("name", "env", "kind"):
         if not isinstance(option.get(key), str):
             raise IntegrityError(f"{label}: the option record has no {key}")
+    # the store checks these again on insert; here a bad file fails before a library is opened
+    if isinstance(option.get("action_space"), dict):
+        check_action_space(f"{label}: action_space", option["action_space"])
+    for key in ("initiation", "termination"):
+        if isinstance(option.get(key), dict):
+            check_condition(f"{label}: {key}", option[key])
+    if option["kind"] == "neural" and winfo is None and data is None:
+        # a neural option is its network: without weights it could never be loaded or run
+        raise IntegrityError(f"{label}: the option is kind 'neural' but the export has no weights")
     weights = None
     if winfo is not None or data is not None:
         if winfo is None or data is None:
             raise IntegrityError(f"{label}: weights and manifest disagree (one is missing)")
         if not isinstance(winfo, dict) or not isinstance(winfo.get("sha256"), str):
             raise IntegrityError(f"{label}: the manifest's weights entry is malformed")
+        _refuse_unknown(label, "the weights entry", winfo, WEIGHTS_FIELDS)
         what = f"weights in {label}"
         tensors = _tensors.check_manifest(winfo.get("tensors"), what=what)
         # decode refuses NaN/inf weights (and any mismatch) before anything is imported

@@ -281,7 +281,8 @@ def _manifest(weights: dict | None = None, **option) -> dict:
         "name": "imp",
         "version": 1,
         "env": "craftworld",
-        "kind": "neural",
+        # a neural option needs its weights (an export of one without them is refused)
+        "kind": "neural" if weights is not None else "scripted",
         "description": "imported",
         "tags": [],
         "created_at": "then",

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from optlib.cli.main import main
+from optlib.core.errors import InvalidInputError
 from optlib.library import SCHEMA_VERSION, OptionLibrary
 
 from .conftest import snapshot
@@ -261,3 +262,64 @@ def test_bench_library_small(capsys):
         assert res[k] > 0
     assert res["get_p50_ms"] <= res["get_p99_ms"]
     assert np.isfinite(res["file_mb"])
+
+
+def test_check_flags_a_neural_option_without_weights(capsys, filled):
+    with OptionLibrary.open(filled) as lib:
+        lib.add("hollow", env="craftworld", kind="neural")  # the API keeps placeholders
+    rc, out, _ = run(capsys, "check", "--db", str(filled), "--json")
+    assert rc == 2 and json.loads(out)["problems"] == [
+        "option hollow@1 is kind 'neural' but has no weights (it cannot be loaded)"
+    ]
+    fails(
+        capsys, "check", "--db", str(filled), match="hollow@1 is kind 'neural' but has no weights"
+    )
+
+
+def test_latest_is_managed_and_cannot_be_set_by_hand(capsys, filled):
+    before = snapshot(filled)
+    fails(capsys, "alias", "get_wood@1", "latest", "--db", str(filled), match="managed by optlib")
+    assert snapshot(filled) == before
+    with OptionLibrary.open(filled) as lib:
+        with pytest.raises(InvalidInputError, match="managed"):
+            lib.set_alias("get_wood@1", "latest")
+        assert lib.get("get_wood").ref == "get_wood@2"
+
+
+@pytest.mark.parametrize(
+    "sql", ["begin", "BEGIN IMMEDIATE", "commit", "END", "rollback", "savepoint s", "release s"]
+)
+def test_query_refuses_transaction_control(capsys, filled, sql):
+    fails(capsys, "query", sql, "--db", str(filled), match="is transaction control")
+    rc, out, _ = run(capsys, "query", "SELECT COUNT(*) AS n FROM options", "--db", str(filled))
+    assert rc == 0 and "4" in out
+
+
+def _scramble_cell_pointers(path) -> None:
+    """Zero the cell pointers of one leaf page of the options table: SQLite's quick_check then
+    reports one problem per cell, all in one newline-separated row."""
+    conn = sqlite3.connect(path)
+    root, size = conn.execute(
+        "SELECT rootpage, (SELECT page_size FROM pragma_page_size) FROM sqlite_master "
+        "WHERE name = 'options'"
+    ).fetchone()
+    conn.close()
+    with open(path, "r+b") as fh:
+        fh.seek((root - 1) * size)
+        head = fh.read(12)
+        assert head[0] == 5  # an interior page: its right-most child is a leaf
+        leaf = int.from_bytes(head[8:12], "big")
+        fh.seek((leaf - 1) * size)
+        n = int.from_bytes(fh.read(8)[3:5], "big")
+        fh.seek((leaf - 1) * size + 8)
+        fh.write(b"\0" * (2 * n))
+
+
+@pytest.mark.parametrize("cmd", ["migrate", "init"])
+def test_a_damaged_file_is_one_short_line(capsys, db_file, cmd):
+    with OptionLibrary.open(db_file) as lib, lib.transaction():
+        for i in range(60):
+            lib.add(f"o{i}", env="e", kind="scripted", description="d" * 40)
+    _scramble_cell_pointers(db_file)
+    line = fails(capsys, cmd, "--db", str(db_file), match="is damaged (quick_check: ")
+    assert len(line) < 400 and "more problems)" in line and "***" not in line

@@ -1,0 +1,183 @@
+"""What an import refuses beyond damage: a corrupt deflate stream, and manifests whose checksum
+was recomputed over nonsense (unknown fields, impossible spaces, unknown vocabularies)."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+
+import pytest
+
+from optlib.cli.main import main
+from optlib.core.errors import IntegrityError, InvalidInputError
+from optlib.library import OptionLibrary
+from optlib.library.tensors import sha256_hex
+
+from .conftest import snapshot
+
+
+def _one_line_exit_2(capsys, *args) -> str:
+    rc = main(list(args))
+    _, err = capsys.readouterr()
+    lines = err.strip().splitlines()
+    assert rc == 2 and len(lines) == 1 and lines[0].startswith("optlib: error: "), err
+    return lines[0]
+
+
+def _forge(path, edit) -> None:
+    """Edit the manifest and recompute its checksum (what a forger or a buggy tool does)."""
+    with zipfile.ZipFile(path) as zf:
+        items = {n: zf.read(n) for n in zf.namelist()}
+    m = json.loads(items["manifest.json"])
+    edit(m)
+    body = json.dumps(m).encode()
+    items["manifest.json"], items["manifest.sha256"] = body, sha256_hex(body).encode()
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zf:
+        for n, data in items.items():
+            zf.writestr(n, data)
+
+
+@pytest.fixture
+def scripted(tmp_path):
+    """A library with a real CraftWorld option (as `optlib init` makes it) and its export."""
+    db, out = tmp_path / "src.db", tmp_path / "wood.optlib"
+    with OptionLibrary.open(db) as lib:
+        lib.add(
+            "get_wood",
+            env="craftworld",
+            kind="scripted",
+            action_space={"type": "Discrete", "n": 5},
+            initiation={"type": "reachable", "kind": "wood"},
+            termination={"type": "used", "kind": "wood"},
+        )
+        lib.export("get_wood", out)
+    return db, out
+
+
+def test_a_flipped_byte_in_the_deflated_manifest_is_a_clean_refusal(capsys, scripted, tmp_path):
+    db, out = scripted
+    data = bytearray(out.read_bytes())
+    data[100] ^= 0xFF  # inside manifest.json's deflate stream: zlib fails before the CRC check
+    out.write_bytes(bytes(data))
+    before = snapshot(db)
+    with OptionLibrary.open(db) as lib, pytest.raises(IntegrityError, match="truncated or corrupt"):
+        lib.import_(out)
+    line = _one_line_exit_2(capsys, "import", str(out), "--db", str(db))
+    assert "not a readable optlib export (truncated or corrupt: " in line
+    assert snapshot(db) == before
+
+
+def test_a_corrupt_deflated_weights_blob_is_a_clean_refusal(filled, tmp_path):
+    out = tmp_path / "w.optlib"
+    with OptionLibrary.open(filled) as lib:
+        lib.export("get_wood@2", out)
+    with zipfile.ZipFile(out) as zf:
+        info = zf.getinfo("weights.safetensors")
+    data = bytearray(out.read_bytes())
+    start = info.header_offset + 30 + len(info.filename) + len(info.extra)
+    for i in range(start, start + info.compress_size):
+        data[i] ^= 0x55  # every byte of the weights' deflate stream
+    out.write_bytes(bytes(data))
+    with (
+        OptionLibrary.open(filled) as lib,
+        pytest.raises(IntegrityError, match="truncated or corrupt"),
+    ):
+        lib.import_(out)
+
+
+@pytest.mark.parametrize(
+    ("edit", "match"),
+    [
+        (lambda m: m["option"].update(colour="red"), "unknown field 'colour' in the option record"),
+        (lambda m: m.update(signed_by="me"), "unknown field 'signed_by' in the manifest"),
+        (
+            lambda m: m["option"].update(action_space={"type": "Box"}),
+            "action_space: a Box space needs shape",
+        ),
+        (
+            lambda m: m["option"].update(action_space={"type": "Tuple"}),
+            "action_space: unknown type 'Tuple'",
+        ),
+        (
+            lambda m: m["option"].update(action_space={"type": "Discrete", "n": 0}),
+            "action_space: n must be",
+        ),
+        (
+            lambda m: m["option"].update(kind="neural"),
+            "kind 'neural' but the export has no weights",
+        ),
+        (lambda m: m["option"].update(initiation={"type": 5}), "initiation: type must be a name"),
+    ],
+)
+def test_nonsense_manifests_are_refused_by_the_library(scripted, edit, match):
+    db, out = scripted
+    _forge(out, edit)
+    before = snapshot(db)
+    with (
+        OptionLibrary.open(db) as lib,
+        pytest.raises((IntegrityError, InvalidInputError), match=match),
+    ):
+        lib.import_(out)
+    assert snapshot(db) == before
+
+
+@pytest.mark.parametrize(
+    ("edit", "match"),
+    [
+        (
+            lambda m: m["option"].update(initiation={"type": "nonsense"}),
+            "unknown initiation type 'nonsense' for craftworld",
+        ),
+        (
+            lambda m: m["option"].update(termination={"type": "nonsense"}),
+            "unknown termination type 'nonsense'",
+        ),
+        (
+            lambda m: m["option"].update(abstraction="weird"),
+            "unknown abstraction 'weird' (one of none, held-object",
+        ),
+        (
+            lambda m: m["option"].update(abstraction_params={"radius": 2}),
+            "abstraction_params: abstraction 'none' takes no params",
+        ),
+        (lambda m: m["option"].update(bogus=1), "unknown field 'bogus'"),
+        (lambda m: m["option"].update(kind="neural"), "no weights"),
+    ],
+)
+def test_import_command_refuses_nonsense_in_one_line(capsys, scripted, edit, match):
+    db, out = scripted
+    _forge(out, edit)
+    before = snapshot(db)
+    assert match in _one_line_exit_2(capsys, "import", str(out), "--db", str(db))
+    assert snapshot(db) == before
+
+
+def test_a_neural_export_with_learnt_conditions_still_imports(capsys, filled, tmp_path):
+    out, dst = tmp_path / "n.optlib", tmp_path / "dst.db"
+    OptionLibrary.open(dst).close()
+    with OptionLibrary.open(filled) as lib:
+        lib.export("get_wood@2", out)
+    cond = {"type": "conjunction", "literals": [{"dim": 3, "value": 1, "name": "x"}]}
+    _forge(
+        out,
+        lambda m: m["option"].update(initiation=cond, action_space={"type": "discrete", "n": 5}),
+    )
+    assert main(["import", str(out), "--db", str(dst)]) == 0
+    _forge(out, lambda m: m["option"].update(initiation={"type": "reachable"}))
+    assert "unknown initiation type 'reachable' for neural options" in _one_line_exit_2(
+        capsys, "import", str(out), "--db", str(dst)
+    )
+
+
+def test_the_python_api_refuses_impossible_action_spaces(lib):
+    with pytest.raises(InvalidInputError, match="a Box space needs shape"):
+        lib.add("x", env="e", kind="scripted", action_space={"type": "Box"})
+    with pytest.raises(InvalidInputError, match="literal's value must be 0 or 1"):
+        lib.add(
+            "x",
+            env="e",
+            kind="neural",
+            initiation={"type": "conjunction", "literals": [{"dim": 0, "value": 2}]},
+        )
+    assert lib.count() == 0
+    lib.add("x", env="e", kind="scripted", action_space={"type": "Box", "shape": [3], "low": 0})

@@ -271,7 +271,7 @@ def export_cmd(ref: str, file: str, force: bool, db: str | None, as_json: bool) 
 @json_option
 def import_cmd(file: str, db: str | None, as_json: bool) -> None:
     """Add the option in an export FILE (verified first) as a new version."""
-    from optlib.cli._records import check_env_fields
+    from optlib.envs.records import check_env_fields
     from optlib.library.transfer import read_export
 
     # a bad file fails before the library is opened for writing

@@ -1,8 +1,9 @@
-"""The checks of an imported option record that need the env layer (``optlib import``).
+"""What an option record must be for the env layer: its abstraction, its conditions' types.
 
 The store holds any env and checks a record's form only (``optlib.library.records``): which
 abstractions exist and which initiation / termination types an env family's options use are
-the env layer's, so an export is checked against them here, before the library is opened.
+the env layer's, so ``optlib import`` checks an export against them here before the library
+is opened.
 """
 
 from __future__ import annotations

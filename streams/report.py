@@ -41,6 +41,9 @@ def write_report(out: str | Path) -> dict[str, Any]:
         doc = json.loads(f.read_text())
     except json.JSONDecodeError as exc:
         raise InvalidInputError(f"{f} is not valid JSON: {exc}") from None
+    except UnicodeDecodeError:
+        raise InvalidInputError(f"{f} is not valid JSON: not UTF-8 text") from None
+    check_result(doc, f)
     table = summarise(doc)
     name = doc["stream"]["name"]
     tasks = [r["task"] for r in table]
@@ -192,6 +195,114 @@ def write_report(out: str | Path) -> dict[str, Any]:
         "annex": annex_outcomes(doc),
         "retrieval": retrieval_outcomes(doc),
     }
+
+
+_NUM = (int, float)
+
+
+def _need(ok: bool, f: Path, where: str, what: str) -> None:
+    if not ok:
+        raise InvalidInputError(f"{f} is not a stream result ({where}: expected {what})")
+
+
+def _is(v: Any, typ: Any, *, none: bool = False) -> bool:
+    """``v`` is a ``typ`` (a bool is no number here), or None where ``none``."""
+    if v is None:
+        return none
+    return isinstance(v, typ) and not (isinstance(v, bool) and typ in (_NUM, int))
+
+
+def _check_curve(c: Any, f: Path, where: str) -> None:
+    _need(isinstance(c, list), f, where, "a list of [step, success, episodes] rows")
+    for i, row in enumerate(c):
+        ok = isinstance(row, list) and 2 <= len(row) <= 3 and _is(row[0], _NUM)
+        ok = ok and _is(row[1], _NUM, none=True) and all(_is(v, _NUM) for v in row[2:])
+        _need(ok, f, f"{where}[{i}]", "a [step, success, episodes] row")
+
+
+def _check_task_row(r: Any, f: Path, where: str) -> None:
+    """One seed's row of one task: the fields that the summary, report and plots read."""
+    _need(isinstance(r, dict), f, where, "an object")
+    for k, typ, what in (
+        ("task", str, "a task name"),
+        ("seed", int, "an integer"),
+        ("eval_success", _NUM, "a number or null"),
+        ("steps_to_0.9", _NUM, "a number or null"),
+        ("library_size", _NUM, "a number"),
+    ):
+        ok = k in r and _is(r[k], typ, none=what.endswith("null"))
+        _need(ok, f, f"{where}.{k}", what)
+    _need(_is(r.get("retention"), _NUM, none=True), f, f"{where}.retention", "a number or null")
+    _need(_is(r.get("learner", "rl"), str), f, f"{where}.learner", "a string")
+    for k, required in (
+        ("options_used", True),
+        ("annexed_offered", True),
+        ("annexed_retrieved", False),
+        ("options", False),
+    ):
+        v = r.get(k, None if required else [])
+        ok = isinstance(v, list) and all(isinstance(o, str) for o in v)
+        _need(ok, f, f"{where}.{k}", "a list of option names")
+    _check_curve(r.get("curve"), f, f"{where}.curve")
+    for k in ("retrieval", "retrieval_final"):
+        _need(_is(r.get(k), dict, none=True), f, f"{where}.{k}", "an object")
+    _need(_is(r.get("choice_counts", {}), dict), f, f"{where}.choice_counts", "an object")
+    counts = r.get("choice_counts") or {}
+    _need(all(_is(v, _NUM) for v in counts.values()), f, f"{where}.choice_counts", "numbers")
+    info = r.get("retrieval") or {}
+    _need(_is(info.get("mode", "?"), str), f, f"{where}.retrieval.mode", "a string")
+    for k in ("probabilities", "roles"):
+        _need(_is(info.get(k), dict, none=True), f, f"{where}.retrieval.{k}", "an object")
+    probs = info.get("probabilities") or {}
+    _need(all(_is(v, _NUM) for v in probs.values()), f, f"{where}.retrieval", "numbers")
+    base = r.get("baseline")
+    if base:
+        _need(isinstance(base, dict), f, f"{where}.baseline", "an object")
+        for k in ("steps_to_0.9", "eval_success"):
+            ok = k in base and _is(base[k], _NUM, none=True)
+            _need(ok, f, f"{where}.baseline.{k}", "a number or null")
+        _check_curve(base.get("curve"), f, f"{where}.baseline.curve")
+    a = r.get("annex")
+    ok = isinstance(a, dict) and isinstance(a.get("status"), str)
+    _need(ok, f, f"{where}.annex", "an object with a status")
+    if a["status"] == "annexed":
+        opts = a.get("options")
+        _need(isinstance(opts, list), f, f"{where}.annex.options", "a list")
+        for i, o in enumerate(opts):
+            ok = isinstance(o, dict) and all(isinstance(o.get(k), str) for k in ("ref", "name"))
+            ok = ok and "effect" in o
+            ok = ok and all(
+                _is(o.get(k), _NUM) for k in ("success_training_starts", "success_random_starts")
+            )
+            _need(ok, f, f"{where}.annex.options[{i}]", "an annexed option")
+
+
+def check_result(doc: Any, f: Path) -> None:
+    """Refuse ``doc`` (read from ``f``) unless it has what a stream's report reads, before
+    anything is written: :class:`InvalidInputError` naming the first entry that is wrong."""
+    _need(isinstance(doc, dict), f, "top level", "an object")
+    st = doc.get("stream")
+    _need(isinstance(st, dict), f, "stream", "an object")
+    _need(isinstance(st.get("name"), str), f, "stream.name", "a string")
+    _need(isinstance(st.get("path"), str), f, "stream.path", "a string")
+    _need(_is(doc.get("seeds"), int), f, "seeds", "an integer")
+    tasks = st.get("tasks")
+    _need(isinstance(tasks, list) and bool(tasks), f, "stream.tasks", "a non-empty list")
+    for k, t in enumerate(tasks):
+        ok = isinstance(t, dict) and _is(t.get("steps"), int) and t["steps"] > 0
+        _need(ok, f, f"stream.tasks[{k}]", "an object with its steps")
+    results = doc.get("results")
+    _need(isinstance(results, list) and bool(results), f, "results", "a non-empty list")
+    for s, res in enumerate(results):
+        rows = res.get("tasks") if isinstance(res, dict) else None
+        ok = isinstance(rows, list) and len(rows) == len(tasks)
+        _need(ok, f, f"results[{s}].tasks", f"the stream's {len(tasks)} task(s)")
+        for k, r in enumerate(rows):
+            _check_task_row(r, f, f"results[{s}].tasks[{k}]")
+    failed = doc.get("failed", [])
+    ok = isinstance(failed, list)
+    ok = ok and all(isinstance(o, dict) and {"seed", "failed"} <= set(o) for o in failed)
+    _need(ok, f, "failed", "a list of {seed, failed} objects")
 
 
 def success_band(curves: list[list[list[float]]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

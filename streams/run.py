@@ -480,8 +480,10 @@ def _finished_seeds(
             continue
         try:
             kept = json.loads(f.read_text())
-        except json.JSONDecodeError:
+        except (json.JSONDecodeError, UnicodeDecodeError):
             continue  # not a result this stream finished writing
+        if not (isinstance(kept, dict) and isinstance(kept.get("result"), dict)):
+            continue  # JSON, but not what _run_seed_kept writes: run the seed again
         if _same(kept.get("stream"), _stream_key(spec)):
             done[s] = kept["result"]
     return done

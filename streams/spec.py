@@ -191,6 +191,29 @@ def _check_task(spec: TaskSpec, env: str, where: str) -> None:
         validate_for_env(task_config(env, spec, [], 0))
     except (InvalidInputError, NotFoundError) as exc:
         raise InvalidInputError(f"{where}: {exc}") from None
+    _check_abstraction(spec, env, where)
+
+
+def _check_abstraction(spec: TaskSpec, env: str, where: str) -> None:
+    """Refuse an abstraction that does not fit the env family's observations, as annex would
+    after the task trained: annex's own check, the abstraction applied to an observation of
+    the task (``held-object`` reads Kitchen's layout, CraftWorld's is another size)."""
+    if spec.abstraction == "none":
+        return
+    from optlib.adaptation.neural_option import Abstraction
+    from optlib.envs.catalog import family
+
+    made = family(env).make_env(spec.task)
+    try:
+        obs, _ = made.reset(seed=0)
+    finally:
+        made.close()
+    try:
+        Abstraction(spec.abstraction)(obs)
+    except (InvalidInputError, NotFoundError) as exc:
+        raise InvalidInputError(
+            f"{where}: abstraction {spec.abstraction!r} does not fit {env}'s observations: {exc}"
+        ) from None
 
 
 def load_stream(path: str | Path) -> StreamSpec:
@@ -271,6 +294,10 @@ def load_stream(path: str | Path) -> StreamSpec:
             )
         if spec.steps <= 0 or spec.window <= 0 or spec.log_every <= 0:
             raise InvalidInputError(f"{where}: steps, window and log_every must be positive")
+        # `optlib train` may skip its evaluation (0), a stream may not: the evaluation's
+        # episodes are its success figure, what annex learns from and what retention reruns.
+        if spec.eval_episodes < 1:
+            raise InvalidInputError(f"{where}: eval_episodes must be >= 1")
         _check_task(spec, env, where)
         for o in spec.options or []:
             if o in remove:
@@ -285,6 +312,18 @@ def load_stream(path: str | Path) -> StreamSpec:
         if not isinstance(v, int) or isinstance(v, bool) or not lo <= v <= hi:
             raise InvalidInputError(f"stream file {p}: [index] {k} must be in [{lo}, {hi}]")
     return StreamSpec(name, env, tasks, list(remove), str(p), index)
+
+
+_TASK_KEY_OF = {
+    "run.total_steps": "steps",
+    "run.eval_episodes": "eval_episodes",
+    "run.window": "window",
+    "run.log_every": "log_every",
+    "num_envs": "num_envs",
+    "mode": "mode",
+    "relocate_after_option": "relocate_after_option",
+}
+"""The ``AgentConfig`` fields (dotted names) that a task key sets: never in its ``config``."""
 
 
 def task_config(env: str, spec: TaskSpec, options: list[str], seed: int) -> AgentConfig:
@@ -312,5 +351,12 @@ def task_config(env: str, spec: TaskSpec, options: list[str], seed: int) -> Agen
         name = dotted_name(k)
         if name is None or name in ("env", "task", "options", "base", "run.seed"):
             raise InvalidInputError(f"task {spec.task}: config key {k!r} is not settable here")
+        # Through config these would bypass the task key's checks and --max-steps, and the
+        # stream's figures would read a budget that the run did not have.
+        if name in _TASK_KEY_OF:
+            raise InvalidInputError(
+                f"task {spec.task}: config key {k!r} is the task's own key "
+                f"{_TASK_KEY_OF[name]} (set it in the task, not in config)"
+            )
     kw.update(canonical(flat))
     return for_env(env, options=options, base=True, seed=seed, **kw)

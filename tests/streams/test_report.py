@@ -1,0 +1,91 @@
+"""``optlib stream report DIR`` over a stream.json that is JSON but not a stream's result: one
+error line, exit 2, nothing written into DIR (streams/report.py's check_result)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from optlib.cli.main import main
+from optlib.streams import run_stream
+
+STREAM = (
+    'name = "rep"\nenv = "craftworld"\n[[task]]\ntask = "plank"\noptions = ["get_wood"]\n'
+    "steps = 200\nnum_envs = 2\neval_episodes = 2\nwindow = 100\nlog_every = 100\n"
+    "baseline = false\nannex = false\n"
+)
+
+
+@pytest.fixture(scope="module")
+def result(tmp_path_factory) -> dict:
+    """A real stream.json of a one-task stream (explicit options: no index to fit)."""
+    d = tmp_path_factory.mktemp("stream")
+    (d / "s.toml").write_text(STREAM)
+    run_stream(d / "s.toml", out=d / "out")
+    return json.loads((d / "out" / "stream.json").read_text())
+
+
+def _report(d, capsys, doc) -> tuple[int, str]:
+    d.mkdir()
+    (d / "stream.json").write_text(json.dumps(doc))
+    code = main(["stream", "report", str(d)])
+    return code, capsys.readouterr().err
+
+
+def _broken(doc: dict, how: str) -> dict:
+    row = doc["results"][0]["tasks"][0]
+    if how == "no annex":
+        del row["annex"]
+    elif how == "curve of text":
+        row["curve"] = "x"
+    elif how == "a task short":
+        doc["results"][0]["tasks"] = []
+    elif how == "steps of text":
+        doc["stream"]["tasks"][0]["steps"] = "many"
+    elif how == "annexed without options":
+        row["annex"] = {"status": "annexed"}
+    elif how == "no eval_success":
+        del row["eval_success"]
+    return doc
+
+
+@pytest.mark.parametrize(
+    "doc",
+    [{"bad": 1}, [], {"results": [{}]}, None, 5, "text", {"stream": [], "results": []}],
+    ids=repr,
+)
+def test_stream_report_refuses_json_that_is_not_a_stream_result(tmp_path, capsys, doc):
+    code, err = _report(tmp_path / "D", capsys, doc)
+    assert code == 2, err
+    assert err.startswith(
+        f"optlib: error: {tmp_path / 'D' / 'stream.json'} is not a stream result ("
+    )
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert sorted(p.name for p in (tmp_path / "D").iterdir()) == ["stream.json"]
+
+
+@pytest.mark.parametrize(
+    "how",
+    [
+        "no annex",
+        "curve of text",
+        "a task short",
+        "steps of text",
+        "annexed without options",
+        "no eval_success",
+    ],
+)
+def test_stream_report_refuses_a_damaged_result(tmp_path, capsys, result, how):
+    code, err = _report(tmp_path / "D", capsys, _broken(json.loads(json.dumps(result)), how))
+    assert code == 2, err
+    assert "is not a stream result (results[0]" in err or "(stream.tasks[0]" in err, err
+    assert err.count("\n") == 1
+    assert sorted(p.name for p in (tmp_path / "D").iterdir()) == ["stream.json"]
+
+
+def test_stream_report_of_a_real_result_is_written(tmp_path, capsys, result):
+    code, err = _report(tmp_path / "D", capsys, result)
+    assert code == 0, err
+    names = {p.name for p in (tmp_path / "D").iterdir()}
+    assert {"report.md", "transfer.png", "curves.png", "library.png"} <= names

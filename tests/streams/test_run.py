@@ -1,0 +1,30 @@
+"""``--resume`` over a kept seed file that is JSON but not a seed's result (streams/run.py)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from optlib.cli.main import main
+
+STREAM = (
+    'name = "res"\nenv = "craftworld"\n[[task]]\ntask = "plank"\noptions = ["get_wood"]\n'
+    "steps = 200\nnum_envs = 2\neval_episodes = 2\nwindow = 100\nlog_every = 100\n"
+    "baseline = false\nannex = false\n"
+)
+
+
+@pytest.mark.parametrize("kept", ["[]", '{"stream": 1}', '{"result": []}', "\xff"])
+def test_stream_resume_runs_again_a_seed_whose_kept_file_is_no_result(tmp_path, capsys, kept):
+    (tmp_path / "s.toml").write_text(STREAM)
+    argv = ["stream", str(tmp_path / "s.toml"), "--out", str(tmp_path / "out")]
+    assert main(argv) == 0
+    seed_file = tmp_path / "out" / "seed-0.json"
+    seed_file.write_bytes(kept.encode("latin-1"))  # "\xff": not UTF-8
+    capsys.readouterr()
+    # before: an AttributeError traceback (exit 1) for a list, a KeyError for no "result"
+    code = main([*argv, "--resume"])
+    assert code == 0, capsys.readouterr().err
+    assert json.loads(seed_file.read_text())["result"]["seed"] == 0  # run again, kept anew
+    assert json.loads((tmp_path / "out" / "stream.json").read_text())["resumed_seeds"] == []

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import textwrap
 import threading
@@ -189,19 +190,24 @@ def store_results(db: str | Path, results: Sequence[TrainResult], kind: str = "t
 def summarize(results: Sequence[TrainResult]) -> dict[str, Any]:
     """Per-seed final mean reward and steps to 0.9 of it, and their mean / std over seeds."""
     per_seed = [
-        {
-            "seed": r.config["run"]["seed"],
-            "final_mean_reward": r.metrics["final_mean_reward"],
-            "steps_to_90pct": r.metrics["steps_to_90pct"],
-            "final_success_rate": r.metrics["final_success_rate"],
-            "eval_success_rate": r.metrics.get("eval_success_rate"),
-            "train_seconds": r.metrics["train_seconds"],
+        {  # NaN (no finished episode) as None: what the CLI's JSON prints, and JSON itself
+            k: None if isinstance(v, float) and math.isnan(v) else v
+            for k, v in {
+                "seed": r.config["run"]["seed"],
+                "final_mean_reward": r.metrics["final_mean_reward"],
+                "steps_to_90pct": r.metrics["steps_to_90pct"],
+                "final_success_rate": r.metrics["final_success_rate"],
+                "eval_success_rate": r.metrics.get("eval_success_rate"),
+                "train_seconds": r.metrics["train_seconds"],
+            }.items()
         }
         for r in results
     ]
-    finals = np.array([p["final_mean_reward"] for p in per_seed], dtype=np.float64)
     # over the seeds that finished an episode; None where none did (no data is not a 0)
-    finals = finals[~np.isnan(finals)]
+    finals = np.array(
+        [p["final_mean_reward"] for p in per_seed if p["final_mean_reward"] is not None],
+        dtype=np.float64,
+    )
     return {
         "seeds": per_seed,
         "mean_final_reward": float(finals.mean()) if len(finals) else None,

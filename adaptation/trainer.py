@@ -97,22 +97,27 @@ def make_options(api: Any, names: list[str], library: str | None, seed: int = 0)
     options (loaded from ``library``), else a NotFoundError naming them. A library option of
     another family is refused: it would read states this family's env does not have."""
     shipped = set(api.option_names())
-    out = []
+    out, seen = [], {}
     for name in names:
+        same = name  # what it is: a pre-encoded option by name, a learnt one by its version
         if name in shipped or library is None:
             out.append(api.make_option(name))
-            continue
-        from optlib.adaptation.neural_option import load_option
-        from optlib.library import OptionLibrary
+        else:
+            from optlib.adaptation.neural_option import load_option
+            from optlib.library import OptionLibrary
 
-        with OptionLibrary.open(library) as lib:
-            env = lib.get(name).env
-            if env != api.FAMILY:
-                raise InvalidInputError(
-                    f"option {name!r} is a {env} option, not a {api.FAMILY} one "
-                    f"(see: optlib ls --env {api.FAMILY})"
-                )
-            out.append(load_option(lib, name, seed=seed))
+            with OptionLibrary.open(library) as lib:
+                rec = lib.get(name)
+                if rec.env != api.FAMILY:
+                    raise InvalidInputError(
+                        f"option {name!r} is a {rec.env} option, not a {api.FAMILY} one "
+                        f"(see: optlib ls --env {api.FAMILY})"
+                    )
+                same = rec.ref if rec.kind == "neural" else rec.name
+                out.append(load_option(lib, name, seed=seed))
+        if same in seen:
+            raise InvalidInputError(f"options {seen[same]!r} and {name!r} are the same option")
+        seen[same] = name
     return out
 
 

@@ -320,7 +320,9 @@ def prepare(
             )
         )
     fresh = [p for p in plans if p.new_version_of is None]
-    for p, nm in zip(fresh, landing_names([p.name for p in fresh], name, lib.exists), strict=True):
+    for p, nm in zip(
+        fresh, landing_names([p.name for p in fresh], name, lib.exists, force), strict=True
+    ):
         p.name = p.option.name = nm
     if problems:  # near-duplicates: the caller decides (force)
         raise DuplicateOptionError("; ".join(problems))

@@ -417,17 +417,26 @@ def learn_subtasks(
 
 
 def landing_names(
-    names: Sequence[str], given: str | None, exists: Callable[[str], bool]
+    names: Sequence[str], given: str | None, exists: Callable[[str], bool], force: bool = False
 ) -> list[str]:
     """The names of the new options that land (``names``: their effect slugs, in order).
 
     With a ``given`` name: that name for one, ``NAME_1``, ``NAME_2``... for several (only what
-    lands is numbered). Without: the slugs, where one is taken - by a library option
+    lands is numbered), refused where the library has it already unless ``force``. Without: the slugs, where one is taken - by a library option
     (``exists``) or an earlier new one - numbered from 2 (``make_bridge_2``): one name, one
     behaviour, since a later version of a name would stand in for it wherever it is offered.
     """
     if given is not None:
-        return [given] if len(names) == 1 else [f"{given}_{i + 1}" for i in range(len(names))]
+        out = [given] if len(names) == 1 else [f"{given}_{i + 1}" for i in range(len(names))]
+        for n in out:  # the same rule: a given name that is taken would add a version of it
+            if exists(n) and not force:
+                from optlib.annexation.errors import DuplicateOptionError
+
+                raise DuplicateOptionError(
+                    f"name {n!r} is taken by a library option: a new version of it would stand "
+                    "in for it wherever it is offered (choose another name, or force it)"
+                )
+        return out
     out: list[str] = []
     for n in names:
         cand, k = n, 1

@@ -347,18 +347,12 @@ def retrieve_cmd(
     success); ``needed`` marks the options (or roles) of the planner's shortest plan (default
     mode: top-p over roles at the index's calibrated p)."""
     import optlib
-    from optlib.core.errors import InvalidInputError
+    from optlib.core import args
     from optlib.retrieval.topp import selection
 
     selection(top_p=top_p, top_k=top_k, threshold=threshold)  # bad p: error before opening
-    names = [x.strip() for x in exclude.split(",") if x.strip()]
-    if not names and exclude.strip():  # "," names nothing: a slip rather than a choice
-        raise InvalidInputError(f"--exclude {exclude!r} names no option")
+    names = args.names("--exclude", exclude)
     with _open(db, create=False) as lib:
-        for ref in names:
-            # an unknown option, or another family's, is an error, not silently nothing excluded
-            if (got := lib.get(ref).env) != env:
-                raise InvalidInputError(f"--exclude: {ref!r} is a {got} option, not a {env} one")
         out = optlib.retrieve(
             lib,
             env,

@@ -190,13 +190,12 @@ def train_cmd(
     which it first reached 0.9 of it."""
     import optlib
     from optlib.cli._common import check_db_path
+    from optlib.core import args
 
     check_out_dir(out)
     if options is not None and retrieve:
         raise InvalidInputError("give --options or --retrieve, not both")
-    names = [s.strip() for s in options.split(",") if s.strip()] if options is not None else None
-    if options is not None and not names and options.strip():  # "," names nothing: a slip
-        raise InvalidInputError(f"--options {options!r} names no option")
+    names = None if options is None else args.names("--options", options)
     if top_p is not None and not retrieve:
         raise InvalidInputError("--top-p is the cut of --retrieve: give --retrieve too")
     top_p = 0.9 if top_p is None else top_p

@@ -115,6 +115,8 @@ def family(name: str) -> ModuleType:
 
     Unknown -> NotFoundError listing the families; a module that cannot be imported or breaks
     the contract -> InvalidInputError naming the missing piece."""
+    if not isinstance(name, str):
+        raise InvalidInputError(f"an env family is named by a string, not {name!r}")
     src = _sources()
     key = _key(name)
     if key not in src:

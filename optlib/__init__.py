@@ -132,7 +132,15 @@ def fit_index(
     eval_tasks: int | None = None,
 ) -> dict[str, Any]:
     """Train ``env``'s retrieval index over the library's options: ``optlib index fit``."""
+    from optlib.core import args
+    from optlib.core.limits import MAX_DIM, MAX_EPOCHS, MAX_INDEX_TASKS
     from optlib.retrieval.index import fit_index as _fit
+
+    env = args.text("env", env)
+    tasks = args.optional_count("tasks", tasks, 1, MAX_INDEX_TASKS)
+    epochs = args.optional_count("epochs", epochs, 1, MAX_EPOCHS)
+    eval_tasks = args.optional_count("eval_tasks", eval_tasks, 1, MAX_INDEX_TASKS)
+    seed, dim = args.seed("seed", seed), args.count("dim", dim, 1, MAX_DIM)
 
     with _opened(lib, write=True) as o:
         return _fit(o, env, tasks=tasks, epochs=epochs, seed=seed, dim=dim, eval_tasks=eval_tasks)
@@ -154,11 +162,22 @@ def retrieve(
     (``{env, task, seed, retrieved: [{name, ref, version, prob, needed, role, success,
     members}]}``): one option per role, the most reliable one, unless ``dedupe`` is
     False; never one of ``exclude`` (names or refs)."""
+    from optlib.core import args
+    from optlib.core.errors import InvalidInputError
+    from optlib.core.limits import MAX_LIBRARY_SIZE
     from optlib.retrieval.index import retrieve as _retrieve
     from optlib.retrieval.topp import selection
 
+    env, task, seed = args.text("env", env), args.text("task", task), args.seed("seed", seed)
+    top_p, threshold = args.fraction("top_p", top_p), args.fraction("threshold", threshold)
+    top_k = args.optional_count("top_k", top_k, 1, MAX_LIBRARY_SIZE)
+    dedupe, exclude = args.flag("dedupe", dedupe), args.names("exclude", exclude)
     selection(top_p=top_p, top_k=top_k, threshold=threshold)  # a bad p fails before the open
     with _opened(lib, write=False) as o:
+        for ref in exclude:
+            # an unknown option, or another family's, is an error, not silently nothing excluded
+            if (got_env := o.get(ref).env) != env:
+                raise InvalidInputError(f"exclude: {ref!r} is a {got_env} option, not a {env} one")
         got = _retrieve(
             o,
             env,
@@ -223,23 +242,32 @@ def train(
     from optlib.adaptation.config import preset as preset_overrides
     from optlib.adaptation.runner import plot_curves, run_seeds, store_results, summarize
     from optlib.adaptation.trainer import make_options
+    from optlib.core import args
     from optlib.core.errors import InvalidInputError, NotFoundError
-    from optlib.core.limits import MAX_SEED
+    from optlib.core.limits import MAX_SEED, MAX_SEEDS, MAX_STEPS, MAX_WORKERS
     from optlib.envs.catalog import family
 
+    env, task = args.text("env", env), args.text("task", task)
+    options = None if options is None else args.names("options", options)
+    retrieve, base = args.flag("retrieve", retrieve), args.flag("base", base)
+    offpolicy, relocate = args.flag("offpolicy", offpolicy), args.flag("relocate", relocate)
+    resume, store = args.flag("resume", resume), args.flag("store", store)
+    top_p = args.fraction("top_p", top_p)
+    steps = args.optional_count("steps", steps, 1, MAX_STEPS)
+    seeds = args.count("seeds", seeds, 1, MAX_SEEDS)
+    seed_start = args.seed("seed_start", seed_start)
+    workers = args.optional_count("workers", workers, 1, MAX_WORKERS)
+    out = args.path("out", out)
+    if out is not None and Path(out).exists() and not Path(out).is_dir():
+        raise InvalidInputError(f"out {out} is a file, not a folder")
+    if overrides is not None and not isinstance(overrides, dict):
+        raise InvalidInputError(f"overrides must be a dict of field: value, got {overrides!r}")
     if seeds < 1 or seed_start < 0 or seed_start + seeds - 1 > MAX_SEED:
         raise InvalidInputError(f"seeds must lie in [0, {MAX_SEED}] (--seed-start + --seeds - 1)")
     if resume and out is None:
         raise InvalidInputError("--resume needs --out (where the checkpoints are)")
     if options is not None and retrieve:
         raise InvalidInputError("give --options or --retrieve, not both")
-    if isinstance(options, str):
-        given = options
-        options = [s.strip() for s in options.split(",") if s.strip()]
-        if (
-            not options and given.strip()
-        ):  # "," or " , ": names nothing, a slip rather than a choice
-            raise InvalidInputError(f"--options {given!r} names no option")
     api = family(env)
     shipped = set(api.option_names())
     path = _path(lib) if lib is not None else None
@@ -345,8 +373,14 @@ def annex(
     and fit their keys, in one transaction: ``optlib annex``."""
     from optlib.annexation.annex import AnnexSettings
     from optlib.annexation.annex import annex as _annex
+    from optlib.core import args
+    from optlib.core.limits import MAX_RUN_ID, MAX_WORLDS
     from optlib.library.store import check_name
 
+    run_id = args.count("run_id", run_id, 1, MAX_RUN_ID)
+    abstraction, force = args.text("abstraction", abstraction), args.flag("force", force)
+    worlds = args.count("worlds", worlds, 1, MAX_WORLDS)
+    seed, greedy = args.seed("seed", seed), args.flag("greedy", greedy)
     if name is not None:
         check_name(name)  # a bad name fails before the evaluation, not at the final write
     settings = AnnexSettings(eval_worlds=worlds, seed=seed, greedy=greedy)
@@ -371,9 +405,20 @@ def run_stream(
     what finished is written, then :class:`~optlib.core.errors.RunFailed` names the failures;
     ``resume`` runs only the seeds that OUT holds no finished result of.
     Returns ``{summary, files, results}``, as ``optlib stream --json``."""
+    from optlib.core import args
+    from optlib.core.errors import InvalidInputError
+    from optlib.core.limits import MAX_SEEDS, MAX_WORKERS
     from optlib.streams import load_stream
     from optlib.streams import run_stream as _run_stream
 
+    if not isinstance(stream, str | os.PathLike):
+        raise InvalidInputError(f"stream must be a stream file or a shipped name, got {stream!r}")
+    seeds, workers = (
+        args.count("seeds", seeds, 1, MAX_SEEDS),
+        args.count("workers", workers, 1, MAX_WORKERS),
+    )
+    seed_start, out = args.seed("seed_start", seed_start), args.path("out", out)
+    quiet, resume = args.flag("quiet", quiet), args.flag("resume", resume)
     load_stream(stream)  # a bad stream file is named first, before its library
     path = _path(lib) if lib is not None else None
     if path is not None:

@@ -89,3 +89,86 @@ def test_annex_refuses_an_unknown_run(tmp_path):
     optlib.init(db)
     with pytest.raises(OptlibError):
         optlib.annex(db, 99)
+
+
+_TRAIN = {"env": "craftworld", "task": "plank", "options": ["get_wood"], "store": False}
+
+
+@pytest.mark.parametrize(
+    "kw, needle",
+    [
+        (dict(seeds=10**6), "seeds must be in [1, 100]"),  # it ran until killed
+        (dict(seeds=True), "seeds must be an integer, got True"),  # it named workers
+        (dict(seeds=1.5), "seeds must be an integer"),
+        (dict(seed_start=None), "seed_start must be an integer"),
+        (dict(env=3), "env must be a string"),  # an AttributeError in the catalog
+        (dict(options=5), "options must be option names"),
+        (dict(out=5), "out must be a path"),
+        (dict(overrides="lr=0.1"), "overrides must be a dict"),  # read a letter at a time
+        (dict(base="no"), "base must be True or False"),
+        (dict(resume="no", out="x"), "resume must be True or False"),
+        (dict(options=["get_wood", "get_wood@1"]), "are the same option"),
+    ],
+)
+def test_train_checks_its_arguments_as_the_cli_does(tmp_path, kw, needle):
+    db = tmp_path / "lib.db"
+    optlib.init(db)
+    args = {**_TRAIN, **kw}
+    before = db.read_bytes()
+    with pytest.raises(InvalidInputError) as exc:
+        optlib.train(db, args.pop("env"), args.pop("task"), steps=100, **args)
+    assert needle in str(exc.value) and db.read_bytes() == before
+
+
+def test_train_out_that_is_a_file_is_refused(tmp_path):
+    (tmp_path / "text.txt").write_text("notes\n")
+    with pytest.raises(InvalidInputError, match="is a file, not a folder"):
+        optlib.train(None, "craftworld", "plank", steps=100, store=False, out=tmp_path / "text.txt")
+
+
+def test_train_records_are_json_with_numpy_ints_and_no_episode():
+    import numpy as np
+
+    run = optlib.train(None, "craftworld", "plank", steps=np.int64(100), store=False, workers=1)
+    # no finished episode: None, as the CLI's JSON prints it, not NaN
+    assert run["seeds"][0]["final_mean_reward"] is None and run["mean_final_reward"] is None
+    assert run["steps"] == 100 and type(run["steps"]) is int
+    json.dumps(run, allow_nan=False)
+
+
+@pytest.mark.parametrize(
+    "call, needle",
+    [
+        (lambda db: optlib.fit_index(db, "craftworld", tasks=10**9), "tasks must be in"),
+        (lambda db: optlib.fit_index(db, "craftworld", tasks=2.7), "tasks must be an integer"),
+        (lambda db: optlib.fit_index(db, "craftworld", dim=5000), "dim must be in [1, 4096]"),
+        (lambda db: optlib.fit_index(db, "craftworld", seed=-1), "seed must be in"),
+        (lambda db: optlib.retrieve(db, "craftworld", "plank", seed=1.5), "seed must be an int"),
+        (lambda db: optlib.retrieve(db, "craftworld", "plank", threshold="x"), "finite number"),
+        (lambda db: optlib.retrieve(db, "craftworld", "plank", dedupe="no"), "True or False"),
+        (lambda db: optlib.retrieve(db, "craftworld", "plank", exclude=5), "option names"),
+        (lambda db: optlib.annex(db, 1, worlds=10**9), "worlds must be in [1, 10000]"),
+        (lambda db: optlib.annex(db, 1, worlds=0), "worlds must be in"),
+        (lambda db: optlib.annex(db, 1, force="no"), "force must be True or False"),
+        (lambda db: optlib.run_stream(5), "stream must be a stream file"),
+        (lambda db: optlib.run_stream("demo-stream", seeds=0), "seeds must be in"),
+        (lambda db: optlib.run_stream("demo-stream", resume="no"), "True or False"),
+    ],
+)
+def test_the_api_checks_counts_flags_and_types(tmp_path, call, needle):
+    db = tmp_path / "lib.db"
+    optlib.init(db)
+    before = db.read_bytes()
+    with pytest.raises(InvalidInputError) as exc:
+        call(db)
+    assert needle in str(exc.value) and db.read_bytes() == before
+
+
+def test_retrieve_refuses_an_unknown_or_foreign_exclude(tmp_path):
+    db = tmp_path / "lib.db"
+    optlib.init(db)
+    optlib.fit_index(db, "craftworld", tasks=30, epochs=1, eval_tasks=5)
+    with pytest.raises(NotFoundError):
+        optlib.retrieve(db, "craftworld", "plank", exclude=["nonexistent"])
+    with pytest.raises(InvalidInputError, match="'pickup_egg' is a kitchen option"):
+        optlib.retrieve(db, "craftworld", "plank", exclude=["pickup_egg"])

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from optlib.adaptation.networks import actor
+from optlib.annexation.errors import DuplicateOptionError
 from optlib.annexation.segments import (
     Condition,
     Segments,
@@ -82,4 +83,8 @@ def test_landing_names_one_name_one_behaviour():
         "skill_2",
     ]
     assert landing_names(["make_a"], "skill", taken.__contains__) == ["skill"]
+    # a given name the library has: refused (it would become a version of that option)
+    with pytest.raises(DuplicateOptionError, match="'make_plank' is taken"):
+        landing_names(["make_a"], "make_plank", taken.__contains__)
+    assert landing_names(["make_a"], "make_plank", taken.__contains__, force=True) == ["make_plank"]
     assert landing_names([], None, taken.__contains__) == []

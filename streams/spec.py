@@ -151,6 +151,8 @@ def resolve_stream_file(path: str | Path) -> Path:
         if shipped.is_file():
             return shipped
     known = ", ".join(packaged_streams())
+    if p.is_dir():
+        raise InvalidInputError(f"stream file {p} is a folder (shipped streams: {known})")
     raise NotFoundError(f"stream file {p} does not exist (shipped streams: {known})")
 
 

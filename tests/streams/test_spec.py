@@ -96,3 +96,12 @@ def test_stream_counts_at_their_lowest_are_accepted(tmp_path):
     f.write_text(text.replace("window = 100", "window = 0"))
     with pytest.raises(InvalidInputError, match="window and log_every must be positive"):
         load_stream(f)
+
+
+def test_a_stream_path_that_is_a_folder_is_named_as_one(tmp_path):
+    from optlib.core.errors import InvalidInputError
+    from optlib.streams import load_stream
+
+    (tmp_path / "sdir").mkdir()
+    with pytest.raises(InvalidInputError, match="sdir is a folder"):
+        load_stream(tmp_path / "sdir")

@@ -181,11 +181,15 @@ def optimum_cmd(
     family's search can tell: the base network handing over to an option as early as a fastest
     path allows)."""
     from optlib.adaptation.experiments import base_return_band, primitive_optimum, teleport_optima
+    from optlib.core import args
 
     api = _family(env_name)
-    names = [o for o in (options or "").split(",") if o]
+    names = [] if options is None else args.names("--options", options)
+    if options is not None and not options.strip():
+        raise InvalidInputError("--options '' names no option (leave it out for none)")
     for name in names:
         api.make_option(name)  # an unknown option fails here, before any search
+    tasks = tuple(dict.fromkeys(tasks))  # a task given twice is searched (and printed) once
     for task in tasks:
         _task(api, task)  # every task is checked before the first (slow) search
     rows = []

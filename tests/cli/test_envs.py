@@ -83,3 +83,11 @@ def test_optimum_json_and_its_bad_input(capsys):
     assert main(["envs", "optimum", "--env", "craftworld", "--task", "nope"]) == 2
     assert main(["envs", "optimum", "--env", "kitchen"]) == 2
     assert "no primitive search" in capsys.readouterr().err
+
+
+def test_optimum_searches_a_repeated_task_once_and_refuses_empty_options(capsys):
+    argv = ["envs", "optimum", "--env", "craftworld", "--task", "plank", "--episodes", "2"]
+    assert main([*argv, "--task", "plank", "--json"]) == 0
+    assert [r["task"] for r in json.loads(capsys.readouterr().out)] == ["plank"]
+    assert main([*argv, "--options", ""]) == 2
+    assert "names no option" in capsys.readouterr().err

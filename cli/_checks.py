@@ -46,6 +46,8 @@ def check_out_dir(path: str | os.PathLike | None, what: str = "--out") -> None:
     """Refuse an output folder that exists as a file (the first log write would fail)."""
     if path is None:
         return
+    if not str(path).strip():  # "" would write into the current folder's default paths
+        raise InvalidInputError(f"{what} '' names no folder (leave it out for the default)")
     p = Path(path)
     if p.exists() and not p.is_dir():
         raise InvalidInputError(f"{what} {p} is a file, not a folder")

@@ -11,7 +11,7 @@ from typing import Any
 
 import click
 
-from optlib.cli._checks import count
+from optlib.cli._checks import TOP_P, count
 from optlib.cli._common import db_option, emit_json, emit_table, json_option
 from optlib.cli.bench import bench
 from optlib.core.limits import (
@@ -204,8 +204,15 @@ def scale_cmd(
             f"--sizes must be integers in [1, {MAX_LIBRARY_SIZE}], got {sizes!r}"
         )
     if kind == "realistic":
-        from optlib.retrieval.scale import realistic_experiment
+        from optlib.envs.catalog import family
+        from optlib.retrieval.scale import realistic_experiment, realistic_minimum
 
+        least = realistic_minimum(family(env))
+        if min(size_list) < least:  # every size is checked before the first (slow) run
+            raise InvalidInputError(
+                f"--sizes: a realistic {env} library holds at least {least} options, "
+                f"got {min(size_list)}"
+            )
         runs = [
             realistic_experiment(
                 env, size=n, tasks=tasks, epochs=epochs, eval_tasks=eval_tasks, seed=seed
@@ -231,6 +238,13 @@ def scale_cmd(
             ],
         )
         return
+    from optlib.envs.catalog import family
+
+    n_real = len(family(env).option_names())
+    if max(size_list) < n_real:  # every size would be skipped: nothing would be measured
+        raise InvalidInputError(
+            f"--sizes: a library of {env} holds its {n_real} options at least, got {sizes!r}"
+        )
     res = scale_experiment(
         env,
         sizes=size_list,
@@ -283,6 +297,10 @@ def continual_cmd(
 ) -> None:
     """Held-out recall of the earlier options while options are added one at a time, each key
     fitted with the query network and the other keys frozen (in memory)."""
+    from optlib.core.errors import InvalidInputError
+
+    if png is not None and not png.lower().endswith(".png"):
+        raise InvalidInputError(f"--png {png}: expected a .png path")
     from optlib.retrieval.continual import continual_experiment, plot_curves
 
     res = continual_experiment(
@@ -425,7 +443,7 @@ def roles_cmd(env: str, show_all: bool, db: str | None, as_json: bool) -> None:
 @click.option(
     "--top-p",
     "top_p",
-    type=click.FloatRange(0.0, 1.0, min_open=True),
+    type=TOP_P,  # a FloatRange lets nan through (every comparison with it is false)
     default=0.95,
     show_default=True,
 )

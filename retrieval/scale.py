@@ -150,6 +150,13 @@ def scale_experiment(
 REALISTIC_KINDS = ("pre-encoded", "older", "annexed", "perturbed", "other-family")
 
 
+def realistic_minimum(api) -> int:
+    """The smallest realistic library of ``api``'s family: its options, each with an older
+    version and two annexed copies (a smaller one would cut an option's older version off
+    below its current one); another family's options and perturbed copies fill the rest."""
+    return 4 * len(api.option_names())
+
+
 def _realistic_library(api, size: int, rng: np.random.Generator) -> list[dict[str, Any]]:
     """The env's options (their current version, 2) plus, per option, an older version (1), two
     copies annexed from different runs (learned options) and perturbed copies, and every
@@ -323,6 +330,11 @@ def realistic_experiment(
         raise InvalidInputError("size, tasks and eval tasks must all be >= 1")
     api = family(env)
     env = api.FAMILY
+    if size < (least := realistic_minimum(api)):
+        raise InvalidInputError(
+            f"a realistic {env} library holds at least {least} options (each option, an older "
+            f"version and two annexed copies), not {size}"
+        )
     rng = seed_everything(seed)
     rows = _realistic_library(api, size, np.random.default_rng([seed, 7]))
     lib = _build_library(rows)

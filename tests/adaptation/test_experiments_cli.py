@@ -153,3 +153,10 @@ def test_a_family_declares_its_default_agent_through_its_hook():
     spelt = {"mask_repeated_noop": True, "mask_backtrack": True, "base_sil": True}
     assert for_env("minigrid", **preset("tuned", "minigrid"), **spelt) == default
     assert preset("thesis", "minigrid") == canonical(PRESETS["thesis"])
+
+
+def test_an_empty_out_is_refused(capsys):
+    """``--out ''`` wrote into the current folder's default experiments/out/."""
+    argv = ["experiment", "table2", "--seeds", "1", "--steps", "50", "--rows", "0", "--out", ""]
+    assert main(argv) == 2
+    assert "--out '' names no folder" in capsys.readouterr().err

@@ -188,3 +188,21 @@ def test_bench_retrieval_json(capsys):
         assert i8["same_set_as_float32"] == 1.0 and i8["kernel"].startswith("numkong")
         assert 0 < i8["logit_error_max"] <= i8["logit_error_bound_max"] < 1
         assert len(i8["logits_sha256"]) == 64
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (
+            ["index", "scale", "--env", "craftworld", "--sizes", "15,20", "--kind", "realistic"],
+            "a realistic craftworld library holds at least 60 options",  # an AssertionError
+        ),
+        (["index", "scale", "--env", "kitchen", "--sizes", "15,20"], "holds its 42 options"),
+        (["index", "continual", "--env", "craftworld", "--png", "c.txt"], "expected a .png"),
+        (["bench", "retrieval", "--options", "50", "--top-p", "nan"], "not a finite number"),
+    ],
+)
+def test_scale_continual_and_bench_refuse_in_one_line(capsys, argv, needle):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and "\n" not in err and "Traceback" not in err

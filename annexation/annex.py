@@ -118,8 +118,9 @@ class AnnexPlan:
 def _run_parts(lib: Any, run_id: int) -> tuple[Any, dict, dict[str, np.ndarray], Segments]:
     run = lib.get_run(run_id)
     config = dict(run.config)
-    if not config.get("base", False):
-        raise AnnexError(f"run {run_id} trained no base network (base=False): nothing to annex")
+    if not config.get("base", False):  # an index fit or an annex has no base in its config
+        why = "trained no base network (base=False)" if "base" in config else "is no training run"
+        raise AnnexError(f"run {run_id} ({run.kind}) {why}: nothing to annex")
     names = set(run.artifacts)
     for need in ("base_actor", "base_segments"):
         if need not in names:

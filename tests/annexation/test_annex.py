@@ -134,6 +134,10 @@ def test_run_without_base_network_is_refused(plank_lib):
     run = lib.add_run(kind="train", env="craftworld", task="plank", config={"base": False})
     with pytest.raises(AnnexError, match="no base network"):
         annex(lib, run)
+    # an index fit's run is no training run: said so, not "base=False"
+    fit = lib.add_run(kind="index", env="craftworld", task="*", config={"tasks": 30})
+    with pytest.raises(AnnexError, match=r"\(index\) is no training run"):
+        annex(lib, fit)
 
 
 def _add_run(lib, net, segs) -> int:

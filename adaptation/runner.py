@@ -50,6 +50,15 @@ def seed_dir(out_dir: str | Path | None, seed: int) -> str | None:
     return None if out_dir is None else str(Path(out_dir) / f"seed{seed}")
 
 
+def _has_checkpoint(folder: str | None) -> bool:
+    """Whether a seed's folder holds a checkpoint (an old pickled one too: resume refuses it)."""
+    from optlib.adaptation.checkpoint import CHECKPOINT, LEGACY_CHECKPOINT
+
+    return folder is not None and any(
+        (Path(folder) / f).exists() for f in (CHECKPOINT, LEGACY_CHECKPOINT)
+    )
+
+
 def run_seeds(
     config: AgentConfig,
     seeds: Sequence[int],
@@ -63,9 +72,17 @@ def run_seeds(
 
     ``workers > 1`` runs seeds in parallel processes (``executor="process"``) - or
     ``executor="ray"`` hands them to a Ray cluster (``ray.init()``: a local one unless
-    ``RAY_ADDRESS`` names another).
+    ``RAY_ADDRESS`` names another). ``resume`` continues each seed's checkpoint in
+    ``out_dir``; where no seed has one it is refused rather than silently started afresh (a
+    seed without one beside seeds with one starts afresh: it stopped before its first).
     """
     jobs = [(config.replace(seed=int(s)), seed_dir(out_dir, s)) for s in seeds]
+    if resume and out_dir is not None and not any(_has_checkpoint(d) for _, d in jobs):
+        which = f"seed {seeds[0]}" if len(seeds) == 1 else f"seeds {seeds[0]}-{seeds[-1]}"
+        raise InvalidInputError(
+            f"nothing to resume in {out_dir}: no checkpoint of {which} there (drop --resume "
+            "to start)"
+        )
     return run_jobs(jobs, workers=workers, executor=executor, resume=resume, desc=config.task)
 
 

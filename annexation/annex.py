@@ -285,7 +285,8 @@ def prepare(
             )
             continue
         twin = same_run_twin(lib, env, run_id, sub.effect, abstraction, exclude=hidden)
-        matches = behaviour_matches(lib, env, task, opt, starts, exclude=hidden)
+        skip = twin is not None and not force  # refused by provenance: no behaviour runs
+        matches = [] if skip else behaviour_matches(lib, env, task, opt, starts, exclude=hidden)
         dup = twin or next((m for m in matches if m["agreement"] >= st.duplicate_threshold), None)
         new_version_of = None
         if dup is not None:
@@ -321,9 +322,8 @@ def prepare(
             )
         )
     fresh = [p for p in plans if p.new_version_of is None]
-    for p, nm in zip(
-        fresh, landing_names([p.name for p in fresh], name, lib.exists, force), strict=True
-    ):
+    landed = landing_names([p.name for p in fresh], name, lib.exists, force)
+    for p, nm in zip(fresh, landed, strict=True):
         p.name = p.option.name = nm
     if problems:  # near-duplicates: the caller decides (force)
         raise DuplicateOptionError("; ".join(problems))

@@ -42,6 +42,15 @@ def check_library_file(path: str | os.PathLike) -> None:
     OptionLibrary.check_openable(path)
 
 
+def check_png(path: str | os.PathLike, what: str = "--out") -> Path:
+    """A path to write a PNG at: refused unless it ends in ``.png`` (matplotlib would pick
+    another format from the name, or fail with a traceback)."""
+    p = Path(path)
+    if p.suffix.lower() != ".png":
+        raise InvalidInputError(f"{what} {path}: expected a .png path")
+    return p
+
+
 def check_out_dir(path: str | os.PathLike | None, what: str = "--out") -> None:
     """Refuse an output folder that exists as a file (the first log write would fail)."""
     if path is None:

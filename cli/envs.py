@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import click
 
-from optlib.cli._checks import count
+from optlib.cli._checks import check_png, count
 from optlib.cli._common import emit_json, emit_table, json_option
 from optlib.cli.bench import bench
 from optlib.core.errors import InvalidInputError, NotFoundError
@@ -118,9 +116,7 @@ def figure_cmd(env_name: str, task: str, seed: int, out: str) -> None:
     if api.FAMILY != "craftworld":
         raise NotFoundError(f"no episode figure for env {env_name!r} (craftworld only)")
     _task(api, task)
-    path = Path(out)
-    if path.suffix.lower() != ".png":
-        raise InvalidInputError(f"--out {out}: expected a .png path")
+    path = check_png(out)
     if not path.parent.is_dir():
         raise InvalidInputError(f"--out {out}: folder {path.parent} does not exist")
     from optlib.envs.craftworld.figures import episode_figure

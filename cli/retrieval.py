@@ -11,7 +11,7 @@ from typing import Any
 
 import click
 
-from optlib.cli._checks import TOP_P, count
+from optlib.cli._checks import TOP_P, check_png, count
 from optlib.cli._common import db_option, emit_json, emit_table, json_option
 from optlib.cli.bench import bench
 from optlib.core.limits import (
@@ -238,13 +238,6 @@ def scale_cmd(
             ],
         )
         return
-    from optlib.envs.catalog import family
-
-    n_real = len(family(env).option_names())
-    if max(size_list) < n_real:  # every size would be skipped: nothing would be measured
-        raise InvalidInputError(
-            f"--sizes: a library of {env} holds its {n_real} options at least, got {sizes!r}"
-        )
     res = scale_experiment(
         env,
         sizes=size_list,
@@ -297,10 +290,8 @@ def continual_cmd(
 ) -> None:
     """Held-out recall of the earlier options while options are added one at a time, each key
     fitted with the query network and the other keys frozen (in memory)."""
-    from optlib.core.errors import InvalidInputError
-
-    if png is not None and not png.lower().endswith(".png"):
-        raise InvalidInputError(f"--png {png}: expected a .png path")
+    if png is not None:
+        check_png(png, "--png")
     from optlib.retrieval.continual import continual_experiment, plot_curves
 
     res = continual_experiment(

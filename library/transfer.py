@@ -18,6 +18,7 @@ file can recompute them.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import struct
@@ -25,16 +26,13 @@ import tempfile
 import zipfile
 import zlib
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from optlib.core.errors import IntegrityError, InvalidInputError, NotFoundError
 from optlib.core.version import code_version
 from optlib.library import tensors as _tensors
 from optlib.library.paths import check_new_or_regular, require_regular, stat_path
-from optlib.library.records import check_action_space, check_condition
-
-if TYPE_CHECKING:
-    from optlib.library.records import OptionRecord
+from optlib.library.records import OptionRecord, check_action_space, check_condition
 
 FORMAT = "optlib-option"
 FORMAT_VERSION = 1
@@ -56,11 +54,8 @@ MANIFEST_FIELDS = frozenset(
     ("format", "format_version", "option", "lineage", "weights", "exported_by")
 )
 """The keys of ``manifest.json``; any other is refused (it would be dropped on import)."""
-OPTION_FIELDS = frozenset(
-    "name version env kind description abstraction abstraction_params action_space initiation "
-    "termination tags metadata created_at".split()
-)
-"""The keys of the manifest's option record (:class:`OptionRecord` without ``id`` and ``ref``)."""
+OPTION_FIELDS = frozenset(f.name for f in dataclasses.fields(OptionRecord)) - {"id"}
+"""The keys of the manifest's option record (:class:`OptionRecord`'s fields but its ``id``)."""
 WEIGHTS_FIELDS = frozenset(("file", "sha256", "nbytes", "tensors"))
 """The keys of the manifest's weights entry."""
 

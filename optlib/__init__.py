@@ -192,23 +192,6 @@ def retrieve(
     return {"env": env, "task": task, "seed": seed, "retrieved": [r.to_dict() for r in got]}
 
 
-def _check_something_to_resume(out: Path, seeds: list[int]) -> None:
-    """``--resume`` where no seed has a checkpoint would silently start afresh: refused. A seed
-    without one beside seeds with one starts afresh (it stopped before its first checkpoint)."""
-    from optlib.adaptation.checkpoint import CHECKPOINT, LEGACY_CHECKPOINT
-    from optlib.adaptation.runner import seed_dir
-    from optlib.core.errors import InvalidInputError
-
-    for s in seeds:
-        folder = Path(str(seed_dir(out, s)))
-        if (folder / CHECKPOINT).exists() or (folder / LEGACY_CHECKPOINT).exists():
-            return
-    which = f"seed {seeds[0]}" if len(seeds) == 1 else f"seeds {seeds[0]}-{seeds[-1]}"
-    raise InvalidInputError(
-        f"nothing to resume in {out}: no checkpoint of {which} there (drop --resume to start)"
-    )
-
-
 def train(
     lib: Any,
     env: str,
@@ -322,8 +305,6 @@ def train(
         with _opened(lib, write=True):
             pass
     seed_list = list(range(seed_start, seed_start + seeds))
-    if resume:
-        _check_something_to_resume(Path(out), seed_list)  # type: ignore[arg-type]
     n_workers = workers if workers is not None else min(seeds, os.cpu_count() or 1)
     results = run_seeds(
         config, seed_list, workers=n_workers, executor=executor, out_dir=out, resume=resume

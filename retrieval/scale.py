@@ -71,7 +71,8 @@ def scale_experiment(
     generated_per_named: int = 4,
 ) -> dict[str, Any]:
     """Rows of held-out recall / set size per library size (sizes below the env's own option
-    count are skipped and listed in ``skipped``)."""
+    count are skipped and listed in ``skipped``; where every size is, nothing is measured:
+    refused before the task instances are collected)."""
     if kind not in ("random", "copies"):
         raise InvalidInputError(f"unknown distractor kind {kind!r} (random or copies)")
     if not sizes or any(int(s) < 1 for s in sizes):
@@ -79,6 +80,11 @@ def scale_experiment(
     api = family(env)
     real = list(api.option_names())
     n_real = len(real)
+    if max(int(s) for s in sizes) < n_real:
+        raise InvalidInputError(
+            f"library sizes: a library of {api.FAMILY} holds its {n_real} options at least, "
+            f"got {list(sizes)}"
+        )
     # a lighter model and task pool than fit_index's defaults: this measures distractors
     n_gen = generated_per_named * len(api.task_names()) if hasattr(api, "sample_tasks") else 0
     splits = D.split_pairs(
@@ -151,10 +157,11 @@ REALISTIC_KINDS = ("pre-encoded", "older", "annexed", "perturbed", "other-family
 
 
 def realistic_minimum(api) -> int:
-    """The smallest realistic library of ``api``'s family: its options, each with an older
-    version and two annexed copies (a smaller one would cut an option's older version off
+    """The smallest realistic library of ``api``'s family: its own rows (each option, an older
+    version and two annexed copies; a smaller one would cut an option's older version off
     below its current one); another family's options and perturbed copies fill the rest."""
-    return 4 * len(api.option_names())
+    rows = _realistic_library(api, 0, np.random.default_rng(0))
+    return sum(r["env"] == api.FAMILY for r in rows)
 
 
 def _realistic_library(api, size: int, rng: np.random.Generator) -> list[dict[str, Any]]:
@@ -192,7 +199,7 @@ def _realistic_library(api, size: int, rng: np.random.Generator) -> list[dict[st
         n = real[i % len(real)]
         rows.append(row(f"{n}.perturbed{i:04d}", 1, n, "perturbed", 0.1, 0.7, fam))
         i += 1
-    return rows[:size]
+    return rows[:size] if size > 0 else rows  # 0: the rows without perturbed copies
 
 
 def _build_library(rows: list[dict[str, Any]]):

@@ -316,32 +316,25 @@ def load_stream(path: str | Path) -> StreamSpec:
     return StreamSpec(name, env, tasks, list(remove), str(p), index)
 
 
-_TASK_KEY_OF = {
-    "run.total_steps": "steps",
-    "run.eval_episodes": "eval_episodes",
-    "run.window": "window",
-    "run.log_every": "log_every",
+_TASK_KEYS = {
+    "total_steps": "steps",
+    "eval_episodes": "eval_episodes",
+    "window": "window",
+    "log_every": "log_every",
     "num_envs": "num_envs",
     "mode": "mode",
     "relocate_after_option": "relocate_after_option",
 }
-"""The ``AgentConfig`` fields (dotted names) that a task key sets: never in its ``config``."""
+"""The ``AgentConfig`` fields that a task key sets (field: the task's key): never in its
+``config``."""
 
 
 def task_config(env: str, spec: TaskSpec, options: list[str], seed: int) -> AgentConfig:
     """The task's ``AgentConfig``: the stream's settings, its preset, then its ``config`` table."""
 
-    kw: dict[str, Any] = dict(
-        task=spec.task,
-        total_steps=spec.steps,
-        mode=spec.mode,
-        relocate_after_option=spec.relocate_after_option,
-        eval_episodes=spec.eval_episodes,
-        window=spec.window,
-        log_every=spec.log_every,
-        checkpoint_every=0,
-        num_envs=spec.num_envs,
-    )
+    kw: dict[str, Any] = {field: getattr(spec, key) for field, key in _TASK_KEYS.items()}
+    kw.update(task=spec.task, checkpoint_every=0)
+    own = {dotted_name(field): key for field, key in _TASK_KEYS.items()}
     kw.update(preset(spec.preset, env))
     # Keys by flat or dotted name; TOML's dotted keys (``{sil.batch = 16}``) arrive as tables.
     flat = {
@@ -355,10 +348,10 @@ def task_config(env: str, spec: TaskSpec, options: list[str], seed: int) -> Agen
             raise InvalidInputError(f"task {spec.task}: config key {k!r} is not settable here")
         # Through config these would bypass the task key's checks and --max-steps, and the
         # stream's figures would read a budget that the run did not have.
-        if name in _TASK_KEY_OF:
+        if name in own:
             raise InvalidInputError(
                 f"task {spec.task}: config key {k!r} is the task's own key "
-                f"{_TASK_KEY_OF[name]} (set it in the task, not in config)"
+                f"{own[name]} (set it in the task, not in config)"
             )
     kw.update(canonical(flat))
     return for_env(env, options=options, base=True, seed=seed, **kw)

@@ -30,6 +30,21 @@ class FiniteFloatRange(click.FloatRange):
         return super().convert(rv, param, ctx)
 
 
+def int_list(what: str, text: str, lo: int, hi: int) -> list[int]:
+    """A comma list of distinct integers in ``[lo, hi]`` (``1,64,1024``); an empty item
+    (``1,,2``), a repeat or anything else is refused with one line."""
+    items = [t.strip() for t in text.split(",")]
+    try:
+        out = [int(t) for t in items]
+    except ValueError:
+        raise InvalidInputError(f"{what} takes a comma list of integers, got {text!r}") from None
+    if not all(lo <= v <= hi for v in out):
+        raise InvalidInputError(f"{what} values must be integers in [{lo}, {hi}], got {text!r}")
+    if len(set(out)) != len(out):
+        raise InvalidInputError(f"{what} {text!r} repeats a value")
+    return out
+
+
 TOP_P = FiniteFloatRange(0.0, 1.0, min_open=True)
 """A nucleus mass p in (0, 1]."""
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from optlib.cli._checks import check_png, count
+from optlib.cli._checks import check_png, count, int_list
 from optlib.cli._common import emit_json, emit_table, json_option
 from optlib.cli.bench import bench
 from optlib.core.errors import InvalidInputError, NotFoundError
@@ -17,16 +17,6 @@ def _family(name: str):
         return family(name)
     except ModuleNotFoundError:
         raise NotFoundError(f"env {name!r} is not available in this install yet") from None
-
-
-def _sizes(value: str) -> list[int]:
-    try:
-        sizes = [int(v) for v in value.split(",") if v.strip()]
-    except ValueError:
-        raise click.BadParameter(f"expected comma-separated integers, got {value!r}") from None
-    if not sizes or min(sizes) < 1 or max(sizes) > MAX_BATCH:
-        raise click.BadParameter(f"batch sizes must be integers in [1, {MAX_BATCH}], got {value!r}")
-    return sizes
 
 
 def _task(api, task: str) -> None:
@@ -231,20 +221,22 @@ def optimum_cmd(
 )
 @click.option(
     "--sizes",
-    default="1,64,1024",
-    show_default=True,
-    help=f"Batch sizes (comma list, each at most {MAX_BATCH}).",
+    default=None,
+    help=f"Batch sizes (comma list, each at most {MAX_BATCH}; default: the family's own, "
+    "craftworld and kitchen 1,64,1024; refused for a family with no batched env).",
 )
 @click.option("--seed", default=0, show_default=True, type=count(0, MAX_SEED))
 @json_option
 def bench_env(
-    env_name: str, task: str | None, steps: int, sizes: str, seed: int, as_json: bool
+    env_name: str, task: str | None, steps: int, sizes: str | None, seed: int, as_json: bool
 ) -> None:
     """Steps/s with observations: the single env, and the batched env at each size."""
     api = _family(env_name)
     if not callable(getattr(api, "bench", None)):  # an optional hook (envs.contract.OPTIONAL)
         raise InvalidInputError(f"the {api.FAMILY} env family has no benchmark")
-    kwargs = {"steps": steps, "sizes": _sizes(sizes), "seed": seed}
+    kwargs: dict = {"steps": steps, "seed": seed}
+    if sizes is not None:  # else the family's own (a family with no batched env refuses them)
+        kwargs["sizes"] = int_list("--sizes", sizes, 1, MAX_BATCH)
     if task is not None:
         kwargs["task"] = task
     result = api.bench(**kwargs)
@@ -256,6 +248,10 @@ def bench_env(
         {"setting": f"batched x{b['num_envs']}", "steps_per_s": b["steps_per_s"]}
         for b in result["batched"]
     ]
+    if "teleport_options_per_s" in result:
+        rows.append(
+            {"setting": "teleported options", "steps_per_s": result["teleport_options_per_s"]}
+        )
     emit_table(rows)
     if result.get("smdp_batched"):  # the SMDP layer: batched against as many single envs
         emit_table(
@@ -269,7 +265,20 @@ def bench_env(
                 for b in result["smdp_batched"]
             ]
         )
-    click.echo(f"meets targets: {result.get('meets_targets')}")
+    click.echo(_targets_line(result))
+
+
+def _targets_line(result: dict) -> str:
+    """``targets: single >= 30000 steps/s met; ...`` (a family may set none)."""
+    met = result.get("meets_targets") or {}
+    if not met:
+        return "targets: none set for this family"
+    targets = result.get("targets") or {}
+    parts = [
+        f"{name} >= {targets.get(f'{name}_steps_per_s', '?')} steps/s {'met' if ok else 'NOT met'}"
+        for name, ok in met.items()
+    ]
+    return "targets: " + "; ".join(parts)
 
 
 def register(cli: click.Group) -> None:

@@ -8,7 +8,7 @@ from collections.abc import Callable
 import click
 
 from optlib.adaptation.config import DEFAULT_PRESET
-from optlib.cli._checks import check_out_dir, count
+from optlib.cli._checks import check_out_dir, count, int_list
 from optlib.cli._common import emit_json, emit_table, json_option
 from optlib.cli.train import config_overrides
 from optlib.core.errors import InvalidInputError
@@ -100,14 +100,9 @@ def _config_options(f):
 
 
 def _row_numbers(text: str | None) -> list[int] | None:
-    """``--rows 1,2,6`` as numbers (a one-line error for anything else)."""
-    if text is None:
-        return None
-    try:
-        out = [int(x) for x in text.split(",")]
-    except ValueError:
-        raise InvalidInputError(f"--rows takes row numbers like 1,2,6, not {text!r}") from None
-    return out
+    """``--rows 1,2,6`` as numbers (a one-line error for anything else; the range is checked
+    against the table itself)."""
+    return None if text is None else int_list("--rows", text, 0, MAX_SEED)
 
 
 @experiment.command("table2")

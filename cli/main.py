@@ -7,6 +7,7 @@ Every module in this package (other than ``main`` and ``_``-prefixed helpers) de
 from __future__ import annotations
 
 import importlib
+import os
 import pkgutil
 import sys
 
@@ -15,7 +16,37 @@ import click
 from optlib.core.errors import OptlibError
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+class _Cli(click.Group):
+    """The top group: a reader that closed the pipe (``optlib ls | head``) ends the command
+    with status 0, as it does ``cat``; click would turn it into ``sys.exit(1)``."""
+
+    def make_context(self, *args, **kwargs) -> click.Context:  # `optlib --help | head -1`
+        try:
+            return super().make_context(*args, **kwargs)
+        except BrokenPipeError:
+            _quiet_stdout()
+            raise click.exceptions.Exit(0) from None
+
+    def invoke(self, ctx: click.Context):
+        try:
+            return super().invoke(ctx)
+        except BrokenPipeError:
+            _quiet_stdout()
+            raise click.exceptions.Exit(0) from None
+
+
+def _quiet_stdout() -> None:
+    """Point stdout at /dev/null, so the interpreter's last flush does not fail again."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):  # not a file (a test's captured stream)
+        return
+    null = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(null, fd)
+    os.close(null)
+
+
+@click.group(cls=_Cli, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="optlib")
 @click.option(
     "--db",
@@ -89,7 +120,8 @@ def main(argv: list[str] | None = None) -> int:
         return exc.exit_code
     except click.exceptions.Exit as exc:
         return exc.exit_code
-    except BrokenPipeError:
+    except BrokenPipeError:  # raised outside a command (the help text, the version)
+        _quiet_stdout()
         return 0
     except sqlite3.Error as exc:
         _error(f"the library file could not be read or written ({exc}): run `optlib check`")

@@ -11,7 +11,7 @@ from typing import Any
 
 import click
 
-from optlib.cli._checks import TOP_P, check_png, count
+from optlib.cli._checks import TOP_P, check_png, count, int_list
 from optlib.cli._common import db_option, emit_json, emit_table, json_option
 from optlib.cli.bench import bench
 from optlib.core.limits import (
@@ -195,14 +195,7 @@ def scale_cmd(
     from optlib.core.errors import InvalidInputError
     from optlib.retrieval.scale import scale_experiment
 
-    try:
-        size_list = [int(s) for s in sizes.split(",") if s.strip()]
-    except ValueError as exc:
-        raise InvalidInputError(f"--sizes must be a comma list of integers, got {sizes!r}") from exc
-    if not size_list or not all(1 <= n <= MAX_LIBRARY_SIZE for n in size_list):
-        raise InvalidInputError(
-            f"--sizes must be integers in [1, {MAX_LIBRARY_SIZE}], got {sizes!r}"
-        )
+    size_list = int_list("--sizes", sizes, 1, MAX_LIBRARY_SIZE)
     if kind == "realistic":
         from optlib.envs.catalog import family
         from optlib.retrieval.scale import realistic_experiment, realistic_minimum

@@ -201,11 +201,11 @@ def get_task(name: str) -> Task:
         recipe = tuple(o for p in parts for o in p.recipe)
         conds = tuple(dict.fromkeys(c for p in parts for c in p.conditions))
         return Task(name, recipe, conds)
-    hint = ""
+    hint = f" ({len(cat)} tasks and their a+b composites: `optlib envs tasks --env kitchen`)"
     m = re.match(r"^([a-z]+)_", name)
     if m:
         near = [n for n in cat if n.startswith(m.group(1))][:3]
-        hint = f" (e.g. {', '.join(near)})" if near else ""
+        hint = f" (e.g. {', '.join(near)})" if near else hint
     raise NotFoundError(f"unknown kitchen task {name!r}{hint}")
 
 

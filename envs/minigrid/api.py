@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from optlib.core.errors import InvalidInputError
 from optlib.envs.minigrid import planner as _planner
 from optlib.envs.minigrid.env import (
     ACTION_NAMES,
@@ -216,8 +217,11 @@ def bench(
 ) -> dict[str, Any]:
     """``optlib bench env --env minigrid``: single-env steps/s with observations (uniform random
     actions; ``envs.bench.time_single``, the shape every family reports) and teleported
-    options/s. There is no batched env (``sizes`` is ignored)."""
+    options/s. There is no batched env, so batch ``sizes`` are refused."""
     from optlib.envs.bench import machine, time_single
+
+    if sizes:
+        raise InvalidInputError(f"--sizes: the {FAMILY} env family has no batched env")
 
     single = time_single(BabyAIEnv(task), steps, seed=seed)
     env = BabyAIEnv(task)

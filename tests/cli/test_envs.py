@@ -37,11 +37,27 @@ def test_bench_env_json(capsys):
 
 @pytest.mark.parametrize("family", ["craftworld", "kitchen", "minigrid"])
 def test_bench_env_prints_its_table_for_every_family(family, capsys):
-    assert main(["bench", "env", "--env", family, "--steps", "200", "--sizes", "1"]) == 0
+    sizes = [] if family == "minigrid" else ["--sizes", "1"]  # minigrid has no batched env
+    assert main(["bench", "env", "--env", family, "--steps", "200", *sizes]) == 0
     out = capsys.readouterr().out
-    assert "single" in out and "meets targets" in out
+    assert "single" in out and "targets: " in out and "{" not in out  # a line, not a dict
     if family == "craftworld":  # the batched SMDP layer against as many single envs
         assert "batched / single" in out
+        assert "single >= 30000 steps/s" in out
+    if family == "minigrid":
+        assert "teleported options" in out and "targets: none set" in out
+
+
+def test_bench_env_refuses_sizes_a_family_cannot_batch(capsys):
+    assert main(["bench", "env", "--env", "minigrid", "--steps", "200", "--sizes", "1,2"]) == 2
+    assert "minigrid env family has no batched env" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("sizes", ["1,,2", "2,2", "1,"])
+def test_size_lists_refuse_empty_items_and_repeats(sizes, capsys):
+    assert main(["bench", "env", "--env", "craftworld", "--steps", "200", "--sizes", sizes]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--sizes" in err
 
 
 def test_bad_input_exits_2(capsys):

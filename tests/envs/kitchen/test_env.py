@@ -110,6 +110,8 @@ def test_action_out_of_range(bad):
 def test_unknown_task_and_bad_kwargs():
     with pytest.raises(NotFoundError, match="unknown kitchen task 'put_egg_on_moon'"):
         KitchenEnv("put_egg_on_moon")
+    with pytest.raises(NotFoundError, match=r"'pizza' \(77 tasks .*envs tasks --env kitchen"):
+        KitchenEnv("pizza")  # no near name: where the list is
     with pytest.raises(InvalidInputError):
         KitchenEnv(TASK, render_mode="human")
     with pytest.raises(InvalidInputError):

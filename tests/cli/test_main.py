@@ -1,0 +1,34 @@
+"""The ``optlib`` entry point as a shell runs it: a closed pipe is the reader's choice."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["envs", "options", "--env", "craftworld"],  # a table
+        ["envs", "plan", "--env", "craftworld", "--task", "bridge", "--json"],
+        ["--help"],  # click's own output
+    ],
+)
+def test_a_reader_that_closed_the_pipe_ends_the_command_with_status_0(argv):
+    # `optlib ... | head -1` once head has gone: every write meets a closed pipe
+    read, write = os.pipe()
+    os.close(read)
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "optlib.cli.main", *argv],
+            stdout=write,
+            stderr=subprocess.PIPE,
+            timeout=120,
+        )
+    finally:
+        os.close(write)
+    assert proc.returncode == 0, proc.stderr.decode()
+    assert proc.stderr == b""  # no traceback, no "Exception ignored" at the last flush

@@ -107,12 +107,7 @@ def make_options(api: Any, names: list[str], library: str | None, seed: int = 0)
             from optlib.library import OptionLibrary
 
             with OptionLibrary.open(library) as lib:
-                rec = lib.get(name)
-                if rec.env != api.FAMILY:
-                    raise InvalidInputError(
-                        f"option {name!r} is a {rec.env} option, not a {api.FAMILY} one "
-                        f"(see: optlib ls --env {api.FAMILY})"
-                    )
+                rec = lib.get(name).of_env(api.FAMILY, "option")
                 same = rec.ref if rec.kind == "neural" else rec.name
                 out.append(load_option(lib, name, seed=seed))
         if same in seen:

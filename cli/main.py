@@ -53,7 +53,8 @@ def _quiet_stdout() -> None:
     "db",
     default=None,
     metavar="PATH",
-    help="Library file for every subcommand (same as $OPTLIB_DB; a subcommand's own --db wins).",
+    help="Library file of every command that reads or writes one (same as $OPTLIB_DB; a "
+    "subcommand's own --db wins); envs, bench, experiment and index scale/continual use none.",
 )
 @click.pass_context
 def cli(ctx: click.Context, db: str | None) -> None:

@@ -60,6 +60,16 @@ class OptionRecord:
         """The exact ref of this version, ``name@version``."""
         return f"{self.name}@{self.version}"
 
+    def of_env(self, env: str, what: str) -> OptionRecord:
+        """This record, if it is ``env``'s; else an InvalidInputError naming ``what`` asked for
+        it (another family's option reads states that ``env`` does not have)."""
+        if self.env != env:
+            raise InvalidInputError(
+                f"{what} {self.name!r} is a {self.env} option, not a {env} one "
+                f"(see: optlib ls --env {env})"
+            )
+        return self
+
     def to_dict(self) -> dict[str, Any]:
         """The record as plain JSON-able data (with ``ref``)."""
         return {

@@ -163,7 +163,6 @@ def retrieve(
     members}]}``): one option per role, the most reliable one, unless ``dedupe`` is
     False; never one of ``exclude`` (names or refs)."""
     from optlib.core import args
-    from optlib.core.errors import InvalidInputError
     from optlib.core.limits import MAX_LIBRARY_SIZE
     from optlib.retrieval.index import retrieve as _retrieve
     from optlib.retrieval.topp import selection
@@ -176,8 +175,7 @@ def retrieve(
     with _opened(lib, write=False) as o:
         for ref in exclude:
             # an unknown option, or another family's, is an error, not silently nothing excluded
-            if (got_env := o.get(ref).env) != env:
-                raise InvalidInputError(f"exclude: {ref!r} is a {got_env} option, not a {env} one")
+            o.get(ref).of_env(env, "exclude:")
         got = _retrieve(
             o,
             env,

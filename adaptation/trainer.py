@@ -174,6 +174,14 @@ class Trainer:
             )
             for _ in range(config.num_envs)
         ]
+        inner = self.envs[0].env.unwrapped
+        if self.out_dir is not None and not all(
+            callable(getattr(inner, m, None)) for m in ("state_dict", "load_state_dict")
+        ):  # refused now, not when the run's last checkpoint is written
+            raise InvalidInputError(
+                f"the {config.env} env cannot be checkpointed (its env has no state_dict / "
+                "load_state_dict: docs/envs/plugins.md), so it trains without --out"
+            )
         self.vec = None
         make_smdp = getattr(self.api, "make_smdp_vector", None)
         self.smdp = (

@@ -117,12 +117,9 @@ def feature_names(env: str, obs_dim: int) -> list[str]:
     except OptlibError:
         api = None
     fn = getattr(api, "obs_feature_names", None) if api is not None else None
-    if callable(fn):
-        try:
-            names = list(fn())
-        except Exception:  # noqa: BLE001 - a layout helper that fails only loses the names
-            names = []
-        if len(names) == obs_dim:
+    if callable(fn):  # a plugin's hook is checked against its observation when it loads
+        names = list(fn())
+        if len(names) == obs_dim:  # else an abstracted observation: named below or by index
             return names
     if env.lower() == "craftworld":
         craft = _craftworld_names(obs_dim)

@@ -20,15 +20,16 @@ def demo_cmd(db: str | None, out: str, as_json: bool) -> None:
     learnt by the augmented agent and its base network annexed as make_plank, then hammer and
     bed retrieved through the index and learnt with it, each against its baseline without it.
     Prints the stream's table and writes its PNGs."""
+    from optlib import register_builtins
     from optlib.envs.builtins import builtin_specs
-    from optlib.library import register_options
     from optlib.streams import STREAMS_DIR, load_stream, run_stream
 
     stream = STREAMS_DIR / "demo-stream.toml"
     load_stream(stream)  # the shipped file is checked before the library is touched
     check_out_dir(out)
+    specs = builtin_specs()
     with open_library(db, write=True, create=True) as lib:  # what `optlib init` does
-        path, added = lib.path, register_options(lib, builtin_specs())
+        path, added = lib.path, register_builtins(lib, specs)
     if added and not as_json:
         click.echo(f"initialised {path}: added {added} pre-encoded options", err=True)
     doc = run_stream(stream, db=path, seeds=1, out=out, quiet=as_json)

@@ -30,7 +30,7 @@ from optlib.cli._common import (
 from optlib.core.errors import IntegrityError, InvalidInputError
 from optlib.envs.builtins import builtin_specs
 from optlib.envs.catalog import families
-from optlib.library import OptionLibrary, register_options
+from optlib.library import OptionLibrary
 
 QUERY_TIMEOUT_S = 10.0
 """Default time limit of ``optlib query`` (``--timeout``)."""
@@ -82,10 +82,11 @@ def _env_filter(env: str | None, lib: OptionLibrary) -> str | None:
 @json_option
 def init_cmd(db: str | None, as_json: bool) -> None:
     """Create the library file (if needed) and register the pre-encoded options."""
-    from optlib import init_record
+    from optlib import init_record, register_builtins
 
+    specs = builtin_specs()  # first: a family that cannot list its options leaves no file
     with open_library(db, write=True, create=True) as lib:
-        out = init_record(lib, register_options(lib, builtin_specs()))
+        out = init_record(lib, register_builtins(lib, specs))
         created, added, counts = out["created"], out["added"], out["options_by_env"]
     if as_json:
         emit_json(out)

@@ -34,6 +34,7 @@ import numpy as np
 
 from optlib.core.errors import InvalidInputError, NotFoundError
 from optlib.envs.contract import ENTRY_POINT_GROUP, check_family
+from optlib.envs.guard import GuardedFamily, check_values
 
 BUILTINS: dict[str, str] = {
     "craftworld": "optlib.envs.craftworld.api",
@@ -91,6 +92,14 @@ def _sources() -> dict[str, tuple[str, str, str | None]]:
         key = _key(ep.name)
         dist = getattr(ep.dist, "name", None) or "an installed package"
         where = f"entry point {ep.name} = {ep.value} (from {dist})"
+        if key in EXTRAS and key not in out:  # the optional built-in's name, not installed
+            out[key] = (
+                ep.value,
+                where,
+                f"{where}: the env family name {key!r} is the built-in "
+                f"one's (pip install '{EXTRAS[key][2]}')",
+            )
+            continue
         if key in out and out[key][0] != ep.value:
             # Two modules behind one name: refuse the name rather than pick one silently.
             module, first, _ = out[key]
@@ -110,7 +119,7 @@ def families() -> list[str]:
     return [*BUILTINS, *sorted(k for k in src if k not in BUILTINS)]
 
 
-def family(name: str) -> ModuleType:
+def family(name: str) -> ModuleType | GuardedFamily:
     """The module of an env family, checked against the contract, e.g. ``family("craftworld")``.
 
     Unknown -> NotFoundError listing the families; a module that cannot be imported or breaks
@@ -147,6 +156,9 @@ def family(name: str) -> ModuleType:
         raise InvalidInputError(
             f"env family {where} breaks the contract: FAMILY is {api.FAMILY!r}, not {key!r}"
         )
+    if key not in BUILTINS:  # a plugin: its values tried once, its failures said in one line
+        check_values(api, where)
+        api = GuardedFamily(api)
     _LOADED[(key, module)] = api
     return api
 

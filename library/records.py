@@ -20,10 +20,11 @@ from typing import Any
 import numpy as np
 
 from optlib.core.errors import IntegrityError, InvalidInputError
+from optlib.core.names import IDENT_RE, NAME_RE
 
-_NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+:/\-]{0,127}")
+_NAME_RE = NAME_RE
 _ALIAS_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_.\-]{0,63}")
-_IDENT_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.:/\-]{0,127}")
+_IDENT_RE = IDENT_RE
 _OPTION_COLS = (
     "id, name, version, env, kind, description, abstraction, abstraction_params, "
     "action_space, initiation, termination, tags, metadata, created_at"

@@ -63,25 +63,43 @@ def open_library(
     """The library at ``path`` (a context manager). ``create``: make it if missing and register
     every family's pre-encoded options, as ``optlib init`` (existing names are left alone)."""
     from optlib.envs.builtins import builtin_specs
-    from optlib.library import OptionLibrary, register_options
+    from optlib.library import OptionLibrary
 
+    specs = builtin_specs() if create and not readonly else None  # a broken family: no file
     lib = OptionLibrary.open(path, readonly=readonly, create=create and not readonly)
-    if create and not readonly:
+    if specs is not None:
         try:
-            register_options(lib, builtin_specs())
+            register_builtins(lib, specs)
         except BaseException:
             lib.close()
             raise
     return lib
 
 
+def register_builtins(lib: OptionLibrary, specs: list) -> int:
+    """Register ``specs`` (``envs.builtins.builtin_specs``) in ``lib``; the number added. If
+    they are refused (a name another family's option has) in a file this open created, the
+    file goes too: a failed ``init`` leaves nothing behind."""
+    from optlib.library import register_options
+
+    try:
+        return register_options(lib, specs)
+    except BaseException:
+        if lib.created and lib.path is not None:
+            lib.close()
+            for suffix in ("", "-wal", "-shm"):
+                Path(f"{lib.path}{suffix}").unlink(missing_ok=True)
+        raise
+
+
 def init(path: str | os.PathLike[str]) -> dict[str, Any]:
     """Create the library (if needed) and register the pre-encoded options: ``optlib init``."""
     from optlib.envs.builtins import builtin_specs
-    from optlib.library import OptionLibrary, register_options
+    from optlib.library import OptionLibrary
 
+    specs = builtin_specs()  # first: a family that cannot list its options leaves no file
     with OptionLibrary.open(path, create=True, quick_check=True) as lib:
-        return init_record(lib, register_options(lib, builtin_specs()))
+        return init_record(lib, register_builtins(lib, specs))
 
 
 def init_record(lib: OptionLibrary, added: int) -> dict[str, Any]:

@@ -13,7 +13,7 @@ and every optlib command then takes ``--env corridor`` (docs/envs/plugins.md).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 import gymnasium as gym
@@ -150,6 +150,21 @@ class CorridorEnv(gym.Env):
     def relocate_agent(self, rng: np.random.Generator | None = None) -> None:
         rng = rng if rng is not None else self.np_random
         self._state.pos = int(rng.integers(0, LENGTH))
+
+    # -- what `optlib train --out` checkpoints (so that --resume continues exactly) ----------
+    def state_dict(self) -> dict[str, Any]:
+        """The episode as JSON data: the world and the env's generator."""
+        return {
+            "task": self.task,
+            "world": asdict(self._state),
+            "rng": self.np_random.bit_generator.state,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> np.ndarray:
+        """Continue the episode :meth:`state_dict` described; returns its observation."""
+        self.np_random.bit_generator.state = state["rng"]
+        self._state = CorridorState(**state["world"])
+        return self._state.obs
 
 
 class WalkAndUse(Option):

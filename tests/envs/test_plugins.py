@@ -137,6 +137,8 @@ def test_a_plugin_that_breaks_the_contract_is_refused(corridor_site, tmp_path):
     _fake_install(site, "broken_env", broken, "broken")
     for args in (["init"], ["index", "fit", "--env", "broken"], ["train", "--env", "broken",
                  "--task", "open_door", "--options", "get_key"]):  # fmt: skip
+        if args != ["init"]:  # the failed init left no file: one made without the plugin
+            assert _optlib(tmp_path / "nothing", tmp_path, "init").returncode == 0
         p = _optlib(site, tmp_path, *args)
         assert p.returncode == 2, (args, p.stderr)
         (line,) = p.stderr.strip().splitlines()

@@ -82,7 +82,7 @@ class OptionsMixin:
             "SELECT MAX(version) FROM options WHERE name = ?", (name,)
         ).fetchone()[0]
         if latest is None:
-            return NotFoundError(f"unknown option {name!r} (no option of that name in {self.path})")
+            return self._unknown(name)
         if version is not None:
             return NotFoundError(f"option {ref!r} not found: {name} has versions 1..{latest}")
         return NotFoundError(f"option {ref!r} not found: {name} has no alias {alias!r}")
@@ -330,8 +330,25 @@ class OptionsMixin:
         check_name(name)
         out = self.find(name=name, all_versions=True)
         if not out:
-            raise NotFoundError(f"unknown option {name!r} (no option of that name in {self.path})")
+            raise self._unknown(name)
         return out
+
+    def _unknown(self, name: str) -> NotFoundError:
+        """No option is called ``name``; the names it begins (``make_plank_1`` and
+        ``make_plank_2``, where an annex split into two) are the likely meaning."""
+        like = name.replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_")
+        near = [
+            r[0]
+            for r in self.conn.execute(
+                "SELECT DISTINCT name FROM options WHERE name LIKE ? ESCAPE '\\' "
+                "ORDER BY name LIMIT 4",
+                (like + "\\_%",),
+            )
+        ]
+        hint = f"; did you mean {', '.join(near)}?" if near else ""
+        return NotFoundError(
+            f"unknown option {name!r} (no option of that name in {self.path}{hint})"
+        )
 
     def aliases(self, ref: str | None = None) -> list[dict[str, Any]]:
         """Aliases (of the option ``ref`` names, or all): ``{name, alias, ref, updated_at}``."""

@@ -194,3 +194,13 @@ def test_error_messages_are_one_line_and_name_the_thing(filled):
             msg = str(info.value)
             assert "\n" not in msg and thing in msg, msg
             assert info.value.exit_code == 2
+
+
+def test_an_unknown_name_points_at_the_names_an_annex_split_it_into(tmp_path):
+    with OptionLibrary.open(tmp_path / "lib.db", create=True) as lib:
+        for name in ("make_plank_1", "make_plank_2", "make_planks", "make_plankX1"):
+            lib.add(name, env="e", kind="scripted")
+        with pytest.raises(NotFoundError, match=r"did you mean make_plank_1, make_plank_2\?\)$"):
+            lib.get("make_plank")
+        with pytest.raises(NotFoundError, match=r"in .*lib\.db\)$"):  # nothing like it: no hint
+            lib.versions("make_plan")

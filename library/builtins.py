@@ -5,6 +5,8 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import TYPE_CHECKING, Any
 
+from optlib.core.errors import InvalidInputError
+
 if TYPE_CHECKING:
     from optlib.library.store import OptionLibrary
 
@@ -25,7 +27,12 @@ def register_options(lib: OptionLibrary, specs: Iterable[tuple[str, dict[str, An
             name = fields.pop("name")
             if name in have:
                 continue
-            lib.add(name, env=env, **fields)
+            try:
+                lib.add(name, env=env, **fields)
+            except InvalidInputError as exc:  # say whose row it is: a plugin's spec, say
+                if str(exc).startswith(f"option {name!r}"):
+                    raise
+                raise InvalidInputError(f"{env} option {name!r}: {exc}") from None
             have.add(name)
             added += 1
     return added

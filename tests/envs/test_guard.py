@@ -77,6 +77,11 @@ CASES = {
         ["init"],
         "FAMILY 'be nt' is not an env name",
     ),
+    "a spec field the store refuses": (
+        _broken('"tags": ["pre-encoded", FAMILY],', '"tags": "pre-encoded",'),
+        ["init"],
+        "bent option 'get_key': tags must be",
+    ),
     # values checked where they are used
     "a plan naming an unknown option": (
         _broken(PLAN_RETURN, "    return [steps + ['fly_home']]\n"),

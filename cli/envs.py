@@ -234,15 +234,17 @@ def bench_env(
     env_name: str, task: str | None, steps: int, sizes: str | None, seed: int, as_json: bool
 ) -> None:
     """Steps/s with observations: the single env, and the batched env at each size."""
+    from optlib.envs.bench import bench_single
+
     api = _family(env_name)
-    if not callable(getattr(api, "bench", None)):  # an optional hook (envs.contract.OPTIONAL)
-        raise InvalidInputError(f"the {api.FAMILY} env family has no benchmark")
+    hook = getattr(api, "bench", None)  # optional (envs.contract.OPTIONAL): else the single env
+    run = hook if callable(hook) else lambda **kw: bench_single(api, **kw)
     kwargs: dict = {"steps": steps, "seed": seed}
     if sizes is not None:  # else the family's own (a family with no batched env refuses them)
         kwargs["sizes"] = int_list("--sizes", sizes, 1, MAX_BATCH)
     if task is not None:
         kwargs["task"] = task
-    result = api.bench(**kwargs)
+    result = run(**kwargs)
     if as_json:
         emit_json(result)
         return

@@ -46,6 +46,31 @@ def time_single(env: gym.Env, steps: int, *, seed: int = 0) -> dict[str, Any]:
     }
 
 
+def bench_single(
+    api: Any, *, steps: int = 20_000, seed: int = 0, task: str | None = None, sizes: Any = None
+) -> dict[str, Any]:
+    """``optlib bench env`` for a family without its own ``bench`` hook (a plugin): the single
+    env of ``task`` (default: its first) timed by :func:`time_single`, no targets; batch
+    ``sizes`` are refused (nothing to batch)."""
+    if sizes:
+        raise InvalidInputError(f"--sizes: the {api.FAMILY} env family has no batched env")
+    task = task if task is not None else api.task_names()[0]
+    env = api.make_env(task)
+    try:
+        single = time_single(env, steps, seed=seed)
+    finally:
+        env.close()
+    return {
+        "env": api.FAMILY,
+        "task": task,
+        "single": single,
+        "batched": [],
+        "targets": {},
+        "meets_targets": {},
+        "machine": machine(),
+    }
+
+
 def time_vector(env: gym.vector.VectorEnv, steps: int, *, seed: int = 0) -> dict[str, Any]:
     """World-steps/s of a vector env (``steps`` batch steps of ``num_envs`` worlds each)."""
     if steps < 1:

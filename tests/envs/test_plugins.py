@@ -182,11 +182,15 @@ def test_the_envs_commands_take_the_plugin(corridor, capsys):
     assert main(["envs", "options", "--env", "corridor", "--json"]) == 0
     assert [r["name"] for r in json.loads(capsys.readouterr().out)] == ["get_key", "open_door"]
     # optional hooks the corridor lacks: one line each, exit 2
-    for argv in (["bench", "env", "--env", "corridor"], ["envs", "render", "--env", "corridor",
-                 "--task", "open_door"]):  # fmt: skip
+    for argv in (["envs", "render", "--env", "corridor", "--task", "open_door"],
+                 ["bench", "env", "--env", "corridor", "--sizes", "4"]):  # fmt: skip
         assert main(argv) == 2
         (line,) = capsys.readouterr().err.strip().splitlines()
         assert "corridor env family has no" in line
+    # without a bench hook, `bench env` times the single env
+    assert main(["bench", "env", "--env", "corridor", "--steps", "500", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["task"] == "get_key" and out["single"]["steps"] == 500 and out["batched"] == []
 
 
 def test_the_protocol_and_the_check_agree():

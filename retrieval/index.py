@@ -48,7 +48,9 @@ from optlib.retrieval.usage import UsageLabel, usage_labels
 DEFAULTS: dict[str, dict[str, Any]] = {
     # budgets that reach the targets on the held-out splits (see docs/retrieval.md)
     "craftworld": {"tasks": 4000, "epochs": 20, "eval_tasks": 500},
-    "kitchen": {"tasks": 8000, "epochs": 20, "eval_tasks": 500},  # 4000: set ratio 1.17-1.24
+    # Kitchen (chosen on fit seeds 100-102): 12000 instances and p reaching validation recall
+    # 0.999; at 8000 and 0.995 an unseen composite task's recall fell to 0.957 (seed 101)
+    "kitchen": {"tasks": 12000, "epochs": 20, "eval_tasks": 500, "target_recall": 0.999},
     # seed 100: 4000 tasks reach recall 1.0 at set ratio 1.17-1.24 (1500: 0.99-1.0 at 1.7-2.0)
     "minigrid": {"tasks": 4000, "epochs": 20, "eval_tasks": 500},
 }
@@ -133,7 +135,7 @@ def fit_index(
     dropout: float = 0.2,
     weight_decay: float = 0.01,
     usage: Iterable[UsageLabel] | None = None,
-    target_recall: float = 0.995,
+    target_recall: float | None = None,
     generated_tasks: int | None = None,
     task_names: Sequence[str] | None = None,
     vary: bool = True,
@@ -164,6 +166,8 @@ def fit_index(
     tasks = int(tasks if tasks is not None else d["tasks"])
     epochs = int(epochs if epochs is not None else d["epochs"])
     eval_tasks = int(eval_tasks if eval_tasks is not None else d["eval_tasks"])
+    if target_recall is None:
+        target_recall = float(d.get("target_recall", 0.995))
     if tasks < 1 or epochs < 1 or eval_tasks < 1 or dim < 1:
         raise InvalidInputError("tasks, epochs, eval tasks and dim must all be >= 1")
     name = index or env

@@ -78,7 +78,7 @@ def test_table2_rows_outside_the_table_exit_2(capsys):
     assert main(["experiment", "table2", "--rows", "9", "--steps", "100"]) == 2
     assert "Table 2 has rows 0-7, not 9" in capsys.readouterr().err
     assert main(["experiment", "table2", "--rows", "one"]) == 2
-    assert "--rows takes row numbers" in capsys.readouterr().err
+    assert "--rows takes a comma list of integers" in capsys.readouterr().err
 
 
 def test_kitchen_reference_is_chance_and_the_optimum():

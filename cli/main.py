@@ -134,6 +134,14 @@ def main(argv: list[str] | None = None) -> int:
     except OverflowError as exc:
         _error(f"a number is out of range ({exc})")
         return 2
+    except Exception as exc:
+        from optlib.envs.guard import plugin_origin
+
+        line = plugin_origin(exc)  # a plugin's env failing mid-run is its author's to read
+        if line is None:
+            raise
+        _error(line)
+        return 2
     return 0
 
 

@@ -11,6 +11,9 @@ traceback from deep in a training loop, and never meet a silent fallback. So
 
 from __future__ import annotations
 
+import os
+import re
+import traceback
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -60,6 +63,40 @@ def checked_plans(family: str, plans: Any, options: frozenset[str], task: str) -
     return plans
 
 
+_PLUGIN_HOMES: dict[str, str] = {}
+"""Where each loaded plugin's code lives (its module file, or its package's folder) -> family."""
+
+
+def _home(api: Any) -> str | None:
+    path = getattr(api, "__file__", None)
+    if not path:
+        return None
+    path = os.path.realpath(path)
+    return os.path.dirname(path) if os.path.basename(path) == "__init__.py" else path
+
+
+def plugin_origin(exc: BaseException) -> str | None:
+    """One line for ``exc`` if it was raised inside a loaded plugin's own code (its env's
+    ``step`` in the middle of training, say), naming the family and the function; else None
+    (a bug of optlib's stays a traceback)."""
+    frames = [(f.filename, f.lineno, f.name) for f in traceback.extract_tb(exc.__traceback__)]
+    remote = getattr(exc.__cause__, "tb", None)  # raised in a worker process: its text
+    if isinstance(remote, str):
+        frames += [
+            (m[1], int(m[2]), m[3])
+            for m in re.finditer(r'File "([^"]+)", line (\d+), in (\S+)', remote)
+        ]
+    for filename, lineno, name in reversed(frames):
+        path = os.path.realpath(filename)
+        for home, family in _PLUGIN_HOMES.items():
+            if path == home or path.startswith(home + os.sep):
+                return (
+                    f"env family {family!r}: {name}() raised {type(exc).__name__}: {exc} "
+                    f"({os.path.basename(path)}, line {lineno})"
+                )
+    return None
+
+
 class GuardedFamily:
     """A plugin's module as the rest of optlib sees it: every attribute as it is, except that a
     function's call goes through :func:`call`, and ``plan``'s answers through
@@ -70,6 +107,8 @@ class GuardedFamily:
         self._family = api.FAMILY
         self._options = frozenset(api.option_names())
         self._wrapped: dict[str, Callable[..., Any]] = {}
+        if (home := _home(api)) is not None:
+            _PLUGIN_HOMES[home] = self._family
 
     def __getattr__(self, attr: str) -> Any:
         value = getattr(self._api, attr)  # AttributeError: a hook it lacks (hasattr is False)

@@ -82,6 +82,51 @@ CASES = {
         ["init"],
         "bent option 'get_key': tags must be",
     ),
+    # a failure inside the plugin's env, in the middle of training
+    "an env step that raises mid-run": (
+        _broken(
+            "        s.t += 1\n        terminated = self._goal()",
+            "        s.t += 1\n        if s.t > 20:\n            raise RuntimeError('sensor lost')\n"
+            "        terminated = self._goal()",
+        ),
+        [
+            "train",
+            "--env",
+            "bent",
+            "--task",
+            "open_door",
+            "--options",
+            "get_key",
+            "--steps",
+            "2000",
+            "--no-store",
+        ],
+        "step() raised RuntimeError: sensor lost (bent_env.py, line",
+    ),  # fmt: skip
+    "an env step that raises in a worker process": (
+        _broken(
+            "        s.t += 1\n        terminated = self._goal()",
+            "        s.t += 1\n        if s.t > 20:\n            raise RuntimeError('sensor lost')\n"
+            "        terminated = self._goal()",
+        ),
+        [
+            "train",
+            "--env",
+            "bent",
+            "--task",
+            "open_door",
+            "--options",
+            "get_key",
+            "--steps",
+            "2000",
+            "--no-store",
+            "--seeds",
+            "2",
+            "--workers",
+            "2",
+        ],
+        "step() raised RuntimeError: sensor lost (bent_env.py, line",
+    ),  # fmt: skip
     # values checked where they are used
     "a plan naming an unknown option": (
         _broken(PLAN_RETURN, "    return [steps + ['fly_home']]\n"),
@@ -101,12 +146,15 @@ def test_a_plugin_mistake_is_one_line_and_exit_2(case, tmp_path):
     source, argv, expected = CASES[case]
     site = tmp_path / "site"
     _fake_install(site, "bent_env", source, "be nt" if "be nt" in source else "bent")
+    if argv[0] == "train":  # a library to train from
+        assert _optlib(site, tmp_path, "init").returncode == 0
     p = _optlib(site, tmp_path, *argv)
     assert p.returncode == 2, (p.stdout, p.stderr)
     (line,) = p.stderr.strip().splitlines()
     assert "Traceback" not in p.stderr and expected in line, line
     assert "bent" in line or "be nt" in line  # the family is named
-    assert not (tmp_path / "lib.db").exists()  # a failed init leaves no library file
+    if argv[0] == "init":
+        assert not (tmp_path / "lib.db").exists()  # a failed init leaves no library file
 
 
 def test_a_plugin_may_not_take_the_name_of_an_optional_built_in(tmp_path, monkeypatch):

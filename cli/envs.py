@@ -10,7 +10,6 @@ from optlib.cli.bench import bench
 from optlib.core.errors import InvalidInputError, NotFoundError
 from optlib.core.limits import MAX_BATCH, MAX_EPISODES, MAX_SEED, MAX_STEPS
 from optlib.envs.catalog import families, family
-from optlib.envs.guard import PluginError
 
 
 def _family(name: str):
@@ -90,9 +89,7 @@ def render_cmd(env_name: str, task: str, seed: int) -> None:
     api = _family(env_name)
     try:
         env = api.make_env(task, render_mode="ansi")
-    except PluginError as exc:  # a plugin family whose env takes no render_mode
-        if not isinstance(exc.cause, TypeError):
-            raise
+    except TypeError:  # a plugin family whose env takes no render_mode
         raise InvalidInputError(f"the {api.FAMILY} env family has no text rendering") from None
     env.reset(seed=seed)
     click.echo(env.render())

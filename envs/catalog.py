@@ -34,7 +34,7 @@ import numpy as np
 
 from optlib.core.errors import InvalidInputError, NotFoundError
 from optlib.envs.contract import ENTRY_POINT_GROUP, check_family
-from optlib.envs.guard import GuardedFamily, check_values
+from optlib.envs.guard import GuardedFamily, check_values, watch
 
 BUILTINS: dict[str, str] = {
     "craftworld": "optlib.envs.craftworld.api",
@@ -156,7 +156,8 @@ def family(name: str) -> ModuleType | GuardedFamily:
         raise InvalidInputError(
             f"env family {where} breaks the contract: FAMILY is {api.FAMILY!r}, not {key!r}"
         )
-    if key not in BUILTINS:  # a plugin: its values tried once, its failures said in one line
+    if key not in BUILTINS:  # a plugin: its failures said in one line, its values tried once
+        watch(api)
         check_values(api, where)
         api = GuardedFamily(api)
     _LOADED[(key, module)] = api

@@ -2,11 +2,12 @@
 of its code said in one line.
 
 A built-in family is optlib's own code: a bug there is a traceback for us to fix. A plugin's is
-its author's: they should read which family, which call and what went wrong (exit 2), not a
-traceback from deep in a training loop, and never meet a silent fallback. So
-:func:`optlib.envs.catalog.family` hands out a plugin as a :class:`GuardedFamily`, after
-:func:`check_values` has tried what the contract's names promise (the presence check is
-:func:`optlib.envs.contract.check_family`).
+its author's: they should read which family, which function and what went wrong (exit 2), not
+a traceback from deep in a training loop, and never meet a silent fallback. So
+:func:`optlib.envs.catalog.family` records where a plugin's code lives (:func:`watch`, read by
+:func:`plugin_origin` when a command fails), tries what the contract's names promise
+(:func:`check_values`; the presence check is :func:`optlib.envs.contract.check_family`), and
+hands the plugin out as a :class:`GuardedFamily`, which checks ``plan``'s answers.
 """
 
 from __future__ import annotations
@@ -14,36 +15,14 @@ from __future__ import annotations
 import os
 import re
 import traceback
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
-from optlib.core.errors import InvalidInputError, OptlibError
+from optlib.core.errors import InvalidInputError
 from optlib.core.names import IDENT_RE, NAME_RE
 from optlib.core.text import safe_text
-
-
-class PluginError(InvalidInputError):
-    """A plugin family's function raised; ``cause`` is what it raised."""
-
-    def __init__(self, message: str, cause: BaseException | None = None) -> None:
-        super().__init__(message)
-        self.cause = cause
-
-
-def call(family: str, name: str, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
-    """``fn(*args, **kwargs)``; anything it raises other than optlib's own errors (a plugin may
-    raise ``NotFoundError`` for an unknown task) becomes a :class:`PluginError`."""
-    try:
-        return fn(*args, **kwargs)
-    except OptlibError:
-        raise
-    except Exception as exc:  # noqa: BLE001 - whatever a plugin raises, said in one line
-        shown = ", ".join(safe_text(repr(a))[:40] for a in args)
-        raise PluginError(
-            f"env family {family!r}: {name}({shown}) raised {type(exc).__name__}: {exc}", exc
-        ) from exc
 
 
 def checked_plans(family: str, plans: Any, options: frozenset[str], task: str) -> Any:
@@ -67,18 +46,20 @@ _PLUGIN_HOMES: dict[str, str] = {}
 """Where each loaded plugin's code lives (its module file, or its package's folder) -> family."""
 
 
-def _home(api: Any) -> str | None:
+def watch(api: Any) -> None:
+    """Record where the plugin ``api``'s code lives (its module file, or its package's folder)."""
     path = getattr(api, "__file__", None)
-    if not path:
-        return None
-    path = os.path.realpath(path)
-    return os.path.dirname(path) if os.path.basename(path) == "__init__.py" else path
+    if path:
+        path = os.path.realpath(path)
+        home = os.path.dirname(path) if os.path.basename(path) == "__init__.py" else path
+        _PLUGIN_HOMES[home] = api.FAMILY
 
 
 def plugin_origin(exc: BaseException) -> str | None:
-    """One line for ``exc`` if it was raised inside a loaded plugin's own code (its env's
-    ``step`` in the middle of training, say), naming the family and the function; else None
-    (a bug of optlib's stays a traceback)."""
+    """One line for ``exc`` if it was raised inside a watched plugin's own code (its
+    ``make_env`` at load, its env's ``step`` in the middle of training, here or in a worker
+    process), naming the family, the function, the file and the line; else None (a bug of
+    optlib's stays a traceback)."""
     frames = [(f.filename, f.lineno, f.name) for f in traceback.extract_tb(exc.__traceback__)]
     remote = getattr(exc.__cause__, "tb", None)  # raised in a worker process: its text
     if isinstance(remote, str):
@@ -98,39 +79,23 @@ def plugin_origin(exc: BaseException) -> str | None:
 
 
 class GuardedFamily:
-    """A plugin's module as the rest of optlib sees it: every attribute as it is, except that a
-    function's call goes through :func:`call`, and ``plan``'s answers through
-    :func:`checked_plans`."""
+    """A plugin's module as the rest of optlib sees it: every attribute as it is, but ``plan``,
+    whose answers go through :func:`checked_plans` (a wrong plan would mislabel retrieval's
+    training and change the base reward silently)."""
 
     def __init__(self, api: Any) -> None:
         self._api = api
-        self._family = api.FAMILY
         self._options = frozenset(api.option_names())
-        self._wrapped: dict[str, Callable[..., Any]] = {}
-        if (home := _home(api)) is not None:
-            _PLUGIN_HOMES[home] = self._family
 
     def __getattr__(self, attr: str) -> Any:
-        value = getattr(self._api, attr)  # AttributeError: a hook it lacks (hasattr is False)
-        if not callable(value) or isinstance(value, type):
-            return value
-        if attr not in self._wrapped:
-            self._wrapped[attr] = self._wrap(attr, value)
-        return self._wrapped[attr]
+        return getattr(self._api, attr)  # AttributeError: a hook it lacks (hasattr is False)
 
-    def _wrap(self, attr: str, fn: Callable[..., Any]) -> Callable[..., Any]:
-        fam = self._family
-        if attr == "plan":
-
-            def plan(task: str, *args: Any, **kwargs: Any) -> Any:
-                out = call(fam, attr, fn, task, *args, **kwargs)
-                return checked_plans(fam, out, self._options, task)
-
-            return plan
-        return lambda *args, **kwargs: call(fam, attr, fn, *args, **kwargs)
+    def plan(self, task: str, *args: Any, **kwargs: Any) -> Any:
+        plans = self._api.plan(task, *args, **kwargs)
+        return checked_plans(self._api.FAMILY, plans, self._options, task)
 
     def __repr__(self) -> str:
-        return f"<env family {self._family!r} (plugin {getattr(self._api, '__name__', '?')})>"
+        return f"<env family {self._api.FAMILY!r} (plugin {getattr(self._api, '__name__', '?')})>"
 
 
 def _names(where: str, what: str, value: Any) -> list[str]:
@@ -162,11 +127,11 @@ def check_values(api: Any, where: str) -> None:
             f"env family {where}: FAMILY {fam!r} is not an env name (letters, digits and "
             "_ . : / -, no spaces)"
         )
-    tasks = _names(where, "task_names()", call(fam, "task_names", api.task_names))
+    tasks = _names(where, "task_names()", api.task_names())
     if not tasks:
         raise InvalidInputError(f"env family {where}: task_names() is empty")
-    options = set(_names(where, "option_names()", call(fam, "option_names", api.option_names)))
-    specs = call(fam, "option_specs", api.option_specs)
+    options = set(_names(where, "option_names()", api.option_names()))
+    specs = api.option_specs()
     if isinstance(specs, str) or not isinstance(specs, Sequence):
         raise InvalidInputError(f"env family {where}: option_specs() returned no list")
     named = [s.get("name") if isinstance(s, dict) else None for s in specs]
@@ -179,7 +144,7 @@ def check_values(api: Any, where: str) -> None:
             f"env family {where}: option {odd!r} is in only one of option_names() and "
             "option_specs() (each option needs both)"
         )
-    sizes = {np.asarray(call(fam, "goal_descriptor", api.goal_descriptor, t)).shape for t in tasks}
+    sizes = {np.asarray(api.goal_descriptor(t)).shape for t in tasks}
     if len(sizes) != 1 or len(next(iter(sizes))) != 1:
         raise InvalidInputError(
             f"env family {where}: goal_descriptor() gives vectors of shapes {sorted(sizes)}; "
@@ -189,10 +154,9 @@ def check_values(api: Any, where: str) -> None:
 
 
 def _check_first_obs(api: Any, where: str, task: str) -> None:
-    fam = api.FAMILY
-    env = call(fam, "make_env", api.make_env, task)
+    env = api.make_env(task)
     try:
-        obs, _ = call(fam, "reset", env.reset, seed=0)
+        obs, _ = env.reset(seed=0)
         space = env.observation_space
         obs = np.asarray(obs)
         if not space.contains(obs):
@@ -203,7 +167,7 @@ def _check_first_obs(api: Any, where: str, task: str) -> None:
         dim = obs.size
         for hook in ("obs_feature_names", "persistent_features"):
             fn = getattr(api, hook, None)
-            if callable(fn) and len(got := list(call(fam, hook, fn))) != dim:
+            if callable(fn) and len(got := list(fn())) != dim:
                 raise InvalidInputError(
                     f"env family {where}: {hook}() has {len(got)} values for an observation of {dim}"
                 )

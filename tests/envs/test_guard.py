@@ -18,19 +18,28 @@ def _broken(old: str, new: str, count: int = 1) -> str:
     return SOURCE.replace(old, new, count).replace('FAMILY = "corridor"', 'FAMILY = "bent"')
 
 
+STEP_RAISES = _broken(
+    "        s.t += 1\n        terminated = self._goal()",
+    "        s.t += 1\n        if s.t > 20:\n            raise RuntimeError('sensor lost')\n"
+    "        terminated = self._goal()",
+)
+TRAIN = ["train", "--env", "bent", "--task", "open_door", "--options", "get_key", "--steps",
+         "2000", "--no-store"]  # fmt: skip
+STEP_LINE = "step() raised RuntimeError: sensor lost (bent_env.py, line"
+
 CASES = {
     # the plugin's own code raises: the call and what it raised, not a traceback
     "make_env raises": (
         _broken("    return CorridorEnv(task, **kwargs)", "    raise RuntimeError('no display')"),
         ["init"],
-        "make_env('get_key') raised RuntimeError: no display",
+        "make_env() raised RuntimeError: no display (bent_env.py, line",
     ),
     "option_specs raises": (
         _broken(
             "def option_specs() -> list[dict[str, Any]]:\n", "def option_specs():\n    {}['x']\n"
         ),
         ["init"],
-        "option_specs() raised KeyError",
+        "option_specs() raised KeyError: 'x' (bent_env.py, line",
     ),
     # values that break the contract, found when the family loads
     "a goal descriptor whose size varies": (
@@ -82,51 +91,13 @@ CASES = {
         ["init"],
         "bent option 'get_key': tags must be",
     ),
-    # a failure inside the plugin's env, in the middle of training
-    "an env step that raises mid-run": (
-        _broken(
-            "        s.t += 1\n        terminated = self._goal()",
-            "        s.t += 1\n        if s.t > 20:\n            raise RuntimeError('sensor lost')\n"
-            "        terminated = self._goal()",
-        ),
-        [
-            "train",
-            "--env",
-            "bent",
-            "--task",
-            "open_door",
-            "--options",
-            "get_key",
-            "--steps",
-            "2000",
-            "--no-store",
-        ],
-        "step() raised RuntimeError: sensor lost (bent_env.py, line",
-    ),  # fmt: skip
+    # a failure inside the plugin's env, in the middle of training (here, or in a worker)
+    "an env step that raises mid-run": (STEP_RAISES, TRAIN, STEP_LINE),
     "an env step that raises in a worker process": (
-        _broken(
-            "        s.t += 1\n        terminated = self._goal()",
-            "        s.t += 1\n        if s.t > 20:\n            raise RuntimeError('sensor lost')\n"
-            "        terminated = self._goal()",
-        ),
-        [
-            "train",
-            "--env",
-            "bent",
-            "--task",
-            "open_door",
-            "--options",
-            "get_key",
-            "--steps",
-            "2000",
-            "--no-store",
-            "--seeds",
-            "2",
-            "--workers",
-            "2",
-        ],
-        "step() raised RuntimeError: sensor lost (bent_env.py, line",
-    ),  # fmt: skip
+        STEP_RAISES,
+        [*TRAIN, "--seeds", "2", "--workers", "2"],
+        STEP_LINE,
+    ),
     # values checked where they are used
     "a plan naming an unknown option": (
         _broken(PLAN_RETURN, "    return [steps + ['fly_home']]\n"),

@@ -409,25 +409,11 @@ def preset(name: str, env: str = "craftworld") -> dict[str, Any]:
 def for_env(env: str, **overrides: Any) -> AgentConfig:
     """The thesis's defaults for an env family, with ``overrides`` (any accepted names: core
     fields, flat names, sections as tables; dotted ones through ``**{"sil.batch": 64}``)."""
-    key = env.lower()
-    if key == "craftworld":
-        base: dict[str, Any] = dict(env="craftworld")
-    elif key == "kitchen":
-        # The thesis's iTHOR settings: rollout 10, value coef 0.8, entropy coef 0.5.
-        base = {
-            "env": "kitchen",
-            "rollout": 10,
-            "vf_coef": 0.8,
-            "ent_coef": 0.5,
-            "base_vf_coef": 0.8,
-            "base_ent_coef": 0.5,
-            "run.total_steps": 1_500_000,
-        }
-    else:
-        from optlib.envs.catalog import family
+    from optlib.envs.catalog import agent_base, family
 
-        # Any other family (a plugin) gets the thesis's defaults; unknown names fail here.
-        base = dict(env=family(env).FAMILY)
+    # the family's own settings (the Kitchen's thesis ones), else the thesis's CraftWorld ones;
+    # an unknown family fails here
+    base: dict[str, Any] = {"env": family(env).FAMILY, **agent_base(env.lower())}
     return _build({**base, **canonical(overrides)})
 
 

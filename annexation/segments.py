@@ -119,76 +119,31 @@ def feature_names(env: str, obs_dim: int) -> list[str]:
     fn = getattr(api, "obs_feature_names", None) if api is not None else None
     if callable(fn):  # a plugin's hook is checked against its observation when it loads
         names = list(fn())
-        if len(names) == obs_dim:  # else an abstracted observation: named below or by index
+        if len(names) == obs_dim:  # else an abstracted observation: named by index
             return names
-    if env.lower() == "craftworld":
-        craft = _craftworld_names(obs_dim)
-        if craft is not None:
-            return craft
-    if env.lower() == "kitchen":
-        kit = _kitchen_names(obs_dim)
-        if kit is not None:
-            return kit
     return [f"obs[{i}]" for i in range(obs_dim)]
-
-
-def _craftworld_names(obs_dim: int) -> list[str] | None:
-    """CraftWorld's documented layout: local 5x5 one-hots, pooled 5x5 one-hots, inventory."""
-    from optlib.envs.craftworld.cookbook import load_cookbook
-
-    kinds = load_cookbook().kinds
-    k = len(kinds)
-    if obs_dim != 51 * k:
-        return None
-    names = [f"local[{i // 5},{i % 5}].{kinds[j]}" for i in range(25) for j in range(k)]
-    names += [f"pooled[{i // 5},{i % 5}].{kinds[j]}" for i in range(25) for j in range(k)]
-    names += [f"inventory.{kinds[j]}" for j in range(k)]
-    return names
-
-
-def _kitchen_names(obs_dim: int) -> list[str] | None:
-    """The Kitchen's 20 x 34 matrix: 14 attribute columns, then the containment block."""
-    try:
-        from optlib.envs.kitchen.spec import SPEC
-    except ImportError:
-        return None
-    objects = list(getattr(SPEC, "objects", []))
-    attrs = list(getattr(SPEC, "attributes", []))
-    if len(objects) * (len(attrs) + len(objects)) != obs_dim or not attrs:
-        return None
-    return [f"{o}.{a}" for o in objects for a in [*attrs, *(f"in.{r}" for r in objects)]]
 
 
 def effect_mask(env: str, obs_dim: int, names: Sequence[str] | None = None) -> np.ndarray:
     """Which features may be part of an effect: the persistent ones of the env's observation.
 
-    CraftWorld (2091 values): the last 41, the inventory. Kitchen: the object attributes that an
-    action changes (picked up, cooked, broken, sliced, open, filled) and the containment block,
-    not visibility, reach or angles. An abstracted Kitchen observation names its features, and
-    the same rule is applied by name. Unknown layouts: every feature.
+    The family's ``persistent_features`` hook where it has one of this size (CraftWorld: the
+    inventory; Kitchen: the attributes an action changes and the containment block). An
+    abstracted observation whose features are named: every feature but those named for the
+    view (visibility, reach, angles, pose). Unknown layouts: every feature.
     """
-    mask = np.zeros(obs_dim, dtype=bool)
-    own = _family_persistent(env, obs_dim)  # a family's own rule (a plugin's hook) comes first
+    own = _family_persistent(env, obs_dim)  # a family's own rule comes first
     if own is not None:
         return own
     names = list(names) if names is not None else feature_names(env, obs_dim)
-    key = env.lower()
-    if key == "craftworld" and obs_dim == 2091:
-        mask[-41:] = True
-        return mask
-    transient = re.compile(r"(visible|interactable|pitch|angle|view|window|pose)", re.I)
-    known = [n for n in names if not n.startswith("obs[")]
-    if known:
-        for i, n in enumerate(names):
-            mask[i] = not transient.search(n)
-        return mask
-    if key == "kitchen" and obs_dim == 680:
-        attrs = np.zeros((20, 34), dtype=bool)
-        attrs[:, :8] = True  # picked up, cooked, broken, sliced, open, three fill liquids
-        attrs[:, 14:] = True  # containment
-        return attrs.reshape(-1)
-    mask[:] = True
+    mask = np.ones(obs_dim, dtype=bool)
+    for i, n in enumerate(names):
+        mask[i] = n.startswith("obs[") or not _TRANSIENT.search(n)
     return mask
+
+
+_TRANSIENT = re.compile(r"(visible|interactable|pitch|angle|view|window|pose)", re.I)
+"""Names of features that describe the view, not the world (what no effect is read from)."""
 
 
 def _family_persistent(env: str, obs_dim: int) -> np.ndarray | None:

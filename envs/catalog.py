@@ -191,6 +191,18 @@ def agent_presets(name: str) -> dict[str, dict[str, Any]]:
     return dict(api.agent_presets()) if hasattr(api, "agent_presets") else {}
 
 
+def agent_base(name: str) -> dict[str, Any]:
+    """A family's own agent settings under every preset (``{}`` where it declares none)."""
+    api = family(name)
+    return dict(api.agent_base()) if hasattr(api, "agent_base") else {}
+
+
+def index_defaults(name: str) -> dict[str, Any]:
+    """A family's measured ``optlib index fit`` budgets (``{}`` where it declares none)."""
+    api = family(name)
+    return dict(api.index_defaults()) if hasattr(api, "index_defaults") else {}
+
+
 def reverse_moves(name: str) -> np.ndarray:
     """An env family's move-back table (``[n_actions]``, the action that undoes each, -1 for
     none; ``mask_backtrack``), else an InvalidInputError: the family has no moves."""

@@ -116,6 +116,10 @@ OPTIONAL: dict[str, str] = {
     "bench": "(**kwargs) -> steps/s figures (optlib bench env)",
     "agent_presets": "() -> {preset: {config field: value}}: the family's additions to the named "
     "presets (its measured best agent as 'default')",
+    "agent_base": "() -> {config field: value}: the family's own settings under every preset "
+    "(the Kitchen's thesis settings: rollout 10, ...)",
+    "index_defaults": "() -> {tasks, epochs, eval_tasks, target_recall}: any of optlib index "
+    "fit's budgets measured for the family (the rest: index.FIT_DEFAULTS)",
 }
 """The optional hooks: a family without one is refused only by what needs it."""
 
@@ -148,6 +152,9 @@ def check_family(api: ModuleType | Any, where: str) -> None:
         "reset_instance",
         "state_descriptor",
         "make_smdp_vector",
+        "agent_presets",
+        "agent_base",
+        "index_defaults",
     ):
         hook: Callable[..., Any] | None = getattr(api, attr, None)
         if hook is not None and not callable(hook):

@@ -27,7 +27,7 @@ import numpy as np
 from optlib.core.errors import InvalidInputError, NotFoundError
 from optlib.core.progress import progress
 from optlib.core.version import versions
-from optlib.envs.catalog import family
+from optlib.envs.catalog import family, index_defaults
 from optlib.retrieval import data as D
 from optlib.retrieval.fitting import (
     HIDDEN,
@@ -45,15 +45,19 @@ from optlib.retrieval.query import RetrievalIndex, Retrieved
 from optlib.retrieval.topp import Selection, selection
 from optlib.retrieval.usage import UsageLabel, usage_labels
 
-DEFAULTS: dict[str, dict[str, Any]] = {
-    # budgets that reach the issue's targets on the held-out splits (see docs/retrieval.md)
-    "craftworld": {"tasks": 4000, "epochs": 20, "eval_tasks": 500},
-    # Kitchen (chosen on fit seeds 100-102): 12000 instances and p reaching validation recall
-    # 0.999; at 8000 and 0.995 an unseen composite task's recall fell to 0.957 (seed 101)
-    "kitchen": {"tasks": 12000, "epochs": 20, "eval_tasks": 500, "target_recall": 0.999},
-    # seed 100: 4000 tasks reach recall 1.0 at set ratio 1.17-1.24 (1500: 0.99-1.0 at 1.7-2.0)
-    "minigrid": {"tasks": 4000, "epochs": 20, "eval_tasks": 500},
+FIT_DEFAULTS: dict[str, Any] = {
+    "tasks": 4000,
+    "epochs": 20,
+    "eval_tasks": 500,
+    "target_recall": 0.995,
 }
+"""The fit's budgets where a family declares none (its ``index_defaults`` hook overrides them:
+CraftWorld's, the Kitchen's and MiniGrid's are measured, docs/retrieval.md)."""
+
+
+def fit_defaults(env: str) -> dict[str, Any]:
+    """The fit's budgets for ``env``: :data:`FIT_DEFAULTS` with the family's own."""
+    return {**FIT_DEFAULTS, **index_defaults(env)}
 
 
 def _env_key(env: str) -> str:
@@ -162,12 +166,12 @@ def fit_index(
     """
     env = _env_key(env)
     api = family(env)
-    d = DEFAULTS.get(env, DEFAULTS["craftworld"])
+    d = fit_defaults(env)
     tasks = int(tasks if tasks is not None else d["tasks"])
     epochs = int(epochs if epochs is not None else d["epochs"])
     eval_tasks = int(eval_tasks if eval_tasks is not None else d["eval_tasks"])
     if target_recall is None:
-        target_recall = float(d.get("target_recall", 0.995))
+        target_recall = float(d["target_recall"])
     if tasks < 1 or epochs < 1 or eval_tasks < 1 or dim < 1:
         raise InvalidInputError("tasks, epochs, eval tasks and dim must all be >= 1")
     name = index or env

@@ -240,6 +240,23 @@ def obs_feature_names() -> list[str]:
     return names + [f"inventory.{k}" for k in kinds]
 
 
+def persistent_features() -> np.ndarray:
+    """bool (2091,): what an annexed option's effect is read from, the inventory (the last 41
+    values); not the views, which every move changes."""
+    from optlib.envs.craftworld.cookbook import load_cookbook
+
+    k = len(load_cookbook().kinds)
+    mask = np.zeros(51 * k, dtype=bool)
+    mask[-k:] = True
+    return mask
+
+
+def index_defaults() -> dict[str, Any]:
+    """``optlib index fit``'s budgets here: 4,000 instances reach the retrieval targets on the
+    held-out splits (docs/retrieval.md)."""
+    return {"tasks": 4000, "epochs": 20, "eval_tasks": 500}
+
+
 def bench(**kwargs: Any) -> dict[str, Any]:
     """Steps/s of the single and the batched env (see :func:`optlib.envs.bench.bench_craftworld`)."""
     from optlib.envs.bench import bench_craftworld

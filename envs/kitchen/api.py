@@ -39,6 +39,10 @@ __all__ = [
     "state_descriptor",
     "bench",
     "obs_feature_names",
+    "persistent_features",
+    "index_defaults",
+    "agent_base",
+    "agent_presets",
     "visible_effects",
     "lift_held",
 ]
@@ -220,6 +224,39 @@ def _time_navigation(env: KitchenEnv, steps: int, seed: int) -> dict[str, Any]:
         "seconds": round(dt, 4),
         "steps_per_s": round(steps / dt),
         "steps_per_cpu_s": round(steps / max(dc, 1e-9)),
+    }
+
+
+def persistent_features() -> np.ndarray:
+    """bool (680,): what an annexed option's effect is read from: the attributes an action
+    changes (picked up, cooked, broken, sliced, open, the three fill liquids) and the
+    containment block; not visibility, reach or the view's angles."""
+    from optlib.envs.kitchen.spec import SPEC
+
+    n_obj, n_attr = len(SPEC.objects), len(SPEC.attributes)
+    mask = np.zeros((n_obj, n_attr + n_obj), dtype=bool)
+    mask[:, : SPEC.attributes.index("visible")] = True
+    mask[:, n_attr:] = True
+    return mask.reshape(-1)
+
+
+def index_defaults() -> dict[str, Any]:
+    """``optlib index fit``'s budgets here (chosen on fit seeds 100-102, docs/retrieval.md):
+    12,000 instances and the p that reaches validation recall 0.999; at 8,000 and 0.995 an
+    unseen composite task's recall fell to 0.957 (seed 101)."""
+    return {"tasks": 12000, "epochs": 20, "eval_tasks": 500, "target_recall": 0.999}
+
+
+def agent_base() -> dict[str, Any]:
+    """The thesis's iTHOR settings, under every preset: rollout 10, value coefficient 0.8 and
+    entropy coefficient 0.5 for both levels, 1.5M steps a run."""
+    return {
+        "rollout": 10,
+        "vf_coef": 0.8,
+        "ent_coef": 0.5,
+        "base_vf_coef": 0.8,
+        "base_ent_coef": 0.5,
+        "run.total_steps": 1_500_000,
     }
 
 

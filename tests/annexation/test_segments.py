@@ -88,3 +88,14 @@ def test_landing_names_one_name_one_behaviour():
         landing_names(["make_a"], "make_plank", taken.__contains__)
     assert landing_names(["make_a"], "make_plank", taken.__contains__, force=True) == ["make_plank"]
     assert landing_names([], None, taken.__contains__) == []
+
+
+def test_effect_masks_are_the_families_rules():
+    # CraftWorld: the inventory only; Kitchen: the 8 changeable attributes and containment
+    craft = effect_mask("craftworld", 2091)
+    assert craft.sum() == 41 and craft[-41:].all()
+    kitchen = effect_mask("kitchen", 680).reshape(20, 34)
+    assert kitchen[:, :8].all() and kitchen[:, 14:].all() and not kitchen[:, 8:14].any()
+    # an abstracted, named observation: the view's features are never an effect
+    names = ["Mug.isPickedUp", "Mug.visible", "held.isFilled", "Mug.pitchUp", "obs[4]"]
+    assert effect_mask("kitchen", 5, names).tolist() == [True, False, True, False, True]

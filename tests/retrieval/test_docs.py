@@ -59,5 +59,6 @@ def test_public_signatures_match(fn):
 
 
 def test_defaults_table_is_the_code():
-    for env, d in I.DEFAULTS.items():
+    for env in ("craftworld", "kitchen", "minigrid"):
+        d = I.fit_defaults(env)
         assert str(d["tasks"]) in DOC and str(d["epochs"]) in DOC, env

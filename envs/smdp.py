@@ -144,6 +144,11 @@ class SMDPEnv(gym.Env):
         obs, info = self.state.obs, {}
         for i in range(option.max_steps):
             a = int(option.policy(self.state))
+            if not 0 <= a < self.n_primitive:  # a plugin's option bug, named before env.step
+                raise InvalidInputError(
+                    f"option {getattr(option, 'name', option)!r} chose primitive action {a}, "
+                    f"outside the env's {self.n_primitive} actions"
+                )
             observations.append(self.state.obs)
             obs, r, term, trunc, info = self.env.step(a)
             actions.append(a)

@@ -6,6 +6,7 @@ import pytest
 
 from optlib.core.errors import InvalidInputError
 from optlib.envs.craftworld import api
+from optlib.envs.options import Option
 from optlib.envs.smdp import SMDPEnv
 
 
@@ -53,3 +54,28 @@ def test_bad_smdp_input():
     _, smdp = _smdp()
     with pytest.raises(InvalidInputError, match="out of range"):
         smdp.step(99)
+
+
+class _OffTheEnd(Option):
+    """An option (as a plugin might write one) that chooses an action the env does not have."""
+
+    name = "off_the_end"
+
+    def can_start(self, state):
+        return True
+
+    def policy(self, state):
+        return 999
+
+    def should_stop(self, state):
+        return False
+
+
+def test_an_option_choosing_an_action_outside_the_env_is_named():
+    from optlib.envs.kitchen import api as kitchen
+
+    env = kitchen.make_env()
+    smdp = SMDPEnv(env, [_OffTheEnd()], mode="primitive", base=False)
+    smdp.reset(seed=0)
+    with pytest.raises(InvalidInputError, match="'off_the_end' chose primitive action 999"):
+        smdp.step(0)

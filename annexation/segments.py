@@ -193,6 +193,8 @@ class Subtask:
         raw = self.names[d] if self.names else f"f{d}"
         word = re.split(r"[.\[\]]", raw.strip("]"))[-1] or raw
         word = re.sub(r"[^a-z0-9]+", "_", word.lower()).strip("_") or f"f{d}"
+        if word.isdigit():  # an unnamed feature (obs[6]): make_obs_6, not make_6
+            word = re.sub(r"[^a-z0-9]+", "_", raw.lower()).strip("_")
         return ("make_" if adds else "clear_") + word
 
     def summary(self) -> dict[str, Any]:

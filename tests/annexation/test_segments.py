@@ -99,3 +99,14 @@ def test_effect_masks_are_the_families_rules():
     # an abstracted, named observation: the view's features are never an effect
     names = ["Mug.isPickedUp", "Mug.visible", "held.isFilled", "Mug.pitchUp", "obs[4]"]
     assert effect_mask("kitchen", 5, names).tolist() == [True, False, True, False, True]
+
+
+def test_slug_of_an_unnamed_feature_keeps_its_index_readable():
+    from optlib.annexation.segments import Subtask
+
+    def slug(names, effect):
+        return Subtask(effect, None, None, np.arange(1), 10, names=names).slug()
+
+    assert slug([f"obs[{i}]" for i in range(8)], [(6, 0, 1)]) == "make_obs_6"
+    assert slug([], [(3, 1, 0)]) == "clear_f3"
+    assert slug(["carrying.type=key"] * 4, [(2, 0, 1)]) == "make_type_key"

@@ -190,6 +190,8 @@ def _realistic_library(api, size: int, rng: np.random.Generator) -> list[dict[st
         rows.append(row(n, 1, n, "older", 0.5, 0.9, fam))
         for run in ("a", "b"):
             rows.append(row(f"{n}.annex-{run}", 1, n, "annexed", 0.8, 1.0, fam))
+    # the other family is one of the two built-ins that every install has, so that the
+    # library, and the figures, are the same whatever plugins or extras are installed
     others = [f for f in families() if f != fam and f in ("craftworld", "kitchen")]
     for f in others[:1]:
         for n in family(f).option_names():

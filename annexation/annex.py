@@ -296,7 +296,7 @@ def prepare(
                     skipped.append(f"{why}; not annexed")
                 else:
                     problems.append(
-                        f"{why} (use --force to add it as a new version of that option)"
+                        f"{why} (force=True, --force: add it as a new version of that option)"
                     )
                 continue
             new_version_of = dup["name"]

@@ -51,7 +51,8 @@ __all__ = [
 
 
 def families() -> list[str]:
-    """Every env family: the built-ins (craftworld, kitchen), then the installed plugins."""
+    """Every env family: the built-ins (craftworld, kitchen, and minigrid where its extra is
+    installed), then the installed plugins (sorted)."""
     from optlib.envs.catalog import families as _families
 
     return _families()
@@ -62,8 +63,11 @@ def open_library(
 ) -> OptionLibrary:
     """The library at ``path`` (a context manager). ``create``: make it if missing and register
     every family's pre-encoded options, as ``optlib init`` (existing names are left alone)."""
+    from optlib.core import args
     from optlib.envs.builtins import builtin_specs
     from optlib.library import OptionLibrary
+
+    create, readonly = args.flag("create", create), args.flag("readonly", readonly)
 
     specs = builtin_specs() if create and not readonly else None  # a broken family: no file
     lib = OptionLibrary.open(path, readonly=readonly, create=create and not readonly)
@@ -120,6 +124,11 @@ def _opened(lib: Any, *, write: bool) -> Iterator[OptionLibrary]:
     from optlib.library import OptionLibrary
 
     if isinstance(lib, OptionLibrary):
+        lib.conn  # noqa: B018 - a closed library fails here, before any work
+        if write and lib.readonly:
+            from optlib.library.errors import ReadOnlyError
+
+            raise ReadOnlyError(f"library {lib.path} is open read-only; writes are not allowed")
         yield lib
         return
     with OptionLibrary.open(_path(lib), readonly=not write, create=False, quick_check=write) as o:
@@ -191,9 +200,12 @@ def retrieve(
     dedupe, exclude = args.flag("dedupe", dedupe), args.names("exclude", exclude)
     selection(top_p=top_p, top_k=top_k, threshold=threshold)  # a bad p fails before the open
     with _opened(lib, write=False) as o:
+        # an unknown option, or another family's, is an error, not silently nothing excluded;
+        # a ref through an alias (get_wood@latest) excludes the version it names
+        resolved = []
         for ref in exclude:
-            # an unknown option, or another family's, is an error, not silently nothing excluded
-            o.get(ref).of_env(env, "exclude:")
+            rec = o.get(ref).of_env(env, "exclude:")
+            resolved.append(rec.ref if "@" in ref else ref)
         got = _retrieve(
             o,
             env,
@@ -203,7 +215,7 @@ def retrieve(
             top_k=top_k,
             threshold=threshold,
             dedupe=dedupe,
-            exclude=exclude,
+            exclude=resolved,
         )
     return {"env": env, "task": task, "seed": seed, "retrieved": [r.to_dict() for r in got]}
 
@@ -245,6 +257,7 @@ def train(
     from optlib.core.errors import InvalidInputError, NotFoundError
     from optlib.core.limits import MAX_SEED, MAX_SEEDS, MAX_STEPS, MAX_WORKERS
     from optlib.envs.catalog import family
+    from optlib.retrieval.topp import selection
 
     env, task = args.text("env", env), args.text("task", task)
     options = None if options is None else args.names("options", options)
@@ -252,6 +265,7 @@ def train(
     offpolicy, relocate = args.flag("offpolicy", offpolicy), args.flag("relocate", relocate)
     resume, store = args.flag("resume", resume), args.flag("store", store)
     top_p = args.fraction("top_p", top_p)
+    selection(top_p=top_p)  # the retrieval rule's range, whether or not it retrieves
     steps = args.optional_count("steps", steps, 1, MAX_STEPS)
     seeds = args.count("seeds", seeds, 1, MAX_SEEDS)
     seed_start = args.seed("seed_start", seed_start)
@@ -262,11 +276,13 @@ def train(
     if overrides is not None and not isinstance(overrides, dict):
         raise InvalidInputError(f"overrides must be a dict of field: value, got {overrides!r}")
     if seeds < 1 or seed_start < 0 or seed_start + seeds - 1 > MAX_SEED:
-        raise InvalidInputError(f"seeds must lie in [0, {MAX_SEED}] (--seed-start + --seeds - 1)")
+        raise InvalidInputError(
+            f"seeds must lie in [0, {MAX_SEED}] (seed_start + seeds - 1; --seed-start, --seeds)"
+        )
     if resume and out is None:
-        raise InvalidInputError("--resume needs --out (where the checkpoints are)")
+        raise InvalidInputError("resume needs out, where the checkpoints are (--resume, --out)")
     if options is not None and retrieve:
-        raise InvalidInputError("give --options or --retrieve, not both")
+        raise InvalidInputError("give options or retrieve, not both (--options, --retrieve)")
     api = family(env)
     shipped = set(api.option_names())
     path = _path(lib) if lib is not None else None

@@ -286,10 +286,10 @@ def fit_index(
     }
     keys = model.keys.detach().numpy().astype(np.float32)
     with lib.transaction():
-        if name in {m["name"] for m in lib.indexes()}:  # drop keys of options no longer indexed
-            stale = [r for r in lib.keys(name)[0] if r not in set(refs)]
-            if stale:
-                lib.delete_keys(name, stale)
+        if name in {m["name"] for m in lib.indexes()}:
+            # every key is this fit's (options no longer indexed lose theirs), so a new dim
+            # replaces the old index whole
+            lib.delete_keys(name, lib.keys(name)[0])
         run_id = lib.add_run(
             kind="index-fit", env=env, task=None, config=config, metrics=metrics, seed=seed
         )

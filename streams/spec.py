@@ -186,8 +186,15 @@ def _check_task(spec: TaskSpec, env: str, where: str) -> None:
             check_name(spec.name)
         except InvalidInputError as exc:
             raise InvalidInputError(f"{where}: {exc}") from None
-    if spec.options is not None and not all(isinstance(o, str) for o in spec.options):
-        raise InvalidInputError(f"{where}: options must be a list of option names")
+    if spec.options is not None:
+        if not all(isinstance(o, str) for o in spec.options):
+            raise InvalidInputError(f"{where}: options must be a list of option names")
+        refs = [o for o in spec.options if "@" in o]
+        if refs:  # a stream's options are whatever version the stream's library holds then
+            raise InvalidInputError(f"{where}: options take names, not refs ({refs[0]!r})")
+        twice = sorted({o for o in spec.options if spec.options.count(o) > 1})
+        if twice:
+            raise InvalidInputError(f"{where}: options lists {twice[0]!r} twice")
     # The task's agent config, as _train builds it (range, NaN and env checks of every field).
     try:
         validate_for_env(task_config(env, spec, [], 0))
@@ -262,6 +269,12 @@ def load_stream(path: str | Path) -> StreamSpec:
     for o in remove:
         if o not in known_options:
             raise InvalidInputError(f"stream file {p}: remove lists unknown {env} option {o!r}")
+        if remove.count(o) > 1:
+            raise InvalidInputError(f"stream file {p}: remove lists {o!r} twice")
+    if known_options and known_options <= set(remove):
+        raise InvalidInputError(
+            f"stream file {p}: remove lists every {env} option (nothing left to start from)"
+        )
     tasks = []
     for i, t in enumerate(tasks_raw):
         where = f"stream file {p}, task {i + 1}"

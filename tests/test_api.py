@@ -153,6 +153,10 @@ def test_train_records_are_json_with_numpy_ints_and_no_episode():
         (lambda db: optlib.run_stream(5), "stream must be a stream file"),
         (lambda db: optlib.run_stream("demo-stream", seeds=0), "seeds must be in"),
         (lambda db: optlib.run_stream("demo-stream", resume="no"), "True or False"),
+        # the retrieval rule's range, retrieving or not (before: accepted without retrieve)
+        (lambda db: optlib.train(db, "craftworld", "plank", top_p=5), "top-p must be in (0, 1]"),
+        (lambda db: optlib.open_library(db, create="no"), "create must be True or False"),
+        (lambda db: optlib.open_library(db, readonly=1), "readonly must be True or False"),
     ],
 )
 def test_the_api_checks_counts_flags_and_types(tmp_path, call, needle):
@@ -172,3 +176,29 @@ def test_retrieve_refuses_an_unknown_or_foreign_exclude(tmp_path):
         optlib.retrieve(db, "craftworld", "plank", exclude=["nonexistent"])
     with pytest.raises(InvalidInputError, match="'pickup_egg' is a kitchen option"):
         optlib.retrieve(db, "craftworld", "plank", exclude=["pickup_egg"])
+    # a ref through an alias excludes the version it names, as a plain ref does
+    with optlib.open_library(db) as lib:
+        lib.set_alias("get_wood@1", "stable")
+
+    def names(exclude):
+        got = optlib.retrieve(db, "craftworld", "plank", dedupe=False, exclude=exclude)
+        return {r["name"] for r in got["retrieved"]}
+
+    assert "get_wood" in names([])
+    for ref in ("get_wood", "get_wood@1", "get_wood@latest", "get_wood@stable"):
+        assert "get_wood" not in names([ref]), ref
+
+
+def test_train_refuses_a_read_only_or_closed_library_object(tmp_path):
+    from optlib.library.errors import ReadOnlyError
+
+    db = tmp_path / "lib.db"
+    optlib.init(db)
+    before = db.read_bytes()
+    ro = optlib.open_library(db, readonly=True)
+    with pytest.raises(ReadOnlyError, match="read-only"):  # before: it stored the runs anyway
+        optlib.train(ro, "craftworld", "plank", options=["get_wood"], steps=100, workers=1)
+    ro.close()
+    with pytest.raises(InvalidInputError, match="is closed"):
+        optlib.train(ro, "craftworld", "plank", options=["get_wood"], steps=100, workers=1)
+    assert db.read_bytes() == before

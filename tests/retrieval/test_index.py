@@ -202,6 +202,16 @@ def test_same_seed_same_index(tmp_path):
     assert np.array_equal(outs[0][1], outs[1][1])
 
 
+def test_a_refit_at_another_dim_replaces_the_index(tmp_path):
+    # before: refused, the first fit's keys pinned the dim for good
+    with OptionLibrary.open(tmp_path / "lib.db") as lib:
+        fit_index(lib, "craftworld", tasks=60, epochs=2, eval_tasks=5, seed=5)
+        fit_index(lib, "craftworld", tasks=60, epochs=2, eval_tasks=5, seed=5, dim=32)
+        refs, keys = lib.keys("craftworld")
+        assert keys.shape == (15, 32) and lib.load_index("craftworld")[0]["dim"] == 32
+        assert retrieve(lib, "craftworld", "plank", seed=1)  # the new index answers
+
+
 def test_kitchen_small_budget(tmp_path):
     """The thesis's six kitchen tasks (Table 5) on unseen kitchens, over all 42 options."""
     from optlib.envs.catalog import family

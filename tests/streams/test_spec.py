@@ -105,3 +105,23 @@ def test_a_stream_path_that_is_a_folder_is_named_as_one(tmp_path):
     (tmp_path / "sdir").mkdir()
     with pytest.raises(InvalidInputError, match="sdir is a folder"):
         load_stream(tmp_path / "sdir")
+
+
+_ALL = ", ".join(
+    f'"{o}"' for o in __import__("optlib.envs.craftworld.api", fromlist=["x"]).option_names()
+)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        # before: found inside the seed, after OUT/seed-0.db was made (a failed run, exit 1)
+        (_stream().replace('["get_wood"]', '["get_wood", "get_wood"]'), "'get_wood' twice"),
+        (_stream().replace('["get_wood"]', '["get_wood@latest"]'), "names, not refs"),
+        (_stream().replace('["get_wood"]', '["@1"]'), "names, not refs"),
+        (_stream(head='remove = ["get_iron", "get_iron"]'), "remove lists 'get_iron' twice"),
+        (_stream(head=f"remove = [{_ALL}]"), "remove lists every craftworld option"),
+    ],
+)
+def test_stream_refuses_option_lists_a_seed_would_fail_on(tmp_path, capsys, text, message):
+    assert message in _refused(tmp_path, capsys, text)

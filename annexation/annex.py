@@ -381,6 +381,7 @@ def annex(
     stage = on_stage or (lambda _s: None)
     stage("prepared")
     config = dict(run.config)
+    steps = int(run.metrics.get("steps", stored_field(config, "run.total_steps", 0)) or 0)
     had = list(config.get("options", []))
     parents = [r for r in (_parent_ref(lib, o) for o in had) if r is not None]
     out_rows = []
@@ -408,14 +409,13 @@ def annex(
                     "task": run.task,
                     "run_id": int(run.id),
                     "seed": run.seed,
-                    "steps": int(
-                        run.metrics.get("steps", stored_field(config, "run.total_steps", 0)) or 0
-                    ),
+                    "steps": steps,
                     "learner": learner_text(run),
                     "annexed_from": "base_actor",
                     "effect": p.subtask.effect_text(),
                     "segments": p.subtask.support,
                     "start_source": info["start_source"],
+                    "replaces": lib.get(p.new_version_of).ref if p.new_version_of else None,
                 },
                 metadata={
                     "max_steps": p.option.max_steps,

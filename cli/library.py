@@ -196,6 +196,8 @@ def _lineage_lines(node: dict, depth: int = 0) -> list[str]:
     bits = [f"{k}={lin[k]}" for k in ("task", "run_id", "seed", "steps") if lin.get(k) is not None]
     if lin.get("learner"):  # how the annexed skill was learnt: an RL run or a named tool
         bits.append(f"learnt by {lin['learner']}")
+    if lin.get("replaces"):  # annex --force: the version it supersedes
+        bits.append(f"replaces {lin['replaces']}")
     if node.get("missing"):
         bits.append("(not in this library)")
     if lin.get("code_version"):

@@ -38,7 +38,9 @@ def test_annex_adds_a_neural_option_with_lineage_and_evaluation(plank_lib):
     assert isinstance(opt, NeuralOption) and opt.max_steps == o["max_steps"]
 
 
-def test_near_duplicate_is_refused_then_forced_as_new_version(tmp_path, plank_actor, imitation):
+def test_near_duplicate_is_refused_then_forced_as_new_version(
+    tmp_path, capsys, plank_actor, imitation
+):
     # This library still holds the pre-encoded use_workshop0: the packaged option repeats it.
     lib = OptionLibrary.open(tmp_path / "dup.db")
     prepare_library(lib, "craftworld", [])
@@ -53,7 +55,14 @@ def test_near_duplicate_is_refused_then_forced_as_new_version(tmp_path, plank_ac
     assert rep["options"][0]["duplicate_of"] == "use_workshop0@1"
     assert lib.get("use_workshop0").kind == "neural"
     assert lib.get("use_workshop0@1").kind == "scripted"
+    # its lineage names the version it supersedes (which is not its parent) ...
+    assert lib.lineage("use_workshop0@2")["lineage"]["replaces"] == "use_workshop0@1"
     lib.close()
+    # ... and `optlib lineage` says so
+    capsys.readouterr()
+    assert main(["lineage", "use_workshop0", "--db", str(tmp_path / "dup.db")]) == 0
+    out = capsys.readouterr().out
+    assert "replaces use_workshop0@1" in out.splitlines()[-1], out
 
 
 def test_a_near_duplicate_subtask_is_skipped_and_the_others_annexed(tmp_path, imitation):

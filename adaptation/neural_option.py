@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from optlib.adaptation.conditions import Condition
+from optlib.adaptation.option_metadata import check_metadata
 from optlib.core.errors import IntegrityError, InvalidInputError
 from optlib.envs.options import Option
 
@@ -353,9 +354,11 @@ class NeuralOption(Option):
         if not actor:
             raise IntegrityError(f"option {rec.get('name')!r}: weights hold no 'actor.*' tensors")
         meta = rec.get("metadata") or {}
+        layers = _linear_layers(actor)
+        check_metadata(str(rec.get("name")), meta, int(layers[-1][0].shape[0]))
         params = rec.get("abstraction_params") or {}
         abstraction = Abstraction(rec.get("abstraction") or "none", params)
-        in_dim = _linear_layers(actor)[0][0].shape[1]
+        in_dim = layers[0][0].shape[1]
         lift = meta.get("lift") or None
         cond_dim = in_dim + (int(lift["cols"]) if lift else 0)
         opt = cls(

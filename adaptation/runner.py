@@ -50,7 +50,7 @@ def seed_dir(out_dir: str | Path | None, seed: int) -> str | None:
     return None if out_dir is None else str(Path(out_dir) / f"seed{seed}")
 
 
-def _has_checkpoint(folder: str | None) -> bool:
+def has_checkpoint(folder: str | None) -> bool:
     """Whether a seed's folder holds a checkpoint (an old pickled one too: resume refuses it)."""
     from optlib.adaptation.checkpoint import CHECKPOINT, LEGACY_CHECKPOINT
 
@@ -77,11 +77,17 @@ def run_seeds(
     seed without one beside seeds with one starts afresh: it stopped before its first).
     """
     jobs = [(config.replace(seed=int(s)), seed_dir(out_dir, s)) for s in seeds]
-    if resume and out_dir is not None and not any(_has_checkpoint(d) for _, d in jobs):
+    if resume and out_dir is not None and not any(has_checkpoint(d) for _, d in jobs):
         which = f"seed {seeds[0]}" if len(seeds) == 1 else f"seeds {seeds[0]}-{seeds[-1]}"
         raise InvalidInputError(
             f"nothing to resume in {out_dir}: no checkpoint of {which} there (drop --resume "
             "to start)"
+        )
+    done = next((d for _, d in jobs if has_checkpoint(d)), None) if not resume else None
+    if done is not None:  # starting afresh would overwrite that run's checkpoint and curves
+        raise InvalidInputError(
+            f"{done} holds a run's checkpoint: --resume (resume=True) goes on from it; give "
+            "another --out to start afresh"
         )
     return run_jobs(jobs, workers=workers, executor=executor, resume=resume, desc=config.task)
 

@@ -716,7 +716,8 @@ def _train(config: AgentConfig, out_dir: str | Path | None, resume: bool) -> Tra
             differ = _differences(there, here)
             raise InvalidInputError(
                 f"checkpoint {path} was made with another config ({'; '.join(differ[:3])}"
-                f"{f'; {len(differ) - 3} more' if len(differ) > 3 else ''}); drop --resume"
+                f"{f'; {len(differ) - 3} more' if len(differ) > 3 else ''}); resume with that "
+                "config, or start afresh in another --out"
             )
     else:
         trainer = Trainer(config, out_dir)

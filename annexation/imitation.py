@@ -19,6 +19,7 @@ import torch
 from optlib.adaptation.config import for_env
 from optlib.adaptation.networks import actor, numpy_state_dict
 from optlib.annexation.experience import Experience, encode_state
+from optlib.core.errors import InvalidInputError
 from optlib.envs.catalog import family
 from optlib.envs.smdp import SMDPEnv
 from optlib.library.store import OptionLibrary
@@ -229,6 +230,11 @@ def add_imitation_run(
     state.reset(seed=60_000)
     plan = api.plan(task, state.unwrapped.state)
     of = [n for n in (plan[0] if plan else []) if n not in had]
+    if not of:  # DAgger needs a missing step to label
+        raise InvalidInputError(
+            f"imitation of {task}: nothing to imitate, the options offered ({', '.join(had)}) "
+            "already do every step of its recipe"
+        )
     net = imitation_actor(task, had, env=env, seed=seed, worlds=worlds, rounds=rounds)
     segs, exp = record_demonstration(net, task, had, env=env, seed=seed, episodes=episodes)
     cfg = for_env(env, task=task, options=had, seed=seed, total_steps=1).to_dict()

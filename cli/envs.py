@@ -135,6 +135,7 @@ def returns_cmd(
         raise NotFoundError(f"no planner returns for env {env_name!r} (craftworld only)")
     from optlib.envs.craftworld.figures import plan_returns
 
+    tasks = tuple(dict.fromkeys(tasks))  # a task given twice is measured (and printed) once
     for t in tasks:
         _task(api, t)
     rows = [plan_returns(t, episodes, seed) for t in (tasks or api.task_names())]

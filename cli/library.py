@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import sqlite3
 import time
 from typing import Any
@@ -278,7 +279,9 @@ def import_cmd(file: str, db: str | None, as_json: bool) -> None:
     from optlib.library.transfer import read_export
 
     # a bad file fails before the library is opened for writing
-    check_env_fields(read_export(file)["option"], safe_text(file))
+    option = read_export(file)["option"]
+    check_env_fields(option, safe_text(file))
+    _check_neural(option)
     with _open(db) as lib:
         rec = lib.import_(file)
     if as_json:
@@ -325,7 +328,8 @@ def _timeout(ctx: click.Context, param: click.Parameter, value: float) -> float:
 def query_cmd(sql: str, timeout: float, max_rows: int, db: str | None, as_json: bool) -> None:
     """Run one read-only SQL statement on the library (any write fails), within a time limit
     and a row cap."""
-    if not sql.strip():
+    if not re.sub(r"--[^\n]*|/\*.*?(\*/|$)", " ", sql, flags=re.S).strip(" \t\r\n;"):
+        # nothing but blanks, comments and semicolons (";" ran as nothing and said "no rows")
         raise InvalidInputError("the query is empty (give one SQL statement)")
     from optlib.library.connection import _read_only_authorizer, query_authorizer
 
@@ -374,6 +378,16 @@ def query_cmd(sql: str, timeout: float, max_rows: int, db: str | None, as_json: 
     emit_table(rows, cols or None)
 
 
+def _check_neural(option: dict[str, Any], who: str | None = None) -> None:
+    """A neural option's metadata, as a load reads it (``adaptation.option_metadata``)."""
+    from optlib.adaptation.option_metadata import check_metadata
+
+    if option.get("kind") == "neural":
+        n = (option.get("action_space") or {}).get("n")
+        n = n if isinstance(n, int) and not isinstance(n, bool) else None
+        check_metadata(who or str(option.get("name")), option.get("metadata"), n)
+
+
 @click.command("check")
 @db_option
 @json_option
@@ -391,6 +405,12 @@ def check_cmd(db: str | None, as_json: bool) -> None:
         raise IntegrityError(str(exc).split(": run `optlib check")[0]) from None
     with lib:
         problems = lib.verify()
+        if not problems:  # the rows are sound: what a load of each neural option reads
+            for rec in lib.find(kind="neural", all_versions=True):
+                try:
+                    _check_neural(rec.to_dict(), rec.ref)
+                except IntegrityError as exc:
+                    problems.append(str(exc))
         try:
             counts = lib.table_counts()
         except sqlite3.DatabaseError as exc:

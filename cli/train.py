@@ -48,7 +48,11 @@ def parse_overrides(pairs: tuple[str, ...]) -> dict[str, Any]:
             raise InvalidInputError(f"--set {key!r}: no such config field")
         if name in FLAG_FIELDS:
             raise InvalidInputError(f"--set {key}: use {FLAG_FIELDS[name]} instead")
-        parsed = yaml.safe_load(value)
+        try:
+            parsed = yaml.safe_load(value)
+        except yaml.YAMLError as exc:  # [1, {a: 1, a tab, a tag: one line, not a traceback
+            why = str(getattr(exc, "problem", None) or type(exc).__name__)
+            raise InvalidInputError(f"--set {key}={value!r}: not a value ({why})") from None
         # YAML 1.1 reads "5e-5" as a string: coerce to the field's declared type (as written:
         # ``float | None``, ``int``, ...; the module uses ``from __future__ import annotations``).
         kind = field_type(name)

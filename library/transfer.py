@@ -271,6 +271,9 @@ def read_export(file: str | os.PathLike | Any) -> dict[str, Any]:
     for key in ("name", "env", "kind"):
         if not isinstance(option.get(key), str):
             raise IntegrityError(f"{label}: the option record has no {key}")
+    version = option.get("version")
+    if isinstance(version, bool) or not isinstance(version, int) or version < 1:
+        raise IntegrityError(f"{label}: the option record has no version (an integer >= 1)")
     # the store checks these again on insert; here a bad file fails before a library is opened
     if isinstance(option.get("action_space"), dict):
         check_action_space(f"{label}: action_space", option["action_space"])

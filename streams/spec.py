@@ -138,6 +138,9 @@ def packaged_streams() -> list[str]:
 def resolve_stream_file(path: str | Path) -> Path:
     """``path`` if it is a file; else the shipped stream it names (``craftworld-stream``, or
     ``experiments/craftworld-stream.toml`` outside the checkout); else :class:`NotFoundError`."""
+    known = ", ".join(packaged_streams())
+    if not str(path).strip():  # Path("") is ".", the current folder
+        raise InvalidInputError(f"stream '' names no file (shipped streams: {known})")
     p = Path(path)
     if p.is_file():
         return p
@@ -150,9 +153,10 @@ def resolve_stream_file(path: str | Path) -> Path:
         shipped = STREAMS_DIR / f"{stem}.toml"
         if shipped.is_file():
             return shipped
-    known = ", ".join(packaged_streams())
     if p.is_dir():
         raise InvalidInputError(f"stream file {p} is a folder (shipped streams: {known})")
+    if p.exists():  # a FIFO, a device: nothing a stream file can be read from safely
+        raise InvalidInputError(f"stream file {p} is not a regular file")
     raise NotFoundError(f"stream file {p} does not exist (shipped streams: {known})")
 
 
@@ -297,6 +301,10 @@ def load_stream(path: str | Path) -> StreamSpec:
             raise InvalidInputError(f"{where}: preset must be one of {', '.join(PRESETS)}")
         if spec.learner not in ("rl", "imitation"):
             raise InvalidInputError(f"{where}: learner must be rl or imitation")
+        if spec.learner == "imitation" and not remove:
+            raise InvalidInputError(
+                f"{where}: learner imitation imitates a removed option, and remove lists none"
+            )
         if spec.duplicates not in ("refuse", "skip"):
             raise InvalidInputError(f"{where}: duplicates must be refuse or skip")
         if spec.retrieval not in RETRIEVALS:

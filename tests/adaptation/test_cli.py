@@ -225,7 +225,10 @@ def test_resume_names_what_differs_from_the_checkpoint(tmp_path, capsys, made_db
     argv = ["--out", str(out), "--resume", "--no-store", "--set", "lr=0.001"]
     assert _train(made_db, *argv) == 2
     err = _one_error_line(capsys)
-    assert "another config (lr: " in err and " there, 0.001 here); drop --resume" in err
+    assert "another config (lr: " in err and " there, 0.001 here); resume with that" in err
+    # starting afresh over it would overwrite its checkpoint and curves: refused
+    assert _train(made_db, "--out", str(out), "--no-store") == 2
+    assert f"{out / 'seed0'} holds a run's checkpoint: --resume" in _one_error_line(capsys)
 
 
 @pytest.mark.parametrize(

@@ -160,3 +160,13 @@ def test_an_empty_out_is_refused(capsys):
     argv = ["experiment", "table2", "--seeds", "1", "--steps", "50", "--rows", "0", "--out", ""]
     assert main(argv) == 2
     assert "--out '' names no folder" in capsys.readouterr().err
+
+
+def test_resume_with_nothing_to_resume_is_refused(tmp_path, capsys):
+    """``experiment table2 --resume`` on a folder with no checkpoint started afresh (with no
+    ``--out``: the whole default experiment), where ``optlib train --resume`` refuses."""
+    argv = ["experiment", "table2", "--seeds", "1", "--steps", "50", "--rows", "0", "--resume"]
+    assert main([*argv, "--out", str(tmp_path / "none")]) == 2
+    err = capsys.readouterr().err
+    assert f"nothing to resume in {tmp_path / 'none'}" in err and err.count("\n") == 1
+    assert not (tmp_path / "none").exists()

@@ -236,6 +236,11 @@ _RANGE_SET = [
     "options=a",
     "hidden=1e3",
     "lr=fast",
+    # not YAML at all (before: yaml's own traceback, exit 1)
+    "lr=[1",
+    "lr={{a: 1",  # {{ : the harness formats {tmp}
+    "lr=\t",
+    "lr=!!python/object:os.system",
 ]
 CLASSES["numbers_out_of_range"] = (
     [Case(["train", "--env", "craftworld", "--task", "plank", *a]) for a in _RANGE_TRAIN]

@@ -87,6 +87,10 @@ def test_returns_json(capsys):
     )
     rows = json.loads(capsys.readouterr().out)
     assert rows[0]["task"] == "plank" and rows[0]["solved"] == 3 and 0 < rows[0]["mean_return"] < 1
+    # a task given twice is measured once, as optimum does (before: its row twice)
+    argv = ["envs", "returns", "--env", "craftworld", "--task", "plank", "--task", "plank"]
+    assert main([*argv, "--episodes", "2", "--json"]) == 0
+    assert [r["task"] for r in json.loads(capsys.readouterr().out)] == ["plank"]
 
 
 def test_optimum_json_and_its_bad_input(capsys):

@@ -155,6 +155,10 @@ def test_query_reads(capsys, filled):
         ("SELECT * FROM nosuch", "no such table"),
         ("SELECT 1; DELETE FROM options", "one statement"),
         ("SELEC 1", "syntax"),
+        # nothing to run (before: ";" and a lone comment ran as nothing, "(no rows)", exit 0)
+        (";", "the query is empty"),
+        (" -- a comment", "the query is empty"),
+        ("/* a comment */ ;", "the query is empty"),
     ],
 )
 def test_query_is_read_only(capsys, filled, tmp_path, monkeypatch, sql, match):

@@ -107,6 +107,9 @@ def test_a_corrupt_deflated_weights_blob_is_a_clean_refusal(filled, tmp_path):
             "kind 'neural' but the export has no weights",
         ),
         (lambda m: m["option"].update(initiation={"type": 5}), "initiation: type must be a name"),
+        # before: a KeyError from deep in import_
+        (lambda m: m["option"].pop("version"), "the option record has no version"),
+        (lambda m: m["option"].update(version="2"), "the option record has no version"),
     ],
 )
 def test_nonsense_manifests_are_refused_by_the_library(scripted, edit, match):
@@ -181,3 +184,35 @@ def test_the_python_api_refuses_impossible_action_spaces(lib):
         )
     assert lib.count() == 0
     lib.add("x", env="e", kind="scripted", action_space={"type": "Box", "shape": [3], "low": 0})
+
+
+@pytest.mark.parametrize(
+    ("metadata", "match"),
+    [
+        ({"max_steps": "x"}, "metadata max_steps must be an integer"),
+        ({"max_steps": 0}, "metadata max_steps must be an integer"),
+        ({"temperature": -1}, "metadata temperature must be a finite number > 0"),
+        ({"greedy": "x"}, "metadata greedy must be true or false"),
+        ({"back_moves": 5}, "metadata back_moves must be a list"),
+        ({"move_offsets": [[0]]}, "metadata move_offsets must be a list of [dy, dx]"),
+        ({"lift": {"rows": 2}}, "metadata lift must be a table"),
+        ({"architecture": 5}, "metadata architecture must be a table"),
+    ],
+)
+def test_a_neural_option_with_metadata_a_load_cannot_read_is_refused(
+    capsys, filled, tmp_path, metadata, match
+):
+    # before: imported and passed `optlib check`; `optlib train` on it then died in a
+    # ValueError or AttributeError traceback
+    out = tmp_path / "n.optlib"
+    with OptionLibrary.open(filled) as lib:
+        lib.export("get_wood@2", out)
+    _forge(out, lambda m: m["option"].update(name="forged", metadata=metadata))
+    before = snapshot(filled)
+    assert match in _one_line_exit_2(capsys, "import", str(out), "--db", str(filled))
+    assert snapshot(filled) == before
+    # the store alone takes it (it does not know what a neural option reads): check finds it
+    with OptionLibrary.open(filled) as lib:
+        lib.import_(out)
+    line = _one_line_exit_2(capsys, "check", "--db", str(filled))
+    assert "option 'forged@2': " in line and match in line

@@ -4,6 +4,7 @@ touched - the abstraction against the env family, and the counts a stream needs 
 from __future__ import annotations
 
 import hashlib
+import os
 
 import pytest
 
@@ -105,6 +106,12 @@ def test_a_stream_path_that_is_a_folder_is_named_as_one(tmp_path):
     (tmp_path / "sdir").mkdir()
     with pytest.raises(InvalidInputError, match="sdir is a folder"):
         load_stream(tmp_path / "sdir")
+    # before: "stream file . is a folder" and, for a FIFO, "does not exist"
+    with pytest.raises(InvalidInputError, match="stream '' names no file"):
+        load_stream("")
+    os.mkfifo(tmp_path / "fifo")
+    with pytest.raises(InvalidInputError, match="fifo is not a regular file"):
+        load_stream(tmp_path / "fifo")
 
 
 _ALL = ", ".join(
@@ -121,6 +128,12 @@ _ALL = ", ".join(
         (_stream().replace('["get_wood"]', '["@1"]'), "names, not refs"),
         (_stream(head='remove = ["get_iron", "get_iron"]'), "remove lists 'get_iron' twice"),
         (_stream(head=f"remove = [{_ALL}]"), "remove lists every craftworld option"),
+        # before: failed inside the seed (ValueError, exit 1) after OUT/seed-0.db was made
+        (
+            'name = "s"\nenv = "craftworld"\n[[task]]\ntask = "plank"\nretrieval = "planner"\n'
+            'learner = "imitation"\n',
+            "learner imitation imitates a removed option, and remove lists none",
+        ),
     ],
 )
 def test_stream_refuses_option_lists_a_seed_would_fail_on(tmp_path, capsys, text, message):

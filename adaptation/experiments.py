@@ -15,7 +15,7 @@ import numpy as np
 
 from optlib.adaptation.config import for_env
 from optlib.adaptation.paired_shortest import paired_steps, search_window, shortest_of_starts
-from optlib.adaptation.runner import has_checkpoint, plot_curves, run_jobs, summarize
+from optlib.adaptation.runner import plot_curves, run_jobs, summarize
 from optlib.adaptation.trainer import TrainResult
 from optlib.core.errors import InvalidInputError
 from optlib.core.metrics import mean_or_none
@@ -280,8 +280,6 @@ def run_rows(
             n = i if numbers is None else numbers[i]
             sub = None if out_dir is None else Path(out_dir) / f"row{n}" / f"seed{seed}"
             jobs.append((cfg.replace(seed=seed), sub))
-    if resume and out_dir is not None and not any(has_checkpoint(d) for _, d in jobs):
-        raise InvalidInputError(f"nothing to resume in {out_dir}: no run's checkpoint there")
     order = longest_first(rows, seeds)
     ran = run_jobs([jobs[j] for j in order], workers=workers, desc=env, resume=resume, then=then)
     results: list[TrainResult] = [None] * len(jobs)  # type: ignore[list-item]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
+from pathlib import Path
 
 import click
 
@@ -48,6 +49,16 @@ def _seed_start(f: Callable) -> Callable:
 def _check_seed_range(seed_start: int, seeds: int) -> None:
     if seed_start + seeds - 1 > MAX_SEED:
         raise InvalidInputError(f"--seed-start + --seeds - 1 must be <= {MAX_SEED}")
+
+
+def _check_resumable(resume: bool, out: str) -> None:
+    """``--resume`` with no run's checkpoint under ``out`` would start the whole experiment
+    afresh: refused, as ``optlib train --resume`` refuses it."""
+    from optlib.adaptation.checkpoint import CHECKPOINT, LEGACY_CHECKPOINT
+
+    root = Path(out)
+    if resume and not any(any(root.rglob(f)) for f in (CHECKPOINT, LEGACY_CHECKPOINT)):
+        raise InvalidInputError(f"nothing to resume in {out}: no run's checkpoint there")
 
 
 def _steps(default: int, help_text: str | None = None) -> Callable:
@@ -153,6 +164,7 @@ def table2_cmd(
 
     check_out_dir(out)
     _check_seed_range(seed_start, seeds)
+    _check_resumable(resume, out or "experiments/out/table2")
     common = _common_overrides(preset, overrides, "craftworld")
     res = table2(
         seeds=seeds,
@@ -300,6 +312,7 @@ def kitchen_cmd(
 
     check_out_dir(out)
     _check_seed_range(seed_start, seeds)
+    _check_resumable(resume, out or "experiments/out/kitchen")
     res = kitchen(
         seeds=seeds,
         steps=steps,

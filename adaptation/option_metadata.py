@@ -71,3 +71,13 @@ def check_metadata(name: str, meta: Any, n_actions: int | None = None) -> None:
         isinstance(arch, dict) and isinstance(arch.get("symmetries") or "", str)
     ):
         raise bad("architecture", "a table whose symmetries names an env family")
+
+
+def check_record_metadata(option: dict[str, Any], who: str | None = None) -> None:
+    """:func:`check_metadata` of a library record or an export's option record (a neural one;
+    other kinds carry no metadata a load reads), its action count from its action space."""
+    if option.get("kind") != "neural":
+        return
+    n = (option.get("action_space") or {}).get("n")
+    n = n if isinstance(n, int) and not isinstance(n, bool) else None
+    check_metadata(who or str(option.get("name")), option.get("metadata"), n)

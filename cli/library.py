@@ -275,19 +275,15 @@ def export_cmd(ref: str, file: str, force: bool, db: str | None, as_json: bool) 
 @json_option
 def import_cmd(file: str, db: str | None, as_json: bool) -> None:
     """Add the option in an export FILE (verified first) as a new version."""
-    from optlib.envs.records import check_env_fields
-    from optlib.library.transfer import read_export
+    import optlib
 
-    # a bad file fails before the library is opened for writing
-    option = read_export(file)["option"]
-    check_env_fields(option, safe_text(file))
-    _check_neural(option)
+    optlib.check_export(file)  # a bad file fails before the library is opened for writing
     with _open(db) as lib:
-        rec = lib.import_(file)
+        rec = optlib.import_option(lib, file)
     if as_json:
-        emit_json(rec.to_dict())
+        emit_json(rec)
         return
-    echo_safe(f"imported {file} as {rec.ref}")
+    echo_safe(f"imported {file} as {rec['ref']}")
 
 
 def _cell(value: Any) -> Any:
@@ -378,22 +374,13 @@ def query_cmd(sql: str, timeout: float, max_rows: int, db: str | None, as_json: 
     emit_table(rows, cols or None)
 
 
-def _check_neural(option: dict[str, Any], who: str | None = None) -> None:
-    """A neural option's metadata, as a load reads it (``adaptation.option_metadata``)."""
-    from optlib.adaptation.option_metadata import check_metadata
-
-    if option.get("kind") == "neural":
-        n = (option.get("action_space") or {}).get("n")
-        n = n if isinstance(n, int) and not isinstance(n, bool) else None
-        check_metadata(who or str(option.get("name")), option.get("metadata"), n)
-
-
 @click.command("check")
 @db_option
 @json_option
 def check_cmd(db: str | None, as_json: bool) -> None:
     """Verify the file (read-only): SQLite integrity, foreign keys, every option row, and every
     blob's checksum, shapes and values (no NaN or inf); exit 2 naming the first problem."""
+    from optlib.adaptation.option_metadata import check_record_metadata
     from optlib.library.errors import LibraryFileError
 
     try:
@@ -408,7 +395,7 @@ def check_cmd(db: str | None, as_json: bool) -> None:
         if not problems:  # the rows are sound: what a load of each neural option reads
             for rec in lib.find(kind="neural", all_versions=True):
                 try:
-                    _check_neural(rec.to_dict(), rec.ref)
+                    check_record_metadata(rec.to_dict(), rec.ref)
                 except IntegrityError as exc:
                     problems.append(str(exc))
         try:

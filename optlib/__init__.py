@@ -8,6 +8,7 @@
 >>> run = optlib.train("lib.db", "craftworld", "plank", options=["get_wood"], steps=20_000)
 >>> optlib.annex("lib.db", run["seeds"][0]["run_id"])            # `optlib annex RUN --json`
 >>> optlib.run_stream("demo-stream", out="runs/demo")            # `optlib stream --json`
+>>> optlib.import_option("lib.db", "make_plank.optlib")           # `optlib import --json`
 
 A library argument is a path or an open :class:`~optlib.library.OptionLibrary`
 (:func:`open_library`). Bad input raises :class:`~optlib.core.errors.OptlibError` before
@@ -40,8 +41,10 @@ except PackageNotFoundError:  # a source tree that was never installed
 __all__ = [
     "__version__",
     "annex",
+    "check_export",
     "families",
     "fit_index",
+    "import_option",
     "init",
     "open_library",
     "retrieve",
@@ -448,3 +451,33 @@ def run_stream(
         resume=resume,
     )
     return {"summary": doc["summary"], "files": doc["report"]["files"], "results": doc["results"]}
+
+
+def check_export(file: str | os.PathLike[str]) -> dict[str, Any]:
+    """Verify an export file as ``optlib import`` does, with no library: its checksums and form
+    (``library.transfer``), what the env layer knows of its abstraction and conditions
+    (``envs.records``) and, for a neural option, the metadata a load reads
+    (``adaptation.option_metadata``). Returns its option record; a bad file raises an
+    :class:`~optlib.core.errors.OptlibError` naming the first problem."""
+    from optlib.adaptation.option_metadata import check_record_metadata
+    from optlib.core import args
+    from optlib.core.errors import InvalidInputError
+    from optlib.envs.records import check_env_fields
+    from optlib.library.transfer import read_export
+
+    path = args.path("file", file)
+    if path is None:
+        raise InvalidInputError("file must be a path to an export file, not None")
+    option = read_export(path)["option"]
+    check_env_fields(option, path)
+    check_record_metadata(option)
+    return option
+
+
+def import_option(lib: Any, file: str | os.PathLike[str]) -> dict[str, Any]:
+    """Add the option of an export file as a new version (its own number if newer than every
+    version here): ``optlib import``. The file is checked first (:func:`check_export`), before
+    the library is opened for writing; returns the new record."""
+    check_export(file)
+    with _opened(lib, write=True) as o:
+        return o.import_(os.fspath(file)).to_dict()

@@ -202,3 +202,33 @@ def test_train_refuses_a_read_only_or_closed_library_object(tmp_path):
     with pytest.raises(InvalidInputError, match="is closed"):
         optlib.train(ro, "craftworld", "plank", options=["get_wood"], steps=100, workers=1)
     assert db.read_bytes() == before
+
+
+def test_import_option_is_optlib_import_with_its_checks(tmp_path, capsys):
+    import zipfile
+
+    src, dst = tmp_path / "src.db", tmp_path / "dst.db"
+    optlib.init(src)
+    optlib.init(dst)
+    with optlib.open_library(src) as lib:
+        lib.add("chop", env="craftworld", kind="scripted", description="a copy")
+        lib.export("chop", tmp_path / "chop.optlib")
+    assert optlib.check_export(tmp_path / "chop.optlib")["name"] == "chop"
+    rec = optlib.import_option(dst, tmp_path / "chop.optlib")
+    assert rec["ref"] == "chop@1" and rec["description"] == "a copy"
+    # what only the env layer knows is checked from Python too (lib.import_ alone skips it)
+    bad = tmp_path / "bad.optlib"
+    with zipfile.ZipFile(tmp_path / "chop.optlib") as z, zipfile.ZipFile(bad, "w") as out:
+        m = json.loads(z.read("manifest.json"))
+        m["option"].update(name="odd", abstraction="weird")
+        body = json.dumps(m).encode()
+        from optlib.library.tensors import sha256_hex
+
+        out.writestr("manifest.json", body)
+        out.writestr("manifest.sha256", sha256_hex(body))
+    before = dst.read_bytes()
+    with pytest.raises(InvalidInputError, match="unknown abstraction 'weird'"):
+        optlib.import_option(dst, bad)
+    assert dst.read_bytes() == before
+    with pytest.raises(InvalidInputError, match="must be a path"):
+        optlib.check_export(None)

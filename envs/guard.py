@@ -118,19 +118,38 @@ def _names(where: str, what: str, value: Any) -> list[str]:
 
 def check_values(api: Any, where: str) -> None:
     """Refuse a plugin whose values break the contract, in one line naming the first: FAMILY
-    under the identifier rule; task and option names lists of distinct names; one spec per
-    option; a goal descriptor of one size for every task; the first task's first observation
-    inside its observation space, and the feature hooks' sizes matching it."""
+    under the identifier rule, as commands fold it; task and option names lists of distinct
+    names; one spec per option; a finite numeric goal descriptor of one size for every task;
+    the first task's env (:func:`_check_env`) and the hooks' answers (:func:`_check_hooks`).
+    What the plugin's own code raises meanwhile is said as :func:`plugin_origin` says it."""
+    try:
+        _check_values(api, where)
+    except InvalidInputError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - a plugin's value that our checks choked on
+        line = plugin_origin(exc)
+        raise InvalidInputError(
+            line or f"env family {where} breaks the contract: {type(exc).__name__}: {exc}"
+        ) from None
+
+
+def _check_values(api: Any, where: str) -> None:
     fam = api.FAMILY
     if not IDENT_RE.fullmatch(fam):
         raise InvalidInputError(
             f"env family {where}: FAMILY {fam!r} is not an env name (letters, digits and "
             "_ . : / -, no spaces)"
         )
+    folded = fam.lower().replace("-", "").replace("_", "")
+    if fam != folded:  # commands fold --env so; records stored under two spellings split
+        raise InvalidInputError(
+            f"env family {where}: FAMILY {fam!r} is not written as commands read it: "
+            f"write {folded!r} (lowercase, no - or _)"
+        )
     tasks = _names(where, "task_names()", api.task_names())
     if not tasks:
         raise InvalidInputError(f"env family {where}: task_names() is empty")
-    options = set(_names(where, "option_names()", api.option_names()))
+    options = _names(where, "option_names()", api.option_names())
     specs = api.option_specs()
     if isinstance(specs, str) or not isinstance(specs, Sequence):
         raise InvalidInputError(f"env family {where}: option_specs() returned no list")
@@ -138,38 +157,143 @@ def check_values(api: Any, where: str) -> None:
     if None in named:
         raise InvalidInputError(f"env family {where}: option_specs() has a row with no name")
     _names(where, "option_specs()", named)
-    if set(named) != options:
-        odd = sorted(set(named) ^ options)[0]
+    if set(named) != set(options):
+        odd = sorted(set(named) ^ set(options))[0]
         raise InvalidInputError(
             f"env family {where}: option {odd!r} is in only one of option_names() and "
             "option_specs() (each option needs both)"
         )
-    sizes = {np.asarray(api.goal_descriptor(t)).shape for t in tasks}
+    goals = [np.asarray(api.goal_descriptor(t)) for t in tasks]
+    sizes = {g.shape for g in goals}
     if len(sizes) != 1 or len(next(iter(sizes))) != 1:
         raise InvalidInputError(
             f"env family {where}: goal_descriptor() gives vectors of shapes {sorted(sizes)}; "
             "retrieval needs one 1-D size for every task"
         )
-    _check_first_obs(api, where, tasks[0])
+    numbers = [g.dtype.kind in "biuf" and bool(np.isfinite(g).all()) for g in goals]
+    bad = next((t for t, ok in zip(tasks, numbers, strict=True) if not ok), None)
+    if bad is not None:
+        raise InvalidInputError(
+            f"env family {where}: goal_descriptor({bad!r}) is not finite numbers "
+            "(retrieval's query reads it as float32)"
+        )
+    dim = _check_env(api, where, tasks[0], options)
+    _check_hooks(api, where, dim)
 
 
-def _check_first_obs(api: Any, where: str, task: str) -> None:
+_SMDP_NEEDS = ("state", "gamma", "teleport", "wait")
+"""What the SMDP layer reads of ``make_env(task).unwrapped`` (``contract.FamilyEnv``)."""
+
+
+def _check_env(api: Any, where: str, task: str, options: list[str]) -> int:
+    """``make_env(task)``: a gymnasium env over a ``Discrete`` action space, with what the
+    SMDP layer reads; ``reset(seed=0)`` an ``(obs, info)`` pair with ``obs`` inside its
+    observation space; ``step`` the 5 values of gymnasium's API; every option an object with
+    ``can_start``, ``policy`` and ``should_stop``, ``can_start`` a bool. Returns the obs size."""
+    import gymnasium as gym
+
     env = api.make_env(task)
     try:
-        obs, _ = env.reset(seed=0)
-        space = env.observation_space
-        obs = np.asarray(obs)
+        what = f"env family {where}: make_env({task!r})"
+        missing = [m for m in ("reset", "step", "close") if not callable(getattr(env, m, None))]
+        if missing:
+            raise InvalidInputError(f"{what} is not a gymnasium env: it has no {missing[0]}()")
+        if not isinstance(getattr(env, "action_space", None), gym.spaces.Discrete):
+            raise InvalidInputError(
+                f"{what} has action_space {getattr(env, 'action_space', None)}, not Discrete"
+            )
+        inner = env.unwrapped
+        lack = [m for m in _SMDP_NEEDS if not hasattr(inner, m)]
+        if lack:
+            raise InvalidInputError(f"{what}.unwrapped has no {lack[0]} (contract.FamilyEnv)")
+        out = env.reset(seed=0)
+        if not (isinstance(out, tuple) and len(out) == 2):
+            raise InvalidInputError(f"{what}.reset(seed=0) returns no (obs, info) pair")
+        space, obs = env.observation_space, np.asarray(out[0])
         if not space.contains(obs):
             raise InvalidInputError(
-                f"env family {where}: make_env({task!r}).reset() gives an observation of shape "
-                f"{obs.shape}, {obs.dtype}, outside its observation_space {space}"
+                f"{what}.reset() gives an observation of shape {obs.shape}, {obs.dtype}, "
+                f"outside its observation_space {space}"
             )
-        dim = obs.size
-        for hook in ("obs_feature_names", "persistent_features"):
-            fn = getattr(api, hook, None)
-            if callable(fn) and len(got := list(fn())) != dim:
+        for name in options:
+            opt = api.make_option(name)
+            if not all(
+                callable(getattr(opt, m, None)) for m in ("can_start", "policy", "should_stop")
+            ):
                 raise InvalidInputError(
-                    f"env family {where}: {hook}() has {len(got)} values for an observation of {dim}"
+                    f"env family {where}: make_option({name!r}) gives {type(opt).__name__}, not "
+                    "an Option (can_start, policy, should_stop)"
                 )
+            if not isinstance(opt.can_start(inner.state), bool | np.bool_):
+                raise InvalidInputError(
+                    f"env family {where}: option {name!r}'s can_start() answers no bool"
+                )
+        step = env.step(0)
+        if not (isinstance(step, tuple) and len(step) == 5):
+            raise InvalidInputError(
+                f"{what}.step() returns {len(step) if isinstance(step, tuple) else 'no'} values, "
+                "not gymnasium's 5 (obs, reward, terminated, truncated, info)"
+            )
+        return int(obs.size)
     finally:
-        env.close()
+        close = getattr(env, "close", None)
+        if callable(close):
+            close()
+
+
+def _check_hooks(api: Any, where: str, dim: int) -> None:
+    """The optional hooks' answers: names and a bool mask of the observation's size, the agent
+    settings as tables, the index budgets as counts and a recall in (0, 1]."""
+    fn = getattr(api, "obs_feature_names", None)
+    if callable(fn):
+        names = fn()
+        if isinstance(names, str) or not all(isinstance(n, str) for n in names):
+            raise InvalidInputError(
+                f"env family {where}: obs_feature_names() is not a list of names"
+            )
+        if len(names) != dim:
+            raise InvalidInputError(
+                f"env family {where}: obs_feature_names() has {len(names)} values for an observation of {dim}"
+            )
+    fn = getattr(api, "persistent_features", None)
+    if callable(fn):
+        mask = np.asarray(fn())
+        if mask.dtype != bool or mask.shape != (dim,):
+            raise InvalidInputError(
+                f"env family {where}: persistent_features() has {mask.size} values of "
+                f"{mask.dtype} for an observation of {dim} (a bool mask)"
+            )
+    for hook in ("agent_presets", "agent_base"):
+        fn = getattr(api, hook, None)
+        table = fn() if callable(fn) else {}
+        inner = table.values() if hook == "agent_presets" and isinstance(table, dict) else [{}]
+        if not isinstance(table, dict) or not all(isinstance(v, dict) for v in inner):
+            raise InvalidInputError(
+                f"env family {where}: {hook}() is not a table of "
+                + (
+                    "presets, each a table of config fields"
+                    if hook == "agent_presets"
+                    else "config fields"
+                )
+            )
+    fn = getattr(api, "index_defaults", None)
+    if callable(fn):
+        _check_index_defaults(where, fn())
+
+
+def _check_index_defaults(where: str, got: Any) -> None:
+    what = f"env family {where}: index_defaults()"
+    if not isinstance(got, dict):
+        raise InvalidInputError(f"{what} is not a table")
+    for k, v in got.items():
+        if k in ("tasks", "epochs", "eval_tasks"):
+            ok = isinstance(v, int) and not isinstance(v, bool) and v >= 1
+        elif k == "target_recall":
+            ok = isinstance(v, int | float) and not isinstance(v, bool) and 0 < v <= 1
+        else:
+            raise InvalidInputError(
+                f"{what} has the unknown key {k!r} (tasks, epochs, eval_tasks, target_recall)"
+            )
+        if not ok:
+            want = "a count >= 1" if k != "target_recall" else "a recall in (0, 1]"
+            raise InvalidInputError(f"{what}: {k} must be {want}, got {safe_text(repr(v))[:30]}")

@@ -26,6 +26,7 @@ import gymnasium as gym
 import numpy as np
 
 from optlib.core.errors import InvalidInputError
+from optlib.core.text import safe_text
 from optlib.envs.options import Option
 
 Mode = Literal["teleport", "primitive"]
@@ -143,8 +144,16 @@ class SMDPEnv(gym.Env):
         term = trunc = False
         obs, info = self.state.obs, {}
         for i in range(option.max_steps):
-            a = int(option.policy(self.state))
-            if not 0 <= a < self.n_primitive:  # a plugin's option bug, named before env.step
+            a = option.policy(self.state)
+            # a plugin's option bug, named before env.step: not an action (None, 2.7, "flip")
+            # or outside the env's (int() would have truncated 2.7 to 2 silently)
+            if isinstance(a, bool) or not isinstance(a, int | np.integer):
+                raise InvalidInputError(
+                    f"option {getattr(option, 'name', option)!r} chose {safe_text(repr(a))[:30]}"
+                    ", not an integer action"
+                )
+            a = int(a)
+            if not 0 <= a < self.n_primitive:
                 raise InvalidInputError(
                     f"option {getattr(option, 'name', option)!r} chose primitive action {a}, "
                     f"outside the env's {self.n_primitive} actions"

@@ -10,6 +10,7 @@ logit space), never by sorting the whole index.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -128,6 +129,8 @@ def select(
     # Cut in logit space: every option at or above the cut is a candidate; once the candidates
     # hold the target mass, the prefix is among them (they are the top of the ranking).
     cut = float(logits.max())
+    if math.isnan(cut):  # no cut would ever hold the mass: the loop below would not end
+        raise InvalidInputError("retrieval scores are NaN (a non-finite query input or key)")
     while True:
         cut -= 8.0
         cand = np.flatnonzero(logits >= cut)

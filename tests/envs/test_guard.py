@@ -18,6 +18,11 @@ def _broken(old: str, new: str, count: int = 1) -> str:
     return SOURCE.replace(old, new, count).replace('FAMILY = "corridor"', 'FAMILY = "bent"')
 
 
+def _added(code: str) -> str:
+    """The corridor with ``code`` (a hook) appended."""
+    return _broken("import numpy as np\n", "import numpy as np\n") + "\n\n" + code + "\n"
+
+
 STEP_RAISES = _broken(
     "        s.t += 1\n        terminated = self._goal()",
     "        s.t += 1\n        if s.t > 20:\n            raise RuntimeError('sensor lost')\n"
@@ -91,6 +96,70 @@ CASES = {
         ["init"],
         "bent option 'get_key': tags must be",
     ),
+    # found by the sweep of a plugin author's mistakes: before, each was a traceback, a hang
+    # or a silently split library
+    "a FAMILY commands fold to another name": (
+        SOURCE.replace('FAMILY = "corridor"', 'FAMILY = "Bent"'),
+        ["init"],
+        "FAMILY 'Bent' is not written as commands read it: write 'bent'",
+    ),
+    "a goal descriptor holding NaN": (
+        _broken("    out[TASKS.index(task)] = 1.0", "    out[TASKS.index(task)] = np.nan"),
+        ["init"],
+        "goal_descriptor('get_key') is not finite numbers",
+    ),  # before: index fit looped for ever
+    "the old gym step of 4 values": (
+        _broken(
+            "        return s.obs, float(terminated), terminated, truncated, {}",
+            "        return s.obs, float(terminated), terminated, {}",
+        ),
+        ["init"],
+        "step() returns 4 values, not gymnasium's 5",
+    ),  # fmt: skip
+    "a reset without seed": (
+        _broken(
+            "    def reset(self, *, seed: int | None = None, options: dict | None = None):\n"
+            "        super().reset(seed=seed)",
+            "    def reset(self):\n        super().reset()",
+        ),
+        ["init"],
+        "reset() got an unexpected keyword argument 'seed'",
+    ),
+    "make_option giving no option": (
+        _broken("        return _OPTIONS[name]", "        return None"),
+        ["init"],
+        "make_option('get_key') gives NoneType, not an Option",
+    ),
+    "a persistent mask of indices": (
+        _broken(
+            "    mask = np.zeros(OBS_DIM, dtype=bool)", "    mask = np.zeros(OBS_DIM, dtype=int)"
+        ),
+        ["init"],
+        "persistent_features() has 8 values of int64 for an observation of 8 (a bool mask)",
+    ),  # fmt: skip
+    "feature names that are not names": (
+        _broken(
+            '    return [*(f"agent_at[{i}]" for i in range(LENGTH)), "has_key", "door_open"]',
+            "    return list(range(OBS_DIM))",
+        ),
+        ["init"],
+        "obs_feature_names() is not a list of names",
+    ),  # fmt: skip
+    "presets as a list": (
+        _added("def agent_presets():\n    return ['default']"),
+        ["init"],
+        "agent_presets() is not a table of presets",
+    ),
+    "an index budget with a typo": (
+        _added("def index_defaults():\n    return {'taskz': 60}"),
+        ["init"],
+        "index_defaults() has the unknown key 'taskz'",
+    ),
+    "an index recall outside (0, 1]": (
+        _added("def index_defaults():\n    return {'target_recall': 7.0}"),
+        ["init"],
+        "index_defaults(): target_recall must be a recall in (0, 1], got 7.0",
+    ),
     # a failure inside the plugin's env, in the middle of training (here, or in a worker)
     "an env step that raises mid-run": (STEP_RAISES, TRAIN, STEP_LINE),
     "an env step that raises in a worker process": (
@@ -116,14 +185,15 @@ CASES = {
 def test_a_plugin_mistake_is_one_line_and_exit_2(case, tmp_path):
     source, argv, expected = CASES[case]
     site = tmp_path / "site"
-    _fake_install(site, "bent_env", source, "be nt" if "be nt" in source else "bent")
+    name = "be nt" if "be nt" in source else "Bent" if '"Bent"' in source else "bent"
+    _fake_install(site, "bent_env", source, name)
     if argv[0] == "train":  # a library to train from
         assert _optlib(site, tmp_path, "init").returncode == 0
     p = _optlib(site, tmp_path, *argv)
     assert p.returncode == 2, (p.stdout, p.stderr)
     (line,) = p.stderr.strip().splitlines()
     assert "Traceback" not in p.stderr and expected in line, line
-    assert "bent" in line or "be nt" in line  # the family is named
+    assert "bent" in line.lower() or "be nt" in line  # the family is named
     if argv[0] == "init":
         assert not (tmp_path / "lib.db").exists()  # a failed init leaves no library file
 

@@ -60,12 +60,13 @@ class _OffTheEnd(Option):
     """An option (as a plugin might write one) that chooses an action the env does not have."""
 
     name = "off_the_end"
+    action = 999
 
     def can_start(self, state):
         return True
 
     def policy(self, state):
-        return 999
+        return self.action
 
     def should_stop(self, state):
         return False
@@ -79,3 +80,10 @@ def test_an_option_choosing_an_action_outside_the_env_is_named():
     smdp.reset(seed=0)
     with pytest.raises(InvalidInputError, match="'off_the_end' chose primitive action 999"):
         smdp.step(0)
+    for odd in (2.7, None, "flip", True):  # before: int() truncated 2.7, the rest raised raw
+        opt = _OffTheEnd()
+        opt.action = odd
+        smdp = SMDPEnv(env, [opt], mode="primitive", base=False)
+        smdp.reset(seed=0)
+        with pytest.raises(InvalidInputError, match="not an integer action"):
+            smdp.step(0)

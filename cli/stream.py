@@ -8,6 +8,7 @@ import click
 
 from optlib.cli._checks import check_out_dir, count
 from optlib.cli._common import emit_json, emit_table, json_option, library_file
+from optlib.core.errors import RunFailed
 from optlib.core.limits import MAX_SEED, MAX_SEEDS, MAX_STEPS, MAX_WORKERS
 
 
@@ -105,25 +106,38 @@ def stream_cmd(
     lib = stream_db(db)
     if lib is not None:  # the user's library: it must exist and be sound (only init makes one)
         library_file(lib, write=True)
-    doc = run_stream(
-        args[0],
-        db=lib,
-        seeds=seeds,
-        out=out,
-        quiet=as_json,
-        workers=workers,
-        max_steps=max_steps,
-        seed_start=seed_start,
-        resume=resume,
-    )
+    try:
+        doc = run_stream(
+            args[0],
+            db=lib,
+            seeds=seeds,
+            out=out,
+            quiet=as_json,
+            workers=workers,
+            max_steps=max_steps,
+            seed_start=seed_start,
+            resume=resume,
+        )
+    except RunFailed as exc:
+        if as_json and getattr(exc, "doc", None) is not None:
+            echo_stream(exc.doc, as_json)  # what finished, and the failures, then exit 1
+        raise
     echo_stream(doc, as_json)
 
 
 def echo_stream(doc: dict, as_json: bool) -> None:
-    """A finished stream: ``{summary, files, results}`` as JSON, or its table and files."""
-    rep = doc["report"]
+    """A stream: ``{summary, files, results}`` as JSON (and ``failed`` where seeds failed; no
+    summary or files where none finished), or its table and files."""
+    rep = doc.get("report", {})
     if as_json:
-        emit_json({"summary": doc["summary"], "files": rep["files"], "results": doc["results"]})
+        out = {
+            "summary": doc.get("summary"),
+            "files": rep.get("files", {}),
+            "results": doc["results"],
+        }
+        if doc.get("failed"):
+            out["failed"] = [{"seed": o["seed"], "failed": o["failed"]} for o in doc["failed"]]
+        emit_json(out)
     else:
         echo_report(rep)
 

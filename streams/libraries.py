@@ -5,6 +5,7 @@ replace only the libraries this stream created (:data:`STREAM_RUN_KIND`).
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -96,13 +97,20 @@ def _check_explicit_options(spec: StreamSpec, db: str | Path | None) -> None:
         with OptionLibrary.open(db, readonly=True) as lib:
             held |= {r.name for r in lib.find(env=spec.env)}
     held -= set(spec.remove)
+    landing: list[str] = []  # names given to earlier annexes: NAME, or NAME_1, NAME_2 ...
+
+    def may_hold(o: str) -> bool:
+        return o in held or any(o == n or re.fullmatch(rf"{re.escape(n)}_\d+", o) for n in landing)
+
     for t in spec.tasks:
         if t.options is not None:
-            missing = [o for o in t.options if o not in held]
+            missing = [o for o in t.options if not may_hold(o)]
             if missing:
                 raise NotFoundError(
                     f"task {t.task}: options not in the library (or removed by the stream): "
                     f"{missing}"
                 )
-        if t.annex:  # later tasks may name what this one annexes: known only then
+        if t.annex and t.name is None:  # named by their effects: known only once annexed
             return
+        if t.annex:
+            landing.append(t.name)

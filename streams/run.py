@@ -127,7 +127,25 @@ def run_seed(
     from optlib.core.threads import single_threaded
 
     with single_threaded():
-        return _run_seed(spec, seed, lib_path, out, quiet=quiet)
+        try:
+            return _run_seed(spec, seed, lib_path, out, quiet=quiet)
+        except BaseException as exc:  # the stream's run row says how it ended, not "running"
+            killed = isinstance(exc, KeyboardInterrupt | SystemExit)
+            _end_stream_run(spec, lib_path, "killed" if killed else "failed")
+            raise
+
+
+def _end_stream_run(spec: StreamSpec, lib_path: Path, status: str) -> None:
+    """Set the status of the seed's running stream row (best effort: the seed is ending)."""
+    from optlib.library.store import OptionLibrary
+
+    try:
+        with OptionLibrary.open(lib_path, create=False) as lib:
+            for r in lib.runs(kind=STREAM_RUN_KIND):
+                if r.status == "running" and r.config.get("stream") == spec.name:
+                    lib.update_run(r.id, status=status)
+    except Exception:  # noqa: BLE001, S110 - a library that cannot be opened keeps its row
+        pass
 
 
 def _run_seed(
@@ -432,10 +450,12 @@ def run_stream(
     if failed:
         what = "; ".join(f"seed {o['seed']}: {o['failed']}" for o in failed)
         kept = f"the {len(results)} finished in {out_dir / 'stream.json'}, " if results else ""
-        raise RunFailed(
+        err = RunFailed(
             f"stream {spec.name}: {len(failed)} seed(s) failed ({what}); {kept}"
             "--resume runs only the failed ones again"
         )
+        err.doc = doc  # type: ignore[attr-defined] - what finished, for --json
+        raise err
     return doc
 
 

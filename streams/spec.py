@@ -325,6 +325,11 @@ def load_stream(path: str | Path) -> StreamSpec:
         for o in spec.options or []:
             if o in remove:
                 raise InvalidInputError(f"{where}: option {o!r} is in the stream's remove list")
+        if spec.annex and spec.name in known_options:  # before: refused after the training
+            why = "is in the stream's remove list" if spec.name in remove else "is taken"
+            raise InvalidInputError(
+                f"{where}: name {spec.name!r} {why} (a pre-encoded {env} option's name)"
+            )
         tasks.append(spec)
     index = dict(_table(raw.get("index", {}), f"stream file {p}: [index]"))
     bad = sorted(set(index) - set(INDEX_KEYS))

@@ -172,8 +172,15 @@ def annex_outcomes(doc: dict[str, Any]) -> list[str]:
 def retrieval_outcomes(doc: dict[str, Any]) -> list[str]:
     """One line per seed and task: how its options were found and what came back (with the
     index's affinities; the annexed options offered beside them, and which retrieval returned)."""
-    lines = []
+    remove = (doc.get("stream") or {}).get("remove") or []
+    lines = [f"removed by the stream: {', '.join(remove)} (never offered)"] if remove else []
     for res in doc["results"]:
+        held = (res.get("index") or {}).get("indexes_removed") or []
+        if held:  # the library's own index knows them: withheld all the same
+            lines.append(
+                f"seed {res['seed']}: the library's index holds the removed {', '.join(held)}; "
+                "withheld, their roles answered by other options"
+            )
         for r in res["tasks"]:
             info = r.get("retrieval") or {}
             mode = info.get("mode", "?")

@@ -89,3 +89,17 @@ def test_stream_report_of_a_real_result_is_written(tmp_path, capsys, result):
     assert code == 0, err
     names = {p.name for p in (tmp_path / "D").iterdir()}
     assert {"report.md", "transfer.png", "curves.png", "library.png"} <= names
+
+
+def test_the_report_says_what_the_stream_removed_and_what_an_old_index_holds(
+    tmp_path, capsys, result
+):
+    # before: stream.json recorded both and report.md said neither
+    doc = json.loads(json.dumps(result))
+    doc["stream"]["remove"] = ["use_workshop0"]
+    doc["results"][0]["index"] = {"fitted": False, "indexes_removed": ["use_workshop0"]}
+    code, err = _report(tmp_path / "D", capsys, doc)
+    assert code == 0, err
+    text = (tmp_path / "D" / "report.md").read_text()
+    assert "removed by the stream: use_workshop0 (never offered)" in text
+    assert "the library's index holds the removed use_workshop0; withheld" in text

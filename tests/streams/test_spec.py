@@ -128,6 +128,21 @@ _ALL = ", ".join(
         (_stream().replace('["get_wood"]', '["@1"]'), "names, not refs"),
         (_stream(head='remove = ["get_iron", "get_iron"]'), "remove lists 'get_iron' twice"),
         (_stream(head=f"remove = [{_ALL}]"), "remove lists every craftworld option"),
+        # an annex name that is a pre-encoded option's: refused after training, or (removed)
+        # annexed as the very option the stream removed
+        (_stream(body='annex = true\nname = "get_wood"\n'), "name 'get_wood' is taken"),
+        (
+            _stream(
+                head='remove = ["use_workshop0"]', body='annex = true\nname = "use_workshop0"\n'
+            ),
+            "name 'use_workshop0' is in the stream's remove list",
+        ),
+        # a task after a named annex is checked up front too: `foo` may land, make_plank not
+        (
+            _stream(body='annex = true\nname = "foo"\n')
+            + f'[[task]]\ntask = "hammer"\noptions = ["get_wood", "foo", "make_plank"]\n{TASK}',
+            "task hammer: options not in the library (or removed by the stream): ['make_plank']",
+        ),
         # before: failed inside the seed (ValueError, exit 1) after OUT/seed-0.db was made
         (
             'name = "s"\nenv = "craftworld"\n[[task]]\ntask = "plank"\nretrieval = "planner"\n'

@@ -37,8 +37,12 @@ def write_report(out: str | Path) -> dict[str, Any]:
     f = out / "stream.json"
     if not f.is_file():
         raise NotFoundError(f"no stream results at {f} (run `optlib stream FILE --out {out}`)")
+
+    def no_constant(name: str) -> None:  # optlib writes a missing figure as null, never NaN
+        raise InvalidInputError(f"{f} holds {name}, which no stream result does (null is none)")
+
     try:
-        doc = json.loads(f.read_text())
+        doc = json.loads(f.read_text(), parse_constant=no_constant)
     except json.JSONDecodeError as exc:
         raise InvalidInputError(f"{f} is not valid JSON: {exc}") from None
     except UnicodeDecodeError:

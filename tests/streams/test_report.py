@@ -47,6 +47,8 @@ def _broken(doc: dict, how: str) -> dict:
         row["annex"] = {"status": "annexed"}
     elif how == "no eval_success":
         del row["eval_success"]
+    elif how == "a NaN success":  # before: read as 0.000 in the table
+        row["eval_success"] = float("nan")
     return doc
 
 
@@ -74,12 +76,14 @@ def test_stream_report_refuses_json_that_is_not_a_stream_result(tmp_path, capsys
         "steps of text",
         "annexed without options",
         "no eval_success",
+        "a NaN success",
     ],
 )
 def test_stream_report_refuses_a_damaged_result(tmp_path, capsys, result, how):
     code, err = _report(tmp_path / "D", capsys, _broken(json.loads(json.dumps(result)), how))
     assert code == 2, err
-    assert "is not a stream result (results[0]" in err or "(stream.tasks[0]" in err, err
+    where = ("is not a stream result (results[0]", "(stream.tasks[0]", "holds NaN")
+    assert any(w in err for w in where), err
     assert err.count("\n") == 1
     assert sorted(p.name for p in (tmp_path / "D").iterdir()) == ["stream.json"]
 

@@ -283,6 +283,7 @@ def learn_subtasks(
 
     pool = np.ones(n, dtype=bool)
     groups: list[tuple[np.ndarray, list[tuple[int, int, int]]]] = []
+    whole = 0  # the most segments that made a frequent change as one whole effect
     while pool.any():
         sub = diff[pool]
         # What a subtask achieves is an addition (plank made, object placed); removals are
@@ -303,6 +304,7 @@ def learn_subtasks(
         effect.sort()
         full = members[np.all([diff[members, j] == (a - b) for j, b, a in effect], axis=0)]
         if len(full) < need:  # the shared change is not one consistent effect
+            whole = max(whole, len(full))
             pool[members] = False
             continue
         groups.append((full, effect))
@@ -310,10 +312,15 @@ def learn_subtasks(
 
     if not groups:
         top = int(np.abs(diff).sum(0).max()) if n else 0
+        why = (
+            f"no persistent feature change is shared by {need} of them (the most common by {top})"
+            if top < need
+            else f"a change is shared by {top} of them, but as one whole effect by {whole} only "
+            f"(< {need})"
+        )
         raise SplitError(
             f"no consistent subtask in {n} base-network segments ({n_changed} changed anything): "
-            f"no persistent feature change is shared by {need} of them (the most common by "
-            f"{top}); train longer or check that the base network was used"
+            f"{why}; train longer or check that the base network was used"
         )
 
     subtasks = []

@@ -110,3 +110,16 @@ def test_slug_of_an_unnamed_feature_keeps_its_index_readable():
     assert slug([f"obs[{i}]" for i in range(8)], [(6, 0, 1)]) == "make_obs_6"
     assert slug([], [(3, 1, 0)]) == "clear_f3"
     assert slug(["carrying.type=key"] * 4, [(2, 0, 1)]) == "make_type_key"
+
+
+def test_a_frequent_change_that_is_no_whole_effect_is_said_so():
+    # 20 segments all make feature 0; features 1-10 each come with it in 18 (0.9, so part of
+    # the effect), but each segment lacks one of them: none makes the whole effect (before:
+    # "no change is shared by 5 of them (the most common by 20)")
+    start = np.zeros((20, 11), dtype=np.float32)
+    end = np.ones((20, 11), dtype=np.float32)
+    for k in range(10):
+        end[2 * k : 2 * k + 2, 1 + k] = 0
+    segs = Segments.from_arrays({"start_obs": start, "end_obs": end, "lengths": np.full(20, 4)})
+    with pytest.raises(SplitError, match=r"shared by 20 of them, but as one whole effect by 0"):
+        learn_subtasks(segs)

@@ -106,9 +106,9 @@ def main(argv: list[str] | None = None) -> int:
     except OptlibError as exc:
         _error(exc)
         return exc.exit_code
-    except click.exceptions.Abort:
+    except click.exceptions.Abort:  # Ctrl-C (click's KeyboardInterrupt): 128 + SIGINT, as shells
         click.echo("optlib: aborted", err=True)
-        return 1
+        return 130
     except click.exceptions.NoArgsIsHelpError as exc:  # `optlib` alone: the help text
         exc.show()
         return exc.exit_code

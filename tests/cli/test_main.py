@@ -32,3 +32,22 @@ def test_a_reader_that_closed_the_pipe_ends_the_command_with_status_0(argv):
         os.close(write)
     assert proc.returncode == 0, proc.stderr.decode()
     assert proc.stderr == b""  # no traceback, no "Exception ignored" at the last flush
+
+
+def test_ctrl_c_ends_a_command_with_status_130(tmp_path):
+    # 128 + SIGINT, as a shell reports an interrupted command (before: 1, an ordinary failure)
+    import signal
+    import time
+
+    argv = ["train", "--env", "craftworld", "--task", "plank", "--steps", "400000", "--no-store"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "optlib.cli.main", *argv],
+        cwd=tmp_path,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    time.sleep(6)  # past the imports, into the training loop
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err.decode()
+    assert err.decode().strip().splitlines()[-1] == "optlib: aborted"

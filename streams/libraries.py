@@ -114,3 +114,16 @@ def _check_explicit_options(spec: StreamSpec, db: str | Path | None) -> None:
             return
         if t.annex:
             landing.append(t.name)
+
+
+def end_stream_run(stream: str, lib_path: Path, status: str) -> None:
+    """Set the status of a seed's running stream row (best effort: the seed is ending)."""
+    from optlib.library.store import OptionLibrary
+
+    try:
+        with OptionLibrary.open(lib_path, create=False) as lib:
+            for r in lib.runs(kind=STREAM_RUN_KIND):
+                if r.status == "running" and r.config.get("stream") == stream:
+                    lib.update_run(r.id, status=status)
+    except Exception:  # noqa: BLE001, S110 - a library that cannot be opened keeps its row
+        pass

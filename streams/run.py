@@ -30,6 +30,7 @@ from optlib.streams.libraries import (
     _check_explicit_options,
     _fresh_stream_library,
     _library_paths,
+    end_stream_run,
 )
 from optlib.streams.report import write_report
 from optlib.streams.retrieve import ensure_index, prepare_library, retrieve_options
@@ -131,21 +132,8 @@ def run_seed(
             return _run_seed(spec, seed, lib_path, out, quiet=quiet)
         except BaseException as exc:  # the stream's run row says how it ended, not "running"
             killed = isinstance(exc, KeyboardInterrupt | SystemExit)
-            _end_stream_run(spec, lib_path, "killed" if killed else "failed")
+            end_stream_run(spec.name, lib_path, "killed" if killed else "failed")
             raise
-
-
-def _end_stream_run(spec: StreamSpec, lib_path: Path, status: str) -> None:
-    """Set the status of the seed's running stream row (best effort: the seed is ending)."""
-    from optlib.library.store import OptionLibrary
-
-    try:
-        with OptionLibrary.open(lib_path, create=False) as lib:
-            for r in lib.runs(kind=STREAM_RUN_KIND):
-                if r.status == "running" and r.config.get("stream") == spec.name:
-                    lib.update_run(r.id, status=status)
-    except Exception:  # noqa: BLE001, S110 - a library that cannot be opened keeps its row
-        pass
 
 
 def _run_seed(

@@ -83,10 +83,10 @@ def run_seeds(
             f"nothing to resume in {out_dir}: no checkpoint of {which} there (drop --resume "
             "to start)"
         )
-    done = next((d for _, d in jobs if has_checkpoint(d)), None) if not resume else None
-    if done is not None:  # starting afresh would overwrite that run's checkpoint and curves
+    done = [d for _, d in jobs if has_checkpoint(d)]
+    if done and not resume:  # starting afresh would overwrite that run's checkpoint and curves
         raise InvalidInputError(
-            f"{done} holds a run's checkpoint: --resume (resume=True) goes on from it; give "
+            f"{done[0]} holds a run's checkpoint: --resume (resume=True) goes on from it; give "
             "another --out to start afresh"
         )
     return run_jobs(jobs, workers=workers, executor=executor, resume=resume, desc=config.task)

@@ -29,6 +29,7 @@ from optlib.cli._common import (
     safe_text,
 )
 from optlib.core.errors import IntegrityError, InvalidInputError
+from optlib.core.names import fold
 from optlib.envs.builtins import builtin_specs
 from optlib.envs.catalog import families
 from optlib.library import OptionLibrary
@@ -66,7 +67,7 @@ def _env_filter(env: str | None, lib: OptionLibrary) -> str | None:
     if env is None:
         return None
     known_families = families()
-    key = env.lower().replace("-", "").replace("_", "")
+    key = fold(env)
     if key in known_families:
         return key
     held = sorted(
@@ -277,9 +278,9 @@ def import_cmd(file: str, db: str | None, as_json: bool) -> None:
     """Add the option in an export FILE (verified first) as a new version."""
     import optlib
 
-    optlib.check_export(file)  # a bad file fails before the library is opened for writing
+    optlib.check_export(file)  # a bad file fails before the library is opened (and migrated)
     with _open(db) as lib:
-        rec = optlib.import_option(lib, file)
+        rec = lib.import_(file).to_dict()
     if as_json:
         emit_json(rec)
         return

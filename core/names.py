@@ -11,3 +11,9 @@ NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+:/\-]{0,127}")
 
 IDENT_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.:/\-]{0,127}")
 """An identifier (an env family, an index, a kind): as a name, without ``+``."""
+
+
+def fold(name: str) -> str:
+    """An env family's name as commands read it: any case, ``-`` and ``_`` ignored
+    (``--env Craft_World`` is ``craftworld``)."""
+    return name.lower().replace("-", "").replace("_", "")

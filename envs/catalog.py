@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from optlib.core.errors import InvalidInputError, NotFoundError
+from optlib.core.names import fold
 from optlib.envs.contract import ENTRY_POINT_GROUP, check_family
 from optlib.envs.guard import GuardedFamily, check_values, watch
 
@@ -68,11 +69,6 @@ ENV_FAMILIES: tuple[str, ...] = tuple(BUILTINS)
 _LOADED: dict[tuple[str, str], ModuleType] = {}
 
 
-def _key(name: str) -> str:
-    # Commands take any case and ignore - and _ (``--env Craft_World``).
-    return name.lower().replace("-", "").replace("_", "")
-
-
 _SOURCES: tuple[tuple[str, ...], dict[str, tuple[str, str, str | None]]] | None = None
 
 
@@ -89,7 +85,7 @@ def _sources() -> dict[str, tuple[str, str, str | None]]:
         name: (module, "built-in", None) for name, module in BUILTINS.items()
     }
     for ep in entry_points(group=ENTRY_POINT_GROUP):
-        key = _key(ep.name)
+        key = fold(ep.name)
         dist = getattr(ep.dist, "name", None) or "an installed package"
         where = f"entry point {ep.name} = {ep.value} (from {dist})"
         if key in EXTRAS and key not in out:  # the optional built-in's name, not installed
@@ -127,7 +123,7 @@ def family(name: str) -> ModuleType | GuardedFamily:
     if not isinstance(name, str):
         raise InvalidInputError(f"an env family is named by a string, not {name!r}")
     src = _sources()
-    key = _key(name)
+    key = fold(name)
     if key not in src:
         if key in EXTRAS:
             raise InvalidInputError(
@@ -152,7 +148,7 @@ def family(name: str) -> ModuleType | GuardedFamily:
             f"env family {where} cannot be loaded: {type(exc).__name__}: {exc}"
         ) from None
     check_family(api, where)
-    if _key(api.FAMILY) != key:  # records name the family by FAMILY: it must be this name
+    if fold(api.FAMILY) != key:  # records name the family by FAMILY: it must be this name
         raise InvalidInputError(
             f"env family {where} breaks the contract: FAMILY is {api.FAMILY!r}, not {key!r}"
         )
@@ -185,22 +181,25 @@ def obs_slots(name: str) -> tuple[int, tuple[int, ...], int]:
     return _extra(name, "obs_slots", "observation slots")()
 
 
-def agent_presets(name: str) -> dict[str, dict[str, Any]]:
-    """A family's additions to the named agent presets (``{}`` where it declares none)."""
+def _table_hook(name: str, hook: str) -> dict[str, Any]:
+    """A family's answer to an optional table hook (``{}`` where it declares none)."""
     api = family(name)
-    return dict(api.agent_presets()) if hasattr(api, "agent_presets") else {}
+    return dict(getattr(api, hook)()) if hasattr(api, hook) else {}
+
+
+def agent_presets(name: str) -> dict[str, dict[str, Any]]:
+    """A family's additions to the named agent presets."""
+    return _table_hook(name, "agent_presets")
 
 
 def agent_base(name: str) -> dict[str, Any]:
-    """A family's own agent settings under every preset (``{}`` where it declares none)."""
-    api = family(name)
-    return dict(api.agent_base()) if hasattr(api, "agent_base") else {}
+    """A family's own agent settings under every preset."""
+    return _table_hook(name, "agent_base")
 
 
 def index_defaults(name: str) -> dict[str, Any]:
-    """A family's measured ``optlib index fit`` budgets (``{}`` where it declares none)."""
-    api = family(name)
-    return dict(api.index_defaults()) if hasattr(api, "index_defaults") else {}
+    """A family's measured ``optlib index fit`` budgets."""
+    return _table_hook(name, "index_defaults")
 
 
 def reverse_moves(name: str) -> np.ndarray:

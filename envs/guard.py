@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from optlib.core.errors import InvalidInputError
-from optlib.core.names import IDENT_RE, NAME_RE
+from optlib.core.names import IDENT_RE, NAME_RE, fold
 from optlib.core.text import safe_text
 
 
@@ -140,7 +140,7 @@ def _check_values(api: Any, where: str) -> None:
             f"env family {where}: FAMILY {fam!r} is not an env name (letters, digits and "
             "_ . : / -, no spaces)"
         )
-    folded = fam.lower().replace("-", "").replace("_", "")
+    folded = fold(fam)
     if fam != folded:  # commands fold --env so; records stored under two spellings split
         raise InvalidInputError(
             f"env family {where}: FAMILY {fam!r} is not written as commands read it: "

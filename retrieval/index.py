@@ -51,8 +51,10 @@ FIT_DEFAULTS: dict[str, Any] = {
     "eval_tasks": 500,
     "target_recall": 0.995,
 }
-"""The fit's budgets where a family declares none (its ``index_defaults`` hook overrides them:
-CraftWorld's, the Kitchen's and MiniGrid's are measured, docs/retrieval.md)."""
+"""The fit's budgets where a family declares none of its own (``index_defaults``, the Kitchen's):
+measured on CraftWorld, where 4,000 instances reach the retrieval targets on the held-out
+splits, and on MiniGrid (fit seed 100: recall 1.0 at set ratio 1.17-1.24; 1,500 instances gave
+0.99-1.0 at 1.7-2.0); docs/retrieval.md."""
 
 
 def fit_defaults(env: str) -> dict[str, Any]:

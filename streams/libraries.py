@@ -8,6 +8,7 @@ from __future__ import annotations
 import re
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from optlib.core.errors import InvalidInputError, NotFoundError
 from optlib.streams.spec import StreamSpec
@@ -116,14 +117,19 @@ def _check_explicit_options(spec: StreamSpec, db: str | Path | None) -> None:
             landing.append(t.name)
 
 
+def set_stream_status(lib: Any, stream: str, status: str, metrics: dict | None = None) -> None:
+    """End the seed's running row of ``stream`` in ``lib``: ``finished``, ``failed``, ``killed``."""
+    for r in lib.runs(kind=STREAM_RUN_KIND):
+        if r.status == "running" and r.config.get("stream") == stream:
+            lib.update_run(r.id, status=status, metrics=metrics)
+
+
 def end_stream_run(stream: str, lib_path: Path, status: str) -> None:
-    """Set the status of a seed's running stream row (best effort: the seed is ending)."""
+    """:func:`set_stream_status` on the library file of a seed that raised (best effort)."""
     from optlib.library.store import OptionLibrary
 
     try:
         with OptionLibrary.open(lib_path, create=False) as lib:
-            for r in lib.runs(kind=STREAM_RUN_KIND):
-                if r.status == "running" and r.config.get("stream") == stream:
-                    lib.update_run(r.id, status=status)
+            set_stream_status(lib, stream, status)
     except Exception:  # noqa: BLE001, S110 - a library that cannot be opened keeps its row
         pass

@@ -26,11 +26,11 @@ from optlib.core.errors import InvalidInputError, RunFailed
 from optlib.core.jsonable import to_jsonable
 from optlib.core.progress import progress
 from optlib.streams.libraries import (
-    STREAM_RUN_KIND,
     _check_explicit_options,
     _fresh_stream_library,
     _library_paths,
     end_stream_run,
+    set_stream_status,
 )
 from optlib.streams.report import write_report
 from optlib.streams.retrieve import ensure_index, prepare_library, retrieve_options
@@ -257,9 +257,7 @@ def _run_seed(
                 row["final_library_success"] = row["retention"] = None
                 continue
             row.update(retention_row(lib, spec, t, trainer, names, row, annexed, seed))
-        for r in lib.runs(kind=STREAM_RUN_KIND):
-            if r.status == "running" and r.config.get("stream") == spec.name:
-                lib.update_run(r.id, status="finished", metrics={"tasks": len(rows)})
+        set_stream_status(lib, spec.name, "finished", {"tasks": len(rows)})
     return {"seed": seed, "library": str(lib_path), "index": index_info, "tasks": rows}
 
 

@@ -251,12 +251,6 @@ def persistent_features() -> np.ndarray:
     return mask
 
 
-def index_defaults() -> dict[str, Any]:
-    """``optlib index fit``'s budgets here: 4,000 instances reach the retrieval targets on the
-    held-out splits (docs/retrieval.md)."""
-    return {"tasks": 4000, "epochs": 20, "eval_tasks": 500}
-
-
 def bench(**kwargs: Any) -> dict[str, Any]:
     """Steps/s of the single and the batched env (see :func:`optlib.envs.bench.bench_craftworld`)."""
     from optlib.envs.bench import bench_craftworld

@@ -73,7 +73,6 @@ __all__ = [
     "state_descriptor",
     "obs_feature_names",
     "persistent_features",
-    "index_defaults",
     "agent_presets",
     "reverse_moves",
     "bench",
@@ -198,12 +197,6 @@ def persistent_features() -> np.ndarray:
         mask[k * CELL_DIM : (k + 1) * CELL_DIM] = True
     mask[VIEW_DIM + N_DIRS :] = True
     return mask
-
-
-def index_defaults() -> dict[str, Any]:
-    """``optlib index fit``'s budgets here: on fit seed 100, 4,000 instances reach recall 1.0 at
-    set ratio 1.17-1.24 (1,500: 0.99-1.0 at 1.7-2.0)."""
-    return {"tasks": 4000, "epochs": 20, "eval_tasks": 500}
 
 
 def agent_presets() -> dict[str, dict[str, Any]]:

@@ -41,12 +41,16 @@ def test_ctrl_c_ends_a_command_with_status_130(tmp_path):
 
     argv = ["train", "--env", "craftworld", "--task", "plank", "--steps", "400000", "--no-store"]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "optlib.cli.main", *argv],
+        [sys.executable, "-m", "optlib.cli.main", *argv, "--out", str(tmp_path / "run")],
         cwd=tmp_path,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
     )
-    time.sleep(6)  # past the imports, into the training loop
+    progress = tmp_path / "run" / "seed0" / "progress.csv"
+    deadline = time.monotonic() + 120
+    while not progress.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.2)  # until the training loop has begun (a slow machine's imports past)
+    assert progress.exists(), "training never started"
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err.decode()

@@ -222,6 +222,10 @@ def _check_curve(c: Any, f: Path, where: str) -> None:
         ok = isinstance(row, list) and 2 <= len(row) <= 3 and _is(row[0], _NUM)
         ok = ok and _is(row[1], _NUM, none=True) and all(_is(v, _NUM) for v in row[2:])
         _need(ok, f, f"{where}[{i}]", "a [step, success, episodes] row")
+        ok = (row[1] is None or 0 <= row[1] <= 1) and all(v >= 0 for v in row[2:])
+        _need(ok, f, f"{where}[{i}]", "a success in [0, 1] and a count of episodes >= 0")
+    steps = [row[0] for row in c]
+    _need(steps == sorted(set(steps)), f, where, "steps that increase")
 
 
 def _check_task_row(r: Any, f: Path, where: str) -> None:
@@ -248,6 +252,9 @@ def _check_task_row(r: Any, f: Path, where: str) -> None:
         ok = isinstance(v, list) and all(isinstance(o, str) for o in v)
         _need(ok, f, f"{where}.{k}", "a list of option names")
     _check_curve(r.get("curve"), f, f"{where}.curve")
+    last = r["curve"][-1][0] if r["curve"] else 0
+    reached = r["steps_to_0.9"]  # a figure of the curve: never past its end
+    _need(reached is None or 0 <= reached <= last, f, f"{where}.steps_to_0.9", f"<= {last}")
     for k in ("retrieval", "retrieval_final"):
         _need(_is(r.get(k), dict, none=True), f, f"{where}.{k}", "an object")
     _need(_is(r.get("choice_counts", {}), dict), f, f"{where}.choice_counts", "an object")
@@ -266,6 +273,10 @@ def _check_task_row(r: Any, f: Path, where: str) -> None:
             ok = k in base and _is(base[k], _NUM, none=True)
             _need(ok, f, f"{where}.baseline.{k}", "a number or null")
         _check_curve(base.get("curve"), f, f"{where}.baseline.curve")
+        last = base["curve"][-1][0] if base["curve"] else 0
+        reached = base["steps_to_0.9"]
+        ok = reached is None or 0 <= reached <= last
+        _need(ok, f, f"{where}.baseline.steps_to_0.9", f"<= {last}")
     a = r.get("annex")
     ok = isinstance(a, dict) and isinstance(a.get("status"), str)
     _need(ok, f, f"{where}.annex", "an object with a status")
@@ -303,10 +314,19 @@ def check_result(doc: Any, f: Path) -> None:
         _need(ok, f, f"results[{s}].tasks", f"the stream's {len(tasks)} task(s)")
         for k, r in enumerate(rows):
             _check_task_row(r, f, f"results[{s}].tasks[{k}]")
+            where = f"results[{s}].tasks[{k}]"
+            _need(
+                r["task"] == tasks[k].get("task"), f, f"{where}.task", f"{tasks[k].get('task')!r}"
+            )
+            _need(r["seed"] == rows[0]["seed"], f, f"{where}.seed", f"seed {rows[0]['seed']}")
+    seeds = [res["tasks"][0]["seed"] for res in results]
+    _need(len(set(seeds)) == len(seeds), f, "results", "one result per seed (a seed repeats)")
     failed = doc.get("failed", [])
     ok = isinstance(failed, list)
     ok = ok and all(isinstance(o, dict) and {"seed", "failed"} <= set(o) for o in failed)
     _need(ok, f, "failed", "a list of {seed, failed} objects")
+    ok = not {o["seed"] for o in failed} & set(seeds)
+    _need(ok, f, "failed", "seeds that have no result (a seed both finished and failed)")
 
 
 def success_band(curves: list[list[list[float]]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -49,6 +49,19 @@ def _broken(doc: dict, how: str) -> dict:
         del row["eval_success"]
     elif how == "a NaN success":  # before: read as 0.000 in the table
         row["eval_success"] = float("nan")
+    # before: each of these was drawn or tabled as a measurement
+    elif how == "reached after the curve ends":
+        row["steps_to_0.9"] = row["curve"][-1][0] + 1
+    elif how == "a success above 1":
+        row["curve"][-1][1] = 1.5
+    elif how == "steps that go back":
+        row["curve"] = row["curve"] + [row["curve"][0]]
+    elif how == "another task":
+        row["task"] = "bridge"
+    elif how == "a seed twice":
+        doc["results"].append(json.loads(json.dumps(doc["results"][0])))
+    elif how == "a seed finished and failed":
+        doc["failed"] = [{"seed": row["seed"], "failed": "RuntimeError: x"}]
     return doc
 
 
@@ -77,12 +90,18 @@ def test_stream_report_refuses_json_that_is_not_a_stream_result(tmp_path, capsys
         "annexed without options",
         "no eval_success",
         "a NaN success",
+        "reached after the curve ends",
+        "a success above 1",
+        "steps that go back",
+        "another task",
+        "a seed twice",
+        "a seed finished and failed",
     ],
 )
 def test_stream_report_refuses_a_damaged_result(tmp_path, capsys, result, how):
     code, err = _report(tmp_path / "D", capsys, _broken(json.loads(json.dumps(result)), how))
     assert code == 2, err
-    where = ("is not a stream result (results[0]", "(stream.tasks[0]", "holds NaN")
+    where = ("is not a stream result (results", "(stream.tasks[0]", "holds NaN", "(failed:")
     assert any(w in err for w in where), err
     assert err.count("\n") == 1
     assert sorted(p.name for p in (tmp_path / "D").iterdir()) == ["stream.json"]

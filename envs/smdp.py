@@ -95,7 +95,8 @@ class SMDPEnv(gym.Env):
         return np.array([o.available(state) for o in self.options], dtype=bool)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        return self.env.reset(seed=seed, options=options)
+        obs, info = self.env.reset(seed=seed, options=options)
+        return self._checked(obs, "reset"), info
 
     def step(self, action: int):
         action = int(action)
@@ -119,7 +120,20 @@ class SMDPEnv(gym.Env):
         if self.mode == "primitive" and action < self.n_options:
             info["trace_actions"] = out.actions
             info["trace_obs"] = out.observations
-        return out.obs, out.discounted_reward, out.terminated, out.truncated, info
+        obs = self._checked(out.obs, "step")
+        return obs, out.discounted_reward, out.terminated, out.truncated, info
+
+    def _checked(self, obs: Any, call: str) -> Any:
+        """``obs`` if it has the observation space's shape. A plugin env whose observation
+        changes size mid-run would otherwise fail deep in the collector's buffers."""
+        if np.shape(obs) != self.observation_space.shape:
+            cls = type(self.env.unwrapped)
+            name = f"{cls.__module__}.{cls.__name__}"
+            raise InvalidInputError(
+                f"{name}.{call}() gave an observation of shape {np.shape(obs)}, not its "
+                f"observation_space's {self.observation_space.shape}"
+            )
+        return obs
 
     # -- execution -------------------------------------------------------------------------
     def _primitive(self, a: int) -> StepOutcome:

@@ -167,6 +167,16 @@ CASES = {
         [*TRAIN, "--seeds", "2", "--workers", "2"],
         STEP_LINE,
     ),
+    "an observation that changes size mid-run": (
+        _broken(
+            "        return s.obs, float(terminated), terminated, truncated, {}",
+            "        o = s.obs if s.t <= 20 else np.zeros(OBS_DIM + 1, dtype=np.float32)\n"
+            "        return o, float(terminated), terminated, truncated, {}",
+        ),
+        TRAIN,
+        "bent_env.CorridorEnv.step() gave an observation of shape (9,), not its "
+        "observation_space's (8,)",
+    ),  # before: a traceback from the collector's buffers
     # values checked where they are used
     "a plan naming an unknown option": (
         _broken(PLAN_RETURN, "    return [steps + ['fly_home']]\n"),

@@ -70,7 +70,7 @@ class RunConfig:
     it is the algorithm (beyond the seed drawing its samples)."""
 
     seed: int = 0
-    """Seed of numpy, torch and the envs (env i of n is seeded ``seed * 1000 + i``)."""
+    """Seed of numpy, torch and the envs (env i of n is seeded ``seed * 1000 + i`` while i < 500: ``core.seeding.world_seed``)."""
     total_steps: int = 200_000
     """Training steps = SMDP decisions summed over the parallel envs (the thesis's count)."""
     eval_episodes: int = 100

@@ -16,9 +16,7 @@ from typing import Any
 import numpy as np
 
 from optlib.adaptation.collector import Collector, SingleEnvs
-
-EVAL_SEED_OFFSET = 500
-"""Env ``i``'s first evaluation episode is reset with ``seed * 1000 + 500 + i``."""
+from optlib.core.seeding import world_seeds
 
 
 def evaluate(trainer: Any, episodes: int | None = None) -> tuple[dict[str, float], dict[str, Any]]:
@@ -27,10 +25,10 @@ def evaluate(trainer: Any, episodes: int | None = None) -> tuple[dict[str, float
     Returns the metrics and the base segments (module docstring)."""
     cfg = trainer.config
     n_ep = cfg.run.eval_episodes if episodes is None else int(episodes)
-    first = cfg.run.seed * 1000 + EVAL_SEED_OFFSET  # then unseeded: the envs' own generators
     n = min(cfg.num_envs, max(n_ep, 1))
+    first = world_seeds(cfg.run.seed, "eval", n)  # then unseeded: the envs' own generators
     envs, obs, ep_id, collector = episode_players(
-        trainer, n, n_ep, lambda k: first + k if k < n else None
+        trainer, n, n_ep, lambda k: first[k] if k < n else None
     )
     base_index = trainer.agent.base_index
     active = np.ones(n, dtype=bool)

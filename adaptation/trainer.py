@@ -41,7 +41,7 @@ from optlib.core.errors import InvalidInputError, NotFoundError
 from optlib.core.locks import folder_lock
 from optlib.core.metrics import steps_to_fraction
 from optlib.core.progress import progress
-from optlib.core.seeding import seed_everything
+from optlib.core.seeding import seed_everything, world_seeds
 from optlib.core.version import versions
 from optlib.envs.starts import episode_start
 
@@ -198,7 +198,7 @@ class Trainer:
             and make_smdp is not None
             else None
         )
-        seeds = [config.run.seed * 1000 + i for i in range(config.num_envs)]
+        seeds = world_seeds(config.run.seed, "train", config.num_envs)
         if self.smdp is not None:
             # world i of the batched SMDP layer behaves as single env i reset with seeds[i]
             self.obs = np.asarray(self.smdp.reset(seeds), dtype=np.float32)
@@ -213,7 +213,7 @@ class Trainer:
                 task=config.task,
                 autoreset_mode="same_step",
             )
-            self.obs = np.asarray(self.vec.reset(seed=config.run.seed * 1000)[0], dtype=np.float32)
+            self.obs = np.asarray(self.vec.reset(seed=seeds)[0], dtype=np.float32)
         else:
             self.obs = np.stack(
                 [

@@ -29,13 +29,10 @@ from typing import Any
 import numpy as np
 
 from optlib.core.errors import InvalidInputError
+from optlib.core.seeding import world_seeds
 
 ARTIFACT = "experience"
 """The run artifact holding a recorded experience."""
-
-SEED_OFFSET = 700
-"""Episode ``e`` of a run of seed ``s`` is reset with env seed ``s * 1000 + 700 + e`` (apart
-from training's and evaluation's seeds, ``s * 1000 + i`` and ``s * 1000 + 500 + i``)."""
 
 
 # -- states as bytes --------------------------------------------------------------------------
@@ -154,7 +151,7 @@ def record_experience(
 
     The agent samples its choices and the base network's actions as in training (its own
     generator, so the training state is untouched); episode ``e`` is reset with env seed
-    ``seed * 1000 + SEED_OFFSET + e`` (``seed``: the run's). Handover states are kept where
+    ``core.seeding.world_seed(seed, "experience", e)`` (``seed``: the run's). Handover states are kept where
     the family's env has ``state_dict`` (the built-ins do); visits are capped at
     ``max_visited`` (a regular subsample).
     """
@@ -172,7 +169,7 @@ def record_experience(
         SMDPEnv(trainer.api.make_env(cfg.task), trainer.options, mode=cfg.mode, base=cfg.base)
         for _ in range(n)
     ]
-    seeds = [s * 1000 + SEED_OFFSET + e for e in range(n_ep)]
+    seeds = world_seeds(s, "experience", n_ep)
     ep_of = np.full(n, -1, dtype=np.int64)
     obs = np.zeros((n, trainer.obs_dim), np.float32)
     started = [0]

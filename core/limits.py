@@ -13,7 +13,7 @@ MAX_STEPS = 100_000_000
 MAX_SEEDS = 100
 """Seeds of one command (``--seeds``; the thesis uses 5)."""
 MAX_SEED = 2**31 - 1
-"""Largest seed value (``--seed``, ``--seed-start``; env i of a run gets ``seed * 1000 + i``)."""
+"""Largest seed value (``--seed``, ``--seed-start``; env i of a run gets ``seed * 1000 + i``: ``core.seeding``)."""
 MAX_WORKERS = 256
 """Worker processes of one command (``--workers``)."""
 MAX_ENVS = 1024

@@ -293,10 +293,13 @@ def train(
     if retrieve:
         if path is None:
             raise InvalidInputError("retrieve=True needs a library")
+        from optlib.core.seeding import world_seed
         from optlib.retrieval.index import retrieve as retrieve_options
 
         with _opened(lib, write=False) as o:  # read-only: a missing library has no index
-            got = retrieve_options(o, env, task, seed=seed_start, top_p=top_p)
+            # the first seed's first training world (what streams query, too)
+            world = world_seed(seed_start, "train", 0)
+            got = retrieve_options(o, env, task, seed=world, top_p=top_p)
         retrieved = [{"name": o.name, "ref": o.ref, "prob": float(o.prob)} for o in got]
         # shipped options by name; learned ones by their library ref (loaded in the workers)
         names = [o.name if o.name in shipped else o.ref for o in got]

@@ -8,6 +8,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from optlib.core.errors import NotFoundError
+from optlib.core.seeding import world_seed
 from optlib.streams.spec import TaskSpec
 
 
@@ -31,7 +32,7 @@ def _recipe_options(env: str, task: str, seed: int) -> list[str]:
 
     api = family(env)
     e = api.make_env(task)
-    e.reset(seed=seed * 1000)
+    e.reset(seed=world_seed(seed, "train", 0))
     plans = api.plan(task, e.unwrapped.state)
     return list(dict.fromkeys(plans[0])) if plans else []
 
@@ -81,7 +82,9 @@ def retrieve_options(
             "oracle": True,
             "recipe": recipe,
         }
-    got = index_retrieve(lib, env, spec.task, seed * 1000, spec.top_p, sorted(hide))
+    got = index_retrieve(
+        lib, env, spec.task, world_seed(seed, "train", 0), spec.top_p, sorted(hide)
+    )
     probs = {r.name: float(r.prob) for r in got}
     names = list(dict.fromkeys(r.name for r in got if r.name not in hide))
     info = {"mode": "index", "oracle": False, "top_p": spec.top_p, "probabilities": probs}

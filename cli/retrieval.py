@@ -346,8 +346,8 @@ def retrieve_cmd(
 ) -> None:
     """The options retrieved for a task instance, with affinities: one option per role (options
     that do the same thing come back once, as the one with the best recorded evaluation
-    success); ``needed`` marks the options (or roles) of the planner's shortest plan (default
-    mode: top-p over roles at the index's calibrated p)."""
+    success); ``needed`` (an oracle column, for inspection) marks the options (or roles) of the
+    planner's shortest plan (default mode: top-p over roles at the index's calibrated p)."""
     import optlib
     from optlib.core import args
     from optlib.retrieval.topp import selection

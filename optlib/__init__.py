@@ -191,7 +191,9 @@ def retrieve(
     """The options the index retrieves for one instance of ``task``: ``optlib retrieve``
     (``{env, task, seed, retrieved: [{name, ref, version, prob, needed, role, success,
     members}]}``): one option per role, the most reliable one, unless ``dedupe`` is
-    False; never one of ``exclude`` (names or refs)."""
+    False; never one of ``exclude`` (names or refs). ``needed`` is an oracle column (the
+    planner's shortest plan uses the option), shown for inspection; nothing that trains asks
+    the planner this way."""
     from optlib.core import args
     from optlib.core.limits import MAX_LIBRARY_SIZE
     from optlib.retrieval.index import retrieve as _retrieve
@@ -219,6 +221,7 @@ def retrieve(
             threshold=threshold,
             dedupe=dedupe,
             exclude=resolved,
+            needed=True,  # ORACLE column of an inspection call: the planner's shortest plan
         )
     return {"env": env, "task": task, "seed": seed, "retrieved": [r.to_dict() for r in got]}
 

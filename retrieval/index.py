@@ -349,6 +349,7 @@ def retrieve(
     state: np.ndarray | None = None,
     dedupe: bool = True,
     exclude: Iterable[str] = (),
+    needed: bool = False,
 ) -> list[Retrieved]:
     """The options retrieved for ``task`` on the world of ``seed`` (or for a given ``obs``,
     with ``state``, its state descriptor, for an index that reads one).
@@ -359,8 +360,10 @@ def retrieve(
 
     ``vary``: the family's varied instance of ``seed`` (as the index's instances are, see
     :func:`fit_index`) rather than the env's default world of that seed (what a training env
-    resets to). ``needed`` marks the options of the planner's shortest plan from the reset state
-    (``None`` when ``obs`` is given, since the state behind it is unknown).
+    resets to). ``needed``: ORACLE column, for inspection (``optlib retrieve``): each option's
+    ``needed`` marks whether the planner's shortest plan from the reset state uses it; without
+    it (what training and streams call) no planner is asked and ``needed`` is ``None``, as it
+    is when ``obs`` is given (the state behind it is unknown).
     """
     sel = selection(top_p=top_p, top_k=top_k, threshold=threshold)  # validate first
     env = _env_key(env)
@@ -372,5 +375,5 @@ def retrieve(
     goal = np.asarray(api.goal_descriptor(task), dtype=np.float32)
     if obs is not None:
         return idx.select(obs, goal, state=state, **kw)
-    ex = D.make_example(api, task, seed, vary=vary)
+    ex = D.make_example(api, task, seed, vary=vary, plan=needed)
     return idx.select(ex.obs, goal, needed=ex.needed if ex.plans else None, state=ex.state, **kw)

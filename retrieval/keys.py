@@ -42,6 +42,16 @@ def _as_label(ex, ref: str) -> tuple[str, int, bool]:
     raise InvalidInputError(f"an example must be UsageLabel or (task, seed[, used]), got {ex!r}")
 
 
+def _index_instances(
+    api: Any, pairs: Sequence[tuple[str, int]], desc: str, vary: bool
+) -> list[D.Example]:
+    """LABELS (the index's one exception to "no planner in the loop"): instances of the index's
+    own kind, with the planner's recipes, for a key fit's rehearsal negatives and its held-out
+    figures. The new option's own examples never come through here: their labels are the
+    agent's use of the option, and no planner filters them."""
+    return D.collect(api, pairs, desc=desc, vary=vary)
+
+
 def _index_splits(api, cfg: dict[str, Any], *, n_eval: int, n_train: int = 500):
     """The index's own (task, seed) splits, re-derived from its stored config."""
     return D.split_pairs(
@@ -179,23 +189,24 @@ def fit_option_key(
     # run resets to, where the option's use was seen); rehearsal and held-out instances are
     # the index's own kind (varied if it was fitted on varied instances)
     vary = bool(cfg.get("vary", False))
-    own = D.collect(api, list(used), desc="new option")
-    old = D.collect(api, reh, desc="rehearsal", vary=vary)
-    held = D.collect(api, splits["unseen_seeds"], desc="held-out", vary=vary)
+    own = D.collect(api, list(used), desc="new option", plan=False)  # labels: the agent's use
+    old = _index_instances(api, reh, "rehearsal", vary)
+    held = _index_instances(api, splits["unseen_seeds"], "held-out", vary)
     # fresh worlds of the new option's tasks: does its key generalise beyond its examples?
     # (at most 40 of them, 10 worlds each, when it is used on many tasks)
     fresh_tasks = sorted(pos_tasks)
     if len(fresh_tasks) > 40:
         pick = np.random.default_rng(int(seed)).choice(len(fresh_tasks), 40, replace=False)
         fresh_tasks = [fresh_tasks[i] for i in sorted(pick)]
-    fresh_pos = D.collect(
+    fresh_pos = _index_instances(
         api,
         [
             (t, D.UNSEEN_SEED_BASE // 2 + 7919 * k + i)
             for k, t in enumerate(fresh_tasks)
             for i in range(10)
         ],
-        desc="new option held-out",
+        "new option held-out",
+        False,
     )
 
     def queries(exs: Sequence[D.Example]) -> np.ndarray:

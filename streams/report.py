@@ -305,7 +305,8 @@ def check_result(doc: Any, f: Path) -> None:
     _need(isinstance(tasks, list) and bool(tasks), f, "stream.tasks", "a non-empty list")
     for k, t in enumerate(tasks):
         ok = isinstance(t, dict) and _is(t.get("steps"), int) and t["steps"] > 0
-        _need(ok, f, f"stream.tasks[{k}]", "an object with its steps")
+        ok = ok and isinstance(t.get("task"), str)
+        _need(ok, f, f"stream.tasks[{k}]", "an object with its task and steps")
     results = doc.get("results")
     _need(isinstance(results, list) and bool(results), f, "results", "a non-empty list")
     for s, res in enumerate(results):

@@ -43,18 +43,15 @@ def index_retrieve(
     """Top-p over the env's index for what the agent sees of ``task``'s world ``seed``.
 
     The query is the instance's observation, goal descriptor and state descriptor, and no
-    planner is asked (``retrieval.index.retrieve`` without ``obs`` would mark the planner's
-    needed options: a stream must not know them). One option per role, the most reliable;
+    planner is asked (``retrieval.index.retrieve`` without its oracle ``needed`` column: a
+    stream must not know them). One option per role, the most reliable;
     ``hidden`` options (the stream's removed ones) are never returned, their roles answered by
     their other options. The index's training labels came from the planner when it was fitted:
     the one place a stream reads it.
     """
-    from optlib.envs.catalog import family
-    from optlib.retrieval import data as D
     from optlib.retrieval.index import retrieve
 
-    ex = D.make_example(family(env), task, seed, plan=False)
-    return retrieve(lib, env, task, obs=ex.obs, state=ex.state, top_p=top_p, exclude=list(hidden))
+    return retrieve(lib, env, task, seed=seed, top_p=top_p, exclude=list(hidden))
 
 
 def retrieve_options(

@@ -8,9 +8,9 @@ imitates is the removed option, and its lineage says so), the catalogue's listin
 family's option records (``optlib.envs.builtins``, from which the stream drops the removed one
 before anything sees it) and - for the planner only - the fitting of the retrieval index
 (``optlib.retrieval.index.fit_index``, whose training labels are the planner's recipes: the
-one allowed exception) and of a new option's key (``fit_option_key``: its rehearsal of the
-index's own training instances and its held-out figures; the new key's labels come from
-annex). Retrieval at run time is not let through: a stream's index retrieval queries the index
+one allowed exception) and of a new option's key (``retrieval.keys._index_instances``: its
+rehearsal of the index's own training instances and its held-out figures; the new key's own
+examples and labels come from annex, and no planner filters them). Retrieval at run time is not let through: a stream's index retrieval queries the index
 with what the agent sees and asks no planner. Annex - its start states, its reliability gate,
 its temperature, its distillation and its key's labels - and each task's retrieval, training,
 baseline and retention then run on the CraftWorld and Kitchen streams, and the annexed option is
@@ -28,8 +28,12 @@ from optlib.library.store import OptionLibrary
 from optlib.streams import run_stream
 
 ALLOWED = ("optlib.annexation.imitation", "optlib.envs.builtins")
-INDEX_FITS = {("optlib.retrieval.index", "fit_index"), ("optlib.retrieval.keys", "fit_option_key")}
-"""Where the planner may be read: the index's training labels (and a key fit's rehearsal)."""
+INDEX_FITS = {
+    ("optlib.retrieval.index", "fit_index"),
+    ("optlib.retrieval.keys", "_index_instances"),
+}
+"""Where the planner may be read: the index's training labels, and a key fit's rehearsal and
+held-out instances (before: the whole key fit, whose own examples were filtered by it)."""
 LOOP = ("optlib.annexation.", "optlib.streams.", "optlib.adaptation.", "optlib.retrieval.")
 
 
@@ -231,10 +235,12 @@ def test_a_stream_with_the_default_retrieval_reads_no_planner(tmp_path, blind):
     assert "plan" in calls  # the index fit read its labels: the guard was live
 
 
-def test_the_guard_bites(blind):
+def test_the_guard_bites(blind, tmp_path):
     """The guard raises for the loop's own calls (so the tests above would catch a leak): the
-    oracles of annexation and of a stream's retrieval, and the index's run-time retrieval when
-    it marks the planner's needed options."""
+    oracles of annexation and of a stream's retrieval, and the index's retrieval when asked for
+    its oracle column (the planner's needed options); without it, and in ``optlib.train``'s
+    retrieval, no planner is asked (before: every retrieval without an observation asked it)."""
+    import optlib
     from optlib.annexation.starts import oracle_start_states
     from optlib.library.store import OptionLibrary
     from optlib.retrieval.index import fit_index, retrieve
@@ -245,11 +251,15 @@ def test_the_guard_bites(blind):
         oracle_start_states("craftworld", "plank", ["get_wood"], worlds=1, seed=0)
     with pytest.raises(Forbidden, match="plan"):
         _recipe_options("craftworld", "plank", 0)
-    with OptionLibrary.open(":memory:") as lib:
+    with OptionLibrary.open(tmp_path / "lib.db", create=True) as lib:
         from optlib.streams import prepare_library
 
         prepare_library(lib, "craftworld", ["use_workshop0"])
         fit_index(lib, "craftworld", tasks=30, epochs=1, eval_tasks=5)  # allowed: the labels
         with pytest.raises(Forbidden, match="plan"):
-            retrieve(lib, "craftworld", "plank")
+            retrieve(lib, "craftworld", "plank", needed=True)
+        got = retrieve(lib, "craftworld", "plank")
+        assert got and all(r.needed is None for r in got)
         assert index_retrieve(lib, "craftworld", "plank", 0, 0.9)  # what a stream calls
+    run = optlib.train(tmp_path / "lib.db", "craftworld", "plank", retrieve=True, steps=200)
+    assert run["retrieved"] and run["seeds"][0]["eval_success_rate"] is not None

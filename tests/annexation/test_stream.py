@@ -124,7 +124,11 @@ def _doc(grown, base, budget=1000):
         return row
 
     return {
-        "stream": {"name": "t", "path": "t.toml", "tasks": [{"steps": budget}, {"steps": budget}]},
+        "stream": {
+            "name": "t",
+            "path": "t.toml",
+            "tasks": [{"task": "plank", "steps": budget}, {"task": "hammer", "steps": budget}],
+        },  # fmt: skip
         "seeds": len(grown),
         "results": [
             {"tasks": [task(0, s, 500, None), task(1, s, g, b)]}

@@ -49,13 +49,16 @@ def test_index_is_stored_with_keys_net_and_run(fitted):
     assert idx.default_top_p == m["top_p"]
 
 
-def test_retrieve_marks_needed_options(fitted):
+def test_retrieve_marks_needed_options_only_when_asked(fitted):
     lib, _ = fitted
-    got = retrieve(lib, "craftworld", "bridge", seed=12345)
+    got = retrieve(lib, "craftworld", "bridge", seed=12345, needed=True)
     assert got and all(isinstance(r, Retrieved) for r in got)
     names = {r.name for r in got}
     assert {"get_wood", "get_iron", "use_workshop2"} <= names
     assert all(r.needed is not None for r in got)
+    blind = retrieve(lib, "craftworld", "bridge", seed=12345)  # no oracle column: no planner
+    assert [(r.ref, r.prob) for r in blind] == [(r.ref, r.prob) for r in got]
+    assert all(r.needed is None for r in blind)
     assert [r.prob for r in got] == sorted((r.prob for r in got), reverse=True)
     assert got[0].ref == f"{got[0].name}@{got[0].version}"
     top2 = retrieve(lib, "craftworld", "bridge", seed=12345, top_k=2)
@@ -63,7 +66,7 @@ def test_retrieve_marks_needed_options(fitted):
     everything = retrieve(lib, "craftworld", "bridge", seed=12345, threshold=0.0)
     assert len(everything) == 15
     # same seed, same answer
-    assert retrieve(lib, "craftworld", "bridge", seed=12345) == got
+    assert retrieve(lib, "craftworld", "bridge", seed=12345, needed=True) == got
     # an observation given directly: needed is unknown
     from optlib.envs.catalog import family
     from optlib.retrieval import data as D

@@ -130,7 +130,7 @@ def test_retrieve_returns_one_option_per_role_the_most_reliable(lib):
         assert a in flat and b in flat and "get_wood@1" in flat
         lib.set_role(a, "get_wood", source="keys")
         lib.set_role(b, "get_wood", source="keys")
-        got = retrieve(lib, "craftworld", "bridge", seed=seed)
+        got = retrieve(lib, "craftworld", "bridge", seed=seed, needed=True)
         wood = [r for r in got if r.role == "get_wood"]
         assert [r.ref for r in wood] == [a]  # success 0.97 beats unknown and 0.5
         assert wood[0].members == 3 and wood[0].success == 0.97 and wood[0].needed is True
@@ -153,7 +153,7 @@ def test_retrieve_returns_one_option_per_role_the_most_reliable(lib):
         with pytest.raises(InvalidInputError, match="list"):
             retrieve(lib, "craftworld", "bridge", seed=seed, exclude="get_wood")
         # same library, same query: same answer
-        assert retrieve(lib, "craftworld", "bridge", seed=seed) == got
+        assert retrieve(lib, "craftworld", "bridge", seed=seed, needed=True) == got
     finally:
         lib.delete_keys("craftworld", [a, b])
         lib.clear_role(a)

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from optlib.core.metrics import is_success
+from optlib.core.metrics import is_success, successes
 from optlib.envs.starts import episode_start
 
 
@@ -189,7 +189,7 @@ class BatchedSMDPEnvs:
         )
         out["terminated"][rows], out["truncated"][rows] = te[rows], tr[rows]
         ended = active & (te | tr)
-        out["ended"], out["success"] = ended, ended & te
+        out["ended"], out["success"] = ended, successes(ended, te, res["env_reward"], res)
         out["next_obs"][rows] = o[rows]
         ended_starts: list[dict[str, Any] | None] = [None] * N
         done = np.flatnonzero(ended)
@@ -237,7 +237,6 @@ class BatchedEnvs:
                 next_obs[i] = final[i]
         n = len(o)
         raw = np.asarray(r, dtype=np.float64)
-        success = np.asarray(info["goal_reached"], dtype=bool) if "goal_reached" in info else te
         return {
             "rewards": raw,
             "discounts": np.full(n, self.gamma, dtype=np.float32),
@@ -246,7 +245,7 @@ class BatchedEnvs:
             "terminated": te,
             "truncated": tr,
             "ended": ended,
-            "success": success & ended,
+            "success": successes(ended, te, raw, info),
             "end_obs": next_obs,
             "next_obs": next_obs,
             "new_obs": o,

@@ -125,6 +125,26 @@ default agent 0.99-1.09x at 10 envs and 1.10-1.14x at 64, an options-only agent 
 1.18-1.49x. Either way the run is the same, bit for bit."""
 
 
+def _check_same_step_vector(api: Any) -> None:
+    """Refuse ``batched=True`` where the family's vector env cannot reset a world in the step
+    that ended it: the batched collector bootstraps a truncated world from ``final_obs``."""
+    import inspect
+
+    import gymnasium as gym
+    from gymnasium.envs.registration import load_env_creator
+
+    gym_id = getattr(api, "GYM_ID", None)
+    entry = gym.spec(gym_id).vector_entry_point if gym_id else None
+    if entry is None:
+        raise InvalidInputError(f"batched=True: env family {api.FAMILY!r} has no vector env")
+    cls = load_env_creator(entry) if isinstance(entry, str) else entry
+    if "autoreset_mode" not in inspect.signature(cls).parameters:
+        raise InvalidInputError(
+            f"batched=True: {entry} has no same-step autoreset (autoreset_mode), which the "
+            "batched collector needs for its truncated worlds"
+        )
+
+
 class Trainer:
     """One seed of the augmented agent on one task (see the module docstring)."""
 
@@ -152,6 +172,8 @@ class Trainer:
         config.validate()
         if batched and (config.options or not config.base):
             raise InvalidInputError("batched=True is for the flat agent: no options, base on")
+        if batched:
+            _check_same_step_vector(family(config.env))
         if batched and config.sil.enabled and config.base:
             raise InvalidInputError("base_sil needs the shaping or true reward and single envs")
         self.config = config

@@ -20,6 +20,7 @@ from optlib.adaptation.config import for_env
 from optlib.adaptation.networks import actor, numpy_state_dict
 from optlib.annexation.experience import Experience, encode_state
 from optlib.core.errors import InvalidInputError
+from optlib.core.metrics import is_success
 from optlib.envs.catalog import family
 from optlib.envs.smdp import SMDPEnv
 from optlib.library.store import OptionLibrary
@@ -51,7 +52,7 @@ def _walk(
     def tracked(a):
         out = step(a)
         done[0] = done[0] or bool(out[2] or out[3])
-        if out[2] and float(out[4].get("env_reward", 0.0)) > 0:
+        if (out[2] or out[3]) and is_success(out[2], float(out[4].get("env_reward", 0.0)), out[4]):
             status["success"] = True
         return out
 
@@ -68,7 +69,7 @@ def _walk(
         if not opt.can_start(u.state):
             return
         out = u.teleport(opt)
-        if out.terminated and out.reward > 0:
+        if (out.terminated or out.truncated) and is_success(out.terminated, out.reward, out.info):
             status["success"] = True
         if out.terminated or out.truncated:
             return

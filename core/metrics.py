@@ -4,7 +4,8 @@ The trainer, the experiments and the streams all read these, so a table's "succe
 "steps to 0.9" means the same thing wherever it is printed:
 
 * an episode **succeeds** when its env says so (``info["success"]`` or ``info["goal_reached"]``),
-  else when it terminated with a positive reward (:func:`is_success`);
+  else when it terminated with a positive reward (:func:`is_success`; :func:`successes` for a
+  batch of worlds);
 * a logged **window** holds the episodes that ended in the last ``window`` training steps, and
   it counts for a *steps to X* figure only with at least :data:`MIN_EPISODES` of them (the first
   windows of long-episode tasks hold a handful of lucky episodes);
@@ -20,6 +21,8 @@ import math
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
+import numpy as np
+
 MIN_EPISODES = 30
 """Finished episodes a logged window needs to count for ``steps to X``."""
 
@@ -30,6 +33,20 @@ def is_success(terminated: bool, env_reward: float, info: Mapping[str, Any]) -> 
         if key in info:
             return bool(info[key])
     return bool(terminated and env_reward > 0)
+
+
+def successes(
+    ended: np.ndarray, terminated: np.ndarray, env_rewards: np.ndarray, info: Mapping[str, Any]
+) -> np.ndarray:
+    """:func:`is_success` over a batch of worlds (``info`` of arrays over them, gymnasium's
+    vector form): the episodes that ended in this step and reached their goal. A world reset
+    in the same step (same-step autoreset) is judged by its ended episode's
+    ``info["final_info"]``, not by the new episode's."""
+    src = info.get("final_info", info)
+    for key in ("success", "goal_reached"):
+        if key in src:
+            return np.asarray(ended, bool) & np.asarray(src[key], bool)
+    return np.asarray(ended, bool) & np.asarray(terminated, bool) & (np.asarray(env_rewards) > 0)
 
 
 def _counted(row: Mapping[str, float], key: str, min_episodes: int) -> float | None:

@@ -299,7 +299,7 @@ class CraftWorldSMDPVector:
         Returns arrays over the worlds (inactive rows: zeros, ``obs`` unchanged): ``obs`` (after
         the decision, before any reset), ``reward`` (discounted over the decision's own
         length), ``env_reward`` (undiscounted), ``discount`` (``gamma**duration``),
-        ``duration``, ``terminated``, ``truncated``."""
+        ``duration``, ``terminated``, ``truncated``, ``goal_reached`` (the env's own info)."""
         n = self.num_envs
         actions = np.asarray(actions, dtype=np.int64)
         if actions.shape != (n,):
@@ -324,6 +324,7 @@ class CraftWorldSMDPVector:
             if len(e):
                 self._run_options(e, actions[e], out)
         out["discount"] = np.where(active, self._powers[out["duration"]], 1.0)
+        out["goal_reached"] = self.vec.inv[:, self.vec.spec_task.goal] > 0  # as the env's info
         out["obs"] = self.vec._observe()
         return out
 

@@ -46,3 +46,19 @@ def test_steps_to_fraction_and_censored_means():
     assert steps_to_fraction(curve, 0.0, 0.9) is None
     assert mean_or_none([None, 2.0, 4.0]) == 3.0
     assert mean_or_none([None, None]) is None
+
+
+def test_successes_is_is_success_over_a_batch_and_reads_the_ended_episodes_info():
+    import numpy as np
+
+    from optlib.core.metrics import is_success, successes
+
+    ended = np.array([True, True, True, False])
+    te = np.array([True, True, False, False])
+    r = np.array([1.0, -0.3, 0.0, 1.0])
+    assert successes(ended, te, r, {}).tolist() == [True, False, False, False]
+    assert [is_success(t, x, {}) for t, x in zip(te, r, strict=True)][:3] == [True, False, False]
+    # the env's own word wins; after a same-step reset it is the ended episode's final_info
+    info = {"goal_reached": np.zeros(4, bool), "final_info": {"goal_reached": ended & te}}
+    assert successes(ended, te, r, info).tolist() == [True, True, False, False]
+    assert successes(ended, te, r, {"success": np.ones(4, bool)}).tolist() == [1, 1, 1, 0]

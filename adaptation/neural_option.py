@@ -314,12 +314,15 @@ class NeuralOption(Option):
         return -1 if self.back_moves is None else self.back_moves[a]
 
     def policy(self, state: Any) -> int:
+        return self.act(state)[0]
+
+    def act(self, state: Any) -> tuple[int, float]:
         p = self._masked(state)
         a = int(np.argmax(p)) if self.greedy else int(self._rng.choice(self.n_actions, p=p))
         if self.mask_repeated_noop or self.back_moves is not None or self._trail is not None:
             self._last = (np.array(state.obs, copy=True), a)
             self._pending = self._trail is not None
-        return a
+        return a, 1.0 if self.greedy else float(p[a])
 
     def should_stop(self, state: Any) -> bool:
         return self.termination.holds(self.features(state, self._anchor))

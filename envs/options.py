@@ -62,6 +62,13 @@ class Option(ABC):
         """
         return self.can_start(state)
 
+    def act(self, state: Any) -> tuple[int, float]:
+        """The next primitive action in ``state`` and the probability the option gave it (the
+        behaviour probability of off-policy learning): 1 for a deterministic option. A
+        sampling option overrides this, so that the action and its probability come from
+        one draw."""
+        return self.policy(state), 1.0
+
     def action_probs(self, state: Any, n_actions: int) -> np.ndarray:
         """The option's action distribution in ``state`` (a one-hot for deterministic options).
 

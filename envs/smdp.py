@@ -49,6 +49,8 @@ class StepOutcome:
     observations: np.ndarray | None = None
     """Observation before each played action (primitive mode only), shape (duration, obs_dim)."""
     info: dict[str, Any] = field(default_factory=dict)
+    probs: list[float] | None = None
+    """The option's probability of each played action (primitive mode only; mu(a|s))."""
 
 
 class SMDPEnv(gym.Env):
@@ -120,6 +122,7 @@ class SMDPEnv(gym.Env):
         if self.mode == "primitive" and action < self.n_options:
             info["trace_actions"] = out.actions
             info["trace_obs"] = out.observations
+            info["trace_probs"] = out.probs
         obs = self._checked(out.obs, "step")
         return obs, out.discounted_reward, out.terminated, out.truncated, info
 
@@ -153,12 +156,13 @@ class SMDPEnv(gym.Env):
     def run_primitive(self, option: Option) -> StepOutcome:
         """Play ``option.policy`` one primitive action at a time until it stops."""
         actions: list[int] = []
+        probs: list[float] = []
         observations: list[np.ndarray] = []
         total = disc = 0.0
         term = trunc = False
         obs, info = self.state.obs, {}
         for i in range(option.max_steps):
-            a = option.policy(self.state)
+            a, mu = option.act(self.state)
             # a plugin's option bug, named before env.step: not an action (None, 2.7, "flip")
             # or outside the env's (int() would have truncated 2.7 to 2 silently)
             if isinstance(a, bool) or not isinstance(a, int | np.integer):
@@ -175,9 +179,12 @@ class SMDPEnv(gym.Env):
             observations.append(self.state.obs)
             obs, r, term, trunc, info = self.env.step(a)
             actions.append(a)
+            probs.append(float(mu))
             total += float(r)
             disc += self.gamma**i * float(r)
             if term or trunc or option.should_stop(self.state):
                 break
         obs_arr = np.stack(observations) if observations else None
-        return StepOutcome(obs, total, disc, term, trunc, len(actions), actions, obs_arr, info)
+        return StepOutcome(
+            obs, total, disc, term, trunc, len(actions), actions, obs_arr, info, probs
+        )

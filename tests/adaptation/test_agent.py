@@ -232,3 +232,24 @@ def test_the_thesis_preset_shares_the_high_level_critic():
     )
     with pytest.raises(InvalidInputError, match="base_shared_critic"):
         cfg.replace(base_sil=True).validate()
+
+
+def test_offpolicy_ratios_divide_by_the_options_behaviour_probabilities():
+    # before: every trace came with mu = 1 (the SMDP layer never recorded it), so a sampling
+    # option's traces were weighted as if it had been sure of every action
+    agent = make(mode="primitive", offpolicy=True)
+    agent.config.offpolicy.rho_bar = 100.0  # no truncation: the ratios as they are
+    buf = rollout(np.array([[0, 1], [1, 0], [0, 0]]))
+    rng = np.random.default_rng(3)
+    obs, acts = rng.random((4, D)).astype(np.float32), np.array([0, 1, 2, 1])
+    mu = np.array([0.5, 0.25, 0.8, 0.1], np.float32)
+    buf.traces = [
+        OptionTrace(
+            obs=obs, actions=acts, behaviour_probs=mu, end_obs=obs[0], reward=1.0, terminated=True
+        )  # fmt: skip
+    ]
+    with torch.no_grad():
+        pi = torch.softmax(agent.base_actor(torch.from_numpy(obs)), -1).numpy()
+    want = (pi[np.arange(4), acts] / mu).mean()
+    stats = agent.update(buf)
+    assert stats["off_rho"] == pytest.approx(float(want), rel=1e-5)

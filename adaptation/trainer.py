@@ -352,11 +352,12 @@ class Trainer:
                             info, d.end_obs[i], float(d.env_rewards[i]), d.terminated[i]
                         )
             if self.sil is not None:
+                # the base critic's discounts (base_gamma on its own steps, where set), so that
+                # self-imitation's returns are the returns its critic learns
+                disc = self.agent._base_discounts(d.discounts, d.base_actions >= 0)
                 for i in range(N):
                     bm = None if d.base_masks is None else d.base_masks[i]
-                    self.sil.record(
-                        i, d.obs[i], d.base_actions[i], bm, d.rewards[i], d.discounts[i]
-                    )
+                    self.sil.record(i, d.obs[i], d.base_actions[i], bm, d.rewards[i], disc[i])
                 for i in np.flatnonzero(d.ended):
                     self.sil.end_episode(int(i), bool(d.terminated[i]))
             for i in np.flatnonzero(d.ended):

@@ -127,3 +127,19 @@ def test_without_the_base_network_it_does_nothing():
     # Table 2's --set reaches every row, the options-only ones too
     cfg = for_env("craftworld", options=["get_wood"], base=False, base_sil=True)
     assert Trainer(cfg).sil is None
+
+
+def test_the_replay_discounts_base_steps_as_the_base_critic_does():
+    # before: the env's gamma**d on every step, while the base critic (and the returns it
+    # learns) used base_gamma on its own steps
+    cfg = for_env(
+        "craftworld", task="plank", options=["get_wood"], base_sil=True, num_envs=2,
+        rollout=5, base_gamma=0.5, total_steps=10,
+    )  # fmt: skip
+    t = Trainer(cfg)
+    t.collect()
+    steps = [s for env in t.sil._pending for s in env]
+    assert steps
+    for _, base_action, _, _, discount in steps:
+        assert discount == 0.5 if base_action >= 0 else discount < 0.999
+    assert any(b >= 0 for _, b, *_ in steps) and any(b < 0 for _, b, *_ in steps)

@@ -56,6 +56,24 @@ class StepOutcome:
 class SMDPEnv(gym.Env):
     """Options (and an optional base slot) over a primitive env, as a gymnasium env.
 
+    ## Action Space
+    ``Discrete(K + A)`` with the base slot (``0..K-1`` run option ``k`` to its end, ``K + a``
+    plays primitive action ``a``), ``Discrete(K)`` without it.
+
+    ## Observation Space
+    The wrapped env's ``observation_space`` (checked at every reset and step).
+
+    ## Rewards
+    One decision's rewards discounted over its own length, ``sum_i gamma**i * r_i`` (the
+    SMDP's); ``info["env_reward"]`` is their plain sum, ``info["discount"]`` ``gamma**d``.
+
+    ## Starting State
+    The wrapped env's ``reset``.
+
+    ## Episode End
+    The wrapped env's: a decision ends early where its episode terminates or truncates. An
+    option that cannot start costs one primitive step of waiting (``wait``).
+
     ``info`` of every step holds ``duration``, ``discount`` (gamma**duration), ``env_reward``
     (undiscounted), ``choice`` (option name or ``"base"``), ``option_failed``, and in primitive
     mode ``trace_actions`` / ``trace_obs`` (the option's primitive actions and the observations

@@ -40,7 +40,27 @@ _CELLS = SIZE * SIZE
 
 
 class CraftWorldVectorEnv(VectorEnv):
-    """``num_envs`` CraftWorld worlds of one task, stepped as a batch.
+    """``num_envs`` CraftWorld worlds of one task, stepped as a batch (numpy, no per-world
+    Python loop); world ``i`` reset with seed ``s`` behaves as ``CraftWorldEnv`` reset with it.
+
+    ## Action Space
+    ``MultiDiscrete([5] * num_envs)``: each world's ``CraftWorldEnv`` action (0 DOWN, 1 UP,
+    2 LEFT, 3 RIGHT, 4 USE).
+
+    ## Observation Space
+    ``Box(0, 1, (num_envs, 2091), uint8)``: each world's ``CraftWorldEnv`` observation.
+
+    ## Rewards
+    Each world's ``CraftWorldEnv`` reward: +1 when the goal item enters the inventory, -0.3
+    for each primitive picked up that the goal never needs.
+
+    ## Starting State
+    ``reset(seed=s)`` draws world ``i`` from seed ``s + i`` (or ``seed=[s_0, ...]``, one per
+    world), as ``CraftWorldEnv.reset`` draws it.
+
+    ## Episode End
+    Per world: terminated when the goal item is in its inventory, truncated after
+    ``max_steps`` primitive steps; then reset as the autoreset mode says.
 
     Autoreset mode ``NEXT_STEP`` (gymnasium's default): the step after an episode ends resets
     that world (its action is ignored, reward 0). ``autoreset_mode="same_step"`` resets at once:

@@ -21,7 +21,25 @@ from optlib.envs.kitchen.spec import OBS_DIM
 
 
 class KitchenVectorEnv(VectorEnv):
-    """``num_envs`` Kitchen envs with the same task and keyword arguments."""
+    """``num_envs`` Kitchen envs with the same task and keyword arguments, stepped in turn.
+
+    ## Action Space
+    ``MultiDiscrete([44] * num_envs)``: each kitchen's ``KitchenEnv`` action.
+
+    ## Observation Space
+    ``Box(0, 1, (num_envs, 680), float32)``: each kitchen's ``KitchenEnv`` observation.
+
+    ## Rewards
+    Each kitchen's ``KitchenEnv`` reward: -0.002 per primitive step, +1.0 at the goal.
+
+    ## Starting State
+    ``reset(seed=s)`` resets kitchen ``i`` with seed ``s + i`` (or ``seed=[s_0, ...]``).
+
+    ## Episode End
+    Per kitchen, as ``KitchenEnv``'s (terminated at the goal, truncated at ``max_steps``);
+    autoreset ``NEXT_STEP``: the step after an episode ends resets that kitchen (its action
+    ignored, reward 0). ``info`` holds ``success`` and ``action_ok`` per kitchen.
+    """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
 

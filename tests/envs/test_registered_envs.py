@@ -40,3 +40,24 @@ def test_same_seed_same_episode(env_id):
                 trace.append(np.asarray(obs).tobytes())
         runs.append(trace)
     assert runs[0] == runs[1]
+
+
+SECTIONS = ("## Action Space", "## Observation Space", "## Rewards", "## Starting State",
+            "## Episode End")  # fmt: skip
+
+
+def _entry(point: str) -> type:
+    module, name = point.split(":")
+    return getattr(importlib.import_module(module), name)
+
+
+@pytest.mark.parametrize("env_id", REGISTERED_IDS)
+def test_every_env_class_documents_its_spaces_rewards_and_episodes(env_id):
+    """Gymnasium's docstring sections on each registered env, its vector env and the SMDP
+    layer over them (before: the vector envs and SMDPEnv had none or some)."""
+    from optlib.envs.smdp import SMDPEnv
+
+    spec = gym.spec(env_id)
+    for cls in (_entry(spec.entry_point), _entry(spec.vector_entry_point), SMDPEnv):
+        missing = [s for s in SECTIONS if s not in (cls.__doc__ or "")]
+        assert not missing, (cls.__name__, missing)

@@ -40,7 +40,6 @@ from optlib.adaptation.neural_option import (
     ACTOR_PREFIX,
     Abstraction,
     NeuralOption,
-    _as_dict,
 )
 from optlib.adaptation.noop import option_rules
 from optlib.annexation.errors import AnnexError, DuplicateOptionError
@@ -494,7 +493,3 @@ def _parent_ref(lib: Any, name: str) -> str | None:
         return lib.get(name).ref
     except (NotFoundError, OptlibError):
         return None
-
-
-def _record_dict(rec: Any) -> dict[str, Any]:
-    return _as_dict(rec)

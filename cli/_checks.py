@@ -49,14 +49,6 @@ TOP_P = FiniteFloatRange(0.0, 1.0, min_open=True)
 """A nucleus mass p in (0, 1]."""
 
 
-def check_library_file(path: str | os.PathLike) -> None:
-    """Refuse a library path that a later write would fail on, without creating anything
-    (:meth:`~optlib.library.OptionLibrary.check_openable`)."""
-    from optlib.library import OptionLibrary
-
-    OptionLibrary.check_openable(path)
-
-
 def check_png(path: str | os.PathLike, what: str = "--out") -> Path:
     """A path to write a PNG at: refused unless it ends in ``.png`` (matplotlib would pick
     another format from the name, or fail with a traceback)."""

@@ -12,7 +12,6 @@ from __future__ import annotations
 import errno
 import os
 import stat
-from pathlib import Path
 
 from optlib.core.errors import OptlibError
 
@@ -78,15 +77,6 @@ def require_regular(st: os.stat_result, path: str | os.PathLike, what: str, erro
     """Refuse anything but a regular file (a directory, FIFO, device or socket)."""
     if not stat.S_ISREG(st.st_mode):
         raise error(f"{what} {os.fspath(path)} is {_kind(st.st_mode)}, not a regular file")
-
-
-def existing_file(path: str | os.PathLike, what: str, error: type[OptlibError]) -> Path:
-    """A path that must name an existing regular file (e.g. an export to import)."""
-    st = stat_path(path, what, error)
-    if st is None:
-        raise error(f"{what} {os.fspath(path)} does not exist")
-    require_regular(st, path, what, error)
-    return Path(os.fspath(path))
 
 
 def check_new_or_regular(

@@ -58,7 +58,7 @@ from optlib.streams.report import write_report
 from optlib.streams.retrieve import prepare_library, retrieve_options
 from optlib.streams.run import run_seed, run_stream
 from optlib.streams.spec import STREAMS_DIR, TASK_KEYS, StreamSpec, TaskSpec, load_stream
-from optlib.streams.summary import TABLE_COLUMNS, steps_to_stay, steps_to_success, summarise
+from optlib.streams.summary import TABLE_COLUMNS, steps_to_success, summarise
 
 __all__ = [
     "STREAMS_DIR",
@@ -71,7 +71,6 @@ __all__ = [
     "retrieve_options",
     "run_seed",
     "run_stream",
-    "steps_to_stay",
     "steps_to_success",
     "summarise",
     "write_report",

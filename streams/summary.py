@@ -56,18 +56,6 @@ def _mean(xs: Sequence[float | None]) -> float | None:
     return float(np.mean(v)) if v else None
 
 
-def steps_to_stay(curve: Sequence[Sequence[float]], level: float, budget: int) -> int:
-    """First logged step of a stored curve from which it stays >= ``level`` (the budget if
-    never; :func:`first_stay` says never as ``None``).
-
-    Where every early window is a success (a task whose failures are timeouts: its first
-    windows hold only the quick, successful episodes), first reaching a level says nothing;
-    holding it to the end of training does.
-    """
-    v = first_stay(curve, level)
-    return budget if v is None else v
-
-
 def first_stay(curve: Sequence[Sequence[float]], level: float) -> int | None:
     """First logged step of a stored curve from which every counted window stays >= ``level``
     (core.metrics' rule; None: never)."""

@@ -104,14 +104,6 @@ def _bits(cells) -> int:
     return out
 
 
-def distance_field(free: list[bool], targets: set[int]) -> list[int]:
-    """The whole field as a list indexed ``cell * 4 + facing`` (for inspection and tests)."""
-    field = Field(_bits(i for i, f in enumerate(free) if f), _bits(targets))
-    return [
-        field.at(c, f) if free[c] else UNREACHABLE for c in range(SIZE * SIZE) for f in range(4)
-    ]
-
-
 class CraftOption(Option):
     """A scripted CraftWorld option; ``kind`` is the target kind's index in the cookbook."""
 

@@ -652,8 +652,3 @@ class KitchenEnv(gym.Env):
             if 0 <= rr < img.shape[0] and 0 <= cc < img.shape[1]:
                 img[max(rr - 1, 0) : rr + 1, max(cc - 1, 0) : cc + 1] = (200, 30, 30)
         return img
-
-
-def horizon_degrees(pose: int) -> float:
-    """Camera horizon of a pose index (degrees, positive = down)."""
-    return float(HORIZONS[pose % N_HZ])

@@ -10,7 +10,8 @@ import pytest
 from optlib.cli.main import main
 from optlib.core.errors import InvalidInputError
 from optlib.library.store import OptionLibrary
-from optlib.streams import load_stream, run_stream, steps_to_stay, steps_to_success
+from optlib.streams import load_stream, run_stream, steps_to_success
+from optlib.streams.summary import first_stay
 
 STREAM = """
 name = "tiny"
@@ -169,10 +170,11 @@ def test_steps_to_stay():
     curve = [(500, 1.0), (1000, 1.0), (1500, 0.8), (2000, 0.95), (2500, 0.97)]
     rows = [{"step": s, "success_rate": v, "episodes": 30} for s, v in curve]
     assert steps_to_success(rows) == 500
-    assert steps_to_stay(curve, 0.9, 3000) == 2000
-    assert steps_to_stay(curve, 0.5, 3000) == 500
-    assert steps_to_stay(curve, 0.99, 3000) == 3000  # never held: the budget
-    assert steps_to_stay([], 0.9, 3000) == 3000
+    stored = [[s, v, 30] for s, v in curve]
+    assert first_stay(stored, 0.9) == 2000
+    assert first_stay(stored, 0.5) == 500
+    assert first_stay(stored, 0.99) is None  # never held: censored, never the budget
+    assert first_stay([], 0.9) is None
 
 
 def test_shipped_streams_parse():

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import os
 import sys
 from importlib.metadata import entry_points
 from types import ModuleType
@@ -76,15 +77,18 @@ def _sources() -> dict[str, tuple[str, str, str | None]]:
     """Family name -> (module, where it was declared, why it is refused or None): the
     built-ins, then the entry points. Nothing raises here (the CLI lists the names while it
     starts); :func:`family` raises the refusal. Scanning the entry points takes milliseconds
-    and ``family`` sits in loops, so the scan is kept until ``sys.path`` changes."""
+    and ``family`` sits in loops, so the scan is kept until ``sys.path`` changes.
+    ``OPTLIB_PLUGINS=0`` leaves the entry points out: the built-ins alone (a broken plugin
+    set aside, or docs/cli.md rendered as a fresh clone has it)."""
     global _SOURCES
-    path = tuple(sys.path)
+    plugins = os.environ.get("OPTLIB_PLUGINS", "1") != "0"
+    path = (*sys.path, str(plugins))
     if _SOURCES is not None and _SOURCES[0] == path:
         return _SOURCES[1]
     out: dict[str, tuple[str, str, str | None]] = {
         name: (module, "built-in", None) for name, module in BUILTINS.items()
     }
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
+    for ep in entry_points(group=ENTRY_POINT_GROUP) if plugins else ():
         key = fold(ep.name)
         dist = getattr(ep.dist, "name", None) or "an installed package"
         where = f"entry point {ep.name} = {ep.value} (from {dist})"

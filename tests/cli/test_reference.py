@@ -1,10 +1,12 @@
 """docs/cli.md is the commands' own help: regenerate with `python -m optlib.cli._reference`."""
 
+import subprocess
+import sys
 from pathlib import Path
 
 import click
 
-from optlib.cli._reference import _walk, render_reference
+from optlib.cli._reference import _walk
 from optlib.cli.main import cli
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "cli.md"
@@ -23,7 +25,12 @@ def _section(doc: str, name: str) -> str:
 
 
 def test_cli_reference_is_current():
-    assert DOC.read_text() == render_reference(), (
+    # in a fresh process: the page lists the built-in families, whatever plugins this
+    # environment has installed (before: `pip install ./examples/corridor` failed this test)
+    out = subprocess.run(
+        [sys.executable, "-m", "optlib.cli._reference"], capture_output=True, text=True, check=True
+    ).stdout
+    assert DOC.read_text() == out, (
         "docs/cli.md is stale: run `python -m optlib.cli._reference > docs/cli.md`"
     )
 

@@ -14,6 +14,7 @@ import math
 import os
 import re
 import sqlite3
+import sys
 import time
 from typing import Any
 
@@ -163,7 +164,7 @@ def show_cmd(ref: str, db: str | None, as_json: bool) -> None:
         out = rec.to_dict()
         out["aliases"] = [a["alias"] for a in lib.aliases(rec.ref)]
         out["weights"] = lib.weights_info(rec.ref)
-        out["lineage"] = lib.lineage(rec.ref)["lineage"]
+        out["lineage"] = lib.lineage_record(rec.ref)  # its own: the tree is `optlib lineage`
     if as_json:
         emit_json(out)
         return
@@ -189,11 +190,22 @@ def show_cmd(ref: str, db: str | None, as_json: bool) -> None:
     echo_safe(f"{'lineage':<19} {json.dumps(out['lineage'], sort_keys=True)}")
 
 
-def _lineage_lines(node: dict, depth: int = 0) -> list[str]:
-    """Parents first: a node's ancestors are printed above it, one indent deeper."""
+def _lineage_lines(tree: dict) -> list[str]:
+    """Parents first: a node's ancestors are printed above it, one indent deeper (a walk with
+    its own stack, so thousands of generations print)."""
     lines: list[str] = []
-    for parent in node["parents"]:
-        lines.extend(_lineage_lines(parent, depth + 1))
+    stack: list[tuple[dict, int, bool]] = [(tree, 0, False)]
+    while stack:
+        node, depth, parents_done = stack.pop()
+        if not parents_done:
+            stack.append((node, depth, True))
+            stack.extend((p, depth + 1, False) for p in reversed(node["parents"]))
+            continue
+        lines.append(_lineage_line(node, depth))
+    return lines
+
+
+def _lineage_line(node: dict, depth: int) -> str:
     lin = node.get("lineage", {})
     bits = [f"{k}={lin[k]}" for k in ("task", "run_id", "seed", "steps") if lin.get(k) is not None]
     if lin.get("learner"):  # how the annexed skill was learnt: an RL run or a named tool
@@ -202,12 +214,13 @@ def _lineage_lines(node: dict, depth: int = 0) -> list[str]:
         bits.append(f"replaces {lin['replaces']}")
     if node.get("missing"):
         bits.append("(not in this library)")
+    if node.get("repeat"):
+        bits.append("(shown above)")
     if lin.get("code_version"):
         bits.append(f"code={lin['code_version']}")
     # ┌─ : the line connects down to the option this parent led to.
     prefix = "   " * (depth - 1) + "┌─ " if depth else ""
-    lines.append(safe_text(f"{prefix}{node['ref']}  {' '.join(bits)}".rstrip()))
-    return lines
+    return safe_text(f"{prefix}{node['ref']}  {' '.join(bits)}".rstrip())
 
 
 @click.command("lineage")
@@ -219,7 +232,17 @@ def lineage_cmd(ref: str, db: str | None, as_json: bool) -> None:
     with _open(db, readonly=True) as lib:
         tree = lib.lineage(ref)
     if as_json:
-        emit_json(tree)
+        # nested JSON as deep as the ancestry: room for a few frames per generation
+        limit, stack, depth = sys.getrecursionlimit(), [(tree, 1)], 1
+        while stack:
+            node, d = stack.pop()
+            depth = max(depth, d)
+            stack.extend((p, d + 1) for p in node["parents"])
+        sys.setrecursionlimit(max(limit, 4 * depth + 1000))
+        try:
+            emit_json(tree)
+        finally:
+            sys.setrecursionlimit(limit)
         return
     click.echo("\n".join(_lineage_lines(tree)))
 

@@ -71,31 +71,41 @@ class LineageMixin:
         out.update(_loads(f"{what}: extra", row["extra"]))
         return out
 
+    def lineage_record(self, ref: str) -> dict[str, Any]:
+        """The option's own lineage record (parents, task, run...), without its ancestors'."""
+        return self._lineage_row(self._row(ref)["id"])
+
     def lineage(self, ref: str) -> dict:
         """The option's ancestry: ``{"ref", "lineage": {...}, "parents": [subtrees]}``.
 
-        A parent that is not in this library (e.g. after an import) appears as
-        ``{"ref": ..., "missing": True, "parents": []}``.
+        Each ancestor is expanded once, where a walk parents-in-order first meets it; met
+        again (two parents sharing a grandparent), it appears as ``{"ref", "repeat": True,
+        "lineage": {}, "parents": []}``, so the tree grows with the library, not with the
+        number of paths through it (which doubles each generation). A parent that is not in
+        this library (e.g. after an import) appears as ``{"ref", "missing": True, ...}``.
+        The walk keeps its own stack: a chain of thousands of generations is fine.
         """
         row = self._row(ref)
-        return self._lineage_tree(row["id"], f"{row['name']}@{row['version']}", set())
-
-    def _lineage_tree(self, option_id: int, ref: str, seen: set[int]) -> dict:
-        lin = self._lineage_row(option_id)
-        node: dict[str, Any] = {"ref": ref, "lineage": lin, "parents": []}
-        if option_id in seen:  # cannot happen through add(); guards hand-edited files
-            node["cycle"] = True
-            return node
-        seen = seen | {option_id}
-        for parent in lin.get("parents", []):
-            try:
-                prow = self._row(parent)
-            except (NotFoundError, InvalidInputError):
-                node["parents"].append(
-                    {"ref": parent, "missing": True, "lineage": {}, "parents": []}
-                )
+        root: dict[str, Any] = {"ref": f"{row['name']}@{row['version']}", "parents": []}
+        expanded: set[int] = set()
+        stack: list[tuple[int, dict[str, Any]]] = [(row["id"], root)]
+        while stack:
+            option_id, node = stack.pop()
+            if option_id in expanded:  # met before (or a cycle in a hand-edited file)
+                node.update(lineage={}, repeat=True)
                 continue
-            node["parents"].append(
-                self._lineage_tree(prow["id"], f"{prow['name']}@{prow['version']}", seen)
-            )
-        return node
+            expanded.add(option_id)
+            node["lineage"] = lin = self._lineage_row(option_id)
+            todo = []
+            for parent in lin.get("parents", []):
+                try:
+                    prow = self._row(parent)
+                except (NotFoundError, InvalidInputError):
+                    child = {"ref": parent, "missing": True, "lineage": {}, "parents": []}
+                    node["parents"].append(child)
+                    continue
+                child = {"ref": f"{prow['name']}@{prow['version']}", "parents": []}
+                node["parents"].append(child)
+                todo.append((prow["id"], child))
+            stack.extend(reversed(todo))  # popped in the parents' order
+        return root

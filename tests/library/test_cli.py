@@ -327,3 +327,24 @@ def test_a_damaged_file_is_one_short_line(capsys, db_file, cmd):
     _scramble_cell_pointers(db_file)
     line = fails(capsys, cmd, "--db", str(db_file), match="is damaged (quick_check: ")
     assert len(line) < 400 and "more problems)" in line and "***" not in line
+
+
+def test_lineage_of_a_deep_chain_prints_as_text_and_json(tmp_path, capsys):
+    import json
+
+    from optlib.cli.main import main
+    from optlib.library import OptionLibrary
+
+    db = tmp_path / "l.db"
+    with OptionLibrary.open(db) as lib, lib.transaction():
+        lib.add("c0", env="craftworld", kind="scripted")
+        for i in range(1, 1500):
+            lib.add(f"c{i}", env="craftworld", kind="scripted", lineage={"parents": [f"c{i - 1}"]})
+    assert main(["lineage", "c1499", "--db", str(db)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 1500 and lines[-1].startswith("c1499@1")
+    assert main(["lineage", "c1499", "--db", str(db), "--json"]) == 0
+    text = capsys.readouterr().out
+    assert text.count('"ref"') == 1500 and '"c0@1"' in text  # (deeper than json.loads reads)
+    assert main(["show", "c1499", "--db", str(db), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["lineage"]["parents"] == ["c1498@1"]

@@ -10,10 +10,11 @@ import importlib
 import os
 import pkgutil
 import sys
+from collections.abc import Sequence
 
 import click
 
-from optlib.core.errors import OptlibError
+from optlib.core.errors import InvalidInputError, OptlibError
 
 
 class _Cli(click.Group):
@@ -86,6 +87,17 @@ def _error(message: object) -> None:
     click.echo(f"optlib: error: {safe_text(' '.join(str(message).split()))}", err=True)
 
 
+def _check_arguments(argv: Sequence[str]) -> None:
+    """Refuse an argument that is not UTF-8 text: bytes the shell passed that no encoding
+    reads (Python keeps them as lone surrogates, which SQLite and JSON cannot store)."""
+    for arg in argv:
+        try:
+            str(arg).encode("utf-8")
+        except UnicodeEncodeError:
+            shown = str(arg).encode("utf-8", "backslashreplace").decode("ascii")
+            raise InvalidInputError(f"argument '{shown[:60]}' is not UTF-8 text") from None
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; an :class:`OptlibError` becomes one line on stderr and exit status 2.
 
@@ -99,6 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     from optlib.core.threads import single_threaded
 
     try:
+        _check_arguments(sys.argv[1:] if argv is None else argv)
         # one thread: the loop's products are small, and a fixed count keeps a seed's figures
         # the same whatever the machine's cores and load (core.threads)
         with single_threaded():

@@ -13,7 +13,7 @@ from typing import Any
 from optlib.core.errors import InvalidInputError, NotFoundError
 from optlib.core.version import code_version
 from optlib.library.connection import named_rows
-from optlib.library.records import _check_int, _dumps, _loads, parse_ref
+from optlib.library.records import _check_int, _dumps, _loads, check_text, parse_ref
 
 _LINEAGE_FIELDS = ("parents", "task", "run_id", "seed", "steps", "code_version")
 """The lineage keys with a column of their own; any other key is kept in ``extra``."""
@@ -35,9 +35,12 @@ class LineageMixin:
         task = lineage.pop("task", None)
         if task is not None and not isinstance(task, str):
             raise InvalidInputError(f"lineage task of {name} must be a string")
+        if task is not None:
+            check_text(f"lineage task of {name}", task)
         cv = lineage.pop("code_version", None) or code_version()
         if not isinstance(cv, str):
             raise InvalidInputError(f"lineage code_version of {name} must be a string")
+        check_text(f"lineage code_version of {name}", cv)
         return {
             "parents": list(parents),
             "task": task,

@@ -31,6 +31,7 @@ from optlib.library.records import (
     check_condition,
     check_name,
     check_settable_alias,
+    check_text,
     parse_ref,
 )
 from optlib.library.schema import OPTION_KINDS
@@ -202,6 +203,7 @@ class OptionsMixin:
             )
         if not isinstance(description, str):
             raise InvalidInputError(f"description of {name} must be a string")
+        check_text(f"description of {name}", description)
         _check_str("abstraction", abstraction, _IDENT_RE)
         cols = {c: _dumps(f"{c} of {name}", f[c]) for c in _JSON_FIELDS}
         # checked as stored (JSON), so numpy scalars and tuples read as what comes back

@@ -148,15 +148,31 @@ def _json_default(obj: Any) -> Any:
 
 
 def _dumps(what: str, value: Any, *, mapping: bool = True) -> str:
-    """Strict JSON text for a JSON column (no NaN, which SQLite's json functions reject)."""
+    """Strict JSON text for a JSON column (no NaN, which SQLite's json functions reject; no
+    lone surrogate, which is no Unicode text)."""
     if value is None:
         value = {} if mapping else []
     if mapping and not isinstance(value, Mapping):
         raise InvalidInputError(f"{what} must be a dict, got {type(value).__name__}")
     try:
-        return json.dumps(value, allow_nan=False, default=_json_default)
+        text = json.dumps(value, allow_nan=False, default=_json_default)
+        if "\\ud" in text:  # a surrogate escape: a valid pair, or a lone one
+            json.dumps(value, ensure_ascii=False, default=_json_default).encode("utf-8")
+        return text
+    except UnicodeEncodeError:
+        raise InvalidInputError(f"{what} holds a lone surrogate, which is not text") from None
     except (TypeError, ValueError, RecursionError) as exc:
         raise InvalidInputError(f"{what} is not valid JSON data: {exc}") from None
+
+
+def check_text(what: str, value: str) -> str:
+    """``value`` if it is Unicode text that UTF-8 can store (no lone surrogate, as a file name
+    or a shell argument of bytes that no encoding reads leaves behind)."""
+    try:
+        value.encode("utf-8")
+    except UnicodeEncodeError:
+        raise InvalidInputError(f"{what} holds a lone surrogate, which is not text") from None
+    return value
 
 
 def _check_str(what: str, value: Any, regex: re.Pattern | None = None) -> str:
@@ -346,6 +362,7 @@ def _tags(tags: Any) -> list[str]:
     for t in tags:
         if not isinstance(t, str) or not t.strip() or t != t.strip():
             raise InvalidInputError(f"invalid tag {t!r} (non-empty, no surrounding spaces)")
+        check_text("a tag", t)
         if t not in out:
             out.append(t)
     return out

@@ -55,3 +55,22 @@ def test_ctrl_c_ends_a_command_with_status_130(tmp_path):
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err.decode()
     assert err.decode().strip().splitlines()[-1] == "optlib: aborted"
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [["ls", "--tag", "\udcff"], ["query", "SELECT '\udcff'"], ["query", "SELECT 1", "--json"]],
+)
+def test_an_argument_that_is_not_utf8_is_one_line_and_exit_2(tmp_path, capsys, argv):
+    # bytes no encoding reads arrive as lone surrogates (before: UnicodeEncodeError, exit 1)
+    from optlib.cli.main import main
+
+    db = tmp_path / "lib.db"
+    assert main(["init", "--db", str(db)]) == 0
+    capsys.readouterr()
+    code = main([*argv, "--db", str(db)])
+    err = capsys.readouterr().err
+    if any("\udcff" in a for a in argv):
+        assert code == 2 and err.count("\n") == 1 and "is not UTF-8 text" in err, err
+    else:
+        assert code == 0, err

@@ -155,3 +155,24 @@ def test_fifo_and_loop_are_refused_without_blocking(tmp_path):
         OptionLibrary.open(tmp_path / "f.db")
     with pytest.raises(LibraryFileError, match="symlink loop"):
         OptionLibrary.open(tmp_path / "a")
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"description": "\udc80"},
+        {"tags": ["\udc80"]},
+        {"metadata": {"a": "\udc80"}},
+        {"lineage": {"task": "\udc80"}},
+        {"lineage": {"note": "\udc80"}},
+    ],
+    ids=["description", "tag", "metadata", "lineage task", "lineage extra"],
+)
+def test_a_lone_surrogate_is_refused_and_nothing_written(lib, kw):
+    # before: the description and the task raised UnicodeEncodeError from SQLite, while tags,
+    # metadata and lineage extras were stored as JSON escapes of no character
+    before = len(lib.find())
+    with pytest.raises(InvalidInputError, match="lone surrogate"):
+        lib.add("sx", env="craftworld", kind="scripted", **kw)
+    assert len(lib.find()) == before
+    lib.add("sx", env="craftworld", kind="scripted", description="fine \U0001f600", tags=["é"])

@@ -347,7 +347,7 @@ def _timeout(ctx: click.Context, param: click.Parameter, value: float) -> float:
 @json_option
 def query_cmd(sql: str, timeout: float, max_rows: int, db: str | None, as_json: bool) -> None:
     """Run one read-only SQL statement on the library (any write fails), within a time limit
-    and a row cap."""
+    and a row cap. A column name given twice is shown as NAME, NAME:2, ..."""
     if not re.sub(r"--[^\n]*|/\*.*?(\*/|$)", " ", sql, flags=re.S).strip(" \t\r\n;"):
         # nothing but blanks, comments and semicolons (";" ran as nothing and said "no rows")
         raise InvalidInputError("the query is empty (give one SQL statement)")
@@ -363,7 +363,7 @@ def query_cmd(sql: str, timeout: float, max_rows: int, db: str | None, as_json: 
             conn.setlimit(sqlite3.SQLITE_LIMIT_LENGTH, QUERY_MAX_VALUE_BYTES)
         try:
             cur = conn.execute(sql)
-            cols = [d[0] for d in cur.description] if cur.description else []
+            cols = _unique([d[0] for d in cur.description] if cur.description else [])
             fetched = cur.fetchmany(max_rows + 1)
         except (sqlite3.Error, sqlite3.Warning) as exc:
             msg = str(exc).replace("\n", " ")
@@ -396,6 +396,19 @@ def query_cmd(sql: str, timeout: float, max_rows: int, db: str | None, as_json: 
         emit_json(rows)
         return
     emit_table(rows, cols or None)
+
+
+def _unique(cols: list[str]) -> list[str]:
+    """Column names a row can be keyed by: a name given twice (``SELECT 1 AS a, 2 AS a``, or
+    ``*`` over a join) gets ``:2``, ``:3``... (before: one value shown twice, one lost)."""
+    out: list[str] = []
+    for c in cols:
+        name, k = c, 1
+        while name in out:
+            k += 1
+            name = f"{c}:{k}"
+        out.append(name)
+    return out
 
 
 @click.command("check")

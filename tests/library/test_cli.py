@@ -137,6 +137,11 @@ def test_query_reads(capsys, filled):
     assert json.loads(out)[0] == {"name": "get_wood", "version": 1}
     rc, out, _ = run(capsys, "query", "SELECT option_id, data FROM weights", "--db", str(filled))
     assert rc == 0 and "<blob" in out
+    # a name given twice keeps both values (before: the table showed 2 2, the JSON lost one)
+    rc, out, _ = run(capsys, "query", "SELECT 1 AS a, 2 AS a", "--db", str(filled), "--json")
+    assert rc == 0 and json.loads(out) == [{"a": 1, "a:2": 2}]
+    rc, out, _ = run(capsys, "query", "SELECT 1 AS a, 2 AS a", "--db", str(filled))
+    assert out.split("\n")[2].split() == ["1", "2"]
 
 
 @pytest.mark.parametrize(

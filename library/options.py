@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from optlib.core.errors import InvalidInputError, NotFoundError
+from optlib.core.names import fold
 from optlib.library import tensors as _tensors
 from optlib.library.connection import named_rows
 from optlib.library.errors import ReadOnlyError
@@ -197,6 +198,10 @@ class OptionsMixin:
         )
         check_name(name)
         _check_str("env", env, _IDENT_RE)
+        if fold(env) != env:  # commands fold --env: a "CraftWorld" option no command could reach
+            raise InvalidInputError(
+                f"env {env!r} is not written as commands read it: write {fold(env)!r}"
+            )
         if kind not in OPTION_KINDS:
             raise InvalidInputError(
                 f"unknown option kind {kind!r} (one of {', '.join(OPTION_KINDS)})"

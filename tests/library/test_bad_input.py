@@ -176,3 +176,13 @@ def test_a_lone_surrogate_is_refused_and_nothing_written(lib, kw):
         lib.add("sx", env="craftworld", kind="scripted", **kw)
     assert len(lib.find()) == before
     lib.add("sx", env="craftworld", kind="scripted", description="fine \U0001f600", tags=["é"])
+
+
+def test_an_env_written_as_no_command_reads_it_is_refused(lib):
+    # before: import kept "CraftWorld", a family of its own that `ls --env CraftWorld` (read as
+    # craftworld) never listed and no command could train with
+    with pytest.raises(InvalidInputError, match="write 'craftworld'"):
+        lib.add("x", env="CraftWorld", kind="scripted")
+    with pytest.raises(InvalidInputError, match="write 'craftworld'"):
+        lib.add("x", env="craft_world", kind="scripted")
+    assert lib.find(name="x") == []

@@ -34,7 +34,8 @@ def set_metrics(
 
     ``recall``: |R & N| / |N| (N = the options of the shortest plan); ``full``: fraction of tasks
     with N inside R; ``solvable``: fraction where some valid plan's options are all inside R;
-    ``set_ratio`` = mean |R| / mean |N| (the issue's "retrieved set vs needed set").
+    ``set_ratio`` = mean |R| / mean |N| (the issue's "retrieved set vs needed set"; None where no
+    task needs an option: undefined, stored as null).
     """
     if len(retrieved) != len(needed) or not needed:
         raise ValueError("need one retrieved set per needed set, and at least one task")
@@ -55,7 +56,7 @@ def set_metrics(
         "full_recall": float(np.mean(full)),
         "mean_set": size,
         "mean_needed": need,
-        "set_ratio": size / need if need else float("nan"),
+        "set_ratio": size / need if need else None,  # no option needed: undefined (null)
     }
     if plans is not None:
         out["solvable"] = float(np.mean(solv))

@@ -119,3 +119,10 @@ def test_fit_is_single_threaded_whatever_the_callers_threads():
         assert torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(before)
+
+
+def test_set_ratio_is_null_where_no_task_needs_an_option():
+    # before: NaN, which the library refuses to store: `index fit` on a library whose options
+    # no task needs trained to the end and then failed on "not valid JSON data"
+    m = set_metrics([{0}, set()], [set(), set()])
+    assert m["set_ratio"] is None and m["mean_set"] == 0.5 and m["recall"] == 1.0

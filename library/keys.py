@@ -137,6 +137,19 @@ class KeysMixin:
             )
         return refs, np.frombuffer(buf, dtype="<f4").reshape(n, dim)
 
+    def _unfinite_keys(self) -> list[str]:
+        """One line per stored key vector holding NaN or inf (``verify``): a key is scored
+        against every query, so one such value makes every retrieval of its index fail."""
+        rows = self.conn.execute(
+            "SELECT quote(k.index_name), o.name || '@' || o.version, CAST(k.vector AS BLOB) "
+            "FROM keys k JOIN options o ON o.id = k.option_id ORDER BY k.index_name, o.id"
+        ).fetchall()
+        return [
+            f"key of {ref} in index {index} holds NaN or inf"
+            for index, ref, vec in rows
+            if not np.isfinite(np.frombuffer(vec, dtype=np.float32)).all()
+        ]
+
     def delete_keys(self, index: str, refs: Sequence[str]) -> int:
         """Remove the keys of ``refs`` from ``index``; returns how many were removed."""
         self._index_dim(index)

@@ -418,7 +418,7 @@ class OptionLibrary(OptionsMixin, WeightsMixin, KeysMixin, RunsMixin, LineageMix
 
         Runs ``PRAGMA integrity_check`` and ``foreign_key_check``, reads every option row, and
         verifies every stored blob (option weights, index weights, run artifacts) against its
-        sha256 and manifest, and that it holds no NaN or inf. A part too damaged to read is
+        sha256 and manifest, and that it holds no NaN or inf, as every key vector. A part too damaged to read is
         reported as a problem (the SQLite error), never raised.
         """
         from optlib.core.progress import progress
@@ -489,6 +489,7 @@ class OptionLibrary(OptionsMixin, WeightsMixin, KeysMixin, RunsMixin, LineageMix
                 _tensors.decode(row["data"], row["sha256"], manifest, what=what)
 
             step(what, one)
+        problems += step("keys", self._unfinite_keys) or []
         return problems
 
 

@@ -353,3 +353,15 @@ def test_lineage_of_a_deep_chain_prints_as_text_and_json(tmp_path, capsys):
     assert text.count('"ref"') == 1500 and '"c0@1"' in text  # (deeper than json.loads reads)
     assert main(["show", "c1499", "--db", str(db), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["lineage"]["parents"] == ["c1498@1"]
+
+
+def test_check_finds_a_key_holding_nan(capsys, filled):
+    # before: `check` said ok, and every retrieval of the index then failed on NaN scores
+    import sqlite3
+
+    with OptionLibrary.open(filled) as lib:
+        lib.set_keys("craftworld", {"get_wood@1": np.ones(4, np.float32)})
+    with sqlite3.connect(filled) as conn:  # one value edited outside optlib
+        conn.execute("UPDATE keys SET vector = ?", (np.array([1, np.nan, 1, 1], "<f4").tobytes(),))
+    line = fails(capsys, "check", "--db", str(filled), match="holds NaN or inf")
+    assert "key of get_wood@1 in index 'craftworld'" in line

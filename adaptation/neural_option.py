@@ -235,6 +235,11 @@ class NeuralOption(Option):
     def probs(self, x: np.ndarray) -> np.ndarray:
         """The action distribution it samples from: softmax(logits / temperature)."""
         z = self.logits(x) / self.temperature
+        if not np.isfinite(z).all():  # finite weights can still overflow float32 on the way
+            raise InvalidInputError(
+                f"option {self.name!r} gives logits that are not finite numbers (its weights "
+                "overflow float32): it cannot act"
+            )
         z = z - z.max(axis=-1, keepdims=True)
         e = np.exp(z)
         return e / e.sum(axis=-1, keepdims=True)

@@ -51,3 +51,18 @@ def test_policy_and_act_draw_the_same_actions():
     a, b = _wanderer(4, 5, greedy=False), _wanderer(4, 5, greedy=False)
     state = SimpleNamespace(obs=np.zeros(4, np.float32))
     assert [a.policy(state) for _ in range(20)] == [b.act(state)[0] for _ in range(20)]
+
+
+def test_weights_that_overflow_are_one_line_not_a_nan_traceback():
+    # before: finite weights scaled by 1e38 imported fine, then training raised numpy's
+    # "Probabilities contain NaN" from deep in the collector
+    from optlib.core.errors import InvalidInputError
+
+    opt = _wanderer(4, 5, greedy=False)
+    (w1, b1), (w2, b2) = opt.layers[1:]  # finite: hidden units at 1, output rows at 3e38
+    opt.layers[1:] = [(w1, np.full_like(b1, 50.0)), (np.full_like(w2, 3e38), b2)]
+    with (
+        np.errstate(over="ignore"),
+        pytest.raises(InvalidInputError, match="'wander' gives logits that are not finite"),
+    ):
+        opt.policy(SimpleNamespace(obs=np.ones(4, np.float32)))

@@ -22,6 +22,7 @@ from optlib.library.errors import ReadOnlyError
 from optlib.library.records import (
     _IDENT_RE,
     _OPTION_COLS,
+    INT64_MAX,
     OptionRecord,
     _check_str,
     _dumps,
@@ -232,6 +233,11 @@ class OptionsMixin:
                 )
             if version is None or (latest is not None and version <= latest):
                 version = (latest or 0) + 1
+            if version > INT64_MAX:  # an imported version at the very top leaves no next one
+                raise InvalidInputError(
+                    f"option {name!r} is at version {latest}, the largest a library holds: "
+                    "add this one under a new name"
+                )
             if resolve_parents:
                 lin["parents"] = [r for _, r, _ in self._resolve_ids(lin["parents"])]
             if lin["run_id"] is not None:

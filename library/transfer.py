@@ -258,7 +258,8 @@ def read_export(file: str | os.PathLike | Any) -> dict[str, Any]:
         raise IntegrityError(f"{label}: manifest is not JSON") from None
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
         raise IntegrityError(f"{label} is not an optlib option export")
-    if manifest.get("format_version") != FORMAT_VERSION:
+    fv = manifest.get("format_version")
+    if isinstance(fv, bool) or fv != FORMAT_VERSION:  # true == 1 in Python, not in the format
         raise IntegrityError(
             f"{label} has export format version {str(manifest.get('format_version'))[:20]}, "
             f"this optlib reads {FORMAT_VERSION}"

@@ -110,6 +110,10 @@ def test_a_corrupt_deflated_weights_blob_is_a_clean_refusal(filled, tmp_path):
         # before: a KeyError from deep in import_
         (lambda m: m["option"].pop("version"), "the option record has no version"),
         (lambda m: m["option"].update(version="2"), "the option record has no version"),
+        # before: read as format version 1 (True == 1)
+        (lambda m: m.update(format_version=True), "has export format version True"),
+        (lambda m: m["option"].update(description="\udc80"), "lone surrogate"),
+        (lambda m: m["option"].update(env="CraftWorld"), "write 'craftworld'"),
     ],
 )
 def test_nonsense_manifests_are_refused_by_the_library(scripted, edit, match):
@@ -216,3 +220,16 @@ def test_a_neural_option_with_metadata_a_load_cannot_read_is_refused(
         lib.import_(out)
     line = _one_line_exit_2(capsys, "check", "--db", str(filled))
     assert "option 'forged@2': " in line and match in line
+
+
+def test_an_option_at_the_largest_version_refuses_a_next_one_in_one_line(scripted):
+    # before: an import at version 2**63 - 1 was kept, and every later import or add of the
+    # name failed on "Python int too large to convert to SQLite INTEGER"
+    db, out = scripted
+    _forge(out, lambda m: m["option"].update(version=2**63 - 1))
+    with OptionLibrary.open(db) as lib:
+        name = lib.import_(out).name
+        before = snapshot(db)
+        with pytest.raises(InvalidInputError, match="the largest a library holds"):
+            lib.add(name, env="craftworld", kind="scripted")
+    assert snapshot(db) == before

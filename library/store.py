@@ -212,10 +212,12 @@ class OptionLibrary(OptionsMixin, WeightsMixin, KeysMixin, RunsMixin, LineageMix
             raise LibraryFileError(f"{p} is an SQLite file but not an optlib library")
         unknown = [m for m in applied if m not in MIGRATION_NAMES]
         if user_version > SCHEMA_VERSION or unknown:
-            raise SchemaVersionError(
-                f"{p} has schema version {user_version}, newer than this optlib supports "
-                f"({SCHEMA_VERSION}); upgrade optlib to open it"
+            what = (
+                f"schema version {user_version}, newer than this optlib supports ({SCHEMA_VERSION})"
+                if user_version > SCHEMA_VERSION
+                else f"migration {unknown[0]!r}, which this optlib does not know"
             )
+            raise SchemaVersionError(f"{p} has {what}; upgrade optlib to open it")
         if n_tables and applied != list(MIGRATION_NAMES[: len(applied)]):
             raise LibraryFileError(
                 f"{p} records migrations {applied}, not a prefix of this optlib's "

@@ -68,6 +68,12 @@ def _label(file: Any) -> str:
     )
 
 
+def _umask() -> int:
+    mask = os.umask(0)  # read it back: POSIX has no query without a set
+    os.umask(mask)
+    return mask
+
+
 def check_export_target(file: str | os.PathLike, *, force: bool) -> None:
     """Refuse an export path before anything is read or written: an existing file without
     ``force``, anything but a regular file or a new name in an existing folder (a directory,
@@ -127,6 +133,9 @@ def write_export(
     tmp = None
     try:
         fd, tmp = tempfile.mkstemp(prefix=".optlib-export-", suffix=".tmp", dir=path.parent)
+        # a file to share: the mode a plain write would give (mkstemp's is 0600), or the
+        # replaced file's own
+        os.chmod(tmp, path.stat().st_mode & 0o7777 if path.exists() else 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as fh:
             write(fh)
             fh.flush()

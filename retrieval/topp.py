@@ -50,7 +50,7 @@ def selection(
     if mode == "top_p":
         value = float(value)
         if not (0.0 < value <= 1.0) or not np.isfinite(value):
-            raise InvalidInputError(f"top-p must be in (0, 1], got {value:g}")
+            raise InvalidInputError(f"top-p must be in (0, 1], got {value!r}")
     elif mode == "top_k":
         if int(value) != value or int(value) < 1:
             raise InvalidInputError(f"top-k must be a positive integer, got {value}")

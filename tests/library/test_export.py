@@ -127,3 +127,21 @@ def test_forged_manifest_with_matching_checksum_still_checks_weights(filled, exp
 def test_missing_export_file(lib, tmp_path):
     with pytest.raises(NotFoundError, match="does not exist"):
         lib.import_(tmp_path / "nope.zip")
+
+
+def test_an_export_gets_the_mode_a_plain_write_would_give(filled, tmp_path):
+    # before: always 0600 (mkstemp's), and --force turned a shared 0644 file into 0600
+    import os
+    import stat
+
+    out = tmp_path / "wood.optlib"
+    old = os.umask(0o022)
+    try:
+        with OptionLibrary.open(filled) as lib:
+            lib.export("get_wood", out)
+            assert stat.S_IMODE(out.stat().st_mode) == 0o644
+            out.chmod(0o640)
+            lib.export("get_wood", out)  # replaces it (the CLI asks for --force first)
+            assert stat.S_IMODE(out.stat().st_mode) == 0o640  # the replaced file's own
+    finally:
+        os.umask(old)

@@ -59,6 +59,14 @@ def text(name: str, value: Any) -> str:
     return value
 
 
+def env(name: str, value: Any) -> str:
+    """An env family's name as commands read it (``core.names.fold``: "CraftWorld" is
+    "craftworld"), so that what comes back names the family as the CLI does."""
+    from optlib.core.names import fold
+
+    return fold(text(name, value))
+
+
 def names(name: str, value: Any) -> list[str]:
     """Option names or refs: a comma list in one string, or a sequence of strings."""
     if isinstance(value, str):

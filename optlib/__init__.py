@@ -166,7 +166,7 @@ def fit_index(
     from optlib.core.limits import MAX_DIM, MAX_EPOCHS, MAX_INDEX_TASKS
     from optlib.retrieval.index import fit_index as _fit
 
-    env = args.text("env", env)
+    env = args.env("env", env)
     tasks = args.optional_count("tasks", tasks, 1, MAX_INDEX_TASKS)
     epochs = args.optional_count("epochs", epochs, 1, MAX_EPOCHS)
     eval_tasks = args.optional_count("eval_tasks", eval_tasks, 1, MAX_INDEX_TASKS)
@@ -199,7 +199,7 @@ def retrieve(
     from optlib.retrieval.index import retrieve as _retrieve
     from optlib.retrieval.topp import selection
 
-    env, task, seed = args.text("env", env), args.text("task", task), args.seed("seed", seed)
+    env, task, seed = args.env("env", env), args.text("task", task), args.seed("seed", seed)
     top_p, threshold = args.fraction("top_p", top_p), args.fraction("threshold", threshold)
     top_k = args.optional_count("top_k", top_k, 1, MAX_LIBRARY_SIZE)
     dedupe, exclude = args.flag("dedupe", dedupe), args.names("exclude", exclude)
@@ -265,7 +265,7 @@ def train(
     from optlib.envs.catalog import family
     from optlib.retrieval.topp import selection
 
-    env, task = args.text("env", env), args.text("task", task)
+    env, task = args.env("env", env), args.text("task", task)
     options = None if options is None else args.names("options", options)
     retrieve, base = args.flag("retrieve", retrieve), args.flag("base", base)
     offpolicy, relocate = args.flag("offpolicy", offpolicy), args.flag("relocate", relocate)

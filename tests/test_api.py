@@ -48,6 +48,8 @@ def test_retrieve_matches_the_cli(tmp_path, capsys):
     assert main(["retrieve", "--env", "craftworld", "--task", "plank", "--seed", "3", "--db", db,
                  "--json"]) == 0  # fmt: skip
     assert json.loads(capsys.readouterr().out) == json.loads(json.dumps(got))
+    # the family as the CLI names it, however it was written (before: "CRAFTWORLD" came back)
+    assert optlib.retrieve(db, "CRAFTWORLD", "plank", seed=3) == got
     with pytest.raises(OptlibError):
         optlib.retrieve(db, "craftworld", "plank", top_p=1.5)
 

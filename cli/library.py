@@ -415,8 +415,9 @@ def _unique(cols: list[str]) -> list[str]:
 @db_option
 @json_option
 def check_cmd(db: str | None, as_json: bool) -> None:
-    """Verify the file (read-only): SQLite integrity, foreign keys, every option row, and every
-    blob's checksum, shapes and values (no NaN or inf); exit 2 naming the first problem."""
+    """Verify the file (read-only): SQLite integrity, foreign keys, every option row, every
+    blob's checksum, shapes and values and every key vector (no NaN or inf); exit 2 naming the
+    first problem."""
     from optlib.adaptation.option_metadata import check_record_metadata
     from optlib.library.errors import LibraryFileError
 

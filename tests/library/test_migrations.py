@@ -66,7 +66,9 @@ def test_unknown_migration_is_refused(db_file):
     )
     conn.commit()
     conn.close()
-    with pytest.raises(SchemaVersionError, match="migration '0099_future', which this optlib does not know"):
+    with pytest.raises(
+        SchemaVersionError, match="migration '0099_future', which this optlib does not know"
+    ):
         OptionLibrary.open(db_file)
 
 

@@ -83,8 +83,10 @@ def _tensorboard_writer(log_dir: Path, step: int) -> Any:
     )
 
 
-def missing_last_option(api: Any, task: str, options: list[str], state: Any) -> bool:
-    """Whether the last option of the task's shortest recipe is one the agent lacks (thesis rule)."""
+def oracle_missing_last_option(api: Any, task: str, options: list[str], state: Any) -> bool:
+    """ORACLE (the thesis's base-reward rule, ``base_reward="thesis"``: a named reproduction,
+    never a default): whether the last option of the planner's shortest recipe is one the
+    agent lacks."""
     plans = api.plan(task, state)
     if not plans:
         return False
@@ -254,7 +256,7 @@ class Trainer:
             # (privileged, as the thesis's rule is; an ablation, never a default). The caller's
             # config is left as it is: this run's copy records it.
             config = self.config = config.replace(
-                base_missing_last=missing_last_option(
+                base_missing_last=oracle_missing_last_option(
                     self.api,
                     config.task,
                     config.options,

@@ -332,47 +332,17 @@ task = "plank"
 """
 
 
-def test_a_failing_seed_keeps_the_others_and_resume_runs_only_it(tmp_path, monkeypatch, capsys):
-    """One seed raising does not lose the others: they are written (stream.json, the report,
-    OUT/seed-<s>.json), the failure is named (exit 1), and --resume runs only the failed seed,
-    which then gives what an unbroken run gives."""
-    import optlib.streams.run as run_mod
-
+def test_resume_keeps_nothing_from_another_stream_or_an_unfinished_seed(tmp_path, capsys):
+    """``--resume`` keeps only a finished seed of the same stream (a failing seed, for real:
+    tests/streams/test_failing_seed.py)."""
     f = tmp_path / "one.toml"
     f.write_text(ONE_TASK)
-    real = run_mod._run_seed
-
-    def seed_1_fails(spec, seed, *a, **kw):  # an injected fault: a seed's run raising
-        if seed == 1:
-            raise RuntimeError("disk on fire")
-        return real(spec, seed, *a, **kw)
-
-    monkeypatch.setattr(run_mod, "_run_seed", seed_1_fails)
     out = tmp_path / "out"
     args = ["stream", str(f), "--seeds", "2", "--out", str(out), "--json"]
-    assert main(args) == 1
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1
-    assert "seed 1: RuntimeError: disk on fire" in err and "--resume" in err
-    doc = json.loads((out / "stream.json").read_text())
-    assert [r["seed"] for r in doc["results"]] == [0] and doc["failed"][0]["seed"] == 1
-    assert "Seed 1 failed" in (out / "report.md").read_text()
-    kept = (out / "seed-0.json").read_bytes()
-    assert not (out / "seed-1.json").exists()
-
-    monkeypatch.setattr(run_mod, "_run_seed", real)
-    assert main([*args, "--resume"]) == 0
+    assert main(args) == 0
+    assert main([*args, "--resume"]) == 0  # both finished: both kept
     capsys.readouterr()
-    doc = json.loads((out / "stream.json").read_text())
-    assert doc["resumed_seeds"] == [0] and "failed" not in doc
-    assert [r["seed"] for r in doc["results"]] == [0, 1]
-    assert (out / "seed-0.json").read_bytes() == kept  # seed 0 was not run again
-    fresh = run_stream(f, seeds=1, seed_start=1, out=tmp_path / "fresh")["results"][0]
-
-    def figures(r):
-        return [{k: t[k] for k in ("options", "eval_success", "curve")} for t in r["tasks"]]
-
-    assert figures(doc["results"][1]) == figures(json.loads(json.dumps(fresh)))
+    assert json.loads((out / "stream.json").read_text())["resumed_seeds"] == [0, 1]
     # another stream file (or budget) in the same OUT: nothing is kept from the first
     f.write_text(ONE_TASK.replace("steps = 400", "steps = 600"))
     assert main([*args, "--resume"]) == 0

@@ -19,6 +19,7 @@ from optlib.cli._common import (
 from optlib.core.errors import InvalidInputError
 from optlib.core.limits import MAX_REPEATS, MAX_SEED, MAX_SEEDS, MAX_STEPS, MAX_WORKERS
 from optlib.envs.catalog import families
+from optlib.retrieval.topp import TRAIN_TOP_P
 
 FLAG_FIELDS = {
     "env": "--env",
@@ -202,7 +203,7 @@ def train_cmd(
     names = None if options is None else args.names("--options", options)
     if top_p is not None and not retrieve:
         raise InvalidInputError("--top-p is the cut of --retrieve: give --retrieve too")
-    top_p = 0.9 if top_p is None else top_p
+    top_p = TRAIN_TOP_P if top_p is None else top_p
     path = db_path(db)
     if retrieve or not no_store or _needs_library(env, names or []):
         check_db_path(path)  # the CLI's own path checks (an empty --db, a FIFO, :memory:)

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from optlib.core.isa import pin_isa
+from optlib.retrieval.topp import TRAIN_TOP_P
 
 pin_isa()  # before numpy or torch loads: the same kernels, so the same results, on every x86 CPU
 
@@ -233,7 +234,7 @@ def train(
     *,
     options: Sequence[str] | None = None,
     retrieve: bool = False,
-    top_p: float = 0.9,
+    top_p: float = TRAIN_TOP_P,
     base: bool = True,
     mode: str = "teleport",
     base_reward: str = "shaping",

@@ -146,6 +146,11 @@ def select(
         k = min(n, k * 4)
 
 
+TRAIN_TOP_P = 0.9
+"""The top-p that a training run's retrieval (``optlib train --retrieve``, a stream's tasks)
+cuts at unless told: a fixed mass, so that a run's options do not move with each refit's
+calibrated p (``optlib retrieve`` alone uses the index's calibrated ``default_top_p``)."""
+
 _MAX_CANDIDATES = 1 << 16
 
 

@@ -24,6 +24,7 @@ from optlib.adaptation.config import (
 from optlib.annexation.annex import ABSTRACTIONS
 from optlib.core import limits
 from optlib.core.errors import InvalidInputError, NotFoundError
+from optlib.retrieval.topp import TRAIN_TOP_P
 
 TASK_KEYS = {
     "task": str,
@@ -60,7 +61,7 @@ class TaskSpec:
     """How the task's options are found: ``index`` (the library's retrieval index, top-p over
     what the agent sees of the task's first world; no planner) or ``planner`` (ORACLE, for
     ablations only: the options of the planner's shortest recipe that the library holds)."""
-    top_p: float = 0.9
+    top_p: float = TRAIN_TOP_P
     annex: bool = True
     abstraction: str = "none"
     baseline: bool = True

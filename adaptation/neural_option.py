@@ -235,12 +235,13 @@ class NeuralOption(Option):
     def probs(self, x: np.ndarray) -> np.ndarray:
         """The action distribution it samples from: softmax(logits / temperature)."""
         z = self.logits(x) / self.temperature
-        if not np.isfinite(z).all():  # finite weights can still overflow float32 on the way
-            raise InvalidInputError(
+        top = z.max(axis=-1, keepdims=True)
+        if not np.isfinite(top).all():  # NaN and +inf reach the max: finite weights can still
+            raise InvalidInputError(  # overflow float32 on the way
                 f"option {self.name!r} gives logits that are not finite numbers (its weights "
                 "overflow float32): it cannot act"
             )
-        z = z - z.max(axis=-1, keepdims=True)
+        z = z - top
         e = np.exp(z)
         return e / e.sum(axis=-1, keepdims=True)
 

@@ -114,9 +114,9 @@ def json_option(f: Callable) -> Callable:
     return click.option("--json", "as_json", is_flag=True, help="Print JSON only.")(f)
 
 
-def emit_json(obj: Any) -> None:
+def emit_json(obj: Any, *, indent: int | None = 2) -> None:
     # ensure_ascii (the default): control characters and escapes reach the terminal as \u001b
-    click.echo(json.dumps(to_jsonable(obj), indent=2, sort_keys=False, default=str))
+    click.echo(json.dumps(to_jsonable(obj), indent=indent, sort_keys=False, default=str))
 
 
 # Characters that change what a terminal shows: C0/C1 controls (ESC starts a terminal escape

@@ -239,8 +239,8 @@ def lineage_cmd(ref: str, db: str | None, as_json: bool) -> None:
             depth = max(depth, d)
             stack.extend((p, d + 1) for p in node["parents"])
         sys.setrecursionlimit(max(limit, 4 * depth + 1000))
-        try:
-            emit_json(tree)
+        try:  # indented, a deep tree's text would grow with the square of its depth
+            emit_json(tree, indent=2 if depth <= 64 else None)
         finally:
             sys.setrecursionlimit(limit)
         return

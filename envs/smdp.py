@@ -103,6 +103,7 @@ class SMDPEnv(gym.Env):
             raise InvalidInputError("an SMDP needs at least one option or the base slot")
         self.action_space = gym.spaces.Discrete(n)
         self.observation_space = env.observation_space
+        self._obs_shape = env.observation_space.shape
         self.gamma = float(getattr(env.unwrapped, "gamma", 0.99))
 
     @property
@@ -147,7 +148,8 @@ class SMDPEnv(gym.Env):
     def _checked(self, obs: Any, call: str) -> Any:
         """``obs`` if it has the observation space's shape. A plugin env whose observation
         changes size mid-run would otherwise fail deep in the collector's buffers."""
-        if np.shape(obs) != self.observation_space.shape:
+        shape = getattr(obs, "shape", None)  # an array's own: np.shape costs 4 % of a step
+        if shape != self._obs_shape and np.shape(obs) != self._obs_shape:
             cls = type(self.env.unwrapped)
             name = f"{cls.__module__}.{cls.__name__}"
             raise InvalidInputError(
@@ -172,7 +174,8 @@ class SMDPEnv(gym.Env):
         return self.run_primitive(option), False
 
     def run_primitive(self, option: Option) -> StepOutcome:
-        """Play ``option.policy`` one primitive action at a time until it stops."""
+        """Play the option (``option.act``: each action and its probability) one primitive
+        action at a time until it stops."""
         actions: list[int] = []
         probs: list[float] = []
         observations: list[np.ndarray] = []

@@ -21,8 +21,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import secrets
 import struct
-import tempfile
 import zipfile
 import zlib
 from pathlib import Path
@@ -68,10 +68,16 @@ def _label(file: Any) -> str:
     )
 
 
-def _umask() -> int:
-    mask = os.umask(0)  # read it back: POSIX has no query without a set
-    os.umask(mask)
-    return mask
+def _new_temp_file(folder: Path) -> tuple[int, str]:
+    """A new file beside the target, created with mode 0666 less the umask (as a plain write
+    would make it; mkstemp's is 0600, wrong for a file made to be shared)."""
+    for _ in range(100):
+        tmp = os.path.join(folder, f".optlib-export-{secrets.token_hex(8)}.tmp")
+        try:
+            return os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666), tmp
+        except FileExistsError:
+            continue
+    raise InvalidInputError(f"cannot write in {folder}: no free temporary name")
 
 
 def check_export_target(file: str | os.PathLike, *, force: bool) -> None:
@@ -132,10 +138,9 @@ def write_export(
     # Write next to the target and rename, so a crash never leaves half a file under its name.
     tmp = None
     try:
-        fd, tmp = tempfile.mkstemp(prefix=".optlib-export-", suffix=".tmp", dir=path.parent)
-        # a file to share: the mode a plain write would give (mkstemp's is 0600), or the
-        # replaced file's own
-        os.chmod(tmp, path.stat().st_mode & 0o7777 if path.exists() else 0o666 & ~_umask())
+        fd, tmp = _new_temp_file(path.parent)
+        if path.exists():  # --force: the replaced file keeps its mode
+            os.chmod(tmp, path.stat().st_mode & 0o7777)
         with os.fdopen(fd, "wb") as fh:
             write(fh)
             fh.flush()

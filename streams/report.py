@@ -286,9 +286,9 @@ def _check_task_row(r: Any, f: Path, where: str) -> None:
         for i, o in enumerate(opts):
             ok = isinstance(o, dict) and all(isinstance(o.get(k), str) for k in ("ref", "name"))
             ok = ok and "effect" in o
-            ok = ok and all(
-                _is(o.get(k), _NUM) for k in ("success_training_starts", "success_random_starts")
-            )
+            ok = ok and _is(o.get("success_training_starts"), _NUM)
+            # null where no random start was one the option could begin from
+            ok = ok and _is(o.get("success_random_starts"), _NUM, none=True)
             _need(ok, f, f"{where}.annex.options[{i}]", "an annexed option")
 
 
@@ -324,7 +324,9 @@ def check_result(doc: Any, f: Path) -> None:
     _need(len(set(seeds)) == len(seeds), f, "results", "one result per seed (a seed repeats)")
     failed = doc.get("failed", [])
     ok = isinstance(failed, list)
-    ok = ok and all(isinstance(o, dict) and {"seed", "failed"} <= set(o) for o in failed)
+    ok = ok and all(
+        isinstance(o, dict) and {"seed", "failed"} <= set(o) and _is(o["seed"], int) for o in failed
+    )
     _need(ok, f, "failed", "a list of {seed, failed} objects")
     ok = not {o["seed"] for o in failed} & set(seeds)
     _need(ok, f, "failed", "seeds that have no result (a seed both finished and failed)")

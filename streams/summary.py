@@ -56,6 +56,12 @@ def _mean(xs: Sequence[float | None]) -> float | None:
     return float(np.mean(v)) if v else None
 
 
+def _rate(v: float | None) -> str:
+    """A success rate as the report prints it; None (no start the option could begin from)
+    as n/a, never 0."""
+    return "n/a" if v is None else f"{v:.2f}"
+
+
 def first_stay(curve: Sequence[Sequence[float]], level: float) -> int | None:
     """First logged step of a stored curve from which every counted window stays >= ``level``
     (core.metrics' rule; None: never)."""
@@ -147,8 +153,8 @@ def annex_outcomes(doc: dict[str, Any]) -> list[str]:
             a = r["annex"]
             if a["status"] == "annexed":
                 what = ", ".join(
-                    f"{o['ref']} ({o['effect']}; success {o['success_training_starts']:.2f} "
-                    f"from training starts, {o['success_random_starts']:.2f} from random)"
+                    f"{o['ref']} ({o['effect']}; success {_rate(o['success_training_starts'])} "
+                    f"from training starts, {_rate(o['success_random_starts'])} from random)"
                     for o in a["options"]
                 )
             else:

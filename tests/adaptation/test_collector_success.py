@@ -48,3 +48,15 @@ def test_a_goal_reached_and_reset_in_the_same_step_is_a_success():
         assert not d["success"][1]  # world 1 never gets there
     assert successes[-1] and d["ended"][0] and not any(successes[:-1])
     assert not np.array_equal(d["next_obs"][0], d["new_obs"][0])  # it was reset in that step
+
+
+def test_batched_is_refused_where_the_vector_env_cannot_reset_in_the_same_step():
+    import pytest
+
+    from optlib.adaptation.config import for_env
+    from optlib.adaptation.trainer import Trainer
+    from optlib.core.errors import InvalidInputError
+
+    cfg = for_env("kitchen", task="put_egg_on_countertop-v000", options=[], num_envs=2)
+    with pytest.raises(InvalidInputError, match="no same-step autoreset"):
+        Trainer(cfg, batched=True)  # before: a TypeError from KitchenEnv's constructor

@@ -27,9 +27,16 @@ def test_no_two_streams_or_run_seeds_share_a_world_past_their_blocks():
     assert world_seed(1, "train", 500) > (MAX_SEED + 1) * 1000
 
 
-def test_a_world_seed_is_a_valid_numpy_seed():
+def test_a_world_seed_beyond_the_blocks_resets_an_env_the_same_way_twice():
+    from optlib.envs.catalog import family
+
     big = world_seed(MAX_SEED, "experience", 100_000)
     assert np.random.default_rng(big).integers(10) == np.random.default_rng(big).integers(10)
+    env = family("craftworld").make_env("plank")
+    a, _ = env.reset(seed=big)
+    b, _ = env.reset(seed=big)
+    c, _ = env.reset(seed=big + 1)
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
 
 
 def test_seed_everything_gives_the_same_draws_for_the_same_seed():

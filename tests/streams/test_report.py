@@ -62,6 +62,8 @@ def _broken(doc: dict, how: str) -> dict:
         doc["results"].append(json.loads(json.dumps(doc["results"][0])))
     elif how == "a seed finished and failed":
         doc["failed"] = [{"seed": row["seed"], "failed": "RuntimeError: x"}]
+    elif how == "a failed seed that is a list":  # before: a TypeError traceback
+        doc["failed"] = [{"seed": [1], "failed": "RuntimeError: x"}]
     return doc
 
 
@@ -96,6 +98,7 @@ def test_stream_report_refuses_json_that_is_not_a_stream_result(tmp_path, capsys
         "another task",
         "a seed twice",
         "a seed finished and failed",
+        "a failed seed that is a list",
     ],
 )
 def test_stream_report_refuses_a_damaged_result(tmp_path, capsys, result, how):
@@ -126,3 +129,21 @@ def test_the_report_says_what_the_stream_removed_and_what_an_old_index_holds(
     text = (tmp_path / "D" / "report.md").read_text()
     assert "removed by the stream: use_workshop0 (never offered)" in text
     assert "the library's index holds the removed use_workshop0; withheld" in text
+
+
+def test_an_annexed_option_with_no_random_start_it_could_begin_from_is_reported(
+    tmp_path, capsys, result
+):
+    # its success from random starts is null (no start initiated), which the stream writes:
+    # before, the report refused the stream's own result
+    doc = json.loads(json.dumps(result))
+    doc["results"][0]["tasks"][0]["annex"] = {
+        "status": "annexed",
+        "options": [{"ref": "make_plank@1", "name": "make_plank", "effect": "e",
+                     "success_training_starts": 0.8, "success_random_starts": None}],
+    }  # fmt: skip
+    code, err = _report(tmp_path / "D", capsys, doc)
+    assert code == 0, err
+    assert (
+        "0.80 from training starts, n/a from random" in (tmp_path / "D" / "report.md").read_text()
+    )

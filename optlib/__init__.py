@@ -25,9 +25,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from optlib.core.isa import pin_isa
-from optlib.retrieval.topp import TRAIN_TOP_P
 
 pin_isa()  # before numpy or torch loads: the same kernels, so the same results, on every x86 CPU
+
+from optlib.retrieval.topp import TRAIN_TOP_P  # noqa: E402  (it loads numpy: after the pin)
 
 if TYPE_CHECKING:
     from collections.abc import Iterator

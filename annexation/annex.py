@@ -63,6 +63,7 @@ from optlib.annexation.segments import (
 )
 from optlib.annexation.starts import StartState, _ready, experience_starts, walk_starts
 from optlib.core.errors import InvalidInputError, NotFoundError, OptlibError
+from optlib.core.jsonable import to_jsonable
 from optlib.core.progress import progress
 from optlib.envs.abstraction import abstraction_names
 
@@ -425,7 +426,8 @@ def annex(
                     "move_offsets": p.option.move_offsets,
                     "revisit": p.option.revisit,
                     "mask_tried": p.option.mask_tried,
-                    "evaluation": p.evaluation,
+                    # NaN (no start the option could begin from) is stored as null
+                    "evaluation": to_jsonable(p.evaluation),
                     "effect": [list(e) for e in p.subtask.effect],
                     "duplicate_check": {
                         "closest": p.extra.get("closest", []),

@@ -550,7 +550,8 @@ class BabyAIEnv(gym.Env):
         """Put the agent on a random empty cell it could walk to (never behind a locked door
         or into a closed-off room), facing a random way; same world and mission."""
         rng = rng if rng is not None else self.np_random
-        free = self.reachable_cells()
+        # boxed in (on an open door between a ball and a key, say): it stays where it is
+        free = self.reachable_cells() or [tuple(int(v) for v in self.level.agent_pos)]
         pos = free[int(rng.integers(0, len(free)))]
         d = int(rng.integers(0, N_DIRS))
         self._place(pos, d)

@@ -60,3 +60,13 @@ def test_without_the_package_the_family_is_refused_in_one_line(tmp_path):
     assert p.returncode == 2, p.stderr
     (line,) = p.stderr.strip().splitlines()
     assert "pip install 'optlib[minigrid]'" in line
+
+
+def test_relocation_of_an_agent_with_no_free_cell_leaves_it_where_it_stands(capsys):
+    # KeyCorridorS3R1's agent can end an option on an open door between a ball and a key, walls
+    # above and below: no empty cell to move it to (before: ValueError "high <= 0", exit 1)
+    argv = ["train", "--env", "minigrid", "--task", "KeyCorridorS3R1", "--steps", "600",
+            "--relocate", "--options", "drop,pick_up_red_key,open_red_door,put_next_to_red_ball,"
+            "go_to_red_door", "--no-store", "--json"]  # fmt: skip
+    assert main(argv) == 0, capsys.readouterr().err
+    assert json.loads(capsys.readouterr().out)["seeds"][0]["eval_success_rate"] is not None

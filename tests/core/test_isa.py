@@ -35,3 +35,26 @@ def test_import_optlib_runs_torch_and_numpy_on_avx2_kernels():
     capability, v4, icl = json.loads(out.stdout.strip().splitlines()[-1])
     assert capability in ("AVX2", "DEFAULT")  # DEFAULT: a CPU without AVX2
     assert not v4 and not icl  # numpy's AVX-512 dispatch is off
+
+
+def test_import_optlib_pins_before_numpy_or_torch_loads_on_any_cpu():
+    """The pin is set before the first import of numpy or torch (what a CPU without AVX-512
+    cannot show through the kernels themselves: before, a module imported above pin_isa()
+    loaded numpy first, which only an AVX-512 host's dispatch revealed)."""
+    code = (
+        "import json, os, sys\n"
+        "seen = {}\n"
+        "class Watch:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name in ('numpy', 'torch') and name not in seen:\n"
+        "            seen[name] = os.environ.get('ATEN_CPU_CAPABILITY')\n"
+        "        return None\n"
+        "sys.meta_path.insert(0, Watch())\n"
+        "import optlib, optlib.cli.main\n"
+        "print(json.dumps(seen))"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in PINNED and k != "OPTLIB_NATIVE_ISA"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    seen = json.loads(out.stdout.strip().splitlines()[-1])
+    assert "numpy" in seen and all(v == "avx2" for v in seen.values()), seen

@@ -300,14 +300,15 @@ def train(
             raise InvalidInputError("retrieve=True needs a library")
         from optlib.core.seeding import world_seed
         from optlib.retrieval.index import retrieve as retrieve_options
+        from optlib.retrieval.index import runnable_refs
 
         with _opened(lib, write=False) as o:  # read-only: a missing library has no index
             # the first seed's first training world (what streams query, too)
             world = world_seed(seed_start, "train", 0)
             got = retrieve_options(o, env, task, seed=world, top_p=top_p)
+            # shipped options by name; learned ones by their library ref (loaded in the workers)
+            names = runnable_refs(o, got)
         retrieved = [{"name": o.name, "ref": o.ref, "prob": float(o.prob)} for o in got]
-        # shipped options by name; learned ones by their library ref (loaded in the workers)
-        names = [o.name if o.name in shipped else o.ref for o in got]
     else:
         names = list(options or [])
     learned = [n for n in names if n not in shipped]

@@ -377,3 +377,16 @@ def retrieve(
         return idx.select(obs, goal, state=state, **kw)
     ex = D.make_example(api, task, seed, vary=vary, plan=needed)
     return idx.select(ex.obs, goal, needed=ex.needed if ex.plans else None, state=ex.state, **kw)
+
+
+def runnable_refs(lib, retrieved: Iterable[Retrieved]) -> list[str]:
+    """What a trainer loads for each retrieved option: one of the env's own pre-encoded
+    options (kinds ``scripted`` and ``teleport``, which the env builds) by its name, any other
+    by its exact ref. By name alone a learned ``drop@2`` would be trained as the shipped
+    ``drop``, or as another version than the one retrieved."""
+    out = []
+    for r in retrieved:
+        rec = lib.get(r.ref)
+        own = rec.kind in ("scripted", "teleport") and rec.name in family(rec.env).option_names()
+        out.append(rec.name if own else r.ref)
+    return out

@@ -85,6 +85,10 @@ def retrieve_options(
     probs = {r.name: float(r.prob) for r in got}
     names = list(dict.fromkeys(r.name for r in got if r.name not in hide))
     info = {"mode": "index", "oracle": False, "top_p": spec.top_p, "probabilities": probs}
+    # the exact versions retrieved where loading by name (the latest) would give another one
+    refs = {r.name: r.ref for r in got if r.name in names and lib.get(r.name).ref != r.ref}
+    if refs:
+        info["refs"] = refs
     roles = {r.name: r.role for r in got if getattr(r, "role", None) not in (None, r.name)}
     if roles:  # answered for a role another option plays too (e.g. a removed option's)
         info["roles"] = roles

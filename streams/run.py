@@ -38,10 +38,11 @@ from optlib.streams.spec import StreamSpec, TaskSpec, load_stream, task_config
 from optlib.streams.summary import steps_to_success, success_curve, summarise, transfer
 
 
-def _train(lib: Any, env: str, spec: TaskSpec, names: list[str], seed: int):
+def _train(lib: Any, env: str, spec: TaskSpec, names: list[str], seed: int, refs: dict[str, str]):
     from optlib.annexation.training import train_with_options
 
-    opts = {n: load_option(lib, n, seed=seed) for n in names}
+    # by name the latest version; ``refs``: the version retrieval chose where it is another
+    opts = {n: load_option(lib, refs.get(n, n), seed=seed) for n in names}
     cfg = task_config(env, spec, names, seed)
     trainer, result = train_with_options(cfg, opts)
     return trainer, result
@@ -163,7 +164,7 @@ def _run_seed(
             else:
                 from optlib.annexation.experience import record_experience
 
-                trainer, result = _train(lib, spec.env, t, names, seed)
+                trainer, result = _train(lib, spec.env, t, names, seed, rinfo.get("refs", {}))
                 # the agent's own episodes: what annexation learns the new option from
                 # (and where it used annexed options: their keys are refitted from it)
                 keep = t.annex or (t.refit_keys and any(a in names for a in annexed))
@@ -196,7 +197,7 @@ def _run_seed(
                 base_names = [n for n in names if n not in annexed]
                 key = (t.task, tuple(base_names), seed, t.steps)
                 if key not in baseline_cache:
-                    _, bres = _train(lib, spec.env, t, base_names, seed)
+                    _, bres = _train(lib, spec.env, t, base_names, seed, rinfo.get("refs", {}))
                     bid = _store_run(lib, spec.env, t.task, bres, seed, kind="baseline")
                     baseline_cache[key] = (bid, bres)
                 bid, bres = baseline_cache[key]
@@ -273,15 +274,17 @@ def retention_row(
 ) -> dict[str, Any]:
     """Solve task ``t`` again with the final library: re-retrieve, evaluate the trained agent.
 
-    Each of the agent's option slots gets the final library's latest version of its name if
-    that name is retrieved (or offered as annexed) now, else an option that never starts.
+    Each of the agent's option slots gets the final library's version of its name that is
+    retrieved (or offered as annexed, the latest) now, else an option that never starts.
     Returns ``final_library_success``, ``retention`` (over the task's own evaluation success)
     and ``retrieval_final`` (what was retrieved then and now, what the agent lost, what it
     gained but has no slot for).
     """
-    retrieved, _ = retrieve_options(lib, spec.env, t, seed, spec.remove)
-    now = list(dict.fromkeys([*retrieved, *annexed]))
-    slots = [load_option(lib, n, seed=seed) if n in now else _Unavailable(n) for n in names]
+    retrieved, rinfo = retrieve_options(lib, spec.env, t, seed, spec.remove)
+    now, refs = list(dict.fromkeys([*retrieved, *annexed])), rinfo.get("refs", {})
+    slots = [
+        load_option(lib, refs.get(n, n), seed=seed) if n in now else _Unavailable(n) for n in names
+    ]
     trainer.options = slots
     ev, _ = trainer.evaluate(t.eval_episodes)
     own = row["eval_success"]

@@ -421,14 +421,10 @@ def validate_for_env(config: AgentConfig) -> None:
     """What the trainer would refuse about ``config`` once its envs are made (an unknown task,
     a gamma other than the env's, symmetries or move-backs the family lacks), checked now: a
     stream's later task or a worker process must not find it after work was done."""
-    from optlib.core.errors import NotFoundError
-    from optlib.envs.catalog import family
+    from optlib.envs.catalog import check_task, family
 
     api = family(config.env)
-    if config.task not in api.task_names():
-        raise NotFoundError(
-            f"unknown {config.env} task {config.task!r} (known: {', '.join(api.task_names())})"
-        )
+    check_task(api, config.task)
     env = api.make_env(config.task)
     try:
         gamma = float(getattr(env.unwrapped, "gamma", 0.99))

@@ -168,7 +168,7 @@ class Trainer:
         else ``num_envs`` single envs; None (the default) batches from
         :data:`SMDP_BATCH_FROM` envs up. None of the three changes what is learned, so none is in
         the config."""
-        from optlib.envs.catalog import family, move_offsets, reverse_moves
+        from optlib.envs.catalog import check_task, family, move_offsets, reverse_moves
         from optlib.envs.smdp import SMDPEnv
 
         config.validate()
@@ -183,11 +183,7 @@ class Trainer:
         torch.set_num_threads(config.run.threads)
         self.rng = seed_everything(config.run.seed)
         self.api = family(config.env)
-        if config.task not in self.api.task_names():
-            raise NotFoundError(
-                f"unknown {config.env} task {config.task!r} "
-                f"(known: {', '.join(self.api.task_names())})"
-            )
+        check_task(self.api, config.task)
         self.options = make_options(self.api, config.options, config.run.library, config.run.seed)
         self.envs = [
             SMDPEnv(

@@ -164,6 +164,25 @@ def family(name: str) -> ModuleType | GuardedFamily:
     return api
 
 
+def check_task(api: ModuleType | GuardedFamily, task: Any) -> None:
+    """Refuse a task that the family of ``api`` lacks, in one line (NotFoundError): one of its
+    ``task_names`` or, through its optional ``check_task`` hook, one it generates (the
+    Kitchen's grammar and composites). Every command that takes ``--task`` asks this."""
+    if not isinstance(task, str):
+        raise InvalidInputError(f"a task is named by a string, not {task!r}")
+    names = api.task_names()
+    if task in names:
+        return
+    hook = getattr(api, "check_task", None)
+    if hook is not None:
+        hook(task)
+        return
+    more = (
+        f", ... {len(names)} in all: optlib envs tasks --env {api.FAMILY}" if len(names) > 5 else ""
+    )
+    raise NotFoundError(f"unknown {api.FAMILY} task {task!r} (known: {', '.join(names[:5])}{more})")
+
+
 def _extra(name: str, attr: str, what: str):
     """An optional function of an env family's api, else an InvalidInputError naming it."""
     api = family(name)

@@ -108,6 +108,8 @@ OPTIONAL: dict[str, str] = {
     "visible_effects": "(start, end) -> (start, end) with what only left the view cleared (annex)",
     "lift_held": "(raw_start, raw_end, start, end, names) -> held-object features (annex)",
     "sample_tasks": "(n, rng) -> further task names (retrieval training)",
+    "check_task": "(task) -> None, or NotFoundError saying why: accept a task that task_names "
+    "lacks (generated ones, e.g. the Kitchen's grammar and a+b composites)",
     "reset_instance": "(env, seed, vary=) -> obs: a varied instance of a task (retrieval data)",
     "state_descriptor": "(state) -> float32 vector of the whole initial world (retrieval query)",
     "shortest_steps": "(state, max_steps) -> primitive steps to the goal (experiments)",
@@ -149,6 +151,7 @@ def check_family(api: ModuleType | Any, where: str) -> None:
         "visible_effects",
         "lift_held",
         "sample_tasks",
+        "check_task",
         "reset_instance",
         "state_descriptor",
         "make_smdp_vector",

@@ -21,6 +21,7 @@ import numpy as np
 
 from optlib.core.errors import NotFoundError
 from optlib.core.progress import progress
+from optlib.envs.catalog import check_task
 
 UNSEEN_SEED_BASE = 1_000_000
 GENERATED_PER_NAMED = 20
@@ -48,20 +49,6 @@ class Example:
     def needed(self) -> set[str]:
         """The options of the shortest plan (what retrieval must find), plus usage labels."""
         return (set(self.plans[0]) if self.plans else set()) | self.extra
-
-
-def check_task(api: ModuleType, task: str) -> None:
-    """Raise :class:`NotFoundError` unless ``task`` is one of the env's tasks."""
-    names = api.task_names()
-    if task in names:
-        return
-    try:  # generated tasks (Kitchen) are valid when the env accepts them
-        api.goal_descriptor(task)
-        api.make_env(task)
-        return
-    except Exception:  # noqa: BLE001 - any failure means "not a task"
-        pass
-    raise NotFoundError(f"unknown task {task!r} for env {api.FAMILY} (e.g. {', '.join(names[:5])})")
 
 
 def make_example(

@@ -27,7 +27,7 @@ import numpy as np
 from optlib.core.errors import InvalidInputError, NotFoundError
 from optlib.core.progress import progress
 from optlib.core.version import versions
-from optlib.envs.catalog import family, index_defaults
+from optlib.envs.catalog import check_task, family, index_defaults
 from optlib.retrieval import data as D
 from optlib.retrieval.fitting import (
     HIDDEN,
@@ -368,7 +368,7 @@ def retrieve(
     sel = selection(top_p=top_p, top_k=top_k, threshold=threshold)  # validate first
     env = _env_key(env)
     api = family(env)
-    D.check_task(api, task)
+    check_task(api, task)
     idx = load_index(lib, env, index=index)
     kw: dict[str, Any] = {} if sel is None else {sel.mode: sel.value}
     kw.update(dedupe=dedupe, exclude=list(exclude) if not isinstance(exclude, str) else exclude)

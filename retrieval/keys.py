@@ -16,7 +16,7 @@ import numpy as np
 
 from optlib.core.errors import InvalidInputError, NotFoundError
 from optlib.core.seeding import seed_everything
-from optlib.envs.catalog import family
+from optlib.envs.catalog import check_task, family
 from optlib.retrieval import data as D
 from optlib.retrieval.fitting import _labels, _plan_sets, gap_labels
 from optlib.retrieval.index import load_index
@@ -174,7 +174,7 @@ def fit_option_key(
         raise InvalidInputError(f"no example where {ref} was used: nothing to fit its key on")
     api = family(ri.env)
     for t in {t for t, _, _ in labels}:
-        D.check_task(api, t)
+        check_task(api, t)
     seed_everything(seed)
     cfg = ri.config
     splits = _index_splits(api, cfg, n_eval=eval_tasks, n_train=rehearse)

@@ -12,8 +12,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 from optlib.core.errors import InvalidInputError
-from optlib.envs.catalog import family
-from optlib.retrieval import data as D
+from optlib.envs.catalog import check_task, family
 
 
 @dataclass
@@ -47,7 +46,7 @@ def add_usage_labels(
     for u in labels:
         if not isinstance(u, UsageLabel):
             raise InvalidInputError(f"a usage label must be a UsageLabel, got {u!r}")
-        D.check_task(api, u.task)
+        check_task(api, u.task)
         refs = [lib.get(r).ref for r in u.refs]  # NotFoundError for an unknown option
         rows.append({"task": u.task, "seed": int(u.seed), "refs": refs})
     return lib.add_run(

@@ -23,7 +23,7 @@ from optlib.adaptation.config import (
 )
 from optlib.annexation.annex import ABSTRACTIONS
 from optlib.core import limits
-from optlib.core.errors import InvalidInputError, NotFoundError
+from optlib.core.errors import InvalidInputError, NotFoundError, OptlibError
 from optlib.retrieval.topp import TRAIN_TOP_P
 
 TASK_KEYS = {
@@ -236,7 +236,7 @@ def load_stream(path: str | Path) -> StreamSpec:
     Everything is checked here, before any library is touched: a bad value in the last task
     must not surface after the first tasks have trained and stored their runs.
     """
-    from optlib.envs.catalog import families, family
+    from optlib.envs.catalog import check_task, families, family
 
     p = resolve_stream_file(path)
     try:
@@ -266,7 +266,6 @@ def load_stream(path: str | Path) -> StreamSpec:
     tasks_raw = raw.get("task", [])
     if not isinstance(tasks_raw, list) or not tasks_raw:
         raise InvalidInputError(f"stream file {p}: needs at least one [[task]]")
-    known_tasks = set(api.task_names())
     known_options = set(api.option_names())
     remove = raw.get("remove", [])
     if not isinstance(remove, list) or not all(isinstance(o, str) for o in remove):
@@ -296,8 +295,10 @@ def load_stream(path: str | Path) -> StreamSpec:
         if "task" not in merged:
             raise InvalidInputError(f"{where}: 'task' is required")
         spec = TaskSpec(**merged)
-        if spec.task not in known_tasks:
-            raise InvalidInputError(f"{where}: unknown {env} task {spec.task!r}")
+        try:
+            check_task(api, spec.task)
+        except OptlibError as exc:
+            raise InvalidInputError(f"{where}: {exc}") from None
         if spec.preset not in PRESETS:
             raise InvalidInputError(f"{where}: preset must be one of {', '.join(PRESETS)}")
         if spec.learner not in ("rl", "imitation"):

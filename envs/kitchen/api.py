@@ -28,6 +28,7 @@ __all__ = [
     "GOAL_DIM",
     "MAX_STEPS",
     "task_names",
+    "check_task",
     "make_env",
     "option_names",
     "option_specs",
@@ -51,6 +52,12 @@ __all__ = [
 def task_names() -> list[str]:
     """The six Table 5 tasks first, then the generated single-recipe tasks."""
     return _tasks.task_names()
+
+
+def check_task(task: str) -> None:
+    """Accept a task of the grammar (a goal a Table 5 task has too) or an ``a+b`` composite of
+    tasks without shared objects; else NotFoundError (or InvalidInputError) saying why."""
+    _tasks.get_task(task)
 
 
 def make_env(task: str = DEFAULT_TASK, **kwargs: Any) -> KitchenEnv:

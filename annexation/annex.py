@@ -19,7 +19,7 @@
    other episodes;
 5. compares its behaviour on those start states with every option of the env in the library
    (same persistent-feature change = same behaviour) and refuses a near-duplicate unless
-   ``force`` (then the new option becomes a new version of the matching name);
+   ``force`` (then a new version of the matching name; a new option under a given ``name``);
 6. in ONE transaction: adds the option version(s) with weights, conditions, evaluation and
    lineage, fits each one's key into the env's retrieval index - labelled by OI-HRL's rule,
    whether the option appears in the agent's successful recorded episodes of the runs so far
@@ -299,8 +299,8 @@ def prepare(
                         f"{why} (force=True, --force: add it as a new version of that option)"
                     )
                 continue
-            new_version_of = dup["name"]
-            opt.name = dup["name"]
+            if name is None or name == dup["name"]:  # else a given name wins: a new option
+                new_version_of = opt.name = dup["name"]
         desc = (
             f"Annexed from run {run_id} ({env}/{task}): {sub.effect_text()}"
             f" [abstraction {abstraction}]"

@@ -20,7 +20,11 @@ from optlib.envs.abstraction import abstraction_names
     show_default=True,
     help="Observation abstraction the option carries (Kitchen: held-object).",
 )
-@click.option("--force", is_flag=True, help="Annex a near-duplicate as a new version of it.")
+@click.option(
+    "--force",
+    is_flag=True,
+    help="Annex a near-duplicate: a new version of it, or with --name a new option.",
+)
 @click.option(
     "--worlds",
     type=count(1, MAX_WORLDS),

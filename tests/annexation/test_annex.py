@@ -57,6 +57,12 @@ def test_near_duplicate_is_refused_then_forced_as_new_version(
     assert lib.get("use_workshop0@1").kind == "scripted"
     # its lineage names the version it supersedes (which is not its parent) ...
     assert lib.lineage("use_workshop0@2")["lineage"]["replaces"] == "use_workshop0@1"
+    # a name given with force wins (before: it landed as use_workshop0@3 all the same)
+    rep = annex(lib, run, force=True, name="my_workshop")
+    assert rep["options"][0]["ref"] == "my_workshop@1"
+    assert rep["options"][0]["duplicate_of"] == "use_workshop0@2"  # the same run's, by provenance
+    assert lib.get("use_workshop0").ref == "use_workshop0@2"  # untouched
+    assert lib.lineage("my_workshop")["lineage"]["replaces"] is None
     lib.close()
     # ... and `optlib lineage` says so
     capsys.readouterr()

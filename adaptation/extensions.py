@@ -115,7 +115,10 @@ class SILConfig:
 
     def check(self, config: AgentConfig) -> None:
         if self.enabled and config.base and config.base_reward == "thesis":
-            raise InvalidInputError("base_sil needs the shaping or true reward and single envs")
+            raise InvalidInputError(
+                "base_sil (self-imitation, on in the default agent) needs base_reward shaping "
+                "or true, not thesis: turn it off (--set base_sil=false) or use --preset thesis"
+            )
         if self.enabled:
             _check_own_critic(config)
 

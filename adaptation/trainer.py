@@ -177,7 +177,10 @@ class Trainer:
         if batched:
             _check_same_step_vector(family(config.env))
         if batched and config.sil.enabled and config.base:
-            raise InvalidInputError("base_sil needs the shaping or true reward and single envs")
+            raise InvalidInputError(
+                "base_sil (self-imitation, on in the default agent) needs single envs, not "
+                "batched=True: turn it off (base_sil=False)"
+            )
         self.config = config
         self.out_dir = Path(out_dir) if out_dir is not None else None
         torch.set_num_threads(config.run.threads)

@@ -8,6 +8,7 @@ import torch
 
 from optlib.adaptation.agent import AugmentedAgent
 from optlib.adaptation.config import for_env
+from optlib.adaptation.config import preset as preset_overrides
 from optlib.adaptation.sil import SelfImitationBuffer
 from optlib.adaptation.trainer import Trainer
 from optlib.core.errors import InvalidInputError
@@ -118,6 +119,14 @@ def test_a_worse_than_expected_return_changes_nothing():
 def test_sil_refuses_what_it_cannot_serve():
     with pytest.raises(InvalidInputError, match="base_sil"):
         for_env("craftworld", base_sil=True, base_reward="thesis")
+    # the default agent has it on: the one line says so and what to do instead
+    default = preset_overrides("default", "craftworld")
+    assert default["sil.enabled"] is True
+    with pytest.raises(InvalidInputError, match="on in the default agent") as e:
+        for_env("craftworld", **{**default, "base_reward": "thesis"})
+    assert "--set base_sil=false" in str(e.value) and "--preset thesis" in str(e.value)
+    for_env("craftworld", **{**default, "base_reward": "thesis", "base_sil": False})  # both
+    for_env("craftworld", **{**preset_overrides("thesis", "craftworld"), "base_reward": "thesis"})
     flat = for_env("craftworld", options=[], base_sil=True, **{"sil.batch": 8})
     with pytest.raises(InvalidInputError, match="base_sil"):
         Trainer(flat, batched=True)  # refused before any env is made

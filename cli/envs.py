@@ -9,7 +9,7 @@ from optlib.cli._common import emit_json, emit_table, json_option
 from optlib.cli.bench import bench
 from optlib.core.errors import InvalidInputError, NotFoundError
 from optlib.core.limits import MAX_BATCH, MAX_EPISODES, MAX_SEED, MAX_STEPS
-from optlib.envs.catalog import families, family
+from optlib.envs.catalog import check_task, families, family
 
 
 def _family(name: str):
@@ -20,12 +20,25 @@ def _family(name: str):
 
 
 def _task(api, task: str) -> None:
-    """An unknown task fails now with the env's own message (Kitchen also takes generated ones)."""
-    api.make_env(task).close()
+    """An unknown task fails now, in one line (Kitchen also takes generated ones)."""
+    check_task(api, task)
 
 
 _ENV = click.option(
     "--env", "env_name", required=True, metavar="NAME", help=f"One of: {', '.join(families())}."
+)
+# what only CraftWorld's code draws and plays, and what only a family with a primitive
+# search (its optional shortest_steps hook) can answer: the help lists no family it refuses
+_CRAFTWORLD = click.option(
+    "--env", "env_name", required=True, metavar="NAME", help="craftworld (the only family)."
+)
+_SEARCHABLE = click.option(
+    "--env",
+    "env_name",
+    required=True,
+    metavar="NAME",
+    help="A family with a primitive search (its shortest_steps hook): of the built-ins, "
+    "craftworld.",
 )
 _SEED = click.option(
     "--seed", default=0, show_default=True, type=count(0, MAX_SEED), help="World seed."
@@ -96,7 +109,7 @@ def render_cmd(env_name: str, task: str, seed: int) -> None:
 
 
 @envs.command("figure")
-@_ENV
+@_CRAFTWORLD
 @click.option("--task", required=True, help="Task (goal) name.")
 @_SEED
 @click.option("--out", "out", required=True, type=click.Path(dir_okay=False), help="PNG path.")
@@ -115,7 +128,7 @@ def figure_cmd(env_name: str, task: str, seed: int, out: str) -> None:
 
 
 @envs.command("returns")
-@_ENV
+@_CRAFTWORLD
 @click.option("--task", "tasks", multiple=True, help="Task (repeatable; default: every task).")
 @click.option("--episodes", default=100, show_default=True, type=count(1, MAX_EPISODES))
 @click.option(
@@ -146,7 +159,7 @@ def returns_cmd(
 
 
 @envs.command("optimum")
-@_ENV
+@_SEARCHABLE
 @click.option("--task", "tasks", multiple=True, help="Task (repeatable; default: every task).")
 @click.option(
     "--options",

@@ -12,6 +12,7 @@ import os
 import sqlite3
 import stat
 import time
+import urllib.parse
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -125,6 +126,36 @@ def _wal_pending(raw: str) -> bool:
         return True
 
 
+class _ReadOnlyConnection(sqlite3.Connection):
+    """A read-only connection that, closed, removes the -wal and -shm files its open made.
+
+    SQLite leaves them behind a read-only connection: only a read-write one that closes last
+    checkpoints and deletes them. So where the log is empty (nothing to copy into the file)
+    one is opened and closed: it deletes them if nobody else has the file open, else leaves
+    them to whoever closes last. It writes no page (``optlib ls`` left both files before)."""
+
+    tidy_uri: str | None = None
+
+    def close(self) -> None:
+        super().close()
+        uri, self.tidy_uri = self.tidy_uri, None
+        raw = None if uri is None else _raw_of(uri)
+        if raw is None or not os.path.exists(raw + "-shm") or _wal_pending(raw):
+            return
+        try:
+            rw = sqlite3.connect(f"{uri}?mode=rw", uri=True, isolation_level=None, timeout=0)
+            try:
+                rw.execute("PRAGMA schema_version").fetchone()
+            finally:
+                rw.close()
+        except sqlite3.Error:
+            pass  # a read-only file, or a writer holds it: the files stay, as SQLite leaves them
+
+
+def _raw_of(uri: str) -> str:
+    return os.fsdecode(urllib.parse.unquote_to_bytes(uri.removeprefix("file:")))
+
+
 def _connect(raw: str, uri: str, *, readonly: bool, busy_timeout: float) -> sqlite3.Connection:
     """Connect (``mode=ro`` or ``rwc``) and read one page, so a file SQLite cannot open fails
     here. A read-only open that cannot create the -shm file (a read-only folder) is retried
@@ -137,11 +168,20 @@ def _connect(raw: str, uri: str, *, readonly: bool, busy_timeout: float) -> sqli
     if not readonly and not os.path.exists(raw):
         tries = [f"{uri}?mode=rwc"]
     last: sqlite3.Error | None = None
+    made = readonly and not os.path.exists(raw + "-wal")  # the sidecars this open makes
     for target in tries:
         conn = None
         try:
-            conn = sqlite3.connect(target, uri=True, isolation_level=None, timeout=busy_timeout)
+            conn = sqlite3.connect(
+                target,
+                uri=True,
+                isolation_level=None,
+                timeout=busy_timeout,
+                factory=_ReadOnlyConnection if readonly else sqlite3.Connection,
+            )
             conn.execute("PRAGMA schema_version").fetchone()
+            if made and "immutable" not in target:
+                conn.tidy_uri = uri  # type: ignore[attr-defined]
             return conn
         except sqlite3.Error as exc:
             if conn is not None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import signal
 import textwrap
 import threading
 import time
@@ -135,12 +136,13 @@ def map_in_processes(
     with this process); results in the order of ``calls``, with one progress bar."""
     import multiprocessing as mp
 
-    with ProcessPoolExecutor(
+    pool = ProcessPoolExecutor(
         max_workers=max(1, min(workers, len(calls))),
         mp_context=mp.get_context("spawn"),
         initializer=_exit_with_parent,
         initargs=(os.getpid(),),
-    ) as pool:
+    )
+    try:
         futures = [pool.submit(fn, *c) for c in calls]
         bar = progress(total=len(futures), desc=desc)
         results = []
@@ -148,7 +150,28 @@ def map_in_processes(
             results.append(f.result())
             bar.update(1)
         bar.close()
-        return results
+    except (KeyboardInterrupt, SystemExit):
+        # Ctrl-C to this process alone (``kill -INT``): stop the workers now; the pool's own
+        # exit waits for every running job to end, for hours
+        _stop_workers(pool)
+        raise
+    finally:
+        pool.shutdown()  # a job that failed: the others still end (their checkpoints resume)
+    return results
+
+
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    procs = list((getattr(pool, "_processes", None) or {}).values())  # no public handle (< 3.14)
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:  # as a terminal's Ctrl-C would: each job ends by its own KeyboardInterrupt
+        if p.is_alive() and p.pid is not None:
+            os.kill(p.pid, signal.SIGINT)
+    end = time.monotonic() + 10
+    for p in procs:
+        p.join(timeout=max(0.0, end - time.monotonic()))
+        if p.is_alive():
+            p.terminate()
+            p.join(timeout=5)
 
 
 def _exit_with_parent(parent: int) -> None:

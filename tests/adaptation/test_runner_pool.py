@@ -1,4 +1,4 @@
-"""The runner's worker pool: workers do not outlive a killed parent."""
+"""The runner's worker pool: workers do not outlive a killed or interrupted parent."""
 
 from __future__ import annotations
 
@@ -46,7 +46,8 @@ def _wait(cond, seconds: float) -> bool:
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads process states in /proc")
-def test_workers_exit_when_the_parent_is_killed(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_workers_exit_when_the_parent_is_killed(tmp_path, sig):
     (tmp_path / "sleeper.py").write_text(SLEEPER)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), *sys.path])}
     env["OPTLIB_QUIET"] = "1"
@@ -55,7 +56,9 @@ def test_workers_exit_when_the_parent_is_killed(tmp_path):
         assert _wait(lambda: len(list(tmp_path.glob("*.pid"))) == 2, 120), "workers never began"
         workers = [int(p.stem) for p in tmp_path.glob("*.pid")]
         assert all(_alive(w) for w in workers)
-        parent.send_signal(signal.SIGTERM)  # the parent alone, as `kill PID` does
+        # the parent alone, as `kill PID` or `kill -INT PID` does (a terminal's Ctrl-C reaches
+        # the whole group); before, SIGINT left the parent waiting for its workers' 120 s
+        parent.send_signal(sig)
         parent.wait(timeout=30)
         assert _wait(lambda: not any(_alive(w) for w in workers), 20), "workers outlived it"
     finally:

@@ -79,12 +79,24 @@ def _register_all() -> None:
 _register_all()
 
 
+_LONGEST_WORD = 240
+"""A longer word of an error line (a bad value given in full: 5,000 characters of --task) is
+shown by its ends and its length."""
+
+
+def _short(word: str) -> str:
+    if len(word) <= _LONGEST_WORD:
+        return word
+    return f"{word[:100]}...({len(word) - 200:,} more characters)...{word[-100:]}"
+
+
 def _error(message: object) -> None:
     """One line on stderr: ``optlib: error: ...`` (control characters escaped, never a second
-    line)."""
+    line, an overlong word cut to its ends)."""
     from optlib.cli._common import safe_text
 
-    click.echo(f"optlib: error: {safe_text(' '.join(str(message).split()))}", err=True)
+    text = " ".join(_short(w) for w in str(message).split())
+    click.echo(f"optlib: error: {safe_text(text)}", err=True)
 
 
 def _check_arguments(argv: Sequence[str]) -> None:

@@ -74,3 +74,21 @@ def test_an_argument_that_is_not_utf8_is_one_line_and_exit_2(tmp_path, capsys, a
         assert code == 2 and err.count("\n") == 1 and "is not UTF-8 text" in err, err
     else:
         assert code == 0, err
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["train", "--env", "craftworld", "--task", "x" * 5000, "--no-store"],
+        ["envs", "tasks", "--env", "y" * 5000],
+        ["envs", "plan", "--env", "kitchen", "--task", "put_" + "z" * 5000],
+    ],
+)
+def test_a_bad_value_given_at_length_is_shown_by_its_ends(capsys, argv):
+    # before: the whole 5,000 characters came back in the error line
+    from optlib.cli.main import main
+
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and len(err) < 700, err
+    assert "more characters)..." in err and err.startswith("optlib: error: ")

@@ -439,10 +439,11 @@ def run_stream(
     if failed:
         what = "; ".join(f"seed {o['seed']}: {o['failed']}" for o in failed)
         kept = f"the {len(results)} finished in {out_dir / 'stream.json'}, " if results else ""
-        err = RunFailed(
-            f"stream {spec.name}: {len(failed)} seed(s) failed ({what}); {kept}"
-            "--resume runs only the failed ones again"
-        )
+        # --resume refuses a failed seed that grew --db (not the stream's own library)
+        again = "--resume runs only the failed ones again"
+        if 0 not in owned and any(o["seed"] == seed_list[0] for o in failed):
+            again = f"run it again without --resume ({db} keeps what the failed run added)"
+        err = RunFailed(f"stream {spec.name}: {len(failed)} seed(s) failed ({what}); {kept}{again}")
         err.doc = doc  # type: ignore[attr-defined] - what finished, for --json
         raise err
     return doc

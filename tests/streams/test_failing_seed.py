@@ -57,6 +57,15 @@ def test_a_failing_seed_keeps_the_others_and_resume_runs_only_it(tmp_path):
     kept = (out / "seed-0.json").read_bytes()
     assert not (out / "seed-1.json").exists()
 
+    # the failing seed first, on the user's library (OPTLIB_DB): --resume would refuse it, so
+    # the line says to run again without it (before: it offered --resume all the same)
+    one = ["stream", "s.toml", "--seed-start", "1", "--out", "out-one"]
+    p = _optlib(site, tmp_path, *one)
+    assert p.returncode == 1 and "disk on fire" in p.stderr, p.stderr
+    assert "run it again without --resume (lib.db keeps what" in p.stderr, p.stderr
+    p = _optlib(site, tmp_path, *one, "--resume")
+    assert p.returncode == 2 and "rerun without --resume" in p.stderr, p.stderr
+
     (site / "bent_env.py").write_text(_broken(RESET, RESET))  # the env mended
     p = _optlib(site, tmp_path, *args, "--resume")
     assert p.returncode == 0, p.stderr

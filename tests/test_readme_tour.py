@@ -3,8 +3,9 @@
 Each command of the tour's ``sh`` block is run through the real ``optlib`` executable in a fresh
 folder (so ``./optlib.db`` is the tour's own library, and ``experiments/...`` is found as the
 installed package's stream). Only budgets change: :data:`QUICK` appends or replaces flags that
-make each command small (``--steps``, ``--seeds``, the index's task count, the stream's
-``--max-steps``), and ``RUN_ID`` is the id that the tour's ``train`` printed.
+make each command small (``--seeds``, the index's task count, the stream's ``--max-steps``;
+``train`` keeps its 100k steps, so that its ``annex`` and ``lineage`` run as a user's do), and
+``RUN_ID`` is the id that the tour's ``train`` printed.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ OPTLIB = str(Path(sys.executable).with_name("optlib"))
 #: Per command (its first two words), flags replaced (``{"--steps": "3000"}``) or appended.
 QUICK: dict[str, dict[str, str | None]] = {
     "index fit": {"--tasks": "60", "--epochs": "2", "--eval-tasks": "5"},
-    "train": {"--steps": "3000", "--seeds": "1", "--json": None},
+    "train": {"--seeds": "1", "--json": None},  # its own 100k steps: what annex then lands
     "stream": {"--max-steps": "1500"},
     "experiment table2": {
         "--seeds": "1",
@@ -97,16 +98,11 @@ def test_the_tour_runs_in_order(tmp_path):
         )
         where = f"optlib {shlex.join(argv)}: rc {proc.returncode}\n{proc.stderr[-1500:]}"
         assert "Traceback" not in proc.stderr, where
-        if argv[0] == "annex":
-            # 3000 steps do not teach the base network plank's craft (the stream docs measure the
-            # full budget's annex): the reliability gate refuses every candidate, in one line
-            assert proc.returncode == 2 and proc.stderr.count("\n") == 1, where
-            assert "not annexed" in proc.stderr and "training starts (< 50%)" in proc.stderr, where
-            continue
-        if argv[:2] == ["lineage", "make_plank"]:  # so the tour's lineage finds no make_plank
-            assert proc.returncode == 2 and "make_plank" in proc.stderr, where
-            continue
         assert proc.returncode == 0, where
+        if argv[0] == "annex":  # the default agent's 100k steps learnt plank's craft: one option
+            assert "make_plank@1" in proc.stdout and "use_workshop0@1" in proc.stdout, where
+        if argv[:2] == ["lineage", "make_plank"]:
+            assert "learnt by rl (train run, 100000 steps)" in proc.stdout, where
         if argv[0] == "train":
             run_id = json.loads(proc.stdout)["seeds"][0]["run_id"]
     assert (tmp_path / "optlib.db").is_file() and run_id is not None

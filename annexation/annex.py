@@ -88,8 +88,6 @@ class AnnexSettings:
     """Segments a subtask needs (see :func:`learn_subtasks`)."""
     seed: int = 0
     """Seeds world sampling, relocation and the options' action sampling."""
-    world_seed_base: int = 900_000
-    """Worlds used here are seeded from this base (far from the training and eval seeds)."""
     temperatures: tuple[float, ...] = (1.0, 0.5, 0.25)
     """Action temperatures tried on separate calibration worlds; the option keeps the one with
     the best success from training starts (sharper sampling, fewer stray moves). Empty: 1.0."""
@@ -222,9 +220,9 @@ def prepare(
                                     cap=max(5, st.eval_worlds // 3), seed=st.seed + 1)  # fmt: skip
         else:
             ev = walk_starts(lib, env, task, had, ready, worlds=st.eval_worlds, seed=st.seed,
-                             world_seed_base=st.world_seed_base)  # fmt: skip
+                             run_seed=run.seed or 0)  # fmt: skip
             cal = walk_starts(lib, env, task, had, ready, worlds=max(5, st.eval_worlds // 3),
-                              seed=st.seed + 1, world_seed_base=st.world_seed_base + 500_000)  # fmt: skip
+                              seed=st.seed + 1, run_seed=run.seed or 0, purpose="calib")  # fmt: skip
         starts_of.append(ev)
         calib_of.append([s for s in cal if s.kind == "training"])
     starts = [s for group in starts_of for s in group]

@@ -18,6 +18,7 @@ import numpy as np
 from optlib.adaptation.neural_option import NeuralOption, load_option
 from optlib.annexation.experience import Experience, decode_state
 from optlib.core.errors import OptlibError
+from optlib.core.seeding import annex_world_seed
 from optlib.envs.options import Option
 
 
@@ -149,12 +150,14 @@ def walk_starts(
     *,
     worlds: int,
     seed: int,
-    world_seed_base: int = 900_000,
+    run_seed: int = 0,
+    purpose: str = "eval",
     max_decisions: int = 30,
 ) -> list[StartState]:
     """Start states for a run that recorded no handover states: where its own options lead.
 
-    On fresh worlds of ``task``, the run's options (``had``, loaded from the library) are
+    On fresh worlds of ``task`` (annexation's own for the run's ``run_seed`` and ``purpose``,
+    :func:`optlib.core.seeding.annex_world_seed`, which no run trains on), the run's options (``had``, loaded from the library) are
     played in a random order, a random one that can start at each decision, until ``ready``
     holds (the new option's learnt initiation): that state is a training start, and the same
     state with the agent moved is a random start. No planner, no option the run lacked.
@@ -172,7 +175,7 @@ def walk_starts(
             continue
     out: list[StartState] = []
     for w in range(worlds):
-        wseed = world_seed_base + seed * 1000 + w
+        wseed = annex_world_seed(run_seed, purpose, w)
         inner = api.make_env(task)
         smdp = SMDPEnv(inner, opts, mode="teleport", base=True)
         smdp.reset(seed=wseed)

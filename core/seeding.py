@@ -42,6 +42,20 @@ def world_seed(run_seed: int, stream: str, i: int) -> int:
     return _OVERFLOW_BASE + slot * _OVERFLOW_SLOT + int(i) - size
 
 
+_ANNEX_BASE = _OVERFLOW_BASE + 2**31 * len(WORLD_BLOCKS) * _OVERFLOW_SLOT
+"""Above every run's blocks and their overflow: annexation's own worlds."""
+_ANNEX_SLOT = 2**14
+"""Worlds per (run seed, purpose): more than annex's ``worlds`` may ask for (10,000)."""
+
+
+def annex_world_seed(run_seed: int, purpose: str, i: int) -> int:
+    """The env seed of world ``i`` on which annexation walks a run's own options to find start
+    states (a run that recorded none): ``purpose`` "eval" (the new option's evaluation) or
+    "calib" (its action temperature). No run, of any seed, trains or is evaluated there."""
+    k = ("eval", "calib").index(purpose)
+    return _ANNEX_BASE + (int(run_seed) * 2 + k) * _ANNEX_SLOT + int(i)
+
+
 def world_seeds(run_seed: int, stream: str, n: int) -> list[int]:
     """Worlds ``0 .. n - 1`` of a run's ``stream`` (:func:`world_seed`)."""
     return [world_seed(run_seed, stream, i) for i in range(int(n))]

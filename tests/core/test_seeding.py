@@ -5,8 +5,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from optlib.core.limits import MAX_ENVS, MAX_SEED
-from optlib.core.seeding import WORLD_BLOCKS, seed_everything, world_seed, world_seeds
+from optlib.core.limits import MAX_ENVS, MAX_SEED, MAX_WORLDS
+from optlib.core.seeding import (
+    WORLD_BLOCKS,
+    annex_world_seed,
+    seed_everything,
+    world_seed,
+    world_seeds,
+)
 
 
 def test_the_first_worlds_keep_the_layout_every_recorded_figure_used():
@@ -25,6 +31,19 @@ def test_no_two_streams_or_run_seeds_share_a_world_past_their_blocks():
                 assert s not in seen, (s, (run, stream), seen[s])
                 seen[s] = (run, stream)
     assert world_seed(1, "train", 500) > (MAX_SEED + 1) * 1000
+
+
+def test_annexation_walks_on_worlds_no_run_trains_or_is_evaluated_on():
+    # before: 900_000 + seed * 1000 + w, run seed 900's training worlds
+    runs = (0, 1, 900, 1400, MAX_SEED)
+    taken = {s for r in runs for stream in WORLD_BLOCKS for s in world_seeds(r, stream, MAX_ENVS)}
+    top = world_seed(MAX_SEED, "experience", 2**17 - 1 + 300)  # the last overflow world
+    annex = set()
+    for r in runs:
+        for purpose in ("eval", "calib"):
+            got = {annex_world_seed(r, purpose, i) for i in (0, 1, MAX_WORLDS - 1)}
+            assert not got & taken and not got & annex and min(got) > top
+            annex |= got
 
 
 def test_a_world_seed_beyond_the_blocks_resets_an_env_the_same_way_twice():

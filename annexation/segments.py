@@ -34,6 +34,10 @@ import numpy as np
 from optlib.adaptation.conditions import Condition, Literal
 from optlib.core.errors import InvalidInputError, OptlibError
 
+SLUG_PREFIXES = ("make_", "clear_")
+"""How every default option name begins (:meth:`Subtask.slug`: a feature added, or cleared):
+a stream can tell up front that a name without them is never annexed unnamed."""
+
 
 class SplitError(OptlibError):
     """The base network's segments do not show a consistent subtask to package."""
@@ -195,7 +199,7 @@ class Subtask:
         word = re.sub(r"[^a-z0-9]+", "_", word.lower()).strip("_") or f"f{d}"
         if word.isdigit():  # an unnamed feature (obs[6]): make_obs_6, not make_6
             word = re.sub(r"[^a-z0-9]+", "_", raw.lower()).strip("_")
-        return ("make_" if adds else "clear_") + word
+        return (SLUG_PREFIXES[0] if adds else SLUG_PREFIXES[1]) + word
 
     def summary(self) -> dict[str, Any]:
         return {

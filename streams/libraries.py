@@ -88,8 +88,11 @@ def _fresh_stream_library(spec: StreamSpec, seed: int, path: Path) -> None:
 
 
 def _check_explicit_options(spec: StreamSpec, db: str | Path | None) -> None:
-    """A task's explicit ``options`` must be in its library before it runs: checked now for the
-    tasks that no earlier task can have annexed an option for."""
+    """A task's explicit ``options`` must be in its library before it runs, or be a name an
+    earlier task's annex may give it: the task's ``name`` (numbered ``NAME_2``...), or, after
+    a task that annexes unnamed, a default name (``make_...``, ``clear_...``: known once
+    annexed). Checked now, before the first task trains."""
+    from optlib.annexation.segments import SLUG_PREFIXES
     from optlib.envs.catalog import family
     from optlib.library.store import OptionLibrary
 
@@ -99,9 +102,12 @@ def _check_explicit_options(spec: StreamSpec, db: str | Path | None) -> None:
             held |= {r.name for r in lib.find(env=spec.env)}
     held -= set(spec.remove)
     landing: list[str] = []  # names given to earlier annexes: NAME, or NAME_1, NAME_2 ...
+    unnamed = False  # an earlier task annexes under its effects' names
 
     def may_hold(o: str) -> bool:
-        return o in held or any(o == n or re.fullmatch(rf"{re.escape(n)}_\d+", o) for n in landing)
+        if o in held or (unnamed and o.startswith(SLUG_PREFIXES)):
+            return True
+        return any(o == n or re.fullmatch(rf"{re.escape(n)}_\d+", o) for n in landing)
 
     for t in spec.tasks:
         if t.options is not None:
@@ -112,8 +118,8 @@ def _check_explicit_options(spec: StreamSpec, db: str | Path | None) -> None:
                     f"{missing}"
                 )
         if t.annex and t.name is None:  # named by their effects: known only once annexed
-            return
-        if t.annex:
+            unnamed = True
+        elif t.annex:
             landing.append(t.name)
 
 

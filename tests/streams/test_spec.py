@@ -143,6 +143,13 @@ _ALL = ", ".join(
             + f'[[task]]\ntask = "hammer"\noptions = ["get_wood", "foo", "make_plank"]\n{TASK}',
             "task hammer: options not in the library (or removed by the stream): ['make_plank']",
         ),
+        # after an unnamed annex only a default name (make_..., clear_...) may land: before,
+        # `no_such_option` was found after the first task trained
+        (
+            _stream(body="annex = true\n")
+            + f'[[task]]\ntask = "hammer"\noptions = ["make_plank", "no_such_option"]\n{TASK}',
+            "(or removed by the stream): ['no_such_option']",
+        ),
         # before: failed inside the seed (ValueError, exit 1) after OUT/seed-0.db was made
         (
             'name = "s"\nenv = "craftworld"\n[[task]]\ntask = "plank"\nretrieval = "planner"\n'

@@ -31,6 +31,7 @@ def _train_worker(
     config: dict[str, Any],
     out_dir: str | None,
     resume: bool,
+    experience: int = 0,
     quiet: bool = False,
     then: Callable[[TrainResult, str | None], None] | None = None,
 ) -> TrainResult:
@@ -41,7 +42,7 @@ def _train_worker(
         os.environ["OPTLIB_QUIET"] = "1"
 
     torch.set_num_threads(1)
-    result = train(AgentConfig.from_dict(config), out_dir, resume=resume)
+    result = train(AgentConfig.from_dict(config), out_dir, resume=resume, experience=experience)
     if then is not None:
         then(result, out_dir)
     return result
@@ -68,8 +69,10 @@ def run_seeds(
     executor: str = "process",
     out_dir: str | Path | None = None,
     resume: bool = False,
+    experience: int = 0,
 ) -> list[TrainResult]:
-    """Train ``config`` once per seed; results in seed order.
+    """Train ``config`` once per seed; results in seed order (each with ``experience`` of its
+    agent's own episodes recorded, :func:`~optlib.adaptation.trainer.train`).
 
     ``workers > 1`` runs seeds in parallel processes (``executor="process"``) - or
     ``executor="ray"`` hands them to a Ray cluster (``ray.init()``: a local one unless
@@ -90,7 +93,14 @@ def run_seeds(
             f"{done[0]} holds a run's checkpoint: --resume (resume=True) goes on from it; give "
             "another --out to start afresh"
         )
-    return run_jobs(jobs, workers=workers, executor=executor, resume=resume, desc=config.task)
+    return run_jobs(
+        jobs,
+        workers=workers,
+        executor=executor,
+        resume=resume,
+        desc=config.task,
+        experience=experience,
+    )
 
 
 def run_jobs(
@@ -101,6 +111,7 @@ def run_jobs(
     resume: bool = False,
     desc: str = "runs",
     then: Callable[[TrainResult, str | None], None] | None = None,
+    experience: int = 0,
 ) -> list[TrainResult]:
     """Train every ``(config, out_dir)`` job, ``workers`` at a time in one pool; results in order.
 
@@ -117,7 +128,7 @@ def run_jobs(
         raise InvalidInputError(f"workers must be in [1, {MAX_WORKERS}], got {workers}")
     if not jobs:  # nothing to run (a pool of min(workers, 0) processes cannot be made)
         return []
-    args = [(cfg.to_dict(), None if d is None else str(d), resume) for cfg, d in jobs]
+    args = [(cfg.to_dict(), None if d is None else str(d), resume, experience) for cfg, d in jobs]
     if executor == "ray":
         if then is not None:
             raise InvalidInputError("post-processing in the workers (then) needs processes")
@@ -187,7 +198,7 @@ def _exit_with_parent(parent: int) -> None:
     threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
-def _run_ray(jobs: list[tuple[dict[str, Any], str | None, bool]]) -> list[TrainResult]:
+def _run_ray(jobs: list[tuple[dict[str, Any], str | None, bool, int]]) -> list[TrainResult]:
     # optlib sends nothing anywhere: no usage report unless the user asked Ray for one
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     try:

@@ -705,13 +705,18 @@ class Trainer:
 
 
 def train(
-    config: AgentConfig, out_dir: str | Path | None = None, resume: bool = False
+    config: AgentConfig,
+    out_dir: str | Path | None = None,
+    resume: bool = False,
+    experience: int = 0,
 ) -> TrainResult:
     """Train one seed (continuing ``out_dir``'s checkpoint when ``resume``) and evaluate it;
     ``out_dir`` is held by this run throughout (``core.locks.folder_lock``: another process
-    given the same folder is refused, never interleaved with it)."""
+    given the same folder is refused, never interleaved with it). ``experience``: then record
+    that many of the trained agent's own episodes (``adaptation.experience``, the result's
+    ``experience`` artifact: what annexation learns a new option from)."""
     with folder_lock(out_dir):
-        return _train(config, out_dir, resume)
+        return _train(config, out_dir, resume, experience)
 
 
 def _differences(there: dict[str, Any], here: dict[str, Any], stem: str = "") -> list[str]:
@@ -726,7 +731,9 @@ def _differences(there: dict[str, Any], here: dict[str, Any], stem: str = "") ->
     return out
 
 
-def _train(config: AgentConfig, out_dir: str | Path | None, resume: bool) -> TrainResult:
+def _train(
+    config: AgentConfig, out_dir: str | Path | None, resume: bool, experience: int
+) -> TrainResult:
     path = Path(out_dir) / CHECKPOINT if out_dir is not None else None
     if resume and path is not None and not path.exists():
         legacy = path.with_name(ckpt.LEGACY_CHECKPOINT)
@@ -746,4 +753,9 @@ def _train(config: AgentConfig, out_dir: str | Path | None, resume: bool) -> Tra
     else:
         trainer = Trainer(config, out_dir)
     trainer.run()
-    return trainer.result()
+    result = trainer.result()
+    if experience > 0:
+        from optlib.adaptation.experience import ARTIFACT, record_experience
+
+        result.artifacts[ARTIFACT] = record_experience(trainer, experience).to_arrays()
+    return result

@@ -8,7 +8,7 @@
    duration cap - splitting when one base network covered two subtasks, refusing when the
    segments show no consistent one;
 3. takes start states from the agent's own experience (:mod:`optlib.annexation.starts`, over
-   :mod:`optlib.annexation.experience`):
+   :mod:`optlib.adaptation.experience`):
    *training starts* are the states where the run's high-level policy handed control to its
    base network in its recorded episodes and the new option's learnt initiation holds,
    *random starts* the same states with the agent moved to a random free place (a run that
@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from optlib.adaptation.config import stored_field
+from optlib.adaptation.experience import load_experience
 from optlib.adaptation.neural_option import (
     ACTOR_PREFIX,
     Abstraction,
@@ -50,7 +51,6 @@ from optlib.annexation.evaluate import (
     evaluate_option,
     same_run_twin,
 )
-from optlib.annexation.experience import load_experience
 from optlib.annexation.hooks import _gate_visible, _lift_held
 from optlib.annexation.key import _fit_key, experience_labels
 from optlib.annexation.segments import (

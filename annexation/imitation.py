@@ -17,8 +17,8 @@ import numpy as np
 import torch
 
 from optlib.adaptation.config import for_env
+from optlib.adaptation.experience import Experience, encode_state
 from optlib.adaptation.networks import actor, numpy_state_dict
-from optlib.annexation.experience import Experience, encode_state
 from optlib.core.errors import InvalidInputError
 from optlib.core.metrics import is_success
 from optlib.envs.catalog import family
@@ -150,7 +150,7 @@ def record_demonstration(
     seed: int = 0,
 ) -> tuple[dict[str, np.ndarray], Experience]:
     """Base segments as adaptation records them (the base plays each missing step), and the
-    same episodes as a recorded experience (:mod:`optlib.annexation.experience`): the states
+    same episodes as a recorded experience (:mod:`optlib.adaptation.experience`): the states
     where the base network took over, what it visited, each episode's success."""
     api = family(env)
     rng = np.random.default_rng(seed + 1)

@@ -10,8 +10,8 @@ from typing import Any
 
 import numpy as np
 
+from optlib.adaptation.experience import load_experience
 from optlib.adaptation.neural_option import NeuralOption
-from optlib.annexation.experience import load_experience
 from optlib.core.errors import InvalidInputError, NotFoundError
 
 

@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from optlib.adaptation.experience import Experience, decode_state
 from optlib.adaptation.neural_option import NeuralOption, load_option
-from optlib.annexation.experience import Experience, decode_state
 from optlib.core.errors import OptlibError
 from optlib.core.seeding import annex_world_seed
 from optlib.envs.options import Option

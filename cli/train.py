@@ -192,7 +192,8 @@ def train_cmd(
     as_json: bool,
 ) -> None:
     """Train the augmented agent; print each seed's final mean episode reward and the steps at
-    which it first reached 0.9 of it."""
+    which it first reached 0.9 of it. A stored run with the base network also records its
+    trained agent's own episodes (eval_episodes of them): what `optlib annex` starts from."""
     import optlib
     from optlib.cli._common import check_db_path
     from optlib.core import args

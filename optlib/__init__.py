@@ -350,9 +350,10 @@ def train(
             pass
     seed_list = list(range(seed_start, seed_start + seeds))
     n_workers = workers if workers is not None else min(seeds, os.cpu_count() or 1)
-    results = run_seeds(
-        config, seed_list, workers=n_workers, executor=executor, out_dir=out, resume=resume
-    )
+    # a stored run with a base network records its agent's own episodes: what annex reads
+    exp = config.run.eval_episodes if store and base else 0
+    results = run_seeds(config, seed_list, workers=n_workers, executor=executor, out_dir=out,
+                        resume=resume, experience=exp)  # fmt: skip
     run_ids = store_results(path, results) if store else []
     summary = summarize(results)
     png = None

@@ -12,7 +12,7 @@ A stream file (TOML) lists tasks of one env family. For each task, in order, and
 3. **baseline**: when annexed options were offered, train the same task with the same budget
    and seed without them (the base network has to learn the missing part again) - the
    forward-transfer comparison;
-4. **record** the trained agent's own episodes (:mod:`optlib.annexation.experience`),
+4. **record** the trained agent's own episodes (:mod:`optlib.adaptation.experience`),
    **refit** the keys of the annexed options it was offered from the successful episodes of the
    tasks so far (``refit_keys``; OI-HRL's rule) and **annex** the run's base network from them
    (:func:`optlib.annexation.annex.annex`: no planner, no removed option); a refusal

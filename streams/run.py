@@ -65,7 +65,7 @@ def _store_run(
 ) -> int:
     artifacts = dict(result.artifacts)
     if experience is not None:
-        from optlib.annexation.experience import ARTIFACT
+        from optlib.adaptation.experience import ARTIFACT
 
         artifacts[ARTIFACT] = experience.to_arrays()
     return lib.add_run(
@@ -162,7 +162,7 @@ def _run_seed(
                 run_id = _imitation_run(lib, spec.env, t, names, seed)
                 m: dict[str, Any] = {"steps": 0, "eval_base_frac": 1.0, "eval_segments": 1}
             else:
-                from optlib.annexation.experience import record_experience
+                from optlib.adaptation.experience import record_experience
 
                 trainer, result = _train(lib, spec.env, t, names, seed, rinfo.get("refs", {}))
                 # the agent's own episodes: what annexation learns the new option from

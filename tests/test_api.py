@@ -234,3 +234,20 @@ def test_import_option_is_optlib_import_with_its_checks(tmp_path, capsys):
     assert dst.read_bytes() == before
     with pytest.raises(InvalidInputError, match="must be a path"):
         optlib.check_export(None)
+
+
+def test_a_stored_run_records_its_agents_own_episodes_for_annex(tmp_path):
+    # before: optlib train stored none, so annex walked the run's options to find its starts
+    from optlib.adaptation.experience import ARTIFACT, load_experience
+
+    db = tmp_path / "lib.db"
+    optlib.init(db)
+    run = optlib.train(db, "craftworld", "plank", options=["get_wood"], steps=600, workers=1,
+                       overrides={"eval_episodes": 6, "log_every": 300})  # fmt: skip
+    run_id = run["seeds"][0]["run_id"]
+    flat = optlib.train(db, "craftworld", "plank", options=["get_wood"], base=False, steps=300,
+                        workers=1, overrides={"eval_episodes": 2, "log_every": 300})  # fmt: skip
+    with optlib.open_library(db, readonly=True) as lib:
+        exp = load_experience(lib, run_id)
+        assert exp is not None and exp.has_states and exp.n_episodes == 6
+        assert ARTIFACT not in lib.get_run(flat["seeds"][0]["run_id"]).artifacts  # no base

@@ -279,8 +279,10 @@ class AugmentedAgent:
         if self.config.base_reward != "shaping":
             return alive * v_base_next
         picked_next = shift_up(buf.choices == self.base_index).astype(np.float32)
-        last = torch.from_numpy(buf.next_obs[-1])
-        p = torch.softmax(self.high_actor.act_forward(last), dim=-1)[:, self.base_index].numpy()
+        with torch.no_grad():  # masks.bootstrap: the masked policy, the one the high level uses
+            logits = self.high_actor.act_forward(torch.from_numpy(buf.next_obs[-1]))
+            logits = masked_logits(logits, buf.last_masks)
+        p = torch.softmax(logits, dim=-1)[:, self.base_index].numpy()
         picked_next[-1] = p
         return (1.0 - buf.episode_ends) * picked_next * v_base_next
 

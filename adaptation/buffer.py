@@ -61,6 +61,9 @@ class RolloutBuffer:
     base_masks: np.ndarray = field(init=False)
     """Which primitive actions the base network could play (all True unless masked)."""
     traces: list[OptionTrace] = field(init=False)
+    last_masks: np.ndarray | None = field(init=False, default=None)
+    """The high-level choices available after the rollout's last decision ``[N, K+1]`` (None
+    unless the collector masks): what the base's bootstrap there may be weighted by."""
     pos: int = field(init=False, default=0)
 
     def __post_init__(self) -> None:
@@ -82,6 +85,7 @@ class RolloutBuffer:
     def reset(self) -> None:
         self.base_actions.fill(-1)
         self.traces = []
+        self.last_masks = None
         self.pos = 0
 
     @property

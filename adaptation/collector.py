@@ -291,6 +291,12 @@ class Collector:
         self.greedy = False
         """Act on the most probable choice and action instead of sampling (evaluations)."""
 
+    def option_masks(self) -> np.ndarray | None:
+        """The high-level choices available in the envs' current states (None unmasked)."""
+        if not self.mask_unavailable:
+            return None
+        return self.envs.option_masks(self.agent.n_choices)  # type: ignore[union-attr]
+
     def step(
         self,
         obs: np.ndarray,
@@ -303,11 +309,7 @@ class Collector:
         agent = self.agent
         n = len(obs)
         active = np.ones(n, dtype=bool) if active is None else active
-        masks = (
-            self.envs.option_masks(agent.n_choices)  # type: ignore[union-attr]
-            if self.mask_unavailable
-            else None
-        )
+        masks = self.option_masks()
         base_masks = self.noop.masks() if self.noop is not None else None
         choices, base_actions = agent.act(obs, self.rng, masks, base_masks, self.greedy)
         is_base = choices == agent.base_index

@@ -286,6 +286,7 @@ FLAT_NAMES: dict[str, str] = {
     "sil_updates": "sil.updates",
     "sil_vf_coef": "sil.vf_coef",
     "mask_unavailable": "masks.unavailable",
+    "mask_bootstrap": "masks.bootstrap",
     "mask_repeated_noop": "masks.repeated_noop",
     "mask_tried": "masks.tried",
     "mask_tried_after": "masks.tried_after",

@@ -133,6 +133,11 @@ class MaskConfig:
     ``Option.available``: e.g. ``get_wood`` while wood is held) out of the high-level policy.
     Only with the base network: without it, a task the options cannot solve would leave only
     harmful choices (extra pick-ups) unmasked."""
+    bootstrap: bool = False
+    """With ``unavailable`` and the shaping reward: weight the base network's bootstrap at the
+    rollout's end by the masked high-level policy, the one it chooses with. Off: the unmasked
+    softmax, which every recorded figure used and which, late in training, gives the base 0.86-0.88
+    less probability there than the masked one (``experiments/bootstrap_terms.py``)."""
     repeated_noop: bool = False
     """Mask the base network's last primitive action while it has left the observation
     unchanged (a blocked move, a USE on nothing), so a memoryless policy cannot loop on it
@@ -170,7 +175,9 @@ class MaskConfig:
         check_ranges(self, prefix, {"revisit": (0, 10_000)}, unit=("tried_after",))
 
     def check(self, config: AgentConfig) -> None:
-        pass
+        if self.bootstrap and not self.unavailable:
+            raise InvalidInputError("mask_bootstrap weights by the masked policy: it needs "
+                                    "mask_unavailable")  # fmt: skip
 
     def check_env(self, config: AgentConfig) -> None:
         from optlib.envs.catalog import move_offsets, reverse_moves

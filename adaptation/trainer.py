@@ -390,6 +390,8 @@ class Trainer:
             np.add.at(self.choice_counts, d.choices, 1)
             self.obs = d.new_obs
             self.step += N
+        if cfg.masks.bootstrap:
+            buf.last_masks = self.collector.option_masks()
         lo = self.step - cfg.run.window
         while self.window_starts and self.episodes[self.window_starts[0][0]][0] <= lo:
             self.window_starts.popleft()

@@ -68,3 +68,40 @@ def test_no_masking_without_the_base_network():
     trainer = Trainer(cfg)
     trainer.run()
     assert trainer.buf.masks.all()  # idling on get_wood stays possible: nothing harmful forced
+
+
+def _bootstrap_last_row(bootstrap: bool) -> tuple[Trainer, np.ndarray, np.ndarray]:
+    cfg = for_env("craftworld", options=["get_wood"], mask_unavailable=True, num_envs=4,
+                  rollout=3, total_steps=1000, mask_bootstrap=bootstrap, seed=3)  # fmt: skip
+    tr = Trainer(cfg)
+    for _ in range(6):  # a few rollouts in: some envs hold wood, where get_wood is masked
+        tr.collect()
+    buf, agent = tr.buf, tr.agent
+    nv = agent._base_next_values(buf, np.ones(buf.choices.shape, np.float32))
+    with torch.no_grad():
+        logits = agent.high_actor.act_forward(torch.from_numpy(buf.next_obs[-1]))
+    masks = tr.collector.option_masks() if bootstrap else None
+    p = torch.softmax(masked_logits(logits, masks), -1)[:, agent.base_index].numpy()
+    return tr, nv[-1], (1.0 - buf.episode_ends[-1]) * p
+
+
+def test_the_rollout_end_bootstrap_weights_by_the_policy_the_high_level_uses():
+    # mask_bootstrap: by the masked policy (before, and still by default: the unmasked one,
+    # which late in training gives the base ~0.87 too little there, experiments/bootstrap_terms)
+    tr, got, want = _bootstrap_last_row(True)
+    assert tr.buf.last_masks is not None and tr.buf.last_masks.shape == (4, 2)
+    np.testing.assert_allclose(got, want, rtol=1e-6)
+    held = ~tr.buf.last_masks[:, 0] & (tr.buf.episode_ends[-1] == 0)  # get_wood masked there
+    assert held.any() and np.all(got[held] == 1.0)  # only the base is left: it is picked
+    off, got_off, want_off = _bootstrap_last_row(False)
+    assert off.buf.last_masks is None
+    np.testing.assert_allclose(got_off, want_off, rtol=1e-6)
+
+
+def test_mask_bootstrap_needs_the_unavailable_mask():
+    import pytest
+
+    from optlib.core.errors import InvalidInputError
+
+    with pytest.raises(InvalidInputError, match="needs mask_unavailable"):
+        for_env("craftworld", options=["get_wood"], mask_bootstrap=True)

@@ -21,6 +21,7 @@ SCRIPTS = {
     "base_imitation_bound.py": ["1", "2", "2", "0", "plain", "bridge"],
     "base_sharpness.py": ["300"],
     "batched_field.py": ["bridge", "12"],
+    "bootstrap_terms.py": ["300", "1"],
     "bridge_legs.py": ["300", "1", "{tmp}"],
     "diagnose_loops.py": ["300", "noop"],
     "fixed_orders.py": ["3"],

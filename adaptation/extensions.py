@@ -135,8 +135,8 @@ class MaskConfig:
     harmful choices (extra pick-ups) unmasked."""
     bootstrap: bool = False
     """With ``unavailable`` and the shaping reward: weight the base network's bootstrap at the
-    rollout's end by the masked high-level policy, the one it chooses with. Off: the unmasked
-    softmax, which every recorded figure used and which, late in training, gives the base 0.86-0.88
+    rollout's end by the masked high-level policy, the one it chooses with (CraftWorld's
+    default preset). Off: the unmasked softmax, which late in training gives the base 0.86-0.88
     less probability there than the masked one (``experiments/bootstrap_terms.py``)."""
     repeated_noop: bool = False
     """Mask the base network's last primitive action while it has left the observation

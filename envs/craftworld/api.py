@@ -170,8 +170,9 @@ def agent_presets() -> dict[str, dict[str, Any]]:
     ``adaptation.noop``), its entropy bonus falls to 0 over the run, it makes two passes over
     each rollout (the second with PPO's clipped surrogate) and its learning rate falls from 1e-3
     to 3e-4. ``default`` adds the symmetric base network, self-imitation, the move-back mask,
-    the revisit mask over the last 8 cells and, from halfway through the run, the tried-actions
-    mask (docs/experiments.md, Table 2 and its tuning on seeds 100-103)."""
+    the revisit mask over the last 8 cells, from halfway through the run the tried-actions
+    mask, and the rollout-end bootstrap by the masked policy (docs/experiments.md, Table 2 and
+    its tuning on seeds 100-104)."""
     tuned = {
         "mask_repeated_noop": True,
         "base_ent_coef_final": 0.0,
@@ -186,6 +187,7 @@ def agent_presets() -> dict[str, dict[str, Any]]:
         "mask_revisit": 8,
         "mask_tried": True,
         "mask_tried_after": 0.5,
+        "mask_bootstrap": True,
     }
     return {"tuned": tuned, "default": default}
 

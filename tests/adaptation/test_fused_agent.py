@@ -124,7 +124,9 @@ def test_updates_equal_autograd(setting):
         assert sa.keys() == sb.keys()
         for k in sa:
             assert sa[k] == pytest.approx(sb[k], rel=1e-4, abs=1e-6), k
-        tol = dict(rtol=1e-3, atol=1e-5) if setting == "minigrid" else dict(rtol=1e-4, atol=1e-6)
+        # (default: with the masked bootstrap's larger base targets, one weight in 133,824
+        # rounds 1.2e-6 apart after 20 updates)
+        tol = dict(rtol=1e-3, atol=1e-5) if setting == "minigrid" else dict(rtol=1e-4, atol=2e-6)
         for x, y in zip(params(a), params(b), strict=True):
             np.testing.assert_allclose(x, y, **tol)
     assert sa.get("base_frac", 1.0) > 0

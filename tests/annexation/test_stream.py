@@ -68,7 +68,10 @@ def test_two_task_stream(tmp_path):
     assert index["excluded"] == ["use_workshop0"] and index["gap"]["train_share"] > 0
     for row in (plank, hammer):
         assert row["steps"] >= 1500 and 0.0 <= row["eval_success"] <= 1.0
-        assert row["library_size"] == 14  # the 15 built-ins less the removed use_workshop0
+        # the 15 built-ins less the removed use_workshop0, and what the row itself annexed (at
+        # 1500 steps hammer's base network may already do one subtask reliably)
+        grew = len(row["annex"].get("options", [])) if row is hammer else 0
+        assert row["library_size"] == 14 + grew
         assert row["retention"] is None or 0.0 <= row["retention"] <= 1.0
     with OptionLibrary.open(tmp_path / "lib.db") as lib:
         assert not lib.exists("use_workshop0")

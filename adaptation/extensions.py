@@ -134,9 +134,9 @@ class MaskConfig:
     Only with the base network: without it, a task the options cannot solve would leave only
     harmful choices (extra pick-ups) unmasked."""
     bootstrap: bool = False
-    """With ``unavailable`` and the shaping reward: weight the base network's bootstrap at the
-    rollout's end by the masked high-level policy, the one it chooses with (CraftWorld's
-    default preset). Off: the unmasked softmax, which late in training gives the base 0.86-0.88
+    """With the shaping reward: weight the base network's bootstrap at the rollout's end by the
+    high-level policy it chooses with, masked where ``unavailable`` is on (CraftWorld's default
+    preset; without ``unavailable`` the two rules are one). Off: the unmasked softmax, which late in training gives the base 0.86-0.88
     less probability there than the masked one (``experiments/bootstrap_terms.py``)."""
     repeated_noop: bool = False
     """Mask the base network's last primitive action while it has left the observation
@@ -175,9 +175,7 @@ class MaskConfig:
         check_ranges(self, prefix, {"revisit": (0, 10_000)}, unit=("tried_after",))
 
     def check(self, config: AgentConfig) -> None:
-        if self.bootstrap and not self.unavailable:
-            raise InvalidInputError("mask_bootstrap weights by the masked policy: it needs "
-                                    "mask_unavailable")  # fmt: skip
+        pass
 
     def check_env(self, config: AgentConfig) -> None:
         from optlib.envs.catalog import move_offsets, reverse_moves

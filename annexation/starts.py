@@ -157,8 +157,9 @@ def walk_starts(
     """Start states for a run that recorded no handover states: where its own options lead.
 
     On fresh worlds of ``task`` (annexation's own for the run's ``run_seed`` and ``purpose``,
-    :func:`optlib.core.seeding.annex_world_seed`, which no run trains on), the run's options (``had``, loaded from the library) are
-    played in a random order, a random one that can start at each decision, until ``ready``
+    :func:`optlib.core.seeding.annex_world_seed`, which no run trains on), the run's options
+    (``had``, loaded from the library) are played in a random order, a random one that can
+    start at each decision, until ``ready``
     holds (the new option's learnt initiation): that state is a training start, and the same
     state with the agent moved is a random start. No planner, no option the run lacked.
     """

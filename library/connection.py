@@ -12,7 +12,6 @@ import os
 import sqlite3
 import stat
 import time
-import urllib.parse
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -134,13 +133,15 @@ class _ReadOnlyConnection(sqlite3.Connection):
     one is opened and closed: it deletes them if nobody else has the file open, else leaves
     them to whoever closes last. It writes no page (``optlib ls`` left both files before)."""
 
-    tidy_uri: str | None = None
+    tidy: tuple[str, str] | None = None
+    """(path, uri) of a file whose -wal and -shm this connection's open made."""
 
     def close(self) -> None:
         super().close()
-        uri, self.tidy_uri = self.tidy_uri, None
-        raw = None if uri is None else _raw_of(uri)
-        if raw is None or not os.path.exists(raw + "-shm") or _wal_pending(raw):
+        if self.tidy is None:
+            return
+        (raw, uri), self.tidy = self.tidy, None
+        if not os.path.exists(raw + "-shm") or _wal_pending(raw):
             return
         try:
             rw = sqlite3.connect(f"{uri}?mode=rw", uri=True, isolation_level=None, timeout=0)
@@ -150,10 +151,6 @@ class _ReadOnlyConnection(sqlite3.Connection):
                 rw.close()
         except sqlite3.Error:
             pass  # a read-only file, or a writer holds it: the files stay, as SQLite leaves them
-
-
-def _raw_of(uri: str) -> str:
-    return os.fsdecode(urllib.parse.unquote_to_bytes(uri.removeprefix("file:")))
 
 
 def _connect(raw: str, uri: str, *, readonly: bool, busy_timeout: float) -> sqlite3.Connection:
@@ -181,7 +178,7 @@ def _connect(raw: str, uri: str, *, readonly: bool, busy_timeout: float) -> sqli
             )
             conn.execute("PRAGMA schema_version").fetchone()
             if made and "immutable" not in target:
-                conn.tidy_uri = uri  # type: ignore[attr-defined]
+                conn.tidy = (raw, uri)  # type: ignore[attr-defined]
             return conn
         except sqlite3.Error as exc:
             if conn is not None:

@@ -98,10 +98,10 @@ def test_the_rollout_end_bootstrap_weights_by_the_policy_the_high_level_uses():
     np.testing.assert_allclose(got_off, want_off, rtol=1e-6)
 
 
-def test_mask_bootstrap_needs_the_unavailable_mask():
-    import pytest
-
-    from optlib.core.errors import InvalidInputError
-
-    with pytest.raises(InvalidInputError, match="needs mask_unavailable"):
-        for_env("craftworld", options=["get_wood"], mask_bootstrap=True)
+def test_without_the_unavailable_mask_the_bootstrap_rules_are_one():
+    # the policy the high level acts with is then the unmasked one: nothing to weight by
+    cfg = for_env("craftworld", options=["get_wood"], num_envs=2, rollout=3, total_steps=1000,
+                  mask_bootstrap=True, seed=3)  # fmt: skip
+    tr = Trainer(cfg)
+    tr.collect()
+    assert tr.buf.last_masks is None

@@ -22,6 +22,14 @@ def test_pin_sets_what_is_unset_and_keeps_the_users_choice():
     assert pin_isa(native) == {} and native == {"OPTLIB_NATIVE_ISA": "1"}
 
 
+def _fresh(code: str):
+    """The JSON that ``code`` prints last in a new interpreter with no pin set beforehand."""
+    env = {k: v for k, v in os.environ.items() if k not in PINNED and k != "OPTLIB_NATIVE_ISA"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 def test_import_optlib_runs_torch_and_numpy_on_avx2_kernels():
     code = (
         "import json, optlib, numpy, torch\n"
@@ -29,10 +37,7 @@ def test_import_optlib_runs_torch_and_numpy_on_avx2_kernels():
         "print(json.dumps([torch.backends.cpu.get_cpu_capability(),"
         " bool(f.get('X86_V4')), bool(f.get('AVX512_ICL'))]))"
     )
-    env = {k: v for k, v in os.environ.items() if k not in PINNED and k != "OPTLIB_NATIVE_ISA"}
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
-    assert out.returncode == 0, out.stderr
-    capability, v4, icl = json.loads(out.stdout.strip().splitlines()[-1])
+    capability, v4, icl = _fresh(code)
     assert capability in ("AVX2", "DEFAULT")  # DEFAULT: a CPU without AVX2
     assert not v4 and not icl  # numpy's AVX-512 dispatch is off
 
@@ -53,8 +58,5 @@ def test_import_optlib_pins_before_numpy_or_torch_loads_on_any_cpu():
         "import optlib, optlib.cli.main\n"
         "print(json.dumps(seen))"
     )
-    env = {k: v for k, v in os.environ.items() if k not in PINNED and k != "OPTLIB_NATIVE_ISA"}
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
-    assert out.returncode == 0, out.stderr
-    seen = json.loads(out.stdout.strip().splitlines()[-1])
+    seen = _fresh(code)
     assert "numpy" in seen and all(v == "avx2" for v in seen.values()), seen

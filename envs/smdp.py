@@ -18,6 +18,7 @@ The env counts its own time limit in primitive steps (it is not wrapped in ``Tim
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -167,11 +168,37 @@ class SMDPEnv(gym.Env):
     def _run_option(self, option: Option) -> tuple[StepOutcome, bool]:
         inner = self.env.unwrapped
         if not option.can_start(self.state):
-            return inner.wait(), True
+            return self._outcome(inner.wait(), "wait()"), True
         # Learned (neural) options cannot be teleported: they always play primitive actions.
         if self.mode == "teleport" and getattr(option, "teleportable", True):
-            return inner.teleport(option), False
+            name = getattr(option, "name", option)
+            return self._outcome(inner.teleport(option), f"teleport({name!r})"), False
         return self.run_primitive(option), False
+
+    def _outcome(self, out: Any, call: str) -> StepOutcome:
+        """``out`` if it is a sound :class:`StepOutcome`. A plugin env's teleport or wait that
+        returns a duration of 0 or a NaN reward would otherwise corrupt the returns silently."""
+        cls = type(self.env.unwrapped)
+        where = f"{cls.__module__}.{cls.__name__}.{call}"
+        if not isinstance(out, StepOutcome):
+            raise InvalidInputError(f"{where} gave {type(out).__name__}, not a StepOutcome")
+        d = out.duration
+        if isinstance(d, bool) or not isinstance(d, int | np.integer) or d < 1:
+            raise InvalidInputError(
+                f"{where} gave duration {safe_text(repr(d))[:30]}, not a whole number of "
+                "primitive steps >= 1"
+            )
+        for field_name in ("reward", "discounted_reward"):
+            value = getattr(out, field_name)
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, int | float | np.number)
+                or not math.isfinite(value)
+            ):
+                raise InvalidInputError(
+                    f"{where} gave {field_name} {safe_text(repr(value))[:30]}, not a finite number"
+                )
+        return out
 
     def run_primitive(self, option: Option) -> StepOutcome:
         """Play the option (``option.act``: each action and its probability) one primitive

@@ -305,6 +305,13 @@ def read_export(file: str | os.PathLike | Any) -> dict[str, Any]:
         if not isinstance(winfo, dict) or not isinstance(winfo.get("sha256"), str):
             raise IntegrityError(f"{label}: the manifest's weights entry is malformed")
         _refuse_unknown(label, "the weights entry", winfo, WEIGHTS_FIELDS)
+        nbytes = winfo.get("nbytes")
+        if nbytes is not None and (isinstance(nbytes, bool) or nbytes != len(data)):
+            # the manifest must describe the blob it travels with, or an import keeps a lie
+            raise IntegrityError(
+                f"{label}: the manifest says the weights are {str(nbytes)[:20]} bytes, the file "
+                f"holds {len(data)}"
+            )
         what = f"weights in {label}"
         tensors = _tensors.check_manifest(winfo.get("tensors"), what=what)
         # decode refuses NaN/inf weights (and any mismatch) before anything is imported

@@ -87,3 +87,47 @@ def test_an_option_choosing_an_action_outside_the_env_is_named():
         smdp.reset(seed=0)
         with pytest.raises(InvalidInputError, match="not an integer action"):
             smdp.step(0)
+
+
+@pytest.mark.parametrize(
+    ("edit", "match"),
+    [
+        (lambda out: setattr(out, "duration", 0), r"teleport\('get_wood'\) gave duration 0"),
+        (lambda out: setattr(out, "duration", 2.5), "gave duration 2.5, not a whole number"),
+        (lambda out: setattr(out, "reward", float("nan")), "gave reward nan, not a finite"),
+        (lambda out: setattr(out, "discounted_reward", None), "discounted_reward None"),
+    ],
+)
+def test_a_teleport_that_breaks_the_outcome_contract_is_named(monkeypatch, edit, match):
+    """A plugin env's teleport with a duration of 0 or a NaN reward would corrupt every return
+    after it without a sound; the SMDP layer names the env and the call instead."""
+    env, smdp = _smdp()
+    inner = env.unwrapped
+    real = inner.teleport
+
+    def broken(option):
+        out = real(option)
+        edit(out)
+        return out
+
+    monkeypatch.setattr(inner, "teleport", broken)
+    with pytest.raises(InvalidInputError, match=match) as err:
+        smdp.step(0)
+    assert "CraftWorldEnv.teleport" in str(err.value)
+
+
+class _Never(_OffTheEnd):
+    name = "never"
+
+    def can_start(self, state):
+        return False
+
+
+def test_a_wait_that_is_not_an_outcome_is_named(monkeypatch):
+    env = api.make_env("plank")
+    smdp = SMDPEnv(env, [_Never()], base=False)
+    smdp.reset(seed=0)
+    monkeypatch.setattr(env.unwrapped, "wait", lambda: (None, 0.0))
+    # an option that cannot start costs a step of waiting
+    with pytest.raises(InvalidInputError, match=r"Env.wait\(\) gave tuple, not a StepOutcome"):
+        smdp.step(0)

@@ -176,6 +176,19 @@ def test_a_neural_export_with_learnt_conditions_still_imports(capsys, filled, tm
     )
 
 
+@pytest.mark.parametrize("nbytes", [1, True, "12"])
+def test_a_weights_size_that_is_not_the_blobs_is_refused(capsys, filled, tmp_path, nbytes):
+    out, dst = tmp_path / "n.optlib", tmp_path / "dst.db"
+    OptionLibrary.open(dst).close()
+    with OptionLibrary.open(filled) as lib:
+        lib.export("get_wood@2", out)
+    _forge(out, lambda m: m["weights"].update(nbytes=nbytes))
+    before = snapshot(dst)
+    line = _one_line_exit_2(capsys, "import", str(out), "--db", str(dst))
+    assert "the manifest says the weights are" in line and "the file holds" in line
+    assert snapshot(dst) == before
+
+
 def test_the_python_api_refuses_impossible_action_spaces(lib):
     with pytest.raises(InvalidInputError, match="a Box space needs shape"):
         lib.add("x", env="e", kind="scripted", action_space={"type": "Box"})

@@ -95,7 +95,8 @@ def agent_presets() -> dict[str, dict[str, Any]]:
     the thesis's high-level entropy bonus of 0.5 keeps that policy near uniform, so 0.01.
     ``default`` adds CraftWorld's base-network schedules, the second pass and self-imitation
     (chosen on seed 100, docs/experiments.md "The Kitchen default's base network"); not the move
-    masks (no moves here) nor the symmetric network (no symmetries)."""
+    masks (no moves here) nor the symmetric network (no symmetries), nor the masked rollout-end
+    bootstrap (no better on seeds 100-101: "The masked rollout-end bootstrap on the Kitchen")."""
     tuned = {"ent_coef": 0.01}
     default = {
         **tuned,

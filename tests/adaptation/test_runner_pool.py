@@ -51,7 +51,13 @@ def test_workers_exit_when_the_parent_is_killed(tmp_path, sig):
     (tmp_path / "sleeper.py").write_text(SLEEPER)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), *sys.path])}
     env["OPTLIB_QUIET"] = "1"
-    parent = subprocess.Popen([sys.executable, "-c", PARENT, str(tmp_path)], env=env)
+    parent = subprocess.Popen(
+        [sys.executable, "-c", PARENT, str(tmp_path)],
+        env=env,
+        # as a terminal starts it: a shell's background job (`make test &`) passes SIGINT
+        # ignored, and a program rightly keeps ignoring it then
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     try:
         assert _wait(lambda: len(list(tmp_path.glob("*.pid"))) == 2, 120), "workers never began"
         workers = [int(p.stem) for p in tmp_path.glob("*.pid")]

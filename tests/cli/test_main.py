@@ -45,6 +45,9 @@ def test_ctrl_c_ends_a_command_with_status_130(tmp_path):
         cwd=tmp_path,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
+        # as a terminal starts it: a shell's background job (`make test &`) passes SIGINT
+        # ignored, and a program rightly keeps ignoring it then
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     progress = tmp_path / "run" / "seed0" / "progress.csv"
     deadline = time.monotonic() + 120

@@ -27,7 +27,7 @@ def test_the_quickstart_is_short():
     assert len(lines) <= 10
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=8)
 def test_the_quickstart_runs(tmp_path):
     src, site, work = tmp_path / "src", tmp_path / "site", tmp_path / "work"
     shutil.copytree(ROOT / "examples" / "corridor", src)  # the build writes beside its source

@@ -83,7 +83,7 @@ def test_the_tour_is_what_this_test_runs():
     ]
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=122)
 def test_the_tour_runs_in_order(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "OPTLIB_DB"}
     env["OPTLIB_QUIET"] = "1"

@@ -180,7 +180,7 @@ task = "serve_beverage_coffee_on_table_countertop-v002"
 """
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=20)
 def test_kitchen_stream_without_planner_or_removed_option(tmp_path, blind):
     calls = blind("kitchen", "puton_countertop")
     f = tmp_path / "s.toml"

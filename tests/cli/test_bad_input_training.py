@@ -675,7 +675,7 @@ def test_bench_env_defaults_to_craftworld(capsys):
     assert json.loads(capsys.readouterr().out)["env"] == "craftworld"
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=47)
 def test_demo_is_make_demo_in_one_command(tmp_path, monkeypatch, capsys):
     from optlib.cli.main import main
 

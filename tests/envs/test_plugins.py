@@ -85,7 +85,7 @@ def test_the_plugin_is_discovered_and_checked(corridor):
     assert api.plan("open_door", env) == [["get_key", "open_door"]]
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=38)
 def test_the_whole_loop_runs_on_the_plugin_family(corridor_site, tmp_path):
     run = lambda *a: _optlib(corridor_site, tmp_path, *a)  # noqa: E731
     for cmd in (["train", "--help"], ["index", "fit", "--help"], ["ls", "--help"]):
@@ -229,7 +229,7 @@ task = "get_key"
 """
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=11)
 def test_a_stream_runs_on_the_plugin_family_from_python(corridor_site, tmp_path):
     """optlib.run_stream: open_door is left out of the stream's library, so the base network's
     open_door is annexed (no near-duplicate) and offered to the next task."""

@@ -38,7 +38,7 @@ FAULT = (
 )
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=31)
 def test_a_failing_seed_keeps_the_others_and_resume_runs_only_it(tmp_path):
     site = tmp_path / "site"
     _fake_install(site, "bent_env", _broken(RESET, FAULT), "bent")

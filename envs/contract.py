@@ -66,7 +66,8 @@ class FamilyEnv(Protocol):
         """The current state; ``state.obs`` is the observation. Options read it."""
 
     def teleport(self, option: Option) -> Any:
-        """Do ``option``'s subtask in one jump (an ``optlib.envs.smdp.StepOutcome``)."""
+        """Do ``option``'s subtask in one jump (an ``optlib.envs.smdp.StepOutcome``: a whole
+        ``duration`` >= 1 primitive steps, finite rewards; the SMDP layer refuses others)."""
 
     def wait(self) -> Any:
         """One primitive step that changes nothing (a ``StepOutcome``)."""

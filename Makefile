@@ -24,7 +24,9 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/python -m pytest -n auto
+	# one test at a time to each worker, in the order tests/conftest.py gives (longest first):
+	# xdist's default hands out blocks of ~150, so the long tests all landed on one worker
+	$(BIN)/python -m pytest -n auto --maxschedchunk 1
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -12,8 +12,9 @@ os.environ.setdefault("OPTLIB_QUIET", "1")
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """The long tests first, longest first: xdist hands tests out in this order, so a two-minute
-    test collected last would run alone on one core at the end while the other waits."""
+    """The long tests first, longest first: xdist hands tests out in this order (one at a time:
+    ``make test`` passes ``--maxschedchunk 1``), so a two-minute test collected last would run
+    alone on one core at the end while the other waits."""
 
     def seconds(item: pytest.Item) -> float:
         mark = item.get_closest_marker("slow")

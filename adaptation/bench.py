@@ -257,6 +257,11 @@ def bench_training(
     if sb:
         flat["target_ms_per_rollout"] = at["optlib_flat_a2c / sb3_a2c"]
         flat["components_over_target"] = flat["components_ms"] / flat["target_ms_per_rollout"]
+        # what no code around them can remove: the env's own steps and the products replayed
+        flat["env_and_products_ms"] = flat["env_ms"] + arithmetic["flat_replay_ms_per_rollout"]
+        flat["env_and_products_over_target"] = (
+            flat["env_and_products_ms"] / flat["target_ms_per_rollout"]
+        )
     ratios = {
         "optlib_hierarchical / sb3_a2c": ratio("optlib_hierarchical"),
         "optlib_flat_a2c / sb3_a2c": ratio("optlib_flat_a2c"),

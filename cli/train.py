@@ -341,7 +341,8 @@ def bench_train(task: str, steps: int, no_sb3: bool, repeats: int, as_json: bool
             + (
                 f" (env + acting + update {ph['components_ms']:.2f} ms: "
                 f"{ph['components_over_target']:.1f}x the 8x target's "
-                f"{ph['target_ms_per_rollout']:.2f} ms)"
+                f"{ph['target_ms_per_rollout']:.2f} ms; the env's steps and the products "
+                f"replayed alone {ph['env_and_products_over_target']:.1f}x)"
                 if "components_over_target" in ph
                 else ""
             )

@@ -192,7 +192,7 @@ class SMDPEnv(gym.Env):
             value = getattr(out, field_name)
             if (
                 isinstance(value, bool)
-                or not isinstance(value, int | float | np.number)
+                or not isinstance(value, int | float | np.integer | np.floating)
                 or not math.isfinite(value)
             ):
                 raise InvalidInputError(

@@ -168,25 +168,25 @@ class SMDPEnv(gym.Env):
     def _run_option(self, option: Option) -> tuple[StepOutcome, bool]:
         inner = self.env.unwrapped
         if not option.can_start(self.state):
-            return self._outcome(inner.wait(), "wait()"), True
+            return self._outcome(inner.wait(), None), True
         # Learned (neural) options cannot be teleported: they always play primitive actions.
         if self.mode == "teleport" and getattr(option, "teleportable", True):
-            name = getattr(option, "name", option)
-            return self._outcome(inner.teleport(option), f"teleport({name!r})"), False
+            return self._outcome(inner.teleport(option), option), False
         return self.run_primitive(option), False
 
-    def _outcome(self, out: Any, call: str) -> StepOutcome:
-        """``out`` if it is a sound :class:`StepOutcome`. A plugin env's teleport or wait that
-        returns a duration of 0 or a NaN reward would otherwise corrupt the returns silently."""
-        cls = type(self.env.unwrapped)
-        where = f"{cls.__module__}.{cls.__name__}.{call}"
+    def _outcome(self, out: Any, option: Option | None) -> StepOutcome:
+        """``out`` (of ``teleport(option)``, or of ``wait()`` where ``option`` is None) if it is
+        a sound :class:`StepOutcome`. A plugin env's teleport or wait that returns a duration of
+        0 or a NaN reward would otherwise corrupt the returns silently."""
         if not isinstance(out, StepOutcome):
-            raise InvalidInputError(f"{where} gave {type(out).__name__}, not a StepOutcome")
+            raise InvalidInputError(
+                f"{self._call(option)} gave {type(out).__name__}, not a StepOutcome"
+            )
         d = out.duration
         if isinstance(d, bool) or not isinstance(d, int | np.integer) or d < 1:
             raise InvalidInputError(
-                f"{where} gave duration {safe_text(repr(d))[:30]}, not a whole number of "
-                "primitive steps >= 1"
+                f"{self._call(option)} gave duration {safe_text(repr(d))[:30]}, not a whole "
+                "number of primitive steps >= 1"
             )
         for field_name in ("reward", "discounted_reward"):
             value = getattr(out, field_name)
@@ -196,9 +196,16 @@ class SMDPEnv(gym.Env):
                 or not math.isfinite(value)
             ):
                 raise InvalidInputError(
-                    f"{where} gave {field_name} {safe_text(repr(value))[:30]}, not a finite number"
+                    f"{self._call(option)} gave {field_name} {safe_text(repr(value))[:30]}, "
+                    "not a finite number"
                 )
         return out
+
+    def _call(self, option: Option | None) -> str:
+        """The env call an outcome came from, for an error line (built only on failure)."""
+        cls = type(self.env.unwrapped)
+        call = "wait()" if option is None else f"teleport({getattr(option, 'name', option)!r})"
+        return f"{cls.__module__}.{cls.__name__}.{call}"
 
     def run_primitive(self, option: Option) -> StepOutcome:
         """Play the option (``option.act``: each action and its probability) one primitive

@@ -128,3 +128,10 @@ def echo_safe(text: Any) -> None:
 
 def emit_table(rows: Sequence[dict[str, Any]], columns: Sequence[str] | None = None) -> None:
     click.echo(format_table(rows, columns))
+
+
+def retired_text(retired: dict[str, str] | None) -> str:
+    """A retirement (``OptionLibrary.retirements``' value) as a table cell: when, then why."""
+    if retired is None:
+        return "-"
+    return f"{retired['retired_at'][:19]}Z {retired['reason']}".strip()

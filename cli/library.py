@@ -27,6 +27,7 @@ from optlib.cli._common import (
     emit_table,
     json_option,
     open_library,
+    retired_text,
     safe_text,
 )
 from optlib.core.errors import IntegrityError, InvalidInputError
@@ -127,7 +128,8 @@ def migrate_cmd(db: str | None, as_json: bool) -> None:
 )
 @click.option("--kind", default=None, help="Only teleport, scripted or neural options.")
 @click.option("--tag", default=None, help="Only options carrying this tag.")
-@click.option("--all", "all_versions", is_flag=True, help="Every version, not just latest.")
+@click.option("--all", "all_versions", is_flag=True, help="Every version, retired ones too.")
+@click.option("--retired", "only_retired", is_flag=True, help="Only retired versions (why, when).")
 @db_option
 @json_option
 def ls_cmd(
@@ -135,22 +137,31 @@ def ls_cmd(
     kind: str | None,
     tag: str | None,
     all_versions: bool,
+    only_retired: bool,
     db: str | None,
     as_json: bool,
 ) -> None:
-    """List options (the latest version of each name by default)."""
+    """List options in service (the latest version of each name by default)."""
+    every = all_versions or only_retired
     with _open(db, readonly=True) as lib:
         env = _env_filter(env, lib)
-        recs = lib.find(env=env, kind=kind, tag=tag, all_versions=all_versions)
+        recs = lib.find(env=env, kind=kind, tag=tag, all_versions=every, include_retired=every)
+        retired = lib.retirements()
+        recs = [r for r in recs if r.ref in retired] if only_retired else recs
         if as_json:
-            out = []
-            for r in recs:
-                d = r.to_dict()
-                d["weights"] = lib.weights_info(r.ref)
-                out.append(d)
-            emit_json(out)
+            info = lib.weights_info
+            emit_json(
+                [
+                    {**r.to_dict(), "weights": info(r.ref), "retired": retired.get(r.ref)}
+                    for r in recs
+                ]
+            )
             return
-        emit_table([_row(r, lib) for r in recs])
+        rows = [_row(r, lib) for r in recs]
+        if any(r.ref in retired for r in recs):  # why and when, beside each retired version
+            for row, r in zip(rows, recs, strict=True):
+                row["retired"] = retired_text(retired.get(r.ref))
+        emit_table(rows)
 
 
 @click.command("show")
@@ -165,6 +176,7 @@ def show_cmd(ref: str, db: str | None, as_json: bool) -> None:
         out["aliases"] = [a["alias"] for a in lib.aliases(rec.ref)]
         out["weights"] = lib.weights_info(rec.ref)
         out["lineage"] = lib.lineage_record(rec.ref)  # its own: the tree is `optlib lineage`
+        out["retired"] = lib.retirements([rec.ref]).get(rec.ref)
     if as_json:
         emit_json(out)
         return
@@ -188,6 +200,7 @@ def show_cmd(ref: str, db: str | None, as_json: bool) -> None:
             f"{'weights':<19} {w['nbytes']} bytes, sha256 {str(w['sha256'])[:16]}  ({shapes})"
         )
     echo_safe(f"{'lineage':<19} {json.dumps(out['lineage'], sort_keys=True)}")
+    echo_safe(f"{'retired':<19} {retired_text(out['retired'])}")
 
 
 def _lineage_lines(tree: dict) -> list[str]:
@@ -431,7 +444,7 @@ def check_cmd(db: str | None, as_json: bool) -> None:
     with lib:
         problems = lib.verify()
         if not problems:  # the rows are sound: what a load of each neural option reads
-            for rec in lib.find(kind="neural", all_versions=True):
+            for rec in lib.find(kind="neural", all_versions=True, include_retired=True):
                 try:
                     check_record_metadata(rec.to_dict(), rec.ref)
                 except IntegrityError as exc:
@@ -481,17 +494,7 @@ def bench_library_cmd(n_options: int, dim: int, batch: int, seed: int, as_json: 
 def register(cli: click.Group) -> None:
     from optlib.cli.bench import bench
 
-    for cmd in (
-        init_cmd,
-        migrate_cmd,
-        ls_cmd,
-        show_cmd,
-        lineage_cmd,
-        alias_cmd,
-        export_cmd,
-        import_cmd,
-        query_cmd,
-        check_cmd,
-    ):
+    commands = (init_cmd, migrate_cmd, ls_cmd, show_cmd, lineage_cmd, alias_cmd, export_cmd)
+    for cmd in (*commands, import_cmd, query_cmd, check_cmd):
         cli.add_command(cmd)
     bench.add_command(bench_library_cmd)

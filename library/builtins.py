@@ -15,14 +15,17 @@ def register_options(lib: OptionLibrary, specs: Iterable[tuple[str, dict[str, An
     """Add each ``(env, fields)`` whose name that env does not hold yet; return how many.
 
     ``fields`` is ``name`` plus ``OptionLibrary.add``'s keyword arguments (as
-    ``optlib.envs.builtins.builtin_specs`` gives them). Existing names are left alone, so this is
-    idempotent; all of it is one transaction.
+    ``optlib.envs.builtins.builtin_specs`` gives them). Existing names are left alone (retired ones
+    too: a retired pre-encoded option stays retired), so this is idempotent; all of it is one
+    transaction.
     """
     added = 0
     held: dict[str, set[str]] = {}
     with lib.transaction():
         for env, fields in specs:
-            have = held.setdefault(env, {r.name for r in lib.find(env=env, all_versions=True)})
+            have = held.setdefault(
+                env, {r.name for r in lib.find(env=env, all_versions=True, include_retired=True)}
+            )
             fields = dict(fields)
             name = fields.pop("name")
             if name in have:

@@ -312,10 +312,12 @@ class OptionsMixin:
         tag: str | None = None,
         all_versions: bool = False,
         name: str | None = None,
+        include_retired: bool = False,
     ) -> list[OptionRecord]:
         """Options matching all given filters, ordered by name (then version).
 
-        By default one record per name: the version its ``latest`` alias points at.
+        By default one record per name: the version its ``latest`` alias points at. Retired
+        versions (``optlib.library.retirement``) are left out unless ``include_retired``.
         """
         if kind is not None and kind not in OPTION_KINDS:
             raise InvalidInputError(
@@ -324,6 +326,8 @@ class OptionsMixin:
         where, params = [], []
         if not all_versions:
             where.append("o.id IN (SELECT option_id FROM aliases WHERE alias = 'latest')")
+        if not include_retired:
+            where.append("o.id NOT IN (SELECT option_id FROM option_retirements)")
         for col, value in (("env", env), ("kind", kind), ("name", name)):
             if value is not None:
                 where.append(f"o.{col} = ?")
@@ -341,7 +345,7 @@ class OptionsMixin:
     def versions(self, name: str) -> list[OptionRecord]:
         """Every version of ``name``, oldest first (NotFoundError if none)."""
         check_name(name)
-        out = self.find(name=name, all_versions=True)
+        out = self.find(name=name, all_versions=True, include_retired=True)
         if not out:
             raise self._unknown(name)
         return out

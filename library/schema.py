@@ -207,6 +207,25 @@ def _m0004_roles_evaluations(db: Database) -> None:
     )
 
 
+@migrations(name="0005_retirements")
+def _m0005_retirements(db: Database) -> None:
+    """Options taken out of service (``optlib retire``), without deleting anything.
+
+    ``option_retirements``: one row per retired option version, with why and when; removing the
+    row puts it back in service. Retrieval, index fits, streams and the default listings skip a
+    retired version; its record, weights, lineage and runs stay. Nothing else changes, so a file
+    of schema 4 reads the same after the migration."""
+    db.executescript(
+        """
+        CREATE TABLE IF NOT EXISTS option_retirements (
+            option_id INTEGER PRIMARY KEY REFERENCES options (id),
+            reason TEXT NOT NULL DEFAULT '',
+            retired_at TEXT NOT NULL
+        );
+        """
+    )
+
+
 MIGRATION_NAMES: tuple[str, ...] = tuple(m.name for m in migrations._migrations)
 SCHEMA_VERSION = len(MIGRATION_NAMES)
 """The schema version this code writes (``PRAGMA user_version``); one per migration."""

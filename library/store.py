@@ -10,10 +10,9 @@ process killed mid-write, or a bad argument, leaves either the whole change or n
 
 :class:`OptionLibrary` is the facade. This module holds opening, the schema and its migration,
 transactions, export/import and ``verify``; each other concern is a mixin in its own module:
-options, versions, aliases and refs (``options``), weights (``weights``), keys and indexes
-(``keys``), runs and artifacts (``runs``), lineage (``lineage``), roles and evaluations
-(``roles``). Records and validation live
-in ``records``, the file checks and connection set-up in ``connection``.
+options, versions, aliases, refs (``options``), weights (``weights``), keys, indexes (``keys``),
+runs, artifacts (``runs``), lineage (``lineage``), roles, evaluations (``roles``), retired
+versions (``retirement``); records and validation in ``records``, file checks in ``connection``.
 """
 
 from __future__ import annotations
@@ -61,13 +60,16 @@ from optlib.library.records import (
 from optlib.library.records import INT64_MAX as INT64_MAX
 from optlib.library.records import _check_alias as _check_alias
 from optlib.library.records import check_settable_alias as check_settable_alias
+from optlib.library.retirement import RetirementMixin
 from optlib.library.roles import RolesMixin
 from optlib.library.runs import RunsMixin
 from optlib.library.schema import APPLICATION_ID, MIGRATION_NAMES, SCHEMA_VERSION, migrations
 from optlib.library.weights import WeightsMixin
 
 
-class OptionLibrary(OptionsMixin, WeightsMixin, KeysMixin, RunsMixin, LineageMixin, RolesMixin):
+class OptionLibrary(
+    OptionsMixin, WeightsMixin, KeysMixin, RunsMixin, LineageMixin, RolesMixin, RetirementMixin
+):
     """A library file. Open it with :meth:`open` (a context manager); close it with :meth:`close`."""
 
     def __init__(self, conn: sqlite3.Connection, path: Path, *, readonly: bool) -> None:
@@ -407,12 +409,8 @@ class OptionLibrary(OptionsMixin, WeightsMixin, KeysMixin, RunsMixin, LineageMix
     # -- tables -----------------------------------------------------------------------------
     def table_counts(self) -> dict[str, int]:
         """Rows per table (for ``optlib ls``/status)."""
-        names = [
-            r[0]
-            for r in self.conn.execute(
-                "SELECT name FROM sqlite_master WHERE type = 'table' AND name NOT LIKE 'sqlite_%' ORDER BY name"
-            )
-        ]
+        tables = "SELECT name FROM sqlite_master WHERE type = 'table' AND name NOT LIKE 'sqlite_%'"
+        names = [r[0] for r in self.conn.execute(tables + " ORDER BY name")]
         return {n: self.conn.execute(f'SELECT COUNT(*) FROM "{n}"').fetchone()[0] for n in names}
 
     def verify(self) -> list[str]:

@@ -109,6 +109,14 @@ def load_index(
         known = [r for r in order if r in pos] + [r for r in refs if r not in set(order)]
         keys = np.asarray(keys)[[pos[r] for r in known]]
         refs = known
+    retired = lib.retirements(refs) if refs else {}
+    if retired:  # taken out of service since the fit: never offered (library/retirement.py)
+        keep = [i for i, r in enumerate(refs) if r not in retired]
+        if not keep:
+            raise NotFoundError(
+                f"every option of index {name!r} is retired (run: optlib index fit --env {env})"
+            )
+        keys, refs = np.asarray(keys)[keep], [refs[i] for i in keep]
     roles = lib.roles(refs) if refs else {}
     success = lib.success(refs) if refs else {}
     return RetrievalIndex(

@@ -6,6 +6,7 @@ import re
 from pathlib import Path
 
 from optlib.cli import library as cli_library
+from optlib.cli import retire as cli_retire
 from optlib.library import OptionLibrary
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "library.md"
@@ -52,6 +53,7 @@ def test_doc_lists_every_command_and_method():
         cli_library.import_cmd,
         cli_library.query_cmd,
         cli_library.check_cmd,
+        cli_retire.retire_cmd,
     ):
         assert f"`optlib {cmd.name}" in text, cmd.name
         for param in cmd.params:

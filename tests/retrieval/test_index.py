@@ -291,3 +291,25 @@ def test_gap_prior_sends_a_new_key_where_the_library_lacks(gapped):
     assert affinity("hammer") >= 0.5 and affinity("bridge") <= 0.2
     got = retrieve(lib, "craftworld", "hammer", seed=4243)
     assert rec.ref in {r.ref for r in got}
+
+
+def test_a_retired_option_is_never_offered_nor_fitted(tmp_path):
+    with OptionLibrary.open(tmp_path / "lib.db") as lib:
+        fit_index(lib, "craftworld", tasks=60, epochs=2, eval_tasks=5, seed=5)
+        before = retrieve(lib, "craftworld", "bridge", seed=3, top_p=1.0)
+        assert "get_iron@1" in [r.ref for r in before]
+        lib.retire("get_iron", reason="test")
+        idx = load_index(lib, "craftworld")
+        assert "get_iron@1" not in idx.refs and len(idx.refs) == 14
+        after = retrieve(lib, "craftworld", "bridge", seed=3, top_p=1.0)
+        assert "get_iron@1" not in [r.ref for r in after]
+        kept = {r.ref: r.prob for r in before if r.ref != "get_iron@1"}
+        assert {r.ref: r.prob for r in after} == pytest.approx(kept)  # the others as before
+        fit_index(lib, "craftworld", tasks=60, epochs=2, eval_tasks=5, seed=5)  # a refit
+        assert "get_iron@1" not in lib.keys("craftworld")[0]
+        lib.unretire("get_iron")
+        assert "get_iron@1" not in load_index(lib, "craftworld").refs  # until the next fit
+        for ref in load_index(lib, "craftworld").refs:
+            lib.retire(ref)
+        with pytest.raises(NotFoundError, match="every option of index 'craftworld' is retired"):
+            load_index(lib, "craftworld")

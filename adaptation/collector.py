@@ -16,6 +16,7 @@ differ only in what they keep of a :class:`Decision`. Two kinds of envs sit behi
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -211,6 +212,15 @@ class BatchedSMDPEnvs:
         return out
 
 
+@functools.cache
+def _constant(n: int, value: float, dtype: str) -> np.ndarray:
+    """``n`` copies of ``value``, read-only: one array for every step, as nothing writes into a
+    decision's rows (the rollout buffer copies them)."""
+    out = np.full(n, value, dtype=dtype)
+    out.flags.writeable = False
+    return out
+
+
 class BatchedEnvs:
     """The flat agent's batched env (``gym.make_vec``, same-step autoreset): every decision is
     one primitive step of every world."""
@@ -239,9 +249,9 @@ class BatchedEnvs:
         raw = np.asarray(r, dtype=np.float64)
         return {
             "rewards": raw,
-            "discounts": np.full(n, self.gamma, dtype=np.float32),
+            "discounts": _constant(n, float(self.gamma), "float32"),
             "env_rewards": raw,
-            "durations": np.ones(n, dtype=np.int64),
+            "durations": _constant(n, 1, "int64"),
             "terminated": te,
             "truncated": tr,
             "ended": ended,
@@ -308,7 +318,7 @@ class Collector:
         read an env's state at the decision)."""
         agent = self.agent
         n = len(obs)
-        active = np.ones(n, dtype=bool) if active is None else active
+        active = _constant(n, True, "bool") if active is None else active
         masks = self.option_masks()
         base_masks = self.noop.masks() if self.noop is not None else None
         choices, base_actions = agent.act(obs, self.rng, masks, base_masks, self.greedy)

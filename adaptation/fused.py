@@ -31,6 +31,8 @@ one pass.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import torch
 
@@ -120,11 +122,11 @@ class FirstLayer:
         row_step)``, made ready for the lazy update if a fresh start, a load or an eager step
         changed it (and kept while it stays the same tensors)."""
         state = self.opt.state[self.weight]
-        keys = ("step", "square_avg", "row_step")
-        if self._views is not None and all(
-            state.get(k) is t for k, t in zip(keys, self._tensors, strict=True)
-        ):
-            return self._views
+        if self._views is not None:  # unrolled: this runs twice per update
+            step, sq, rows = self._tensors
+            get = state.get
+            if get("step") is step and get("square_avg") is sq and get("row_step") is rows:
+                return self._views
         if not state:
             state["step"] = torch.zeros(())
             state["square_avg"] = torch.zeros_like(self.weight)  # input-major, as the weight
@@ -189,14 +191,17 @@ class SmallLayers:
         ]
         self.steps: list[np.ndarray] = []
         """numpy views of the optimizer's step counts, one per parameter."""
+        self._adopted: tuple[Any, list[tuple[dict, torch.Tensor]]] = ({}, [])
+        """(the optimizer's state, [(each parameter's state, its square average)]) when last
+        adopted: unchanged objects mean nothing replaced them since."""
 
     def _adopt(self) -> None:
         """Point the optimizer's square averages at this object's memory (after a fresh start,
         a load or an eager step that replaced them), keeping what the state held."""
-        states = [self.opt.state[p] for p in self.params]
-        if all(st.get("square_avg") is sq for st, sq in zip(states, self.sq_tensors, strict=True)):
-            if self.steps:
+        if self.steps and self.opt.state is self._adopted[0]:  # the same states as last time?
+            if all(st.get("square_avg") is sq for st, sq in self._adopted[1]):
                 return
+        states = [self.opt.state[p] for p in self.params]
         for st, sq in zip(states, self.sq_tensors, strict=True):
             if not st:
                 st["step"] = torch.zeros(())
@@ -204,6 +209,7 @@ class SmallLayers:
                 sq.copy_(st.get("square_avg", torch.zeros_like(sq)))
                 st["square_avg"] = sq
         self.steps = [st["step"].numpy() for st in states]
+        self._adopted = (self.opt.state, list(zip(states, self.sq_tensors, strict=True)))
 
     def gather(self, grads: list[np.ndarray]) -> np.ndarray:
         """The parameters' gradients (one each, in order) as one flat array (reused memory)."""

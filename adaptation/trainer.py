@@ -387,7 +387,7 @@ class Trainer:
                 d.masks,
                 d.base_masks,
             )
-            np.add.at(self.choice_counts, d.choices, 1)
+            self.choice_counts += np.bincount(d.choices, minlength=len(self.choice_counts))
             self.obs = d.new_obs
             self.step += N
         if cfg.masks.bootstrap:

@@ -1,9 +1,10 @@
-"""Inspection commands of the option store: ``init``, ``migrate``, ``ls``, ``show``, ``lineage``,
-``alias``, ``export``, ``import``, ``query``, ``check``, and the benchmark ``bench library``.
+"""Inspection commands of the option store: ``init``, ``migrate``, ``ls``, ``show``, ``alias``,
+``export``, ``import``, ``query``, ``check``, and the benchmark ``bench library`` (``lineage``
+and ``retire`` have modules of their own).
 
 Every command takes ``--db PATH`` (env ``OPTLIB_DB``, default ``./optlib.db``) and opens it
 through :func:`optlib.cli._common.open_library`: only ``init`` creates a file, the others refuse
-a missing one; the commands that only read (``ls``, ``show``, ``lineage``, ``export``,
+a missing one; the commands that only read (``ls``, ``show``, ``export``,
 ``query``, ``check``) open it read-only and never write; the others refuse a damaged file.
 """
 
@@ -14,7 +15,6 @@ import math
 import os
 import re
 import sqlite3
-import sys
 import time
 from typing import Any
 
@@ -201,63 +201,6 @@ def show_cmd(ref: str, db: str | None, as_json: bool) -> None:
         )
     echo_safe(f"{'lineage':<19} {json.dumps(out['lineage'], sort_keys=True)}")
     echo_safe(f"{'retired':<19} {retired_text(out['retired'])}")
-
-
-def _lineage_lines(tree: dict) -> list[str]:
-    """Parents first: a node's ancestors are printed above it, one indent deeper (a walk with
-    its own stack, so thousands of generations print)."""
-    lines: list[str] = []
-    stack: list[tuple[dict, int, bool]] = [(tree, 0, False)]
-    while stack:
-        node, depth, parents_done = stack.pop()
-        if not parents_done:
-            stack.append((node, depth, True))
-            stack.extend((p, depth + 1, False) for p in reversed(node["parents"]))
-            continue
-        lines.append(_lineage_line(node, depth))
-    return lines
-
-
-def _lineage_line(node: dict, depth: int) -> str:
-    lin = node.get("lineage", {})
-    bits = [f"{k}={lin[k]}" for k in ("task", "run_id", "seed", "steps") if lin.get(k) is not None]
-    if lin.get("learner"):  # how the annexed skill was learnt: an RL run or a named tool
-        bits.append(f"learnt by {lin['learner']}")
-    if lin.get("replaces"):  # annex --force: the version it supersedes
-        bits.append(f"replaces {lin['replaces']}")
-    if node.get("missing"):
-        bits.append("(not in this library)")
-    if node.get("repeat"):
-        bits.append("(shown above)")
-    if lin.get("code_version"):
-        bits.append(f"code={lin['code_version']}")
-    # ┌─ : the line connects down to the option this parent led to.
-    prefix = "   " * (depth - 1) + "┌─ " if depth else ""
-    return safe_text(f"{prefix}{node['ref']}  {' '.join(bits)}".rstrip())
-
-
-@click.command("lineage")
-@click.argument("ref")
-@db_option
-@json_option
-def lineage_cmd(ref: str, db: str | None, as_json: bool) -> None:
-    """Show an option's ancestry as a tree, parents first (each above the option it led to)."""
-    with _open(db, readonly=True) as lib:
-        tree = lib.lineage(ref)
-    if as_json:
-        # nested JSON as deep as the ancestry: room for a few frames per generation
-        limit, stack, depth = sys.getrecursionlimit(), [(tree, 1)], 1
-        while stack:
-            node, d = stack.pop()
-            depth = max(depth, d)
-            stack.extend((p, d + 1) for p in node["parents"])
-        sys.setrecursionlimit(max(limit, 4 * depth + 1000))
-        try:  # indented, a deep tree's text would grow with the square of its depth
-            emit_json(tree, indent=2 if depth <= 64 else None)
-        finally:
-            sys.setrecursionlimit(limit)
-        return
-    click.echo("\n".join(_lineage_lines(tree)))
 
 
 @click.command("alias")
@@ -494,7 +437,7 @@ def bench_library_cmd(n_options: int, dim: int, batch: int, seed: int, as_json: 
 def register(cli: click.Group) -> None:
     from optlib.cli.bench import bench
 
-    commands = (init_cmd, migrate_cmd, ls_cmd, show_cmd, lineage_cmd, alias_cmd, export_cmd)
+    commands = (init_cmd, migrate_cmd, ls_cmd, show_cmd, alias_cmd, export_cmd)
     for cmd in (*commands, import_cmd, query_cmd, check_cmd):
         cli.add_command(cmd)
     bench.add_command(bench_library_cmd)

@@ -85,12 +85,14 @@ class LineageMixin:
         again (two parents sharing a grandparent), it appears as ``{"ref", "repeat": True,
         "lineage": {}, "parents": []}``, so the tree grows with the library, not with the
         number of paths through it (which doubles each generation). A parent that is not in
-        this library (e.g. after an import) appears as ``{"ref", "missing": True, ...}``.
+        this library (e.g. after an import) appears as ``{"ref", "missing": True, ...}``, and
+        a retired version (``optlib.library.retirement``) carries ``"retired": True``.
         The walk keeps its own stack: a chain of thousands of generations is fine.
         """
         row = self._row(ref)
         root: dict[str, Any] = {"ref": f"{row['name']}@{row['version']}", "parents": []}
         expanded: set[int] = set()
+        retired = {r[0] for r in self.conn.execute("SELECT option_id FROM option_retirements")}
         stack: list[tuple[int, dict[str, Any]]] = [(row["id"], root)]
         while stack:
             option_id, node = stack.pop()
@@ -99,6 +101,8 @@ class LineageMixin:
                 continue
             expanded.add(option_id)
             node["lineage"] = lin = self._lineage_row(option_id)
+            if option_id in retired:
+                node["retired"] = True
             todo = []
             for parent in lin.get("parents", []):
                 try:

@@ -69,3 +69,13 @@ def test_bad_input_exit_2_one_line_unchanged(capsys, filled, args, match):  # no
 def test_a_missing_library_is_not_created(capsys, tmp_path):
     rc, _, err = run(capsys, "retire", "get_wood", "--db", str(tmp_path / "none.db"))
     assert rc == 2 and "does not exist" in err and not (tmp_path / "none.db").exists()
+
+
+def test_lineage_marks_a_retired_ancestor(capsys, filled):  # noqa: F811
+    assert main(["retire", "get_wood@1", "--db", str(filled)]) == 0
+    rc, out, _ = run(capsys, "lineage", "make_plank", "--db", str(filled))
+    marked = [ln for ln in out.splitlines() if "(retired)" in ln]
+    assert rc == 0 and marked and all("get_wood@1" in ln for ln in marked)
+    rc, out, _ = run(capsys, "lineage", "make_plank", "--db", str(filled), "--json")
+    tree = json.loads(out)
+    assert "retired" not in tree and tree["parents"][0] == {**tree["parents"][0], "retired": True}

@@ -6,6 +6,7 @@ import re
 from pathlib import Path
 
 from optlib.cli import library as cli_library
+from optlib.cli import lineage as cli_lineage
 from optlib.cli import retire as cli_retire
 from optlib.library import OptionLibrary
 
@@ -47,7 +48,7 @@ def test_doc_lists_every_command_and_method():
         cli_library.migrate_cmd,
         cli_library.ls_cmd,
         cli_library.show_cmd,
-        cli_library.lineage_cmd,
+        cli_lineage.lineage_cmd,
         cli_library.alias_cmd,
         cli_library.export_cmd,
         cli_library.import_cmd,

@@ -220,6 +220,15 @@ def loop_dir(d: Path) -> None:
     os.symlink(d / "loop", d / "loop2")
 
 
+def retired_evil(d: Path) -> None:
+    """The good library with ``evil`` retired for a reason that holds terminal escapes."""
+    from optlib.library import OptionLibrary
+
+    good(d)
+    with OptionLibrary.open(d / "lib.db") as lib:
+        lib.retire("evil", reason="\x1b]52;c;cGF3bmVk\x07\x9b2J\u202e")
+
+
 def both(*setups: Callable[[Path], None]) -> Callable[[Path], None]:
     def setup(d: Path) -> None:
         for s in setups:
@@ -534,12 +543,14 @@ READS = [
     ["lineage", "wood2"],
     ["export", "wood2", "{tmp}/out.zip"],
     ["query", "SELECT name, version FROM options"],
+    ["ls", "--retired", "--json"],
 ]
 WRITES = [
     ["alias", "get_wood", "stable"],
     ["import", "{tmp}/in.zip"],
     ["init"],
     ["migrate"],
+    ["retire", "get_wood", "--reason", "a sweep"],
 ]
 CHECK = [["check"]]
 TRAIN = ["train", "--env", "craftworld", "--task", "plank", "--options", "get_wood"]
@@ -713,6 +724,10 @@ CLASSES: dict[str, list[Case]] = {
         Case(["ls", "--all", *DB], good, expect="ok", check=no_terminal_escapes),
         Case(["ls", "--tag", "t\x1b[2J", *DB], good, expect="ok", check=no_terminal_escapes),
         Case(["lineage", "evil", *DB], good, expect="ok", check=no_terminal_escapes),
+        *[
+            Case([*a, *DB], retired_evil, expect="ok", check=no_terminal_escapes)
+            for a in (["ls", "--retired"], ["ls", "--all"], ["show", "evil"], ["lineage", "evil"])
+        ],
         Case(
             ["query", "SELECT description, tags FROM options", *DB],
             good,
@@ -728,6 +743,8 @@ CLASSES: dict[str, list[Case]] = {
         ),
         Case(["show", "\x1b[31mred", *DB], good, check=no_terminal_escapes),
         Case(["alias", "get_wood", "\x1b[2J", *DB], good),
+        Case(["retire", "\x1b[31mred", *DB], good, check=no_terminal_escapes),
+        Case(["retire", "get_wood", "--reason", "\x1b]52;c;cGF3bmVk\x07\udc80", *DB], good),
         Case(["export", "wood2", "{tmp}/\x1b[2J.zip", *DB], good, expect="ok"),
     ],
     # Numbers beyond int64, versions not in ASCII digits, limits out of range.
@@ -750,6 +767,8 @@ CLASSES: dict[str, list[Case]] = {
         ],
         Case(["alias", f"get_wood@{HUGE}", "x", *DB], good),
         Case(["alias", "get_wood@\u0661", "x", *DB], good),
+        Case(["retire", f"get_wood@{HUGE}", *DB], good),
+        Case(["retire", "get_wood@\u0661", "--undo", *DB], good),
         Case(["export", f"get_wood@{HUGE}", "{tmp}/x.zip", *DB], good),
         Case(["annex", HUGE, *DB], good),
         Case(["annex", "-" + HUGE, *DB], good),
@@ -865,6 +884,8 @@ CLASSES: dict[str, list[Case]] = {
         ],
         Case(["show", *DB], good),
         Case(["alias", "get_wood", *DB], good),
+        Case(["retire", *DB], good),
+        Case(["retire", "get_wood", "--reason", *DB], good),
         Case(["export", "wood2", *DB], good),
         Case(["import", *DB], good),
         Case(["query", *DB], good),
@@ -883,6 +904,7 @@ CLASSES: dict[str, list[Case]] = {
         *[Case([*a, *DB], good, expect="ok") for a in READS],
         Case(["ls", "--env", "CraftWorld", *DB], good, expect="ok"),
         Case(["alias", "get_wood", "stable", *DB], good, expect="ok"),
+        Case(["retire", "get_wood", "--reason", "\x1b[2J", *DB], good, expect="ok"),
         Case(["import", "{tmp}/in.zip", *DB], exported, expect="ok", check=imported("wood2")),
         Case(
             ["export", "wood2", "{tmp}/kept.zip", "--force", *DB],

@@ -74,6 +74,18 @@ class LineageMixin:
         out.update(_loads(f"{what}: extra", row["extra"]))
         return out
 
+    def annexed_from(self) -> dict[int, list[str]]:
+        """Run id -> the exact refs of the options whose lineage names that run (what a training
+        run's annexation, a stream step or an import recorded), oldest first."""
+        out: dict[int, list[str]] = {}
+        for r in named_rows(
+            self.conn,
+            "SELECT l.run_id AS run_id, o.name AS name, o.version AS version FROM lineage l "
+            "JOIN options o ON o.id = l.option_id WHERE l.run_id IS NOT NULL ORDER BY o.id",
+        ):
+            out.setdefault(r["run_id"], []).append(f"{r['name']}@{r['version']}")
+        return out
+
     def lineage_record(self, ref: str) -> dict[str, Any]:
         """The option's own lineage record (parents, task, run...), without its ancestors'."""
         return self._lineage_row(self._row(ref)["id"])

@@ -544,6 +544,7 @@ READS = [
     ["export", "wood2", "{tmp}/out.zip"],
     ["query", "SELECT name, version FROM options"],
     ["ls", "--retired", "--json"],
+    ["runs", "--json"],
 ]
 WRITES = [
     ["alias", "get_wood", "stable"],

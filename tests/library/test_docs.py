@@ -8,6 +8,7 @@ from pathlib import Path
 from optlib.cli import library as cli_library
 from optlib.cli import lineage as cli_lineage
 from optlib.cli import retire as cli_retire
+from optlib.cli import runs as cli_runs
 from optlib.library import OptionLibrary
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "library.md"
@@ -55,6 +56,7 @@ def test_doc_lists_every_command_and_method():
         cli_library.query_cmd,
         cli_library.check_cmd,
         cli_retire.retire_cmd,
+        cli_runs.runs_cmd,
     ):
         assert f"`optlib {cmd.name}" in text, cmd.name
         for param in cmd.params:

@@ -169,7 +169,8 @@ def ls_cmd(
 @db_option
 @json_option
 def show_cmd(ref: str, db: str | None, as_json: bool) -> None:
-    """Show one option: its record, aliases, weights and lineage."""
+    """Show one option: its record, aliases, role, recorded success, weights, lineage and
+    whether it is retired."""
     with _open(db, readonly=True) as lib:
         rec = lib.get(ref)
         out = rec.to_dict()
@@ -177,12 +178,23 @@ def show_cmd(ref: str, db: str | None, as_json: bool) -> None:
         out["weights"] = lib.weights_info(rec.ref)
         out["lineage"] = lib.lineage_record(rec.ref)  # its own: the tree is `optlib lineage`
         out["retired"] = lib.retirements([rec.ref]).get(rec.ref)
+        # what retrieval reads: one option per role, the most reliable one (retrieval.md)
+        out["role"] = lib.role_records([rec.ref])[rec.ref]
+        out["success"] = lib.success([rec.ref])[rec.ref]
     if as_json:
         emit_json(out)
         return
     for key in ("ref", "env", "kind", "description", "abstraction", "created_at"):
         echo_safe(f"{key:<19} {out[key]}")
     echo_safe(f"{'aliases':<19} {', '.join(out['aliases']) or '-'}")
+    role, success = out["role"], out["success"]
+    whence = (
+        role["source"]
+        if role["from"] in (None, rec.ref)
+        else f"{role['source']}, of {role['from']}"
+    )
+    echo_safe(f"{'role':<19} {role['role']} ({whence})")
+    echo_safe(f"{'success':<19} {'-' if success is None else f'{success:.3f}'}")
     echo_safe(f"{'tags':<19} {', '.join(out['tags']) or '-'}")
     # json.dumps escapes control characters itself (as \u001b)
     for key in ("abstraction_params", "action_space", "initiation", "termination", "metadata"):

@@ -365,3 +365,17 @@ def test_check_finds_a_key_holding_nan(capsys, filled):
         conn.execute("UPDATE keys SET vector = ?", (np.array([1, np.nan, 1, 1], "<f4").tobytes(),))
     line = fails(capsys, "check", "--db", str(filled), match="holds NaN or inf")
     assert "key of get_wood@1 in index 'craftworld'" in line
+
+
+def test_show_gives_the_role_and_success_that_retrieval_reads(capsys, filled):
+    with OptionLibrary.open(filled) as lib:
+        lib.set_role("get_wood@1", "chop")
+        lib.record_evaluation("get_wood@2", 0.75, episodes=40)
+    rc, out, _ = run(capsys, "show", "get_wood@2", "--db", str(filled))
+    lines = {ln[:19].strip(): ln[20:] for ln in out.splitlines()}
+    assert rc == 0 and lines["role"] == "chop (declared, of get_wood@1)"
+    assert lines["success"] == "0.750"
+    rc, out, _ = run(capsys, "show", "make_plank", "--db", str(filled), "--json")
+    got = json.loads(out)
+    assert got["role"]["role"] == "make_plank" and got["role"]["source"] == "name"
+    assert got["success"] is None and got["retired"] is None

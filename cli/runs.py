@@ -58,9 +58,9 @@ def runs_cmd(
     ):
         have = sorted({str(getattr(r, field)) for r in runs if getattr(r, field) is not None})
         if value is not None and value not in have:
-            known = ", ".join(have) or "none"
+            known = ", ".join(have[:20]) + (f" and {len(have) - 20} more" if len(have) > 20 else "")
             raise InvalidInputError(
-                f"no run has {flag} {safe_text(repr(value)[:80])} (the library's: {known})"
+                f"no run has {flag} {safe_text(repr(value)[:80])} (runs have: {known or 'none'})"
             )
         if value is not None:
             runs = [r for r in runs if getattr(r, field) == value]

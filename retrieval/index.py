@@ -109,8 +109,8 @@ def load_index(
         known = [r for r in order if r in pos] + [r for r in refs if r not in set(order)]
         keys = np.asarray(keys)[[pos[r] for r in known]]
         refs = known
-    retired = lib.retirements(refs) if refs else {}
-    if retired:  # taken out of service since the fit: never offered (library/retirement.py)
+    retired = lib.retirements()  # every retired ref (few): no resolving of a big index's refs
+    if retired.keys() & set(refs):  # out of service since the fit: never offered
         keep = [i for i, r in enumerate(refs) if r not in retired]
         if not keep:
             raise NotFoundError(

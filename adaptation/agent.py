@@ -11,7 +11,6 @@
 
 from __future__ import annotations
 
-import functools
 from typing import Any
 
 import numpy as np
@@ -41,14 +40,6 @@ __all__ = [
     "pick",
     "sample_categorical",
 ]
-
-
-@functools.cache
-def _zeros(n: int) -> np.ndarray:
-    """``n`` int64 zeros, read-only: the flat agent's choices (the base) at every step."""
-    out = np.zeros(n, dtype=np.int64)
-    out.flags.writeable = False
-    return out
 
 
 class AugmentedAgent:
@@ -168,7 +159,7 @@ class AugmentedAgent:
         """
         if self.fused is not None:  # numpy only: no autograd to switch off
             probs = self.fused.probs(obs, None if base_mask is None else np.asarray(base_mask))
-            return _zeros(len(obs)), pick(probs, rng, greedy)  # one choice: the base
+            return np.zeros(len(obs), dtype=np.int64), pick(probs, rng, greedy)
         return self._act_torch(obs, rng, mask, base_mask, greedy)
 
     @torch.no_grad()

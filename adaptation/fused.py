@@ -31,8 +31,6 @@ one pass.
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 import torch
 
@@ -191,17 +189,14 @@ class SmallLayers:
         ]
         self.steps: list[np.ndarray] = []
         """numpy views of the optimizer's step counts, one per parameter."""
-        self._adopted: tuple[Any, list[tuple[dict, torch.Tensor]]] = ({}, [])
-        """(the optimizer's state, [(each parameter's state, its square average)]) when last
-        adopted: unchanged objects mean nothing replaced them since."""
 
     def _adopt(self) -> None:
         """Point the optimizer's square averages at this object's memory (after a fresh start,
         a load or an eager step that replaced them), keeping what the state held."""
-        if self.steps and self.opt.state is self._adopted[0]:  # the same states as last time?
-            if all(st.get("square_avg") is sq for st, sq in self._adopted[1]):
-                return
         states = [self.opt.state[p] for p in self.params]
+        if all(st.get("square_avg") is sq for st, sq in zip(states, self.sq_tensors, strict=True)):
+            if self.steps:
+                return
         for st, sq in zip(states, self.sq_tensors, strict=True):
             if not st:
                 st["step"] = torch.zeros(())
@@ -209,7 +204,6 @@ class SmallLayers:
                 sq.copy_(st.get("square_avg", torch.zeros_like(sq)))
                 st["square_avg"] = sq
         self.steps = [st["step"].numpy() for st in states]
-        self._adopted = (self.opt.state, list(zip(states, self.sq_tensors, strict=True)))
 
     def gather(self, grads: list[np.ndarray]) -> np.ndarray:
         """The parameters' gradients (one each, in order) as one flat array (reused memory)."""

@@ -56,14 +56,16 @@ def runs_cmd(
         ("--env", env, "env"),
         ("--task", task, "task"),
     ):
-        have = sorted({str(getattr(r, field)) for r in runs if getattr(r, field) is not None})
-        if value is not None and value not in have:
+        if value is None:
+            continue
+        matched = [r for r in runs if getattr(r, field) == value]
+        if not matched:
+            have = sorted({str(getattr(r, field)) for r in runs if getattr(r, field) is not None})
             known = ", ".join(have[:20]) + (f" and {len(have) - 20} more" if len(have) > 20 else "")
             raise InvalidInputError(
                 f"no run has {flag} {safe_text(repr(value)[:80])} (runs have: {known or 'none'})"
             )
-        if value is not None:
-            runs = [r for r in runs if getattr(r, field) == value]
+        runs = matched
     if as_json:
         emit_json([{**r.to_dict(), "options": annexed.get(r.id, [])} for r in runs])
         return

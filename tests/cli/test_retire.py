@@ -10,16 +10,10 @@ import pytest
 from optlib.cli.main import main
 from optlib.library.retirement import MAX_REASON
 
-from ..library.conftest import filled, snapshot  # noqa: F401  (the fixture)
+from .conftest import run, snapshot
 
 
-def run(capsys, *args: str) -> tuple[int, str, str]:
-    rc = main(list(args))
-    out, err = capsys.readouterr()
-    return rc, out, err
-
-
-def test_retire_list_show_and_undo(capsys, filled):  # noqa: F811
+def test_retire_list_show_and_undo(capsys, filled):
     db = str(filled)
     rc, out, _ = run(capsys, "retire", "get_wood", "--reason", "copies an older one", "--db", db)
     assert rc == 0 and out.strip() == "get_wood@2 retired; get_wood@latest -> get_wood@1"
@@ -55,7 +49,7 @@ def test_retire_list_show_and_undo(capsys, filled):  # noqa: F811
         (["retire", "get_wood", "--reason", "x" * (MAX_REASON + 1)], "at most"),
     ],
 )
-def test_bad_input_exit_2_one_line_unchanged(capsys, filled, args, match):  # noqa: F811
+def test_bad_input_exit_2_one_line_unchanged(capsys, filled, args, match):
     assert main(["retire", "get_wood@1", "--db", str(filled)]) == 0
     capsys.readouterr()
     before = snapshot(filled)
@@ -71,7 +65,7 @@ def test_a_missing_library_is_not_created(capsys, tmp_path):
     assert rc == 2 and "does not exist" in err and not (tmp_path / "none.db").exists()
 
 
-def test_lineage_marks_a_retired_ancestor(capsys, filled):  # noqa: F811
+def test_lineage_marks_a_retired_ancestor(capsys, filled):
     assert main(["retire", "get_wood@1", "--db", str(filled)]) == 0
     rc, out, _ = run(capsys, "lineage", "make_plank", "--db", str(filled))
     marked = [ln for ln in out.splitlines() if "(retired)" in ln]

@@ -8,16 +8,10 @@ import json
 from optlib.cli.main import main
 from optlib.library import OptionLibrary
 
-from ..library.conftest import filled  # noqa: F401  (the fixture)
+from .conftest import run
 
 
-def run(capsys, *args: str) -> tuple[int, str, str]:
-    rc = main(list(args))
-    out, err = capsys.readouterr()
-    return rc, out, err
-
-
-def test_runs_lists_each_run_with_what_it_left(capsys, filled):  # noqa: F811
+def test_runs_lists_each_run_with_what_it_left(capsys, filled):
     db = str(filled)
     with OptionLibrary.open(filled) as lib:
         fit = lib.add_run(kind="index-fit", env="craftworld", task=None, config={}, seed=0)
@@ -37,7 +31,7 @@ def test_runs_lists_each_run_with_what_it_left(capsys, filled):  # noqa: F811
     assert [ln.split()[0] for ln in out.splitlines()[2:]] == ["1"]
 
 
-def test_a_filter_no_run_matches_is_one_line_listing_the_runs(capsys, filled):  # noqa: F811
+def test_a_filter_no_run_matches_is_one_line_listing_the_runs(capsys, filled):
     for flag, value, listed in (
         ("--kind", "trian", "train"),
         ("--env", "kitchen", "craftworld"),

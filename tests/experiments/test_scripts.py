@@ -28,6 +28,7 @@ SCRIPTS = {
     "kind_embedding.py": ["4", "plank", "get_wood", "300", "0"],
     "observation_extras.py": ["facing", "plank", "get_wood", "300", "default"],
     "profile_hierarchical.py": ["300"],
+    "run_digest.py": ["300", "300"],
     "first_layer_sums.py": ["600"],
     "neural_batch.py": ["12", "2"],
     "smdp_batched.py": ["300", "1", "4"],
@@ -63,6 +64,9 @@ def test_script_runs_with_a_tiny_budget(script, tmp_path):
     if script == "torch_threads.py":  # same seed, same thread count: the same run
         assert out["repeatable"] and len(out["seconds_two_threads"]) == 2
         assert out["best_one_over_two"] > 0
+    if script == "run_digest.py":  # a digest per agent, of the steps asked for
+        for agent in ("flat", "hierarchical"):
+            assert out[agent]["steps"] >= 300 and len(out[agent]["digest"]) == 16
     if script == "profile_hierarchical.py":  # the three first layers compute the same sums
         assert out["top_ops"] and out["first_layer"]["max_abs_difference"] < 1e-4
         assert all(out["first_layer"][k] > 0 for k in ("dense_us", "first_layer_us"))

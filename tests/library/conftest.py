@@ -1,4 +1,5 @@
-"""Fixtures of the library tests: a filled library and a snapshot of every row in a file."""
+"""Fixtures of the library tests: a filled library, a snapshot of every row in a file, and files
+of an older schema (their migration tests)."""
 
 from __future__ import annotations
 
@@ -6,8 +7,31 @@ import sqlite3
 
 import numpy as np
 import pytest
+from sqlite_utils import Database
 
-from optlib.library import OptionLibrary
+from optlib.library import SCHEMA_VERSION, OptionLibrary, SchemaVersionError
+from optlib.library.schema import APPLICATION_ID, MIGRATION_NAMES, migrations
+
+
+def older_file(path, before: str) -> Database:
+    """A library file of the schema before migration ``before`` (the caller adds its rows and
+    closes it)."""
+    db = Database(path)
+    migrations.apply(db, stop_before=before)
+    db.execute(f"PRAGMA user_version = {MIGRATION_NAMES.index(before)}")
+    db.execute(f"PRAGMA application_id = {APPLICATION_ID}")
+    return db
+
+
+def open_migrated(path, from_version: int) -> OptionLibrary:
+    """The older file at ``path`` opened as a write opens it, once a read has refused it: the
+    open migrates it to this schema, recording every migration."""
+    with pytest.raises(SchemaVersionError, match="migrate"):
+        OptionLibrary.open(path, readonly=True)
+    lib = OptionLibrary.open(path)
+    assert lib.migrated_from == from_version and lib.schema_version == SCHEMA_VERSION
+    assert [m["name"] for m in lib.applied_migrations()] == list(MIGRATION_NAMES)
+    return lib
 
 
 def snapshot(path) -> list[str]:

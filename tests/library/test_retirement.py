@@ -6,15 +6,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from sqlite_utils import Database
 
 from optlib.core.errors import InvalidInputError, NotFoundError
-from optlib.library import SCHEMA_VERSION, OptionLibrary, ReadOnlyError, SchemaVersionError
+from optlib.library import OptionLibrary, ReadOnlyError
 from optlib.library.builtins import register_options
 from optlib.library.retirement import MAX_REASON
-from optlib.library.schema import MIGRATION_NAMES, migrations
 
-from .conftest import snapshot
+from .conftest import older_file, open_migrated, snapshot
 
 
 def refs(recs) -> list[str]:
@@ -94,10 +92,7 @@ def test_init_leaves_a_retired_pre_encoded_option_retired(db_file):
 
 
 def test_schema_4_file_is_migrated_and_reads_as_before(db_file):
-    db = Database(db_file)
-    migrations.apply(db, stop_before="0005_retirements")
-    db.execute("PRAGMA user_version = 4")
-    db.execute(f"PRAGMA application_id = {0x4F50544C}")
+    db = older_file(db_file, "0005_retirements")
     for v in (1, 2):
         db.execute(
             "INSERT INTO options (name, version, env, kind, created_at) "
@@ -112,11 +107,7 @@ def test_schema_4_file_is_migrated_and_reads_as_before(db_file):
         "VALUES (1, 'chop', 'declared', 'then')"
     )
     db.close()
-    with pytest.raises(SchemaVersionError, match="migrate"):
-        OptionLibrary.open(db_file, readonly=True)
-    with OptionLibrary.open(db_file) as lib:
-        assert lib.migrated_from == 4 and lib.schema_version == SCHEMA_VERSION
-        assert [m["name"] for m in lib.applied_migrations()] == list(MIGRATION_NAMES)
+    with open_migrated(db_file, 4) as lib:
         assert refs(lib.find()) == ["get_wood@2"] and lib.retirements() == {}
         assert lib.roles(["get_wood@1"]) == {"get_wood@1": "chop"}
         assert lib.retire("get_wood")["latest"] == "get_wood@1"

@@ -7,11 +7,11 @@ import sqlite3
 
 import numpy as np
 import pytest
-from sqlite_utils import Database
 
 from optlib.core.errors import InvalidInputError, NotFoundError
-from optlib.library import SCHEMA_VERSION, OptionLibrary, ReadOnlyError, SchemaVersionError
-from optlib.library.schema import MIGRATION_NAMES, migrations
+from optlib.library import OptionLibrary, ReadOnlyError
+
+from .conftest import older_file, open_migrated
 
 
 @pytest.fixture
@@ -144,10 +144,7 @@ def test_read_only_library_refuses_role_writes(db_file):
 
 def test_schema_3_file_is_migrated_and_reads_as_before(db_file):
     # a library of the previous schema with an option, a key and an index
-    db = Database(db_file)
-    migrations.apply(db, stop_before="0004_roles_evaluations")
-    db.execute("PRAGMA user_version = 3")
-    db.execute(f"PRAGMA application_id = {0x4F50544C}")
+    db = older_file(db_file, "0004_roles_evaluations")
     db.execute(
         "INSERT INTO options (name, version, env, kind, created_at) "
         "VALUES ('get_wood', 1, 'craftworld', 'scripted', 'then')"
@@ -161,11 +158,7 @@ def test_schema_3_file_is_migrated_and_reads_as_before(db_file):
         (np.array([1.0, 2.0], "<f4").tobytes(),),
     )
     db.close()
-    with pytest.raises(SchemaVersionError, match="migrate"):
-        OptionLibrary.open(db_file, readonly=True)
-    with OptionLibrary.open(db_file) as lib:
-        assert lib.migrated_from == 3 and lib.schema_version == SCHEMA_VERSION
-        assert [m["name"] for m in lib.applied_migrations()] == list(MIGRATION_NAMES)
+    with open_migrated(db_file, 3) as lib:
         assert lib.get("get_wood@1").created_at == "then"
         refs, keys = lib.keys("craftworld")
         assert refs == ["get_wood@1"] and keys.tolist() == [[1.0, 2.0]]
